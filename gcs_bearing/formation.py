@@ -1,0 +1,247 @@
+"""Formation geometry of the paper, section II-A, vectorised.
+
+Shapes, used throughout:
+
+- ``p``      ``(N, d)``  agent positions (leaders first), metres
+- ``edges``  ``(M, 2)``  oriented edges as zero-based agent indices; edge k is
+  ``(i, j)`` with tail i and head j, so that η_k = p_j − p_i (= H̄ p)
+- ``eta``    ``(M, d)``  edge vectors η_k
+- ``beta``   ``(M, d)``  bearings β_k = η_k / ‖η_k‖
+- ``P``      ``(M, d, d)`` projections P_β = I_d − β βᵀ
+- ``B``      ``(dN, dN)`` bearing Laplacian of the target formation
+
+Leading batch dimensions ``(..., N, d)`` are accepted where noted.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = [
+    "incidence",
+    "edge_vectors",
+    "bearings",
+    "projections",
+    "bearing_laplacian",
+    "bearing_laplacian_incidence",
+    "partition",
+    "lambda_min_ff",
+    "unpinned_followers",
+    "scale",
+    "kappa",
+    "formation_error",
+    "min_distance",
+    "kf_bound",
+    "gamma_bound",
+    "collision_free",
+    "psi",
+    "omega_radius",
+    "Bounds",
+]
+
+
+def incidence(edges: np.ndarray, n: int) -> np.ndarray:
+    """Incidence matrix H ``(M, N)`` of the oriented graph: −1 at the tail i, +1 at the head j.
+
+    With this orientation η = H̄ p, H̄ = H ⊗ I_d, and H 1_N = 0.
+    """
+    edges = np.asarray(edges, dtype=int).reshape(-1, 2)
+    m = edges.shape[0]
+    H = np.zeros((m, n))
+    rows = np.arange(m)
+    H[rows, edges[:, 0]] = -1.0
+    H[rows, edges[:, 1]] = 1.0
+    return H
+
+
+def edge_vectors(p: np.ndarray, edges: np.ndarray) -> np.ndarray:
+    """η_k = p_j − p_i, ``(..., N, d)`` -> ``(..., M, d)``."""
+    p = np.asarray(p, dtype=float)
+    edges = np.asarray(edges, dtype=int).reshape(-1, 2)
+    return p[..., edges[:, 1], :] - p[..., edges[:, 0], :]
+
+
+def bearings(p: np.ndarray, edges: np.ndarray) -> np.ndarray:
+    """β_k = η_k / ‖η_k‖, ``(..., N, d)`` -> ``(..., M, d)``. Coincident ends give NaN."""
+    eta = edge_vectors(p, edges)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return eta / np.linalg.norm(eta, axis=-1, keepdims=True)
+
+
+def projections(beta: np.ndarray) -> np.ndarray:
+    """P_β = I_d − β βᵀ for each bearing, ``(..., M, d)`` -> ``(..., M, d, d)``."""
+    beta = np.asarray(beta, dtype=float)
+    d = beta.shape[-1]
+    return np.eye(d) - beta[..., :, None] * beta[..., None, :]
+
+
+def bearing_laplacian(p_star: np.ndarray, edges: np.ndarray) -> np.ndarray:
+    """B from its block definition (section II-A): −P_{β*_ij} off the diagonal, Σ_k P_{β*_ik} on it."""
+    p_star = np.asarray(p_star, dtype=float)
+    n, d = p_star.shape
+    P = projections(bearings(p_star, edges))
+    B = np.zeros((n * d, n * d))
+    for (i, j), Pk in zip(np.asarray(edges, dtype=int).reshape(-1, 2), P):
+        si, sj = slice(i * d, (i + 1) * d), slice(j * d, (j + 1) * d)
+        B[si, sj] -= Pk
+        B[sj, si] -= Pk  # P_{β_ji} = P_{β_ij}: the graph is undirected
+        B[si, si] += Pk
+        B[sj, sj] += Pk
+    return B
+
+
+def bearing_laplacian_incidence(p_star: np.ndarray, edges: np.ndarray) -> np.ndarray:
+    """B = H̄ᵀ diag(P_{β*_k}) H̄, eq. (1)."""
+    p_star = np.asarray(p_star, dtype=float)
+    n, d = p_star.shape
+    edges = np.asarray(edges, dtype=int).reshape(-1, 2)
+    Hbar = np.kron(incidence(edges, n), np.eye(d))
+    P = projections(bearings(p_star, edges))
+    m = edges.shape[0]
+    D = np.zeros((m * d, m * d))
+    for k in range(m):
+        D[k * d:(k + 1) * d, k * d:(k + 1) * d] = P[k]
+    return Hbar.T @ D @ Hbar
+
+
+def partition(B: np.ndarray, n_leaders: int, d: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The partition of eq. (2): ``(B_ll, B_lf, B_ff)``."""
+    s = n_leaders * d
+    return B[:s, :s], B[:s, s:], B[s:, s:]
+
+
+def lambda_min_ff(p_star: np.ndarray, edges: np.ndarray, n_leaders: int) -> float:
+    """λ_min(B_ff); positive iff the target formation is unique (Lemma 1)."""
+    d = np.asarray(p_star).shape[1]
+    _, _, Bff = partition(bearing_laplacian(p_star, edges), n_leaders, d)
+    return float(np.linalg.eigvalsh(Bff)[0])
+
+
+def unpinned_followers(p_star: np.ndarray, edges: np.ndarray, n_leaders: int,
+                       tol: float = 1e-9) -> list[int]:
+    """Followers left free when B_ff is singular (Lemma 1 / Assumption 3).
+
+    Returns the zero-based agent indices of the followers that move in some null
+    vector of B_ff (they can slide without changing any target bearing); empty
+    when the target formation is unique.
+    """
+    p_star = np.asarray(p_star, dtype=float)
+    n, d = p_star.shape
+    _, _, Bff = partition(bearing_laplacian(p_star, edges), n_leaders, d)
+    w, V = np.linalg.eigh(Bff)
+    scale = max(1.0, float(np.abs(w).max(initial=0.0)))
+    null = V[:, w < tol * scale]
+    if null.shape[1] == 0:
+        return []
+    motion = np.linalg.norm(null.reshape(n - n_leaders, d, -1), axis=(1, 2))
+    return [n_leaders + k for k in np.flatnonzero(motion > 1e-6)]
+
+
+def scale(p: np.ndarray) -> np.ndarray:
+    """S = ‖p − 1⊗p̄‖ / √N, section II-A; ``(..., N, d)`` -> ``(...)``."""
+    p = np.asarray(p, dtype=float)
+    centred = p - p.mean(axis=-2, keepdims=True)
+    return np.sqrt((centred**2).sum(axis=(-2, -1)) / p.shape[-2])
+
+
+def kappa(p_star: np.ndarray) -> float:
+    """κ = min_{i≠j} ‖p*_i − p*_j‖ (Theorem 3)."""
+    return float(min_distance(p_star))
+
+
+def min_distance(p: np.ndarray) -> np.ndarray:
+    """Smallest distance between any two agents, ``(..., N, d)`` -> ``(...)``."""
+    p = np.asarray(p, dtype=float)
+    diff = p[..., :, None, :] - p[..., None, :, :]
+    dist = np.linalg.norm(diff, axis=-1)
+    n = p.shape[-2]
+    dist[..., np.arange(n), np.arange(n)] = np.inf
+    return dist.min(axis=(-2, -1))
+
+
+def formation_error(p: np.ndarray, p_star: np.ndarray, n_leaders: int) -> tuple[np.ndarray, np.ndarray]:
+    """ξ = p − p* over the followers: ``(‖ξ‖ (...), ‖ξ_i‖ (..., N_f))``."""
+    xi = np.asarray(p, dtype=float)[..., n_leaders:, :] - np.asarray(p_star)[n_leaders:, :]
+    per = np.linalg.norm(xi, axis=-1)
+    return np.sqrt((per**2).sum(axis=-1)), per
+
+
+def kf_bound(n: int, n_followers: int, m: int, s0: float, lam: float, c: float) -> float:
+    """Right-hand side of (23): k_f > 4 N N_f S_0 / (λ_min(B_ff) M c)."""
+    return 4.0 * n * n_followers * s0 / (lam * m * c)
+
+
+def gamma_bound(n_followers: int, lam: float) -> float:
+    """Right-hand side of (40): Γ ≥ 2 √(N_f / λ_min(B_ff))."""
+    return 2.0 * math.sqrt(n_followers / lam)
+
+
+def collision_free(xi0_norm: float, kappa_value: float, c: float, n_followers: int) -> bool:
+    """Condition (39): ‖ξ(0)‖ ≤ (κ − c) / √N_f."""
+    return xi0_norm <= (kappa_value - c) / math.sqrt(n_followers)
+
+
+def psi(epsilon: float, q: float, m: int, n_followers: int, lam: float, hbar_norm: float) -> float:
+    """ψ(ε) of Theorem 4: (ε² Q² M² N_f ‖H̄‖ / λ_min³)^(1/4)."""
+    return (epsilon**2 * q**2 * m**2 * n_followers * hbar_norm / lam**3) ** 0.25
+
+
+def omega_radius(psi_value: float, p_star_norm: float) -> float:
+    """Radius of Ω (Theorem 4): ψ/(1 − ψ) ‖p*‖; infinite when ψ ≥ 1."""
+    if psi_value >= 1.0:
+        return math.inf
+    return psi_value / (1.0 - psi_value) * p_star_norm
+
+
+@dataclass(frozen=True, slots=True)
+class Bounds:
+    """The paper's sufficient conditions evaluated on one formation and start."""
+
+    n: int
+    n_followers: int
+    m: int
+    lambda_min: float
+    kappa: float
+    c: float
+    s0: float
+    xi0: float
+    kf_required: float  # (23)
+    gamma_required: float  # (40)
+    collision_free_limit: float  # (39): (κ − c)/√N_f
+    hbar_norm: float
+    psi: float
+    omega_radius: float
+
+    @classmethod
+    def evaluate(cls, p_star: np.ndarray, p0: np.ndarray, edges: np.ndarray, n_leaders: int,
+                 epsilon: float, q_max: float, c: float | None = None) -> Bounds:
+        """Evaluate every bound.
+
+        ``c`` (the collision margin of Assumption 4) defaults to the smallest
+        start-time distance between any two agents or κ/2, whichever is smaller;
+        S_0 is taken as the larger of S(p*) and S(p0).
+        """
+        p_star = np.asarray(p_star, dtype=float)
+        p0 = np.asarray(p0, dtype=float)
+        n, d = p_star.shape
+        nf = n - n_leaders
+        m = int(np.asarray(edges).reshape(-1, 2).shape[0])
+        lam = lambda_min_ff(p_star, edges, n_leaders)
+        kap = kappa(p_star)
+        if c is None:
+            c = float(min(min_distance(p0), kap / 2))
+        s0 = float(max(scale(p_star), scale(p0)))
+        xi0 = float(formation_error(p0, p_star, n_leaders)[0])
+        hbar = float(np.linalg.norm(np.kron(incidence(edges, n), np.eye(d)), 2))
+        ps = psi(epsilon, q_max, m, nf, lam, hbar)
+        return cls(
+            n=n, n_followers=nf, m=m, lambda_min=lam, kappa=kap, c=c, s0=s0, xi0=xi0,
+            kf_required=kf_bound(n, nf, m, s0, lam, c),
+            gamma_required=gamma_bound(nf, lam),
+            collision_free_limit=(kap - c) / math.sqrt(nf),
+            hbar_norm=hbar, psi=ps,
+            omega_radius=omega_radius(ps, float(np.linalg.norm(p_star))),
+        )
