@@ -21,6 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 
 __all__ = [
+    "follower_edges",
     "incidence",
     "edge_vectors",
     "bearings",
@@ -41,6 +42,21 @@ __all__ = [
     "omega_radius",
     "Bounds",
 ]
+
+
+def follower_edges(edges: np.ndarray, n_leaders: int) -> tuple[np.ndarray, np.ndarray]:
+    """The directed edges each follower senses: ``(pairs (E, 2), owner (E,))``.
+
+    For every undirected edge and each follower end i, one row ``(i, j)`` (j ∈ N_i),
+    grouped by follower in index order. ``owner[e]`` is the follower's position
+    among the followers (``i − n_leaders``). A law sums its per-edge terms over
+    rows with the same owner; this is the only structure a controller needs.
+    """
+    edges = np.asarray(edges, dtype=int).reshape(-1, 2)
+    rows = [(i, j) for i, j in edges if i >= n_leaders] + [(j, i) for i, j in edges if j >= n_leaders]
+    rows.sort(key=lambda r: (r[0], r[1]))
+    pairs = np.array(rows, dtype=int).reshape(-1, 2)
+    return pairs, pairs[:, 0] - n_leaders
 
 
 def incidence(edges: np.ndarray, n: int) -> np.ndarray:
