@@ -1,0 +1,682 @@
+"""A sans-IO MAVLink session with one vehicle.
+
+Datagrams and the time go in, datagrams and events come out; nothing here
+touches a socket or reads a monotonic clock (h11 / aioquic style). The
+transport (``gcs_bearing.transport``) feeds whole UDP datagrams to
+:meth:`VehicleLink.receive_datagram`, calls :meth:`VehicleLink.poll` when
+:meth:`VehicleLink.next_timer` is due, and sends what
+:meth:`VehicleLink.datagrams_to_send` returns.
+
+The codec is pymavlink's generated MAVLink 2 dialect (``common``), used only for
+``parse_buffer`` on whole datagrams and ``pack``; pymavlink picks up ``fastcrc``
+for the X.25 checksum by itself (see :data:`FAST_CRC`).
+
+What the session does (PX4-FACTS.md):
+
+- sends a GCS HEARTBEAT (type GCS, autopilot INVALID) every ``heartbeat_period``;
+- on the first HEARTBEAT from ``(sysid, target_compid)`` emits :class:`Connected`
+  and asks for LOCAL_POSITION_NED at ``position_rate_hz`` with
+  MAV_CMD_SET_MESSAGE_INTERVAL (asked again after every :class:`LinkRestored`);
+- liveness comes from any valid message of that vehicle: :class:`LinkLost` after
+  ``link_timeout`` s of silence, :class:`LinkRestored` when it speaks again;
+- COMMAND_LONG is re-sent every ``command_timeout`` s (``confirmation``
+  incremented) until its COMMAND_ACK or ``command_attempts`` sends, then
+  :class:`CommandFailed` with result ``TIMEOUT``;
+- messages from another sysid or component are counted in
+  ``counters.foreign_packets`` and change nothing; a vehicle HEARTBEAT from
+  another sysid yields :class:`WrongSysid` once per sysid;
+- datagrams that do not parse are counted in ``counters.bad_packets``; nothing
+  a peer sends makes this class raise.
+
+Setpoints are NED; the mission's ENU is converted by ``gcs_bearing.frames``
+before it reaches this module.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import Any, Final
+
+from pymavlink.dialects.v20 import common as mavlink2
+
+__all__ = [
+    "FAST_CRC",
+    "MAV_FRAME_LOCAL_NED",
+    "RESULT_TIMEOUT",
+    "TYPE_MASK_POSITION",
+    "TYPE_MASK_VELOCITY",
+    "CommandAccepted",
+    "CommandFailed",
+    "Connected",
+    "Event",
+    "LinkCounters",
+    "LinkLost",
+    "LinkRestored",
+    "LocalPosition",
+    "NonFiniteSetpoint",
+    "PositionReceived",
+    "StatusChanged",
+    "StatusText",
+    "VehicleLink",
+    "VehicleStatus",
+    "WrongSysid",
+    "command_name",
+    "decode_px4_mode",
+    "px4_custom_mode",
+    "result_name",
+]
+
+#: True when pymavlink found ``fastcrc`` (the one native speed-up of the codec).
+FAST_CRC: Final[bool] = mavlink2.x25crc is mavlink2._x25crc_fast
+
+MAV_FRAME_LOCAL_NED: Final = 1
+MAV_TYPE_GCS: Final = 6
+MAV_AUTOPILOT_INVALID: Final = 8
+MAV_STATE_ACTIVE: Final = 4
+MAV_MODE_FLAG_SAFETY_ARMED: Final = 128
+MAV_MODE_FLAG_CUSTOM_MODE_ENABLED: Final = 1
+MSG_ID_LOCAL_POSITION_NED: Final = 32
+FORCE_DISARM_MAGIC: Final = 21196.0
+
+# POSITION_TARGET_TYPEMASK bits: 1 2 4 ignore x y z, 8 16 32 ignore vx vy vz,
+# 64 128 256 ignore afx afy afz, 1024 ignore yaw, 2048 ignore yaw rate.
+_IGNORE_POS: Final = 0x007
+_IGNORE_VEL: Final = 0x038
+_IGNORE_ACC: Final = 0x1C0
+_IGNORE_YAW: Final = 0x400
+_IGNORE_YAW_RATE: Final = 0x800
+#: Velocity-only setpoint: position, acceleration, yaw and yaw rate ignored (0xDC7).
+TYPE_MASK_VELOCITY: Final = _IGNORE_POS | _IGNORE_ACC | _IGNORE_YAW | _IGNORE_YAW_RATE
+#: Position-only setpoint: velocity, acceleration, yaw and yaw rate ignored (0xDF8).
+TYPE_MASK_POSITION: Final = _IGNORE_VEL | _IGNORE_ACC | _IGNORE_YAW | _IGNORE_YAW_RATE
+
+#: ``CommandFailed.result`` when no COMMAND_ACK came after every attempt.
+RESULT_TIMEOUT: Final = -1
+_RESULT_IN_PROGRESS: Final = 5
+
+# PX4 main modes (custom_mode bits 16..23) and AUTO sub modes (bits 24..31).
+_PX4_MAIN = {1: "MANUAL", 2: "ALTCTL", 3: "POSCTL", 6: "OFFBOARD", 7: "STABILIZED"}
+_PX4_AUTO = {2: "TAKEOFF", 3: "HOLD", 4: "MISSION", 5: "RTL", 6: "LAND"}
+_PX4_MAIN_AUTO: Final = 4
+
+
+def px4_custom_mode(main: int, sub: int = 0) -> int:
+    """PX4's ``custom_mode``: ``(main << 16) | (sub << 24)``."""
+    return (main << 16) | (sub << 24)
+
+
+def decode_px4_mode(custom_mode: int) -> str:
+    """The flight mode name of a PX4 ``custom_mode``, or ``"UNKNOWN(<n>)"``.
+
+    >>> decode_px4_mode(393216), decode_px4_mode(50593792)
+    ('OFFBOARD', 'HOLD')
+    """
+    main = (custom_mode >> 16) & 0xFF
+    sub = (custom_mode >> 24) & 0xFF
+    if main == _PX4_MAIN_AUTO:
+        name = _PX4_AUTO.get(sub)
+    elif custom_mode & 0xFFFF == 0 and sub == 0:
+        name = _PX4_MAIN.get(main)
+    else:
+        name = None
+    return name if name is not None else f"UNKNOWN({custom_mode})"
+
+
+def command_name(command: int) -> str:
+    """``MAV_CMD_…`` name of a command id (``MAV_CMD_<n>`` when unknown)."""
+    entry = mavlink2.enums["MAV_CMD"].get(command)
+    return entry.name if entry is not None else f"MAV_CMD_{command}"
+
+
+def result_name(result: int) -> str:
+    """``MAV_RESULT`` name without its prefix (``TIMEOUT`` for :data:`RESULT_TIMEOUT`)."""
+    if result == RESULT_TIMEOUT:
+        return "TIMEOUT"
+    entry = mavlink2.enums["MAV_RESULT"].get(result)
+    if entry is None:
+        return f"RESULT_{result}"
+    return entry.name.removeprefix("MAV_RESULT_")
+
+
+# --------------------------------------------------------------------------- values
+
+
+@dataclass(frozen=True, slots=True)
+class LocalPosition:
+    """One LOCAL_POSITION_NED, stamped with the time it arrived (``now`` of the receive)."""
+
+    time_boot_ms: int
+    position_ned: tuple[float, float, float]  # m, NED
+    velocity_ned: tuple[float, float, float]  # m/s, NED
+    received_at: float  # s, the link's clock
+
+
+@dataclass(frozen=True, slots=True)
+class VehicleStatus:
+    """What the latest HEARTBEAT (and EXTENDED_SYS_STATE) said."""
+
+    custom_mode: int
+    mode: str  # see decode_px4_mode
+    armed: bool
+    system_status: int  # MAV_STATE
+    landed_state: int | None  # MAV_LANDED_STATE, None until EXTENDED_SYS_STATE arrives
+
+
+@dataclass(slots=True)
+class LinkCounters:
+    """Traffic statistics of one link (mutable, read freely)."""
+
+    received: int = 0  # valid messages from this vehicle (sysid, component)
+    sent: int = 0  # datagrams queued for sending
+    bad_packets: int = 0  # CRC failures, garbage, truncated frames, bad signatures
+    foreign_packets: int = 0  # valid messages from another sysid or component
+    unknown_packets: int = 0  # valid framing but a message id outside the dialect
+    setpoints_sent: int = 0
+    commands_sent: int = 0  # COMMAND_LONG datagrams, retries included
+
+
+# --------------------------------------------------------------------------- events
+
+
+@dataclass(frozen=True, slots=True)
+class Event:
+    """Base class of everything a link reports."""
+
+
+@dataclass(frozen=True, slots=True)
+class Connected(Event):
+    sysid: int
+    compid: int
+
+
+@dataclass(frozen=True, slots=True)
+class PositionReceived(Event):
+    position: LocalPosition
+
+
+@dataclass(frozen=True, slots=True)
+class StatusChanged(Event):
+    old: VehicleStatus | None
+    new: VehicleStatus
+
+
+@dataclass(frozen=True, slots=True)
+class CommandAccepted(Event):
+    command: int
+    name: str
+
+
+@dataclass(frozen=True, slots=True)
+class CommandFailed(Event):
+    command: int
+    name: str
+    result: int  # MAV_RESULT, or RESULT_TIMEOUT
+    result_name: str
+    message: str  # names the vehicle, the command and the result
+
+
+@dataclass(frozen=True, slots=True)
+class LinkLost(Event):
+    silent_for: float  # s since the vehicle was last heard
+
+
+@dataclass(frozen=True, slots=True)
+class LinkRestored(Event):
+    pass
+
+
+@dataclass(frozen=True, slots=True)
+class StatusText(Event):
+    severity: int  # MAV_SEVERITY
+    text: str
+
+
+@dataclass(frozen=True, slots=True)
+class WrongSysid(Event):
+    sysid: int  # a vehicle HEARTBEAT from this sysid arrived on this vehicle's endpoint
+
+
+class NonFiniteSetpoint(ValueError):
+    """A setpoint with a NaN or infinite component; nothing was sent."""
+
+
+class LinkConfigError(ValueError):
+    """A VehicleLink constructed with values MAVLink cannot carry."""
+
+
+# --------------------------------------------------------------------------- session
+
+
+@dataclass(slots=True)
+class _Pending:
+    command: int
+    params: tuple[float, ...]
+    attempts: int  # sends so far
+    deadline: float  # resend (or fail) at this time
+    in_progress: bool = False
+
+
+class VehicleLink:
+    """The MAVLink session between this GCS and one vehicle (sans-IO)."""
+
+    def __init__(
+        self,
+        agent_id: int,
+        sysid: int,
+        *,
+        gcs_sysid: int = 255,
+        gcs_compid: int = 190,
+        target_compid: int = 1,
+        link_timeout: float = 1.0,
+        position_rate_hz: float = 50.0,
+        heartbeat_period: float = 1.0,
+        command_timeout: float = 0.5,
+        command_attempts: int = 4,
+        signing_key: bytes | None = None,
+        allow_unsigned: bool = False,
+    ) -> None:
+        for name, value in (("sysid", sysid), ("gcs_sysid", gcs_sysid)):
+            if not 1 <= value <= 255:
+                raise LinkConfigError(f"vehicle {agent_id}: {name} {value} is outside 1..255")
+        for name, value in (("gcs_compid", gcs_compid), ("target_compid", target_compid)):
+            if not 0 <= value <= 255:
+                raise LinkConfigError(f"vehicle {agent_id}: {name} {value} is outside 0..255")
+        for name, fvalue in (("link_timeout", link_timeout), ("position_rate_hz", position_rate_hz),
+                             ("heartbeat_period", heartbeat_period), ("command_timeout", command_timeout)):
+            if not (math.isfinite(fvalue) and fvalue > 0):
+                raise LinkConfigError(f"vehicle {agent_id}: {name} must be a positive number, got {fvalue}")
+        if command_attempts < 1:
+            raise LinkConfigError(f"vehicle {agent_id}: command_attempts must be at least 1")
+        if signing_key is not None and len(signing_key) != 32:
+            raise LinkConfigError(f"vehicle {agent_id}: a MAVLink 2 signing key has 32 bytes, "
+                                  f"got {len(signing_key)}")
+
+        self.agent_id: Final = agent_id
+        self.sysid: Final = sysid
+        self.gcs_sysid: Final = gcs_sysid
+        self.gcs_compid: Final = gcs_compid
+        self.target_compid: Final = target_compid
+        self.link_timeout: Final = link_timeout
+        self.position_rate_hz: Final = position_rate_hz
+        self.heartbeat_period: Final = heartbeat_period
+        self.command_timeout: Final = command_timeout
+        self.command_attempts: Final = command_attempts
+
+        mav = mavlink2.MAVLink(None, srcSystem=gcs_sysid, srcComponent=gcs_compid)
+        mav.robust_parsing = True  # garbage becomes BAD_DATA instead of an exception
+        if signing_key is not None:
+            mav.signing.secret_key = bytes(signing_key)
+            mav.signing.sign_outgoing = True
+            # MAVLink 2 signing time: 10 µs units since 2015-01-01 (wall clock by definition).
+            mav.signing.timestamp = int((time.time() - 1420070400.0) * 100_000)
+            if allow_unsigned:
+                mav.signing.allow_unsigned_callback = lambda _mav, _msgid: True
+        self._mav = mav
+
+        self.position: LocalPosition | None = None
+        self.status: VehicleStatus | None = None
+        self.connected: bool = False
+        self.last_heard: float | None = None
+        self.counters = LinkCounters()
+
+        self._out: list[bytes] = []
+        self._events: list[Event] = []
+        self._epoch: float | None = None  # first `now` seen: our time_boot_ms origin
+        self._heartbeat_due: float | None = None
+        self._ever_connected = False
+        self._lost = False
+        self._landed_state: int | None = None
+        self._pending: dict[int, _Pending] = {}
+        self._wrong_sysids: set[int] = set()
+        self._text_chunks: dict[int, tuple[int, list[str]]] = {}
+        self._dispatch: dict[str, Callable[[Any, float], None]] = {
+            "HEARTBEAT": self._handle_message_HEARTBEAT,
+            "LOCAL_POSITION_NED": self._handle_message_LOCAL_POSITION_NED,
+            "COMMAND_ACK": self._handle_message_COMMAND_ACK,
+            "EXTENDED_SYS_STATE": self._handle_message_EXTENDED_SYS_STATE,
+            "STATUSTEXT": self._handle_message_STATUSTEXT,
+        }
+        # Prebuilt, reused message objects for the setpoint hot path.
+        self._setpoint = mavlink2.MAVLink_set_position_target_local_ned_message(
+            0, sysid, target_compid, MAV_FRAME_LOCAL_NED, TYPE_MASK_VELOCITY,
+            0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+        self._heartbeat = mavlink2.MAVLink_heartbeat_message(
+            MAV_TYPE_GCS, MAV_AUTOPILOT_INVALID, 0, 0, MAV_STATE_ACTIVE, 3)
+        self._send(self._heartbeat)  # a GCS heartbeat from construction on
+
+    def __repr__(self) -> str:
+        return f"VehicleLink(agent_id={self.agent_id}, sysid={self.sysid}, connected={self.connected})"
+
+    # ------------------------------------------------------------------ I/O side
+
+    def receive_datagram(self, data: bytes, now: float) -> list[Event]:
+        """Feed one whole UDP datagram received at ``now``; returns the events it caused."""
+        self._clock(now)
+        mav = self._mav
+        try:
+            msgs = mav.parse_buffer(data)
+        except Exception:  # robust_parsing should prevent this; never let a peer raise here
+            msgs = None
+            self.counters.bad_packets += 1
+        if mav.buf_index < len(mav.buf):
+            # A datagram holds whole frames: a tail is a truncated frame, not the start
+            # of the next datagram. Drop it so it cannot poison what follows.
+            self.counters.bad_packets += 1
+            mav.buf = bytearray()
+            mav.buf_index = 0
+            mav.expected_length = mavlink2.HEADER_LEN_V1 + 2
+        mav.have_prefix_error = False
+        if msgs:
+            sysid = self.sysid
+            compid = self.target_compid
+            dispatch = self._dispatch
+            counters = self.counters
+            for msg in msgs:
+                mtype = msg._type
+                if mtype == "BAD_DATA":
+                    counters.bad_packets += 1
+                    continue
+                if mtype.startswith("UNKNOWN_"):
+                    counters.unknown_packets += 1
+                    continue
+                header = msg._header
+                if header.srcSystem != sysid or header.srcComponent != compid:
+                    counters.foreign_packets += 1
+                    if mtype == "HEARTBEAT" and header.srcSystem != sysid:
+                        self._foreign_heartbeat(msg)
+                    continue
+                counters.received += 1
+                self.last_heard = now
+                if self._lost:
+                    self._restore(now)
+                handler = dispatch.get(mtype)
+                if handler is not None:
+                    handler(msg, now)
+        return self._take_events()
+
+    def poll(self, now: float) -> list[Event]:
+        """Run what is due at ``now``: heartbeat, command retries and timeouts, liveness."""
+        self._clock(now)
+        if self._heartbeat_due is not None and now >= self._heartbeat_due:
+            self._send(self._heartbeat)
+            # Stay on the 1 Hz grid but never queue a burst after a long pause.
+            self._heartbeat_due = max(self._heartbeat_due + self.heartbeat_period, now)
+        if self._pending:
+            for pending in list(self._pending.values()):
+                if now >= pending.deadline:
+                    self._retry(pending, now)
+        if self.connected and self.last_heard is not None:
+            silent = now - self.last_heard
+            if silent >= self.link_timeout:
+                self.connected = False
+                self._lost = True
+                self._events.append(LinkLost(silent))
+        return self._take_events()
+
+    def datagrams_to_send(self) -> list[bytes]:
+        """Drain the datagrams queued since the last call (one MAVLink frame each)."""
+        out = self._out
+        self._out = []
+        return out
+
+    def next_timer(self) -> float:
+        """The absolute time at which :meth:`poll` next has work (``-inf``: now)."""
+        if self._heartbeat_due is None:
+            return -math.inf
+        t = self._heartbeat_due
+        for pending in self._pending.values():
+            if pending.deadline < t:
+                t = pending.deadline
+        if self.connected and self.last_heard is not None:
+            t = min(t, self.last_heard + self.link_timeout)
+        return t
+
+    # ------------------------------------------------------------------ commands
+
+    def send_command(self, command: int, params: Sequence[float], now: float) -> None:
+        """Send COMMAND_LONG ``command`` with up to 7 ``params`` and retry it until acknowledged.
+
+        A second call for a command still pending replaces it (fresh attempts).
+        The outcome arrives as :class:`CommandAccepted` or :class:`CommandFailed`.
+        """
+        self._clock(now)
+        if len(params) > 7:
+            raise ValueError(f"vehicle {self.agent_id}: {command_name(command)} takes at most 7 params, "
+                             f"got {len(params)}")
+        values = tuple(float(p) for p in params) + (0.0,) * (7 - len(params))
+        for k, p in enumerate(values):
+            if math.isnan(p):
+                raise NonFiniteSetpoint(f"vehicle {self.agent_id}: {command_name(command)} param{k + 1} is NaN")
+        pending = _Pending(command, values, attempts=0, deadline=now)
+        self._pending[command] = pending
+        self._transmit(pending, now)
+
+    def pending(self, command: int) -> bool:
+        """Is ``command`` still waiting for its COMMAND_ACK?"""
+        return command in self._pending
+
+    def arm(self, now: float) -> None:
+        self.send_command(mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, (1.0,), now)
+
+    def disarm(self, now: float, force: bool = False) -> None:
+        self.send_command(mavlink2.MAV_CMD_COMPONENT_ARM_DISARM,
+                          (0.0, FORCE_DISARM_MAGIC if force else 0.0), now)
+
+    def set_mode_offboard(self, now: float) -> None:
+        """DO_SET_MODE (129, 6, 0), as MAVSDK's offboard start."""
+        self._set_mode(6, 0, now)
+
+    def set_mode_hold(self, now: float) -> None:
+        """DO_SET_MODE (129, 4, 3): AUTO.LOITER, PX4's Hold."""
+        self._set_mode(_PX4_MAIN_AUTO, 3, now)
+
+    def takeoff(self, altitude: float, now: float) -> None:
+        """NAV_TAKEOFF to ``altitude`` m (param 7; PX4 reads it as AMSL, NaN keeps its default)."""
+        if not math.isfinite(altitude):
+            raise NonFiniteSetpoint(f"vehicle {self.agent_id}: takeoff altitude {altitude} is not finite")
+        self.send_command(mavlink2.MAV_CMD_NAV_TAKEOFF, (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, altitude), now)
+
+    def land(self, now: float) -> None:
+        self.send_command(mavlink2.MAV_CMD_NAV_LAND, (), now)
+
+    def _set_mode(self, main: int, sub: int, now: float) -> None:
+        base = float(MAV_MODE_FLAG_SAFETY_ARMED | MAV_MODE_FLAG_CUSTOM_MODE_ENABLED)
+        self.send_command(mavlink2.MAV_CMD_DO_SET_MODE, (base, float(main), float(sub)), now)
+
+    def _transmit(self, pending: _Pending, now: float) -> None:
+        p = pending.params
+        msg = mavlink2.MAVLink_command_long_message(
+            self.sysid, self.target_compid, pending.command, pending.attempts & 0xFF,
+            p[0], p[1], p[2], p[3], p[4], p[5], p[6])
+        self._send(msg)
+        self.counters.commands_sent += 1
+        pending.attempts += 1
+        pending.deadline = now + self.command_timeout
+
+    def _retry(self, pending: _Pending, now: float) -> None:
+        if not pending.in_progress and pending.attempts < self.command_attempts:
+            self._transmit(pending, now)
+            return
+        del self._pending[pending.command]
+        self._fail(pending.command, RESULT_TIMEOUT,
+                   f"no COMMAND_ACK after {pending.attempts} attempt(s)")
+
+    def _fail(self, command: int, result: int, detail: str = "") -> None:
+        cname = command_name(command)
+        rname = result_name(result)
+        verb = "timed out" if result == RESULT_TIMEOUT else "refused"
+        message = f"vehicle {self.agent_id} (sysid {self.sysid}): {cname} {verb}: {rname}"
+        if detail:
+            message += f" ({detail})"
+        self._events.append(CommandFailed(command, cname, result, rname, message))
+
+    # ------------------------------------------------------------------ setpoints
+
+    def set_velocity_ned(self, v_ned: Sequence[float], now: float) -> None:
+        """Queue a velocity-only SET_POSITION_TARGET_LOCAL_NED (m/s, NED).
+
+        Raises :class:`NonFiniteSetpoint` (and queues nothing) if a component is NaN or infinite.
+        """
+        vx, vy, vz = self._finite3(v_ned, "velocity")
+        msg = self._setpoint
+        msg.time_boot_ms = self._boot_ms(now)
+        msg.type_mask = TYPE_MASK_VELOCITY
+        msg.x = msg.y = msg.z = 0.0
+        msg.vx, msg.vy, msg.vz = vx, vy, vz
+        self._send(msg)
+        self.counters.setpoints_sent += 1
+
+    def set_position_ned(self, p_ned: Sequence[float], now: float) -> None:
+        """Queue a position-only SET_POSITION_TARGET_LOCAL_NED (m, NED).
+
+        Raises :class:`NonFiniteSetpoint` (and queues nothing) if a component is NaN or infinite.
+        """
+        x, y, z = self._finite3(p_ned, "position")
+        msg = self._setpoint
+        msg.time_boot_ms = self._boot_ms(now)
+        msg.type_mask = TYPE_MASK_POSITION
+        msg.x, msg.y, msg.z = x, y, z
+        msg.vx = msg.vy = msg.vz = 0.0
+        self._send(msg)
+        self.counters.setpoints_sent += 1
+
+    def _finite3(self, v: Sequence[float], what: str) -> tuple[float, float, float]:
+        if len(v) != 3:
+            raise ValueError(f"vehicle {self.agent_id}: a {what} setpoint has 3 NED components, got {len(v)}")
+        a, b, c = float(v[0]), float(v[1]), float(v[2])
+        if not (math.isfinite(a) and math.isfinite(b) and math.isfinite(c)):
+            raise NonFiniteSetpoint(f"vehicle {self.agent_id} (sysid {self.sysid}): refusing to send a "
+                                    f"non-finite {what} setpoint ({a}, {b}, {c}) NED")
+        return a, b, c
+
+    # ------------------------------------------------------------------ telemetry
+
+    def telemetry_age(self, now: float) -> float:
+        """Seconds since the latest LOCAL_POSITION_NED arrived (``inf`` if none yet)."""
+        if self.position is None:
+            return math.inf
+        return now - self.position.received_at
+
+    # ------------------------------------------------------------------ message handlers
+
+    def _handle_message_HEARTBEAT(self, msg: Any, now: float) -> None:
+        if not self._ever_connected:
+            self._ever_connected = True
+            self.connected = True
+            self._events.append(Connected(self.sysid, self.target_compid))
+            self._request_position_stream(now)
+        self._update_status(msg.custom_mode, bool(msg.base_mode & MAV_MODE_FLAG_SAFETY_ARMED),
+                            msg.system_status, self._landed_state)
+
+    def _handle_message_LOCAL_POSITION_NED(self, msg: Any, now: float) -> None:
+        current = self.position
+        t_ms = msg.time_boot_ms
+        # Latest wins; an older sample (UDP reordering) is dropped unless the clock jumped
+        # back by more than 10 s, which is a vehicle reboot.
+        if current is not None and t_ms < current.time_boot_ms and current.time_boot_ms - t_ms < 10_000:
+            return
+        pos = LocalPosition(t_ms, (msg.x, msg.y, msg.z), (msg.vx, msg.vy, msg.vz), now)
+        self.position = pos
+        self._events.append(PositionReceived(pos))
+
+    def _handle_message_COMMAND_ACK(self, msg: Any, now: float) -> None:
+        target = msg.target_system
+        if target not in (0, self.gcs_sysid):
+            return  # an ACK for another GCS
+        pending = self._pending.get(msg.command)
+        if pending is None:
+            return  # duplicate ACK of a retried command, or not ours
+        result = msg.result
+        if result == mavlink2.MAV_RESULT_ACCEPTED:
+            del self._pending[msg.command]
+            self._events.append(CommandAccepted(msg.command, command_name(msg.command)))
+        elif result == _RESULT_IN_PROGRESS:
+            # Stop resending; give the vehicle the whole retry budget once more to finish.
+            pending.in_progress = True
+            pending.deadline = now + self.command_timeout * self.command_attempts
+        else:
+            del self._pending[msg.command]
+            self._fail(msg.command, result)
+
+    def _handle_message_EXTENDED_SYS_STATE(self, msg: Any, now: float) -> None:
+        self._landed_state = msg.landed_state
+        status = self.status
+        if status is not None:
+            self._update_status(status.custom_mode, status.armed, status.system_status, msg.landed_state)
+
+    def _handle_message_STATUSTEXT(self, msg: Any, now: float) -> None:
+        text = msg.text if isinstance(msg.text, str) else bytes(msg.text).decode("utf-8", "replace")
+        text = text.rstrip("\x00")
+        chunk_id = getattr(msg, "id", 0)
+        if chunk_id == 0:
+            self._events.append(StatusText(msg.severity, text))
+            return
+        # Long texts come in 50-character chunks sharing an id; the last one is shorter.
+        seq, parts = self._text_chunks.get(chunk_id, (-1, []))
+        if msg.chunk_seq != seq + 1:
+            parts = []
+        parts.append(text)
+        if len(text) < 50 or len(parts) >= 32:
+            self._text_chunks.pop(chunk_id, None)
+            self._events.append(StatusText(msg.severity, "".join(parts)))
+        else:
+            if len(self._text_chunks) > 8:
+                self._text_chunks.clear()
+            self._text_chunks[chunk_id] = (msg.chunk_seq, parts)
+
+    # ------------------------------------------------------------------ internals
+
+    def _foreign_heartbeat(self, msg: Any) -> None:
+        sysid = msg._header.srcSystem
+        if msg.autopilot == MAV_AUTOPILOT_INVALID or msg.type == MAV_TYPE_GCS:
+            return  # another GCS or a peripheral, not a vehicle answering for the wrong id
+        if sysid not in self._wrong_sysids and len(self._wrong_sysids) < 256:
+            self._wrong_sysids.add(sysid)
+            self._events.append(WrongSysid(sysid))
+
+    def _request_position_stream(self, now: float) -> None:
+        interval_us = 1e6 / self.position_rate_hz
+        self.send_command(mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL,
+                          (float(MSG_ID_LOCAL_POSITION_NED), interval_us), now)
+
+    def _restore(self, now: float) -> None:
+        self._lost = False
+        self.connected = True
+        self._events.append(LinkRestored())
+        self._request_position_stream(now)  # the vehicle may have rebooted
+
+    def _update_status(self, custom_mode: int, armed: bool, system_status: int,
+                       landed_state: int | None) -> None:
+        old = self.status
+        if (old is not None and old.custom_mode == custom_mode and old.armed == armed
+                and old.system_status == system_status and old.landed_state == landed_state):
+            return
+        new = VehicleStatus(custom_mode, decode_px4_mode(custom_mode), armed, system_status, landed_state)
+        self.status = new
+        self._events.append(StatusChanged(old, new))
+
+    def _clock(self, now: float) -> None:
+        if self._epoch is None:
+            self._epoch = now
+            self._heartbeat_due = now + self.heartbeat_period
+
+    def _boot_ms(self, now: float) -> int:
+        self._clock(now)
+        assert self._epoch is not None
+        return int((now - self._epoch) * 1000.0) & 0xFFFFFFFF
+
+    def _send(self, msg: Any) -> None:
+        mav = self._mav
+        self._out.append(msg.pack(mav))
+        mav.seq = (mav.seq + 1) & 0xFF
+        self.counters.sent += 1
+
+    def _take_events(self) -> list[Event]:
+        if not self._events:
+            return []
+        events = self._events
+        self._events = []
+        return events

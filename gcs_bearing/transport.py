@@ -1,0 +1,304 @@
+"""A thin asyncio adapter around :class:`gcs_bearing.link.VehicleLink` sessions.
+
+One UDP socket (``asyncio.DatagramProtocol``) per vehicle, all on one event
+loop, in the shape of aioquic's ``asyncio/protocol.py``: every received datagram
+is fed to the vehicle's link with ``now = loop.time()``, the link's events go to
+``on_event(agent_id, event)``, what the link queued is sent at once, and one
+timer per link is re-armed from ``next_timer()``.
+
+Endpoints are ``(scheme, host, port)`` as ``mission.parse_connection`` returns:
+
+- ``("udpin", host, port)``: bind host:port and answer whoever first sent a
+  datagram holding a valid message from this vehicle. Like PX4
+  (``set_client_source_initialized``) the reply address is locked then and never
+  re-learnt; datagrams from any other address are counted, dropped and reported
+  once per address as :class:`AddressConflict`. Until the lock, what the link
+  queues has nowhere to go and is dropped (``counters.unsent``).
+- ``("udpout", host, port)``: a socket connected to host:port from an ephemeral
+  local port; the kernel delivers only that peer's datagrams.
+
+Works under the default loop and uvloop alike.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import socket
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from typing import Literal, cast
+
+from gcs_bearing.link import Event, VehicleLink
+
+__all__ = ["AddressConflict", "Endpoint", "FleetTransport", "SocketError", "TransportCounters",
+           "TransportError"]
+
+Endpoint = tuple[Literal["udpin", "udpout"], str, int]
+Address = tuple[str, int]
+EventCallback = Callable[[int, Event], None]
+DatagramTap = Callable[[Literal["in", "out"], int, bytes, float], None]
+
+_MAX_CONFLICTS_REPORTED = 16
+
+
+@dataclass(frozen=True, slots=True)
+class AddressConflict(Event):
+    """A datagram for ``agent_id`` came from ``second`` while replies are locked onto ``first``."""
+
+    agent_id: int
+    first: Address
+    second: Address
+
+
+@dataclass(frozen=True, slots=True)
+class SocketError(Event):
+    """The OS reported an error on the vehicle's socket (e.g. ICMP port unreachable)."""
+
+    message: str
+
+
+class TransportError(RuntimeError):
+    """A vehicle's endpoint could not be opened (which vehicle, which address, why)."""
+
+
+@dataclass(slots=True)
+class TransportCounters:
+    conflicts: int = 0  # datagrams dropped because they came from a second address
+    unsent: int = 0  # datagrams dropped because no reply address was known yet
+    socket_errors: int = 0
+
+
+class _VehicleProtocol(asyncio.DatagramProtocol):
+    """The socket of one vehicle; all logic is in the link."""
+
+    def __init__(self, fleet: FleetTransport, agent_id: int, link: VehicleLink,
+                 endpoint: Endpoint) -> None:
+        self.fleet = fleet
+        self.agent_id = agent_id
+        self.link = link
+        self.endpoint = endpoint
+        self.counters = TransportCounters()
+        self.transport: asyncio.DatagramTransport | None = None
+        self.connected_socket = endpoint[0] == "udpout"
+        self.remote: Address | None = None  # udpin: locked reply address
+        self.timer: asyncio.TimerHandle | None = None
+        self.timer_at = math.inf
+        self._conflicts: set[Address] = set()
+
+    # asyncio callbacks -------------------------------------------------------
+
+    def connection_made(self, transport: asyncio.BaseTransport) -> None:
+        self.transport = cast(asyncio.DatagramTransport, transport)
+        if self.connected_socket:
+            peer = self.transport.get_extra_info("peername")
+            self.remote = (peer[0], peer[1]) if peer else None
+
+    def datagram_received(self, data: bytes, addr: tuple[str, int]) -> None:
+        fleet = self.fleet
+        now = fleet.loop.time()
+        link = self.link
+        if not self.connected_socket:
+            source = (addr[0], addr[1])
+            remote = self.remote
+            if remote is None:
+                before = link.counters.received
+                events = link.receive_datagram(data, now)
+                if link.counters.received > before:
+                    self.remote = source  # lock onto the first valid sender, as PX4 does
+            elif source != remote:
+                self._conflict(source)
+                return
+            else:
+                events = link.receive_datagram(data, now)
+        else:
+            events = link.receive_datagram(data, now)
+        if fleet.on_datagram is not None:
+            fleet.on_datagram("in", self.agent_id, data, now)
+        if events:
+            on_event = fleet.on_event
+            for event in events:
+                on_event(self.agent_id, event)
+        self.flush(now)
+        self.arm()
+
+    def error_received(self, exc: Exception) -> None:
+        self.counters.socket_errors += 1
+        if self.counters.socket_errors == 1:
+            self.fleet.on_event(self.agent_id, SocketError(f"vehicle {self.agent_id} socket "
+                                                           f"{self.endpoint}: {exc}"))
+
+    def connection_lost(self, exc: Exception | None) -> None:
+        self.transport = None
+
+    # ours ----------------------------------------------------------------------
+
+    def flush(self, now: float) -> None:
+        datagrams = self.link.datagrams_to_send()
+        if not datagrams:
+            return
+        transport = self.transport
+        remote = self.remote
+        if transport is None or remote is None:
+            self.counters.unsent += len(datagrams)
+            return
+        tap = self.fleet.on_datagram
+        agent_id = self.agent_id
+        if self.connected_socket:
+            for data in datagrams:
+                transport.sendto(data)
+                if tap is not None:
+                    tap("out", agent_id, data, now)
+        else:
+            for data in datagrams:
+                transport.sendto(data, remote)
+                if tap is not None:
+                    tap("out", agent_id, data, now)
+
+    def arm(self) -> None:
+        """Make sure the timer fires no later than the link's next_timer().
+
+        An early firing is harmless (poll does what is due and re-arms), so the
+        timer is only moved earlier, never pushed back on every datagram.
+        """
+        when = self.link.next_timer()
+        if when >= self.timer_at:
+            return
+        if self.timer is not None:
+            self.timer.cancel()
+        loop = self.fleet.loop
+        if when <= loop.time():
+            self.timer = loop.call_soon(self._on_timer)  # type: ignore[assignment]
+        else:
+            self.timer = loop.call_at(when, self._on_timer)
+        self.timer_at = when
+
+    def _on_timer(self) -> None:
+        self.timer = None
+        self.timer_at = math.inf
+        if self.transport is None:
+            return
+        now = self.fleet.loop.time()
+        events = self.link.poll(now)
+        on_event = self.fleet.on_event
+        for event in events:
+            on_event(self.agent_id, event)
+        self.flush(now)
+        self.arm()
+
+    def _conflict(self, source: Address) -> None:
+        self.counters.conflicts += 1
+        if source in self._conflicts or len(self._conflicts) >= _MAX_CONFLICTS_REPORTED:
+            return
+        self._conflicts.add(source)
+        assert self.remote is not None
+        self.fleet.on_event(self.agent_id, AddressConflict(self.agent_id, self.remote, source))
+
+    def close(self) -> None:
+        if self.timer is not None:
+            self.timer.cancel()
+            self.timer = None
+        self.timer_at = math.inf
+        if self.transport is not None:
+            self.transport.close()
+
+
+class FleetTransport:
+    """All vehicles' sockets on one event loop.
+
+    ``links`` and ``endpoints`` are keyed by agent id. ``on_event(agent_id, event)``
+    receives every link event plus :class:`AddressConflict` and :class:`SocketError`;
+    ``on_datagram(direction, agent_id, data, now)`` sees every datagram fed to or sent
+    by a link (for the tlog).
+    """
+
+    def __init__(self, links: Mapping[int, VehicleLink], endpoints: Mapping[int, Endpoint],
+                 on_event: EventCallback, on_datagram: DatagramTap | None = None) -> None:
+        missing = sorted(set(links) ^ set(endpoints))
+        if missing:
+            raise TransportError(f"vehicles {missing}: every link needs exactly one endpoint")
+        for agent_id, (scheme, _host, port) in endpoints.items():
+            if scheme not in ("udpin", "udpout"):
+                raise TransportError(f"vehicle {agent_id}: unknown endpoint scheme {scheme!r}")
+            if not 0 <= port <= 65535:
+                raise TransportError(f"vehicle {agent_id}: port {port} is outside 0..65535")
+        self.links: dict[int, VehicleLink] = dict(links)
+        self.endpoints: dict[int, Endpoint] = dict(endpoints)
+        self.on_event = on_event
+        self.on_datagram = on_datagram
+        self._protocols: dict[int, _VehicleProtocol] = {}
+        self._loop: asyncio.AbstractEventLoop | None = None
+
+    @property
+    def loop(self) -> asyncio.AbstractEventLoop:
+        if self._loop is None:
+            raise TransportError("FleetTransport.start() has not been awaited")
+        return self._loop
+
+    def now(self) -> float:
+        """The transport's clock (``loop.time()``): pass it as ``now`` to the links."""
+        return self.loop.time()
+
+    async def start(self) -> None:
+        """Open every vehicle's socket, send the first heartbeats and arm the timers."""
+        self._loop = asyncio.get_running_loop()
+        try:
+            await asyncio.gather(*(self._open(a) for a in self.links))
+        except BaseException:
+            self.close()
+            raise
+        now = self._loop.time()
+        for protocol in self._protocols.values():
+            for event in protocol.link.poll(now):
+                self.on_event(protocol.agent_id, event)
+            protocol.flush(now)
+            protocol.arm()
+
+    async def _open(self, agent_id: int) -> None:
+        scheme, host, port = self.endpoints[agent_id]
+        loop = self.loop
+        protocol = _VehicleProtocol(self, agent_id, self.links[agent_id], (scheme, host, port))
+        try:
+            if scheme == "udpin":
+                await loop.create_datagram_endpoint(lambda: protocol, local_addr=(host, port),
+                                                    family=socket.AF_INET)
+            else:
+                await loop.create_datagram_endpoint(lambda: protocol, remote_addr=(host, port),
+                                                    family=socket.AF_INET)
+        except OSError as exc:
+            raise TransportError(f"vehicle {agent_id}: cannot open {scheme}://{host}:{port}: "
+                                 f"{exc.strerror or exc}") from exc
+        self._protocols[agent_id] = protocol
+
+    def flush(self, agent_id: int) -> None:
+        """Send what the coordinator queued on ``agent_id``'s link (setpoints, commands)."""
+        protocol = self._protocols[agent_id]
+        protocol.flush(self.loop.time())
+        protocol.arm()
+
+    def flush_all(self) -> None:
+        now = self.loop.time()
+        for protocol in self._protocols.values():
+            protocol.flush(now)
+            protocol.arm()
+
+    def local_address(self, agent_id: int) -> Address:
+        """The address ``agent_id``'s socket is bound to (read back after binding port 0)."""
+        transport = self._protocols[agent_id].transport
+        if transport is None:
+            raise TransportError(f"vehicle {agent_id}: socket is closed")
+        host, port = transport.get_extra_info("sockname")[:2]
+        return host, port
+
+    def remote_address(self, agent_id: int) -> Address | None:
+        """Where replies to ``agent_id`` go (None until a udpin endpoint has locked on)."""
+        return self._protocols[agent_id].remote
+
+    def counters(self, agent_id: int) -> TransportCounters:
+        return self._protocols[agent_id].counters
+
+    def close(self) -> None:
+        """Cancel the timers and close every socket (idempotent)."""
+        for protocol in self._protocols.values():
+            protocol.close()
+        self._protocols.clear()
