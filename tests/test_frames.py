@@ -1,0 +1,47 @@
+"""ENU <-> NED lives in gcs_bearing.frames and nowhere else."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+from hypothesis.extra.numpy import arrays
+
+from gcs_bearing.frames import FrameError, enu_to_ned, ned_to_enu
+
+
+def test_axes_map_east_north_up_to_north_east_down() -> None:
+    east, north, up = np.eye(3)
+    np.testing.assert_array_equal(enu_to_ned(east), [0.0, 1.0, 0.0])  # east is NED y
+    np.testing.assert_array_equal(enu_to_ned(north), [1.0, 0.0, 0.0])  # north is NED x
+    np.testing.assert_array_equal(enu_to_ned(up), [0.0, 0.0, -1.0])  # up is negative down
+
+
+def test_climbing_in_enu_is_negative_z_in_ned() -> None:
+    v = enu_to_ned([0.0, 0.0, 2.5])
+    assert v[2] == -2.5
+
+
+def test_batches_keep_their_shape_and_input_is_untouched() -> None:
+    p = np.arange(24, dtype=float).reshape(2, 4, 3)
+    before = p.copy()
+    q = enu_to_ned(p)
+    assert q.shape == p.shape
+    np.testing.assert_array_equal(q[..., 0], p[..., 1])
+    np.testing.assert_array_equal(q[..., 1], p[..., 0])
+    np.testing.assert_array_equal(q[..., 2], -p[..., 2])
+    np.testing.assert_array_equal(p, before)
+
+
+@given(arrays(float, st.tuples(st.integers(0, 5), st.just(3)),
+              elements=st.floats(-1e6, 1e6, allow_nan=False)))
+def test_round_trip_is_identity(p: np.ndarray) -> None:
+    np.testing.assert_array_equal(ned_to_enu(enu_to_ned(p)), p)
+    np.testing.assert_array_equal(enu_to_ned(ned_to_enu(p)), p)
+
+
+@pytest.mark.parametrize("bad", [1.0, [1.0, 2.0], np.zeros((4, 2))])
+def test_non_3_vectors_are_refused_with_their_shape(bad: object) -> None:
+    with pytest.raises(FrameError, match="shape"):
+        enu_to_ned(bad)  # type: ignore[arg-type]
