@@ -1,0 +1,45 @@
+# Case 3 (CASES.md) made flyable over MAVLink: the same formation, graph, drift
+# (71) and faults (72) as configs/case3.yaml, with a boundary layer sized for a
+# 50 Hz sampled loop instead of the paper's epsilon = 1e-3.
+#
+# Why epsilon = 0.1 at 50 Hz: inside the layer (52) the loop gain is Gamma Q / epsilon.
+# The sampled loop (zero-order hold at 1/rate_hz, a vehicle whose velocity lags the
+# command by ~0.1 s, 5 m/s limit) chatters when that gain times the period is too big:
+# epsilon = 1e-3 gives Gamma Q / epsilon ~ 2e4 1/s and a limit cycle at |u| ~ 5 m/s,
+# ||xi|| ~ 0.16. Too wide a layer leaves a steady error instead (the drift and faults
+# are only rejected by Gamma Q zeta / epsilon). CASES.md's model gives ||xi|| ~ 0.085
+# at 50 Hz with epsilon 0.1, 0.10 with 0.2, 0.16 with 0.4; at 100 Hz use 0.05 and at
+# 250 Hz 0.02 (||xi|| ~ 0.045 and ~ 0.013). Rule of thumb: epsilon ~ 5 / rate_hz.
+name: case3-mavlink
+dimension: 2
+altitude: 10.0
+agents:
+  - {id: 1, role: leader,   target: [9.0, 9.0]}
+  - {id: 2, role: leader,   target: [9.0, 3.0]}
+  - {id: 3, role: follower, target: [14.196152422706632, 6.0],  initial: [13.0685, 5.5896]}
+  - {id: 4, role: follower, target: [3.803847577293368, 12.0],  initial: [3.3934, 13.1276]}
+  - {id: 5, role: follower, target: [3.803847577293368, 6.0],   initial: [4.4038, 4.9608]}
+  - {id: 6, role: follower, target: [3.803847577293368, 0.0],   initial: [4.6524, 0.8485]}
+edges: [[3, 1], [1, 4], [4, 5], [5, 6], [6, 2], [2, 3], [1, 5], [5, 2], [1, 6], [2, 4]]
+protocol:
+  law: continuous                   # (51) with the boundary layer (52)
+  gain: 10.0                        # Gamma, the paper's; (40) asks >= 9.007
+  epsilon: 0.1                      # sized for 50 Hz (see above), not the paper's 1e-3
+  bound: "1 + t/(t+1)"              # Q(t)
+  c: 1.2                            # (39) holds with c = 1.2
+control:
+  rate_hz: 50
+  max_speed: 5.0                    # m/s, a drone's realistic limit
+  tolerance: 0.15                   # the sampled loop's floor is ~0.085 m at 50 Hz
+  link_timeout: 1.0
+  grace: 5.0
+simulation:
+  nonlinearity: ["t*sin(i*px*pi/8)/(3*(t+1))", "t*cos(i*py*pi/8)/(3*(t+1))"]          # (71)
+  fault: ["(t+2)*cos(t+(i-1)*pi/15)/(6*(t+1))", "(t+2)*sin(t+(i-1)*pi/15)/(6*(t+1))"]  # (72)
+  delay: 0.0
+vehicles:
+  base_port: 14540
+  sim_base_port: 14580
+bus:
+  prefix: gcs_bearing/case3-mavlink
+  zenoh: {mode: peer, listen: ["tcp/127.0.0.1:7447"], connect: []}

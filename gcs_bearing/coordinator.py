@@ -1,0 +1,738 @@
+"""The coordinator: the flight sequence, the controllers seam and the tick loop.
+
+Everything that decides what the fleet does lives in :class:`Coordinator`, a
+sans-IO state machine: it is fed what the links know (:class:`VehicleView` per
+vehicle), the link's notable events and the time ``now`` (seconds of the
+coordinator clock), and it returns :class:`Action` values for the links to
+carry out. It never reads a clock and never touches a socket, so the tests
+drive it with explicit times. The asyncio daemon (:mod:`gcs_bearing.live`'s
+:func:`run_daemon`) is a thin shell around it.
+
+Data flow of one tick (DESIGN.md)::
+
+    views (telemetry, ENU) --> BearingSensor --> beta_ij  --> ControllerBus.publish
+                                                              (each follower's controller
+                                                               sees only its own beta_ij)
+    ControllerBus.commands --> saturate(max_speed) --> Velocity action --> link (ENU -> NED)
+
+Fleet phases: ``discovery`` (wait for every vehicle; nothing is commanded) ->
+``prepare`` (arm vehicles on the ground, stream position setpoints at the
+start point, OFFBOARD after >= 1 s of stream, climb) -> ``forming`` (leaders
+held at their targets with position setpoints, followers get the law's
+velocity every tick) <-> ``paused`` (a vehicle's telemetry is stale, its link
+lost, it left OFFBOARD, or a controller's command is stale: every follower
+holds position at the point where the pause began) -> ``ending`` (every
+vehicle is switched to Hold) -> ``done``.
+
+Failsafe choice: a paused follower gets a **position** setpoint at its current
+point rather than a zero velocity, so the autopilot's position loop rejects
+the drift φ_i and faults f_i instead of letting the vehicle wander.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Protocol as TypingProtocol
+
+import numpy as np
+
+from gcs_bearing import formation
+from gcs_bearing.mission import Mission
+from gcs_bearing.protocols import Law, make_law, saturate
+
+__all__ = [
+    "EXIT_DONE",
+    "EXIT_LOST",
+    "EXIT_INTERRUPTED",
+    "Phase",
+    "VehicleView",
+    "FollowerBearings",
+    "Command",
+    "ControllerBus",
+    "FollowerController",
+    "EmbeddedControllers",
+    "make_controllers",
+    "Action",
+    "SendPosition",
+    "SendVelocity",
+    "Arm",
+    "RequestOffboard",
+    "RequestHold",
+    "Finished",
+    "TickReport",
+    "Summary",
+    "Coordinator",
+    "SequenceConfig",
+    "follower_bearings",
+]
+
+EXIT_DONE = 0
+EXIT_LOST = 3
+EXIT_INTERRUPTED = 130
+
+
+class Phase(enum.Enum):
+    DISCOVERY = "discovery"
+    PREPARE = "prepare"
+    FORMING = "forming"
+    PAUSED = "paused"
+    ENDING = "ending"
+    DONE = "done"
+
+
+# --------------------------------------------------------------------------- inputs
+
+
+@dataclass(frozen=True, slots=True)
+class VehicleView:
+    """What one vehicle's link knows at ``now``, in mission coordinates.
+
+    ``position`` is ``(3,)`` ENU metres (the link's NED converted in frames.py);
+    ``received_at`` is the coordinator-clock time that position arrived.
+    ``mode`` is PX4's mode name (``"OFFBOARD"``, ``"HOLD"``, ...) or None before
+    the first heartbeat; ``landed`` is True on the ground (EXTENDED_SYS_STATE).
+    """
+
+    connected: bool = False
+    position: np.ndarray | None = None
+    received_at: float | None = None
+    mode: str | None = None
+    armed: bool | None = None
+    landed: bool | None = None
+
+
+# --------------------------------------------------------------------------- the controllers seam
+
+
+@dataclass(frozen=True, slots=True)
+class FollowerBearings:
+    """The bearings of one follower's own edges: what its controller may see.
+
+    ``neighbours`` ``(E_i,)`` agent ids j ∈ N_i; ``beta`` ``(E_i, d)`` measured
+    β_ij; ``t`` the mission time (s since forming began) for R(t)/Q(t);
+    ``stamp`` the coordinator-clock time of the oldest position used.
+    On the bus (issue 5) row k is ``<prefix>/bearing/<follower>/<neighbours[k]>``.
+    """
+
+    follower: int
+    neighbours: tuple[int, ...]
+    beta: np.ndarray
+    t: float
+    stamp: float
+
+
+@dataclass(frozen=True, slots=True)
+class Command:
+    """A follower's velocity command ``(d,)`` m/s (mission axes, ENU), from bearings stamped ``stamp``.
+
+    On the bus (issue 5): ``<prefix>/cmd/<follower>``.
+    """
+
+    follower: int
+    velocity: np.ndarray
+    stamp: float
+
+
+class ControllerBus(TypingProtocol):
+    """Bearing source and command sink between the tick loop and the controllers.
+
+    :class:`EmbeddedControllers` calls in-process controllers synchronously;
+    the zenoh bus of issue 5 publishes ``publish``'s rows on
+    ``<prefix>/bearing/<i>/<j>`` and returns the latest ``<prefix>/cmd/<i>``
+    samples from ``commands``. The tick loop knows nothing else about them.
+    """
+
+    def publish(self, bearings: Sequence[FollowerBearings], now: float) -> None:
+        """Hand each follower its own bearings."""
+        ...
+
+    def commands(self, now: float) -> Mapping[int, Command]:
+        """The latest command of each follower that has one."""
+        ...
+
+
+class FollowerController:
+    """One follower's controller: its own β*_ij, its law and parameters, nothing else.
+
+    ``command(bearings)`` returns u_i ``(d,)`` for that follower's measured
+    bearings at mission time ``bearings.t``. It never sees a position.
+    """
+
+    __slots__ = ("follower", "neighbours", "beta_star", "law", "_owner")
+
+    def __init__(self, follower: int, neighbours: Sequence[int], beta_star: np.ndarray, law: Law) -> None:
+        self.follower = int(follower)
+        self.neighbours = tuple(int(j) for j in neighbours)
+        self.beta_star = np.array(beta_star, dtype=float)
+        self.beta_star.setflags(write=False)
+        self.law = law
+        self._owner = np.zeros(len(self.neighbours), dtype=np.intp)
+
+    def command(self, bearings: FollowerBearings) -> Command:
+        if bearings.follower != self.follower or bearings.neighbours != self.neighbours:
+            raise ValueError(f"controller of agent {self.follower} was handed the bearings of "
+                             f"agent {bearings.follower} / neighbours {bearings.neighbours}")
+        # (9)/(37)/(51)/baseline summed over this follower's own edges only.
+        u = self.law(bearings.beta, self.beta_star, self._owner, 1, bearings.t)[0]
+        return Command(self.follower, u, bearings.stamp)
+
+
+class EmbeddedControllers:
+    """The default :class:`ControllerBus`: every follower's controller in this process."""
+
+    def __init__(self, controllers: Iterable[FollowerController]) -> None:
+        self.controllers = {c.follower: c for c in controllers}
+        self._latest: dict[int, Command] = {}
+
+    def publish(self, bearings: Sequence[FollowerBearings], now: float) -> None:
+        for b in bearings:
+            controller = self.controllers.get(b.follower)
+            if controller is not None:
+                self._latest[b.follower] = controller.command(b)
+
+    def commands(self, now: float) -> Mapping[int, Command]:
+        return self._latest
+
+
+def make_controllers(mission: Mission, law: Law | None = None) -> list[FollowerController]:
+    """One :class:`FollowerController` per follower with its own β*_ij (from p*)."""
+    geo = mission.geometry()
+    law = law or make_law(mission.protocol)
+    pairs, _ = formation.follower_edges(geo.edges, geo.n_leaders)
+    beta_star = formation.bearings(geo.p_star, pairs)
+    out = []
+    for k in range(geo.n_leaders, geo.n):
+        rows = np.flatnonzero(pairs[:, 0] == k)
+        out.append(FollowerController(int(geo.ids[k]), [int(geo.ids[j]) for j in pairs[rows, 1]],
+                                      beta_star[rows], law))
+    return out
+
+
+def follower_bearings(ids: np.ndarray, pairs: np.ndarray, beta: np.ndarray, edge_stamp: np.ndarray,
+                      t: float) -> list[FollowerBearings]:
+    """Split measured rows ``(E, d)`` (grouped by follower, as follower_edges orders them) per follower."""
+    out: list[FollowerBearings] = []
+    if pairs.shape[0] == 0:
+        return out
+    starts = np.flatnonzero(np.r_[True, pairs[1:, 0] != pairs[:-1, 0]])
+    ends = np.r_[starts[1:], pairs.shape[0]]
+    for a, b in zip(starts, ends, strict=True):
+        out.append(FollowerBearings(int(ids[pairs[a, 0]]), tuple(int(ids[j]) for j in pairs[a:b, 1]),
+                                    beta[a:b], t, float(edge_stamp[a:b].min())))
+    return out
+
+
+# --------------------------------------------------------------------------- outputs
+
+
+@dataclass(frozen=True, slots=True)
+class SendPosition:
+    """Stream a position setpoint ``(3,)`` ENU to ``agent``."""
+
+    agent: int
+    position: np.ndarray
+
+
+@dataclass(frozen=True, slots=True)
+class SendVelocity:
+    """Stream a velocity setpoint ``(3,)`` ENU m/s to ``agent`` (finite, saturated)."""
+
+    agent: int
+    velocity: np.ndarray
+
+
+@dataclass(frozen=True, slots=True)
+class Arm:
+    agent: int
+
+
+@dataclass(frozen=True, slots=True)
+class RequestOffboard:
+    agent: int
+
+
+@dataclass(frozen=True, slots=True)
+class RequestHold:
+    agent: int
+
+
+@dataclass(frozen=True, slots=True)
+class Finished:
+    """The run is over: exit ``code`` (0 done, 3 lost/failed, 130 interrupted) and why."""
+
+    code: int
+    reason: str
+
+
+Action = SendPosition | SendVelocity | Arm | RequestOffboard | RequestHold | Finished
+
+
+@dataclass(frozen=True, slots=True)
+class TickReport:
+    """One sample of the run record (forming and paused ticks)."""
+
+    now: float
+    t: float
+    phase: Phase
+    positions: np.ndarray  # (N, d) mission coordinates, NaN where unknown
+    link_age: np.ndarray  # (N,) s since each position arrived (inf if never)
+    beta: np.ndarray  # (E, d) measured bearings (follower_edges order), NaN if not measured
+    commands: np.ndarray  # (N_f, d) velocity sent, m/s (0 while holding)
+    xi: np.ndarray  # (N_f,) ‖ξ_i‖ = ‖p_i − p*_i‖
+    xi_norm: float  # ‖ξ‖ over the followers
+
+
+@dataclass(frozen=True, slots=True)
+class Summary:
+    """The DESIGN.md ``--json`` summary, computed from telemetry."""
+
+    mission: str
+    law: str
+    t_end: float
+    formation_error: float | None
+    max_follower_error: float | None
+    converged_at: float | None
+    min_distance: float | None
+    max_command: float
+    exit_code: int
+    reason: str
+
+    def as_dict(self) -> dict[str, object]:
+        return {k: getattr(self, k) for k in self.__slots__}  # type: ignore[attr-defined]
+
+
+@dataclass(frozen=True, slots=True)
+class SequenceConfig:
+    """Timings of the flight sequence (coordinator-clock seconds)."""
+
+    discovery_timeout: float = 10.0  # every vehicle must be heard (position + status) within this
+    stream_before_offboard: float = 1.0  # PX4: setpoints must stream ~1 s before OFFBOARD
+    offboard_retry: float = 1.0  # re-request OFFBOARD this often until the vehicle reports it
+    arm_retry: float = 2.0
+    prepare_timeout: float = 60.0  # every vehicle armed, in OFFBOARD and at its start point
+    climb_tolerance: float = 0.3  # m from the start point counts as arrived
+    hold_timeout: float = 3.0  # ending: wait this long for every vehicle to report Hold
+    max_attempts: int = 5  # arm / OFFBOARD requests before the vehicle counts as failed
+
+
+# --------------------------------------------------------------------------- the state machine
+
+
+@dataclass(slots=True)
+class _Vehicle:
+    agent: int
+    index: int
+    role: str
+    start: np.ndarray  # (3,) ENU: where it climbs to (p0)
+    target: np.ndarray  # (3,) ENU: p*
+    stream_since: float | None = None
+    arm_sent_at: float | None = None
+    arm_attempts: int = 0
+    offboard_sent_at: float | None = None
+    offboard_attempts: int = 0
+    offboard_seen: bool = False
+    ready: bool = False
+    hold_point: np.ndarray | None = None
+    last_position: np.ndarray | None = None  # (3,) ENU, latest known
+    hold_sent_at: float | None = None
+
+
+@dataclass(slots=True)
+class _Stats:
+    t: list[float] = field(default_factory=list)
+    xi_norm: list[float] = field(default_factory=list)
+    xi: list[np.ndarray] = field(default_factory=list)
+    min_distance: float = math.inf
+    max_command: float = 0.0
+
+
+class Coordinator:
+    """The sans-IO flight sequence of the whole fleet.
+
+    Feed it :meth:`step` every control tick with the views of every vehicle;
+    forward notable link events with :meth:`command_failed`,
+    :meth:`wrong_sysid`; call :meth:`interrupt` on SIGINT/SIGTERM. Each call
+    returns the actions to carry out, in order. ``until`` ends the run at that
+    mission time (s since forming began); ``control.settle_time`` ends it once
+    ‖ξ‖ has stayed below ``control.tolerance`` that long.
+    """
+
+    def __init__(self, mission: Mission, bus: ControllerBus, *, until: float | None = None,
+                 config: SequenceConfig | None = None, sensor: object | None = None) -> None:
+        self.mission = mission
+        self.bus = bus
+        self.until = until
+        self.config = config or SequenceConfig()
+        self.geometry = mission.geometry()
+        geo = self.geometry
+        self.ids = geo.ids
+        self.law_name = mission.protocol.law
+        self.pairs, self.owner = formation.follower_edges(geo.edges, geo.n_leaders)
+        self.sensor = sensor
+        self.vehicles = [
+            _Vehicle(agent=int(a.id), index=k, role=a.role,
+                     start=mission.to_enu(geo.p0[k]).copy(), target=mission.to_enu(geo.p_star[k]).copy())
+            for k, a in enumerate(mission.agents)
+        ]
+        self.by_id = {v.agent: v for v in self.vehicles}
+        self.phase = Phase.DISCOVERY
+        self.started_at: float | None = None
+        self.forming_since: float | None = None
+        self.paused_since: float | None = None
+        self.pause_reason: str = ""
+        self.pause_culprits: tuple[int, ...] = ()
+        self.ending_since: float | None = None
+        self.exit_code: int | None = None
+        self.reason: str = ""
+        self.below_since: float | None = None
+        self.stats = _Stats()
+        self.last_report: TickReport | None = None
+        self.events: list[str] = []  # human-readable state changes, drained by the shell
+
+    # ------------------------------------------------------------------ notices
+
+    def _note(self, text: str) -> None:
+        self.events.append(text)
+
+    def drain_events(self) -> list[str]:
+        out, self.events = self.events, []
+        return out
+
+    def mission_time(self, now: float) -> float:
+        return 0.0 if self.forming_since is None else now - self.forming_since
+
+    def wrong_sysid(self, agent: int, sysid: int, now: float) -> list[Action]:
+        """A datagram on ``agent``'s endpoint came from another system id."""
+        expected = self.mission.sysid(agent)
+        scheme, host, port = self.mission.endpoint(agent)
+        reason = (f"agent {agent} at {scheme}://{host}:{port}: expected MAVLink sysid {expected}, "
+                  f"heard sysid {sysid}")
+        if self.phase is Phase.DISCOVERY:
+            return self._finish(EXIT_LOST, reason + "; nothing was armed or moved")
+        self._note(f"warning: {reason}")
+        return []
+
+    def command_failed(self, agent: int, name: str, result: str, message: str, now: float) -> list[Action]:
+        """A command to ``agent`` was refused or timed out."""
+        v = self.by_id[agent]
+        text = f"agent {agent}: {name} refused: {result}" + (f" ({message})" if message else "")
+        self._note(text)
+        if self.phase is Phase.PREPARE:
+            if name.endswith("ARM_DISARM") and v.arm_attempts >= self.config.max_attempts:
+                return self._end(now, EXIT_LOST, text)
+            if name.endswith("SET_MODE") and v.offboard_attempts >= self.config.max_attempts:
+                return self._end(now, EXIT_LOST, text)
+        return []
+
+    def interrupt(self, now: float, why: str = "interrupted") -> list[Action]:
+        """SIGINT/SIGTERM: every vehicle to Hold, exit 130."""
+        if self.phase in (Phase.ENDING, Phase.DONE):
+            return []
+        if self.phase is Phase.DISCOVERY:
+            return self._finish(EXIT_INTERRUPTED, why + " (before anything was commanded)")
+        return self._end(now, EXIT_INTERRUPTED, why)
+
+    # ------------------------------------------------------------------ helpers
+
+    def _fresh(self, view: VehicleView, now: float) -> bool:
+        return (view.connected and view.position is not None and view.received_at is not None
+                and now - view.received_at <= self.mission.control.link_timeout)
+
+    def _finish(self, code: int, reason: str) -> list[Action]:
+        self.phase = Phase.DONE
+        self.exit_code = code
+        self.reason = reason
+        self._note(f"done: exit {code}: {reason}")
+        return [Finished(code, reason)]
+
+    def _end(self, now: float, code: int, reason: str) -> list[Action]:
+        """Every vehicle to Hold; :meth:`step` finishes once they report it."""
+        self.phase = Phase.ENDING
+        self.ending_since = now
+        self.exit_code = code
+        self.reason = reason
+        self._note(f"ending (exit {code}): {reason}; switching every vehicle to Hold")
+        actions: list[Action] = []
+        for v in self.vehicles:
+            if v.hold_point is None:
+                v.hold_point = v.last_position if v.last_position is not None else v.start
+            actions.append(SendPosition(v.agent, v.hold_point))
+            actions.append(RequestHold(v.agent))
+            v.hold_sent_at = now
+        return actions
+
+    def _set_phase(self, phase: Phase, now: float) -> None:
+        if phase is not self.phase:
+            self._note(f"phase {self.phase.value} -> {phase.value} at t={self.mission_time(now):.2f}s")
+            self.phase = phase
+
+    # ------------------------------------------------------------------ the tick
+
+    def step(self, now: float, views: Mapping[int, VehicleView]) -> list[Action]:
+        """One control tick at coordinator time ``now``."""
+        if self.started_at is None:
+            self.started_at = now
+        for v in self.vehicles:
+            view = views.get(v.agent)
+            if view is not None and view.position is not None:
+                v.last_position = np.asarray(view.position, dtype=float)
+        if self.phase is Phase.DISCOVERY:
+            return self._step_discovery(now, views)
+        if self.phase is Phase.PREPARE:
+            return self._step_prepare(now, views)
+        if self.phase in (Phase.FORMING, Phase.PAUSED):
+            return self._step_forming(now, views)
+        if self.phase is Phase.ENDING:
+            return self._step_ending(now, views)
+        return []
+
+    def _step_discovery(self, now: float, views: Mapping[int, VehicleView]) -> list[Action]:
+        missing = [v.agent for v in self.vehicles
+                   if not ((w := views.get(v.agent)) and w.connected and w.position is not None
+                           and w.mode is not None)]
+        if not missing:
+            self._note(f"every vehicle answered ({len(self.vehicles)})")
+            self._set_phase(Phase.PREPARE, now)
+            return self._step_prepare(now, views)
+        assert self.started_at is not None
+        if now - self.started_at > self.config.discovery_timeout:
+            parts = []
+            for agent in missing:
+                scheme, host, port = self.mission.endpoint(agent)
+                w = views.get(agent)
+                heard = "nothing" if w is None or not w.connected else "no position/status"
+                parts.append(f"agent {agent} (sysid {self.mission.sysid(agent)}) at "
+                             f"{scheme}://{host}:{port}: {heard}")
+            return self._finish(EXIT_LOST, f"no answer within {self.config.discovery_timeout:g} s from "
+                                + "; ".join(parts) + "; nothing was armed or moved")
+        return []
+
+    def _step_prepare(self, now: float, views: Mapping[int, VehicleView]) -> list[Action]:
+        cfg = self.config
+        actions: list[Action] = []
+        for v in self.vehicles:
+            view = views.get(v.agent, VehicleView())
+            if not self._fresh(view, now):
+                if now - (self.started_at or now) > cfg.prepare_timeout:
+                    return self._end(now, EXIT_LOST, f"agent {v.agent}: telemetry lost while preparing")
+                continue
+            # Position setpoints at the start point, every tick, from the first tick on.
+            actions.append(SendPosition(v.agent, v.start))
+            if v.stream_since is None:
+                v.stream_since = now
+            if not view.armed:
+                if (v.arm_sent_at is None or now - v.arm_sent_at >= cfg.arm_retry) \
+                        and v.arm_attempts < cfg.max_attempts:
+                    v.arm_sent_at = now
+                    v.arm_attempts += 1
+                    self._note(f"agent {v.agent}: arming (on the ground: {bool(view.landed)})")
+                    actions.append(Arm(v.agent))
+                continue
+            if view.mode == "OFFBOARD":
+                if not v.offboard_seen:
+                    self._note(f"agent {v.agent}: OFFBOARD")
+                v.offboard_seen = True
+            elif now - v.stream_since >= cfg.stream_before_offboard - 1e-9:
+                if (v.offboard_sent_at is None or now - v.offboard_sent_at >= cfg.offboard_retry) \
+                        and v.offboard_attempts < cfg.max_attempts:
+                    v.offboard_sent_at = now
+                    v.offboard_attempts += 1
+                    self._note(f"agent {v.agent}: requesting OFFBOARD after "
+                               f"{now - v.stream_since:.2f} s of setpoints")
+                    actions.append(RequestOffboard(v.agent))
+            arrived = float(np.linalg.norm(np.asarray(view.position) - v.start)) <= cfg.climb_tolerance
+            if v.offboard_seen and view.mode == "OFFBOARD" and arrived and not v.ready:
+                v.ready = True
+                self._note(f"agent {v.agent}: at its start point")
+        if all(v.ready for v in self.vehicles):
+            self.forming_since = now
+            self._note("every vehicle in OFFBOARD at its start point: forming")
+            self._set_phase(Phase.FORMING, now)
+            return self._step_forming(now, views)
+        if now - (self.started_at or now) > cfg.prepare_timeout:
+            late = [str(v.agent) for v in self.vehicles if not v.ready]
+            return self._end(now, EXIT_LOST, f"agent(s) {', '.join(late)} not armed, in OFFBOARD and at "
+                             f"their start point within {cfg.prepare_timeout:g} s")
+        return actions
+
+    def _positions(self, views: Mapping[int, VehicleView], now: float) -> tuple[np.ndarray, np.ndarray]:
+        d = self.geometry.d
+        p = np.full((len(self.vehicles), d), np.nan)
+        age = np.full(len(self.vehicles), np.inf)
+        for v in self.vehicles:
+            w = views.get(v.agent)
+            if w is not None and w.position is not None and w.received_at is not None:
+                p[v.index] = self.mission.from_enu(np.asarray(w.position, dtype=float))
+                age[v.index] = now - w.received_at
+        return p, age
+
+    def _measure(self, p: np.ndarray, stamps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """β_ij for every follower edge: the one place positions become bearings."""
+        if self.sensor is not None:
+            return self.sensor(p, stamps)  # type: ignore[operator]
+        beta = formation.bearings(p, self.pairs)  # TEMPORARY until sensor.py lands
+        return beta, np.minimum(stamps[self.pairs[:, 0]], stamps[self.pairs[:, 1]])
+
+    def _problems(self, now: float, views: Mapping[int, VehicleView],
+                  commands: Mapping[int, Command]) -> list[tuple[int, str]]:
+        timeout = self.mission.control.link_timeout
+        out: list[tuple[int, str]] = []
+        for v in self.vehicles:
+            w = views.get(v.agent, VehicleView())
+            if not w.connected:
+                out.append((v.agent, "link lost"))
+            elif w.received_at is None or now - w.received_at > timeout:
+                age = math.inf if w.received_at is None else now - w.received_at
+                out.append((v.agent, f"telemetry stale ({age:.2f} s old)"))
+            elif w.mode != "OFFBOARD":
+                out.append((v.agent, f"left OFFBOARD (mode {w.mode})"))
+        if self.phase is Phase.FORMING and not out:
+            for v in self.vehicles[self.geometry.n_leaders:]:
+                c = commands.get(v.agent)
+                if c is None or now - c.stamp > timeout:
+                    out.append((v.agent, "controller command stale"))
+        return out
+
+    def _step_forming(self, now: float, views: Mapping[int, VehicleView]) -> list[Action]:
+        ctl = self.mission.control
+        geo = self.geometry
+        t = self.mission_time(now)
+        p, age = self._positions(views, now)
+        stamps = now - age
+        beta = np.full((self.pairs.shape[0], geo.d), np.nan)
+        known = np.isfinite(p).all(axis=1)
+        if known[self.pairs].all():
+            beta, edge_stamp = self._measure(p, stamps)
+            self.bus.publish(follower_bearings(self.ids, self.pairs, beta, edge_stamp, t), now)
+        commands = self.bus.commands(now)
+        problems = self._problems(now, views, commands)
+        actions: list[Action] = []
+        if problems:
+            if self.phase is Phase.FORMING:
+                self.paused_since = now
+                self.pause_culprits = tuple(a for a, _ in problems)
+                self.pause_reason = "; ".join(f"agent {a}: {why}" for a, why in problems)
+                self._note(f"fleet holds: {self.pause_reason}")
+                self._set_phase(Phase.PAUSED, now)
+                for v in self.vehicles[geo.n_leaders:]:
+                    v.hold_point = v.last_position if v.last_position is not None else v.start
+            else:
+                self.pause_reason = "; ".join(f"agent {a}: {why}" for a, why in problems)
+            assert self.paused_since is not None
+            if now - self.paused_since > ctl.grace:
+                return self._end(now, EXIT_LOST, f"{self.pause_reason} (not back within the "
+                                 f"{ctl.grace:g} s grace period)")
+            # A vehicle back from a lost link may have failed over to Hold: re-enter OFFBOARD.
+            for a, why in problems:
+                w = views.get(a, VehicleView())
+                if why.startswith("left OFFBOARD") and a in self.pause_culprits and self._fresh(w, now):
+                    v = self.by_id[a]
+                    if v.offboard_sent_at is None or now - v.offboard_sent_at >= self.config.offboard_retry:
+                        v.offboard_sent_at = now
+                        actions.append(RequestOffboard(a))
+        elif self.phase is Phase.PAUSED:
+            self._note(f"resumed after {now - (self.paused_since or now):.2f} s ({self.pause_reason})")
+            self._set_phase(Phase.FORMING, now)
+            self.paused_since = None
+            self.pause_culprits = ()
+            for v in self.vehicles:
+                v.hold_point = None
+        sent = np.zeros((geo.n_followers, geo.d))
+        for v in self.vehicles:
+            if v.role == "leader":
+                actions.append(SendPosition(v.agent, v.target))
+            elif self.phase is Phase.PAUSED:
+                actions.append(SendPosition(v.agent, v.hold_point if v.hold_point is not None else v.start))
+            else:
+                u = saturate(np.asarray(commands[v.agent].velocity, dtype=float), ctl.max_speed)
+                sent[v.index - geo.n_leaders] = u
+                # A 2D formation flies level: vz = 0 (the position loop keeps the altitude).
+                actions.append(SendVelocity(v.agent, u if geo.d == 3 else np.r_[u, 0.0]))
+        self._record(now, t, p, age, beta, sent)
+        return actions + self._check_end(now, t)
+
+    def _record(self, now: float, t: float, p: np.ndarray, age: np.ndarray, beta: np.ndarray,
+                sent: np.ndarray) -> None:
+        geo = self.geometry
+        xi_norm, xi = formation.formation_error(p, geo.p_star, geo.n_leaders)
+        xi_norm_f = float(xi_norm)
+        s = self.stats
+        s.t.append(t)
+        s.xi_norm.append(xi_norm_f)
+        s.xi.append(xi)
+        if np.isfinite(p).all():
+            s.min_distance = min(s.min_distance, float(formation.min_distance(p)))
+        if sent.size:
+            s.max_command = max(s.max_command, float(np.linalg.norm(sent, axis=1).max()))
+        self.last_report = TickReport(now, t, self.phase, p, age, beta, sent, xi, xi_norm_f)
+        tol = self.mission.control.tolerance
+        if math.isfinite(xi_norm_f) and xi_norm_f < tol:
+            if self.below_since is None:
+                self.below_since = t
+        else:
+            self.below_since = None
+
+    def _check_end(self, now: float, t: float) -> list[Action]:
+        ctl = self.mission.control
+        if self.until is not None and t >= self.until - 1e-9:
+            return self._end(now, EXIT_DONE, f"--until {self.until:g} s reached")
+        if (ctl.settle_time is not None and self.below_since is not None
+                and t - self.below_since >= ctl.settle_time):
+            return self._end(now, EXIT_DONE, f"formation held below {ctl.tolerance:g} m for "
+                             f"{ctl.settle_time:g} s")
+        return []
+
+    def _step_ending(self, now: float, views: Mapping[int, VehicleView]) -> list[Action]:
+        actions: list[Action] = []
+        waiting = []
+        for v in self.vehicles:
+            w = views.get(v.agent, VehicleView())
+            actions.append(SendPosition(v.agent, v.hold_point if v.hold_point is not None else v.start))
+            if self._fresh(w, now) and w.mode != "HOLD":
+                waiting.append(v.agent)
+        assert self.ending_since is not None
+        if not waiting or now - self.ending_since > self.config.hold_timeout:
+            if waiting:
+                self._note(f"agent(s) {', '.join(map(str, waiting))} did not report Hold within "
+                           f"{self.config.hold_timeout:g} s")
+            code, reason = self.exit_code or 0, self.reason
+            self.phase = Phase.DONE
+            self._note(f"done: exit {code}: {reason}")
+            return actions + [Finished(code, reason)]
+        # Re-send Hold to those not there yet, once a second.
+        for a in waiting:
+            v = self.by_id[a]
+            if v.hold_sent_at is None or now - v.hold_sent_at >= 1.0:
+                v.hold_sent_at = now
+                actions.append(RequestHold(a))
+        return actions
+
+    # ------------------------------------------------------------------ results
+
+    def summary(self, now: float | None = None) -> Summary:
+        s = self.stats
+        tol = self.mission.control.tolerance
+        converged = None
+        if s.xi_norm:
+            x = np.asarray(s.xi_norm)
+            above = np.flatnonzero(~(x < tol))
+            if above.size == 0:
+                converged = s.t[0]
+            elif above[-1] + 1 < len(x):
+                converged = s.t[above[-1] + 1]
+        final = s.xi_norm[-1] if s.xi_norm else None
+        return Summary(
+            mission=self.mission.name,
+            law=self.law_name,
+            t_end=s.t[-1] if s.t else 0.0,
+            formation_error=None if final is None or not math.isfinite(final) else final,
+            max_follower_error=(float(np.max(s.xi[-1])) if s.xi and np.isfinite(s.xi[-1]).all() else None),
+            converged_at=converged,
+            min_distance=None if not math.isfinite(s.min_distance) else s.min_distance,
+            max_command=s.max_command,
+            exit_code=self.exit_code if self.exit_code is not None else 0,
+            reason=self.reason,
+        )

@@ -1,0 +1,322 @@
+"""The flight sequence as a specification, driven with explicit times (no sockets).
+
+A tiny kinematic stand-in for the vehicles (a unit of logic, not the simulator:
+PX4's rules that matter here — arm, OFFBOARD only after a setpoint stream, a
+velocity lag — are modelled in a few lines) lets each rule be checked alone.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from gcs_bearing import coordinator as co
+from gcs_bearing.mission import load_mission, parse_mission
+
+CONFIGS = Path(__file__).resolve().parents[1] / "configs"
+
+
+def case3(**control) -> object:
+    data = yaml.safe_load((CONFIGS / "case3-mavlink.yaml").read_text())
+    data["control"].update(control)
+    return parse_mission(data, "case3-mavlink.yaml")
+
+
+class FakeVehicle:
+    """Just enough PX4: arm, OFFBOARD after >= 0.5 s of setpoints, 0.1 s velocity lag, Hold."""
+
+    def __init__(self, p: np.ndarray, *, on_ground: bool = False) -> None:
+        self.p = np.array(p, dtype=float)
+        self.v = np.zeros(3)
+        self.armed = not on_ground
+        self.landed = on_ground
+        self.mode = "HOLD" if not on_ground else "POSCTL"
+        self.first_setpoint: float | None = None
+        self.last_setpoint_at: float | None = None
+        self.setpoint: tuple[str, np.ndarray] | None = None
+        self.offboard_requested_after: float | None = None
+        self.hold_point = self.p.copy()
+        self.alive = True
+
+    def apply(self, action: co.Action, now: float) -> None:
+        if isinstance(action, (co.SendPosition, co.SendVelocity)):
+            value = action.position if isinstance(action, co.SendPosition) else action.velocity
+            assert np.isfinite(value).all(), f"non-finite setpoint {action}"
+            self.setpoint = ("p" if isinstance(action, co.SendPosition) else "v", np.array(value))
+            if self.first_setpoint is None:
+                self.first_setpoint = now
+            self.last_setpoint_at = now
+        elif isinstance(action, co.Arm):
+            self.armed = True
+        elif isinstance(action, co.RequestOffboard):
+            self.offboard_requested_after = now - (now if self.first_setpoint is None else self.first_setpoint)
+            if self.armed and self.first_setpoint is not None and now - self.first_setpoint >= 0.5:
+                self.mode = "OFFBOARD"
+        elif isinstance(action, co.RequestHold):
+            self.mode = "HOLD"
+            self.hold_point = self.p.copy()
+
+    def advance(self, dt: float) -> None:
+        if self.mode == "OFFBOARD" and self.setpoint is not None:
+            kind, value = self.setpoint
+            want = value if kind == "v" else np.clip(2.0 * (value - self.p), -5, 5)
+        elif self.mode == "HOLD" and self.armed and not self.landed:
+            want = np.clip(2.0 * (self.hold_point - self.p), -5, 5)
+        else:
+            want = np.zeros(3)
+        self.v += (want - self.v) * min(1.0, dt / 0.1)
+        self.p += self.v * dt
+        if self.landed and self.p[2] > 0.2:
+            self.landed = False
+
+
+class FakeFleet:
+    def __init__(self, mission, *, on_ground: bool = False, answering: set[int] | None = None) -> None:
+        geo = mission.geometry()
+        self.mission = mission
+        self.vehicles = {}
+        for k, agent in enumerate(mission.agents):
+            p = mission.to_enu(geo.p0[k]).copy()
+            if on_ground:
+                p[2] = 0.0
+            self.vehicles[int(agent.id)] = FakeVehicle(p, on_ground=on_ground)
+        self.answering = set(self.vehicles) if answering is None else answering
+        self.actions: list[tuple[float, co.Action]] = []
+
+    def views(self, now: float) -> dict[int, co.VehicleView]:
+        out = {}
+        for a, v in self.vehicles.items():
+            if a in self.answering and v.alive:
+                out[a] = co.VehicleView(True, v.p.copy(), now, v.mode, v.armed, v.landed)
+            elif a in self.answering:
+                out[a] = co.VehicleView(False, v.p.copy(), now - 99.0, v.mode, v.armed, v.landed)
+        return out
+
+    def apply(self, actions, now: float) -> co.Finished | None:
+        done = None
+        for action in actions:
+            self.actions.append((now, action))
+            if isinstance(action, co.Finished):
+                done = action
+            else:
+                self.vehicles[action.agent].apply(action, now)
+        return done
+
+
+def fly(mission, fleet: FakeFleet, *, until: float | None = None, t_max: float = 120.0,
+        bus=None, on_tick=None) -> tuple[co.Coordinator, co.Finished]:
+    bus = bus or co.EmbeddedControllers(co.make_controllers(mission))
+    coord = co.Coordinator(mission, bus, until=until)
+    dt = 1.0 / mission.control.rate_hz
+    now = 0.0
+    for _ in range(int(t_max / dt)):
+        done = fleet.apply(coord.step(now, fleet.views(now)), now)
+        if done is not None:
+            return coord, done
+        if on_tick is not None:
+            done = fleet.apply(on_tick(coord, fleet, now), now)
+            if done is not None:
+                return coord, done
+        for v in fleet.vehicles.values():
+            v.advance(dt)
+        now = round(now + dt, 9)
+    raise AssertionError(f"run did not finish within {t_max} s (phase {coord.phase})")
+
+
+def kinds(fleet: FakeFleet, agent: int | None = None) -> set[type]:
+    return {type(a) for _, a in fleet.actions if agent is None or getattr(a, "agent", None) == agent}
+
+
+def test_nothing_is_commanded_until_every_vehicle_answers_and_a_missing_one_is_named():
+    m = case3()
+    fleet = FakeFleet(m, answering={1, 2, 3, 5, 6})
+    coord, done = fly(m, fleet)
+    assert done.code == co.EXIT_LOST
+    assert "agent 4" in done.reason and "sysid 4" in done.reason and ":14544" in done.reason
+    assert kinds(fleet) == {co.Finished}, "nothing may be armed or moved"
+    assert coord.phase is co.Phase.DONE
+
+
+def test_wrong_sysid_is_an_error_before_anything_moves():
+    m = case3()
+    coord = co.Coordinator(m, co.EmbeddedControllers(co.make_controllers(m)))
+    assert coord.step(0.0, {}) == []
+    actions = coord.wrong_sysid(4, 44, 0.1)
+    assert len(actions) == 1 and isinstance(actions[0], co.Finished)
+    assert actions[0].code == co.EXIT_LOST
+    assert "agent 4" in actions[0].reason and "expected MAVLink sysid 4" in actions[0].reason
+    assert "heard sysid 44" in actions[0].reason
+
+
+def test_grounded_vehicles_are_armed_stream_a_second_then_offboard_and_climb():
+    m = case3()
+    fleet = FakeFleet(m, on_ground=True)
+    coord, done = fly(m, fleet, until=1.0)
+    assert done.code == 0
+    for a, v in fleet.vehicles.items():
+        assert co.Arm in kinds(fleet, a)
+        assert v.offboard_requested_after is not None and v.offboard_requested_after >= 1.0
+        assert v.p[2] > 9.0, f"agent {a} did not climb to the 10 m altitude"
+    # The first command to any vehicle is a position setpoint, never a velocity.
+    first = {}
+    for _, a in fleet.actions:
+        if isinstance(a, (co.SendPosition, co.SendVelocity)):
+            first.setdefault(a.agent, a)
+    assert all(isinstance(a, co.SendPosition) for a in first.values())
+
+
+def test_case3_forms_with_saturated_finite_commands_and_leaders_held_on_target():
+    m = case3()
+    fleet = FakeFleet(m)
+    coord, done = fly(m, fleet, until=20.0)
+    s = coord.summary()
+    assert done.code == 0 and s.exit_code == 0
+    assert s.formation_error is not None and s.formation_error < 0.15
+    assert s.max_command <= m.control.max_speed + 1e-9
+    assert s.min_distance is not None and s.min_distance > m.protocol.c
+    assert s.converged_at is not None and s.converged_at < 20.0
+    for _, a in fleet.actions:
+        if isinstance(a, co.SendVelocity):
+            assert a.agent >= 3 and a.velocity.shape == (3,) and a.velocity[2] == 0.0
+            assert np.linalg.norm(a.velocity) <= 5.0 + 1e-9
+        if isinstance(a, co.SendPosition) and a.agent <= 2:
+            assert a.position[2] == 10.0
+    # Ending: every vehicle was asked to Hold.
+    assert all(v.mode == "HOLD" for v in fleet.vehicles.values())
+
+
+def test_stale_telemetry_holds_every_follower_and_the_run_resumes_within_grace():
+    m = case3(grace=5.0)
+    fleet = FakeFleet(m)
+    paused_at = []
+
+    def kill_and_revive(coord, fleet, now):
+        t = coord.mission_time(now)
+        if coord.phase is co.Phase.FORMING and 3.0 <= t < 3.05:
+            fleet.vehicles[4].alive = False
+        if coord.phase is co.Phase.PAUSED:
+            paused_at.append(t)
+        if t >= 6.0:
+            fleet.vehicles[4].alive = True
+        return []
+
+    coord, done = fly(m, fleet, until=15.0, on_tick=kill_and_revive)
+    assert done.code == 0
+    assert paused_at and 3.0 < paused_at[0] < 5.0
+    # While paused, every follower got position setpoints (hold), never velocity.
+    t0 = paused_at[0] + 1e-6
+    hi = max(paused_at)
+    paused_actions = [a for now, a in fleet.actions
+                      if coord.forming_since is not None and t0 < now - coord.forming_since < hi]
+    assert paused_actions
+    assert not any(isinstance(a, co.SendVelocity) for a in paused_actions)
+    assert {a.agent for a in paused_actions if isinstance(a, co.SendPosition)} >= {3, 5, 6}
+    assert coord.summary().formation_error < 0.15
+
+
+def test_a_vehicle_lost_beyond_grace_ends_with_exit_3_naming_it_and_all_to_hold():
+    m = case3(grace=2.0)
+    fleet = FakeFleet(m)
+
+    def kill(coord, fleet, now):
+        if coord.mission_time(now) >= 2.0:
+            fleet.vehicles[5].alive = False
+        return []
+
+    coord, done = fly(m, fleet, until=30.0, on_tick=kill)
+    assert done.code == co.EXIT_LOST
+    assert "agent 5" in done.reason and "grace" in done.reason
+    holds = {a.agent for _, a in fleet.actions if isinstance(a, co.RequestHold)}
+    assert holds == {1, 2, 3, 4, 5, 6}
+    assert 3.0 <= coord.summary().t_end <= 5.5
+
+
+def test_a_vehicle_leaving_offboard_by_itself_is_reported_and_the_fleet_holds():
+    m = case3(grace=2.0)
+    fleet = FakeFleet(m)
+
+    def operator_takes_over(coord, fleet, now):
+        if coord.mission_time(now) >= 2.0 and fleet.vehicles[3].mode == "OFFBOARD":
+            fleet.vehicles[3].mode = "POSCTL"
+            fleet.vehicles[3].hold_point = fleet.vehicles[3].p.copy()
+        return []
+
+    coord, done = fly(m, fleet, until=30.0, on_tick=operator_takes_over)
+    assert any("agent 3: left OFFBOARD (mode POSCTL)" in e for e in coord.events) or \
+        "agent 3: left OFFBOARD" in done.reason
+    assert done.code == co.EXIT_LOST and "agent 3" in done.reason
+
+
+def test_interrupt_switches_every_vehicle_to_hold_and_exits_130():
+    m = case3()
+    fleet = FakeFleet(m)
+
+    def sigint(coord, fleet, now):
+        if coord.phase is co.Phase.FORMING and coord.mission_time(now) >= 1.0:
+            return coord.interrupt(now, "SIGINT")
+        return []
+
+    coord, done = fly(m, fleet, until=30.0, on_tick=sigint)
+    assert done.code == co.EXIT_INTERRUPTED and "SIGINT" in done.reason
+    assert all(v.mode == "HOLD" for v in fleet.vehicles.values())
+
+
+class PoisonBus:
+    """A controller bus whose commands are NaN / inf / huge: they must never reach a link."""
+
+    def __init__(self, followers):
+        self.followers = followers
+        self.k = 0
+
+    def publish(self, bearings, now):
+        self.now = now
+
+    def commands(self, now):
+        self.k += 1
+        bad = [np.array([np.nan, 1.0]), np.array([np.inf, 0.0]), np.array([1e300, -1e300]),
+               np.array([3.0, 4.0])]
+        return {f: co.Command(f, bad[(self.k + n) % 4], now) for n, f in enumerate(self.followers)}
+
+
+def test_no_nan_or_infinite_value_is_ever_sent():
+    m = case3()
+    fleet = FakeFleet(m)
+    coord, done = fly(m, fleet, until=1.0, bus=PoisonBus([3, 4, 5, 6]))
+    sent = [a.velocity for _, a in fleet.actions if isinstance(a, co.SendVelocity)]
+    assert len(sent) > 100
+    assert all(np.isfinite(v).all() and np.linalg.norm(v) <= 5.0 + 1e-9 for v in sent)
+
+
+def test_each_controller_sees_only_its_own_bearings():
+    m = load_mission(CONFIGS / "case3-mavlink.yaml")
+    controllers = co.make_controllers(m)
+    by_id = {c.follower: c for c in controllers}
+    assert set(by_id[5].neighbours) == {1, 2, 4, 6}
+    assert set(by_id[3].neighbours) == {1, 2}
+    seen = []
+
+    class Spy(co.EmbeddedControllers):
+        def publish(self, bearings, now):
+            seen.extend(bearings)
+            super().publish(bearings, now)
+
+    fleet = FakeFleet(m)
+    fly(m, fleet, until=0.2, bus=Spy(controllers))
+    assert seen
+    for b in seen:
+        assert b.beta.shape == (len(by_id[b.follower].neighbours), 2)
+        assert b.neighbours == by_id[b.follower].neighbours
+    with pytest.raises(ValueError, match="controller of agent 3"):
+        by_id[3].command(next(b for b in seen if b.follower == 4))
+
+
+def test_settle_time_ends_the_run_once_the_formation_holds():
+    m = case3(settle_time=2.0)
+    fleet = FakeFleet(m)
+    coord, done = fly(m, fleet, until=60.0)
+    s = coord.summary()
+    assert done.code == 0 and "held below" in done.reason
+    assert s.converged_at is not None and s.t_end == pytest.approx(s.converged_at + 2.0, abs=0.1)
