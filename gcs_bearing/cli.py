@@ -26,6 +26,11 @@ app = typer.Typer(
 )
 
 
+@app.callback()
+def _root() -> None:
+    """Bearing-only formation coordination for PX4/MAVLink drone teams."""
+
+
 def fail(message: str, code: int = EXIT_BAD_INPUT) -> typer.Exit:
     """Print ``message`` on stderr and return the Exit to raise."""
     typer.echo(f"gcs-bearing: error: {message}", err=True)
@@ -38,6 +43,31 @@ def mission_or_exit(path: Path) -> Mission:
         return load_mission(path)
     except MissionError as exc:
         raise fail(str(exc)) from None
+
+
+@app.command()
+def agent(
+    mission_path: Path = typer.Argument(..., metavar="MISSION", help="mission YAML file"),
+    agent_id: int = typer.Option(..., "--id", help="the follower whose controller this process runs"),
+    speed: float = typer.Option(1.0, "--speed", min=0.01,
+                                help="clock scale of a sped-up vehicle-sim run (bearing age limits shrink by it)"),
+    verbose: bool = typer.Option(False, "--verbose", "-v", help="log every state change on stderr"),
+) -> None:
+    """One follower's controller on the zenoh bus (subscribes <prefix>/bearing/I/*, publishes <prefix>/cmd/I)."""
+    import logging
+
+    from gcs_bearing.agent import run_agent
+
+    logging.basicConfig(level=logging.INFO if verbose else logging.WARNING, stream=sys.stderr,
+                        format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    mission = mission_or_exit(mission_path)
+    try:
+        code = run_agent(mission, agent_id, speed=speed)
+    except ValueError as exc:
+        raise fail(f"{mission_path}: --id {agent_id}: {exc}") from None
+    except RuntimeError as exc:
+        raise fail(str(exc)) from None
+    raise typer.Exit(code)
 
 
 def main() -> None:
