@@ -1,0 +1,345 @@
+"""Followers' controllers on the zenoh bus: one per follower, in any process.
+
+Two sides of one bus (keys in :mod:`gcs_bearing.bus`):
+
+- :class:`AgentCore` is follower i's controller, sans-IO: it is offered bearing
+  samples ``<prefix>/bearing/i/<j>`` and returns the command for
+  ``<prefix>/cmd/i`` once it holds a bearing of every neighbour from the same
+  tick, none older than two control periods. It knows its own id, its
+  neighbours, their target bearings β*_ij and its law; it never sees a position.
+- :class:`BusControllers` is the coordinator's :class:`~gcs_bearing.coordinator.ControllerBus`:
+  it publishes every β_ij and reads back every follower's command. Embedded
+  (the default) it also hosts one :class:`AgentCore` per follower on the same
+  zenoh session, each behind its own wildcard subscription — exactly the path a
+  distributed ``gcs-bearing agent`` takes, so every run exercises it.
+
+:func:`run_agent` is the ``gcs-bearing agent MISSION --id I`` process.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import signal
+import threading
+import time
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from gcs_bearing.bus import (
+    BearingSample,
+    BusPayloadError,
+    CommandSample,
+    Inbox,
+    Keys,
+    StatusSample,
+    open_session,
+)
+from gcs_bearing.coordinator import Command, FollowerBearings, FollowerController, make_controllers
+from gcs_bearing.mission import Mission
+
+__all__ = ["AgentCore", "StaleBearing", "BusControllers", "AgentNotReady", "run_agent", "STATUS_PERIOD"]
+
+log = logging.getLogger("gcs_bearing.agent")
+
+#: Seconds (wall) between status heartbeats of an agent.
+STATUS_PERIOD = 0.25
+
+
+@dataclass(frozen=True, slots=True)
+class StaleBearing:
+    """A bearing the controller refused: too old to compute from."""
+
+    follower: int
+    neighbour: int
+    age: float  # wall seconds
+    limit: float
+
+    def __str__(self) -> str:
+        return (f"agent {self.follower}: bearing from {self.neighbour} is {self.age * 1e3:.0f} ms old "
+                f"(limit {self.limit * 1e3:.0f} ms, two control periods); not computing from it")
+
+
+class AgentCore:
+    """Follower i's controller between bus samples and a command (sans-IO, thread-safe).
+
+    ``stale_after`` is the age limit in wall seconds: two control periods
+    (divided by the clock ``speed`` of a sped-up simulation).
+    """
+
+    def __init__(self, controller: FollowerController, stale_after: float) -> None:
+        self.controller = controller
+        self.follower = controller.follower
+        self.neighbours = controller.neighbours
+        self.stale_after = float(stale_after)
+        self._slot = {j: k for k, j in enumerate(self.neighbours)}
+        self._latest: dict[int, BearingSample] = {}
+        self._last_t: float | None = None
+        self._lock = threading.Lock()
+        self.refused: list[StaleBearing] = []
+        self.bad_samples = 0
+        self.computed = 0
+
+    def offer(self, sample: BearingSample, now_wall: float) -> CommandSample | StaleBearing | None:
+        """Take one bearing; return a command when a full, fresh set of one tick is here.
+
+        Returns a :class:`StaleBearing` when the set is complete but some bearing is
+        older than ``stale_after`` (the refusal is also kept in ``refused``).
+        """
+        if sample.i != self.follower or sample.j not in self._slot:
+            self.bad_samples += 1
+            return None
+        with self._lock:
+            self._latest[sample.j] = sample
+            if len(self._latest) < len(self.neighbours):
+                return None
+            t = sample.t
+            if any(b.t != t for b in self._latest.values()):
+                return None  # the tick is not complete yet
+            if self._last_t is not None and t <= self._last_t:
+                return None  # duplicate delivery
+            self._last_t = t
+            oldest = min(self._latest.values(), key=lambda b: b.wall)
+            age = now_wall - oldest.wall
+            if age > self.stale_after:
+                refusal = StaleBearing(self.follower, oldest.j, age, self.stale_after)
+                self.refused.append(refusal)
+                del self.refused[:-16]
+                return refusal
+            beta = np.array([self._latest[j].beta for j in self.neighbours])
+        cmd = self.controller.command(FollowerBearings(self.follower, self.neighbours, beta, t, oldest.wall))
+        self.computed += 1
+        return CommandSample(self.follower, tuple(float(x) for x in cmd.velocity), t, time.time(), t)
+
+
+class AgentNotReady(RuntimeError):
+    """Distributed mode: a follower's agent did not announce itself on the bus."""
+
+
+class BusControllers:
+    """The coordinator's side of the bus (a ``ControllerBus``), embedded or distributed.
+
+    ``publish`` puts each β_ij on ``<prefix>/bearing/<i>/<j>``; ``commands``
+    returns the latest command each follower's agent put on ``<prefix>/cmd/<i>``,
+    stamped with the coordinator-clock time of the bearings it was computed
+    from (so a command computed from old bearings looks old to the tick loop).
+    """
+
+    def __init__(self, mission: Mission, *, distributed: bool = False, speed: float = 1.0,
+                 loop: asyncio.AbstractEventLoop | None = None) -> None:
+        self.mission = mission
+        self.keys = Keys(mission.bus.prefix)
+        self.distributed = distributed
+        self.speed = float(speed)
+        self.followers = [a.id for a in mission.followers]
+        self.session = open_session(mission.bus)
+        self._loop = loop
+        self._arrived = asyncio.Event() if loop else None
+        self._cmd_inbox = Inbox(loop, self._wake if loop else None)
+        self._status_inbox = Inbox()
+        self._subs = [
+            self.session.declare_subscriber(self.keys.all_cmds(), self._cmd_inbox.on_sample),
+            self.session.declare_subscriber(self.keys.all_status(), self._status_inbox.on_sample),
+        ]
+        self._publishers: dict[tuple[int, int], object] = {}
+        self._stamps: dict[int, dict[float, float]] = {i: {} for i in self.followers}
+        self._latest: dict[int, Command] = {}
+        self.status: dict[int, StatusSample] = {}
+        self.status_arrived: dict[int, float] = {}
+        self.bad_payloads = 0
+        self.published = 0
+        self.cores: list[AgentCore] = []
+        if not distributed:
+            stale = 2.0 / (mission.control.rate_hz * self.speed)
+            for controller in make_controllers(mission):
+                core = AgentCore(controller, stale)
+                self.cores.append(core)
+                self._subs.append(self.session.declare_subscriber(
+                    self.keys.bearings_of(core.follower), self._agent_callback(core)))
+
+    def _wake(self) -> None:
+        if self._arrived is not None:
+            self._arrived.set()
+
+    def _agent_callback(self, core: AgentCore):  # noqa: ANN202 - a zenoh callback
+        key = self.keys.cmd(core.follower)
+
+        def on_sample(sample: object) -> None:
+            try:
+                bearing = BearingSample.decode(sample.payload.to_bytes())  # type: ignore[attr-defined]
+            except BusPayloadError:
+                core.bad_samples += 1
+                return
+            out = core.offer(bearing, time.time())
+            if isinstance(out, CommandSample):
+                self.session.put(key, out.encode())
+            elif isinstance(out, StaleBearing):
+                log.warning("%s", out)
+
+        return on_sample
+
+    # ------------------------------------------------------------------ ControllerBus
+
+    def publish(self, bearings: Sequence[FollowerBearings], now: float) -> None:
+        wall = time.time()
+        for b in bearings:
+            stamps = self._stamps.setdefault(b.follower, {})
+            stamps[b.t] = b.stamp
+            if len(stamps) > 8:
+                del stamps[min(stamps)]
+            for k, j in enumerate(b.neighbours):
+                sample = BearingSample(b.follower, j, tuple(float(x) for x in b.beta[k]), b.t, wall)
+                self.session.put(self.keys.bearing(b.follower, j), sample.encode())
+                self.published += 1
+
+    def commands(self, now: float) -> Mapping[int, Command]:
+        self._take_commands()
+        return self._latest
+
+    # ------------------------------------------------------------------ helpers for the shell
+
+    def _take_commands(self) -> None:
+        for key, (data, _arrived) in self._cmd_inbox.drain().items():
+            try:
+                cmd = CommandSample.decode(data)
+                follower = self.keys.last_id(key)
+            except (BusPayloadError, ValueError):
+                self.bad_payloads += 1
+                continue
+            if cmd.i != follower or follower not in self._stamps or len(cmd.u) != self.mission.dimension:
+                self.bad_payloads += 1
+                continue
+            stamp = self._stamps[follower].get(cmd.basis_t, float("-inf"))
+            self._latest[follower] = Command(follower, np.array(cmd.u), stamp)
+
+    async def wait_commands(self, t: float, timeout: float) -> None:
+        """Wait (at most ``timeout`` wall seconds) until every follower answered the tick at ``t``."""
+        if self._arrived is None:
+            return
+        deadline = time.monotonic() + timeout
+        while True:
+            self._take_commands()
+            stamps_t = {i: self._stamps.get(i, {}).get(t) for i in self.followers}
+            if all(i in self._latest and self._latest[i].stamp == stamps_t[i] for i in self.followers):
+                return
+            left = deadline - time.monotonic()
+            if left <= 0:
+                return
+            self._arrived.clear()
+            try:
+                await asyncio.wait_for(self._arrived.wait(), left)
+            except TimeoutError:
+                return
+
+    def agents_alive(self, within: float) -> dict[int, bool]:
+        """Distributed mode: which followers' agents sent a status heartbeat in the last ``within`` s (wall)."""
+        now = time.time()
+        for key, (data, arrived) in self._status_inbox.drain().items():
+            try:
+                status = StatusSample.decode(data)
+                agent = self.keys.last_id(key)
+            except (BusPayloadError, ValueError):
+                self.bad_payloads += 1
+                continue
+            if status.agent == agent:
+                self.status[agent] = status
+                self.status_arrived[agent] = arrived
+        return {i: (now - self.status_arrived.get(i, float("-inf"))) <= within for i in self.followers}
+
+    async def wait_for_agents(self, timeout: float) -> None:
+        """Distributed mode: every follower's agent must be heard before anything moves."""
+        deadline = time.monotonic() + timeout
+        while True:
+            alive = self.agents_alive(within=4 * STATUS_PERIOD + 1.0)
+            missing = [i for i, ok in alive.items() if not ok]
+            if not missing:
+                return
+            if time.monotonic() > deadline:
+                raise AgentNotReady(
+                    "no controller agent on the bus for follower(s) "
+                    + ", ".join(str(i) for i in missing)
+                    + f" (prefix {self.keys.prefix!r}); start `gcs-bearing agent MISSION --id I` for each"
+                )
+            await asyncio.sleep(0.05)
+
+    def close(self) -> None:
+        for sub in self._subs:
+            try:
+                sub.undeclare()  # type: ignore[attr-defined]
+            except Exception:  # noqa: BLE001 - closing anyway
+                pass
+        self._subs.clear()
+        self.session.close()
+
+
+# --------------------------------------------------------------------------- the agent process
+
+
+async def _agent_main(mission: Mission, agent_id: int, speed: float, stop: asyncio.Event) -> int:
+    controllers = {c.follower: c for c in make_controllers(mission)}
+    if agent_id not in controllers:
+        roles = {a.id: a.role for a in mission.agents}
+        why = f"agent {agent_id} is a {roles[agent_id]}" if agent_id in roles else f"no agent {agent_id} in the mission"
+        raise ValueError(f"{why}; `agent` runs a follower's controller (followers: {', '.join(map(str, controllers))})")
+    keys = Keys(mission.bus.prefix)
+    core = AgentCore(controllers[agent_id], 2.0 / (mission.control.rate_hz * speed))
+    session = open_session(mission.bus)
+    seq = 0
+    last_t = 0.0
+    refusals = 0
+    state = "ready"
+
+    def on_bearing(sample: object) -> None:
+        nonlocal last_t
+        try:
+            bearing = BearingSample.decode(sample.payload.to_bytes())  # type: ignore[attr-defined]
+        except BusPayloadError:
+            core.bad_samples += 1
+            return
+        out = core.offer(bearing, time.time())
+        if isinstance(out, CommandSample):
+            last_t = out.t
+            session.put(keys.cmd(agent_id), out.encode())
+        elif isinstance(out, StaleBearing):
+            log.warning("%s", out)
+
+    sub = session.declare_subscriber(keys.bearings_of(agent_id), on_bearing)
+    log.info("agent %d: listening on %s, commands on %s", agent_id, keys.bearings_of(agent_id), keys.cmd(agent_id))
+    try:
+        while not stop.is_set():
+            note = ""
+            if len(core.refused) != refusals:
+                refusals = len(core.refused)
+                note = str(core.refused[-1])
+                state = "stale"
+            elif core.computed:
+                state = "ready"
+            session.put(keys.status(agent_id),
+                        StatusSample(agent_id, state, last_t, time.time(), seq, note).encode())
+            seq += 1
+            try:
+                await asyncio.wait_for(stop.wait(), STATUS_PERIOD)
+            except TimeoutError:
+                pass
+        session.put(keys.status(agent_id), StatusSample(agent_id, "stopping", last_t, time.time(), seq).encode())
+    finally:
+        sub.undeclare()
+        session.close()
+    log.info("agent %d: stopped after %d commands (%d refusals, %d bad samples)",
+             agent_id, core.computed, len(core.refused), core.bad_samples)
+    return 0
+
+
+def run_agent(mission: Mission, agent_id: int, *, speed: float = 1.0) -> int:
+    """Run follower ``agent_id``'s controller until SIGINT/SIGTERM; returns the exit code."""
+
+    async def main() -> int:
+        stop = asyncio.Event()
+        loop = asyncio.get_running_loop()
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            loop.add_signal_handler(sig, stop.set)
+        return await _agent_main(mission, agent_id, speed, stop)
+
+    return asyncio.run(main())
