@@ -42,6 +42,7 @@ import numpy as np
 from gcs_bearing import formation
 from gcs_bearing.mission import Mission
 from gcs_bearing.protocols import Law, make_law, saturate
+from gcs_bearing.sensor import BearingSensor
 
 __all__ = [
     "EXIT_DONE",
@@ -361,7 +362,7 @@ class Coordinator:
     """
 
     def __init__(self, mission: Mission, bus: ControllerBus, *, until: float | None = None,
-                 config: SequenceConfig | None = None, sensor: object | None = None) -> None:
+                 config: SequenceConfig | None = None, sensor: BearingSensor | None = None) -> None:
         self.mission = mission
         self.bus = bus
         self.until = until
@@ -371,7 +372,7 @@ class Coordinator:
         self.ids = geo.ids
         self.law_name = mission.protocol.law
         self.pairs, self.owner = formation.follower_edges(geo.edges, geo.n_leaders)
-        self.sensor = sensor
+        self.sensor = sensor if sensor is not None else BearingSensor(geo)
         self.vehicles = [
             _Vehicle(agent=int(a.id), index=k, role=a.role,
                      start=mission.to_enu(geo.p0[k]).copy(), target=mission.to_enu(geo.p_star[k]).copy())
@@ -570,11 +571,11 @@ class Coordinator:
         return p, age
 
     def _measure(self, p: np.ndarray, stamps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """β_ij for every follower edge: the one place positions become bearings."""
-        if self.sensor is not None:
-            return self.sensor(p, stamps)  # type: ignore[operator]
-        beta = formation.bearings(p, self.pairs)  # TEMPORARY until sensor.py lands
-        return beta, np.minimum(stamps[self.pairs[:, 0]], stamps[self.pairs[:, 1]])
+        """β_ij for every follower edge, from the bearing sensor (sensor.py)."""
+        b = self.sensor.measure(p, stamps)
+        # An undefined bearing (coincident ends, unknown position) is stamped -inf by the
+        # sensor, so its follower's command is stale and the fleet holds.
+        return np.where(b.valid[:, None], b.beta, np.nan), b.stamp
 
     def _problems(self, now: float, views: Mapping[int, VehicleView],
                   commands: Mapping[int, Command]) -> list[tuple[int, str]]:
@@ -602,11 +603,8 @@ class Coordinator:
         t = self.mission_time(now)
         p, age = self._positions(views, now)
         stamps = now - age
-        beta = np.full((self.pairs.shape[0], geo.d), np.nan)
-        known = np.isfinite(p).all(axis=1)
-        if known[self.pairs].all():
-            beta, edge_stamp = self._measure(p, stamps)
-            self.bus.publish(follower_bearings(self.ids, self.pairs, beta, edge_stamp, t), now)
+        beta, edge_stamp = self._measure(p, stamps)
+        self.bus.publish(follower_bearings(self.ids, self.pairs, beta, edge_stamp, t), now)
         commands = self.bus.commands(now)
         problems = self._problems(now, views, commands)
         actions: list[Action] = []

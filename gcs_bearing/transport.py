@@ -96,7 +96,7 @@ class _VehicleProtocol(asyncio.DatagramProtocol):
 
     def datagram_received(self, data: bytes, addr: tuple[str, int]) -> None:
         fleet = self.fleet
-        now = fleet.loop.time()
+        now = fleet.now()
         link = self.link
         if not self.connected_socket:
             source = (addr[0], addr[1])
@@ -167,10 +167,12 @@ class _VehicleProtocol(asyncio.DatagramProtocol):
         if self.timer is not None:
             self.timer.cancel()
         loop = self.fleet.loop
-        if when <= loop.time():
+        now = self.fleet.now()
+        if when <= now:
             self.timer = loop.call_soon(self._on_timer)  # type: ignore[assignment]
         else:
-            self.timer = loop.call_at(when, self._on_timer)
+            # ``when`` is on the fleet clock, which runs ``speed`` times the loop's.
+            self.timer = loop.call_later((when - now) / self.fleet.speed, self._on_timer)
         self.timer_at = when
 
     def _on_timer(self) -> None:
@@ -178,7 +180,7 @@ class _VehicleProtocol(asyncio.DatagramProtocol):
         self.timer_at = math.inf
         if self.transport is None:
             return
-        now = self.fleet.loop.time()
+        now = self.fleet.now()
         events = self.link.poll(now)
         on_event = self.fleet.on_event
         for event in events:
@@ -213,7 +215,11 @@ class FleetTransport:
     """
 
     def __init__(self, links: Mapping[int, VehicleLink], endpoints: Mapping[int, Endpoint],
-                 on_event: EventCallback, on_datagram: DatagramTap | None = None) -> None:
+                 on_event: EventCallback, on_datagram: DatagramTap | None = None,
+                 *, speed: float = 1.0) -> None:
+        if not (math.isfinite(speed) and speed > 0):
+            raise TransportError(f"speed must be a positive number, got {speed}")
+        self.speed = float(speed)  # fleet clock = speed × loop.time() (vehicle-sim --speed)
         missing = sorted(set(links) ^ set(endpoints))
         if missing:
             raise TransportError(f"vehicles {missing}: every link needs exactly one endpoint")
@@ -236,8 +242,8 @@ class FleetTransport:
         return self._loop
 
     def now(self) -> float:
-        """The transport's clock (``loop.time()``): pass it as ``now`` to the links."""
-        return self.loop.time()
+        """The transport's clock (``speed × loop.time()``): pass it as ``now`` to the links."""
+        return self.loop.time() * self.speed
 
     async def start(self) -> None:
         """Open every vehicle's socket, send the first heartbeats and arm the timers."""
@@ -247,7 +253,7 @@ class FleetTransport:
         except BaseException:
             self.close()
             raise
-        now = self._loop.time()
+        now = self.now()
         for protocol in self._protocols.values():
             for event in protocol.link.poll(now):
                 self.on_event(protocol.agent_id, event)
@@ -273,11 +279,11 @@ class FleetTransport:
     def flush(self, agent_id: int) -> None:
         """Send what the coordinator queued on ``agent_id``'s link (setpoints, commands)."""
         protocol = self._protocols[agent_id]
-        protocol.flush(self.loop.time())
+        protocol.flush(self.now())
         protocol.arm()
 
     def flush_all(self) -> None:
-        now = self.loop.time()
+        now = self.now()
         for protocol in self._protocols.values():
             protocol.flush(now)
             protocol.arm()
