@@ -9,10 +9,14 @@ from __future__ import annotations
 
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import typer
 
 from gcs_bearing.mission import Mission, MissionError, load_mission
+
+if TYPE_CHECKING:
+    from gcs_bearing.checks import CheckReport
 
 EXIT_OK = 0
 EXIT_BAD_INPUT = 2
@@ -68,6 +72,227 @@ def agent(
     except RuntimeError as exc:
         raise fail(str(exc)) from None
     raise typer.Exit(code)
+
+
+# --------------------------------------------------------------------------- check, simulate
+# (offline tool: the paper's conditions, and the first-order model without MAVLink)
+
+LAW_NAMES = ("fault_tolerant", "fault_tolerant_literal", "collision_free", "continuous", "baseline")
+_LAW_LABELS = {"fault_tolerant": "(9) regularised, delta", "fault_tolerant_literal": "(9) as written",
+               "collision_free": "(37)", "continuous": "(51)+(52)", "baseline": "baseline [47]"}
+
+
+def _echo_warning(text: str) -> None:
+    typer.echo(f"gcs-bearing: WARNING: {text}", err=True)
+
+
+def _check_law(law: str | None) -> None:
+    if law is not None and law not in LAW_NAMES:
+        raise fail(f"--law: unknown law {law!r}; known: {', '.join(LAW_NAMES)}")
+
+
+@app.command()
+def check(
+    mission_path: Path = typer.Argument(..., metavar="MISSION", help="mission YAML file"),
+    json_out: bool = typer.Option(False, "--json", help="print one JSON object on stdout"),
+    force: bool = typer.Option(False, "--force",
+                               help="accept a start that breaks (39) or a negative bound (as warnings)"),
+    until: float = typer.Option(60.0, "--until", min=0.0, help="horizon over which the bound R(t)/Q(t) is checked, s"),
+    law: str | None = typer.Option(None, "--law", help="check for this law instead of protocol.law"),
+    gain: float | None = typer.Option(None, "--gain", min=0.0, help="check for this gain instead of protocol.gain"),
+) -> None:
+    """Validate a mission; print N, N_f, M, λ_min(B_ff), κ, c, S_0, the gain bounds (23)/(40), (39), ψ(ε), Ω and the sampled-loop rule."""
+    import json
+
+    from gcs_bearing.checks import check_mission
+
+    _check_law(law)
+    mission = mission_or_exit(mission_path)
+    if gain is not None and not gain > 0:
+        raise fail("--gain must be positive")
+    report = check_mission(mission, law=law, gain=gain, horizon=until if until > 0 else 60.0)
+    if report.refusals and not force:
+        for r in report.refusals[1:]:
+            typer.echo(f"gcs-bearing: error: {mission_path}: {r}", err=True)
+        raise fail(f"{mission_path}: {report.refusals[0]}")
+    warnings = [f"(--force) {r}" for r in report.refusals] + list(report.warnings)
+    for w in warnings:
+        _echo_warning(w)
+    if json_out:
+        data = report.to_dict()
+        data["warnings"] = warnings
+        data["forced"] = bool(report.refusals)
+        typer.echo(json.dumps(data))
+        return
+    for line in _check_lines(report):
+        typer.echo(line)
+
+
+def _check_lines(report: CheckReport) -> list[str]:
+    from gcs_bearing.checks import COLLISION_FREE_LAWS
+
+    b = report.bounds
+    loop = report.loop
+    yes = {True: "holds", False: "does NOT hold"}
+    applies = {True: "", False: " (not this law's condition)"}
+    period = 1.0 / loop.rate_hz
+    lines = [
+        f"mission {report.mission}: law {report.law} {_LAW_LABELS.get(report.law, '')}, gain {report.gain:g}",
+        f"  N = {b.n}, N_f = {b.n_followers}, M = {b.m}",
+        f"  lambda_min(B_ff) = {b.lambda_min:.4f}   (> 0: the target formation is unique, Lemma 1)",
+        f"  kappa = {b.kappa:.4g} m, c = {b.c:.4g} m, S_0 = {b.s0:.4g} m, ||xi(0)|| = {b.xi0:.4g} m, ||H_bar|| = {b.hbar_norm:.4g}",
+        f"  bound on [0, {report.horizon:g}] s: min {report.bound_min:.4g} (t = {report.bound_min_at:.3g} s), max {report.bound_max:.4g}",
+        f"  (23) k_f > 4 N N_f S_0/(lambda_min M c) = {b.kf_required:.4g}: "
+        f"{yes[report.kf_holds]} for {report.gain:g}{applies[report.kf_applies]}",
+        f"  (40) Gamma >= 2 sqrt(N_f/lambda_min) = {b.gamma_required:.4g}: "
+        f"{yes[report.gamma_holds]} for {report.gain:g}{applies[report.gamma_applies]}",
+        f"  (39) ||xi(0)|| <= (kappa - c)/sqrt(N_f) = {b.collision_free_limit:.4g}: "
+        f"{yes[report.collision_free_holds]} (||xi(0)|| = {b.xi0:.4g})"
+        f"{applies[report.law in COLLISION_FREE_LAWS]}",
+        f"  Theorem 4: psi(epsilon) = {b.psi:.4g}, radius of Omega = "
+        + (f"{b.omega_radius:.4g} m" if b.omega_radius != float("inf") else "unbounded (psi >= 1)"),
+        f"  sampled loop at {loop.rate_hz:g} Hz (lag {loop.lag:g} s): g T = {loop.loop_gain * period:.3g}, "
+        f"accepted up to {loop.limit * period:.3g}: {'ok' if loop.ok else 'TOO STIFF'}",
+    ]
+    if loop.layer is not None and loop.layer_min is not None:
+        lines.append(f"    {loop.layer} = {loop.layer_value:g}; smallest accepted {loop.layer_min:.3g}, "
+                     f"linearly stable from {loop.layer_stable:.3g}")
+    lines.append(f"  warnings: {len(report.warnings) + len(report.refusals)}" if (report.warnings or report.refusals)
+                 else "  no warnings")
+    return lines
+
+
+@app.command()
+def simulate(
+    mission_path: Path = typer.Argument(..., metavar="MISSION", help="mission YAML file"),
+    until: float = typer.Option(20.0, "--until", help="end time, s"),
+    dt: float | None = typer.Option(None, "--dt", help="fixed Euler step, s (default: adaptive LSODA, or Euler 1e-4 with a delay)"),
+    method: str = typer.Option("auto", "--method", help="auto | euler | lsoda | radau"),
+    runs: int | None = typer.Option(None, "--runs", min=1, help="K runs from random follower starts in simulation.initial_box (Fig. 11)"),
+    seed: int = typer.Option(0, "--seed", help="random seed of --runs"),
+    delay: float | None = typer.Option(None, "--delay", help="tau of phi_i(p(t - tau)), s (overrides simulation.delay)"),
+    gain: float | None = typer.Option(None, "--gain", help="override protocol.gain (k_f, Gamma or k)"),
+    law: str | None = typer.Option(None, "--law", help="override protocol.law"),
+    compare: str | None = typer.Option(None, "--compare", help="also fly this law from the same starts (e.g. baseline, Fig. 11)"),
+    json_out: bool = typer.Option(False, "--json", help="print one JSON object on stdout, nothing else"),
+    plot_dir: Path | None = typer.Option(None, "--plot", help="write the paper-style figures (PNG) into this directory"),
+) -> None:
+    """Fast offline run of the first-order model (6)/(29): no MAVLink, no bus."""
+    import json
+
+    from gcs_bearing.checks import LITERAL_WARNING
+    from gcs_bearing.simulate import random_starts, summary
+    from gcs_bearing.simulate import simulate as integrate
+
+    _check_law(law)
+    _check_law(compare)
+    if method not in ("auto", "euler", "lsoda", "radau"):
+        raise fail(f"--method: expected auto, euler, lsoda or radau, got {method!r}")
+    if gain is not None and not gain > 0:
+        raise fail(f"--gain must be positive, got {gain}")
+    mission = mission_or_exit(mission_path)
+    flown = law or mission.protocol.law
+    warnings = [LITERAL_WARNING] if "fault_tolerant_literal" in (flown, compare) else []
+    for w in warnings:
+        _echo_warning(w)
+    try:
+        starts = random_starts(mission, runs, seed) if runs is not None else None
+        result = _integrate(integrate, mission, json_out, until=until, dt=dt, method=method,
+                            starts=starts, law=law, gain=gain, delay=delay, label=flown)
+        other = None
+        if compare is not None:
+            other = _integrate(integrate, mission, json_out, until=until, dt=dt, method=method,
+                               starts=starts, law=compare, gain=None, delay=delay, label=compare)
+    except KeyboardInterrupt:
+        raise fail("interrupted", EXIT_INTERRUPTED) from None
+    except ValueError as exc:  # SimulationError, UnknownLawError: bad arguments
+        raise fail(f"{mission_path}: {exc}") from None
+    out = summary(mission, result, flown)
+    if runs is not None and "runs" not in out:  # one requested run still reports its list
+        out.update(runs=[{"formation_error": out["formation_error"], "min_distance": out["min_distance"],
+                          "converged_at": out["converged_at"]}],
+                   formation_error_mean=out["formation_error"], formation_error_max=out["formation_error"])
+    if other is not None:
+        out["compare"] = summary(mission, other, compare)
+    if warnings:
+        out["warnings"] = warnings
+    figures = _simulation_plots(mission, result, other, compare, plot_dir) if plot_dir is not None else []
+    if figures:
+        out["figures"] = [str(f) for f in figures]
+    if json_out:
+        typer.echo(json.dumps(out))
+        return
+    for line in _summary_lines(out):
+        typer.echo(line)
+    if "compare" in out:
+        typer.echo(f"compared with law {compare}:")
+        for line in _summary_lines(out["compare"])[1:]:
+            typer.echo(line)
+    if figures:
+        typer.echo(f"figures in {plot_dir}: " + ", ".join(f.name for f in figures))
+
+
+def _integrate(integrate: Any, mission: Mission, quiet: bool, *, label: str, until: float,
+               **kwargs: Any) -> Any:
+    """Run the simulator, with a rich progress bar on stderr when stderr is a terminal."""
+    if quiet or not sys.stderr.isatty():
+        return integrate(mission, until=until, **kwargs)
+    from rich.console import Console
+    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+    with Progress(TextColumn(f"simulating {mission.name} ({label})"), BarColumn(),
+                  TextColumn("{task.completed:.1f}/{task.total:g} s"), TimeElapsedColumn(),
+                  console=Console(stderr=True), transient=True) as bar:
+        task = bar.add_task("sim", total=until)
+        result = integrate(mission, until=until, progress=lambda t: bar.update(task, completed=t), **kwargs)
+        bar.update(task, completed=until)
+    return result
+
+
+def _fmt(value: Any, unit: str = "", digits: int = 3) -> str:
+    if value is None:
+        return "never"
+    return f"{value:.{digits}g}{unit}"
+
+
+def _summary_lines(out: dict[str, Any]) -> list[str]:
+    k = len(out["runs"]) if "runs" in out else 1
+    head = (f"{out['mission']}: law {out['law']} {_LAW_LABELS.get(out['law'], '')}, "
+            f"{k} run{'s' if k > 1 else ''} to t = {out['t_end']:g} s, method {out['method']}"
+            + (f" dt {out['dt']:g}" if out.get("dt") else "")
+            + (f", delay {out['delay']} s" if "delay" in out else ""))
+    lines = [head]
+    worst = " (worst run)" if k > 1 else ""
+    lines += [
+        f"  formation error ||xi(T)||{worst}: {_fmt(out['formation_error'], ' m')}"
+        f"   (largest follower {_fmt(out['max_follower_error'], ' m')})",
+        f"  converged (stays below tolerance) at: {_fmt(out['converged_at'], ' s')}",
+        f"  min distance between agents: {_fmt(out['min_distance'], ' m')}",
+        f"  max command ||u_i||: {_fmt(out['max_command'], ' m/s')}",
+    ]
+    if k > 1:
+        lines.append(f"  over {k} runs: mean ||xi(T)|| {_fmt(out['formation_error_mean'], ' m')}, "
+                     f"max {_fmt(out['formation_error_max'], ' m')}"
+                     + (f", converged {out['converged_runs']}/{k}" if "converged_runs" in out else "")
+                     + (f", near collisions (< {out['collision_margin']:.3g} m) {out['near_collisions']}"
+                        if "near_collisions" in out else ""))
+    return lines
+
+
+def _simulation_plots(mission: Mission, result: Any, other: Any, compare: str | None,
+                      directory: Path) -> list[Path]:
+    from gcs_bearing import plot
+
+    geo = mission.geometry()
+    ids = [int(i) for i in geo.ids]
+    figures = plot.simulation_figures(directory, result.t, result.p[0], result.u[0], result.xi_per[0],
+                                      geo.p_star, geo.edges, ids, geo.n_leaders, name=mission.name)
+    if result.runs > 1 or other is not None:
+        figures.append(plot.monte_carlo(
+            directory / "montecarlo.png", result.t, result.xi, label=result.law or mission.protocol.law,
+            compare=None if other is None else other.xi, compare_label=compare or "",
+            title=f"{mission.name}: ||xi(t)|| over {result.runs} run{'s' if result.runs > 1 else ''}"))
+    return figures
 
 
 def main() -> None:

@@ -1,0 +1,231 @@
+"""What ``gcs-bearing check`` says about a mission: the paper's conditions, our warnings.
+
+Pure: a validated :class:`~gcs_bearing.mission.Mission` in, a frozen
+:class:`CheckReport` out. The command line prints it (human or ``--json``).
+
+- **Bounds** (:class:`gcs_bearing.formation.Bounds`): λ_min(B_ff), κ, c, S_0,
+  the gain conditions (23) (law (9)) and (40) (laws (37)/(51)), the
+  collision-free condition (39), ψ(ε) and the radius of Ω (Theorem 4).
+- **Refusals** (exit 2 unless ``--force``): a bound R(t)/Q(t) that is negative
+  or not finite somewhere on [0, horizon] (it stands for a norm), and, for the
+  collision-free laws (37)/(51), initial positions that break (39).
+- **Warnings**: the literal (9) is ill-posed; (23)/(40) not met (they are
+  sufficient, not necessary); a boundary layer too thin for ``control.rate_hz``
+  (:mod:`gcs_bearing.sampled`).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from gcs_bearing import formation, sampled
+from gcs_bearing.mission import Mission
+
+__all__ = [
+    "COLLISION_FREE_LAWS",
+    "GAIN_23_LAWS",
+    "LITERAL_WARNING",
+    "Refusal",
+    "CheckReport",
+    "bound_range",
+    "check_mission",
+]
+
+#: Laws whose theorems (3, 4) need the collision-free start (39) and the gain (40).
+COLLISION_FREE_LAWS = ("collision_free", "continuous")
+#: Laws whose theorem (1) needs the gain (23).
+GAIN_23_LAWS = ("fault_tolerant", "fault_tolerant_literal")
+#: Default horizon over which a bound is checked, s.
+DEFAULT_HORIZON = 60.0
+
+LITERAL_WARNING = (
+    "protocol.law: fault_tolerant_literal is (9) EXACTLY AS WRITTEN and it is ILL-POSED: "
+    "R zeta/||zeta||^2 has size R/||zeta||, so whenever one edge's bearing error passes near "
+    "zero a single step throws the agent tens of metres (no step size converges, CASES.md). "
+    "Use law fault_tolerant (the delta-regularised (9)) for anything but a demonstration."
+)
+
+
+@dataclass(frozen=True, slots=True)
+class Refusal:
+    """A reason to refuse the mission: the field path and why."""
+
+    field: str
+    reason: str
+
+    def __str__(self) -> str:
+        return f"{self.field}: {self.reason}"
+
+
+@dataclass(frozen=True, slots=True)
+class CheckReport:
+    """Everything ``check`` reports for one mission (and an optional law/gain override)."""
+
+    mission: str
+    law: str
+    gain: float
+    horizon: float
+    bound_min: float
+    bound_min_at: float
+    bound_max: float
+    bounds: formation.Bounds
+    loop: sampled.SampledLoop
+    warnings: tuple[str, ...]
+    refusals: tuple[Refusal, ...]
+
+    @property
+    def kf_applies(self) -> bool:
+        return self.law in GAIN_23_LAWS
+
+    @property
+    def gamma_applies(self) -> bool:
+        return self.law in COLLISION_FREE_LAWS
+
+    @property
+    def kf_holds(self) -> bool:
+        return self.gain > self.bounds.kf_required
+
+    @property
+    def gamma_holds(self) -> bool:
+        return self.gain >= self.bounds.gamma_required
+
+    @property
+    def collision_free_holds(self) -> bool:
+        return self.bounds.xi0 <= self.bounds.collision_free_limit
+
+    def to_dict(self) -> dict[str, Any]:
+        """The ``check --json`` object."""
+        b = self.bounds
+
+        def num(x: float) -> float | None:
+            return float(x) if math.isfinite(x) else None
+
+        return {
+            "mission": self.mission,
+            "law": self.law,
+            "gain": self.gain,
+            "n": b.n,
+            "n_followers": b.n_followers,
+            "m": b.m,
+            "lambda_min": b.lambda_min,
+            "kappa": b.kappa,
+            "c": b.c,
+            "s0": b.s0,
+            "xi0": b.xi0,
+            "hbar_norm": b.hbar_norm,
+            "bound": {"min": self.bound_min, "min_at": self.bound_min_at, "max": self.bound_max,
+                      "horizon": self.horizon},
+            "bounds": {
+                "kf_23": {"required": b.kf_required, "gain": self.gain, "applies": self.kf_applies,
+                          "holds": self.kf_holds},
+                "gamma_40": {"required": b.gamma_required, "gain": self.gain,
+                             "applies": self.gamma_applies, "holds": self.gamma_holds},
+                "collision_free_39": {"limit": b.collision_free_limit, "xi0": b.xi0,
+                                      "applies": self.law in COLLISION_FREE_LAWS,
+                                      "holds": self.collision_free_holds},
+                "theorem_4": {"psi": num(b.psi), "omega_radius": num(b.omega_radius),
+                              "q": self.bound_max},
+            },
+            "sampled_loop": self.loop.to_dict(),
+            "warnings": list(self.warnings),
+            "refusals": [{"field": r.field, "reason": r.reason} for r in self.refusals],
+        }
+
+
+def bound_range(mission: Mission, horizon: float, samples: int = 6001) -> tuple[float, float, float]:
+    """``(min, t_at_min, max)`` of ``protocol.bound`` on a grid over [0, horizon]."""
+    t = np.linspace(0.0, horizon, samples)
+    values = np.asarray(mission.protocol.bound(t), dtype=float)
+    if not np.isfinite(values).all():
+        k = int(np.flatnonzero(~np.isfinite(values))[0])
+        return math.nan, float(t[k]), math.nan
+    k = int(np.argmin(values))
+    return float(values[k]), float(t[k]), float(values.max())
+
+
+def check_mission(mission: Mission, *, law: str | None = None, gain: float | None = None,
+                  horizon: float = DEFAULT_HORIZON) -> CheckReport:
+    """Evaluate the paper's conditions and our rules for ``mission``.
+
+    ``law``/``gain`` override the mission's protocol (as ``simulate --law/--gain`` do).
+    """
+    proto = mission.protocol
+    law = law or proto.law
+    gain = float(gain if gain is not None else proto.gain)
+    geo = mission.geometry()
+    refusals: list[Refusal] = []
+    warnings: list[str] = []
+
+    what = "R(t)" if law in GAIN_23_LAWS else "Q(t)"
+    q_min, q_min_at, q_max = bound_range(mission, horizon)
+    if not math.isfinite(q_min):
+        refusals.append(Refusal("protocol.bound", f"{what} = {proto.bound.text!r} is not finite at "
+                                f"t = {q_min_at:g} s"))
+        q_for_rules = 1.0
+    else:
+        if q_min < 0:
+            refusals.append(Refusal(
+                "protocol.bound",
+                f"{what} = {proto.bound.text!r} is negative ({q_min:.3g} at t = {q_min_at:.3g} s) "
+                f"on [0, {horizon:g}] s; it bounds a norm and must be non-negative "
+                "(for (67) use 1 + sin(t/10)**2, CASES.md)"))
+        q_for_rules = max(q_max, 0.0)
+
+    bounds = formation.Bounds.evaluate(geo.p_star, geo.p0, geo.edges, geo.n_leaders,
+                                       epsilon=proto.epsilon, q_max=q_for_rules, c=proto.c)
+    loop = sampled.sampled_loop(geo.p_star, geo.edges, geo.n_leaders, law=law, gain=gain,
+                                bound_max=q_for_rules, epsilon=proto.epsilon, delta=proto.delta,
+                                rate_hz=mission.control.rate_hz,
+                                lag=mission.simulation.velocity_tau)
+
+    if law == "fault_tolerant_literal":
+        warnings.append(LITERAL_WARNING)
+    xi_ok = bounds.xi0 <= bounds.collision_free_limit
+    if law in COLLISION_FREE_LAWS and not xi_ok:
+        refusals.append(Refusal(
+            "agents.initial",
+            f"the start breaks the collision-free condition (39): ||xi(0)|| = {bounds.xi0:.4g} > "
+            f"(kappa - c)/sqrt(N_f) = ({bounds.kappa:.4g} - {bounds.c:.4g})/sqrt({bounds.n_followers}) "
+            f"= {bounds.collision_free_limit:.4g}; move the followers closer to their targets "
+            "(or set protocol.c smaller), or pass --force"))
+    if law in GAIN_23_LAWS and not gain > bounds.kf_required:
+        warnings.append(
+            f"protocol.gain: k_f = {gain:g} does not meet (23), k_f > 4 N N_f S_0/(lambda_min M c) = "
+            f"{bounds.kf_required:.4g} (with S_0 = {bounds.s0:.3g}, c = {bounds.c:.3g}); (23) is "
+            "sufficient, not necessary, and depends on the trajectory through S_0")
+    if law in COLLISION_FREE_LAWS and not gain >= bounds.gamma_required:
+        warnings.append(
+            f"protocol.gain: Gamma = {gain:g} does not meet (40), Gamma >= 2 sqrt(N_f/lambda_min) = "
+            f"{bounds.gamma_required:.4g}; (40) is sufficient, not necessary")
+    warnings.extend(_loop_warnings(loop, law))
+    return CheckReport(mission=mission.name, law=law, gain=gain, horizon=horizon,
+                       bound_min=q_min, bound_min_at=q_min_at, bound_max=q_max, bounds=bounds,
+                       loop=loop, warnings=tuple(warnings), refusals=tuple(refusals))
+
+
+def _loop_warnings(loop: sampled.SampledLoop, law: str) -> list[str]:
+    rate = f"control.rate_hz = {loop.rate_hz:g}"
+    if law in ("collision_free", "fault_tolerant_literal"):
+        kind = "(37)" if law == "collision_free" else "the literal (9)"
+        return [f"protocol.law: {kind} has an unbounded gain as zeta -> 0, so a sampled loop "
+                f"({rate}) chatters at any rate; fly continuous (51) or fault_tolerant"]
+    if loop.ok:
+        return []
+    period = 1.0 / loop.rate_hz
+    detail = (f"loop gain g = {loop.loop_gain:.4g}/s, g T = {loop.loop_gain * period:.3g} > "
+              f"{sampled.MARGIN} a_crit T = {loop.limit * period:.3g} (README: Choosing epsilon "
+              "for a sampled loop)")
+    if loop.layer is None:
+        return [f"protocol.gain: {loop.law} gain {loop.edge_gain:g} is too high for {rate}: {detail}"]
+    name = loop.layer
+    if math.isfinite(loop.layer_min or math.inf):
+        need = (f"needs {name} >= {loop.layer_min:.3g} (linearly stable from "
+                f"{loop.layer_stable:.3g})")
+    else:
+        need = f"cannot be fixed by {name}: lower the gain or raise the rate"
+    return [f"protocol.{name}: {name} = {loop.layer_value:g} is too thin for {rate}: a sampled loop "
+            f"{need}; {detail}; the paper's value is for the continuous-time model only"]
