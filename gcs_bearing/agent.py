@@ -150,6 +150,8 @@ class BusControllers:
         self.status_arrived: dict[int, float] = {}
         self.bad_payloads = 0
         self.published = 0
+        #: wall time each follower's latest command arrived (for latency figures)
+        self.last_arrivals: dict[int, float] = {}
         self.cores: list[AgentCore] = []
         if not distributed:
             stale = 2.0 / (mission.control.rate_hz * self.speed)
@@ -201,7 +203,7 @@ class BusControllers:
     # ------------------------------------------------------------------ helpers for the shell
 
     def _take_commands(self) -> None:
-        for key, (data, _arrived) in self._cmd_inbox.drain().items():
+        for key, (data, arrived) in self._cmd_inbox.drain().items():
             try:
                 cmd = CommandSample.decode(data)
                 follower = self.keys.last_id(key)
@@ -213,6 +215,7 @@ class BusControllers:
                 continue
             stamp = self._stamps[follower].get(cmd.basis_t, float("-inf"))
             self._latest[follower] = Command(follower, np.array(cmd.u), stamp)
+            self.last_arrivals[follower] = arrived
 
     async def wait_commands(self, t: float, timeout: float) -> None:
         """Wait (at most ``timeout`` wall seconds) until every follower answered the tick at ``t``."""
