@@ -1,0 +1,258 @@
+"""FleetTransport over real UDP on 127.0.0.1 (ports picked by the OS), bounded in time."""
+
+from __future__ import annotations
+
+import asyncio
+import socket
+from collections.abc import Awaitable, Callable
+from typing import Any
+
+import pytest
+import uvloop
+from pymavlink.dialects.v20 import common as mavlink2
+from test_link import MiniPx4
+
+from gcs_bearing.link import (
+    CommandAccepted,
+    Connected,
+    Event,
+    PositionReceived,
+    VehicleLink,
+)
+from gcs_bearing.transport import AddressConflict, FleetTransport, SocketError, TransportError
+
+LOOPS = ["asyncio", "uvloop"]
+
+
+def run(coro_fn: Callable[[], Awaitable[None]], loop_kind: str = "asyncio", timeout: float = 5.0) -> None:
+    async def bounded() -> None:
+        await asyncio.wait_for(coro_fn(), timeout)
+
+    if loop_kind == "uvloop":
+        uvloop.run(bounded())
+    else:
+        asyncio.run(bounded())
+
+
+class Recorder:
+    """on_event callback that lets a test await the first event of a kind."""
+
+    def __init__(self) -> None:
+        self.events: list[tuple[int, Event]] = []
+        self._waiters: list[tuple[type, asyncio.Future[Event]]] = []
+
+    def __call__(self, agent_id: int, event: Event) -> None:
+        self.events.append((agent_id, event))
+        for kind, fut in list(self._waiters):
+            if isinstance(event, kind) and not fut.done():
+                fut.set_result(event)
+
+    async def wait_for(self, kind: type, timeout: float = 3.0) -> Any:
+        for _, e in self.events:
+            if isinstance(e, kind):
+                return e
+        fut: asyncio.Future[Event] = asyncio.get_running_loop().create_future()
+        self._waiters.append((kind, fut))
+        return await asyncio.wait_for(fut, timeout)
+
+    def of(self, kind: type) -> list[Any]:
+        return [e for _, e in self.events if isinstance(e, kind)]
+
+
+class VehicleServer(asyncio.DatagramProtocol):
+    """MiniPx4 behind a UDP socket: answers whoever last wrote to it, ticks at 50 Hz."""
+
+    def __init__(self, peer: MiniPx4) -> None:
+        self.peer = peer
+        self.addr: tuple[str, int] | None = None
+        self.transport: asyncio.DatagramTransport | None = None
+        self.task: asyncio.Task[None] | None = None
+
+    def connection_made(self, transport: asyncio.BaseTransport) -> None:
+        self.transport = transport  # type: ignore[assignment]
+        self.task = asyncio.get_running_loop().create_task(self._ticker())
+
+    def datagram_received(self, data: bytes, addr: tuple[str, int]) -> None:
+        if self.addr is None:
+            self.peer.next_heartbeat = 0.0  # introduce ourselves as soon as someone is there
+        self.addr = addr
+        self.peer.receive(data, asyncio.get_running_loop().time())
+
+    async def _ticker(self) -> None:
+        loop = asyncio.get_running_loop()
+        while True:
+            self.peer.tick(loop.time())
+            out, self.peer.out = self.peer.out, []
+            if self.addr is not None and self.transport is not None:
+                for d in out:
+                    self.transport.sendto(d, self.addr)
+            await asyncio.sleep(0.02)
+
+    def close(self) -> None:
+        if self.task is not None:
+            self.task.cancel()
+        if self.transport is not None:
+            self.transport.close()
+
+
+class Collector(asyncio.DatagramProtocol):
+    def __init__(self) -> None:
+        self.queue: asyncio.Queue[bytes] = asyncio.Queue()
+
+    def datagram_received(self, data: bytes, addr: tuple[str, int]) -> None:
+        self.queue.put_nowait(data)
+
+
+def messages(data: bytes) -> list[Any]:
+    parser = mavlink2.MAVLink(None)
+    parser.robust_parsing = True
+    return parser.parse_buffer(data) or []
+
+
+@pytest.mark.parametrize("loop_kind", LOOPS)
+def test_links_on_two_transports_talk(loop_kind: str) -> None:
+    async def scenario() -> None:
+        gcs_events, veh_events = Recorder(), Recorder()
+        taps: list[tuple[str, int]] = []
+        gcs = FleetTransport({3: VehicleLink(3, 3, heartbeat_period=0.2)}, {3: ("udpin", "127.0.0.1", 0)},
+                             gcs_events,
+                             on_datagram=lambda d, a, data, now: taps.append((d, a)))
+        await gcs.start()
+        port = gcs.local_address(3)[1]
+        # The far side is another VehicleLink speaking as vehicle sysid 3, component 1.
+        vehicle_side = VehicleLink(3, 255, gcs_sysid=3, gcs_compid=1, target_compid=190)
+        veh = FleetTransport({3: vehicle_side}, {3: ("udpout", "127.0.0.1", port)}, veh_events)
+        await veh.start()
+        try:
+            assert await gcs_events.wait_for(Connected) == Connected(3, 1)
+            assert await veh_events.wait_for(Connected) == Connected(255, 190)
+            assert gcs.remote_address(3) == veh.local_address(3)  # locked onto the vehicle
+            await asyncio.sleep(0.05)
+            assert ("in", 3) in taps and ("out", 3) in taps
+        finally:
+            gcs.close()
+            veh.close()
+
+    run(scenario, loop_kind)
+
+
+@pytest.mark.parametrize("loop_kind", LOOPS)
+def test_gcs_arms_a_vehicle_and_gets_telemetry_over_udp(loop_kind: str) -> None:
+    async def scenario() -> None:
+        loop = asyncio.get_running_loop()
+        _, server = await loop.create_datagram_endpoint(lambda: VehicleServer(MiniPx4(sysid=3)),
+                                                        local_addr=("127.0.0.1", 0))
+        port = server.transport.get_extra_info("sockname")[1]  # type: ignore[union-attr]
+        events = Recorder()
+        link = VehicleLink(3, 3, position_rate_hz=50.0)
+        gcs = FleetTransport({3: link}, {3: ("udpout", "127.0.0.1", port)}, events)
+        await gcs.start()
+        try:
+            await events.wait_for(Connected)
+            pos = await events.wait_for(PositionReceived)
+            assert pos.position.position_ned == pytest.approx((0.0, 0.0, -10.0))
+            assert link.telemetry_age(gcs.now()) < 0.5
+            link.arm(gcs.now())
+            gcs.flush(3)
+            accepted = await events.wait_for(CommandAccepted)
+            while accepted.command != 400:
+                events.events = [(a, e) for a, e in events.events if e is not accepted]
+                accepted = await events.wait_for(CommandAccepted)
+            assert server.peer.armed
+        finally:
+            gcs.close()
+            server.close()
+
+    run(scenario, loop_kind)
+
+
+def test_udpin_locks_onto_the_first_valid_sender_and_a_second_cannot_divert_replies() -> None:
+    async def scenario() -> None:
+        loop = asyncio.get_running_loop()
+        events = Recorder()
+        link = VehicleLink(3, 3)
+        gcs = FleetTransport({3: link}, {3: ("udpin", "127.0.0.1", 0)}, events)
+        await gcs.start()
+        target = gcs.local_address(3)
+        a_t, a = await loop.create_datagram_endpoint(Collector, local_addr=("127.0.0.1", 0))
+        b_t, b = await loop.create_datagram_endpoint(Collector, local_addr=("127.0.0.1", 0))
+        try:
+            a_addr = a_t.get_extra_info("sockname")[:2]
+            b_addr = b_t.get_extra_info("sockname")[:2]
+            b_t.sendto(b"not mavlink at all", target)  # garbage first: no lock
+            await asyncio.sleep(0.05)
+            assert gcs.remote_address(3) is None
+            a_t.sendto(MiniPx4(sysid=3).heartbeat(), target)
+            await events.wait_for(Connected)
+            assert gcs.remote_address(3) == a_addr
+            impostor = MiniPx4(sysid=3)
+            for _ in range(3):
+                b_t.sendto(impostor.heartbeat(), target)
+            conflict = await events.wait_for(AddressConflict)
+            assert conflict == AddressConflict(3, a_addr, b_addr)
+            await asyncio.sleep(0.05)
+            assert len(events.of(AddressConflict)) == 1  # reported once
+            assert gcs.counters(3).conflicts == 3
+            link.arm(gcs.now())
+            gcs.flush(3)
+            got: list[Any] = []
+            while not any(m.get_type() == "COMMAND_LONG" and m.command == 400 for m in got):
+                got += messages(await asyncio.wait_for(a.queue.get(), 2.0))
+            assert b.queue.empty()  # the second sender never hears a reply
+        finally:
+            gcs.close()
+            a_t.close()
+            b_t.close()
+
+    run(scenario)
+
+
+def test_nothing_is_sent_on_udpin_before_a_vehicle_spoke() -> None:
+    async def scenario() -> None:
+        gcs = FleetTransport({3: VehicleLink(3, 3)}, {3: ("udpin", "127.0.0.1", 0)}, Recorder())
+        await gcs.start()
+        try:
+            assert gcs.remote_address(3) is None
+            assert gcs.counters(3).unsent >= 1  # the first GCS heartbeat had nowhere to go
+        finally:
+            gcs.close()
+
+    run(scenario)
+
+
+def test_a_busy_port_is_a_clear_error_naming_the_vehicle() -> None:
+    async def scenario() -> None:
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            s.bind(("127.0.0.1", 0))
+            port = s.getsockname()[1]
+            gcs = FleetTransport({7: VehicleLink(7, 7)}, {7: ("udpin", "127.0.0.1", port)}, Recorder())
+            with pytest.raises(TransportError, match=f"vehicle 7: cannot open udpin://127.0.0.1:{port}"):
+                await gcs.start()
+
+    run(scenario)
+
+
+def test_udpout_to_nobody_reports_a_socket_error() -> None:
+    async def scenario() -> None:
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            s.bind(("127.0.0.1", 0))
+            port = s.getsockname()[1]  # free once closed: nobody listens there
+        events = Recorder()
+        link = VehicleLink(4, 4)
+        gcs = FleetTransport({4: link}, {4: ("udpout", "127.0.0.1", port)}, events)
+        await gcs.start()
+        try:
+            link.arm(gcs.now())
+            gcs.flush(4)
+            err = await events.wait_for(SocketError)
+            assert "vehicle 4" in err.message
+        finally:
+            gcs.close()
+
+    run(scenario)
+
+
+def test_every_link_needs_an_endpoint() -> None:
+    with pytest.raises(TransportError, match="vehicles \\[5\\]"):
+        FleetTransport({4: VehicleLink(4, 4), 5: VehicleLink(5, 5)}, {4: ("udpin", "127.0.0.1", 0)},
+                       Recorder())
