@@ -48,3 +48,155 @@ def test_unknown_key_names_its_path(tmp_path):
     assert exc.value.field == "control.rate"
     assert "unknown key" in str(exc.value)
     assert "m.yaml" in str(exc.value)
+
+
+# --------------------------------------------------------------------------- one test per refusal
+
+
+def refused(tmp_path: Path, data: dict) -> MissionError:
+    with pytest.raises(MissionError) as exc:
+        load_mission(write(tmp_path, data))
+    assert str(exc.value).startswith(str(tmp_path / "m.yaml"))
+    return exc.value
+
+
+def test_unknown_key_inside_an_agent_names_the_agent_path(tmp_path):
+    data = case3()
+    data["agents"][2]["colour"] = "red"
+    err = refused(tmp_path, data)
+    assert (err.field, err.reason) == ("agents.2.colour", "unknown key")
+
+
+def test_target_with_the_wrong_dimension_is_refused(tmp_path):
+    data = case3()
+    data["agents"][2]["target"] = [1.0, 2.0, 3.0]
+    err = refused(tmp_path, data)
+    assert err.field == "agents.2.target"
+    assert "agent 3: expected 2 coordinates, got 3" in err.reason
+
+
+def test_duplicate_agent_id_is_refused(tmp_path):
+    data = case3()
+    data["agents"][3]["id"] = 3
+    err = refused(tmp_path, data)
+    assert err.field == "agents.3.id"
+    assert "duplicate agent id 3" in err.reason
+
+
+def test_edge_to_an_unknown_agent_is_refused(tmp_path):
+    data = case3()
+    data["edges"].append([3, 9])
+    err = refused(tmp_path, data)
+    assert err.field == "edges.10"
+    assert "unknown agent 9" in err.reason
+
+
+def test_self_loop_is_refused(tmp_path):
+    data = case3()
+    data["edges"].append([4, 4])
+    err = refused(tmp_path, data)
+    assert err.field == "edges.10"
+    assert "self-loop" in err.reason
+
+
+def test_leader_listed_after_a_follower_is_refused(tmp_path):
+    data = case3()
+    data["agents"].insert(3, data["agents"].pop(1))  # leader 2 after follower 3
+    err = refused(tmp_path, data)
+    assert err.field == "agents.3.role"
+    assert "leader 2 is listed after follower 3" in err.reason
+
+
+def test_coincident_targets_are_refused(tmp_path):
+    data = case3()
+    data["agents"][4]["target"] = list(data["agents"][3]["target"])
+    err = refused(tmp_path, data)
+    assert err.field == "agents.4.target"
+    assert "agents 4 and 5 have coincident targets" in err.reason
+
+
+def test_non_unique_target_formation_names_the_unpinned_followers(tmp_path):
+    data = case3()
+    # Follower 3 keeps a single bearing (to leader 1): it can slide along it.
+    data["edges"] = [e for e in data["edges"] if 3 not in e] + [[3, 1]]
+    err = refused(tmp_path, data)
+    assert err.field == "edges"
+    assert "not unique" in err.reason and "B_ff singular" in err.reason
+    assert "follower(s) 3 are not pinned" in err.reason
+
+
+def test_expression_that_does_not_parse_is_refused(tmp_path):
+    data = case3()
+    data["protocol"]["bound"] = "1 + (t"
+    err = refused(tmp_path, data)
+    assert err.field == "protocol.bound"
+    assert "does not parse" in err.reason
+
+
+def test_expression_with_an_unknown_name_is_refused(tmp_path):
+    data = case3()
+    data["simulation"]["nonlinearity"] = ["sin(q)", "t"]
+    err = refused(tmp_path, data)
+    assert err.field == "simulation.nonlinearity"
+    assert "component 0: unknown name 'q'" in err.reason
+
+
+@pytest.mark.parametrize("gain", [0, -1.5])
+def test_non_positive_gain_is_refused(tmp_path, gain):
+    data = case3()
+    data["protocol"]["gain"] = gain
+    err = refused(tmp_path, data)
+    assert err.field == "protocol.gain"
+    assert "greater than 0" in err.reason
+
+
+def test_non_positive_control_rate_is_refused(tmp_path):
+    data = case3()
+    data["control"]["rate_hz"] = 0
+    err = refused(tmp_path, data)
+    assert err.field == "control.rate_hz"
+    assert "greater than 0" in err.reason
+
+
+def test_malformed_yaml_is_refused_with_its_line(tmp_path):
+    path = tmp_path / "m.yaml"
+    path.write_text("name: x\nagents: [\n  {id: 1, role: leader\n")
+    with pytest.raises(MissionError) as exc:
+        load_mission(path)
+    assert exc.value.field == ""
+    assert "malformed YAML" in exc.value.reason and "line" in exc.value.reason
+
+
+def test_nan_in_a_target_is_refused(tmp_path):
+    data = case3()
+    data["agents"][2]["target"] = [float("nan"), 6.0]
+    err = refused(tmp_path, data)
+    assert err.field == "agents.2.target.0"
+    assert "finite" in err.reason
+
+
+def test_agent_id_above_255_without_explicit_sysid_is_refused(tmp_path):
+    data = case3()
+    data["agents"][5]["id"] = 300
+    data["edges"] = [[300 if a == 6 else a for a in e] for e in data["edges"]]
+    data["vehicles"]["base_port"] = 10000
+    err = refused(tmp_path, data)
+    assert err.field == "agents.5.id"
+    assert "sysid" in err.reason and "1..255" in err.reason
+    # ...and accepted once the vehicle entry gives a sysid.
+    data["vehicles"]["entries"] = [{"id": 300, "sysid": 6}]
+    assert load_mission(write(tmp_path, data)).sysid(300) == 6
+
+
+def test_cli_check_exits_2_with_the_refusal_on_stderr(tmp_path):
+    from typer.testing import CliRunner
+
+    from gcs_bearing.cli import app
+
+    data = case3()
+    data["edges"].append([4, 4])
+    path = write(tmp_path, data, "bad.yaml")
+    result = CliRunner().invoke(app, ["check", str(path)])
+    assert result.exit_code == 2
+    assert f"{path}: edges.10: edge [4, 4] is a self-loop" in result.stderr
+    assert result.stdout == ""
