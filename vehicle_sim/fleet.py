@@ -1,0 +1,234 @@
+"""Every vehicle of a mission, in memory: physics plus one PX4 personality each, without I/O.
+
+:class:`SimFleet` is what ``vehicle-sim`` runs behind its sockets, and what in-memory tests
+pair with a link session (h11 ``ConnectionPair`` style)::
+
+    fleet = SimFleet(mission, spawn="air", seed=1)
+    fleet.receive(agent_id, datagram, now)        # a datagram from the coordinator
+    fleet.advance(now)                             # physics in fixed steps up to now
+    for agent_id, data in fleet.datagrams_to_send(now):
+        ...                                        # datagrams toward agent_id's endpoint
+    fleet.next_timer()                             # when to call datagrams_to_send again
+
+Time is simulation time in seconds from 0 (boot). Physics runs at ``physics_hz`` on a fixed
+step; the autopilots' position controllers are evaluated for all vehicles at once, every
+step, from the demands each :class:`~vehicle_sim.px4.Px4Vehicle` writes.
+
+Spawn: ``"air"`` (default) hovers each vehicle armed in Hold at its start (followers at
+``initial``, leaders at ``target``, at the mission altitude in 2D); ``"ground"`` puts it
+disarmed on the ground (z = 0) below that point.
+
+Impairments (loss/latency/jitter/duplication) apply to both directions of every link when
+given; delayed datagrams wait inside the fleet until they are due.
+"""
+
+from __future__ import annotations
+
+import heapq
+import math
+from typing import Literal
+
+import numpy as np
+import pymap3d
+
+from gcs_bearing.mission import Mission
+from vehicle_sim.dynamics import Dynamics, DynamicsParams, PositionLimits, position_control
+from vehicle_sim.impair import ImpairmentSettings, LinkImpairment
+from vehicle_sim.px4 import Demand, Kinematics, Px4Vehicle, Signing
+
+__all__ = ["SimFleet", "Spawn"]
+
+Spawn = Literal["air", "ground"]
+
+#: At most this much simulation time is integrated per advance() call; beyond it the
+#: clock jumps (a suspended process must not spin through hours of steps), s.
+MAX_CATCH_UP = 5.0
+
+
+class SimFleet:
+    """Physics and autopilots of every agent of ``mission``.
+
+    Parameters
+    ----------
+    mission : Mission
+        The validated mission (its ``simulation`` section is the physics' truth).
+    spawn : "air" or "ground"
+        Hovering armed in Hold, or disarmed on the ground.
+    seed : int, optional
+        Seeds the impairment RNGs.
+    impairments : ImpairmentSettings, optional
+        Per-link impairments; default: the mission's ``simulation.impairments``.
+    signing : Signing, optional
+        MAVLink 2 signing for every vehicle's link (hook for a later issue).
+    """
+
+    def __init__(
+        self,
+        mission: Mission,
+        spawn: Spawn = "air",
+        seed: int | None = None,
+        impairments: ImpairmentSettings | None = None,
+        signing: Signing | None = None,
+    ) -> None:
+        if spawn not in ("air", "ground"):
+            raise ValueError(f"spawn must be 'air' or 'ground', not {spawn!r}")
+        self.mission = mission
+        sim = mission.simulation
+        geo = mission.geometry()
+        self.ids: list[int] = [int(i) for i in geo.ids]
+        self.index = {a: k for k, a in enumerate(self.ids)}
+        n = len(self.ids)
+        p0 = np.array(mission.to_enu(geo.p0), dtype=float).reshape(n, 3)
+        if spawn == "ground":
+            p0[:, 2] = 0.0
+        p0[:, 2] = np.maximum(p0[:, 2], 0.0)
+        followers = np.array([a.role == "follower" for a in mission.agents])
+        self.params = DynamicsParams(
+            velocity_tau=sim.velocity_tau, attitude_tau=sim.attitude_tau,
+            max_speed=sim.vehicle_max_speed, max_rate=sim.max_rate,
+            physics_hz=sim.physics_hz, delay=sim.delay, dimension=mission.dimension,
+        )
+        self.dynamics = Dynamics(self.params, geo.ids, followers, p0,
+                                 drift=sim.drift(), fault=sim.actuator_fault())
+        self.t = 0.0  # physics clock (time of the last completed step)
+        self._steps = 0
+        # The autopilots' demands, one row per vehicle (Px4Vehicle writes through views).
+        self.demand_velocity = np.zeros((n, 3))
+        self.demand_target = p0.copy()
+        self.demand_mask = np.ones((n, 3))
+        self.demand_limits = np.full((n, 3), np.inf)
+        self.armed = np.full(n, spawn == "air")
+        self._gain = PositionLimits().gain
+        self._geo_cache: tuple[int, np.ndarray] | None = None
+        home = sim.home
+        dyn = self.dynamics
+        self.vehicles: dict[int, Px4Vehicle] = {}
+        for k, agent in enumerate(self.ids):
+            kin = Kinematics(dyn.position[k], dyn.velocity[k], dyn.acceleration[k], dyn.landed[k:k + 1])
+            dem = Demand(self.demand_velocity[k], self.demand_target[k], self.demand_mask[k],
+                         self.demand_limits[k], self.armed[k:k + 1])
+            self.vehicles[agent] = Px4Vehicle(
+                mission.sysid(agent), kin, dem, home=home, armed=spawn == "air", now=0.0,
+                geodetic=self._geodetic_for(k), signing=signing, max_yaw_rate=sim.max_rate)
+        self._vehicle_list = [self.vehicles[a] for a in self.ids]
+        settings = impairments if impairments is not None else ImpairmentSettings(
+            loss=sim.impairments.loss, latency=sim.impairments.latency,
+            jitter=sim.impairments.jitter, duplicate=sim.impairments.duplicate)
+        self.impairments = settings
+        self._up: dict[int, LinkImpairment] = {}
+        self._down: dict[int, LinkImpairment] = {}
+        if settings.active:
+            for a in self.ids:
+                self._up[a] = LinkImpairment(settings, f"{seed}:{a}:to-vehicle")
+                self._down[a] = LinkImpairment(settings, f"{seed}:{a}:from-vehicle")
+        self._inbound: list[tuple[float, int, int, bytes]] = []  # (due, seq, agent, data)
+        self._outbound: list[tuple[float, int, int, bytes]] = []
+        self._seq = 0
+
+    # ------------------------------------------------------------------ sans-IO interface
+
+    def receive(self, agent_id: int, data: bytes, now: float) -> None:
+        """A datagram for vehicle ``agent_id`` arrived at ``now`` (s)."""
+        if agent_id not in self.vehicles:
+            raise KeyError(f"no vehicle for agent {agent_id}")
+        self.advance(now)
+        link = self._up.get(agent_id)
+        if link is None:
+            self.vehicles[agent_id].receive_datagram(data, now)
+            return
+        for due, copy in link.process(data, now):
+            if due <= now:
+                self.vehicles[agent_id].receive_datagram(copy, now)
+            else:
+                self._seq += 1
+                heapq.heappush(self._inbound, (due, self._seq, agent_id, copy))
+
+    def advance(self, now: float) -> None:
+        """Step the physics in fixed steps up to ``now`` and deliver delayed inbound datagrams."""
+        dt = self.params.dt
+        if now - self.t > MAX_CATCH_UP:
+            self.t = now - MAX_CATCH_UP
+        inbound = self._inbound
+        while self.t + dt <= now + 1e-9:
+            while inbound and inbound[0][0] <= self.t:
+                due, _, agent, data = heapq.heappop(inbound)
+                self.vehicles[agent].receive_datagram(data, due)
+            self._step()
+        while inbound and inbound[0][0] <= now:
+            due, _, agent, data = heapq.heappop(inbound)
+            self.vehicles[agent].receive_datagram(data, due)
+
+    def datagrams_to_send(self, now: float) -> list[tuple[int, bytes]]:
+        """Datagrams due by ``now``, as ``(agent_id, bytes)`` toward that agent's endpoint."""
+        self.advance(now)
+        out: list[tuple[int, bytes]] = []
+        for agent, vehicle in zip(self.ids, self._vehicle_list):
+            if vehicle._outbox or now >= vehicle.next_timer():
+                for data in vehicle.datagrams_to_send(now):
+                    out.append((agent, data))
+        if self._down:
+            ready: list[tuple[int, bytes]] = []
+            for agent, data in out:
+                for due, copy in self._down[agent].process(data, now):
+                    if due <= now:
+                        ready.append((agent, copy))
+                    else:
+                        self._seq += 1
+                        heapq.heappush(self._outbound, (due, self._seq, agent, copy))
+            while self._outbound and self._outbound[0][0] <= now:
+                _, _, agent, data = heapq.heappop(self._outbound)
+                ready.append((agent, data))
+            out = ready
+        return out
+
+    def next_timer(self) -> float:
+        """Simulation time of the next thing to do (telemetry, a timeout, a delayed datagram)."""
+        t = min((v.next_timer() for v in self._vehicle_list), default=math.inf)
+        if self._inbound:
+            t = min(t, self._inbound[0][0])
+        if self._outbound:
+            t = min(t, self._outbound[0][0])
+        return t
+
+    # ------------------------------------------------------------------ views
+
+    def vehicle(self, agent_id: int) -> Px4Vehicle:
+        return self.vehicles[agent_id]
+
+    def position_enu(self, agent_id: int) -> np.ndarray:
+        """Current ENU position of ``agent_id`` (a copy), m."""
+        return self.dynamics.position[self.index[agent_id]].copy()
+
+    def velocity_enu(self, agent_id: int) -> np.ndarray:
+        """Current ENU velocity p' of ``agent_id`` (a copy), m/s."""
+        return self.dynamics.velocity[self.index[agent_id]].copy()
+
+    def commands(self) -> np.ndarray:
+        """Every autopilot's velocity demand now, ``(N, 3)`` ENU m/s (u, before faults)."""
+        return position_control(self.dynamics.position, self.demand_velocity.copy(),
+                                self.demand_target, self.demand_mask, self._gain, self.demand_limits)
+
+    # ------------------------------------------------------------------ internals
+
+    def _step(self) -> None:
+        self.dynamics.step(self.t, self.commands(), self.armed)
+        self._steps += 1
+        self.t += self.params.dt
+
+    def _geodetic_all(self) -> np.ndarray:
+        cache = self._geo_cache
+        if cache is not None and cache[0] == self._steps:
+            return cache[1]
+        p = self.dynamics.position
+        lat0, lon0, h0 = self.mission.simulation.home
+        lat, lon, alt = pymap3d.enu2geodetic(p[:, 0], p[:, 1], p[:, 2], lat0, lon0, h0)
+        arr = np.stack([np.asarray(lat, float), np.asarray(lon, float), np.asarray(alt, float)], axis=-1)
+        self._geo_cache = (self._steps, arr)
+        return arr
+
+    def _geodetic_for(self, k: int):  # noqa: ANN202 - a closure
+        def geodetic() -> tuple[float, float, float]:
+            row = self._geodetic_all()[k]
+            return float(row[0]), float(row[1]), float(row[2])
+
+        return geodetic
