@@ -250,6 +250,41 @@ class LinkConfigError(ValueError):
 # --------------------------------------------------------------------------- session
 
 
+_MSG_IDS = {cls.msgname: msgid for msgid, cls in mavlink2.mavlink_map.items()}
+_CRC_EXTRA_BYTES = [bytes((k,)) for k in range(256)]
+
+
+def _frames(data: bytes) -> list[tuple[int, int]] | None:
+    """``(start, stop)`` of each frame if whole MAVLink frames tile ``data`` exactly, else None.
+
+    MAVLink 2: 0xFD, len, incompat (only the signed bit known) -> 12 + len (+13 signed);
+    MAVLink 1: 0xFE, len -> 8 + len. Anything else (garbage, truncation) is None and goes
+    to the codec's robust byte parser.
+    """
+    n = len(data)
+    off = 0
+    out = []
+    while off < n:
+        if n - off < 8:
+            return None
+        magic = data[off]
+        if magic == 0xFD:
+            flags = data[off + 2]
+            if flags & 0xFE:
+                return None
+            stop = off + data[off + 1] + (25 if flags else 12)
+        elif magic == 0xFE:
+            stop = off + data[off + 1] + 8
+        else:
+            return None
+        if stop > n:
+            return None
+        out.append((off, stop))
+        off = stop
+    return out if out else None
+
+
+
 @dataclass(slots=True)
 class _Pending:
     command: int
@@ -339,6 +374,9 @@ class VehicleLink:
             "EXTENDED_SYS_STATE": self._handle_message_EXTENDED_SYS_STATE,
             "STATUSTEXT": self._handle_message_STATUSTEXT,
         }
+        self._handled_ids = frozenset(_MSG_IDS[name] for name in self._dispatch)
+        # Without signing, frames we do not handle are only CRC-checked (see receive_datagram).
+        self._skim_unhandled = signing_key is None
         # Prebuilt, reused message objects for the setpoint hot path.
         self._setpoint = mavlink2.MAVLink_set_position_target_local_ned_message(
             0, sysid, target_compid, MAV_FRAME_LOCAL_NED, TYPE_MASK_VELOCITY,
@@ -354,7 +392,39 @@ class VehicleLink:
 
     def receive_datagram(self, data: bytes, now: float) -> list[Event]:
         """Feed one whole UDP datagram received at ``now``; returns the events it caused."""
-        self._clock(now)
+        if self._epoch is None:
+            self._clock(now)
+        bounds = _frames(data)
+        if bounds is None:
+            self._receive_irregular(data, now)
+        else:
+            # The common case: whole frames tile the datagram (PX4 packs several per
+            # datagram). Frames we have a handler for are decoded by the codec; the rest
+            # only need to be proven genuine (CRC) to count for liveness, so the codec's
+            # CRC is checked on the raw bytes and no message object is built. A signed
+            # link decodes everything, so signatures are always checked.
+            decode = self._mav.decode
+            skim = self._skim_unhandled
+            handled = self._handled_ids
+            for start, stop in bounds:
+                v2 = data[start] == 0xFD
+                if v2:
+                    msgid = data[start + 7] | (data[start + 8] << 8) | (data[start + 9] << 16)
+                else:
+                    msgid = data[start + 5]
+                if skim and msgid not in handled:
+                    self._skim(data, start, stop, v2, msgid, now)
+                    continue
+                try:
+                    msg = decode(bytearray(data[start:stop]))
+                except Exception:  # CRC, signature, length: garbage by another name
+                    self.counters.bad_packets += 1
+                    continue
+                self._accept(msg, now)
+        return self._take_events()
+
+    def _receive_irregular(self, data: bytes, now: float) -> None:
+        """Garbage, truncation, odd framing: the codec's robust parser sorts it out."""
         mav = self._mav
         try:
             msgs = mav.parse_buffer(data)
@@ -369,33 +439,57 @@ class VehicleLink:
             mav.buf_index = 0
             mav.expected_length = mavlink2.HEADER_LEN_V1 + 2
         mav.have_prefix_error = False
-        if msgs:
-            sysid = self.sysid
-            compid = self.target_compid
-            dispatch = self._dispatch
-            counters = self.counters
-            for msg in msgs:
-                mtype = msg._type
-                if mtype == "BAD_DATA":
-                    counters.bad_packets += 1
-                    continue
-                if mtype.startswith("UNKNOWN_"):
-                    counters.unknown_packets += 1
-                    continue
-                header = msg._header
-                if header.srcSystem != sysid or header.srcComponent != compid:
-                    counters.foreign_packets += 1
-                    if mtype == "HEARTBEAT" and header.srcSystem != sysid:
-                        self._foreign_heartbeat(msg)
-                    continue
-                counters.received += 1
-                self.last_heard = now
-                if self._lost:
-                    self._restore(now)
-                handler = dispatch.get(mtype)
-                if handler is not None:
-                    handler(msg, now)
-        return self._take_events()
+        for msg in msgs or ():
+            self._accept(msg, now)
+
+    def _skim(self, data: bytes, start: int, stop: int, v2: bool, msgid: int, now: float) -> None:
+        """Account for a frame we have no handler for, after checking its CRC."""
+        counters = self.counters
+        cls = mavlink2.mavlink_map.get(msgid)
+        if cls is None:
+            counters.unknown_packets += 1
+            return
+        crc_end = stop - 13 if v2 and data[start + 2] & 1 else stop
+        crc = mavlink2.x25crc(data[start + 1:crc_end - 2])
+        crc.accumulate(_CRC_EXTRA_BYTES[cls.crc_extra])
+        if crc.crc != data[crc_end - 2] | (data[crc_end - 1] << 8):
+            counters.bad_packets += 1
+            return
+        if v2:
+            src, comp = data[start + 5], data[start + 6]
+        else:
+            src, comp = data[start + 3], data[start + 4]
+        if src != self.sysid or comp != self.target_compid:
+            counters.foreign_packets += 1
+            return
+        counters.received += 1
+        self.last_heard = now
+        if self._lost:
+            self._restore(now)
+
+    def _accept(self, msg: Any, now: float) -> None:
+        """Route one decoded message: count it, check who sent it, dispatch it."""
+        counters = self.counters
+        mtype = msg._type
+        if mtype == "BAD_DATA":
+            counters.bad_packets += 1
+            return
+        if mtype.startswith("UNKNOWN_"):
+            counters.unknown_packets += 1
+            return
+        header = msg._header
+        if header.srcSystem != self.sysid or header.srcComponent != self.target_compid:
+            counters.foreign_packets += 1
+            if mtype == "HEARTBEAT" and header.srcSystem != self.sysid:
+                self._foreign_heartbeat(msg)
+            return
+        counters.received += 1
+        self.last_heard = now
+        if self._lost:
+            self._restore(now)
+        handler = self._dispatch.get(mtype)
+        if handler is not None:
+            handler(msg, now)
 
     def poll(self, now: float) -> list[Event]:
         """Run what is due at ``now``: heartbeat, command retries and timeouts, liveness."""

@@ -562,3 +562,68 @@ def test_signed_link_drops_unsigned_packets_unless_allowed() -> None:
     lenient = Pair(VehicleLink(3, 3, signing_key=KEY, allow_unsigned=True), MiniPx4())
     lenient.run(0.0, 0.3)
     assert lenient.link.connected
+
+
+# --------------------------------------------------------------------------- receive path details
+
+
+def _attitude(peer: MiniPx4) -> bytes:
+    return mavlink2.MAVLink_attitude_message(1, 0.1, 0.2, 0.3, 0, 0, 0).pack(peer.mav)
+
+
+def test_messages_without_a_handler_still_keep_the_link_alive() -> None:
+    pair = Pair(VehicleLink(3, 3, link_timeout=1.0))
+    pair.step(0.0)
+    assert of_type(pair.link.poll(1.5), LinkLost)
+    before = pair.link.counters.received
+    events = pair.link.receive_datagram(_attitude(pair.peer), 1.6)
+    assert events == [LinkRestored()]
+    assert pair.link.counters.received == before + 1 and pair.link.last_heard == 1.6
+
+
+def test_a_corrupted_unhandled_message_is_bad_and_proves_nothing() -> None:
+    pair = Pair(VehicleLink(3, 3, link_timeout=1.0))
+    pair.step(0.0)
+    pair.link.poll(1.5)
+    frame = bytearray(_attitude(pair.peer))
+    frame[12] ^= 0x40  # payload bit flip
+    assert pair.link.receive_datagram(bytes(frame), 1.6) == []
+    assert pair.link.counters.bad_packets == 1 and not pair.link.connected
+
+
+def test_unhandled_message_from_another_sysid_is_foreign() -> None:
+    link = VehicleLink(3, 3)
+    link.receive_datagram(_attitude(MiniPx4(sysid=4)), 0.0)
+    assert (link.counters.foreign_packets, link.counters.received, link.last_heard) == (1, 0, None)
+
+
+def test_mavlink1_frames_are_read() -> None:
+    peer = MiniPx4()
+    hb = mavlink2.MAVLink_heartbeat_message(2, 12, 1, HOLD, 3, 3).pack(peer.mav, force_mavlink1=True)
+    assert hb[0] == 0xFE
+    events = VehicleLink(3, 3).receive_datagram(hb, 0.0)
+    assert of_type(events, Connected) == [Connected(3, 1)]
+
+
+def test_handled_and_unhandled_frames_in_one_datagram() -> None:
+    peer = MiniPx4()
+    pos = mavlink2.MAVLink_local_position_ned_message(7, 1.0, 2.0, 3.0, 0, 0, 0).pack(peer.mav)
+    link = VehicleLink(3, 3)
+    events = link.receive_datagram(_attitude(peer) + pos + _attitude(peer) + peer.heartbeat(), 0.0)
+    assert [type(e) for e in events] == [PositionReceived, Connected, StatusChanged]
+    assert link.counters.received == 4
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.integers(0, 200), st.integers(0, 255), st.booleans())
+def test_a_flipped_byte_anywhere_never_raises(where: int, value: int, signed: bool) -> None:
+    peer = MiniPx4(key=KEY if signed else None)
+    frames = [peer.heartbeat(), _attitude(peer),
+              mavlink2.MAVLink_local_position_ned_message(7, 1.0, 2.0, 3.0, 0, 0, 0).pack(peer.mav),
+              mavlink2.MAVLink_command_ack_message(400, 0, 0, 0, 255, 190).pack(peer.mav)]
+    data = bytearray(b"".join(frames))
+    data[where % len(data)] = value
+    link = VehicleLink(3, 3, signing_key=KEY if signed else None)
+    link.arm(0.0)
+    link.receive_datagram(bytes(data), 0.0)
+    link.poll(5.0)
