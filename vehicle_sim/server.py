@@ -1,0 +1,237 @@
+"""``vehicle-sim MISSION``: the fleet behind real UDP sockets, one per vehicle, like PX4 SITL.
+
+This is the thin I/O adapter around :class:`vehicle_sim.fleet.SimFleet` (the aioquic
+``asyncio/protocol.py`` shape): datagrams in, ``datagrams_to_send(now)`` out, one timer
+re-armed from ``next_timer()``. Nothing here knows MAVLink.
+
+Per vehicle (agent ``i``): a UDP socket bound to ``127.0.0.1:mission.sim_port(i)``. Until a
+client talks to it, it sends to the coordinator's endpoint ``mission.endpoint(i)`` (when
+that is a ``udpin`` endpoint: the coordinator listens there, as PX4 sends toward 14540+i).
+The first datagram's sender becomes the reply address for good: PX4 locks onto its first
+client (``mavlink_receiver.cpp``), so garbage or a second sender cannot divert replies,
+though their packets are still parsed.
+
+Time: simulation seconds since start, ``speed`` times real time. Physics steps at the
+mission's ``physics_hz`` on that clock.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import signal
+import socket
+import sys
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+from gcs_bearing.mission import Mission, MissionError, load_mission
+from vehicle_sim.fleet import SimFleet
+from vehicle_sim.impair import ImpairmentSettings
+
+__all__ = ["main", "FleetServer", "ServerOptions"]
+
+#: The loop sleeps at least this long between wakes and at most this long (real s).
+MIN_SLEEP = 0.0005
+MAX_SLEEP = 0.05
+EXIT_OK, EXIT_BAD_INPUT, EXIT_INTERRUPTED = 0, 2, 130
+
+
+@dataclass(frozen=True, slots=True)
+class ServerOptions:
+    speed: float = 1.0
+    seed: int | None = None
+    spawn: str = "air"
+    impairments: ImpairmentSettings | None = None
+    host: str = "127.0.0.1"
+    verbose: bool = False
+
+
+class _VehicleSocket(asyncio.DatagramProtocol):
+    """One vehicle's UDP socket: feeds the fleet, remembers the first client."""
+
+    def __init__(self, server: FleetServer, agent_id: int, default_dest: tuple[str, int] | None) -> None:
+        self.server = server
+        self.agent_id = agent_id
+        self.dest = default_dest
+        self.client: tuple[str, int] | None = None
+        self.transport: asyncio.DatagramTransport | None = None
+        self.send_errors = 0
+
+    def connection_made(self, transport: asyncio.BaseTransport) -> None:
+        self.transport = transport  # type: ignore[assignment]
+
+    def datagram_received(self, data: bytes, addr: tuple[str, int]) -> None:
+        if self.client is None:
+            self.client = (addr[0], addr[1])  # PX4: lock onto the first sender, for good
+            self.dest = self.client
+        self.server.on_datagram(self.agent_id, data)
+
+    def error_received(self, exc: Exception) -> None:
+        self.send_errors += 1  # e.g. ICMP port unreachable while nobody listens yet
+
+    def send(self, data: bytes) -> None:
+        if self.dest is not None and self.transport is not None:
+            self.transport.sendto(data, self.dest)
+
+
+class FleetServer:
+    """Runs a :class:`SimFleet` on an asyncio loop with one socket per vehicle."""
+
+    def __init__(self, mission: Mission, options: ServerOptions) -> None:
+        if not options.speed > 0:
+            raise ValueError(f"--speed must be > 0, got {options.speed}")
+        self.mission = mission
+        self.options = options
+        self.fleet = SimFleet(mission, spawn=options.spawn, seed=options.seed,  # type: ignore[arg-type]
+                              impairments=options.impairments)
+        self.sockets: dict[int, _VehicleSocket] = {}
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._t0 = 0.0
+        self._timer: asyncio.TimerHandle | None = None
+        self._flush_pending = False
+        self._stopped: asyncio.Future[int] | None = None
+
+    def now(self) -> float:
+        assert self._loop is not None
+        return (self._loop.time() - self._t0) * self.options.speed
+
+    async def start(self) -> None:
+        loop = asyncio.get_running_loop()
+        self._loop = loop
+        for agent in self.fleet.ids:
+            scheme, host, port = self.mission.endpoint(agent)
+            dest = (host, port) if scheme == "udpin" else None
+            sim_port = self.mission.sim_port(agent)
+            sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            try:
+                sock.bind((self.options.host, sim_port))
+            except OSError as exc:
+                sock.close()
+                self.close()
+                raise OSError(f"agent {agent}: cannot bind UDP {self.options.host}:{sim_port}: "
+                              f"{exc.strerror}") from None
+            sock.setblocking(False)
+            proto = _VehicleSocket(self, agent, dest)
+            await loop.create_datagram_endpoint(lambda p=proto: p, sock=sock)
+            self.sockets[agent] = proto
+        self._t0 = loop.time()
+        self._arm_timer(0.0)
+
+    def on_datagram(self, agent_id: int, data: bytes) -> None:
+        self.fleet.receive(agent_id, data, self.now())
+        if not self._flush_pending:
+            self._flush_pending = True
+            assert self._loop is not None
+            self._loop.call_soon(self._tick)
+
+    def _arm_timer(self, delay: float) -> None:
+        assert self._loop is not None
+        if self._timer is not None:
+            self._timer.cancel()
+        self._timer = self._loop.call_later(delay, self._tick)
+
+    def _tick(self) -> None:
+        self._flush_pending = False
+        now = self.now()
+        sockets = self.sockets
+        for agent, data in self.fleet.datagrams_to_send(now):
+            sockets[agent].send(data)
+        wait = (self.fleet.next_timer() - self.now()) / self.options.speed
+        self._arm_timer(min(MAX_SLEEP, max(MIN_SLEEP, wait)))
+
+    def close(self) -> None:
+        if self._timer is not None:
+            self._timer.cancel()
+            self._timer = None
+        for proto in self.sockets.values():
+            if proto.transport is not None:
+                proto.transport.close()
+
+    def summary(self) -> str:
+        s = [v.stats for v in self.fleet.vehicles.values()]
+        return (f"vehicle-sim: t={self.fleet.t:.1f} s, received {sum(x.datagrams for x in s)} datagrams "
+                f"({sum(x.garbage for x in s)} garbage), sent {sum(x.sent_datagrams for x in s)} datagrams")
+
+
+async def _serve(mission: Mission, options: ServerOptions) -> int:
+    server = FleetServer(mission, options)
+    await server.start()
+    loop = asyncio.get_running_loop()
+    stopped: asyncio.Future[int] = loop.create_future()
+
+    def stop(code: int) -> None:
+        if not stopped.done():
+            stopped.set_result(code)
+
+    loop.add_signal_handler(signal.SIGINT, stop, EXIT_INTERRUPTED)
+    loop.add_signal_handler(signal.SIGTERM, stop, EXIT_OK)
+    ports = [mission.sim_port(a) for a in server.fleet.ids]
+    print(f"vehicle-sim: {len(ports)} vehicles ready on {options.host}:{min(ports)}..{max(ports)} "
+          f"(spawn {options.spawn}, speed {options.speed:g})", file=sys.stderr, flush=True)
+    try:
+        code = await stopped
+    finally:
+        server.close()
+    if options.verbose:
+        print(server.summary(), file=sys.stderr)
+    return code
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="vehicle-sim",
+        description="A PX4-like MAVLink SITL stub flying every agent of MISSION (model (3) "
+                    "with the mission's faults, drift and delay).")
+    p.add_argument("mission", metavar="MISSION", help="mission YAML file")
+    p.add_argument("--speed", type=float, default=1.0, help="simulation time per real second (default 1)")
+    p.add_argument("--seed", type=int, default=None, help="seed of the impairment RNGs")
+    p.add_argument("--spawn", choices=("air", "ground"), default="air",
+                   help="air: hovering armed in Hold at the start (default); ground: disarmed below it")
+    p.add_argument("--loss", type=float, default=None, help="drop probability per datagram, 0..1")
+    p.add_argument("--latency", type=float, default=None, help="one-way delay, s")
+    p.add_argument("--jitter", type=float, default=None, help="extra uniform delay in [0, jitter], s")
+    p.add_argument("--duplicate", type=float, default=None, help="duplication probability, 0..1")
+    p.add_argument("-v", "--verbose", action="store_true", help="print link counters at exit")
+    return p
+
+
+def _impairments(args: argparse.Namespace, mission: Mission) -> ImpairmentSettings:
+    base = mission.simulation.impairments
+    pick = (lambda cli, m: m if cli is None else cli)
+    return ImpairmentSettings(loss=pick(args.loss, base.loss), latency=pick(args.latency, base.latency),
+                              jitter=pick(args.jitter, base.jitter),
+                              duplicate=pick(args.duplicate, base.duplicate))
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    try:
+        mission = load_mission(args.mission)
+        options = ServerOptions(speed=args.speed, seed=args.seed, spawn=args.spawn,
+                                impairments=_impairments(args, mission), verbose=args.verbose)
+        if not options.speed > 0:
+            raise ValueError(f"--speed must be > 0, got {args.speed}")
+    except (MissionError, ValueError) as exc:
+        print(f"vehicle-sim: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    loop_factory: Any = None
+    try:
+        import uvloop
+
+        loop_factory = uvloop.new_event_loop
+    except ImportError:  # pragma: no cover - uvloop is a dependency off Windows
+        pass
+    try:
+        with asyncio.Runner(loop_factory=loop_factory) as runner:
+            return runner.run(_serve(mission, options))
+    except OSError as exc:
+        print(f"vehicle-sim: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except KeyboardInterrupt:
+        return EXIT_INTERRUPTED
+
+
+if __name__ == "__main__":
+    sys.exit(main())
