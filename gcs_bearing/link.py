@@ -542,8 +542,9 @@ class VehicleLink:
                              f"got {len(params)}")
         values = tuple(float(p) for p in params) + (0.0,) * (7 - len(params))
         for k, p in enumerate(values):
-            if math.isnan(p):
-                raise NonFiniteSetpoint(f"vehicle {self.agent_id}: {command_name(command)} param{k + 1} is NaN")
+            if math.isinf(p):  # NaN is MAVLink's "default/unchanged"; infinity means nothing
+                raise NonFiniteSetpoint(f"vehicle {self.agent_id}: {command_name(command)} "
+                                        f"param{k + 1} is {p}")
         pending = _Pending(command, values, attempts=0, deadline=now)
         self._pending[command] = pending
         self._transmit(pending, now)
@@ -568,9 +569,10 @@ class VehicleLink:
         self._set_mode(_PX4_MAIN_AUTO, 3, now)
 
     def takeoff(self, altitude: float, now: float) -> None:
-        """NAV_TAKEOFF to ``altitude`` m (param 7; PX4 reads it as AMSL, NaN keeps its default)."""
-        if not math.isfinite(altitude):
-            raise NonFiniteSetpoint(f"vehicle {self.agent_id}: takeoff altitude {altitude} is not finite")
+        """NAV_TAKEOFF; ``altitude`` is param 7, metres **AMSL** as MAVLink defines it.
+
+        ``math.nan`` lets the vehicle use its default (PX4: MIS_TAKEOFF_ALT above home).
+        """
         self.send_command(mavlink2.MAV_CMD_NAV_TAKEOFF, (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, altitude), now)
 
     def land(self, now: float) -> None:

@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import math
 from collections.abc import Iterable
+from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -39,6 +41,7 @@ from gcs_bearing.link import (
     decode_px4_mode,
     px4_custom_mode,
 )
+from gcs_bearing.mission import load_mission
 
 OFFBOARD = px4_custom_mode(6)
 HOLD = px4_custom_mode(4, 3)
@@ -173,6 +176,12 @@ class Pair:
 
 def of_type(events: Iterable[Event], kind: type) -> list:  # type: ignore[type-arg]
     return [e for e in events if isinstance(e, kind)]
+
+
+def messages_in(data: bytes) -> list:  # type: ignore[type-arg]
+    parser = mavlink2.MAVLink(None)
+    parser.robust_parsing = True
+    return parser.parse_buffer(data) or []
 
 
 def decode(data: bytes) -> object:
@@ -627,3 +636,122 @@ def test_a_flipped_byte_anywhere_never_raises(where: int, value: int, signed: bo
     link.arm(0.0)
     link.receive_datagram(bytes(data), 0.0)
     link.poll(5.0)
+
+
+# --------------------------------------------------------------------------- against vehicle_sim's PX4 personality
+
+CASE3 = Path(__file__).resolve().parents[1] / "configs" / "case3.yaml"
+
+
+class FleetPair:
+    """Every link of a mission paired in memory with vehicle_sim's SimFleet."""
+
+    def __init__(self, spawn: str = "air") -> None:
+        from vehicle_sim.fleet import SimFleet
+
+        self.mission = load_mission(CASE3)
+        self.fleet = SimFleet(self.mission, spawn=spawn, seed=1)  # type: ignore[arg-type]
+        self.links = {a.id: VehicleLink(a.id, self.mission.sysid(a.id)) for a in self.mission.agents}
+        self.events: dict[int, list[Event]] = {a: [] for a in self.links}
+        self.silent: set[int] = set()  # vehicles whose datagrams are dropped (link cut)
+        self.sent: dict[int, list[bytes]] = {a: [] for a in self.links}
+
+    def step(self, now: float) -> None:
+        for agent, link in self.links.items():
+            self.events[agent] += link.poll(now)
+            for d in link.datagrams_to_send():
+                self.sent[agent].append(d)
+                self.fleet.receive(agent, d, now)
+        for agent, d in self.fleet.datagrams_to_send(now):
+            if agent not in self.silent:
+                self.events[agent] += self.links[agent].receive_datagram(d, now)
+
+    def run(self, t0: float, t1: float, dt: float = 0.02, each: Any = None) -> None:
+        for k in range(int(round((t1 - t0) / dt))):
+            now = t0 + k * dt
+            if each is not None:
+                each(now)
+            self.step(now)
+
+    def sent_messages_of(self, agent: int, mtype: str) -> list[Any]:
+        return [m for d in self.sent[agent] for m in messages_in(d) if m.get_type() == mtype]
+
+
+def test_sim_vehicles_connect_and_stream_local_position_at_the_asked_rate() -> None:
+    pair = FleetPair()
+    pair.run(0.0, 2.0)
+    for agent, link in pair.links.items():
+        assert Connected(link.sysid, 1) in pair.events[agent]
+        assert CommandAccepted(511, "MAV_CMD_SET_MESSAGE_INTERVAL") in pair.events[agent]
+        late = [e for e in of_type(pair.events[agent], PositionReceived) if e.position.received_at >= 1.0]
+        assert 45 <= len(late) <= 55  # 50 Hz over the last second
+        assert link.status is not None and link.status.armed and link.status.mode == "HOLD"
+
+
+def test_sim_vehicle_position_arrives_in_ned() -> None:
+    pair = FleetPair()
+    pair.run(0.0, 0.5)
+    link = pair.links[3]
+    assert link.position is not None
+    np.testing.assert_allclose(ned_to_enu(link.position.position_ned), pair.fleet.position_enu(3), atol=0.05)
+    assert link.position.position_ned[2] == pytest.approx(-10.0, abs=0.05)  # 10 m up is z = -10 NED
+
+
+def test_sim_refuses_offboard_without_setpoint_stream_naming_vehicle_command_result() -> None:
+    pair = FleetPair()
+    pair.run(0.0, 0.5)
+    pair.links[4].set_mode_offboard(0.5)
+    pair.run(0.5, 1.0)
+    (failed,) = of_type(pair.events[4], CommandFailed)
+    assert failed.message == "vehicle 4 (sysid 4): MAV_CMD_DO_SET_MODE refused: TEMPORARILY_REJECTED"
+    assert of_type(pair.events[4], StatusText)  # PX4 says why
+
+
+def test_sim_accepts_offboard_with_a_stream_and_commanded_up_climbs() -> None:
+    pair = FleetPair()
+    link = pair.links[3]
+    up = enu_to_ned([0.0, 0.0, 1.0])
+    pair.run(0.0, 1.5, each=lambda now: link.set_velocity_ned(up * 0.0, now))
+    link.set_mode_offboard(1.5)
+    pair.run(1.5, 2.6, each=lambda now: link.set_velocity_ned(up * 0.0, now))
+    assert CommandAccepted(176, "MAV_CMD_DO_SET_MODE") in pair.events[3]
+    assert link.status is not None and link.status.mode == "OFFBOARD"
+    z0 = pair.fleet.position_enu(3)[2]
+    pair.run(2.6, 5.6, each=lambda now: link.set_velocity_ned(up, now))
+    climbed = pair.fleet.position_enu(3)[2] - z0
+    assert 2.0 < climbed < 3.2  # ~1 m/s for 3 s, less the velocity lag
+    assert link.position is not None and -link.position.position_ned[2] == pytest.approx(z0 + climbed, abs=0.1)
+
+
+def test_sim_ground_vehicle_arms_and_takes_off() -> None:
+    pair = FleetPair(spawn="ground")
+    link = pair.links[5]
+    pair.run(0.0, 0.5)
+    assert link.status is not None and not link.status.armed
+    link.arm(0.5)
+    pair.run(0.5, 1.0)
+    assert CommandAccepted(400, "MAV_CMD_COMPONENT_ARM_DISARM") in pair.events[5]
+    link.takeoff(math.nan, 1.0)  # NaN: the vehicle's default height (PX4 MIS_TAKEOFF_ALT)
+    pair.run(1.0, 1.5)
+    assert CommandAccepted(22, "MAV_CMD_NAV_TAKEOFF") in pair.events[5]
+    (cmd,) = [m for m in pair.sent_messages_of(5, "COMMAND_LONG") if m.command == 22]
+    assert math.isnan(cmd.param7)
+    pair.run(1.5, 8.0)
+    assert pair.fleet.position_enu(5)[2] > 1.0
+    modes = [c.new.mode for c in of_type(pair.events[5], StatusChanged)]
+    assert "TAKEOFF" in modes
+    assert link.status is not None and link.status.armed
+
+
+def test_sim_link_lost_when_the_vehicle_goes_silent_and_restored_when_back() -> None:
+    pair = FleetPair()
+    pair.run(0.0, 1.0)
+    pair.silent.add(6)
+    pair.run(1.0, 2.5)
+    lost = of_type(pair.events[6], LinkLost)
+    assert len(lost) == 1 and not pair.links[6].connected
+    assert all(not of_type(pair.events[a], LinkLost) for a in pair.links if a != 6)
+    pair.silent.clear()
+    pair.run(2.5, 3.0)
+    assert of_type(pair.events[6], LinkRestored) == [LinkRestored()]
+    assert pair.links[6].connected
