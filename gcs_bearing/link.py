@@ -516,6 +516,11 @@ class VehicleLink:
         self._out = []
         return out
 
+    @property
+    def has_output(self) -> bool:
+        """Is anything queued for :meth:`datagrams_to_send`?"""
+        return bool(self._out)
+
     def next_timer(self) -> float:
         """The absolute time at which :meth:`poll` next has work (``-inf``: now)."""
         if self._heartbeat_due is None:

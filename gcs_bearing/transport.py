@@ -134,9 +134,9 @@ class _VehicleProtocol(asyncio.DatagramProtocol):
     # ours ----------------------------------------------------------------------
 
     def flush(self, now: float) -> None:
-        datagrams = self.link.datagrams_to_send()
-        if not datagrams:
+        if not self.link.has_output:
             return
+        datagrams = self.link.datagrams_to_send()
         transport = self.transport
         remote = self.remote
         if transport is None or remote is None:

@@ -736,7 +736,10 @@ def test_sim_ground_vehicle_arms_and_takes_off() -> None:
     assert CommandAccepted(22, "MAV_CMD_NAV_TAKEOFF") in pair.events[5]
     (cmd,) = [m for m in pair.sent_messages_of(5, "COMMAND_LONG") if m.command == 22]
     assert math.isnan(cmd.param7)
-    pair.run(1.5, 8.0)
+    for k in range(13):  # up to 6.5 s more, bounded
+        pair.run(1.5 + 0.5 * k, 2.0 + 0.5 * k)
+        if pair.fleet.position_enu(5)[2] > 1.0:
+            break
     assert pair.fleet.position_enu(5)[2] > 1.0
     modes = [c.new.mode for c in of_type(pair.events[5], StatusChanged)]
     assert "TAKEOFF" in modes
