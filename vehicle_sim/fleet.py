@@ -33,6 +33,7 @@ import pymap3d
 
 from gcs_bearing.mission import Mission
 from vehicle_sim.dynamics import Dynamics, DynamicsParams, PositionLimits, position_control
+from vehicle_sim.fastexpr import fast_vector
 from vehicle_sim.impair import ImpairmentSettings, LinkImpairment
 from vehicle_sim.px4 import Demand, Kinematics, Px4Vehicle, Signing
 
@@ -89,7 +90,7 @@ class SimFleet:
             physics_hz=sim.physics_hz, delay=sim.delay, dimension=mission.dimension,
         )
         self.dynamics = Dynamics(self.params, geo.ids, followers, p0,
-                                 drift=sim.drift(), fault=sim.actuator_fault())
+                                 drift=fast_vector(sim.drift()), fault=fast_vector(sim.actuator_fault()))
         self.t = 0.0  # physics clock (time of the last completed step)
         self._steps = 0
         # The autopilots' demands, one row per vehicle (Px4Vehicle writes through views).

@@ -1,0 +1,333 @@
+"""Px4Vehicle and SimFleet without sockets: MAVLink bytes and explicit times in and out."""
+
+from __future__ import annotations
+
+import math
+import struct
+
+import numpy as np
+import pytest
+from pymavlink.dialects.v20 import common as mavlink2
+
+from gcs_bearing.mission import parse_mission
+from vehicle_sim.fleet import SimFleet
+from vehicle_sim.px4 import (
+    MODE_HOLD,
+    MODE_LAND,
+    MODE_OFFBOARD,
+    MODE_TAKEOFF,
+    Demand,
+    FastPacker,
+    Kinematics,
+    Px4Vehicle,
+    enu_to_ned,
+    ned_to_enu,
+)
+from vehicle_sim.testing import Gcs, mission_dict
+
+SYSID = 7
+
+
+def hovering(z: float = 10.0, armed: bool = True) -> tuple[Px4Vehicle, Gcs]:
+    kin = Kinematics.standalone((1.0, 2.0, z))
+    vehicle = Px4Vehicle(SYSID, kin, Demand.standalone(), armed=armed)
+    return vehicle, Gcs(vehicle)
+
+
+def test_every_command_gets_an_ack_and_unknown_ones_unsupported() -> None:
+    vehicle, gcs = hovering()
+    known = [
+        (mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink2.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, 1e6),
+        (mavlink2.MAV_CMD_REQUEST_MESSAGE, mavlink2.MAVLINK_MSG_ID_AUTOPILOT_VERSION),
+        (mavlink2.MAV_CMD_REQUEST_MESSAGE, mavlink2.MAVLINK_MSG_ID_HOME_POSITION),
+        (mavlink2.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES, 1),
+        (mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 1),
+        (mavlink2.MAV_CMD_DO_SET_MODE, 129, 4, 3),
+        (mavlink2.MAV_CMD_NAV_RETURN_TO_LAUNCH,),
+        (mavlink2.MAV_CMD_NAV_LAND,),
+    ]
+    for k, (cmd, *params) in enumerate(known):
+        ack = gcs.command(cmd, *params, now=0.1 * k)
+        assert ack is not None and ack.command == cmd
+        assert ack.result == mavlink2.MAV_RESULT_ACCEPTED, (cmd, ack.result)
+        assert (ack.target_system, ack.target_component) == (245, 190)
+    for cmd in (31000, mavlink2.MAV_CMD_DO_REPOSITION, mavlink2.MAV_CMD_PREFLIGHT_CALIBRATION):
+        ack = gcs.command(cmd, now=1.0)
+        assert ack is not None and ack.result == mavlink2.MAV_RESULT_UNSUPPORTED
+    # COMMAND_INT is answered the same way.
+    gcs.send(gcs.mav.command_int_encode(SYSID, 1, 0, 31001, 0, 0, 0, 0, 0, 0, 0, 0, 0), 1.1)
+    acks = [m for m in gcs.drain(1.1) if m.get_type() == "COMMAND_ACK"]
+    assert [a.command for a in acks] == [31001] and acks[0].result == mavlink2.MAV_RESULT_UNSUPPORTED
+    assert vehicle.stats.commands == len(known) + 4
+
+
+def test_requested_messages_follow_their_ack() -> None:
+    _, gcs = hovering()
+    gcs.send(gcs.mav.command_long_encode(SYSID, 1, mavlink2.MAV_CMD_REQUEST_MESSAGE, 0,
+                                         mavlink2.MAVLINK_MSG_ID_AUTOPILOT_VERSION, 0, 0, 0, 0, 0, 0), 0.5)
+    names = [m.get_type() for m in gcs.drain(0.5) if m.get_type() in ("COMMAND_ACK", "AUTOPILOT_VERSION")]
+    assert names == ["COMMAND_ACK", "AUTOPILOT_VERSION"]
+    version = [m for m in gcs.received if m.get_type() == "AUTOPILOT_VERSION"][0]
+    assert version.capabilities & mavlink2.MAV_PROTOCOL_CAPABILITY_MAVLINK2
+    ack = gcs.command(mavlink2.MAV_CMD_REQUEST_MESSAGE, 99999, now=0.6)
+    assert ack is not None and ack.result == mavlink2.MAV_RESULT_DENIED
+
+
+def test_heartbeat_is_px4_quadrotor_with_custom_mode() -> None:
+    vehicle, gcs = hovering()
+    beats = [m for m in gcs.drain(0.0) if m.get_type() == "HEARTBEAT"]
+    assert len(beats) == 1
+    hb = beats[0]
+    assert (hb.type, hb.autopilot, hb.mavlink_version) == (2, 12, 3)
+    assert hb.custom_mode == MODE_HOLD == 50593792
+    assert hb.base_mode & mavlink2.MAV_MODE_FLAG_SAFETY_ARMED
+    assert hb.base_mode & mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+    assert hb.system_status == mavlink2.MAV_STATE_ACTIVE
+    # 1 Hz: nothing new before t = 1, one more at t = 1.
+    assert not [m for m in gcs.drain(0.5) if m.get_type() == "HEARTBEAT"]
+    assert len([m for m in gcs.drain(1.0) if m.get_type() == "HEARTBEAT"]) == 1
+
+
+def test_disarm_refused_in_the_air_unless_forced() -> None:
+    vehicle, gcs = hovering(z=10.0)
+    ack = gcs.command(mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 0, now=0.1)
+    assert ack is not None and ack.result == mavlink2.MAV_RESULT_TEMPORARILY_REJECTED
+    assert vehicle.armed
+    ack = gcs.command(mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 0, 21196, now=0.2)
+    assert ack is not None and ack.result == mavlink2.MAV_RESULT_ACCEPTED
+    assert not vehicle.armed and not vehicle.demand.armed[0]
+
+
+def test_disarm_accepted_on_the_ground() -> None:
+    vehicle, gcs = hovering(z=0.0)
+    ack = gcs.command(mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 0, now=0.1)
+    assert ack is not None and ack.result == mavlink2.MAV_RESULT_ACCEPTED and not vehicle.armed
+
+
+def _param(gcs: Gcs, name: str, now: float) -> mavlink2.MAVLink_message | None:
+    gcs.send(gcs.mav.param_request_read_encode(SYSID, 1, name.encode(), -1), now)
+    values = [m for m in gcs.drain(now) if m.get_type() == "PARAM_VALUE"]
+    return values[0] if values else None
+
+
+def test_int32_params_are_bytewise_and_floats_are_floats() -> None:
+    vehicle, gcs = hovering()
+    act = _param(gcs, "COM_OBL_RC_ACT", 0.1)
+    assert act is not None and act.param_type == mavlink2.MAV_PARAM_TYPE_INT32
+    assert struct.unpack("<i", struct.pack("<f", act.param_value))[0] == 5
+    sysid = _param(gcs, "MAV_SYS_ID", 0.2)
+    assert sysid is not None and struct.unpack("<i", struct.pack("<f", sysid.param_value))[0] == SYSID
+    loss = _param(gcs, "COM_OF_LOSS_T", 0.3)
+    assert loss is not None and loss.param_type == mavlink2.MAV_PARAM_TYPE_REAL32 and loss.param_value == 1.0
+    takeoff = _param(gcs, "MIS_TAKEOFF_ALT", 0.4)
+    assert takeoff is not None and takeoff.param_value == 2.5
+    # Set an INT32 byte-wise: 4 (Land) in the float field's bits.
+    bits = struct.unpack("<f", struct.pack("<i", 4))[0]
+    gcs.send(gcs.mav.param_set_encode(SYSID, 1, b"COM_OBL_RC_ACT", bits, mavlink2.MAV_PARAM_TYPE_INT32), 0.5)
+    echo = [m for m in gcs.drain(0.5) if m.get_type() == "PARAM_VALUE"]
+    assert len(echo) == 1 and struct.unpack("<i", struct.pack("<f", echo[0].param_value))[0] == 4
+    assert vehicle.param("COM_OBL_RC_ACT") == 4
+
+
+def test_unknown_params_get_no_answer_and_the_list_has_every_param() -> None:
+    _, gcs = hovering()
+    assert _param(gcs, "NO_SUCH_PARAM", 0.1) is None
+    gcs.send(gcs.mav.param_request_list_encode(SYSID, 1), 0.2)
+    values = [m for m in gcs.drain(0.2) if m.get_type() == "PARAM_VALUE"]
+    names = {v.param_id for v in values}
+    assert {"MAV_SYS_ID", "COM_OF_LOSS_T", "COM_OBL_RC_ACT", "MIS_TAKEOFF_ALT"} <= names
+    assert all(v.param_count == len(values) for v in values)
+    assert sorted(v.param_index for v in values) == list(range(len(values)))
+
+
+def test_garbage_is_counted_and_never_raises() -> None:
+    vehicle, gcs = hovering()
+    good = gcs.mav.ping_encode(1, 1, 0, 0).pack(gcs.mav)
+    junk = [b"", b"\x00" * 10, b"\xfd", b"\xfd\x09\x00\x00\x00\xff\x01\x00\x00\x00", good[:-3],
+            good[:-1] + bytes([good[-1] ^ 0xFF]), bytes(range(256)), b"\xfe" * 300]
+    for k, data in enumerate(junk):
+        vehicle.receive_datagram(data, 0.1 * k)
+    assert vehicle.stats.garbage >= 6
+    assert not [m for m in gcs.drain(1.0) if m.get_type() == "PING"]
+    # The parser is not left stuck: the next good datagram is answered.
+    vehicle.receive_datagram(good, 1.0)
+    assert [m for m in gcs.drain(1.0) if m.get_type() == "PING"]
+
+
+def test_messages_for_another_sysid_are_ignored() -> None:
+    vehicle, gcs = hovering()
+    ack = gcs.command(mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 0, 21196, now=0.1, target=SYSID + 1)
+    assert ack is None and vehicle.armed
+    assert vehicle.stats.other_system == 1
+    gcs.send(gcs.mav.ping_encode(5, 9, 0, 0), 0.2)
+    pong = [m for m in gcs.drain(0.2) if m.get_type() == "PING"]
+    assert len(pong) == 1 and (pong[0].seq, pong[0].time_usec, pong[0].target_system) == (9, 5, 245)
+
+
+def test_mission_request_list_answers_zero_items() -> None:
+    _, gcs = hovering()
+    gcs.send(gcs.mav.mission_request_list_encode(SYSID, 1, 0), 0.1)
+    counts = [m for m in gcs.drain(0.1) if m.get_type() == "MISSION_COUNT"]
+    assert len(counts) == 1 and counts[0].count == 0 and counts[0].target_system == 245
+
+
+def test_offboard_rejected_without_setpoint_stream() -> None:
+    vehicle, gcs = hovering()
+    ack = gcs.command(mavlink2.MAV_CMD_DO_SET_MODE, 129, 6, 0, now=0.1)
+    assert ack is not None and ack.result == mavlink2.MAV_RESULT_TEMPORARILY_REJECTED
+    assert any(m.get_type() == "STATUSTEXT" and "Offboard" in m.text for m in gcs.received)
+    assert vehicle.mode == MODE_HOLD
+    # One setpoint is not a stream either.
+    gcs.setpoint_velocity(1.0, 0.0, 0.0, 0.2)
+    ack = gcs.command(mavlink2.MAV_CMD_DO_SET_MODE, 129, 6, 0, now=0.25)
+    assert ack is not None and ack.result == mavlink2.MAV_RESULT_TEMPORARILY_REJECTED
+
+
+def _stream(gcs: Gcs, t0: float, t1: float, rate: float, vel: tuple[float, float, float]) -> float:
+    t = t0
+    while t < t1:
+        gcs.setpoint_velocity(*vel, t)
+        gcs.drain(t)
+        t += 1.0 / rate
+    return t - 1.0 / rate
+
+
+def test_offboard_accepted_with_a_stream_then_lost_after_com_of_loss_t_into_hold() -> None:
+    vehicle, gcs = hovering()
+    last = _stream(gcs, 0.0, 1.2, 10.0, (1.0, 2.0, -0.5))
+    ack = gcs.command(mavlink2.MAV_CMD_DO_SET_MODE, 129, 6, 0, now=last + 0.01)
+    assert ack is not None and ack.result == mavlink2.MAV_RESULT_ACCEPTED
+    assert vehicle.mode == MODE_OFFBOARD
+    # The demand is the setpoint, NED (1, 2, -0.5) -> ENU (2, 1, 0.5).
+    np.testing.assert_allclose(vehicle.velocity_demand_enu(), [2.0, 1.0, 0.5])
+    last = _stream(gcs, last + 0.1, 3.0, 10.0, (1.0, 2.0, -0.5))
+    assert vehicle.mode == MODE_OFFBOARD
+    # The stream stops: Offboard is left COM_OF_LOSS_T (1 s) later, within 0.2 s.
+    t = last
+    while vehicle.mode == MODE_OFFBOARD and t < last + 3.0:
+        t += 0.01
+        gcs.drain(min(t, vehicle.next_timer()) if vehicle.next_timer() > last else t)
+    left = t - last
+    assert abs(left - 1.0) <= 0.2, left
+    assert vehicle.mode == MODE_HOLD
+    np.testing.assert_allclose(vehicle.velocity_demand_enu(), [0.0, 0.0, 0.0], atol=1e-9)
+    assert any("offboard" in s.lower() for s in vehicle.statustexts)
+
+
+def test_offboard_loss_action_follows_com_obl_rc_act() -> None:
+    vehicle, gcs = hovering()
+    bits = struct.unpack("<f", struct.pack("<i", 4))[0]  # 4 = Land
+    gcs.send(gcs.mav.param_set_encode(SYSID, 1, b"COM_OBL_RC_ACT", bits, mavlink2.MAV_PARAM_TYPE_INT32), 0.0)
+    last = _stream(gcs, 0.0, 1.5, 20.0, (0.0, 0.0, 0.0))
+    assert gcs.command(mavlink2.MAV_CMD_DO_SET_MODE, 129, 6, 0, now=last).result == 0  # type: ignore[union-attr]
+    gcs.drain(last + 1.05)
+    assert vehicle.mode == MODE_LAND
+
+
+def test_position_setpoint_flies_to_and_holds_the_point() -> None:
+    vehicle, gcs = hovering()
+    t = 0.0
+    while t < 1.2:
+        gcs.send(gcs.mav.set_position_target_local_ned_encode(
+            int(t * 1000), SYSID, 1, mavlink2.MAV_FRAME_LOCAL_NED, 0xDF8, 10.0, 20.0, -5.0,
+            0, 0, 0, 0, 0, 0, 0, 0), t)
+        t += 0.1
+    assert gcs.command(mavlink2.MAV_CMD_DO_SET_MODE, 129, 6, 0, now=t).result == 0  # type: ignore[union-attr]
+    demand = vehicle.velocity_demand_enu()
+    # Toward ENU (20, 10, 5) from (1, 2, 10): east, north and down; horizontal limit 5 m/s.
+    assert demand[0] > 0 and demand[1] > 0 and demand[2] < 0
+    assert math.hypot(demand[0], demand[1]) <= 5.0 + 1e-9
+    vehicle.kin.position[:] = (20.0, 10.0, 5.0)
+    np.testing.assert_allclose(vehicle.velocity_demand_enu(), 0.0, atol=1e-9)
+
+
+def test_set_message_interval_changes_and_disables_a_stream() -> None:
+    vehicle, gcs = hovering()
+    lpn = mavlink2.MAVLINK_MSG_ID_LOCAL_POSITION_NED
+
+    def count(t0: float, t1: float) -> int:
+        n, t = 0, t0
+        while t < t1 - 1e-9:
+            n += sum(m.get_type() == "LOCAL_POSITION_NED" for m in gcs.drain(t))
+            t += 0.001
+        return n
+
+    assert 49 <= count(0.0, 1.0) <= 51
+    assert gcs.command(mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL, lpn, 100_000, now=1.0).result == 0  # type: ignore[union-attr]
+    assert 9 <= count(1.0, 2.0) <= 11
+    assert gcs.command(mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL, lpn, -1, now=2.0).result == 0  # type: ignore[union-attr]
+    assert count(2.0, 3.0) == 0
+    assert gcs.command(mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL, lpn, 0, now=3.0).result == 0  # type: ignore[union-attr]
+    assert 49 <= count(3.0, 4.0) <= 51
+
+
+def test_telemetry_timestamps_are_simulation_time_and_ned() -> None:
+    vehicle, gcs = hovering(z=10.0)
+    vehicle.kin.velocity[:] = (1.0, 2.0, 3.0)  # ENU
+    msgs = gcs.drain(123.456)
+    lpn = [m for m in msgs if m.get_type() == "LOCAL_POSITION_NED"][0]
+    assert lpn.time_boot_ms == 123456
+    assert (lpn.x, lpn.y, lpn.z) == (2.0, 1.0, -10.0)
+    assert (lpn.vx, lpn.vy, lpn.vz) == (2.0, 1.0, -3.0)
+    gpi = [m for m in msgs if m.get_type() == "GLOBAL_POSITION_INT"][0]
+    assert gpi.time_boot_ms == 123456 and gpi.relative_alt == 10000
+    assert gpi.lat > 47.397742e7 and gpi.lon > 8.545594e7  # north and east of home
+    gps = [m for m in msgs if m.get_type() == "GPS_RAW_INT"][0]
+    assert gps.fix_type == 3 and gps.time_usec == 123456000
+    ess = [m for m in msgs if m.get_type() == "EXTENDED_SYS_STATE"][0]
+    assert ess.landed_state == mavlink2.MAV_LANDED_STATE_IN_AIR
+
+
+def test_frame_conversion_is_an_involution() -> None:
+    v = np.array([[1.0, 2.0, 3.0], [-4.0, 5.0, -6.0]])
+    np.testing.assert_allclose(enu_to_ned(v), [[2.0, 1.0, -3.0], [5.0, -4.0, 6.0]])
+    np.testing.assert_allclose(ned_to_enu(enu_to_ned(v)), v)
+
+
+@pytest.mark.parametrize("message_class, values", [
+    (mavlink2.MAVLink_local_position_ned_message, (123456, 1.5, -2.25, -10.0, 0.1, 0.0, -0.3)),
+    (mavlink2.MAVLink_local_position_ned_message, (0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)),
+    (mavlink2.MAVLink_attitude_message, (99, 0.01, -0.02, 3.0, 0.0, 0.0, 0.5)),
+    (mavlink2.MAVLink_global_position_int_message, (5, 473977420, 85455940, 498000, 10000, -12, 30, 0, 35999)),
+])
+def test_fast_packer_matches_pymavlink_byte_for_byte(message_class: type, values: tuple) -> None:
+    fast = mavlink2.MAVLink(None, srcSystem=42, srcComponent=1)
+    ref = mavlink2.MAVLink(None, srcSystem=42, srcComponent=1)
+    packer = FastPacker(message_class)
+    for seq in range(300):  # across the sequence wrap
+        fast.seq = ref.seq = seq % 256
+        expected = message_class(*values).pack(ref)
+        assert packer.pack(fast, *values) == expected
+        assert fast.seq == (seq + 1) % 256
+
+
+def test_takeoff_from_the_ground_then_land_and_disarm_in_a_fleet() -> None:
+    mission = parse_mission(mission_dict(
+        [("leader", (0.0, 0.0, 4.0), None), ("leader", (4.0, 0.0, 4.0), None),
+         ("follower", (2.0, 3.0, 4.0), (2.0, 2.0, 4.0))], [(1, 3), (2, 3)]))
+    fleet = SimFleet(mission, spawn="ground")
+    vehicle = fleet.vehicle(3)
+    gcs = Gcs(vehicle)
+    assert not vehicle.armed and vehicle.landed and fleet.position_enu(3)[2] == 0.0
+
+    def run(t0: float, t1: float, until: object = None) -> float:
+        t = t0
+        while t < t1:
+            t += 0.01
+            fleet.datagrams_to_send(t)
+            if until is not None and until():  # type: ignore[operator]
+                break
+        return t
+
+    ack = gcs.command(mavlink2.MAV_CMD_NAV_TAKEOFF, now=0.0)
+    assert ack is not None and ack.result == mavlink2.MAV_RESULT_TEMPORARILY_REJECTED  # disarmed
+    assert gcs.command(mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 1, now=0.0).result == 0  # type: ignore[union-attr]
+    assert gcs.command(mavlink2.MAV_CMD_NAV_TAKEOFF, *([math.nan] * 7), now=0.0).result == 0  # type: ignore[union-attr]
+    assert vehicle.mode == MODE_TAKEOFF
+    t = run(0.0, 10.0, lambda: vehicle.mode == MODE_HOLD)
+    assert vehicle.mode == MODE_HOLD
+    assert abs(fleet.position_enu(3)[2] - 2.5) < 0.15  # MIS_TAKEOFF_ALT
+    assert gcs.command(mavlink2.MAV_CMD_NAV_LAND, now=t).result == 0  # type: ignore[union-attr]
+    t = run(t, t + 20.0, lambda: not vehicle.armed)
+    assert not vehicle.armed and vehicle.landed and fleet.position_enu(3)[2] == 0.0
+    np.testing.assert_allclose(fleet.position_enu(3)[:2], [2.0, 2.0], atol=0.2)
