@@ -256,3 +256,27 @@ def test_every_link_needs_an_endpoint() -> None:
     with pytest.raises(TransportError, match="vehicles \\[5\\]"):
         FleetTransport({4: VehicleLink(4, 4), 5: VehicleLink(5, 5)}, {4: ("udpin", "127.0.0.1", 0)},
                        Recorder())
+
+
+def test_speed_scales_the_fleet_clock_and_the_timers() -> None:
+    async def scenario() -> None:
+        loop = asyncio.get_running_loop()
+        sink_t, sink = await loop.create_datagram_endpoint(Collector, local_addr=("127.0.0.1", 0))
+        port = sink_t.get_extra_info("sockname")[1]
+        link = VehicleLink(8, 8, heartbeat_period=1.0)
+        gcs = FleetTransport({8: link}, {8: ("udpout", "127.0.0.1", port)}, Recorder(), speed=10.0)
+        await gcs.start()
+        try:
+            assert gcs.now() == pytest.approx(10.0 * loop.time(), abs=0.05)
+            await asyncio.sleep(0.5)  # 5 s of fleet time: about 5 heartbeats, not 1
+            beats = 0
+            while not sink.queue.empty():
+                beats += sum(m.get_type() == "HEARTBEAT" for m in messages(sink.queue.get_nowait()))
+            assert 3 <= beats <= 7
+        finally:
+            gcs.close()
+            sink_t.close()
+
+    run(scenario)
+    with pytest.raises(TransportError, match="speed"):
+        FleetTransport({}, {}, Recorder(), speed=0.0)
