@@ -284,7 +284,6 @@ def _frames(data: bytes) -> list[tuple[int, int]] | None:
     return out if out else None
 
 
-
 @dataclass(slots=True)
 class _Pending:
     command: int
