@@ -281,61 +281,71 @@ class Dynamics:
         # Eq. (5): the fault is added to the command the inner loop receives.
         if self.fault is not None and any_perturbed:
             f = np.asarray(self.fault(t, self.ids, p[:, :d]), dtype=float)
-            self.fault_applied[:, :d] = np.where(perturbed[:, None], f, 0.0)
+            self.fault_applied[:, :d] = f * perturbed[:, None]
             w += self.fault_applied
-        else:
-            self.fault_applied[:] = 0.0
-        w[~armed] = 0.0
-        w[~armed & ~on_ground, 2] = -DISARMED_SINK_SPEED
-        norm = np.linalg.norm(w, axis=1)
-        over = norm > prm.max_speed
-        if over.any():
-            w[over] *= (prm.max_speed / norm[over])[:, None]
+        elif self.fault is not None:
+            self.fault_applied.fill(0.0)
+        if not armed.all():
+            w[~armed] = 0.0
+            w[~armed & ~on_ground, 2] = -DISARMED_SINK_SPEED
+        wx, wy, wz = w[:, 0], w[:, 1], w[:, 2]
+        norm2 = wx * wx + wy * wy + wz * wz
+        vmax = prm.max_speed
+        if (norm2 > vmax * vmax).any():
+            w *= np.minimum(1.0, vmax / np.sqrt(np.maximum(norm2, 1e-300)))[:, None]
         # 1. reference velocity: first-order lag (exact discretisation).
-        r_old = self.reference.copy()
-        self.reference += self._alpha_v * (w - self.reference)
-        r = self.reference
-        # 2. attitude toward +r or -r, whichever is within 90 degrees of e.
-        e = heading_unit(self.chi, self.gamma)
-        rn = np.linalg.norm(r, axis=1)
+        ref = self.reference
+        r_old = ref.copy()
+        ref += self._alpha_v * (w - ref)
+        rx, ry, rz = ref[:, 0], ref[:, 1], ref[:, 2]
+        # 2. attitude toward +r or -r, whichever is within 90 degrees of e(chi, gamma).
+        chi, gamma = self.chi, self.gamma
+        cc, sc, cg, sg = np.cos(chi), np.sin(chi), np.cos(gamma), np.sin(gamma)
+        sign = np.where(rx * cc * cg + ry * cc * sg + rz * sc < 0.0, -1.0, 1.0)
+        rh = np.hypot(rx, ry)
+        rn = np.hypot(rh, rz)
         steer = rn > _MIN_DIRECTION
-        direction = r / np.where(steer, rn, 1.0)[:, None]
-        flip = np.einsum("ij,ij->i", direction, e) < 0.0
-        direction[flip] *= -1.0
-        chi_d = np.arcsin(np.clip(direction[:, 2], -1.0, 1.0))
-        horizontal = np.hypot(direction[:, 0], direction[:, 1]) > _MIN_HORIZONTAL
-        gamma_d = np.where(horizontal, np.arctan2(direction[:, 1], direction[:, 0]), self.gamma)
+        chi_d = np.arctan2(sign * rz, rh)  # = asin of the unit direction's z, in [-pi/2, pi/2]
+        gamma_d = np.where(rh > _MIN_HORIZONTAL * rn, np.arctan2(sign * ry, sign * rx), gamma)
         gain = self._alpha_a / dt
-        omega_chi = np.where(steer, np.clip(gain * (chi_d - self.chi), -prm.max_rate, prm.max_rate), 0.0)
-        omega_gamma = np.where(steer, np.clip(gain * _wrap(gamma_d - self.gamma), -prm.max_rate, prm.max_rate), 0.0)
-        self.chi += omega_chi * dt
-        self.gamma = _wrap(self.gamma + omega_gamma * dt)
+        rate = prm.max_rate
+        omega_chi = np.clip(gain * (chi_d - chi), -rate, rate) * steer
+        omega_gamma = np.clip(gain * _wrap(gamma_d - gamma), -rate, rate) * steer
+        chi += omega_chi * dt
+        gamma += omega_gamma * dt
+        self.gamma = gamma = _wrap(gamma)
         # 3. speed along the new heading; model (3).
-        e = heading_unit(self.chi, self.gamma)
-        self.speed = np.clip(np.einsum("ij,ij->i", r, e), -prm.max_speed, prm.max_speed)
-        pdot = self.speed[:, None] * e
+        cc, sc, cg, sg = np.cos(chi), np.sin(chi), np.cos(gamma), np.sin(gamma)
+        ex, ey, ez = cc * cg, cc * sg, sc
+        speed = np.clip(rx * ex + ry * ey + rz * ez, -vmax, vmax)
+        pdot = self.velocity
+        pdot[:, 0] = speed * ex
+        pdot[:, 1] = speed * ey
+        pdot[:, 2] = speed * ez
         # Eq. (4)/(6): the unknown drift, at the delayed position.
         if self.drift is not None and any_perturbed:
             delayed = self.delayed_position()
             phi = np.asarray(self.drift(t, self.ids, delayed[:, :d]), dtype=float)
-            self.drift_applied[:, :d] = np.where(perturbed[:, None], phi, 0.0)
+            self.drift_applied[:, :d] = phi * perturbed[:, None]
             pdot += self.drift_applied
-        else:
-            self.drift_applied[:] = 0.0
+        elif self.drift is not None:
+            self.drift_applied.fill(0.0)
         # The ground: landed vehicles stay put, nothing goes below z = 0.
         landed = on_ground & ~airborne
-        pdot[landed] = 0.0
-        self.reference[landed] = 0.0
-        self.speed[landed] = 0.0
+        if landed.any():
+            pdot[landed] = 0.0
+            ref[landed] = 0.0
+            speed[landed] = 0.0
+        self.speed = speed
         p += pdot * dt
         below = p[:, 2] < 0.0
         if below.any():
             p[below, 2] = 0.0
             pdot[below, 2] = np.maximum(pdot[below, 2], 0.0)
-            self.reference[below, 2] = np.maximum(self.reference[below, 2], 0.0)
+            ref[below, 2] = np.maximum(ref[below, 2], 0.0)
             landed = landed | below
-        self.velocity[:] = pdot
-        self.acceleration[:] = (self.reference - r_old) / dt
+        np.subtract(ref, r_old, out=self.acceleration)
+        self.acceleration *= 1.0 / dt
         self.landed[:] = landed
         self.t = t + dt
         size = self._history.shape[0]
