@@ -100,6 +100,8 @@ class BearingSensor:
         beta = np.where(valid[:, None], eta / safe[:, None], 0.0)
         stamp = np.minimum(t[self._i], t[self._j])
         stamp = np.where(valid & ~np.isnan(stamp), stamp, -np.inf)
+        for a in (beta, stamp, valid):
+            a.setflags(write=False)  # a measurement is a value: frozen all the way down
         return Bearings(pairs=self.pairs, beta=beta, stamp=stamp, follower_of=self.follower_of, valid=valid)
 
     def per_follower(self, bearings: Bearings, k: int

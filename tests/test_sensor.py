@@ -6,6 +6,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from gcs_bearing import formation
 from gcs_bearing.mission import load_mission
@@ -118,3 +120,27 @@ def test_wrong_stamp_shape_and_follower_index_are_refused(case3) -> None:  # typ
     b = sensor.measure(case3.p0, np.zeros(6))
     with pytest.raises(SensorError, match="follower index 4"):
         sensor.per_follower(b, 4)
+
+
+def test_a_measurement_cannot_be_modified_downstream(case3) -> None:  # type: ignore[no-untyped-def]
+    b = BearingSensor(case3).measure(case3.p0, np.zeros(case3.n))
+    for a in (b.beta, b.stamp, b.valid, b.pairs, b.follower_of):
+        with pytest.raises(ValueError):
+            a[0] = 0
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.integers(0, 2**32 - 1))
+def test_bearings_are_unit_and_follow_the_geometry_for_random_fleets(seed: int) -> None:
+    geo = load_mission(CONFIGS / "case1.yaml").geometry()
+    sensor = BearingSensor(geo)
+    rng = np.random.default_rng(seed)
+    p = rng.normal(scale=20.0, size=(geo.n, geo.d))
+    b = sensor.measure(p, rng.uniform(0, 10, geo.n))
+    assert b.all_valid
+    np.testing.assert_allclose(np.linalg.norm(b.beta, axis=1), 1.0)
+    # β_ij = −β_ji wherever both ends are followers (each senses the other)
+    rows = {(int(i), int(j)): k for k, (i, j) in enumerate(b.pairs)}
+    for (i, j), k in rows.items():
+        if (j, i) in rows:
+            np.testing.assert_allclose(b.beta[k], -b.beta[rows[(j, i)]])
