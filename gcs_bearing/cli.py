@@ -295,6 +295,227 @@ def _simulation_plots(mission: Mission, result: Any, other: Any, compare: str | 
     return figures
 
 
+# --------------------------------------------------------------------------- run, demo, plot
+
+
+def _fly(mission: Mission, *, until: float | None, speed: float, log_dir: Path | None,
+         quiet: bool, bus: Any = None) -> Any:
+    """Run the coordinator daemon once; returns its Summary (exit code inside)."""
+    import asyncio
+
+    from gcs_bearing.coordinator import Daemon
+    from gcs_bearing.live import make_view
+    from gcs_bearing.record import TLOG_NAME, RunRecorder, TlogWriter
+    from gcs_bearing.transport import TransportError
+
+    tlog = recorder = None
+    if log_dir is not None:
+        log_dir.mkdir(parents=True, exist_ok=True)
+        tlog = TlogWriter(log_dir / TLOG_NAME)
+        recorder = RunRecorder(mission)
+    view = make_view(False if quiet else None)
+    daemon = Daemon(mission, until=until, speed=speed, bus=bus, view=view, tlog=tlog, recorder=recorder)
+    try:
+        summary = asyncio.run(daemon.run())
+    except TransportError as exc:
+        raise fail(str(exc)) from None
+    finally:
+        if tlog is not None:
+            tlog.close()
+    if recorder is not None and log_dir is not None:
+        recorder.save(log_dir, summary)
+    return summary
+
+
+def _run_lines(summary: Any, tolerance: float) -> list[str]:
+    s = summary
+    return [
+        f"{s.mission}: law {s.law}, flew to t = {s.t_end:.2f} s, exit {s.exit_code}: {s.reason}",
+        f"  formation error ||xi||: {_fmt(s.formation_error, ' m')}   (largest follower "
+        f"{_fmt(s.max_follower_error, ' m')}, tolerance {tolerance:g} m)",
+        f"  converged (stays below tolerance) at: {_fmt(s.converged_at, ' s')}",
+        f"  min distance between agents: {_fmt(s.min_distance, ' m')}",
+        f"  max command ||u_i||: {_fmt(s.max_command, ' m/s')}",
+    ]
+
+
+def _refuse_unflyable(mission: Mission, mission_path: Path, force: bool) -> None:
+    from gcs_bearing.checks import check_mission
+
+    report = check_mission(mission)
+    if report.refusals and not force:
+        raise fail(f"{mission_path}: {report.refusals[0]}")
+    for r in report.refusals:
+        _echo_warning(f"(--force) {r}")
+    for w in report.warnings:
+        _echo_warning(w)
+
+
+def _finish_run(summary: Any, mission: Mission, json_out: bool, log_dir: Path | None,
+                figures: list[Path] | None = None) -> None:
+    import json
+
+    out = summary.as_dict()
+    if log_dir is not None:
+        out["log"] = str(log_dir)
+    if figures:
+        out["figures"] = [str(f) for f in figures]
+    if json_out:
+        typer.echo(json.dumps(out))
+    else:
+        for line in _run_lines(summary, mission.control.tolerance):
+            typer.echo(line)
+        if log_dir is not None:
+            typer.echo(f"  log: {log_dir} (mavlink.tlog, run.npz, summary.json)")
+        if figures:
+            typer.echo(f"  figures: {', '.join(str(f) for f in figures)}")
+
+
+@app.command()
+def run(
+    mission_path: Path = typer.Argument(..., metavar="MISSION", help="mission YAML file"),
+    until: float | None = typer.Option(None, "--until", min=0.0,
+                                       help="end the run at this mission time (s since forming began)"),
+    log_dir: Path | None = typer.Option(None, "--log", help="write mavlink.tlog, run.npz and summary.json here"),
+    json_out: bool = typer.Option(False, "--json", help="print the summary as one JSON object on stdout"),
+    speed: float = typer.Option(1.0, "--speed", min=0.01,
+                                help="clock scale, matching `vehicle-sim --speed` (every rate and timeout scales)"),
+    force: bool = typer.Option(False, "--force", help="fly a start that breaks (39) anyway"),
+    quiet: bool = typer.Option(False, "--quiet", help="log lines instead of the live table, even on a terminal"),
+) -> None:
+    """The coordinator daemon: fly the mission's vehicles into formation over MAVLink.
+
+    Exit 0 done, 2 bad input, 3 a vehicle was missing, lost or failed (named on stderr),
+    130 interrupted (every vehicle switched to Hold first).
+    """
+    mission = mission_or_exit(mission_path)
+    _refuse_unflyable(mission, mission_path, force)
+    if until is None and mission.control.settle_time is None:
+        _echo_warning("neither --until nor control.settle_time is set: flying until interrupted")
+    summary = _fly(mission, until=until, speed=speed, log_dir=log_dir, quiet=quiet)
+    _finish_run(summary, mission, json_out, log_dir)
+    if summary.exit_code != EXIT_OK:
+        raise fail(summary.reason, summary.exit_code)
+
+
+def _record_figures(log_dir: Path, out_dir: Path | None = None) -> list[Path]:
+    import numpy as np
+
+    from gcs_bearing import plot
+    from gcs_bearing.record import load_run
+
+    rec = load_run(log_dir)
+    if rec.t.size < 2:
+        raise ValueError(f"{log_dir}: the run record holds {rec.t.size} tick(s); nothing to plot")
+    ids = [int(i) for i in rec.ids]
+    # Ticks where a position was unknown are carried forward so lines stay unbroken.
+    p = rec.positions.copy()
+    for k in range(1, p.shape[0]):
+        bad = ~np.isfinite(p[k])
+        p[k][bad] = p[k - 1][bad]
+    return plot.simulation_figures(out_dir or log_dir, rec.t, p, rec.commands, rec.xi, rec.p_star,
+                                   rec.edges, ids, rec.n_leaders, name=rec.mission)
+
+
+@app.command("plot")
+def plot_command(
+    log_dir: Path = typer.Argument(..., metavar="LOG_DIR", help="a `run --log` directory"),
+    out_dir: Path | None = typer.Option(None, "--out", help="write the PNGs here (default: LOG_DIR)"),
+) -> None:
+    """Paper-style figures (trajectories, ||xi_i(t)||, control inputs, snapshots) from a run's log."""
+    from gcs_bearing.record import RecordError
+
+    try:
+        figures = _record_figures(log_dir, out_dir)
+    except (RecordError, ValueError) as exc:
+        raise fail(str(exc)) from None
+    typer.echo(f"figures in {out_dir or log_dir}: " + ", ".join(f.name for f in figures))
+
+
+DEMO_MISSION = Path("configs/case3-mavlink.yaml")
+
+
+@app.command()
+def demo(
+    mission_path: Path = typer.Argument(DEMO_MISSION, metavar="[MISSION]",
+                                        help="mission YAML file (default configs/case3-mavlink.yaml)"),
+    until: float = typer.Option(30.0, "--until", min=0.0, help="mission time to fly, s"),
+    log_dir: Path = typer.Option(Path("runs/demo"), "--log", help="log and figures directory"),
+    json_out: bool = typer.Option(False, "--json", help="print the summary as one JSON object on stdout"),
+    speed: float = typer.Option(1.0, "--speed", min=0.01, help="run vehicle-sim and the coordinator this much faster"),
+    seed: int = typer.Option(0, "--seed", help="vehicle-sim's random seed"),
+    quiet: bool = typer.Option(False, "--quiet", help="log lines instead of the live table"),
+) -> None:
+    """The whole loop on one machine: vehicle-sim as a child process + the coordinator.
+
+    Exits 0 only if the formation was reached (||xi|| below control.tolerance and staying there).
+    """
+    from gcs_bearing.record import RecordError
+
+    mission = mission_or_exit(mission_path)
+    _refuse_unflyable(mission, mission_path, False)
+    child = _start_vehicle_sim(mission_path, speed, seed)
+    try:
+        summary = _fly(mission, until=until, speed=speed, log_dir=log_dir, quiet=quiet)
+    finally:
+        _stop_child(child)
+    try:
+        figures = _record_figures(log_dir)
+    except (RecordError, ValueError) as exc:
+        _echo_warning(f"no figures: {exc}")
+        figures = []
+    _finish_run(summary, mission, json_out, log_dir, figures)
+    if summary.exit_code != EXIT_OK:
+        raise fail(summary.reason, summary.exit_code)
+    if summary.converged_at is None:
+        raise fail(f"the formation was not reached: ||xi|| = {_fmt(summary.formation_error, ' m')} "
+                   f"at t = {summary.t_end:.2f} s, tolerance {mission.control.tolerance:g} m", EXIT_LOST)
+
+
+def _start_vehicle_sim(mission_path: Path, speed: float, seed: int) -> Any:
+    """``vehicle-sim MISSION --speed X --seed S`` as a child; returns once it says it is ready."""
+    import subprocess
+    import threading
+    import time
+
+    exe = Path(sys.executable).with_name("vehicle-sim")
+    cmd = [str(exe)] if exe.exists() else [sys.executable, "-m", "vehicle_sim.server"]
+    cmd += [str(mission_path), "--speed", repr(float(speed)), "--seed", str(seed)]
+    child = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                             stderr=subprocess.PIPE, text=True)
+    ready = threading.Event()
+
+    def pump() -> None:  # forward the child's stderr, noting its ready line
+        assert child.stderr is not None
+        for line in child.stderr:
+            if "ready" in line.lower():
+                ready.set()
+            sys.stderr.write(f"[vehicle-sim] {line}")
+        ready.set()
+
+    threading.Thread(target=pump, daemon=True).start()
+    deadline = time.monotonic() + 20.0
+    while not ready.wait(0.1):
+        if child.poll() is not None or time.monotonic() > deadline:
+            break
+    if child.poll() is not None:
+        raise fail(f"vehicle-sim exited with code {child.returncode} before it was ready")
+    return child
+
+
+def _stop_child(child: Any) -> None:
+    """Stop the child by its pid: SIGTERM, then SIGKILL after 5 s."""
+    import subprocess
+
+    if child.poll() is None:
+        child.terminate()
+        try:
+            child.wait(timeout=5.0)
+        except subprocess.TimeoutExpired:
+            child.kill()
+            child.wait(timeout=5.0)
+
+
 def main() -> None:
     app(prog_name="gcs-bearing")
 

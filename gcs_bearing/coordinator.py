@@ -40,9 +40,22 @@ from typing import Protocol as TypingProtocol
 import numpy as np
 
 from gcs_bearing import formation
+from gcs_bearing.frames import enu_to_ned, ned_to_enu
+from gcs_bearing.link import (
+    CommandFailed,
+    Event,
+    LinkLost,
+    LinkRestored,
+    NonFiniteSetpoint,
+    StatusChanged,
+    StatusText,
+    VehicleLink,
+    WrongSysid,
+)
 from gcs_bearing.mission import Mission
 from gcs_bearing.protocols import Law, make_law, saturate
 from gcs_bearing.sensor import BearingSensor
+from gcs_bearing.transport import FleetTransport
 
 __all__ = [
     "EXIT_DONE",
@@ -68,6 +81,8 @@ __all__ = [
     "Coordinator",
     "SequenceConfig",
     "follower_bearings",
+    "Daemon",
+    "DaemonStats",
 ]
 
 EXIT_DONE = 0
@@ -734,3 +749,196 @@ class Coordinator:
             exit_code=self.exit_code if self.exit_code is not None else 0,
             reason=self.reason,
         )
+
+
+# --------------------------------------------------------------------------- the asyncio shell
+
+
+@dataclass(slots=True)
+class DaemonStats:
+    """What the benchmark reads: per tick, the cost and the freshness of the loop."""
+
+    ticks: int = 0
+    overruns: int = 0  # ticks that started more than 5 periods late (the schedule resynced)
+    tick_to_wire: list[float] = field(default_factory=list)  # wall s from tick start to last sendto
+    telemetry_age: list[float] = field(default_factory=list)  # clock s, per vehicle, at compute time
+    setpoints: int = 0
+    started_wall: float = 0.0
+    forming_wall: float | None = None
+    ended_wall: float = 0.0
+    forming_setpoints: int = 0
+
+
+class Daemon:
+    """The coordinator over real UDP: one :class:`FleetTransport`, one tick task.
+
+    All logic is in :class:`Coordinator`; this class turns link state into
+    :class:`VehicleView`, link events into notices, actions into link calls,
+    and sleeps until the next tick. Its clock is ``speed × loop.time()``
+    (``vehicle-sim --speed`` runs the same clock), so every rate, timeout and
+    grace period of the mission is in simulated seconds.
+    """
+
+    def __init__(self, mission: Mission, *, until: float | None = None, speed: float = 1.0,
+                 bus: ControllerBus | None = None, config: SequenceConfig | None = None,
+                 view: object | None = None, tlog: object | None = None, recorder: object | None = None,
+                 keep_stats: bool = False) -> None:
+        self.mission = mission
+        self.speed = float(speed)
+        self.bus = bus if bus is not None else EmbeddedControllers(make_controllers(mission))
+        self.coord = Coordinator(mission, self.bus, until=until, config=config)
+        self.view = view
+        self.tlog = tlog
+        self.recorder = recorder
+        self.keep_stats = keep_stats
+        self.stats = DaemonStats()
+        self._pending: list[Action] = []
+        self._finished: Finished | None = None
+        self._wake: object | None = None
+        ctl = mission.control
+        self.links = {
+            int(a.id): VehicleLink(int(a.id), mission.sysid(a.id), link_timeout=ctl.link_timeout,
+                                   position_rate_hz=max(50.0, float(ctl.rate_hz)))
+            for a in mission.agents
+        }
+        self.transport = FleetTransport(
+            self.links, {int(a.id): mission.endpoint(a.id) for a in mission.agents},
+            on_event=self._on_event, on_datagram=self._on_datagram if tlog is not None else None,
+            speed=self.speed)
+
+    # ------------------------------------------------------------------ callbacks (sync)
+
+    def _on_datagram(self, direction: str, agent: int, data: bytes, now: float) -> None:
+        self.tlog.write(data)  # type: ignore[union-attr]
+
+    def _on_event(self, agent: int, event: Event) -> None:
+        now = self.transport.now()
+        coord = self.coord
+        if isinstance(event, WrongSysid):
+            self._pending += coord.wrong_sysid(agent, event.sysid, now)
+        elif isinstance(event, CommandFailed):
+            self._pending += coord.command_failed(agent, event.name, event.result_name, event.message, now)
+        elif isinstance(event, LinkLost):
+            coord._note(f"agent {agent}: link lost (silent for {event.silent_for:.2f} s)")
+        elif isinstance(event, LinkRestored):
+            coord._note(f"agent {agent}: link restored")
+        elif isinstance(event, StatusText):
+            coord._note(f"agent {agent} says: {event.text}")
+        elif isinstance(event, StatusChanged) and event.old is not None and event.old.mode != event.new.mode:
+            coord._note(f"agent {agent}: mode {event.old.mode} -> {event.new.mode}")
+
+    def interrupt(self, why: str) -> None:
+        """SIGINT/SIGTERM (from the signal handler): every vehicle to Hold, exit 130."""
+        self._pending += self.coord.interrupt(self.transport.now(), why)
+
+    # ------------------------------------------------------------------ the loop
+
+    def views(self) -> dict[int, VehicleView]:
+        out: dict[int, VehicleView] = {}
+        for agent, link in self.links.items():
+            pos = link.position
+            status = link.status
+            out[agent] = VehicleView(
+                connected=link.connected,
+                position=None if pos is None else ned_to_enu(pos.position_ned),
+                received_at=None if pos is None else pos.received_at,
+                mode=None if status is None else status.mode,
+                armed=None if status is None else status.armed,
+                landed=None if status is None or status.landed_state is None else status.landed_state == 1,
+            )
+        return out
+
+    def _execute(self, actions: list[Action], now: float) -> None:
+        links = self.links
+        for a in actions:
+            if isinstance(a, Finished):
+                self._finished = a
+                continue
+            link = links[a.agent]
+            try:
+                if isinstance(a, SendVelocity):
+                    link.set_velocity_ned(enu_to_ned(a.velocity), now)
+                    self.stats.setpoints += 1
+                elif isinstance(a, SendPosition):
+                    link.set_position_ned(enu_to_ned(a.position), now)
+                    self.stats.setpoints += 1
+                elif isinstance(a, Arm):
+                    link.arm(now)
+                elif isinstance(a, RequestOffboard):
+                    link.set_mode_offboard(now)
+                elif isinstance(a, RequestHold):
+                    link.set_mode_hold(now)
+            except NonFiniteSetpoint as exc:  # the coordinator never builds one; belt and braces
+                self.coord._note(f"warning: {exc}")
+
+    def _drain_events(self) -> None:
+        view = self.view
+        for text in self.coord.drain_events():
+            if view is not None:
+                view.event(text)  # type: ignore[attr-defined]
+
+    async def run(self) -> Summary:
+        import asyncio  # noqa: PLC0415
+        import signal  # noqa: PLC0415
+        import time  # noqa: PLC0415
+
+        loop = asyncio.get_running_loop()
+        await self.transport.start()
+        installed = []
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            try:
+                loop.add_signal_handler(sig, self.interrupt, sig.name)
+                installed.append(sig)
+            except (NotImplementedError, RuntimeError):  # not the main thread
+                pass
+        view = self.view
+        if view is not None:
+            view.start()  # type: ignore[attr-defined]
+        period = 1.0 / float(self.mission.control.rate_hz)
+        clock = self.transport.now
+        coord = self.coord
+        stats = self.stats
+        stats.started_wall = time.perf_counter()
+        next_tick = clock()
+        try:
+            while self._finished is None:
+                t0 = time.perf_counter()
+                now = clock()
+                views = self.views()
+                actions = self._pending + coord.step(now, views)
+                self._pending = []
+                self._execute(actions, now)
+                self.transport.flush_all()
+                if coord.phase in (Phase.FORMING, Phase.PAUSED):
+                    if stats.forming_wall is None:
+                        stats.forming_wall = t0
+                    stats.forming_setpoints += sum(isinstance(a, (SendPosition, SendVelocity)) for a in actions)
+                    if self.keep_stats:
+                        stats.tick_to_wire.append(time.perf_counter() - t0)
+                        stats.telemetry_age.extend(now - w.received_at for w in views.values()
+                                                   if w.received_at is not None)
+                    report = coord.last_report
+                    if self.recorder is not None and report is not None and report.now == now:
+                        self.recorder.add(report)  # type: ignore[attr-defined]
+                if view is not None:
+                    view.update(coord, views, now)  # type: ignore[attr-defined]
+                self._drain_events()
+                stats.ticks += 1
+                next_tick += period
+                late = clock() - next_tick
+                if late > 5 * period:
+                    stats.overruns += 1
+                    next_tick = clock()
+                await asyncio.sleep(max(0.0, (next_tick - clock()) / self.speed))
+            # Give the final Hold commands a moment to be acknowledged on the wire.
+            self.transport.flush_all()
+            await asyncio.sleep(0.02)
+        finally:
+            stats.ended_wall = time.perf_counter()
+            for sig in installed:
+                loop.remove_signal_handler(sig)
+            self._drain_events()
+            if view is not None:
+                view.stop()  # type: ignore[attr-defined]
+            self.transport.close()
+        return coord.summary()

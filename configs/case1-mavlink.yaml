@@ -1,0 +1,62 @@
+# Case 1 (CASES.md: two hexagons hinged on the leader edge, 3D, eight followers,
+# lambda_min(B_ff) ~ 0.056) made flyable over MAVLink at 100 Hz: the same formation,
+# graph, drift (67), faults (68), law (9) and k_f = 20 as configs/case1.yaml, with the
+# boundary layer delta of our regularised (9) sized for the rate instead of 0.03.
+#
+# Inside the layer the per-edge gain of R zeta/max(||zeta||, delta)^2 is k_f + R/delta^2:
+# ~2200/s at delta = 0.03, far too stiff for a 100 Hz loop with a 0.1 s velocity lag
+# (`check`'s sampled-loop rule asks delta >= 0.142 at 100 Hz). A sampled-data model
+# (zero-order hold at 1/rate_hz, 0.1 s velocity lag, 5 m/s limit, (67)/(68) on), 60 s:
+# final ||xi|| (largest over the second half in brackets)
+#   (9),  k_f 20:  100 Hz delta 0.15 -> 0.15 (0.45), delta 0.2 -> 0.25 (0.69)
+#   (51), Gamma 10: 100 Hz eps 0.1 -> 0.095 (0.38) but `check` calls it too stiff, eps 0.17
+#                  -> 0.15 (0.44); 50 Hz eps 0.1 -> 0.25 (0.92), eps 0.2 -> 0.22 (0.72)
+# (51) is as good but its collision-free condition (39) fails for the paper's starts
+# (||xi(0)|| = 10.3 > 0.35), so `check` refuses it without --force; (9) has no such
+# condition. The weak mode of B_ff (small lambda_min) limits accuracy, and the error
+# swings with the |sin(t/10)| of the drift, so case 1 is much harder to fly than case 3.
+name: case1-mavlink
+dimension: 3
+agents:
+  - {id: 1,  role: leader,   target: [2.0, 1.0, 6.0]}
+  - {id: 2,  role: leader,   target: [4.0, 1.0, 6.0]}
+  # z = 4.267949 is 6 - sqrt(3), z = 2.535898 is 6 - 2 sqrt(3); y likewise with 1 + sqrt(3), 1 + 2 sqrt(3)
+  - {id: 3,  role: follower, target: [5.0, 1.0, 4.267949192431123],  initial: [5.0, 1.0, 1.0]}
+  - {id: 4,  role: follower, target: [4.0, 1.0, 2.5358983848622456], initial: [4.0, 2.0, 0.0]}
+  - {id: 5,  role: follower, target: [2.0, 4.464101615137754, 6.0],  initial: [3.0, 2.0, 8.0]}
+  - {id: 6,  role: follower, target: [4.0, 4.464101615137754, 6.0],  initial: [3.0, 5.0, 4.0]}
+  - {id: 7,  role: follower, target: [1.0, 2.732050807568877, 6.0],  initial: [1.0, 0.0, 7.0]}
+  - {id: 8,  role: follower, target: [1.0, 1.0, 4.267949192431123],  initial: [3.0, -1.0, 3.0]}
+  - {id: 9,  role: follower, target: [2.0, 1.0, 2.5358983848622456], initial: [4.0, -3.0, 0.0]}
+  - {id: 10, role: follower, target: [5.0, 2.732050807568877, 6.0],  initial: [7.0, 0.0, 2.0]}
+# M = 18: both hexagons' perimeters without the leader-leader edge, plus a fan from
+# the leaders (a hexagon with only its long diagonals would be flexible: B_ff singular).
+edges: [[2, 10], [10, 6], [6, 5], [5, 7], [7, 1], [2, 3], [3, 4], [4, 9], [9, 8], [8, 1],
+        [1, 10], [1, 6], [2, 5], [2, 7], [1, 3], [1, 4], [2, 9], [2, 8]]
+protocol:
+  law: fault_tolerant               # (9) with our boundary layer: R zeta / max(||zeta||, delta)^2
+  gain: 20.0                        # k_f, the paper's value
+  delta: 0.15                       # sized for 100 Hz (see above), not 0.03
+  bound: "1 + sin(t/10)**2"         # R(t) = phi~^2 + f~^2, (10)/(69), non-negative (CASES.md)
+control:
+  rate_hz: 100
+  max_speed: 5.0
+  tolerance: 0.5                    # the sampled loop's swing reaches ~0.45 m (see above)
+  link_timeout: 1.0
+  grace: 5.0
+simulation:
+  nonlinearity:                     # phi_i, eq. (67)
+    - "sin(i*px*pi/10)*sin(t/10)/3"
+    - "-sin(i*py*pi/10)*sin(t/10)/3"
+    - "cos(i*pz*pi/10)*sin(t/10)/3"
+  fault:                            # f_i, eq. (68)
+    - "sin(t+(i-1)*pi/15)/3"
+    - "cos(t+(i-1)*pi/15)/3"
+    - "-cos(t+(i-1)*pi/15)/3"
+  delay: 0.0
+vehicles:
+  base_port: 14540
+  sim_base_port: 14580
+bus:
+  prefix: gcs_bearing/case1-mavlink
+  zenoh: {mode: peer, listen: ["tcp/127.0.0.1:7447"], connect: []}
