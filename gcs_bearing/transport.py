@@ -113,14 +113,16 @@ class _VehicleProtocol(asyncio.DatagramProtocol):
                 events = link.receive_datagram(data, now)
         else:
             events = link.receive_datagram(data, now)
-        if fleet.on_datagram is not None:
-            fleet.on_datagram("in", self.agent_id, data, now)
-        if events:
-            on_event = fleet.on_event
-            for event in events:
-                on_event(self.agent_id, event)
-        self.flush(now)
-        self.arm()
+        try:
+            if fleet.on_datagram is not None:
+                fleet.on_datagram("in", self.agent_id, data, now)
+            if events:
+                on_event = fleet.on_event
+                for event in events:
+                    on_event(self.agent_id, event)
+        finally:  # a failing callback must not stall this vehicle's link
+            self.flush(now)
+            self.arm()
 
     def error_received(self, exc: Exception) -> None:
         self.counters.socket_errors += 1
@@ -182,11 +184,13 @@ class _VehicleProtocol(asyncio.DatagramProtocol):
             return
         now = self.fleet.now()
         events = self.link.poll(now)
-        on_event = self.fleet.on_event
-        for event in events:
-            on_event(self.agent_id, event)
-        self.flush(now)
-        self.arm()
+        try:
+            on_event = self.fleet.on_event
+            for event in events:
+                on_event(self.agent_id, event)
+        finally:  # a failing callback must not stop the heartbeat or the retries
+            self.flush(now)
+            self.arm()
 
     def _conflict(self, source: Address) -> None:
         self.counters.conflicts += 1
@@ -277,8 +281,15 @@ class FleetTransport:
         self._protocols[agent_id] = protocol
 
     def flush(self, agent_id: int) -> None:
-        """Send what the coordinator queued on ``agent_id``'s link (setpoints, commands)."""
-        protocol = self._protocols[agent_id]
+        """Send what the coordinator queued on ``agent_id``'s link (setpoints, commands).
+
+        A no-op once the transport is closed (what is queued stays queued).
+        """
+        protocol = self._protocols.get(agent_id)
+        if protocol is None:
+            if agent_id not in self.links:
+                raise TransportError(f"vehicle {agent_id}: not part of this fleet")
+            return
         protocol.flush(self.now())
         protocol.arm()
 

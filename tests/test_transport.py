@@ -359,3 +359,34 @@ def test_a_vehicle_sim_vehicle_commanded_up_over_udp_climbs() -> None:
             server.close()
 
     run(scenario, timeout=8.0)
+
+
+def test_a_failing_event_callback_does_not_stall_the_link() -> None:
+    async def scenario() -> None:
+        loop = asyncio.get_running_loop()
+        errors: list[dict[str, Any]] = []
+        loop.set_exception_handler(lambda _loop, ctx: errors.append(ctx))
+        _, server = await loop.create_datagram_endpoint(lambda: VehicleServer(MiniPx4(sysid=3)),
+                                                        local_addr=("127.0.0.1", 0))
+        port = server.transport.get_extra_info("sockname")[1]  # type: ignore[union-attr]
+
+        def broken(agent_id: int, event: Event) -> None:
+            raise RuntimeError("coordinator bug")
+
+        gcs = FleetTransport({3: VehicleLink(3, 3)}, {3: ("udpout", "127.0.0.1", port)}, broken)
+        await gcs.start()
+        try:
+            for _ in range(200):  # bounded: 2 s
+                if server.peer.interval is not None:
+                    break
+                await asyncio.sleep(0.01)
+            assert server.peer.interval == pytest.approx(0.02)  # SET_MESSAGE_INTERVAL still went out
+            assert errors and "coordinator bug" in str(errors[0].get("exception"))
+        finally:
+            gcs.close()
+            server.close()
+        gcs.flush(3)  # after close: a no-op, not a crash
+        with pytest.raises(TransportError, match="vehicle 99"):
+            gcs.flush(99)
+
+    run(scenario)
