@@ -2,7 +2,8 @@
 
 One UDP socket (``asyncio.DatagramProtocol``) per vehicle, all on one event
 loop, in the shape of aioquic's ``asyncio/protocol.py``: every received datagram
-is fed to the vehicle's link with ``now = loop.time()``, the link's events go to
+is fed to the vehicle's link with ``now`` = the fleet clock (``speed × loop.time()``,
+``speed`` 1 unless the simulator runs faster), the link's events go to
 ``on_event(agent_id, event)``, what the link queued is sent at once, and one
 timer per link is re-armed from ``next_timer()``.
 
