@@ -289,15 +289,20 @@ def test_frame_conversion_is_an_involution() -> None:
     (mavlink2.MAVLink_local_position_ned_message, (0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)),
     (mavlink2.MAVLink_attitude_message, (99, 0.01, -0.02, 3.0, 0.0, 0.0, 0.5)),
     (mavlink2.MAVLink_global_position_int_message, (5, 473977420, 85455940, 498000, 10000, -12, 30, 0, 35999)),
+    (mavlink2.MAVLink_attitude_quaternion_message, (7, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.25, [0.0] * 4)),
+    (mavlink2.MAVLink_attitude_quaternion_message, (7, 0.9, 0.1, -0.1, 0.4, 0.01, 0.0, 0.25, [0.5, 0, 0, 1.0])),
 ])
 def test_fast_packer_matches_pymavlink_byte_for_byte(message_class: type, values: tuple) -> None:
     fast = mavlink2.MAVLink(None, srcSystem=42, srcComponent=1)
     ref = mavlink2.MAVLink(None, srcSystem=42, srcComponent=1)
     packer = FastPacker(message_class)
+    flat: list = []
+    for v in values:
+        flat.extend(v if isinstance(v, list) else [v])
     for seq in range(300):  # across the sequence wrap
         fast.seq = ref.seq = seq % 256
         expected = message_class(*values).pack(ref)
-        assert packer.pack(fast, *values) == expected
+        assert packer.pack(fast, *flat) == expected
         assert fast.seq == (seq + 1) % 256
 
 

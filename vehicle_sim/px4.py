@@ -23,10 +23,11 @@ MTU allows; clients parse several MAVLink frames per datagram.
 
 from __future__ import annotations
 
+import heapq
 import math
 import struct
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -227,7 +228,7 @@ class FastPacker:
 
     @staticmethod
     def wire_order(message_class: type[mavlink2.MAVLink_message]) -> list[str]:
-        """Field names in the order :meth:`pack` takes them (arrays flattened)."""
+        """Field names in the order :meth:`pack` takes them (array fields take one value per element)."""
         return list(message_class.ordered_fieldnames)
 
     def pack(self, mav: mavlink2.MAVLink, *values: Any) -> bytes:
@@ -238,14 +239,21 @@ class FastPacker:
         header = self._header.pack(253, n, 0, 0, mav.seq, mav.srcSystem, mav.srcComponent,
                                    self.msg_id & 0xFFFF, self.msg_id >> 16)
         body = header + payload[:n]
-        crc = mavlink2.x25crc(body[1:] + self._crc_extra).crc
+        if _mcrf4xx is not None:
+            crc = _mcrf4xx(body[1:] + self._crc_extra, 0xFFFF)
+        else:  # pragma: no cover - pymavlink without fastcrc
+            crc = mavlink2.x25crc(body[1:] + self._crc_extra).crc
         mav.seq = (mav.seq + 1) & 0xFF
         return body + struct.pack("<H", crc)
 
 
+#: fastcrc's CRC-16/MCRF4XX, the function pymavlink's x25crc itself calls (None without fastcrc).
+_mcrf4xx = getattr(mavlink2, "mcrf4xx", None)
+
 _LPN_PACKER = FastPacker(mavlink2.MAVLink_local_position_ned_message)
 _ATT_PACKER = FastPacker(mavlink2.MAVLink_attitude_message)
 _GPI_PACKER = FastPacker(mavlink2.MAVLink_global_position_int_message)
+_ATQ_PACKER = FastPacker(mavlink2.MAVLink_attitude_quaternion_message)
 
 # --------------------------------------------------------------------------- parameters
 
@@ -330,6 +338,7 @@ _SENSORS = (
 class _Stream:
     interval: float  # s; <= 0: off
     next_due: float
+    generation: int = 0
 
 
 @dataclass(slots=True)
@@ -405,6 +414,9 @@ class Px4Vehicle:
         self._params = _default_params(sysid)
         self._param_index = {p.name: k for k, p in enumerate(self._params)}
         self._streams = {mid: _Stream(iv, now) for mid, iv in _DEFAULT_INTERVALS.items()}
+        # (due, msg id, generation): a heap, so a tick looks only at what is due.
+        self._stream_heap = [(now, mid, 0) for mid, s in self._streams.items() if s.interval > 0]
+        heapq.heapify(self._stream_heap)
         self._next_stream = now
         self._next_state = now
         self.armed = armed
@@ -577,17 +589,20 @@ class Px4Vehicle:
     # ------------------------------------------------------------------ telemetry
 
     def _emit_streams(self, now: float) -> None:
-        nxt = math.inf
-        for mid, s in self._streams.items():
-            if s.interval <= 0.0:
-                continue
-            if now >= s.next_due:
-                self._send_message(mid, now)
-                s.next_due += s.interval
-                if s.next_due <= now:  # fell behind: do not burst to catch up
-                    s.next_due = now + s.interval
-            nxt = min(nxt, s.next_due)
-        self._next_stream = nxt
+        heap = self._stream_heap
+        streams = self._streams
+        while heap and heap[0][0] <= now:  # each pass pushes a due time > now: bounded
+            due, mid, gen = heapq.heappop(heap)
+            s = streams[mid]
+            if gen != s.generation or s.interval <= 0.0:
+                continue  # superseded by SET_MESSAGE_INTERVAL
+            self._send_message(mid, now)
+            due += s.interval
+            if due <= now:  # fell behind: do not burst to catch up
+                due = now + s.interval
+            s.next_due = due
+            heapq.heappush(heap, (due, mid, gen))
+        self._next_stream = heap[0][0] if heap else math.inf
 
     def _send_message(self, mid: int, now: float) -> bool:
         emit = self._emitters.get(mid)
@@ -648,8 +663,12 @@ class Px4Vehicle:
         cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
         q = (cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy,
              cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy)
-        self._queue(self.mav.attitude_quaternion_encode(
-            self._time_boot_ms(now), *q, 0.0, 0.0, self._yaw_rate, [0.0, 0.0, 0.0, 0.0]))
+        if self.mav.signing.sign_outgoing:
+            self._queue(self.mav.attitude_quaternion_encode(
+                self._time_boot_ms(now), *q, 0.0, 0.0, self._yaw_rate, [0.0, 0.0, 0.0, 0.0]))
+        else:  # repr_offset_q (float[4]) flattened, zero
+            self._outbox.append(_ATQ_PACKER.pack(
+                self.mav, self._time_boot_ms(now), *q, 0.0, 0.0, self._yaw_rate, 0.0, 0.0, 0.0, 0.0))
 
     def _emit_global_position_int(self, now: float) -> None:
         lat, lon, alt = self._geodetic()
@@ -1076,8 +1095,11 @@ class Px4Vehicle:
             stream.interval = _DEFAULT_INTERVALS.get(mid, 0.0)
         else:
             stream.interval = interval_us * 1e-6
+        stream.generation += 1
         stream.next_due = now
-        self._next_stream = min(self._next_stream, now)
+        if stream.interval > 0.0:
+            heapq.heappush(self._stream_heap, (now, mid, stream.generation))
+            self._next_stream = min(self._next_stream, now)
         return _ACCEPTED
 
     def _command_request_message(self, cmd: _Command, now: float) -> int:
