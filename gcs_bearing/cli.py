@@ -97,9 +97,9 @@ def check(
     json_out: bool = typer.Option(False, "--json", help="print one JSON object on stdout"),
     force: bool = typer.Option(False, "--force",
                                help="accept a start that breaks (39) or a negative bound (as warnings)"),
-    until: float = typer.Option(60.0, "--until", min=0.0, help="horizon over which the bound R(t)/Q(t) is checked, s"),
+    until: float = typer.Option(60.0, "--until", help="horizon over which the bound R(t)/Q(t) is checked, s"),
     law: str | None = typer.Option(None, "--law", help="check for this law instead of protocol.law"),
-    gain: float | None = typer.Option(None, "--gain", min=0.0, help="check for this gain instead of protocol.gain"),
+    gain: float | None = typer.Option(None, "--gain", help="check for this gain instead of protocol.gain"),
 ) -> None:
     """Validate a mission; print N, N_f, M, λ_min(B_ff), κ, c, S_0, the gain bounds (23)/(40), (39), ψ(ε), Ω and the sampled-loop rule."""
     import json
@@ -107,10 +107,12 @@ def check(
     from gcs_bearing.checks import check_mission
 
     _check_law(law)
-    mission = mission_or_exit(mission_path)
     if gain is not None and not gain > 0:
-        raise fail("--gain must be positive")
-    report = check_mission(mission, law=law, gain=gain, horizon=until if until > 0 else 60.0)
+        raise fail(f"--gain must be positive, got {gain}")
+    if not 0 < until < float("inf"):
+        raise fail(f"--until must be a positive number of seconds, got {until}")
+    mission = mission_or_exit(mission_path)
+    report = check_mission(mission, law=law, gain=gain, horizon=until)
     if report.refusals and not force:
         for r in report.refusals[1:]:
             typer.echo(f"gcs-bearing: error: {mission_path}: {r}", err=True)

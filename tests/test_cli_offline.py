@@ -54,6 +54,18 @@ def test_check_json_reports_case3_conditions():
     assert data["bounds"]["theorem_4"]["omega_radius"] > 100  # CASES.md: about 146 m, too loose to use
 
 
+def test_check_prints_every_quantity_for_a_person():
+    result = run("check", CASE3)
+    assert result.exit_code == 0
+    out = result.stdout
+    for text in ("N = 6, N_f = 4, M = 10", "lambda_min(B_ff) = 0.1972", "kappa = 6 m", "c = 1.2 m",
+                 "S_0 = 5.477 m", "(23) k_f >", "(40) Gamma >= 2 sqrt(N_f/lambda_min) = 9.007: holds for 10",
+                 "(39) ||xi(0)|| <= (kappa - c)/sqrt(N_f) = 2.4: holds", "psi(epsilon) =",
+                 "radius of Omega =", "sampled loop at 50 Hz", "TOO STIFF"):
+        assert text in out, text
+    assert "too thin" in result.stderr  # the warning goes to stderr
+
+
 def test_check_gain_below_40_is_a_warning_not_a_refusal():
     result = run("check", CASE3, "--json", "--gain", "5")
     assert result.exit_code == 0
