@@ -98,7 +98,7 @@ async def measure(n_followers: int, rate: float, seconds: float) -> dict:
     mission = parse_mission(swarm_mission(n, rate_hz=rate, prefix=prefix,
                                           bus_listen=[f"tcp/127.0.0.1:{port}"]), "bench")
     host = subprocess.Popen([sys.executable, __file__, "--agents-host", str(n), str(port), prefix])
-    bus = BusControllers(mission, distributed=True, loop=asyncio.get_running_loop())
+    bus = BusControllers(mission, distributed=True, answer_timeout=0.9 / rate)
     try:
         await bus.wait_for_agents(timeout=60)
         geo = mission.geometry()
@@ -122,7 +122,6 @@ async def measure(n_followers: int, rate: float, seconds: float) -> dict:
             sent = time.time()
             bus.publish(rows, now=float(k))
             expected += len(rows)
-            await bus.wait_commands(k * period, timeout=period * 0.9)
             for cmd in bus.commands(float(k)).values():
                 if cmd.stamp == float(k):
                     answered += 1

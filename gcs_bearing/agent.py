@@ -128,24 +128,30 @@ class BusControllers:
     """
 
     def __init__(self, mission: Mission, *, distributed: bool = False, speed: float = 1.0,
-                 loop: asyncio.AbstractEventLoop | None = None) -> None:
+                 answer_timeout: float | None = None) -> None:
         self.mission = mission
         self.keys = Keys(mission.bus.prefix)
         self.distributed = distributed
         self.speed = float(speed)
         self.followers = [a.id for a in mission.followers]
         self.session = open_session(mission.bus)
-        self._loop = loop
-        self._arrived = asyncio.Event() if loop else None
-        self._cmd_inbox = Inbox(loop, self._wake if loop else None)
+        # Commands arrive on zenoh's threads; ``commands()`` waits for the current
+        # tick's answers on this condition (the laws take microseconds, so the
+        # wait is about one bus round trip, bounded by ``answer_timeout``).
+        self._cond = threading.Condition()
+        self._arrivals = 0
+        self.answer_timeout = (0.5 / (mission.control.rate_hz * self.speed)
+                               if answer_timeout is None else float(answer_timeout))
+        self._cmd_inbox = Inbox()
         self._status_inbox = Inbox()
         self._subs = [
-            self.session.declare_subscriber(self.keys.all_cmds(), self._cmd_inbox.on_sample),
+            self.session.declare_subscriber(self.keys.all_cmds(), self._on_command),
             self.session.declare_subscriber(self.keys.all_status(), self._status_inbox.on_sample),
         ]
         self._publishers: dict[tuple[int, int], object] = {}
         self._stamps: dict[int, dict[float, float]] = {i: {} for i in self.followers}
         self._latest: dict[int, Command] = {}
+        self._awaited: dict[int, float] = {}  # follower -> stamp of the bearings last published
         self.status: dict[int, StatusSample] = {}
         self.status_arrived: dict[int, float] = {}
         self.bad_payloads = 0
@@ -161,9 +167,11 @@ class BusControllers:
                 self._subs.append(self.session.declare_subscriber(
                     self.keys.bearings_of(core.follower), self._agent_callback(core)))
 
-    def _wake(self) -> None:
-        if self._arrived is not None:
-            self._arrived.set()
+    def _on_command(self, sample: object) -> None:
+        self._cmd_inbox.on_sample(sample)
+        with self._cond:
+            self._arrivals += 1
+            self._cond.notify_all()
 
     def _agent_callback(self, core: AgentCore):  # noqa: ANN202 - a zenoh callback
         key = self.keys.cmd(core.follower)
@@ -189,6 +197,7 @@ class BusControllers:
         for b in bearings:
             stamps = self._stamps.setdefault(b.follower, {})
             stamps[b.t] = b.stamp
+            self._awaited[b.follower] = b.stamp
             if len(stamps) > 8:
                 del stamps[min(stamps)]
             for k, j in enumerate(b.neighbours):
@@ -197,8 +206,25 @@ class BusControllers:
                 self.published += 1
 
     def commands(self, now: float) -> Mapping[int, Command]:
-        self._take_commands()
+        """The latest command of each follower, after waiting (≤ ``answer_timeout``) for this tick's."""
+        deadline = time.monotonic() + self.answer_timeout
+        while True:
+            with self._cond:
+                seen = self._arrivals
+            self._take_commands()
+            if self._answered():
+                break
+            left = deadline - time.monotonic()
+            if left <= 0:
+                break
+            with self._cond:
+                if self._arrivals == seen:
+                    self._cond.wait(left)
         return self._latest
+
+    def _answered(self) -> bool:
+        latest = self._latest
+        return all(i in latest and latest[i].stamp == stamp for i, stamp in self._awaited.items())
 
     # ------------------------------------------------------------------ helpers for the shell
 
@@ -216,25 +242,6 @@ class BusControllers:
             stamp = self._stamps[follower].get(cmd.basis_t, float("-inf"))
             self._latest[follower] = Command(follower, np.array(cmd.u), stamp)
             self.last_arrivals[follower] = arrived
-
-    async def wait_commands(self, t: float, timeout: float) -> None:
-        """Wait (at most ``timeout`` wall seconds) until every follower answered the tick at ``t``."""
-        if self._arrived is None:
-            return
-        deadline = time.monotonic() + timeout
-        while True:
-            self._take_commands()
-            stamps_t = {i: self._stamps.get(i, {}).get(t) for i in self.followers}
-            if all(i in self._latest and self._latest[i].stamp == stamps_t[i] for i in self.followers):
-                return
-            left = deadline - time.monotonic()
-            if left <= 0:
-                return
-            self._arrived.clear()
-            try:
-                await asyncio.wait_for(self._arrived.wait(), left)
-            except TimeoutError:
-                return
 
     def agents_alive(self, within: float) -> dict[int, bool]:
         """Distributed mode: which followers' agents sent a status heartbeat in the last ``within`` s (wall)."""

@@ -82,23 +82,21 @@ def test_embedded_controllers_answer_through_zenoh_with_the_laws_commands():
     beta = formation.bearings(p, pairs)
     from gcs_bearing.coordinator import follower_bearings
 
-    rows = follower_bearings(geo.ids, pairs, beta, np.full(len(pairs), 7.0), t=3.0)
 
-    async def scenario():
-        bus = BusControllers(m, loop=asyncio.get_running_loop())
-        try:
-            deadline = time.monotonic() + 10
-            while time.monotonic() < deadline:
-                bus.publish(rows, now=7.0)
-                await bus.wait_commands(3.0, timeout=0.5)
-                got = dict(bus.commands(7.0))
-                if len(got) == 4 and all(c.stamp == 7.0 for c in got.values()):
-                    return got
-            return dict(bus.commands(7.0))
-        finally:
-            bus.close()
-
-    got = asyncio.run(scenario())
+    bus = BusControllers(m, answer_timeout=0.5)
+    try:
+        deadline = time.monotonic() + 10
+        tick = 0
+        while time.monotonic() < deadline:
+            tick += 1
+            rows_k = follower_bearings(geo.ids, pairs, beta, np.full(len(pairs), float(tick)), t=3.0 + tick)
+            bus.publish(rows_k, now=float(tick))
+            got = dict(bus.commands(float(tick)))
+            if len(got) == 4 and all(c.stamp == float(tick) for c in got.values()):
+                break
+    finally:
+        bus.close()
+    rows = rows_k
     assert sorted(got) == [3, 4, 5, 6]
     direct = {c.follower: c for c in make_controllers(m)}
     for r in rows:
@@ -109,7 +107,7 @@ def test_distributed_mode_names_the_missing_agent():
     m = mission_on_port(free_tcp_port(), "test/missing")
 
     async def scenario():
-        bus = BusControllers(m, distributed=True, loop=asyncio.get_running_loop())
+        bus = BusControllers(m, distributed=True)
         try:
             await bus.wait_for_agents(timeout=0.5)
         finally:
