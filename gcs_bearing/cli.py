@@ -176,6 +176,10 @@ def simulate(
     gain: float | None = typer.Option(None, "--gain", help="override protocol.gain (k_f, Gamma or k)"),
     law: str | None = typer.Option(None, "--law", help="override protocol.law"),
     compare: str | None = typer.Option(None, "--compare", help="also fly this law from the same starts (e.g. baseline, Fig. 11)"),
+    compare_gain: float | None = typer.Option(
+        None, "--compare-gain",
+        help="gain of the --compare law (default for baseline: the gain of the flown law's sum-of-zeta term, "
+             "1 for (37)/(51), k_f for (9); otherwise protocol.gain)"),
     json_out: bool = typer.Option(False, "--json", help="print one JSON object on stdout, nothing else"),
     plot_dir: Path | None = typer.Option(None, "--plot", help="write the paper-style figures (PNG) into this directory"),
 ) -> None:
@@ -190,10 +194,13 @@ def simulate(
     _check_law(compare)
     if method not in ("auto", "euler", "lsoda", "radau"):
         raise fail(f"--method: expected auto, euler, lsoda or radau, got {method!r}")
-    if gain is not None and not gain > 0:
-        raise fail(f"--gain must be positive, got {gain}")
+    for name, value in (("--gain", gain), ("--compare-gain", compare_gain)):
+        if value is not None and not value > 0:
+            raise fail(f"{name} must be positive, got {value}")
     mission = mission_or_exit(mission_path)
     flown = law or mission.protocol.law
+    if compare is not None and compare_gain is None:
+        compare_gain = _compare_gain(flown, compare, gain if gain is not None else mission.protocol.gain)
     warnings = [LITERAL_WARNING] if "fault_tolerant_literal" in (flown, compare) else []
     for w in warnings:
         _echo_warning(w)
@@ -204,7 +211,7 @@ def simulate(
         other = None
         if compare is not None:
             other = _integrate(integrate, mission, json_out, until=until, dt=dt, method=method,
-                               starts=starts, law=compare, gain=None, delay=delay, label=compare)
+                               starts=starts, law=compare, gain=compare_gain, delay=delay, label=compare)
     except KeyboardInterrupt:
         raise fail("interrupted", EXIT_INTERRUPTED) from None
     except ValueError as exc:  # SimulationError, UnknownLawError: bad arguments
@@ -216,6 +223,7 @@ def simulate(
                    formation_error_mean=out["formation_error"], formation_error_max=out["formation_error"])
     if other is not None:
         out["compare"] = summary(mission, other, compare)
+        out["compare"]["gain"] = compare_gain
     if warnings:
         out["warnings"] = warnings
     figures = _simulation_plots(mission, result, other, compare, plot_dir) if plot_dir is not None else []
@@ -227,11 +235,20 @@ def simulate(
     for line in _summary_lines(out):
         typer.echo(line)
     if "compare" in out:
-        typer.echo(f"compared with law {compare}:")
+        typer.echo(f"compared with law {compare} (gain {compare_gain:g}), same starts:")
         for line in _summary_lines(out["compare"])[1:]:
             typer.echo(line)
     if figures:
         typer.echo(f"figures in {plot_dir}: " + ", ".join(f.name for f in figures))
+
+
+def _compare_gain(flown: str, compare: str, flown_gain: float) -> float:
+    """The --compare law's default gain: for the baseline u_i = k Σ ζ_ij, the same k as the
+    Σ ζ_ij term of the flown law (1 in (37)/(51), k_f in (9)), so that the comparison removes
+    exactly the compensation term (Fig. 11); for any other law, the flown gain."""
+    if compare == "baseline" and flown in ("collision_free", "continuous"):
+        return 1.0
+    return float(flown_gain)
 
 
 def _integrate(integrate: Any, mission: Mission, quiet: bool, *, label: str, until: float,

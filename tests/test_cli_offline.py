@@ -167,6 +167,7 @@ def test_simulate_runs_report_each_run_and_the_statistics(tmp_path):
     assert data["formation_error_mean"] == pytest.approx(sum(errors) / 3)
     assert data["formation_error_max"] == pytest.approx(max(errors))
     assert data["compare"]["law"] == "baseline" and len(data["compare"]["runs"]) == 3
+    assert data["compare"]["gain"] == 1.0  # (51) without its compensation term: u = sum zeta
     # Fig. 11: the baseline stalls where the proposed law converges.
     assert data["compare"]["formation_error_mean"] > 10 * data["formation_error_mean"]
     assert (tmp_path / "montecarlo.png").stat().st_size > 5000
