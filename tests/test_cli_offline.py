@@ -54,6 +54,16 @@ def test_check_json_reports_case3_conditions():
     assert data["bounds"]["theorem_4"]["omega_radius"] > 100  # CASES.md: about 146 m, too loose to use
 
 
+@pytest.mark.parametrize("case, n, m, lam", [("case1", 10, 18, 0.0563), ("case2", 10, 18, 0.0563),
+                                           ("case3", 6, 10, 0.1972), ("case3-sweep", 6, 10, 0.1972),
+                                           ("case4", 6, 10, 0.1972)])
+def test_every_shipped_config_passes_check(case, n, m, lam):
+    data = check_json(ROOT / "configs" / f"{case}.yaml")
+    assert (data["n"], data["m"]) == (n, m)
+    assert data["lambda_min"] == pytest.approx(lam, abs=1e-4)
+    assert data["refusals"] == [] and data["bound"]["min"] >= 0
+
+
 def test_check_prints_every_quantity_for_a_person():
     result = run("check", CASE3)
     assert result.exit_code == 0
