@@ -8,12 +8,13 @@ progress go to stderr.
 from __future__ import annotations
 
 import sys
+import typing
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import typer
 
-from gcs_bearing.mission import Mission, MissionError, load_mission
+from gcs_bearing.mission import Mission, MissionError, Protocol, load_mission
 
 if TYPE_CHECKING:
     from gcs_bearing.checks import CheckReport
@@ -77,7 +78,8 @@ def agent(
 # --------------------------------------------------------------------------- check, simulate
 # (offline tool: the paper's conditions, and the first-order model without MAVLink)
 
-LAW_NAMES = ("fault_tolerant", "fault_tolerant_literal", "collision_free", "continuous", "baseline")
+#: The law names a mission may use (protocol.law), from the schema itself.
+LAW_NAMES: tuple[str, ...] = typing.get_args(Protocol.model_fields["law"].annotation)
 _LAW_LABELS = {"fault_tolerant": "(9) regularised, delta", "fault_tolerant_literal": "(9) as written",
                "collision_free": "(37)", "continuous": "(51)+(52)", "baseline": "baseline [47]"}
 
