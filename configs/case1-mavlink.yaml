@@ -18,17 +18,18 @@
 name: case1-mavlink
 dimension: 3
 agents:
-  - {id: 1,  role: leader,   target: [2.0, 1.0, 6.0]}
-  - {id: 2,  role: leader,   target: [4.0, 1.0, 6.0]}
-  # z = 4.267949 is 6 - sqrt(3), z = 2.535898 is 6 - 2 sqrt(3); y likewise with 1 + sqrt(3), 1 + 2 sqrt(3)
-  - {id: 3,  role: follower, target: [5.0, 1.0, 4.267949192431123],  initial: [5.0, 1.0, 1.0]}
-  - {id: 4,  role: follower, target: [4.0, 1.0, 2.5358983848622456], initial: [4.0, 2.0, 0.0]}
-  - {id: 5,  role: follower, target: [2.0, 4.464101615137754, 6.0],  initial: [3.0, 2.0, 8.0]}
-  - {id: 6,  role: follower, target: [4.0, 4.464101615137754, 6.0],  initial: [3.0, 5.0, 4.0]}
-  - {id: 7,  role: follower, target: [1.0, 2.732050807568877, 6.0],  initial: [1.0, 0.0, 7.0]}
-  - {id: 8,  role: follower, target: [1.0, 1.0, 4.267949192431123],  initial: [3.0, -1.0, 3.0]}
-  - {id: 9,  role: follower, target: [2.0, 1.0, 2.5358983848622456], initial: [4.0, -3.0, 0.0]}
-  - {id: 10, role: follower, target: [5.0, 2.732050807568877, 6.0],  initial: [7.0, 0.0, 2.0]}
+  - {id: 1,  role: leader,   target: [2.0, 1.0, 11.0]}
+  - {id: 2,  role: leader,   target: [4.0, 1.0, 11.0]}
+  # case1.yaml shifted up 5 m (z + 5), so that no vehicle starts on vehicle-sim's ground
+  # (z = 0: agents 4 and 9 start there in the paper); bearings and B_ff are unchanged.
+  - {id: 3,  role: follower, target: [5.0, 1.0, 9.267949192431],  initial: [5.0, 1.0, 6.0]}
+  - {id: 4,  role: follower, target: [4.0, 1.0, 7.535898384862], initial: [4.0, 2.0, 5.0]}
+  - {id: 5,  role: follower, target: [2.0, 4.464101615138, 11.0],  initial: [3.0, 2.0, 13.0]}
+  - {id: 6,  role: follower, target: [4.0, 4.464101615138, 11.0],  initial: [3.0, 5.0, 9.0]}
+  - {id: 7,  role: follower, target: [1.0, 2.732050807569, 11.0],  initial: [1.0, 0.0, 12.0]}
+  - {id: 8,  role: follower, target: [1.0, 1.0, 9.267949192431],  initial: [3.0, -1.0, 8.0]}
+  - {id: 9,  role: follower, target: [2.0, 1.0, 7.535898384862], initial: [4.0, -3.0, 5.0]}
+  - {id: 10, role: follower, target: [5.0, 2.732050807569, 11.0],  initial: [7.0, 0.0, 7.0]}
 # M = 18: both hexagons' perimeters without the leader-leader edge, plus a fan from
 # the leaders (a hexagon with only its long diagonals would be flexible: B_ff singular).
 edges: [[2, 10], [10, 6], [6, 5], [5, 7], [7, 1], [2, 3], [3, 4], [4, 9], [9, 8], [8, 1],

@@ -2,14 +2,21 @@
 # (71) and faults (72) as configs/case3.yaml, with a boundary layer sized for a
 # 50 Hz sampled loop instead of the paper's epsilon = 1e-3.
 #
-# Why epsilon = 0.1 at 50 Hz: inside the layer (52) the loop gain is Gamma Q / epsilon.
-# The sampled loop (zero-order hold at 1/rate_hz, a vehicle whose velocity lags the
-# command by ~0.1 s, 5 m/s limit) chatters when that gain times the period is too big:
-# epsilon = 1e-3 gives Gamma Q / epsilon ~ 2e4 1/s and a limit cycle at |u| ~ 5 m/s,
-# ||xi|| ~ 0.16. Too wide a layer leaves a steady error instead (the drift and faults
-# are only rejected by Gamma Q zeta / epsilon). CASES.md's model gives ||xi|| ~ 0.085
-# at 50 Hz with epsilon 0.1, 0.10 with 0.2, 0.16 with 0.4; at 100 Hz use 0.05 and at
-# 250 Hz 0.02 (||xi|| ~ 0.045 and ~ 0.013). Rule of thumb: epsilon ~ 5 / rate_hz.
+# Why epsilon = 0.25 at 50 Hz: inside the layer (52) the loop gain is 1 + Gamma Q / epsilon
+# per edge. The sampled loop (zero-order hold at 1/rate_hz, the vehicle's velocity lag,
+# the turn of its velocity direction, telemetry age, 5 m/s limit) chatters when that gain
+# is too big, and too wide a layer leaves a steady error (the drift and faults are only
+# rejected by Gamma Q zeta / epsilon). CASES.md's ZOH + 0.1 s lag model gives ||xi|| ~
+# 0.085 at epsilon 0.1, and `check`'s rule accepts epsilon >= 0.0955 here; but vehicle-sim
+# adds model (3)'s attitude loop (velocity direction turns at <= 6 rad/s, 20 ms) and that
+# extra lag puts epsilon = 0.1 .. 0.2 into a limit cycle (||xi|| ~ 0.4-0.7, commands
+# flipping at +-5 m/s). Measured against vehicle-sim (in memory, 250 Hz telemetry, 30 s):
+#   epsilon 0.1 -> 0.55 (limit cycle), 0.2 -> 0.6, 0.25 -> 0.11 (mean of the last 10 s
+#   0.13), 0.3 -> 0.14, 0.35 -> 0.16, 0.4 -> 0.18, 0.5 -> 0.22 (no drift: 0.001).
+# 0.25 is the thinnest layer that does not chatter on that vehicle. A faster control rate
+# does not help much there (the attitude lag, not the period, is the limit): 200 Hz with
+# epsilon 0.15 -> 0.16. With an ideal attitude loop (simulation.max_rate 100, attitude_tau
+# 0.002) CASES.md's figures come back: 50 Hz epsilon 0.1 -> ~0.1, 200 Hz epsilon 0.05 -> 0.05.
 name: case3-mavlink
 dimension: 2
 altitude: 10.0
@@ -24,13 +31,13 @@ edges: [[3, 1], [1, 4], [4, 5], [5, 6], [6, 2], [2, 3], [1, 5], [5, 2], [1, 6], 
 protocol:
   law: continuous                   # (51) with the boundary layer (52)
   gain: 10.0                        # Gamma, the paper's; (40) asks >= 9.007
-  epsilon: 0.1                      # sized for 50 Hz (see above), not the paper's 1e-3
+  epsilon: 0.25                     # sized for 50 Hz on vehicle-sim (see above), not the paper's 1e-3
   bound: "1 + t/(t+1)"              # Q(t)
   c: 1.2                            # (39) holds with c = 1.2
 control:
   rate_hz: 50
   max_speed: 5.0                    # m/s, a drone's realistic limit
-  tolerance: 0.15                   # the sampled loop's floor is ~0.085 m at 50 Hz
+  tolerance: 0.15                   # the sampled loop's floor is ~0.1 m at 50 Hz on vehicle-sim
   link_timeout: 1.0
   grace: 5.0
 simulation:

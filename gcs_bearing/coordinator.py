@@ -83,6 +83,7 @@ __all__ = [
     "follower_bearings",
     "Daemon",
     "DaemonStats",
+    "telemetry_rate",
 ]
 
 EXIT_DONE = 0
@@ -767,6 +768,22 @@ class DaemonStats:
     forming_wall: float | None = None
     ended_wall: float = 0.0
     forming_setpoints: int = 0
+    forming_cpu: float | None = None  # process CPU seconds when forming began
+    ended_cpu: float = 0.0
+    step_s: float = 0.0  # wall s inside Coordinator.step (sensor, controllers, law) while forming
+    execute_s: float = 0.0  # wall s packing setpoints (codec) while forming
+    flush_s: float = 0.0  # wall s in sendto while forming
+
+
+def telemetry_rate(rate_hz: float, n_vehicles: int, budget: float = 2500.0) -> float:
+    """LOCAL_POSITION_NED rate to request per vehicle, Hz.
+
+    At least the control rate (and PX4's usual 50 Hz); for small fleets faster, up to
+    250 Hz, while the whole fleet stays under ``budget`` messages/s: a position that is
+    on average half a telemetry period old at the tick is a delay inside the loop, and
+    the sampled loop of (51) is sensitive to every millisecond of it.
+    """
+    return float(min(max(250.0, rate_hz), max(rate_hz, 50.0, budget / max(1, n_vehicles))))
 
 
 class Daemon:
@@ -786,6 +803,9 @@ class Daemon:
         self.mission = mission
         self.speed = float(speed)
         self.bus = bus if bus is not None else EmbeddedControllers(make_controllers(mission))
+        if config is None:
+            # Waiting for vehicles is waiting for processes to start: give them 10 s of wall time.
+            config = SequenceConfig(discovery_timeout=10.0 * max(1.0, self.speed))
         self.coord = Coordinator(mission, self.bus, until=until, config=config)
         self.view = view
         self.tlog = tlog
@@ -796,9 +816,10 @@ class Daemon:
         self._finished: Finished | None = None
         self._wake: object | None = None
         ctl = mission.control
+        rate = telemetry_rate(float(ctl.rate_hz), len(mission.agents))
         self.links = {
             int(a.id): VehicleLink(int(a.id), mission.sysid(a.id), link_timeout=ctl.link_timeout,
-                                   position_rate_hz=max(50.0, float(ctl.rate_hz)))
+                                   position_rate_hz=rate)
             for a in mission.agents
         }
         self.transport = FleetTransport(
@@ -907,14 +928,21 @@ class Daemon:
                 views = self.views()
                 actions = self._pending + coord.step(now, views)
                 self._pending = []
+                t1 = time.perf_counter()
                 self._execute(actions, now)
+                t2 = time.perf_counter()
                 self.transport.flush_all()
+                t3 = time.perf_counter()
                 if coord.phase in (Phase.FORMING, Phase.PAUSED):
                     if stats.forming_wall is None:
                         stats.forming_wall = t0
+                        stats.forming_cpu = time.process_time()
                     stats.forming_setpoints += sum(isinstance(a, (SendPosition, SendVelocity)) for a in actions)
                     if self.keep_stats:
-                        stats.tick_to_wire.append(time.perf_counter() - t0)
+                        stats.tick_to_wire.append(t3 - t0)
+                        stats.step_s += t1 - t0
+                        stats.execute_s += t2 - t1
+                        stats.flush_s += t3 - t2
                         stats.telemetry_age.extend(now - w.received_at for w in views.values()
                                                    if w.received_at is not None)
                     report = coord.last_report
@@ -935,6 +963,7 @@ class Daemon:
             await asyncio.sleep(0.02)
         finally:
             stats.ended_wall = time.perf_counter()
+            stats.ended_cpu = time.process_time()
             for sig in installed:
                 loop.remove_signal_handler(sig)
             self._drain_events()
