@@ -121,10 +121,10 @@ async def udp(n_vehicles: int, per: int, loop_name: str) -> None:
         sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
     ports = ",".join(str(fleet.local_address(a)[1]) for a in links)
     c0, w0 = time.process_time(), time.perf_counter()
-    child = subprocess.Popen([sys.executable, "-c", SENDER, ports, str(per)])
+    child = subprocess.Popen([sys.executable, "-c", SENDER, ports, str(per)])  # noqa: ASYNC220
     try:
         await asyncio.wait_for(done, 60.0)
-    except asyncio.TimeoutError:
+    except TimeoutError:
         pass
     c1, w1 = time.process_time(), time.perf_counter()
     try:
@@ -151,7 +151,7 @@ def main() -> None:
         codec()
     for n in args.vehicles or [10, 100, 300]:
         if args.loop == "uvloop":
-            import uvloop  # noqa: PLC0415
+            import uvloop
 
             uvloop.run(udp(n, args.per_vehicle, "uvloop"))
         else:

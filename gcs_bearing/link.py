@@ -138,7 +138,7 @@ def result_name(result: int) -> str:
     entry = mavlink2.enums["MAV_RESULT"].get(result)
     if entry is None:
         return f"RESULT_{result}"
-    return entry.name.removeprefix("MAV_RESULT_")
+    return str(entry.name).removeprefix("MAV_RESULT_")
 
 
 # --------------------------------------------------------------------------- values
@@ -416,7 +416,7 @@ class VehicleLink:
                     continue
                 try:
                     msg = decode(bytearray(data[start:stop]))
-                except Exception:  # CRC, signature, length: garbage by another name
+                except Exception:  # noqa: BLE001 - CRC, signature, length: garbage by another name
                     self.counters.bad_packets += 1
                     continue
                 self._accept(msg, now)
@@ -427,7 +427,7 @@ class VehicleLink:
         mav = self._mav
         try:
             msgs = mav.parse_buffer(data)
-        except Exception:  # robust_parsing should prevent this; never let a peer raise here
+        except Exception:  # noqa: BLE001 - robust_parsing should prevent it; a peer never raises here
             msgs = None
             self.counters.bad_packets += 1
         if mav.buf_index < len(mav.buf):
@@ -526,8 +526,7 @@ class VehicleLink:
             return -math.inf
         t = self._heartbeat_due
         for pending in self._pending.values():
-            if pending.deadline < t:
-                t = pending.deadline
+            t = min(t, pending.deadline)
         if self.connected and self.last_heard is not None:
             t = min(t, self.last_heard + self.link_timeout)
         return t

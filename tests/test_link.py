@@ -160,7 +160,7 @@ class Pair:
         return new
 
     def run(self, t0: float, t1: float, dt: float = 0.02, stream: Iterable[float] | None = None) -> None:
-        for k in range(int(round((t1 - t0) / dt))):
+        for k in range(round((t1 - t0) / dt)):
             now = t0 + k * dt
             if stream is not None:
                 self.link.set_velocity_ned(list(stream), now)
@@ -667,7 +667,7 @@ class FleetPair:
                 self.events[agent] += self.links[agent].receive_datagram(d, now)
 
     def run(self, t0: float, t1: float, dt: float = 0.02, each: Any = None) -> None:
-        for k in range(int(round((t1 - t0) / dt))):
+        for k in range(round((t1 - t0) / dt)):
             now = t0 + k * dt
             if each is not None:
                 each(now)

@@ -91,7 +91,7 @@ def test_coincident_ends_are_flagged_not_nan(case3) -> None:  # type: ignore[no-
     assert bad.any()
     assert not b.valid[bad].any() and b.valid[~bad].all()
     assert np.isneginf(b.stamp[bad]).all()
-    beta, star, stamp = sensor.per_follower(b, 0)
+    beta, _star, stamp = sensor.per_follower(b, 0)
     assert np.isfinite(beta).all() and np.isneginf(stamp)
     assert not sensor.follower_valid(b, 0)
 
