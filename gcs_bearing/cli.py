@@ -12,6 +12,7 @@ import typing
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+import numpy as np
 import typer
 
 from gcs_bearing.mission import Mission, MissionError, Protocol, load_mission
@@ -174,7 +175,10 @@ def simulate(
     method: str = typer.Option("auto", "--method", help="auto | euler | lsoda | radau"),
     runs: int | None = typer.Option(None, "--runs", min=1, help="K runs from random follower starts in simulation.initial_box (Fig. 11)"),
     seed: int = typer.Option(0, "--seed", help="random seed of --runs"),
-    delay: float | None = typer.Option(None, "--delay", help="tau of phi_i(p(t - tau)), s (overrides simulation.delay)"),
+    delay: list[float] | None = typer.Option(
+        None, "--delay",
+        help="tau of phi_i(p(t - tau)), s (overrides simulation.delay); repeat it (--delay 0.5 --delay 1.5 ...) "
+             "for one run per tau from the mission's start (Fig. 6)"),
     gain: float | None = typer.Option(None, "--gain", help="override protocol.gain (k_f, Gamma or k)"),
     law: str | None = typer.Option(None, "--law", help="override protocol.law"),
     compare: str | None = typer.Option(None, "--compare", help="also fly this law from the same starts (e.g. baseline, Fig. 11)"),
@@ -206,14 +210,23 @@ def simulate(
     warnings = [LITERAL_WARNING] if "fault_tolerant_literal" in (flown, compare) else []
     for w in warnings:
         _echo_warning(w)
+    delays = list(delay or [])
+    if len(delays) > 1 and runs is not None:
+        raise fail("--runs and several --delay values: give one or the other")
+    tau: float | list[float] | None = delays[0] if len(delays) == 1 else (delays or None)
     try:
-        starts = random_starts(mission, runs, seed) if runs is not None else None
+        if runs is not None:
+            starts = random_starts(mission, runs, seed)
+        elif len(delays) > 1:  # Fig. 6: the same start, one run per delay
+            starts = np.repeat(mission.geometry().p0[None], len(delays), axis=0)
+        else:
+            starts = None
         result = _integrate(integrate, mission, json_out, until=until, dt=dt, method=method,
-                            starts=starts, law=law, gain=gain, delay=delay, label=flown)
+                            starts=starts, law=law, gain=gain, delay=tau, label=flown)
         other = None
         if compare is not None:
             other = _integrate(integrate, mission, json_out, until=until, dt=dt, method=method,
-                               starts=starts, law=compare, gain=compare_gain, delay=delay, label=compare)
+                               starts=starts, law=compare, gain=compare_gain, delay=tau, label=compare)
     except KeyboardInterrupt:
         raise fail("interrupted", EXIT_INTERRUPTED) from None
     except ValueError as exc:  # SimulationError, UnknownLawError: bad arguments
@@ -223,12 +236,16 @@ def simulate(
         out.update(runs=[{"formation_error": out["formation_error"], "min_distance": out["min_distance"],
                           "converged_at": out["converged_at"]}],
                    formation_error_mean=out["formation_error"], formation_error_max=out["formation_error"])
+    if len(delays) > 1:
+        for entry, value in zip(out["runs"], delays):
+            entry["delay"] = value
     if other is not None:
         out["compare"] = summary(mission, other, compare)
         out["compare"]["gain"] = compare_gain
     if warnings:
         out["warnings"] = warnings
-    figures = _simulation_plots(mission, result, other, compare, plot_dir) if plot_dir is not None else []
+    figures = (_simulation_plots(mission, result, other, compare, plot_dir, delays if len(delays) > 1 else None)
+               if plot_dir is not None else [])
     if figures:
         out["figures"] = [str(f) for f in figures]
     if json_out:
@@ -291,6 +308,11 @@ def _summary_lines(out: dict[str, Any]) -> list[str]:
         f"  min distance between agents: {_fmt(out['min_distance'], ' m')}",
         f"  max command ||u_i||: {_fmt(out['max_command'], ' m/s')}",
     ]
+    if k > 1 and isinstance(out.get("delay"), list):
+        for entry in out["runs"]:
+            lines.append(f"    tau = {entry.get('delay', '?')} s: ||xi(T)|| {_fmt(entry['formation_error'], ' m')}, "
+                         f"converged at {_fmt(entry['converged_at'], ' s')}, "
+                         f"min distance {_fmt(entry['min_distance'], ' m')}")
     if k > 1:
         lines.append(f"  over {k} runs: mean ||xi(T)|| {_fmt(out['formation_error_mean'], ' m')}, "
                      f"max {_fmt(out['formation_error_max'], ' m')}"
@@ -301,14 +323,18 @@ def _summary_lines(out: dict[str, Any]) -> list[str]:
 
 
 def _simulation_plots(mission: Mission, result: Any, other: Any, compare: str | None,
-                      directory: Path) -> list[Path]:
+                      directory: Path, delays: list[float] | None = None) -> list[Path]:
     from gcs_bearing import plot
 
     geo = mission.geometry()
     ids = [int(i) for i in geo.ids]
     figures = plot.simulation_figures(directory, result.t, result.p[0], result.u[0], result.xi_per[0],
                                       geo.p_star, geo.edges, ids, geo.n_leaders, name=mission.name)
-    if result.runs > 1 or other is not None:
+    if delays is not None:
+        figures.append(plot.error_panels(
+            directory / "errors_by_delay.png", result.t, result.xi_per, ids[geo.n_leaders:],
+            [f"tau = {v:g} s" for v in delays], title=f"{mission.name}: formation error per follower"))
+    if (result.runs > 1 and delays is None) or other is not None:
         figures.append(plot.monte_carlo(
             directory / "montecarlo.png", result.t, result.xi, label=result.law or mission.protocol.law,
             compare=None if other is None else other.xi, compare_label=compare or "",

@@ -31,6 +31,7 @@ __all__ = [
     "follower_errors",
     "control_inputs",
     "snapshots",
+    "error_panels",
     "monte_carlo",
     "simulation_figures",
 ]
@@ -139,6 +140,35 @@ def snapshots(path: Path, t: np.ndarray, p: np.ndarray, p_star: np.ndarray, edge
             ax.set_aspect("equal", adjustable="datalim")
         ax.set_title(f"t = {t[k]:g} s", fontsize=9)
     fig.suptitle(title or "Formation snapshots (dotted: target)")
+    return _save(fig, path)
+
+
+def error_panels(path: Path, t: np.ndarray, xi_per: np.ndarray, follower_ids: Sequence[int],
+                 labels: Sequence[str], title: str = "") -> Path:
+    """Fig. 6: ‖ξ_i(t)‖ per follower, one panel per run ``xi_per (K, T, N_f)`` (e.g. per delay τ)."""
+    xi_per = np.asarray(xi_per, dtype=float)
+    k = xi_per.shape[0]
+    cols = 2 if k > 1 else 1
+    rows = (k + cols - 1) // cols
+    fig, axes = plt.subplots(rows, cols, figsize=(5.2 * cols, 3.2 * rows), sharex=True,
+                             squeeze=False)
+    for n in range(rows * cols):
+        ax = axes[n // cols, n % cols]
+        if n >= k:
+            ax.set_visible(False)
+            continue
+        for j, agent in enumerate(follower_ids):
+            ax.plot(t, xi_per[n, :, j], lw=1.0, label=f"agent {agent}")
+        positive = xi_per[n][np.isfinite(xi_per[n])]
+        if positive.size and np.all(positive > 0):
+            ax.set_yscale("log")
+        ax.set_title(f"({chr(ord('a') + n)}) {labels[n]}", fontsize=9)
+        ax.set_ylabel(r"$\|\xi_i\|$ (m)")
+        ax.grid(True, alpha=0.3)
+    for ax in axes[-1]:
+        ax.set_xlabel("t (s)")
+    axes[0, 0].legend(fontsize=6, ncols=2)
+    fig.suptitle(title or "Formation error per follower")
     return _save(fig, path)
 
 

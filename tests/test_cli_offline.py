@@ -208,3 +208,16 @@ def test_simulate_literal_law_warns_on_stderr_only_with_json():
     assert "ILL-POSED" in result.stderr
     assert "ILL-POSED" not in result.stdout.split('"warnings"')[0]
     json.loads(result.stdout)
+
+
+def test_simulate_several_delays_fly_one_run_each_from_the_same_start(tmp_path):
+    case2 = ROOT / "configs" / "case2.yaml"
+    result = run("simulate", case2, "--until", "0.4", "--delay", "0.1", "--delay", "0.3",
+                 "--json", "--plot", tmp_path)
+    assert result.exit_code == 0, result.stderr
+    data = json.loads(result.stdout)
+    assert [r["delay"] for r in data["runs"]] == [0.1, 0.3]
+    assert data["delay"] == [0.1, 0.3]
+    assert (tmp_path / "errors_by_delay.png").stat().st_size > 5000  # Fig. 6
+    refused = run("simulate", case2, "--runs", "2", "--delay", "0.1", "--delay", "0.3")
+    assert refused.exit_code == 2 and "--runs and several --delay" in refused.stderr
