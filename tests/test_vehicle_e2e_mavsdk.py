@@ -56,7 +56,8 @@ def test_mavsdk_connects_flies_offboard_velocity_climbs_holds_and_lands(tmp_path
 
             async def have_position() -> bool:
                 pv = await telemetry.position_velocity_ned()
-                return not math.isnan(pv.position.down_m)
+                pos = await telemetry.position()
+                return not math.isnan(pv.position.down_m) and not math.isnan(pos.relative_altitude_m)
 
             assert await _until(have_position, 5.0)
             pv = await telemetry.position_velocity_ned()

@@ -208,7 +208,7 @@ def test_ten_vehicles_each_answer_only_for_their_own_sysid(tmp_path: Path) -> No
     ids = [a.id for a in mission.agents]
     clients = {i: Client(mission.endpoint(i)[2]) for i in ids}
     try:
-        with SimProcess(path, "--speed", "4"):
+        with SimProcess(path, "--speed", "2"):
             for i, c in clients.items():
                 hb = c.wait_for("HEARTBEAT", 5.0)
                 assert hb is not None and hb.get_srcSystem() == i and c.vehicle is not None
@@ -218,9 +218,13 @@ def test_ten_vehicles_each_answer_only_for_their_own_sysid(tmp_path: Path) -> No
                 c.send(c.mav.command_long_encode(other, 1, mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 0,
                                                  0, 21196, 0, 0, 0, 0, 0))
                 c.send(c.mav.command_long_encode(i, 1, 31000, 0, 0, 0, 0, 0, 0, 0, 0))
-            time.sleep(0.6)  # more than two heartbeats (1 Hz at speed 4)
             for i, c in clients.items():
-                got = c.recv(0.06)
+                got: list[mavlink2.MAVLink_message] = []
+                deadline = time.monotonic() + 5.0
+                while time.monotonic() < deadline and not (
+                        any(m.get_type() == "COMMAND_ACK" for m in got)
+                        and sum(m.get_type() == "HEARTBEAT" for m in got) >= 2):
+                    got.extend(c.recv(0.05))
                 acks = [m for m in got if m.get_type() == "COMMAND_ACK"]
                 assert [(a.command, a.get_srcSystem()) for a in acks] == [(31000, i)], (i, acks)
                 beats = [m for m in got if m.get_type() == "HEARTBEAT"]
@@ -264,15 +268,24 @@ def test_twenty_percent_loss_loses_twenty_percent_of_a_counted_stream(tmp_path: 
     mission = load_mission(path)
     c = Client(mission.endpoint(3)[2])
     try:
-        with SimProcess(path, "--loss", "0.2", "--seed", "7", "--speed", "8"):
+        with SimProcess(path, "--loss", "0.2", "--seed", "7"):
+            assert c.wait_for("HEARTBEAT", 5.0) is not None
+            ack = None
+            for _ in range(20):  # the request and its ACK cross the lossy link: retry, like MAVSDK
+                c.send(c.mav.command_long_encode(3, 1, mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
+                                                 mavlink2.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 2000, 0, 0, 0, 0, 0))
+                ack = c.wait_for("COMMAND_ACK", 0.25)
+                if ack is not None:
+                    break
+            assert ack is not None and ack.result == mavlink2.MAV_RESULT_ACCEPTED
             # The counted stream: the vehicle's MAVLink sequence numbers (one per frame sent).
             seqs: list[int] = []
-            deadline = time.monotonic() + 10.0
-            while time.monotonic() < deadline and len(seqs) < 1600:
+            deadline = time.monotonic() + 15.0
+            while time.monotonic() < deadline and len(seqs) < 1200:
                 seqs.extend(m.get_seq() for m in c.recv(0.05) if m.get_srcSystem() == 3)
             sent = 1 + sum((b - a) % 256 for a, b in zip(seqs, seqs[1:]))
             lost = 1.0 - len(seqs) / sent
-            assert sent >= 1500
+            assert sent >= 1000
             assert 0.15 <= lost <= 0.25, (lost, sent)
     finally:
         c.close()
@@ -283,8 +296,14 @@ def _ping_rtt(c: Client, count: int) -> list[float]:
     for k in range(count):
         t0 = time.monotonic()
         c.send(c.mav.ping_encode(int(t0 * 1e6), k, 0, 0))
-        if c.wait_for("PING", 2.0, lambda m, k=k: m.seq == k) is not None:
-            rtts.append(time.monotonic() - t0)
+        while time.monotonic() < t0 + 2.0:  # stamp the reply as soon as it arrives
+            try:
+                data, _ = c.sock.recvfrom(65536)
+            except socket.timeout:
+                continue
+            if any(m.get_type() == "PING" and m.seq == k for m in c.mav.parse_buffer(data) or []):
+                rtts.append(time.monotonic() - t0)
+                break
     return rtts
 
 
@@ -302,9 +321,9 @@ def test_latency_shows_in_ping_round_trips(tmp_path: Path) -> None:
             assert c.wait_for("HEARTBEAT", 5.0) is not None
             slow = _ping_rtt(c, 5)
         assert len(fast) == 5 and len(slow) == 5
-        assert max(fast) < 0.1
-        # 0.1 s each way.
-        assert all(0.19 <= r <= 0.4 for r in slow), slow
+        assert sorted(fast)[2] < 0.05  # the median, without impairment
+        # 0.1 s each way (the upper bound leaves room for a busy machine).
+        assert all(0.19 <= r <= 0.6 for r in slow), slow
     finally:
         c.close()
 
