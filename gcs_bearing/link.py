@@ -252,6 +252,7 @@ class LinkConfigError(ValueError):
 
 _MSG_IDS = {cls.msgname: msgid for msgid, cls in mavlink2.mavlink_map.items()}
 _CRC_EXTRA_BYTES = [bytes((k,)) for k in range(256)]
+_MCRF4XX: Callable[[bytes, int], int] | None = mavlink2.mcrf4xx if FAST_CRC else None
 
 
 def _frames(data: bytes) -> list[tuple[int, int]] | None:
@@ -449,9 +450,13 @@ class VehicleLink:
             counters.unknown_packets += 1
             return
         crc_end = stop - 13 if v2 and data[start + 2] & 1 else stop
-        crc = mavlink2.x25crc(data[start + 1:crc_end - 2])
-        crc.accumulate(_CRC_EXTRA_BYTES[cls.crc_extra])
-        if crc.crc != data[crc_end - 2] | (data[crc_end - 1] << 8):
+        if _MCRF4XX is not None:  # the codec's own CRC function (fastcrc), without its wrapper
+            crc = _MCRF4XX(_CRC_EXTRA_BYTES[cls.crc_extra], _MCRF4XX(data[start + 1:crc_end - 2], 0xFFFF))
+        else:
+            acc = mavlink2.x25crc(data[start + 1:crc_end - 2])
+            acc.accumulate(_CRC_EXTRA_BYTES[cls.crc_extra])
+            crc = acc.crc
+        if crc != data[crc_end - 2] | (data[crc_end - 1] << 8):
             counters.bad_packets += 1
             return
         if v2:
