@@ -580,11 +580,16 @@ class VehicleLink:
         """NAV_TAKEOFF; ``altitude`` is param 7, metres **AMSL** as MAVLink defines it.
 
         ``math.nan`` lets the vehicle use its default (PX4: MIS_TAKEOFF_ALT above home).
+        Yaw, latitude and longitude are NaN, MAVLink's "current value": zeros would
+        name a place (0°, 0°), not "here".
         """
-        self.send_command(mavlink2.MAV_CMD_NAV_TAKEOFF, (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, altitude), now)
+        nan = math.nan
+        self.send_command(mavlink2.MAV_CMD_NAV_TAKEOFF, (0.0, 0.0, 0.0, nan, nan, nan, altitude), now)
 
     def land(self, now: float) -> None:
-        self.send_command(mavlink2.MAV_CMD_NAV_LAND, (), now)
+        """NAV_LAND where the vehicle is (yaw, latitude, longitude, altitude NaN)."""
+        nan = math.nan
+        self.send_command(mavlink2.MAV_CMD_NAV_LAND, (0.0, 0.0, 0.0, nan, nan, nan, nan), now)
 
     def _set_mode(self, main: int, sub: int, now: float) -> None:
         base = float(MAV_MODE_FLAG_SAFETY_ARMED | MAV_MODE_FLAG_CUSTOM_MODE_ENABLED)

@@ -758,3 +758,15 @@ def test_sim_link_lost_when_the_vehicle_goes_silent_and_restored_when_back() -> 
     pair.run(2.5, 3.0)
     assert of_type(pair.events[6], LinkRestored) == [LinkRestored()]
     assert pair.links[6].connected
+
+
+def test_takeoff_and_land_mean_here_not_latitude_zero() -> None:
+    link = VehicleLink(3, 3)
+    link.datagrams_to_send()
+    link.takeoff(500.0, 0.0)
+    link.land(0.1)
+    takeoff, land = (decode(d) for d in link.datagrams_to_send())
+    assert (takeoff.command, takeoff.param7) == (22, 500.0)
+    assert all(math.isnan(p) for p in (takeoff.param4, takeoff.param5, takeoff.param6))
+    assert land.command == 21
+    assert all(math.isnan(p) for p in (land.param4, land.param5, land.param6, land.param7))
