@@ -59,9 +59,9 @@ def fly(mission: Mission, rate: float, epsilon: float, *, until: float, disturbe
         t0 = 30.0
     v = np.zeros((nf, d))
     cmd = np.zeros((nf, d))
-    hold = int(round(1.0 / (rate * H)))
+    hold = round(1.0 / (rate * H))
     errors = []
-    for k in range(int(round(until / H))):
+    for k in range(round(until / H)):
         t = k * H
         if k % hold == 0:  # the sampled controller: bearings in, held velocity out
             cmd = law(F.bearings(p, pairs), beta_star, owner, nf, t + t0 if disturbed else t0)

@@ -29,8 +29,8 @@ __all__ = [
     "COLLISION_FREE_LAWS",
     "GAIN_23_LAWS",
     "LITERAL_WARNING",
-    "Refusal",
     "CheckReport",
+    "Refusal",
     "bound_range",
     "check_mission",
 ]
@@ -211,8 +211,8 @@ def _loop_warnings(loop: sampled.SampledLoop, law: str) -> list[str]:
     rate = f"control.rate_hz = {loop.rate_hz:g}"
     if law in ("collision_free", "fault_tolerant_literal"):
         kind = "(37)" if law == "collision_free" else "the literal (9)"
-        return [f"protocol.law: {kind} has an unbounded gain as zeta -> 0, so a sampled loop "
-                f"({rate}) chatters at any rate; fly continuous (51) or fault_tolerant"]
+        return [(f"protocol.law: {kind} has an unbounded gain as zeta -> 0, so a sampled loop "
+                f"({rate}) chatters at any rate; fly continuous (51) or fault_tolerant")]
     if loop.ok:
         return []
     period = 1.0 / loop.rate_hz
@@ -227,5 +227,5 @@ def _loop_warnings(loop: sampled.SampledLoop, law: str) -> list[str]:
                 f"{loop.layer_stable:.3g})")
     else:
         need = f"cannot be fixed by {name}: lower the gain or raise the rate"
-    return [f"protocol.{name}: {name} = {loop.layer_value:g} is too thin for {rate}: a sampled loop "
-            f"{need}; {detail}; the paper's value is for the continuous-time model only"]
+    return [(f"protocol.{name}: {name} = {loop.layer_value:g} is too thin for {rate}: a sampled loop "
+            f"{need}; {detail}; the paper's value is for the continuous-time model only")]

@@ -147,17 +147,17 @@ def _check_lines(report: CheckReport) -> list[str]:
         f"  lambda_min(B_ff) = {b.lambda_min:.4f}   (> 0: the target formation is unique, Lemma 1)",
         f"  kappa = {b.kappa:.4g} m, c = {b.c:.4g} m, S_0 = {b.s0:.4g} m, ||xi(0)|| = {b.xi0:.4g} m, ||H_bar|| = {b.hbar_norm:.4g}",
         f"  bound on [0, {report.horizon:g}] s: min {report.bound_min:.4g} (t = {report.bound_min_at:.3g} s), max {report.bound_max:.4g}",
-        f"  (23) k_f > 4 N N_f S_0/(lambda_min M c) = {b.kf_required:.4g}: "
-        f"{yes[report.kf_holds]} for {report.gain:g}{applies[report.kf_applies]}",
-        f"  (40) Gamma >= 2 sqrt(N_f/lambda_min) = {b.gamma_required:.4g}: "
-        f"{yes[report.gamma_holds]} for {report.gain:g}{applies[report.gamma_applies]}",
-        f"  (39) ||xi(0)|| <= (kappa - c)/sqrt(N_f) = {b.collision_free_limit:.4g}: "
+        (f"  (23) k_f > 4 N N_f S_0/(lambda_min M c) = {b.kf_required:.4g}: "
+        f"{yes[report.kf_holds]} for {report.gain:g}{applies[report.kf_applies]}"),
+        (f"  (40) Gamma >= 2 sqrt(N_f/lambda_min) = {b.gamma_required:.4g}: "
+        f"{yes[report.gamma_holds]} for {report.gain:g}{applies[report.gamma_applies]}"),
+        (f"  (39) ||xi(0)|| <= (kappa - c)/sqrt(N_f) = {b.collision_free_limit:.4g}: "
         f"{yes[report.collision_free_holds]} (||xi(0)|| = {b.xi0:.4g})"
-        f"{applies[report.law in COLLISION_FREE_LAWS]}",
+        f"{applies[report.law in COLLISION_FREE_LAWS]}"),
         f"  Theorem 4: psi(epsilon) = {b.psi:.4g}, radius of Omega = "
         + (f"{b.omega_radius:.4g} m" if b.omega_radius != float("inf") else "unbounded (psi >= 1)"),
-        f"  sampled loop at {loop.rate_hz:g} Hz (lag {loop.lag:g} s): g T = {loop.loop_gain * period:.3g}, "
-        f"accepted up to {loop.limit * period:.3g}: {'ok' if loop.ok else 'TOO STIFF'}",
+        (f"  sampled loop at {loop.rate_hz:g} Hz (lag {loop.lag:g} s): g T = {loop.loop_gain * period:.3g}, "
+        f"accepted up to {loop.limit * period:.3g}: {'ok' if loop.ok else 'TOO STIFF'}"),
     ]
     if loop.layer is not None and loop.layer_min is not None:
         lines.append(f"    {loop.layer} = {loop.layer_value:g}; smallest accepted {loop.layer_min:.3g}, "
@@ -302,8 +302,8 @@ def _summary_lines(out: dict[str, Any]) -> list[str]:
     lines = [head]
     worst = " (worst run)" if k > 1 else ""
     lines += [
-        f"  formation error ||xi(T)||{worst}: {_fmt(out['formation_error'], ' m')}"
-        f"   (largest follower {_fmt(out['max_follower_error'], ' m')})",
+        (f"  formation error ||xi(T)||{worst}: {_fmt(out['formation_error'], ' m')}"
+        f"   (largest follower {_fmt(out['max_follower_error'], ' m')})"),
         f"  converged (stays below tolerance) at: {_fmt(out['converged_at'], ' s')}",
         f"  min distance between agents: {_fmt(out['min_distance'], ' m')}",
         f"  max command ||u_i||: {_fmt(out['max_command'], ' m/s')}",
@@ -378,8 +378,8 @@ def _run_lines(summary: Any, tolerance: float) -> list[str]:
     s = summary
     return [
         f"{s.mission}: law {s.law}, flew to t = {s.t_end:.2f} s, exit {s.exit_code}: {s.reason}",
-        f"  formation error ||xi||: {_fmt(s.formation_error, ' m')}   (largest follower "
-        f"{_fmt(s.max_follower_error, ' m')}, tolerance {tolerance:g} m)",
+        (f"  formation error ||xi||: {_fmt(s.formation_error, ' m')}   (largest follower "
+        f"{_fmt(s.max_follower_error, ' m')}, tolerance {tolerance:g} m)"),
         f"  converged (stays below tolerance) at: {_fmt(s.converged_at, ' s')}",
         f"  min distance between agents: {_fmt(s.min_distance, ' m')}",
         f"  max command ||u_i||: {_fmt(s.max_command, ' m/s')}",

@@ -18,29 +18,31 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 import matplotlib
 
 matplotlib.use("Agg")
 
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
+from matplotlib.figure import Figure
 
 __all__ = [
-    "trajectories",
-    "follower_errors",
     "control_inputs",
-    "snapshots",
     "error_panels",
+    "follower_errors",
     "monte_carlo",
     "simulation_figures",
+    "snapshots",
+    "trajectories",
 ]
 
-_LEADER = dict(marker="*", color="red", s=160, zorder=5)
+_LEADER = {"marker": "*", "color": "red", "s": 160, "zorder": 5}
 _DPI = 110
 
 
-def _save(fig: plt.Figure, path: Path) -> Path:
+def _save(fig: Figure, path: Path) -> Path:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=_DPI, bbox_inches="tight")
@@ -48,9 +50,10 @@ def _save(fig: plt.Figure, path: Path) -> Path:
     return path
 
 
-def _axes(d: int) -> tuple[plt.Figure, plt.Axes]:
+def _axes(d: int) -> tuple[Figure, Any]:
+    """A figure with one 2D or 3D axes (typed Any: the 3D axes take a third coordinate)."""
     fig = plt.figure(figsize=(6.4, 5.4))
-    ax = fig.add_subplot(projection="3d") if d == 3 else fig.add_subplot()
+    ax: Any = fig.add_subplot(projection="3d") if d == 3 else fig.add_subplot()
     if d == 2:
         ax.set_aspect("equal", adjustable="datalim")
     ax.set_xlabel("x (m)")
@@ -60,7 +63,7 @@ def _axes(d: int) -> tuple[plt.Figure, plt.Axes]:
     return fig, ax
 
 
-def _draw_formation(ax: plt.Axes, q: np.ndarray, edges: np.ndarray, n_leaders: int,
+def _draw_formation(ax: Any, q: np.ndarray, edges: np.ndarray, n_leaders: int,
                     style: dict[str, object]) -> None:
     """Edges of the sensing graph at positions ``q (N, d)``, leaders as red stars."""
     for i, j in np.asarray(edges, dtype=int).reshape(-1, 2):
@@ -74,7 +77,7 @@ def trajectories(path: Path, p: np.ndarray, p_star: np.ndarray, edges: np.ndarra
     p = np.asarray(p, dtype=float)
     d = p.shape[-1]
     fig, ax = _axes(d)
-    _draw_formation(ax, np.asarray(p_star), edges, n_leaders, dict(color="0.6", lw=1.0))
+    _draw_formation(ax, np.asarray(p_star), edges, n_leaders, {"color": "0.6", "lw": 1.0})
     for k in range(n_leaders, p.shape[1]):
         line, = ax.plot(*(p[:, k].T), "--", lw=1.2, label=f"agent {ids[k]}")
         ax.scatter(*(p[0, k][:, None]), color=line.get_color(), marker="o", s=25)
@@ -130,9 +133,9 @@ def snapshots(path: Path, t: np.ndarray, p: np.ndarray, p_star: np.ndarray, edge
     fig = plt.figure(figsize=(3.4 * len(shown), 3.6))
     for n, when in enumerate(shown):
         k = int(np.argmin(np.abs(t - when)))
-        ax = fig.add_subplot(1, len(shown), n + 1, **({"projection": "3d"} if d == 3 else {}))
-        _draw_formation(ax, np.asarray(p_star), edges, n_leaders, dict(color="0.8", lw=0.8, ls=":"))
-        _draw_formation(ax, p[k], edges, n_leaders, dict(color="tab:blue", lw=1.0))
+        ax: Any = fig.add_subplot(1, len(shown), n + 1, **({"projection": "3d"} if d == 3 else {}))
+        _draw_formation(ax, np.asarray(p_star), edges, n_leaders, {"color": "0.8", "lw": 0.8, "ls": ":"})
+        _draw_formation(ax, p[k], edges, n_leaders, {"color": "tab:blue", "lw": 1.0})
         ax.scatter(*(p[k, n_leaders:].T), color="tab:green", s=30, zorder=4)
         for a in range(n_leaders, p.shape[1]):
             ax.text(*p[k, a], str(ids[a]), fontsize=7)

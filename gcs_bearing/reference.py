@@ -15,7 +15,7 @@ from pydantic.fields import FieldInfo
 
 from gcs_bearing.mission import Mission
 
-__all__ = ["mission_fields", "mission_reference", "BEGIN", "END"]
+__all__ = ["BEGIN", "END", "mission_fields", "mission_reference"]
 
 BEGIN = "<!-- mission-reference:begin (generated: python -m gcs_bearing.reference) -->"
 END = "<!-- mission-reference:end -->"

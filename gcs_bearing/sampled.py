@@ -42,14 +42,14 @@ import numpy as np
 from gcs_bearing import formation
 
 __all__ = [
+    "LAYER_LAWS",
     "MARGIN",
     "VEHICLE_LAG",
-    "LAYER_LAWS",
+    "SampledLoop",
+    "peak_edge_gain",
+    "sampled_loop",
     "weighted_follower_laplacian",
     "zoh_lag_critical_gain",
-    "peak_edge_gain",
-    "SampledLoop",
-    "sampled_loop",
 ]
 
 #: Accepted loop gain as a multiple of the linear stability limit (measured, see module doc).

@@ -96,7 +96,7 @@ def test_lemma_2_inequalities_11_12_13(f, seed, n_leaders):
 def test_a_follower_with_a_single_bearing_is_named_unpinned(f):
     """A follower seen along one bearing only can slide along it: B_ff is singular."""
     p, edges = f
-    n, d = p.shape
+    n, _d = p.shape
     # Make the last agent a pendant follower: one edge, to agent 0 (a leader).
     kept = np.array([e for e in edges if n - 1 not in e] + [(0, n - 1)], dtype=int)
     others = {int(a) for e in kept[:-1] for a in e}
