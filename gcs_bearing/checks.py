@@ -186,11 +186,14 @@ def check_mission(mission: Mission, *, law: str | None = None, gain: float | Non
         warnings.append(LITERAL_WARNING)
     xi_ok = bounds.xi0 <= bounds.collision_free_limit
     if law in COLLISION_FREE_LAWS and not xi_ok:
+        per = formation.formation_error(geo.p0, geo.p_star, geo.n_leaders)[1]
+        worst = geo.n_leaders + int(np.argmax(per))
         refusals.append(Refusal(
-            "agents.initial",
+            f"agents.{worst}.initial",
             f"the start breaks the collision-free condition (39): ||xi(0)|| = {bounds.xi0:.4g} > "
             f"(kappa - c)/sqrt(N_f) = ({bounds.kappa:.4g} - {bounds.c:.4g})/sqrt({bounds.n_followers}) "
-            f"= {bounds.collision_free_limit:.4g}; move the followers closer to their targets "
+            f"= {bounds.collision_free_limit:.4g}; follower {int(geo.ids[worst])} starts farthest "
+            f"off target ({float(per.max()):.3g} m); move the followers closer to their targets "
             "(or set protocol.c smaller), or pass --force"))
     if law in GAIN_23_LAWS and not gain > bounds.kf_required:
         warnings.append(

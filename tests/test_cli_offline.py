@@ -102,7 +102,8 @@ def test_check_start_breaking_39_exits_2_unless_forced(tmp_path):
     path = variant(tmp_path, lambda d: d["agents"][2].update(initial=[10.0, 6.0]))
     result = run("check", path)
     assert result.exit_code == 2
-    assert f"{path}: agents.initial:" in result.stderr and "(39)" in result.stderr
+    assert f"{path}: agents.2.initial:" in result.stderr and "(39)" in result.stderr
+    assert "follower 3 starts farthest off target" in result.stderr
     assert result.stdout == ""
     forced = run("check", path, "--force", "--json")
     assert forced.exit_code == 0
