@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import asyncio
 import socket
+import time
 from collections.abc import Awaitable, Callable
 from typing import Any
 
@@ -16,6 +17,7 @@ from gcs_bearing.link import (
     CommandAccepted,
     Connected,
     Event,
+    LinkLost,
     PositionReceived,
     VehicleLink,
 )
@@ -390,3 +392,42 @@ def test_a_failing_event_callback_does_not_stall_the_link() -> None:
             gcs.flush(99)
 
     run(scenario)
+
+
+@pytest.mark.parametrize("loop_kind", LOOPS)
+def test_a_stalled_event_loop_does_not_fake_a_lost_link(loop_kind: str) -> None:
+    """The vehicle keeps talking while the GCS loop is blocked longer than link_timeout:
+    the datagrams waiting in the socket must be read before liveness is judged."""
+    import threading
+
+    async def scenario() -> None:
+        events = Recorder()
+        link = VehicleLink(3, 3, link_timeout=0.2)
+        gcs = FleetTransport({3: link}, {3: ("udpin", "127.0.0.1", 0)}, events)
+        await gcs.start()
+        target = gcs.local_address(3)
+        stop = threading.Event()
+
+        def vehicle() -> None:  # a plain thread: it runs while the loop is blocked
+            peer = MiniPx4(sysid=3)
+            with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+                for _ in range(400):  # bounded: 4 s at 100 Hz
+                    if stop.is_set():
+                        break
+                    s.sendto(peer.heartbeat(), target)
+                    stop.wait(0.01)
+
+        thread = threading.Thread(target=vehicle, daemon=True)
+        thread.start()
+        try:
+            await events.wait_for(Connected)
+            await asyncio.sleep(0.1)
+            time.sleep(0.5)  # noqa: ASYNC251 - the coordinator hogs the loop for 2.5 x link_timeout
+            await asyncio.sleep(0.1)
+            assert events.of(LinkLost) == [], events.events
+        finally:
+            stop.set()
+            thread.join(2.0)
+            gcs.close()
+
+    run(scenario, loop_kind)
