@@ -19,7 +19,7 @@ DRIFT = ["t*sin(i*px*pi/8)/(3*(t+1))", "t*cos(i*py*pi/8)/(3*(t+1))", "0.1*sin(t)
 FAULT = ["(t+2)*cos(t+(i-1)*pi/15)/(6*(t+1))", "(t+2)*sin(t+(i-1)*pi/15)/(6*(t+1))", "0.05"]
 
 
-def _mission(delay: float, faults: bool = True):  # noqa: ANN202
+def _mission(delay: float, faults: bool = True):
     sim: dict = {"delay": delay, "velocity_tau": 0.05, "attitude_tau": 0.01, "physics_hz": 500}
     if faults:
         sim.update(nonlinearity=DRIFT, fault=FAULT)

@@ -24,7 +24,7 @@ def _mission(tmp_path: Path) -> Path:
     return write_mission(tmp_path / "mission.yaml", data)
 
 
-async def _until(predicate, timeout: float) -> bool:  # noqa: ANN001
+async def _until(predicate, timeout: float) -> bool:
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         if await predicate():

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import os
 import signal
 import socket
@@ -56,13 +57,13 @@ class Client:
         while time.monotonic() < deadline:
             try:
                 data, addr = self.sock.recvfrom(65536)
-            except socket.timeout:
+            except TimeoutError:
                 continue
             self.vehicle = addr
             out.extend(m for m in (self.mav.parse_buffer(data) or []) if m.get_type() != "BAD_DATA")
         return out
 
-    def wait_for(self, name: str, timeout: float, pred=lambda m: True) -> mavlink2.MAVLink_message | None:  # noqa: ANN001
+    def wait_for(self, name: str, timeout: float, pred=lambda m: True) -> mavlink2.MAVLink_message | None:
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
             for m in self.recv(0.05):
@@ -183,7 +184,7 @@ def test_mavproxy_arms_and_switches_mode(tmp_path: Path) -> None:
             while time.monotonic() < deadline and not {(True, MODE_TAKEOFF), (True, MODE_HOLD)} <= seen:
                 try:
                     data, _ = listener.recvfrom(65536)
-                except socket.timeout:
+                except TimeoutError:
                     continue
                 for m in mav.parse_buffer(data) or []:
                     if m.get_type() == "HEARTBEAT" and m.get_srcSystem() == 3:
@@ -283,7 +284,7 @@ def test_twenty_percent_loss_loses_twenty_percent_of_a_counted_stream(tmp_path: 
             deadline = time.monotonic() + 15.0
             while time.monotonic() < deadline and len(seqs) < 1200:
                 seqs.extend(m.get_seq() for m in c.recv(0.05) if m.get_srcSystem() == 3)
-            sent = 1 + sum((b - a) % 256 for a, b in zip(seqs, seqs[1:]))
+            sent = 1 + sum((b - a) % 256 for a, b in itertools.pairwise(seqs))
             lost = 1.0 - len(seqs) / sent
             assert sent >= 1000
             assert 0.15 <= lost <= 0.25, (lost, sent)
@@ -299,7 +300,7 @@ def _ping_rtt(c: Client, count: int) -> list[float]:
         while time.monotonic() < t0 + 2.0:  # stamp the reply as soon as it arrives
             try:
                 data, _ = c.sock.recvfrom(65536)
-            except socket.timeout:
+            except TimeoutError:
                 continue
             if any(m.get_type() == "PING" and m.seq == k for m in c.mav.parse_buffer(data) or []):
                 rtts.append(time.monotonic() - t0)

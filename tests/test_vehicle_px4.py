@@ -67,14 +67,14 @@ def test_requested_messages_follow_their_ack() -> None:
                                          mavlink2.MAVLINK_MSG_ID_AUTOPILOT_VERSION, 0, 0, 0, 0, 0, 0), 0.5)
     names = [m.get_type() for m in gcs.drain(0.5) if m.get_type() in ("COMMAND_ACK", "AUTOPILOT_VERSION")]
     assert names == ["COMMAND_ACK", "AUTOPILOT_VERSION"]
-    version = [m for m in gcs.received if m.get_type() == "AUTOPILOT_VERSION"][0]
+    version = next(m for m in gcs.received if m.get_type() == "AUTOPILOT_VERSION")
     assert version.capabilities & mavlink2.MAV_PROTOCOL_CAPABILITY_MAVLINK2
     ack = gcs.command(mavlink2.MAV_CMD_REQUEST_MESSAGE, 99999, now=0.6)
     assert ack is not None and ack.result == mavlink2.MAV_RESULT_DENIED
 
 
 def test_heartbeat_is_px4_quadrotor_with_custom_mode() -> None:
-    vehicle, gcs = hovering()
+    _vehicle, gcs = hovering()
     beats = [m for m in gcs.drain(0.0) if m.get_type() == "HEARTBEAT"]
     assert len(beats) == 1
     hb = beats[0]
@@ -242,7 +242,7 @@ def test_position_setpoint_flies_to_and_holds_the_point() -> None:
 
 
 def test_set_message_interval_changes_and_disables_a_stream() -> None:
-    vehicle, gcs = hovering()
+    _vehicle, gcs = hovering()
     lpn = mavlink2.MAVLINK_MSG_ID_LOCAL_POSITION_NED
 
     def count(t0: float, t1: float) -> int:
@@ -265,16 +265,16 @@ def test_telemetry_timestamps_are_simulation_time_and_ned() -> None:
     vehicle, gcs = hovering(z=10.0)
     vehicle.kin.velocity[:] = (1.0, 2.0, 3.0)  # ENU
     msgs = gcs.drain(123.456)
-    lpn = [m for m in msgs if m.get_type() == "LOCAL_POSITION_NED"][0]
+    lpn = next(m for m in msgs if m.get_type() == "LOCAL_POSITION_NED")
     assert lpn.time_boot_ms == 123456
     assert (lpn.x, lpn.y, lpn.z) == (2.0, 1.0, -10.0)
     assert (lpn.vx, lpn.vy, lpn.vz) == (2.0, 1.0, -3.0)
-    gpi = [m for m in msgs if m.get_type() == "GLOBAL_POSITION_INT"][0]
+    gpi = next(m for m in msgs if m.get_type() == "GLOBAL_POSITION_INT")
     assert gpi.time_boot_ms == 123456 and gpi.relative_alt == 10000
     assert gpi.lat > 47.397742e7 and gpi.lon > 8.545594e7  # north and east of home
-    gps = [m for m in msgs if m.get_type() == "GPS_RAW_INT"][0]
+    gps = next(m for m in msgs if m.get_type() == "GPS_RAW_INT")
     assert gps.fix_type == 3 and gps.time_usec == 123456000
-    ess = [m for m in msgs if m.get_type() == "EXTENDED_SYS_STATE"][0]
+    ess = next(m for m in msgs if m.get_type() == "EXTENDED_SYS_STATE")
     assert ess.landed_state == mavlink2.MAV_LANDED_STATE_IN_AIR
 
 

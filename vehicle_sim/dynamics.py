@@ -49,19 +49,19 @@ ground), and either can be absent (a mission without ``nonlinearity``/``fault``)
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Protocol
 
 import numpy as np
 
 __all__ = [
-    "DynamicsParams",
-    "VectorField",
     "Dynamics",
-    "model3",
-    "heading_unit",
-    "position_control",
+    "DynamicsParams",
     "PositionLimits",
+    "VectorField",
+    "heading_unit",
+    "model3",
+    "position_control",
 ]
 
 #: Below this reference speed the attitude is held (m/s): the direction is undefined.
@@ -72,10 +72,8 @@ _MIN_HORIZONTAL = 1e-6
 DISARMED_SINK_SPEED = 5.0
 
 
-class VectorField(Protocol):
-    """``(t, ids (n,), p (n, d)) -> (n, d)``: the mission's φ_i or f_i."""
-
-    def __call__(self, t: float, ids: np.ndarray, p: np.ndarray) -> np.ndarray: ...
+#: ``(t, ids (n,), p (n, d)) -> (n, d)``: the mission's φ_i or f_i.
+VectorField = Callable[[float, np.ndarray, np.ndarray], np.ndarray]
 
 
 @dataclass(frozen=True, slots=True)

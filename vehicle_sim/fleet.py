@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import heapq
 import math
+from collections.abc import Callable
 from typing import Literal
 
 import numpy as np
@@ -227,7 +228,7 @@ class SimFleet:
         self._geo_cache = (self._steps, arr)
         return arr
 
-    def _geodetic_for(self, k: int):  # noqa: ANN202 - a closure
+    def _geodetic_for(self, k: int) -> Callable[[], tuple[float, float, float]]:
         def geodetic() -> tuple[float, float, float]:
             row = self._geodetic_all()[k]
             return float(row[0]), float(row[1]), float(row[2])

@@ -61,7 +61,7 @@ class LinkImpairment:
         Seed of this link's RNG (e.g. ``f"{seed}:{agent}:up"``).
     """
 
-    __slots__ = ("settings", "_rng", "dropped", "duplicated", "passed")
+    __slots__ = ("_rng", "dropped", "duplicated", "passed", "settings")
 
     def __init__(self, settings: ImpairmentSettings, seed: str | int | None = None) -> None:
         self.settings = settings

@@ -28,7 +28,7 @@ import math
 import struct
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 import pymap3d
@@ -37,21 +37,21 @@ from pymavlink.dialects.v20 import common as mavlink2
 from vehicle_sim.dynamics import PositionLimits, position_control
 
 __all__ = [
-    "Kinematics",
+    "MODE_HOLD",
+    "MODE_LAND",
+    "MODE_MISSION",
+    "MODE_OFFBOARD",
+    "MODE_RTL",
+    "MODE_TAKEOFF",
     "Demand",
-    "Px4Vehicle",
-    "VehicleStats",
     "FastPacker",
+    "Kinematics",
+    "Px4Vehicle",
     "Signing",
+    "VehicleStats",
     "enu_to_ned",
     "ned_to_enu",
     "px4_custom_mode",
-    "MODE_HOLD",
-    "MODE_OFFBOARD",
-    "MODE_TAKEOFF",
-    "MODE_LAND",
-    "MODE_RTL",
-    "MODE_MISSION",
 ]
 
 # --------------------------------------------------------------------------- frames
@@ -95,18 +95,18 @@ _MODE_NAMES = {MODE_HOLD: "Hold", MODE_TAKEOFF: "Takeoff", MODE_LAND: "Land",
                MODE_RTL: "Return", MODE_MISSION: "Mission", MODE_OFFBOARD: "Offboard"}
 
 # MAVLink constants used below, by name.
-_ACCEPTED = mavlink2.MAV_RESULT_ACCEPTED
-_TEMP_REJECTED = mavlink2.MAV_RESULT_TEMPORARILY_REJECTED
-_DENIED = mavlink2.MAV_RESULT_DENIED
-_UNSUPPORTED = mavlink2.MAV_RESULT_UNSUPPORTED
-_FAILED = mavlink2.MAV_RESULT_FAILED
+_ACCEPTED: int = mavlink2.MAV_RESULT_ACCEPTED
+_TEMP_REJECTED: int = mavlink2.MAV_RESULT_TEMPORARILY_REJECTED
+_DENIED: int = mavlink2.MAV_RESULT_DENIED
+_UNSUPPORTED: int = mavlink2.MAV_RESULT_UNSUPPORTED
+_FAILED: int = mavlink2.MAV_RESULT_FAILED
 _FORCE_DISARM = 21196
-_PARAM_REAL32 = mavlink2.MAV_PARAM_TYPE_REAL32
-_PARAM_INT32 = mavlink2.MAV_PARAM_TYPE_INT32
-_LANDED_ON_GROUND = mavlink2.MAV_LANDED_STATE_ON_GROUND
-_LANDED_IN_AIR = mavlink2.MAV_LANDED_STATE_IN_AIR
-_LANDED_TAKEOFF = mavlink2.MAV_LANDED_STATE_TAKEOFF
-_LANDED_LANDING = mavlink2.MAV_LANDED_STATE_LANDING
+_PARAM_REAL32: int = mavlink2.MAV_PARAM_TYPE_REAL32
+_PARAM_INT32: int = mavlink2.MAV_PARAM_TYPE_INT32
+_LANDED_ON_GROUND: int = mavlink2.MAV_LANDED_STATE_ON_GROUND
+_LANDED_IN_AIR: int = mavlink2.MAV_LANDED_STATE_IN_AIR
+_LANDED_TAKEOFF: int = mavlink2.MAV_LANDED_STATE_TAKEOFF
+_LANDED_LANDING: int = mavlink2.MAV_LANDED_STATE_LANDING
 
 #: MTU-ish bound on one datagram of bundled frames (PX4 SITL fills up to its buffer).
 MAX_DATAGRAM = 1400
@@ -218,7 +218,7 @@ class FastPacker:
     ``tests/test_vehicle_px4.py`` checks it byte for byte against pymavlink.
     """
 
-    __slots__ = ("msg_id", "_payload", "_crc_extra", "_header")
+    __slots__ = ("_crc_extra", "_header", "_payload", "msg_id")
 
     def __init__(self, message_class: type[mavlink2.MAVLink_message]) -> None:
         self.msg_id = int(message_class.id)
@@ -725,7 +725,7 @@ class Px4Vehicle:
             _CAPABILITIES, _FLIGHT_SW_VERSION, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8,
             0, 0, 0x5158_0000 + self.sysid))
 
-    _emitters: dict[int, Callable[[Px4Vehicle, float], None]] = {
+    _emitters: ClassVar[dict[int, Callable[[Px4Vehicle, float], None]]] = {
         mavlink2.MAVLINK_MSG_ID_HEARTBEAT: _emit_heartbeat,
         mavlink2.MAVLINK_MSG_ID_LOCAL_POSITION_NED: _emit_local_position_ned,
         mavlink2.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: _emit_global_position_int,
@@ -803,8 +803,8 @@ class Px4Vehicle:
         else:  # 0..2 (Position/Altitude/Stabilized) fall back to Hold without RC; 5 is Hold
             self._enter_hold(now)
 
-    def _set_demand(self, target: np.ndarray, mask: Sequence[float], velocity: Sequence[float],
-                    limits: Sequence[float]) -> None:
+    def _set_demand(self, target: np.ndarray, mask: Sequence[float] | np.ndarray,
+                    velocity: Sequence[float] | np.ndarray, limits: Sequence[float]) -> None:
         d = self.demand
         d.target[:] = target
         d.mask[:] = mask
@@ -858,7 +858,7 @@ class Px4Vehicle:
         self._rtl_phase = ""
         p = self.kin.position.copy()
         p[2] = altitude
-        h, up, dn = self._position_limits()
+        h, _up, dn = self._position_limits()
         self._set_demand(p, (1.0, 1.0, 1.0), (0.0, 0.0, 0.0), (h, self.param("MPC_TKO_SPEED"), dn))
 
     def _enter_offboard(self, now: float) -> None:

@@ -22,7 +22,7 @@ import asyncio
 import signal
 import socket
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -30,7 +30,7 @@ from gcs_bearing.mission import Mission, MissionError, load_mission
 from vehicle_sim.fleet import SimFleet
 from vehicle_sim.impair import ImpairmentSettings
 
-__all__ = ["main", "FleetServer", "ServerOptions"]
+__all__ = ["FleetServer", "ServerOptions", "main"]
 
 #: The loop sleeps at least this long between wakes and at most this long (real s).
 MIN_SLEEP = 0.0005
@@ -76,6 +76,10 @@ class _VehicleSocket(asyncio.DatagramProtocol):
             self.transport.sendto(data, self.dest)
 
 
+def _factory(proto: _VehicleSocket) -> Callable[[], _VehicleSocket]:
+    return lambda: proto
+
+
 class FleetServer:
     """Runs a :class:`SimFleet` on an asyncio loop with one socket per vehicle."""
 
@@ -114,7 +118,7 @@ class FleetServer:
                               f"{exc.strerror}") from None
             sock.setblocking(False)
             proto = _VehicleSocket(self, agent, dest)
-            await loop.create_datagram_endpoint(lambda p=proto: p, sock=sock)
+            await loop.create_datagram_endpoint(_factory(proto), sock=sock)
             self.sockets[agent] = proto
         self._t0 = loop.time()
         self._arm_timer(0.0)
@@ -199,7 +203,9 @@ def _parser() -> argparse.ArgumentParser:
 
 def _impairments(args: argparse.Namespace, mission: Mission) -> ImpairmentSettings:
     base = mission.simulation.impairments
-    pick = (lambda cli, m: m if cli is None else cli)
+    def pick(cli: float | None, default: float) -> float:
+        return default if cli is None else cli
+
     return ImpairmentSettings(loss=pick(args.loss, base.loss), latency=pick(args.latency, base.latency),
                               jitter=pick(args.jitter, base.jitter),
                               duplicate=pick(args.duplicate, base.duplicate))

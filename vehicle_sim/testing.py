@@ -19,15 +19,23 @@ import threading
 import time
 from collections.abc import Iterable, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, Self
 
 import yaml
 from pymavlink.dialects.v20 import common as mavlink2
 
 from vehicle_sim.px4 import Px4Vehicle
 
-__all__ = ["free_port_block", "write_mission", "SimProcess", "udp_port_free", "cpu_seconds", "wait_until",
-           "mission_dict", "Gcs"]
+__all__ = [
+    "Gcs",
+    "SimProcess",
+    "cpu_seconds",
+    "free_port_block",
+    "mission_dict",
+    "udp_port_free",
+    "wait_until",
+    "write_mission",
+]
 
 
 def udp_port_free(port: int, host: str = "127.0.0.1") -> bool:
@@ -80,11 +88,11 @@ class SimProcess:
         self.stderr_lines: list[str] = []
         self._reader: threading.Thread | None = None
 
-    def __enter__(self) -> SimProcess:
+    def __enter__(self) -> Self:
         self.start()
         return self
 
-    def __exit__(self, *exc: Any) -> None:
+    def __exit__(self, *exc: object) -> None:
         self.stop()
 
     def start(self) -> None:
@@ -181,7 +189,7 @@ class Gcs:
         self.vehicle.receive_datagram(data, now)
 
     def drain(self, now: float) -> list[mavlink2.MAVLink_message]:
-        out = []
+        out: list[mavlink2.MAVLink_message] = []
         for data in self.vehicle.datagrams_to_send(now):
             out.extend(self.mav.parse_buffer(data) or [])
         self.received.extend(out)
