@@ -205,8 +205,8 @@ def test_offboard_accepted_with_a_stream_then_lost_after_com_of_loss_t_into_hold
     # The stream stops: Offboard is left COM_OF_LOSS_T (1 s) later, within 0.2 s.
     t = last
     while vehicle.mode == MODE_OFFBOARD and t < last + 3.0:
-        t += 0.01
-        gcs.drain(min(t, vehicle.next_timer()) if vehicle.next_timer() > last else t)
+        t = round(t + 0.01, 6)
+        gcs.drain(t)
     left = t - last
     assert abs(left - 1.0) <= 0.2, left
     assert vehicle.mode == MODE_HOLD
@@ -336,3 +336,30 @@ def test_takeoff_from_the_ground_then_land_and_disarm_in_a_fleet() -> None:
     t = run(t, t + 20.0, lambda: not vehicle.armed)
     assert not vehicle.armed and vehicle.landed and fleet.position_enu(3)[2] == 0.0
     np.testing.assert_allclose(fleet.position_enu(3)[:2], [2.0, 2.0], atol=0.2)
+
+
+def test_after_offboard_loss_the_fleet_vehicle_holds_its_position() -> None:
+    mission = parse_mission(mission_dict(
+        [("leader", (0.0, 0.0, 4.0), None), ("leader", (4.0, 0.0, 4.0), None),
+         ("follower", (2.0, 3.0, 4.0), (2.0, 2.0, 4.0))], [(1, 3), (2, 3)]))
+    fleet = SimFleet(mission, spawn="air")
+    vehicle = fleet.vehicle(3)
+    gcs = Gcs(vehicle)
+    t = 0.0
+    while t < 3.0:  # 1 s of stream, then offboard at 1 m/s east for 2 s
+        t = round(t + 0.05, 6)
+        fleet.advance(t)
+        gcs.setpoint_velocity(0.0, 1.0, 0.0, t)
+        if abs(t - 1.0) < 1e-9:
+            assert gcs.command(mavlink2.MAV_CMD_DO_SET_MODE, 129, 6, 0, now=t).result == 0  # type: ignore[union-attr]
+    assert vehicle.mode == MODE_OFFBOARD and fleet.velocity_enu(3)[0] > 0.9
+    last = t
+    while vehicle.mode == MODE_OFFBOARD and t < last + 3.0:
+        t = round(t + 0.01, 6)
+        fleet.datagrams_to_send(t)
+    assert vehicle.mode == MODE_HOLD and abs(t - last - 1.0) <= 0.2
+    fleet.datagrams_to_send(t + 3.0)  # brakes and settles on the point where it lost offboard
+    held = fleet.position_enu(3)
+    fleet.datagrams_to_send(t + 5.0)
+    assert np.linalg.norm(fleet.position_enu(3) - held) < 0.01
+    assert np.linalg.norm(fleet.velocity_enu(3)) < 0.01
