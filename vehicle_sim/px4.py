@@ -598,8 +598,8 @@ class Px4Vehicle:
                 continue  # superseded by SET_MESSAGE_INTERVAL
             self._send_message(mid, now)
             due += s.interval
-            if due <= now:  # fell behind: do not burst to catch up
-                due = now + s.interval
+            if due <= now:  # fell behind: skip what was missed (no burst), keep the phase grid
+                due += s.interval * math.ceil((now - due) / s.interval + 1e-9)
             s.next_due = due
             heapq.heappush(heap, (due, mid, gen))
         self._next_stream = heap[0][0] if heap else math.inf
