@@ -5,16 +5,17 @@
 #
 # Inside the layer the per-edge gain of R zeta/max(||zeta||, delta)^2 is k_f + R/delta^2:
 # ~2200/s at delta = 0.03, far too stiff for a 100 Hz loop with a 0.1 s velocity lag
-# (`check`'s sampled-loop rule asks delta >= 0.142 at 100 Hz). A sampled-data model
-# (zero-order hold at 1/rate_hz, 0.1 s velocity lag, 5 m/s limit, (67)/(68) on), 60 s:
-# final ||xi|| (largest over the second half in brackets)
-#   (9),  k_f 20:  100 Hz delta 0.15 -> 0.15 (0.45), delta 0.2 -> 0.25 (0.69)
-#   (51), Gamma 10: 100 Hz eps 0.1 -> 0.095 (0.38) but `check` calls it too stiff, eps 0.17
-#                  -> 0.15 (0.44); 50 Hz eps 0.1 -> 0.25 (0.92), eps 0.2 -> 0.22 (0.72)
-# (51) is as good but its collision-free condition (39) fails for the paper's starts
-# (||xi(0)|| = 10.3 > 0.35), so `check` refuses it without --force; (9) has no such
-# condition. The weak mode of B_ff (small lambda_min) limits accuracy, and the error
-# swings with the |sin(t/10)| of the drift, so case 1 is much harder to fly than case 3.
+# (`check`'s sampled-loop rule asks delta >= 0.142 at 100 Hz). control.lead = 0.1 s
+# measures the bearings at positions predicted one velocity lag ahead (see
+# configs/case3-mavlink.yaml). Measured against vehicle-sim (in memory, faults and drift
+# on, 40 s; final ||xi||, mean of the last 10 s, largest of the last 10 s):
+#   (9)  k_f 20, lead 0.1:  delta 0.06 -> 1.0 / 0.90 / 1.15 (chatters), 0.1 -> 0.86 / 0.54,
+#                           0.15 -> 0.23 / 0.34 / 0.59
+#   (9)  k_f 20, lead 0:    delta 0.15 -> 0.92 / 1.23 / 2.2, delta 0.3 -> 1.1 / 0.94 / 1.4
+#   (51) Gamma 10, lead 0.1: eps 0.1 -> ~1.0 / 0.66; and (51)'s collision-free condition (39)
+#        fails for the paper's starts (||xi(0)|| = 10.3 > 0.35), so `check` refuses it
+# The weak mode of B_ff (small lambda_min) limits accuracy, and the error swings with the
+# period of the faults (68), so case 1 is much harder to fly than case 3.
 name: case1-mavlink
 dimension: 3
 agents:
@@ -42,9 +43,10 @@ protocol:
 control:
   rate_hz: 100
   max_speed: 5.0
-  tolerance: 0.5                    # the sampled loop's swing reaches ~0.45 m (see above)
+  tolerance: 0.5                    # the sampled loop's swing reaches ~0.6 m (see above)
   link_timeout: 1.0
   grace: 5.0
+  lead: 0.1                         # s: bearings from positions predicted by the vehicle's velocity lag
 simulation:
   nonlinearity:                     # phi_i, eq. (67)
     - "sin(i*px*pi/10)*sin(t/10)/3"

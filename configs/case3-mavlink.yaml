@@ -2,21 +2,22 @@
 # (71) and faults (72) as configs/case3.yaml, with a boundary layer sized for a
 # 50 Hz sampled loop instead of the paper's epsilon = 1e-3.
 #
-# Why epsilon = 0.25 at 50 Hz: inside the layer (52) the loop gain is 1 + Gamma Q / epsilon
-# per edge. The sampled loop (zero-order hold at 1/rate_hz, the vehicle's velocity lag,
-# the turn of its velocity direction, telemetry age, 5 m/s limit) chatters when that gain
-# is too big, and too wide a layer leaves a steady error (the drift and faults are only
-# rejected by Gamma Q zeta / epsilon). CASES.md's ZOH + 0.1 s lag model gives ||xi|| ~
-# 0.085 at epsilon 0.1, and `check`'s rule accepts epsilon >= 0.0955 here; but vehicle-sim
-# adds model (3)'s attitude loop (velocity direction turns at <= 6 rad/s, 20 ms) and that
-# extra lag puts epsilon = 0.1 .. 0.2 into a limit cycle (||xi|| ~ 0.4-0.7, commands
-# flipping at +-5 m/s). Measured against vehicle-sim (in memory, 250 Hz telemetry, 30 s):
-#   epsilon 0.1 -> 0.55 (limit cycle), 0.2 -> 0.6, 0.25 -> 0.11 (mean of the last 10 s
-#   0.13), 0.3 -> 0.14, 0.35 -> 0.16, 0.4 -> 0.18, 0.5 -> 0.22 (no drift: 0.001).
-# 0.25 is the thinnest layer that does not chatter on that vehicle. A faster control rate
-# does not help much there (the attitude lag, not the period, is the limit): 200 Hz with
-# epsilon 0.15 -> 0.16. With an ideal attitude loop (simulation.max_rate 100, attitude_tau
-# 0.002) CASES.md's figures come back: 50 Hz epsilon 0.1 -> ~0.1, 200 Hz epsilon 0.05 -> 0.05.
+# Why epsilon = 0.1 and lead = 0.1 s at 50 Hz: inside the layer (52) the loop gain is
+# 1 + Gamma Q / epsilon per edge. The sampled loop (zero-order hold at 1/rate_hz, the
+# vehicle's velocity lag ~0.1 s, the turn of its velocity direction, telemetry age, 5 m/s
+# limit) chatters when that gain is too big, and too wide a layer leaves a steady error
+# (drift and faults are only rejected by Gamma Q zeta / epsilon). CASES.md's ZOH + lag
+# model gives ||xi|| ~ 0.085 at epsilon 0.1 and `check` accepts epsilon >= 0.0955, but
+# vehicle-sim adds model (3)'s attitude loop (<= 6 rad/s, 20 ms) and telemetry age, and
+# without compensation epsilon 0.1 .. 0.2 limit-cycles (||xi|| ~ 0.4-0.7, commands flipping
+# at +-5 m/s); 0.25 is the thinnest layer that does not, with ||xi|| ~ 0.11-0.2.
+# control.lead = 0.1 s measures the bearings at positions predicted one velocity lag ahead
+# (p + v (age + lead)): phase lead for the loop, nothing the controllers see changes
+# (bearings in, velocity out). Measured against vehicle-sim (final / mean of the last 10 s):
+#   lead 0:   eps 0.1 -> 0.55 / 0.55, 0.25 -> 0.11 / 0.13, 0.5 -> 0.14 / 0.22
+#   lead 0.1: eps 0.1 -> 0.031 / 0.049 (in memory), 0.03-0.04 / 0.05 over UDP (speed 1 and 3)
+#             200 Hz, eps 0.05 -> 0.035 / 0.025 (in memory)
+# Rule of thumb with lead: epsilon ~ 5 / rate_hz (CASES.md's 0.1 / 0.05 / 0.02 at 50/100/250 Hz).
 name: case3-mavlink
 dimension: 2
 altitude: 10.0
@@ -31,7 +32,7 @@ edges: [[3, 1], [1, 4], [4, 5], [5, 6], [6, 2], [2, 3], [1, 5], [5, 2], [1, 6], 
 protocol:
   law: continuous                   # (51) with the boundary layer (52)
   gain: 10.0                        # Gamma, the paper's; (40) asks >= 9.007
-  epsilon: 0.25                     # sized for 50 Hz on vehicle-sim (see above), not the paper's 1e-3
+  epsilon: 0.1                      # sized for 50 Hz (see above), not the paper's 1e-3
   bound: "1 + t/(t+1)"              # Q(t)
   c: 1.2                            # (39) holds with c = 1.2
 control:
@@ -40,6 +41,7 @@ control:
   tolerance: 0.15                   # the sampled loop's floor is ~0.1 m at 50 Hz on vehicle-sim
   link_timeout: 1.0
   grace: 5.0
+  lead: 0.1                         # s: bearings from positions predicted by the vehicle's velocity lag
 simulation:
   nonlinearity: ["t*sin(i*px*pi/8)/(3*(t+1))", "t*cos(i*py*pi/8)/(3*(t+1))"]          # (71)
   fault: ["(t+2)*cos(t+(i-1)*pi/15)/(6*(t+1))", "(t+2)*sin(t+(i-1)*pi/15)/(6*(t+1))"]  # (72)

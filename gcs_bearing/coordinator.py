@@ -119,6 +119,7 @@ class VehicleView:
     mode: str | None = None
     armed: bool | None = None
     landed: bool | None = None
+    velocity: np.ndarray | None = None  # (3,) ENU m/s, with the position
 
 
 # --------------------------------------------------------------------------- the controllers seam
@@ -575,16 +576,26 @@ class Coordinator:
                              f"their start point within {cfg.prepare_timeout:g} s")
         return actions
 
-    def _positions(self, views: Mapping[int, VehicleView], now: float) -> tuple[np.ndarray, np.ndarray]:
+    def _positions(self, views: Mapping[int, VehicleView], now: float
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Telemetry positions ``(N, d)``, their ages ``(N,)``, and the positions the
+        bearings are measured at: each advanced by its velocity over its age plus
+        ``control.lead`` (all agents at one instant, ahead by the vehicle's lag)."""
         d = self.geometry.d
+        lead = self.mission.control.lead
         p = np.full((len(self.vehicles), d), np.nan)
+        ahead = np.full((len(self.vehicles), d), np.nan)
         age = np.full(len(self.vehicles), np.inf)
         for v in self.vehicles:
             w = views.get(v.agent)
             if w is not None and w.position is not None and w.received_at is not None:
-                p[v.index] = self.mission.from_enu(np.asarray(w.position, dtype=float))
+                pos = np.asarray(w.position, dtype=float)
                 age[v.index] = now - w.received_at
-        return p, age
+                p[v.index] = self.mission.from_enu(pos)
+                if w.velocity is not None and lead > 0:
+                    pos = pos + np.asarray(w.velocity, dtype=float) * (age[v.index] + lead)
+                ahead[v.index] = self.mission.from_enu(pos)
+        return p, age, ahead
 
     def _measure(self, p: np.ndarray, stamps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """β_ij for every follower edge, from the bearing sensor (sensor.py)."""
@@ -617,9 +628,9 @@ class Coordinator:
         ctl = self.mission.control
         geo = self.geometry
         t = self.mission_time(now)
-        p, age = self._positions(views, now)
+        p, age, ahead = self._positions(views, now)
         stamps = now - age
-        beta, edge_stamp = self._measure(p, stamps)
+        beta, edge_stamp = self._measure(ahead, stamps)
         self.bus.publish(follower_bearings(self.ids, self.pairs, beta, edge_stamp, t), now)
         commands = self.bus.commands(now)
         problems = self._problems(now, views, commands)
@@ -866,6 +877,7 @@ class Daemon:
                 mode=None if status is None else status.mode,
                 armed=None if status is None else status.armed,
                 landed=None if status is None or status.landed_state is None else status.landed_state == 1,
+                velocity=None if pos is None else ned_to_enu(pos.velocity_ned),
             )
         return out
 

@@ -318,6 +318,11 @@ class Control(BaseModel):
     )
     link_timeout: Positive = Field(default=1.0, description="no message for this long: link stale, s")
     grace: Positive = Field(default=5.0, description="a lost vehicle or agent may return within this, s")
+    lead: NonNegative = Field(
+        default=0.0,
+        description="coordinator: bearings are measured at positions predicted this far ahead "
+        "(p + v (age + lead)), compensating the vehicle's velocity lag in the sampled loop, s",
+    )
 
 
 class Impairments(BaseModel):

@@ -38,7 +38,8 @@ class MemoryFlight:
             out[a] = co.VehicleView(link.connected, None if pos is None else ned_to_enu(pos.position_ned),
                                     None if pos is None else pos.received_at,
                                     None if st is None else st.mode, None if st is None else st.armed,
-                                    None if st is None or st.landed_state is None else st.landed_state == 1)
+                                    None if st is None or st.landed_state is None else st.landed_state == 1,
+                                    None if pos is None else ned_to_enu(pos.velocity_ned))
         return out
 
     def _events(self, agent: int, events, now: float) -> None:

@@ -320,3 +320,30 @@ def test_settle_time_ends_the_run_once_the_formation_holds():
     s = coord.summary()
     assert done.code == 0 and "held below" in done.reason
     assert s.converged_at is not None and s.t_end == pytest.approx(s.converged_at + 2.0, abs=0.1)
+
+
+def test_bearings_are_measured_at_positions_predicted_by_velocity_age_and_lead():
+    m = case3(lead=0.1)
+    seen = []
+
+    class Spy(co.EmbeddedControllers):
+        def publish(self, bearings, now):
+            seen.append(bearings)
+            super().publish(bearings, now)
+
+    coord = co.Coordinator(m, Spy(co.make_controllers(m)))
+    coord.phase, coord.forming_since = co.Phase.FORMING, 0.0
+    geo = m.geometry()
+    p = m.to_enu(geo.p_star)
+    v = np.zeros((6, 3))
+    v[2] = [1.0, 0.0, 0.0]  # agent 3 flies east at 1 m/s; its position is 0.05 s old
+    views = {int(a): co.VehicleView(True, p[k], 1.0 - (0.05 if a == 3 else 0.0), "OFFBOARD", True, False, v[k])
+             for k, a in enumerate(geo.ids)}
+    coord.step(1.0, views)
+    b3 = next(b for b in seen[-1] if b.follower == 3)
+    ahead = p[2, :2] + np.array([0.15, 0.0])  # (0.05 s age + 0.1 s lead) x 1 m/s
+    for j, beta in zip(b3.neighbours, b3.beta, strict=True):
+        target = p[int(np.flatnonzero(geo.ids == j)[0]), :2]
+        want = (target - ahead) / np.linalg.norm(target - ahead)
+        np.testing.assert_allclose(beta, want, atol=1e-12)
+    assert coord.last_report.positions[2, 0] == p[2, 0]  # the record keeps the telemetry itself
