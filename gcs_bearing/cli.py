@@ -172,7 +172,10 @@ def simulate(
     mission_path: Path = typer.Argument(..., metavar="MISSION", help="mission YAML file"),
     until: float = typer.Option(20.0, "--until", help="end time, s"),
     dt: float | None = typer.Option(None, "--dt", help="fixed Euler step, s (default: adaptive LSODA, or Euler 1e-4 with a delay)"),
-    method: str = typer.Option("auto", "--method", help="auto | euler | lsoda | radau"),
+    method: str = typer.Option(
+        "auto", "--method",
+        help="auto | euler | lsoda | radau; auto: LSODA for one delay-free run, Euler (dt 1e-4) for "
+             "--runs batches and delays"),
     runs: int | None = typer.Option(None, "--runs", min=1, help="K runs from random follower starts in simulation.initial_box (Fig. 11)"),
     seed: int = typer.Option(0, "--seed", help="random seed of --runs"),
     delay: list[float] | None = typer.Option(
@@ -221,6 +224,11 @@ def simulate(
             starts = np.repeat(mission.geometry().p0[None], len(delays), axis=0)
         else:
             starts = None
+        if method == "auto" and runs is not None and runs > 1:
+            # A batch is integrated as one system, as stiff as its stiffest run, and random
+            # starts pass within centimetres of each other (case 4: 41 of 50 below c): LSODA
+            # then crawls (> 13 min for case 4's 50 runs), Euler's cost is fixed (~1 min).
+            method = "euler"
         result = _integrate(integrate, mission, json_out, until=until, dt=dt, method=method,
                             starts=starts, law=law, gain=gain, delay=tau, label=flown)
         other = None
