@@ -210,3 +210,17 @@ def test_fast_expressions_agree_with_the_mission_evaluator(components: list[str]
     for t in (0.0, 0.37, 12.5):
         p = rng.uniform(-5, 5, size=(3, 3))
         np.testing.assert_allclose(fast(t, ids, p), vec(t, ids, p), rtol=1e-12, atol=1e-12)
+
+
+def test_two_dimensional_mission_flies_level_at_its_altitude_with_planar_faults() -> None:
+    mission = parse_mission(mission_dict(
+        [("leader", (0.0, 0.0), None), ("leader", (6.0, 0.0), None), ("follower", (3.0, 4.0), (3.0, 3.0))],
+        [(1, 3), (2, 3)], simulation={"nonlinearity": DRIFT[:2], "fault": FAULT[:2]}))
+    fleet = SimFleet(mission, spawn="air")
+    fleet.advance(3.0)
+    k = fleet.index[3]
+    assert fleet.dynamics.fault_applied[k, 2] == 0.0 and np.any(fleet.dynamics.fault_applied[k, :2] != 0.0)
+    assert abs(fleet.position_enu(3)[2] - 5.0) < 1e-9  # mission altitude, untouched by 2D faults
+    # Hold is a P-controller: the follower sits off its point by about (f + φ) / gain.
+    offset = np.linalg.norm(fleet.position_enu(3)[:2] - [3.0, 3.0])
+    assert 0.05 < offset < 1.0

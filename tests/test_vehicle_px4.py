@@ -363,3 +363,26 @@ def test_after_offboard_loss_the_fleet_vehicle_holds_its_position() -> None:
     fleet.datagrams_to_send(t + 5.0)
     assert np.linalg.norm(fleet.position_enu(3) - held) < 0.01
     assert np.linalg.norm(fleet.velocity_enu(3)) < 0.01
+
+
+def test_signing_hook_signs_replies_and_rejects_unsigned_commands() -> None:
+    from vehicle_sim.px4 import Signing
+
+    key = bytes(range(32))
+    vehicle, gcs = hovering()
+    vehicle.configure_signing(Signing(secret_key=key, link_id=1, initial_timestamp=1000))
+    unsigned = gcs.command(mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 0, 21196, now=0.1)
+    assert unsigned is None and vehicle.armed and vehicle.stats.garbage == 1
+    signer = mavlink2.MAVLink(None, srcSystem=245, srcComponent=190)
+    signer.signing.secret_key = key
+    signer.signing.link_id = 2
+    signer.signing.timestamp = 2000
+    signer.signing.sign_outgoing = True
+    vehicle.receive_datagram(signer.command_long_encode(
+        SYSID, 1, mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 0, 0, 21196, 0, 0, 0, 0, 0).pack(signer), 0.2)
+    assert not vehicle.armed
+    frames = vehicle.datagrams_to_send(0.2)
+    assert frames and all(f[2] & mavlink2.MAVLINK_IFLAG_SIGNED for f in frames)  # first frame's flags
+    msgs = [m for f in frames for m in signer.parse_buffer(f) or []]
+    assert {m.get_type() for m in msgs} >= {"COMMAND_ACK", "LOCAL_POSITION_NED", "ATTITUDE"}
+    assert all(m._signed for m in msgs)
