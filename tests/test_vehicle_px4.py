@@ -386,3 +386,23 @@ def test_signing_hook_signs_replies_and_rejects_unsigned_commands() -> None:
     msgs = [m for f in frames for m in signer.parse_buffer(f) or []]
     assert {m.get_type() for m in msgs} >= {"COMMAND_ACK", "LOCAL_POSITION_NED", "ATTITUDE"}
     assert all(m._signed for m in msgs)
+
+
+def test_return_to_launch_climbs_flies_home_lands_and_disarms() -> None:
+    mission = parse_mission(mission_dict(
+        [("leader", (0.0, 0.0, 4.0), None), ("leader", (4.0, 0.0, 4.0), None),
+         ("follower", (2.0, 3.0, 4.0), (3.0, 2.0, 4.0))], [(1, 3), (2, 3)]))
+    fleet = SimFleet(mission, spawn="air")
+    vehicle = fleet.vehicle(3)
+    gcs = Gcs(vehicle)
+    gcs.send(gcs.mav.param_set_encode(3, 1, b"RTL_RETURN_ALT", 6.0, mavlink2.MAV_PARAM_TYPE_REAL32), 0.0)
+    assert gcs.command(mavlink2.MAV_CMD_NAV_RETURN_TO_LAUNCH, now=0.0).result == 0  # type: ignore[union-attr]
+    top = 0.0
+    t = 0.0
+    while vehicle.armed and t < 60.0:
+        t = round(t + 0.02, 6)
+        fleet.datagrams_to_send(t)
+        top = max(top, fleet.position_enu(3)[2])
+    assert not vehicle.armed and vehicle.landed
+    assert abs(top - 6.0) < 0.3  # climbed to RTL_RETURN_ALT first
+    np.testing.assert_allclose(fleet.position_enu(3), [0.0, 0.0, 0.0], atol=0.35)  # home, on the ground
