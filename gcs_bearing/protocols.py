@@ -295,6 +295,27 @@ class Law:
         """R(t) or Q(t)."""
         return _value(self.bound, t)
 
+    def edge_gain(self, zeta_norm: np.ndarray, bound: float) -> np.ndarray:
+        """The scalar weight g of each edge: every law here is u_i = Σ_j g(‖ζ_ij‖) ζ_ij.
+
+        ``zeta_norm`` is ‖ζ_ij‖ ``(..., E)``; ``bound`` is R(t) or Q(t) at the time.
+        (9): k_f + R/‖ζ‖² (0 at ζ = 0); regularised (9): k_f + R/max(‖ζ‖, δ)²;
+        (37): 1 + ΓQ/‖ζ‖ (0 at ζ = 0); (51)/(52): 1 + ΓQ/max(‖ζ‖, ε); baseline: k.
+        The simulator's linearly implicit step uses these weights to build its
+        Jacobian approximation; tests check Σ g ζ against the law functions.
+        """
+        n = np.asarray(zeta_norm, dtype=float)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            if self.name == "baseline":
+                return np.full(n.shape, self.gain)
+            if self.name == "continuous":
+                return 1.0 + self.gain * bound / np.maximum(n, self.epsilon)
+            if self.name == "fault_tolerant":
+                return self.gain + bound / np.maximum(n, self.delta) ** 2
+            if self.name == "collision_free":
+                return np.where(n > 0, 1.0 + self.gain * bound / np.where(n > 0, n, 1.0), 1.0)
+            return np.where(n > 0, self.gain + bound / np.where(n > 0, n, 1.0) ** 2, self.gain)
+
     def __call__(self, beta: np.ndarray, beta_star: np.ndarray, owner: np.ndarray,
                  n_followers: int, t: float) -> np.ndarray:
         """The commands ``(..., N_f, d)`` for bearings ``beta (..., E, d)`` at time ``t``."""

@@ -12,20 +12,31 @@ state ``(K, N_f, d)``.
 
 Integrators (``method``):
 
-- ``"lsoda"`` / ``"radau"``: scipy's stiff adaptive solvers on the whole batch.
-  The state is ordered run by run, follower by follower, so the Jacobian is
-  block-diagonal with blocks of size N_f·d; LSODA is told its band
-  (``lband = uband = N_f·d − 1``), Radau its sparsity, so a finite-difference
-  Jacobian costs 2·N_f·d − 1 evaluations whatever K is. Model (6) with the (51)
-  boundary layer is stiff (gain ΓQ/ε ≈ 2e4 inside the layer, CASES.md); these
-  solvers give the forward-Euler dt = 1e-4 answer far faster.
-- ``"euler"``: forward Euler with a fixed step ``dt``. The forcing that does not
-  depend on the current state (f_i(t) when it has no position in it, and
-  φ_i(p_i(t − τ)) when τ > 0, whose argument is already in the history) is
-  evaluated for a whole block of steps at once, so a step costs one law
-  evaluation.
-- ``"auto"``: ``"lsoda"`` for delay-free runs without ``dt``; ``"euler"`` when a
-  delay or ``dt`` is given (default dt 1e-4).
+- ``"implicit"`` (what ``"auto"`` picks): a fixed-step linearly implicit
+  (Rosenbrock–W, first-order) scheme, Δx = dt (I − dt W)⁻¹ F(x), with W the
+  analytic Jacobian of the law's bearing terms (block-diagonal per run, N_f·d
+  blocks, solved batched). Model (6) with the (51) boundary layer is stiff
+  (gain ΓQ/ε ≈ 2e4 inside the layer, CASES.md); this step damps the layer
+  instead of chattering, so dt = 0.01 s (the default) reproduces forward Euler
+  at dt = 1e-4 to about 0.2 % on cases 1–4 (benchmarks/montecarlo.py) and it
+  steps through near-collisions of random starts, where the adaptive solvers
+  stall. Delays are handled as for Euler.
+- ``"euler"``: forward Euler with a fixed step ``dt`` (default 1e-4): the
+  reference, and the honest way to show what the discontinuous (37) and the
+  literal (9) do.
+- ``"lsoda"`` / ``"radau"``: scipy's stiff adaptive solvers on the whole batch
+  (delay-free only). The state is ordered run by run, so the Jacobian is
+  block-diagonal; LSODA is told its band (``lband = uband = N_f·d − 1``),
+  Radau its sparsity. Fast and accurate on the paper's starts (case 3: 0.6 s),
+  but a near-collision (two agents passing within millimetres, common in
+  Fig. 11's random starts) makes the step collapse; after 200 000 evaluations
+  they stop with :class:`SimulationError` instead of hanging.
+
+The forcing that does not depend on the current state (f_i(t) when it has no
+position in it, and φ_i(p_i(t − τ)) when τ > 0, whose argument is already in
+the history) is evaluated for a whole block of fixed steps at once. The mission's
+expressions are compiled once to numpy closures (same function table and
+values as the mission's simpleeval evaluator, checked by the tests).
 
 Outputs are sampled on a fixed grid (``sample`` s, default 0.01), not every step.
 ``min_distance`` is the smallest pair distance *at the samples*.
@@ -49,15 +60,17 @@ import numpy as np
 from scipy.integrate import solve_ivp
 
 from gcs_bearing import formation
-from gcs_bearing.mission import Mission, VectorExpression
+from gcs_bearing.mission import _CONSTANTS, _FUNCTIONS, Mission, VectorExpression  # same function table as the mission's evaluator
 from gcs_bearing.protocols import Law, make_law, saturate
 
 __all__ = ["SimResult", "SimulationError", "random_starts", "simulate", "summary"]
 
-Method = Literal["auto", "euler", "lsoda", "radau"]
+Method = Literal["auto", "euler", "implicit", "lsoda", "radau"]
 
 #: Default fixed step for Euler (CASES.md: forward Euler needs dt ≲ 1e-4 for (51), ε = 1e-3).
 DEFAULT_DT = 1.0e-4
+#: Default step of the linearly implicit scheme, s.
+DEFAULT_IMPLICIT_DT = 1.0e-2
 #: Default output grid spacing, s.
 DEFAULT_SAMPLE = 0.01
 #: Largest block of Euler steps whose state-free forcing is evaluated at once.
@@ -105,6 +118,87 @@ def _uses_position(vec: VectorExpression | None) -> bool:
     return False
 
 
+_BINARY: dict[type, Callable[[Any, Any], Any]] = {
+    ast.Add: np.add, ast.Sub: np.subtract, ast.Mult: np.multiply, ast.Div: np.true_divide,
+    ast.Pow: np.power, ast.Mod: np.mod,
+}
+_UNARY: dict[type, Callable[[Any], Any]] = {ast.USub: np.negative, ast.UAdd: np.positive}
+
+
+def _compile_node(node: ast.AST) -> tuple[Callable[[dict[str, Any]], Any], bool]:
+    """One AST node -> (closure of the variables, whether it is constant).
+
+    Only the node types :class:`gcs_bearing.mission.Expression` admits occur
+    here (it has already checked the tree); everything is float arithmetic with
+    the same numpy functions, so the value is the one simpleeval computes.
+    """
+    if isinstance(node, ast.Expression):
+        return _compile_node(node.body)
+    if isinstance(node, ast.Constant):
+        value = float(node.value)
+        return (lambda env: value), True
+    if isinstance(node, ast.Name):
+        if node.id in _CONSTANTS:
+            value = _CONSTANTS[node.id]
+            return (lambda env: value), True
+        name = node.id
+        return (lambda env: env[name]), False
+    if isinstance(node, ast.UnaryOp):
+        fn = _UNARY[type(node.op)]
+        arg, const = _compile_node(node.operand)
+        out: Callable[[dict[str, Any]], Any] = lambda env: fn(arg(env))  # noqa: E731
+    elif isinstance(node, ast.BinOp):
+        op = _BINARY[type(node.op)]
+        left, lc = _compile_node(node.left)
+        right, rc = _compile_node(node.right)
+        const = lc and rc
+        out = lambda env: op(left(env), right(env))  # noqa: E731
+    elif isinstance(node, ast.Call) and isinstance(node.func, ast.Name):
+        fn = _FUNCTIONS[node.func.id]
+        parts = [_compile_node(a) for a in node.args]
+        args = [a for a, _ in parts]
+        const = all(c for _, c in parts)
+        if len(args) == 1:
+            (a0,) = args
+            out = lambda env: fn(a0(env))  # noqa: E731
+        else:
+            out = lambda env: fn(*(a(env) for a in args))  # noqa: E731
+    else:  # pragma: no cover - Expression.parse refuses everything else
+        raise SimulationError(f"cannot compile expression node {type(node).__name__}")
+    if const:
+        with np.errstate(all="ignore"):
+            value = out({})
+        return (lambda env: value), True
+    return out, False
+
+
+class _FastVector:
+    """A :class:`VectorExpression` compiled to numpy closures (the simulator's hot path).
+
+    Same arguments and values as ``VectorExpression.__call__``: ``(t, ids (n,),
+    p (..., n, d)) -> (..., n, d)``; constant sub-expressions are folded once.
+    """
+
+    __slots__ = ("_parts", "uses_position")
+
+    def __init__(self, vec: VectorExpression) -> None:
+        self._parts = [_compile_node(ast.parse(c.text.strip(), mode="eval"))[0]
+                       for c in vec.components]
+        self.uses_position = _uses_position(vec)
+
+    def __call__(self, t: float | np.ndarray, ids: np.ndarray, p: np.ndarray) -> np.ndarray:
+        d = p.shape[-1]
+        env: dict[str, Any] = {"t": t, "i": ids}
+        for k, name in enumerate(("px", "py", "pz")):
+            env[name] = p[..., k] if k < d else 0.0
+        shape = np.broadcast_shapes(np.shape(t), np.shape(ids), p.shape[:-1])
+        out = np.empty(shape + (len(self._parts),))
+        with np.errstate(all="ignore"):
+            for k, part in enumerate(self._parts):
+                out[..., k] = part(env)
+        return out
+
+
 @dataclass(frozen=True, slots=True)
 class _Plant:
     """Model (6)/(29) of one mission: the bearing sensor, the law and the forcing."""
@@ -115,10 +209,12 @@ class _Plant:
     head: np.ndarray  # (E,) agent index of the sensed end j
     beta_star: np.ndarray  # (E, d)
     ids: np.ndarray  # (N_f,) follower agent ids, float (for i in expressions)
-    drift: VectorExpression | None  # φ_i
-    fault: VectorExpression | None  # f_i
+    drift: _FastVector | None  # φ_i
+    fault: _FastVector | None  # f_i
     law: Law
     max_speed: float | None
+    edge_to_owner: np.ndarray  # (N_f, E) one-hot: Σ_{j ∈ N_i} as a matrix product
+    pattern: np.ndarray  # (E, N_f·N_f) where edge e enters ∂u/∂x: −1 at (i, i), +1 at (i, j)
 
     @property
     def n_followers(self) -> int:
@@ -146,6 +242,58 @@ class _Plant:
                                              self.n_followers, t)
         return saturate(u, self.max_speed)
 
+    def commands(self, x: np.ndarray, bounds: np.ndarray) -> np.ndarray:
+        """sat(u) for many states at once: ``x (..., T, N_f, d)``, ``bounds (T,)`` -> ``(..., T, N_f, d)``.
+
+        Uses the edge weights of :meth:`Law.edge_gain` (u_i = Σ_j g_ij ζ_ij, the
+        same commands as the law functions, checked by the tests) so that the
+        bound may differ per sample.
+        """
+        zeta = self.bearings(x) - self.beta_star
+        zn = np.sqrt(np.einsum("...k,...k->...", zeta, zeta))
+        g = self.law.edge_gain(zn, np.asarray(bounds, dtype=float)[:, None])
+        return saturate(self.edge_to_owner @ (g[..., None] * zeta), self.max_speed)
+
+    def implicit_increment(self, x: np.ndarray, t: float, bound: float, forced: np.ndarray | float,
+                           dt: float) -> np.ndarray:
+        """One linearly implicit (Rosenbrock–W, first order) step: Δx = dt (I − dt W)⁻¹ F(x).
+
+        F(x) = sat(u) + forcing. W approximates ∂ sat(u)/∂x with the edge weights
+        frozen: every law is u_i = Σ_j g_ij ζ_ij (:meth:`Law.edge_gain`) and
+        ∂ζ_ij/∂p_i = −P_{β_ij}/‖η_ij‖, ∂ζ_ij/∂p_j = +P_{β_ij}/‖η_ij‖, so
+        W = Σ_e g_e P_e/‖η_e‖ scattered on the (i, i) and (i, j) blocks, rows
+        scaled by the saturation factor. Inside the (52) layer g is constant and
+        W is the exact Jacobian of the law; elsewhere any W keeps the step
+        consistent, and this one is negative semidefinite, so the stiff
+        boundary-layer gain ΓQ/ε is damped instead of making the step chatter.
+        """
+        K, nf, d = x.shape
+        p = self.positions(x)
+        eta = p[:, self.head, :] - x[:, self.owner, :]
+        with np.errstate(invalid="ignore", divide="ignore"):
+            r = np.sqrt(np.einsum("kex,kex->ke", eta, eta))
+            beta = eta / r[..., None]
+            zeta = beta - self.beta_star
+            zn = np.sqrt(np.einsum("kex,kex->ke", zeta, zeta))
+            g = self.law.edge_gain(zn, bound)
+            u = self.edge_to_owner @ (g[..., None] * zeta)
+            un = np.sqrt(np.einsum("kix,kix->ki", u, u))
+            if self.max_speed is None:
+                scale = np.ones_like(un)
+            else:
+                scale = np.where(un > self.max_speed, self.max_speed / un, 1.0)
+            ok = np.isfinite(u).all(axis=-1) & np.isfinite(scale)
+            scale = np.where(ok, scale, 0.0)
+            u = np.where(ok[..., None], u, 0.0) * scale[..., None]
+            A = (g / r)[..., None, None] * (np.eye(d) - beta[..., :, None] * beta[..., None, :])
+            A = np.where(np.isfinite(A), A, 0.0)
+        Jb = A.reshape(K, -1, d * d).transpose(0, 2, 1) @ self.pattern  # (K, d·d, N_f·N_f)
+        J = Jb.reshape(K, d, d, nf, nf).transpose(0, 3, 1, 4, 2)  # (K, N_f, d, N_f, d)
+        J = J * scale[:, :, None, None, None]
+        M = np.eye(nf * d) - dt * J.reshape(K, nf * d, nf * d)
+        F = (u + forced).reshape(K, nf * d, 1)
+        return dt * np.linalg.solve(M, F).reshape(K, nf, d)
+
     def forcing(self, t: float | np.ndarray, x_now: np.ndarray | None,
                 x_delayed: np.ndarray | None, *, drift: bool = True,
                 fault: bool = True) -> np.ndarray | float:
@@ -156,6 +304,10 @@ class _Plant:
         if drift and self.drift is not None:
             out = out + self.drift(t, self.ids, x_delayed)
         return out
+
+
+def _fast(vec: VectorExpression | None) -> _FastVector | None:
+    return None if vec is None else _FastVector(vec)
 
 
 def _plant(mission: Mission, law: str | None, gain: float | None,
@@ -171,15 +323,27 @@ def _plant(mission: Mission, law: str | None, gain: float | None,
         limit = float(max_speed)
         if not (math.isfinite(limit) and limit > 0):
             raise SimulationError(f"max_speed must be a positive number, None or 'mission', got {max_speed!r}")
+    n_f = geo.n_followers
+    owner = np.asarray(owner, dtype=np.intp)
+    head_f = np.asarray(pairs[:, 1], dtype=np.intp) - geo.n_leaders
+    E = owner.shape[0]
+    edge_to_owner = np.zeros((n_f, E))
+    edge_to_owner[owner, np.arange(E)] = 1.0
+    pattern = np.zeros((E, n_f, n_f))
+    pattern[np.arange(E), owner, owner] -= 1.0
+    lf = head_f >= 0
+    pattern[np.arange(E)[lf], owner[lf], head_f[lf]] += 1.0
     return _Plant(
+        edge_to_owner=edge_to_owner,
+        pattern=pattern.reshape(E, n_f * n_f),
         leaders=np.array(geo.p_star[: geo.n_leaders], dtype=float),
         p_star=np.array(geo.p_star, dtype=float),
         owner=np.asarray(owner, dtype=np.intp),
         head=np.asarray(pairs[:, 1], dtype=np.intp),
         beta_star=beta_star,
         ids=np.asarray(geo.ids[geo.n_leaders:], dtype=float),
-        drift=mission.simulation.drift(),
-        fault=mission.simulation.actuator_fault(),
+        drift=_fast(mission.simulation.drift()),
+        fault=_fast(mission.simulation.actuator_fault()),
         law=make_law(mission.protocol, law=law, gain=gain),
         max_speed=limit,
     )
@@ -219,19 +383,25 @@ def _bound_values(law: Law, t: np.ndarray) -> np.ndarray:
     return np.full(t.shape, float(law.bound))
 
 
+class _Stalled(Exception):
+    def __init__(self, t: float) -> None:
+        self.t = t
+
+
 def _adaptive(plant: _Plant, x0: np.ndarray, grid: np.ndarray, method: str,
-              rtol: float, atol: float, progress: Callable[[float], None] | None
-              ) -> tuple[np.ndarray, int]:
+              rtol: float, atol: float, progress: Callable[[float], None] | None,
+              max_evaluations: int = 200_000) -> tuple[np.ndarray, int]:
     """Integrate the batch with LSODA or Radau; returns states ``(K, T, N_f, d)``."""
     shape = x0.shape
     block = shape[1] * shape[2]
-    size = x0.size
     calls = 0
     last_report = [-math.inf]
 
     def rhs(t: float, y: np.ndarray) -> np.ndarray:
         nonlocal calls
         calls += 1
+        if calls > max_evaluations:
+            raise _Stalled(float(t))
         x = y.reshape(shape)
         dx = plant.command(x, t, plant.law.bound_at(t)) + plant.forcing(t, x, x)
         if progress is not None and t - last_report[0] >= 0.5:
@@ -248,18 +418,28 @@ def _adaptive(plant: _Plant, x0: np.ndarray, grid: np.ndarray, method: str,
 
         options = {"jac_sparsity": block_diag([np.ones((block, block))] * shape[0], format="csc")}
         solver = "Radau"
-    sol = solve_ivp(rhs, (float(grid[0]), float(grid[-1])), x0.reshape(-1), method=solver,
-                    t_eval=grid, rtol=rtol, atol=atol, **options)
+    try:
+        sol = solve_ivp(rhs, (float(grid[0]), float(grid[-1])), x0.reshape(-1), method=solver,
+                        t_eval=grid, rtol=rtol, atol=atol, **options)
+    except _Stalled as stall:
+        raise SimulationError(
+            f"{solver} stalled at t = {stall.t:.4g} s after {max_evaluations} evaluations (a near-"
+            "collision or a discontinuous law makes the step collapse); use method='implicit'"
+        ) from None
     if not sol.success or sol.y.shape[1] != grid.shape[0]:
         raise SimulationError(f"{solver} failed at t = {sol.t[-1] if sol.t.size else 0.0:.4g} s: {sol.message}")
-    del size
     states = sol.y.T.reshape((grid.shape[0],) + shape).transpose(1, 0, 2, 3)
     return np.ascontiguousarray(states), calls
 
 
-def _euler(plant: _Plant, x0: np.ndarray, grid: np.ndarray, dt: float, delay: np.ndarray | None,
-           progress: Callable[[float], None] | None) -> tuple[np.ndarray, int]:
-    """Forward Euler with a per-run state delay; returns states ``(K, T, N_f, d)``."""
+def _fixed_step(plant: _Plant, x0: np.ndarray, grid: np.ndarray, dt: float,
+                delay: np.ndarray | None, progress: Callable[[float], None] | None,
+                implicit: bool) -> tuple[np.ndarray, int]:
+    """Fixed-step integration with a per-run state delay; returns states ``(K, T, N_f, d)``.
+
+    ``implicit=False``: forward Euler. ``implicit=True``: the linearly implicit
+    step of :meth:`_Plant.implicit_increment` (stable for the stiff layers).
+    """
     K = x0.shape[0]
     until = float(grid[-1])
     n_steps = int(round(until / dt))
@@ -268,7 +448,7 @@ def _euler(plant: _Plant, x0: np.ndarray, grid: np.ndarray, dt: float, delay: np
     out[:, 0] = x0
     next_sample = 1
 
-    fault_free_of_state = plant.fault is not None and not _uses_position(plant.fault)
+    fault_free_of_state = plant.fault is not None and not plant.fault.uses_position
     drift_now = plant.drift is not None and delay is None
     fault_now = plant.fault is not None and not fault_free_of_state
     if delay is not None:
@@ -303,10 +483,13 @@ def _euler(plant: _Plant, x0: np.ndarray, grid: np.ndarray, dt: float, delay: np
         chunk = np.empty((c,) + x0.shape) if delay is not None else None
         for k in range(c):
             t = float(times[k])
-            dx = plant.command(x, t, float(bounds[k])) + forced[k]
+            extra = forced[k]
             if drift_now or fault_now:
-                dx = dx + plant.forcing(t, x, x, drift=drift_now, fault=fault_now)
-            x = x + dt * dx
+                extra = extra + plant.forcing(t, x, x, drift=drift_now, fault=fault_now)
+            if implicit:
+                x = x + plant.implicit_increment(x, t, float(bounds[k]), extra, dt)
+            else:
+                x = x + dt * (plant.command(x, t, float(bounds[k])) + extra)
             if chunk is not None:
                 chunk[k] = x
             m = n + k + 1
@@ -340,11 +523,16 @@ def simulate(mission: Mission, *, until: float = 20.0, dt: float | None = None,
     ----------
     mission : the validated mission (its targets, edges, protocol and simulation).
     until : end time, s.
-    dt : fixed step, s (implies Euler under ``"auto"``); default 1e-4 for Euler.
-    method : ``"auto"`` | ``"euler"`` | ``"lsoda"`` | ``"radau"`` (module docstring).
+    dt : fixed step, s; default 0.01 for ``"implicit"`` (and so ``"auto"``), 1e-4
+        for ``"euler"``; ignored by the adaptive methods.
+    method : ``"auto"`` | ``"implicit"`` | ``"euler"`` | ``"lsoda"`` | ``"radau"``
+        (module docstring).
     starts : ``(K, N, d)`` start positions (leaders' rows are ignored: leaders sit
         at their targets); None: one run from the mission's initial positions.
-    law, gain : override ``protocol.law`` / ``protocol.gain``.
+    law, gain : override ``protocol.law`` / ``protocol.gain``. Overriding the law
+        to ``"baseline"`` without a gain uses k = 1 (the ζ-term gain of (37)/(51):
+        the proposed law with its compensation removed, as in Fig. 11); any
+        other override keeps ``protocol.gain``.
     delay : τ, s, one value or one per run ``(K,)``; None: ``simulation.delay``.
     max_speed : None (no limit, the paper's model), ``"mission"``
         (``control.max_speed``) or a limit in m/s.
@@ -362,8 +550,10 @@ def simulate(mission: Mission, *, until: float = 20.0, dt: float | None = None,
         raise SimulationError(f"sample must be positive, got {sample}")
     if dt is not None and not (math.isfinite(dt) and 0 < dt <= until):
         raise SimulationError(f"dt must be positive and at most until = {until}, got {dt}")
-    if method not in ("auto", "euler", "lsoda", "radau"):
-        raise SimulationError(f"method must be auto, euler, lsoda or radau, got {method!r}")
+    if method not in ("auto", "euler", "implicit", "lsoda", "radau"):
+        raise SimulationError(f"method must be auto, euler, implicit, lsoda or radau, got {method!r}")
+    if law == "baseline" and gain is None and mission.protocol.law != "baseline":
+        gain = 1.0
     plant = _plant(mission, law, gain, max_speed)
     geo = mission.geometry()
     if starts is None:
@@ -385,26 +575,29 @@ def simulate(mission: Mission, *, until: float = 20.0, dt: float | None = None,
         raise SimulationError("a batch must be all delayed or all delay-free (delay has zeros and non-zeros)")
 
     if method == "auto":
-        method = "euler" if (delayed or dt is not None) else "lsoda"
+        method = "implicit"
     if method in ("lsoda", "radau") and delayed:
         raise SimulationError(f"method {method!r} integrates delay-free runs only; use 'euler' "
                               f"(or 'auto') for delay {tau.max()} s")
-    step = (dt if dt is not None else DEFAULT_DT) if method == "euler" else None
+    if method == "euler":
+        step: float | None = dt if dt is not None else DEFAULT_DT
+    elif method == "implicit":
+        step = dt if dt is not None else DEFAULT_IMPLICIT_DT
+    else:
+        step = None
 
     grid = _grid(until, sample)
     started = time.perf_counter()
-    if method == "euler":
+    if method in ("euler", "implicit"):
         assert step is not None
-        states, evaluations = _euler(plant, x0, grid, step, tau if delayed else None, progress)
+        states, evaluations = _fixed_step(plant, x0, grid, step, tau if delayed else None, progress,
+                                          implicit=method == "implicit")
     else:
         states, evaluations = _adaptive(plant, x0, grid, method, rtol, atol, progress)
     wall = time.perf_counter() - started
 
     # Commands at the samples (what the law sent then), and the metrics.
-    bounds = _bound_values(plant.law, grid)
-    u = np.empty_like(states)
-    for k, t in enumerate(grid):
-        u[:, k] = plant.command(states[:, k], float(t), float(bounds[k]))
+    u = plant.commands(states, _bound_values(plant.law, grid))
     p = plant.positions(states)
     xi, xi_per = formation.formation_error(p, geo.p_star, geo.n_leaders)
     dmin = np.empty(xi.shape)
