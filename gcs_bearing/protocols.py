@@ -251,9 +251,12 @@ def saturate(u: np.ndarray, max_speed: float | None) -> np.ndarray:
         return u
     if not max_speed > 0:
         raise ValueError(f"max_speed must be positive, got {max_speed}")
-    n = _norm(u)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        factor = np.where(n > max_speed, max_speed / np.where(n > 0, n, 1.0), 1.0)
+    # ‖u‖ computed as m·‖u/m‖ (m = max |u_k|) so that huge finite commands do not overflow.
+    m = np.abs(u).max(axis=-1, keepdims=True)
+    safe = np.where(m > 0, m, 1.0)
+    n = m * _norm(u / safe)
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        factor = np.where(n > max_speed, (max_speed / safe) / np.where(n > 0, n / safe, 1.0), 1.0)
     return u * factor
 
 

@@ -12,7 +12,8 @@ state ``(K, N_f, d)``.
 
 Integrators (``method``):
 
-- ``"implicit"`` (what ``"auto"`` picks): a fixed-step linearly implicit
+- ``"implicit"`` (what ``"auto"`` picks, except for the ill-posed literal (9),
+  which gets ``"euler"``): a fixed-step linearly implicit
   (Rosenbrock–W, first-order) scheme, Δx = dt (I − dt W)⁻¹ F(x), with W the
   analytic Jacobian of the law's bearing terms (block-diagonal per run, N_f·d
   blocks, solved batched). Model (6) with the (51) boundary layer is stiff
@@ -73,6 +74,8 @@ DEFAULT_DT = 1.0e-4
 DEFAULT_IMPLICIT_DT = 1.0e-2
 #: Default output grid spacing, s.
 DEFAULT_SAMPLE = 0.01
+#: Largest edge weight the implicit step's Jacobian uses (the literal (9)'s R/‖ζ‖² is unbounded).
+_GAIN_CAP = 1.0e12
 #: Largest block of Euler steps whose state-free forcing is evaluated at once.
 _BLOCK = 4096
 
@@ -285,7 +288,9 @@ class _Plant:
             ok = np.isfinite(u).all(axis=-1) & np.isfinite(scale)
             scale = np.where(ok, scale, 0.0)
             u = np.where(ok[..., None], u, 0.0) * scale[..., None]
-            A = (g / r)[..., None, None] * (np.eye(d) - beta[..., :, None] * beta[..., None, :])
+            # Capped so that dt·W stays representable where R/‖ζ‖² (literal (9)) explodes.
+            A = (np.minimum(g, _GAIN_CAP) / r)[..., None, None] * (
+                np.eye(d) - beta[..., :, None] * beta[..., None, :])
             A = np.where(np.isfinite(A), A, 0.0)
         Jb = A.reshape(K, -1, d * d).transpose(0, 2, 1) @ self.pattern  # (K, d·d, N_f·N_f)
         J = Jb.reshape(K, d, d, nf, nf).transpose(0, 3, 1, 4, 2)  # (K, N_f, d, N_f, d)
@@ -575,7 +580,10 @@ def simulate(mission: Mission, *, until: float = 20.0, dt: float | None = None,
         raise SimulationError("a batch must be all delayed or all delay-free (delay has zeros and non-zeros)")
 
     if method == "auto":
-        method = "implicit"
+        # The literal (9) is ill-posed: what a scheme makes of it depends on the scheme
+        # (the implicit step at dt = 0.01 happens to damp it), so "auto" shows it with the
+        # forward Euler that CASES.md measured it with.
+        method = "euler" if plant.law.name == "fault_tolerant_literal" else "implicit"
     if method in ("lsoda", "radau") and delayed:
         raise SimulationError(f"method {method!r} integrates delay-free runs only; use 'euler' "
                               f"(or 'auto') for delay {tau.max()} s")
