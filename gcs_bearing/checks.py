@@ -76,6 +76,7 @@ class CheckReport:
     loop: sampled.SampledLoop
     warnings: tuple[str, ...]
     refusals: tuple[Refusal, ...]
+    notes: tuple[str, ...] = ()
 
     @property
     def kf_applies(self) -> bool:
@@ -132,6 +133,7 @@ class CheckReport:
             },
             "sampled_loop": self.loop.to_dict(),
             "warnings": list(self.warnings),
+            "notes": list(self.notes),
             "refusals": [{"field": r.field, "reason": r.reason} for r in self.refusals],
         }
 
@@ -205,9 +207,30 @@ def check_mission(mission: Mission, *, law: str | None = None, gain: float | Non
             f"protocol.gain: Gamma = {gain:g} does not meet (40), Gamma >= 2 sqrt(N_f/lambda_min) = "
             f"{bounds.gamma_required:.4g}; (40) is sufficient, not necessary")
     warnings.extend(_loop_warnings(loop, law))
+    notes = _lead_notes(loop, float(getattr(mission.control, "lead", 0.0)))
     return CheckReport(mission=mission.name, law=law, gain=gain, horizon=horizon,
                        bound_min=q_min, bound_min_at=q_min_at, bound_max=q_max, bounds=bounds,
-                       loop=loop, warnings=tuple(warnings), refusals=tuple(refusals))
+                       loop=loop, warnings=tuple(warnings), refusals=tuple(refusals),
+                       notes=tuple(notes))
+
+
+#: Without control.lead a layer this many times ε_min was the thinnest that flew on vehicle-sim.
+LEAD_FREE_FACTOR = 2.6
+
+
+def _lead_notes(loop: sampled.SampledLoop, lead: float) -> list[str]:
+    """A note, not a warning: the rule's model (ZOH + velocity lag) is optimistic without lead."""
+    if not loop.ok or loop.layer is None or loop.layer_min is None or lead > 0:
+        return []
+    if loop.layer_value is None or loop.layer_value >= LEAD_FREE_FACTOR * loop.layer_min:
+        return []
+    return [(f"protocol.{loop.layer}: the sampled-loop rule models a zero-order hold and a "
+            f"{loop.lag:g} s velocity lag only. Against vehicle-sim (attitude loop, telemetry "
+            "age) case 3 at 50 Hz limit-cycled for epsilon 0.1-0.2 (||xi|| ~ 0.4-0.7) with "
+            "control.lead = 0 and flew from epsilon 0.25 (~2.6 epsilon_min); with control.lead = "
+            "0.1 s, epsilon 0.1 flew at ||xi|| ~ 0.03-0.05 (configs/case3-mavlink.yaml). Set "
+            f"control.lead to the vehicle's velocity lag, or widen {loop.layer} to "
+            f">= {LEAD_FREE_FACTOR * loop.layer_min:.3g}.")]
 
 
 def _loop_warnings(loop: sampled.SampledLoop, law: str) -> list[str]:

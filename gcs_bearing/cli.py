@@ -162,6 +162,7 @@ def _check_lines(report: CheckReport) -> list[str]:
     if loop.layer is not None and loop.layer_min is not None:
         lines.append(f"    {loop.layer} = {loop.layer_value:g}; smallest accepted {loop.layer_min:.3g}, "
                      f"linearly stable from {loop.layer_stable:.3g}")
+    lines += [f"  note: {n}" for n in report.notes]
     lines.append(f"  warnings: {len(report.warnings) + len(report.refusals)}" if (report.warnings or report.refusals)
                  else "  no warnings")
     return lines

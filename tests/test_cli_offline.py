@@ -96,6 +96,11 @@ def test_check_accepts_epsilon_0_1_at_50_hz(tmp_path):
     assert data["sampled_loop"]["ok"]
     assert not any("protocol.epsilon" in w for w in data["warnings"])
     assert data["warnings"] == []
+    # ...but the rule's model lacks vehicle-sim's attitude loop and telemetry age: a note.
+    assert any("control.lead" in n for n in data["notes"])
+    with_lead = variant(tmp_path, lambda d: (d["protocol"].update(epsilon=0.1),
+                                             d["control"].update(lead=0.1)), "lead.yaml")
+    assert check_json(with_lead)["notes"] == []
 
 
 def test_check_start_breaking_39_exits_2_unless_forced(tmp_path):
