@@ -79,6 +79,8 @@ def agent(
 # --------------------------------------------------------------------------- check, simulate
 # (offline tool: the paper's conditions, and the first-order model without MAVLink)
 
+#: Integrators of `simulate --method` (gcs_bearing.simulate.Method).
+METHODS = ("auto", "implicit", "euler", "lsoda", "radau")
 #: The law names a mission may use (protocol.law), from the schema itself.
 LAW_NAMES: tuple[str, ...] = typing.get_args(Protocol.model_fields["law"].annotation)
 _LAW_LABELS = {"fault_tolerant": "(9) regularised, delta", "fault_tolerant_literal": "(9) as written",
@@ -172,11 +174,11 @@ def _check_lines(report: CheckReport) -> list[str]:
 def simulate(
     mission_path: Path = typer.Argument(..., metavar="MISSION", help="mission YAML file"),
     until: float = typer.Option(20.0, "--until", help="end time, s"),
-    dt: float | None = typer.Option(None, "--dt", help="fixed Euler step, s (default: adaptive LSODA, or Euler 1e-4 with a delay)"),
+    dt: float | None = typer.Option(None, "--dt", help="fixed step, s (default: 0.01 for implicit, 1e-4 for euler)"),
     method: str = typer.Option(
         "auto", "--method",
-        help="auto | euler | lsoda | radau; auto: LSODA for one delay-free run, Euler (dt 1e-4) for "
-             "--runs batches and delays"),
+        help="auto | implicit | euler | lsoda | radau (auto: the simulator's choice, the linearly "
+             "implicit fixed step; euler for the literal (9))"),
     runs: int | None = typer.Option(None, "--runs", min=1, help="K runs from random follower starts in simulation.initial_box (Fig. 11)"),
     seed: int = typer.Option(0, "--seed", help="random seed of --runs"),
     delay: list[float] | None = typer.Option(
@@ -202,8 +204,8 @@ def simulate(
 
     _check_law(law)
     _check_law(compare)
-    if method not in ("auto", "euler", "lsoda", "radau"):
-        raise fail(f"--method: expected auto, euler, lsoda or radau, got {method!r}")
+    if method not in METHODS:
+        raise fail(f"--method: expected {', '.join(METHODS)}, got {method!r}")
     for name, value in (("--gain", gain), ("--compare-gain", compare_gain)):
         if value is not None and not value > 0:
             raise fail(f"{name} must be positive, got {value}")
@@ -225,11 +227,6 @@ def simulate(
             starts = np.repeat(mission.geometry().p0[None], len(delays), axis=0)
         else:
             starts = None
-        if method == "auto" and runs is not None and runs > 1:
-            # A batch is integrated as one system, as stiff as its stiffest run, and random
-            # starts pass within centimetres of each other (case 4: 41 of 50 below c): LSODA
-            # then crawls (> 13 min for case 4's 50 runs), Euler's cost is fixed (~1 min).
-            method = "euler"
         result = _integrate(integrate, mission, json_out, until=until, dt=dt, method=method,
                             starts=starts, law=law, gain=gain, delay=tau, label=flown)
         other = None
