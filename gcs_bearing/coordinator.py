@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import enum
 import math
+import time
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Protocol as TypingProtocol
@@ -55,7 +56,8 @@ from gcs_bearing.link import (
 from gcs_bearing.mission import Mission
 from gcs_bearing.protocols import Law, make_law, saturate
 from gcs_bearing.sensor import BearingSensor
-from gcs_bearing.transport import FleetTransport
+from gcs_bearing.signing import link_signing, mission_signing
+from gcs_bearing.transport import FleetTransport, security_notice
 
 __all__ = [
     "EXIT_DONE",
@@ -81,6 +83,8 @@ __all__ = [
     "Coordinator",
     "SequenceConfig",
     "follower_bearings",
+    "follower_slices",
+    "BoundMemo",
     "Daemon",
     "DaemonStats",
     "telemetry_rate",
@@ -179,23 +183,43 @@ class FollowerController:
     bearings at mission time ``bearings.t``. It never sees a position.
     """
 
-    __slots__ = ("follower", "neighbours", "beta_star", "law", "_owner")
+    __slots__ = ("follower", "neighbours", "beta_star", "law", "_owner", "_bound")
 
-    def __init__(self, follower: int, neighbours: Sequence[int], beta_star: np.ndarray, law: Law) -> None:
+    def __init__(self, follower: int, neighbours: Sequence[int], beta_star: np.ndarray, law: Law,
+                 bound: BoundMemo | None = None) -> None:
         self.follower = int(follower)
         self.neighbours = tuple(int(j) for j in neighbours)
         self.beta_star = np.array(beta_star, dtype=float)
         self.beta_star.setflags(write=False)
         self.law = law
         self._owner = np.zeros(len(self.neighbours), dtype=np.intp)
+        self._bound = bound if bound is not None else BoundMemo(law)
 
     def command(self, bearings: FollowerBearings) -> Command:
         if bearings.follower != self.follower or bearings.neighbours != self.neighbours:
             raise ValueError(f"controller of agent {self.follower} was handed the bearings of "
                              f"agent {bearings.follower} / neighbours {bearings.neighbours}")
         # (9)/(37)/(51)/baseline summed over this follower's own edges only.
-        u = self.law(bearings.beta, self.beta_star, self._owner, 1, bearings.t)[0]
+        law = self.law.with_bound_value(self._bound(bearings.t))
+        u = law(bearings.beta, self.beta_star, self._owner, 1, bearings.t)[0]
         return Command(self.follower, u, bearings.stamp)
+
+
+class BoundMemo:
+    """R(t)/Q(t) of a law, evaluated once per time value (controllers of one process share it)."""
+
+    __slots__ = ("law", "_t", "_value")
+
+    def __init__(self, law: Law) -> None:
+        self.law = law
+        self._t = math.nan
+        self._value = 0.0
+
+    def __call__(self, t: float) -> float:
+        if t != self._t:
+            self._value = self.law.bound_at(t)
+            self._t = t
+        return self._value
 
 
 class EmbeddedControllers:
@@ -221,26 +245,34 @@ def make_controllers(mission: Mission, law: Law | None = None) -> list[FollowerC
     law = law or make_law(mission.protocol)
     pairs, _ = formation.follower_edges(geo.edges, geo.n_leaders)
     beta_star = formation.bearings(geo.p_star, pairs)
+    bound = BoundMemo(law)
     out = []
     for k in range(geo.n_leaders, geo.n):
         rows = np.flatnonzero(pairs[:, 0] == k)
         out.append(FollowerController(int(geo.ids[k]), [int(geo.ids[j]) for j in pairs[rows, 1]],
-                                      beta_star[rows], law))
+                                      beta_star[rows], law, bound))
     return out
+
+
+def follower_slices(ids: np.ndarray, pairs: np.ndarray) -> list[tuple[int, tuple[int, ...], int, int]]:
+    """``(follower id, neighbour ids, first row, end row)`` of each follower's rows of ``pairs``
+    (grouped by follower, as follower_edges orders them)."""
+    if pairs.shape[0] == 0:
+        return []
+    starts = np.flatnonzero(np.r_[True, pairs[1:, 0] != pairs[:-1, 0]])
+    ends = np.r_[starts[1:], pairs.shape[0]]
+    return [(int(ids[pairs[a, 0]]), tuple(int(ids[j]) for j in pairs[a:b, 1]), int(a), int(b))
+            for a, b in zip(starts, ends, strict=True)]
 
 
 def follower_bearings(ids: np.ndarray, pairs: np.ndarray, beta: np.ndarray, edge_stamp: np.ndarray,
-                      t: float) -> list[FollowerBearings]:
-    """Split measured rows ``(E, d)`` (grouped by follower, as follower_edges orders them) per follower."""
-    out: list[FollowerBearings] = []
-    if pairs.shape[0] == 0:
-        return out
-    starts = np.flatnonzero(np.r_[True, pairs[1:, 0] != pairs[:-1, 0]])
-    ends = np.r_[starts[1:], pairs.shape[0]]
-    for a, b in zip(starts, ends, strict=True):
-        out.append(FollowerBearings(int(ids[pairs[a, 0]]), tuple(int(ids[j]) for j in pairs[a:b, 1]),
-                                    beta[a:b], t, float(edge_stamp[a:b].min())))
-    return out
+                      t: float, slices: list[tuple[int, tuple[int, ...], int, int]] | None = None
+                      ) -> list[FollowerBearings]:
+    """Split measured rows ``(E, d)`` per follower: each gets its own edges only."""
+    if slices is None:
+        slices = follower_slices(ids, pairs)
+    stamp = edge_stamp.tolist()
+    return [FollowerBearings(f, nb, beta[a:b], t, min(stamp[a:b])) for f, nb, a, b in slices]
 
 
 # --------------------------------------------------------------------------- outputs
@@ -389,6 +421,7 @@ class Coordinator:
         self.ids = geo.ids
         self.law_name = mission.protocol.law
         self.pairs, self.owner = formation.follower_edges(geo.edges, geo.n_leaders)
+        self._slices = follower_slices(self.ids, self.pairs)
         self.sensor = sensor if sensor is not None else BearingSensor(geo)
         self.vehicles = [
             _Vehicle(agent=int(a.id), index=k, role=a.role,
@@ -579,10 +612,13 @@ class Coordinator:
     def _positions(self, views: Mapping[int, VehicleView], now: float
                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Telemetry positions ``(N, d)``, their ages ``(N,)``, and the positions the
-        bearings are measured at: each advanced by its velocity over its age plus
-        ``control.lead`` (all agents at one instant, ahead by the vehicle's lag)."""
+        bearings are measured at: each advanced by its velocity over its age (at most two
+        control periods) plus ``control.lead`` (all agents at one instant, ahead by the
+        vehicle's lag)."""
         d = self.geometry.d
         lead = self.mission.control.lead
+        # Extrapolating an old sample far is worse than using it as it is: at most two periods.
+        max_age = 2.0 / float(self.mission.control.rate_hz)
         p = np.full((len(self.vehicles), d), np.nan)
         ahead = np.full((len(self.vehicles), d), np.nan)
         age = np.full(len(self.vehicles), np.inf)
@@ -593,7 +629,7 @@ class Coordinator:
                 age[v.index] = now - w.received_at
                 p[v.index] = self.mission.from_enu(pos)
                 if w.velocity is not None and lead > 0:
-                    pos = pos + np.asarray(w.velocity, dtype=float) * (age[v.index] + lead)
+                    pos = pos + np.asarray(w.velocity, dtype=float) * (min(age[v.index], max_age) + lead)
                 ahead[v.index] = self.mission.from_enu(pos)
         return p, age, ahead
 
@@ -631,7 +667,7 @@ class Coordinator:
         p, age, ahead = self._positions(views, now)
         stamps = now - age
         beta, edge_stamp = self._measure(ahead, stamps)
-        self.bus.publish(follower_bearings(self.ids, self.pairs, beta, edge_stamp, t), now)
+        self.bus.publish(follower_bearings(self.ids, self.pairs, beta, edge_stamp, t, self._slices), now)
         commands = self.bus.commands(now)
         problems = self._problems(now, views, commands)
         actions: list[Action] = []
@@ -666,16 +702,20 @@ class Coordinator:
             for v in self.vehicles:
                 v.hold_point = None
         sent = np.zeros((geo.n_followers, geo.d))
+        if self.phase is Phase.FORMING:
+            nl = geo.n_leaders
+            for v in self.vehicles[nl:]:
+                sent[v.index - nl] = commands[v.agent].velocity
+            sent = saturate(sent, ctl.max_speed)  # ||u_i|| <= max_speed; non-finite rows become 0
         for v in self.vehicles:
             if v.role == "leader":
                 actions.append(SendPosition(v.agent, v.target))
             elif self.phase is Phase.PAUSED:
                 actions.append(SendPosition(v.agent, v.hold_point if v.hold_point is not None else v.start))
             else:
-                u = saturate(np.asarray(commands[v.agent].velocity, dtype=float), ctl.max_speed)
-                sent[v.index - geo.n_leaders] = u
+                u = sent[v.index - geo.n_leaders]
                 # A 2D formation flies level: vz = 0 (the position loop keeps the altitude).
-                actions.append(SendVelocity(v.agent, u if geo.d == 3 else np.r_[u, 0.0]))
+                actions.append(SendVelocity(v.agent, u if geo.d == 3 else np.array((u[0], u[1], 0.0))))
         self._record(now, t, p, age, beta, sent)
         return actions + self._check_end(now, t)
 
@@ -786,7 +826,7 @@ class DaemonStats:
     flush_s: float = 0.0  # wall s in sendto while forming
 
 
-def telemetry_rate(rate_hz: float, n_vehicles: int, budget: float = 2500.0) -> float:
+def telemetry_rate(rate_hz: float, n_vehicles: int, budget: float = 600.0) -> float:
     """LOCAL_POSITION_NED rate to request per vehicle, Hz.
 
     At least the control rate (and PX4's usual 50 Hz); for small fleets faster, up to
@@ -828,9 +868,12 @@ class Daemon:
         self._wake: object | None = None
         ctl = mission.control
         rate = telemetry_rate(float(ctl.rate_hz), len(mission.agents))
+        # MAVLink 2 signing when the mission names a key (SigningError, a ValueError, if it is bad).
+        self.signing = mission_signing(mission)
+        wall = time.time()
         self.links = {
             int(a.id): VehicleLink(int(a.id), mission.sysid(a.id), link_timeout=ctl.link_timeout,
-                                   position_rate_hz=rate)
+                                   position_rate_hz=rate, **link_signing(self.signing, int(a.id), wall_time=wall))
             for a in mission.agents
         }
         self.transport = FleetTransport(
@@ -858,6 +901,8 @@ class Daemon:
             coord._note(f"agent {agent} says: {event.text}")
         elif isinstance(event, StatusChanged) and event.old is not None and event.old.mode != event.new.mode:
             coord._note(f"agent {agent}: mode {event.old.mode} -> {event.new.mode}")
+        elif (notice := security_notice(agent, event)) is not None:  # address conflicts, signing drops
+            coord._note(notice)
 
     def interrupt(self, why: str) -> None:
         """SIGINT/SIGTERM (from the signal handler): every vehicle to Hold, exit 130."""
@@ -945,7 +990,10 @@ class Daemon:
                 t2 = time.perf_counter()
                 self.transport.flush_all()
                 t3 = time.perf_counter()
-                if coord.phase in (Phase.FORMING, Phase.PAUSED):
+                report = coord.last_report
+                if self.recorder is not None and report is not None and report.now == now:
+                    self.recorder.add(report)  # type: ignore[attr-defined]
+                if report is not None and report.now == now:
                     if stats.forming_wall is None:
                         stats.forming_wall = t0
                         stats.forming_cpu = time.process_time()
@@ -957,9 +1005,6 @@ class Daemon:
                         stats.flush_s += t3 - t2
                         stats.telemetry_age.extend(now - w.received_at for w in views.values()
                                                    if w.received_at is not None)
-                    report = coord.last_report
-                    if self.recorder is not None and report is not None and report.now == now:
-                        self.recorder.add(report)  # type: ignore[attr-defined]
                 if view is not None:
                     view.update(coord, views, now)  # type: ignore[attr-defined]
                 self._drain_events()
