@@ -367,7 +367,12 @@ def _fly(mission: Mission, *, until: float | None, speed: float, log_dir: Path |
         tlog = TlogWriter(log_dir / TLOG_NAME)
         recorder = RunRecorder(mission)
     view = make_view(False if quiet else None)
-    daemon = Daemon(mission, until=until, speed=speed, bus=bus, view=view, tlog=tlog, recorder=recorder)
+    try:  # a bad signing key or state directory (SigningError, LinkConfigError) is bad input
+        daemon = Daemon(mission, until=until, speed=speed, bus=bus, view=view, tlog=tlog, recorder=recorder)
+    except ValueError as exc:
+        if tlog is not None:
+            tlog.close()
+        raise fail(str(exc)) from None
     try:
         summary = asyncio.run(daemon.run())
     except TransportError as exc:

@@ -26,7 +26,12 @@ What the session does (PX4-FACTS.md):
   ``counters.foreign_packets`` and change nothing; a vehicle HEARTBEAT from
   another sysid yields :class:`WrongSysid` once per sysid;
 - datagrams that do not parse are counted in ``counters.bad_packets``; nothing
-  a peer sends makes this class raise.
+  a peer sends makes this class raise;
+- with a signing key (``gcs_bearing.signing``) every frame sent is signed and
+  every frame received must carry a valid signature: unsigned frames are dropped
+  into ``counters.unsigned_packets``, wrongly signed ones (wrong key, replayed or
+  stale timestamp) into ``counters.bad_signatures``; neither proves the vehicle
+  alive. The key never appears in a repr or message.
 
 Setpoints are NED; the mission's ENU is converted by ``gcs_bearing.frames``
 before it reaches this module.
@@ -42,10 +47,13 @@ from typing import Any, Final
 
 from pymavlink.dialects.v20 import common as mavlink2
 
+from gcs_bearing.signing import SignatureClock, SigningError, SigningKey, harden, rejection_kind
+
 __all__ = [
     "FAST_CRC",
     "MAV_FRAME_LOCAL_NED",
     "RESULT_TIMEOUT",
+    "SIGNATURE_REJECTED_UNSIGNED",
     "TYPE_MASK_POSITION",
     "TYPE_MASK_VELOCITY",
     "CommandAccepted",
@@ -58,6 +66,7 @@ __all__ = [
     "LocalPosition",
     "NonFiniteSetpoint",
     "PositionReceived",
+    "SignatureRejected",
     "StatusChanged",
     "StatusText",
     "VehicleLink",
@@ -92,6 +101,9 @@ _IGNORE_YAW_RATE: Final = 0x800
 TYPE_MASK_VELOCITY: Final = _IGNORE_POS | _IGNORE_ACC | _IGNORE_YAW | _IGNORE_YAW_RATE
 #: Position-only setpoint: velocity, acceleration, yaw and yaw rate ignored (0xDF8).
 TYPE_MASK_POSITION: Final = _IGNORE_VEL | _IGNORE_ACC | _IGNORE_YAW | _IGNORE_YAW_RATE
+
+#: ``SignatureRejected.kind`` of a frame that carried no signature on a signed link.
+SIGNATURE_REJECTED_UNSIGNED: Final = "unsigned"
 
 #: ``CommandFailed.result`` when no COMMAND_ACK came after every attempt.
 RESULT_TIMEOUT: Final = -1
@@ -171,11 +183,18 @@ class LinkCounters:
 
     received: int = 0  # valid messages from this vehicle (sysid, component)
     sent: int = 0  # datagrams queued for sending
-    bad_packets: int = 0  # CRC failures, garbage, truncated frames, bad signatures
+    bad_packets: int = 0  # CRC failures, garbage, truncated frames
     foreign_packets: int = 0  # valid messages from another sysid or component
     unknown_packets: int = 0  # valid framing but a message id outside the dialect
+    unsigned_packets: int = 0  # signing on: a frame without a signature, dropped
+    bad_signatures: int = 0  # signing on: wrong key, replayed or stale timestamp, dropped
     setpoints_sent: int = 0
     commands_sent: int = 0  # COMMAND_LONG datagrams, retries included
+
+    @property
+    def refused(self) -> int:
+        """Frames that changed nothing because they were not valid MAVLink from a key holder."""
+        return self.bad_packets + self.unknown_packets + self.unsigned_packets + self.bad_signatures
 
 
 # --------------------------------------------------------------------------- events
@@ -235,6 +254,19 @@ class StatusText(Event):
 
 
 @dataclass(frozen=True, slots=True)
+class SignatureRejected(Event):
+    """Signing is on and frames without a valid signature were dropped.
+
+    Reported at the 1st, 10th, 100th, ... drop of each ``kind`` (``"unsigned"`` or
+    ``"bad_signature"``); ``total`` is the count so far. Every drop is counted in
+    :class:`LinkCounters` regardless.
+    """
+
+    kind: str
+    total: int
+
+
+@dataclass(frozen=True, slots=True)
 class WrongSysid(Event):
     sysid: int  # a vehicle HEARTBEAT from this sysid arrived on this vehicle's endpoint
 
@@ -250,6 +282,7 @@ class LinkConfigError(ValueError):
 # --------------------------------------------------------------------------- session
 
 
+_REPORT_AT = frozenset(10**k for k in range(19))
 _MSG_IDS = {cls.msgname: msgid for msgid, cls in mavlink2.mavlink_map.items()}
 _CRC_EXTRA_BYTES = [bytes((k,)) for k in range(256)]
 _MCRF4XX: Callable[[bytes, int], int] | None = mavlink2.mcrf4xx if FAST_CRC else None
@@ -310,8 +343,10 @@ class VehicleLink:
         heartbeat_period: float = 1.0,
         command_timeout: float = 0.5,
         command_attempts: int = 4,
-        signing_key: bytes | None = None,
+        signing_key: bytes | SigningKey | None = None,
         allow_unsigned: bool = False,
+        signing_clock: SignatureClock | None = None,
+        signing_link_id: int = 0,
     ) -> None:
         for name, value in (("sysid", sysid), ("gcs_sysid", gcs_sysid)):
             if not 1 <= value <= 255:
@@ -325,9 +360,12 @@ class VehicleLink:
                 raise LinkConfigError(f"vehicle {agent_id}: {name} must be a positive number, got {fvalue}")
         if command_attempts < 1:
             raise LinkConfigError(f"vehicle {agent_id}: command_attempts must be at least 1")
-        if signing_key is not None and len(signing_key) != 32:
+        secret = signing_key.secret if isinstance(signing_key, SigningKey) else signing_key
+        if secret is not None and len(secret) != 32:
             raise LinkConfigError(f"vehicle {agent_id}: a MAVLink 2 signing key has 32 bytes, "
-                                  f"got {len(signing_key)}")
+                                  f"got {len(secret)}")
+        if not 0 <= signing_link_id <= 255:
+            raise LinkConfigError(f"vehicle {agent_id}: signing_link_id {signing_link_id} is outside 0..255")
 
         self.agent_id: Final = agent_id
         self.sysid: Final = sysid
@@ -342,14 +380,20 @@ class VehicleLink:
 
         mav = mavlink2.MAVLink(None, srcSystem=gcs_sysid, srcComponent=gcs_compid)
         mav.robust_parsing = True  # garbage becomes BAD_DATA instead of an exception
-        if signing_key is not None:
-            mav.signing.secret_key = bytes(signing_key)
-            mav.signing.sign_outgoing = True
-            # MAVLink 2 signing time: 10 µs units since 2015-01-01 (wall clock by definition).
-            mav.signing.timestamp = int((time.time() - 1420070400.0) * 100_000)
-            if allow_unsigned:
-                mav.signing.allow_unsigned_callback = lambda _mav, _msgid: True
         self._mav = mav
+        self._now: float | None = None  # the latest `now` any call passed
+        self.signing_clock: SignatureClock | None = None
+        self.signed: Final = secret is not None
+        if secret is not None:
+            try:
+                harden(mav, secret, link_id=signing_link_id, allow_unsigned=allow_unsigned)
+                # MAVLink 2 signing time: 10 µs units since 2015-01-01 (wall clock by definition),
+                # kept monotonic (and, with a store, across restarts) by the clock.
+                clock = signing_clock if signing_clock is not None else SignatureClock(None, wall_time=time.time())
+                clock.attach(mav)
+            except SigningError as exc:
+                raise LinkConfigError(f"vehicle {agent_id}: {exc}") from None
+            self.signing_clock = clock
 
         self.position: LocalPosition | None = None
         self.status: VehicleStatus | None = None
@@ -386,12 +430,14 @@ class VehicleLink:
         self._send(self._heartbeat)  # a GCS heartbeat from construction on
 
     def __repr__(self) -> str:
-        return f"VehicleLink(agent_id={self.agent_id}, sysid={self.sysid}, connected={self.connected})"
+        return (f"VehicleLink(agent_id={self.agent_id}, sysid={self.sysid}, connected={self.connected}, "
+                f"signed={self.signed})")
 
     # ------------------------------------------------------------------ I/O side
 
     def receive_datagram(self, data: bytes, now: float) -> list[Event]:
         """Feed one whole UDP datagram received at ``now``; returns the events it caused."""
+        self._now = now
         if self._epoch is None:
             self._clock(now)
         bounds = _frames(data)
@@ -417,7 +463,10 @@ class VehicleLink:
                     continue
                 try:
                     msg = decode(bytearray(data[start:stop]))
-                except Exception:  # noqa: BLE001 - CRC, signature, length: garbage by another name
+                except mavlink2.MAVError as exc:  # CRC, signature, length: refused, counted
+                    self._refuse(data[start:stop], exc.message)
+                    continue
+                except Exception:  # noqa: BLE001 - a peer never makes the link raise
                     self.counters.bad_packets += 1
                     continue
                 self._accept(msg, now)
@@ -476,7 +525,7 @@ class VehicleLink:
         counters = self.counters
         mtype = msg._type
         if mtype == "BAD_DATA":
-            counters.bad_packets += 1
+            self._refuse(msg.data, msg.reason)
             return
         if mtype.startswith("UNKNOWN_"):
             counters.unknown_packets += 1
@@ -494,6 +543,21 @@ class VehicleLink:
         handler = self._dispatch.get(mtype)
         if handler is not None:
             handler(msg, now)
+
+    def _refuse(self, frame: bytes | bytearray, reason: str) -> None:
+        kind = rejection_kind(frame, reason) if self.signed else None
+        counters = self.counters
+        if kind is None:
+            counters.bad_packets += 1
+            return
+        if kind == "unsigned":
+            counters.unsigned_packets += 1
+            total = counters.unsigned_packets
+        else:
+            counters.bad_signatures += 1
+            total = counters.bad_signatures
+        if total in _REPORT_AT:
+            self._events.append(SignatureRejected(kind, total))
 
     def poll(self, now: float) -> list[Event]:
         """Run what is due at ``now``: heartbeat, command retries and timeouts, liveness."""
@@ -519,6 +583,11 @@ class VehicleLink:
         out = self._out
         self._out = []
         return out
+
+    def close(self) -> None:
+        """End of the session: store the exact next signature timestamp (if signing)."""
+        if self.signing_clock is not None:
+            self.signing_clock.close(self._mav)
 
     @property
     def has_output(self) -> bool:
@@ -768,6 +837,7 @@ class VehicleLink:
         self._events.append(StatusChanged(old, new))
 
     def _clock(self, now: float) -> None:
+        self._now = now
         if self._epoch is None:
             self._epoch = now
             self._heartbeat_due = now + self.heartbeat_period
@@ -779,6 +849,9 @@ class VehicleLink:
 
     def _send(self, msg: Any) -> None:
         mav = self._mav
+        clock = self.signing_clock
+        if clock is not None:
+            clock.advance(mav, self._now)
         self._out.append(msg.pack(mav))
         mav.seq = (mav.seq + 1) & 0xFF
         self.counters.sent += 1

@@ -429,6 +429,9 @@ class Vehicles(BaseModel):
     entries: list[VehicleEntry] = Field(default_factory=list, description="per-agent overrides")
     signing_key_file: str | None = Field(default=None, description="file with the 32-byte MAVLink 2 signing key (hex or raw)")
     signing_key_env: str | None = Field(default=None, description="environment variable holding the signing key (hex)")
+    signing_state_dir: str | None = Field(
+        default=None, description="directory of the signature timestamp state files (default "
+        "$XDG_STATE_HOME/gcs-bearing/signing or ~/.local/state/gcs-bearing/signing)")
 
 
 class ZenohConfig(BaseModel):

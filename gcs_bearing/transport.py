@@ -30,10 +30,10 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Literal, cast
 
-from gcs_bearing.link import Event, VehicleLink
+from gcs_bearing.link import Event, SignatureRejected, VehicleLink
 
 __all__ = ["AddressConflict", "Endpoint", "FleetTransport", "SocketError", "TransportCounters",
-           "TransportError"]
+           "TransportError", "security_notice"]
 
 Endpoint = tuple[Literal["udpin", "udpout"], str, int]
 Address = tuple[str, int]
@@ -57,6 +57,25 @@ class SocketError(Event):
     """The OS reported an error on the vehicle's socket (e.g. ICMP port unreachable)."""
 
     message: str
+
+
+def _address(a: Address) -> str:
+    return f"{a[0]}:{a[1]}"
+
+
+def security_notice(agent_id: int, event: Event) -> str | None:
+    """The operator's log line for an intrusion-like event, or None for other events."""
+    if isinstance(event, AddressConflict):
+        return (f"agent {agent_id}: refused datagrams from {_address(event.second)}: this vehicle is "
+                f"connected from {_address(event.first)} and replies stay locked there (a second "
+                "source answering as this vehicle; further datagrams from it are dropped and counted)")
+    if isinstance(event, SignatureRejected):
+        what = "unsigned" if event.kind == "unsigned" else "wrongly signed (wrong key, replay or stale timestamp)"
+        return (f"agent {agent_id}: dropped {event.total} {what} packet{'s' if event.total > 1 else ''}; "
+                "signing is on, only packets signed with the mission's key are accepted")
+    if isinstance(event, SocketError):
+        return f"agent {agent_id}: {event.message}"
+    return None
 
 
 class TransportError(RuntimeError):
@@ -316,7 +335,8 @@ class FleetTransport:
         return self._protocols[agent_id].counters
 
     def close(self) -> None:
-        """Cancel the timers and close every socket (idempotent)."""
+        """Cancel the timers, close every socket and end the links' sessions (idempotent)."""
         for protocol in self._protocols.values():
             protocol.close()
+            protocol.link.close()
         self._protocols.clear()

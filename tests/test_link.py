@@ -567,7 +567,7 @@ def test_signed_link_talks_to_a_signed_vehicle() -> None:
 def test_signed_link_drops_unsigned_packets_unless_allowed() -> None:
     strict = Pair(VehicleLink(3, 3, signing_key=KEY), MiniPx4())
     strict.run(0.0, 0.3)
-    assert not strict.link.connected and strict.link.counters.bad_packets > 0
+    assert not strict.link.connected and strict.link.counters.unsigned_packets > 0
     lenient = Pair(VehicleLink(3, 3, signing_key=KEY, allow_unsigned=True), MiniPx4())
     lenient.run(0.0, 0.3)
     assert lenient.link.connected

@@ -372,7 +372,7 @@ def test_signing_hook_signs_replies_and_rejects_unsigned_commands() -> None:
     vehicle, gcs = hovering()
     vehicle.configure_signing(Signing(secret_key=key, link_id=1, initial_timestamp=1000))
     unsigned = gcs.command(mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 0, 21196, now=0.1)
-    assert unsigned is None and vehicle.armed and vehicle.stats.garbage == 1
+    assert unsigned is None and vehicle.armed and vehicle.stats.unsigned == 1
     signer = mavlink2.MAVLink(None, srcSystem=245, srcComponent=190)
     signer.signing.secret_key = key
     signer.signing.link_id = 2

@@ -34,6 +34,7 @@ import numpy as np
 import pymap3d
 from pymavlink.dialects.v20 import common as mavlink2
 
+from gcs_bearing.signing import harden, rejection_kind
 from vehicle_sim.dynamics import PositionLimits, position_control
 
 __all__ = [
@@ -177,6 +178,8 @@ class VehicleStats:
     garbage: int = 0  # datagrams or frames that did not decode
     other_system: int = 0  # addressed to another sysid/component
     unhandled: int = 0  # valid messages we do not act on
+    unsigned: int = 0  # signing on: frames without a signature, dropped
+    bad_signature: int = 0  # signing on: wrong key, replayed or stale timestamp, dropped
     commands: int = 0
     setpoints: int = 0
     sent_datagrams: int = 0
@@ -463,12 +466,9 @@ class Px4Vehicle:
         """Sign outgoing frames and check incoming ones (pymavlink ``MAVLink.signing``)."""
         if len(signing.secret_key) != 32:
             raise ValueError("MAVLink 2 signing needs a 32-byte secret key")
-        s = self.mav.signing
-        s.secret_key = signing.secret_key
-        s.link_id = signing.link_id
-        s.timestamp = signing.initial_timestamp
-        s.sign_outgoing = True
-        s.allow_unsigned_callback = (lambda _mav, _msg_id: True) if signing.allow_unsigned else None
+        # pymavlink's signing, with a check that verifies before it trusts a timestamp.
+        harden(self.mav, signing.secret_key, link_id=signing.link_id, allow_unsigned=signing.allow_unsigned)
+        self.mav.signing.timestamp = signing.initial_timestamp
         self.signing = signing
 
     def receive_datagram(self, data: bytes, now: float) -> None:
@@ -490,7 +490,13 @@ class Px4Vehicle:
             name = msg.get_type()
             if name == "BAD_DATA" or name == "UNKNOWN":
                 if name == "BAD_DATA":
-                    self.stats.garbage += 1
+                    kind = rejection_kind(msg.data, msg.reason) if self.signing is not None else None
+                    if kind == "unsigned":
+                        self.stats.unsigned += 1
+                    elif kind == "bad_signature":
+                        self.stats.bad_signature += 1
+                    else:
+                        self.stats.garbage += 1
                 else:
                     self.stats.unhandled += 1
                 continue

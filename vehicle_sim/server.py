@@ -22,13 +22,16 @@ import asyncio
 import signal
 import socket
 import sys
+import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
 from gcs_bearing.mission import Mission, MissionError, load_mission
+from gcs_bearing.signing import ClockGroup, mission_signing, vehicle_stream
 from vehicle_sim.fleet import SimFleet
 from vehicle_sim.impair import ImpairmentSettings
+from vehicle_sim.px4 import Signing
 
 __all__ = ["FleetServer", "ServerOptions", "main"]
 
@@ -88,8 +91,16 @@ class FleetServer:
             raise ValueError(f"--speed must be > 0, got {options.speed}")
         self.mission = mission
         self.options = options
+        # MAVLink 2 signing when the mission names a key (gcs_bearing.signing): every vehicle
+        # signs and drops what is not signed with it; timestamps persist per vehicle.
+        self.signing = mission_signing(mission)
         self.fleet = SimFleet(mission, spawn=options.spawn, seed=options.seed,  # type: ignore[arg-type]
-                              impairments=options.impairments)
+                              impairments=options.impairments,
+                              signing=None if self.signing is None else Signing(self.signing.key.secret))
+        self.clocks: ClockGroup | None = None
+        if self.signing is not None:
+            self.clocks = ClockGroup(self.signing, {
+                vehicle_stream(a, v.sysid): v.mav for a, v in self.fleet.vehicles.items()}, wall_time=time.time())
         self.sockets: dict[int, _VehicleSocket] = {}
         self._loop: asyncio.AbstractEventLoop | None = None
         self._t0 = 0.0
@@ -139,6 +150,8 @@ class FleetServer:
     def _tick(self) -> None:
         self._flush_pending = False
         now = self.now()
+        if self.clocks is not None:
+            self.clocks.tick(now)
         sockets = self.sockets
         for agent, data in self.fleet.datagrams_to_send(now):
             sockets[agent].send(data)
@@ -146,6 +159,9 @@ class FleetServer:
         self._arm_timer(min(MAX_SLEEP, max(MIN_SLEEP, wait)))
 
     def close(self) -> None:
+        if self.clocks is not None:
+            self.clocks.close()
+            self.clocks = None
         if self._timer is not None:
             self._timer.cancel()
             self._timer = None
@@ -155,8 +171,11 @@ class FleetServer:
 
     def summary(self) -> str:
         s = [v.stats for v in self.fleet.vehicles.values()]
+        signing = "" if self.signing is None else (
+            f", {sum(x.unsigned for x in s)} unsigned and {sum(x.bad_signature for x in s)} wrongly signed "
+            "frames dropped")
         return (f"vehicle-sim: t={self.fleet.t:.1f} s, received {sum(x.datagrams for x in s)} datagrams "
-                f"({sum(x.garbage for x in s)} garbage), sent {sum(x.sent_datagrams for x in s)} datagrams")
+                f"({sum(x.garbage for x in s)} garbage{signing}), sent {sum(x.sent_datagrams for x in s)} datagrams")
 
 
 async def _serve(mission: Mission, options: ServerOptions) -> int:
@@ -173,7 +192,9 @@ async def _serve(mission: Mission, options: ServerOptions) -> int:
     loop.add_signal_handler(signal.SIGTERM, stop, EXIT_OK)
     ports = [mission.sim_port(a) for a in server.fleet.ids]
     print(f"vehicle-sim: {len(ports)} vehicles ready on {options.host}:{min(ports)}..{max(ports)} "
-          f"(spawn {options.spawn}, speed {options.speed:g})", file=sys.stderr, flush=True)
+          f"(spawn {options.spawn}, speed {options.speed:g}"
+          f"{'' if server.signing is None else ', signing key ' + server.signing.key.fingerprint})",
+          file=sys.stderr, flush=True)
     try:
         code = await stopped
     finally:
@@ -219,6 +240,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                                 impairments=_impairments(args, mission), verbose=args.verbose)
         if not options.speed > 0:
             raise ValueError(f"--speed must be > 0, got {args.speed}")
+        mission_signing(mission)  # a missing or malformed signing key is bad input (exit 2)
     except (MissionError, ValueError) as exc:
         print(f"vehicle-sim: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
