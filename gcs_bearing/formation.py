@@ -147,8 +147,15 @@ def unpinned_followers(p_star: np.ndarray, edges: np.ndarray, n_leaders: int,
     p_star = np.asarray(p_star, dtype=float)
     n, d = p_star.shape
     _, _, Bff = partition(bearing_laplacian(p_star, edges), n_leaders, d)
+    # Every diagonal block of B is a sum of projections, so max |eig| <= 2 * max degree;
+    # a Cholesky factorisation of B_ff - tol*scale*I is the cheap proof of uniqueness.
+    scale = max(1.0, float(np.abs(np.diag(Bff)).max(initial=0.0)) * 2.0)
+    try:
+        np.linalg.cholesky(Bff - tol * scale * np.eye(Bff.shape[0]))
+        return []
+    except np.linalg.LinAlgError:
+        pass
     w, V = np.linalg.eigh(Bff)
-    scale = max(1.0, float(np.abs(w).max(initial=0.0)))
     null = V[:, w < tol * scale]
     if null.shape[1] == 0:
         return []
