@@ -79,12 +79,14 @@ def _owner_matrix(owner: np.ndarray, n_followers: int) -> np.ndarray:
 
 def edge_sum(terms: np.ndarray, owner: np.ndarray, n_followers: int) -> np.ndarray:
     """Σ_{j ∈ N_i} of per-edge terms: ``(..., E, d)`` -> ``(..., N_f, d)``."""
-    return _owner_matrix(owner, n_followers) @ terms
+    out: np.ndarray = _owner_matrix(owner, n_followers) @ terms
+    return out
 
 
 def bearing_error(beta: np.ndarray, beta_star: np.ndarray) -> np.ndarray:
     """ζ_ij = β_ij − β*_ij, ``(..., E, d)``."""
-    return np.asarray(beta, dtype=float) - np.asarray(beta_star, dtype=float)
+    out: np.ndarray = np.asarray(beta, dtype=float) - np.asarray(beta_star, dtype=float)
+    return out
 
 
 def _value(bound: Bound, t: float) -> float:
@@ -94,7 +96,8 @@ def _value(bound: Bound, t: float) -> float:
 
 def _norm(z: np.ndarray) -> np.ndarray:
     """‖ζ_ij‖ with a trailing axis kept, ``(..., E, 1)``."""
-    return np.sqrt(np.einsum("...k,...k->...", z, z))[..., None]
+    out: np.ndarray = np.sqrt(np.einsum("...k,...k->...", z, z))[..., None]
+    return out
 
 
 # --------------------------------------------------------------------------- the laws
@@ -298,10 +301,11 @@ class Law:
         """R(t) or Q(t)."""
         return _value(self.bound, t)
 
-    def edge_gain(self, zeta_norm: np.ndarray, bound: float) -> np.ndarray:
+    def edge_gain(self, zeta_norm: np.ndarray, bound: float | np.ndarray) -> np.ndarray:
         """The scalar weight g of each edge: every law here is u_i = Σ_j g(‖ζ_ij‖) ζ_ij.
 
-        ``zeta_norm`` is ‖ζ_ij‖ ``(..., E)``; ``bound`` is R(t) or Q(t) at the time.
+        ``zeta_norm`` is ‖ζ_ij‖ ``(..., E)``; ``bound`` is R(t) or Q(t) at the time
+        (a number, or an array broadcasting against ``zeta_norm``).
         (9): k_f + R/‖ζ‖² (0 at ζ = 0); regularised (9): k_f + R/max(‖ζ‖, δ)²;
         (37): 1 + ΓQ/‖ζ‖ (0 at ζ = 0); (51)/(52): 1 + ΓQ/max(‖ζ‖, ε); baseline: k.
         The simulator's linearly implicit step uses these weights to build its
@@ -312,9 +316,9 @@ class Law:
             if self.name == "baseline":
                 return np.full(n.shape, self.gain)
             if self.name == "continuous":
-                return 1.0 + self.gain * bound / np.maximum(n, self.epsilon)
+                return np.asarray(1.0 + self.gain * bound / np.maximum(n, self.epsilon))
             if self.name == "fault_tolerant":
-                return self.gain + bound / np.maximum(n, self.delta) ** 2
+                return np.asarray(self.gain + bound / np.maximum(n, self.delta) ** 2)
             if self.name == "collision_free":
                 return np.where(n > 0, 1.0 + self.gain * bound / np.where(n > 0, n, 1.0), 1.0)
             return np.where(n > 0, self.gain + bound / np.where(n > 0, n, 1.0) ** 2, self.gain)

@@ -58,10 +58,15 @@ from dataclasses import dataclass
 from typing import Any, Literal
 
 import numpy as np
-from scipy.integrate import solve_ivp
+from scipy.integrate import solve_ivp  # type: ignore[import-untyped]
 
 from gcs_bearing import formation
-from gcs_bearing.mission import _CONSTANTS, _FUNCTIONS, Mission, VectorExpression  # same function table as the mission's evaluator
+from gcs_bearing.mission import (  # same function table as the mission's evaluator
+    _CONSTANTS,
+    _FUNCTIONS,
+    Mission,
+    VectorExpression,
+)
 from gcs_bearing.protocols import Law, make_law, saturate
 
 __all__ = ["SimResult", "SimulationError", "random_starts", "simulate", "summary"]
@@ -138,7 +143,7 @@ def _compile_node(node: ast.AST) -> tuple[Callable[[dict[str, Any]], Any], bool]
     if isinstance(node, ast.Expression):
         return _compile_node(node.body)
     if isinstance(node, ast.Constant):
-        value = float(node.value)
+        value = float(node.value)  # type: ignore[arg-type]  # Expression admits numbers only
         return (lambda env: value), True
     if isinstance(node, ast.Name):
         if node.id in _CONSTANTS:
@@ -149,13 +154,13 @@ def _compile_node(node: ast.AST) -> tuple[Callable[[dict[str, Any]], Any], bool]
     if isinstance(node, ast.UnaryOp):
         fn = _UNARY[type(node.op)]
         arg, const = _compile_node(node.operand)
-        out: Callable[[dict[str, Any]], Any] = lambda env: fn(arg(env))  # noqa: E731
+        out: Callable[[dict[str, Any]], Any] = lambda env: fn(arg(env))
     elif isinstance(node, ast.BinOp):
         op = _BINARY[type(node.op)]
         left, lc = _compile_node(node.left)
         right, rc = _compile_node(node.right)
         const = lc and rc
-        out = lambda env: op(left(env), right(env))  # noqa: E731
+        out = lambda env: op(left(env), right(env))
     elif isinstance(node, ast.Call) and isinstance(node.func, ast.Name):
         fn = _FUNCTIONS[node.func.id]
         parts = [_compile_node(a) for a in node.args]
@@ -163,9 +168,9 @@ def _compile_node(node: ast.AST) -> tuple[Callable[[dict[str, Any]], Any], bool]
         const = all(c for _, c in parts)
         if len(args) == 1:
             (a0,) = args
-            out = lambda env: fn(a0(env))  # noqa: E731
+            out = lambda env: fn(a0(env))
         else:
-            out = lambda env: fn(*(a(env) for a in args))  # noqa: E731
+            out = lambda env: fn(*(a(env) for a in args))
     else:  # pragma: no cover - Expression.parse refuses everything else
         raise SimulationError(f"cannot compile expression node {type(node).__name__}")
     if const:
@@ -237,7 +242,8 @@ class _Plant:
         p = self.positions(x)
         eta = p[..., self.head, :] - x[..., self.owner, :]
         with np.errstate(invalid="ignore", divide="ignore"):
-            return eta / np.sqrt(np.einsum("...k,...k->...", eta, eta))[..., None]
+            beta: np.ndarray = eta / np.sqrt(np.einsum("...k,...k->...", eta, eta))[..., None]
+        return beta
 
     def command(self, x: np.ndarray, t: float, bound: float) -> np.ndarray:
         """sat(u_i) ``(..., N_f, d)``; the law sees bearings only."""
@@ -299,8 +305,8 @@ class _Plant:
         F = (u + forced).reshape(K, nf * d, 1)
         return dt * np.linalg.solve(M, F).reshape(K, nf, d)
 
-    def forcing(self, t: float | np.ndarray, x_now: np.ndarray | None,
-                x_delayed: np.ndarray | None, *, drift: bool = True,
+    def forcing(self, t: float | np.ndarray, x_now: np.ndarray,
+                x_delayed: np.ndarray, *, drift: bool = True,
                 fault: bool = True) -> np.ndarray | float:
         """f_i(t, p_i(t)) + φ_i(p_i(t − τ)), ``(..., N_f, d)`` (0.0 when neither is set)."""
         out: np.ndarray | float = 0.0
@@ -374,7 +380,7 @@ def random_starts(mission: Mission, runs: int, seed: int) -> np.ndarray:
 
 
 def _grid(until: float, sample: float) -> np.ndarray:
-    n = int(math.floor(until / sample + 1e-9))
+    n = math.floor(until / sample + 1e-9)
     grid = np.arange(n + 1) * sample
     if until - grid[-1] > 1e-9:
         grid = np.append(grid, until)
@@ -384,7 +390,7 @@ def _grid(until: float, sample: float) -> np.ndarray:
 def _bound_values(law: Law, t: np.ndarray) -> np.ndarray:
     """R(t)/Q(t) at many times at once."""
     if callable(law.bound):
-        return np.broadcast_to(np.asarray(law.bound(t), dtype=float), t.shape)
+        return np.broadcast_to(np.asarray(law.bound(t), dtype=float), t.shape)  # type: ignore[arg-type]
     return np.full(t.shape, float(law.bound))
 
 
@@ -419,7 +425,7 @@ def _adaptive(plant: _Plant, x0: np.ndarray, grid: np.ndarray, method: str,
         options = {"lband": block - 1, "uband": block - 1}
         solver = "LSODA"
     else:
-        from scipy.sparse import block_diag
+        from scipy.sparse import block_diag  # type: ignore[import-untyped]
 
         options = {"jac_sparsity": block_diag([np.ones((block, block))] * shape[0], format="csc")}
         solver = "Radau"
@@ -447,7 +453,7 @@ def _fixed_step(plant: _Plant, x0: np.ndarray, grid: np.ndarray, dt: float,
     """
     K = x0.shape[0]
     until = float(grid[-1])
-    n_steps = int(round(until / dt))
+    n_steps = round(until / dt)
     sample_steps = np.rint(grid / dt).astype(np.int64)
     out = np.empty((K, grid.shape[0]) + x0.shape[1:])
     out[:, 0] = x0
@@ -478,6 +484,7 @@ def _fixed_step(plant: _Plant, x0: np.ndarray, grid: np.ndarray, dt: float,
         bounds = _bound_values(plant.law, times)
         forced = np.zeros((c,) + x0.shape)
         if fault_free_of_state:
+            assert plant.fault is not None
             forced += plant.fault(times[:, None, None], plant.ids, np.zeros((c,) + x0.shape))
         if delay is not None and plant.drift is not None:
             assert lags is not None

@@ -137,7 +137,7 @@ def test_regularised_9_equals_the_literal_9_outside_its_layer_and_stays_bounded_
     beta_star = np.array([[0.0, 1.0], [1.0, 0.0]])
     owner = np.array([0, 0])
     far = beta_star + np.array([[0.2, 0.0], [0.0, -0.1]])
-    args = dict(gain=20.0, bound=2.0)
+    args = {"gain": 20.0, "bound": 2.0}
     lit = protocols.fault_tolerant_literal(far, beta_star, owner, 1, 0.0, **args)
     reg = protocols.fault_tolerant(far, beta_star, owner, 1, 0.0, delta=0.03, **args)
     np.testing.assert_allclose(reg, lit, rtol=1e-12)

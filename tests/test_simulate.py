@@ -79,7 +79,7 @@ def test_eq73_sweep_orders_the_final_errors_by_gamma_and_gamma_001_does_not_conv
 
 
 def test_case4_every_continuous_run_converges_and_no_baseline_run_does(case4_batch):
-    m, starts, proposed, baseline = case4_batch
+    _, starts, proposed, baseline = case4_batch
     assert proposed.p.shape == (50, proposed.t.shape[0], 6, 2)
     assert np.all((starts[:, 2:] >= -5) & (starts[:, 2:] <= 5))
     assert np.all(proposed.xi[:, -1] < 0.05)
@@ -153,7 +153,7 @@ def direct_euler(m, starts: np.ndarray, delays: list[float], dt: float, steps: i
         p = starts[run].copy()
         p[: g.n_leaders] = g.p_star[: g.n_leaders]
         history = [p[g.n_leaders:].copy()]
-        lag = int(round(tau / dt))
+        lag = round(tau / dt)
         for n in range(steps):
             t = n * dt
             past = history[max(n - lag, 0)] if tau > 0 else p[g.n_leaders:]
