@@ -242,7 +242,7 @@ class _Plant:
         p = self.positions(x)
         eta = p[..., self.head, :] - x[..., self.owner, :]
         with np.errstate(invalid="ignore", divide="ignore"):
-            beta: np.ndarray = eta / np.sqrt(np.einsum("...k,...k->...", eta, eta))[..., None]
+            beta: np.ndarray = eta / np.sqrt((eta * eta).sum(axis=-1, keepdims=True))
         return beta
 
     def command(self, x: np.ndarray, t: float, bound: float) -> np.ndarray:
@@ -259,7 +259,7 @@ class _Plant:
         bound may differ per sample.
         """
         zeta = self.bearings(x) - self.beta_star
-        zn = np.sqrt(np.einsum("...k,...k->...", zeta, zeta))
+        zn = np.sqrt((zeta * zeta).sum(axis=-1))
         g = self.law.edge_gain(zn, np.asarray(bounds, dtype=float)[:, None])
         return saturate(self.edge_to_owner @ (g[..., None] * zeta), self.max_speed)
 
@@ -387,6 +387,16 @@ def _grid(until: float, sample: float) -> np.ndarray:
     return grid
 
 
+def _min_distance(p: np.ndarray) -> np.ndarray:
+    """Smallest distance between any two agents, ``(..., N, d)`` -> ``(...)`` (pairs i < j only)."""
+    i, j = np.triu_indices(p.shape[-2], k=1)
+    out = np.full(p.shape[:-2], np.inf)
+    for start in range(0, i.shape[0], 64):  # bounded memory for large fleets
+        diff = p[..., i[start:start + 64], :] - p[..., j[start:start + 64], :]
+        out = np.minimum(out, np.sqrt((diff * diff).sum(axis=-1)).min(axis=-1))
+    return out
+
+
 def _bound_values(law: Law, t: np.ndarray) -> np.ndarray:
     """R(t)/Q(t) at many times at once."""
     if callable(law.bound):
@@ -466,13 +476,13 @@ def _fixed_step(plant: _Plant, x0: np.ndarray, grid: np.ndarray, dt: float,
         lags = np.rint(delay / dt).astype(np.int64)  # (K,) steps
         if np.any(lags < 1):
             raise SimulationError(f"delay {float(delay.min())} s is shorter than the step dt = {dt} s")
-        block = int(min(_BLOCK, lags.min()))
+        block = int(min(_BLOCK, lags.min(), max(1, round(1.0 / dt))))
         ring_size = int(lags.max()) + 1
         ring = np.empty((ring_size,) + x0.shape)
         ring[0] = x0
     else:
         lags = None
-        block = _BLOCK
+        block = min(_BLOCK, max(1, round(1.0 / dt)))  # progress about once per simulated second
     runs = np.arange(K)
 
     x = x0.copy()
@@ -615,9 +625,7 @@ def simulate(mission: Mission, *, until: float = 20.0, dt: float | None = None,
     u = plant.commands(states, _bound_values(plant.law, grid))
     p = plant.positions(states)
     xi, xi_per = formation.formation_error(p, geo.p_star, geo.n_leaders)
-    dmin = np.empty(xi.shape)
-    for k in range(K):
-        dmin[k] = formation.min_distance(p[k])
+    dmin = _min_distance(p)
     return SimResult(t=grid, p=p, u=u, xi=xi, xi_per=xi_per, min_distance=dmin, method=method,
                      dt=step, law=plant.law.name, delay=tau if delayed else None,
                      max_speed=plant.max_speed, wall_time=wall, evaluations=evaluations)
