@@ -249,3 +249,10 @@ def test_bad_arguments_are_refused_with_the_reason():
         simulate(m, until=-1.0)
     with pytest.raises(SimulationError, match="runs"):
         random_starts(m, 0, seed=1)
+
+
+def test_progress_reports_the_simulated_time_reached():
+    reached: list[float] = []
+    simulate(mission("case3"), until=3.0, progress=reached.append)
+    assert reached == sorted(reached) and len(reached) >= 3
+    assert reached[-1] == pytest.approx(3.0)
