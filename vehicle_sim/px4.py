@@ -488,7 +488,7 @@ class Px4Vehicle:
             self.stats.garbage += 1  # a truncated frame at the end
         for msg in msgs:
             name = msg.get_type()
-            if name == "BAD_DATA" or name == "UNKNOWN":
+            if name == "BAD_DATA" or name.startswith("UNKNOWN"):  # UNKNOWN_<msgid>: no CRC check possible
                 if name == "BAD_DATA":
                     kind = rejection_kind(msg.data, msg.reason) if self.signing is not None else None
                     if kind == "unsigned":

@@ -67,8 +67,20 @@ class _VehicleSocket(asyncio.DatagramProtocol):
 
     def datagram_received(self, data: bytes, addr: tuple[str, int]) -> None:
         if self.client is None:
-            self.client = (addr[0], addr[1])  # PX4: lock onto the first sender, for good
-            self.dest = self.client
+            if self.server.signing is None:
+                self.client = (addr[0], addr[1])  # PX4: lock onto the first sender, for good
+                self.dest = self.client
+            else:
+                # Signed: lock onto the first sender of a message signed with the key, so an
+                # intruder's datagram sent first cannot divert the telemetry (a delayed,
+                # impaired datagram locks when it is delivered by a later one of that sender).
+                stats = self.server.fleet.vehicles[self.agent_id].stats
+                before = stats.messages
+                self.server.on_datagram(self.agent_id, data)
+                if stats.messages > before:
+                    self.client = (addr[0], addr[1])
+                    self.dest = self.client
+                return
         self.server.on_datagram(self.agent_id, data)
 
     def error_received(self, exc: Exception) -> None:
