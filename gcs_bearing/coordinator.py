@@ -653,7 +653,9 @@ class Coordinator:
                 out.append((v.agent, f"telemetry stale ({age:.2f} s old)"))
             elif w.mode != "OFFBOARD":
                 out.append((v.agent, f"left OFFBOARD (mode {w.mode})"))
-        if self.phase is Phase.FORMING and not out:
+        if not out:
+            # Checked while paused too: a silent controller must keep the fleet holding
+            # (and run out the grace period), not flap between pause and resume.
             for v in self.vehicles[self.geometry.n_leaders:]:
                 c = commands.get(v.agent)
                 if c is None or now - c.stamp > timeout:
