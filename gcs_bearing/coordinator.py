@@ -813,7 +813,7 @@ class DaemonStats:
     """What the benchmark reads: per tick, the cost and the freshness of the loop."""
 
     ticks: int = 0
-    overruns: int = 0  # ticks that started more than 5 periods late (the schedule resynced)
+    overruns: int = 0  # ticks that ended after the next was due (missed ticks are skipped)
     tick_to_wire: list[float] = field(default_factory=list)  # wall s from tick start to last sendto
     telemetry_age: list[float] = field(default_factory=list)  # clock s, per vehicle, at compute time
     setpoints: int = 0
@@ -1013,9 +1013,12 @@ class Daemon:
                 stats.ticks += 1
                 next_tick += period
                 late = clock() - next_tick
-                if late > 5 * period:
+                if late > 0.0:
+                    # Behind schedule: skip the ticks already missed rather than bursting them
+                    # out back to back (a burst is a wrong sample time for the law, and floods
+                    # the vehicles); stay on the period grid.
                     stats.overruns += 1
-                    next_tick = clock()
+                    next_tick += period * math.ceil(late / period)
                 await asyncio.sleep(max(0.0, (next_tick - clock()) / self.speed))
             # Give the final Hold commands a moment to be acknowledged on the wire.
             self.transport.flush_all()

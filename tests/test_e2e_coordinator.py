@@ -1,0 +1,352 @@
+"""End to end: `gcs-bearing run` against `vehicle-sim` child processes over real UDP.
+
+Faults (72)/(68) and drift (71)/(67) are on in every mission. Each test writes a
+temporary copy of its mission on a random free port block, runs the children
+sped up with ``--speed`` (the coordinator and the simulator share the scaled
+clock, so every rate and timeout is in simulated seconds), bounds every wait,
+and kills its children by pid.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import random
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+pytestmark = pytest.mark.e2e
+
+ROOT = Path(__file__).resolve().parents[1]
+CONFIGS = ROOT / "configs"
+BIN = Path(sys.executable).parent
+#: Clock scale of vehicle-sim and the coordinator (both: every rate and timeout in simulated s).
+SPEED = float(os.environ.get("GCS_E2E_SPEED", "1.5"))
+
+
+def record(logdir: Path) -> dict:
+    z = np.load(logdir / "run.npz")
+    return {k: z[k] for k in z.files}
+
+
+def late_mean(rec: dict, seconds: float) -> float:
+    t, x = rec["t"], rec["xi_norm"]
+    return float(x[t > t[-1] - seconds].mean())
+
+
+def _port_free(port: int) -> bool:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        try:
+            s.bind(("127.0.0.1", port))
+        except OSError:
+            return False
+    return True
+
+
+def port_block(ids: list[int], extra: int = 0) -> tuple[int, int]:
+    """(base_port, sim_base_port) with every base+id and sim_base+id free right now."""
+    rng = random.Random(os.getpid() * 1000 + time.monotonic_ns() % 1000)
+    top = max(ids) + 1 + extra
+    for _ in range(200):
+        base = rng.randrange(20000, 60000 - 2 * top - 10, 2)
+        sim = base + top + 1
+        ports = [base + i for i in ids] + [sim + i for i in ids]
+        if all(_port_free(p) for p in ports):
+            return base, sim
+    raise RuntimeError("no free port block found")
+
+
+def mission_copy(tmp_path: Path, name: str, *, control: dict | None = None, protocol: dict | None = None,
+                 mutate=None, filename: str = "mission.yaml") -> tuple[Path, dict]:
+    data = yaml.safe_load((CONFIGS / name).read_text())
+    ids = [a["id"] for a in data["agents"]]
+    base, sim = port_block(ids)
+    data["vehicles"] = {"base_port": base, "sim_base_port": sim}
+    data["control"].update(control or {})
+    data["protocol"].update(protocol or {})
+    if mutate is not None:
+        mutate(data)
+    path = tmp_path / filename
+    path.write_text(yaml.safe_dump(data, sort_keys=False))
+    return path, data
+
+
+class Children:
+    """Every child process of one test, killed by pid at the end."""
+
+    def __init__(self) -> None:
+        self.procs: list[subprocess.Popen] = []
+
+    def start(self, *args: str, stderr_path: Path | None = None) -> subprocess.Popen:
+        err = open(stderr_path, "w") if stderr_path else subprocess.DEVNULL  # noqa: SIM115
+        proc = subprocess.Popen([str(a) for a in args], stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
+                                stderr=err, text=True, cwd=ROOT)
+        self.procs.append(proc)
+        return proc
+
+    def sim(self, mission: Path, speed: float, *extra: str, log: Path) -> subprocess.Popen:
+        """vehicle-sim as a child; returns once it printed its ready line."""
+        proc = self.start(BIN / "vehicle-sim", mission, "--speed", str(speed), "--seed", "1", *extra,
+                          stderr_path=log)
+        _wait_for(log, "ready", 30, proc)
+        return proc
+
+    def run(self, mission: Path, speed: float, *extra: str, log: Path | None = None) -> subprocess.Popen:
+        return self.start(BIN / "gcs-bearing", "run", mission, "--speed", str(speed), "--quiet", *extra,
+                          stderr_path=log)
+
+    def kill_all(self) -> None:
+        for p in self.procs:
+            if p.poll() is None:
+                p.kill()
+            try:
+                p.wait(timeout=5)
+            except subprocess.TimeoutExpired:  # pragma: no cover
+                pass
+
+
+@pytest.fixture
+def children():
+    c = Children()
+    yield c
+    c.kill_all()
+
+
+def _wait_for(path: Path, text: str, timeout: float, proc: subprocess.Popen | None = None) -> None:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if path.exists() and text in path.read_text():
+            return
+        if proc is not None and proc.poll() is not None:
+            break
+        time.sleep(0.05)
+    tail = path.read_text()[-2000:] if path.exists() else ""
+    raise AssertionError(f"{text!r} not in {path} within {timeout} s: {tail}")
+
+
+def finish(proc: subprocess.Popen, timeout: float) -> tuple[int, str]:
+    try:
+        out, _ = proc.communicate(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        out, _ = proc.communicate()
+        raise AssertionError(f"{proc.args} did not finish within {timeout} s wall") from None
+    return proc.returncode, out
+
+
+def tlog_messages(path: Path) -> list:
+    from pymavlink import mavutil
+
+    log = mavutil.mavlink_connection(str(path), dialect="common")
+    out = []
+    for _ in range(2_000_000):
+        msg = log.recv_match()
+        if msg is None:
+            break
+        out.append(msg)
+    return out
+
+
+# --------------------------------------------------------------------------- the formation
+
+
+def test_case3_at_50hz_forms_below_015_with_saturated_commands_and_a_readable_tlog(tmp_path, children):
+    mission, data = mission_copy(tmp_path, "case3-mavlink.yaml")
+    logdir = tmp_path / "log"
+    children.sim(mission, SPEED, log=tmp_path / "sim.err")
+    run = children.run(mission, SPEED, "--until", "30", "--json", "--log", logdir, log=tmp_path / "run.err")
+    code, out = finish(run, 120)
+    assert code == 0, (tmp_path / "run.err").read_text()[-3000:]
+    s = json.loads(out)
+    rec = record(logdir)
+    assert rec["xi_norm"][0] > 2.0
+    assert rec["xi_norm"][rec["t"] <= 30.0].min() < 0.15  # reached within 30 s
+    assert late_mean(rec, 10.0) < 0.15, late_mean(rec, 10.0)  # and held there
+    assert s["min_distance"] > data["protocol"]["c"]
+    assert s["max_command"] <= 5.0 + 1e-9
+    assert s["t_end"] >= 30.0 - 0.05
+    assert rec["xi_norm"][-1] == pytest.approx(s["formation_error"])
+
+    # The tlog parses with pymavlink and holds the velocity setpoints that were sent.
+    msgs = tlog_messages(logdir / "mavlink.tlog")
+    setpoints = [m for m in msgs if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED"]
+    velocity = [m for m in setpoints if m.type_mask == 0xDC7]
+    assert {m.target_system for m in velocity} == {3, 4, 5, 6}
+    assert len(velocity) > 4 * 50 * 25  # ~50 Hz per follower over 30 s
+    speeds = np.hypot([m.vx for m in velocity], [m.vy for m in velocity])
+    assert speeds.max() <= 5.0 + 1e-4 and np.isfinite(speeds).all()
+    sent = rec["commands"][~rec["paused"]].reshape(-1, 2)
+    assert np.abs(np.linalg.norm(sent, axis=1).max() - speeds.max()) < 1e-3
+    assert {m.get_type() for m in msgs} >= {"HEARTBEAT", "LOCAL_POSITION_NED", "COMMAND_ACK"}
+    # mavlogdump.py, pymavlink's own tool, reads it too.
+    dump = subprocess.run([sys.executable, BIN / "mavlogdump.py", "--types", "SET_POSITION_TARGET_LOCAL_NED",
+                           logdir / "mavlink.tlog"], capture_output=True, text=True, timeout=120)
+    assert dump.returncode == 0 and dump.stdout.count("SET_POSITION_TARGET_LOCAL_NED") == len(setpoints)
+
+    # `plot` turns the run record into the paper-style figures.
+    plot = subprocess.run([BIN / "gcs-bearing", "plot", logdir, "--out", tmp_path / "fig"],
+                          capture_output=True, text=True, timeout=120)
+    assert plot.returncode == 0, plot.stderr
+    pngs = {p.name for p in (tmp_path / "fig").glob("*.png")}
+    assert {"trajectories.png", "errors.png", "inputs.png"} <= pngs, pngs
+
+
+def test_case3_at_200hz_forms_below_005(tmp_path, children):
+    mission, _ = mission_copy(tmp_path, "case3-mavlink.yaml", control={"rate_hz": 200},
+                              protocol={"epsilon": 0.05})
+    logdir = tmp_path / "log"
+    speed = min(SPEED, 1.0)  # 200 ticks/s of sim time: keep the wall rate within a loaded core
+    children.sim(mission, speed, log=tmp_path / "sim.err")
+    run = children.run(mission, speed, "--until", "15", "--json", "--log", logdir,
+                       log=tmp_path / "run.err")
+    code, out = finish(run, 120)
+    assert code == 0, (tmp_path / "run.err").read_text()[-3000:]
+    rec = record(logdir)
+    assert np.median(np.diff(rec["t"])) == pytest.approx(1 / 200, rel=0.05)  # it really ticks at 200 Hz
+    s = json.loads(out)
+    assert s["formation_error"] < 0.05 and late_mean(rec, 5.0) < 0.05, (s["formation_error"], late_mean(rec, 5.0))
+    assert s["max_command"] <= 5.0 + 1e-9
+
+
+def test_case1_at_100hz_forms_below_05_within_60s(tmp_path, children):
+    mission, data = mission_copy(tmp_path, "case1-mavlink.yaml")
+    assert data["control"]["rate_hz"] == 100
+    logdir = tmp_path / "log"
+    children.sim(mission, SPEED, log=tmp_path / "sim.err")
+    run = children.run(mission, SPEED, "--until", "60", "--json", "--log", logdir,
+                       log=tmp_path / "run.err")
+    code, out = finish(run, 180)
+    assert code == 0, (tmp_path / "run.err").read_text()[-3000:]
+    rec = record(logdir)
+    assert rec["xi_norm"][0] > 10.0
+    assert rec["xi_norm"][rec["t"] <= 60.0].min() < 0.5
+    assert late_mean(rec, 10.0) < 0.5, late_mean(rec, 10.0)
+    assert json.loads(out)["max_command"] <= data["control"]["max_speed"] + 1e-9
+
+
+def test_spawned_on_the_ground_the_fleet_is_armed_climbs_and_forms(tmp_path, children):
+    mission, _ = mission_copy(tmp_path, "case3-mavlink.yaml")
+    logdir = tmp_path / "log"
+    children.sim(mission, SPEED, "--spawn", "ground", log=tmp_path / "sim.err")
+    run = children.run(mission, SPEED, "--until", "15", "--json", "--log", logdir, log=tmp_path / "run.err")
+    code, out = finish(run, 90)
+    err = (tmp_path / "run.err").read_text()
+    assert code == 0, err[-3000:]
+    assert json.loads(out)["formation_error"] < 0.15
+    msgs = tlog_messages(logdir / "mavlink.tlog")
+    arms = {m.target_system for m in msgs if m.get_type() == "COMMAND_LONG" and m.command == 400
+            and m.param1 == 1}
+    assert arms == {1, 2, 3, 4, 5, 6}
+    # Every vehicle started on the ground (z ~ 0) and climbed to the 10 m altitude.
+    z = {}
+    for m in msgs:
+        if m.get_type() == "LOCAL_POSITION_NED":
+            z.setdefault(m.get_srcSystem(), []).append(-m.z)
+    for sysid, zs in z.items():
+        assert min(zs) < 1.0 and max(zs) > 9.5, (sysid, min(zs), max(zs))
+
+
+# --------------------------------------------------------------------------- failsafes
+
+
+def test_a_mission_naming_a_sysid_nobody_answers_fails_before_anything_is_armed(tmp_path, children):
+    def wrong_sysid(data):
+        data["vehicles"]["entries"] = [{"id": 4, "sysid": 200}]
+
+    sim_mission, _ = mission_copy(tmp_path, "case3-mavlink.yaml", filename="sim.yaml")
+    data = yaml.safe_load(sim_mission.read_text())
+    wrong_sysid(data)
+    mission = tmp_path / "wrong.yaml"
+    mission.write_text(yaml.safe_dump(data, sort_keys=False))
+    logdir = tmp_path / "log"
+    children.sim(sim_mission, SPEED, log=tmp_path / "sim.err")
+    run = children.run(mission, SPEED, "--until", "5", "--log", logdir, log=tmp_path / "run.err")
+    code, _ = finish(run, 60)
+    err = (tmp_path / "run.err").read_text()
+    assert code == 3, err[-2000:]
+    assert "agent 4" in err and "sysid 200" in err
+    msgs = tlog_messages(logdir / "mavlink.tlog")
+    ours = [m for m in msgs if m.get_srcSystem() == 255]
+    assert not [m for m in ours if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED"]
+    assert not [m for m in ours if m.get_type() == "COMMAND_LONG" and m.command in (400, 176, 22)]
+
+
+def _two_sims_missions(tmp_path: Path, lone: int) -> tuple[Path, Path, Path]:
+    """The coordinator's mission, and two vehicle-sim missions: agent ``lone`` alone in the second.
+
+    Each simulator serves the whole mission (one process, one clock) but the vehicles it must
+    not serve send to a dead port, so the coordinator hears ``lone`` only from the second.
+    """
+    mission, data = mission_copy(tmp_path, "case3-mavlink.yaml")
+    ids = [a["id"] for a in data["agents"]]
+    dead_base, alt_sim = port_block(ids)
+    sims = []
+    for k, serves in enumerate(([i for i in ids if i != lone], [lone])):
+        d = yaml.safe_load(mission.read_text())
+        entries = []
+        for i in ids:
+            sim_port = (d["vehicles"]["sim_base_port"] if k == 0 else alt_sim) + i
+            port = d["vehicles"]["base_port"] + i if i in serves else dead_base + i
+            entries.append({"id": i, "connection": f"udpin://127.0.0.1:{port}", "sim_port": sim_port})
+        d["vehicles"]["entries"] = entries
+        path = tmp_path / f"sim{k}.yaml"
+        path.write_text(yaml.safe_dump(d, sort_keys=False))
+        sims.append(path)
+    return mission, sims[0], sims[1]
+
+
+
+
+def test_a_vehicle_killed_mid_run_makes_the_others_hold_and_ends_with_exit_3_naming_it(tmp_path, children):
+    mission, sim_a, sim_b = _two_sims_missions(tmp_path, lone=6)
+    children.sim(sim_a, SPEED, log=tmp_path / "sima.err")
+    lone = children.sim(sim_b, SPEED, log=tmp_path / "simb.err")
+    err = tmp_path / "run.err"
+    run = children.run(mission, SPEED, "--until", "60", "--json", log=err)
+    _wait_for(err, "forming", 60)
+    time.sleep(0.5)
+    lone.send_signal(signal.SIGKILL)
+    code, out = finish(run, 60)
+    text = err.read_text()
+    assert code == 3, text[-3000:]
+    assert "agent 6" in text and "fleet holds" in text
+    s = json.loads(out)
+    assert "agent 6" in s["reason"] and s["exit_code"] == 3
+    assert s["t_end"] < 30.0
+
+
+def test_sigint_mid_run_puts_every_vehicle_in_hold_and_exits_130(tmp_path, children):
+    mission, _ = mission_copy(tmp_path, "case3-mavlink.yaml")
+    logdir = tmp_path / "log"
+    children.sim(mission, SPEED, log=tmp_path / "sim.err")
+    err = tmp_path / "run.err"
+    run = children.run(mission, SPEED, "--until", "60", "--log", logdir, log=err)
+    _wait_for(err, "forming", 60)
+    time.sleep(0.5)
+    run.send_signal(signal.SIGINT)
+    code, _ = finish(run, 30)
+    assert code == 130, err.read_text()[-3000:]
+    last_mode = {}
+    for m in tlog_messages(logdir / "mavlink.tlog"):
+        if m.get_type() == "HEARTBEAT" and m.get_srcSystem() != 255:
+            last_mode[m.get_srcSystem()] = m.custom_mode
+    assert last_mode == {i: 50593792 for i in range(1, 7)}, last_mode  # AUTO.LOITER = Hold
+
+
+def test_demo_exits_0_with_a_summary_and_figures(tmp_path):
+    mission, _ = mission_copy(tmp_path, "case3-mavlink.yaml")
+    logdir = tmp_path / "demo"
+    proc = subprocess.run([BIN / "gcs-bearing", "demo", mission, "--until", "15", "--speed", str(SPEED), "--quiet",
+                           "--log", logdir, "--json"], capture_output=True, text=True, timeout=120, cwd=ROOT)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    s = json.loads(proc.stdout)
+    assert s["converged_at"] is not None and s["formation_error"] < 0.15
+    assert (logdir / "trajectories.png").is_file() and (logdir / "errors.png").is_file()
