@@ -351,9 +351,39 @@ def _simulation_plots(mission: Mission, result: Any, other: Any, compare: str | 
 # --------------------------------------------------------------------------- run, demo, plot
 
 
+def _open_bus(mission: Mission, *, distributed: bool, speed: float) -> Any:
+    """The zenoh bus between the tick loop and the followers' controllers (issue 5).
+
+    Embedded (the default) runs every controller in this process, but behind its
+    own subscription on the bus, so every run takes the path a distributed run
+    takes; distributed waits for each follower's ``gcs-bearing agent`` first.
+    """
+    import asyncio
+
+    from gcs_bearing.agent import AgentNotReady, BusControllers
+
+    try:
+        bus = BusControllers(mission, distributed=distributed, speed=speed)
+    except RuntimeError as exc:
+        raise fail(f"bus: {exc}") from None
+    if distributed:
+        try:
+            asyncio.run(bus.wait_for_agents(timeout=10.0))
+        except AgentNotReady as exc:
+            bus.close()
+            raise fail(f"{exc}; nothing was armed or moved", EXIT_LOST) from None
+    return bus
+
+
 def _fly(mission: Mission, *, until: float | None, speed: float, log_dir: Path | None,
-         quiet: bool, bus: Any = None) -> Any:
+         quiet: bool, bus: Any = None, distributed: bool = False) -> Any:
     """Run the coordinator daemon once; returns its Summary (exit code inside)."""
+    if bus is None:
+        bus = _open_bus(mission, distributed=distributed, speed=speed)
+        try:
+            return _fly(mission, until=until, speed=speed, log_dir=log_dir, quiet=quiet, bus=bus)
+        finally:
+            bus.close()
     import asyncio
 
     from gcs_bearing.coordinator import Daemon
@@ -440,6 +470,9 @@ def run(
                                 help="clock scale, matching `vehicle-sim --speed` (every rate and timeout scales)"),
     force: bool = typer.Option(False, "--force", help="fly a start that breaks (39) anyway"),
     quiet: bool = typer.Option(False, "--quiet", help="log lines instead of the live table, even on a terminal"),
+    distributed: bool = typer.Option(False, "--distributed",
+                                     help="run no controllers here: each follower's `gcs-bearing agent` "
+                                          "computes its command from the bus"),
 ) -> None:
     """The coordinator daemon: fly the mission's vehicles into formation over MAVLink.
 
@@ -450,7 +483,7 @@ def run(
     _refuse_unflyable(mission, mission_path, force)
     if until is None and mission.control.settle_time is None:
         _echo_warning("neither --until nor control.settle_time is set: flying until interrupted")
-    summary = _fly(mission, until=until, speed=speed, log_dir=log_dir, quiet=quiet)
+    summary = _fly(mission, until=until, speed=speed, log_dir=log_dir, quiet=quiet, distributed=distributed)
     _finish_run(summary, mission, json_out, log_dir)
     if summary.exit_code != EXIT_OK:
         raise fail(summary.reason, summary.exit_code)
