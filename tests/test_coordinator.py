@@ -341,9 +341,32 @@ def test_bearings_are_measured_at_positions_predicted_by_velocity_age_and_lead()
              for k, a in enumerate(geo.ids)}
     coord.step(1.0, views)
     b3 = next(b for b in seen[-1] if b.follower == 3)
-    ahead = p[2, :2] + np.array([0.15, 0.0])  # (0.05 s age + 0.1 s lead) x 1 m/s
+    ahead = p[2, :2] + np.array([0.14, 0.0])  # (0.05 s age, capped at 2 periods = 0.04 s, + 0.1 s lead) x 1 m/s
     for j, beta in zip(b3.neighbours, b3.beta, strict=True):
         target = p[int(np.flatnonzero(geo.ids == j)[0]), :2]
         want = (target - ahead) / np.linalg.norm(target - ahead)
         np.testing.assert_allclose(beta, want, atol=1e-12)
     assert coord.last_report.positions[2, 0] == p[2, 0]  # the record keeps the telemetry itself
+
+
+def test_live_table_shows_every_vehicle_and_log_view_logs_state_changes_once(caplog):
+    from rich.console import Console
+
+    from gcs_bearing.live import LiveView, LogView
+
+    m = case3()
+    fleet = FakeFleet(m)
+    coord, _ = fly(m, fleet, until=0.5)
+    views = fleet.views(10.0)
+    console = Console(record=True, width=120)
+    console.print(LiveView().table(coord, views, 10.0))
+    text = console.export_text()
+    assert "phase done" in text and "‖ξ‖" in text
+    for agent in range(1, 7):
+        assert f"\n│ {agent} " in text or f"│     {agent} │" in text or f" {agent} │" in text
+    assert "HOLD" in text and "m/s" in text
+    log = LogView()
+    with caplog.at_level("INFO", logger="gcs_bearing.coordinator"):
+        log.update(coord, views, 10.0)
+        log.update(coord, views, 10.1)
+    assert len([r for r in caplog.records if "vehicle 3: mode=HOLD" in r.getMessage()]) == 1
