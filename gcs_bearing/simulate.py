@@ -271,7 +271,12 @@ class _Plant:
         frozen: every law is u_i = Σ_j g_ij ζ_ij (:meth:`Law.edge_gain`) and
         ∂ζ_ij/∂p_i = −P_{β_ij}/‖η_ij‖, ∂ζ_ij/∂p_j = +P_{β_ij}/‖η_ij‖, so
         W = Σ_e g_e P_e/‖η_e‖ scattered on the (i, i) and (i, j) blocks, rows
-        scaled by the saturation factor. Inside the (52) layer g is constant and
+        scaled by the saturation factor v_max/‖u_i‖. (Not the exact ∂ sat/∂u =
+        (v_max/‖u‖)(I − û ûᵀ): with it a saturated follower steps v_max·dt along û
+        undamped and chatters across the thin layer; the scaled W damps it, at the
+        price of a slower saturated approach — case 3 at 5 m/s first reaches
+        ‖ξ‖ < 0.05 at 0.32 s with dt = 0.01, 0.27 s with dt = 1e-3, 0.26 s with
+        Euler 1e-4; the final error agrees.) Inside the (52) layer g is constant and
         W is the exact Jacobian of the law; elsewhere any W keeps the step
         consistent, and this one is negative semidefinite, so the stiff
         boundary-layer gain ΓQ/ε is damped instead of making the step chatter.
@@ -538,6 +543,7 @@ def simulate(mission: Mission, *, until: float = 20.0, dt: float | None = None,
              delay: float | Sequence[float] | np.ndarray | None = None,
              max_speed: float | None | Literal["mission"] = None,
              sample: float = DEFAULT_SAMPLE, rtol: float = 1.0e-7, atol: float = 1.0e-9,
+             max_evaluations: int = 200_000,
              progress: Callable[[float], None] | None = None) -> SimResult:
     """Integrate model (6)/(29) for one mission (K runs at once).
 
@@ -560,6 +566,8 @@ def simulate(mission: Mission, *, until: float = 20.0, dt: float | None = None,
         (``control.max_speed``) or a limit in m/s.
     sample : output grid spacing, s.
     rtol, atol : tolerances of the adaptive solvers (positions, m).
+    max_evaluations : the adaptive solvers give up (:class:`SimulationError`) after
+        this many right-hand-side evaluations instead of crawling on.
     progress : called now and then with the simulated time reached, s.
 
     Returns
@@ -618,7 +626,8 @@ def simulate(mission: Mission, *, until: float = 20.0, dt: float | None = None,
         states, evaluations = _fixed_step(plant, x0, grid, step, tau if delayed else None, progress,
                                           implicit=method == "implicit")
     else:
-        states, evaluations = _adaptive(plant, x0, grid, method, rtol, atol, progress)
+        states, evaluations = _adaptive(plant, x0, grid, method, rtol, atol, progress,
+                                        max_evaluations)
     wall = time.perf_counter() - started
 
     # Commands at the samples (what the law sent then), and the metrics.

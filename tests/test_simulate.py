@@ -256,3 +256,22 @@ def test_progress_reports_the_simulated_time_reached():
     simulate(mission("case3"), until=3.0, progress=reached.append)
     assert reached == sorted(reached) and len(reached) >= 3
     assert reached[-1] == pytest.approx(3.0)
+
+
+def test_adaptive_solver_gives_up_on_a_near_collision_instead_of_crawling():
+    # Seed 0's second start sends two followers within 2 mm of each other at t ≈ 0.05 s;
+    # LSODA's step collapses there (a start without the pass needs ~3 700 evaluations
+    # for this second), while the default implicit step flies through.
+    m = mission("case4")
+    start = random_starts(m, 2, seed=0)[1:]
+    with pytest.raises(SimulationError, match="stalled"):
+        simulate(m, until=1.0, starts=start, method="lsoda", max_evaluations=15_000)
+    r = simulate(m, until=1.0, starts=start)
+    assert r.min_distance.min() < 0.05 and np.isfinite(r.p).all()
+
+
+def test_radau_agrees_with_lsoda_on_case3():
+    m = mission("case3")
+    radau = simulate(m, until=3.0, method="radau")
+    lsoda = simulate(m, until=3.0, method="lsoda")
+    np.testing.assert_allclose(radau.xi[0, ::50], lsoda.xi[0, ::50], rtol=1e-3, atol=1e-6)
