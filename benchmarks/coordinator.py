@@ -37,7 +37,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from swarm import swarm_mission  # noqa: E402
 
-from gcs_bearing.coordinator import Daemon  # noqa: E402
+from gcs_bearing.coordinator import Daemon, SequenceConfig  # noqa: E402
 from gcs_bearing.mission import load_mission  # noqa: E402
 
 BIN = Path(sys.executable).parent
@@ -79,7 +79,9 @@ def measure(n: int, until: float, rate_hz: float) -> dict[str, float]:
                     raise RuntimeError(f"vehicle-sim did not start: {(Path(tmp) / 'sim.err').read_text()}")
                 time.sleep(0.1)
             mission = load_mission(path)
-            daemon = Daemon(mission, until=until, keep_stats=True)
+            # A loaded machine may refuse a few OFFBOARD requests of a large fleet: be patient.
+            config = SequenceConfig(discovery_timeout=60.0, prepare_timeout=180.0, max_attempts=30)
+            daemon = Daemon(mission, until=until, keep_stats=True, config=config)
             summary = asyncio.run(daemon.run())
         finally:
             child.send_signal(signal.SIGTERM)
