@@ -41,6 +41,7 @@ __all__ = [
     "MissionError",
     "Expression",
     "VectorExpression",
+    "CompiledVector",
     "Agent",
     "Protocol",
     "Control",
@@ -230,6 +231,16 @@ class VectorExpression:
     def dimension(self) -> int:
         return len(self.components)
 
+    @property
+    def uses_position(self) -> bool:
+        """Whether any component reads px, py or pz (φ_i does, f_i usually not)."""
+        return any(isinstance(node, ast.Name) and node.id in ("px", "py", "pz")
+                   for c in self.components for node in ast.walk(ast.parse(c.text.strip(), mode="eval")))
+
+    def compiled(self) -> CompiledVector:
+        """The same function as closures, for hot loops (see :class:`CompiledVector`)."""
+        return CompiledVector(self)
+
     def __call__(self, t: float | np.ndarray, ids: np.ndarray, p: np.ndarray) -> np.ndarray:
         """Evaluate for agents ``ids (n,)`` at positions ``p (..., n, d)``.
 
@@ -242,6 +253,83 @@ class VectorExpression:
                   for k, name in enumerate(("px", "py", "pz"))}
         out = [c(t, i=np.asarray(ids, dtype=float), **coords) for c in self.components]
         return np.stack(out, axis=-1)
+
+
+# simpleeval is the reference evaluator (validation, the trial evaluation and the
+# documented semantics). The physics and the offline simulator call φ_i and f_i
+# at every step, and walking simpleeval's tree costs microseconds per node, so the
+# same validated tree is also turned once into nested closures over the same
+# numpy functions: no eval, no compile; tests check both give identical values.
+
+_NP_BINARY: dict[type, Any] = {
+    ast.Add: np.add, ast.Sub: np.subtract, ast.Mult: np.multiply, ast.Div: np.true_divide,
+    ast.Pow: np.power, ast.Mod: np.mod,
+}
+_NP_UNARY: dict[type, Any] = {ast.USub: np.negative, ast.UAdd: np.positive}
+
+
+def _closure(node: ast.AST) -> tuple[Any, bool]:
+    """A validated AST node -> (closure of the variables, whether it is constant)."""
+    if isinstance(node, ast.Expression):
+        return _closure(node.body)
+    if isinstance(node, ast.Constant):
+        value = float(node.value)
+        return (lambda env: value), True
+    if isinstance(node, ast.Name):
+        if node.id in _CONSTANTS:
+            value = _CONSTANTS[node.id]
+            return (lambda env: value), True
+        name = node.id
+        return (lambda env: env[name]), False
+    if isinstance(node, ast.UnaryOp):
+        fn = _NP_UNARY[type(node.op)]
+        arg, const = _closure(node.operand)
+        out = lambda env: fn(arg(env))  # noqa: E731
+    elif isinstance(node, ast.BinOp):
+        op = _NP_BINARY[type(node.op)]
+        (left, lc), (right, rc) = _closure(node.left), _closure(node.right)
+        const = lc and rc
+        out = lambda env: op(left(env), right(env))  # noqa: E731
+    elif isinstance(node, ast.Call) and isinstance(node.func, ast.Name):
+        fn = _FUNCTIONS[node.func.id]
+        parts = [_closure(a) for a in node.args]
+        args = [a for a, _ in parts]
+        const = all(c for _, c in parts)
+        if len(args) == 1:
+            (a0,) = args
+            out = lambda env: fn(a0(env))  # noqa: E731
+        else:
+            out = lambda env: fn(*(a(env) for a in args))  # noqa: E731
+    else:  # pragma: no cover - Expression.parse admits nothing else
+        raise ValueError(f"cannot compile expression node {type(node).__name__}")
+    if const:  # fold constant sub-expressions once
+        with np.errstate(all="ignore"):
+            value = out({})
+        return (lambda env: value), True
+    return out, False
+
+
+class CompiledVector:
+    """A :class:`VectorExpression` as closures: same arguments, same values, faster."""
+
+    __slots__ = ("_parts", "uses_position")
+
+    def __init__(self, vec: VectorExpression) -> None:
+        self._parts = [_closure(ast.parse(c.text.strip(), mode="eval"))[0] for c in vec.components]
+        self.uses_position = vec.uses_position
+
+    def __call__(self, t: float | np.ndarray, ids: np.ndarray, p: np.ndarray) -> np.ndarray:
+        p = np.asarray(p, dtype=float)
+        d = p.shape[-1]
+        env: dict[str, Any] = {"t": t, "i": np.asarray(ids, dtype=float)}
+        for k, name in enumerate(("px", "py", "pz")):
+            env[name] = p[..., k] if k < d else 0.0
+        shape = np.broadcast_shapes(np.shape(t), np.shape(ids), p.shape[:-1])
+        out = np.empty(shape + (len(self._parts),))
+        with np.errstate(all="ignore"):
+            for k, part in enumerate(self._parts):
+                out[..., k] = part(env)
+        return out
 
 
 def _expression(names: tuple[str, ...]) -> Any:

@@ -36,8 +36,7 @@ Integrators (``method``):
 The forcing that does not depend on the current state (f_i(t) when it has no
 position in it, and φ_i(p_i(t − τ)) when τ > 0, whose argument is already in
 the history) is evaluated for a whole block of fixed steps at once. The mission's
-expressions are compiled once to numpy closures (same function table and
-values as the mission's simpleeval evaluator, checked by the tests).
+expressions run as their compiled closures (:meth:`VectorExpression.compiled`).
 
 Outputs are sampled on a fixed grid (``sample`` s, default 0.01), not every step.
 ``min_distance`` is the smallest pair distance *at the samples*.
@@ -50,7 +49,6 @@ sends); a number applies that limit. Non-finite commands become zero either way.
 
 from __future__ import annotations
 
-import ast
 import math
 import time
 from collections.abc import Callable, Sequence
@@ -61,12 +59,7 @@ import numpy as np
 from scipy.integrate import solve_ivp  # type: ignore[import-untyped]
 
 from gcs_bearing import formation
-from gcs_bearing.mission import (  # same function table as the mission's evaluator
-    _CONSTANTS,
-    _FUNCTIONS,
-    Mission,
-    VectorExpression,
-)
+from gcs_bearing.mission import CompiledVector, Mission, VectorExpression
 from gcs_bearing.protocols import Law, make_law, saturate
 
 __all__ = ["SimResult", "SimulationError", "random_starts", "simulate", "summary"]
@@ -115,98 +108,6 @@ class SimResult:
 # --------------------------------------------------------------------------- the model
 
 
-def _uses_position(vec: VectorExpression | None) -> bool:
-    """Whether any component of φ or f reads px, py or pz."""
-    if vec is None:
-        return False
-    for comp in vec.components:
-        for node in ast.walk(ast.parse(comp.text.strip(), mode="eval")):
-            if isinstance(node, ast.Name) and node.id in ("px", "py", "pz"):
-                return True
-    return False
-
-
-_BINARY: dict[type, Callable[[Any, Any], Any]] = {
-    ast.Add: np.add, ast.Sub: np.subtract, ast.Mult: np.multiply, ast.Div: np.true_divide,
-    ast.Pow: np.power, ast.Mod: np.mod,
-}
-_UNARY: dict[type, Callable[[Any], Any]] = {ast.USub: np.negative, ast.UAdd: np.positive}
-
-
-def _compile_node(node: ast.AST) -> tuple[Callable[[dict[str, Any]], Any], bool]:
-    """One AST node -> (closure of the variables, whether it is constant).
-
-    Only the node types :class:`gcs_bearing.mission.Expression` admits occur
-    here (it has already checked the tree); everything is float arithmetic with
-    the same numpy functions, so the value is the one simpleeval computes.
-    """
-    if isinstance(node, ast.Expression):
-        return _compile_node(node.body)
-    if isinstance(node, ast.Constant):
-        value = float(node.value)  # type: ignore[arg-type]  # Expression admits numbers only
-        return (lambda env: value), True
-    if isinstance(node, ast.Name):
-        if node.id in _CONSTANTS:
-            value = _CONSTANTS[node.id]
-            return (lambda env: value), True
-        name = node.id
-        return (lambda env: env[name]), False
-    if isinstance(node, ast.UnaryOp):
-        fn = _UNARY[type(node.op)]
-        arg, const = _compile_node(node.operand)
-        out: Callable[[dict[str, Any]], Any] = lambda env: fn(arg(env))
-    elif isinstance(node, ast.BinOp):
-        op = _BINARY[type(node.op)]
-        left, lc = _compile_node(node.left)
-        right, rc = _compile_node(node.right)
-        const = lc and rc
-        out = lambda env: op(left(env), right(env))
-    elif isinstance(node, ast.Call) and isinstance(node.func, ast.Name):
-        fn = _FUNCTIONS[node.func.id]
-        parts = [_compile_node(a) for a in node.args]
-        args = [a for a, _ in parts]
-        const = all(c for _, c in parts)
-        if len(args) == 1:
-            (a0,) = args
-            out = lambda env: fn(a0(env))
-        else:
-            out = lambda env: fn(*(a(env) for a in args))
-    else:  # pragma: no cover - Expression.parse refuses everything else
-        raise SimulationError(f"cannot compile expression node {type(node).__name__}")
-    if const:
-        with np.errstate(all="ignore"):
-            value = out({})
-        return (lambda env: value), True
-    return out, False
-
-
-class _FastVector:
-    """A :class:`VectorExpression` compiled to numpy closures (the simulator's hot path).
-
-    Same arguments and values as ``VectorExpression.__call__``: ``(t, ids (n,),
-    p (..., n, d)) -> (..., n, d)``; constant sub-expressions are folded once.
-    """
-
-    __slots__ = ("_parts", "uses_position")
-
-    def __init__(self, vec: VectorExpression) -> None:
-        self._parts = [_compile_node(ast.parse(c.text.strip(), mode="eval"))[0]
-                       for c in vec.components]
-        self.uses_position = _uses_position(vec)
-
-    def __call__(self, t: float | np.ndarray, ids: np.ndarray, p: np.ndarray) -> np.ndarray:
-        d = p.shape[-1]
-        env: dict[str, Any] = {"t": t, "i": ids}
-        for k, name in enumerate(("px", "py", "pz")):
-            env[name] = p[..., k] if k < d else 0.0
-        shape = np.broadcast_shapes(np.shape(t), np.shape(ids), p.shape[:-1])
-        out = np.empty(shape + (len(self._parts),))
-        with np.errstate(all="ignore"):
-            for k, part in enumerate(self._parts):
-                out[..., k] = part(env)
-        return out
-
-
 @dataclass(frozen=True, slots=True)
 class _Plant:
     """Model (6)/(29) of one mission: the bearing sensor, the law and the forcing."""
@@ -217,8 +118,8 @@ class _Plant:
     head: np.ndarray  # (E,) agent index of the sensed end j
     beta_star: np.ndarray  # (E, d)
     ids: np.ndarray  # (N_f,) follower agent ids, float (for i in expressions)
-    drift: _FastVector | None  # φ_i
-    fault: _FastVector | None  # f_i
+    drift: CompiledVector | None  # φ_i
+    fault: CompiledVector | None  # f_i
     law: Law
     max_speed: float | None
     edge_to_owner: np.ndarray  # (N_f, E) one-hot: Σ_{j ∈ N_i} as a matrix product
@@ -322,8 +223,8 @@ class _Plant:
         return out
 
 
-def _fast(vec: VectorExpression | None) -> _FastVector | None:
-    return None if vec is None else _FastVector(vec)
+def _fast(vec: VectorExpression | None) -> CompiledVector | None:
+    return None if vec is None else vec.compiled()
 
 
 def _plant(mission: Mission, law: str | None, gain: float | None,

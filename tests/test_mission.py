@@ -200,3 +200,35 @@ def test_cli_check_exits_2_with_the_refusal_on_stderr(tmp_path):
     assert result.exit_code == 2
     assert f"{path}: edges.10: edge [4, 4] is a self-loop" in result.stderr
     assert result.stdout == ""
+
+
+def _config_vectors():
+    out = []
+    for path in sorted(CONFIGS.glob("*.yaml")):
+        sim = load_mission(path).simulation
+        for name, vec in (("drift", sim.drift()), ("fault", sim.actuator_fault())):
+            if vec is not None:
+                out.append(pytest.param(vec, id=f"{path.stem}-{name}"))
+    return out
+
+
+@pytest.mark.parametrize("vec", _config_vectors())
+def test_compiled_expressions_agree_with_the_reference_evaluator(vec):
+    fast = vec.compiled()
+    rng = np.random.default_rng(3)
+    ids = np.array([3.0, 4.0, 7.0])
+    for t in (0.0, 0.37, 12.5):
+        p = rng.uniform(-5, 5, size=(2, 3, vec.dimension))  # a batch of two runs
+        np.testing.assert_allclose(fast(t, ids, p), vec(t, ids, p), rtol=1e-13, atol=1e-13)
+
+
+def test_compiled_expressions_cover_every_operator_and_function():
+    from gcs_bearing.mission import AGENT_NAMES, Expression, VectorExpression
+
+    texts = ["-px + 2*py - pz/3 % 2", "sqrt(abs(px*py)) + max(px, 1) - min(py, 0)", "atan2(py, px) + exp(-t**2)",
+             "sin(i)*cos(t) + tan(0.1) + asin(0.5) + acos(0.5) + atan(px) + sinh(0.1) + cosh(0.2) + tanh(py)",
+             "log(1 + abs(px)) + sign(py) + e + pi + (+t)"]
+    vec = VectorExpression(tuple(Expression.parse(c, AGENT_NAMES) for c in texts))
+    p = np.random.default_rng(0).uniform(-3, 3, size=(4, 3))
+    ids = np.arange(4.0)
+    np.testing.assert_allclose(vec.compiled()(1.7, ids, p), vec(1.7, ids, p), rtol=1e-13, atol=1e-13)

@@ -10,7 +10,7 @@ import pytest
 
 from gcs_bearing import formation, protocols
 from gcs_bearing.mission import load_mission
-from gcs_bearing.simulate import SimulationError, _FastVector, random_starts, simulate, summary
+from gcs_bearing.simulate import SimulationError, random_starts, simulate, summary
 
 CONFIGS = Path(__file__).resolve().parents[1] / "configs"
 
@@ -211,7 +211,7 @@ def test_compiled_expressions_give_the_missions_own_values():
         p = rng.normal(scale=5.0, size=(3, len(ids), m.dimension))
         for vec in (m.simulation.drift(), m.simulation.actuator_fault()):
             for t in (0.0, 1.7, np.linspace(0, 9, 3)[:, None]):
-                np.testing.assert_allclose(_FastVector(vec)(t, ids, p), vec(t, ids, p), rtol=1e-14, atol=0)
+                np.testing.assert_allclose(vec.compiled()(t, ids, p), vec(t, ids, p), rtol=1e-14, atol=0)
 
 
 def test_random_starts_put_followers_in_the_box_and_leaders_on_target():

@@ -197,21 +197,6 @@ def test_delay_history_starts_at_the_initial_position() -> None:
     assert dyn.delayed_position()[0, 0] > 1.0
 
 
-@pytest.mark.parametrize("components", [DRIFT, FAULT, ["-px + 2*py", "sqrt(abs(px*py)) + max(px, 1)", "atan2(py, px) % 1"]])
-def test_fast_expressions_agree_with_the_mission_evaluator(components: list[str]) -> None:
-    from gcs_bearing.mission import AGENT_NAMES, Expression, VectorExpression
-    from vehicle_sim.fastexpr import fast_vector
-
-    vec = VectorExpression(tuple(Expression.parse(c, AGENT_NAMES) for c in components))
-    fast = fast_vector(vec)
-    assert fast is not None and fast is not vec
-    rng = np.random.default_rng(3)
-    ids = np.array([3.0, 4.0, 7.0])
-    for t in (0.0, 0.37, 12.5):
-        p = rng.uniform(-5, 5, size=(3, 3))
-        np.testing.assert_allclose(fast(t, ids, p), vec(t, ids, p), rtol=1e-12, atol=1e-12)
-
-
 def test_two_dimensional_mission_flies_level_at_its_altitude_with_planar_faults() -> None:
     mission = parse_mission(mission_dict(
         [("leader", (0.0, 0.0), None), ("leader", (6.0, 0.0), None), ("follower", (3.0, 4.0), (3.0, 3.0))],

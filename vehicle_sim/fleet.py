@@ -32,9 +32,8 @@ from typing import Literal
 import numpy as np
 import pymap3d
 
-from gcs_bearing.mission import Mission
+from gcs_bearing.mission import CompiledVector, Mission, VectorExpression
 from vehicle_sim.dynamics import Dynamics, DynamicsParams, PositionLimits, position_control
-from vehicle_sim.fastexpr import fast_vector
 from vehicle_sim.impair import ImpairmentSettings, LinkImpairment
 from vehicle_sim.px4 import Demand, Kinematics, Px4Vehicle, Signing
 
@@ -45,6 +44,10 @@ Spawn = Literal["air", "ground"]
 #: At most this much simulation time is integrated per advance() call; beyond it the
 #: clock jumps (a suspended process must not spin through hours of steps), s.
 MAX_CATCH_UP = 5.0
+
+
+def _compiled(vec: VectorExpression | None) -> CompiledVector | None:
+    return None if vec is None else vec.compiled()
 
 
 class SimFleet:
@@ -91,7 +94,7 @@ class SimFleet:
             physics_hz=sim.physics_hz, delay=sim.delay, dimension=mission.dimension,
         )
         self.dynamics = Dynamics(self.params, geo.ids, followers, p0,
-                                 drift=fast_vector(sim.drift()), fault=fast_vector(sim.actuator_fault()))
+                                 drift=_compiled(sim.drift()), fault=_compiled(sim.actuator_fault()))
         self.t = 0.0  # physics clock (time of the last completed step)
         self._steps = 0
         # The autopilots' demands, one row per vehicle (Px4Vehicle writes through views).
