@@ -12,8 +12,9 @@ $(STAMP): pyproject.toml
 .PHONY: setup demo test bench
 setup: $(STAMP)
 
+# vehicle-sim + the coordinator + the zenoh bus, case 3 over MAVLink; figures in runs/demo
 demo: $(STAMP)
-	$(VENV)/bin/gcs-bearing simulate configs/case3.yaml --plot figures/case3
+	$(VENV)/bin/gcs-bearing demo
 
 test: $(STAMP)
 	$(PY) -m pytest -n 2 -q
