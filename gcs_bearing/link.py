@@ -188,13 +188,15 @@ class LinkCounters:
     unknown_packets: int = 0  # valid framing but a message id outside the dialect
     unsigned_packets: int = 0  # signing on: a frame without a signature, dropped
     bad_signatures: int = 0  # signing on: wrong key, replayed or stale timestamp, dropped
+    invalid_values: int = 0  # genuine frames with values no vehicle means (NaN/inf position), dropped
     setpoints_sent: int = 0
     commands_sent: int = 0  # COMMAND_LONG datagrams, retries included
 
     @property
     def refused(self) -> int:
         """Frames that changed nothing because they were not valid MAVLink from a key holder."""
-        return self.bad_packets + self.unknown_packets + self.unsigned_packets + self.bad_signatures
+        return (self.bad_packets + self.unknown_packets + self.unsigned_packets + self.bad_signatures
+                + self.invalid_values)
 
 
 # --------------------------------------------------------------------------- events
@@ -750,13 +752,18 @@ class VehicleLink:
                             msg.system_status, self._landed_state)
 
     def _handle_message_LOCAL_POSITION_NED(self, msg: Any, now: float) -> None:
+        x, y, z, vx, vy, vz = msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz
+        if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(z)
+                and math.isfinite(vx) and math.isfinite(vy) and math.isfinite(vz)):
+            self.counters.invalid_values += 1  # a NaN must never become where a vehicle is
+            return
         current = self.position
         t_ms = msg.time_boot_ms
         # Latest wins; an older sample (UDP reordering) is dropped unless the clock jumped
         # back by more than 10 s, which is a vehicle reboot.
         if current is not None and t_ms < current.time_boot_ms and current.time_boot_ms - t_ms < 10_000:
             return
-        pos = LocalPosition(t_ms, (msg.x, msg.y, msg.z), (msg.vx, msg.vy, msg.vz), now)
+        pos = LocalPosition(t_ms, (x, y, z), (vx, vy, vz), now)
         self.position = pos
         self._events.append(PositionReceived(pos))
 
