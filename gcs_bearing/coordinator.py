@@ -422,6 +422,9 @@ class Coordinator:
         self.law_name = mission.protocol.law
         self.pairs, self.owner = formation.follower_edges(geo.edges, geo.n_leaders)
         self._slices = follower_slices(self.ids, self.pairs)
+        #: A follower's command older than this (s) is replaced by zero velocity for that tick.
+        self.command_max_age = min(mission.control.link_timeout, 5.0 / float(mission.control.rate_hz))
+        self.stale_commands = 0
         self.sensor = sensor if sensor is not None else BearingSensor(geo)
         self.vehicles = [
             _Vehicle(agent=int(a.id), index=k, role=a.role,
@@ -706,8 +709,16 @@ class Coordinator:
         sent = np.zeros((geo.n_followers, geo.d))
         if self.phase is Phase.FORMING:
             nl = geo.n_leaders
+            # A command computed from bearings more than a few periods old is not flown (it
+            # would steer from where the fleet was): that follower gets zero velocity this tick.
+            # Only staleness beyond control.link_timeout holds the fleet (see _problems).
+            fresh = self.command_max_age
             for v in self.vehicles[nl:]:
-                sent[v.index - nl] = commands[v.agent].velocity
+                c = commands[v.agent]
+                if now - c.stamp <= fresh:
+                    sent[v.index - nl] = c.velocity
+                else:
+                    self.stale_commands += 1
             sent = saturate(sent, ctl.max_speed)  # ||u_i|| <= max_speed; non-finite rows become 0
         for v in self.vehicles:
             if v.role == "leader":

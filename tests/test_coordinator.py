@@ -370,3 +370,23 @@ def test_live_table_shows_every_vehicle_and_log_view_logs_state_changes_once(cap
         log.update(coord, views, 10.0)
         log.update(coord, views, 10.1)
     assert len([r for r in caplog.records if "vehicle 3: mode=HOLD" in r.getMessage()]) == 1
+
+
+class LaggingBus(co.EmbeddedControllers):
+    """Commands that stop being refreshed after t = 1 s (a controller that went quiet)."""
+
+    def publish(self, bearings, now):
+        if now < 1.0 + 2.74:  # forming starts ~2.7 s in with FakeFleet
+            super().publish(bearings, now)
+
+
+def test_a_stale_command_is_never_flown_the_follower_gets_zero_velocity_then_the_fleet_holds():
+    m = case3(link_timeout=0.5, grace=1.0)
+    fleet = FakeFleet(m)
+    coord, done = fly(m, fleet, until=30.0, bus=LaggingBus(co.make_controllers(m)))
+    assert done.code == co.EXIT_LOST and "controller command stale" in done.reason
+    last_fresh = max(c.stamp for c in coord.bus.commands(0.0).values())
+    late = [(now, a) for now, a in fleet.actions
+            if isinstance(a, co.SendVelocity) and now - last_fresh > coord.command_max_age + 1e-9]
+    assert late and all(np.all(a.velocity == 0.0) for _, a in late)
+    assert coord.stale_commands > 0

@@ -70,6 +70,12 @@ def mission_copy(tmp_path: Path, name: str, *, control: dict | None = None, prot
     ids = [a["id"] for a in data["agents"]]
     base, sim = port_block(ids)
     data["vehicles"] = {"base_port": base, "sim_base_port": sim}
+    # run/demo go through the zenoh bus: a private prefix and a free TCP port per test.
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        zport = s.getsockname()[1]
+    data["bus"] = {"prefix": f"gcs_bearing/e2e{base}",
+                   "zenoh": {"mode": "peer", "listen": [f"tcp/127.0.0.1:{zport}"], "connect": []}}
     data["control"].update(control or {})
     data["protocol"].update(protocol or {})
     if mutate is not None:
