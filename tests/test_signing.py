@@ -547,3 +547,35 @@ def test_the_daemon_refuses_a_bad_key_before_opening_a_socket(tmp_path: Path) ->
     proc = subprocess.run([sys.executable, "-m", "vehicle_sim.server", str(path)], capture_output=True,
                           text=True, timeout=30, check=False)
     assert proc.returncode == 2 and "vehicles.signing_key_file" in proc.stderr and "not found" in proc.stderr
+
+
+@pytest.mark.e2e
+@pytest.mark.timeout(90)
+def test_coordinator_flies_a_signed_vehicle_sim_and_the_key_is_nowhere_in_logs_or_tlog(tmp_path: Path) -> None:
+    """`gcs-bearing run` and `vehicle-sim` with the same key file: the whole loop, signed."""
+    path = _signed_mission(tmp_path)
+    log = tmp_path / "log"
+    with SimProcess(path, "--speed", "2", "-v") as sim:
+        run = subprocess.run([sys.executable, "-m", "gcs_bearing.cli", "run", str(path), "--until", "1.5",
+                              "--speed", "2", "--log", str(log), "--quiet", "--json"],
+                             capture_output=True, text=True, timeout=60, check=False)
+    assert run.returncode == 0, run.stderr[-2000:]
+    summary = next(line for line in sim.stderr_lines if line.startswith("vehicle-sim: t="))
+    assert "0 unsigned and 0 wrongly signed frames dropped" in summary, summary
+    tlog = (log / "mavlink.tlog").read_bytes()
+    frames, k = [], 0
+    while k < len(tlog):  # records: 8-byte time stamp, one frame
+        k += 8
+        size = 12 + tlog[k + 1] + (13 if tlog[k + 2] & 1 else 0) if tlog[k] == 0xFD else 8 + tlog[k + 1]
+        frames.append(tlog[k:k + size])
+        k += size
+    assert len(frames) > 200 and all(f[0] == 0xFD and f[2] & 1 for f in frames)  # both directions, all signed
+    assert {f[5] for f in frames} == {1, 2, 3, 255}
+    texts = {"stdout": run.stdout, "stderr": run.stderr, "vehicle-sim": "\n".join(sim.stderr_lines),
+             "summary.json": (log / "summary.json").read_text()}
+    for name, text in texts.items():
+        assert KEY_HEX not in text.lower() and KEY_HEX[:16] not in text.lower(), name
+    for blob in (tlog, (log / "run.npz").read_bytes()):
+        assert KEY not in blob and KEY_HEX.encode() not in blob
+    state = sorted(p.name for p in (tmp_path / "state").iterdir())
+    assert len(state) == 6 and all(KEY_HEX[:16] not in n for n in state)  # 3 coordinator + 3 vehicle streams
