@@ -670,7 +670,9 @@ class Coordinator:
         geo = self.geometry
         t = self.mission_time(now)
         p, age, ahead = self._positions(views, now)
-        stamps = now - age
+        # The measured positions are extrapolated to `now` over up to two periods of age, so a
+        # bearing is stamped `now` minus only the age left uncompensated (a stalled stream).
+        stamps = now - np.maximum(age - 2.0 / float(ctl.rate_hz), 0.0)
         beta, edge_stamp = self._measure(ahead, stamps)
         self.bus.publish(follower_bearings(self.ids, self.pairs, beta, edge_stamp, t, self._slices), now)
         commands = self.bus.commands(now)
@@ -777,6 +779,9 @@ class Coordinator:
                 self._note(f"agent(s) {', '.join(map(str, waiting))} did not report Hold within "
                            f"{self.config.hold_timeout:g} s")
             code, reason = self.exit_code or 0, self.reason
+            if self.stale_commands:
+                self._note(f"{self.stale_commands} follower command(s) were too old to fly "
+                           f"(> {self.command_max_age * 1e3:.0f} ms): zero velocity sent instead")
             self.phase = Phase.DONE
             self._note(f"done: exit {code}: {reason}")
             return actions + [Finished(code, reason)]
