@@ -17,7 +17,7 @@ demo: $(STAMP)
 	$(VENV)/bin/gcs-bearing demo
 
 test: $(STAMP)
-	$(PY) -m pytest -n 2 -q
+	$(PY) -m pytest -n 2 --dist loadgroup -q
 
 bench: $(STAMP)
 	$(PY) benchmarks/montecarlo.py

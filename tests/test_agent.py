@@ -117,6 +117,7 @@ def test_distributed_mode_names_the_missing_agent():
         asyncio.run(scenario())
 
 
+@pytest.mark.e2e
 def test_agent_process_publishes_status_and_commands_and_stops_on_sigterm(tmp_path):
     port = free_tcp_port()
     m = mission_on_port(port, "test/agentproc")

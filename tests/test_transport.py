@@ -309,6 +309,7 @@ def _free_port_block(count: int) -> int:
     raise RuntimeError("no free UDP port block found")
 
 
+@pytest.mark.e2e
 def test_a_vehicle_sim_vehicle_commanded_up_over_udp_climbs() -> None:
     from pathlib import Path
 
