@@ -47,6 +47,7 @@ from gcs_bearing.link import (
     Event,
     LinkLost,
     LinkRestored,
+    Rebooted,
     NonFiniteSetpoint,
     StatusChanged,
     StatusText,
@@ -55,6 +56,7 @@ from gcs_bearing.link import (
 )
 from gcs_bearing.mission import Mission
 from gcs_bearing.protocols import Law, make_law, saturate
+from gcs_bearing.safety import Fence, SafetyMonitor
 from gcs_bearing.sensor import BearingSensor
 from gcs_bearing.signing import link_signing, mission_signing
 from gcs_bearing.transport import FleetTransport, security_notice
@@ -124,6 +126,7 @@ class VehicleView:
     armed: bool | None = None
     landed: bool | None = None
     velocity: np.ndarray | None = None  # (3,) ENU m/s, with the position
+    link_quality: float | None = None  # fraction of the position stream arriving (safety.TelemetryQuality)
 
 
 # --------------------------------------------------------------------------- the controllers seam
@@ -445,6 +448,11 @@ class Coordinator:
         self.stats = _Stats()
         self.last_report: TickReport | None = None
         self.events: list[str] = []  # human-readable state changes, drained by the shell
+        sf = mission.safety  # separation, geofence, telemetry quality (safety.py; README Failsafes)
+        self.safety = SafetyMonitor(
+            [int(i) for i in geo.ids], min_separation=sf.min_separation,
+            fence=Fence(sf.floor, sf.ceiling, sf.max_distance, sf.fence_horizon),
+            min_link_quality=mission.control.min_link_quality)
 
     # ------------------------------------------------------------------ notices
 
@@ -656,6 +664,8 @@ class Coordinator:
                 out.append((v.agent, f"telemetry stale ({age:.2f} s old)"))
             elif w.mode != "OFFBOARD":
                 out.append((v.agent, f"left OFFBOARD (mode {w.mode})"))
+            elif w.armed is False:  # e.g. rebooted on the ground: never re-armed mid-mission
+                out.append((v.agent, "disarmed"))
         if not out:
             # Checked while paused too: a silent controller must keep the fleet holding
             # (and run out the grace period), not flap between pause and resume.
@@ -677,6 +687,8 @@ class Coordinator:
         self.bus.publish(follower_bearings(self.ids, self.pairs, beta, edge_stamp, t, self._slices), now)
         commands = self.bus.commands(now)
         problems = self._problems(now, views, commands)
+        problems += self.safety.problems(p, [views.get(v.agent, VehicleView()).link_quality
+                                             for v in self.vehicles])
         actions: list[Action] = []
         if problems:
             if self.phase is Phase.FORMING:
@@ -687,6 +699,7 @@ class Coordinator:
                 self._set_phase(Phase.PAUSED, now)
                 for v in self.vehicles[geo.n_leaders:]:
                     v.hold_point = v.last_position if v.last_position is not None else v.start
+                self._fence_hold_points()
             else:
                 self.pause_reason = "; ".join(f"agent {a}: {why}" for a, why in problems)
             assert self.paused_since is not None
@@ -722,6 +735,8 @@ class Coordinator:
                 else:
                     self.stale_commands += 1
             sent = saturate(sent, ctl.max_speed)  # ||u_i|| <= max_speed; non-finite rows become 0
+            if self.safety.fence.active:
+                sent = self._fence_velocities(sent)
         for v in self.vehicles:
             if v.role == "leader":
                 actions.append(SendPosition(v.agent, v.target))
@@ -733,6 +748,31 @@ class Coordinator:
                 actions.append(SendVelocity(v.agent, u if geo.d == 3 else np.array((u[0], u[1], 0.0))))
         self._record(now, t, p, age, beta, sent)
         return actions + self._check_end(now, t)
+
+    def _fence_velocities(self, sent: np.ndarray) -> np.ndarray:
+        """Followers' velocities ``(N_f, d)`` clipped so that each stays inside the geofence."""
+        geo = self.geometry
+        followers = self.vehicles[geo.n_leaders:]
+        p = np.array([v.last_position if v.last_position is not None else np.full(3, np.nan)
+                      for v in followers])
+        u = np.zeros((len(followers), 3))
+        u[:, :geo.d] = sent
+        u, notes = self.safety.fence_velocities([v.agent for v in followers], p, u)
+        for text in notes:
+            self._note(text)
+        return u[:, :geo.d]
+
+    def _fence_hold_points(self) -> None:
+        """Hold points (where a paused follower stops) moved inside the geofence."""
+        followers = [v for v in self.vehicles[self.geometry.n_leaders:] if v.hold_point is not None]
+        if not followers or not self.safety.fence.active:
+            return
+        q, notes = self.safety.fence_points([v.agent for v in followers],
+                                            np.array([v.hold_point for v in followers]))
+        for v, row in zip(followers, q, strict=True):
+            v.hold_point = row
+        for text in notes:
+            self._note(text)
 
     def _record(self, now: float, t: float, p: np.ndarray, age: np.ndarray, beta: np.ndarray,
                 sent: np.ndarray) -> None:
@@ -915,6 +955,10 @@ class Daemon:
             coord._note(f"agent {agent}: link lost (silent for {event.silent_for:.2f} s)")
         elif isinstance(event, LinkRestored):
             coord._note(f"agent {agent}: link restored")
+        elif isinstance(event, Rebooted):
+            coord._note(f"agent {agent}: vehicle rebooted (time_boot_ms {event.old_boot_ms} -> "
+                        f"{event.new_boot_ms}): position stream requested again; the fleet holds until it "
+                        "is back in OFFBOARD and armed, or the grace period ends the run")
         elif isinstance(event, StatusText):
             coord._note(f"agent {agent} says: {event.text}")
         elif isinstance(event, StatusChanged) and event.old is not None and event.old.mode != event.new.mode:
@@ -941,6 +985,7 @@ class Daemon:
                 armed=None if status is None else status.armed,
                 landed=None if status is None or status.landed_state is None else status.landed_state == 1,
                 velocity=None if pos is None else ned_to_enu(pos.velocity_ned),
+                link_quality=link.quality.fraction(),
             )
         return out
 

@@ -47,6 +47,7 @@ from typing import Any, Final
 
 from pymavlink.dialects.v20 import common as mavlink2
 
+from gcs_bearing.safety import TelemetryQuality
 from gcs_bearing.signing import SignatureClock, SigningError, SigningKey, harden, rejection_kind
 
 __all__ = [
@@ -68,6 +69,7 @@ __all__ = [
     "PositionReceived",
     "SignatureRejected",
     "StatusChanged",
+    "Rebooted",
     "StatusText",
     "VehicleLink",
     "VehicleStatus",
@@ -250,6 +252,14 @@ class LinkRestored(Event):
 
 
 @dataclass(frozen=True, slots=True)
+class Rebooted(Event):
+    """The vehicle's clock went back by more than 10 s: it restarted (its OFFBOARD state is gone)."""
+
+    old_boot_ms: int
+    new_boot_ms: int
+
+
+@dataclass(frozen=True, slots=True)
 class StatusText(Event):
     severity: int  # MAV_SEVERITY
     text: str
@@ -402,6 +412,7 @@ class VehicleLink:
         self.connected: bool = False
         self.last_heard: float | None = None
         self.counters = LinkCounters()
+        self.quality = TelemetryQuality()  # fraction of the position stream arriving (README Failsafes)
 
         self._out: list[bytes] = []
         self._events: list[Event] = []
@@ -759,10 +770,14 @@ class VehicleLink:
             return
         current = self.position
         t_ms = msg.time_boot_ms
+        self.quality.sample(t_ms)  # every genuine sample counts as arrived (safety.TelemetryQuality)
         # Latest wins; an older sample (UDP reordering) is dropped unless the clock jumped
         # back by more than 10 s, which is a vehicle reboot.
-        if current is not None and t_ms < current.time_boot_ms and current.time_boot_ms - t_ms < 10_000:
-            return
+        if current is not None and t_ms < current.time_boot_ms:
+            if current.time_boot_ms - t_ms < 10_000:
+                return
+            self._events.append(Rebooted(current.time_boot_ms, t_ms))
+            self._request_position_stream(now)  # a rebooted vehicle streams at its default rate
         pos = LocalPosition(t_ms, (x, y, z), (vx, vy, vz), now)
         self.position = pos
         self._events.append(PositionReceived(pos))

@@ -406,6 +406,9 @@ class Control(BaseModel):
     )
     link_timeout: Positive = Field(default=1.0, description="no message for this long: link stale, s")
     grace: Positive = Field(default=5.0, description="a lost vehicle or agent may return within this, s")
+    min_link_quality: Annotated[float, Field(ge=0, le=1)] = Field(
+        default=0.5, description="the fleet holds while less than this fraction of a vehicle's position "
+        "stream arrived over the last second of its clock (README Failsafes); 0 disables")
     lead: NonNegative = Field(
         default=0.0,
         description="coordinator: bearings are measured at positions predicted this far ahead "
@@ -549,6 +552,9 @@ class Safety(BaseModel):
     floor: Finite | None = Field(default=None, description="lowest altitude allowed, m up")
     ceiling: Finite | None = Field(default=None, description="highest altitude allowed, m up")
     max_distance: Positive | None = Field(default=None, description="largest horizontal distance from the origin, m")
+    fence_horizon: Positive = Field(
+        default=1.0, description="velocity setpoints are clipped so that flying one this long stays inside "
+        "the fence (floor, ceiling, max_distance), s")
 
 
 @dataclass(frozen=True, slots=True)
@@ -658,8 +664,15 @@ class Mission(BaseModel):
                               f"follower(s) {names} are not pinned by the leaders' bearings")
         self._check_vehicles()
         s = self.safety
-        if s.floor is not None and s.ceiling is not None and not s.floor < s.ceiling:
-            raise _FieldError("safety.ceiling", f"ceiling {s.ceiling} must be above floor {s.floor}")
+        from gcs_bearing.safety import mission_problem  # noqa: PLC0415 - safety.py owns these checks
+
+        problem = mission_problem(
+            dimension=d, altitude=self.altitude, min_separation=s.min_separation, floor=s.floor,
+            ceiling=s.ceiling, max_distance=s.max_distance, ids=[int(i) for i in geo.ids],
+            targets=geo.p_star, initials=geo.p0,
+            initial_rows=[k for k, a in enumerate(self.agents) if a.initial is not None])
+        if problem is not None:
+            raise _FieldError(*problem)
         return self
 
     def _check_vehicles(self) -> None:

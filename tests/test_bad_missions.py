@@ -107,6 +107,16 @@ BAD = [
     ("loss-above-one", _set(("simulation", "impairments"), {"loss": 1.5}), "simulation.impairments.loss", "1"),
     ("initial-box-reversed", _set(("simulation", "initial_box"), [5.0, -5.0]), "simulation.initial_box", "low < high"),
     ("ceiling-below-floor", _set(("safety",), {"floor": 20.0, "ceiling": 5.0}), "safety.ceiling", "above floor"),
+    ("fence-target-outside", _set(("safety",), {"max_distance": 15.0}), "agents.2.target", "outside the geofence"),
+    ("fence-initial-outside", mutate(lambda d: (d["agents"][3].update(initial=[3.0, 16.0]),
+                                                d.update(safety={"max_distance": 16.0}))),
+     "agents.3.initial", "outside the geofence"),
+    ("altitude-below-floor", _set(("safety",), {"floor": 12.0}), "altitude", "below safety.floor"),
+    ("altitude-above-ceiling", _set(("safety",), {"ceiling": 8.0}), "altitude", "above safety.ceiling"),
+    ("min-separation-beyond-targets", _set(("safety",), {"min_separation": 6.5}), "safety.min_separation",
+     "can never hold"),
+    ("fence-horizon-zero", _set(("safety",), {"fence_horizon": 0.0}), "safety.fence_horizon", "greater than 0"),
+    ("min-link-quality-above-one", _set(("control", "min_link_quality"), 1.5), "control.min_link_quality", "1"),
 ]
 
 
@@ -135,3 +145,75 @@ def test_check_command_exits_2_with_the_message(tmp_path, case):
     assert proc.returncode == 2, proc.stderr
     assert str(path) in proc.stderr and field in proc.stderr
     assert proc.stdout == ""
+
+
+def _listeners(n: int) -> list:
+    import socket  # noqa: PLC0415
+
+    socks = []
+    for _ in range(n):
+        s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        s.bind(("127.0.0.1", 0))
+        s.setblocking(False)
+        socks.append(s)
+    return socks
+
+
+def _udpout_to(data: dict, socks: list) -> dict:
+    """Every agent's vehicle at one of ``socks`` (udpout: the GCS sends first); sim ports unused."""
+    data = copy.deepcopy(data)
+    n = len(data["agents"])
+    data["vehicles"] = {"entries": [
+        {"id": a["id"], "connection": f"udpout://127.0.0.1:{s.getsockname()[1]}",
+         "sim_port": socks[n + k].getsockname()[1]}
+        for k, (a, s) in enumerate(zip(data["agents"], socks))]}
+    return data
+
+
+def _received(socks: list) -> int:
+    n = 0
+    for s in socks:
+        while True:
+            try:
+                s.recv(65536)
+            except BlockingIOError:
+                break
+            n += 1
+    return n
+
+
+@pytest.mark.parametrize("case", ["expression-dunder-import", "not-unique-formation", "fence-target-outside"])
+def test_run_on_a_bad_mission_exits_2_before_any_packet_is_sent(tmp_path, case):
+    import time  # noqa: PLC0415
+
+    build = {b[0]: b[1] for b in BAD}[case]
+    socks = _listeners(2 * len(CASE3["agents"]))
+    try:
+        # The bad mission's vehicles are our listening sockets (udpout: the GCS sends first).
+        path = tmp_path / f"{case}.yaml"
+        path.write_text(yaml.safe_dump(_udpout_to(yaml.safe_load(build()), socks)))
+        proc = subprocess.run([sys.executable, "-m", "gcs_bearing.cli", "run", str(path), "--until", "1"],
+                              capture_output=True, text=True, timeout=60)
+        time.sleep(0.2)
+        assert proc.returncode == 2, proc.stderr
+        assert str(path) in proc.stderr
+        assert _received(socks) == 0, "a packet left before the mission was refused"
+
+        # The same sockets do hear a run of a good mission (the check above can fail).
+        good = tmp_path / "good.yaml"
+        good.write_text(yaml.safe_dump(_udpout_to(CASE3, socks)))
+        child = subprocess.Popen([sys.executable, "-m", "gcs_bearing.cli", "run", str(good), "--until", "1",
+                                  "--quiet"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        try:
+            deadline = time.monotonic() + 30
+            heard = 0
+            while heard == 0 and time.monotonic() < deadline and child.poll() is None:
+                time.sleep(0.05)
+                heard = _received(socks)
+            assert heard > 0
+        finally:
+            child.kill()
+            child.wait(10)
+    finally:
+        for s in socks:
+            s.close()
