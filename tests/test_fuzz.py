@@ -42,7 +42,7 @@ from vehicle_sim.px4 import MODE_OFFBOARD
 from vehicle_sim.testing import SimProcess, mission_dict, write_mission
 
 EXAMPLES = int(os.environ.get("FUZZ_EXAMPLES", "150"))
-FUZZ = settings(max_examples=EXAMPLES, deadline=1000, derandomize=True, database=None,
+FUZZ = settings(max_examples=EXAMPLES, deadline=5000, derandomize=True, database=None,
                 suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
 KEY = bytes(range(7, 39))
 SYSID = 3

@@ -111,6 +111,10 @@ _LANDED_LANDING: int = mavlink2.MAV_LANDED_STATE_LANDING
 
 #: MTU-ish bound on one datagram of bundled frames (PX4 SITL fills up to its buffer).
 MAX_DATAGRAM = 1400
+#: PX4 SITL reads each datagram into ``uint8_t buf[1600 * 5]`` (``mavlink_receiver.cpp``):
+#: ``recvfrom`` discards the rest of a longer one. So does the stub (one garbage count),
+#: which also bounds the parsing a flood of huge datagrams can cost.
+RECV_BUFFER = 1600 * 5
 #: A setpoint stream is live when no gap exceeds this (2 Hz, PX4 docs), s.
 STREAM_MAX_GAP = 0.5
 #: ... and it has lasted this long ("about 1 s" of stream before the switch), s.
@@ -474,6 +478,9 @@ class Px4Vehicle:
     def receive_datagram(self, data: bytes, now: float) -> None:
         """Feed one UDP datagram (one or more MAVLink frames). Never raises on bad input."""
         self.stats.datagrams += 1
+        if len(data) > RECV_BUFFER:
+            self.stats.garbage += 1  # the part beyond PX4's receive buffer is lost
+            data = data[:RECV_BUFFER]
         mav = self.mav
         # A datagram is self-contained: start each one with a fresh parser state.
         mav.buf = bytearray()
