@@ -29,18 +29,27 @@ from dataclasses import dataclass
 import numpy as np
 
 from gcs_bearing.bus import (
+    BearingBatch,
     BearingSample,
     BusPayloadError,
+    CommandBatch,
     CommandSample,
     Inbox,
     Keys,
     StatusSample,
     open_session,
 )
-from gcs_bearing.coordinator import Command, FollowerBearings, FollowerController, make_controllers
+from gcs_bearing.coordinator import (
+    BoundMemo,
+    Command,
+    FollowerBearings,
+    FollowerController,
+    make_controllers,
+)
 from gcs_bearing.mission import Mission
 
-__all__ = ["AgentCore", "StaleBearing", "BusControllers", "AgentNotReady", "run_agent", "STATUS_PERIOD"]
+__all__ = ["AgentCore", "StaleBearing", "BatchedControllers", "BusControllers", "AgentNotReady", "run_agent",
+           "STATUS_PERIOD"]
 
 log = logging.getLogger("gcs_bearing.agent")
 
@@ -114,6 +123,43 @@ class AgentCore:
         return CommandSample(self.follower, tuple(float(x) for x in cmd.velocity), t, time.time(), t)
 
 
+class BatchedControllers:
+    """Every embedded follower's controller evaluated in one vectorised call.
+
+    Each follower's law (9)/(37)/(51)/baseline is a sum over its own edges only
+    (protocols.py), so stacking all followers' rows ``(E, d)`` with their owner index
+    and evaluating the law once gives, row for row, what each
+    :class:`FollowerController` computes alone (the tests check it): the controllers
+    still see nothing but their own bearings β_ij and their own β*_ij, only the
+    Python per-follower overhead (~50 µs each per tick) is gone.
+    """
+
+    def __init__(self, controllers: Sequence[FollowerController]) -> None:
+        self.controllers = list(controllers)
+        self.layout = [(c.follower, c.neighbours) for c in self.controllers]
+        self.followers = np.array([c.follower for c in self.controllers], dtype=np.int64)
+        rows = [c.beta_star for c in self.controllers]
+        self.beta_star = np.concatenate(rows) if rows else np.zeros((0, 1))
+        self.owner = np.concatenate([np.full(len(c.neighbours), k, dtype=np.intp)
+                                     for k, c in enumerate(self.controllers)]) if rows else np.zeros(0, np.intp)
+        self.ij = np.array([(c.follower, j) for c in self.controllers for j in c.neighbours],
+                           dtype=np.int64).reshape(-1, 2)
+        self.law = self.controllers[0].law if self.controllers else None
+        self._bound = BoundMemo(self.law) if self.law is not None else None
+
+    def commands(self, bearings: Sequence[FollowerBearings]) -> np.ndarray:
+        """u ``(N_f, d)`` for ``bearings`` laid out as :attr:`layout` (one row block per follower)."""
+        if [(b.follower, b.neighbours) for b in bearings] != self.layout:
+            # Not the layout this batch was built for: each controller on its own (it checks its rows).
+            by_id = {c.follower: c for c in self.controllers}
+            return np.array([by_id[b.follower].command(b).velocity for b in bearings])
+        assert self.law is not None and self._bound is not None
+        t = bearings[0].t
+        beta = np.concatenate([b.beta for b in bearings])
+        law = self.law.with_bound_value(self._bound(t))
+        return law(beta, self.beta_star, self.owner, len(self.controllers), t)
+
+
 class AgentNotReady(RuntimeError):
     """Distributed mode: a follower's agent did not announce itself on the bus."""
 
@@ -128,10 +174,17 @@ class BusControllers:
     """
 
     def __init__(self, mission: Mission, *, distributed: bool = False, speed: float = 1.0,
-                 answer_timeout: float | None = None) -> None:
+                 answer_timeout: float | None = None, batched: bool | None = None) -> None:
         self.mission = mission
         self.keys = Keys(mission.bus.prefix)
         self.distributed = distributed
+        # Embedded controllers default to one vectorised evaluation per tick (BatchedControllers):
+        # every bearing and every command still goes on the bus, but no per-follower
+        # subscription callback competes with the tick loop for the GIL.
+        # ``batched=False`` hosts one AgentCore per follower behind its own subscription.
+        self.batched = (not distributed) if batched is None else bool(batched)
+        if distributed and self.batched:
+            raise ValueError("batched controllers run embedded; a distributed run has one agent per follower")
         self.speed = float(speed)
         self.followers = [a.id for a in mission.followers]
         self.session = open_session(mission.bus)
@@ -144,10 +197,9 @@ class BusControllers:
                                if answer_timeout is None else float(answer_timeout))
         self._cmd_inbox = Inbox()
         self._status_inbox = Inbox()
-        self._subs = [
-            self.session.declare_subscriber(self.keys.all_cmds(), self._on_command),
-            self.session.declare_subscriber(self.keys.all_status(), self._status_inbox.on_sample),
-        ]
+        self._subs = [self.session.declare_subscriber(self.keys.all_status(), self._status_inbox.on_sample)]
+        if not self.batched:
+            self._subs.append(self.session.declare_subscriber(self.keys.all_cmds(), self._on_command))
         self._publishers: dict[tuple[int, int], object] = {}
         self._stamps: dict[int, dict[float, float]] = {i: {} for i in self.followers}
         self._latest: dict[int, Command] = {}
@@ -159,7 +211,15 @@ class BusControllers:
         #: wall time each follower's latest command arrived (for latency figures)
         self.last_arrivals: dict[int, float] = {}
         self.cores: list[AgentCore] = []
-        if not distributed:
+        self.batch: BatchedControllers | None = None
+        if self.batched:
+            self.batch = BatchedControllers(make_controllers(mission))
+            d = mission.dimension
+            self._bearing_keys = [self.keys.bearing(int(i), int(j)) for i, j in self.batch.ij]
+            self._cmd_keys = [self.keys.cmd(int(i)) for i in self.batch.followers]
+            self._bearing_batch = BearingBatch(self.batch.ij, d)
+            self._cmd_batch = CommandBatch(self.batch.followers, d)
+        elif not distributed:
             stale = 2.0 / (mission.control.rate_hz * self.speed)
             for controller in make_controllers(mission):
                 core = AgentCore(controller, stale)
@@ -193,6 +253,9 @@ class BusControllers:
     # ------------------------------------------------------------------ ControllerBus
 
     def publish(self, bearings: Sequence[FollowerBearings], now: float) -> None:
+        if self.batch is not None and bearings:
+            self._publish_batched(bearings)
+            return
         wall = time.time()
         for b in bearings:
             stamps = self._stamps.setdefault(b.follower, {})
@@ -205,8 +268,41 @@ class BusControllers:
                 self.session.put(self.keys.bearing(b.follower, j), sample.encode())
                 self.published += 1
 
+    def _publish_batched(self, bearings: Sequence[FollowerBearings]) -> None:
+        """Embedded, batched: every β_ij on its key, the laws in one call, every u_i on ``cmd/<i>``."""
+        assert self.batch is not None
+        wall = time.time()
+        t = bearings[0].t
+        beta = np.concatenate([b.beta for b in bearings])
+        put = self.session.put
+        if beta.shape[0] == len(self._bearing_keys):
+            for key, payload in zip(self._bearing_keys, self._bearing_batch.encode(beta, t, wall), strict=True):
+                put(key, payload)
+        else:  # a layout the batch was not built for: sample by sample
+            for b in bearings:
+                for k, j in enumerate(b.neighbours):
+                    put(self.keys.bearing(b.follower, j),
+                        BearingSample(b.follower, j, tuple(float(x) for x in b.beta[k]), b.t, wall).encode())
+        self.published += beta.shape[0]
+        u = self.batch.commands(bearings)
+        stamps = [b.stamp for b in bearings]
+        latest = self._latest
+        for b, row, stamp in zip(bearings, u, stamps, strict=True):
+            latest[b.follower] = Command(b.follower, row, stamp)
+        if len(bearings) == len(self._cmd_keys):
+            finite = np.isfinite(u).all(axis=1).tolist()
+            payloads = self._cmd_batch.encode(u, t, t, wall)
+            for key, payload, ok in zip(self._cmd_keys, payloads, finite, strict=True):
+                if ok:  # a command from an undefined bearing is never put on the bus
+                    put(key, payload)
+        now_wall = time.time()
+        for b in bearings:
+            self.last_arrivals[b.follower] = now_wall
+
     def commands(self, now: float) -> Mapping[int, Command]:
         """The latest command of each follower, after waiting (≤ ``answer_timeout``) for this tick's."""
+        if self.batch is not None:
+            return self._latest  # computed by publish in this tick
         deadline = time.monotonic() + self.answer_timeout
         while True:
             with self._cond:

@@ -32,6 +32,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
+import numpy as np
 import zenoh
 
 from gcs_bearing.mission import Bus
@@ -46,6 +47,8 @@ __all__ = [
     "zenoh_config",
     "open_session",
     "Inbox",
+    "BearingBatch",
+    "CommandBatch",
 ]
 
 SCHEMA_VERSION = 1
@@ -82,6 +85,62 @@ def _unpack(data: bytes, kind: int) -> tuple[int, int, float, float, tuple[float
     if not all(math.isfinite(v) for v in (t, wall, *values)):
         raise BusPayloadError("non-finite value in payload")
     return i, j, t, wall, values
+
+
+def _records(n: int, d: int, kind: int) -> np.ndarray:
+    """``n`` payloads of ``d`` values as one packed structured array laid out like ``_HEADER``."""
+    dtype = np.dtype({"names": ["version", "kind", "d", "pad", "i", "j", "t", "wall", "values"],
+                      "formats": ["u1", "u1", "u1", "u1", "<i4", "<i4", "<f8", "<f8", ("<f8", (d,))],
+                      "offsets": [0, 1, 2, 3, 4, 8, 12, 20, 28], "itemsize": _HEADER.size + 8 * d})
+    rec = np.zeros(n, dtype=dtype)
+    rec["version"], rec["kind"], rec["d"] = SCHEMA_VERSION, kind, d
+    return rec
+
+
+class BearingBatch:
+    """Every β_ij payload of one tick encoded at once (fast path of :meth:`BearingSample.encode`).
+
+    ``ij`` ``(E, 2)`` agent ids (follower i, neighbour j) of the rows; :meth:`encode`
+    takes ``beta (E, d)`` and returns E payloads, byte for byte what
+    ``BearingSample(i, j, beta[e], t, wall).encode()`` gives (the tests cross-check).
+    """
+
+    def __init__(self, ij: np.ndarray, d: int) -> None:
+        ij = np.asarray(ij, dtype=np.int64).reshape(-1, 2)
+        self.size = _HEADER.size + 8 * d
+        self._rec = _records(ij.shape[0], d, _KIND_BEARING)
+        self._rec["i"], self._rec["j"] = ij[:, 0], ij[:, 1]
+
+    def encode(self, beta: np.ndarray, t: float, wall: float) -> list[bytes]:
+        rec = self._rec
+        rec["t"], rec["wall"], rec["values"] = t, wall, beta
+        buf = rec.tobytes()
+        s = self.size
+        return [buf[k:k + s] for k in range(0, len(buf), s)]
+
+
+class CommandBatch:
+    """Every follower's command payload of one tick at once (fast path of :meth:`CommandSample.encode`).
+
+    ``followers`` ``(N_f,)`` agent ids; :meth:`encode` takes ``u (N_f, d)`` and
+    ``basis_t (N_f,)`` and returns what ``CommandSample(i, u[k], t, wall, basis_t[k]).encode()`` gives.
+    """
+
+    def __init__(self, followers: np.ndarray, d: int) -> None:
+        self.d = int(d)
+        self.size = _HEADER.size + 8 * (d + 1)
+        self._rec = _records(len(followers), d + 1, _KIND_COMMAND)
+        self._rec["i"] = np.asarray(followers, dtype=np.int64)
+
+    def encode(self, u: np.ndarray, basis_t: np.ndarray | float, t: float, wall: float) -> list[bytes]:
+        rec = self._rec
+        rec["t"], rec["wall"] = t, wall
+        values = rec["values"]
+        values[:, :self.d] = u
+        values[:, self.d] = basis_t
+        buf = rec.tobytes()
+        s = self.size
+        return [buf[k:k + s] for k in range(0, len(buf), s)]
 
 
 @dataclass(frozen=True, slots=True)

@@ -47,6 +47,7 @@ from typing import Any, Final
 
 from pymavlink.dialects.v20 import common as mavlink2
 
+from gcs_bearing import fastpath
 from gcs_bearing.safety import TelemetryQuality
 from gcs_bearing.signing import SignatureClock, SigningError, SigningKey, harden, rejection_kind
 
@@ -296,6 +297,7 @@ class LinkConfigError(ValueError):
 
 _REPORT_AT = frozenset(10**k for k in range(19))
 _MSG_IDS = {cls.msgname: msgid for msgid, cls in mavlink2.mavlink_map.items()}
+_LPN_ID = mavlink2.MAVLINK_MSG_ID_LOCAL_POSITION_NED
 _CRC_EXTRA_BYTES = [bytes((k,)) for k in range(256)]
 _MCRF4XX: Callable[[bytes, int], int] | None = mavlink2.mcrf4xx if FAST_CRC else None
 
@@ -412,7 +414,8 @@ class VehicleLink:
         self.connected: bool = False
         self.last_heard: float | None = None
         self.counters = LinkCounters()
-        self.quality = TelemetryQuality()  # fraction of the position stream arriving (README Failsafes)
+        # Fraction of the requested position stream arriving (safety.py; README Failsafes).
+        self.quality = TelemetryQuality(nominal_hz=position_rate_hz)
 
         self._out: list[bytes] = []
         self._events: list[Event] = []
@@ -438,6 +441,12 @@ class VehicleLink:
         self._setpoint = mavlink2.MAVLink_set_position_target_local_ned_message(
             0, sysid, target_compid, MAV_FRAME_LOCAL_NED, TYPE_MASK_VELOCITY,
             0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+        # Unsigned: the two hot messages skip the generic codec (gcs_bearing.fastpath, checked
+        # byte for byte against pymavlink in tests/test_fastpath.py); signed links use pymavlink.
+        fast = self._skim_unhandled and not self.signed and fastpath.available()
+        self._fast_setpoint = (fastpath.SetpointFrames(gcs_sysid, gcs_compid, sysid, target_compid,
+                                                       MAV_FRAME_LOCAL_NED) if fast else None)
+        self._fast_position = fast
         self._heartbeat = mavlink2.MAVLink_heartbeat_message(
             MAV_TYPE_GCS, MAV_AUTOPILOT_INVALID, 0, 0, MAV_STATE_ACTIVE, 3)
         self._send(self._heartbeat)  # a GCS heartbeat from construction on
@@ -474,6 +483,11 @@ class VehicleLink:
                 if skim and msgid not in handled:
                     self._skim(data, start, stop, v2, msgid, now)
                     continue
+                if msgid == _LPN_ID and v2 and self._fast_position:
+                    fields = fastpath.decode_local_position(data[start:stop])
+                    if fields is not None:  # else pymavlink decodes it and counts what is wrong
+                        self._accept_position(fields, now)
+                        continue
                 try:
                     msg = decode(bytearray(data[start:stop]))
                 except mavlink2.MAVError as exc:  # CRC, signature, length: refused, counted
@@ -556,6 +570,19 @@ class VehicleLink:
         handler = self._dispatch.get(mtype)
         if handler is not None:
             handler(msg, now)
+
+    def _accept_position(self, fields: tuple[int, int, tuple[int, float, float, float, float, float, float]],
+                         now: float) -> None:
+        """:meth:`_accept` for a LOCAL_POSITION_NED the fast path decoded."""
+        sysid, compid, values = fields
+        if sysid != self.sysid or compid != self.target_compid:
+            self.counters.foreign_packets += 1
+            return
+        self.counters.received += 1
+        self.last_heard = now
+        if self._lost:
+            self._restore(now)
+        self._handle_message_LOCAL_POSITION_NED(fastpath.LocalPositionFields._make(values), now)
 
     def _refuse(self, frame: bytes | bytearray, reason: str) -> None:
         kind = rejection_kind(frame, reason) if self.signed else None
@@ -717,7 +744,7 @@ class VehicleLink:
         msg.type_mask = TYPE_MASK_VELOCITY
         msg.x = msg.y = msg.z = 0.0
         msg.vx, msg.vy, msg.vz = vx, vy, vz
-        self._send(msg)
+        self._send_setpoint(msg)
         self.counters.setpoints_sent += 1
 
     def set_position_ned(self, p_ned: Sequence[float], now: float) -> None:
@@ -731,7 +758,7 @@ class VehicleLink:
         msg.type_mask = TYPE_MASK_POSITION
         msg.x, msg.y, msg.z = x, y, z
         msg.vx = msg.vy = msg.vz = 0.0
-        self._send(msg)
+        self._send_setpoint(msg)
         self.counters.setpoints_sent += 1
 
     def _finite3(self, v: Sequence[float], what: str) -> tuple[float, float, float]:
@@ -875,6 +902,17 @@ class VehicleLink:
         if clock is not None:
             clock.advance(mav, self._now)
         self._out.append(msg.pack(mav))
+        mav.seq = (mav.seq + 1) & 0xFF
+        self.counters.sent += 1
+
+    def _send_setpoint(self, msg: Any) -> None:
+        fast = self._fast_setpoint
+        if fast is None:
+            self._send(msg)
+            return
+        mav = self._mav
+        self._out.append(fast.pack(mav.seq, msg.time_boot_ms, msg.type_mask, msg.x, msg.y, msg.z,
+                                   msg.vx, msg.vy, msg.vz))
         mav.seq = (mav.seq + 1) & 0xFF
         self.counters.sent += 1
 

@@ -1,0 +1,113 @@
+"""Precomputed MAVLink 2 framing for the two hot messages, with pymavlink as the reference.
+
+At 300 vehicles × 50 Hz the link encodes 15 000 SET_POSITION_TARGET_LOCAL_NED and
+decodes 15 000 LOCAL_POSITION_NED a second. pymavlink's generic path builds a
+header object, packs field by field and runs a CRC object per frame (~9 µs to
+encode, ~7 µs to decode here); these functions do the same work with one
+precompiled :class:`struct.Struct` each, the CRC-16/MCRF4XX of ``fastcrc`` (the
+one pymavlink itself uses) and the message's own ``crc_extra`` and field layout
+read from pymavlink's generated classes, so nothing about the dialect is
+restated here. Only unsigned MAVLink 2 frames take this path; signed links go
+through pymavlink. ``tests/test_fastpath.py`` checks both directions byte for
+byte against pymavlink.
+"""
+
+from __future__ import annotations
+
+import struct
+from typing import NamedTuple
+
+from pymavlink.dialects.v20 import common as mavlink2
+
+try:
+    from fastcrc.crc16 import mcrf4xx as _mcrf4xx
+except ImportError:  # pragma: no cover - fastcrc is a dependency; pymavlink's own CRC otherwise
+    _mcrf4xx = None
+
+__all__ = ["LocalPositionFields", "SetpointFrames", "available", "decode_local_position"]
+
+_SP = mavlink2.MAVLink_set_position_target_local_ned_message
+_LPN = mavlink2.MAVLink_local_position_ned_message
+_SP_BODY = _SP.unpacker  # "<IfffffffffffHBBB": time_boot_ms, x..yaw_rate, type_mask, target sys/comp, frame
+_LPN_BODY = _LPN.unpacker  # "<Iffffff": time_boot_ms, x, y, z, vx, vy, vz
+_HEAD = struct.Struct("<BBBBBBBHB")  # magic, len, incompat, compat, seq, sysid, compid, msgid (24 bit)
+_CRC = struct.Struct("<H")
+
+
+class LocalPositionFields(NamedTuple):
+    """The fields of a decoded LOCAL_POSITION_NED, under pymavlink's attribute names."""
+
+    time_boot_ms: int
+    x: float
+    y: float
+    z: float
+    vx: float
+    vy: float
+    vz: float
+
+
+def _crc(data: bytes, extra: int) -> int:
+    if _mcrf4xx is not None:
+        return int(_mcrf4xx(data + bytes((extra,)), 0xFFFF))
+    crc = mavlink2.x25crc(data)
+    crc.accumulate(bytes((extra,)))
+    return int(crc.crc)
+
+
+def available() -> bool:
+    """True when the fast CRC is there (without it the fast path is no faster; callers skip it)."""
+    return _mcrf4xx is not None
+
+
+class SetpointFrames:
+    """SET_POSITION_TARGET_LOCAL_NED frames from one sender (``src_system``, ``src_component``)
+    to one vehicle, as ``mavlink2.MAVLink(None, src_system, src_component)`` packs them.
+
+    :meth:`pack` takes the sequence number (the caller keeps the codec's ``seq`` in step)
+    and the fields; afx..yaw_rate are zero, the frame is ``coordinate_frame``.
+    """
+
+    __slots__ = ("_extra", "_msgid", "_src", "_target")
+
+    def __init__(self, src_system: int, src_component: int, target_system: int, target_component: int,
+                 coordinate_frame: int) -> None:
+        self._src = (int(src_system), int(src_component))
+        self._target = (int(target_system), int(target_component), int(coordinate_frame))
+        self._extra = int(_SP.crc_extra)
+        self._msgid = int(_SP.id)
+
+    def pack(self, seq: int, time_boot_ms: int, type_mask: int, x: float, y: float, z: float,
+             vx: float, vy: float, vz: float) -> bytes:
+        ts, tc, frame = self._target
+        body = _SP_BODY.pack(time_boot_ms, x, y, z, vx, vy, vz, 0.0, 0.0, 0.0, 0.0, 0.0, type_mask, ts, tc, frame)
+        # MAVLink 2 drops trailing zero bytes of the payload (at least one byte stays).
+        end = len(body)
+        while end > 1 and body[end - 1] == 0:
+            end -= 1
+        body = body[:end]
+        msgid = self._msgid
+        head = _HEAD.pack(0xFD, end, 0, 0, seq, self._src[0], self._src[1], msgid & 0xFFFF, msgid >> 16)
+        frame_bytes = head + body
+        return frame_bytes + _CRC.pack(_crc(frame_bytes[1:], self._extra))
+
+
+def decode_local_position(frame: bytes | bytearray | memoryview
+                          ) -> tuple[int, int, tuple[int, float, float, float, float, float, float]] | None:
+    """``(sysid, compid, (time_boot_ms, x, y, z, vx, vy, vz))`` of one unsigned MAVLink 2
+    LOCAL_POSITION_NED frame, or None when it is anything else or its CRC is wrong
+    (the caller then hands it to pymavlink, which counts the reason)."""
+    n = len(frame)
+    if n < 12 or frame[0] != 0xFD or frame[2] != 0:  # incompat flags: signed frames are not ours
+        return None
+    length = frame[1]
+    if n != 12 + length or length > _LPN_BODY.size or (frame[7] | (frame[8] << 8) | (frame[9] << 16)) != _LPN.id:
+        return None
+    stop = 10 + length
+    got = frame[stop] | (frame[stop + 1] << 8)
+    if _mcrf4xx is None or got != _mcrf4xx(bytes(frame[1:stop]) + bytes((_LPN.crc_extra,)), 0xFFFF):
+        return None
+    body = bytes(frame[10:stop])
+    size = _LPN_BODY.size
+    if length < size:
+        body += bytes(size - length)  # MAVLink 2 trimmed trailing zeros
+    return frame[5], frame[6], _LPN_BODY.unpack(body)

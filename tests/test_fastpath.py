@@ -1,0 +1,146 @@
+"""The fast paths agree with their references byte for byte: MAVLink framing (pymavlink),
+bus payloads (BearingSample/CommandSample.encode) and batched controllers (FollowerController)."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from pymavlink.dialects.v20 import common as mavlink2
+
+from gcs_bearing import fastpath, formation
+from gcs_bearing.agent import BatchedControllers
+from gcs_bearing.bus import BearingBatch, BearingSample, CommandBatch, CommandSample
+from gcs_bearing.coordinator import follower_bearings, make_controllers
+from gcs_bearing.link import TYPE_MASK_POSITION, TYPE_MASK_VELOCITY, VehicleLink
+from gcs_bearing.mission import load_mission
+
+pytestmark = pytest.mark.skipif(not fastpath.available(), reason="fastcrc not installed")
+
+CASES = Path(__file__).resolve().parents[1] / "configs"
+f32 = st.floats(width=32, allow_nan=False, allow_infinity=False)
+byte = st.integers(0, 255)
+
+
+def _reference_setpoint(src: tuple[int, int], target: tuple[int, int], seq: int, t_ms: int, mask: int,
+                        x: float, y: float, z: float, vx: float, vy: float, vz: float) -> bytes:
+    mav = mavlink2.MAVLink(None, srcSystem=src[0], srcComponent=src[1])
+    mav.seq = seq
+    msg = mavlink2.MAVLink_set_position_target_local_ned_message(
+        t_ms, target[0], target[1], 1, mask, x, y, z, vx, vy, vz, 0.0, 0.0, 0.0, 0.0, 0.0)
+    return bytes(msg.pack(mav))
+
+
+@settings(max_examples=300, deadline=None)
+@given(src=st.tuples(byte, byte), target=st.tuples(byte, byte), seq=byte, t_ms=st.integers(0, 2**32 - 1),
+       mask=st.sampled_from([TYPE_MASK_VELOCITY, TYPE_MASK_POSITION, 0]),
+       values=st.lists(st.one_of(st.just(0.0), f32), min_size=6, max_size=6))
+def test_setpoint_frames_equal_pymavlink_pack_byte_for_byte(src, target, seq, t_ms, mask, values):
+    fast = fastpath.SetpointFrames(src[0], src[1], target[0], target[1], 1)
+    assert fast.pack(seq, t_ms, mask, *values) == _reference_setpoint(src, target, seq, t_ms, mask, *values)
+
+
+def test_setpoint_frame_with_a_zero_tail_is_trimmed_as_pymavlink_trims_it():
+    # coordinate frame 0 and target 0/0: MAVLink 2 drops the trailing zero bytes of the payload.
+    fast = fastpath.SetpointFrames(255, 190, 0, 0, 0)
+    mav = mavlink2.MAVLink(None, 255, 190)
+    ref = mavlink2.MAVLink_set_position_target_local_ned_message(
+        7, 0, 0, 0, 0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0).pack(mav)
+    got = fast.pack(0, 7, 0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+    assert got == bytes(ref) and got[1] < mavlink2.MAVLink_set_position_target_local_ned_message.unpacker.size
+
+
+@settings(max_examples=300, deadline=None)
+@given(sysid=byte, compid=byte, seq=byte, t_ms=st.integers(0, 2**32 - 1),
+       values=st.lists(st.one_of(st.just(0.0), f32), min_size=6, max_size=6))
+def test_local_position_decode_equals_pymavlink_decode(sysid, compid, seq, t_ms, values):
+    mav = mavlink2.MAVLink(None, sysid, compid)
+    mav.seq = seq
+    frame = bytes(mavlink2.MAVLink_local_position_ned_message(t_ms, *values).pack(mav))
+    ref = mavlink2.MAVLink(None, 1, 1).decode(bytearray(frame))
+    got = fastpath.decode_local_position(frame)
+    assert got is not None
+    assert got[:2] == (ref._header.srcSystem, ref._header.srcComponent)
+    assert got[2] == (ref.time_boot_ms, ref.x, ref.y, ref.z, ref.vx, ref.vy, ref.vz)
+
+
+def test_local_position_decode_refuses_bad_crc_signed_and_other_messages():
+    mav = mavlink2.MAVLink(None, 3, 1)
+    frame = bytearray(mavlink2.MAVLink_local_position_ned_message(10, 1.0, 2.0, 3.0, 0.0, 0.0, 0.0).pack(mav))
+    bad = bytearray(frame)
+    bad[12] ^= 0x40
+    assert fastpath.decode_local_position(bytes(bad)) is None
+    signed = bytearray(frame)
+    signed[2] = 1  # MAVLINK_IFLAG_SIGNED
+    assert fastpath.decode_local_position(bytes(signed)) is None
+    hb = mavlink2.MAVLink_heartbeat_message(2, 12, 0, 0, 4, 3).pack(mav)
+    assert fastpath.decode_local_position(bytes(hb)) is None
+    assert fastpath.decode_local_position(bytes(frame[:-1])) is None
+
+
+def test_link_setpoints_decode_with_pymavlink_to_what_was_asked():
+    link = VehicleLink(7, 7)
+    link.datagrams_to_send()  # the first heartbeat
+    link.set_velocity_ned((1.5, -2.0, 0.25), now=3.0)
+    link.set_position_ned((4.0, 5.0, -10.0), now=3.5)
+    frames = link.datagrams_to_send()
+    parser = mavlink2.MAVLink(None, 7, 1)
+    v, p = (parser.decode(bytearray(f)) for f in frames)
+    assert (v.target_system, v.type_mask, v.vx, v.vy, v.vz) == (7, TYPE_MASK_VELOCITY, 1.5, -2.0, 0.25)
+    assert (p.type_mask, p.x, p.y, p.z, p.vx) == (TYPE_MASK_POSITION, 4.0, 5.0, -10.0, 0.0)
+    assert p.time_boot_ms - v.time_boot_ms == 500
+    assert (v._header.seq + 1) & 0xFF == p._header.seq  # the codec's sequence kept in step
+
+
+def test_link_takes_the_same_position_from_the_fast_path_and_from_pymavlink():
+    vehicle = mavlink2.MAVLink(None, 5, 1)
+    frame = bytes(mavlink2.MAVLink_local_position_ned_message(1234, 1.0, -2.0, -10.0, 0.5, 0.0, -0.1).pack(vehicle))
+    fast, slow = VehicleLink(5, 5), VehicleLink(5, 5)
+    slow._fast_position = False
+    for link in (fast, slow):
+        link.receive_datagram(frame, now=1.0)
+    assert fast.position == slow.position and fast.position is not None
+    assert fast.counters.received == slow.counters.received == 1
+    foreign = bytes(mavlink2.MAVLink_local_position_ned_message(1, 9.0, 9.0, 9.0, 0, 0, 0).pack(
+        mavlink2.MAVLink(None, 6, 1)))
+    fast.receive_datagram(foreign, now=1.1)
+    assert fast.counters.foreign_packets == 1 and fast.position.position_ned == (1.0, -2.0, -10.0)
+
+
+def test_bearing_and_command_batches_equal_the_sample_encoders():
+    rng = np.random.default_rng(3)
+    ij = np.array([[3, 1], [3, 2], [4, 1], [4, 3]])
+    beta = rng.normal(size=(4, 2))
+    beta /= np.linalg.norm(beta, axis=1, keepdims=True)
+    got = BearingBatch(ij, 2).encode(beta, 1.25, 1.7e9)
+    assert got == [BearingSample(int(i), int(j), tuple(float(x) for x in b), 1.25, 1.7e9).encode()
+                   for (i, j), b in zip(ij, beta, strict=True)]
+    assert BearingSample.decode(got[2]).beta == tuple(beta[2])
+    u = rng.normal(size=(2, 3))
+    cmds = CommandBatch(np.array([3, 4]), 3).encode(u, 0.5, 2.0, 1.7e9)
+    assert cmds == [CommandSample(k, tuple(float(x) for x in row), 2.0, 1.7e9, 0.5).encode()
+                    for k, row in zip((3, 4), u, strict=True)]
+
+
+@pytest.mark.parametrize("case", ["case1.yaml", "case2.yaml", "case3.yaml", "case4.yaml"])
+def test_batched_controllers_give_each_followers_own_command(case):
+    path = CASES / case
+    if not path.exists():
+        pytest.fail(f"missing mission {path}")
+    mission = load_mission(path)
+    geo = mission.geometry()
+    pairs, _ = formation.follower_edges(geo.edges, geo.n_leaders)
+    rng = np.random.default_rng(5)
+    p = geo.p_star + rng.normal(scale=0.7, size=geo.p_star.shape)
+    beta = formation.bearings(p, pairs)
+    rows = follower_bearings(geo.ids, pairs, beta, np.zeros(len(pairs)), t=2.5)
+    controllers = make_controllers(mission)
+    batch = BatchedControllers(controllers)
+    got = batch.commands(rows)
+    want = np.array([c.command(r).velocity for c, r in zip(controllers, rows, strict=True)])
+    np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-12)
+    assert all(math.isfinite(x) for x in got.ravel())
