@@ -76,6 +76,9 @@ def mission_copy(tmp_path: Path, name: str, *, control: dict | None = None, prot
         zport = s.getsockname()[1]
     data["bus"] = {"prefix": f"gcs_bearing/e2e{base}",
                    "zenoh": {"mode": "peer", "listen": [f"tcp/127.0.0.1:{zport}"], "connect": []}}
+    # Sped up on a shared 2-core machine, vehicle-sim delivers fewer position samples when it
+    # runs late; the link-quality failsafe (default 0.5) is for real links, not for that.
+    data["control"]["min_link_quality"] = 0.2
     data["control"].update(control or {})
     data["protocol"].update(protocol or {})
     if mutate is not None:
