@@ -35,10 +35,10 @@ import yaml
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from swarm import swarm_mission  # noqa: E402
+from swarm import swarm_mission
 
-from gcs_bearing.coordinator import Daemon, SequenceConfig  # noqa: E402
-from gcs_bearing.mission import load_mission  # noqa: E402
+from gcs_bearing.coordinator import Daemon, SequenceConfig
+from gcs_bearing.mission import load_mission
 
 BIN = Path(sys.executable).parent
 

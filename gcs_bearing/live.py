@@ -20,7 +20,7 @@ import numpy as np
 
 from gcs_bearing.coordinator import Coordinator, VehicleView
 
-__all__ = ["View", "LogView", "LiveView", "make_view", "logger"]
+__all__ = ["LiveView", "LogView", "View", "logger", "make_view"]
 
 logger = logging.getLogger("gcs_bearing.coordinator")
 
@@ -72,7 +72,7 @@ class LiveView:
     """A rich Live table on stderr (a terminal); state changes scroll above it."""
 
     def __init__(self, refresh_hz: float = 4.0) -> None:
-        from rich.console import Console  # noqa: PLC0415 - only on a terminal
+        from rich.console import Console
 
         self.console = Console(stderr=True)
         self.refresh_hz = refresh_hz
@@ -80,7 +80,7 @@ class LiveView:
         self._last_draw = -math.inf
 
     def start(self) -> None:
-        from rich.live import Live  # noqa: PLC0415
+        from rich.live import Live
 
         self._live = Live(console=self.console, refresh_per_second=self.refresh_hz, transient=False)
         self._live.start()
@@ -95,7 +95,7 @@ class LiveView:
         self._live.update(self.table(coord, views, now))
 
     def table(self, coord: Coordinator, views: Mapping[int, VehicleView], now: float) -> object:
-        from rich.table import Table  # noqa: PLC0415
+        from rich.table import Table
 
         report = coord.last_report
         xi_norm = f"{report.xi_norm:.3f} m" if report is not None else "-"

@@ -45,8 +45,17 @@ import numpy as np
 from gcs_bearing.coordinator import Phase, Summary, TickReport
 from gcs_bearing.mission import Mission
 
-__all__ = ["TLOG_NAME", "RECORD_NAME", "SUMMARY_NAME", "TlogWriter", "RunRecorder", "RunRecord",
-           "RecordError", "load_run", "split_frames"]
+__all__ = [
+    "RECORD_NAME",
+    "SUMMARY_NAME",
+    "TLOG_NAME",
+    "RecordError",
+    "RunRecord",
+    "RunRecorder",
+    "TlogWriter",
+    "load_run",
+    "split_frames",
+]
 
 TLOG_NAME = "mavlink.tlog"
 RECORD_NAME = "run.npz"
@@ -123,7 +132,7 @@ class RunRecorder:
         directory = Path(directory)
         directory.mkdir(parents=True, exist_ok=True)
         geo = self.mission.geometry()
-        from gcs_bearing.formation import follower_edges  # noqa: PLC0415
+        from gcs_bearing.formation import follower_edges
 
         pairs, _ = follower_edges(geo.edges, geo.n_leaders)
         r = self.reports

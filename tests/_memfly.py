@@ -80,7 +80,7 @@ class MemoryFlight:
     def fly(self, t_max: float, *, on_tick=None, exchange_hz: float = 500.0) -> co.Finished:
         """Tick at control.rate_hz, exchange datagrams at ``exchange_hz`` in between."""
         period = 1.0 / self.mission.control.rate_hz
-        sub = max(1, int(round(period * exchange_hz)))
+        sub = max(1, round(period * exchange_hz))
         now = 0.0
         for _ in range(int(t_max / period) + 1):
             actions = self.pending + self.coord.step(now, self.views())

@@ -154,7 +154,7 @@ def test_wrong_sysid_is_an_error_before_anything_moves():
 def test_grounded_vehicles_are_armed_stream_a_second_then_offboard_and_climb():
     m = case3()
     fleet = FakeFleet(m, on_ground=True)
-    coord, done = fly(m, fleet, until=1.0)
+    _, done = fly(m, fleet, until=1.0)
     assert done.code == 0
     for a, v in fleet.vehicles.items():
         assert co.Arm in kinds(fleet, a)
@@ -259,7 +259,7 @@ def test_interrupt_switches_every_vehicle_to_hold_and_exits_130():
             return coord.interrupt(now, "SIGINT")
         return []
 
-    coord, done = fly(m, fleet, until=30.0, on_tick=sigint)
+    _, done = fly(m, fleet, until=30.0, on_tick=sigint)
     assert done.code == co.EXIT_INTERRUPTED and "SIGINT" in done.reason
     assert all(v.mode == "HOLD" for v in fleet.vehicles.values())
 
@@ -284,7 +284,7 @@ class PoisonBus:
 def test_no_nan_or_infinite_value_is_ever_sent():
     m = case3()
     fleet = FakeFleet(m)
-    coord, done = fly(m, fleet, until=1.0, bus=PoisonBus([3, 4, 5, 6]))
+    fly(m, fleet, until=1.0, bus=PoisonBus([3, 4, 5, 6]))
     sent = [a.velocity for _, a in fleet.actions if isinstance(a, co.SendVelocity)]
     assert len(sent) > 100
     assert all(np.isfinite(v).all() and np.linalg.norm(v) <= 5.0 + 1e-9 for v in sent)

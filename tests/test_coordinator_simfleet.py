@@ -10,8 +10,8 @@ from pathlib import Path
 
 import numpy as np
 import yaml
-
 from _memfly import MemoryFlight
+
 from gcs_bearing import coordinator as co
 from gcs_bearing.mission import parse_mission
 

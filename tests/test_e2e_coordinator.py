@@ -197,12 +197,12 @@ def test_case3_at_50hz_forms_below_015_with_saturated_commands_and_a_readable_tl
     assert {m.get_type() for m in msgs} >= {"HEARTBEAT", "LOCAL_POSITION_NED", "COMMAND_ACK"}
     # mavlogdump.py, pymavlink's own tool, reads it too.
     dump = subprocess.run([sys.executable, BIN / "mavlogdump.py", "--types", "SET_POSITION_TARGET_LOCAL_NED",
-                           logdir / "mavlink.tlog"], capture_output=True, text=True, timeout=120)
+                           logdir / "mavlink.tlog"], capture_output=True, text=True, timeout=120, check=False)
     assert dump.returncode == 0 and dump.stdout.count("SET_POSITION_TARGET_LOCAL_NED") == len(setpoints)
 
     # `plot` turns the run record into the paper-style figures.
     plot = subprocess.run([BIN / "gcs-bearing", "plot", logdir, "--out", tmp_path / "fig"],
-                          capture_output=True, text=True, timeout=120)
+                          capture_output=True, text=True, timeout=120, check=False)
     assert plot.returncode == 0, plot.stderr
     pngs = {p.name for p in (tmp_path / "fig").glob("*.png")}
     assert {"trajectories.png", "errors.png", "inputs.png"} <= pngs, pngs
@@ -357,7 +357,7 @@ def test_demo_exits_0_with_a_summary_and_figures(tmp_path):
     mission, _ = mission_copy(tmp_path, "case3-mavlink.yaml")
     logdir = tmp_path / "demo"
     proc = subprocess.run([BIN / "gcs-bearing", "demo", mission, "--until", "15", "--speed", str(SPEED), "--quiet",
-                           "--log", logdir, "--json"], capture_output=True, text=True, timeout=120, cwd=ROOT)
+                           "--log", logdir, "--json"], capture_output=True, text=True, timeout=120, cwd=ROOT, check=False)
     assert proc.returncode == 0, proc.stderr[-3000:]
     s = json.loads(proc.stdout)
     assert s["converged_at"] is not None and s["formation_error"] < 0.15
