@@ -171,6 +171,8 @@ def test_key_repr_shows_a_fingerprint_never_the_secret() -> None:
         assert key.fingerprint in text
     assert len(key.fingerprint) == 16 and key.fingerprint != KEY_HEX[:16]
     assert KEY_HEX not in repr(VehicleLink(3, 3, signing_key=key))
+    shown = repr(Signing(KEY)) + repr(_signed_vehicle().signing)
+    assert repr(KEY) not in shown and KEY_HEX not in shown
     with pytest.raises(SigningError, match="32 bytes, got 5"):
         SigningKey(b"short", "file /k")
     with pytest.raises(SigningError):

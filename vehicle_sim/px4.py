@@ -27,7 +27,7 @@ import heapq
 import math
 import struct
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
 import numpy as np
@@ -207,7 +207,7 @@ class Signing:
     unsigned packets too).
     """
 
-    secret_key: bytes
+    secret_key: bytes = field(repr=False)  # never in a repr, log or message
     link_id: int = 0
     initial_timestamp: int = 0
     allow_unsigned: bool = False
