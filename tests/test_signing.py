@@ -13,6 +13,7 @@ from __future__ import annotations
 import asyncio
 import itertools
 import os
+import re
 import signal
 import socket
 import struct
@@ -581,3 +582,37 @@ def test_coordinator_flies_a_signed_vehicle_sim_and_the_key_is_nowhere_in_logs_o
         assert KEY not in blob and KEY_HEX.encode() not in blob
     state = sorted(p.name for p in (tmp_path / "state").iterdir())
     assert len(state) == 6 and all(KEY_HEX[:16] not in n for n in state)  # 3 coordinator + 3 vehicle streams
+
+
+@pytest.mark.e2e
+@pytest.mark.timeout(60)
+def test_mavsdk_sees_a_signed_vehicle_but_cannot_command_it(tmp_path: Path) -> None:
+    """README's claim, measured: MAVSDK 4.1 parses signed packets but sends unsigned ones."""
+    from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
+    from mavsdk.asyncio.plugins.action import ActionAsync, ActionError
+    from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
+
+    path = _signed_mission(tmp_path)
+    _, host, port = load_mission(path).endpoint(3)
+
+    async def scenario() -> tuple[bool, bool]:
+        config = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
+        async with Mavsdk(config) as mavsdk:
+            await mavsdk.add_any_connection(f"udpin://{host}:{port}")
+            system = await mavsdk.first_autopilot(timeout_s=10.0)
+            assert system is not None and await system.get_system_id() == SYSID  # it reads signed frames
+            action, telemetry = ActionAsync(system), TelemetryAsync(system)
+            refused = False
+            try:
+                await action.land()
+            except ActionError:
+                refused = True  # no COMMAND_ACK ever comes: the vehicle dropped the unsigned command
+            await asyncio.sleep(0.5)
+            return refused, await telemetry.armed()
+
+    with SimProcess(path, "-v") as sim:
+        refused, armed = asyncio.run(scenario())
+    assert refused and armed
+    summary = next(line for line in sim.stderr_lines if line.startswith("vehicle-sim: t="))
+    unsigned = int(re.search(r"(\d+) unsigned and", summary).group(1))  # type: ignore[union-attr]
+    assert unsigned >= 4, summary  # MAVSDK's heartbeats and its NAV_LAND attempts, all dropped
