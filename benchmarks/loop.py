@@ -122,6 +122,12 @@ def coordinator_child(mission_path: str, out: str, warmup: float, seconds: float
             "step": st.step_s, "execute": st.execute_s, "flush": st.flush_s,
         }
 
+    prof = None
+    if os.environ.get("LOOP_CPROFILE"):  # deterministic profile of the measured window
+        import cProfile
+
+        prof = cProfile.Profile(time.thread_time)  # CPU time: the machine is shared
+
     async def main() -> tuple[Any, dict[str, Any] | None, dict[str, Any] | None]:
         task = asyncio.ensure_future(daemon.run())
         a = b = None
@@ -132,8 +138,13 @@ def coordinator_child(mission_path: str, out: str, warmup: float, seconds: float
             now = time.perf_counter()
             if a is None and now - st.forming_wall >= warmup:
                 a = snapshot()
+                if prof is not None:
+                    prof.enable()
             elif a is not None and b is None and now - a["wall"] >= seconds:
                 b = snapshot()
+                if prof is not None:
+                    prof.disable()
+                    prof.dump_stats(os.environ["LOOP_CPROFILE"])
         return await task, a, b
 
     try:

@@ -215,8 +215,10 @@ class BusControllers:
         if self.batched:
             self.batch = BatchedControllers(make_controllers(mission))
             d = mission.dimension
-            self._bearing_keys = [self.keys.bearing(int(i), int(j)) for i, j in self.batch.ij]
-            self._cmd_keys = [self.keys.cmd(int(i)) for i in self.batch.followers]
+            # Declared publishers: a put on one costs a third of a session.put of the key string.
+            self._bearing_pubs = [self.session.declare_publisher(self.keys.bearing(int(i), int(j)))
+                                  for i, j in self.batch.ij]
+            self._cmd_pubs = [self.session.declare_publisher(self.keys.cmd(int(i))) for i in self.batch.followers]
             self._bearing_batch = BearingBatch(self.batch.ij, d)
             self._cmd_batch = CommandBatch(self.batch.followers, d)
         elif not distributed:
@@ -275,9 +277,9 @@ class BusControllers:
         t = bearings[0].t
         beta = np.concatenate([b.beta for b in bearings])
         put = self.session.put
-        if beta.shape[0] == len(self._bearing_keys):
-            for key, payload in zip(self._bearing_keys, self._bearing_batch.encode(beta, t, wall), strict=True):
-                put(key, payload)
+        if beta.shape[0] == len(self._bearing_pubs):
+            for pub, payload in zip(self._bearing_pubs, self._bearing_batch.encode(beta, t, wall), strict=True):
+                pub.put(payload)
         else:  # a layout the batch was not built for: sample by sample
             for b in bearings:
                 for k, j in enumerate(b.neighbours):
@@ -289,12 +291,12 @@ class BusControllers:
         latest = self._latest
         for b, row, stamp in zip(bearings, u, stamps, strict=True):
             latest[b.follower] = Command(b.follower, row, stamp)
-        if len(bearings) == len(self._cmd_keys):
+        if len(bearings) == len(self._cmd_pubs):
             finite = np.isfinite(u).all(axis=1).tolist()
             payloads = self._cmd_batch.encode(u, t, t, wall)
-            for key, payload, ok in zip(self._cmd_keys, payloads, finite, strict=True):
+            for pub, payload, ok in zip(self._cmd_pubs, payloads, finite, strict=True):
                 if ok:  # a command from an undefined bearing is never put on the bus
-                    put(key, payload)
+                    pub.put(payload)
         now_wall = time.time()
         for b in bearings:
             self.last_arrivals[b.follower] = now_wall
@@ -371,6 +373,13 @@ class BusControllers:
             await asyncio.sleep(0.05)
 
     def close(self) -> None:
+        if self.batch is not None:
+            for pub in (*self._bearing_pubs, *self._cmd_pubs):
+                try:
+                    pub.undeclare()
+                except Exception:  # noqa: BLE001 - closing anyway
+                    pass
+            self._bearing_pubs, self._cmd_pubs = [], []
         for sub in self._subs:
             try:
                 sub.undeclare()  # type: ignore[attr-defined]

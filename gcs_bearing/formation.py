@@ -178,6 +178,11 @@ def kappa(p_star: np.ndarray) -> float:
 def min_distance(p: np.ndarray) -> np.ndarray:
     """Smallest distance between any two agents, ``(..., N, d)`` -> ``(...)``."""
     p = np.asarray(p, dtype=float)
+    if p.ndim == 2 and p.shape[0] > 64 and np.isfinite(p).all():
+        # A large fleet, every tick: nearest neighbours from a k-d tree, O(N log N) not O(N^2).
+        from scipy.spatial import cKDTree  # noqa: PLC0415
+
+        return np.asarray(cKDTree(p).query(p, k=2)[0][:, 1].min())
     diff = p[..., :, None, :] - p[..., None, :, :]
     dist = np.linalg.norm(diff, axis=-1)
     n = p.shape[-2]

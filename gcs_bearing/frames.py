@@ -23,6 +23,12 @@ class FrameError(ValueError):
 
 
 def _swap(v: ArrayLike, name: str) -> NDArray[np.float64]:
+    # One vector, the hot path of every tick (the link's tuples, a setpoint row): no temporaries.
+    if type(v) is tuple and len(v) == 3:
+        return np.array((float(v[1]), float(v[0]), -float(v[2])))
+    if type(v) is np.ndarray and v.shape == (3,):
+        x, y, z = v.tolist()
+        return np.array((float(y), float(x), -float(z)))
     a = np.asarray(v, dtype=float)
     if a.ndim == 0 or a.shape[-1] != 3:
         raise FrameError(f"{name}: expected an array of shape (..., 3), got shape {a.shape}")

@@ -1,0 +1,96 @@
+"""CPU cost of one coordinator tick, no network: where the per-vehicle microseconds go.
+
+    .venv/bin/python benchmarks/tick.py 300          # N = 300, 500 ticks, thread CPU time
+
+Builds `gcs-bearing run`'s Daemon (batched bus controllers on a private zenoh session) for
+benchmarks/swarm.py's N-vehicle strip without opening sockets, gives every link a fresh
+position and an OFFBOARD heartbeat, puts the fleet in the forming phase and times (thread
+CPU, so a busy machine does not inflate it) views(), Coordinator.step() and _execute()
+(packing every setpoint) per tick. ``--profile`` prints cProfile's top functions.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import yaml
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from swarm import swarm_mission
+
+from gcs_bearing.agent import BusControllers
+from gcs_bearing.coordinator import Daemon, Phase
+from gcs_bearing.frames import enu_to_ned
+from gcs_bearing.link import LocalPosition, VehicleStatus
+from gcs_bearing.mission import load_mission
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("n", type=int, nargs="?", default=300)
+    ap.add_argument("--ticks", type=int, default=500)
+    ap.add_argument("--profile", action="store_true")
+    args = ap.parse_args()
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "m.yaml"
+        path.write_text(yaml.safe_dump(swarm_mission(args.n, prefix=f"bench/tick{time.monotonic_ns()}")))
+        mission = load_mission(path)
+    bus = BusControllers(mission)
+    daemon = Daemon(mission, bus=bus)
+    coord = daemon.coord
+    geo = coord.geometry
+    period = 1.0 / mission.control.rate_hz
+    for v in coord.vehicles:
+        v.ready = v.offboard_seen = True
+        v.stream_since = 0.0
+    coord.phase = Phase.FORMING
+    coord.started_at = coord.forming_since = 0.0
+    now = 1.0
+    for k, (agent, link) in enumerate(daemon.links.items()):
+        link.connected = True
+        link.status = VehicleStatus(6 << 16, "OFFBOARD", True, 4, 2)
+        link.position = LocalPosition(0, tuple(enu_to_ned(mission.to_enu(geo.p0[k]))), (0.0, 0.0, 0.0), now)
+    t_views = t_step = t_exec = 0.0
+    prof = None
+    if args.profile:
+        import cProfile
+
+        prof = cProfile.Profile(time.thread_time)
+        prof.enable()
+    for tick in range(args.ticks):
+        now = 1.0 + tick * period
+        for link in daemon.links.values():
+            p = link.position
+            link.position = LocalPosition(p.time_boot_ms + 20, p.position_ned, p.velocity_ned, now - 0.004)
+            link.last_heard = now
+        c0 = time.thread_time()
+        views = daemon.views()
+        c1 = time.thread_time()
+        actions = coord.step(now, views)
+        c2 = time.thread_time()
+        daemon._execute(actions, now)
+        for link in daemon.links.values():
+            link.datagrams_to_send()
+        c3 = time.thread_time()
+        t_views += c1 - c0
+        t_step += c2 - c1
+        t_exec += c3 - c2
+    if prof is not None:
+        prof.disable()
+        import pstats
+
+        pstats.Stats(prof).sort_stats("tottime").print_stats(25)
+    bus.close()
+    per = 1e6 / (args.ticks * args.n)
+    print(f"N={args.n} phase={coord.phase.value}: CPU µs per vehicle·tick: views {t_views * per:.1f}, "
+          f"step {t_step * per:.1f}, execute+pack {t_exec * per:.1f}, total {(t_views + t_step + t_exec) * per:.1f} "
+          f"-> {(t_views + t_step + t_exec) / (args.ticks * period):.2f} of a core at "
+          f"{mission.control.rate_hz:g} Hz (receive path not included)")
+
+
+if __name__ == "__main__":
+    main()
