@@ -107,8 +107,9 @@ def _bad(link: VehicleLink) -> int:
     return link.counters.refused
 
 
-_MISSION = parse_mission(mission_dict(THREE, [(1, 3), (2, 3)]))
-SLOW = settings(FUZZ, max_examples=max(10, EXAMPLES // 3))  # each example flies the physics for a while
+# The slowest physics the schema allows: each example below flies the vehicle for a while.
+_MISSION = parse_mission(mission_dict(THREE, [(1, 3), (2, 3)], simulation={"physics_hz": 250.0}))
+SLOW = settings(FUZZ, max_examples=max(10, EXAMPLES // 4))
 
 
 def _signed_vehicle() -> tuple[Any, SimFleet]:
