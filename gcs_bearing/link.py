@@ -865,6 +865,7 @@ class VehicleLink:
             self._events.append(WrongSysid(sysid))
 
     def _request_position_stream(self, now: float) -> None:
+        self.quality.reset()  # measured against the requested rate from here on
         interval_us = 1e6 / self.position_rate_hz
         self.send_command(mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL,
                           (float(MSG_ID_LOCAL_POSITION_NED), interval_us), now)

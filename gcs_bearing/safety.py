@@ -192,26 +192,40 @@ class TelemetryQuality:
     """The fraction of a vehicle's position stream that arrives, on the vehicle's clock.
 
     Fed ``time_boot_ms`` of every genuine LOCAL_POSITION_NED in arrival order (reordered
-    and duplicated samples included: the set of distinct stamps is what arrived). The
-    stream's period is the 10th percentile of the spacings between consecutive distinct
-    stamps in the window (a gap of one period is common unless nearly everything is
-    lost), so the measure needs no knowledge of the requested rate and holds for a PX4
-    that streams slower than asked. :meth:`fraction` is ``None`` until ``window`` seconds
-    of the vehicle's clock have been seen, then ``arrived / expected`` in ``[0, 1]``.
+    and duplicated samples included: the set of distinct stamps is what arrived).
+    Expected is ``window × nominal_hz``, the rate the link asked for with
+    SET_MESSAGE_INTERVAL; a vehicle that streams slower than asked counts as losing the
+    difference (it is less data either way). Without ``nominal_hz`` the period is
+    estimated as the 10th percentile of the spacings between consecutive distinct stamps
+    (good for a stream stamped on a clean grid, biased low by a sender whose wake-ups
+    jitter, as vehicle-sim's do under load). :meth:`fraction` is ``None`` until
+    ``window`` seconds of the vehicle's clock have been seen, then ``arrived / expected``
+    in ``[0, 1]``.
     A clock that goes back by more than 10 s is a reboot: the window starts again.
     """
 
-    __slots__ = ("window_ms", "_stamps", "_first", "_newest", "_cache_key", "_cache")
+    __slots__ = ("window_ms", "period_ms", "_stamps", "_first", "_newest", "_cache_key", "_cache")
 
-    def __init__(self, window: float = 1.0) -> None:
+    def __init__(self, window: float = 1.0, nominal_hz: float | None = None) -> None:
         if not (math.isfinite(window) and window > 0):
             raise ValueError(f"window must be a positive number of seconds, got {window}")
+        if nominal_hz is not None and not (math.isfinite(nominal_hz) and nominal_hz > 0):
+            raise ValueError(f"nominal_hz must be a positive rate, got {nominal_hz}")
         self.window_ms = window * 1000.0
+        self.period_ms = None if nominal_hz is None else 1000.0 / nominal_hz
         self._stamps: deque[int] = deque()
         self._first: int | None = None
         self._newest = -1
         self._cache_key = -1
         self._cache: float | None = None
+
+    def reset(self) -> None:
+        """Start a new window (the stream was just asked for: it may still run at the old rate)."""
+        self._stamps.clear()
+        self._first = None
+        self._newest = -1
+        self._cache_key = -1
+        self._cache = None
 
     def sample(self, time_boot_ms: int) -> None:
         t = int(time_boot_ms)
@@ -236,7 +250,9 @@ class TelemetryQuality:
             return self._cache
         edge = self._newest - self.window_ms
         t = np.unique(np.fromiter((s for s in self._stamps if s > edge), dtype=np.int64))
-        if t.size < 3:
+        if self.period_ms is not None:
+            value = min(1.0, t.size * self.period_ms / self.window_ms)
+        elif t.size < 3:
             value = 0.0 if t.size < 2 else min(1.0, t.size / 3.0)
         else:
             gaps = np.diff(t)

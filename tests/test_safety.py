@@ -132,6 +132,20 @@ def test_telemetry_quality_is_the_fraction_of_the_stream_that_arrives(rate, loss
     assert low <= min(seen) and max(seen) <= high, (min(seen), max(seen))
 
 
+def test_with_the_requested_rate_a_jittery_sender_is_measured_by_what_arrives():
+    # Stamps taken at late wake-ups (0..8 ms late), 20 % lost: the requested rate makes it 0.8.
+    rng = random.Random(3)
+    q = TelemetryQuality(window=1.0, nominal_hz=100)
+    seen = []
+    for k in range(600):
+        if rng.random() < 0.2:
+            continue
+        q.sample(k * 10 + int(rng.uniform(0, 8)))
+        if k > 110:
+            seen.append(q.fraction())
+    assert 0.7 <= min(seen) and max(seen) <= 0.9, (min(seen), max(seen))
+
+
 def test_telemetry_quality_waits_for_a_full_window_and_restarts_on_a_reboot():
     q = TelemetryQuality(window=1.0)
     for t in range(20_000, 20_900, 10):
