@@ -74,6 +74,25 @@ def udp_drops(ports: set[int]) -> int:
     return total
 
 
+def thread_cpu() -> tuple[float, float]:
+    """(main thread, all other threads) CPU seconds of this process."""
+    ticks = os.sysconf("SC_CLK_TCK")
+    main = other = 0.0
+    me = os.getpid()
+    for tid in os.listdir("/proc/self/task"):
+        try:
+            with open(f"/proc/self/task/{tid}/stat", encoding="ascii") as fh:
+                f = fh.read().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        cpu = (int(f[11]) + int(f[12])) / ticks
+        if int(tid) == me:
+            main += cpu
+        else:
+            other += cpu
+    return main, other
+
+
 def percentile(values: list[float], q: float) -> float:
     if not values:
         return math.nan
@@ -119,7 +138,7 @@ def coordinator_child(mission_path: str, out: str, warmup: float, seconds: float
             "sent": {a: link.counters.setpoints_sent for a, link in daemon.links.items()},
             "received": {a: link.counters.received for a, link in daemon.links.items()},
             "drops_in": udp_drops(ports), "drops_out": udp_drops(sim_ports),
-            "step": st.step_s, "execute": st.execute_s, "flush": st.flush_s,
+            "step": st.step_s, "execute": st.execute_s, "flush": st.flush_s, "threads": thread_cpu(),
         }
 
     prof = None
@@ -174,6 +193,8 @@ def coordinator_child(mission_path: str, out: str, warmup: float, seconds: float
             "telemetry_loss": (b["drops_in"] - a["drops_in"]) / max(1.0, tel_total + b["drops_in"] - a["drops_in"]),
             "coordinator_cpu": cpu, "stub_cpu": (b["sim_cpu"] - a["sim_cpu"]) / wall,
             "cpu_us_per_vehicle_s": cpu / n * 1e6,
+            "main_thread_cpu": (b["threads"][0] - a["threads"][0]) / wall,
+            "other_threads_cpu": (b["threads"][1] - a["threads"][1]) / wall,
             "step_share": (b["step"] - a["step"]) / wall, "pack_share": (b["execute"] - a["execute"]) / wall,
             "send_share": (b["flush"] - a["flush"]) / wall,
         })

@@ -15,6 +15,7 @@ Leading batch dimensions ``(..., N, d)`` are accepted where noted.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -175,14 +176,19 @@ def kappa(p_star: np.ndarray) -> float:
     return float(min_distance(p_star))
 
 
+@functools.cache
+def _kdtree() -> type:
+    from scipy.spatial import cKDTree  # noqa: PLC0415 - scipy.spatial loads only for large fleets
+
+    return cKDTree
+
+
 def min_distance(p: np.ndarray) -> np.ndarray:
     """Smallest distance between any two agents, ``(..., N, d)`` -> ``(...)``."""
     p = np.asarray(p, dtype=float)
     if p.ndim == 2 and p.shape[0] > 64 and np.isfinite(p).all():
         # A large fleet, every tick: nearest neighbours from a k-d tree, O(N log N) not O(N^2).
-        from scipy.spatial import cKDTree  # noqa: PLC0415
-
-        return np.asarray(cKDTree(p).query(p, k=2)[0][:, 1].min())
+        return np.asarray(_kdtree()(p).query(p, k=2)[0][:, 1].min())
     diff = p[..., :, None, :] - p[..., None, :, :]
     dist = np.linalg.norm(diff, axis=-1)
     n = p.shape[-2]
