@@ -63,7 +63,7 @@ def separation_breaches(p: np.ndarray, min_separation: float) -> list[Breach]:
         return []
     q = p[rows]
     if rows.size > _KDTREE_ABOVE:
-        from scipy.spatial import cKDTree  # noqa: PLC0415 - only large fleets need it
+        from scipy.spatial import cKDTree  # type: ignore[import-untyped]
 
         pairs = cKDTree(q).query_pairs(min_separation, output_type="ndarray")
         if pairs.shape[0] == 0:
@@ -73,7 +73,7 @@ def separation_breaches(p: np.ndarray, min_separation: float) -> list[Breach]:
         keep = dist < min_separation
         a, b, dist = a[keep], b[keep], dist[keep]
     else:
-        from scipy.spatial.distance import pdist  # noqa: PLC0415
+        from scipy.spatial.distance import pdist  # type: ignore[import-untyped]
 
         dist_all = pdist(q)
         hit = np.flatnonzero(dist_all < min_separation)
@@ -110,7 +110,7 @@ class Fence:
     def contains(self, q: np.ndarray, slack: float = 1e-9) -> np.ndarray:
         """``(N,)`` True where the points ``q`` ``(N, 3)`` ENU are inside (within ``slack`` m)."""
         q = np.atleast_2d(np.asarray(q, dtype=float))
-        ok = np.isfinite(q).all(axis=1)
+        ok: np.ndarray = np.isfinite(q).all(axis=1)
         if self.floor is not None:
             ok &= q[:, 2] >= self.floor - slack
         if self.ceiling is not None:
@@ -204,7 +204,7 @@ class TelemetryQuality:
     A clock that goes back by more than 10 s is a reboot: the window starts again.
     """
 
-    __slots__ = ("window_ms", "period_ms", "_stamps", "_first", "_newest", "_cache_key", "_cache")
+    __slots__ = ("_cache", "_cache_key", "_first", "_newest", "_stamps", "period_ms", "window_ms")
 
     def __init__(self, window: float = 1.0, nominal_hz: float | None = None) -> None:
         if not (math.isfinite(window) and window > 0):
@@ -234,8 +234,7 @@ class TelemetryQuality:
             self._first = t
             self._newest = t
             self._cache_key = -1
-        if t > self._newest:
-            self._newest = t
+        self._newest = max(self._newest, t)
         stamps = self._stamps
         stamps.append(t)
         edge = self._newest - self.window_ms
@@ -299,8 +298,8 @@ class SafetyMonitor:
                 limit = min(1.0, q_min + self.HYSTERESIS) if agent in self.degraded else q_min
                 if q < limit:
                     self.degraded.add(agent)
-                    out.append((agent, f"telemetry degraded ({100 * q:.0f} % of its position stream "
-                                       f"arrived over the last second; control.min_link_quality {q_min:g})"))
+                    out.append((agent, (f"telemetry degraded ({100 * q:.0f} % of its position stream "
+                                       f"arrived over the last second; control.min_link_quality {q_min:g})")))
                 else:
                     self.degraded.discard(agent)
         if self.min_separation is not None:
@@ -310,8 +309,8 @@ class SafetyMonitor:
                 self.worst_separation = breaches[0]
             for b in breaches[:8]:  # the closest few name the problem; the rest add nothing
                 i, j = self.ids[b.i], self.ids[b.j]
-                out.append((i, f"{b.distance:.2f} m from agent {j} (agents {i} and {j} closer than "
-                               f"safety.min_separation {self.min_separation:g} m)"))
+                out.append((i, (f"{b.distance:.2f} m from agent {j} (agents {i} and {j} closer than "
+                               f"safety.min_separation {self.min_separation:g} m)")))
         return out
 
     def fence_velocities(self, agents: Sequence[int], p: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, list[str]]:
@@ -328,15 +327,15 @@ class SafetyMonitor:
         clipped, mask = self.fence.clip_points(q)
         return clipped, self._report(self.point_clipping, agents, mask, clipped, q, "position", "m")
 
-    def _report(self, tracker: EpisodeTracker, agents: Sequence[int], mask: np.ndarray, new: np.ndarray, old: np.ndarray,
-                what: str, unit: str) -> list[str]:
-        hit = [int(agents[k]) for k in np.flatnonzero(mask)]
+    def _report(self, tracker: EpisodeTracker, agents: Sequence[int], mask: np.ndarray,
+                new: np.ndarray, old: np.ndarray, what: str, unit: str) -> list[str]:
+        hit = [int(agents[int(k)]) for k in np.flatnonzero(mask)]
         self.clipped_setpoints += len(hit)
         started, _ = tracker.update(hit)
         notes = []
         rows = {int(a): k for k, a in enumerate(agents)}
         for a in started:
-            k = rows[a]
+            k = rows[int(a)]
             notes.append(f"agent {a}: {what} setpoint clipped at the geofence ({_fence_text(self.fence)}): "
                          f"{np.round(old[k], 2).tolist()} -> {np.round(new[k], 2).tolist()} {unit} ENU "
                          "(reported once until it is back inside)")
@@ -372,15 +371,15 @@ def mission_problem(*, dimension: int, altitude: float | None, min_separation: f
             for k in rows:
                 if not inside[k]:
                     return (f"agents.{k}.{what}",
-                            f"agent {ids[k]}: {what} {np.asarray(pts[k]).tolist()} is outside the geofence "
-                            f"({_fence_text(fence)})")
+                            (f"agent {ids[k]}: {what} {np.asarray(pts[k]).tolist()} is outside the geofence "
+                            f"({_fence_text(fence)})"))
     if min_separation is not None:
         breaches = separation_breaches(np.asarray(targets, dtype=float), min_separation)
         if breaches:
             b = breaches[0]
             return ("safety.min_separation",
-                    f"min_separation {min_separation:g} m can never hold: the target formation puts agents "
-                    f"{ids[b.i]} and {ids[b.j]} {b.distance:.3g} m apart")
+                    (f"min_separation {min_separation:g} m can never hold: the target formation puts agents "
+                    f"{ids[b.i]} and {ids[b.j]} {b.distance:.3g} m apart"))
     return None
 
 

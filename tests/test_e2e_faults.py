@@ -36,7 +36,7 @@ HOLD = 50593792  # PX4 custom_mode AUTO.LOITER
 OFFBOARD = 6 << 16
 
 
-def test_case3_over_20pc_loss_50ms_latency_20ms_jitter_flies_on_without_a_false_failsafe(tmp_path, children):
+def test_case3_over_20pc_loss_50ms_latency_20ms_jitter_flies_on_without_a_false_failsafe(tmp_path, children):  # noqa: F811
     """20 % loss leaves ~80 % of the stream: not stale, so the fleet never holds and stays safe.
 
     What it does NOT do: reach control.tolerance (0.15 m). The 50 Hz tuning of case 3
@@ -68,7 +68,7 @@ def test_case3_over_20pc_loss_50ms_latency_20ms_jitter_flies_on_without_a_false_
     assert s["min_distance"] > data["protocol"]["c"]
 
 
-def test_at_60pc_loss_the_fleet_holds_on_degraded_telemetry_and_ends_with_exit_3(tmp_path, children):
+def test_at_60pc_loss_the_fleet_holds_on_degraded_telemetry_and_ends_with_exit_3(tmp_path, children):  # noqa: F811
     # The default control.min_link_quality (mission_copy relaxes it for sped-up runs).
     mission, _ = mission_copy(tmp_path, "case3-mavlink.yaml", control={"min_link_quality": 0.5})
     logdir = tmp_path / "log"
@@ -96,7 +96,7 @@ def _listen(ports: list[int]) -> list[socket.socket]:
     return out
 
 
-def test_a_killed_coordinator_leaves_every_vehicle_in_hold_and_a_new_one_takes_the_fleet_over(tmp_path, children):
+def test_a_killed_coordinator_leaves_every_vehicle_in_hold_and_a_new_one_takes_the_fleet_over(tmp_path, children):  # noqa: F811
     mission, data = mission_copy(tmp_path, "case3-mavlink.yaml")
     ids = [a["id"] for a in data["agents"]]
     children.sim(mission, SPEED, log=tmp_path / "sim.err")
@@ -151,7 +151,7 @@ def test_a_killed_coordinator_leaves_every_vehicle_in_hold_and_a_new_one_takes_t
     assert "forming" in err2.read_text() and json.loads(out)["t_end"] >= 5.0 - 0.05
 
 
-def test_a_vehicle_rebooting_mid_run_is_detected_re_handshaken_and_the_fleet_resumes(tmp_path, children):
+def test_a_vehicle_rebooting_mid_run_is_detected_re_handshaken_and_the_fleet_resumes(tmp_path, children):  # noqa: F811
     mission, sim_a, sim_b = _two_sims_missions(tmp_path, lone=6)
     for path in (mission, sim_a, sim_b):  # a restart takes a couple of wall seconds: room for it
         d = yaml.safe_load(path.read_text())
@@ -179,7 +179,7 @@ def test_a_vehicle_rebooting_mid_run_is_detected_re_handshaken_and_the_fleet_res
     assert s["t_end"] >= 30.0 - 0.05 and s["formation_error"] < 1.0
 
 
-def test_a_pair_closer_than_min_separation_over_udp_holds_the_fleet_naming_the_pair(tmp_path, children):
+def test_a_pair_closer_than_min_separation_over_udp_holds_the_fleet_naming_the_pair(tmp_path, children):  # noqa: F811
     def safety(d):
         d["safety"] = {"min_separation": 5.0}  # agents 5 and 6 start 4.12 m apart
 

@@ -13,11 +13,11 @@ import random
 import numpy as np
 import pytest
 import yaml
+from test_coordinator import CONFIGS, FakeFleet, fly
 
 from gcs_bearing import coordinator as co
 from gcs_bearing.mission import parse_mission
 from gcs_bearing.safety import EpisodeTracker, Fence, TelemetryQuality, separation_breaches
-from test_coordinator import CONFIGS, FakeFleet, fly
 
 
 def case3(safety: dict | None = None, **control) -> object:
@@ -234,7 +234,7 @@ def test_degraded_telemetry_holds_the_fleet_and_names_the_vehicle():
         return out
 
     fleet.views = lossy  # type: ignore[method-assign]
-    coord, done = fly(m, fleet, until=60.0)
+    _, done = fly(m, fleet, until=60.0)
     assert done.code == co.EXIT_LOST
     assert "agent 4: telemetry degraded (40 %" in done.reason
 
