@@ -48,7 +48,7 @@ from typing import Any, Final
 from pymavlink.dialects.v20 import common as mavlink2
 
 from gcs_bearing import fastpath
-from gcs_bearing.safety import TelemetryQuality
+from gcs_bearing.safety import SequenceLoss
 from gcs_bearing.signing import SignatureClock, SigningError, SigningKey, harden, rejection_kind
 
 __all__ = [
@@ -414,8 +414,8 @@ class VehicleLink:
         self.connected: bool = False
         self.last_heard: float | None = None
         self.counters = LinkCounters()
-        # Fraction of the requested position stream arriving (safety.py; README Failsafes).
-        self.quality = TelemetryQuality(nominal_hz=position_rate_hz)
+        # Fraction of this vehicle's frames arriving, from MAVLink seq (safety.py; README Failsafes).
+        self.quality = SequenceLoss()
 
         self._out: list[bytes] = []
         self._events: list[Event] = []
@@ -486,7 +486,7 @@ class VehicleLink:
                 if msgid == _LPN_ID and v2 and self._fast_position:
                     fields = fastpath.decode_local_position(data[start:stop])
                     if fields is not None:  # else pymavlink decodes it and counts what is wrong
-                        self._accept_position(fields, now)
+                        self._accept_position(fields, now, data[start + 4])
                         continue
                 try:
                     msg = decode(bytearray(data[start:stop]))
@@ -546,6 +546,7 @@ class VehicleLink:
         self.last_heard = now
         if self._lost:
             self._restore(now)
+        self.quality.frame(data[start + 4] if v2 else data[start + 2], now)
 
     def _accept(self, msg: Any, now: float) -> None:
         """Route one decoded message: count it, check who sent it, dispatch it."""
@@ -567,12 +568,13 @@ class VehicleLink:
         self.last_heard = now
         if self._lost:
             self._restore(now)
+        self.quality.frame(header.seq, now)
         handler = self._dispatch.get(mtype)
         if handler is not None:
             handler(msg, now)
 
     def _accept_position(self, fields: tuple[int, int, tuple[int, float, float, float, float, float, float]],
-                         now: float) -> None:
+                         now: float, seq: int = 0) -> None:
         """:meth:`_accept` for a LOCAL_POSITION_NED the fast path decoded."""
         sysid, compid, values = fields
         if sysid != self.sysid or compid != self.target_compid:
@@ -582,6 +584,7 @@ class VehicleLink:
         self.last_heard = now
         if self._lost:
             self._restore(now)
+        self.quality.frame(seq, now)
         self._handle_message_LOCAL_POSITION_NED(fastpath.LocalPositionFields._make(values), now)
 
     def _refuse(self, frame: bytes | bytearray, reason: str) -> None:
@@ -797,7 +800,6 @@ class VehicleLink:
             return
         current = self.position
         t_ms = msg.time_boot_ms
-        self.quality.sample(t_ms)  # every genuine sample counts as arrived (safety.TelemetryQuality)
         # Latest wins; an older sample (UDP reordering) is dropped unless the clock jumped
         # back by more than 10 s, which is a vehicle reboot.
         if current is not None and t_ms < current.time_boot_ms:
@@ -865,7 +867,7 @@ class VehicleLink:
             self._events.append(WrongSysid(sysid))
 
     def _request_position_stream(self, now: float) -> None:
-        self.quality.reset()  # measured against the requested rate from here on
+        self.quality.reset()  # after a silence or a reboot the count starts again
         interval_us = 1e6 / self.position_rate_hz
         self.send_command(mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL,
                           (float(MSG_ID_LOCAL_POSITION_NED), interval_us), now)

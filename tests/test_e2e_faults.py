@@ -24,7 +24,10 @@ from test_e2e_coordinator import (  # noqa: F401 - children is a fixture
     finish,
     mission_copy,
     record,
+    tlog_messages,
 )
+
+from gcs_bearing.link import TYPE_MASK_POSITION, TYPE_MASK_VELOCITY
 
 pytestmark = pytest.mark.e2e
 
@@ -82,8 +85,17 @@ def test_at_60pc_loss_the_fleet_holds_on_degraded_telemetry_and_ends_with_exit_3
     assert "telemetry degraded" in s["reason"] and "grace" in s["reason"]
     rec = record(logdir)
     assert rec["paused"].any()
-    # While paused no follower was given a velocity: every command recorded is zero.
-    assert abs(rec["commands"][rec["paused"]]).max() == 0.0
+    # On the wire: after its last velocity setpoint each follower got hold (position)
+    # setpoints for at least the 5 s grace period (50 Hz, most of them sent into the loss).
+    per: dict[int, list[int]] = {}
+    for m in tlog_messages(logdir / "mavlink.tlog"):
+        if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED":
+            per.setdefault(m.target_system, []).append(m.type_mask)
+    for follower in (3, 4, 5, 6):
+        masks = per[follower]
+        last_velocity = max((k for k, mask in enumerate(masks) if mask == TYPE_MASK_VELOCITY), default=-1)
+        holds = masks[last_velocity + 1:]
+        assert len(holds) >= 5 * 50 * 0.9 and set(holds) == {TYPE_MASK_POSITION}, (follower, len(holds))
 
 
 def _listen(ports: list[int]) -> list[socket.socket]:

@@ -17,7 +17,7 @@ from test_coordinator import CONFIGS, FakeFleet, fly
 
 from gcs_bearing import coordinator as co
 from gcs_bearing.mission import parse_mission
-from gcs_bearing.safety import EpisodeTracker, Fence, TelemetryQuality, separation_breaches
+from gcs_bearing.safety import EpisodeTracker, Fence, SequenceLoss, TelemetryQuality, separation_breaches
 
 
 def case3(safety: dict | None = None, **control) -> object:
@@ -146,6 +146,45 @@ def test_with_the_requested_rate_a_jittery_sender_is_measured_by_what_arrives():
     assert 0.7 <= min(seen) and max(seen) <= 0.9, (min(seen), max(seen))
 
 
+@pytest.mark.parametrize("loss,jitter,dup", [(0.0, 0.0, 0.0), (0.2, 0.02, 0.1), (0.6, 0.02, 0.0), (0.05, 0.0, 0.0)])
+def test_sequence_numbers_give_the_fraction_of_frames_that_arrive(loss, jitter, dup):
+    # 150 frames/s whose seq wraps every 256, some datagrams of three frames, reordered by jitter.
+    rng = random.Random(7)
+    arrivals = []
+    seq = 0
+    for k in range(900):
+        t = k / 150.0
+        n = 3 if k % 5 == 0 else 1
+        frames = [(seq + i) & 0xFF for i in range(n)]
+        seq = (seq + n) & 0xFF
+        if rng.random() < loss:
+            continue
+        at = t + rng.uniform(0, jitter)
+        arrivals += [(at, f) for f in frames]
+        if rng.random() < dup:
+            arrivals += [(at + 0.001, f) for f in frames]
+    q = SequenceLoss(window=1.0)
+    seen = []
+    for at, f in sorted(arrivals):
+        q.frame(f, at)
+        if at > 1.2:
+            seen.append(q.fraction())
+    assert None not in seen
+    assert 1 - loss - 0.15 <= min(seen) and max(seen) <= min(1.0, 1 - loss + 0.15), (min(seen), max(seen))
+
+
+def test_a_sender_that_falls_behind_is_not_a_lossy_link_and_silence_restarts_the_count():
+    q = SequenceLoss(window=1.0)
+    t, seq = 0.0, 0
+    for k in range(400):  # frames at irregular, often skipped slots: every one still arrives
+        t += 0.01 * (1 + (k % 7 == 0) * 5)
+        q.frame(seq, t)
+        seq = (seq + 1) & 0xFF
+    assert q.fraction() == pytest.approx(1.0)
+    q.frame(17, t + 3.0)  # 3 s of silence: seq may have wrapped many times
+    assert q.fraction() is None
+
+
 def test_telemetry_quality_waits_for_a_full_window_and_restarts_on_a_reboot():
     q = TelemetryQuality(window=1.0)
     for t in range(20_000, 20_900, 10):
@@ -236,7 +275,7 @@ def test_degraded_telemetry_holds_the_fleet_and_names_the_vehicle():
     fleet.views = lossy  # type: ignore[method-assign]
     _, done = fly(m, fleet, until=60.0)
     assert done.code == co.EXIT_LOST
-    assert "agent 4: telemetry degraded (40 %" in done.reason
+    assert "agent 4: telemetry degraded (link quality: 40 %" in done.reason
 
 
 def test_a_vehicle_that_comes_back_disarmed_is_not_flown_on():
