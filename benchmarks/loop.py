@@ -345,8 +345,23 @@ def _msnap(updates: dict[int, int], setpoints: dict[int, int], sim_pid: int, por
 # --------------------------------------------------------------------------- orchestration
 
 
-def _child(kind: str, mission: Path, tmp: Path, warmup: float, seconds: float, pin: bool) -> dict[str, Any]:
+def _child(kind: str, mission: Path, tmp: Path, warmup: float, seconds: float, pin: bool,
+           nice: int = 0) -> dict[str, Any]:
+    """One measurement; a run that never reached its window (a refused OFFBOARD on a loaded
+    machine) is tried once more."""
+    result: dict[str, Any] = {}
+    for _attempt in range(2):
+        result = _child_once(kind, mission, tmp, warmup, seconds, pin, nice)
+        if "cpu_us_per_vehicle_s" in result:
+            break
+    return result
+
+
+def _child_once(kind: str, mission: Path, tmp: Path, warmup: float, seconds: float, pin: bool,
+                nice: int) -> dict[str, Any]:
     with SimProcess(mission, ready_timeout=120.0) as sim:
+        if nice:
+            os.setpriority(os.PRIO_PROCESS, sim.pid, nice)
         if pin:
             os.sched_setaffinity(sim.pid, {1})
         out = tmp / f"{kind}.json"
@@ -357,6 +372,8 @@ def _child(kind: str, mission: Path, tmp: Path, warmup: float, seconds: float, p
                    "--threads", *(["--idle"] if os.environ.get("LOOP_IDLE") else []), "-o", os.environ["LOOP_PROFILE"], "--", *cmd]
         proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
                                 stderr=open(tmp / f"{kind}.err", "w"))  # noqa: SIM115
+        if nice:
+            os.setpriority(os.PRIO_PROCESS, proc.pid, nice)  # before its threads start
         if pin:
             os.sched_setaffinity(proc.pid, {0})
         try:
@@ -371,7 +388,8 @@ def _child(kind: str, mission: Path, tmp: Path, warmup: float, seconds: float, p
         return json.loads(out.read_text())
 
 
-def measure(n: int, rate: float, seconds: float, warmup: float, with_mavsdk: bool, pin: bool) -> dict[str, Any]:
+def measure(n: int, rate: float, seconds: float, warmup: float, with_mavsdk: bool, pin: bool,
+            nice: int = 0) -> dict[str, Any]:
     with tempfile.TemporaryDirectory() as tmpdir:
         tmp = Path(tmpdir)
         base, sim_base = free_port_block(range(1, n + 1))
@@ -381,16 +399,17 @@ def measure(n: int, rate: float, seconds: float, warmup: float, with_mavsdk: boo
         data["control"]["link_timeout"] = 2.0
         path = tmp / f"swarm-{n}.yaml"
         path.write_text(yaml.safe_dump(data, sort_keys=False))
-        r = _child("coordinator", path, tmp, warmup, seconds, pin)
+        r = _child("coordinator", path, tmp, warmup, seconds, pin, nice)
         result: dict[str, Any] = {"vehicles": n, "rate_hz": rate, "seconds": seconds, **r}
         if with_mavsdk:
-            m = _child("mavsdk", path, tmp, warmup, seconds, pin)
+            m = _child("mavsdk", path, tmp, warmup, seconds, pin, nice)
             if "cpu_us_per_vehicle_s" in r:
                 m["cpu_ratio"] = m["cpu_us_per_vehicle_s"] / r["cpu_us_per_vehicle_s"]
             m["keeps_up"] = bool(m["achieved_rate_hz"] >= 0.99 * rate and m["min_telemetry_rate_hz"] >= 0.9 * rate
                                  and m["setpoint_loss"] == 0 and m["telemetry_loss"] == 0)
             result["mavsdk"] = m
         result["load_avg"] = os.getloadavg()[0]
+        result["nice"] = nice
         return result
 
 
@@ -459,6 +478,8 @@ def main() -> None:
     ap.add_argument("--warmup", type=float, default=2.0, help="s of forming before the window")
     ap.add_argument("--mavsdk", action="store_true", help="also drive the same fleet with MAVSDK 4.1")
     ap.add_argument("--pin", action="store_true", help="pin the coordinator to CPU 0 and the stub to CPU 1")
+    ap.add_argument("--nice", type=int, default=0, help="scheduling niceness of the stub and the measured "
+                    "process (negative needs root; for a machine busy with other work)")
     ap.add_argument("--curve", type=Path, metavar="DIR", help="run N = 10, 50, 100, 200, 300, 500 and write "
                     "curve.md, curve.json and curve.png into DIR")
     ap.add_argument("--sizes", type=int, nargs="+", default=list(CURVE_SIZES), help="N for --curve")
@@ -466,13 +487,14 @@ def main() -> None:
     ap.add_argument("--json", action="store_true", help="print one JSON object")
     args = ap.parse_args()
     if args.curve is None:
-        r = measure(args.vehicles, args.rate, args.seconds, args.warmup, args.mavsdk, args.pin)
+        r = measure(args.vehicles, args.rate, args.seconds, args.warmup, args.mavsdk, args.pin, args.nice)
         print(json.dumps(r) if args.json else table([r]), flush=True)
         return
     args.curve.mkdir(parents=True, exist_ok=True)
     rows = []
     for n in args.sizes:
-        r = measure(n, args.rate, args.seconds, args.warmup, args.mavsdk and n <= args.mavsdk_max, args.pin)
+        r = measure(n, args.rate, args.seconds, args.warmup, args.mavsdk and n <= args.mavsdk_max, args.pin,
+                    args.nice)
         rows.append(r)
         print(json.dumps(r), file=sys.stderr, flush=True)
         (args.curve / "curve.json").write_text(json.dumps(rows, indent=1))

@@ -384,12 +384,10 @@ def _fly(mission: Mission, *, until: float | None, speed: float, log_dir: Path |
             return _fly(mission, until=until, speed=speed, log_dir=log_dir, quiet=quiet, bus=bus)
         finally:
             bus.close()
-    import asyncio
-
     from gcs_bearing.coordinator import Daemon
     from gcs_bearing.live import make_view
     from gcs_bearing.record import TLOG_NAME, RunRecorder, TlogWriter
-    from gcs_bearing.transport import TransportError
+    from gcs_bearing.transport import TransportError, run_event_loop
 
     tlog = recorder = None
     if log_dir is not None:
@@ -404,7 +402,7 @@ def _fly(mission: Mission, *, until: float | None, speed: float, log_dir: Path |
             tlog.close()
         raise fail(str(exc)) from None
     try:
-        summary = asyncio.run(daemon.run())
+        summary = run_event_loop(daemon.run())  # uvloop when installed
     except TransportError as exc:
         raise fail(str(exc)) from None
     finally:

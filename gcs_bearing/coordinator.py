@@ -51,6 +51,7 @@ from gcs_bearing.link import (
     NonFiniteSetpoint,
     StatusChanged,
     StatusText,
+    UNREAD_STREAMS,
     VehicleLink,
     WrongSysid,
 )
@@ -931,7 +932,8 @@ class Daemon:
         wall = time.time()
         self.links = {
             int(a.id): VehicleLink(int(a.id), mission.sysid(a.id), link_timeout=ctl.link_timeout,
-                                   position_rate_hz=rate, **link_signing(self.signing, int(a.id), wall_time=wall))
+                                   position_rate_hz=rate, quiet_streams=UNREAD_STREAMS,
+                                   **link_signing(self.signing, int(a.id), wall_time=wall))
             for a in mission.agents
         }
         self.transport = FleetTransport(

@@ -16,7 +16,9 @@ What the session does (PX4-FACTS.md):
 - sends a GCS HEARTBEAT (type GCS, autopilot INVALID) every ``heartbeat_period``;
 - on the first HEARTBEAT from ``(sysid, target_compid)`` emits :class:`Connected`
   and asks for LOCAL_POSITION_NED at ``position_rate_hz`` with
-  MAV_CMD_SET_MESSAGE_INTERVAL (asked again after every :class:`LinkRestored`);
+  MAV_CMD_SET_MESSAGE_INTERVAL (asked again after every :class:`LinkRestored`), then,
+  one request at a time, turns off each stream in ``quiet_streams`` (interval -1:
+  telemetry nobody reads costs both ends a datagram each);
 - liveness comes from any valid message of that vehicle: :class:`LinkLost` after
   ``link_timeout`` s of silence, :class:`LinkRestored` when it speaks again;
 - COMMAND_LONG is re-sent every ``command_timeout`` s (``confirmation``
@@ -52,6 +54,7 @@ from gcs_bearing.safety import SequenceLoss
 from gcs_bearing.signing import SignatureClock, SigningError, SigningKey, harden, rejection_kind
 
 __all__ = [
+    "UNREAD_STREAMS",
     "FAST_CRC",
     "MAV_FRAME_LOCAL_NED",
     "RESULT_TIMEOUT",
@@ -298,6 +301,10 @@ class LinkConfigError(ValueError):
 _REPORT_AT = frozenset(10**k for k in range(19))
 _MSG_IDS = {cls.msgname: msgid for msgid, cls in mavlink2.mavlink_map.items()}
 _LPN_ID = mavlink2.MAVLINK_MSG_ID_LOCAL_POSITION_NED
+#: PX4 streams at 10 Hz that the coordinator never reads (its handlers: HEARTBEAT,
+#: LOCAL_POSITION_NED, COMMAND_ACK, EXTENDED_SYS_STATE, STATUSTEXT); pass as ``quiet_streams``.
+UNREAD_STREAMS: Final = (mavlink2.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, mavlink2.MAVLINK_MSG_ID_ATTITUDE,
+                         mavlink2.MAVLINK_MSG_ID_ATTITUDE_QUATERNION)
 _CRC_EXTRA_BYTES = [bytes((k,)) for k in range(256)]
 _MCRF4XX: Callable[[bytes, int], int] | None = mavlink2.mcrf4xx if FAST_CRC else None
 
@@ -361,6 +368,7 @@ class VehicleLink:
         allow_unsigned: bool = False,
         signing_clock: SignatureClock | None = None,
         signing_link_id: int = 0,
+        quiet_streams: Sequence[int] = (),
     ) -> None:
         for name, value in (("sysid", sysid), ("gcs_sysid", gcs_sysid)):
             if not 1 <= value <= 255:
@@ -447,6 +455,8 @@ class VehicleLink:
         self._fast_setpoint = (fastpath.SetpointFrames(gcs_sysid, gcs_compid, sysid, target_compid,
                                                        MAV_FRAME_LOCAL_NED) if fast else None)
         self._fast_position = fast
+        self.quiet_streams: Final = tuple(int(m) for m in quiet_streams)
+        self._quiet_queue: list[int] = []  # streams still to turn off, one request at a time
         self._heartbeat = mavlink2.MAVLink_heartbeat_message(
             MAV_TYPE_GCS, MAV_AUTOPILOT_INVALID, 0, 0, MAV_STATE_ACTIVE, 3)
         self._send(self._heartbeat)  # a GCS heartbeat from construction on
@@ -819,6 +829,7 @@ class VehicleLink:
         if pending is None:
             return  # duplicate ACK of a retried command, or not ours
         result = msg.result
+        chained = msg.command == mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL and result != _RESULT_IN_PROGRESS
         if result == mavlink2.MAV_RESULT_ACCEPTED:
             del self._pending[msg.command]
             self._events.append(CommandAccepted(msg.command, command_name(msg.command)))
@@ -829,6 +840,8 @@ class VehicleLink:
         else:
             del self._pending[msg.command]
             self._fail(msg.command, result)
+        if chained:  # answered: the next unwanted stream, if any, is turned off
+            self._next_quiet_stream(now)
 
     def _handle_message_EXTENDED_SYS_STATE(self, msg: Any, now: float) -> None:
         self._landed_state = msg.landed_state
@@ -866,7 +879,14 @@ class VehicleLink:
             self._wrong_sysids.add(sysid)
             self._events.append(WrongSysid(sysid))
 
+    def _next_quiet_stream(self, now: float) -> None:
+        """The previous SET_MESSAGE_INTERVAL was answered: turn off the next unwanted stream."""
+        if self._quiet_queue:
+            msgid = self._quiet_queue.pop(0)
+            self.send_command(mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL, (float(msgid), -1.0), now)
+
     def _request_position_stream(self, now: float) -> None:
+        self._quiet_queue = list(self.quiet_streams)
         self.quality.reset()  # after a silence or a reboot the count starts again
         interval_us = 1e6 / self.position_rate_hz
         self.send_command(mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL,

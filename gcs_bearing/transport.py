@@ -26,15 +26,16 @@ from __future__ import annotations
 import asyncio
 import math
 import socket
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Coroutine, Mapping
 from dataclasses import dataclass
-from typing import Literal, cast
+from typing import Any, Literal, TypeVar, cast
 
 from gcs_bearing.link import Event, SignatureRejected, VehicleLink
 
 __all__ = ["AddressConflict", "Endpoint", "FleetTransport", "SocketError", "TransportCounters",
-           "TransportError", "security_notice"]
+           "TransportError", "run_event_loop", "security_notice"]
 
+T = TypeVar("T")
 Endpoint = tuple[Literal["udpin", "udpout"], str, int]
 Address = tuple[str, int]
 EventCallback = Callable[[int, Event], None]
@@ -340,3 +341,13 @@ class FleetTransport:
             protocol.close()
             protocol.link.close()
         self._protocols.clear()
+
+
+def run_event_loop(main: Coroutine[Any, Any, T]) -> T:
+    """``asyncio.run(main)`` on uvloop when it is installed (a datagram costs ~4 µs there
+    against 25–50 µs on the default loop; PX4-FACTS.md), else on the default loop."""
+    try:
+        import uvloop
+    except ImportError:
+        return asyncio.run(main)
+    return uvloop.run(main)
