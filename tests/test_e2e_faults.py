@@ -184,8 +184,10 @@ def test_a_vehicle_rebooting_mid_run_is_detected_re_handshaken_and_the_fleet_res
     code, out = finish(run, 90)
     text = err.read_text()
     assert code == 0, text[-3000:]
-    assert "agent 6: link lost" in text and "fleet holds" in text
-    assert "agent 6: vehicle rebooted" in text
+    # Whether the link is first lost depends on how fast the new process comes up (under
+    # control.link_timeout it is not); the reboot itself is told by time_boot_ms going back.
+    assert "fleet holds: agent 6" in text
+    assert "agent 6: vehicle rebooted (time_boot_ms" in text
     assert "resumed after" in text
     s = json.loads(out)
     assert s["t_end"] >= 30.0 - 0.05 and s["formation_error"] < 1.0
