@@ -27,10 +27,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import math
-import os
-import random
 import signal
-import socket
 import subprocess
 import sys
 import tempfile
@@ -47,6 +44,7 @@ from swarm import swarm_mission
 
 from gcs_bearing.coordinator import Daemon, Phase, SequenceConfig
 from gcs_bearing.mission import load_mission
+from vehicle_sim.testing import free_port_block
 
 BIN = Path(sys.executable).parent
 
@@ -57,24 +55,6 @@ def rss_mib(pid: int | str = "self") -> float:
             if line.startswith("VmRSS:"):
                 return int(line.split()[1]) / 1024.0
     return math.nan
-
-
-def free_block(n: int) -> tuple[int, int]:
-    rng = random.Random(os.getpid() ^ time.monotonic_ns())
-    for _ in range(200):
-        base = rng.randrange(20000, 60000 - 2 * n - 20)
-        sim = base + n + 5
-        ok = True
-        for port in [base + i for i in range(1, n + 1)] + [sim + i for i in range(1, n + 1)]:
-            with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-                try:
-                    s.bind(("127.0.0.1", port))
-                except OSError:
-                    ok = False
-                    break
-        if ok:
-            return base, sim
-    raise RuntimeError("no free port block")
 
 
 class SoakView:
@@ -157,7 +137,7 @@ def main() -> int:
     args = ap.parse_args()
 
     n = args.vehicles
-    base, sim = free_block(n)
+    base, sim = free_port_block(range(1, n + 1))
     data = swarm_mission(n, rate_hz=args.rate, base_port=base, sim_base_port=sim)
     data["control"]["grace"] = args.grace
     until = args.minutes * 60.0
