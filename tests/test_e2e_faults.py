@@ -126,7 +126,7 @@ def test_a_killed_coordinator_leaves_every_vehicle_in_hold_and_a_new_one_takes_t
     mav = mavlink2.MAVLink(None, 255, 190)
     mav.robust_parsing = True
     hold_at: dict[int, float] = {}
-    failsafe_text: set[int] = set()
+    failsafe_at: dict[int, float] = {}
     try:
         deadline = killed + 6.0
         while time.monotonic() < deadline and len(hold_at) < len(ids):
@@ -141,19 +141,22 @@ def test_a_killed_coordinator_leaves_every_vehicle_in_hold_and_a_new_one_takes_t
                         if m.get_type() == "HEARTBEAT" and m.custom_mode == HOLD:
                             hold_at.setdefault(src, time.monotonic() - killed)
                         elif m.get_type() == "STATUSTEXT" and "offboard control lost" in m.text:
-                            failsafe_text.add(src)
+                            failsafe_at.setdefault(src, time.monotonic() - killed)
             time.sleep(0.01)
     finally:
         for s in socks:
             s.close()
     assert set(hold_at) == set(ids), hold_at
-    assert failsafe_text == set(ids)
-    # COM_OF_LOSS_T = 1 s of simulated time, seen through 1 Hz heartbeats (sim s): Hold is
-    # reported within COM_OF_LOSS_T + one heartbeat period, plus scheduling slack.
-    worst = max(hold_at.values()) * SPEED
-    print(f"\ncoordinator SIGKILL: every vehicle reported Hold within {worst:.2f} s (sim) "
-          f"= {max(hold_at.values()):.2f} s wall")
-    assert worst <= 1.0 + 1.0 + 0.5 * SPEED
+    assert set(failsafe_at) == set(ids)
+    # The failsafe STATUSTEXT goes out when the vehicle switches: COM_OF_LOSS_T = 1 s of
+    # simulated time after its last setpoint (sent < one tick before the kill), plus
+    # scheduling slack; the 1 Hz HEARTBEAT shows Hold up to one period later.
+    switched = max(failsafe_at.values()) * SPEED
+    reported = max(hold_at.values()) * SPEED
+    print(f"\ncoordinator SIGKILL: every vehicle switched to Hold within {switched:.2f} s (sim; "
+          f"STATUSTEXT) and reported it in its HEARTBEAT within {reported:.2f} s (sim)")
+    assert switched <= 1.0 + 0.3 * SPEED
+    assert reported <= switched + 1.0 + 0.2 * SPEED
 
     # A second coordinator on the same mission binds the same udpin ports (same host:port,
     # the address the vehicles locked onto) and forms the fleet again.
