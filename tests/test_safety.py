@@ -17,7 +17,13 @@ from test_coordinator import CONFIGS, FakeFleet, fly
 
 from gcs_bearing import coordinator as co
 from gcs_bearing.mission import parse_mission
-from gcs_bearing.safety import EpisodeTracker, Fence, SequenceLoss, TelemetryQuality, separation_breaches
+from gcs_bearing.safety import (
+    EpisodeTracker,
+    Fence,
+    SequenceLoss,
+    TelemetryQuality,
+    separation_breaches,
+)
 
 
 def case3(safety: dict | None = None, **control) -> object:
@@ -291,3 +297,26 @@ def test_a_vehicle_that_comes_back_disarmed_is_not_flown_on():
     assert done.code == co.EXIT_LOST and "agent 6: disarmed" in done.reason
     assert coord.forming_since is not None
     assert _after(fleet, coord.forming_since, co.Arm) == []  # never re-armed mid-mission
+
+
+def test_a_floor_in_3d_clips_the_vertical_speed_of_followers_that_would_dip_below_it():
+    # Case 2 (3D): followers 4 and 9 start on the ground (z = 0) and dip ~4 cm below it
+    # on their way up without a fence; with safety.floor 0 they never go below it.
+    data = yaml.safe_load((CONFIGS / "case2.yaml").read_text())
+    data["safety"] = {"floor": 0.0}
+    m = parse_mission(data, "case2.yaml")
+    fleet = FakeFleet(m)
+    lowest: list[float] = []
+
+    def watch(coord, fleet, now):
+        if coord.phase is co.Phase.FORMING:
+            lowest.append(min(float(v.p[2]) for v in fleet.vehicles.values()))
+        return []
+
+    coord, done = fly(m, fleet, until=15.0, on_tick=watch)
+    assert done.code == 0
+    assert min(lowest) >= -0.005, min(lowest)
+    # Clipped: those near the floor whose 1 s prediction (fence_horizon) went below it.
+    clipped = {e.split(":")[0] for e in coord.events if "clipped at the geofence" in e}
+    assert {"agent 4", "agent 9"} <= clipped <= {"agent 3", "agent 4", "agent 9"}, clipped
+    assert coord.summary().formation_error < 0.1
