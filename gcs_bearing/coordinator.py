@@ -49,6 +49,7 @@ from gcs_bearing.link import (
     LinkRestored,
     Rebooted,
     NonFiniteSetpoint,
+    PositionReceived,
     StatusChanged,
     StatusText,
     UNREAD_STREAMS,
@@ -947,6 +948,8 @@ class Daemon:
         self.tlog.write(data)  # type: ignore[union-attr]
 
     def _on_event(self, agent: int, event: Event) -> None:
+        if type(event) is PositionReceived:  # 50 per vehicle per second: the views read the link
+            return
         now = self.transport.now()
         coord = self.coord
         if isinstance(event, WrongSysid):
