@@ -15,10 +15,12 @@ byte against pymavlink.
 from __future__ import annotations
 
 import struct
+from collections.abc import Callable
 from typing import NamedTuple
 
-from pymavlink.dialects.v20 import common as mavlink2
+from pymavlink.dialects.v20 import common as mavlink2  # type: ignore[import-untyped]
 
+_mcrf4xx: Callable[[bytes, int], int] | None
 try:
     from fastcrc.crc16 import mcrf4xx as _mcrf4xx
 except ImportError:  # pragma: no cover - fastcrc is a dependency; pymavlink's own CRC otherwise
@@ -88,7 +90,7 @@ class SetpointFrames:
         msgid = self._msgid
         head = _HEAD.pack(0xFD, end, 0, 0, seq, self._src[0], self._src[1], msgid & 0xFFFF, msgid >> 16)
         frame_bytes = head + body
-        return frame_bytes + _CRC.pack(_crc(frame_bytes[1:], self._extra))
+        return bytes(frame_bytes + _CRC.pack(_crc(frame_bytes[1:], self._extra)))
 
 
 def decode_local_position(frame: bytes | bytearray | memoryview
