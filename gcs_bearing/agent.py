@@ -219,6 +219,13 @@ class BusControllers:
             self._bearing_pubs = [self.session.declare_publisher(self.keys.bearing(int(i), int(j)))
                                   for i, j in self.batch.ij]
             self._cmd_pubs = [self.session.declare_publisher(self.keys.cmd(int(i))) for i in self.batch.followers]
+            # zenoh drops a put that no subscriber matches; the matching listeners tell us
+            # which keys someone listens to, so the tick encodes and puts only those (a
+            # subscriber that appears gets every sample from the listener's call on).
+            self._observed: set[int] = set()  # indices into bearing pubs, then cmd pubs
+            self._observed_lock = threading.Lock()
+            self._listeners = [pub.declare_matching_listener(self._matching_callback(k))
+                               for k, pub in enumerate((*self._bearing_pubs, *self._cmd_pubs))]
             self._bearing_batch = BearingBatch(self.batch.ij, d)
             self._cmd_batch = CommandBatch(self.batch.followers, d)
         elif not distributed:
@@ -270,6 +277,16 @@ class BusControllers:
                 self.session.put(self.keys.bearing(b.follower, j), sample.encode())
                 self.published += 1
 
+    def _matching_callback(self, index: int):  # noqa: ANN202 - a zenoh callback
+        def on_status(status: object) -> None:
+            with self._observed_lock:
+                if status.matching:  # type: ignore[attr-defined]
+                    self._observed.add(index)
+                else:
+                    self._observed.discard(index)
+
+        return on_status
+
     def _publish_batched(self, bearings: Sequence[FollowerBearings]) -> None:
         """Embedded, batched: every β_ij on its key, the laws in one call, every u_i on ``cmd/<i>``."""
         assert self.batch is not None
@@ -277,9 +294,17 @@ class BusControllers:
         t = bearings[0].t
         beta = np.concatenate([b.beta for b in bearings])
         put = self.session.put
-        if beta.shape[0] == len(self._bearing_pubs):
-            for pub, payload in zip(self._bearing_pubs, self._bearing_batch.encode(beta, t, wall), strict=True):
-                pub.put(payload)
+        with self._observed_lock:
+            observed = sorted(self._observed)
+        n_b = len(self._bearing_pubs)
+        if beta.shape[0] == n_b:
+            if observed and observed[0] < n_b:
+                payloads = self._bearing_batch.encode(beta, t, wall)
+                pubs = self._bearing_pubs
+                for k in observed:
+                    if k >= n_b:
+                        break
+                    pubs[k].put(payloads[k])
         else:  # a layout the batch was not built for: sample by sample
             for b in bearings:
                 for k, j in enumerate(b.neighbours):
@@ -291,12 +316,12 @@ class BusControllers:
         latest = self._latest
         for b, row, stamp in zip(bearings, u, stamps, strict=True):
             latest[b.follower] = Command(b.follower, row, stamp)
-        if len(bearings) == len(self._cmd_pubs):
+        if len(bearings) == len(self._cmd_pubs) and observed and observed[-1] >= n_b:
             finite = np.isfinite(u).all(axis=1).tolist()
             payloads = self._cmd_batch.encode(u, t, t, wall)
-            for pub, payload, ok in zip(self._cmd_pubs, payloads, finite, strict=True):
-                if ok:  # a command from an undefined bearing is never put on the bus
-                    pub.put(payload)
+            for k in observed:
+                if k >= n_b and finite[k - n_b]:  # a command from an undefined bearing is never put
+                    self._cmd_pubs[k - n_b].put(payloads[k - n_b])
         now_wall = time.time()
         for b in bearings:
             self.last_arrivals[b.follower] = now_wall
@@ -374,12 +399,12 @@ class BusControllers:
 
     def close(self) -> None:
         if self.batch is not None:
-            for pub in (*self._bearing_pubs, *self._cmd_pubs):
+            for pub in (*self._listeners, *self._bearing_pubs, *self._cmd_pubs):
                 try:
                     pub.undeclare()
                 except Exception:  # noqa: BLE001 - closing anyway
                     pass
-            self._bearing_pubs, self._cmd_pubs = [], []
+            self._listeners, self._bearing_pubs, self._cmd_pubs = [], [], []
         for sub in self._subs:
             try:
                 sub.undeclare()  # type: ignore[attr-defined]

@@ -144,3 +144,45 @@ def test_batched_controllers_give_each_followers_own_command(case):
     want = np.array([c.command(r).velocity for c, r in zip(controllers, rows, strict=True)])
     np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-12)
     assert all(math.isfinite(x) for x in got.ravel())
+
+
+def test_batched_bus_puts_every_bearing_and_command_once_someone_listens():
+    import time
+
+    from gcs_bearing.agent import BusControllers
+    from gcs_bearing.bus import Keys
+    from gcs_bearing.mission import Bus, ZenohConfig
+
+    mission = load_mission(CASES / "case3.yaml").model_copy(
+        update={"bus": Bus(prefix=f"test/batched{time.monotonic_ns()}", zenoh=ZenohConfig())})
+    geo = mission.geometry()
+    pairs, _ = formation.follower_edges(geo.edges, geo.n_leaders)
+    beta = formation.bearings(geo.p_star, pairs)
+    bus = BusControllers(mission)
+    keys = Keys(mission.bus.prefix)
+    bearings: dict[str, BearingSample] = {}
+    commands: dict[str, CommandSample] = {}
+    try:
+        tick = 0.0
+
+        def publish() -> None:
+            nonlocal tick
+            tick += 1.0
+            bus.publish(follower_bearings(geo.ids, pairs, beta, np.full(len(pairs), tick), t=tick), tick)
+
+        publish()  # nobody listens yet: zenoh would drop these puts anyway
+        subs = [bus.session.declare_subscriber(keys.all_bearings(), lambda s: bearings.__setitem__(
+                    str(s.key_expr), BearingSample.decode(s.payload.to_bytes()))),
+                bus.session.declare_subscriber(keys.all_cmds(), lambda s: commands.__setitem__(
+                    str(s.key_expr), CommandSample.decode(s.payload.to_bytes())))]
+        deadline = time.monotonic() + 5.0
+        while time.monotonic() < deadline and (len(bearings) < len(pairs) or len(commands) < geo.n_followers):
+            publish()
+            time.sleep(0.02)
+        for sub in subs:
+            sub.undeclare()
+    finally:
+        bus.close()
+    assert set(bearings) == {keys.bearing(int(geo.ids[i]), int(geo.ids[j])) for i, j in pairs}
+    assert set(commands) == {keys.cmd(int(i)) for i in geo.ids[geo.n_leaders:]}
+    assert all(len(c.u) == geo.d and all(math.isfinite(x) for x in c.u) for c in commands.values())
