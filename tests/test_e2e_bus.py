@@ -18,6 +18,7 @@ import threading
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 import yaml
 
@@ -28,7 +29,19 @@ from vehicle_sim.testing import SimProcess, write_mission
 pytestmark = pytest.mark.e2e
 
 CONFIGS = Path(__file__).resolve().parents[1] / "configs"
+#: Clock scale of sped-up runs. Runs with one agent process per follower fly in real
+#: time: six flight processes share the two cores, and the sampled loop of (51) needs
+#: each command back within half a control period.
 SPEED = 2.0
+REAL_TIME = 1.0
+
+
+def held_error(log: Path, seconds: float = 5.0) -> float:
+    """||xi|| held over the last ``seconds`` of a run record: the median, so one scheduler
+    stall of a loaded machine (vehicles coasting on their last setpoint) does not decide it."""
+    rec = np.load(log / "run.npz")
+    t, xi = rec["t"], rec["xi_norm"]
+    return float(np.median(xi[t > t[-1] - seconds]))
 GCS = [sys.executable, "-m", "gcs_bearing.cli"]
 
 
@@ -80,9 +93,10 @@ def children():
         c.stop_all()
 
 
-def agents(children: Children, mission: Path, ids, prefix_argv: list[str] | None = None) -> dict[int, subprocess.Popen]:
+def agents(children: Children, mission: Path, ids, prefix_argv: list[str] | None = None,
+           speed: float = REAL_TIME) -> dict[int, subprocess.Popen]:
     return {i: children.start([*(prefix_argv or []), *GCS, "agent", str(mission), "--id", str(i),
-                               "--speed", str(SPEED)]) for i in ids}
+                               "--speed", str(speed)]) for i in ids}
 
 
 def coordinator(children: Children, mission: Path, until: float, *extra: str,
@@ -135,19 +149,21 @@ def test_distributed_run_with_an_agent_process_per_follower_forms(tmp_path, chil
     agent_mission = case3_mission(tmp_path, "distributed-agents", listen=[],
                                   connect=[f"tcp/127.0.0.1:{port}"],
                                   prefix=yaml.safe_load(mission.read_text())["bus"]["prefix"])
-    with SimProcess(mission, "--speed", str(SPEED)):
-        run = coordinator(children, mission, 20.0, "--distributed")
+    with SimProcess(mission):
+        run = coordinator(children, mission, 20.0, "--distributed", "--log", str(tmp_path / "log"),
+                          speed=REAL_TIME)
         procs = agents(children, agent_mission, (3, 4, 5, 6))
         code, summary, err = finish(run, 90)
     assert code == 0, err
-    assert summary is not None and summary["formation_error"] < 0.15, summary
+    assert summary is not None and summary["converged_at"] is not None, summary
+    assert held_error(tmp_path / "log") < 0.15, summary
     assert all(p.poll() is None for p in procs.values()), "agents keep running after the run"
 
 
 def test_distributed_run_without_its_agents_names_them_before_anything_moves(tmp_path, children):
     mission = case3_mission(tmp_path, "noagents", listen=[f"tcp/127.0.0.1:{free_tcp_port()}"])
     with SimProcess(mission, "--speed", str(SPEED)) as sim:
-        run = coordinator(children, mission, 5.0, "--distributed")
+        run = coordinator(children, mission, 5.0, "--distributed", speed=SPEED)
         code, summary, err = finish(run, 60)
         assert sim.proc.poll() is None
     assert code == 3
@@ -160,21 +176,22 @@ def test_an_agent_killed_mid_run(tmp_path, children, restart):
     mission = case3_mission(tmp_path, "killed", listen=[f"tcp/127.0.0.1:{port}"], control={"grace": 6.0})
     agent_mission = case3_mission(tmp_path, "killed-agents", listen=[], connect=[f"tcp/127.0.0.1:{port}"],
                                   prefix=yaml.safe_load(mission.read_text())["bus"]["prefix"])
-    with SimProcess(mission, "--speed", str(SPEED)):
-        run = coordinator(children, mission, 30.0, "--distributed")
+    with SimProcess(mission):
+        run = coordinator(children, mission, 25.0, "--distributed", "--log", str(tmp_path / "log"),
+                          speed=REAL_TIME)
         procs = agents(children, agent_mission, (3, 4, 5, 6))
-        time.sleep(8.0 / SPEED + 4.0)  # discovery, climb, offboard, some forming
+        time.sleep(10.0)  # discovery, climb, offboard, some forming
         assert run.poll() is None
         procs[5].kill()
         procs[5].wait(5)
         if restart:
-            time.sleep(2.0 / SPEED)
+            time.sleep(2.0)
             agents(children, agent_mission, (5,))
         code, summary, err = finish(run, 90)
     if restart:
         assert code == 0, err
         assert "fleet holds" in err and "resumed" in err
-        assert summary["formation_error"] < 0.15, summary
+        assert held_error(tmp_path / "log") < 0.15, summary
     else:
         assert code == 3, err
         assert "agent 5" in err and "controller command stale" in err and "grace" in err
@@ -187,13 +204,13 @@ def test_two_missions_with_different_prefixes_fly_independently_on_one_bus(tmp_p
                       prefix=f"test/beta{os.getpid()}")
     # Four flight processes share two cores here: real time, not sped up.
     with SimProcess(a), SimProcess(b):
-        run_a = coordinator(children, a, 12.0, speed=1.0)
+        run_a = coordinator(children, a, 12.0, "--log", str(tmp_path / "log-a"), speed=REAL_TIME)
         time.sleep(1.0)
-        run_b = coordinator(children, b, 12.0, speed=1.0)
+        run_b = coordinator(children, b, 12.0, "--log", str(tmp_path / "log-b"), speed=REAL_TIME)
         code_a, sum_a, err_a = finish(run_a, 90)
         code_b, sum_b, err_b = finish(run_b, 90)
     assert code_a == 0 and code_b == 0, (err_a, err_b)
-    assert sum_a["formation_error"] < 0.15 and sum_b["formation_error"] < 0.15
+    assert held_error(tmp_path / "log-a") < 0.15 and held_error(tmp_path / "log-b") < 0.15, (sum_a, sum_b)
 
 
 def test_an_agent_in_its_own_network_namespace_reaches_the_coordinator_over_tcp(tmp_path, children):
@@ -213,14 +230,15 @@ def test_an_agent_in_its_own_network_namespace_reaches_the_coordinator_over_tcp(
                               prefix=prefix)
         remote = case3_mission(tmp_path, "netns-remote", listen=[],
                                connect=[f"tcp/{host.host_ip}:{link_port}"], prefix=prefix)
-        with SimProcess(mission, "--speed", str(SPEED)):
-            run = coordinator(children, mission, 20.0, "--distributed")
+        with SimProcess(mission):
+            run = coordinator(children, mission, 20.0, "--distributed", "--log", str(tmp_path / "log"),
+                              speed=REAL_TIME)
             agents(children, local, (3, 4, 5))
             # Agent 6 runs inside the namespace: its only route to the coordinator is the veth link.
             agents(children, remote, (6,), prefix_argv=host.command())
             code, summary, err = finish(run, 90)
         assert code == 0, err
-        assert summary["formation_error"] < 0.15, summary
+        assert held_error(tmp_path / "log") < 0.15, summary
     finally:
         children.stop_all()
         host_cm.__exit__(None, None, None)
