@@ -351,7 +351,7 @@ def _simulation_plots(mission: Mission, result: Any, other: Any, compare: str | 
 # --------------------------------------------------------------------------- run, demo, plot
 
 
-def _open_bus(mission: Mission, *, distributed: bool, speed: float) -> Any:
+def _open_bus(mission: Mission, *, distributed: bool, speed: float, batched: bool = False) -> Any:
     """The zenoh bus between the tick loop and the followers' controllers (issue 5).
 
     Embedded (the default) runs every controller in this process, but behind its
@@ -363,7 +363,8 @@ def _open_bus(mission: Mission, *, distributed: bool, speed: float) -> Any:
     from gcs_bearing.agent import AgentNotReady, BusControllers
 
     try:
-        bus = BusControllers(mission, distributed=distributed, speed=speed)
+        bus = BusControllers(mission, distributed=distributed, speed=speed,
+                             batched=False if distributed else batched)
     except RuntimeError as exc:
         raise fail(f"bus: {exc}") from None
     if distributed:
@@ -376,10 +377,10 @@ def _open_bus(mission: Mission, *, distributed: bool, speed: float) -> Any:
 
 
 def _fly(mission: Mission, *, until: float | None, speed: float, log_dir: Path | None,
-         quiet: bool, bus: Any = None, distributed: bool = False) -> Any:
+         quiet: bool, bus: Any = None, distributed: bool = False, batched: bool = False) -> Any:
     """Run the coordinator daemon once; returns its Summary (exit code inside)."""
     if bus is None:
-        bus = _open_bus(mission, distributed=distributed, speed=speed)
+        bus = _open_bus(mission, distributed=distributed, speed=speed, batched=batched)
         try:
             return _fly(mission, until=until, speed=speed, log_dir=log_dir, quiet=quiet, bus=bus)
         finally:
@@ -471,6 +472,10 @@ def run(
     distributed: bool = typer.Option(False, "--distributed",
                                      help="run no controllers here: each follower's `gcs-bearing agent` "
                                           "computes its command from the bus"),
+    batched: bool = typer.Option(False, "--batched-controllers",
+                                 help="large fleets: evaluate every embedded follower's law in one vectorised "
+                                      "call (bearings and commands are still published on the bus) instead of "
+                                      "one bus subscriber per follower"),
 ) -> None:
     """The coordinator daemon: fly the mission's vehicles into formation over MAVLink.
 
@@ -481,7 +486,10 @@ def run(
     _refuse_unflyable(mission, mission_path, force)
     if until is None and mission.control.settle_time is None:
         _echo_warning("neither --until nor control.settle_time is set: flying until interrupted")
-    summary = _fly(mission, until=until, speed=speed, log_dir=log_dir, quiet=quiet, distributed=distributed)
+    if batched and distributed:
+        raise fail("--batched-controllers runs the controllers here; --distributed runs none here")
+    summary = _fly(mission, until=until, speed=speed, log_dir=log_dir, quiet=quiet, distributed=distributed,
+                   batched=batched)
     _finish_run(summary, mission, json_out, log_dir)
     if summary.exit_code != EXIT_OK:
         raise fail(summary.reason, summary.exit_code)
