@@ -402,10 +402,14 @@ def measure(n: int, rate: float, seconds: float, warmup: float, with_mavsdk: boo
         r = _child("coordinator", path, tmp, warmup, seconds, pin, nice)
         result: dict[str, Any] = {"vehicles": n, "rate_hz": rate, "seconds": seconds, **r}
         if with_mavsdk:
-            m = _child("mavsdk", path, tmp, warmup, seconds, pin, nice)
-            if "cpu_us_per_vehicle_s" in r:
+            try:
+                m = _child("mavsdk", path, tmp, warmup, seconds, pin, nice)
+            except RuntimeError as exc:  # e.g. MAVSDK's offboard.start() timed out for this many vehicles
+                m = {"error": str(exc).strip().splitlines()[-1][:300], "achieved_rate_hz": 0.0,
+                     "min_telemetry_rate_hz": 0.0, "setpoint_loss": math.nan, "telemetry_loss": math.nan}
+            if "cpu_us_per_vehicle_s" in r and "cpu_us_per_vehicle_s" in m:
                 m["cpu_ratio"] = m["cpu_us_per_vehicle_s"] / r["cpu_us_per_vehicle_s"]
-            m["keeps_up"] = bool(m["achieved_rate_hz"] >= 0.99 * rate and m["min_telemetry_rate_hz"] >= 0.9 * rate
+            m["keeps_up"] = "error" not in m and bool(m["achieved_rate_hz"] >= 0.99 * rate and m["min_telemetry_rate_hz"] >= 0.9 * rate
                                  and m["setpoint_loss"] == 0 and m["telemetry_loss"] == 0)
             result["mavsdk"] = m
         result["load_avg"] = os.getloadavg()[0]
