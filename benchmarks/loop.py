@@ -126,7 +126,9 @@ def coordinator_child(mission_path: str, out: str, warmup: float, seconds: float
     mission = load_mission(mission_path)
     ports = {mission.endpoint(a.id)[2] for a in mission.agents}
     sim_ports = {mission.sim_port(a.id) for a in mission.agents}
-    bus = BusControllers(mission)
+    # `run --batched-controllers` (one vectorised law evaluation per tick); LOOP_BUS=subscriptions
+    # measures `run`'s default instead: one controller per follower behind its own subscription.
+    bus = BusControllers(mission, batched=os.environ.get("LOOP_BUS", "batched") != "subscriptions")
     config = SequenceConfig(discovery_timeout=60.0, prepare_timeout=180.0, max_attempts=30)
     daemon = Daemon(mission, until=warmup + seconds + 1.0, bus=bus, keep_stats=True, config=config)
     st = daemon.stats
@@ -170,7 +172,8 @@ def coordinator_child(mission_path: str, out: str, warmup: float, seconds: float
         summary, a, b = asyncio.run(main())
     finally:
         bus.close()
-    result: dict[str, Any] = {"loop": loop_kind, "exit": summary.exit_code, "reason": summary.reason,
+    result: dict[str, Any] = {"loop": loop_kind, "bus": "batched" if bus.batched else "subscriptions",
+                              "exit": summary.exit_code, "reason": summary.reason,
                               "formation_error": summary.formation_error}
     if a is not None and b is not None:
         wall = b["wall"] - a["wall"]
