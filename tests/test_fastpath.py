@@ -146,19 +146,27 @@ def test_batched_controllers_give_each_followers_own_command(case):
     assert all(math.isfinite(x) for x in got.ravel())
 
 
-def test_batched_bus_puts_every_bearing_and_command_once_someone_listens():
+@pytest.mark.parametrize("remote", [False, True], ids=["same-session", "over-tcp"])
+def test_batched_bus_puts_every_bearing_and_command_once_someone_listens(remote):
+    import socket
     import time
 
     from gcs_bearing.agent import BusControllers
-    from gcs_bearing.bus import Keys
+    from gcs_bearing.bus import Keys, open_session
     from gcs_bearing.mission import Bus, ZenohConfig
 
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    prefix = f"test/batched{time.monotonic_ns()}"
+    listen = [f"tcp/127.0.0.1:{port}"] if remote else []
     mission = load_mission(CASES / "case3.yaml").model_copy(
-        update={"bus": Bus(prefix=f"test/batched{time.monotonic_ns()}", zenoh=ZenohConfig())})
+        update={"bus": Bus(prefix=prefix, zenoh=ZenohConfig(listen=listen))})
     geo = mission.geometry()
     pairs, _ = formation.follower_edges(geo.edges, geo.n_leaders)
     beta = formation.bearings(geo.p_star, pairs)
     bus = BusControllers(mission)
+    watcher = open_session(Bus(prefix=prefix, zenoh=ZenohConfig(connect=listen))) if remote else bus.session
     keys = Keys(mission.bus.prefix)
     bearings: dict[str, BearingSample] = {}
     commands: dict[str, CommandSample] = {}
@@ -171,9 +179,9 @@ def test_batched_bus_puts_every_bearing_and_command_once_someone_listens():
             bus.publish(follower_bearings(geo.ids, pairs, beta, np.full(len(pairs), tick), t=tick), tick)
 
         publish()  # nobody listens yet: zenoh would drop these puts anyway
-        subs = [bus.session.declare_subscriber(keys.all_bearings(), lambda s: bearings.__setitem__(
+        subs = [watcher.declare_subscriber(keys.all_bearings(), lambda s: bearings.__setitem__(
                     str(s.key_expr), BearingSample.decode(s.payload.to_bytes()))),
-                bus.session.declare_subscriber(keys.all_cmds(), lambda s: commands.__setitem__(
+                watcher.declare_subscriber(keys.all_cmds(), lambda s: commands.__setitem__(
                     str(s.key_expr), CommandSample.decode(s.payload.to_bytes())))]
         deadline = time.monotonic() + 5.0
         while time.monotonic() < deadline and (len(bearings) < len(pairs) or len(commands) < geo.n_followers):
@@ -182,6 +190,8 @@ def test_batched_bus_puts_every_bearing_and_command_once_someone_listens():
         for sub in subs:
             sub.undeclare()
     finally:
+        if remote:
+            watcher.close()
         bus.close()
     assert set(bearings) == {keys.bearing(int(geo.ids[i]), int(geo.ids[j])) for i, j in pairs}
     assert set(commands) == {keys.cmd(int(i)) for i in geo.ids[geo.n_leaders:]}
