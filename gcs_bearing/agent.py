@@ -23,7 +23,7 @@ import logging
 import signal
 import threading
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -160,6 +160,24 @@ class BatchedControllers:
         return law(beta, self.beta_star, self.owner, len(self.controllers), t)
 
 
+def bearing_handler(core: AgentCore, publish: Callable[[CommandSample], None]) -> Callable[[object], None]:
+    """The zenoh callback of one follower's controller: decode, offer, publish or refuse."""
+
+    def on_sample(sample: object) -> None:
+        try:
+            bearing = BearingSample.decode(sample.payload.to_bytes())  # type: ignore[attr-defined]
+        except BusPayloadError:
+            core.bad_samples += 1
+            return
+        out = core.offer(bearing, time.time())
+        if isinstance(out, CommandSample):
+            publish(out)
+        elif isinstance(out, StaleBearing):
+            log.warning("%s", out)
+
+    return on_sample
+
+
 class AgentNotReady(RuntimeError):
     """Distributed mode: a follower's agent did not announce itself on the bus."""
 
@@ -244,20 +262,7 @@ class BusControllers:
 
     def _agent_callback(self, core: AgentCore):  # noqa: ANN202 - a zenoh callback
         key = self.keys.cmd(core.follower)
-
-        def on_sample(sample: object) -> None:
-            try:
-                bearing = BearingSample.decode(sample.payload.to_bytes())  # type: ignore[attr-defined]
-            except BusPayloadError:
-                core.bad_samples += 1
-                return
-            out = core.offer(bearing, time.time())
-            if isinstance(out, CommandSample):
-                self.session.put(key, out.encode())
-            elif isinstance(out, StaleBearing):
-                log.warning("%s", out)
-
-        return on_sample
+        return bearing_handler(core, lambda cmd: self.session.put(key, cmd.encode()))
 
     # ------------------------------------------------------------------ ControllerBus
 
@@ -431,21 +436,12 @@ async def _agent_main(mission: Mission, agent_id: int, speed: float, stop: async
     refusals = 0
     state = "ready"
 
-    def on_bearing(sample: object) -> None:
+    def publish(cmd: CommandSample) -> None:
         nonlocal last_t
-        try:
-            bearing = BearingSample.decode(sample.payload.to_bytes())  # type: ignore[attr-defined]
-        except BusPayloadError:
-            core.bad_samples += 1
-            return
-        out = core.offer(bearing, time.time())
-        if isinstance(out, CommandSample):
-            last_t = out.t
-            session.put(keys.cmd(agent_id), out.encode())
-        elif isinstance(out, StaleBearing):
-            log.warning("%s", out)
+        last_t = cmd.t
+        session.put(keys.cmd(agent_id), cmd.encode())
 
-    sub = session.declare_subscriber(keys.bearings_of(agent_id), on_bearing)
+    sub = session.declare_subscriber(keys.bearings_of(agent_id), bearing_handler(core, publish))
     log.info("agent %d: listening on %s, commands on %s", agent_id, keys.bearings_of(agent_id), keys.cmd(agent_id))
     try:
         while not stop.is_set():

@@ -19,7 +19,11 @@ from gcs_bearing.coordinator import follower_bearings, make_controllers
 from gcs_bearing.link import TYPE_MASK_POSITION, TYPE_MASK_VELOCITY, VehicleLink
 from gcs_bearing.mission import load_mission
 
-pytestmark = pytest.mark.skipif(not fastpath.available(), reason="fastcrc not installed")
+
+
+def test_the_fast_path_is_available_with_the_pinned_dependencies():
+    # fastcrc is a dependency (pyproject.toml): every test below runs, none is skipped.
+    assert fastpath.available()
 
 CASES = Path(__file__).resolve().parents[1] / "configs"
 f32 = st.floats(width=32, allow_nan=False, allow_infinity=False)
