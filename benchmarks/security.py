@@ -25,7 +25,7 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
 from gcs_bearing.link import VehicleLink
-from gcs_bearing.signing import harden, signing_timestamp
+from gcs_bearing.signing import codec, signing_timestamp
 from vehicle_sim.px4 import Demand, Kinematics, Px4Vehicle, Signing
 
 KEY = bytes(range(7, 39))
@@ -34,13 +34,8 @@ SYSID = 3
 HOLD = (4 << 16) | (3 << 24)
 
 
-def _mav(sysid: int, compid: int, key: bytes | None) -> Any:
-    mav = mavlink2.MAVLink(None, srcSystem=sysid, srcComponent=compid)
-    mav.robust_parsing = True
-    if key is not None:
-        harden(mav, key)
-        mav.signing.timestamp = signing_timestamp(time.time())
-    return mav
+def _mav(sysid: int, compid: int, key: bytes | None = None) -> Any:
+    return codec(sysid, compid, key)
 
 
 def _pack(mav: Any, msg: Any) -> bytes:

@@ -419,6 +419,24 @@ def harden(mav: Any, secret: bytes, *, link_id: int = 0, allow_unsigned: bool = 
     mav.check_signature = types.MethodType(_check_signature, mav)
 
 
+def codec(sysid: int, compid: int, key: bytes | None = None, *, wall_time: float | None = None) -> Any:
+    """A pymavlink MAVLink 2 codec for (sysid, compid), hardened and signing with ``key`` if given.
+
+    The signature timestamp starts at ``wall_time`` (default: now); long-lived links use
+    :func:`link_signing`, which also keeps it monotonic across restarts.
+    """
+    import time
+
+    from pymavlink.dialects.v20 import common as mavlink2
+
+    mav = mavlink2.MAVLink(None, srcSystem=sysid, srcComponent=compid)
+    mav.robust_parsing = True
+    if key is not None:
+        harden(mav, key)
+        mav.signing.timestamp = signing_timestamp(time.time() if wall_time is None else wall_time)
+    return mav
+
+
 def rejection_kind(frame: bytes | bytearray, reason: str) -> Literal["unsigned", "bad_signature"] | None:
     """Why pymavlink refused ``frame``: ``"unsigned"``, ``"bad_signature"`` (wrong key, replay,
     stale timestamp) or None when ``reason`` is not a signature refusal (CRC, length, ...)."""

@@ -35,7 +35,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 
 from gcs_bearing.link import LinkLost, PositionReceived, VehicleLink
 from gcs_bearing.mission import load_mission, parse_mission
-from gcs_bearing.signing import harden, signing_timestamp
+from gcs_bearing.signing import codec, signing_timestamp
 from gcs_bearing.transport import FleetTransport
 from vehicle_sim.fleet import SimFleet
 from vehicle_sim.px4 import MODE_OFFBOARD
@@ -51,13 +51,8 @@ THREE = [("leader", (0.0, 0.0, 3.0), None), ("leader", (6.0, 0.0, 3.0), None),
          ("follower", (3.0, 4.0, 3.0), (3.0, 3.0, 3.0))]
 
 
-def _mav(sysid: int, compid: int, key: bytes | None = None) -> mavlink2.MAVLink:
-    mav = mavlink2.MAVLink(None, srcSystem=sysid, srcComponent=compid)
-    mav.robust_parsing = True
-    if key is not None:
-        harden(mav, key)
-        mav.signing.timestamp = signing_timestamp(time.time())
-    return mav
+def _mav(sysid: int, compid: int, key: bytes | None = None) -> Any:
+    return codec(sysid, compid, key)
 
 
 def _pack(mav: mavlink2.MAVLink, msg: Any) -> bytes:
