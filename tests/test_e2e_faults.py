@@ -76,13 +76,26 @@ def test_case3_over_20pc_loss_50ms_latency_20ms_jitter_flies_on_without_a_false_
 
 
 def test_at_60pc_loss_the_fleet_holds_on_degraded_telemetry_and_ends_with_exit_3(tmp_path, children):  # noqa: F811
-    # The default control.min_link_quality (mission_copy relaxes it for sped-up runs).
-    mission, _ = mission_copy(tmp_path, "case3-mavlink.yaml", control={"min_link_quality": 0.5})
-    logdir = tmp_path / "log"
-    children.sim(mission, IMPAIRED_SPEED, "--loss", "0.6", log=tmp_path / "sim.err")
-    run = children.run(mission, IMPAIRED_SPEED, "--until", "40", "--json", "--log", logdir, log=tmp_path / "run.err")
-    code, out = finish(run, 90)
-    err = (tmp_path / "run.err").read_text()
+    # What is tested starts once the fleet forms. Getting there means every vehicle's
+    # OFFBOARD request acknowledged through 60 % loss each way (0.16 per try), which fails
+    # now and then; such a start (refused, named, exit 3 before any velocity) is flown again
+    # once on fresh ports, and the assertions below apply to the attempt that formed.
+    for attempt in range(2):
+        work = tmp_path / f"attempt{attempt}"
+        work.mkdir()
+        # The default control.min_link_quality (mission_copy relaxes it for sped-up runs).
+        mission, _ = mission_copy(work, "case3-mavlink.yaml", control={"min_link_quality": 0.5})
+        logdir = work / "log"
+        sim = children.sim(mission, IMPAIRED_SPEED, "--loss", "0.6", log=work / "sim.err")
+        run = children.run(mission, IMPAIRED_SPEED, "--until", "40", "--json", "--log", logdir,
+                           log=work / "run.err")
+        code, out = finish(run, 90)
+        err = (work / "run.err").read_text()
+        formed = "forming" in err
+        sim.terminate()
+        sim.wait(10)
+        if formed:
+            break
     assert code == 3, err[-3000:]
     assert "fleet holds" in err and "telemetry degraded" in err
     s = json.loads(out)
