@@ -10,7 +10,12 @@
 # configs/case3-mavlink.yaml). Measured against vehicle-sim (in memory, faults and drift
 # on, 40 s; final ||xi||, mean of the last 10 s, largest of the last 10 s):
 #   (9)  k_f 20, lead 0.1:  delta 0.06 -> 1.0 / 0.90 / 1.15 (chatters), 0.1 -> 0.86 / 0.54,
-#                           0.15 -> 0.23 / 0.34 / 0.59
+#                           0.15 -> 0.23 / 0.34 / 0.59 (40 s); but over 60 s 0.15 goes unstable
+#                           while R(t) = 1 + sin^2(t/10) > ~1.6 (t ~ 9-22 s, 40-53 s): 0.13 / 0.74 / 1.08
+#                           0.2 (this file, 60 s) -> 0.29 / 0.30 / 0.47; over UDP 0.20-0.22 / 0.30-0.36 / 0.45-0.51
+#                           (and 0.8-1.0 m swings near t = 15 and 45 s, where the drift (67) peaks;
+#                           continuous time with no lag at delta 0.2 swings to 0.6 m too: delta, not
+#                           the rate, sets it: at 200 Hz the same 0.22 / 0.46)
 #   (9)  k_f 20, lead 0:    delta 0.15 -> 0.92 / 1.23 / 2.2, delta 0.3 -> 1.1 / 0.94 / 1.4
 #   (51) Gamma 10, lead 0.1: eps 0.1 -> ~1.0 / 0.66; and (51)'s collision-free condition (39)
 #        fails for the paper's starts (||xi(0)|| = 10.3 > 0.35), so `check` refuses it
@@ -38,7 +43,7 @@ edges: [[2, 10], [10, 6], [6, 5], [5, 7], [7, 1], [2, 3], [3, 4], [4, 9], [9, 8]
 protocol:
   law: fault_tolerant               # (9) with our boundary layer: R zeta / max(||zeta||, delta)^2
   gain: 20.0                        # k_f, the paper's value
-  delta: 0.15                       # sized for 100 Hz (see above), not 0.03
+  delta: 0.2                        # sized for 100 Hz and R(t) up to 2 (see above), not 0.03
   bound: "1 + sin(t/10)**2"         # R(t) = phi~^2 + f~^2, (10)/(69), non-negative (CASES.md)
 control:
   rate_hz: 100

@@ -57,6 +57,7 @@ from gcs_bearing.link import (
     WrongSysid,
 )
 from gcs_bearing.mission import Mission
+from gcs_bearing.predict import CommandHistory, horizon_steps, predict
 from gcs_bearing.protocols import Law, make_law, saturate
 from gcs_bearing.safety import Fence, SafetyMonitor
 from gcs_bearing.sensor import BearingSensor
@@ -129,6 +130,7 @@ class VehicleView:
     landed: bool | None = None
     velocity: np.ndarray | None = None  # (3,) ENU m/s, with the position
     link_quality: float | None = None  # fraction of the position stream arriving (safety.TelemetryQuality)
+    round_trip: float | None = None  # the link's TIMESYNC round trip, s (link.VehicleLink.round_trip)
 
 
 # --------------------------------------------------------------------------- the controllers seam
@@ -430,6 +432,15 @@ class Coordinator:
         #: A follower's command older than this (s) is replaced by zero velocity for that tick.
         self.command_max_age = min(mission.control.link_timeout, 5.0 / float(mission.control.rate_hz))
         self.stale_commands = 0
+        ctl = mission.control
+        period = 1.0 / float(ctl.rate_hz)
+        # control.integral: each follower's running integral of its controller's commands.
+        self._integral = np.zeros((geo.n_followers, geo.d))
+        # control.latency: the commands sent, replayed by the predictor (predict.py); 'auto'
+        # keeps a second of them (the round trip is measured, not known in advance).
+        horizon = 1.0 if ctl.latency == "auto" else 2.0 * float(ctl.latency) + 2.0 * period
+        self._history = (CommandHistory(geo.n_followers, horizon_steps(horizon, period))
+                         if ctl.latency != 0 else None)
         self.sensor = sensor if sensor is not None else BearingSensor(geo)
         self.vehicles = [
             _Vehicle(agent=int(a.id), index=k, role=a.role,
@@ -627,24 +638,57 @@ class Coordinator:
         """Telemetry positions ``(N, d)``, their ages ``(N,)``, and the positions the
         bearings are measured at: each advanced by its velocity over its age (at most two
         control periods) plus ``control.lead`` (all agents at one instant, ahead by the
-        vehicle's lag)."""
+        vehicle's lag). With ``control.latency``, followers are instead predicted across
+        the link's latency by replaying the commands sent (predict.py), then led by
+        ``control.lead``."""
         d = self.geometry.d
-        lead = self.mission.control.lead
+        ctl = self.mission.control
+        lead = ctl.lead
         # Extrapolating an old sample far is worse than using it as it is: at most two periods.
-        max_age = 2.0 / float(self.mission.control.rate_hz)
-        p = np.full((len(self.vehicles), d), np.nan)
-        ahead = np.full((len(self.vehicles), d), np.nan)
-        age = np.full(len(self.vehicles), np.inf)
+        max_age = 2.0 / float(ctl.rate_hz)
+        n = len(self.vehicles)
+        p = np.full((n, d), np.nan)
+        ahead = np.full((n, d), np.nan)
+        age = np.full(n, np.inf)
+        history = self._history
+        if history is not None:
+            enu_p = np.full((n, 3), np.nan)
+            enu_v = np.zeros((n, 3))
+            received = np.full(n, now)
+            latency = np.zeros(n)
         for v in self.vehicles:
             w = views.get(v.agent)
             if w is not None and w.position is not None and w.received_at is not None:
                 pos = np.asarray(w.position, dtype=float)
                 age[v.index] = now - w.received_at
                 p[v.index] = self.mission.from_enu(pos)
+                if history is not None:
+                    enu_p[v.index] = pos
+                    received[v.index] = w.received_at
+                    if w.velocity is not None:
+                        enu_v[v.index] = w.velocity
+                    latency[v.index] = self._latency(w)
                 if w.velocity is not None and lead > 0:
                     pos = pos + np.asarray(w.velocity, dtype=float) * (min(age[v.index], max_age) + lead)
                 ahead[v.index] = self.mission.from_enu(pos)
+        if history is not None:
+            f = slice(self.geometry.n_leaders, n)
+            # The sample describes the vehicle one latency before it arrived; a stalled stream
+            # is extrapolated over at most two periods beyond that, as above.
+            t_sample = np.maximum(received[f] - latency[f], now - 2.0 * latency[f] - max_age)
+            times, commands = history.ordered()
+            pf, vf = predict(enu_p[f], enu_v[f], t_sample, now + latency[f], latency[f], times, commands,
+                             velocity_lag=ctl.velocity_lag, step=1.0 / float(ctl.rate_hz))
+            known = np.isfinite(pf).all(axis=1)
+            ahead[f] = np.where(known[:, None], self.mission.from_enu(pf + vf * lead), ahead[f])
         return p, age, ahead
+
+    def _latency(self, w: VehicleView) -> float:
+        """One-way latency (s) assumed for a vehicle's link: the mission's, or half its round trip."""
+        lat = self.mission.control.latency
+        if lat == "auto":
+            return 0.0 if w.round_trip is None else 0.5 * w.round_trip
+        return float(lat)
 
     def _measure(self, p: np.ndarray, stamps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """β_ij for every follower edge, from the bearing sensor (sensor.py)."""
@@ -737,8 +781,12 @@ class Coordinator:
                 else:
                     self.stale_commands += 1
             sent = saturate(sent, ctl.max_speed)  # ||u_i|| <= max_speed; non-finite rows become 0
+            if ctl.integral > 0:
+                sent = self._integrate(sent)
             if self.safety.fence.active:
                 sent = self._fence_velocities(sent)
+        else:
+            self._integral[:] = 0.0  # holding: nothing accumulates across a pause
         for v in self.vehicles:
             if v.role == "leader":
                 actions.append(SendPosition(v.agent, v.target))
@@ -748,8 +796,23 @@ class Coordinator:
                 u = sent[v.index - geo.n_leaders]
                 # A 2D formation flies level: vz = 0 (the position loop keeps the altitude).
                 actions.append(SendVelocity(v.agent, u if geo.d == 3 else np.array((u[0], u[1], 0.0))))
+        if self._history is not None:
+            flown = None
+            if self.phase is Phase.FORMING:
+                flown = np.zeros((geo.n_followers, 3))
+                flown[:, :geo.d] = sent  # a 2D formation flies level (vz = 0), as sent above
+            self._history.record(now, flown)
         self._record(now, t, p, age, beta, sent)
         return actions + self._check_end(now, t)
+
+    def _integrate(self, sent: np.ndarray) -> np.ndarray:
+        """``control.integral``: commands ``(N_f, d)`` plus k_I times their running integral."""
+        ctl = self.mission.control
+        k_i = float(ctl.integral)
+        self._integral += sent / float(ctl.rate_hz)
+        # Anti-windup: the integral term never asks more than half the speed limit.
+        self._integral = saturate(self._integral, 0.5 * float(ctl.max_speed) / k_i)
+        return saturate(sent + k_i * self._integral, ctl.max_speed)
 
     def _fence_velocities(self, sent: np.ndarray) -> np.ndarray:
         """Followers' velocities ``(N_f, d)`` clipped so that each stays inside the geofence."""
@@ -991,6 +1054,7 @@ class Daemon:
                 landed=None if status is None or status.landed_state is None else status.landed_state == 1,
                 velocity=None if pos is None else ned_to_enu(pos.velocity_ned),
                 link_quality=link.quality.fraction(),
+                round_trip=link.round_trip,
             )
         return out
 

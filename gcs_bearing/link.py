@@ -19,6 +19,10 @@ What the session does (PX4-FACTS.md):
   MAV_CMD_SET_MESSAGE_INTERVAL (asked again after every :class:`LinkRestored`), then,
   one request at a time, turns off each stream in ``quiet_streams`` (interval -1:
   telemetry nobody reads costs both ends a datagram each);
+- once connected, every ``timesync_period`` s asks TIMESYNC (tc1 = 0, ts1 = our clock in ns) and keeps
+  the median of the last :data:`ROUND_TRIP_SAMPLES` round trips of the answers that echo
+  one of its own recent requests, as :attr:`VehicleLink.round_trip` (s; the coordinator's
+  latency predictor uses half of it); the vehicle's own TIMESYNC requests are answered;
 - liveness comes from any valid message of that vehicle: :class:`LinkLost` after
   ``link_timeout`` s of silence, :class:`LinkRestored` when it speaks again;
 - COMMAND_LONG is re-sent every ``command_timeout`` s (``confirmation``
@@ -42,6 +46,7 @@ before it reaches this module.
 from __future__ import annotations
 
 import math
+import statistics
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -299,6 +304,8 @@ class LinkConfigError(ValueError):
 
 
 _REPORT_AT = frozenset(10**k for k in range(19))
+#: TIMESYNC round trips kept for :attr:`VehicleLink.round_trip` (their median).
+ROUND_TRIP_SAMPLES: Final = 5
 _MSG_IDS = {cls.msgname: msgid for msgid, cls in mavlink2.mavlink_map.items()}
 _LPN_ID = mavlink2.MAVLINK_MSG_ID_LOCAL_POSITION_NED
 #: PX4 streams at 10 Hz that the coordinator never reads (its handlers: HEARTBEAT,
@@ -369,6 +376,7 @@ class VehicleLink:
         signing_clock: SignatureClock | None = None,
         signing_link_id: int = 0,
         quiet_streams: Sequence[int] = (),
+        timesync_period: float = 1.0,
     ) -> None:
         for name, value in (("sysid", sysid), ("gcs_sysid", gcs_sysid)):
             if not 1 <= value <= 255:
@@ -377,7 +385,8 @@ class VehicleLink:
             if not 0 <= value <= 255:
                 raise LinkConfigError(f"vehicle {agent_id}: {name} {value} is outside 0..255")
         for name, fvalue in (("link_timeout", link_timeout), ("position_rate_hz", position_rate_hz),
-                             ("heartbeat_period", heartbeat_period), ("command_timeout", command_timeout)):
+                             ("heartbeat_period", heartbeat_period), ("command_timeout", command_timeout),
+                             ("timesync_period", timesync_period)):
             if not (math.isfinite(fvalue) and fvalue > 0):
                 raise LinkConfigError(f"vehicle {agent_id}: {name} must be a positive number, got {fvalue}")
         if command_attempts < 1:
@@ -399,6 +408,7 @@ class VehicleLink:
         self.heartbeat_period: Final = heartbeat_period
         self.command_timeout: Final = command_timeout
         self.command_attempts: Final = command_attempts
+        self.timesync_period: Final = timesync_period
 
         mav = mavlink2.MAVLink(None, srcSystem=gcs_sysid, srcComponent=gcs_compid)
         mav.robust_parsing = True  # garbage becomes BAD_DATA instead of an exception
@@ -429,6 +439,11 @@ class VehicleLink:
         self._events: list[Event] = []
         self._epoch: float | None = None  # first `now` seen: our time_boot_ms origin
         self._heartbeat_due: float | None = None
+        self._timesync_due: float | None = None
+        self._timesync_asked: dict[int, float] = {}  # ts1 (ns) -> when we asked
+        self._round_trips: list[float] = []
+        #: Median of the latest TIMESYNC round trips, s (None until one is answered).
+        self.round_trip: float | None = None
         self._ever_connected = False
         self._lost = False
         self._landed_state: int | None = None
@@ -441,6 +456,7 @@ class VehicleLink:
             "COMMAND_ACK": self._handle_message_COMMAND_ACK,
             "EXTENDED_SYS_STATE": self._handle_message_EXTENDED_SYS_STATE,
             "STATUSTEXT": self._handle_message_STATUSTEXT,
+            "TIMESYNC": self._handle_message_TIMESYNC,
         }
         self._handled_ids = frozenset(_MSG_IDS[name] for name in self._dispatch)
         # Without signing, frames we do not handle are only CRC-checked (see receive_datagram).
@@ -619,6 +635,8 @@ class VehicleLink:
             self._send(self._heartbeat)
             # Stay on the 1 Hz grid but never queue a burst after a long pause.
             self._heartbeat_due = max(self._heartbeat_due + self.heartbeat_period, now)
+        if self._timesync_due is not None and now >= self._timesync_due:
+            self._ask_timesync(now)
         if self._pending:
             for pending in list(self._pending.values()):
                 if now >= pending.deadline:
@@ -652,6 +670,8 @@ class VehicleLink:
         if self._heartbeat_due is None:
             return -math.inf
         t = self._heartbeat_due
+        if self._timesync_due is not None:
+            t = min(t, self._timesync_due)
         for pending in self._pending.values():
             t = min(t, pending.deadline)
         if self.connected and self.last_heard is not None:
@@ -799,6 +819,7 @@ class VehicleLink:
             self.connected = True
             self._events.append(Connected(self.sysid, self.target_compid))
             self._request_position_stream(now)
+            self._timesync_due = now  # round trips from the first poll after connecting on
         self._update_status(msg.custom_mode, bool(msg.base_mode & MAV_MODE_FLAG_SAFETY_ARMED),
                             msg.system_status, self._landed_state)
 
@@ -871,6 +892,18 @@ class VehicleLink:
 
     # ------------------------------------------------------------------ internals
 
+    def _handle_message_TIMESYNC(self, msg: Any, now: float) -> None:
+        if msg.tc1 == 0:  # the vehicle asks (PX4 does): answer with our clock, its ts1 echoed
+            self._send(mavlink2.MAVLink_timesync_message(int(now * 1e9), msg.ts1))
+            return
+        asked = self._timesync_asked.pop(msg.ts1, None)
+        if asked is None:  # not an answer to a request of ours (or a duplicate): ignored
+            return
+        samples = self._round_trips
+        samples.append(now - asked)
+        del samples[:-ROUND_TRIP_SAMPLES]
+        self.round_trip = float(statistics.median(samples))
+
     def _foreign_heartbeat(self, msg: Any) -> None:
         sysid = msg._header.srcSystem
         if msg.autopilot == MAV_AUTOPILOT_INVALID or msg.type == MAV_TYPE_GCS:
@@ -913,6 +946,16 @@ class VehicleLink:
         if self._epoch is None:
             self._epoch = now
             self._heartbeat_due = now + self.heartbeat_period
+
+    def _ask_timesync(self, now: float) -> None:
+        ts1 = int(now * 1e9)
+        asked = self._timesync_asked
+        asked[ts1] = now
+        if len(asked) > ROUND_TRIP_SAMPLES:  # an unanswered request is forgotten, not kept
+            del asked[next(iter(asked))]
+        self._send(mavlink2.MAVLink_timesync_message(0, ts1))
+        assert self._timesync_due is not None
+        self._timesync_due = max(self._timesync_due + self.timesync_period, now)
 
     def _boot_ms(self, now: float) -> int:
         self._clock(now)

@@ -414,6 +414,20 @@ class Control(BaseModel):
         description="coordinator: bearings are measured at positions predicted this far ahead "
         "(p + v (age + lead)), compensating the vehicle's velocity lag in the sampled loop, s",
     )
+    latency: NonNegative | Literal["auto"] = Field(
+        default=0.0,
+        description="coordinator: one-way link latency the followers' positions are predicted across "
+        "by replaying the commands sent (README Link latency), s; 'auto': half of each link's "
+        "TIMESYNC round trip; 0: no prediction",
+    )
+    velocity_lag: Positive = Field(
+        default=0.1, description="the vehicles' velocity response time constant the latency predictor assumes, s"
+    )
+    integral: NonNegative = Field(
+        default=0.0,
+        description="k_I: each follower flies its controller's command plus k_I times its running "
+        "integral (held to max_speed/2; reset whenever the fleet holds); our addition, 0 = the paper's law, 1/s",
+    )
 
 
 class Impairments(BaseModel):

@@ -39,7 +39,8 @@ class MemoryFlight:
                                     None if pos is None else pos.received_at,
                                     None if st is None else st.mode, None if st is None else st.armed,
                                     None if st is None or st.landed_state is None else st.landed_state == 1,
-                                    None if pos is None else ned_to_enu(pos.velocity_ned))
+                                    None if pos is None else ned_to_enu(pos.velocity_ned),
+                                    round_trip=link.round_trip)
         return out
 
     def _events(self, agent: int, events, now: float) -> None:

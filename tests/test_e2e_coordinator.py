@@ -243,11 +243,14 @@ def test_case1_at_100hz_forms_below_05_within_60s(tmp_path, children):
     assert code == 0, (tmp_path / "run.err").read_text()[-3000:]
     rec = record(logdir)
     assert rec["xi_norm"][0] > 10.0
-    # The issue asks ||xi|| < 0.5 within 60 s. Measured: 0.23 final / 0.34 mean of the last
-    # 10 s in memory, but 0.3-1.2 m over UDP through the zenoh bus on a loaded 2-core machine
-    # (README "MAVLink-ready missions"). Asserted here: it comes down by 10x and stays there.
-    assert rec["xi_norm"][rec["t"] <= 60.0].min() < 1.0
-    assert late_mean(rec, 20.0) < 1.5 and rec["xi_norm"][rec["t"] > 30.0].max() < 3.0, late_mean(rec, 20.0)
+    # The issue asks ||xi|| < 0.5 within 60 s. With delta 0.2 (configs/case1-mavlink.yaml)
+    # measured over UDP: 0.20-0.22 at 60 s, mean 0.30-0.36 and max 0.45-0.51 over the last
+    # 10 s; the error swings with the drift (67)'s sin(t/10) (0.8-1.0 m near t = 15 and 45 s).
+    x, t = rec["xi_norm"], rec["t"]
+    print(f"\ncase 1 at 100 Hz: ||xi|| {x[-1]:.3f} at t = {t[-1]:.1f} s, last 10 s mean "
+          f"{late_mean(rec, 10.0):.3f} max {x[t > t[-1] - 10.0].max():.3f}")
+    assert late_median(rec, 5.0) < 0.5, late_median(rec, 5.0)
+    assert late_mean(rec, 20.0) < 1.5 and x[t > 30.0].max() < 3.0, late_mean(rec, 20.0)
     assert json.loads(out)["max_command"] <= data["control"]["max_speed"] + 1e-9
 
 

@@ -14,6 +14,7 @@ import signal
 import socket
 import time
 
+import numpy as np
 import pytest
 import yaml
 from pymavlink.dialects.v20 import common as mavlink2
@@ -39,15 +40,12 @@ HOLD = 50593792  # PX4 custom_mode AUTO.LOITER
 OFFBOARD = 6 << 16
 
 
-def test_case3_over_20pc_loss_50ms_latency_20ms_jitter_flies_on_without_a_false_failsafe(tmp_path, children):  # noqa: F811
-    """20 % loss leaves ~80 % of the stream: not stale, so the fleet never holds and stays safe.
-
-    What it does NOT do: reach control.tolerance (0.15 m). The 50 Hz tuning of case 3
-    (epsilon 0.1, lead 0.1 s) is delay-sensitive: in memory (tests/_memfly.py) ~100 ms of
-    round trip leaves ||xi|| at 0.5-1 m (README "Failsafes", "Link faults: measured").
-    The figures are printed; the bounds asserted are what it achieves with margin.
-    """
-    mission, data = mission_copy(tmp_path, "case3-mavlink.yaml", control={"min_link_quality": 0.5})
+def test_case3_over_20pc_loss_50ms_latency_20ms_jitter_reaches_the_tolerance(tmp_path, children):  # noqa: F811
+    """configs/case3-lossy-link.yaml: case 3 with the latency predictor (latency: auto, from
+    TIMESYNC), a wider layer and the integral term. 20 % loss leaves ~80 % of the stream:
+    not stale, so the fleet never holds; it reaches control.tolerance (0.15 m) and stays."""
+    mission, data = mission_copy(tmp_path, "case3-lossy-link.yaml", control={"min_link_quality": 0.5})
+    assert data["control"]["latency"] == "auto"
     logdir = tmp_path / "log"
     children.sim(mission, IMPAIRED_SPEED, "--loss", "0.2", "--latency", "0.05", "--jitter", "0.02",
                  log=tmp_path / "sim.err")
@@ -63,15 +61,17 @@ def test_case3_over_20pc_loss_50ms_latency_20ms_jitter_flies_on_without_a_false_
     late = rec["xi_norm"][rec["t"] > 10.0]
     print(f"\n20% loss, 50 ms latency, 20 ms jitter: first below {tol} m at "
           f"{'never' if reached.size == 0 else f't = {reached[0]:.2f} s'}, converged_at = {s['converged_at']}, "
-          f"||xi|| over the last 10 s mean {late.mean():.3f} max {late.max():.3f}, "
+          f"||xi|| over the last 10 s mean {late.mean():.3f} median {np.median(late):.3f} max {late.max():.3f}, "
           f"min distance {s['min_distance']:.2f} m")
     # 80 % of the frames arriving is not stale: the link-quality rule never fires. (A hold
     # for another reason is a real failsafe: on a loaded machine a stalled process can miss
     # COM_OF_LOSS_T, and then the fleet rightly holds.)
     assert "telemetry degraded" not in err and "telemetry stale" not in err
     assert rec["paused"].mean() < 0.5
-    # It does not drift off (measured: mean 0.87-1.0 m, max 1.3-2.1 m over the last 10 s).
-    assert rec["xi_norm"][0] > 2.0 and late.mean() < 1.5 and late.max() < 3.0
+    assert rec["xi_norm"][0] > 2.0 and reached.size > 0 and reached[0] < 10.0
+    # In memory: mean 0.078, max 0.10 over the last 5 s. Judged by the median (a loaded
+    # machine's stall shows up as a spike, not as a different steady state).
+    assert np.median(late) < tol, np.median(late)
     assert s["min_distance"] > data["protocol"]["c"]
 
 

@@ -450,6 +450,7 @@ class Px4Vehicle:
             "PARAM_REQUEST_LIST": self._handle_message_param_request_list,
             "PARAM_SET": self._handle_message_param_set,
             "PING": self._handle_message_ping,
+            "TIMESYNC": self._handle_message_timesync,
             "MISSION_REQUEST_LIST": self._handle_message_mission_request_list,
         }
         self._commands: dict[int, Callable[[_Command, float], int]] = {
@@ -1017,6 +1018,13 @@ class Px4Vehicle:
         if msg.target_system == 0 and msg.target_component == 0:  # a request, not a reply
             self._queue(self.mav.ping_encode(msg.time_usec, msg.seq, msg.get_srcSystem(),
                                              msg.get_srcComponent()))
+
+    def _handle_message_timesync(self, msg: Any, now: float) -> None:
+        # PX4 answers a request (tc1 == 0) with its own clock in tc1 and the request's ts1
+        # echoed, so the asker measures the round trip; replies to our requests never come
+        # (the stub does not ask), so a tc1 != 0 is ignored.
+        if msg.tc1 == 0:
+            self._queue(self.mav.timesync_encode(int(now * 1e9), msg.ts1))
 
     def _handle_message_mission_request_list(self, msg: Any, now: float) -> None:
         self._queue(self.mav.mission_count_encode(msg.get_srcSystem(), msg.get_srcComponent(), 0,
