@@ -117,20 +117,32 @@ def _use_uvloop() -> str:
 # --------------------------------------------------------------------------- the coordinator child
 
 
-def coordinator_child(mission_path: str, out: str, warmup: float, seconds: float, sim_pid: int) -> None:
+def coordinator_child(mission_path: str, out: str, warmup: float, seconds: float, sim_pid: int,
+                      owns: str = "", listen: str = "", connect: str = "") -> None:
+    """``owns`` (``run --owns``), ``listen``/``connect`` (``--bus-listen/--bus-connect``): one of
+    several coordinators sharing the fleet (``--coordinators K``)."""
     from gcs_bearing.agent import BusControllers
     from gcs_bearing.coordinator import Daemon, SequenceConfig
     from gcs_bearing.mission import load_mission
+    from gcs_bearing.peers import parse_owned
 
     loop_kind = _use_uvloop()
     mission = load_mission(mission_path)
-    ports = {mission.endpoint(a.id)[2] for a in mission.agents}
-    sim_ports = {mission.sim_port(a.id) for a in mission.agents}
+    if listen or connect:
+        z = mission.bus.zenoh.model_copy(update={"listen": [listen] if listen else [],
+                                                 "connect": [connect] if connect else []})
+        mission = mission.model_copy(update={"bus": mission.bus.model_copy(update={"zenoh": z})})
+    owned = parse_owned(owns, [a.id for a in mission.agents]) if owns else None
+    mine = [a for a in mission.agents if owned is None or a.id in owned]
+    ports = {mission.endpoint(a.id)[2] for a in mine}
+    sim_ports = {mission.sim_port(a.id) for a in mine}
     # `run --batched-controllers` (one vectorised law evaluation per tick); LOOP_BUS=subscriptions
     # measures `run`'s default instead: one controller per follower behind its own subscription.
-    bus = BusControllers(mission, batched=os.environ.get("LOOP_BUS", "batched") != "subscriptions")
+    bus = BusControllers(mission, batched=os.environ.get("LOOP_BUS", "batched") != "subscriptions",
+                         followers=owned)
     config = SequenceConfig(discovery_timeout=60.0, prepare_timeout=180.0, max_attempts=30)
-    daemon = Daemon(mission, until=warmup + seconds + 1.0, bus=bus, keep_stats=True, config=config)
+    daemon = Daemon(mission, until=warmup + seconds + 1.0, bus=bus, keep_stats=True, config=config,
+                    owned=owned)
     st = daemon.stats
 
     def snapshot() -> dict[str, Any]:
@@ -420,6 +432,67 @@ def measure(n: int, rate: float, seconds: float, warmup: float, with_mavsdk: boo
         return result
 
 
+def free_tcp_port() -> int:
+    import socket  # noqa: PLC0415
+
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
+        sock.bind(("127.0.0.1", 0))
+        return sock.getsockname()[1]
+
+
+def measure_split(n: int, k: int, rate: float, seconds: float, warmup: float) -> dict[str, Any]:
+    """The fleet of ``measure`` split into ``k`` contiguous id ranges, one coordinator each."""
+    with tempfile.TemporaryDirectory() as tmpdir:
+        tmp = Path(tmpdir)
+        base, sim_base = free_port_block(range(1, n + 1))
+        ports = [free_tcp_port() for _ in range(k)]
+        data = swarm_mission(n, rate_hz=rate, base_port=base, sim_base_port=sim_base,
+                             prefix=f"bench/split{os.getpid()}_{n}")
+        data["control"]["grace"] = 30.0
+        data["control"]["link_timeout"] = 2.0
+        path = tmp / f"swarm-{n}.yaml"
+        path.write_text(yaml.safe_dump(data, sort_keys=False))
+        bounds = [round(n * c / k) for c in range(k + 1)]
+        with SimProcess(path, ready_timeout=120.0) as sim:
+            procs = []
+            for c in range(k):
+                out = tmp / f"coordinator{c}.json"
+                owns = f"{bounds[c] + 1}-{bounds[c + 1]}"
+                connect = f"tcp/127.0.0.1:{ports[0]}" if c else ""
+                cmd = [sys.executable, str(Path(__file__).resolve()), "--child", "coordinator", str(path), str(out),
+                       str(warmup), str(seconds), str(sim.pid), owns, f"tcp/127.0.0.1:{ports[c]}", connect]
+                procs.append((out, subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                                                    stderr=open(tmp / f"coordinator{c}.err", "w"))))  # noqa: SIM115
+            parts = []
+            for c, (out, proc) in enumerate(procs):
+                try:
+                    proc.wait(timeout=warmup + seconds + 240.0)
+                except subprocess.TimeoutExpired:
+                    proc.kill()
+                    proc.wait()
+                if not out.exists():
+                    tail = (tmp / f"coordinator{c}.err").read_text()[-2000:]
+                    raise RuntimeError(f"coordinator {c} exited {proc.returncode} without a result:\n{tail}")
+                parts.append(json.loads(out.read_text()))
+    if not all("cpu_us_per_vehicle_s" in p for p in parts):
+        return {"vehicles": n, "coordinators": k, "error": "a coordinator never reached its window", "parts": parts}
+    cpu = sum(p["coordinator_cpu"] for p in parts)
+    return {
+        "vehicles": n, "coordinators": k, "rate_hz": rate, "seconds": seconds,
+        "achieved_rate_hz": min(p["achieved_rate_hz"] for p in parts),
+        "min_rate_hz": min(p["min_rate_hz"] for p in parts),
+        "p50_tick_to_wire_ms": max(p["p50_tick_to_wire_ms"] for p in parts),
+        "p99_tick_to_wire_ms": max(p["p99_tick_to_wire_ms"] for p in parts),
+        "p99_telemetry_age_ms": max(p["p99_telemetry_age_ms"] for p in parts),
+        "setpoint_loss": max(p["setpoint_loss"] for p in parts),
+        "telemetry_loss": max(p["telemetry_loss"] for p in parts),
+        "coordinator_cpu": cpu, "stub_cpu": parts[0]["stub_cpu"],
+        "cpu_us_per_vehicle_s": cpu / n * 1e6, "cpu_us_per_vehicle_tick": cpu / n * 1e6 / rate,
+        "formation_error": parts[0]["formation_error"], "exit": [p["exit"] for p in parts],
+        "load_avg": os.getloadavg()[0], "parts": parts,
+    }
+
+
 def _fmt(x: Any, spec: str) -> str:
     return "—" if x is None or (isinstance(x, float) and math.isnan(x)) else format(x, spec)
 
@@ -475,8 +548,10 @@ def plot(rows: list[dict[str, Any]], path: Path) -> None:
 def main() -> None:
     if len(sys.argv) > 1 and sys.argv[1] == "--child":
         kind, mission, out, warmup, seconds, sim_pid = sys.argv[2:8]
-        fn = coordinator_child if kind == "coordinator" else mavsdk_child
-        fn(mission, out, float(warmup), float(seconds), int(sim_pid))
+        if kind == "coordinator":
+            coordinator_child(mission, out, float(warmup), float(seconds), int(sim_pid), *sys.argv[8:11])
+        else:
+            mavsdk_child(mission, out, float(warmup), float(seconds), int(sim_pid))
         return
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--vehicles", type=int, default=100)
@@ -492,7 +567,14 @@ def main() -> None:
     ap.add_argument("--sizes", type=int, nargs="+", default=list(CURVE_SIZES), help="N for --curve")
     ap.add_argument("--mavsdk-max", type=int, default=300, help="--curve: largest N driven with MAVSDK")
     ap.add_argument("--json", action="store_true", help="print one JSON object")
+    ap.add_argument("--coordinators", type=int, default=1, metavar="K",
+                    help="split the fleet over K coordinator processes sharing the zenoh bus (run --owns); "
+                         "prints the combined figures and each coordinator's")
     args = ap.parse_args()
+    if args.coordinators > 1:
+        r = measure_split(args.vehicles, args.coordinators, args.rate, args.seconds, args.warmup)
+        print(json.dumps(r) if args.json else table([r]), flush=True)
+        return
     if args.curve is None:
         r = measure(args.vehicles, args.rate, args.seconds, args.warmup, args.mavsdk, args.pin, args.nice)
         print(json.dumps(r) if args.json else table([r]), flush=True)

@@ -23,7 +23,7 @@ import logging
 import signal
 import threading
 import time
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Collection, Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -192,7 +192,9 @@ class BusControllers:
     """
 
     def __init__(self, mission: Mission, *, distributed: bool = False, speed: float = 1.0,
-                 answer_timeout: float | None = None, batched: bool | None = None) -> None:
+                 answer_timeout: float | None = None, batched: bool | None = None,
+                 followers: Collection[int] | None = None) -> None:
+        """``followers``: the followers this coordinator flies (``run --owns``; default all)."""
         self.mission = mission
         self.keys = Keys(mission.bus.prefix)
         self.distributed = distributed
@@ -204,7 +206,8 @@ class BusControllers:
         if distributed and self.batched:
             raise ValueError("batched controllers run embedded; a distributed run has one agent per follower")
         self.speed = float(speed)
-        self.followers = [a.id for a in mission.followers]
+        owned = None if followers is None else {int(f) for f in followers}
+        self.followers = [a.id for a in mission.followers if owned is None or a.id in owned]
         self.session = open_session(mission.bus)
         # Commands arrive on zenoh's threads; ``commands()`` waits for the current
         # tick's answers on this condition (the laws take microseconds, so the
@@ -231,7 +234,7 @@ class BusControllers:
         self.cores: list[AgentCore] = []
         self.batch: BatchedControllers | None = None
         if self.batched:
-            self.batch = BatchedControllers(make_controllers(mission))
+            self.batch = BatchedControllers(self._controllers())
             d = mission.dimension
             # Declared publishers: a put on one costs a third of a session.put of the key string.
             self._bearing_pubs = [self.session.declare_publisher(self.keys.bearing(int(i), int(j)))
@@ -248,11 +251,15 @@ class BusControllers:
             self._cmd_batch = CommandBatch(self.batch.followers, d)
         elif not distributed:
             stale = 2.0 / (mission.control.rate_hz * self.speed)
-            for controller in make_controllers(mission):
+            for controller in self._controllers():
                 core = AgentCore(controller, stale)
                 self.cores.append(core)
                 self._subs.append(self.session.declare_subscriber(
                     self.keys.bearings_of(core.follower), self._agent_callback(core)))
+
+    def _controllers(self) -> list[FollowerController]:
+        mine = set(self.followers)
+        return [c for c in make_controllers(self.mission) if c.follower in mine]
 
     def _on_command(self, sample: object) -> None:
         self._cmd_inbox.on_sample(sample)

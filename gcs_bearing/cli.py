@@ -351,7 +351,24 @@ def _simulation_plots(mission: Mission, result: Any, other: Any, compare: str | 
 # --------------------------------------------------------------------------- run, demo, plot
 
 
-def _open_bus(mission: Mission, *, distributed: bool, speed: float, batched: bool = False) -> Any:
+def _bus_override(mission: Mission, listen: list[str] | None, connect: list[str] | None) -> Mission:
+    """The mission with its zenoh endpoints replaced from the command line (validated again)."""
+    if not listen and not connect:
+        return mission
+    z = mission.bus.zenoh.model_dump()
+    if listen:
+        z["listen"] = list(listen)
+    if connect:
+        z["connect"] = list(connect)
+    try:
+        zenoh_cfg = type(mission.bus.zenoh).model_validate(z)
+    except ValueError as exc:
+        raise fail(f"--bus-listen/--bus-connect: {exc}") from None
+    return mission.model_copy(update={"bus": mission.bus.model_copy(update={"zenoh": zenoh_cfg})})
+
+
+def _open_bus(mission: Mission, *, distributed: bool, speed: float, batched: bool = False,
+              owned: frozenset[int] | None = None) -> Any:
     """The zenoh bus between the tick loop and the followers' controllers (issue 5).
 
     Embedded (the default) runs every controller in this process, but behind its
@@ -364,7 +381,7 @@ def _open_bus(mission: Mission, *, distributed: bool, speed: float, batched: boo
 
     try:
         bus = BusControllers(mission, distributed=distributed, speed=speed,
-                             batched=False if distributed else batched)
+                             batched=False if distributed else batched, followers=owned)
     except RuntimeError as exc:
         raise fail(f"bus: {exc}") from None
     if distributed:
@@ -377,12 +394,13 @@ def _open_bus(mission: Mission, *, distributed: bool, speed: float, batched: boo
 
 
 def _fly(mission: Mission, *, until: float | None, speed: float, log_dir: Path | None,
-         quiet: bool, bus: Any = None, distributed: bool = False, batched: bool = False) -> Any:
+         quiet: bool, bus: Any = None, distributed: bool = False, batched: bool = False,
+         owned: frozenset[int] | None = None) -> Any:
     """Run the coordinator daemon once; returns its Summary (exit code inside)."""
     if bus is None:
-        bus = _open_bus(mission, distributed=distributed, speed=speed, batched=batched)
+        bus = _open_bus(mission, distributed=distributed, speed=speed, batched=batched, owned=owned)
         try:
-            return _fly(mission, until=until, speed=speed, log_dir=log_dir, quiet=quiet, bus=bus)
+            return _fly(mission, until=until, speed=speed, log_dir=log_dir, quiet=quiet, bus=bus, owned=owned)
         finally:
             bus.close()
     from gcs_bearing.coordinator import Daemon
@@ -397,7 +415,8 @@ def _fly(mission: Mission, *, until: float | None, speed: float, log_dir: Path |
         recorder = RunRecorder(mission)
     view = make_view(False if quiet else None)
     try:  # a bad signing key or state directory (SigningError, LinkConfigError) is bad input
-        daemon = Daemon(mission, until=until, speed=speed, bus=bus, view=view, tlog=tlog, recorder=recorder)
+        daemon = Daemon(mission, until=until, speed=speed, bus=bus, view=view, tlog=tlog, recorder=recorder,
+                        owned=owned)
     except ValueError as exc:
         if tlog is not None:
             tlog.close()
@@ -476,20 +495,35 @@ def run(
                                  help="large fleets: evaluate every embedded follower's law in one vectorised "
                                       "call (bearings and commands are still published on the bus) instead of "
                                       "one bus subscriber per follower"),
+    owns: str | None = typer.Option(None, "--owns", metavar="IDS",
+                                    help="fly only these agents' MAVLink links, e.g. 1-150 or 1,3,4; other "
+                                         "coordinators of the same mission own the rest (they share the bus)"),
+    bus_listen: list[str] | None = typer.Option(None, "--bus-listen", metavar="ENDPOINT",
+                                                help="zenoh listen endpoint(s) instead of the mission's bus.zenoh.listen"),
+    bus_connect: list[str] | None = typer.Option(None, "--bus-connect", metavar="ENDPOINT",
+                                                 help="zenoh endpoint(s) to connect to instead of bus.zenoh.connect"),
 ) -> None:
     """The coordinator daemon: fly the mission's vehicles into formation over MAVLink.
 
     Exit 0 done, 2 bad input, 3 a vehicle was missing, lost or failed (named on stderr),
     130 interrupted (every vehicle switched to Hold first).
     """
-    mission = mission_or_exit(mission_path)
+    mission = _bus_override(mission_or_exit(mission_path), bus_listen, bus_connect)
     _refuse_unflyable(mission, mission_path, force)
+    owned = None
+    if owns is not None:
+        from gcs_bearing.peers import parse_owned
+
+        try:
+            owned = parse_owned(owns, [int(a.id) for a in mission.agents])
+        except ValueError as exc:
+            raise fail(f"{mission_path}: {exc}") from None
     if until is None and mission.control.settle_time is None:
         _echo_warning("neither --until nor control.settle_time is set: flying until interrupted")
     if batched and distributed:
         raise fail("--batched-controllers runs the controllers here; --distributed runs none here")
     summary = _fly(mission, until=until, speed=speed, log_dir=log_dir, quiet=quiet, distributed=distributed,
-                   batched=batched)
+                   batched=batched, owned=owned)
     _finish_run(summary, mission, json_out, log_dir)
     if summary.exit_code != EXIT_OK:
         raise fail(summary.reason, summary.exit_code)

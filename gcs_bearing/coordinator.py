@@ -34,7 +34,7 @@ from __future__ import annotations
 import enum
 import math
 import time
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Collection, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Protocol as TypingProtocol
 
@@ -57,6 +57,7 @@ from gcs_bearing.link import (
     WrongSysid,
 )
 from gcs_bearing.mission import Mission
+from gcs_bearing.peers import PeerBus, PeerVehicles
 from gcs_bearing.predict import CommandHistory, horizon_steps, predict
 from gcs_bearing.protocols import Law, make_law, saturate
 from gcs_bearing.safety import Fence, SafetyMonitor
@@ -418,7 +419,11 @@ class Coordinator:
     """
 
     def __init__(self, mission: Mission, bus: ControllerBus, *, until: float | None = None,
-                 config: SequenceConfig | None = None, sensor: BearingSensor | None = None) -> None:
+                 config: SequenceConfig | None = None, sensor: BearingSensor | None = None,
+                 owned: Collection[int] | None = None) -> None:
+        """``owned``: the agents whose links this coordinator drives (``run --owns``; default all).
+        The others' views come from their coordinators (peers.py); no action is ever
+        addressed to them, and only the owned followers' bearings go to ``bus``."""
         self.mission = mission
         self.bus = bus
         self.until = until
@@ -428,7 +433,11 @@ class Coordinator:
         self.ids = geo.ids
         self.law_name = mission.protocol.law
         self.pairs, self.owner = formation.follower_edges(geo.edges, geo.n_leaders)
-        self._slices = follower_slices(self.ids, self.pairs)
+        all_ids = frozenset(int(i) for i in self.ids)
+        self.owned = all_ids if owned is None else frozenset(int(a) for a in owned)
+        if not self.owned <= all_ids:
+            raise ValueError(f"owned agent(s) {sorted(self.owned - all_ids)} are not in the mission")
+        self._slices = [sl for sl in follower_slices(self.ids, self.pairs) if sl[0] in self.owned]
         #: A follower's command older than this (s) is replaced by zero velocity for that tick.
         self.command_max_age = min(mission.control.link_timeout, 5.0 / float(mission.control.rate_hz))
         self.stale_commands = 0
@@ -548,6 +557,13 @@ class Coordinator:
 
     def step(self, now: float, views: Mapping[int, VehicleView]) -> list[Action]:
         """One control tick at coordinator time ``now``."""
+        actions = self._step(now, views)
+        if len(self.owned) == len(self.vehicles):
+            return actions
+        owned = self.owned
+        return [a for a in actions if isinstance(a, Finished) or a.agent in owned]
+
+    def _step(self, now: float, views: Mapping[int, VehicleView]) -> list[Action]:
         if self.started_at is None:
             self.started_at = now
         for v in self.vehicles:
@@ -576,6 +592,9 @@ class Coordinator:
         if now - self.started_at > self.config.discovery_timeout:
             parts = []
             for agent in missing:
+                if agent not in self.owned:
+                    parts.append(f"agent {agent} (another coordinator's): no state from it on the bus")
+                    continue
                 scheme, host, port = self.mission.endpoint(agent)
                 w = views.get(agent)
                 heard = "nothing" if w is None or not w.connected else "no position/status"
@@ -716,6 +735,8 @@ class Coordinator:
             # Checked while paused too: a silent controller must keep the fleet holding
             # (and run out the grace period), not flap between pause and resume.
             for v in self.vehicles[self.geometry.n_leaders:]:
+                if v.agent not in self.owned:  # its own coordinator watches that controller
+                    continue
                 c = commands.get(v.agent)
                 if c is None or now - c.stamp > timeout:
                     out.append((v.agent, "controller command stale"))
@@ -775,7 +796,9 @@ class Coordinator:
             # Only staleness beyond control.link_timeout holds the fleet (see _problems).
             fresh = self.command_max_age
             for v in self.vehicles[nl:]:
-                c = commands[v.agent]
+                c = commands.get(v.agent)
+                if c is None:  # another coordinator's follower: nothing is sent to it from here
+                    continue
                 if now - c.stamp <= fresh:
                     sent[v.index - nl] = c.velocity
                 else:
@@ -973,14 +996,25 @@ class Daemon:
     def __init__(self, mission: Mission, *, until: float | None = None, speed: float = 1.0,
                  bus: ControllerBus | None = None, config: SequenceConfig | None = None,
                  view: object | None = None, tlog: object | None = None, recorder: object | None = None,
-                 keep_stats: bool = False) -> None:
+                 keep_stats: bool = False, owned: Collection[int] | None = None) -> None:
+        """``owned``: fly only these agents' links (``run --owns``); the others' states come
+        from their coordinators over the bus (peers.py), which needs ``bus.session``."""
         self.mission = mission
         self.speed = float(speed)
         self.bus = bus if bus is not None else EmbeddedControllers(make_controllers(mission))
         if config is None:
             # Waiting for vehicles is waiting for processes to start: give them 10 s of wall time.
             config = SequenceConfig(discovery_timeout=10.0 * max(1.0, self.speed))
-        self.coord = Coordinator(mission, self.bus, until=until, config=config)
+        self.coord = Coordinator(mission, self.bus, until=until, config=config, owned=owned)
+        owned_ids = self.coord.owned
+        self.peers: PeerBus | None = None
+        if len(owned_ids) < len(mission.agents):
+            session = getattr(self.bus, "session", None)
+            if session is None:
+                raise ValueError("--owns needs the zenoh bus (its peers publish their vehicles there)")
+            remote = [int(a.id) for a in mission.agents if int(a.id) not in owned_ids]
+            self.peers = PeerBus(session, mission.bus.prefix, sorted(owned_ids),
+                                 PeerVehicles(remote, speed=self.speed, link_timeout=mission.control.link_timeout))
         self.view = view
         self.tlog = tlog
         self.recorder = recorder
@@ -998,10 +1032,10 @@ class Daemon:
             int(a.id): VehicleLink(int(a.id), mission.sysid(a.id), link_timeout=ctl.link_timeout,
                                    position_rate_hz=rate, quiet_streams=UNREAD_STREAMS,
                                    **link_signing(self.signing, int(a.id), wall_time=wall))
-            for a in mission.agents
+            for a in mission.agents if int(a.id) in owned_ids
         }
         self.transport = FleetTransport(
-            self.links, {int(a.id): mission.endpoint(a.id) for a in mission.agents},
+            self.links, {a: mission.endpoint(a) for a in self.links},
             on_event=self._on_event, on_datagram=self._on_datagram if tlog is not None else None,
             speed=self.speed)
 
@@ -1056,6 +1090,9 @@ class Daemon:
                 link_quality=link.quality.fraction(),
                 round_trip=link.round_trip,
             )
+        if self.peers is not None:
+            self.peers.drain()
+            out.update(self.peers.peers.views(self.transport.now(), time.time(), VehicleView))
         return out
 
     def _execute(self, actions: list[Action], now: float) -> None:
@@ -1117,6 +1154,8 @@ class Daemon:
                 views = self.views()
                 actions = self._pending + coord.step(now, views)
                 self._pending = []
+                if self.peers is not None:
+                    self.peers.publish(views, now)
                 t1 = time.perf_counter()
                 self._execute(actions, now)
                 t2 = time.perf_counter()
@@ -1162,4 +1201,6 @@ class Daemon:
             if view is not None:
                 view.stop()  # type: ignore[attr-defined]
             self.transport.close()
+            if self.peers is not None:
+                self.peers.close()
         return coord.summary()

@@ -1,0 +1,186 @@
+"""Several coordinators flying one fleet: each owns some vehicles' MAVLink links.
+
+``gcs-bearing run MISSION --owns 1-150`` talks MAVLink only to the vehicles it owns. Its
+followers' bearings need the other end's position too, so every coordinator publishes
+the state of the vehicles it owns on ``<prefix>/vehicle/<i>`` each tick (position and
+velocity in ENU, when the position arrived, link and mode flags, link quality, round
+trip) and turns the states its peers publish into the same :class:`VehicleView` its own
+links give. The sans-IO part is :class:`PeerVehicles` (bytes and times in, views out);
+:class:`PeerBus` is the thin zenoh adapter.
+
+Times cross processes as wall-clock stamps (both ends on one machine, or NTP-synced
+hosts); a view's ``received_at`` is converted to the local coordinator clock, which runs
+``speed`` times wall time. A peer that stops publishing makes its vehicles' views
+disconnected after ``link_timeout``: the fleet holds exactly as for a lost link, and the
+run ends with exit 3 if it does not come back within the grace period.
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+import time
+from collections.abc import Callable, Collection, Iterable, Mapping
+from typing import Any, Final
+
+import numpy as np
+
+from gcs_bearing.bus import SCHEMA_VERSION, BusPayloadError, Inbox
+
+__all__ = ["PeerBus", "PeerVehicles", "parse_owned", "vehicle_key"]
+
+_KIND_VEHICLE: Final = 4
+# version, kind, pad | agent, flags | received wall, sent wall | position 3, velocity 3 |
+# link quality, round trip (-1: unknown) | mode name (UTF-8, NUL padded)
+_STATE = struct.Struct("<BBxx iI dd 3d 3d dd 24s")
+_CONNECTED, _POSITION, _VELOCITY, _ARMED, _ARMED_KNOWN, _LANDED, _LANDED_KNOWN = (1 << k for k in range(7))
+
+
+def vehicle_key(prefix: str, agent: int | str) -> str:
+    return f"{prefix}/vehicle/{agent}"
+
+
+def parse_owned(spec: str, ids: Collection[int]) -> frozenset[int]:
+    """``"1-150,301"`` -> those agent ids; every one must be in the mission (ValueError)."""
+    out: set[int] = set()
+    for part in spec.split(","):
+        part = part.strip()
+        if not part:
+            continue
+        lo, sep, hi = part.partition("-")
+        try:
+            first, last = int(lo), int(hi) if sep else int(lo)
+        except ValueError:
+            raise ValueError(f"--owns {spec!r}: {part!r} is not an agent id or a range a-b") from None
+        if last < first:
+            raise ValueError(f"--owns {spec!r}: range {part!r} runs backwards")
+        out.update(range(first, last + 1))
+    if not out:
+        raise ValueError(f"--owns {spec!r} names no agent")
+    unknown = sorted(out - set(ids))
+    if unknown:
+        raise ValueError(f"--owns {spec!r}: agent(s) {', '.join(map(str, unknown[:10]))} are not in the mission")
+    return frozenset(out)
+
+
+class PeerVehicles:
+    """Vehicle states published by other coordinators, and ours encoded for them (sans-IO)."""
+
+    def __init__(self, remote: Iterable[int], *, speed: float = 1.0, link_timeout: float = 1.0) -> None:
+        self.remote = frozenset(int(a) for a in remote)
+        self.speed = float(speed)
+        self.link_timeout = float(link_timeout)
+        self._latest: dict[int, tuple[float, tuple[Any, ...]]] = {}  # agent -> (sent wall, fields)
+        self.bad_payloads = 0
+        self.foreign = 0  # states for agents that are ours or not in the mission
+        self.received = 0
+
+    # ------------------------------------------------------------------ ours, out
+
+    def encode(self, agent: int, view: Any, now: float, wall: float) -> bytes:
+        """One owned vehicle's :class:`~gcs_bearing.coordinator.VehicleView` as a payload."""
+        flags = _CONNECTED if view.connected else 0
+        pos = vel = (0.0, 0.0, 0.0)
+        received = 0.0
+        if view.position is not None and view.received_at is not None:
+            flags |= _POSITION
+            pos = tuple(float(x) for x in view.position)
+            received = wall - (now - view.received_at) / self.speed
+        if view.velocity is not None:
+            flags |= _VELOCITY
+            vel = tuple(float(x) for x in view.velocity)
+        if view.armed is not None:
+            flags |= _ARMED_KNOWN | (_ARMED if view.armed else 0)
+        if view.landed is not None:
+            flags |= _LANDED_KNOWN | (_LANDED if view.landed else 0)
+        quality = -1.0 if view.link_quality is None else float(view.link_quality)
+        rtt = -1.0 if view.round_trip is None else float(view.round_trip)
+        mode = (view.mode or "").encode()[:24]
+        return _STATE.pack(SCHEMA_VERSION, _KIND_VEHICLE, int(agent), flags, received, wall,
+                           *pos, *vel, quality, rtt, mode)
+
+    # ------------------------------------------------------------------ theirs, in
+
+    def offer(self, data: bytes) -> None:
+        """One payload from the bus: kept if valid and newer, otherwise counted and dropped."""
+        try:
+            fields = self._decode(data)
+        except BusPayloadError:
+            self.bad_payloads += 1
+            return
+        agent = fields[0]
+        if agent not in self.remote:
+            self.foreign += 1
+            return
+        sent = fields[3]
+        old = self._latest.get(agent)
+        if old is None or sent >= old[0]:
+            self._latest[agent] = (sent, fields)
+            self.received += 1
+
+    @staticmethod
+    def _decode(data: bytes) -> tuple[Any, ...]:
+        if len(data) != _STATE.size:
+            raise BusPayloadError(f"vehicle state of {len(data)} bytes, expected {_STATE.size}")
+        fields = _STATE.unpack(data)
+        if fields[0] != SCHEMA_VERSION or fields[1] != _KIND_VEHICLE:
+            raise BusPayloadError(f"schema version {fields[0]} / kind {fields[1]}")
+        numbers = fields[4:14]
+        if not all(math.isfinite(x) for x in numbers):
+            raise BusPayloadError("non-finite value in a vehicle state")
+        try:
+            mode = fields[14].rstrip(b"\0").decode()
+        except UnicodeDecodeError:
+            raise BusPayloadError("mode name is not UTF-8") from None
+        return (fields[2], fields[3], fields[4], fields[5], fields[6:9], fields[9:12], fields[12],
+                fields[13], mode)
+
+    def views(self, now: float, wall: float, make_view: Callable[..., Any]) -> dict[int, Any]:
+        """Every remote vehicle heard from, as ``make_view(**fields)`` on the local clock."""
+        out: dict[int, Any] = {}
+        for agent, (sent, f) in self._latest.items():
+            _, flags, received, _, pos, vel, quality, rtt, mode = f
+            fresh = (wall - sent) * self.speed <= self.link_timeout
+            has_pos = bool(flags & _POSITION)
+            out[agent] = make_view(
+                connected=bool(flags & _CONNECTED) and fresh,
+                position=np.array(pos) if has_pos else None,
+                received_at=now - (wall - received) * self.speed if has_pos else None,
+                mode=mode or None,
+                armed=bool(flags & _ARMED) if flags & _ARMED_KNOWN else None,
+                landed=bool(flags & _LANDED) if flags & _LANDED_KNOWN else None,
+                velocity=np.array(vel) if flags & _VELOCITY else None,
+                link_quality=None if quality < 0 else quality,
+                round_trip=None if rtt < 0 else rtt,
+            )
+        return out
+
+
+class PeerBus:
+    """The zenoh side of :class:`PeerVehicles`: one publisher per owned vehicle, one subscription."""
+
+    def __init__(self, session: Any, prefix: str, owned: Iterable[int], peers: PeerVehicles) -> None:
+        self.peers = peers
+        self._inbox = Inbox()
+        self._pubs = {int(a): session.declare_publisher(vehicle_key(prefix, int(a))) for a in owned}
+        self._sub = session.declare_subscriber(vehicle_key(prefix, "*"), self._inbox.on_sample)
+
+    def publish(self, views: Mapping[int, Any], now: float) -> None:
+        wall = time.time()
+        encode = self.peers.encode
+        for agent, pub in self._pubs.items():
+            view = views.get(agent)
+            if view is not None:
+                pub.put(encode(agent, view, now, wall))
+
+    def drain(self) -> None:
+        for data, _arrived in self._inbox.drain().values():
+            self.peers.offer(data)
+
+    def close(self) -> None:
+        try:
+            self._sub.undeclare()
+            for pub in self._pubs.values():
+                pub.undeclare()
+        except Exception:  # noqa: BLE001 - the session may be closing already
+            pass
