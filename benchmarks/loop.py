@@ -403,17 +403,23 @@ def _child_once(kind: str, mission: Path, tmp: Path, warmup: float, seconds: flo
         return json.loads(out.read_text())
 
 
+def _swarm_file(tmp: Path, n: int, rate: float, tag: str) -> Path:
+    """benchmarks/swarm.py's N-vehicle strip on free ports, written to ``tmp``."""
+    base, sim_base = free_port_block(range(1, n + 1))
+    data = swarm_mission(n, rate_hz=rate, base_port=base, sim_base_port=sim_base,
+                         prefix=f"bench/{tag}{os.getpid()}_{n}")
+    data["control"]["grace"] = 30.0
+    data["control"]["link_timeout"] = 2.0
+    path = tmp / f"swarm-{n}.yaml"
+    path.write_text(yaml.safe_dump(data, sort_keys=False))
+    return path
+
+
 def measure(n: int, rate: float, seconds: float, warmup: float, with_mavsdk: bool, pin: bool,
             nice: int = 0) -> dict[str, Any]:
     with tempfile.TemporaryDirectory() as tmpdir:
         tmp = Path(tmpdir)
-        base, sim_base = free_port_block(range(1, n + 1))
-        data = swarm_mission(n, rate_hz=rate, base_port=base, sim_base_port=sim_base,
-                             prefix=f"bench/loop{os.getpid()}_{n}")
-        data["control"]["grace"] = 30.0
-        data["control"]["link_timeout"] = 2.0
-        path = tmp / f"swarm-{n}.yaml"
-        path.write_text(yaml.safe_dump(data, sort_keys=False))
+        path = _swarm_file(tmp, n, rate, "loop")
         r = _child("coordinator", path, tmp, warmup, seconds, pin, nice)
         result: dict[str, Any] = {"vehicles": n, "rate_hz": rate, "seconds": seconds, **r}
         if with_mavsdk:
@@ -444,14 +450,8 @@ def measure_split(n: int, k: int, rate: float, seconds: float, warmup: float) ->
     """The fleet of ``measure`` split into ``k`` contiguous id ranges, one coordinator each."""
     with tempfile.TemporaryDirectory() as tmpdir:
         tmp = Path(tmpdir)
-        base, sim_base = free_port_block(range(1, n + 1))
+        path = _swarm_file(tmp, n, rate, "split")
         ports = [free_tcp_port() for _ in range(k)]
-        data = swarm_mission(n, rate_hz=rate, base_port=base, sim_base_port=sim_base,
-                             prefix=f"bench/split{os.getpid()}_{n}")
-        data["control"]["grace"] = 30.0
-        data["control"]["link_timeout"] = 2.0
-        path = tmp / f"swarm-{n}.yaml"
-        path.write_text(yaml.safe_dump(data, sort_keys=False))
         bounds = [round(n * c / k) for c in range(k + 1)]
         with SimProcess(path, ready_timeout=120.0) as sim:
             procs = []
