@@ -43,16 +43,16 @@ import numpy as np
 from gcs_bearing import formation
 from gcs_bearing.frames import enu_to_ned, ned_to_enu
 from gcs_bearing.link import (
+    UNREAD_STREAMS,
     CommandFailed,
     Event,
     LinkLost,
     LinkRestored,
-    Rebooted,
     NonFiniteSetpoint,
     PositionReceived,
+    Rebooted,
     StatusChanged,
     StatusText,
-    UNREAD_STREAMS,
     VehicleLink,
     WrongSysid,
 )

@@ -182,5 +182,5 @@ class PeerBus:
             self._sub.undeclare()
             for pub in self._pubs.values():
                 pub.undeclare()
-        except Exception:  # noqa: BLE001 - the session may be closing already
+        except Exception:  # noqa: BLE001, S110 - the session may be closing already: nothing to undo
             pass

@@ -90,4 +90,4 @@ def predict(p: np.ndarray, v: np.ndarray, t_sample: np.ndarray, t_end: float | n
 
 def horizon_steps(horizon: float, step: float) -> int:
     """Ticks of history a prediction over ``horizon`` s needs (plus a margin of two)."""
-    return int(math.ceil(horizon / step)) + 2
+    return math.ceil(horizon / step) + 2

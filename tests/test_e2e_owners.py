@@ -48,7 +48,7 @@ def test_two_coordinators_each_owning_half_the_fleet_form_case3(tmp_path, childr
     b = children.run(mission, SPEED, "--owns", "2,5-6", "--until", "15", "--json", "--log", tmp_path / "lb",
                      "--bus-listen", listen, "--bus-connect", connect, log=tmp_path / "b.err")
     code_a, out_a = finish(a, 90)
-    code_b, out_b = finish(b, 90)
+    code_b, _ = finish(b, 90)
     assert code_a == 0, (tmp_path / "a.err").read_text()[-3000:]
     assert code_b == 0, (tmp_path / "b.err").read_text()[-3000:]
     for name in ("la", "lb"):

@@ -68,9 +68,9 @@ def test_parse_owned_reads_ids_and_ranges_and_names_what_is_wrong():
 
 
 def _view(**kw):
-    base = dict(connected=True, position=np.array([1.0, 2.0, 10.0]), received_at=9.95, mode="OFFBOARD",
-                armed=True, landed=False, velocity=np.array([0.5, -0.25, 0.0]), link_quality=0.9,
-                round_trip=0.004)
+    base = {"connected": True, "position": np.array([1.0, 2.0, 10.0]), "received_at": 9.95, "mode": "OFFBOARD",
+            "armed": True, "landed": False, "velocity": np.array([0.5, -0.25, 0.0]), "link_quality": 0.9,
+            "round_trip": 0.004}
     base.update(kw)
     return co.VehicleView(**base)
 
