@@ -41,7 +41,7 @@ from typing import Protocol as TypingProtocol
 import numpy as np
 
 from gcs_bearing import formation
-from gcs_bearing.frames import enu_to_ned, ned_to_enu
+from gcs_bearing.frames import enu_to_ned
 from gcs_bearing.link import (
     UNREAD_STREAMS,
     CommandFailed,
@@ -660,37 +660,39 @@ class Coordinator:
         vehicle's lag). With ``control.latency``, followers are instead predicted across
         the link's latency by replaying the commands sent (predict.py), then led by
         ``control.lead``."""
-        d = self.geometry.d
         ctl = self.mission.control
         lead = ctl.lead
         # Extrapolating an old sample far is worse than using it as it is: at most two periods.
         max_age = 2.0 / float(ctl.rate_hz)
         n = len(self.vehicles)
-        p = np.full((n, d), np.nan)
-        ahead = np.full((n, d), np.nan)
-        age = np.full(n, np.inf)
-        history = self._history
-        if history is not None:
-            enu_p = np.full((n, 3), np.nan)
-            enu_v = np.zeros((n, 3))
-            received = np.full(n, now)
-            latency = np.zeros(n)
+        zero = (0.0, 0.0, 0.0)
+        known = np.zeros(n, dtype=bool)
+        has_v = np.zeros(n, dtype=bool)
+        received = np.full(n, now)
+        rows_p: list = []
+        rows_v: list = []
         for v in self.vehicles:
             w = views.get(v.agent)
-            if w is not None and w.position is not None and w.received_at is not None:
-                pos = np.asarray(w.position, dtype=float)
-                age[v.index] = now - w.received_at
-                p[v.index] = self.mission.from_enu(pos)
-                if history is not None:
-                    enu_p[v.index] = pos
-                    received[v.index] = w.received_at
-                    if w.velocity is not None:
-                        enu_v[v.index] = w.velocity
-                    latency[v.index] = self._latency(w)
-                if w.velocity is not None and lead > 0:
-                    pos = pos + np.asarray(w.velocity, dtype=float) * (min(age[v.index], max_age) + lead)
-                ahead[v.index] = self.mission.from_enu(pos)
+            ok = w is not None and w.position is not None and w.received_at is not None
+            known[v.index] = ok
+            rows_p.append(w.position if ok else zero)
+            vel_ok = ok and w.velocity is not None
+            has_v[v.index] = vel_ok
+            rows_v.append(w.velocity if vel_ok else zero)
+            if ok:
+                received[v.index] = w.received_at
+        enu_p = np.array(rows_p, dtype=float).reshape(n, 3)
+        enu_v = np.array(rows_v, dtype=float).reshape(n, 3)
+        age = np.where(known, now - received, np.inf)
+        enu_p[~known] = np.nan
+        p = self.mission.from_enu(enu_p)
+        ahead_enu = enu_p
+        if lead > 0:
+            ahead_enu = enu_p + enu_v * (np.minimum(age, max_age) + lead)[:, None] * has_v[:, None]
+        ahead = self.mission.from_enu(ahead_enu).copy()
+        history = self._history
         if history is not None:
+            latency = np.array([self._latency(views.get(v.agent, VehicleView())) for v in self.vehicles])
             f = slice(self.geometry.n_leaders, n)
             # The sample describes the vehicle one latency before it arrived; a stalled stream
             # is extrapolated over at most two periods beyond that, as above.
@@ -810,21 +812,20 @@ class Coordinator:
                 sent = self._fence_velocities(sent)
         else:
             self._integral[:] = 0.0  # holding: nothing accumulates across a pause
+        nl, d = geo.n_leaders, geo.d
+        # A 2D formation flies level: vz = 0 (the position loop keeps the altitude).
+        flown = np.zeros((geo.n_followers, 3))
+        flown[:, :d] = sent
+        paused = self.phase is Phase.PAUSED
         for v in self.vehicles:
             if v.role == "leader":
                 actions.append(SendPosition(v.agent, v.target))
-            elif self.phase is Phase.PAUSED:
+            elif paused:
                 actions.append(SendPosition(v.agent, v.hold_point if v.hold_point is not None else v.start))
             else:
-                u = sent[v.index - geo.n_leaders]
-                # A 2D formation flies level: vz = 0 (the position loop keeps the altitude).
-                actions.append(SendVelocity(v.agent, u if geo.d == 3 else np.array((u[0], u[1], 0.0))))
+                actions.append(SendVelocity(v.agent, flown[v.index - nl]))
         if self._history is not None:
-            flown = None
-            if self.phase is Phase.FORMING:
-                flown = np.zeros((geo.n_followers, 3))
-                flown[:, :geo.d] = sent  # a 2D formation flies level (vz = 0), as sent above
-            self._history.record(now, flown)
+            self._history.record(now, None if paused else flown)
         self._record(now, t, p, age, beta, sent)
         return actions + self._check_end(now, t)
 
@@ -1076,17 +1077,26 @@ class Daemon:
 
     def views(self) -> dict[int, VehicleView]:
         out: dict[int, VehicleView] = {}
-        for agent, link in self.links.items():
-            pos = link.position
+        links = self.links
+        # Every position and velocity NED -> ENU in one array operation (frames.py's swap, done
+        # for the fleet at once): rows of it are the views' vectors, never written to.
+        zero = (0.0, 0.0, 0.0)
+        samples = [link.position for link in links.values()]
+        ned = np.array([(zero, zero) if pos is None else (pos.position_ned, pos.velocity_ned) for pos in samples],
+                       dtype=float).reshape(len(samples), 2, 3)
+        enu = ned[..., (1, 0, 2)]
+        enu[..., 2] *= -1.0
+        for k, (agent, link) in enumerate(links.items()):
+            pos = samples[k]
             status = link.status
             out[agent] = VehicleView(
                 connected=link.connected,
-                position=None if pos is None else ned_to_enu(pos.position_ned),
+                position=None if pos is None else enu[k, 0],
                 received_at=None if pos is None else pos.received_at,
                 mode=None if status is None else status.mode,
                 armed=None if status is None else status.armed,
                 landed=None if status is None or status.landed_state is None else status.landed_state == 1,
-                velocity=None if pos is None else ned_to_enu(pos.velocity_ned),
+                velocity=None if pos is None else enu[k, 1],
                 link_quality=link.quality.fraction(),
                 round_trip=link.round_trip,
             )
@@ -1097,14 +1107,17 @@ class Daemon:
 
     def _execute(self, actions: list[Action], now: float) -> None:
         links = self.links
+        # Every velocity setpoint of the tick ENU -> NED at once (the forming phase sends one per follower).
+        velocities = [a.velocity for a in actions if type(a) is SendVelocity]
+        ned_rows = iter(enu_to_ned(np.array(velocities, dtype=float)).tolist() if velocities else ())
         for a in actions:
             if isinstance(a, Finished):
                 self._finished = a
                 continue
             link = links[a.agent]
             try:
-                if isinstance(a, SendVelocity):
-                    link.set_velocity_ned(enu_to_ned(a.velocity), now)
+                if type(a) is SendVelocity:
+                    link.set_velocity_ned(next(ned_rows), now)
                     self.stats.setpoints += 1
                 elif isinstance(a, SendPosition):
                     link.set_position_ned(enu_to_ned(a.position), now)
