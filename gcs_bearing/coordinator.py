@@ -622,7 +622,8 @@ class Coordinator:
                         and v.arm_attempts < cfg.max_attempts:
                     v.arm_sent_at = now
                     v.arm_attempts += 1
-                    self._note(f"agent {v.agent}: arming (on the ground: {bool(view.landed)})")
+                    if v.agent in self.owned:  # another coordinator arms its own (and says so)
+                        self._note(f"agent {v.agent}: arming (on the ground: {bool(view.landed)})")
                     actions.append(Arm(v.agent))
                 continue
             if view.mode == "OFFBOARD":
@@ -634,8 +635,9 @@ class Coordinator:
                         and v.offboard_attempts < cfg.max_attempts:
                     v.offboard_sent_at = now
                     v.offboard_attempts += 1
-                    self._note(f"agent {v.agent}: requesting OFFBOARD after "
-                               f"{now - v.stream_since:.2f} s of setpoints")
+                    if v.agent in self.owned:
+                        self._note(f"agent {v.agent}: requesting OFFBOARD after "
+                                   f"{now - v.stream_since:.2f} s of setpoints")
                     actions.append(RequestOffboard(v.agent))
             arrived = float(np.linalg.norm(np.asarray(view.position) - v.start)) <= cfg.climb_tolerance
             if v.offboard_seen and view.mode == "OFFBOARD" and arrived and not v.ready:
