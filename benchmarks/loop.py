@@ -129,9 +129,7 @@ def coordinator_child(mission_path: str, out: str, warmup: float, seconds: float
     loop_kind = _use_uvloop()
     mission = load_mission(mission_path)
     if listen or connect:
-        z = mission.bus.zenoh.model_copy(update={"listen": [listen] if listen else [],
-                                                 "connect": [connect] if connect else []})
-        mission = mission.model_copy(update={"bus": mission.bus.model_copy(update={"zenoh": z})})
+        mission = mission.with_endpoints([listen] if listen else [], [connect] if connect else [])
     owned = parse_owned(owns, [a.id for a in mission.agents]) if owns else None
     mine = [a for a in mission.agents if owned is None or a.id in owned]
     ports = {mission.endpoint(a.id)[2] for a in mine}

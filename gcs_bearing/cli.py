@@ -355,16 +355,10 @@ def _bus_override(mission: Mission, listen: list[str] | None, connect: list[str]
     """The mission with its zenoh endpoints replaced from the command line (validated again)."""
     if not listen and not connect:
         return mission
-    z = mission.bus.zenoh.model_dump()
-    if listen:
-        z["listen"] = list(listen)
-    if connect:
-        z["connect"] = list(connect)
     try:
-        zenoh_cfg = type(mission.bus.zenoh).model_validate(z)
+        return mission.with_endpoints(listen or None, connect or None)
     except ValueError as exc:
         raise fail(f"--bus-listen/--bus-connect: {exc}") from None
-    return mission.model_copy(update={"bus": mission.bus.model_copy(update={"zenoh": zenoh_cfg})})
 
 
 def _open_bus(mission: Mission, *, distributed: bool, speed: float, batched: bool = False,

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import ast
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated, Any, Literal
@@ -794,6 +795,17 @@ class Mission(BaseModel):
     def from_enu(self, p: np.ndarray) -> np.ndarray:
         """3D ENU ``(..., 3)`` -> mission coordinates ``(..., d)``."""
         return np.asarray(p, dtype=float)[..., : self.dimension]
+
+    def with_endpoints(self, listen: Sequence[str] | None = None, connect: Sequence[str] | None = None) -> Mission:
+        """This mission with its zenoh listen/connect endpoints replaced (each validated as in a file);
+        None keeps the mission's. ``run --bus-listen/--bus-connect`` and several coordinators of one file."""
+        z = self.bus.zenoh.model_dump()
+        if listen is not None:
+            z["listen"] = list(listen)
+        if connect is not None:
+            z["connect"] = list(connect)
+        zenoh_cfg = ZenohConfig.model_validate(z)
+        return self.model_copy(update={"bus": self.bus.model_copy(update={"zenoh": zenoh_cfg})})
 
 
 class _FieldError(ValueError):

@@ -110,3 +110,11 @@ def test_bad_foreign_and_older_states_are_counted_and_dropped():
     p.offer(bytes(bad))
     assert (p.bad_payloads, p.foreign, p.received) == (2, 1, 1)
     assert p.views(now=1.0, wall=100.0, make_view=co.VehicleView)[5].mode == "OFFBOARD"
+
+
+def test_with_endpoints_replaces_the_zenoh_endpoints_and_validates_them():
+    m = case3().with_endpoints(["tcp/127.0.0.1:7450"], ["tcp/127.0.0.1:7447"])
+    assert m.bus.zenoh.listen == ["tcp/127.0.0.1:7450"] and m.bus.zenoh.connect == ["tcp/127.0.0.1:7447"]
+    assert case3().with_endpoints(connect=["tcp/127.0.0.1:7447"]).bus.zenoh.listen == case3().bus.zenoh.listen
+    with pytest.raises(ValueError, match="listen"):  # the same model as a mission file's bus.zenoh
+        case3().with_endpoints([7450])
