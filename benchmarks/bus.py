@@ -6,10 +6,10 @@
 The coordinator side (this process) is :class:`gcs_bearing.agent.BusControllers`
 in distributed mode: every tick it publishes each follower's β_ij on
 ``<prefix>/bearing/<i>/<j>`` and waits for the commands on ``<prefix>/cmd/<i>``.
-The followers' controllers run in a second process ("agents host"), one
-:class:`gcs_bearing.agent.AgentCore` per follower behind its own wildcard
-subscription on one zenoh session, exactly as ``gcs-bearing agent`` processes
-do (one process for all of them, so 300 followers fit on two cores).
+The followers' controllers run in ``--hosts`` separate ``gcs-bearing agent
+MISSION --id a-b`` processes (default 1), the command users run: each follower
+keeps its own wildcard subscription, and each process evaluates the laws of the
+followers that came due together (:class:`gcs_bearing.agent.AgentGroup`).
 
 Latency is one way, bearing published -> command received by the coordinator
 (both ends on this machine's clock), so it includes the law and both hops.
@@ -24,20 +24,22 @@ import json
 import os
 import signal
 import socket
+import shutil
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
+import yaml
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from swarm import swarm_mission  # noqa: E402
 
 from gcs_bearing import formation  # noqa: E402
-from gcs_bearing.agent import AgentCore, BusControllers  # noqa: E402
-from gcs_bearing.bus import BearingSample, BusPayloadError, Keys, StatusSample, open_session  # noqa: E402
-from gcs_bearing.coordinator import follower_bearings, make_controllers  # noqa: E402
+from gcs_bearing.agent import BusControllers  # noqa: E402
+from gcs_bearing.coordinator import follower_bearings  # noqa: E402
 from gcs_bearing.mission import parse_mission  # noqa: E402
 
 
@@ -52,52 +54,26 @@ def cpu_seconds(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
-def agents_host(n: int, port: int, prefix: str) -> None:
-    """Child process: every follower's controller on one zenoh session."""
-    mission = parse_mission(swarm_mission(n, prefix=prefix, bus_listen=[]), "bench")
-    bus = mission.bus.model_copy(update={"zenoh": mission.bus.zenoh.model_copy(
-        update={"connect": [f"tcp/127.0.0.1:{port}"]})})
-    session = open_session(bus)
-    keys = Keys(prefix)
-    stale = 2.0 / mission.control.rate_hz
-    subs = []
-    for controller in make_controllers(mission):
-        core = AgentCore(controller, stale)
-        key = keys.cmd(core.follower)
-
-        def on_sample(sample, core=core, key=key):
-            try:
-                b = BearingSample.decode(sample.payload.to_bytes())
-            except BusPayloadError:
-                return
-            out = core.offer(b, time.time())
-            if out is not None and hasattr(out, "encode"):
-                session.put(key, out.encode())
-
-        subs.append(session.declare_subscriber(keys.bearings_of(core.follower), on_sample))
-    stop = False
-
-    def on_term(*_):
-        nonlocal stop
-        stop = True
-
-    signal.signal(signal.SIGTERM, on_term)
-    seq = 0
-    while not stop:
-        for f in mission.followers:
-            session.put(keys.status(f.id), StatusSample(f.id, "ready", 0.0, time.time(), seq).encode())
-        seq += 1
-        time.sleep(0.25)
-    session.close()
+def agents_hosts(mission_dict: dict, port: int, hosts: int, workdir: Path) -> list[subprocess.Popen]:
+    """``hosts`` ``gcs-bearing agent MISSION --id a-b`` processes sharing the followers, as users run them."""
+    dialled = {**mission_dict, "bus": {**mission_dict["bus"],
+                                       "zenoh": {"mode": "peer", "listen": [], "connect": [f"tcp/127.0.0.1:{port}"]}}}
+    path = workdir / "agents.yaml"
+    path.write_text(yaml.safe_dump(dialled, sort_keys=False))
+    followers = [a["id"] for a in mission_dict["agents"] if a["role"] == "follower"]
+    shares = [part for part in np.array_split(np.array(followers), hosts) if part.size]
+    return [subprocess.Popen([sys.executable, "-m", "gcs_bearing.cli", "agent", str(path),
+                              "--id", f"{part[0]}-{part[-1]}"]) for part in shares]
 
 
-async def measure(n_followers: int, rate: float, seconds: float) -> dict:
+async def measure(n_followers: int, rate: float, seconds: float, hosts: int) -> dict:
     n = n_followers + 2
     port = free_port()
     prefix = f"bench/bus{os.getpid()}_{n}"
-    mission = parse_mission(swarm_mission(n, rate_hz=rate, prefix=prefix,
-                                          bus_listen=[f"tcp/127.0.0.1:{port}"]), "bench")
-    host = subprocess.Popen([sys.executable, __file__, "--agents-host", str(n), str(port), prefix])
+    raw = swarm_mission(n, rate_hz=rate, prefix=prefix, bus_listen=[f"tcp/127.0.0.1:{port}"])
+    mission = parse_mission(raw, "bench")
+    workdir = Path(tempfile.mkdtemp(prefix="gcs-bus-bench-"))
+    procs = agents_hosts(raw, port, hosts, workdir)
     bus = BusControllers(mission, distributed=True, answer_timeout=0.9 / rate)
     try:
         await bus.wait_for_agents(timeout=60)
@@ -109,7 +85,7 @@ async def measure(n_followers: int, rate: float, seconds: float) -> dict:
         answered = 0
         expected = 0
         ticks = int(seconds * rate)
-        cpu0 = (cpu_seconds(os.getpid()), cpu_seconds(host.pid))
+        cpu0 = (cpu_seconds(os.getpid()), sum(cpu_seconds(p.pid) for p in procs))
         start = time.monotonic()
         for k in range(ticks):
             target = start + k * period
@@ -131,18 +107,22 @@ async def measure(n_followers: int, rate: float, seconds: float) -> dict:
                     latencies.append(arrived - sent)
             bus.last_arrivals.clear()
         wall = time.monotonic() - start
-        cpu1 = (cpu_seconds(os.getpid()), cpu_seconds(host.pid))
+        cpu1 = (cpu_seconds(os.getpid()), sum(cpu_seconds(p.pid) for p in procs))
     finally:
         bus.close()
-        host.send_signal(signal.SIGTERM)
-        try:
-            host.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            host.kill()
-            host.wait()
+        for proc in procs:
+            proc.send_signal(signal.SIGTERM)
+        for proc in procs:
+            try:
+                proc.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
+        shutil.rmtree(workdir, ignore_errors=True)
     lat = np.array(latencies) * 1e3
     return {
         "followers": n_followers,
+        "agent_processes": len(procs),
         "rate_hz": rate,
         "bearing_keys": int(len(pairs)),
         "ticks": ticks,
@@ -156,16 +136,15 @@ async def measure(n_followers: int, rate: float, seconds: float) -> dict:
 
 
 def main() -> None:
-    if len(sys.argv) > 1 and sys.argv[1] == "--agents-host":
-        agents_host(int(sys.argv[2]), int(sys.argv[3]), sys.argv[4])
-        return
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--followers", type=int, nargs="*", default=[10, 100, 300])
     ap.add_argument("--rate", type=float, default=50.0)
     ap.add_argument("--seconds", type=float, default=10.0)
+    ap.add_argument("--hosts", type=int, default=1,
+                    help="agent processes sharing the followers (`gcs-bearing agent --id a-b` each)")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
-    rows = [asyncio.run(measure(n, args.rate, args.seconds)) for n in args.followers]
+    rows = [asyncio.run(measure(n, args.rate, args.seconds, args.hosts)) for n in args.followers]
     if args.json:
         print(json.dumps(rows))
         return

@@ -19,7 +19,9 @@ Two sides of one bus (keys in :mod:`gcs_bearing.bus`):
 from __future__ import annotations
 
 import asyncio
+import itertools
 import logging
+import math
 import signal
 import threading
 import time
@@ -30,6 +32,7 @@ import numpy as np
 
 from gcs_bearing.bus import (
     BearingBatch,
+    BearingRows,
     BearingSample,
     BusPayloadError,
     CommandBatch,
@@ -48,13 +51,15 @@ from gcs_bearing.coordinator import (
 )
 from gcs_bearing.mission import Mission
 
-__all__ = ["AgentCore", "StaleBearing", "BatchedControllers", "BusControllers", "AgentNotReady", "run_agent",
+__all__ = ["AgentCore", "AgentGroup", "StaleBearing", "BatchedControllers", "BusControllers", "AgentNotReady", "run_agent",
            "STATUS_PERIOD"]
 
 log = logging.getLogger("gcs_bearing.agent")
 
 #: Seconds (wall) between status heartbeats of an agent.
 STATUS_PERIOD = 0.25
+#: Seconds an agents host waits for more followers to come due before computing fewer than a chunk.
+STRAGGLER_WAIT = 0.0005
 
 
 @dataclass(frozen=True, slots=True)
@@ -160,6 +165,137 @@ class BatchedControllers:
         return law(beta, self.beta_star, self.owner, len(self.controllers), t)
 
 
+class AgentGroup:
+    """Several followers' controllers in one process, evaluated together (sans-IO, thread-safe).
+
+    ``gcs-bearing agent MISSION --id 2-151`` hosts one of these. Each follower
+    still listens only to its own ``<prefix>/bearing/<i>/*`` and computes from
+    nothing but its own β_ij, with :class:`AgentCore`'s rules: its command is due
+    once a bearing of every neighbour from one tick is here (a later tick
+    replaces an unfinished one, a repeated tick is ignored), and refused when the
+    oldest of them is older than ``stale_after``. What the group adds is speed:
+    :meth:`offer` only files a payload by its header; :meth:`compute` validates
+    the β of every follower that came due since the last call in one array
+    operation and evaluates the law once for all of them
+    (:class:`BatchedControllers`' stacking, which the tests check row for row).
+    A due follower with an invalid β (not finite, not unit) gets no command that
+    tick, and the payload is counted in ``bad_samples``.
+    """
+
+    def __init__(self, controllers: Sequence[FollowerController], stale_after: float, d: int) -> None:
+        if not controllers:
+            raise ValueError("an agent group needs at least one follower")
+        self.controllers = list(controllers)
+        self.followers = [c.follower for c in self.controllers]
+        self.stale_after = float(stale_after)
+        self._index = {f: k for k, f in enumerate(self.followers)}
+        self._degree = [len(c.neighbours) for c in self.controllers]
+        self._start = [0, *itertools.accumulate(self._degree)]
+        self._row = {(c.follower, j): self._start[k] + m
+                     for k, c in enumerate(self.controllers) for m, j in enumerate(c.neighbours)}
+        self._rows = BearingRows(d)
+        self.beta_star = np.concatenate([c.beta_star for c in self.controllers])
+        self._owner = np.repeat(np.arange(len(self.followers), dtype=np.intp), self._degree)
+        self._rows_of = [np.arange(lo, hi) for lo, hi in itertools.pairwise(self._start)]
+        self._commands = CommandBatch(np.array(self.followers), d)
+        n_rows = len(self._row)
+        self._raw: list[bytes] = [b""] * n_rows
+        self._row_t = [-math.inf] * n_rows
+        self._row_wall = [0.0] * n_rows
+        self._tick = [-math.inf] * len(self.followers)  # the tick each follower is collecting
+        self._have = [0] * len(self.followers)  # how many of its rows hold that tick
+        self._last_t = [-math.inf] * len(self.followers)  # the last tick it came due
+        self._due: list[int] = []
+        self.law = self.controllers[0].law
+        self._bound = BoundMemo(self.law)
+        self._lock = threading.Lock()
+        self.refused: dict[int, list[StaleBearing]] = {f: [] for f in self.followers}
+        self.computed = dict.fromkeys(self.followers, 0)
+        self.bad_samples = 0
+
+    @property
+    def pending(self) -> int:
+        """Followers due and not computed yet."""
+        return len(self._due)
+
+    def offer(self, follower: int, data: bytes) -> bool:
+        """One payload received on ``bearing/<follower>/*``; True when that follower just came due."""
+        try:
+            i, j, t, wall = self._rows.header(data)
+        except BusPayloadError:
+            self.bad_samples += 1
+            return False
+        row = self._row.get((i, j)) if i == follower else None
+        if row is None:
+            self.bad_samples += 1
+            return False
+        k = self._index[i]
+        with self._lock:
+            if t < self._tick[k] or t <= self._last_t[k]:
+                return False  # an older tick, or one already computed (duplicate delivery)
+            if t != self._tick[k]:
+                self._tick[k], self._have[k] = t, 0
+            if self._row_t[row] != t:
+                self._row_t[row] = t
+                self._have[k] += 1
+            self._raw[row] = data
+            self._row_wall[row] = wall
+            if self._have[k] < self._degree[k]:
+                return False
+            self._last_t[k] = t
+            self._due.append(k)
+            return True
+
+    def compute(self, now_wall: float) -> tuple[list[tuple[int, float, bytes]], list[StaleBearing]]:
+        """``(follower, t, command payload)`` of every follower due since the last call, and the refusals."""
+        refusals: list[StaleBearing] = []
+        by_t: dict[float, list[int]] = {}
+        with self._lock:
+            due, self._due = self._due, []
+            if not due:
+                return [], refusals
+            for k in due:
+                lo, hi = self._start[k], self._start[k + 1]
+                walls = self._row_wall[lo:hi]
+                oldest = min(range(hi - lo), key=walls.__getitem__)
+                age = now_wall - walls[oldest]
+                if age > self.stale_after:
+                    f = self.followers[k]
+                    refusal = StaleBearing(f, self.controllers[k].neighbours[oldest], age, self.stale_after)
+                    refusals.append(refusal)
+                    self.refused[f].append(refusal)
+                    del self.refused[f][:-16]
+                else:
+                    by_t.setdefault(self._tick[k], []).append(k)
+            everyone = len(by_t) == 1 and len(due) == len(self.followers) and not refusals
+            blocks = {t: (ks, list(self._raw) if everyone
+                          else [p for k in ks for p in self._raw[self._start[k]:self._start[k + 1]]])
+                      for t, ks in by_t.items()}
+        out: list[tuple[int, float, bytes]] = []
+        wall = time.time()
+        for t, (ks, payloads) in blocks.items():
+            beta, ok = self._rows.values(payloads)
+            if everyone:
+                ks, rows, owner = list(range(len(self.followers))), slice(None), self._owner
+            else:
+                rows = np.concatenate([self._rows_of[k] for k in ks])
+                owner = np.repeat(np.arange(len(ks), dtype=np.intp), [self._degree[k] for k in ks])
+            # (9)/(37)/(51)/baseline: each follower's sum over its own rows only.
+            u = self.law.with_bound_value(self._bound(t))(beta, self.beta_star[rows], owner, len(ks), t)
+            valid = np.ones(len(ks), dtype=bool)
+            if not ok.all():
+                np.logical_and.at(valid, owner, ok)
+                self.bad_samples += int((~ok).sum())
+            full = np.zeros((len(self.followers), beta.shape[1]))
+            full[ks] = u
+            encoded = self._commands.encode(full, t, t, wall)
+            for k, good in zip(ks, valid.tolist(), strict=True):
+                if good:
+                    self.computed[self.followers[k]] += 1
+                    out.append((self.followers[k], t, encoded[k]))
+        return out, refusals
+
+
 def bearing_handler(core: AgentCore, publish: Callable[[CommandSample], None]) -> Callable[[object], None]:
     """The zenoh callback of one follower's controller: decode, offer, publish or refuse."""
 
@@ -221,7 +357,6 @@ class BusControllers:
         self._subs = [self.session.declare_subscriber(self.keys.all_status(), self._status_inbox.on_sample)]
         if not self.batched:
             self._subs.append(self.session.declare_subscriber(self.keys.all_cmds(), self._on_command))
-        self._publishers: dict[tuple[int, int], object] = {}
         self._stamps: dict[int, dict[float, float]] = {i: {} for i in self.followers}
         self._latest: dict[int, Command] = {}
         self._awaited: dict[int, float] = {}  # follower -> stamp of the bearings last published
@@ -249,7 +384,17 @@ class BusControllers:
                                for k, pub in enumerate((*self._bearing_pubs, *self._cmd_pubs))]
             self._bearing_batch = BearingBatch(self.batch.ij, d)
             self._cmd_batch = CommandBatch(self.batch.followers, d)
-        elif not distributed:
+        else:
+            # Every β_ij of a tick encoded at once and put on its declared publisher:
+            # at 300 followers (~1200 keys) that is ~1 µs a bearing instead of ~5.
+            controllers = self._controllers()
+            self._layout = [(c.follower, c.neighbours) for c in controllers]
+            ij = np.array([(c.follower, j) for c in controllers for j in c.neighbours],
+                          dtype=np.int64).reshape(-1, 2)
+            self._bearing_batch = BearingBatch(ij, mission.dimension)
+            self._bearing_pubs = [self.session.declare_publisher(self.keys.bearing(int(i), int(j)))
+                                  for i, j in ij]
+        if not self.batched and not distributed:
             stale = 2.0 / (mission.control.rate_hz * self.speed)
             for controller in self._controllers():
                 core = AgentCore(controller, stale)
@@ -284,6 +429,15 @@ class BusControllers:
             self._awaited[b.follower] = b.stamp
             if len(stamps) > 8:
                 del stamps[min(stamps)]
+        if bearings and len(bearings) == len(self._layout) and len({b.t for b in bearings}) == 1 \
+                and [(b.follower, b.neighbours) for b in bearings] == self._layout:
+            beta = np.concatenate([b.beta for b in bearings])
+            for pub, payload in zip(self._bearing_pubs, self._bearing_batch.encode(beta, bearings[0].t, wall),
+                                    strict=True):
+                pub.put(payload)
+            self.published += beta.shape[0]
+            return
+        for b in bearings:  # a subset or another layout: sample by sample
             for k, j in enumerate(b.neighbours):
                 sample = BearingSample(b.follower, j, tuple(float(x) for x in b.beta[k]), b.t, wall)
                 self.session.put(self.keys.bearing(b.follower, j), sample.encode())
@@ -410,13 +564,15 @@ class BusControllers:
             await asyncio.sleep(0.05)
 
     def close(self) -> None:
+        declared = (*self._bearing_pubs, *getattr(self, "_listeners", ()), *getattr(self, "_cmd_pubs", ()))
+        for pub in declared:
+            try:
+                pub.undeclare()
+            except Exception:  # noqa: BLE001 - closing anyway
+                pass
+        self._bearing_pubs = []
         if self.batch is not None:
-            for pub in (*self._listeners, *self._bearing_pubs, *self._cmd_pubs):
-                try:
-                    pub.undeclare()
-                except Exception:  # noqa: BLE001 - closing anyway
-                    pass
-            self._listeners, self._bearing_pubs, self._cmd_pubs = [], [], []
+            self._listeners, self._cmd_pubs = [], []
         for sub in self._subs:
             try:
                 sub.undeclare()  # type: ignore[attr-defined]
@@ -429,60 +585,129 @@ class BusControllers:
 # --------------------------------------------------------------------------- the agent process
 
 
-async def _agent_main(mission: Mission, agent_id: int, speed: float, stop: asyncio.Event) -> int:
+async def _agent_main(mission: Mission, agent_ids: Sequence[int], speed: float, stop: asyncio.Event) -> int:
     controllers = {c.follower: c for c in make_controllers(mission)}
-    if agent_id not in controllers:
-        roles = {a.id: a.role for a in mission.agents}
-        why = f"agent {agent_id} is a {roles[agent_id]}" if agent_id in roles else f"no agent {agent_id} in the mission"
-        raise ValueError(f"{why}; `agent` runs a follower's controller (followers: {', '.join(map(str, controllers))})")
+    for agent_id in agent_ids:
+        if agent_id not in controllers:
+            roles = {a.id: a.role for a in mission.agents}
+            why = (f"agent {agent_id} is a {roles[agent_id]}" if agent_id in roles
+                   else f"no agent {agent_id} in the mission")
+            raise ValueError(f"{why}; `agent` runs followers' controllers "
+                             f"(followers: {', '.join(map(str, controllers))})")
     keys = Keys(mission.bus.prefix)
-    core = AgentCore(controllers[agent_id], 2.0 / (mission.control.rate_hz * speed))
+    group = AgentGroup([controllers[i] for i in agent_ids], 2.0 / (mission.control.rate_hz * speed),
+                       mission.dimension)
     session = open_session(mission.bus)
+    cmd_pubs = {i: session.declare_publisher(keys.cmd(i)) for i in agent_ids}
+    last_t = dict.fromkeys(agent_ids, 0.0)
+    # A host of many followers evaluates them in chunks on zenoh's receive thread, as soon
+    # as a chunk (or the whole group) is due; the stragglers of a tick are left to a
+    # second thread, which takes what is due a moment after the first of them came due.
+    chunk = min(len(agent_ids), 64)
+    straggling = threading.Event()
+    done = threading.Event()
+
+    def flush() -> None:
+        commands, refusals = group.compute(time.time())
+        for refusal in refusals:
+            log.warning("%s", refusal)
+        for follower, t, payload in commands:
+            cmd_pubs[follower].put(payload)
+            last_t[follower] = t
+
+    def on_bearing(follower: int, data: bytes) -> None:
+        if group.offer(follower, data):
+            if group.pending >= chunk:
+                flush()
+            else:
+                straggling.set()
+
+    def listener(follower: int):  # noqa: ANN202 - a zenoh callback
+        def on_sample(sample: object) -> None:
+            on_bearing(follower, sample.payload.to_bytes())  # type: ignore[attr-defined]
+        return on_sample
+
+    def compute_loop() -> None:
+        while not done.is_set():
+            if not straggling.wait(0.1):
+                continue
+            time.sleep(STRAGGLER_WAIT)
+            straggling.clear()
+            flush()
+
+    worker = threading.Thread(target=compute_loop, name="agent-laws", daemon=True)
+    worker.start()
+    if len(agent_ids) == 1:
+        subs = [session.declare_subscriber(keys.bearings_of(agent_ids[0]), listener(agent_ids[0]))]
+    else:
+        # zenoh-python runs each subscription's callbacks on a Python thread of its own:
+        # one subscription per hosted follower would be that many threads contending for
+        # the GIL. A host of several followers has one subscription for all bearings and
+        # skips those of followers it does not host.
+        hosted = frozenset(agent_ids)
+        follower_of = keys.follower_of_bearing
+
+        def on_any(sample: object) -> None:
+            try:
+                follower = follower_of(str(sample.key_expr))  # type: ignore[attr-defined]
+            except ValueError:
+                group.bad_samples += 1
+                return
+            if follower in hosted:
+                on_bearing(follower, sample.payload.to_bytes())  # type: ignore[attr-defined]
+
+        subs = [session.declare_subscriber(keys.all_bearings(), on_any)]
+    for i in agent_ids:
+        log.info("agent %d: listening on %s, commands on %s", i, keys.bearings_of(i), keys.cmd(i))
     seq = 0
-    last_t = 0.0
-    refusals = 0
-    state = "ready"
-
-    def publish(cmd: CommandSample) -> None:
-        nonlocal last_t
-        last_t = cmd.t
-        session.put(keys.cmd(agent_id), cmd.encode())
-
-    sub = session.declare_subscriber(keys.bearings_of(agent_id), bearing_handler(core, publish))
-    log.info("agent %d: listening on %s, commands on %s", agent_id, keys.bearings_of(agent_id), keys.cmd(agent_id))
+    refusals_seen = dict.fromkeys(agent_ids, 0)
+    state = dict.fromkeys(agent_ids, "ready")
     try:
         while not stop.is_set():
-            note = ""
-            if len(core.refused) != refusals:
-                refusals = len(core.refused)
-                note = str(core.refused[-1])
-                state = "stale"
-            elif core.computed:
-                state = "ready"
-            session.put(keys.status(agent_id),
-                        StatusSample(agent_id, state, last_t, time.time(), seq, note).encode())
+            now = time.time()
+            for i in agent_ids:
+                note = ""
+                refused = group.refused[i]
+                if len(refused) != refusals_seen[i]:
+                    refusals_seen[i] = len(refused)
+                    note = str(refused[-1]) if refused else ""
+                    state[i] = "stale"
+                elif group.computed[i]:
+                    state[i] = "ready"
+                session.put(keys.status(i), StatusSample(i, state[i], last_t[i], now, seq, note).encode())
             seq += 1
             try:
                 await asyncio.wait_for(stop.wait(), STATUS_PERIOD)
             except TimeoutError:
                 pass
-        session.put(keys.status(agent_id), StatusSample(agent_id, "stopping", last_t, time.time(), seq).encode())
+        now = time.time()
+        for i in agent_ids:
+            session.put(keys.status(i), StatusSample(i, "stopping", last_t[i], now, seq).encode())
     finally:
-        sub.undeclare()
+        done.set()
+        worker.join(timeout=1.0)
+        for sub in subs:
+            sub.undeclare()
+        for pub in cmd_pubs.values():
+            pub.undeclare()
         session.close()
-    log.info("agent %d: stopped after %d commands (%d refusals, %d bad samples)",
-             agent_id, core.computed, len(core.refused), core.bad_samples)
+    for i in agent_ids:
+        log.info("agent %d: stopped after %d commands (%d refusals)", i, group.computed[i], len(group.refused[i]))
+    if group.bad_samples:
+        log.warning("agents %s: %d malformed or foreign bearing payloads dropped",
+                    ",".join(map(str, agent_ids)), group.bad_samples)
     return 0
 
 
-def run_agent(mission: Mission, agent_id: int, *, speed: float = 1.0) -> int:
-    """Run follower ``agent_id``'s controller until SIGINT/SIGTERM; returns the exit code."""
+def run_agent(mission: Mission, agent_ids: int | Sequence[int], *, speed: float = 1.0) -> int:
+    """Run these followers' controllers until SIGINT/SIGTERM; returns the exit code."""
+    ids = [agent_ids] if isinstance(agent_ids, int) else sorted({int(i) for i in agent_ids})
 
     async def main() -> int:
         stop = asyncio.Event()
         loop = asyncio.get_running_loop()
         for sig in (signal.SIGINT, signal.SIGTERM):
             loop.add_signal_handler(sig, stop.set)
-        return await _agent_main(mission, agent_id, speed, stop)
+        return await _agent_main(mission, ids, speed, stop)
 
     return asyncio.run(main())

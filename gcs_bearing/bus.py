@@ -41,6 +41,7 @@ __all__ = [
     "SCHEMA_VERSION",
     "BusPayloadError",
     "BearingSample",
+    "BearingRows",
     "CommandSample",
     "StatusSample",
     "Keys",
@@ -141,6 +142,42 @@ class CommandBatch:
         buf = rec.tobytes()
         s = self.size
         return [buf[k:k + s] for k in range(0, len(buf), s)]
+
+
+class BearingRows:
+    """Bearing payloads of dimension ``d`` validated in two steps, for a host of many followers.
+
+    :meth:`header` is the cheap per-sample part (length, version, kind, dimension,
+    finite times) that decides where a sample goes; :meth:`values` checks and decodes
+    the β of many payloads in one array operation (finite, unit norm), with the same
+    rules as :meth:`BearingSample.decode`.
+    """
+
+    def __init__(self, d: int) -> None:
+        self.d = int(d)
+        self.size = _HEADER.size + 8 * self.d
+        self._dtype = _records(0, self.d, _KIND_BEARING).dtype
+        self._unpack = _HEADER.unpack_from
+
+    def header(self, data: bytes) -> tuple[int, int, float, float]:
+        """``(i, j, t, wall)``; BusPayloadError if the payload is not a finite-time bearing of dimension d."""
+        if len(data) != self.size:
+            raise BusPayloadError(f"bearing payload of {len(data)} bytes, expected {self.size} (dimension {self.d})")
+        version, kind, d, i, j, t, wall = self._unpack(data)
+        if version != SCHEMA_VERSION or kind != _KIND_BEARING or d != self.d:
+            raise BusPayloadError(f"expected a v{SCHEMA_VERSION} bearing of dimension {self.d}, "
+                                  f"got kind {kind} v{version} dimension {d}")
+        if not (math.isfinite(t) and math.isfinite(wall)):
+            raise BusPayloadError("non-finite time in bearing")
+        return i, j, t, wall
+
+    def values(self, payloads: list[bytes]) -> tuple[np.ndarray, np.ndarray]:
+        """β ``(E, d)`` of payloads that passed :meth:`header`, and which rows are valid ``(E,)``."""
+        rec = np.frombuffer(b"".join(payloads), dtype=self._dtype)
+        beta = np.array(rec["values"], dtype=float).reshape(-1, self.d)
+        with np.errstate(invalid="ignore", over="ignore"):
+            ok = np.isfinite(beta).all(axis=1) & (np.abs(np.sqrt((beta * beta).sum(axis=1)) - 1.0) <= 1e-6)
+        return beta, ok
 
 
 @dataclass(frozen=True, slots=True)
@@ -250,6 +287,10 @@ class Keys:
 
     def all_bearings(self) -> str:
         return f"{self.prefix}/bearing/*/*"
+
+    def follower_of_bearing(self, key: str) -> int:
+        """i of ``…/bearing/<i>/<j>``; ValueError if it is not an integer."""
+        return int(key.rsplit("/", 2)[1])
 
     def cmd(self, i: int) -> str:
         return f"{self.prefix}/cmd/{i}"

@@ -54,21 +54,28 @@ def mission_or_exit(path: Path) -> Mission:
 @app.command()
 def agent(
     mission_path: Path = typer.Argument(..., metavar="MISSION", help="mission YAML file"),
-    agent_id: int = typer.Option(..., "--id", help="the follower whose controller this process runs"),
+    agent_id: str = typer.Option(..., "--id", metavar="IDS",
+                                 help="the follower(s) whose controllers this process runs: 3, or 2-151,160 "
+                                      "(one process hosting many evaluates their laws together)"),
     speed: float = typer.Option(1.0, "--speed", min=0.01,
                                 help="clock scale of a sped-up vehicle-sim run (bearing age limits shrink by it)"),
     verbose: bool = typer.Option(False, "--verbose", "-v", help="log every state change on stderr"),
 ) -> None:
-    """One follower's controller on the zenoh bus (subscribes <prefix>/bearing/I/*, publishes <prefix>/cmd/I)."""
+    """Followers' controllers on the zenoh bus (each subscribes <prefix>/bearing/I/*, publishes <prefix>/cmd/I)."""
     import logging
 
     from gcs_bearing.agent import run_agent
+    from gcs_bearing.peers import parse_owned
 
     logging.basicConfig(level=logging.INFO if verbose else logging.WARNING, stream=sys.stderr,
                         format="%(asctime)s %(name)s %(levelname)s %(message)s")
     mission = mission_or_exit(mission_path)
     try:
-        code = run_agent(mission, agent_id, speed=speed)
+        ids = sorted(parse_owned(agent_id, [int(a.id) for a in mission.agents], option="--id"))
+    except ValueError as exc:
+        raise fail(f"{mission_path}: {exc}") from None
+    try:
+        code = run_agent(mission, ids, speed=speed)
     except ValueError as exc:
         raise fail(f"{mission_path}: --id {agent_id}: {exc}") from None
     except RuntimeError as exc:

@@ -40,8 +40,8 @@ def vehicle_key(prefix: str, agent: int | str) -> str:
     return f"{prefix}/vehicle/{agent}"
 
 
-def parse_owned(spec: str, ids: Collection[int]) -> frozenset[int]:
-    """``"1-150,301"`` -> those agent ids; every one must be in the mission (ValueError)."""
+def parse_owned(spec: str, ids: Collection[int], option: str = "--owns") -> frozenset[int]:
+    """``"1-150,301"`` -> those agent ids; every one must be in the mission (ValueError naming ``option``)."""
     out: set[int] = set()
     for part in spec.split(","):
         part = part.strip()
@@ -51,15 +51,15 @@ def parse_owned(spec: str, ids: Collection[int]) -> frozenset[int]:
         try:
             first, last = int(lo), int(hi) if sep else int(lo)
         except ValueError:
-            raise ValueError(f"--owns {spec!r}: {part!r} is not an agent id or a range a-b") from None
+            raise ValueError(f"{option} {spec!r}: {part!r} is not an agent id or a range a-b") from None
         if last < first:
-            raise ValueError(f"--owns {spec!r}: range {part!r} runs backwards")
+            raise ValueError(f"{option} {spec!r}: range {part!r} runs backwards")
         out.update(range(first, last + 1))
     if not out:
-        raise ValueError(f"--owns {spec!r} names no agent")
+        raise ValueError(f"{option} {spec!r} names no agent")
     unknown = sorted(out - set(ids))
     if unknown:
-        raise ValueError(f"--owns {spec!r}: agent(s) {', '.join(map(str, unknown[:10]))} are not in the mission")
+        raise ValueError(f"{option} {spec!r}: agent(s) {', '.join(map(str, unknown[:10]))} are not in the mission")
     return frozenset(out)
 
 
