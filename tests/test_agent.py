@@ -16,8 +16,8 @@ import pytest
 import yaml
 
 from gcs_bearing import formation
-from gcs_bearing.agent import AgentCore, AgentNotReady, BusControllers, StaleBearing
-from gcs_bearing.bus import BearingSample, CommandSample, Keys, StatusSample, open_session
+from gcs_bearing.agent import AgentCore, AgentGroup, AgentNotReady, BusControllers, StaleBearing
+from gcs_bearing.bus import BearingBatch, BearingSample, CommandSample, Keys, StatusSample, open_session
 from gcs_bearing.coordinator import FollowerBearings, make_controllers
 from gcs_bearing.mission import load_mission, parse_mission
 from gcs_bearing.protocols import make_law
@@ -117,8 +117,108 @@ def test_distributed_mode_names_the_missing_agent():
         asyncio.run(scenario())
 
 
+def _group_and_payloads(t: float, wall: float, seed: int = 0):
+    m = load_mission(CASE3)
+    controllers = make_controllers(m)
+    ij = np.array([(c.follower, j) for c in controllers for j in c.neighbours])
+    rng = np.random.default_rng(seed)
+    beta = np.concatenate([c.beta_star for c in controllers]) + rng.normal(scale=0.3, size=(len(ij), 2))
+    beta /= np.linalg.norm(beta, axis=1, keepdims=True)
+    return controllers, ij, beta, BearingBatch(ij, 2).encode(beta, t, wall)
+
+
+def _expected(controllers, beta, t):
+    out, row = {}, 0
+    for c in controllers:
+        k = len(c.neighbours)
+        out[c.follower] = c.command(FollowerBearings(c.follower, c.neighbours, beta[row:row + k], t, t)).velocity
+        row += k
+    return out
+
+
+def test_agent_group_computes_what_each_followers_own_controller_computes():
+    now = time.time()
+    controllers, ij, beta, payloads = _group_and_payloads(2.0, now)
+    group = AgentGroup(controllers, stale_after=0.04, d=2)
+    due = [group.offer(int(i), data) for (i, _), data in zip(ij, payloads, strict=True)]
+    assert sum(due) == len(controllers)  # each follower comes due once, on its last bearing
+    commands, refusals = group.compute(now)
+    assert refusals == []
+    expected = _expected(controllers, beta, 2.0)
+    assert sorted(f for f, _, _ in commands) == sorted(expected)
+    for f, t, data in commands:
+        cmd = CommandSample.decode(data)
+        assert cmd.i == f and t == 2.0 and cmd.basis_t == 2.0
+        np.testing.assert_allclose(cmd.u, expected[f], atol=1e-12)
+
+
+def test_agent_group_computes_a_chunk_of_followers_alone_as_they_come_due():
+    now = time.time()
+    controllers, ij, beta, payloads = _group_and_payloads(3.0, now, seed=1)
+    group = AgentGroup(controllers, stale_after=0.04, d=2)
+    expected = _expected(controllers, beta, 3.0)
+    got = {}
+    for (i, _), data in zip(ij, payloads, strict=True):
+        if group.offer(int(i), data):  # compute at once: a chunk of one follower
+            commands, _ = group.compute(now)
+            assert [f for f, _, _ in commands] == [int(i)]
+            got.update({f: CommandSample.decode(d).u for f, _, d in commands})
+    assert sorted(got) == sorted(expected)
+    for f, u in got.items():
+        np.testing.assert_allclose(u, expected[f], atol=1e-12)
+
+
+def test_agent_group_ignores_repeated_and_older_ticks_and_restarts_on_a_newer_one():
+    now = time.time()
+    controllers, ij, _, first = _group_and_payloads(2.0, now)
+    _, _, _, older = _group_and_payloads(1.0, now)
+    _, _, _, newer = _group_and_payloads(2.5, now)
+    group = AgentGroup(controllers, stale_after=0.04, d=2)
+    rows = list(zip(ij[:, 0].tolist(), first, older, newer, strict=True))
+    assert sum(group.offer(i, a) for i, a, _, _ in rows) == len(controllers)
+    group.compute(now)
+    assert sum(group.offer(i, a) for i, a, _, _ in rows) == 0  # duplicate delivery of tick 2.0
+    assert sum(group.offer(i, b) for i, _, b, _ in rows) == 0  # an older tick
+    # Half of tick 2.5 of follower 3, then all of it: due once, when complete.
+    f3 = [r for r in rows if r[0] == 3]
+    assert [group.offer(3, c) for *_, c in f3] == [False] * (len(f3) - 1) + [True]
+    commands, _ = group.compute(now)
+    assert [(f, t) for f, t, _ in commands] == [(3, 2.5)]
+
+
+def test_agent_group_refuses_a_set_whose_oldest_bearing_is_too_old():
+    now = time.time()
+    controllers, ij, _, payloads = _group_and_payloads(2.0, now - 0.5)
+    group = AgentGroup(controllers, stale_after=0.04, d=2)
+    for (i, _), data in zip(ij, payloads, strict=True):
+        group.offer(int(i), data)
+    commands, refusals = group.compute(now)
+    assert commands == []
+    assert sorted(r.follower for r in refusals) == [c.follower for c in controllers]
+    assert all(0.45 < r.age < 0.6 and r.limit == 0.04 for r in refusals)
+    assert "two control periods" in str(refusals[0]) and group.refused[3]
+
+
+def test_agent_group_counts_and_drops_bad_payloads_and_a_bad_bearing_costs_only_its_follower():
+    now = time.time()
+    controllers, ij, beta, payloads = _group_and_payloads(2.0, now)
+    group = AgentGroup(controllers, stale_after=0.04, d=2)
+    assert not group.offer(3, payloads[0][:-8])  # truncated
+    assert not group.offer(4, payloads[0])  # a bearing of follower 3 on follower 4's key
+    assert not group.offer(3, BearingSample(3, 99, (1.0, 0.0), 2.0, now).encode())  # not a neighbour
+    assert group.bad_samples == 3
+    bad_row = int(np.flatnonzero(ij[:, 0] == 5)[0])
+    payloads[bad_row] = BearingSample(5, int(ij[bad_row, 1]), (2.0, 0.0), 2.0, now).encode()  # not a unit vector
+    for (i, _), data in zip(ij, payloads, strict=True):
+        group.offer(int(i), data)
+    commands, _ = group.compute(now)
+    assert sorted(f for f, _, _ in commands) == [c.follower for c in controllers if c.follower != 5]
+    assert group.bad_samples == 4
+
+
 @pytest.mark.e2e
-def test_agent_process_publishes_status_and_commands_and_stops_on_sigterm(tmp_path):
+@pytest.mark.parametrize("ids", ["3", "3-6"])
+def test_agent_process_publishes_status_and_commands_and_stops_on_sigterm(tmp_path, ids):
     port = free_tcp_port()
     m = mission_on_port(port, "test/agentproc")
     path = tmp_path / "m.yaml"
@@ -130,20 +230,24 @@ def test_agent_process_publishes_status_and_commands_and_stops_on_sigterm(tmp_pa
     statuses, cmds = [], []
     subs = [hub.declare_subscriber(keys.all_status(), lambda s: statuses.append(StatusSample.decode(s.payload.to_bytes()))),
             hub.declare_subscriber(keys.all_cmds(), lambda s: cmds.append(CommandSample.decode(s.payload.to_bytes())))]
-    proc = subprocess.Popen([sys.executable, "-m", "gcs_bearing.cli", "agent", str(path), "--id", "3"],
+    hosted = [3] if ids == "3" else [3, 4, 5, 6]
+    neighbours = {c.follower: c.neighbours for c in make_controllers(m)}
+    proc = subprocess.Popen([sys.executable, "-m", "gcs_bearing.cli", "agent", str(path), "--id", ids],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         deadline = time.monotonic() + 20
-        while time.monotonic() < deadline and not statuses:
+        while time.monotonic() < deadline and {s.agent for s in statuses} != set(hosted):
             time.sleep(0.05)
-        assert statuses and statuses[0].agent == 3 and statuses[0].state == "ready"
+        assert {s.agent for s in statuses} == set(hosted) and all(s.state == "ready" for s in statuses)
         t = 1.0
-        while time.monotonic() < deadline and not cmds:
-            for j, b in ((1, (1.0, 0.0)), (2, (0.0, 1.0))):
-                hub.put(keys.bearing(3, j), BearingSample(3, j, b, t, time.time()).encode())
+        while time.monotonic() < deadline and {c.i for c in cmds} != set(hosted):
+            for i in hosted:
+                for j in neighbours[i]:
+                    hub.put(keys.bearing(i, j), BearingSample(i, j, (1.0, 0.0) if j % 2 else (0.0, 1.0), t,
+                                                              time.time()).encode())
             t += 0.02
             time.sleep(0.02)
-        assert cmds and cmds[0].i == 3 and len(cmds[0].u) == 2
+        assert {c.i for c in cmds} == set(hosted) and all(len(c.u) == 2 for c in cmds)
         os.kill(proc.pid, signal.SIGTERM)
         out, err = proc.communicate(timeout=10)
         assert proc.returncode == 0, err
@@ -162,3 +266,12 @@ def test_agent_for_a_leader_is_refused_with_exit_2(tmp_path):
                           capture_output=True, text=True, timeout=30)
     assert proc.returncode == 2
     assert "agent 1 is a leader" in proc.stderr
+
+
+@pytest.mark.parametrize(("ids", "why"), [("1-3", "agent 1 is a leader"), ("6-4", "runs backwards"),
+                                          ("3,40", "agent(s) 40 are not in the mission")])
+def test_agent_ids_that_name_no_follower_are_refused_with_exit_2(ids, why):
+    proc = subprocess.run([sys.executable, "-m", "gcs_bearing.cli", "agent", str(CASE3), "--id", ids],
+                          capture_output=True, text=True, timeout=30)
+    assert proc.returncode == 2
+    assert why in proc.stderr and "Traceback" not in proc.stderr

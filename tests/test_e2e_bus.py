@@ -143,7 +143,8 @@ def test_embedded_run_publishes_every_bearing_on_the_bus(tmp_path, children):
     assert all(abs(sum(b * b for b in s.beta) - 1.0) < 1e-9 for s in seen.values())
 
 
-def test_distributed_run_with_an_agent_process_per_follower_forms(tmp_path, children):
+@pytest.mark.parametrize("hosts", [(3, 4, 5, 6), ("3-6",)], ids=["a-process-per-follower", "one-agents-host"])
+def test_distributed_run_with_agent_processes_forms(tmp_path, children, hosts):
     port = free_tcp_port()
     mission = case3_mission(tmp_path, "distributed", listen=[f"tcp/127.0.0.1:{port}"])
     agent_mission = case3_mission(tmp_path, "distributed-agents", listen=[],
@@ -152,7 +153,7 @@ def test_distributed_run_with_an_agent_process_per_follower_forms(tmp_path, chil
     with SimProcess(mission):
         run = coordinator(children, mission, 20.0, "--distributed", "--log", str(tmp_path / "log"),
                           speed=REAL_TIME)
-        procs = agents(children, agent_mission, (3, 4, 5, 6))
+        procs = agents(children, agent_mission, hosts)
         code, summary, err = finish(run, 90)
     assert code == 0, err
     assert summary is not None and summary["converged_at"] is not None, summary
