@@ -350,6 +350,7 @@ class BusControllers:
         # wait is about one bus round trip, bounded by ``answer_timeout``).
         self._cond = threading.Condition()
         self._arrivals = 0
+        self._wake_at = 0  # _arrivals at which commands() wants to be woken
         self.answer_timeout = (0.5 / (mission.control.rate_hz * self.speed)
                                if answer_timeout is None else float(answer_timeout))
         self._cmd_inbox = Inbox()
@@ -410,7 +411,10 @@ class BusControllers:
         self._cmd_inbox.on_sample(sample)
         with self._cond:
             self._arrivals += 1
-            self._cond.notify_all()
+            # Wake the tick loop once this tick's commands can all be here, not on each one
+            # (at 300 followers, a wake-up per command was 300 GIL hand-offs a tick).
+            if self._arrivals >= self._wake_at:
+                self._cond.notify_all()
 
     def _agent_callback(self, core: AgentCore):  # noqa: ANN202 - a zenoh callback
         key = self.keys.cmd(core.follower)
@@ -499,21 +503,25 @@ class BusControllers:
         deadline = time.monotonic() + self.answer_timeout
         while True:
             with self._cond:
-                seen = self._arrivals
+                seen = self._arrivals  # what _take_commands below drains at least
             self._take_commands()
-            if self._answered():
+            missing = self._missing()
+            if not missing:
                 break
             left = deadline - time.monotonic()
             if left <= 0:
                 break
             with self._cond:
-                if self._arrivals == seen:
+                self._wake_at = seen + missing
+                while self._arrivals < self._wake_at and left > 0:
                     self._cond.wait(left)
+                    left = deadline - time.monotonic()
         return self._latest
 
-    def _answered(self) -> bool:
+    def _missing(self) -> int:
+        """How many followers have not answered the bearings last published to them."""
         latest = self._latest
-        return all(i in latest and latest[i].stamp == stamp for i, stamp in self._awaited.items())
+        return sum(1 for i, stamp in self._awaited.items() if i not in latest or latest[i].stamp != stamp)
 
     # ------------------------------------------------------------------ helpers for the shell
 
