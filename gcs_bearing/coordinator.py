@@ -34,8 +34,9 @@ from __future__ import annotations
 import enum
 import math
 import time
-from collections.abc import Collection, Iterable, Mapping, Sequence
+from collections.abc import Collection, Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
+from typing import Any
 from typing import Protocol as TypingProtocol
 
 import numpy as np
@@ -132,6 +133,87 @@ class VehicleView:
     velocity: np.ndarray | None = None  # (3,) ENU m/s, with the position
     link_quality: float | None = None  # fraction of the position stream arriving (safety.TelemetryQuality)
     round_trip: float | None = None  # the link's TIMESYNC round trip, s (link.VehicleLink.round_trip)
+
+
+class FleetViews(Mapping[int, VehicleView]):
+    """Every vehicle's view at one tick, as arrays with one row per agent of ``agents``.
+
+    The forming phase reads the arrays; everything else may use it as the mapping
+    ``agent -> VehicleView`` it also is (a view is built when first asked for).
+    An unknown value is NaN (``position``, ``velocity``, ``received_at``,
+    ``link_quality``, ``round_trip``) or None (``mode``, ``armed``, ``landed``).
+    """
+
+    __slots__ = ("agents", "connected", "position", "velocity", "received_at", "mode", "armed", "landed",
+                 "link_quality", "round_trip", "_index", "_built")
+
+    def __init__(self, agents: Sequence[int], *, connected: np.ndarray, position: np.ndarray,
+                 velocity: np.ndarray, received_at: np.ndarray, mode: Sequence[str | None],
+                 armed: Sequence[bool | None], landed: Sequence[bool | None], link_quality: np.ndarray,
+                 round_trip: np.ndarray) -> None:
+        self.agents = tuple(agents)
+        self.connected = connected  # (N,) bool
+        self.position = position  # (N, 3) ENU m
+        self.velocity = velocity  # (N, 3) ENU m/s
+        self.received_at = received_at  # (N,) coordinator clock
+        self.mode = list(mode)
+        self.armed = list(armed)
+        self.landed = list(landed)
+        self.link_quality = link_quality  # (N,)
+        self.round_trip = round_trip  # (N,) s
+        self._index = {a: k for k, a in enumerate(self.agents)}
+        self._built: dict[int, VehicleView] = {}
+
+    @classmethod
+    def of(cls, views: Mapping[int, VehicleView], agents: Sequence[int]) -> FleetViews:
+        """``views`` as arrays in ``agents`` order (itself when it already is; a missing agent is ``VehicleView()``)."""
+        if isinstance(views, FleetViews) and views.agents == tuple(agents):
+            return views
+        rows = [views.get(a) or VehicleView() for a in agents]
+        nan3 = (math.nan,) * 3
+
+        def vec(x: np.ndarray | None) -> Any:
+            return nan3 if x is None else x
+
+        def num(x: float | None) -> float:
+            return math.nan if x is None else x
+
+        n = len(rows)
+        return cls(agents, connected=np.array([w.connected for w in rows], dtype=bool),
+                   position=np.array([vec(w.position) for w in rows], dtype=float).reshape(n, 3),
+                   velocity=np.array([vec(w.velocity) for w in rows], dtype=float).reshape(n, 3),
+                   received_at=np.array([num(w.received_at) for w in rows], dtype=float),
+                   mode=[w.mode for w in rows], armed=[w.armed for w in rows], landed=[w.landed for w in rows],
+                   link_quality=np.array([num(w.link_quality) for w in rows], dtype=float),
+                   round_trip=np.array([num(w.round_trip) for w in rows], dtype=float))
+
+    def __getitem__(self, agent: int) -> VehicleView:
+        view = self._built.get(agent)
+        if view is None:
+            k = self._index[agent]
+            pos, vel = self.position[k], self.velocity[k]
+            has_pos = bool(np.isfinite(pos).all()) and math.isfinite(self.received_at[k])
+            q, rt = float(self.link_quality[k]), float(self.round_trip[k])
+            view = VehicleView(
+                connected=bool(self.connected[k]),
+                position=pos if has_pos else None,
+                received_at=float(self.received_at[k]) if has_pos else None,
+                mode=self.mode[k], armed=self.armed[k], landed=self.landed[k],
+                velocity=vel if has_pos and np.isfinite(vel).all() else None,
+                link_quality=None if math.isnan(q) else q,
+                round_trip=None if math.isnan(rt) else rt,
+            )
+            self._built[agent] = view
+        return view
+
+    def __iter__(self) -> Iterator[int]:
+        return iter(self.agents)
+
+    def __len__(self) -> int:
+        return len(self.agents)
+
+    def __contains__(self, agent: object) -> bool:
+        return agent in self._index
 
 
 # --------------------------------------------------------------------------- the controllers seam
@@ -457,6 +539,7 @@ class Coordinator:
             for k, a in enumerate(mission.agents)
         ]
         self.by_id = {v.agent: v for v in self.vehicles}
+        self.agent_ids = tuple(v.agent for v in self.vehicles)
         self.phase = Phase.DISCOVERY
         self.started_at: float | None = None
         self.forming_since: float | None = None
@@ -566,10 +649,15 @@ class Coordinator:
     def _step(self, now: float, views: Mapping[int, VehicleView]) -> list[Action]:
         if self.started_at is None:
             self.started_at = now
-        for v in self.vehicles:
-            view = views.get(v.agent)
-            if view is not None and view.position is not None:
-                v.last_position = np.asarray(view.position, dtype=float)
+        if isinstance(views, FleetViews) and views.agents == self.agent_ids:
+            position, vehicles = views.position, self.vehicles
+            for k in np.flatnonzero(np.isfinite(views.received_at) & np.isfinite(position).all(axis=1)).tolist():
+                vehicles[k].last_position = position[k]
+        else:
+            for v in self.vehicles:
+                view = views.get(v.agent)
+                if view is not None and view.position is not None:
+                    v.last_position = np.asarray(view.position, dtype=float)
         if self.phase is Phase.DISCOVERY:
             return self._step_discovery(now, views)
         if self.phase is Phase.PREPARE:
@@ -666,27 +754,14 @@ class Coordinator:
         lead = ctl.lead
         # Extrapolating an old sample far is worse than using it as it is: at most two periods.
         max_age = 2.0 / float(ctl.rate_hz)
-        n = len(self.vehicles)
-        zero = (0.0, 0.0, 0.0)
-        known = np.zeros(n, dtype=bool)
-        has_v = np.zeros(n, dtype=bool)
-        received = np.full(n, now)
-        rows_p: list = []
-        rows_v: list = []
-        for v in self.vehicles:
-            w = views.get(v.agent)
-            ok = w is not None and w.position is not None and w.received_at is not None
-            known[v.index] = ok
-            rows_p.append(w.position if ok else zero)
-            vel_ok = ok and w.velocity is not None
-            has_v[v.index] = vel_ok
-            rows_v.append(w.velocity if vel_ok else zero)
-            if ok:
-                received[v.index] = w.received_at
-        enu_p = np.array(rows_p, dtype=float).reshape(n, 3)
-        enu_v = np.array(rows_v, dtype=float).reshape(n, 3)
+        fleet = FleetViews.of(views, self.agent_ids)
+        received = fleet.received_at
+        known = np.isfinite(received) & np.isfinite(fleet.position).all(axis=1)
+        has_v = known & np.isfinite(fleet.velocity).all(axis=1)
+        enu_p = np.where(known[:, None], fleet.position, np.nan)
+        enu_v = np.where(has_v[:, None], fleet.velocity, 0.0)
+        received = np.where(known, received, now)
         age = np.where(known, now - received, np.inf)
-        enu_p[~known] = np.nan
         p = self.mission.from_enu(enu_p)
         ahead_enu = enu_p
         if lead > 0:
@@ -694,8 +769,8 @@ class Coordinator:
         ahead = self.mission.from_enu(ahead_enu).copy()
         history = self._history
         if history is not None:
-            latency = np.array([self._latency(views.get(v.agent, VehicleView())) for v in self.vehicles])
-            f = slice(self.geometry.n_leaders, n)
+            latency = self._latencies(fleet)
+            f = slice(self.geometry.n_leaders, len(fleet))
             # The sample describes the vehicle one latency before it arrived; a stalled stream
             # is extrapolated over at most two periods beyond that, as above.
             t_sample = np.maximum(received[f] - latency[f], now - 2.0 * latency[f] - max_age)
@@ -706,12 +781,13 @@ class Coordinator:
             ahead[f] = np.where(known[:, None], self.mission.from_enu(pf + vf * lead), ahead[f])
         return p, age, ahead
 
-    def _latency(self, w: VehicleView) -> float:
-        """One-way latency (s) assumed for a vehicle's link: the mission's, or half its round trip."""
+    def _latencies(self, fleet: FleetViews) -> np.ndarray:
+        """One-way latency (s) assumed for each vehicle's link ``(N,)``: the mission's, or half its round trip."""
         lat = self.mission.control.latency
         if lat == "auto":
-            return 0.0 if w.round_trip is None else 0.5 * w.round_trip
-        return float(lat)
+            rt = fleet.round_trip
+            return np.where(np.isfinite(rt), 0.5 * rt, 0.0)
+        return np.full(len(fleet), float(lat))
 
     def _measure(self, p: np.ndarray, stamps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """β_ij for every follower edge, from the bearing sensor (sensor.py)."""
@@ -724,17 +800,21 @@ class Coordinator:
                   commands: Mapping[int, Command]) -> list[tuple[int, str]]:
         timeout = self.mission.control.link_timeout
         out: list[tuple[int, str]] = []
-        for v in self.vehicles:
-            w = views.get(v.agent, VehicleView())
-            if not w.connected:
-                out.append((v.agent, "link lost"))
-            elif w.received_at is None or now - w.received_at > timeout:
-                age = math.inf if w.received_at is None else now - w.received_at
-                out.append((v.agent, f"telemetry stale ({age:.2f} s old)"))
-            elif w.mode != "OFFBOARD":
-                out.append((v.agent, f"left OFFBOARD (mode {w.mode})"))
-            elif w.armed is False:  # e.g. rebooted on the ground: never re-armed mid-mission
-                out.append((v.agent, "disarmed"))
+        fleet = FleetViews.of(views, self.agent_ids)
+        age = now - fleet.received_at  # NaN: never received
+        offboard = np.array([m == "OFFBOARD" for m in fleet.mode], dtype=bool)
+        disarmed = np.array([a is False for a in fleet.armed], dtype=bool)
+        flagged = ~fleet.connected | ~(age <= timeout) | ~offboard | disarmed
+        for k in np.flatnonzero(flagged).tolist():  # the first reason of each, in agent order
+            agent = fleet.agents[k]
+            if not fleet.connected[k]:
+                out.append((agent, "link lost"))
+            elif not age[k] <= timeout:
+                out.append((agent, f"telemetry stale ({math.inf if math.isnan(age[k]) else age[k]:.2f} s old)"))
+            elif not offboard[k]:
+                out.append((agent, f"left OFFBOARD (mode {fleet.mode[k]})"))
+            else:  # e.g. rebooted on the ground: never re-armed mid-mission
+                out.append((agent, "disarmed"))
         if not out:
             # Checked while paused too: a silent controller must keep the fleet holding
             # (and run out the grace period), not flap between pause and resume.
@@ -750,6 +830,7 @@ class Coordinator:
         ctl = self.mission.control
         geo = self.geometry
         t = self.mission_time(now)
+        views = FleetViews.of(views, self.agent_ids)  # the arrays once; the helpers below share them
         p, age, ahead = self._positions(views, now)
         # The measured positions are extrapolated to `now` over up to two periods of age, so a
         # bearing is stamped `now` minus only the age left uncompensated (a stalled stream).
@@ -758,8 +839,7 @@ class Coordinator:
         self.bus.publish(follower_bearings(self.ids, self.pairs, beta, edge_stamp, t, self._slices), now)
         commands = self.bus.commands(now)
         problems = self._problems(now, views, commands)
-        problems += self.safety.problems(p, [views.get(v.agent, VehicleView()).link_quality
-                                             for v in self.vehicles])
+        problems += self.safety.problems(p, FleetViews.of(views, self.agent_ids).link_quality)
         actions: list[Action] = []
         if problems:
             if self.phase is Phase.FORMING:
@@ -1077,35 +1157,36 @@ class Daemon:
 
     # ------------------------------------------------------------------ the loop
 
-    def views(self) -> dict[int, VehicleView]:
-        out: dict[int, VehicleView] = {}
+    def views(self) -> FleetViews:
         links = self.links
-        # Every position and velocity NED -> ENU in one array operation (frames.py's swap, done
-        # for the fleet at once): rows of it are the views' vectors, never written to.
-        zero = (0.0, 0.0, 0.0)
+        # One pass over the links, then every position and velocity NED -> ENU in one array
+        # operation (frames.py's swap, done for the fleet at once).
+        nan3 = (math.nan, math.nan, math.nan)
         samples = [link.position for link in links.values()]
-        ned = np.array([(zero, zero) if pos is None else (pos.position_ned, pos.velocity_ned) for pos in samples],
-                       dtype=float).reshape(len(samples), 2, 3)
+        statuses = [link.status for link in links.values()]
+        n = len(samples)
+        ned = np.array([(nan3, nan3) if pos is None else (pos.position_ned, pos.velocity_ned) for pos in samples],
+                       dtype=float).reshape(n, 2, 3)
         enu = ned[..., (1, 0, 2)]
         enu[..., 2] *= -1.0
-        for k, (agent, link) in enumerate(links.items()):
-            pos = samples[k]
-            status = link.status
-            out[agent] = VehicleView(
-                connected=link.connected,
-                position=None if pos is None else enu[k, 0],
-                received_at=None if pos is None else pos.received_at,
-                mode=None if status is None else status.mode,
-                armed=None if status is None else status.armed,
-                landed=None if status is None or status.landed_state is None else status.landed_state == 1,
-                velocity=None if pos is None else enu[k, 1],
-                link_quality=link.quality.fraction(),
-                round_trip=link.round_trip,
-            )
-        if self.peers is not None:
-            self.peers.drain()
-            out.update(self.peers.peers.views(self.transport.now(), time.time(), VehicleView))
-        return out
+        fleet = FleetViews(
+            tuple(links),
+            connected=np.array([link.connected for link in links.values()], dtype=bool),
+            position=enu[:, 0], velocity=enu[:, 1],
+            received_at=np.array([math.nan if pos is None else pos.received_at for pos in samples], dtype=float),
+            mode=[None if st is None else st.mode for st in statuses],
+            armed=[None if st is None else st.armed for st in statuses],
+            landed=[None if st is None or st.landed_state is None else st.landed_state == 1 for st in statuses],
+            link_quality=np.array([link.quality.fraction() for link in links.values()], dtype=float),  # None -> NaN
+            round_trip=np.array([math.nan if link.round_trip is None else link.round_trip
+                                 for link in links.values()], dtype=float),
+        )
+        if self.peers is None:
+            return fleet
+        self.peers.drain()
+        merged: dict[int, VehicleView] = dict(fleet)
+        merged.update(self.peers.peers.views(self.transport.now(), time.time(), VehicleView))
+        return FleetViews.of(merged, self.coord.agent_ids)
 
     def _execute(self, actions: list[Action], now: float) -> None:
         links = self.links
@@ -1189,8 +1270,8 @@ class Daemon:
                         stats.step_s += t1 - t0
                         stats.execute_s += t2 - t1
                         stats.flush_s += t3 - t2
-                        stats.telemetry_age.extend(now - w.received_at for w in views.values()
-                                                   if w.received_at is not None)
+                        received = views.received_at
+                        stats.telemetry_age.extend((now - received[np.isfinite(received)]).tolist())
                 if view is not None:
                     view.update(coord, views, now)  # type: ignore[attr-defined]
                 self._drain_events()

@@ -290,22 +290,25 @@ class SafetyMonitor:
         self.clipped_setpoints = 0  # setpoints changed by the fence, all agents, whole run
         self.worst_separation: Breach | None = None
 
-    def problems(self, p: np.ndarray, qualities: Sequence[float | None]) -> list[tuple[int, str]]:
-        """``[(agent, why), ...]`` for positions ``p`` ``(N, d)`` and link qualities ``(N,)``."""
+    def problems(self, p: np.ndarray, qualities: Sequence[float | None] | np.ndarray) -> list[tuple[int, str]]:
+        """``[(agent, why), ...]`` for positions ``p`` ``(N, d)`` and link qualities ``(N,)`` (None/NaN: unknown)."""
         out: list[tuple[int, str]] = []
         q_min = self.min_link_quality
         if q_min > 0:
-            for agent, q in zip(self.ids, qualities, strict=True):
-                if q is None:
-                    continue
-                limit = min(1.0, q_min + self.HYSTERESIS) if agent in self.degraded else q_min
-                if q < limit:
-                    self.degraded.add(agent)
-                    out.append((agent, (f"telemetry degraded (link quality: {100 * q:.0f} % of its MAVLink "
-                                        f"frames arrived over the last second; control.min_link_quality "
-                                        f"{q_min:g})")))
-                else:
-                    self.degraded.discard(agent)
+            q = np.array([np.nan if x is None else x for x in qualities] if not isinstance(qualities, np.ndarray)
+                         else qualities, dtype=float)
+            degraded = self.degraded
+            limit = (np.where([a in degraded for a in self.ids], min(1.0, q_min + self.HYSTERESIS), q_min)
+                     if degraded else q_min)
+            below = q < limit  # NaN (unknown) is never below
+            for k in np.flatnonzero(below).tolist():
+                agent = int(self.ids[k])
+                degraded.add(agent)
+                out.append((agent, (f"telemetry degraded (link quality: {100 * q[k]:.0f} % of its MAVLink "
+                                    f"frames arrived over the last second; control.min_link_quality "
+                                    f"{q_min:g})")))
+            if degraded:
+                degraded.difference_update(int(a) for a in np.asarray(self.ids)[np.isfinite(q) & ~below])
         if self.min_separation is not None:
             breaches = separation_breaches(p, self.min_separation)
             if breaches and (self.worst_separation is None

@@ -390,3 +390,31 @@ def test_a_stale_command_is_never_flown_the_follower_gets_zero_velocity_then_the
             if isinstance(a, co.SendVelocity) and now - last_fresh > coord.command_max_age + 1e-9]
     assert late and all(np.all(a.velocity == 0.0) for _, a in late)
     assert coord.stale_commands > 0
+
+
+def test_fleet_views_are_the_vehicle_views_they_were_built_from_as_arrays_and_as_a_mapping():
+    from gcs_bearing.coordinator import FleetViews, VehicleView
+
+    views = {
+        1: VehicleView(True, np.array([1.0, 2.0, 3.0]), 5.0, "OFFBOARD", True, False,
+                       np.array([0.1, 0.2, 0.3]), 0.97, 0.012),
+        2: VehicleView(False),  # nothing heard yet
+        3: VehicleView(True, np.array([4.0, 5.0, 6.0]), 5.5, "HOLD", False, True, None, None, None),
+    }
+    fleet = FleetViews.of(views, (1, 2, 3, 4))  # 4: no view at all
+    assert list(fleet) == [1, 2, 3, 4] and len(fleet) == 4 and 4 in fleet and 5 not in fleet
+    np.testing.assert_array_equal(fleet.connected, [True, False, True, False])
+    np.testing.assert_array_equal(fleet.position[0], [1.0, 2.0, 3.0])
+    assert np.isnan(fleet.position[1]).all() and np.isnan(fleet.velocity[2]).all()
+    np.testing.assert_array_equal(np.isnan(fleet.received_at), [False, True, False, True])
+    assert fleet.mode == ["OFFBOARD", None, "HOLD", None] and fleet.armed == [True, None, False, None]
+    for agent in (1, 2, 3):
+        got, want = fleet[agent], views[agent]
+        assert (got.connected, got.received_at, got.mode, got.armed, got.landed, got.link_quality,
+                got.round_trip) == (want.connected, want.received_at, want.mode, want.armed, want.landed,
+                                    want.link_quality, want.round_trip)
+        for a, b in ((got.position, want.position), (got.velocity, want.velocity)):
+            assert (a is None) == (b is None) and (a is None or np.array_equal(a, b))
+    assert fleet[4] == VehicleView() and fleet.get(9) is None
+    assert FleetViews.of(fleet, (1, 2, 3, 4)) is fleet  # already in that order: no copy
+    assert FleetViews.of(fleet, (3, 1)).agents == (3, 1)
