@@ -152,17 +152,19 @@ class BatchedControllers:
         self.law = self.controllers[0].law if self.controllers else None
         self._bound = BoundMemo(self.law) if self.law is not None else None
 
+    def rows(self, beta: np.ndarray, t: float) -> np.ndarray:
+        """u ``(N_f, d)`` for the stacked rows ``beta`` ``(E, d)`` of :attr:`layout`, at mission time ``t``."""
+        assert self.law is not None and self._bound is not None
+        law = self.law.with_bound_value(self._bound(t))
+        return law(beta, self.beta_star, self.owner, len(self.controllers), t)
+
     def commands(self, bearings: Sequence[FollowerBearings]) -> np.ndarray:
         """u ``(N_f, d)`` for ``bearings`` laid out as :attr:`layout` (one row block per follower)."""
         if [(b.follower, b.neighbours) for b in bearings] != self.layout:
             # Not the layout this batch was built for: each controller on its own (it checks its rows).
             by_id = {c.follower: c for c in self.controllers}
             return np.array([by_id[b.follower].command(b).velocity for b in bearings])
-        assert self.law is not None and self._bound is not None
-        t = bearings[0].t
-        beta = np.concatenate([b.beta for b in bearings])
-        law = self.law.with_bound_value(self._bound(t))
-        return law(beta, self.beta_star, self.owner, len(self.controllers), t)
+        return self.rows(np.concatenate([b.beta for b in bearings]), bearings[0].t)
 
 
 class AgentGroup:
@@ -369,6 +371,8 @@ class BusControllers:
         self.last_arrivals: dict[int, float] = {}
         self.cores: list[AgentCore] = []
         self.batch: BatchedControllers | None = None
+        self._rows: tuple[np.ndarray, np.ndarray] | None = None  # publish_rows' last (u, stamp)
+        self._latest_stale = False
         if self.batched:
             self.batch = BatchedControllers(self._controllers())
             d = mission.dimension
@@ -385,6 +389,7 @@ class BusControllers:
                                for k, pub in enumerate((*self._bearing_pubs, *self._cmd_pubs))]
             self._bearing_batch = BearingBatch(self.batch.ij, d)
             self._cmd_batch = CommandBatch(self.batch.followers, d)
+            self._row_starts = np.cumsum([0] + [len(nb) for _, nb in self.batch.layout[:-1]]).astype(np.intp)
         else:
             # Every β_ij of a tick encoded at once and put on its declared publisher:
             # at 300 followers (~1200 keys) that is ~1 µs a bearing instead of ~5.
@@ -457,12 +462,43 @@ class BusControllers:
 
         return on_status
 
+    @property
+    def row_layout(self) -> list[tuple[int, tuple[int, ...]]] | None:
+        """Batched: the ``(follower, neighbours)`` blocks :meth:`publish_rows` takes, else None."""
+        return None if self.batch is None else self.batch.layout
+
+    def publish_rows(self, beta: np.ndarray, edge_stamp: np.ndarray, t: float, now: float
+                     ) -> tuple[np.ndarray, np.ndarray]:
+        """Batched, arrays in and out: the stacked β ``(E, d)`` of :attr:`row_layout` and their stamps
+        ``(E,)``; returns every follower's u ``(N_f, d)`` and its stamp (its oldest bearing's) ``(N_f,)``.
+        On the bus it is exactly :meth:`publish` of the same rows."""
+        assert self.batch is not None
+        stamp = np.minimum.reduceat(edge_stamp, self._row_starts) if beta.shape[0] else np.zeros(0)
+        u = self._put_and_evaluate(beta, t, time.time(), lambda: self.batch.rows(beta, t))
+        self._rows = (u, stamp)
+        self._latest_stale = True
+        return u, stamp
+
     def _publish_batched(self, bearings: Sequence[FollowerBearings]) -> None:
         """Embedded, batched: every β_ij on its key, the laws in one call, every u_i on ``cmd/<i>``."""
         assert self.batch is not None
         wall = time.time()
-        t = bearings[0].t
         beta = np.concatenate([b.beta for b in bearings])
+        u = self._put_and_evaluate(beta, bearings[0].t, wall, lambda: self.batch.commands(bearings),
+                                   layout_ok=len(bearings) == len(self._cmd_pubs), bearings=bearings)
+        self._rows = None
+        latest = self._latest
+        for b, row in zip(bearings, u, strict=True):
+            latest[b.follower] = Command(b.follower, row, b.stamp)
+        now_wall = time.time()
+        for b in bearings:
+            self.last_arrivals[b.follower] = now_wall
+
+    def _put_and_evaluate(self, beta: np.ndarray, t: float, wall: float, evaluate: Callable[[], np.ndarray],
+                          layout_ok: bool = True, bearings: Sequence[FollowerBearings] | None = None
+                          ) -> np.ndarray:
+        """Put every β_ij somebody listens to, evaluate the laws, put every u_i somebody listens to."""
+        assert self.batch is not None
         put = self.session.put
         with self._observed_lock:
             observed = sorted(self._observed)
@@ -476,29 +512,28 @@ class BusControllers:
                         break
                     pubs[k].put(payloads[k])
         else:  # a layout the batch was not built for: sample by sample
-            for b in bearings:
+            for b in bearings or ():
                 for k, j in enumerate(b.neighbours):
                     put(self.keys.bearing(b.follower, j),
                         BearingSample(b.follower, j, tuple(float(x) for x in b.beta[k]), b.t, wall).encode())
         self.published += beta.shape[0]
-        u = self.batch.commands(bearings)
-        stamps = [b.stamp for b in bearings]
-        latest = self._latest
-        for b, row, stamp in zip(bearings, u, stamps, strict=True):
-            latest[b.follower] = Command(b.follower, row, stamp)
-        if len(bearings) == len(self._cmd_pubs) and observed and observed[-1] >= n_b:
+        u = evaluate()
+        if layout_ok and observed and observed[-1] >= n_b:
             finite = np.isfinite(u).all(axis=1).tolist()
             payloads = self._cmd_batch.encode(u, t, t, wall)
             for k in observed:
                 if k >= n_b and finite[k - n_b]:  # a command from an undefined bearing is never put
                     self._cmd_pubs[k - n_b].put(payloads[k - n_b])
-        now_wall = time.time()
-        for b in bearings:
-            self.last_arrivals[b.follower] = now_wall
+        return u
 
     def commands(self, now: float) -> Mapping[int, Command]:
         """The latest command of each follower, after waiting (≤ ``answer_timeout``) for this tick's."""
         if self.batch is not None:
+            if self._rows is not None and self._latest_stale:  # publish_rows left arrays: as Commands
+                u, stamp = self._rows
+                self._latest = {int(f): Command(int(f), row, float(st))
+                                for f, row, st in zip(self.batch.followers, u, stamp, strict=True)}
+                self._latest_stale = False
             return self._latest  # computed by publish in this tick
         deadline = time.monotonic() + self.answer_timeout
         while True:

@@ -520,6 +520,10 @@ class Coordinator:
         if not self.owned <= all_ids:
             raise ValueError(f"owned agent(s) {sorted(self.owned - all_ids)} are not in the mission")
         self._slices = [sl for sl in follower_slices(self.ids, self.pairs) if sl[0] in self.owned]
+        # A bus whose rows are this coordinator's own layout takes the arrays as they are (publish_rows).
+        layout = getattr(bus, "row_layout", None)
+        self._row_bus = (layout is not None and len(self._slices) == geo.n_followers
+                         and layout == [(f, nb) for f, nb, _, _ in self._slices])
         #: A follower's command older than this (s) is replaced by zero velocity for that tick.
         self.command_max_age = min(mission.control.link_timeout, 5.0 / float(mission.control.rate_hz))
         self.stale_commands = 0
@@ -797,7 +801,8 @@ class Coordinator:
         return np.where(b.valid[:, None], b.beta, np.nan), b.stamp
 
     def _problems(self, now: float, views: Mapping[int, VehicleView],
-                  commands: Mapping[int, Command]) -> list[tuple[int, str]]:
+                  command_stamp: np.ndarray) -> list[tuple[int, str]]:
+        """``command_stamp`` ``(N_f,)``: the stamp of each follower's latest command (-inf: none)."""
         timeout = self.mission.control.link_timeout
         out: list[tuple[int, str]] = []
         fleet = FleetViews.of(views, self.agent_ids)
@@ -818,12 +823,10 @@ class Coordinator:
         if not out:
             # Checked while paused too: a silent controller must keep the fleet holding
             # (and run out the grace period), not flap between pause and resume.
-            for v in self.vehicles[self.geometry.n_leaders:]:
-                if v.agent not in self.owned:  # its own coordinator watches that controller
-                    continue
-                c = commands.get(v.agent)
-                if c is None or now - c.stamp > timeout:
-                    out.append((v.agent, "controller command stale"))
+            nl = self.geometry.n_leaders
+            # Another coordinator's followers are watched by that coordinator (their stamps are NaN).
+            for k in np.flatnonzero(now - command_stamp > timeout).tolist():
+                out.append((self.vehicles[nl + k].agent, "controller command stale"))
         return out
 
     def _step_forming(self, now: float, views: Mapping[int, VehicleView]) -> list[Action]:
@@ -836,9 +839,8 @@ class Coordinator:
         # bearing is stamped `now` minus only the age left uncompensated (a stalled stream).
         stamps = now - np.maximum(age - 2.0 / float(ctl.rate_hz), 0.0)
         beta, edge_stamp = self._measure(ahead, stamps)
-        self.bus.publish(follower_bearings(self.ids, self.pairs, beta, edge_stamp, t, self._slices), now)
-        commands = self.bus.commands(now)
-        problems = self._problems(now, views, commands)
+        u, command_stamp = self._controllers(beta, edge_stamp, t, now)
+        problems = self._problems(now, views, command_stamp)
         problems += self.safety.problems(p, FleetViews.of(views, self.agent_ids).link_quality)
         actions: list[Action] = []
         if problems:
@@ -878,15 +880,10 @@ class Coordinator:
             # A command computed from bearings more than a few periods old is not flown (it
             # would steer from where the fleet was): that follower gets zero velocity this tick.
             # Only staleness beyond control.link_timeout holds the fleet (see _problems).
-            fresh = self.command_max_age
-            for v in self.vehicles[nl:]:
-                c = commands.get(v.agent)
-                if c is None:  # another coordinator's follower: nothing is sent to it from here
-                    continue
-                if now - c.stamp <= fresh:
-                    sent[v.index - nl] = c.velocity
-                else:
-                    self.stale_commands += 1
+            fresh = now - command_stamp <= self.command_max_age
+            sent[fresh] = u[fresh]
+            # -inf: no command yet; NaN: another coordinator's follower, nothing is sent to it from here.
+            self.stale_commands += int((np.isfinite(command_stamp) & ~fresh).sum())
             sent = saturate(sent, ctl.max_speed)  # ||u_i|| <= max_speed; non-finite rows become 0
             if ctl.integral > 0:
                 sent = self._integrate(sent)
@@ -910,6 +907,30 @@ class Coordinator:
             self._history.record(now, None if paused else flown)
         self._record(now, t, p, age, beta, sent)
         return actions + self._check_end(now, t)
+
+    def _controllers(self, beta: np.ndarray, edge_stamp: np.ndarray, t: float, now: float
+                     ) -> tuple[np.ndarray, np.ndarray]:
+        """Hand every owned follower its bearings; its latest command u ``(N_f, d)`` and the
+        command's stamp ``(N_f,)`` back (-inf: no command yet; NaN: a follower not owned here)."""
+        geo = self.geometry
+        rows = getattr(self.bus, "publish_rows", None)
+        if rows is not None and self._row_bus:
+            return rows(beta, edge_stamp, t, now)  # the bus speaks arrays (BusControllers, batched)
+        self.bus.publish(follower_bearings(self.ids, self.pairs, beta, edge_stamp, t, self._slices), now)
+        commands = self.bus.commands(now)
+        u = np.zeros((geo.n_followers, geo.d))
+        stamp = np.full(geo.n_followers, np.nan)
+        nl = geo.n_leaders
+        for v in self.vehicles[nl:]:
+            if v.agent not in self.owned:
+                continue
+            c = commands.get(v.agent)
+            if c is None:
+                stamp[v.index - nl] = -np.inf
+            else:
+                u[v.index - nl] = c.velocity
+                stamp[v.index - nl] = c.stamp
+        return u, stamp
 
     def _integrate(self, sent: np.ndarray) -> np.ndarray:
         """``control.integral``: commands ``(N_f, d)`` plus k_I times their running integral."""

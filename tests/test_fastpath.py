@@ -150,8 +150,37 @@ def test_batched_controllers_give_each_followers_own_command(case):
     assert all(math.isfinite(x) for x in got.ravel())
 
 
+def test_the_batched_bus_gives_the_same_commands_and_stamps_for_rows_as_for_per_follower_bearings():
+    from gcs_bearing.agent import BusControllers
+    from gcs_bearing.mission import Bus
+
+    mission = load_mission(CASES / "case3.yaml").model_copy(
+        update={"bus": Bus(prefix=f"test/rows{id(object())}")})
+    geo = mission.geometry()
+    pairs, _ = formation.follower_edges(geo.edges, geo.n_leaders)
+    rng = np.random.default_rng(8)
+    beta = formation.bearings(geo.p_star + rng.normal(scale=0.5, size=geo.p_star.shape), pairs)
+    edge_stamp = rng.uniform(9.0, 10.0, size=len(pairs))
+    bus = BusControllers(mission)
+    try:
+        bus.publish(follower_bearings(geo.ids, pairs, beta, edge_stamp, t=3.0), 10.0)
+        want = {i: (c.velocity.copy(), c.stamp) for i, c in bus.commands(10.0).items()}
+        u, stamp = bus.publish_rows(beta, edge_stamp, 3.0, 10.0)
+        followers = [int(i) for i in geo.ids[geo.n_leaders:]]
+        assert bus.row_layout is not None and [f for f, _ in bus.row_layout] == followers
+        np.testing.assert_array_equal(u, np.array([want[f][0] for f in followers]))
+        np.testing.assert_array_equal(stamp, [want[f][1] for f in followers])
+        # ... and commands() still answers as a mapping after publish_rows.
+        got = bus.commands(10.0)
+        assert {f: (tuple(c.velocity), c.stamp) for f, c in got.items()} == \
+            {f: (tuple(v), st) for f, (v, st) in want.items()}
+    finally:
+        bus.close()
+
+
+@pytest.mark.parametrize("via", ["publish", "publish_rows"])
 @pytest.mark.parametrize("remote", [False, True], ids=["same-session", "over-tcp"])
-def test_batched_bus_puts_every_bearing_and_command_once_someone_listens(remote):
+def test_batched_bus_puts_every_bearing_and_command_once_someone_listens(remote, via):
     import socket
     import time
 
@@ -180,7 +209,10 @@ def test_batched_bus_puts_every_bearing_and_command_once_someone_listens(remote)
         def publish() -> None:
             nonlocal tick
             tick += 1.0
-            bus.publish(follower_bearings(geo.ids, pairs, beta, np.full(len(pairs), tick), t=tick), tick)
+            if via == "publish_rows":
+                bus.publish_rows(beta, np.full(len(pairs), tick), tick, tick)
+            else:
+                bus.publish(follower_bearings(geo.ids, pairs, beta, np.full(len(pairs), tick), t=tick), tick)
 
         publish()  # nobody listens yet: zenoh would drop these puts anyway
         subs = [watcher.declare_subscriber(keys.all_bearings(), lambda s: bearings.__setitem__(
