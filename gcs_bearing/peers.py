@@ -2,10 +2,11 @@
 
 ``gcs-bearing run MISSION --owns 1-150`` talks MAVLink only to the vehicles it owns. Its
 followers' bearings need the other end's position too, so every coordinator publishes
-the state of the vehicles it owns on ``<prefix>/vehicle/<i>`` each tick (position and
-velocity in ENU, when the position arrived, link and mode flags, link quality, round
-trip) and turns the states its peers publish into the same :class:`VehicleView` its own
-links give. The sans-IO part is :class:`PeerVehicles` (bytes and times in, views out);
+the state of the vehicles it owns each tick (position and velocity in ENU, when the
+position arrived, link and mode flags, link quality, round trip), all of them in one
+sample on ``<prefix>/vehicles/<k>`` (k: the smallest id it owns; one record per vehicle,
+so a tick costs one put and one delivery per peer however many vehicles it owns), and
+turns the states its peers publish into the same :class:`VehicleView` its own links give. The sans-IO part is :class:`PeerVehicles` (bytes and times in, views out);
 :class:`PeerBus` is the thin zenoh adapter.
 
 Times cross processes as wall-clock stamps (both ends on one machine, or NTP-synced
@@ -36,8 +37,17 @@ _STATE = struct.Struct("<BBxx iI dd 3d 3d dd 24s")
 _CONNECTED, _POSITION, _VELOCITY, _ARMED, _ARMED_KNOWN, _LANDED, _LANDED_KNOWN = (1 << k for k in range(7))
 
 
-def vehicle_key(prefix: str, agent: int | str) -> str:
-    return f"{prefix}/vehicle/{agent}"
+def vehicle_key(prefix: str, owner: int | str) -> str:
+    """The key of the states published by the coordinator whose smallest owned id is ``owner``."""
+    return f"{prefix}/vehicles/{owner}"
+
+
+# _STATE as a numpy record, to encode a whole fleet's states in one operation.
+_STATE_DTYPE = np.dtype({
+    "names": ["version", "kind", "agent", "flags", "received", "sent", "position", "velocity", "quality",
+              "rtt", "mode"],
+    "formats": ["u1", "u1", "<i4", "<u4", "<f8", "<f8", ("<f8", (3,)), ("<f8", (3,)), "<f8", "<f8", "S24"],
+    "offsets": [0, 1, 4, 8, 12, 20, 28, 52, 76, 84, 92], "itemsize": 116})
 
 
 def parse_owned(spec: str, ids: Collection[int], option: str = "--owns") -> frozenset[int]:
@@ -99,7 +109,44 @@ class PeerVehicles:
         return _STATE.pack(SCHEMA_VERSION, _KIND_VEHICLE, int(agent), flags, received, wall,
                            *pos, *vel, quality, rtt, mode)
 
+    def encode_fleet(self, fleet: Any, agents: Collection[int], now: float, wall: float) -> bytes:
+        """The states of ``agents`` from a :class:`~gcs_bearing.coordinator.FleetViews`, as one payload:
+        the records :meth:`encode` gives, one after the other (the tests check it byte for byte)."""
+        index = {a: k for k, a in enumerate(fleet.agents)}
+        rows = np.array([index[a] for a in agents], dtype=np.intp)
+        rec = np.zeros(len(rows), dtype=_STATE_DTYPE)
+        rec["version"], rec["kind"], rec["agent"] = SCHEMA_VERSION, _KIND_VEHICLE, list(agents)
+        pos, vel, received = fleet.position[rows], fleet.velocity[rows], fleet.received_at[rows]
+        has_pos = np.isfinite(pos).all(axis=1) & np.isfinite(received)
+        has_vel = has_pos & np.isfinite(vel).all(axis=1)
+        armed = [fleet.armed[k] for k in rows]
+        landed = [fleet.landed[k] for k in rows]
+        flags = (np.where(fleet.connected[rows], _CONNECTED, 0) | np.where(has_pos, _POSITION, 0)
+                 | np.where(has_vel, _VELOCITY, 0)
+                 | np.array([0 if a is None else _ARMED_KNOWN | (_ARMED if a else 0) for a in armed], dtype=np.int64)
+                 | np.array([0 if x is None else _LANDED_KNOWN | (_LANDED if x else 0) for x in landed],
+                            dtype=np.int64))
+        rec["flags"] = flags
+        rec["received"] = np.where(has_pos, wall - (now - np.where(has_pos, received, now)) / self.speed, 0.0)
+        rec["sent"] = wall
+        rec["position"] = np.where(has_pos[:, None], pos, 0.0)
+        rec["velocity"] = np.where(has_vel[:, None], vel, 0.0)
+        quality, rtt = fleet.link_quality[rows], fleet.round_trip[rows]
+        rec["quality"] = np.where(np.isfinite(quality), quality, -1.0)
+        rec["rtt"] = np.where(np.isfinite(rtt), rtt, -1.0)
+        rec["mode"] = [(fleet.mode[k] or "").encode()[:24] for k in rows]
+        return rec.tobytes()
+
     # ------------------------------------------------------------------ theirs, in
+
+    def offer_many(self, data: bytes) -> None:
+        """One coordinator's sample: its vehicles' records, each offered (a torn payload is counted once)."""
+        size = _STATE.size
+        if not data or len(data) % size:
+            self.bad_payloads += 1
+            return
+        for k in range(0, len(data), size):
+            self.offer(data[k:k + size])
 
     def offer(self, data: bytes) -> None:
         """One payload from the bus: kept if valid and newer, otherwise counted and dropped."""
@@ -161,26 +208,28 @@ class PeerBus:
 
     def __init__(self, session: Any, prefix: str, owned: Iterable[int], peers: PeerVehicles) -> None:
         self.peers = peers
+        self.owned = sorted(int(a) for a in owned)
         self._inbox = Inbox()
-        self._pubs = {int(a): session.declare_publisher(vehicle_key(prefix, int(a))) for a in owned}
+        self.key = vehicle_key(prefix, self.owned[0])
+        self._pub = session.declare_publisher(self.key)
         self._sub = session.declare_subscriber(vehicle_key(prefix, "*"), self._inbox.on_sample)
 
     def publish(self, views: Mapping[int, Any], now: float) -> None:
         wall = time.time()
+        if hasattr(views, "position") and all(a in views for a in self.owned):  # FleetViews: arrays
+            self._pub.put(self.peers.encode_fleet(views, self.owned, now, wall))
+            return
         encode = self.peers.encode
-        for agent, pub in self._pubs.items():
-            view = views.get(agent)
-            if view is not None:
-                pub.put(encode(agent, view, now, wall))
+        self._pub.put(b"".join(encode(a, views[a], now, wall) for a in self.owned if a in views))
 
     def drain(self) -> None:
-        for data, _arrived in self._inbox.drain().values():
-            self.peers.offer(data)
+        for key, (data, _arrived) in self._inbox.drain().items():
+            if key != self.key:  # our own sample comes back on the shared wildcard
+                self.peers.offer_many(data)
 
     def close(self) -> None:
         try:
             self._sub.undeclare()
-            for pub in self._pubs.values():
-                pub.undeclare()
+            self._pub.undeclare()
         except Exception:  # noqa: BLE001, S110 - the session may be closing already: nothing to undo
             pass

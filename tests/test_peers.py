@@ -118,3 +118,24 @@ def test_with_endpoints_replaces_the_zenoh_endpoints_and_validates_them():
     assert case3().with_endpoints(connect=["tcp/127.0.0.1:7447"]).bus.zenoh.listen == case3().bus.zenoh.listen
     with pytest.raises(ValueError, match="listen"):  # the same model as a mission file's bus.zenoh
         case3().with_endpoints([7450])
+
+
+def test_a_fleets_states_encode_at_once_byte_for_byte_as_one_record_each_and_cross_as_one_sample():
+    views = {
+        1: co.VehicleView(True, np.array([1.0, -2.0, 10.0]), 99.5, "OFFBOARD", True, False,
+                          np.array([0.5, 0.25, -0.1]), 0.96, 0.031),
+        3: co.VehicleView(False, None, None, None, None, None, None, None, None),
+        4: co.VehicleView(True, np.array([4.0, 5.0, 6.0]), 99.9, "HOLD", False, True, None, None, 0.2),
+    }
+    fleet = co.FleetViews.of(views, (1, 2, 3, 4))
+    ours = PeerVehicles({2, 5, 6}, speed=2.0)
+    batch = ours.encode_fleet(fleet, (1, 3, 4), now=100.0, wall=1.7e9)
+    assert batch == b"".join(ours.encode(a, views[a], 100.0, 1.7e9) for a in (1, 3, 4))
+    theirs = PeerVehicles({1, 3, 4}, speed=2.0)
+    theirs.offer_many(batch)
+    got = theirs.views(50.0, 1.7e9, co.VehicleView)
+    assert sorted(got) == [1, 3, 4] and got[3].position is None and got[4].velocity is None
+    np.testing.assert_allclose(got[1].position, [1.0, -2.0, 10.0])
+    assert got[1].received_at == pytest.approx(50.0 - 0.5)  # 0.5 s old on either clock
+    theirs.offer_many(batch[:-1])  # a torn sample: counted once, nothing taken from it
+    assert theirs.bad_payloads == 1
