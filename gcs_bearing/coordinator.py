@@ -187,6 +187,15 @@ class FleetViews(Mapping[int, VehicleView]):
                    link_quality=np.array([num(w.link_quality) for w in rows], dtype=float),
                    round_trip=np.array([num(w.round_trip) for w in rows], dtype=float))
 
+    @classmethod
+    def unknown(cls, agents: Sequence[int]) -> FleetViews:
+        """Nothing known of any of ``agents`` yet (every row as ``VehicleView()``)."""
+        n = len(agents)
+        return cls(agents, connected=np.zeros(n, dtype=bool), position=np.full((n, 3), np.nan),
+                   velocity=np.full((n, 3), np.nan), received_at=np.full(n, np.nan), mode=[None] * n,
+                   armed=[None] * n, landed=[None] * n, link_quality=np.full(n, np.nan),
+                   round_trip=np.full(n, np.nan))
+
     def __getitem__(self, agent: int) -> VehicleView:
         view = self._built.get(agent)
         if view is None:
@@ -1112,6 +1121,7 @@ class Daemon:
         self.coord = Coordinator(mission, self.bus, until=until, config=config, owned=owned)
         owned_ids = self.coord.owned
         self.peers: PeerBus | None = None
+        self._own_rows: np.ndarray | None = None  # rows of our links in the whole fleet's views
         if len(owned_ids) < len(mission.agents):
             session = getattr(self.bus, "session", None)
             if session is None:
@@ -1204,10 +1214,20 @@ class Daemon:
         )
         if self.peers is None:
             return fleet
+        # The whole fleet in the coordinator's order: our links' rows, then the peers' states.
         self.peers.drain()
-        merged: dict[int, VehicleView] = dict(fleet)
-        merged.update(self.peers.peers.views(self.transport.now(), time.time(), VehicleView))
-        return FleetViews.of(merged, self.coord.agent_ids)
+        agents = self.coord.agent_ids
+        whole = FleetViews.unknown(agents)
+        rows = self._own_rows
+        if rows is None:
+            where = {a: k for k, a in enumerate(agents)}
+            rows = self._own_rows = np.array([where[a] for a in fleet.agents], dtype=np.intp)
+        for name in ("connected", "position", "velocity", "received_at", "link_quality", "round_trip"):
+            getattr(whole, name)[rows] = getattr(fleet, name)
+        for k, r in enumerate(rows.tolist()):
+            whole.mode[r], whole.armed[r], whole.landed[r] = fleet.mode[k], fleet.armed[k], fleet.landed[k]
+        self.peers.peers.fill(whole, self.transport.now(), time.time())
+        return whole
 
     def _execute(self, actions: list[Action], now: float) -> None:
         links = self.links

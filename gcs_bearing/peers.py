@@ -182,6 +182,27 @@ class PeerVehicles:
         return (fields[2], fields[3], fields[4], fields[5], fields[6:9], fields[9:12], fields[12],
                 fields[13], mode)
 
+    def fill(self, fleet: Any, now: float, wall: float) -> None:
+        """Write every remote vehicle heard from into its row of a
+        :class:`~gcs_bearing.coordinator.FleetViews` (what :meth:`views` gives, as arrays)."""
+        index = {a: k for k, a in enumerate(fleet.agents)}
+        for agent, (sent, f) in self._latest.items():
+            k = index.get(agent)
+            if k is None:
+                continue
+            _, flags, received, _, pos, vel, quality, rtt, mode = f
+            fleet.connected[k] = bool(flags & _CONNECTED) and (wall - sent) * self.speed <= self.link_timeout
+            if flags & _POSITION:
+                fleet.position[k] = pos
+                fleet.received_at[k] = now - (wall - received) * self.speed
+                if flags & _VELOCITY:
+                    fleet.velocity[k] = vel
+            fleet.mode[k] = mode or None
+            fleet.armed[k] = bool(flags & _ARMED) if flags & _ARMED_KNOWN else None
+            fleet.landed[k] = bool(flags & _LANDED) if flags & _LANDED_KNOWN else None
+            fleet.link_quality[k] = math.nan if quality < 0 else quality
+            fleet.round_trip[k] = math.nan if rtt < 0 else rtt
+
     def views(self, now: float, wall: float, make_view: Callable[..., Any]) -> dict[int, Any]:
         """Every remote vehicle heard from, as ``make_view(**fields)`` on the local clock."""
         out: dict[int, Any] = {}

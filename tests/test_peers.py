@@ -139,3 +139,23 @@ def test_a_fleets_states_encode_at_once_byte_for_byte_as_one_record_each_and_cro
     assert got[1].received_at == pytest.approx(50.0 - 0.5)  # 0.5 s old on either clock
     theirs.offer_many(batch[:-1])  # a torn sample: counted once, nothing taken from it
     assert theirs.bad_payloads == 1
+
+
+def test_peer_states_fill_the_fleet_views_as_their_vehicle_views_read():
+    state = co.VehicleView(True, np.array([1.0, 2.0, 3.0]), 9.0, "OFFBOARD", True, False,
+                           np.array([0.1, 0.0, 0.0]), 0.9, 0.02)
+    ours = PeerVehicles({2, 5, 6})
+    theirs = PeerVehicles({1, 3, 4})
+    theirs.offer(ours.encode(1, state, 10.0, 5000.0))
+    theirs.offer(ours.encode(3, co.VehicleView(True, None, None, "HOLD"), 10.0, 5000.0))
+    fleet = co.FleetViews.unknown((1, 2, 3, 4))
+    theirs.fill(fleet, 20.0, 5000.5)
+    want = theirs.views(20.0, 5000.5, co.VehicleView)
+    for agent in (1, 3):
+        got, exp = fleet[agent], want[agent]
+        assert (got.connected, got.received_at, got.mode, got.armed, got.landed, got.link_quality,
+                got.round_trip) == (exp.connected, exp.received_at, exp.mode, exp.armed, exp.landed,
+                                    exp.link_quality, exp.round_trip)
+        assert (got.position is None) == (exp.position is None)
+    np.testing.assert_array_equal(fleet[1].velocity, want[1].velocity)
+    assert fleet[4] == co.VehicleView()  # never heard from
