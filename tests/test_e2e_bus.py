@@ -151,7 +151,8 @@ def test_distributed_run_with_agent_processes_forms(tmp_path, children, hosts):
                                   connect=[f"tcp/127.0.0.1:{port}"],
                                   prefix=yaml.safe_load(mission.read_text())["bus"]["prefix"])
     with SimProcess(mission):
-        run = coordinator(children, mission, 20.0, "--distributed", "--log", str(tmp_path / "log"),
+        # 30 s: under a loaded CI machine (the other worker's suite beside it) 20 s was once short.
+        run = coordinator(children, mission, 30.0, "--distributed", "--log", str(tmp_path / "log"),
                           speed=REAL_TIME)
         procs = agents(children, agent_mission, hosts)
         code, summary, err = finish(run, 90)
