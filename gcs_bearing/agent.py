@@ -2,18 +2,20 @@
 
 Two sides of one bus (keys in :mod:`gcs_bearing.bus`):
 
-- :class:`AgentCore` is follower i's controller, sans-IO: it is offered bearing
-  samples ``<prefix>/bearing/i/<j>`` and returns the command for
-  ``<prefix>/cmd/i`` once it holds a bearing of every neighbour from the same
-  tick, none older than two control periods. It knows its own id, its
-  neighbours, their target bearings β*_ij and its law; it never sees a position.
+- :class:`AgentGroup` is the controllers of one or more followers, sans-IO: it is
+  offered bearing payloads from ``<prefix>/bearing/i/<j>`` and gives the command
+  payload for ``<prefix>/cmd/i`` once it holds a bearing of every neighbour of i
+  from the same tick, none older than two control periods. A follower's controller
+  knows its own id, its neighbours, their target bearings β*_ij and its law; it
+  never sees a position. :class:`AgentDispatch` is what a process does with a group
+  between zenoh's callbacks and the puts.
 - :class:`BusControllers` is the coordinator's :class:`~gcs_bearing.coordinator.ControllerBus`:
   it publishes every β_ij and reads back every follower's command. Embedded
-  (the default) it also hosts one :class:`AgentCore` per follower on the same
-  zenoh session, each behind its own wildcard subscription — exactly the path a
-  distributed ``gcs-bearing agent`` takes, so every run exercises it.
+  (the default) it also hosts one group per follower on the same zenoh session,
+  each behind its own wildcard subscription — exactly the path a distributed
+  ``gcs-bearing agent --id I`` takes, so every run exercises it.
 
-:func:`run_agent` is the ``gcs-bearing agent MISSION --id I`` process.
+:func:`run_agent` is the ``gcs-bearing agent MISSION --id IDS`` process.
 """
 
 from __future__ import annotations
@@ -51,7 +53,7 @@ from gcs_bearing.coordinator import (
 )
 from gcs_bearing.mission import Mission
 
-__all__ = ["AgentCore", "AgentGroup", "StaleBearing", "BatchedControllers", "BusControllers", "AgentNotReady", "run_agent",
+__all__ = ["AgentDispatch", "AgentGroup", "StaleBearing", "BatchedControllers", "BusControllers", "AgentNotReady", "run_agent",
            "STATUS_PERIOD"]
 
 log = logging.getLogger("gcs_bearing.agent")
@@ -74,58 +76,6 @@ class StaleBearing:
     def __str__(self) -> str:
         return (f"agent {self.follower}: bearing from {self.neighbour} is {self.age * 1e3:.0f} ms old "
                 f"(limit {self.limit * 1e3:.0f} ms, two control periods); not computing from it")
-
-
-class AgentCore:
-    """Follower i's controller between bus samples and a command (sans-IO, thread-safe).
-
-    ``stale_after`` is the age limit in wall seconds: two control periods
-    (divided by the clock ``speed`` of a sped-up simulation).
-    """
-
-    def __init__(self, controller: FollowerController, stale_after: float) -> None:
-        self.controller = controller
-        self.follower = controller.follower
-        self.neighbours = controller.neighbours
-        self.stale_after = float(stale_after)
-        self._slot = {j: k for k, j in enumerate(self.neighbours)}
-        self._latest: dict[int, BearingSample] = {}
-        self._last_t: float | None = None
-        self._lock = threading.Lock()
-        self.refused: list[StaleBearing] = []
-        self.bad_samples = 0
-        self.computed = 0
-
-    def offer(self, sample: BearingSample, now_wall: float) -> CommandSample | StaleBearing | None:
-        """Take one bearing; return a command when a full, fresh set of one tick is here.
-
-        Returns a :class:`StaleBearing` when the set is complete but some bearing is
-        older than ``stale_after`` (the refusal is also kept in ``refused``).
-        """
-        if sample.i != self.follower or sample.j not in self._slot:
-            self.bad_samples += 1
-            return None
-        with self._lock:
-            self._latest[sample.j] = sample
-            if len(self._latest) < len(self.neighbours):
-                return None
-            t = sample.t
-            if any(b.t != t for b in self._latest.values()):
-                return None  # the tick is not complete yet
-            if self._last_t is not None and t <= self._last_t:
-                return None  # duplicate delivery
-            self._last_t = t
-            oldest = min(self._latest.values(), key=lambda b: b.wall)
-            age = now_wall - oldest.wall
-            if age > self.stale_after:
-                refusal = StaleBearing(self.follower, oldest.j, age, self.stale_after)
-                self.refused.append(refusal)
-                del self.refused[:-16]
-                return refusal
-            beta = np.array([self._latest[j].beta for j in self.neighbours])
-        cmd = self.controller.command(FollowerBearings(self.follower, self.neighbours, beta, t, oldest.wall))
-        self.computed += 1
-        return CommandSample(self.follower, tuple(float(x) for x in cmd.velocity), t, time.time(), t)
 
 
 class BatchedControllers:
@@ -170,12 +120,11 @@ class BatchedControllers:
 class AgentGroup:
     """Several followers' controllers in one process, evaluated together (sans-IO, thread-safe).
 
-    ``gcs-bearing agent MISSION --id 2-151`` hosts one of these. Each follower
-    still listens only to its own ``<prefix>/bearing/<i>/*`` and computes from
-    nothing but its own β_ij, with :class:`AgentCore`'s rules: its command is due
-    once a bearing of every neighbour from one tick is here (a later tick
-    replaces an unfinished one, a repeated tick is ignored), and refused when the
-    oldest of them is older than ``stale_after``. What the group adds is speed:
+    ``gcs-bearing agent MISSION --id 2-151`` hosts one of these (``--id 3``, a group
+    of one). Each follower computes from nothing but its own β_ij: its command is
+    due once a bearing of every neighbour from one tick is here (a later tick
+    replaces an unfinished one, a repeated or older tick is ignored), and refused
+    when the oldest of them is older than ``stale_after``. For speed with many:
     :meth:`offer` only files a payload by its header; :meth:`compute` validates
     the β of every follower that came due since the last call in one array
     operation and evaluates the law once for all of them
@@ -298,22 +247,50 @@ class AgentGroup:
         return out, refusals
 
 
-def bearing_handler(core: AgentCore, publish: Callable[[CommandSample], None]) -> Callable[[object], None]:
-    """The zenoh callback of one follower's controller: decode, offer, publish or refuse."""
+class AgentDispatch:
+    """What a process does with an :class:`AgentGroup` between zenoh and the commands it puts.
 
-    def on_sample(sample: object) -> None:
-        try:
-            bearing = BearingSample.decode(sample.payload.to_bytes())  # type: ignore[attr-defined]
-        except BusPayloadError:
-            core.bad_samples += 1
-            return
-        out = core.offer(bearing, time.time())
-        if isinstance(out, CommandSample):
-            publish(out)
-        elif isinstance(out, StaleBearing):
-            log.warning("%s", out)
+    :meth:`on_bearing` (on zenoh's receive thread) offers each payload; once ``chunk``
+    followers are due (at once for a group of one) it computes them there and hands each
+    command payload to ``publish(follower, t, payload)``. Fewer than a chunk are left for
+    :meth:`flush_stragglers`, which a second thread calls when :attr:`straggling` is set.
+    """
 
-    return on_sample
+    def __init__(self, group: AgentGroup, publish: Callable[[int, float, bytes], None],
+                 chunk: int = 64) -> None:
+        self.group = group
+        self.publish = publish
+        self.chunk = max(1, min(int(chunk), len(group.followers)))
+        self.straggling = threading.Event()
+
+    def on_bearing(self, follower: int, data: bytes) -> None:
+        if self.group.offer(follower, data):
+            if self.group.pending >= self.chunk:
+                self.flush()
+            else:
+                self.straggling.set()
+
+    def listener(self, follower: int) -> Callable[[object], None]:
+        """The zenoh callback of ``<prefix>/bearing/<follower>/*``."""
+        on_bearing = self.on_bearing
+
+        def on_sample(sample: object) -> None:
+            on_bearing(follower, sample.payload.to_bytes())  # type: ignore[attr-defined]
+
+        return on_sample
+
+    def flush(self) -> None:
+        commands, refusals = self.group.compute(time.time())
+        for refusal in refusals:
+            log.warning("%s", refusal)
+        for follower, t, payload in commands:
+            self.publish(follower, t, payload)
+
+    def flush_stragglers(self) -> None:
+        """Wait a moment for more followers to come due, then compute whatever is due."""
+        time.sleep(STRAGGLER_WAIT)
+        self.straggling.clear()
+        self.flush()
 
 
 class AgentNotReady(RuntimeError):
@@ -339,7 +316,7 @@ class BusControllers:
         # Embedded controllers default to one vectorised evaluation per tick (BatchedControllers):
         # every bearing and every command still goes on the bus, but no per-follower
         # subscription callback competes with the tick loop for the GIL.
-        # ``batched=False`` hosts one AgentCore per follower behind its own subscription.
+        # ``batched=False`` hosts one AgentGroup per follower behind its own subscription.
         self.batched = (not distributed) if batched is None else bool(batched)
         if distributed and self.batched:
             raise ValueError("batched controllers run embedded; a distributed run has one agent per follower")
@@ -369,7 +346,7 @@ class BusControllers:
         self.published = 0
         #: wall time each follower's latest command arrived (for latency figures)
         self.last_arrivals: dict[int, float] = {}
-        self.cores: list[AgentCore] = []
+        self.agents: list[AgentGroup] = []  # embedded, not batched: one group per follower
         self.batch: BatchedControllers | None = None
         self._rows: tuple[np.ndarray, np.ndarray] | None = None  # publish_rows' last (u, stamp)
         self._latest_stale = False
@@ -401,12 +378,17 @@ class BusControllers:
             self._bearing_pubs = [self.session.declare_publisher(self.keys.bearing(int(i), int(j)))
                                   for i, j in ij]
         if not self.batched and not distributed:
+            # Exactly what a `gcs-bearing agent --id I` process does, in this process: each
+            # follower's own group behind its own subscription, putting its own commands.
             stale = 2.0 / (mission.control.rate_hz * self.speed)
+            session = self.session
             for controller in self._controllers():
-                core = AgentCore(controller, stale)
-                self.cores.append(core)
-                self._subs.append(self.session.declare_subscriber(
-                    self.keys.bearings_of(core.follower), self._agent_callback(core)))
+                group = AgentGroup([controller], stale, mission.dimension)
+                key = self.keys.cmd(controller.follower)
+                dispatch = AgentDispatch(group, lambda _f, _t, payload, key=key: session.put(key, payload), 1)
+                self.agents.append(group)
+                self._subs.append(session.declare_subscriber(self.keys.bearings_of(controller.follower),
+                                                             dispatch.listener(controller.follower)))
 
     def _controllers(self) -> list[FollowerController]:
         mine = set(self.followers)
@@ -420,10 +402,6 @@ class BusControllers:
             # (at 300 followers, a wake-up per command was 300 GIL hand-offs a tick).
             if self._arrivals >= self._wake_at:
                 self._cond.notify_all()
-
-    def _agent_callback(self, core: AgentCore):  # noqa: ANN202 - a zenoh callback
-        key = self.keys.cmd(core.follower)
-        return bearing_handler(core, lambda cmd: self.session.put(key, cmd.encode()))
 
     # ------------------------------------------------------------------ ControllerBus
 
@@ -643,45 +621,26 @@ async def _agent_main(mission: Mission, agent_ids: Sequence[int], speed: float, 
     session = open_session(mission.bus)
     cmd_pubs = {i: session.declare_publisher(keys.cmd(i)) for i in agent_ids}
     last_t = dict.fromkeys(agent_ids, 0.0)
+
+    def publish(follower: int, t: float, payload: bytes) -> None:
+        cmd_pubs[follower].put(payload)
+        last_t[follower] = t
+
     # A host of many followers evaluates them in chunks on zenoh's receive thread, as soon
     # as a chunk (or the whole group) is due; the stragglers of a tick are left to a
     # second thread, which takes what is due a moment after the first of them came due.
-    chunk = min(len(agent_ids), 64)
-    straggling = threading.Event()
+    dispatch = AgentDispatch(group, publish)
     done = threading.Event()
-
-    def flush() -> None:
-        commands, refusals = group.compute(time.time())
-        for refusal in refusals:
-            log.warning("%s", refusal)
-        for follower, t, payload in commands:
-            cmd_pubs[follower].put(payload)
-            last_t[follower] = t
-
-    def on_bearing(follower: int, data: bytes) -> None:
-        if group.offer(follower, data):
-            if group.pending >= chunk:
-                flush()
-            else:
-                straggling.set()
-
-    def listener(follower: int):  # noqa: ANN202 - a zenoh callback
-        def on_sample(sample: object) -> None:
-            on_bearing(follower, sample.payload.to_bytes())  # type: ignore[attr-defined]
-        return on_sample
 
     def compute_loop() -> None:
         while not done.is_set():
-            if not straggling.wait(0.1):
-                continue
-            time.sleep(STRAGGLER_WAIT)
-            straggling.clear()
-            flush()
+            if dispatch.straggling.wait(0.1):
+                dispatch.flush_stragglers()
 
     worker = threading.Thread(target=compute_loop, name="agent-laws", daemon=True)
     worker.start()
     if len(agent_ids) == 1:
-        subs = [session.declare_subscriber(keys.bearings_of(agent_ids[0]), listener(agent_ids[0]))]
+        subs = [session.declare_subscriber(keys.bearings_of(agent_ids[0]), dispatch.listener(agent_ids[0]))]
     else:
         # zenoh-python runs each subscription's callbacks on a Python thread of its own:
         # one subscription per hosted follower would be that many threads contending for
@@ -697,7 +656,7 @@ async def _agent_main(mission: Mission, agent_ids: Sequence[int], speed: float, 
                 group.bad_samples += 1
                 return
             if follower in hosted:
-                on_bearing(follower, sample.payload.to_bytes())  # type: ignore[attr-defined]
+                dispatch.on_bearing(follower, sample.payload.to_bytes())  # type: ignore[attr-defined]
 
         subs = [session.declare_subscriber(keys.all_bearings(), on_any)]
     for i in agent_ids:

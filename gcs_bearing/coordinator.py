@@ -850,7 +850,7 @@ class Coordinator:
         beta, edge_stamp = self._measure(ahead, stamps)
         u, command_stamp = self._controllers(beta, edge_stamp, t, now)
         problems = self._problems(now, views, command_stamp)
-        problems += self.safety.problems(p, FleetViews.of(views, self.agent_ids).link_quality)
+        problems += self.safety.problems(p, views.link_quality)
         actions: list[Action] = []
         if problems:
             if self.phase is Phase.FORMING:
@@ -922,9 +922,8 @@ class Coordinator:
         """Hand every owned follower its bearings; its latest command u ``(N_f, d)`` and the
         command's stamp ``(N_f,)`` back (-inf: no command yet; NaN: a follower not owned here)."""
         geo = self.geometry
-        rows = getattr(self.bus, "publish_rows", None)
-        if rows is not None and self._row_bus:
-            return rows(beta, edge_stamp, t, now)  # the bus speaks arrays (BusControllers, batched)
+        if self._row_bus:  # the bus speaks arrays (BusControllers, batched)
+            return self.bus.publish_rows(beta, edge_stamp, t, now)  # type: ignore[attr-defined]
         self.bus.publish(follower_bearings(self.ids, self.pairs, beta, edge_stamp, t, self._slices), now)
         commands = self.bus.commands(now)
         u = np.zeros((geo.n_followers, geo.d))

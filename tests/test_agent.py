@@ -16,7 +16,7 @@ import pytest
 import yaml
 
 from gcs_bearing import formation
-from gcs_bearing.agent import AgentCore, AgentGroup, AgentNotReady, BusControllers, StaleBearing
+from gcs_bearing.agent import AgentGroup, AgentNotReady, BusControllers, StaleBearing
 from gcs_bearing.bus import BearingBatch, BearingSample, CommandSample, Keys, StatusSample, open_session
 from gcs_bearing.coordinator import FollowerBearings, make_controllers
 from gcs_bearing.mission import load_mission, parse_mission
@@ -37,40 +37,44 @@ def mission_on_port(port: int, prefix: str):
     return parse_mission(data, "case3-test")
 
 
-def core_for(follower: int, stale_after: float = 0.04) -> AgentCore:
+def group_for(follower: int, stale_after: float = 0.04) -> AgentGroup:
     m = load_mission(CASE3)
     (c,) = [c for c in make_controllers(m) if c.follower == follower]
-    return AgentCore(c, stale_after)
+    return AgentGroup([c], stale_after, m.dimension)
 
 
 def test_agent_waits_for_a_full_tick_then_computes_the_law_on_its_own_bearings():
-    core = core_for(5)
-    assert core.neighbours == (1, 2, 4, 6)
+    group = group_for(5)
+    (controller,) = group.controllers
+    assert controller.neighbours == (1, 2, 4, 6)
     beta = np.array([[1.0, 0.0], [0.0, 1.0], [-1.0, 0.0], [0.0, -1.0]])
-    now = 1000.0
-    outs = [core.offer(BearingSample(5, j, tuple(beta[k]), 2.0, now), now) for k, j in enumerate(core.neighbours)]
-    assert outs[:-1] == [None, None, None]
-    cmd = outs[-1]
-    assert isinstance(cmd, CommandSample) and cmd.i == 5 and cmd.basis_t == 2.0
-    expected = make_law(load_mission(CASE3).protocol)(beta, core.controller.beta_star, np.zeros(4, int), 1, 2.0)[0]
+    now = time.time()
+    due = [group.offer(5, BearingSample(5, j, tuple(beta[k]), 2.0, now).encode())
+           for k, j in enumerate(controller.neighbours)]
+    assert due == [False, False, False, True]
+    ((follower, t, payload),), refusals = group.compute(now)
+    cmd = CommandSample.decode(payload)
+    assert refusals == [] and follower == cmd.i == 5 and t == cmd.basis_t == 2.0
+    expected = make_law(load_mission(CASE3).protocol)(beta, controller.beta_star, np.zeros(4, int), 1, 2.0)[0]
     np.testing.assert_allclose(cmd.u, expected)
 
 
 def test_agent_refuses_a_bearing_older_than_two_control_periods():
-    core = core_for(3, stale_after=0.04)
-    now = 1000.0
-    core.offer(BearingSample(3, 1, (1.0, 0.0), 1.0, now - 0.5), now)
-    out = core.offer(BearingSample(3, 2, (0.0, 1.0), 1.0, now), now)
-    assert isinstance(out, StaleBearing) and out.neighbour == 1
-    assert "two control periods" in str(out)
-    assert core.computed == 0
+    group = group_for(3, stale_after=0.04)
+    now = time.time()
+    group.offer(3, BearingSample(3, 1, (1.0, 0.0), 1.0, now - 0.5).encode())
+    group.offer(3, BearingSample(3, 2, (0.0, 1.0), 1.0, now).encode())
+    commands, (refusal,) = group.compute(now)
+    assert commands == [] and isinstance(refusal, StaleBearing) and refusal.neighbour == 1
+    assert "two control periods" in str(refusal)
+    assert group.computed[3] == 0
 
 
 def test_agent_ignores_bearings_of_other_followers_and_unknown_neighbours():
-    core = core_for(3)
-    assert core.offer(BearingSample(4, 1, (1.0, 0.0), 1.0, 0.0), 0.0) is None
-    assert core.offer(BearingSample(3, 6, (1.0, 0.0), 1.0, 0.0), 0.0) is None
-    assert core.bad_samples == 2
+    group = group_for(3)
+    assert not group.offer(3, BearingSample(4, 1, (1.0, 0.0), 1.0, 0.0).encode())
+    assert not group.offer(3, BearingSample(3, 6, (1.0, 0.0), 1.0, 0.0).encode())
+    assert group.bad_samples == 2
 
 
 def test_embedded_controllers_answer_through_zenoh_with_the_laws_commands():
