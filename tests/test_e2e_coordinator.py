@@ -261,8 +261,10 @@ def test_case1_at_100hz_forms_below_05_within_60s(tmp_path, children):
 def test_spawned_on_the_ground_the_fleet_is_armed_climbs_and_forms(tmp_path, children):
     mission, _ = mission_copy(tmp_path, "case3-mavlink.yaml")
     logdir = tmp_path / "log"
-    children.sim(mission, SPEED, "--spawn", "ground", log=tmp_path / "sim.err")
-    run = children.run(mission, SPEED, "--until", "15", "--json", "--log", logdir, log=tmp_path / "run.err")
+    # Real time: at --speed 1.5 on a loaded machine (the other worker's suite beside it) the
+    # late ticks once left 0.2 m where a quiet run holds 0.045 m; the climb is what is tested here.
+    children.sim(mission, 1.0, "--spawn", "ground", log=tmp_path / "sim.err")
+    run = children.run(mission, 1.0, "--until", "15", "--json", "--log", logdir, log=tmp_path / "run.err")
     code, out = finish(run, 90)
     err = (tmp_path / "run.err").read_text()
     assert code == 0, err[-3000:]
