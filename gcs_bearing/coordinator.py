@@ -531,8 +531,13 @@ class Coordinator:
         self._slices = [sl for sl in follower_slices(self.ids, self.pairs) if sl[0] in self.owned]
         # A bus whose rows are this coordinator's own layout takes the arrays as they are (publish_rows).
         layout = getattr(bus, "row_layout", None)
-        self._row_bus = (layout is not None and len(self._slices) == geo.n_followers
-                         and layout == [(f, nb) for f, nb, _, _ in self._slices])
+        self._row_bus = layout is not None and layout == [(f, nb) for f, nb, _, _ in self._slices]
+        # The edge rows and follower rows of the owned followers (all of them unless --owns).
+        self._own_edges = (np.concatenate([np.arange(a, b) for _, _, a, b in self._slices])
+                           if self._slices else np.zeros(0, dtype=np.intp))
+        row_of = {int(a): k - geo.n_leaders for k, a in enumerate(self.ids)}
+        self._own_followers = np.array([row_of[f] for f, _, _, _ in self._slices], dtype=np.intp)
+        self._owns_all = len(self._slices) == geo.n_followers
         #: A follower's command older than this (s) is replaced by zero velocity for that tick.
         self.command_max_age = min(mission.control.link_timeout, 5.0 / float(mission.control.rate_hz))
         self.stale_commands = 0
@@ -923,7 +928,14 @@ class Coordinator:
         command's stamp ``(N_f,)`` back (-inf: no command yet; NaN: a follower not owned here)."""
         geo = self.geometry
         if self._row_bus:  # the bus speaks arrays (BusControllers, batched)
-            return self.bus.publish_rows(beta, edge_stamp, t, now)  # type: ignore[attr-defined]
+            publish_rows = self.bus.publish_rows  # type: ignore[attr-defined]
+            if self._owns_all:
+                return publish_rows(beta, edge_stamp, t, now)
+            u_own, stamp_own = publish_rows(beta[self._own_edges], edge_stamp[self._own_edges], t, now)
+            u = np.zeros((geo.n_followers, geo.d))
+            stamp = np.full(geo.n_followers, np.nan)  # NaN: another coordinator's follower
+            u[self._own_followers], stamp[self._own_followers] = u_own, stamp_own
+            return u, stamp
         self.bus.publish(follower_bearings(self.ids, self.pairs, beta, edge_stamp, t, self._slices), now)
         commands = self.bus.commands(now)
         u = np.zeros((geo.n_followers, geo.d))

@@ -232,3 +232,32 @@ def test_batched_bus_puts_every_bearing_and_command_once_someone_listens(remote,
     assert set(bearings) == {keys.bearing(int(geo.ids[i]), int(geo.ids[j])) for i, j in pairs}
     assert set(commands) == {keys.cmd(int(i)) for i in geo.ids[geo.n_leaders:]}
     assert all(len(c.u) == geo.d and all(math.isfinite(x) for x in c.u) for c in commands.values())
+
+
+def test_a_coordinator_owning_some_followers_hands_the_batched_bus_only_their_rows():
+    from gcs_bearing.agent import BusControllers
+    from gcs_bearing.coordinator import Coordinator
+    from gcs_bearing.mission import Bus
+
+    mission = load_mission(CASES / "case3.yaml").model_copy(
+        update={"bus": Bus(prefix=f"test/ownrows{id(object())}")})
+    geo = mission.geometry()
+    pairs, _ = formation.follower_edges(geo.edges, geo.n_leaders)
+    rng = np.random.default_rng(9)
+    beta = formation.bearings(geo.p_star + rng.normal(scale=0.5, size=geo.p_star.shape), pairs)
+    edge_stamp = rng.uniform(9.0, 10.0, size=len(pairs))
+    full, part = BusControllers(mission), BusControllers(mission, followers={4, 6})
+    try:
+        everyone = Coordinator(mission, full)
+        some = Coordinator(mission, part, owned={1, 2, 4, 6})
+        assert everyone._row_bus and some._row_bus
+        u_all, stamp_all = everyone._controllers(beta, edge_stamp, 3.0, 10.0)
+        u, stamp = some._controllers(beta, edge_stamp, 3.0, 10.0)
+    finally:
+        full.close()
+        part.close()
+    followers = [int(i) for i in geo.ids[geo.n_leaders:]]
+    mine = np.array([f in (4, 6) for f in followers])
+    np.testing.assert_array_equal(u[mine], u_all[mine])
+    np.testing.assert_array_equal(stamp[mine], stamp_all[mine])
+    assert np.isnan(stamp[~mine]).all() and (u[~mine] == 0).all()
