@@ -150,17 +150,23 @@ def test_batched_controllers_give_each_followers_own_command(case):
     assert all(math.isfinite(x) for x in got.ravel())
 
 
-def test_the_batched_bus_gives_the_same_commands_and_stamps_for_rows_as_for_per_follower_bearings():
-    from gcs_bearing.agent import BusControllers
+def _case3_rows(prefix: str, seed: int):
+    """case 3 on a private bus prefix, with measured β of a perturbed formation and edge stamps."""
     from gcs_bearing.mission import Bus
 
     mission = load_mission(CASES / "case3.yaml").model_copy(
-        update={"bus": Bus(prefix=f"test/rows{id(object())}")})
+        update={"bus": Bus(prefix=f"test/{prefix}{id(object())}")})
     geo = mission.geometry()
     pairs, _ = formation.follower_edges(geo.edges, geo.n_leaders)
-    rng = np.random.default_rng(8)
+    rng = np.random.default_rng(seed)
     beta = formation.bearings(geo.p_star + rng.normal(scale=0.5, size=geo.p_star.shape), pairs)
-    edge_stamp = rng.uniform(9.0, 10.0, size=len(pairs))
+    return mission, geo, pairs, beta, rng.uniform(9.0, 10.0, size=len(pairs))
+
+
+def test_the_batched_bus_gives_the_same_commands_and_stamps_for_rows_as_for_per_follower_bearings():
+    from gcs_bearing.agent import BusControllers
+
+    mission, geo, pairs, beta, edge_stamp = _case3_rows("rows", 8)
     bus = BusControllers(mission)
     try:
         bus.publish(follower_bearings(geo.ids, pairs, beta, edge_stamp, t=3.0), 10.0)
@@ -237,15 +243,8 @@ def test_batched_bus_puts_every_bearing_and_command_once_someone_listens(remote,
 def test_a_coordinator_owning_some_followers_hands_the_batched_bus_only_their_rows():
     from gcs_bearing.agent import BusControllers
     from gcs_bearing.coordinator import Coordinator
-    from gcs_bearing.mission import Bus
 
-    mission = load_mission(CASES / "case3.yaml").model_copy(
-        update={"bus": Bus(prefix=f"test/ownrows{id(object())}")})
-    geo = mission.geometry()
-    pairs, _ = formation.follower_edges(geo.edges, geo.n_leaders)
-    rng = np.random.default_rng(9)
-    beta = formation.bearings(geo.p_star + rng.normal(scale=0.5, size=geo.p_star.shape), pairs)
-    edge_stamp = rng.uniform(9.0, 10.0, size=len(pairs))
+    mission, geo, _pairs, beta, edge_stamp = _case3_rows("ownrows", 9)
     full, part = BusControllers(mission), BusControllers(mission, followers={4, 6})
     try:
         everyone = Coordinator(mission, full)
