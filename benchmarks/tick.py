@@ -6,7 +6,7 @@ Builds `gcs-bearing run`'s Daemon (batched bus controllers on a private zenoh se
 benchmarks/swarm.py's N-vehicle strip without opening sockets, gives every link a fresh
 position and an OFFBOARD heartbeat, puts the fleet in the forming phase and times (thread
 CPU, so a busy machine does not inflate it) views(), Coordinator.step() and _execute()
-(packing every setpoint) per tick. ``--profile`` prints cProfile's top functions.
+(packing every setpoint) per tick, after ``--warmup`` untimed ticks. ``--profile`` prints cProfile's top functions.
 """
 
 from __future__ import annotations
@@ -33,6 +33,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("n", type=int, nargs="?", default=300)
     ap.add_argument("--ticks", type=int, default=500)
+    ap.add_argument("--warmup", type=int, default=20, help="untimed first ticks (lazy imports, caches)")
     ap.add_argument("--profile", action="store_true")
     args = ap.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
@@ -60,9 +61,10 @@ def main() -> None:
         import cProfile
 
         prof = cProfile.Profile(time.thread_time)
-        prof.enable()
-    for tick in range(args.ticks):
-        now = 1.0 + tick * period
+    for tick in range(-args.warmup, args.ticks):
+        if tick == 0 and prof is not None:
+            prof.enable()
+        now = 1.0 + (tick + args.warmup) * period
         for link in daemon.links.values():
             p = link.position
             link.position = LocalPosition(p.time_boot_ms + 20, p.position_ned, p.velocity_ned, now - 0.004)
@@ -76,9 +78,10 @@ def main() -> None:
         for link in daemon.links.values():
             link.datagrams_to_send()
         c3 = time.thread_time()
-        t_views += c1 - c0
-        t_step += c2 - c1
-        t_exec += c3 - c2
+        if tick >= 0:
+            t_views += c1 - c0
+            t_step += c2 - c1
+            t_exec += c3 - c2
     if prof is not None:
         prof.disable()
         import pstats
