@@ -47,6 +47,7 @@ from gcs_bearing.link import (
     UNREAD_STREAMS,
     CommandFailed,
     Event,
+    FleetSetpoints,
     LinkLost,
     LinkRestored,
     NonFiniteSetpoint,
@@ -1159,6 +1160,8 @@ class Daemon:
                                    **link_signing(self.signing, int(a.id), wall_time=wall))
             for a in mission.agents if int(a.id) in owned_ids
         }
+        self._setpoints = FleetSetpoints(list(self.links.values()))
+        self._setpoint_rows = {a: k for k, a in enumerate(self.links)}
         self.transport = FleetTransport(
             self.links, {a: mission.endpoint(a) for a in self.links},
             on_event=self._on_event, on_datagram=self._on_datagram if tlog is not None else None,
@@ -1242,19 +1245,26 @@ class Daemon:
 
     def _execute(self, actions: list[Action], now: float) -> None:
         links = self.links
-        # Every velocity setpoint of the tick ENU -> NED at once (the forming phase sends one per follower).
-        velocities = [a.velocity for a in actions if type(a) is SendVelocity]
-        ned_rows = iter(enu_to_ned(np.array(velocities, dtype=float)).tolist() if velocities else ())
+        # The tick's velocity setpoints (one per follower while forming) ENU -> NED and packed at
+        # once; each vehicle's setpoint is queued before any command of the same tick.
+        velocity = [a for a in actions if type(a) is SendVelocity]
+        if velocity:
+            row_of = self._setpoint_rows
+            rows = np.array([row_of[a.agent] for a in velocity], dtype=np.intp)
+            ned = enu_to_ned(np.array([a.velocity for a in velocity], dtype=float))
+            refused = self._setpoints.set_velocity_ned(rows, ned, now)
+            self.stats.setpoints += len(velocity) - len(refused)
+            for exc in refused:  # the coordinator never builds one; belt and braces
+                self.coord._note(f"warning: {exc}")
         for a in actions:
+            if type(a) is SendVelocity:
+                continue
             if isinstance(a, Finished):
                 self._finished = a
                 continue
             link = links[a.agent]
             try:
-                if type(a) is SendVelocity:
-                    link.set_velocity_ned(next(ned_rows), now)
-                    self.stats.setpoints += 1
-                elif isinstance(a, SendPosition):
+                if isinstance(a, SendPosition):
                     link.set_position_ned(enu_to_ned(a.position), now)
                     self.stats.setpoints += 1
                 elif isinstance(a, Arm):

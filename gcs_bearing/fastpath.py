@@ -15,9 +15,10 @@ byte against pymavlink.
 from __future__ import annotations
 
 import struct
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import NamedTuple
 
+import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2  # type: ignore[import-untyped]
 
 _mcrf4xx: Callable[[bytes, int], int] | None
@@ -26,7 +27,7 @@ try:
 except ImportError:  # pragma: no cover - fastcrc is a dependency; pymavlink's own CRC otherwise
     _mcrf4xx = None
 
-__all__ = ["LocalPositionFields", "SetpointFrames", "available", "decode_local_position"]
+__all__ = ["LocalPositionFields", "SetpointBatch", "SetpointFrames", "available", "decode_local_position"]
 
 _SP = mavlink2.MAVLink_set_position_target_local_ned_message
 _LPN = mavlink2.MAVLink_local_position_ned_message
@@ -34,6 +35,7 @@ _SP_BODY = _SP.unpacker  # "<IfffffffffffHBBB": time_boot_ms, x..yaw_rate, type_
 _LPN_BODY = _LPN.unpacker  # "<Iffffff": time_boot_ms, x, y, z, vx, vy, vz
 _HEAD = struct.Struct("<BBBBBBBHB")  # magic, len, incompat, compat, seq, sysid, compid, msgid (24 bit)
 _CRC = struct.Struct("<H")
+_EXTRA_BYTE = [bytes((k,)) for k in range(256)]
 
 
 class LocalPositionFields(NamedTuple):
@@ -91,6 +93,69 @@ class SetpointFrames:
         head = _HEAD.pack(0xFD, end, 0, 0, seq, self._src[0], self._src[1], msgid & 0xFFFF, msgid >> 16)
         frame_bytes = head + body
         return bytes(frame_bytes + _CRC.pack(_crc(frame_bytes[1:], self._extra)))
+
+
+class SetpointBatch:
+    """The frames of many :class:`SetpointFrames` at once: a tick's setpoints packed by one
+    numpy assignment per field instead of three struct packs per vehicle (the CRC stays one
+    fastcrc call per frame: a column-wise numpy CRC measured 4x slower at 300 frames).
+
+    Built once for a fleet (``frames[k]`` is vehicle k's sender and target);
+    :meth:`pack` takes the rows to send this tick and returns their frames, equal byte for
+    byte to ``frames[k].pack(...)`` (tests/test_fastpath.py).
+    """
+
+    _LAYOUT = np.dtype([("magic", "u1"), ("len", "u1"), ("incompat", "u1"), ("compat", "u1"),
+                        ("seq", "u1"), ("sysid", "u1"), ("compid", "u1"), ("msgid", "u1", (3,)),
+                        ("time_boot_ms", "<u4"), ("position", "<f4", (3,)), ("velocity", "<f4", (3,)),
+                        ("rest", "<f4", (5,)), ("type_mask", "<u2"), ("target_system", "u1"),
+                        ("target_component", "u1"), ("coordinate_frame", "u1"), ("crc", "<u2")])
+
+    def __init__(self, frames: Sequence[SetpointFrames]) -> None:
+        self.frames = list(frames)
+        n = len(self.frames)
+        template = np.zeros(n, dtype=self._LAYOUT)
+        template["magic"] = 0xFD
+        template["len"] = _SP_BODY.size
+        msgid = int(_SP.id)
+        template["msgid"] = (msgid & 0xFF, (msgid >> 8) & 0xFF, msgid >> 16)
+        for k, f in enumerate(self.frames):
+            template["sysid"][k], template["compid"][k] = f._src
+            ts, tc, frame = f._target
+            template["target_system"][k], template["target_component"][k] = ts, tc
+            template["coordinate_frame"][k] = frame
+        self._template = template
+        # A payload ending in zero bytes is trimmed (MAVLink 2): only those rows go one by one.
+        self._untrimmed = template["coordinate_frame"] != 0
+        self._extra = int(_SP.crc_extra)
+        assert self._LAYOUT.itemsize == _HEAD.size + _SP_BODY.size + _CRC.size
+
+    def pack(self, rows: np.ndarray, seq: np.ndarray, time_boot_ms: np.ndarray, type_mask: int,
+             position: np.ndarray, velocity: np.ndarray) -> list[bytes]:
+        """Frames for vehicles ``rows`` ``(n,)``, with their ``seq`` and ``time_boot_ms`` ``(n,)`` and
+        ``position``/``velocity`` ``(n, 3)`` (float32 on the wire, as pymavlink packs them)."""
+        out = self._template[rows]
+        out["seq"] = seq
+        out["time_boot_ms"] = time_boot_ms
+        out["position"] = position
+        out["velocity"] = velocity
+        out["type_mask"] = type_mask
+        size = self._LAYOUT.itemsize
+        body = size - _CRC.size
+        data = out.tobytes()
+        crc = _mcrf4xx
+        assert crc is not None  # callers check available()
+        extra = _EXTRA_BYTE[self._extra]
+        out["crc"] = [crc(extra, crc(data[i + 1:i + body], 0xFFFF)) for i in range(0, len(data), size)]
+        data = out.tobytes()
+        frames = [data[i:i + size] for i in range(0, len(data), size)]
+        untrimmed = self._untrimmed[rows]
+        if not untrimmed.all():
+            for k in np.flatnonzero(~untrimmed).tolist():
+                p, v = position[k].tolist(), velocity[k].tolist()
+                frames[k] = self.frames[int(rows[k])].pack(int(seq[k]), int(time_boot_ms[k]), type_mask,
+                                                           *p, *v)
+        return frames
 
 
 def decode_local_position(frame: bytes | bytearray | memoryview

@@ -52,6 +52,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any, Final
 
+import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
 from gcs_bearing import fastpath
@@ -70,6 +71,7 @@ __all__ = [
     "CommandFailed",
     "Connected",
     "Event",
+    "FleetSetpoints",
     "LinkCounters",
     "LinkLost",
     "LinkRestored",
@@ -313,6 +315,7 @@ _LPN_ID = mavlink2.MAVLINK_MSG_ID_LOCAL_POSITION_NED
 UNREAD_STREAMS: Final = (mavlink2.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, mavlink2.MAVLINK_MSG_ID_ATTITUDE,
                          mavlink2.MAVLINK_MSG_ID_ATTITUDE_QUATERNION)
 _CRC_EXTRA_BYTES = [bytes((k,)) for k in range(256)]
+_F32_MAX: Final = float(np.finfo(np.float32).max)
 _MCRF4XX: Callable[[bytes, int], int] | None = mavlink2.mcrf4xx if FAST_CRC else None
 
 
@@ -801,6 +804,9 @@ class VehicleLink:
         if not (math.isfinite(a) and math.isfinite(b) and math.isfinite(c)):
             raise NonFiniteSetpoint(f"vehicle {self.agent_id} (sysid {self.sysid}): refusing to send a "
                                     f"non-finite {what} setpoint ({a}, {b}, {c}) NED")
+        if max(abs(a), abs(b), abs(c)) > _F32_MAX:  # MAVLink carries float32: it would arrive as inf
+            raise NonFiniteSetpoint(f"vehicle {self.agent_id} (sysid {self.sysid}): refusing to send a "
+                                    f"{what} setpoint ({a}, {b}, {c}) NED beyond float32's range")
         return a, b, c
 
     # ------------------------------------------------------------------ telemetry
@@ -988,3 +994,56 @@ class VehicleLink:
         events = self._events
         self._events = []
         return events
+
+
+class FleetSetpoints:
+    """A tick's velocity setpoints for many links, packed together.
+
+    ``set_velocity_ned(rows, v_ned, now)`` queues on ``links[rows[k]]`` exactly the frame
+    ``links[rows[k]].set_velocity_ned(v_ned[k], now)`` would (same bytes, same sequence
+    numbers, same counters; tests/test_fastpath.py), but packs them with one
+    :class:`fastpath.SetpointBatch` instead of one struct pack per vehicle. Links that
+    cannot take the fast path (signed ones) are packed one by one by their own method.
+    """
+
+    def __init__(self, links: Sequence[VehicleLink]) -> None:
+        self.links = list(links)
+        fast = [link._fast_setpoint for link in self.links]
+        self._fast = np.array([f is not None for f in fast], dtype=bool)
+        frames = [f if f is not None else fastpath.SetpointFrames(0, 0, 0, 0, 0) for f in fast]
+        self._batch = fastpath.SetpointBatch(frames) if self._fast.any() else None
+
+    def set_velocity_ned(self, rows: np.ndarray, v_ned: np.ndarray, now: float) -> list[NonFiniteSetpoint]:
+        """Queue ``v_ned[k]`` (m/s, NED, ``(n, 3)``) on ``links[rows[k]]``.
+
+        A non-finite row queues nothing for its vehicle and comes back as a
+        :class:`NonFiniteSetpoint` naming it; the other vehicles' setpoints are queued."""
+        rows = np.asarray(rows, dtype=np.intp)
+        v_ned = np.asarray(v_ned, dtype=float).reshape(len(rows), 3)
+        links = self.links
+        refused: list[NonFiniteSetpoint] = []
+        # float32 on the wire: what it cannot hold goes to the per-link path, which refuses it.
+        finite = (np.abs(v_ned) <= _F32_MAX).all(axis=1)
+        fast = self._fast[rows] & finite
+        for k in np.flatnonzero(~fast).tolist():  # signed links, and the refusals they raise
+            try:
+                links[int(rows[k])].set_velocity_ned(v_ned[k].tolist(), now)
+            except NonFiniteSetpoint as exc:
+                refused.append(exc)
+        if self._batch is None or not fast.any():
+            return refused
+        if not fast.all():
+            rows, v_ned = rows[fast], v_ned[fast]
+        chosen = [links[r] for r in rows.tolist()]
+        seq = [link._mav.seq for link in chosen]
+        boot = [link._boot_ms(now) for link in chosen]
+        frames = self._batch.pack(rows, np.array(seq, dtype=np.uint8), np.array(boot, dtype=np.uint32),
+                                  TYPE_MASK_VELOCITY, np.zeros_like(v_ned), v_ned)
+        for link, frame in zip(chosen, frames, strict=True):
+            link._out.append(frame)
+            mav = link._mav
+            mav.seq = (mav.seq + 1) & 0xFF
+            counters = link.counters
+            counters.sent += 1
+            counters.setpoints_sent += 1
+        return refused

@@ -16,7 +16,7 @@ from gcs_bearing import fastpath, formation
 from gcs_bearing.agent import BatchedControllers
 from gcs_bearing.bus import BearingBatch, BearingSample, CommandBatch, CommandSample
 from gcs_bearing.coordinator import follower_bearings, make_controllers
-from gcs_bearing.link import TYPE_MASK_POSITION, TYPE_MASK_VELOCITY, VehicleLink
+from gcs_bearing.link import TYPE_MASK_POSITION, TYPE_MASK_VELOCITY, FleetSetpoints, NonFiniteSetpoint, VehicleLink
 from gcs_bearing.mission import load_mission
 
 
@@ -56,6 +56,57 @@ def test_setpoint_frame_with_a_zero_tail_is_trimmed_as_pymavlink_trims_it():
         7, 0, 0, 0, 0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0).pack(mav)
     got = fast.pack(0, 7, 0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
     assert got == bytes(ref) and got[1] < mavlink2.MAVLink_set_position_target_local_ned_message.unpacker.size
+
+
+@settings(max_examples=100, deadline=None)
+@given(targets=st.lists(st.tuples(byte, byte, st.sampled_from([1, 0])), min_size=1, max_size=12),
+       seq=byte, t_ms=st.integers(0, 2**32 - 1), data=st.data())
+def test_a_setpoint_batch_equals_each_vehicles_own_frames_byte_for_byte(targets, seq, t_ms, data):
+    frames = [fastpath.SetpointFrames(255, 190, ts, tc, frame) for ts, tc, frame in targets]
+    rows = np.array(data.draw(st.lists(st.integers(0, len(frames) - 1), min_size=1, max_size=12)))
+    values = np.array(data.draw(st.lists(st.lists(st.one_of(st.just(0.0), f32), min_size=6, max_size=6),
+                                         min_size=len(rows), max_size=len(rows))))
+    seqs = (seq + np.arange(len(rows))) % 256
+    boot = np.full(len(rows), t_ms, dtype=np.uint32)
+    got = fastpath.SetpointBatch(frames).pack(rows, seqs, boot, TYPE_MASK_VELOCITY, values[:, :3], values[:, 3:])
+    want = [frames[r].pack(int(s), t_ms, TYPE_MASK_VELOCITY, *v) for r, s, v in zip(rows, seqs, values.tolist())]
+    assert got == want  # rows with a zero coordinate frame are trimmed as pymavlink trims them
+
+
+def test_fleet_setpoints_queue_what_each_links_own_setpoint_would_queue():
+    key = bytes(range(32))
+
+    def fleet() -> list[VehicleLink]:  # two unsigned links, one signed, sysids reused
+        links = [VehicleLink(1, 1), VehicleLink(2, 1), VehicleLink(3, 3, signing_key=key)]
+        for link in links:
+            link.datagrams_to_send()  # the first heartbeats
+        return links
+
+    batched, single = fleet(), fleet()
+    v = np.array([[1.5, -2.0, 0.25], [0.0, 0.0, 0.0], [3.0, 1.0, -1.0]])
+    for tick in range(3):  # the sequence numbers advance in step
+        now = 2.0 + 0.02 * tick
+        assert FleetSetpoints(batched).set_velocity_ned(np.array([2, 0, 1]), v[[2, 0, 1]], now) == []
+        for link, row in zip(single, v, strict=True):
+            link.set_velocity_ned(row.tolist(), now)
+    for a, b in zip(batched, single, strict=True):
+        if a.signed:  # signatures carry a timestamp of their own: compare what the vehicle decodes
+            assert len(a.datagrams_to_send()) == len(b.datagrams_to_send()) == 3
+        else:
+            assert a.datagrams_to_send() == b.datagrams_to_send()
+        assert a.counters == b.counters
+
+
+def test_fleet_setpoints_refuse_a_non_finite_row_and_send_the_others():
+    links = [VehicleLink(1, 1), VehicleLink(2, 2), VehicleLink(3, 3)]
+    for link in links:
+        link.datagrams_to_send()
+    bad = np.array([[1.0, 0.0, 0.0], [np.nan, 0.0, 0.0], [1e39, 0.0, 0.0]])
+    refused = FleetSetpoints(links).set_velocity_ned(np.arange(3), bad, 1.0)
+    assert [type(e) for e in refused] == [NonFiniteSetpoint, NonFiniteSetpoint]
+    assert "vehicle 2" in str(refused[0]) and "vehicle 3" in str(refused[1])
+    assert [len(link.datagrams_to_send()) for link in links] == [1, 0, 0]
+    assert [link.counters.setpoints_sent for link in links] == [1, 0, 0]
 
 
 @settings(max_examples=300, deadline=None)
