@@ -12,6 +12,7 @@ CPU, so a busy machine does not inflate it) views(), Coordinator.step() and _exe
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import tempfile
 import time
@@ -86,7 +87,7 @@ def main() -> None:
         prof.disable()
         import pstats
 
-        pstats.Stats(prof).sort_stats("tottime").print_stats(25)
+        pstats.Stats(prof).sort_stats(os.environ.get("TICK_SORT", "tottime")).print_stats(int(os.environ.get("TICK_TOP", "25")))
     bus.close()
     per = 1e6 / (args.ticks * args.n)
     print(f"N={args.n} phase={coord.phase.value}: CPU µs per vehicle·tick: views {t_views * per:.1f}, "

@@ -43,6 +43,7 @@ import numpy as np
 
 from gcs_bearing import formation
 from gcs_bearing.frames import enu_to_ned
+from gcs_bearing.garbage import TickCollector
 from gcs_bearing.link import (
     UNREAD_STREAMS,
     CommandFailed,
@@ -1095,6 +1096,8 @@ class DaemonStats:
     step_s: float = 0.0  # wall s inside Coordinator.step (sensor, controllers, law) while forming
     execute_s: float = 0.0  # wall s packing setpoints (codec) while forming
     flush_s: float = 0.0  # wall s in sendto while forming
+    gc_collections: list[int] = field(default_factory=list)  # per generation, between ticks (garbage.py)
+    gc_s: float = 0.0  # wall s in those collections
 
 
 def telemetry_rate(rate_hz: float, n_vehicles: int, budget: float = 600.0) -> float:
@@ -1305,52 +1308,57 @@ class Daemon:
         stats = self.stats
         stats.started_wall = time.perf_counter()
         next_tick = clock()
+        garbage = TickCollector()
         try:
-            while self._finished is None:
-                t0 = time.perf_counter()
-                now = clock()
-                views = self.views()
-                actions = self._pending + coord.step(now, views)
-                self._pending = []
-                if self.peers is not None:
-                    self.peers.publish(views, now)
-                t1 = time.perf_counter()
-                self._execute(actions, now)
-                t2 = time.perf_counter()
-                self.transport.flush_all()
-                t3 = time.perf_counter()
-                report = coord.last_report
-                if self.recorder is not None and report is not None and report.now == now:
-                    self.recorder.add(report)  # type: ignore[attr-defined]
-                if report is not None and report.now == now:
-                    if stats.forming_wall is None:
-                        stats.forming_wall = t0
-                        stats.forming_cpu = time.process_time()
-                    stats.forming_setpoints += sum(isinstance(a, (SendPosition, SendVelocity)) for a in actions)
-                    if self.keep_stats:
-                        stats.tick_to_wire.append(t3 - t0)
-                        stats.step_s += t1 - t0
-                        stats.execute_s += t2 - t1
-                        stats.flush_s += t3 - t2
-                        received = views.received_at
-                        stats.telemetry_age.extend((now - received[np.isfinite(received)]).tolist())
-                if view is not None:
-                    view.update(coord, views, now)  # type: ignore[attr-defined]
-                self._drain_events()
-                stats.ticks += 1
-                next_tick += period
-                late = clock() - next_tick
-                if late > 0.0:
-                    # Behind schedule: skip the ticks already missed rather than bursting them
-                    # out back to back (a burst is a wrong sample time for the law, and floods
-                    # the vehicles); stay on the period grid.
-                    stats.overruns += 1
-                    next_tick += period * math.ceil(late / period)
-                await asyncio.sleep(max(0.0, (next_tick - clock()) / self.speed))
+            with garbage:
+                while self._finished is None:
+                    t0 = time.perf_counter()
+                    now = clock()
+                    views = self.views()
+                    actions = self._pending + coord.step(now, views)
+                    self._pending = []
+                    if self.peers is not None:
+                        self.peers.publish(views, now)
+                    t1 = time.perf_counter()
+                    self._execute(actions, now)
+                    t2 = time.perf_counter()
+                    self.transport.flush_all()
+                    t3 = time.perf_counter()
+                    report = coord.last_report
+                    if self.recorder is not None and report is not None and report.now == now:
+                        self.recorder.add(report)  # type: ignore[attr-defined]
+                    if report is not None and report.now == now:
+                        if stats.forming_wall is None:
+                            stats.forming_wall = t0
+                            stats.forming_cpu = time.process_time()
+                        stats.forming_setpoints += sum(isinstance(a, (SendPosition, SendVelocity)) for a in actions)
+                        if self.keep_stats:
+                            stats.tick_to_wire.append(t3 - t0)
+                            stats.step_s += t1 - t0
+                            stats.execute_s += t2 - t1
+                            stats.flush_s += t3 - t2
+                            received = views.received_at
+                            stats.telemetry_age.extend((now - received[np.isfinite(received)]).tolist())
+                    if view is not None:
+                        view.update(coord, views, now)  # type: ignore[attr-defined]
+                    self._drain_events()
+                    garbage.after_tick()  # the tick's setpoints are on the wire: collect now, not inside it
+                    stats.ticks += 1
+                    next_tick += period
+                    late = clock() - next_tick
+                    if late > 0.0:
+                        # Behind schedule: skip the ticks already missed rather than bursting them
+                        # out back to back (a burst is a wrong sample time for the law, and floods
+                        # the vehicles); stay on the period grid.
+                        stats.overruns += 1
+                        next_tick += period * math.ceil(late / period)
+                    await asyncio.sleep(max(0.0, (next_tick - clock()) / self.speed))
             # Give the final Hold commands a moment to be acknowledged on the wire.
             self.transport.flush_all()
             await asyncio.sleep(0.02)
         finally:
+            stats.gc_collections = list(garbage.collections)
+            stats.gc_s = garbage.seconds
             stats.ended_wall = time.perf_counter()
             stats.ended_cpu = time.process_time()
             for sig in installed:

@@ -365,8 +365,8 @@ class SequenceLoss:
     been seen, then ``arrived / sent`` in ``[0, 1]`` over the last ``window`` seconds.
     """
 
-    __slots__ = ("_bucket", "_cur", "_exp", "_last", "_last_at", "_n", "_recv", "_since",
-                 "min_frames", "window")
+    __slots__ = ("_arrived", "_bucket", "_cur", "_exp", "_last", "_last_at", "_n", "_recv", "_sent",
+                 "_since", "min_frames", "window")
 
     def __init__(self, window: float = 1.0, buckets: int = 10, min_frames: int = 20) -> None:
         if not (math.isfinite(window) and window > 0) or buckets < 1:
@@ -378,6 +378,7 @@ class SequenceLoss:
         self._bucket = self.window / self._n
         self._exp = [0] * self._n
         self._recv = [0] * self._n
+        self._sent = self._arrived = 0  # the sums of _exp and _recv, kept as they change
         self._cur = 0
         self._last: int | None = None
         self._last_at = -math.inf
@@ -386,6 +387,7 @@ class SequenceLoss:
     def reset(self) -> None:
         self._exp = [0] * self._n
         self._recv = [0] * self._n
+        self._sent = self._arrived = 0
         self._last = None
         self._last_at = -math.inf
         self._since = math.inf
@@ -414,22 +416,28 @@ class SequenceLoss:
             if b - cur >= self._n or b < cur:
                 self._exp = [0] * self._n
                 self._recv = [0] * self._n
+                self._sent = self._arrived = 0
             else:
                 for k in range(cur + 1, b + 1):
-                    self._exp[k % self._n] = 0
-                    self._recv[k % self._n] = 0
+                    k %= self._n
+                    self._sent -= self._exp[k]
+                    self._arrived -= self._recv[k]
+                    self._exp[k] = 0
+                    self._recv[k] = 0
             self._cur = b
         k = b % self._n
         self._exp[k] += gap
         self._recv[k] += 1
+        self._sent += gap
+        self._arrived += 1
 
     def fraction(self) -> float | None:
         if self._last is None or self._last_at - self._since < self.window:
             return None
-        sent = sum(self._exp)
+        sent = self._sent  # read once a tick per vehicle: kept, not summed
         if sent < self.min_frames:
             return None
-        return min(1.0, sum(self._recv) / sent)
+        return min(1.0, self._arrived / sent)
 
 
 def mission_problem(*, dimension: int, altitude: float | None, min_separation: float | None,

@@ -13,6 +13,8 @@ import random
 import numpy as np
 import pytest
 import yaml
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from test_coordinator import CONFIGS, FakeFleet, fly
 
 from gcs_bearing import coordinator as co
@@ -189,6 +191,18 @@ def test_a_sender_that_falls_behind_is_not_a_lossy_link_and_silence_restarts_the
     assert q.fraction() == pytest.approx(1.0)
     q.frame(17, t + 3.0)  # 3 s of silence: seq may have wrapped many times
     assert q.fraction() is None
+
+
+@settings(max_examples=200, deadline=None)
+@given(steps=st.lists(st.tuples(st.integers(0, 255), st.floats(0.0, 0.4)), min_size=1, max_size=300))
+def test_sequence_loss_keeps_its_totals_equal_to_its_buckets(steps):
+    # fraction() reads running totals (once a tick per vehicle); they must never drift from the buckets.
+    q = SequenceLoss(window=1.0, buckets=10, min_frames=1)
+    seq, t = 0, 0.0
+    for step, dt in steps:
+        seq, t = (seq + step) & 0xFF, t + dt
+        q.frame(seq, t)
+        assert (q._sent, q._arrived) == (sum(q._exp), sum(q._recv))
 
 
 def test_telemetry_quality_waits_for_a_full_window_and_restarts_on_a_reboot():
