@@ -14,6 +14,17 @@ followers that came due together (:class:`gcs_bearing.agent.AgentGroup`).
 Latency is one way, bearing published -> command received by the coordinator
 (both ends on this machine's clock), so it includes the law and both hops.
 CPU is each process's user+system time over the run, as a share of one core.
+
+    .venv/bin/python benchmarks/bus.py --floor             # what zenoh alone costs, same keys and rate
+
+``--floor`` measures the bus without any of our code: this process puts the same
+``<prefix>/bearing/<i>/<j>`` keys with payloads of a BearingSample's size at the same
+rate, and a second process holds one wildcard subscription, as an agents host does.
+``python``: its callback only counts, and puts one ``ack`` when a tick's last sample is
+in (latency = first put -> ack back, so both hops). ``zenoh``: a channel subscription
+that is never read, so zenoh receives, routes and queues every sample but Python never
+sees one (its CPU is zenoh's own receive cost). This is the floor any Python agents
+host stands on.
 """
 
 from __future__ import annotations
@@ -135,6 +146,100 @@ async def measure(n_followers: int, rate: float, seconds: float, hosts: int) -> 
     }
 
 
+FLOOR_SUBSCRIBER = r"""
+import json, sys, time, zenoh
+mode, endpoint, prefix, per_tick = sys.argv[1], sys.argv[2], sys.argv[3], int(sys.argv[4])
+config = zenoh.Config()
+config.insert_json5("mode", '"peer"')
+config.insert_json5("connect/endpoints", json.dumps([endpoint]))
+config.insert_json5("scouting/multicast/enabled", "false")
+session = zenoh.open(config)
+ack = session.declare_publisher(prefix + "/ack")
+seen = [0]
+def on_sample(sample):
+    sample.payload.to_bytes()
+    str(sample.key_expr)
+    seen[0] += 1
+    if seen[0] == per_tick:
+        seen[0] = 0
+        ack.put(b"")
+if mode == "python":
+    sub = session.declare_subscriber(prefix + "/bearing/*/*", on_sample)
+else:
+    sub = session.declare_subscriber(prefix + "/bearing/*/*", zenoh.handlers.RingChannel(1))
+ack.put(b"ready")
+time.sleep(3600)
+"""
+
+
+def floor(n_followers: int, rate: float, seconds: float, mode: str) -> dict:
+    """Bare zenoh at the benchmark's key count and rate (module docstring, ``--floor``)."""
+    import threading
+
+    import zenoh
+
+    n = n_followers + 2
+    raw = swarm_mission(n, rate_hz=rate, prefix="floor")
+    geo = parse_mission(raw, "bench").geometry()
+    pairs, _ = formation.follower_edges(geo.edges, geo.n_leaders)
+    port = free_port()
+    prefix = f"bench/floor{os.getpid()}_{n}_{mode}"
+    config = zenoh.Config()
+    config.insert_json5("mode", '"peer"')
+    config.insert_json5("listen/endpoints", json.dumps([f"tcp/127.0.0.1:{port}"]))
+    config.insert_json5("scouting/multicast/enabled", "false")
+    session = zenoh.open(config)
+    acks: list[float] = []
+    ready = threading.Event()
+
+    def on_ack(sample: zenoh.Sample) -> None:
+        if sample.payload.to_bytes() == b"ready":
+            ready.set()
+        else:
+            acks.append(time.time())
+
+    ack_sub = session.declare_subscriber(f"{prefix}/ack", on_ack)
+    pubs = [session.declare_publisher(f"{prefix}/bearing/{geo.ids[i]}/{geo.ids[j]}") for i, j in pairs]
+    payload = bytes(52)  # a BearingSample's encoded size
+    child = subprocess.Popen([sys.executable, "-c", FLOOR_SUBSCRIBER, mode, f"tcp/127.0.0.1:{port}", prefix,
+                              str(len(pubs))])
+    try:
+        if not ready.wait(30):
+            raise RuntimeError("the floor subscriber did not come up within 30 s")
+        time.sleep(1.0)  # the subscription's routes settle
+        period = 1.0 / rate
+        ticks = int(seconds * rate)
+        latencies = []
+        cpu0, start = cpu_seconds(child.pid), time.monotonic()
+        for k in range(ticks):
+            delay = start + k * period - time.monotonic()
+            if delay > 0:
+                time.sleep(delay)
+            before = len(acks)
+            sent = time.time()
+            for pub in pubs:
+                pub.put(payload)
+            if mode == "python":
+                deadline = time.monotonic() + 0.9 * period
+                while len(acks) == before and time.monotonic() < deadline:
+                    time.sleep(0.0002)
+                if len(acks) > before:
+                    latencies.append(acks[before] - sent)
+        wall = time.monotonic() - start
+        cpu = (cpu_seconds(child.pid) - cpu0) / wall
+    finally:
+        child.kill()
+        child.wait()
+        ack_sub.undeclare()
+        session.close()
+    lat = np.array(latencies) * 1e3
+    return {"followers": n_followers, "bearing_keys": len(pubs), "mode": mode, "ticks": ticks,
+            "p50_ms": float(np.percentile(lat, 50)) if lat.size else None,
+            "p99_ms": float(np.percentile(lat, 99)) if lat.size else None,
+            "ticks_answered": int(lat.size),
+            "subscriber_cpu": cpu, "subscriber_us_per_sample": cpu / (rate * len(pubs)) * 1e6}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--followers", type=int, nargs="*", default=[10, 100, 300])
@@ -143,7 +248,22 @@ def main() -> None:
     ap.add_argument("--hosts", type=int, default=1,
                     help="agent processes sharing the followers (`gcs-bearing agent --id a-b` each)")
     ap.add_argument("--json", action="store_true")
+    ap.add_argument("--floor", action="store_true", help="bare zenoh at the same keys and rate (docstring)")
     args = ap.parse_args()
+    if args.floor:
+        found = [floor(n, args.rate, args.seconds, mode) for n in args.followers for mode in ("python", "zenoh")]
+        if args.json:
+            print(json.dumps(found))
+            return
+        print(f"{'N_f':>5} {'keys':>6} {'subscriber':>10} {'p50 ms':>8} {'p99 ms':>8} {'answered':>9} "
+              f"{'sub cpu':>8} {'µs/sample':>9}")
+        for r in found:
+            p50 = "-" if r["p50_ms"] is None else f"{r['p50_ms']:.2f}"
+            p99 = "-" if r["p99_ms"] is None else f"{r['p99_ms']:.2f}"
+            answered = f"{r['ticks_answered']}/{r['ticks']}" if r["mode"] == "python" else "-"
+            print(f"{r['followers']:>5} {r['bearing_keys']:>6} {r['mode']:>10} {p50:>8} {p99:>8} {answered:>9} "
+                  f"{r['subscriber_cpu']:>8.1%} {r['subscriber_us_per_sample']:>9.2f}")
+        return
     rows = [asyncio.run(measure(n, args.rate, args.seconds, args.hosts)) for n in args.followers]
     if args.json:
         print(json.dumps(rows))

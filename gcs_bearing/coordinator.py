@@ -1159,7 +1159,7 @@ class Daemon:
         wall = time.time()
         self.links = {
             int(a.id): VehicleLink(int(a.id), mission.sysid(a.id), link_timeout=ctl.link_timeout,
-                                   position_rate_hz=rate, quiet_streams=UNREAD_STREAMS,
+                                   position_rate_hz=rate, quiet_streams=UNREAD_STREAMS, position_events=False,
                                    **link_signing(self.signing, int(a.id), wall_time=wall))
             for a in mission.agents if int(a.id) in owned_ids
         }

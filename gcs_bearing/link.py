@@ -380,6 +380,7 @@ class VehicleLink:
         signing_link_id: int = 0,
         quiet_streams: Sequence[int] = (),
         timesync_period: float = 1.0,
+        position_events: bool = True,
     ) -> None:
         for name, value in (("sysid", sysid), ("gcs_sysid", gcs_sysid)):
             if not 1 <= value <= 255:
@@ -475,6 +476,8 @@ class VehicleLink:
                                                        MAV_FRAME_LOCAL_NED) if fast else None)
         self._fast_position = fast
         self.quiet_streams: Final = tuple(int(m) for m in quiet_streams)
+        # An owner that reads ``position`` each tick (the daemon) needs no event per sample.
+        self.position_events = bool(position_events)
         self._quiet_queue: list[int] = []  # streams still to turn off, one request at a time
         self._heartbeat = mavlink2.MAVLink_heartbeat_message(
             MAV_TYPE_GCS, MAV_AUTOPILOT_INVALID, 0, 0, MAV_STATE_ACTIVE, 3)
@@ -846,7 +849,8 @@ class VehicleLink:
             self._request_position_stream(now)  # a rebooted vehicle streams at its default rate
         pos = LocalPosition(t_ms, (x, y, z), (vx, vy, vz), now)
         self.position = pos
-        self._events.append(PositionReceived(pos))
+        if self.position_events:
+            self._events.append(PositionReceived(pos))
 
     def _handle_message_COMMAND_ACK(self, msg: Any, now: float) -> None:
         target = msg.target_system

@@ -166,6 +166,19 @@ def test_link_takes_the_same_position_from_the_fast_path_and_from_pymavlink():
     assert fast.counters.foreign_packets == 1 and fast.position.position_ned == (1.0, -2.0, -10.0)
 
 
+def test_a_link_without_position_events_still_takes_every_position():
+    vehicle = mavlink2.MAVLink(None, 5, 1)
+    quiet, loud = VehicleLink(5, 5, position_events=False), VehicleLink(5, 5)
+    quiet.datagrams_to_send()  # the first heartbeat
+    for k in range(3):
+        frame = bytes(mavlink2.MAVLink_local_position_ned_message(100 + k, k, 0, -10, 0, 0, 0).pack(vehicle))
+        assert quiet.receive_datagram(frame, now=1.0 + k) == []  # nothing to hand the owner, nothing to send
+        assert len(loud.receive_datagram(frame, now=1.0 + k)) == 1
+        assert not quiet.has_output
+        assert quiet.position == loud.position and quiet.last_heard == 1.0 + k
+    assert quiet.counters == loud.counters
+
+
 def test_bearing_and_command_batches_equal_the_sample_encoders():
     rng = np.random.default_rng(3)
     ij = np.array([[3, 1], [3, 2], [4, 1], [4, 3]])
