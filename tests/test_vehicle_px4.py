@@ -406,3 +406,84 @@ def test_return_to_launch_climbs_flies_home_lands_and_disarms() -> None:
     assert not vehicle.armed and vehicle.landed
     assert abs(top - 6.0) < 0.3  # climbed to RTL_RETURN_ALT first
     np.testing.assert_allclose(fleet.position_enu(3), [0.0, 0.0, 0.0], atol=0.35)  # home, on the ground
+
+
+def _setpoint_frame(mav: mavlink2.MAVLink, target: int, frame: int, mask: int, values: tuple) -> bytes:
+    return bytes(mavlink2.MAVLink_set_position_target_local_ned_message(
+        1234, target, 1, frame, mask, *values, 0.0, 0.0, 0.0, 0.25, 0.0).pack(mav))
+
+
+@pytest.mark.parametrize("frame, mask, values", [
+    (mavlink2.MAV_FRAME_LOCAL_NED, 0xDC7, (0.0, 0.0, 0.0, 1.5, -2.0, 0.25)),  # velocity, as we send it
+    (mavlink2.MAV_FRAME_LOCAL_NED, 0xDF8, (4.0, 5.0, -10.0, 0.0, 0.0, 0.0)),  # position
+    (mavlink2.MAV_FRAME_LOCAL_NED, 0x9C7, (0.0, 0.0, 0.0, 0.0, 0.0, -1.0)),   # MAVSDK's velocity + yaw
+    (0, 0, (0.0,) * 6),                                                        # payload trimmed to nothing
+])
+def test_the_setpoint_fast_path_decodes_what_pymavlink_decodes(frame: int, mask: int, values: tuple) -> None:
+    from vehicle_sim.px4 import decode_setpoint
+
+    data = _setpoint_frame(mavlink2.MAVLink(None, 245, 190), SYSID, frame, mask, values)
+    ref = mavlink2.MAVLink(None).decode(bytearray(data))
+    got = decode_setpoint(data)
+    assert got is not None
+    assert got._asdict() == {name: getattr(ref, name) for name in got._fields}
+
+
+def test_the_setpoint_fast_path_leaves_everything_else_to_pymavlink() -> None:
+    from vehicle_sim.px4 import decode_setpoint
+
+    mav = mavlink2.MAVLink(None, 245, 190)
+    good = _setpoint_frame(mav, SYSID, mavlink2.MAV_FRAME_LOCAL_NED, 0xDC7, (0.0, 0.0, 0.0, 1.0, 0.0, 0.0))
+    assert decode_setpoint(good) is not None
+    bad_crc = good[:-1] + bytes([good[-1] ^ 0xFF])
+    heartbeat = bytes(mavlink2.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3).pack(mav))
+    for data in (bad_crc, good[:-1], good + good, heartbeat + good, heartbeat, b"", b"\xfd" * 40):
+        assert decode_setpoint(data) is None
+
+
+def test_a_vehicle_flies_the_same_setpoints_through_either_decoder() -> None:
+    fast, _ = hovering()
+    slow, _ = hovering()
+    slow.fast_setpoints = False
+    mav = mavlink2.MAVLink(None, 245, 190)
+    datagrams = [_setpoint_frame(mav, SYSID, mavlink2.MAV_FRAME_LOCAL_NED, 0xDC7, (0.0, 0.0, 0.0, 1.0, 0.5, -0.2)),
+                 _setpoint_frame(mav, SYSID + 1, mavlink2.MAV_FRAME_LOCAL_NED, 0xDC7, (0.0,) * 6),  # another vehicle's
+                 _setpoint_frame(mav, SYSID, mavlink2.MAV_FRAME_BODY_NED, 0xDC7, (0.0,) * 6),  # a frame PX4 ignores here
+                 _setpoint_frame(mav, SYSID, mavlink2.MAV_FRAME_LOCAL_NED, 0xDF8, (3.0, 4.0, -12.0, 0.0, 0.0, 0.0))]
+    for k, data in enumerate(datagrams):
+        for vehicle in (fast, slow):
+            vehicle.receive_datagram(data, 1.0 + 0.02 * k)
+    assert fast.stats == slow.stats
+    assert fast.stats.setpoints == 2 and fast.stats.other_system == 1
+    assert fast.velocity_demand_enu().tolist() == slow.velocity_demand_enu().tolist()
+
+
+def test_a_fleet_on_staggered_stream_phases_keeps_every_rate_and_answers_at_once() -> None:
+    # SET_MESSAGE_INTERVAL at a different moment per vehicle puts each stream on its own phase,
+    # as the coordinator's requests do; the fleet then wakes for whichever vehicle is due.
+    mission = parse_mission(mission_dict(
+        [("leader", (0.0, 0.0, 4.0), None), ("leader", (4.0, 0.0, 4.0), None),
+         ("follower", (2.0, 3.0, 4.0), (2.0, 2.0, 4.0)), ("follower", (2.0, -3.0, 4.0), (2.0, -2.0, 4.0))],
+        [(1, 3), (2, 3), (1, 4), (2, 4)]))
+    fleet = SimFleet(mission, spawn="air")
+    gcs = mavlink2.MAVLink(None, srcSystem=245, srcComponent=190)
+    lpn = mavlink2.MAVLINK_MSG_ID_LOCAL_POSITION_NED
+    for k, agent in enumerate(fleet.ids):
+        ask = gcs.command_long_encode(mission.sysid(agent), 1, mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
+                                      lpn, 20_000, 0, 0, 0, 0, 0).pack(gcs)
+        assert fleet.receive(agent, bytes(ask), 0.0013 + 0.0071 * k)  # an ACK is waiting: flush now
+        acks = [m for a, d in fleet.datagrams_to_send(0.0013 + 0.0071 * k) if a == agent
+                for m in mavlink2.MAVLink(None).parse_buffer(d) or [] if m.get_type() == "COMMAND_ACK"]
+        assert [m.result for m in acks] == [mavlink2.MAV_RESULT_ACCEPTED]
+    setpoint = bytes(gcs.set_position_target_local_ned_encode(
+        0, mission.sysid(3), 1, mavlink2.MAV_FRAME_LOCAL_NED, 0xDC7, 0, 0, 0, 0.1, 0, 0, 0, 0, 0, 0, 0).pack(gcs))
+    assert not fleet.receive(3, setpoint, 0.04)  # nothing to answer: it waits for the next tick
+    counts = {a: 0 for a in fleet.ids}
+    t, end, wakes = 0.05, 2.05, 0
+    while t < end:
+        for agent, data in fleet.datagrams_to_send(t):
+            counts[agent] += sum(m.get_msgId() == lpn for m in mavlink2.MAVLink(None).parse_buffer(data) or [])
+        wakes += 1
+        t = max(fleet.next_timer(), t + 1e-4)
+    assert all(95 <= n <= 101 for n in counts.values()), counts  # 50 Hz each for 2 s
+    assert wakes < 1000  # woken for what is due, not polled

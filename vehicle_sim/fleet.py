@@ -129,24 +129,51 @@ class SimFleet:
         self._inbound: list[tuple[float, int, int, bytes]] = []  # (due, seq, agent, data)
         self._outbound: list[tuple[float, int, int, bytes]] = []
         self._seq = 0
+        self._delivered: list[int] | None = None  # inside receive(): delayed datagrams it delivered
+        # When each vehicle next has telemetry or a timeout due, in one lazy heap, so a call of
+        # datagrams_to_send visits the vehicles that are due, not all of them: after the
+        # coordinator's SET_MESSAGE_INTERVALs every vehicle streams on its own phase, and the
+        # fleet wakes every ~0.5 ms. An entry is current iff it equals _wake_at[k].
+        self._index = {a: k for k, a in enumerate(self.ids)}
+        self._wake: list[tuple[float, int]] = []
+        self._wake_at = [math.inf] * len(self.ids)
+        for k in range(len(self.ids)):
+            self._schedule(k)
 
     # ------------------------------------------------------------------ sans-IO interface
 
-    def receive(self, agent_id: int, data: bytes, now: float) -> None:
-        """A datagram for vehicle ``agent_id`` arrived at ``now`` (s)."""
+    def receive(self, agent_id: int, data: bytes, now: float) -> bool:
+        """A datagram for vehicle ``agent_id`` arrived at ``now`` (s).
+
+        Returns True when the caller should run its flush (and re-arm its timer) now: a
+        vehicle has a reply waiting (a COMMAND_ACK, a PARAM_VALUE…) or the datagram was
+        delayed by the link model and is due before anything else. A setpoint on an
+        unimpaired link, the common case, needs neither: it waits for the next tick."""
         if agent_id not in self.vehicles:
             raise KeyError(f"no vehicle for agent {agent_id}")
+        delivered = self._delivered = []
         self.advance(now)
+        vehicle = self.vehicles[agent_id]
+        k = self._index[agent_id]
         link = self._up.get(agent_id)
+        delayed = False
         if link is None:
-            self.vehicles[agent_id].receive_datagram(data, now)
-            return
-        for due, copy in link.process(data, now):
-            if due <= now:
-                self.vehicles[agent_id].receive_datagram(copy, now)
-            else:
-                self._seq += 1
-                heapq.heappush(self._inbound, (due, self._seq, agent_id, copy))
+            vehicle.receive_datagram(data, now)
+        else:
+            for due, copy in link.process(data, now):
+                if due <= now:
+                    vehicle.receive_datagram(copy, now)
+                else:
+                    self._seq += 1
+                    heapq.heappush(self._inbound, (due, self._seq, agent_id, copy))
+                    delayed = True
+        self._delivered = None
+        self._schedule(k)  # a command may have made its streams faster
+        if not delivered:
+            return delayed or vehicle.has_output()
+        for a in delivered:
+            self._schedule(self._index[a])
+        return True
 
     def advance(self, now: float) -> None:
         """Step the physics in fixed steps up to ``now`` and deliver delayed inbound datagrams."""
@@ -154,23 +181,40 @@ class SimFleet:
         if now - self.t > MAX_CATCH_UP:
             self.t = now - MAX_CATCH_UP
         inbound = self._inbound
+        delivered = self._delivered
         while self.t + dt <= now + 1e-9:
             while inbound and inbound[0][0] <= self.t:
                 due, _, agent, data = heapq.heappop(inbound)
                 self.vehicles[agent].receive_datagram(data, due)
+                if delivered is not None:
+                    delivered.append(agent)
             self._step()
         while inbound and inbound[0][0] <= now:
             due, _, agent, data = heapq.heappop(inbound)
             self.vehicles[agent].receive_datagram(data, due)
+            if delivered is not None:
+                delivered.append(agent)
 
     def datagrams_to_send(self, now: float) -> list[tuple[int, bytes]]:
         """Datagrams due by ``now``, as ``(agent_id, bytes)`` toward that agent's endpoint."""
         self.advance(now)
         out: list[tuple[int, bytes]] = []
-        for agent, vehicle in zip(self.ids, self._vehicle_list):
+        vehicles = self._vehicle_list
+        wake, wake_at = self._wake, self._wake_at
+        due = {k for k, v in enumerate(vehicles) if v._outbox}  # replies (cheap: no timers asked)
+        while wake and wake[0][0] <= now:
+            t, k = heapq.heappop(wake)
+            if t == wake_at[k]:
+                wake_at[k] = math.inf
+                due.add(k)
+        ids = self.ids
+        for k in sorted(due):
+            vehicle = vehicles[k]
             if vehicle._outbox or now >= vehicle.next_timer():
+                agent = ids[k]
                 for data in vehicle.datagrams_to_send(now):
                     out.append((agent, data))
+            self._schedule(k)
         if self._down:
             ready: list[tuple[int, bytes]] = []
             for agent, data in out:
@@ -186,9 +230,22 @@ class SimFleet:
             out = ready
         return out
 
+    def _schedule(self, k: int) -> None:
+        """Make sure vehicle k's next timer is in the heap (an earlier one is enough: popped
+        early, the vehicle is asked and rescheduled)."""
+        t = self._vehicle_list[k].next_timer()
+        if t < self._wake_at[k]:
+            self._wake_at[k] = t
+            heapq.heappush(self._wake, (t, k))
+
     def next_timer(self) -> float:
         """Simulation time of the next thing to do (telemetry, a timeout, a delayed datagram)."""
-        t = min((v.next_timer() for v in self._vehicle_list), default=math.inf)
+        wake, wake_at = self._wake, self._wake_at
+        while wake and wake[0][0] != wake_at[wake[0][1]]:
+            heapq.heappop(wake)  # superseded by an earlier entry
+        t = wake[0][0] if wake else math.inf
+        if any(v._outbox for v in self._vehicle_list):
+            t = -math.inf  # replies wait
         if self._inbound:
             t = min(t, self._inbound[0][0])
         if self._outbound:

@@ -2,8 +2,9 @@
 
 :class:`Px4Vehicle` is fed datagrams and the time and hands back datagrams, like h11's
 ``Connection`` or aioquic's ``QuicConnection``: it never reads a clock and never touches a
-socket. It speaks MAVLink 2 through pymavlink's generated codec only (``MAVLink(None, …)``,
-``parse_buffer``, ``msg.pack``). What PX4 does, and what MAVSDK 4.1, pymavlink and MAVProxy
+socket. It speaks MAVLink 2 through pymavlink's generated codec (``MAVLink(None, …)``,
+``parse_buffer``, ``msg.pack``), with struct-level fast paths for the hot messages
+(:class:`FastPacker` out, :func:`decode_setpoint` in) that tests check against it. What PX4 does, and what MAVSDK 4.1, pymavlink and MAVProxy
 expect of it, is in ``shared/PX4-FACTS.md``; this file follows it.
 
 The vehicle does not integrate physics. The fleet hands it *live views* of its kinematic
@@ -28,7 +29,7 @@ import math
 import struct
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import Any, ClassVar
+from typing import Any, ClassVar, NamedTuple
 
 import numpy as np
 import pymap3d
@@ -48,8 +49,10 @@ __all__ = [
     "FastPacker",
     "Kinematics",
     "Px4Vehicle",
+    "SetpointFields",
     "Signing",
     "VehicleStats",
+    "decode_setpoint",
     "enu_to_ned",
     "ned_to_enu",
     "px4_custom_mode",
@@ -257,6 +260,53 @@ class FastPacker:
 #: fastcrc's CRC-16/MCRF4XX, the function pymavlink's x25crc itself calls (None without fastcrc).
 _mcrf4xx = getattr(mavlink2, "mcrf4xx", None)
 
+
+class SetpointFields(NamedTuple):
+    """A decoded SET_POSITION_TARGET_LOCAL_NED, under pymavlink's attribute names."""
+
+    time_boot_ms: int
+    x: float
+    y: float
+    z: float
+    vx: float
+    vy: float
+    vz: float
+    afx: float
+    afy: float
+    afz: float
+    yaw: float
+    yaw_rate: float
+    type_mask: int
+    target_system: int
+    target_component: int
+    coordinate_frame: int
+
+
+_SP = mavlink2.MAVLink_set_position_target_local_ned_message
+_SP_PAYLOAD = struct.Struct(_SP.unpacker.format)
+_SP_MSGID = bytes((_SP.id & 0xFF, (_SP.id >> 8) & 0xFF, _SP.id >> 16))
+_SP_CRC_EXTRA = bytes([_SP.crc_extra])
+
+
+def decode_setpoint(data: bytes) -> SetpointFields | None:
+    """``data`` if it is exactly one unsigned MAVLink 2 SET_POSITION_TARGET_LOCAL_NED frame
+    with a good CRC, decoded as pymavlink decodes it (a zero-trimmed payload padded back);
+    else None, and the caller hands the datagram to pymavlink's parser, which sorts out and
+    counts whatever else it is. An offboard client streams one of these per vehicle per
+    tick, so they skip the byte-at-a-time parser; ``tests/test_vehicle_px4.py`` checks this
+    against pymavlink."""
+    if _mcrf4xx is None or len(data) < 13 or data[0] != 0xFD or data[2] != 0:
+        return None
+    n = data[1]
+    if len(data) != 12 + n or n > _SP_PAYLOAD.size or data[7:10] != _SP_MSGID:
+        return None
+    if _mcrf4xx(data[1:10 + n] + _SP_CRC_EXTRA, 0xFFFF) != data[10 + n] | (data[11 + n] << 8):
+        return None
+    payload = data[10:10 + n]
+    if n < _SP_PAYLOAD.size:
+        payload += bytes(_SP_PAYLOAD.size - n)
+    return SetpointFields._make(_SP_PAYLOAD.unpack(payload))
+
 _LPN_PACKER = FastPacker(mavlink2.MAVLink_local_position_ned_message)
 _ATT_PACKER = FastPacker(mavlink2.MAVLink_attitude_message)
 _GPI_PACKER = FastPacker(mavlink2.MAVLink_global_position_int_message)
@@ -413,6 +463,7 @@ class Px4Vehicle:
         self._geodetic = geodetic or self._geodetic_from_pymap3d
         self.mav = mavlink2.MAVLink(None, srcSystem=sysid, srcComponent=1)
         self.mav.robust_parsing = True
+        self.fast_setpoints = True  # decode_setpoint() first (False: pymavlink parses everything)
         self.stats = VehicleStats()
         self.signing: Signing | None = None
         if signing is not None:
@@ -482,6 +533,18 @@ class Px4Vehicle:
         if len(data) > RECV_BUFFER:
             self.stats.garbage += 1  # the part beyond PX4's receive buffer is lost
             data = data[:RECV_BUFFER]
+        if self.signing is None and self.fast_setpoints:
+            setpoint = decode_setpoint(data)
+            if setpoint is not None:  # the hot message, checked and counted as below
+                self.stats.messages += 1
+                if setpoint.target_system not in (0, self.sysid) or setpoint.target_component not in (0, 1):
+                    self.stats.other_system += 1
+                    return
+                try:
+                    self._handle_message_set_position_target_local_ned(setpoint, now)
+                except Exception:  # noqa: BLE001 - a malformed field must not kill the fleet
+                    self.stats.garbage += 1
+                return
         mav = self.mav
         # A datagram is self-contained: start each one with a fresh parser state.
         mav.buf = bytearray()
