@@ -24,12 +24,13 @@ MTU allows; clients parse several MAVLink frames per datagram.
 
 from __future__ import annotations
 
+import collections
 import heapq
 import math
 import struct
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import Any, ClassVar, NamedTuple
+from typing import Any, ClassVar
 
 import numpy as np
 import pymap3d
@@ -261,28 +262,10 @@ class FastPacker:
 _mcrf4xx = getattr(mavlink2, "mcrf4xx", None)
 
 
-class SetpointFields(NamedTuple):
-    """A decoded SET_POSITION_TARGET_LOCAL_NED, under pymavlink's attribute names."""
-
-    time_boot_ms: int
-    x: float
-    y: float
-    z: float
-    vx: float
-    vy: float
-    vz: float
-    afx: float
-    afy: float
-    afz: float
-    yaw: float
-    yaw_rate: float
-    type_mask: int
-    target_system: int
-    target_component: int
-    coordinate_frame: int
-
-
 _SP = mavlink2.MAVLink_set_position_target_local_ned_message
+#: A decoded SET_POSITION_TARGET_LOCAL_NED: pymavlink's field names, in wire order (read from
+#: its generated class, not restated).
+SetpointFields = collections.namedtuple("SetpointFields", _SP.ordered_fieldnames)
 _SP_PAYLOAD = struct.Struct(_SP.unpacker.format)
 _SP_MSGID = bytes((_SP.id & 0xFF, (_SP.id >> 8) & 0xFF, _SP.id >> 16))
 _SP_CRC_EXTRA = bytes([_SP.crc_extra])
