@@ -134,13 +134,16 @@ class _VehicleProtocol(asyncio.DatagramProtocol):
                 events = link.receive_datagram(data, now)
         else:
             events = link.receive_datagram(data, now)
-        if fleet.on_datagram is not None:
-            fleet.on_datagram("in", self.agent_id, data, now)
+        tap = fleet.on_datagram
         if not events and not link.has_output:
             # The common case, a position: it only pushes the liveness deadline later, and the
             # armed timer firing early is harmless (arm()), so there is nothing to send or move.
+            if tap is not None:
+                tap("in", self.agent_id, data, now)
             return
         try:
+            if tap is not None:
+                tap("in", self.agent_id, data, now)
             on_event = fleet.on_event
             for event in events:
                 on_event(self.agent_id, event)
