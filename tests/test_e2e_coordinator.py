@@ -374,7 +374,9 @@ def test_sigint_mid_run_puts_every_vehicle_in_hold_and_exits_130(tmp_path, child
 def test_demo_exits_0_with_a_summary_and_figures(tmp_path):
     mission, _ = mission_copy(tmp_path, "case3-mavlink.yaml")
     logdir = tmp_path / "demo"
-    proc = subprocess.run([BIN / "gcs-bearing", "demo", mission, "--until", "15", "--speed", str(SPEED), "--quiet",
+    # Real time: at --speed > 1 the loop's latency counts that many times over in simulated
+    # seconds, and case 3's margins against its faults (72) are set for real time.
+    proc = subprocess.run([BIN / "gcs-bearing", "demo", mission, "--until", "15", "--speed", "1", "--quiet",
                            "--log", logdir, "--json"], capture_output=True, text=True, timeout=120, cwd=ROOT, check=False)
     assert proc.returncode == 0, proc.stderr[-3000:]
     s = json.loads(proc.stdout)

@@ -42,10 +42,11 @@ def _second(data: dict) -> tuple[str, str]:
 def test_two_coordinators_each_owning_half_the_fleet_form_case3(tmp_path, children):  # noqa: F811
     mission, data = mission_copy(tmp_path, "case3-mavlink.yaml")
     listen, connect = _second(data)
-    children.sim(mission, SPEED, log=tmp_path / "sim.err")
-    a = children.run(mission, SPEED, "--owns", "1,3,4", "--until", "15", "--json", "--log", tmp_path / "la",
+    # Real time, as the demo test: case 3's margins against its faults are set for it.
+    children.sim(mission, 1.0, log=tmp_path / "sim.err")
+    a = children.run(mission, 1.0, "--owns", "1,3,4", "--until", "15", "--json", "--log", tmp_path / "la",
                      log=tmp_path / "a.err")
-    b = children.run(mission, SPEED, "--owns", "2,5-6", "--until", "15", "--json", "--log", tmp_path / "lb",
+    b = children.run(mission, 1.0, "--owns", "2,5-6", "--until", "15", "--json", "--log", tmp_path / "lb",
                      "--bus-listen", listen, "--bus-connect", connect, log=tmp_path / "b.err")
     code_a, out_a = finish(a, 90)
     code_b, _ = finish(b, 90)
