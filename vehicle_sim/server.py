@@ -147,9 +147,11 @@ class FleetServer:
         self._arm_timer(0.0)
 
     def on_datagram(self, agent_id: int, data: bytes) -> None:
-        # A reply goes out at once; a setpoint waits for the next telemetry tick (a full pass
-        # over the fleet per datagram was the stub's largest cost at 300 vehicles).
-        if self.fleet.receive(agent_id, data, self.now()) and not self._flush_pending:
+        # Flushed after every datagram, reply or not: telemetry that fell due meanwhile leaves
+        # now rather than at the timer (case 3's loop has little latency margin; skipping this
+        # for setpoints, which SimFleet.receive allows, was tried and not kept).
+        self.fleet.receive(agent_id, data, self.now())
+        if not self._flush_pending:
             self._flush_pending = True
             assert self._loop is not None
             self._loop.call_soon(self._tick)
