@@ -3,7 +3,7 @@
 # for links like issue 6's 20 % loss, 50 ms latency and 20 ms jitter each way.
 #
 # With ~120 ms of round trip on top of the vehicle's 0.1 s velocity lag, case3-mavlink's
-# tuning (epsilon 0.1, lead 0.1 s) settles near 1 m: it steers from where the vehicles were
+# tuning (epsilon 0.1, lead 0.1 s at the time; 0.15 with integral 2 now does too) settles near 1 m: it steers from where the vehicles were
 # 60 ms ago, and its command acts 60 ms late. Widening the layer alone does not fix that
 # (epsilon 0.3 or 0.5 without prediction: ~0.9-1.1 m). Three mission fields do
 # (README "Link latency"):
@@ -18,7 +18,7 @@
 #   20 % loss, 50 ms + 20 ms jitter:  case3-mavlink 0.95 / 2.3;  prediction only (eps 0.3,
 #                                     lead 0.04) 0.17 / 0.25;  this file 0.078 / 0.10
 #                                     (seeds 1-3: 0.083-0.087); latency 30 ms: 0.061
-#   a clean link:                     this file 0.033 / 0.055 (case3-mavlink 0.057 / 0.08)
+#   a clean link:                     this file 0.033 / 0.055 (case3-mavlink with eps 0.1, no integral: 0.057 / 0.08)
 # The predictor needs the latency right to ~20 ms: declaring 40 or 80 ms on this link
 # instead of measuring it leaves 0.36-0.45 m.
 name: case3-lossy-link

@@ -434,6 +434,9 @@ class TickReport:
     commands: np.ndarray  # (N_f, d) velocity sent, m/s (0 while holding)
     xi: np.ndarray  # (N_f,) ‖ξ_i‖ = ‖p_i − p*_i‖
     xi_norm: float  # ‖ξ‖ over the followers
+    # (N_f,) s from the bearings a follower's command was computed from to this tick
+    # (inf: no command yet; NaN: another coordinator's follower)
+    command_age: np.ndarray | None = None
 
 
 @dataclass(frozen=True, slots=True)
@@ -902,7 +905,8 @@ class Coordinator:
             self.stale_commands += int((np.isfinite(command_stamp) & ~fresh).sum())
             sent = saturate(sent, ctl.max_speed)  # ||u_i|| <= max_speed; non-finite rows become 0
             if ctl.integral > 0:
-                sent = self._integrate(sent)
+                # A stale follower flies nothing, its integral term included (which it keeps).
+                sent = np.where(fresh[:, None], self._integrate(sent), 0.0)
             if self.safety.fence.active:
                 sent = self._fence_velocities(sent)
         else:
@@ -921,7 +925,7 @@ class Coordinator:
                 actions.append(SendVelocity(v.agent, flown[v.index - nl]))
         if self._history is not None:
             self._history.record(now, None if paused else flown)
-        self._record(now, t, p, age, beta, sent)
+        self._record(now, t, p, age, beta, sent, now - command_stamp)
         return actions + self._check_end(now, t)
 
     def _controllers(self, beta: np.ndarray, edge_stamp: np.ndarray, t: float, now: float
@@ -989,7 +993,7 @@ class Coordinator:
             self._note(text)
 
     def _record(self, now: float, t: float, p: np.ndarray, age: np.ndarray, beta: np.ndarray,
-                sent: np.ndarray) -> None:
+                sent: np.ndarray, command_age: np.ndarray | None = None) -> None:
         geo = self.geometry
         xi_norm, xi = formation.formation_error(p, geo.p_star, geo.n_leaders)
         xi_norm_f = float(xi_norm)
@@ -1001,7 +1005,7 @@ class Coordinator:
             s.min_distance = min(s.min_distance, float(formation.min_distance(p)))
         if sent.size:
             s.max_command = max(s.max_command, float(np.linalg.norm(sent, axis=1).max()))
-        self.last_report = TickReport(now, t, self.phase, p, age, beta, sent, xi, xi_norm_f)
+        self.last_report = TickReport(now, t, self.phase, p, age, beta, sent, xi, xi_norm_f, command_age)
         tol = self.mission.control.tolerance
         if math.isfinite(xi_norm_f) and xi_norm_f < tol:
             if self.below_since is None:

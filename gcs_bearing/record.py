@@ -18,6 +18,9 @@
     ``link_age``        ``(K, N)``      age of each position at the tick, s
     ``bearings``        ``(K, E, d)``   measured β_ij of the follower edges (NaN undefined)
     ``commands``        ``(K, N_f, d)`` velocity sent to each follower, m/s (0 holding)
+    ``command_age``     ``(K, N_f)``    s from the bearings each follower's command was
+                                        computed from to the tick (inf: none yet; NaN: a
+                                        follower another coordinator flies)
     ``xi``              ``(K, N_f)``    ‖ξ_i‖ = ‖p_i − p*_i‖, m
     ``xi_norm``         ``(K,)``        ‖ξ‖ over the followers, m
     ``ids``             ``(N,)``        agent ids (leaders first)
@@ -152,6 +155,9 @@ class RunRecorder:
             link_age=stack("link_age", (n,)),
             bearings=stack("beta", (e, d)),
             commands=stack("commands", (nf, d)),
+            command_age=(np.stack([np.full(nf, np.nan) if x.command_age is None else
+                                   np.asarray(x.command_age, dtype=float) for x in r])
+                         if r else np.zeros((0, nf))),
             xi=stack("xi", (nf,)),
             xi_norm=np.array([x.xi_norm for x in r], dtype=float),
             ids=np.asarray(geo.ids), n_leaders=np.asarray(geo.n_leaders),
@@ -173,6 +179,7 @@ class RunRecord:
     link_age: np.ndarray
     bearings: np.ndarray
     commands: np.ndarray
+    command_age: np.ndarray
     xi: np.ndarray
     xi_norm: np.ndarray
     ids: np.ndarray
@@ -200,7 +207,10 @@ def load_run(directory: Path) -> RunRecord:
         summary = json.loads(summary_path.read_text()) if summary_path.is_file() else {}
         return RunRecord(
             mission=str(z["mission"]), t=z["t"], paused=z["paused"], positions=z["positions"],
-            link_age=z["link_age"], bearings=z["bearings"], commands=z["commands"], xi=z["xi"],
+            link_age=z["link_age"], bearings=z["bearings"], commands=z["commands"],
+            # Records from before command_age existed read as unknown (NaN).
+            command_age=(z["command_age"] if "command_age" in z.files
+                         else np.full(z["xi"].shape, np.nan)), xi=z["xi"],
             xi_norm=z["xi_norm"], ids=z["ids"], n_leaders=int(z["n_leaders"]), p_star=z["p_star"],
             edges=z["edges"], pairs=z["pairs"], summary=summary,
         )

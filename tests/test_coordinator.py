@@ -380,8 +380,10 @@ class LaggingBus(co.EmbeddedControllers):
             super().publish(bearings, now)
 
 
-def test_a_stale_command_is_never_flown_the_follower_gets_zero_velocity_then_the_fleet_holds():
-    m = case3(link_timeout=0.5, grace=1.0)
+@pytest.mark.parametrize("integral", [0.0, 2.0], ids=["paper-law", "with-integral-term"])
+def test_a_stale_command_is_never_flown_the_follower_gets_zero_velocity_then_the_fleet_holds(integral):
+    # With control.integral the integral term is not flown either (it was, once).
+    m = case3(link_timeout=0.5, grace=1.0, integral=integral)
     fleet = FakeFleet(m)
     coord, done = fly(m, fleet, until=30.0, bus=LaggingBus(co.make_controllers(m)))
     assert done.code == co.EXIT_LOST and "controller command stale" in done.reason

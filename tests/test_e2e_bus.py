@@ -159,6 +159,9 @@ def test_distributed_run_with_agent_processes_forms(tmp_path, children, hosts):
     assert code == 0, err
     assert summary is not None and summary["converged_at"] is not None, summary
     assert held_error(tmp_path / "log") < 0.15, summary
+    # The coordinator waits (<= half a period) for the agents: what it flies is this tick's answer.
+    age = np.load(tmp_path / "log" / "run.npz")["command_age"]
+    assert np.median(age[np.isfinite(age)]) < 1.0 / 50
     assert all(p.poll() is None for p in procs.values()), "agents keep running after the run"
 
 

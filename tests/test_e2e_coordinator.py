@@ -190,6 +190,9 @@ def test_case3_at_50hz_forms_below_015_with_saturated_commands_and_a_readable_tl
     assert s["max_command"] <= 5.0 + 1e-9
     assert s["t_end"] >= 30.0 - 0.05
     assert rec["xi_norm"][-1] == pytest.approx(s["formation_error"])
+    # Embedded controllers answer within the tick: every command flown is this tick's.
+    age = rec["command_age"][~rec["paused"]]
+    assert age.shape[1] == 4 and np.median(age) < 1.0 / 50
 
     # The tlog parses with pymavlink and holds the velocity setpoints that were sent.
     msgs = tlog_messages(logdir / "mavlink.tlog")
