@@ -254,12 +254,13 @@ def saturate(u: np.ndarray, max_speed: float | None) -> np.ndarray:
         return u
     if not max_speed > 0:
         raise ValueError(f"max_speed must be positive, got {max_speed}")
-    # ‖u‖ computed as m·‖u/m‖ (m = max |u_k|) so that huge finite commands do not overflow.
+    # ‖u‖ = m·r with m = max |u_k| and r = ‖u/m‖ in [1, √d]: never formed, so that a huge
+    # finite command neither overflows nor loses its direction.
     m = np.abs(u).max(axis=-1, keepdims=True)
     safe = np.where(m > 0, m, 1.0)
-    n = m * _norm(u / safe)
-    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-        factor = np.where(n > max_speed, (max_speed / safe) / np.where(n > 0, n / safe, 1.0), 1.0)
+    r = _norm(u / safe)
+    r = np.where(r > 0, r, 1.0)
+    factor = np.where(m > max_speed / r, (max_speed / safe) / r, 1.0)
     return u * factor
 
 

@@ -195,6 +195,9 @@ def test_saturation_limits_the_norm_and_keeps_the_direction():
     out = saturate(u, 5.0)
     np.testing.assert_allclose(out, [[3.0, 4.0], [3.0, 4.0], [0.0, 0.0]])
     np.testing.assert_allclose(saturate(u, None), u)
+    # Near float's limit too, where ‖u‖ itself would overflow: the direction is kept.
+    with np.errstate(over="raise", invalid="raise"):
+        np.testing.assert_allclose(saturate(np.array([[1.7e308, -1.7e308]]), 5.0), [[5 / 2**0.5, -5 / 2**0.5]])
 
 
 def test_saturation_turns_a_non_finite_command_into_hover():
