@@ -56,7 +56,7 @@ def main() -> None:
         link.connected = True
         link.status = VehicleStatus(6 << 16, "OFFBOARD", True, 4, 2)
         link.position = LocalPosition(0, tuple(enu_to_ned(mission.to_enu(geo.p0[k]))), (0.0, 0.0, 0.0), now)
-    t_views = t_step = t_exec = 0.0
+    t_views = t_step = t_exec = t_after = 0.0
     prof = None
     if args.profile:
         import cProfile
@@ -79,10 +79,13 @@ def main() -> None:
         for link in daemon.links.values():
             link.datagrams_to_send()
         c3 = time.thread_time()
+        coord.settle()  # as the daemon does once the setpoints are on the wire
+        c4 = time.thread_time()
         if tick >= 0:
             t_views += c1 - c0
             t_step += c2 - c1
             t_exec += c3 - c2
+            t_after += c4 - c3
     if prof is not None:
         prof.disable()
         import pstats
@@ -90,10 +93,11 @@ def main() -> None:
         pstats.Stats(prof).sort_stats(os.environ.get("TICK_SORT", "tottime")).print_stats(int(os.environ.get("TICK_TOP", "25")))
     bus.close()
     per = 1e6 / (args.ticks * args.n)
+    wire = t_views + t_step + t_exec
     print(f"N={args.n} phase={coord.phase.value}: CPU µs per vehicle·tick: views {t_views * per:.1f}, "
-          f"step {t_step * per:.1f}, execute+pack {t_exec * per:.1f}, total {(t_views + t_step + t_exec) * per:.1f} "
-          f"-> {(t_views + t_step + t_exec) / (args.ticks * period):.2f} of a core at "
-          f"{mission.control.rate_hz:g} Hz (receive path not included)")
+          f"step {t_step * per:.1f}, execute+pack {t_exec * per:.1f}, total to the wire {wire * per:.1f}; "
+          f"after it (statistics) {t_after * per:.1f} -> {(wire + t_after) / (args.ticks * period):.2f} of a "
+          f"core at {mission.control.rate_hz:g} Hz (receive path not included)")
 
 
 if __name__ == "__main__":

@@ -574,6 +574,7 @@ class Coordinator:
         self.reason: str = ""
         self.below_since: float | None = None
         self.stats = _Stats()
+        self._unsettled: np.ndarray | None = None  # positions (N, d) whose min distance settle() takes
         self.last_report: TickReport | None = None
         self.events: list[str] = []  # human-readable state changes, drained by the shell
         sf = mission.safety  # separation, geofence, telemetry quality (safety.py; README Failsafes)
@@ -994,6 +995,7 @@ class Coordinator:
 
     def _record(self, now: float, t: float, p: np.ndarray, age: np.ndarray, beta: np.ndarray,
                 sent: np.ndarray, command_age: np.ndarray | None = None) -> None:
+        self.settle()
         geo = self.geometry
         xi_norm, xi = formation.formation_error(p, geo.p_star, geo.n_leaders)
         xi_norm_f = float(xi_norm)
@@ -1002,7 +1004,7 @@ class Coordinator:
         s.xi_norm.append(xi_norm_f)
         s.xi.append(xi)
         if np.isfinite(p).all():
-            s.min_distance = min(s.min_distance, float(formation.min_distance(p)))
+            self._unsettled = p  # its min distance is taken in settle(), off the tick's critical path
         if sent.size:
             s.max_command = max(s.max_command, float(np.linalg.norm(sent, axis=1).max()))
         self.last_report = TickReport(now, t, self.phase, p, age, beta, sent, xi, xi_norm_f, command_age)
@@ -1012,6 +1014,17 @@ class Coordinator:
                 self.below_since = t
         else:
             self.below_since = None
+
+    def settle(self) -> None:
+        """Finish the last tick's statistics (the closest pair of agents: ~0.15-0.6 ms at 300).
+
+        Nothing the tick sends depends on them, so the daemon calls this once the tick's
+        setpoints are on the wire; the next tick and :meth:`summary` call it too."""
+        p = self._unsettled
+        if p is not None:
+            self._unsettled = None
+            s = self.stats
+            s.min_distance = min(s.min_distance, float(formation.min_distance(p)))
 
     def _check_end(self, now: float, t: float) -> list[Action]:
         ctl = self.mission.control
@@ -1054,6 +1067,7 @@ class Coordinator:
     # ------------------------------------------------------------------ results
 
     def summary(self, now: float | None = None) -> Summary:
+        self.settle()
         s = self.stats
         tol = self.mission.control.tolerance
         converged = None
@@ -1346,7 +1360,8 @@ class Daemon:
                     if view is not None:
                         view.update(coord, views, now)  # type: ignore[attr-defined]
                     self._drain_events()
-                    garbage.after_tick()  # the tick's setpoints are on the wire: collect now, not inside it
+                    coord.settle()  # the tick's setpoints are on the wire: its statistics now
+                    garbage.after_tick()  # and the garbage, not inside the tick
                     stats.ticks += 1
                     next_tick += period
                     late = clock() - next_tick

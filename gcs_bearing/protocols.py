@@ -254,13 +254,16 @@ def saturate(u: np.ndarray, max_speed: float | None) -> np.ndarray:
         return u
     if not max_speed > 0:
         raise ValueError(f"max_speed must be positive, got {max_speed}")
-    # ‖u‖ = m·r with m = max |u_k| and r = ‖u/m‖ in [1, √d]: never formed, so that a huge
-    # finite command neither overflows nor loses its direction.
+    # ‖u‖ = m·r with m = max |u_k| and r = ‖u/m‖ in [1, √d], so that a huge finite command
+    # does not overflow; where even m·r does (within √d of float's limit) the scale is taken
+    # from r alone, so the direction is kept there too.
     m = np.abs(u).max(axis=-1, keepdims=True)
     safe = np.where(m > 0, m, 1.0)
     r = _norm(u / safe)
-    r = np.where(r > 0, r, 1.0)
-    factor = np.where(m > max_speed / r, (max_speed / safe) / r, 1.0)
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):  # in rows np.where drops
+        n = m * r
+        scale = np.where(np.isfinite(n), n / safe, r)  # = r, up to rounding
+        factor = np.where(n > max_speed, (max_speed / safe) / np.where(scale > 0, scale, 1.0), 1.0)
     return u * factor
 
 

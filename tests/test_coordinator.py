@@ -14,6 +14,7 @@ import pytest
 import yaml
 
 from gcs_bearing import coordinator as co
+from gcs_bearing import formation
 from gcs_bearing.mission import load_mission, parse_mission
 
 CONFIGS = Path(__file__).resolve().parents[1] / "configs"
@@ -420,3 +421,24 @@ def test_fleet_views_are_the_vehicle_views_they_were_built_from_as_arrays_and_as
     assert fleet[4] == VehicleView() and fleet.get(9) is None
     assert FleetViews.of(fleet, (1, 2, 3, 4)) is fleet  # already in that order: no copy
     assert FleetViews.of(fleet, (3, 1)).agents == (3, 1)
+
+
+@pytest.mark.parametrize("settle_each_tick", [False, True], ids=["never-settled", "settled-like-the-daemon"])
+def test_the_summary_min_distance_is_over_every_tick_however_often_settle_is_called(settle_each_tick):
+    # The closest pair is taken off the tick's critical path (settle()); whoever drives the
+    # coordinator, the summary still sees every forming tick's positions.
+    m = case3()
+    fleet = FakeFleet(m)
+    seen: list[float] = []
+
+    def watch(coord, fleet, now):
+        r = coord.last_report
+        if r is not None and r.now == now and np.isfinite(r.positions).all():
+            seen.append(float(formation.min_distance(r.positions)))
+        if settle_each_tick:
+            coord.settle()
+        return []
+
+    coord, done = fly(m, fleet, until=5.0, on_tick=watch)
+    assert done.code == 0 and len(seen) > 100
+    assert coord.summary().min_distance == pytest.approx(min(seen), rel=0, abs=0)
