@@ -436,7 +436,7 @@ class TickReport:
     xi_norm: float  # ‖ξ‖ over the followers
     # (N_f,) s from the bearings a follower's command was computed from to this tick
     # (inf: no command yet; NaN: another coordinator's follower)
-    command_age: np.ndarray | None = None
+    command_age: np.ndarray
 
 
 @dataclass(frozen=True, slots=True)
@@ -994,7 +994,7 @@ class Coordinator:
             self._note(text)
 
     def _record(self, now: float, t: float, p: np.ndarray, age: np.ndarray, beta: np.ndarray,
-                sent: np.ndarray, command_age: np.ndarray | None = None) -> None:
+                sent: np.ndarray, command_age: np.ndarray) -> None:
         self.settle()
         geo = self.geometry
         xi_norm, xi = formation.formation_error(p, geo.p_star, geo.n_leaders)

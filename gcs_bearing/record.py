@@ -155,9 +155,7 @@ class RunRecorder:
             link_age=stack("link_age", (n,)),
             bearings=stack("beta", (e, d)),
             commands=stack("commands", (nf, d)),
-            command_age=(np.stack([np.full(nf, np.nan) if x.command_age is None else
-                                   np.asarray(x.command_age, dtype=float) for x in r])
-                         if r else np.zeros((0, nf))),
+            command_age=stack("command_age", (nf,)),
             xi=stack("xi", (nf,)),
             xi_norm=np.array([x.xi_norm for x in r], dtype=float),
             ids=np.asarray(geo.ids), n_leaders=np.asarray(geo.n_leaders),
