@@ -83,6 +83,8 @@ __all__ = [
     "Action",
     "SendPosition",
     "SendVelocity",
+    "SendVelocities",
+    "each_action",
     "Arm",
     "RequestOffboard",
     "RequestHold",
@@ -396,6 +398,20 @@ class SendVelocity:
 
 
 @dataclass(frozen=True, slots=True)
+class SendVelocities:
+    """The tick's velocity setpoints, ``velocity[k]`` ``(k, 3)`` ENU m/s to ``agents[k]``, at once.
+
+    The same as one :class:`SendVelocity` per agent (:meth:`each`), without building them:
+    the daemon packs the rows as they are (``Daemon._execute``)."""
+
+    agents: tuple[int, ...]
+    velocity: np.ndarray
+
+    def each(self) -> list[SendVelocity]:
+        return [SendVelocity(a, row) for a, row in zip(self.agents, self.velocity, strict=True)]
+
+
+@dataclass(frozen=True, slots=True)
 class Arm:
     agent: int
 
@@ -418,7 +434,19 @@ class Finished:
     reason: str
 
 
-Action = SendPosition | SendVelocity | Arm | RequestOffboard | RequestHold | Finished
+Action = SendPosition | SendVelocity | SendVelocities | Arm | RequestOffboard | RequestHold | Finished
+
+
+def each_action(actions: Iterable[Action]) -> list[Action]:
+    """``actions`` with every :class:`SendVelocities` as its :class:`SendVelocity` per agent,
+    for a driver that handles one vehicle at a time."""
+    out: list[Action] = []
+    for a in actions:
+        if type(a) is SendVelocities:
+            out.extend(a.each())
+        else:
+            out.append(a)
+    return out
 
 
 @dataclass(frozen=True, slots=True)
@@ -563,6 +591,7 @@ class Coordinator:
         ]
         self.by_id = {v.agent: v for v in self.vehicles}
         self.agent_ids = tuple(v.agent for v in self.vehicles)
+        self._follower_agents = tuple(v.agent for v in self.vehicles if v.role == "follower")
         self.phase = Phase.DISCOVERY
         self.started_at: float | None = None
         self.forming_since: float | None = None
@@ -668,7 +697,15 @@ class Coordinator:
         if len(self.owned) == len(self.vehicles):
             return actions
         owned = self.owned
-        return [a for a in actions if isinstance(a, Finished) or a.agent in owned]
+        out: list[Action] = []
+        for a in actions:
+            if type(a) is SendVelocities:
+                keep = [k for k, agent in enumerate(a.agents) if agent in owned]
+                if keep:
+                    out.append(SendVelocities(tuple(a.agents[k] for k in keep), a.velocity[keep]))
+            elif isinstance(a, Finished) or a.agent in owned:
+                out.append(a)
+        return out
 
     def _step(self, now: float, views: Mapping[int, VehicleView]) -> list[Action]:
         if self.started_at is None:
@@ -917,13 +954,13 @@ class Coordinator:
         flown = np.zeros((geo.n_followers, 3))
         flown[:, :d] = sent
         paused = self.phase is Phase.PAUSED
-        for v in self.vehicles:
-            if v.role == "leader":
-                actions.append(SendPosition(v.agent, v.target))
-            elif paused:
+        for v in self.vehicles[:nl]:
+            actions.append(SendPosition(v.agent, v.target))
+        if paused:
+            for v in self.vehicles[nl:]:
                 actions.append(SendPosition(v.agent, v.hold_point if v.hold_point is not None else v.start))
-            else:
-                actions.append(SendVelocity(v.agent, flown[v.index - nl]))
+        else:
+            actions.append(SendVelocities(self._follower_agents, flown))
         if self._history is not None:
             self._history.record(now, None if paused else flown)
         self._record(now, t, p, age, beta, sent, now - command_stamp)
@@ -1183,6 +1220,7 @@ class Daemon:
         }
         self._setpoints = FleetSetpoints(list(self.links.values()))
         self._setpoint_rows = {a: k for k, a in enumerate(self.links)}
+        self._batch_rows: dict[tuple[int, ...], np.ndarray] = {}  # SendVelocities.agents -> link rows
         self.transport = FleetTransport(
             self.links, {a: mission.endpoint(a) for a in self.links},
             on_event=self._on_event, on_datagram=self._on_datagram if tlog is not None else None,
@@ -1268,17 +1306,29 @@ class Daemon:
         links = self.links
         # The tick's velocity setpoints (one per follower while forming) ENU -> NED and packed at
         # once; each vehicle's setpoint is queued before any command of the same tick.
-        velocity = [a for a in actions if type(a) is SendVelocity]
-        if velocity:
-            row_of = self._setpoint_rows
-            rows = np.array([row_of[a.agent] for a in velocity], dtype=np.intp)
-            ned = enu_to_ned(np.array([a.velocity for a in velocity], dtype=float))
+        row_of = self._setpoint_rows
+        rows_parts: list[np.ndarray] = []
+        enu_parts: list[np.ndarray] = []
+        single = [a for a in actions if type(a) is SendVelocity]
+        if single:
+            rows_parts.append(np.array([row_of[a.agent] for a in single], dtype=np.intp))
+            enu_parts.append(np.array([a.velocity for a in single], dtype=float).reshape(-1, 3))
+        for a in actions:
+            if type(a) is SendVelocities:
+                rows = self._batch_rows.get(a.agents)
+                if rows is None:  # the same followers tick after tick: looked up once
+                    rows = self._batch_rows[a.agents] = np.array([row_of[x] for x in a.agents], dtype=np.intp)
+                rows_parts.append(rows)
+                enu_parts.append(np.asarray(a.velocity, dtype=float).reshape(-1, 3))
+        if rows_parts:
+            rows = rows_parts[0] if len(rows_parts) == 1 else np.concatenate(rows_parts)
+            ned = enu_to_ned(enu_parts[0] if len(enu_parts) == 1 else np.concatenate(enu_parts))
             refused = self._setpoints.set_velocity_ned(rows, ned, now)
-            self.stats.setpoints += len(velocity) - len(refused)
+            self.stats.setpoints += len(rows) - len(refused)
             for exc in refused:  # the coordinator never builds one; belt and braces
                 self.coord._note(f"warning: {exc}")
         for a in actions:
-            if type(a) is SendVelocity:
+            if type(a) is SendVelocity or type(a) is SendVelocities:
                 continue
             if isinstance(a, Finished):
                 self._finished = a
@@ -1349,7 +1399,8 @@ class Daemon:
                         if stats.forming_wall is None:
                             stats.forming_wall = t0
                             stats.forming_cpu = time.process_time()
-                        stats.forming_setpoints += sum(isinstance(a, (SendPosition, SendVelocity)) for a in actions)
+                        stats.forming_setpoints += sum(len(a.agents) if type(a) is SendVelocities else
+                                                       isinstance(a, (SendPosition, SendVelocity)) for a in actions)
                         if self.keep_stats:
                             stats.tick_to_wire.append(t3 - t0)
                             stats.step_s += t1 - t0

@@ -61,7 +61,7 @@ class MemoryFlight:
                 self._events(a, self.links[a].receive_datagram(d, now), now)
 
     def execute(self, actions, now: float) -> None:
-        for act in actions:
+        for act in co.each_action(actions):
             self.sent.append((now, act))
             if isinstance(act, co.Finished):
                 self.finished = act

@@ -98,7 +98,7 @@ class FakeFleet:
 
     def apply(self, actions, now: float) -> co.Finished | None:
         done = None
-        for action in actions:
+        for action in co.each_action(actions):  # the tick's SendVelocities as one SendVelocity each
             self.actions.append((now, action))
             if isinstance(action, co.Finished):
                 done = action

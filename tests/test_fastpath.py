@@ -324,3 +324,35 @@ def test_a_coordinator_owning_some_followers_hands_the_batched_bus_only_their_ro
     np.testing.assert_array_equal(u[mine], u_all[mine])
     np.testing.assert_array_equal(stamp[mine], stamp_all[mine])
     assert np.isnan(stamp[~mine]).all() and (u[~mine] == 0).all()
+
+
+def test_a_daemon_puts_the_same_bytes_on_every_link_for_a_velocity_batch_as_for_one_action_per_vehicle():
+    from gcs_bearing import coordinator as co  # noqa: PLC0415
+
+    mission = load_mission(Path(__file__).resolve().parents[1] / "configs" / "case3-mavlink.yaml")
+    batched, single = co.Daemon(mission), co.Daemon(mission)  # embedded controllers, no sockets
+    rng = np.random.default_rng(7)
+    for tick in range(3):
+        now = 1.0 + 0.02 * tick
+        v = rng.normal(0.0, 2.0, (4, 3))
+        leader = co.SendPosition(1, np.array([9.0, 9.0, 10.0]))
+        # Followers 3-5 in one batch and 6 on its own, as a mixed tick would carry them.
+        batched._execute([leader, co.SendVelocities((3, 4, 5), v[:3]), co.SendVelocity(6, v[3])], now)
+        single._execute([leader, *(co.SendVelocity(a, v[k]) for k, a in enumerate((3, 4, 5, 6)))], now)
+        for agent in (1, 3, 4, 5, 6):
+            assert batched.links[agent].datagrams_to_send() == single.links[agent].datagrams_to_send(), agent
+    assert batched.stats.setpoints == single.stats.setpoints == 3 * 5
+    each = co.each_action([co.SendVelocities((3, 4), v[:2]), leader])
+    assert [type(a) for a in each] == [co.SendVelocity, co.SendVelocity, co.SendPosition]
+    assert [a.agent for a in each] == [3, 4, 1] and np.array_equal(each[1].velocity, v[1])
+
+
+def test_a_coordinator_owning_part_of_the_fleet_keeps_only_its_own_rows_of_the_velocity_batch():
+    from gcs_bearing import coordinator as co  # noqa: PLC0415
+
+    mission = load_mission(Path(__file__).resolve().parents[1] / "configs" / "case3-mavlink.yaml")
+    coord = co.Coordinator(mission, co.EmbeddedControllers(make_controllers(mission)), owned={1, 4, 6})
+    v = np.arange(12.0).reshape(4, 3)
+    coord._step = lambda now, views: [co.SendVelocities((3, 4, 5, 6), v), co.SendPosition(2, v[0])]
+    (kept,) = coord.step(0.0, {})
+    assert kept.agents == (4, 6) and np.array_equal(kept.velocity, v[[1, 3]])

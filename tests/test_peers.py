@@ -29,7 +29,7 @@ def fly_two(mission, fleet: FakeFleet, *, until: float, t_max: float = 60.0):
         for k, c in enumerate(coords):
             if k not in done:
                 actions = c.step(now, views)
-                assert all(isinstance(a, co.Finished) or a.agent in c.owned for a in actions)
+                assert all(isinstance(a, co.Finished) or a.agent in c.owned for a in co.each_action(actions))
                 finished = fleet.apply(actions, now)
                 if finished is not None:
                     done[k] = finished
