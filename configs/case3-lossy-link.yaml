@@ -3,7 +3,7 @@
 # for links like issue 6's 20 % loss, 50 ms latency and 20 ms jitter each way.
 #
 # With ~120 ms of round trip on top of the vehicle's 0.1 s velocity lag, case3-mavlink's
-# tuning (epsilon 0.1, lead 0.1 s at the time; 0.15 with integral 2 now does too) settles near 1 m: it steers from where the vehicles were
+# tuning (epsilon 0.1, lead 0.1 s at the time; 0.25 with integral 3 now does too) settles near 1 m: it steers from where the vehicles were
 # 60 ms ago, and its command acts 60 ms late. Widening the layer alone does not fix that
 # (epsilon 0.3 or 0.5 without prediction: ~0.9-1.1 m). Three mission fields do
 # (README "Link latency"):

@@ -2,7 +2,7 @@
 # (71) and faults (72) as configs/case3.yaml, with a boundary layer sized for a
 # 50 Hz sampled loop instead of the paper's epsilon = 1e-3.
 #
-# Why epsilon = 0.15, lead = 0.1 s and integral = 2 at 50 Hz: inside the layer (52) the
+# Why epsilon = 0.25, lead = 0.1 s and integral = 3 at 50 Hz: inside the layer (52) the
 # loop gain is 1 + Gamma Q / epsilon per edge. The sampled loop (zero-order hold at
 # 1/rate_hz, the vehicle's velocity lag ~0.1 s, its heading turning at <= 6 rad/s, telemetry
 # age, 5 m/s limit) chatters when that gain is too big, and a wider layer leaves a steady
@@ -12,20 +12,22 @@
 # - control.lead = 0.1 s measures the bearings at positions predicted one velocity lag ahead
 #   (p + v (age + lead)): phase lead for the loop; the controllers still see bearings only.
 #   Without it epsilon 0.1 .. 0.2 limit-cycles (||xi|| ~ 0.4-0.7, commands at +-5 m/s).
-# - epsilon 0.1 with lead holds 0.03-0.05 on an idle machine, but the small-signal loop is
-#   only just stable there: a few late ticks (a busy CPU, --speed 2) push it into a limit
-#   cycle of 0.2-0.5 m that the heading-rate limit sustains. 0.125 still does (1 run in 4
-#   under load); 0.15 never did in 12 runs.
-# - control.integral = 2 (the command plus 2/s times its running integral; still bearing-
+# - With lead, epsilon 0.1 holds 0.03-0.05 on an idle machine, but its commands chatter
+#   (0.4 -> 4.6 m/s from one tick to the next at 2-3 cm of error): only just stable. A few
+#   late ticks (a busy CPU, --speed 2) push it into a limit cycle of 0.2-0.5 m that the
+#   heading-rate limit sustains. 0.125 and 0.15 do it less often, not never (0.15 failed a
+#   loaded CI run). At 0.25 the loop is linear: commands change by < 0.01 m/s a tick.
+# - control.integral = 3 (the command plus 3/s times its running integral; still bearing-
 #   only) takes out the steady error the wider layer leaves.
 # Measured, distributed run (vehicle-sim, coordinator, one agent process per follower, real
-# time, 30 s) with 3 busy-loop processes beside it on the 2 cores, 4 runs each, held = median
-# ||xi|| over the last 5 s, max = largest after 10 s:
-#   eps 0.1,  no integral: held 0.05-0.20, max 0.38-0.56, above 0.15 for 26-70 % of the time
-#   eps 0.15, integral 1:  held 0.044, max 0.059;  integral 2: held 0.026-0.028, max 0.036
-#   eps 0.2,  integral 1:  held 0.060, max 0.080
+# time, 30 s) with 3 busy-loop processes beside it on the 2 cores; held = median ||xi||
+# over the last 5 s, max = largest after 10 s:
+#   eps 0.1,  no integral (4 runs): held 0.05-0.20, max 0.38-0.56, above 0.15 26-70 % of the time
+#   eps 0.15, integral 2 (6 runs):  held 0.027 in 5, one burst (held 0.16, max 0.33)
+#   eps 0.25, integral 3 (5 runs):  held 0.034, max 0.043-0.044, no burst
+#   eps 0.3,  integral 3 (5 runs):  held 0.041, max 0.053-0.054, no burst
 # and `gcs-bearing demo ... --speed 2 --until 30`: eps 0.1 reached the tolerance in 1 of 4
-# runs, this file in 4 of 4 (final 0.021-0.022).
+# runs; this file in 2 of 2 (final 0.029-0.030).
 name: case3-mavlink
 dimension: 2
 altitude: 10.0
@@ -40,17 +42,17 @@ edges: [[3, 1], [1, 4], [4, 5], [5, 6], [6, 2], [2, 3], [1, 5], [5, 2], [1, 6], 
 protocol:
   law: continuous                   # (51) with the boundary layer (52)
   gain: 10.0                        # Gamma, the paper's; (40) asks >= 9.007
-  epsilon: 0.15                     # sized for 50 Hz (see above), not the paper's 1e-3
+  epsilon: 0.25                     # sized for 50 Hz (see above), not the paper's 1e-3
   bound: "1 + t/(t+1)"              # Q(t)
   c: 1.2                            # (39) holds with c = 1.2
 control:
   rate_hz: 50
   max_speed: 5.0                    # m/s, a drone's realistic limit
-  tolerance: 0.15                   # held ~0.03 m with this tuning; the rest is margin for a busy machine
+  tolerance: 0.15                   # held ~0.035 m with this tuning; the rest is margin for a busy machine
   link_timeout: 1.0
   grace: 5.0
   lead: 0.1                         # s: bearings from positions predicted by the vehicle's velocity lag
-  integral: 2.0                     # k_I, 1/s: takes out the steady error of the wider layer
+  integral: 3.0                     # k_I, 1/s: takes out the steady error of the wider layer
 simulation:
   nonlinearity: ["t*sin(i*px*pi/8)/(3*(t+1))", "t*cos(i*py*pi/8)/(3*(t+1))"]          # (71)
   fault: ["(t+2)*cos(t+(i-1)*pi/15)/(6*(t+1))", "(t+2)*sin(t+(i-1)*pi/15)/(6*(t+1))"]  # (72)

@@ -229,7 +229,7 @@ def _lead_notes(loop: sampled.SampledLoop, lead: float) -> list[str]:
             "age) case 3 at 50 Hz limit-cycled for epsilon 0.1-0.2 (||xi|| ~ 0.4-0.7) with "
             "control.lead = 0 and flew from epsilon 0.25 (~2.6 epsilon_min); with control.lead = "
             "0.1 s, epsilon 0.1 flew at ||xi|| ~ 0.03-0.05 on an idle machine but limit-cycled "
-            "under CPU load, and 0.15 did not (configs/case3-mavlink.yaml). Set "
+            "under CPU load; 0.25 with control.integral 3 did not (configs/case3-mavlink.yaml). Set "
             f"control.lead to the vehicle's velocity lag, or widen {loop.layer} to "
             f">= {LEAD_FREE_FACTOR * loop.layer_min:.3g}.")]
 

@@ -219,7 +219,9 @@ def test_case3_at_50hz_forms_below_015_with_saturated_commands_and_a_readable_tl
 
 
 def test_case3_at_200hz_forms_below_005(tmp_path, children):
-    mission, _ = mission_copy(tmp_path, "case3-mavlink.yaml", control={"rate_hz": 200},
+    # The thin layer a 200 Hz loop allows (README "MAVLink-ready missions"), without the 50 Hz
+    # file's integral term: with it (k_I 2-3) this layer held 0.056-0.093 m, not below 0.05.
+    mission, _ = mission_copy(tmp_path, "case3-mavlink.yaml", control={"rate_hz": 200, "integral": 0.0},
                               protocol={"epsilon": 0.05})
     logdir = tmp_path / "log"
     speed = min(SPEED, 1.0)  # 200 ticks/s of sim time: keep the wall rate within a loaded core
