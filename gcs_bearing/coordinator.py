@@ -592,6 +592,7 @@ class Coordinator:
         self.by_id = {v.agent: v for v in self.vehicles}
         self.agent_ids = tuple(v.agent for v in self.vehicles)
         self._follower_agents = tuple(v.agent for v in self.vehicles if v.role == "follower")
+        self._owned_rows: dict[tuple[int, ...], np.ndarray] = {}  # SendVelocities.agents -> owned rows
         self.phase = Phase.DISCOVERY
         self.started_at: float | None = None
         self.forming_since: float | None = None
@@ -700,9 +701,12 @@ class Coordinator:
         out: list[Action] = []
         for a in actions:
             if type(a) is SendVelocities:
-                keep = [k for k, agent in enumerate(a.agents) if agent in owned]
-                if keep:
-                    out.append(SendVelocities(tuple(a.agents[k] for k in keep), a.velocity[keep]))
+                keep = self._owned_rows.get(a.agents)
+                if keep is None:  # the same followers tick after tick: worked out once
+                    keep = self._owned_rows[a.agents] = np.array(
+                        [k for k, agent in enumerate(a.agents) if agent in owned], dtype=np.intp)
+                if keep.size:
+                    out.append(SendVelocities(tuple(a.agents[k] for k in keep.tolist()), a.velocity[keep]))
             elif isinstance(a, Finished) or a.agent in owned:
                 out.append(a)
         return out
@@ -1306,20 +1310,21 @@ class Daemon:
         links = self.links
         # The tick's velocity setpoints (one per follower while forming) ENU -> NED and packed at
         # once; each vehicle's setpoint is queued before any command of the same tick.
-        row_of = self._setpoint_rows
         rows_parts: list[np.ndarray] = []
         enu_parts: list[np.ndarray] = []
-        single = [a for a in actions if type(a) is SendVelocity]
-        if single:
-            rows_parts.append(np.array([row_of[a.agent] for a in single], dtype=np.intp))
-            enu_parts.append(np.array([a.velocity for a in single], dtype=float).reshape(-1, 3))
-        for a in actions:
+        for a in actions:  # a SendVelocity is a batch of one
             if type(a) is SendVelocities:
-                rows = self._batch_rows.get(a.agents)
-                if rows is None:  # the same followers tick after tick: looked up once
-                    rows = self._batch_rows[a.agents] = np.array([row_of[x] for x in a.agents], dtype=np.intp)
-                rows_parts.append(rows)
-                enu_parts.append(np.asarray(a.velocity, dtype=float).reshape(-1, 3))
+                agents, velocity = a.agents, a.velocity
+            elif type(a) is SendVelocity:
+                agents, velocity = (a.agent,), a.velocity
+            else:
+                continue
+            rows = self._batch_rows.get(agents)
+            if rows is None:  # the same followers tick after tick: looked up once
+                row_of = self._setpoint_rows
+                rows = self._batch_rows[agents] = np.array([row_of[x] for x in agents], dtype=np.intp)
+            rows_parts.append(rows)
+            enu_parts.append(np.asarray(velocity, dtype=float).reshape(-1, 3))
         if rows_parts:
             rows = rows_parts[0] if len(rows_parts) == 1 else np.concatenate(rows_parts)
             ned = enu_to_ned(enu_parts[0] if len(enu_parts) == 1 else np.concatenate(enu_parts))
