@@ -36,6 +36,7 @@ _LPN_BODY = _LPN.unpacker  # "<Iffffff": time_boot_ms, x, y, z, vx, vy, vz
 _HEAD = struct.Struct("<BBBBBBBHB")  # magic, len, incompat, compat, seq, sysid, compid, msgid (24 bit)
 _CRC = struct.Struct("<H")
 _EXTRA_BYTE = [bytes((k,)) for k in range(256)]
+_LPN_EXTRA = _EXTRA_BYTE[_LPN.crc_extra]  # the CRC runs on over crc_extra: chained, not concatenated
 
 
 class LocalPositionFields(NamedTuple):
@@ -171,10 +172,9 @@ def decode_local_position(frame: bytes | bytearray | memoryview
         return None
     stop = 10 + length
     got = frame[stop] | (frame[stop + 1] << 8)
-    if _mcrf4xx is None or got != _mcrf4xx(bytes(frame[1:stop]) + bytes((_LPN.crc_extra,)), 0xFFFF):
+    if _mcrf4xx is None or got != _mcrf4xx(_LPN_EXTRA, _mcrf4xx(bytes(frame[1:stop]), 0xFFFF)):
         return None
-    body = bytes(frame[10:stop])
-    size = _LPN_BODY.size
-    if length < size:
-        body += bytes(size - length)  # MAVLink 2 trimmed trailing zeros
-    return frame[5], frame[6], _LPN_BODY.unpack(body)
+    if length == _LPN_BODY.size:
+        return frame[5], frame[6], _LPN_BODY.unpack_from(frame, 10)
+    # MAVLink 2 trimmed trailing zeros (a zero vz, say): put them back.
+    return frame[5], frame[6], _LPN_BODY.unpack(bytes(frame[10:stop]) + bytes(_LPN_BODY.size - length))

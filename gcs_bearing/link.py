@@ -494,6 +494,16 @@ class VehicleLink:
         self._now = now
         if self._epoch is None:
             self._clock(now)
+        n = len(data)
+        if (n >= 12 and data[0] == 0xFD and n == data[1] + 12 and data[7] == _LPN_ID and not data[8]
+                and not data[9] and self._fast_position):
+            # The hot case, PX4's 50 Hz position stream: one unsigned LOCAL_POSITION_NED alone in
+            # its datagram. The same decode as below, without the frame list; a frame it refuses
+            # (CRC, signed) takes the general path, which counts why.
+            fields = fastpath.decode_local_position(data)
+            if fields is not None:
+                self._accept_position(fields, now, data[4])
+                return self._take_events()
         bounds = _frames(data)
         if bounds is None:
             self._receive_irregular(data, now)
@@ -617,7 +627,7 @@ class VehicleLink:
         if self._lost:
             self._restore(now)
         self.quality.frame(seq, now)
-        self._handle_message_LOCAL_POSITION_NED(fastpath.LocalPositionFields._make(values), now)
+        self._position(*values, now)
 
     def _refuse(self, frame: bytes | bytearray, reason: str) -> None:
         kind = rejection_kind(frame, reason) if self.signed else None
@@ -833,13 +843,16 @@ class VehicleLink:
                             msg.system_status, self._landed_state)
 
     def _handle_message_LOCAL_POSITION_NED(self, msg: Any, now: float) -> None:
-        x, y, z, vx, vy, vz = msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz
+        self._position(msg.time_boot_ms, msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz, now)
+
+    def _position(self, t_ms: int, x: float, y: float, z: float, vx: float, vy: float, vz: float,
+                  now: float) -> None:
+        """A LOCAL_POSITION_NED from this vehicle (decoded by pymavlink or by the fast path)."""
         if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(z)
                 and math.isfinite(vx) and math.isfinite(vy) and math.isfinite(vz)):
             self.counters.invalid_values += 1  # a NaN must never become where a vehicle is
             return
         current = self.position
-        t_ms = msg.time_boot_ms
         # Latest wins; an older sample (UDP reordering) is dropped unless the clock jumped
         # back by more than 10 s, which is a vehicle reboot.
         if current is not None and t_ms < current.time_boot_ms:

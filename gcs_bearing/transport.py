@@ -120,15 +120,14 @@ class _VehicleProtocol(asyncio.DatagramProtocol):
         now = fleet.now()
         link = self.link
         if not self.connected_socket:
-            source = (addr[0], addr[1])
             remote = self.remote
             if remote is None:
                 before = link.counters.received
                 events = link.receive_datagram(data, now)
                 if link.counters.received > before:
-                    self.remote = source  # lock onto the first valid sender, as PX4 does
-            elif source != remote:
-                self._conflict(source)
+                    self.remote = (addr[0], addr[1])  # lock onto the first valid sender, as PX4 does
+            elif addr != remote:
+                self._conflict((addr[0], addr[1]))
                 return
             else:
                 events = link.receive_datagram(data, now)
@@ -274,11 +273,15 @@ class FleetTransport:
 
     def now(self) -> float:
         """The transport's clock (``speed × loop.time()``): pass it as ``now`` to the links."""
-        return self.loop.time() * self.speed
+        return self._time() * self.speed
+
+    def _time(self) -> float:
+        return self.loop.time()  # raises until start(), which puts the loop's own clock here
 
     async def start(self) -> None:
         """Open every vehicle's socket, send the first heartbeats and arm the timers."""
         self._loop = asyncio.get_running_loop()
+        self._time = self._loop.time  # type: ignore[method-assign]  # read per datagram
         try:
             await asyncio.gather(*(self._open(a) for a in self.links))
         except BaseException:

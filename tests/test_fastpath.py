@@ -166,6 +166,35 @@ def test_link_takes_the_same_position_from_the_fast_path_and_from_pymavlink():
     assert fast.counters.foreign_packets == 1 and fast.position.position_ned == (1.0, -2.0, -10.0)
 
 
+_value = st.one_of(st.sampled_from([0.0, -0.0, math.nan, math.inf]), st.floats(-1e3, 1e3, width=32))
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.tuples(st.integers(0, 2_000), st.lists(_value, min_size=6, max_size=6),
+                          st.sampled_from(["ok", "ok", "crc", "foreign", "signed-flag", "short"])),
+                min_size=1, max_size=25))
+def test_a_position_stream_leaves_the_fast_path_and_pymavlink_in_the_same_state(stream):
+    """Reordered, trimmed (zero tail), NaN, corrupted, foreign and truncated positions: the
+    single-frame fast path must end in the state pymavlink's decode leaves, counter for counter."""
+    vehicle, other = mavlink2.MAVLink(None, 5, 1), mavlink2.MAVLink(None, 6, 1)
+    fast, slow = VehicleLink(5, 5), VehicleLink(5, 5)
+    slow._fast_position = False
+    for k, (t_ms, values, kind) in enumerate(stream):
+        sender = other if kind == "foreign" else vehicle
+        frame = bytearray(mavlink2.MAVLink_local_position_ned_message(t_ms, *values).pack(sender))
+        if kind == "crc":
+            frame[-1] ^= 0x5A
+        elif kind == "signed-flag":
+            frame[2] = 1
+        elif kind == "short":
+            frame = frame[:-3]
+        for link in (fast, slow):
+            link.receive_datagram(bytes(frame), now=1.0 + 0.02 * k)
+        assert fast.position == slow.position
+    assert fast.counters == slow.counters
+    assert fast.last_heard == slow.last_heard and fast.quality.fraction() == slow.quality.fraction()
+
+
 def test_a_link_without_position_events_still_takes_every_position():
     vehicle = mavlink2.MAVLink(None, 5, 1)
     quiet, loud = VehicleLink(5, 5, position_events=False), VehicleLink(5, 5)
