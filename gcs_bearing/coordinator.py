@@ -1395,8 +1395,9 @@ class Daemon:
                     t1 = time.perf_counter()
                     self._execute(actions, now)
                     t2 = time.perf_counter()
-                    self.transport.flush_all()
+                    self.transport.send_all()
                     t3 = time.perf_counter()
+                    self.transport.arm_all()  # the tick's commands' retry timers, after the wire
                     report = coord.last_report
                     if self.recorder is not None and report is not None and report.now == now:
                         self.recorder.add(report)  # type: ignore[attr-defined]

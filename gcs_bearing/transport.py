@@ -324,9 +324,20 @@ class FleetTransport:
         protocol.arm()
 
     def flush_all(self) -> None:
+        """:meth:`send_all` then :meth:`arm_all`."""
+        self.send_all()
+        self.arm_all()
+
+    def send_all(self) -> None:
+        """Send what every link has queued. A tick calls this, then :meth:`arm_all` once its
+        setpoints are on the wire: re-arming 300 timers is ~0.3 ms that need not delay them."""
         now = self.now()
         for protocol in self._protocols.values():
             protocol.flush(now)
+
+    def arm_all(self) -> None:
+        """Move every link's timer to its ``next_timer()`` (commands queued since the last arm)."""
+        for protocol in self._protocols.values():
             protocol.arm()
 
     def local_address(self, agent_id: int) -> Address:
