@@ -142,12 +142,13 @@ class SetpointBatch:
         out["velocity"] = velocity
         out["type_mask"] = type_mask
         size = self._LAYOUT.itemsize
-        body = size - _CRC.size
-        data = out.tobytes()
         crc = _mcrf4xx
         assert crc is not None  # callers check available()
-        extra = _EXTRA_BYTE[self._extra]
-        out["crc"] = [crc(extra, crc(data[i + 1:i + body], 0xFFFF)) for i in range(0, len(data), size)]
+        # The CRC runs over the frame after the magic byte, then over crc_extra: with crc_extra
+        # put in the (little-endian) CRC field's first byte, that is one contiguous run.
+        out["crc"] = self._extra
+        data = out.tobytes()
+        out["crc"] = [crc(data[i + 1:i + size - 1], 0xFFFF) for i in range(0, len(data), size)]
         data = out.tobytes()
         frames = [data[i:i + size] for i in range(0, len(data), size)]
         untrimmed = self._untrimmed[rows]

@@ -1029,6 +1029,8 @@ class FleetSetpoints:
         self._fast = np.array([f is not None for f in fast], dtype=bool)
         frames = [f if f is not None else fastpath.SetpointFrames(0, 0, 0, 0, 0) for f in fast]
         self._batch = fastpath.SetpointBatch(frames) if self._fast.any() else None
+        # Each link's time_boot_ms origin (its first `now`; it never moves): NaN until it is set.
+        self._epochs = np.array([math.nan if link._epoch is None else link._epoch for link in self.links])
 
     def set_velocity_ned(self, rows: np.ndarray, v_ned: np.ndarray, now: float) -> list[NonFiniteSetpoint]:
         """Queue ``v_ned[k]`` (m/s, NED, ``(n, 3)``) on ``links[rows[k]]``.
@@ -1053,10 +1055,19 @@ class FleetSetpoints:
             rows, v_ned = rows[fast], v_ned[fast]
         chosen = [links[r] for r in rows.tolist()]
         seq = [link._mav.seq for link in chosen]
-        boot = [link._boot_ms(now) for link in chosen]
-        frames = self._batch.pack(rows, np.array(seq, dtype=np.uint8), np.array(boot, dtype=np.uint32),
+        epochs = self._epochs[rows]
+        if np.isnan(epochs).any():
+            for k in np.flatnonzero(np.isnan(epochs)).tolist():
+                link = chosen[k]
+                link._clock(now)  # what link._boot_ms does first: the first `now` is the origin
+                self._epochs[rows[k]] = link._epoch
+            epochs = self._epochs[rows]
+        # link._boot_ms(now) for every row at once: same float ops, same truncation toward zero.
+        boot = ((now - epochs) * 1000.0).astype(np.int64) & 0xFFFFFFFF
+        frames = self._batch.pack(rows, np.array(seq, dtype=np.uint8), boot.astype(np.uint32),
                                   TYPE_MASK_VELOCITY, np.zeros_like(v_ned), v_ned)
         for link, frame in zip(chosen, frames, strict=True):
+            link._now = now
             link._out.append(frame)
             mav = link._mav
             mav.seq = (mav.seq + 1) & 0xFF

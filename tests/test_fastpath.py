@@ -73,20 +73,25 @@ def test_a_setpoint_batch_equals_each_vehicles_own_frames_byte_for_byte(targets,
     assert got == want  # rows with a zero coordinate frame are trimmed as pymavlink trims them
 
 
-def test_fleet_setpoints_queue_what_each_links_own_setpoint_would_queue():
+@pytest.mark.parametrize("kept", [True, False], ids=["one-batch-for-the-run", "a-batch-per-tick"])
+def test_fleet_setpoints_queue_what_each_links_own_setpoint_would_queue(kept):
     key = bytes(range(32))
 
     def fleet() -> list[VehicleLink]:  # two unsigned links, one signed, sysids reused
         links = [VehicleLink(1, 1), VehicleLink(2, 1), VehicleLink(3, 3, signing_key=key)]
+        links[1].poll(0.7311)  # its time_boot_ms origin is set before the batch exists; the others' by it
         for link in links:
             link.datagrams_to_send()  # the first heartbeats
         return links
 
     batched, single = fleet(), fleet()
+    batch = FleetSetpoints(batched)
     v = np.array([[1.5, -2.0, 0.25], [0.0, 0.0, 0.0], [3.0, 1.0, -1.0]])
     for tick in range(3):  # the sequence numbers advance in step
-        now = 2.0 + 0.02 * tick
-        assert FleetSetpoints(batched).set_velocity_ned(np.array([2, 0, 1]), v[[2, 0, 1]], now) == []
+        now = 2.0 + 0.0213 * tick
+        if not kept:
+            batch = FleetSetpoints(batched)
+        assert batch.set_velocity_ned(np.array([2, 0, 1]), v[[2, 0, 1]], now) == []
         for link, row in zip(single, v, strict=True):
             link.set_velocity_ned(row.tolist(), now)
     for a, b in zip(batched, single, strict=True):
