@@ -36,6 +36,7 @@ import math
 import time
 from collections.abc import Collection, Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
+from itertools import chain
 from typing import Any
 from typing import Protocol as TypingProtocol
 
@@ -1269,12 +1270,13 @@ class Daemon:
         links = self.links
         # One pass over the links, then every position and velocity NED -> ENU in one array
         # operation (frames.py's swap, done for the fleet at once).
-        nan3 = (math.nan, math.nan, math.nan)
+        nan6 = (math.nan,) * 6
         samples = [link.position for link in links.values()]
         statuses = [link.status for link in links.values()]
         n = len(samples)
-        ned = np.array([(nan3, nan3) if pos is None else (pos.position_ned, pos.velocity_ned) for pos in samples],
-                       dtype=float).reshape(n, 2, 3)
+        # Flat floats through fromiter: a third of np.array's time on 300 nested tuple pairs.
+        ned = np.fromiter(chain.from_iterable(nan6 if pos is None else pos.position_ned + pos.velocity_ned
+                                              for pos in samples), dtype=float, count=6 * n).reshape(n, 2, 3)
         enu = ned[..., (1, 0, 2)]
         enu[..., 2] *= -1.0
         fleet = FleetViews(
