@@ -361,6 +361,18 @@ class _Pending:
 class VehicleLink:
     """The MAVLink session between this GCS and one vehicle (sans-IO)."""
 
+    # Slots: a fleet tick reads a dozen of these per link, and 45 attributes are past what
+    # CPython's shared-key instance dicts hold, so each link would carry a 1.6 kB hash table.
+    __slots__ = ("_dispatch", "_epoch", "_events", "_ever_connected", "_fast_position",
+                 "_fast_setpoint", "_handled_ids", "_heartbeat", "_heartbeat_due", "_landed_state",
+                 "_lost", "_mav", "_now", "_out", "_pending", "_quiet_queue", "_round_trips",
+                 "_setpoint", "_skim_unhandled", "_text_chunks", "_timesync_asked", "_timesync_due",
+                 "_wrong_sysids", "agent_id", "command_attempts", "command_timeout", "connected",
+                 "counters", "gcs_compid", "gcs_sysid", "heartbeat_period", "last_heard",
+                 "link_timeout", "position", "position_events", "position_rate_hz", "quality",
+                 "quiet_streams", "round_trip", "signed", "signing_clock", "status", "sysid",
+                 "target_compid", "timesync_period")
+
     def __init__(
         self,
         agent_id: int,
