@@ -424,6 +424,15 @@ class Px4Vehicle:
         MAVLink 2 signing of this link (see :class:`Signing`).
     """
 
+    # Slots: 33 attributes are past CPython's shared-key instance dicts (30), and the
+    # fleet visits every vehicle at 50 Hz.
+    __slots__ = ("_after_ack", "_airborne_since_arm", "_armed_at", "_commands", "_geodetic",
+                 "_handlers", "_last_setpoint", "_max_yaw_rate", "_next_state", "_next_stream",
+                 "_outbox", "_param_index", "_params", "_rtl_phase", "_setpoint", "_stream_heap",
+                 "_stream_start", "_streams", "_touchdown_at", "_yaw", "_yaw_rate", "_yaw_time",
+                 "armed", "demand", "fast_setpoints", "home", "kin", "mav", "mode", "signing", "stats",
+                 "statustexts", "sysid")
+
     def __init__(
         self,
         sysid: int,
