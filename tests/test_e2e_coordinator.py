@@ -226,7 +226,12 @@ def test_case3_at_200hz_forms_below_005(tmp_path, children):
     logdir = tmp_path / "log"
     speed = min(SPEED, 1.0)  # 200 ticks/s of sim time: keep the wall rate within a loaded core
     children.sim(mission, speed, log=tmp_path / "sim.err")
-    run = children.run(mission, speed, "--until", "15", "--json", "--log", logdir,
+    # Batched controllers: at 200 Hz a tick has 5 ms, and `run`'s default waits up to half a
+    # period for each follower's command to come back over zenoh. On a host slowed 2-3x that
+    # wait plus the tick overran every other tick (median interval 10 ms, ||xi|| 0.10 m) with
+    # the code before and after this test was changed; batched, the same host ticked at 200 Hz
+    # and held 0.023 m. The default path is flown by the 50 Hz tests.
+    run = children.run(mission, speed, "--until", "15", "--json", "--log", logdir, "--batched-controllers",
                        log=tmp_path / "run.err")
     code, out = finish(run, 120)
     assert code == 0, (tmp_path / "run.err").read_text()[-3000:]
