@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import struct
 from collections.abc import Callable, Sequence
-from typing import NamedTuple
 
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2  # type: ignore[import-untyped]
@@ -27,7 +26,7 @@ try:
 except ImportError:  # pragma: no cover - fastcrc is a dependency; pymavlink's own CRC otherwise
     _mcrf4xx = None
 
-__all__ = ["LocalPositionFields", "SetpointBatch", "SetpointFrames", "available", "decode_local_position"]
+__all__ = ["SetpointBatch", "SetpointFrames", "available", "decode_local_position"]
 
 _SP = mavlink2.MAVLink_set_position_target_local_ned_message
 _LPN = mavlink2.MAVLink_local_position_ned_message
@@ -37,18 +36,6 @@ _HEAD = struct.Struct("<BBBBBBBHB")  # magic, len, incompat, compat, seq, sysid,
 _CRC = struct.Struct("<H")
 _EXTRA_BYTE = [bytes((k,)) for k in range(256)]
 _LPN_EXTRA = _EXTRA_BYTE[_LPN.crc_extra]  # the CRC runs on over crc_extra: chained, not concatenated
-
-
-class LocalPositionFields(NamedTuple):
-    """The fields of a decoded LOCAL_POSITION_NED, under pymavlink's attribute names."""
-
-    time_boot_ms: int
-    x: float
-    y: float
-    z: float
-    vx: float
-    vy: float
-    vz: float
 
 
 def _crc(data: bytes, extra: int) -> int:
