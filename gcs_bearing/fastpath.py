@@ -40,7 +40,7 @@ _LPN_EXTRA = _EXTRA_BYTE[_LPN.crc_extra]  # the CRC runs on over crc_extra: chai
 
 def _crc(data: bytes, extra: int) -> int:
     if _mcrf4xx is not None:
-        return int(_mcrf4xx(data + bytes((extra,)), 0xFFFF))
+        return int(_mcrf4xx(_EXTRA_BYTE[extra], _mcrf4xx(data, 0xFFFF)))  # chained over crc_extra
     crc = mavlink2.x25crc(data)
     crc.accumulate(bytes((extra,)))
     return int(crc.crc)

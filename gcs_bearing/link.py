@@ -506,12 +506,11 @@ class VehicleLink:
         self._now = now
         if self._epoch is None:
             self._clock(now)
-        n = len(data)
-        if (n >= 12 and data[0] == 0xFD and n == data[1] + 12 and data[7] == _LPN_ID and not data[8]
-                and not data[9] and self._fast_position):
+        if self._fast_position:
             # The hot case, PX4's 50 Hz position stream: one unsigned LOCAL_POSITION_NED alone in
-            # its datagram. The same decode as below, without the frame list; a frame it refuses
-            # (CRC, signed) takes the general path, which counts why.
+            # its datagram, decoded without the frame list. Anything else (other messages, several
+            # frames, a bad CRC, a signed frame) is None here and takes the general path, which
+            # counts what is wrong.
             fields = fastpath.decode_local_position(data)
             if fields is not None:
                 self._accept_position(fields, now, data[4])
@@ -1068,8 +1067,9 @@ class FleetSetpoints:
         chosen = [links[r] for r in rows.tolist()]
         seq = [link._mav.seq for link in chosen]
         epochs = self._epochs[rows]
-        if np.isnan(epochs).any():
-            for k in np.flatnonzero(np.isnan(epochs)).tolist():
+        unset = np.isnan(epochs)
+        if unset.any():
+            for k in np.flatnonzero(unset).tolist():
                 link = chosen[k]
                 link._clock(now)  # what link._boot_ms does first: the first `now` is the origin
                 self._epochs[rows[k]] = link._epoch
