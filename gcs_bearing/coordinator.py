@@ -519,7 +519,6 @@ class _Vehicle:
     offboard_seen: bool = False
     ready: bool = False
     hold_point: np.ndarray | None = None
-    last_position: np.ndarray | None = None  # (3,) ENU, latest known
     hold_sent_at: float | None = None
 
 
@@ -591,6 +590,9 @@ class Coordinator:
             for k, a in enumerate(mission.agents)
         ]
         self.by_id = {v.agent: v for v in self.vehicles}
+        # Each agent's latest known position (N, 3) ENU, NaN until one arrives: a row per agent
+        # rather than an array per vehicle object, so a tick stores it in one operation.
+        self._last_position = np.full((len(self.vehicles), 3), np.nan)
         self.agent_ids = tuple(v.agent for v in self.vehicles)
         self._follower_agents = tuple(v.agent for v in self.vehicles if v.role == "follower")
         self._owned_rows: dict[tuple[int, ...], np.ndarray] = {}  # SendVelocities.agents -> owned rows
@@ -680,11 +682,16 @@ class Coordinator:
         actions: list[Action] = []
         for v in self.vehicles:
             if v.hold_point is None:
-                v.hold_point = v.last_position if v.last_position is not None else v.start
+                v.hold_point = self._last_or_start(v)
             actions.append(SendPosition(v.agent, v.hold_point))
             actions.append(RequestHold(v.agent))
             v.hold_sent_at = now
         return actions
+
+    def _last_or_start(self, v: _Vehicle) -> np.ndarray:
+        """Where ``v`` was last seen (a copy: the row moves on), else its start point."""
+        row = self._last_position[v.index]
+        return row.copy() if np.isfinite(row).all() else v.start
 
     def _set_phase(self, phase: Phase, now: float) -> None:
         if phase is not self.phase:
@@ -716,14 +723,14 @@ class Coordinator:
         if self.started_at is None:
             self.started_at = now
         if isinstance(views, FleetViews) and views.agents == self.agent_ids:
-            position, vehicles = views.position, self.vehicles
-            for k in np.flatnonzero(np.isfinite(views.received_at) & np.isfinite(position).all(axis=1)).tolist():
-                vehicles[k].last_position = position[k]
+            position = views.position
+            known = np.isfinite(views.received_at) & np.isfinite(position).all(axis=1)
+            np.copyto(self._last_position, position, where=known[:, None])
         else:
             for v in self.vehicles:
                 view = views.get(v.agent)
                 if view is not None and view.position is not None:
-                    v.last_position = np.asarray(view.position, dtype=float)
+                    self._last_position[v.index] = np.asarray(view.position, dtype=float)
         if self.phase is Phase.DISCOVERY:
             return self._step_discovery(now, views)
         if self.phase is Phase.PREPARE:
@@ -913,7 +920,7 @@ class Coordinator:
                 self._note(f"fleet holds: {self.pause_reason}")
                 self._set_phase(Phase.PAUSED, now)
                 for v in self.vehicles[geo.n_leaders:]:
-                    v.hold_point = v.last_position if v.last_position is not None else v.start
+                    v.hold_point = self._last_or_start(v)
                 self._fence_hold_points()
             else:
                 self.pause_reason = "; ".join(f"agent {a}: {why}" for a, why in problems)
@@ -1014,8 +1021,7 @@ class Coordinator:
         """Followers' velocities ``(N_f, d)`` clipped so that each stays inside the geofence."""
         geo = self.geometry
         followers = self.vehicles[geo.n_leaders:]
-        p = np.array([v.last_position if v.last_position is not None else np.full(3, np.nan)
-                      for v in followers])
+        p = self._last_position[geo.n_leaders:].copy()
         u = np.zeros((len(followers), 3))
         u[:, :geo.d] = sent
         u, notes = self.safety.fence_velocities([v.agent for v in followers], p, u)

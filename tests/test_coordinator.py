@@ -218,6 +218,40 @@ def test_stale_telemetry_holds_every_follower_and_the_run_resumes_within_grace()
     assert coord.summary().formation_error < 0.15
 
 
+@pytest.mark.parametrize("as_arrays", [False, True], ids=["mapping", "fleet-views"])
+def test_a_paused_follower_holds_where_it_was_last_seen_while_it_drifts(as_arrays):
+    m = case3(grace=5.0)
+    fleet = FakeFleet(m)
+    if as_arrays:  # the daemon's views: the arrays, rebuilt every tick
+        agents = tuple(int(a.id) for a in m.agents)
+        mapping = fleet.views
+        fleet.views = lambda now: co.FleetViews.of(mapping(now), agents)
+    seen: dict[int, np.ndarray] = {}  # each follower's position in the views of the tick that paused
+    holds: dict[int, list[np.ndarray]] = {}
+
+    def kill_then_watch(coord, fleet, now):
+        if coord.phase is co.Phase.FORMING and coord.mission_time(now) >= 3.0:
+            fleet.vehicles[4].alive = False
+        if coord.phase is co.Phase.PAUSED and not seen:  # the tick that paused: its views said this
+            seen.update({a: fleet.vehicles[a].p.copy() for a in (3, 5, 6)})
+        return []
+
+    def record(actions, now):
+        for a in co.each_action(actions):
+            if isinstance(a, co.SendPosition) and a.agent in (3, 5, 6):
+                holds.setdefault(a.agent, []).append(np.array(a.position))
+        return FakeFleet.apply(fleet, actions, now)
+
+    fleet.apply = record
+    coord, done = fly(m, fleet, until=5.0, on_tick=kill_then_watch)
+    assert seen, "the fleet never paused"
+    for a in (3, 5, 6):
+        # Climb-out setpoints come first; from the pause on, every one is the same point.
+        pause = [h for h in holds[a] if np.allclose(h, seen[a], atol=1e-9)]
+        assert len(pause) >= 50, f"agent {a}: held at {holds[a][-1]}, last seen at {seen[a]}"
+        assert np.array_equal(holds[a][-1], pause[0])
+
+
 def test_a_vehicle_lost_beyond_grace_ends_with_exit_3_naming_it_and_all_to_hold():
     m = case3(grace=2.0)
     fleet = FakeFleet(m)
