@@ -254,6 +254,79 @@ def test_udpout_to_nobody_reports_a_socket_error() -> None:
     run(scenario)
 
 
+class BlockingSocket:
+    """The transport's socket, but the kernel "would block" for the next ``block`` sends."""
+
+    def __init__(self, sock: socket.socket) -> None:
+        self.sock = sock
+        self.block = 0
+        self.direct = 0
+
+    def send(self, data: bytes) -> int:
+        if self.block:
+            self.block -= 1
+            raise BlockingIOError(11, "Resource temporarily unavailable")
+        self.direct += 1
+        return self.sock.send(data)
+
+
+class HoldingTransport:
+    """The real transport, reporting ``held`` bytes in its write buffer (as after an EAGAIN)."""
+
+    def __init__(self, transport: asyncio.DatagramTransport) -> None:
+        self.transport = transport
+        self.held = 0
+        self.queued = 0
+
+    def get_write_buffer_size(self) -> int:
+        return self.held
+
+    def sendto(self, data: bytes, addr: Any = None) -> None:
+        self.queued += 1
+        self.transport.sendto(data, addr)
+
+    def close(self) -> None:
+        self.transport.close()
+
+
+@pytest.mark.parametrize("loop_kind", LOOPS)
+def test_a_send_the_kernel_would_block_goes_to_the_transport_and_later_ones_queue_behind_it(
+        loop_kind: str) -> None:
+    async def scenario() -> None:
+        loop = asyncio.get_running_loop()
+        collector = Collector()
+        far, _ = await loop.create_datagram_endpoint(lambda: collector, local_addr=("127.0.0.1", 0))
+        link = VehicleLink(4, 4, heartbeat_period=60.0)
+        gcs = FleetTransport({4: link}, {4: ("udpout", "127.0.0.1", far.get_extra_info("sockname")[1])},
+                             Recorder())
+        await gcs.start()
+        try:
+            await asyncio.wait_for(collector.queue.get(), 1.0)  # the first heartbeat, sent directly
+            protocol = gcs._protocols[4]
+            sock, transport = BlockingSocket(protocol.sock), HoldingTransport(protocol.transport)
+            protocol.sock, protocol.transport = sock, transport  # type: ignore[assignment]
+            now = gcs.now()
+            sock.block = 1  # the first one: EAGAIN, handed to the transport
+            link.set_velocity_ned((1.0, 0.0, 0.0), now)
+            gcs.flush(4)
+            transport.held = 53  # still in its buffer: the next ones must not overtake it
+            link.set_velocity_ned((2.0, 0.0, 0.0), now)
+            link.set_velocity_ned((3.0, 0.0, 0.0), now)
+            gcs.flush(4)
+            transport.held = 0  # drained: straight to the socket again
+            link.set_velocity_ned((4.0, 0.0, 0.0), now)
+            gcs.flush(4)
+            assert (transport.queued, sock.direct) == (3, 1)
+            got = [messages(await asyncio.wait_for(collector.queue.get(), 1.0))[0] for _ in range(4)]
+            assert [m.vx for m in got] == [1.0, 2.0, 3.0, 4.0]
+            assert [m.get_seq() for m in got] == [(got[0].get_seq() + k) & 0xFF for k in range(4)]
+        finally:
+            gcs.close()
+            far.close()
+
+    run(scenario, loop_kind)
+
+
 def test_every_link_needs_an_endpoint() -> None:
     with pytest.raises(TransportError, match="vehicles \\[5\\]"):
         FleetTransport({4: VehicleLink(4, 4), 5: VehicleLink(5, 5)}, {4: ("udpin", "127.0.0.1", 0)},
