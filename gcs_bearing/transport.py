@@ -14,7 +14,11 @@ Endpoints are ``(scheme, host, port)`` as ``mission.parse_connection`` returns:
   (``set_client_source_initialized``) the reply address is locked then and never
   re-learnt; datagrams from any other address are counted, dropped and reported
   once per address as :class:`AddressConflict`. Until the lock, what the link
-  queues has nowhere to go and is dropped (``counters.unsent``).
+  queues has nowhere to go and is dropped (``counters.unsent``). Once locked, a
+  second socket on the same port, connected to the vehicle, carries its traffic
+  both ways (cheaper to send on; an ICMP error for it becomes a :class:`SocketError`),
+  while the bound one still catches everyone else's. No other socket can bind the
+  port, with SO_REUSEADDR or without.
 - ``("udpout", host, port)``: a socket connected to host:port from an ephemeral
   local port; the kernel delivers only that peer's datagrams.
 
@@ -112,6 +116,10 @@ class _VehicleProtocol(asyncio.DatagramProtocol):
         self.sock: socket.socket | None = None  # the transport's socket, sent on directly (flush)
         self.connected_socket = endpoint[0] == "udpout"
         self.remote: Address | None = None  # udpin: locked reply address
+        # udpin, once locked: a second socket on our port, connected to ``remote`` (_connect_peer)
+        self.peer: socket.socket | None = None
+        self.peer_transport: asyncio.DatagramTransport | None = None
+        self._peer_task: asyncio.Task[None] | None = None
         self.timer: asyncio.TimerHandle | None = None
         self.timer_at = math.inf
         self._conflicts: set[Address] = set()
@@ -135,13 +143,18 @@ class _VehicleProtocol(asyncio.DatagramProtocol):
                 events = link.receive_datagram(data, now)
                 if link.counters.received > before:
                     self.remote = (addr[0], addr[1])  # lock onto the first valid sender, as PX4 does
-            elif addr != remote:
+                    self._connect_peer()
+                self._deliver(data, events, now)
+                return
+            if addr != remote:
                 self._conflict((addr[0], addr[1]))
                 return
-            else:
-                events = link.receive_datagram(data, now)
-        else:
-            events = link.receive_datagram(data, now)
+        self._deliver(data, link.receive_datagram(data, now), now)
+
+    def _deliver(self, data: bytes, events: list[Event], now: float) -> None:
+        """What follows a datagram the link took: the tap, its events, what it queued, the timer."""
+        fleet = self.fleet
+        link = self.link
         tap = fleet.on_datagram
         if not events and not link.has_output:
             # The common case, a position: it only pushes the liveness deadline later, and the
@@ -168,6 +181,76 @@ class _VehicleProtocol(asyncio.DatagramProtocol):
     def connection_lost(self, exc: Exception | None) -> None:
         self.transport = None
         self.sock = None
+        self._close_peer()
+
+    # the locked sender's own socket (udpin) ------------------------------------
+
+    def _connect_peer(self) -> None:
+        """Open a second socket on our port, connected to the locked sender.
+
+        A connected UDP socket sends without a route lookup or an address to parse per
+        datagram (0.5-0.7 µs less here, of 12-14 µs on a slowed host), and Linux hands it that
+        sender's datagrams, while everyone else's still reach the bound socket and are
+        counted as conflicts. Sharing the port takes SO_REUSEADDR on both sockets for the
+        bind, cleared again at once, so no later bind can join them. Where any of that
+        fails, the bound socket serves alone, as before.
+
+        The loop adopts the socket in a task (a datagram transport, which keeps reading
+        through ICMP errors); until then the bound socket still sends, and what the
+        vehicle sends waits in the new socket's buffer.
+        """
+        bound = self.sock
+        if bound is None or self.remote is None or self._peer_task is not None:
+            return
+        peer = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            peer.setblocking(False)
+            bound.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            try:
+                peer.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+                peer.bind(bound.getsockname())
+            finally:
+                bound.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 0)
+            peer.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 0)
+            peer.connect(self.remote)
+        except OSError:
+            peer.close()
+            return
+        task = self.fleet.loop.create_task(self._adopt_peer(peer))
+        self._peer_task = task
+
+        def adopted(_: asyncio.Task[None]) -> None:
+            if self.peer is not peer:  # cancelled (the fleet closed first) or failed: ours to close
+                peer.close()
+            if task is self._peer_task and self.peer is not peer:
+                self._peer_task = None  # and the bound socket goes on serving alone
+            if not task.cancelled() and task.exception() is not None:
+                self.counters.socket_errors += 1
+
+        task.add_done_callback(adopted)
+
+    async def _adopt_peer(self, peer: socket.socket) -> None:
+        await self.fleet.loop.create_datagram_endpoint(lambda: _PeerProtocol(self, peer), sock=peer)
+        peer.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 0)  # libuv sets it on adoption
+
+    def _peer_made(self, transport: asyncio.DatagramTransport, sock: socket.socket) -> None:
+        if self.transport is None:  # closed meanwhile
+            transport.close()
+            return
+        self.peer_transport = transport
+        self.peer = sock
+
+    def _peer_lost(self) -> None:
+        self.peer = None
+        self.peer_transport = None
+
+    def _close_peer(self) -> None:
+        task, self._peer_task = self._peer_task, None
+        if task is not None and not task.done():
+            task.cancel()
+        transport, self.peer_transport, self.peer = self.peer_transport, None, None
+        if transport is not None:
+            transport.close()
 
     # ours ----------------------------------------------------------------------
 
@@ -184,6 +267,10 @@ class _VehicleProtocol(asyncio.DatagramProtocol):
         agent_id = self.agent_id
         sock = self.sock
         connected = self.connected_socket
+        peer = self.peer_transport
+        if peer is not None and not transport.get_write_buffer_size():
+            # Once the bound socket holds nothing more to send, the connected one sends.
+            transport, sock, connected = peer, self.peer, True
         for data in datagrams:
             if sock is None or transport.get_write_buffer_size():
                 # Behind what the transport holds (or no socket of ours): queue after it.
@@ -203,7 +290,7 @@ class _VehicleProtocol(asyncio.DatagramProtocol):
                         transport.sendto(data)
                     else:
                         transport.sendto(data, remote)
-                except OSError as exc:  # e.g. ECONNREFUSED from an earlier ICMP on a udpout socket
+                except OSError as exc:  # ECONNREFUSED: an ICMP error for an earlier datagram
                     self.error_received(exc)
             if tap is not None:
                 tap("out", agent_id, data, now)
@@ -257,8 +344,32 @@ class _VehicleProtocol(asyncio.DatagramProtocol):
             self.timer = None
         self.timer_at = math.inf
         self.sock = None  # the transport closes it
+        self._close_peer()
         if self.transport is not None:
             self.transport.close()
+
+
+class _PeerProtocol(asyncio.DatagramProtocol):
+    """udpin: the socket connected to the locked sender; it feeds the same link."""
+
+    def __init__(self, owner: _VehicleProtocol, sock: socket.socket) -> None:
+        self.owner = owner
+        self.sock = sock
+
+    def connection_made(self, transport: asyncio.BaseTransport) -> None:
+        self.owner._peer_made(cast(asyncio.DatagramTransport, transport), self.sock)
+
+    def datagram_received(self, data: bytes, addr: tuple[str, int]) -> None:
+        owner = self.owner
+        now = owner.fleet.now()
+        owner._deliver(data, owner.link.receive_datagram(data, now), now)
+
+    def error_received(self, exc: Exception) -> None:
+        self.owner.error_received(exc)
+
+    def connection_lost(self, exc: Exception | None) -> None:
+        if self.owner.peer_transport is not None:
+            self.owner._peer_lost()
 
 
 class FleetTransport:
@@ -334,6 +445,10 @@ class FleetTransport:
             else:
                 sock.connect(infos[0][4])
             await loop.create_datagram_endpoint(lambda: protocol, sock=sock)
+            if scheme == "udpin":
+                # libuv (uvloop) sets SO_REUSEADDR on a socket it adopts: then another process
+                # that sets it too could bind our port and take the vehicle's datagrams.
+                sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 0)
         except OSError as exc:
             if sock is not None:
                 sock.close()

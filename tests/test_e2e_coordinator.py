@@ -248,7 +248,10 @@ def test_case1_at_100hz_forms_below_05_within_60s(tmp_path, children):
     logdir = tmp_path / "log"
     speed = min(SPEED, 1.0)  # 1000 vehicle-ticks/s of sim time: keep the wall rate within a loaded core
     children.sim(mission, speed, log=tmp_path / "sim.err")
-    run = children.run(mission, speed, "--until", "60", "--json", "--log", logdir,
+    # Batched controllers, as at 200 Hz below: in the full suite on a host slowed ~2x, `run`'s
+    # default (a zenoh round trip per tick, waited for up to half the 10 ms period) recorded
+    # 2643 ticks over t = 20-60 s (66 a second) and came down only to 0.506 m; alone it passed.
+    run = children.run(mission, speed, "--until", "60", "--json", "--log", logdir, "--batched-controllers",
                        log=tmp_path / "run.err")
     code, out = finish(run, 180)
     assert code == 0, (tmp_path / "run.err").read_text()[-3000:]
@@ -261,6 +264,7 @@ def test_case1_at_100hz_forms_below_05_within_60s(tmp_path, children):
     # (67)'s sin(t/10) (0.8-1.0 m near t = 15 and 45 s). Asserted: it comes below 0.5 m within
     # the 60 s (from 10.4 m), and stays near (not drifting off).
     x, t = rec["xi_norm"], rec["t"]
+    assert np.median(np.diff(t)) == pytest.approx(1 / 100, rel=0.05)  # it really ticks at 100 Hz
     print(f"\ncase 1 at 100 Hz: ||xi|| {x[-1]:.3f} at t = {t[-1]:.1f} s, last 10 s mean "
           f"{late_mean(rec, 10.0):.3f} max {x[t > t[-1] - 10.0].max():.3f}")
     assert x[(t > 20.0) & (t <= 60.0)].min() < 0.5, x[(t > 20.0) & (t <= 60.0)].min()

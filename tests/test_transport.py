@@ -168,7 +168,8 @@ def test_gcs_arms_a_vehicle_and_gets_telemetry_over_udp(loop_kind: str) -> None:
     run(scenario, loop_kind)
 
 
-def test_udpin_locks_onto_the_first_valid_sender_and_a_second_cannot_divert_replies() -> None:
+@pytest.mark.parametrize("loop_kind", LOOPS)
+def test_udpin_locks_onto_the_first_valid_sender_and_a_second_cannot_divert_replies(loop_kind: str) -> None:
     async def scenario() -> None:
         loop = asyncio.get_running_loop()
         events = Recorder()
@@ -206,7 +207,93 @@ def test_udpin_locks_onto_the_first_valid_sender_and_a_second_cannot_divert_repl
             a_t.close()
             b_t.close()
 
-    run(scenario)
+    run(scenario, loop_kind)
+
+
+@pytest.mark.parametrize("loop_kind", LOOPS)
+def test_udpin_answers_from_its_own_port_after_the_lock_and_no_other_socket_can_share_it(loop_kind: str) -> None:
+    async def scenario() -> None:
+        events = Recorder()
+        link = VehicleLink(3, 3, heartbeat_period=0.05)
+        gcs = FleetTransport({3: link}, {3: ("udpin", "127.0.0.1", 0)}, events)
+        await gcs.start()
+        port = gcs.local_address(3)
+        heard_from: asyncio.Queue[tuple[bytes, Any]] = asyncio.Queue()
+
+        class Vehicle(asyncio.DatagramProtocol):
+            def datagram_received(self, data: bytes, addr: Any) -> None:
+                heard_from.put_nowait((data, addr))
+
+        vehicle, _ = await asyncio.get_running_loop().create_datagram_endpoint(
+            Vehicle, local_addr=("127.0.0.1", 0))
+        try:
+            def nobody_else_can_bind() -> None:
+                for reuse in (0, 1):  # another process, with SO_REUSEADDR or without
+                    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as other:
+                        other.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, reuse)
+                        with pytest.raises(OSError, match="in use"):
+                            other.bind(port)
+
+            nobody_else_can_bind()
+            vehicle.sendto(MiniPx4(sysid=3).heartbeat(), port)
+            await events.wait_for(Connected)
+            nobody_else_can_bind()
+            heard = 0
+            while heard < 3:  # the GCS heartbeats, from the port the vehicle wrote to
+                data, source = await asyncio.wait_for(heard_from.get(), 2.0)
+                assert source[:2] == port
+                heard += any(m.get_type() == "HEARTBEAT" for m in messages(data))
+            before = link.counters.received
+            for _ in range(5):  # and what the vehicle sends after the lock still reaches the link
+                vehicle.sendto(MiniPx4(sysid=3).heartbeat(), port)
+            for _ in range(100):
+                if link.counters.received >= before + 5:
+                    break
+                await asyncio.sleep(0.01)
+            assert link.counters.received == before + 5
+            assert gcs.counters(3).conflicts == 0
+        finally:
+            gcs.close()
+            vehicle.close()
+
+    run(scenario, loop_kind)
+
+
+@pytest.mark.parametrize("loop_kind", LOOPS)
+def test_a_locked_vehicle_whose_port_closes_is_reported_and_heard_again_when_it_comes_back(loop_kind: str) -> None:
+    async def scenario() -> None:
+        events = Recorder()
+        link = VehicleLink(3, 3, heartbeat_period=0.05)
+        gcs = FleetTransport({3: link}, {3: ("udpin", "127.0.0.1", 0)}, events)
+        await gcs.start()
+        vehicle = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        vehicle.bind(("127.0.0.1", 0))
+        address = vehicle.getsockname()
+        try:
+            vehicle.sendto(MiniPx4(sysid=3).heartbeat(), gcs.local_address(3))
+            await events.wait_for(Connected)
+            vehicle.close()  # the vehicle process is gone: the next heartbeat draws an ICMP error
+            err = await events.wait_for(SocketError)
+            assert "vehicle 3" in err.message and "refused" in err.message
+            await asyncio.sleep(0.2)  # a few more refused heartbeats
+            # It reboots on the same port (PX4 SITL does): the link hears it again.
+            vehicle = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            vehicle.bind(address)
+            before = link.counters.received
+            for _ in range(5):
+                vehicle.sendto(MiniPx4(sysid=3).heartbeat(), gcs.local_address(3))
+                await asyncio.sleep(0.02)
+            for _ in range(100):
+                if link.counters.received >= before + 5:
+                    break
+                await asyncio.sleep(0.01)
+            assert link.counters.received == before + 5
+            assert gcs.counters(3).conflicts == 0
+        finally:
+            gcs.close()
+            vehicle.close()
+
+    run(scenario, loop_kind)
 
 
 def test_nothing_is_sent_on_udpin_before_a_vehicle_spoke() -> None:
