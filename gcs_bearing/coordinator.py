@@ -67,6 +67,7 @@ from gcs_bearing.protocols import Law, make_law, saturate
 from gcs_bearing.safety import Fence, SafetyMonitor
 from gcs_bearing.sensor import BearingSensor
 from gcs_bearing.signing import link_signing, mission_signing
+from gcs_bearing.telemetry import TelemetryTable
 from gcs_bearing.transport import FleetTransport, security_notice
 
 __all__ = [
@@ -105,6 +106,8 @@ __all__ = [
 EXIT_DONE = 0
 EXIT_LOST = 3
 EXIT_INTERRUPTED = 130
+
+_NED_TO_ENU_COLUMNS = np.array([1, 0, 2, 4, 3, 5])  # telemetry.py's x y z vx vy vz: NED -> ENU (z negated)
 
 
 class Phase(enum.Enum):
@@ -155,7 +158,8 @@ class FleetViews(Mapping[int, VehicleView]):
     def __init__(self, agents: Sequence[int], *, connected: np.ndarray, position: np.ndarray,
                  velocity: np.ndarray, received_at: np.ndarray, mode: Sequence[str | None],
                  armed: Sequence[bool | None], landed: Sequence[bool | None], link_quality: np.ndarray,
-                 round_trip: np.ndarray) -> None:
+                 round_trip: np.ndarray, index: Mapping[int, int] | None = None) -> None:
+        """``index``: ``{agent: row}`` of ``agents`` when the caller keeps one (it is only read)."""
         self.agents = tuple(agents)
         self.connected = connected  # (N,) bool
         self.position = position  # (N, 3) ENU m
@@ -166,7 +170,7 @@ class FleetViews(Mapping[int, VehicleView]):
         self.landed = list(landed)
         self.link_quality = link_quality  # (N,)
         self.round_trip = round_trip  # (N,) s
-        self._index = {a: k for k, a in enumerate(self.agents)}
+        self._index = {a: k for k, a in enumerate(self.agents)} if index is None else index
         self._built: dict[int, VehicleView] = {}
 
     @classmethod
@@ -1229,6 +1233,10 @@ class Daemon:
                                    **link_signing(self.signing, int(a.id), wall_time=wall))
             for a in mission.agents if int(a.id) in owned_ids
         }
+        # What each tick reads, kept by the links as it arrives (telemetry.py), row k = link k.
+        self.telemetry = TelemetryTable(tuple(self.links))
+        for k, link in enumerate(self.links.values()):
+            link.attach(self.telemetry, k)
         self._setpoints = FleetSetpoints(list(self.links.values()))
         self._setpoint_rows = {a: k for k, a in enumerate(self.links)}
         self._batch_rows: dict[tuple[int, ...], np.ndarray] = {}  # SendVelocities.agents -> link rows
@@ -1273,30 +1281,17 @@ class Daemon:
     # ------------------------------------------------------------------ the loop
 
     def views(self) -> FleetViews:
-        links = self.links
-        # One pass over the links, then every position and velocity NED -> ENU in one array
-        # operation (frames.py's swap, done for the fleet at once).
-        nan6 = (math.nan,) * 6
-        samples = [link.position for link in links.values()]
-        statuses = [link.status for link in links.values()]
-        n = len(samples)
-        # Flat floats through fromiter: a third of np.array's time on 300 nested tuple pairs.
-        ned = np.fromiter(chain.from_iterable(nan6 if pos is None else pos.position_ned + pos.velocity_ned
-                                              for pos in samples), dtype=float, count=6 * n).reshape(n, 2, 3)
-        enu = ned[..., (1, 0, 2)]
-        enu[..., 2] *= -1.0
+        table = self.telemetry
+        # The links wrote their rows as telemetry arrived: here a few array copies, the
+        # positions and velocities NED -> ENU at once (frames.py's swap, for the fleet).
+        state = table.state
+        enu = state[:, _NED_TO_ENU_COLUMNS]  # a copy: the table moves on as datagrams arrive
+        enu[:, 2] *= -1.0
+        enu[:, 5] *= -1.0
         fleet = FleetViews(
-            tuple(links),
-            connected=np.array([link.connected for link in links.values()], dtype=bool),
-            position=enu[:, 0], velocity=enu[:, 1],
-            received_at=np.array([math.nan if pos is None else pos.received_at for pos in samples], dtype=float),
-            mode=[None if st is None else st.mode for st in statuses],
-            armed=[None if st is None else st.armed for st in statuses],
-            landed=[None if st is None or st.landed_state is None else st.landed_state == 1 for st in statuses],
-            link_quality=np.array([link.quality.fraction() for link in links.values()], dtype=float),  # None -> NaN
-            round_trip=np.array([math.nan if link.round_trip is None else link.round_trip
-                                 for link in links.values()], dtype=float),
-        )
+            table.agents, connected=table.connected.copy(), position=enu[:, :3], velocity=enu[:, 3:],
+            received_at=state[:, 6].copy(), mode=table.mode, armed=table.armed, landed=table.landed,
+            link_quality=table.quality.copy(), round_trip=table.round_trip.copy(), index=table.index)
         if self.peers is None:
             return fleet
         # The whole fleet in the coordinator's order: our links' rows, then the peers' states.

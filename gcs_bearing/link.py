@@ -58,6 +58,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 from gcs_bearing import fastpath
 from gcs_bearing.safety import SequenceLoss
 from gcs_bearing.signing import SignatureClock, SigningError, SigningKey, harden, rejection_kind
+from gcs_bearing.telemetry import TelemetryTable
 
 __all__ = [
     "UNREAD_STREAMS",
@@ -363,15 +364,15 @@ class VehicleLink:
 
     # Slots: a fleet tick reads a dozen of these per link, and 45 attributes are past what
     # CPython's shared-key instance dicts hold, so each link would carry a 1.6 kB hash table.
-    __slots__ = ("_dispatch", "_epoch", "_events", "_ever_connected", "_fast_position",
+    __slots__ = ("_connected", "_dispatch", "_epoch", "_events", "_ever_connected", "_fast_position",
                  "_fast_setpoint", "_handled_ids", "_heartbeat", "_heartbeat_due", "_landed_state",
-                 "_lost", "_mav", "_now", "_out", "_pending", "_quiet_queue", "_round_trips",
-                 "_setpoint", "_skim_unhandled", "_text_chunks", "_timesync_asked", "_timesync_due",
-                 "_wrong_sysids", "agent_id", "command_attempts", "command_timeout", "connected",
-                 "counters", "gcs_compid", "gcs_sysid", "heartbeat_period", "last_heard",
-                 "link_timeout", "position", "position_events", "position_rate_hz", "quality",
-                 "quiet_streams", "round_trip", "signed", "signing_clock", "status", "sysid",
-                 "target_compid", "timesync_period")
+                 "_lost", "_mav", "_now", "_out", "_pending", "_pos", "_quiet_queue", "_round_trip",
+                 "_round_trips", "_row", "_setpoint", "_skim_unhandled", "_status", "_table",
+                 "_text_chunks", "_timesync_asked", "_timesync_due", "_wrong_sysids", "agent_id",
+                 "command_attempts", "command_timeout", "counters", "gcs_compid", "gcs_sysid",
+                 "heartbeat_period", "last_heard", "link_timeout", "position_events", "position_rate_hz",
+                 "quality", "quiet_streams", "signed", "signing_clock", "sysid", "target_compid",
+                 "timesync_period")
 
     def __init__(
         self,
@@ -443,9 +444,11 @@ class VehicleLink:
                 raise LinkConfigError(f"vehicle {agent_id}: {exc}") from None
             self.signing_clock = clock
 
-        self.position: LocalPosition | None = None
-        self.status: VehicleStatus | None = None
-        self.connected: bool = False
+        self._table: TelemetryTable | None = None  # attach(): where the tick reads this link from
+        self._row = 0
+        self._pos: LocalPosition | None = None
+        self._status: VehicleStatus | None = None
+        self._connected = False
         self.last_heard: float | None = None
         self.counters = LinkCounters()
         # Fraction of this vehicle's frames arriving, from MAVLink seq (safety.py; README Failsafes).
@@ -459,7 +462,7 @@ class VehicleLink:
         self._timesync_asked: dict[int, float] = {}  # ts1 (ns) -> when we asked
         self._round_trips: list[float] = []
         #: Median of the latest TIMESYNC round trips, s (None until one is answered).
-        self.round_trip: float | None = None
+        self._round_trip: float | None = None
         self._ever_connected = False
         self._lost = False
         self._landed_state: int | None = None
@@ -494,6 +497,85 @@ class VehicleLink:
         self._heartbeat = mavlink2.MAVLink_heartbeat_message(
             MAV_TYPE_GCS, MAV_AUTOPILOT_INVALID, 0, 0, MAV_STATE_ACTIVE, 3)
         self._send(self._heartbeat)  # a GCS heartbeat from construction on
+
+    # ------------------------------------------------------------------ state (and its table row)
+
+    @property
+    def position(self) -> LocalPosition | None:
+        """The latest LOCAL_POSITION_NED (latest wins; None until one arrives)."""
+        return self._pos
+
+    @position.setter
+    def position(self, pos: LocalPosition | None) -> None:
+        self._pos = pos
+        if self._table is not None:
+            self._write_position()
+
+    @property
+    def status(self) -> VehicleStatus | None:
+        """What the latest HEARTBEAT (and EXTENDED_SYS_STATE) said."""
+        return self._status
+
+    @status.setter
+    def status(self, status: VehicleStatus | None) -> None:
+        self._status = status
+        if self._table is not None:
+            self._write_status()
+
+    @property
+    def connected(self) -> bool:
+        """Heard from since the last silence longer than ``link_timeout``."""
+        return self._connected
+
+    @connected.setter
+    def connected(self, value: bool) -> None:
+        self._connected = bool(value)
+        if self._table is not None:
+            self._table.connected[self._row] = self._connected
+
+    @property
+    def round_trip(self) -> float | None:
+        """Median TIMESYNC round trip (s), None until one was measured."""
+        return self._round_trip
+
+    @round_trip.setter
+    def round_trip(self, value: float | None) -> None:
+        self._round_trip = value
+        if self._table is not None:
+            self._table.round_trip[self._row] = math.nan if value is None else value
+
+    def attach(self, table: TelemetryTable, row: int) -> None:
+        """Keep row ``row`` of ``table`` equal to this link's state from now on (telemetry.py)."""
+        if not 0 <= row < len(table):
+            raise IndexError(f"vehicle {self.agent_id}: row {row} is outside a table of {len(table)}")
+        self._table, self._row = table, int(row)
+        self._write_position()
+        self._write_status()
+        table.connected[row] = self._connected
+        table.round_trip[row] = math.nan if self._round_trip is None else self._round_trip
+        self._note_quality()
+
+    def _write_position(self) -> None:
+        table, pos = self._table, self._pos
+        assert table is not None
+        if pos is None:
+            table.state[self._row] = math.nan
+        else:
+            (x, y, z), (vx, vy, vz) = pos.position_ned, pos.velocity_ned
+            table.write_state(self._row, x, y, z, vx, vy, vz, pos.received_at)
+
+    def _write_status(self) -> None:
+        table, st, row = self._table, self._status, self._row
+        assert table is not None
+        table.mode[row] = None if st is None else st.mode
+        table.armed[row] = None if st is None else st.armed
+        table.landed[row] = None if st is None or st.landed_state is None else st.landed_state == 1
+
+    def _note_quality(self) -> None:
+        table = self._table
+        assert table is not None
+        fraction = self.quality.fraction()
+        table.quality[self._row] = math.nan if fraction is None else fraction
 
     def __repr__(self) -> str:
         return (f"VehicleLink(agent_id={self.agent_id}, sysid={self.sysid}, connected={self.connected}, "
@@ -600,6 +682,8 @@ class VehicleLink:
         if self._lost:
             self._restore(now)
         self.quality.frame(data[start + 4] if v2 else data[start + 2], now)
+        if self._table is not None:
+            self._note_quality()
 
     def _accept(self, msg: Any, now: float) -> None:
         """Route one decoded message: count it, check who sent it, dispatch it."""
@@ -622,6 +706,8 @@ class VehicleLink:
         if self._lost:
             self._restore(now)
         self.quality.frame(header.seq, now)
+        if self._table is not None:
+            self._note_quality()
         handler = self._dispatch.get(mtype)
         if handler is not None:
             handler(msg, now)
@@ -638,6 +724,8 @@ class VehicleLink:
         if self._lost:
             self._restore(now)
         self.quality.frame(seq, now)
+        if self._table is not None:
+            self._note_quality()
         self._position(*values, now)
 
     def _refuse(self, frame: bytes | bytearray, reason: str) -> None:
@@ -863,7 +951,7 @@ class VehicleLink:
                 and math.isfinite(vx) and math.isfinite(vy) and math.isfinite(vz)):
             self.counters.invalid_values += 1  # a NaN must never become where a vehicle is
             return
-        current = self.position
+        current = self._pos
         # Latest wins; an older sample (UDP reordering) is dropped unless the clock jumped
         # back by more than 10 s, which is a vehicle reboot.
         if current is not None and t_ms < current.time_boot_ms:
@@ -872,7 +960,10 @@ class VehicleLink:
             self._events.append(Rebooted(current.time_boot_ms, t_ms))
             self._request_position_stream(now)  # a rebooted vehicle streams at its default rate
         pos = LocalPosition(t_ms, (x, y, z), (vx, vy, vz), now)
-        self.position = pos
+        self._pos = pos  # the position property's setter, inlined: this runs 50 times a second
+        table = self._table
+        if table is not None:
+            table.write_state(self._row, x, y, z, vx, vy, vz, now)
         if self.position_events:
             self._events.append(PositionReceived(pos))
 
@@ -955,6 +1046,8 @@ class VehicleLink:
     def _request_position_stream(self, now: float) -> None:
         self._quiet_queue = list(self.quiet_streams)
         self.quality.reset()  # after a silence or a reboot the count starts again
+        if self._table is not None:
+            self._note_quality()
         interval_us = 1e6 / self.position_rate_hz
         self.send_command(mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL,
                           (float(MSG_ID_LOCAL_POSITION_NED), interval_us), now)
