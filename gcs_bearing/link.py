@@ -367,7 +367,7 @@ class VehicleLink:
     __slots__ = ("_connected", "_dispatch", "_epoch", "_events", "_ever_connected", "_fast_position",
                  "_fast_setpoint", "_handled_ids", "_heartbeat", "_heartbeat_due", "_landed_state",
                  "_lost", "_mav", "_now", "_out", "_pending", "_pos", "_quiet_queue", "_round_trip",
-                 "_round_trips", "_row", "_setpoint", "_skim_unhandled", "_status", "_table",
+                 "_round_trips", "_row", "_seq", "_setpoint", "_skim_unhandled", "_status", "_table",
                  "_text_chunks", "_timesync_asked", "_timesync_due", "_wrong_sysids", "agent_id",
                  "command_attempts", "command_timeout", "counters", "gcs_compid", "gcs_sysid",
                  "heartbeat_period", "last_heard", "link_timeout", "position_events", "position_rate_hz",
@@ -430,6 +430,9 @@ class VehicleLink:
         mav = mavlink2.MAVLink(None, srcSystem=gcs_sysid, srcComponent=gcs_compid)
         mav.robust_parsing = True  # garbage becomes BAD_DATA instead of an exception
         self._mav = mav
+        # The MAVLink seq of our next frame. Ours, not pymavlink's ``mav.seq`` (set from it
+        # before each pack): a tick's batch of setpoints then reads the link, not 300 more objects.
+        self._seq = 0
         self._now: float | None = None  # the latest `now` any call passed
         self.signing_clock: SignatureClock | None = None
         self.signed: Final = secret is not None
@@ -1094,8 +1097,9 @@ class VehicleLink:
         clock = self.signing_clock
         if clock is not None:
             clock.advance(mav, self._now)
+        mav.seq = self._seq
         self._out.append(msg.pack(mav))
-        mav.seq = (mav.seq + 1) & 0xFF
+        self._seq = (self._seq + 1) & 0xFF
         self.counters.sent += 1
 
     def _send_setpoint(self, msg: Any) -> None:
@@ -1103,10 +1107,9 @@ class VehicleLink:
         if fast is None:
             self._send(msg)
             return
-        mav = self._mav
-        self._out.append(fast.pack(mav.seq, msg.time_boot_ms, msg.type_mask, msg.x, msg.y, msg.z,
+        self._out.append(fast.pack(self._seq, msg.time_boot_ms, msg.type_mask, msg.x, msg.y, msg.z,
                                    msg.vx, msg.vy, msg.vz))
-        mav.seq = (mav.seq + 1) & 0xFF
+        self._seq = (self._seq + 1) & 0xFF
         self.counters.sent += 1
 
     def _take_events(self) -> list[Event]:
@@ -1158,7 +1161,7 @@ class FleetSetpoints:
         if not fast.all():
             rows, v_ned = rows[fast], v_ned[fast]
         chosen = [links[r] for r in rows.tolist()]
-        seq = [link._mav.seq for link in chosen]
+        seq = [link._seq for link in chosen]
         epochs = self._epochs[rows]
         unset = np.isnan(epochs)
         if unset.any():
@@ -1171,11 +1174,10 @@ class FleetSetpoints:
         boot = ((now - epochs) * 1000.0).astype(np.int64) & 0xFFFFFFFF
         frames = self._batch.pack(rows, np.array(seq, dtype=np.uint8), boot.astype(np.uint32),
                                   TYPE_MASK_VELOCITY, np.zeros_like(v_ned), v_ned)
-        for link, frame in zip(chosen, frames, strict=True):
+        for link, frame, after in zip(chosen, frames, ((s + 1) & 0xFF for s in seq), strict=True):
             link._now = now
             link._out.append(frame)
-            mav = link._mav
-            mav.seq = (mav.seq + 1) & 0xFF
+            link._seq = after
             counters = link.counters
             counters.sent += 1
             counters.setpoints_sent += 1
