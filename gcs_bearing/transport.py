@@ -105,6 +105,9 @@ class TransportCounters:
 class _VehicleProtocol(asyncio.DatagramProtocol):
     """The socket of one vehicle; all logic is in the link."""
 
+    __slots__ = ("_conflicts", "_held", "_peer_task", "agent_id", "connected_socket", "counters", "endpoint",
+                 "fleet", "link", "peer", "peer_transport", "remote", "sock", "timer", "timer_at", "transport")
+
     def __init__(self, fleet: FleetTransport, agent_id: int, link: VehicleLink,
                  endpoint: Endpoint) -> None:
         self.fleet = fleet
@@ -114,6 +117,7 @@ class _VehicleProtocol(asyncio.DatagramProtocol):
         self.counters = TransportCounters()
         self.transport: asyncio.DatagramTransport | None = None
         self.sock: socket.socket | None = None  # the transport's socket, sent on directly (flush)
+        self._held: asyncio.DatagramTransport | None = None  # holds datagrams the kernel refused
         self.connected_socket = endpoint[0] == "udpout"
         self.remote: Address | None = None  # udpin: locked reply address
         # udpin, once locked: a second socket on our port, connected to ``remote`` (_connect_peer)
@@ -265,35 +269,40 @@ class _VehicleProtocol(asyncio.DatagramProtocol):
             return
         tap = self.fleet.on_datagram
         agent_id = self.agent_id
-        sock = self.sock
-        connected = self.connected_socket
-        peer = self.peer_transport
-        if peer is not None and not transport.get_write_buffer_size():
-            # Once the bound socket holds nothing more to send, the connected one sends.
-            transport, sock, connected = peer, self.peer, True
+        held = self._held
+        if held is not None and not held.get_write_buffer_size():
+            held = self._held = None  # drained: straight to the socket again
+        # The locked vehicle's connected socket (udpin), else ours; nothing else is touched
+        # per datagram unless a transport holds some (the tick reaches 300 of these, cold).
+        peer = self.peer
+        sock = peer if peer is not None else self.sock
+        connected = peer is not None or self.connected_socket
         for data in datagrams:
-            if sock is None or transport.get_write_buffer_size():
-                # Behind what the transport holds (or no socket of ours): queue after it.
-                if connected:
-                    transport.sendto(data)
-                else:
-                    transport.sendto(data, remote)
-            else:
+            if held is None and sock is not None:
                 try:
                     if connected:
                         sock.send(data)
                     else:
                         sock.sendto(data, remote)
                 except (BlockingIOError, InterruptedError):
-                    # The kernel's buffer is full: the transport keeps it and sends it when it drains.
-                    if connected:
-                        transport.sendto(data)
-                    else:
-                        transport.sendto(data, remote)
+                    # The kernel's buffer is full: the transport keeps it and sends it when it
+                    # drains, and the ones after it queue behind it there.
+                    held = self._held = self.peer_transport if peer is not None else transport
+                    self._queue(held, data)
                 except OSError as exc:  # ECONNREFUSED: an ICMP error for an earlier datagram
                     self.error_received(exc)
+            else:
+                if held is None:  # no socket of ours (a transport made elsewhere)
+                    held = self._held = transport
+                self._queue(held, data)
             if tap is not None:
                 tap("out", agent_id, data, now)
+
+    def _queue(self, transport: asyncio.DatagramTransport, data: bytes) -> None:
+        if transport is self.peer_transport or self.connected_socket:
+            transport.sendto(data)
+        else:
+            transport.sendto(data, self.remote)
 
     def arm(self) -> None:
         """Make sure the timer fires no later than the link's next_timer().
@@ -351,6 +360,8 @@ class _VehicleProtocol(asyncio.DatagramProtocol):
 
 class _PeerProtocol(asyncio.DatagramProtocol):
     """udpin: the socket connected to the locked sender; it feeds the same link."""
+
+    __slots__ = ("owner", "sock")
 
     def __init__(self, owner: _VehicleProtocol, sock: socket.socket) -> None:
         self.owner = owner
