@@ -57,29 +57,48 @@ class UnknownLawError(ValueError):
 
 # --------------------------------------------------------------------------- helpers
 
-_SUM_CACHE: dict[tuple[bytes, int], np.ndarray] = {}
+_SUM_CACHE: dict[tuple[bytes, int], tuple[np.ndarray | None, np.ndarray, np.ndarray]] = {}
 
 
-def _owner_matrix(owner: np.ndarray, n_followers: int) -> np.ndarray:
-    """One-hot ``(N_f, E)`` matrix S with S[i, e] = 1 iff owner[e] = i (cached)."""
+def _sum_plan(owner: np.ndarray, n_followers: int) -> tuple[np.ndarray | None, np.ndarray, np.ndarray]:
+    """How to sum edges per follower (cached per ``owner``): the edge order that groups them
+    by follower (None: already grouped), where each non-empty group starts, and which
+    followers have one."""
     owner = np.asarray(owner, dtype=np.intp)
     key = (owner.tobytes(), int(n_followers))
-    S = _SUM_CACHE.get(key)
-    if S is None:
+    plan = _SUM_CACHE.get(key)
+    if plan is None:
         if owner.size and (owner.min() < 0 or owner.max() >= n_followers):
             raise ValueError(f"owner indices must lie in 0..{n_followers - 1}, got {owner.min()}..{owner.max()}")
-        S = np.zeros((int(n_followers), owner.shape[0]))
-        S[owner, np.arange(owner.shape[0])] = 1.0
-        S.setflags(write=False)
+        order = np.argsort(owner, kind="stable")
+        counts = np.bincount(owner, minlength=int(n_followers))
+        present = np.flatnonzero(counts)
+        starts = np.concatenate(([0], np.cumsum(counts[present])[:-1])).astype(np.intp)
+        grouped = bool((order == np.arange(owner.size)).all())
+        plan = (None if grouped else order, starts, present)
         if len(_SUM_CACHE) > 64:
             _SUM_CACHE.clear()
-        _SUM_CACHE[key] = S
-    return S
+        _SUM_CACHE[key] = plan
+    return plan
 
 
 def edge_sum(terms: np.ndarray, owner: np.ndarray, n_followers: int) -> np.ndarray:
-    """Σ_{j ∈ N_i} of per-edge terms: ``(..., E, d)`` -> ``(..., N_f, d)``."""
-    out: np.ndarray = _owner_matrix(owner, n_followers) @ terms
+    """Σ_{j ∈ N_i} of per-edge terms: ``(..., E, d)`` -> ``(..., N_f, d)``.
+
+    Each follower's edges are added in edge order, contiguous (``np.add.reduceat``): no
+    ``(N_f, E)`` one-hot matrix, which at 300 vehicles is 2 MB read every tick."""
+    order, starts, present = _sum_plan(owner, n_followers)
+    terms = np.asarray(terms, dtype=float)
+    if order is not None:
+        terms = terms[..., order, :]
+    shape = terms.shape[:-2] + (int(n_followers), terms.shape[-1])
+    if present.size == 0:
+        return np.zeros(shape)
+    sums = np.add.reduceat(terms, starts, axis=-2)
+    if present.size == n_followers:
+        return sums
+    out = np.zeros(shape)
+    out[..., present, :] = sums  # a follower without edges sums to zero
     return out
 
 

@@ -69,6 +69,21 @@ def test_laws_see_bearings_only_never_a_position(name):
     assert {"beta", "beta_star", "owner", "n_followers", "t"} <= params
 
 
+@settings(max_examples=80, deadline=None)
+@given(data=st.data(), n_followers=st.integers(1, 12), edges=st.integers(0, 40), batch=st.integers(0, 2))
+def test_an_edge_sum_is_the_one_hot_matrix_product_for_any_owners(data, n_followers, edges, batch):
+    owner = np.array(data.draw(st.lists(st.integers(0, n_followers - 1), min_size=edges, max_size=edges)),
+                     dtype=np.intp)  # unsorted, repeated, some followers without an edge
+    shape = (3,) * batch + (edges, 2)
+    terms = np.array(data.draw(st.lists(st.floats(-1e6, 1e6), min_size=int(np.prod(shape)),
+                                        max_size=int(np.prod(shape))))).reshape(shape)
+    one_hot = np.zeros((n_followers, edges))
+    one_hot[owner, np.arange(edges)] = 1.0
+    got = protocols.edge_sum(terms, owner, n_followers)
+    assert got.shape == (3,) * batch + (n_followers, 2)
+    np.testing.assert_allclose(got, one_hot @ terms, rtol=1e-12, atol=1e-6)
+
+
 def test_a_sum_per_follower_collects_exactly_its_own_edges(case3):
     _, g, _, owner, _ = case3
     E = owner.shape[0]
