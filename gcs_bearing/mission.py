@@ -113,6 +113,47 @@ _OPERATORS: dict[type, Any] = {
     ast.USub: np.negative,
     ast.UAdd: np.positive,
 }
+#: What a compiled expression may reach: the functions, and the operators as named calls.
+_OPERATOR_NAMES = {op: f"_op_{op.__name__}" for op in _OPERATORS}
+_COMPILED_GLOBALS: dict[str, Any] = {"__builtins__": {}, **_FUNCTIONS,
+                                     **{_OPERATOR_NAMES[op]: fn for op, fn in _OPERATORS.items()}}
+
+
+class _OperatorsAsCalls(ast.NodeTransformer):
+    """``a + b`` -> ``_op_Add(a, b)``: the very functions simpleeval calls for them."""
+
+    def visit_BinOp(self, node: ast.BinOp) -> ast.AST:
+        self.generic_visit(node)
+        return ast.Call(ast.Name(_OPERATOR_NAMES[type(node.op)], ast.Load()), [node.left, node.right], [])
+
+    def visit_UnaryOp(self, node: ast.UnaryOp) -> ast.AST:
+        self.generic_visit(node)
+        return ast.Call(ast.Name(_OPERATOR_NAMES[type(node.op)], ast.Load()), [node.operand], [])
+
+
+def _compiled(tree: ast.Expression) -> Any:
+    """The expression as a code object calling the same functions as simpleeval would, in
+    the same order (so the values are identical), or None when it holds anything but
+    numbers, names and plain calls of them (simpleeval then evaluates it as before).
+
+    Why: a tick evaluates R(t)/Q(t), and simpleeval's tree walk is ~20 µs back to back
+    and ~600 µs right after the idle gap between ticks on this VM; the code object is
+    a few µs. ``_check_names`` has already refused attributes, subscripts, unknown names
+    and non-numeric constants; here nothing else gets through either, and the code runs
+    with no builtins."""
+    import copy  # noqa: PLC0415
+
+    calls = _OperatorsAsCalls().visit(copy.deepcopy(tree))
+    for node in ast.walk(calls):
+        if isinstance(node, ast.Call):
+            if node.keywords or not isinstance(node.func, ast.Name) \
+                    or any(isinstance(a, ast.Starred) for a in node.args):
+                return None
+        elif not isinstance(node, (ast.Expression, ast.Name, ast.Constant, ast.Load)):
+            return None
+    return compile(ast.fix_missing_locations(calls), "<mission expression>", "eval")
+
+
 #: Variables per expression context.
 TIME_NAMES = ("t",)
 AGENT_NAMES = ("t", "i", "px", "py", "pz")
@@ -156,13 +197,14 @@ class Expression:
     px, py, pz`` for φ_i and f_i).
     """
 
-    __slots__ = ("text", "names", "_tree", "_evaluator")
+    __slots__ = ("text", "names", "_tree", "_evaluator", "_code")
 
-    def __init__(self, text: str, names: tuple[str, ...], _tree: Any, _evaluator: Any) -> None:
+    def __init__(self, text: str, names: tuple[str, ...], _tree: Any, _evaluator: Any, _code: Any = None) -> None:
         self.text = text
         self.names = names
         self._tree = _tree
         self._evaluator = _evaluator
+        self._code = _code  # _compiled(): the same evaluation as a code object, when it can be one
 
     def __repr__(self) -> str:
         return f"Expression({self.text!r})"
@@ -192,7 +234,8 @@ class Expression:
         _check_names(tree, names)
         evaluator = SimpleEval(operators=dict(_OPERATORS), functions=dict(_FUNCTIONS), names={})
         parsed = evaluator.parse(text.strip())
-        expr = cls(text=text, names=names, _tree=parsed, _evaluator=evaluator)
+        expr = cls(text=text, names=names, _tree=parsed, _evaluator=evaluator,
+                   _code=_compiled(ast.parse(text.strip(), mode="eval")))
         # One trial evaluation catches what the name check cannot (e.g. a call
         # with the wrong arity).
         trial = {n: np.array([1.0, 2.0]) for n in names}
@@ -205,6 +248,11 @@ class Expression:
         return expr
 
     def _eval(self, names: dict[str, Any]) -> Any:
+        if self._code is not None:
+            return eval(self._code, _COMPILED_GLOBALS, {**_CONSTANTS, **names})  # noqa: S307 - see _compiled
+        return self._simple_eval(names)
+
+    def _simple_eval(self, names: dict[str, Any]) -> Any:
         self._evaluator.names = {**_CONSTANTS, **names}
         return self._evaluator.eval(self.text.strip(), previously_parsed=self._tree)
 
@@ -216,6 +264,8 @@ class Expression:
         names: dict[str, Any] = {"t": t, **agent}
         with np.errstate(all="ignore"):
             value = self._eval(names)
+        if not agent and type(t) is float:  # R(t) at one time, every tick: a number, shape ()
+            return np.asarray(value, dtype=float)
         shape = np.broadcast_shapes(np.shape(t), *(np.shape(v) for v in agent.values()))
         return np.broadcast_to(np.asarray(value, dtype=float), shape)
 

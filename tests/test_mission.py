@@ -232,3 +232,52 @@ def test_compiled_expressions_cover_every_operator_and_function():
     p = np.random.default_rng(0).uniform(-3, 3, size=(4, 3))
     ids = np.arange(4.0)
     np.testing.assert_allclose(vec.compiled()(1.7, ids, p), vec(1.7, ids, p), rtol=1e-13, atol=1e-13)
+
+
+# --------------------------------------------------------------------------- compiled expressions
+
+from hypothesis import given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+_LEAVES = st.one_of(st.sampled_from(["t", "i", "px", "py", "pz", "pi", "e"]),
+                    st.integers(0, 12).map(str), st.floats(-20, 20, allow_nan=False).map(repr))
+_UNARY = ["sin", "cos", "tan", "asin", "acos", "atan", "sinh", "cosh", "tanh", "exp", "log", "sqrt", "abs",
+          "sign"]
+
+
+def _expressions() -> st.SearchStrategy[str]:
+    return st.recursive(_LEAVES, lambda inner: st.one_of(
+        st.tuples(inner, st.sampled_from(["+", "-", "*", "/", "**", "%"]), inner).map(lambda x: f"({x[0]} {x[1]} {x[2]})"),
+        st.tuples(st.sampled_from(["-", "+"]), inner).map(lambda x: f"{x[0]}{x[1]}"),
+        st.tuples(st.sampled_from(_UNARY), inner).map(lambda x: f"{x[0]}({x[1]})"),
+        st.tuples(st.sampled_from(["atan2", "min", "max"]), inner, inner).map(lambda x: f"{x[0]}({x[1]}, {x[2]})"),
+    ), max_leaves=8)
+
+
+@settings(max_examples=200, deadline=None)
+@given(text=_expressions(), t=st.floats(0, 100))
+def test_a_compiled_expression_computes_exactly_what_simpleeval_does(text, t):
+    from gcs_bearing.mission import AGENT_NAMES, Expression
+
+    try:
+        expr = Expression.parse(text, AGENT_NAMES)
+    except ValueError:
+        return  # refused (e.g. it cannot be evaluated): nothing is compiled then either
+    assert expr._code is not None, text
+    names = {"t": t, "i": np.array([1.0, 2.0, 7.0]), "px": np.array([0.5, -3.0, 40.0]),
+             "py": np.array([1.0, 0.0, -1.0]), "pz": np.array([10.0, 10.0, 0.0])}
+    with np.errstate(all="ignore"):
+        compiled = np.asarray(expr._eval(dict(names)), dtype=float)
+        walked = np.asarray(expr._simple_eval(dict(names)), dtype=float)
+    np.testing.assert_array_equal(compiled, walked)  # NaN where NaN, bit for bit elsewhere
+
+
+def test_an_expression_that_would_call_with_keywords_is_not_compiled():
+    from gcs_bearing.mission import Expression, _compiled
+
+    import ast
+
+    assert _compiled(ast.parse("sin(t, out=t)", mode="eval")) is None
+    assert _compiled(ast.parse("sin(*t)", mode="eval")) is None
+    assert _compiled(ast.parse("t.real", mode="eval")) is None
+    assert Expression.parse("1 + t/(t+1)")._code is not None
