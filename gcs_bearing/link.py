@@ -1174,8 +1174,9 @@ class FleetSetpoints:
         boot = ((now - epochs) * 1000.0).astype(np.int64) & 0xFFFFFFFF
         frames = self._batch.pack(rows, np.array(seq, dtype=np.uint8), boot.astype(np.uint32),
                                   TYPE_MASK_VELOCITY, np.zeros_like(v_ned), v_ned)
-        for link, frame, after in zip(chosen, frames, ((s + 1) & 0xFF for s in seq), strict=True):
-            link._now = now
+        # Per link only what must be its own: the frame, the next seq, the counts. (Its `_now`
+        # is left alone: only a signed link reads it, and a signed link is never batched.)
+        for link, frame, after in zip(chosen, frames, [(s + 1) & 0xFF for s in seq], strict=True):
             link._out.append(frame)
             link._seq = after
             counters = link.counters
