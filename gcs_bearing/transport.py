@@ -153,7 +153,10 @@ class _VehicleProtocol(asyncio.DatagramProtocol):
             if addr != remote:
                 self._conflict((addr[0], addr[1]))
                 return
-        self._deliver(data, link.receive_datagram(data, now), now)
+        events = link.receive_datagram(data, now)
+        if events or link.has_output or fleet.on_datagram is not None:
+            self._deliver(data, events, now)
+        # else the common case, a position: nothing to tap, send or move (see _deliver)
 
     def _deliver(self, data: bytes, events: list[Event], now: float) -> None:
         """What follows a datagram the link took: the tap, its events, what it queued, the timer."""
@@ -372,8 +375,12 @@ class _PeerProtocol(asyncio.DatagramProtocol):
 
     def datagram_received(self, data: bytes, addr: tuple[str, int]) -> None:
         owner = self.owner
-        now = owner.fleet.now()
-        owner._deliver(data, owner.link.receive_datagram(data, now), now)
+        fleet = owner.fleet
+        link = owner.link
+        now = fleet.now()
+        events = link.receive_datagram(data, now)
+        if events or link.has_output or fleet.on_datagram is not None:
+            owner._deliver(data, events, now)
 
     def error_received(self, exc: Exception) -> None:
         self.owner.error_received(exc)
