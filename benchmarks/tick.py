@@ -1,12 +1,17 @@
 """CPU cost of one coordinator tick, no network: where the per-vehicle microseconds go.
 
     .venv/bin/python benchmarks/tick.py 300          # N = 300, 500 ticks, thread CPU time
+    .venv/bin/python benchmarks/tick.py 300 --gap 17 # ... with 17 ms idle before each tick, as live
 
 Builds `gcs-bearing run`'s Daemon (batched bus controllers on a private zenoh session) for
 benchmarks/swarm.py's N-vehicle strip without opening sockets, gives every link a fresh
 position and an OFFBOARD heartbeat, puts the fleet in the forming phase and times (thread
 CPU, so a busy machine does not inflate it) views(), Coordinator.step() and _execute()
 (packing every setpoint) per tick, after ``--warmup`` untimed ticks. ``--profile`` prints cProfile's top functions.
+
+Back to back, a tick runs on warm caches; the live loop idles ~17 ms between ticks at
+300 vehicles and 50 Hz, and on this VM the same work then costs 2-3x more CPU.
+``--gap MS`` sleeps that long before each timed tick to measure it that way.
 """
 
 from __future__ import annotations
@@ -36,6 +41,7 @@ def main() -> None:
     ap.add_argument("--ticks", type=int, default=500)
     ap.add_argument("--warmup", type=int, default=20, help="untimed first ticks (lazy imports, caches)")
     ap.add_argument("--profile", action="store_true")
+    ap.add_argument("--gap", type=float, default=0.0, help="ms idle before each tick (the live loop's gap)")
     args = ap.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "m.yaml"
@@ -70,6 +76,8 @@ def main() -> None:
             p = link.position
             link.position = LocalPosition(p.time_boot_ms + 20, p.position_ned, p.velocity_ned, now - 0.004)
             link.last_heard = now
+        if args.gap > 0:
+            time.sleep(args.gap / 1e3)
         c0 = time.thread_time()
         views = daemon.views()
         c1 = time.thread_time()
@@ -94,7 +102,8 @@ def main() -> None:
     bus.close()
     per = 1e6 / (args.ticks * args.n)
     wire = t_views + t_step + t_exec
-    print(f"N={args.n} phase={coord.phase.value}: CPU µs per vehicle·tick: views {t_views * per:.1f}, "
+    gap = f" after {args.gap:g} ms idle each" if args.gap > 0 else ""
+    print(f"N={args.n}{gap} phase={coord.phase.value}: CPU µs per vehicle·tick: views {t_views * per:.1f}, "
           f"step {t_step * per:.1f}, execute+pack {t_exec * per:.1f}, total to the wire {wire * per:.1f}; "
           f"after it (statistics) {t_after * per:.1f} -> {(wire + t_after) / (args.ticks * period):.2f} of a "
           f"core at {mission.control.rate_hz:g} Hz (receive path not included)")

@@ -320,17 +320,23 @@ def test_a_floor_in_3d_clips_the_vertical_speed_of_followers_that_would_dip_belo
     data["safety"] = {"floor": 0.0}
     m = parse_mission(data, "case2.yaml")
     fleet = FakeFleet(m)
-    lowest: list[float] = []
+    lowest: dict[int, float] = {}  # each agent's lowest altitude while forming
 
     def watch(coord, fleet, now):
         if coord.phase is co.Phase.FORMING:
-            lowest.append(min(float(v.p[2]) for v in fleet.vehicles.values()))
+            for a, v in fleet.vehicles.items():
+                lowest[a] = min(lowest.get(a, np.inf), float(v.p[2]))
         return []
 
     coord, done = fly(m, fleet, until=15.0, on_tick=watch)
     assert done.code == 0
-    assert min(lowest) >= -0.005, min(lowest)
-    # Clipped: those near the floor whose 1 s prediction (fence_horizon) went below it.
-    clipped = {e.split(":")[0] for e in coord.events if "clipped at the geofence" in e}
-    assert {"agent 4", "agent 9"} <= clipped <= {"agent 3", "agent 4", "agent 9"}, clipped
+    assert min(lowest.values()) >= -0.005, lowest
+    # Clipped: the two that start on the floor, and only ever followers whose 1 s prediction
+    # (fence_horizon) at up to max_speed could reach it: which of those marginal ones is
+    # clipped (agent 3 at 1 m, agent 8 at 3 m) turns on rounding in a saturated law.
+    clipped = {int(e.split(":")[0].split()[1]) for e in coord.events if "clipped at the geofence" in e}
+    reach = m.safety.fence_horizon * m.control.max_speed
+    assert {4, 9} <= clipped, clipped
+    assert all(lowest[a] < reach and a not in (1, 2) for a in clipped), (clipped, lowest)
+    assert any(lowest[a] >= reach for a in lowest if a not in (1, 2))  # the bound excludes someone
     assert coord.summary().formation_error < 0.1
