@@ -367,7 +367,7 @@ class VehicleLink:
     __slots__ = ("_connected", "_dispatch", "_epoch", "_events", "_ever_connected", "_fast_position",
                  "_fast_setpoint", "_handled_ids", "_heartbeat", "_heartbeat_due", "_landed_state",
                  "_lost", "_mav", "_now", "_out", "_pending", "_pos", "_quiet_queue", "_round_trip",
-                 "_round_trips", "_row", "_seq", "_setpoint", "_skim_unhandled", "_status", "_table",
+                 "_round_trips", "_row", "_row_write", "_seq", "_setpoint", "_skim_unhandled", "_status", "_table",
                  "_text_chunks", "_timesync_asked", "_timesync_due", "_wrong_sysids", "agent_id",
                  "command_attempts", "command_timeout", "counters", "gcs_compid", "gcs_sysid",
                  "heartbeat_period", "last_heard", "link_timeout", "position_events", "position_rate_hz",
@@ -449,6 +449,7 @@ class VehicleLink:
 
         self._table: TelemetryTable | None = None  # attach(): where the tick reads this link from
         self._row = 0
+        self._row_write: Callable[..., None] | None = None  # the table's writer for our row
         self._pos: LocalPosition | None = None
         self._status: VehicleStatus | None = None
         self._connected = False
@@ -552,6 +553,7 @@ class VehicleLink:
         if not 0 <= row < len(table):
             raise IndexError(f"vehicle {self.agent_id}: row {row} is outside a table of {len(table)}")
         self._table, self._row = table, int(row)
+        self._row_write = table.row_writer(int(row))
         self._write_position()
         self._write_status()
         table.connected[row] = self._connected
@@ -562,10 +564,10 @@ class VehicleLink:
         table, pos = self._table, self._pos
         assert table is not None
         if pos is None:
-            table.state[self._row] = math.nan
+            table.state[self._row, :7] = math.nan
         else:
             (x, y, z), (vx, vy, vz) = pos.position_ned, pos.velocity_ned
-            table.write_state(self._row, x, y, z, vx, vy, vz, pos.received_at)
+            table.state[self._row, :7] = (x, y, z, vx, vy, vz, pos.received_at)
 
     def _write_status(self) -> None:
         table, st, row = self._table, self._status, self._row
@@ -726,9 +728,7 @@ class VehicleLink:
         self.last_heard = now
         if self._lost:
             self._restore(now)
-        self.quality.frame(seq, now)
-        if self._table is not None:
-            self._note_quality()
+        self.quality.frame(seq, now)  # its fraction goes to the table with the position (_position)
         self._position(*values, now)
 
     def _refuse(self, frame: bytes | bytearray, reason: str) -> None:
@@ -953,20 +953,25 @@ class VehicleLink:
         if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(z)
                 and math.isfinite(vx) and math.isfinite(vy) and math.isfinite(vz)):
             self.counters.invalid_values += 1  # a NaN must never become where a vehicle is
+            if self._table is not None:
+                self._note_quality()
             return
         current = self._pos
         # Latest wins; an older sample (UDP reordering) is dropped unless the clock jumped
         # back by more than 10 s, which is a vehicle reboot.
         if current is not None and t_ms < current.time_boot_ms:
             if current.time_boot_ms - t_ms < 10_000:
+                if self._table is not None:
+                    self._note_quality()
                 return
             self._events.append(Rebooted(current.time_boot_ms, t_ms))
             self._request_position_stream(now)  # a rebooted vehicle streams at its default rate
         pos = LocalPosition(t_ms, (x, y, z), (vx, vy, vz), now)
         self._pos = pos  # the position property's setter, inlined: this runs 50 times a second
-        table = self._table
-        if table is not None:
-            table.write_state(self._row, x, y, z, vx, vy, vz, now)
+        write = self._row_write
+        if write is not None:
+            fraction = self.quality.fraction()
+            write(x, y, z, vx, vy, vz, now, math.nan if fraction is None else fraction)
         if self.position_events:
             self._events.append(PositionReceived(pos))
 

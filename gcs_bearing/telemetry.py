@@ -9,22 +9,24 @@ between ticks. So each :class:`~gcs_bearing.link.VehicleLink` attached to a tabl
 (:meth:`VehicleLink.attach`) also writes what it learns into its row here, on the
 receive path, where the link is warm anyway; the tick copies a few arrays.
 
-Rows are the fleet's order (``agents``). ``state`` is ``(N, 7)``: x, y, z (m, NED),
+Rows are the fleet's order (``agents``). ``state`` is ``(N, 8)``: x, y, z (m, NED),
 vx, vy, vz (m/s, NED) and the time it arrived (s, the link's clock), NaN until a
-position arrives. ``quality`` is the link's received-frame fraction (NaN: not yet
-known), ``round_trip`` its timesync median (s, NaN: none yet).
+position arrives, then the link's received-frame fraction (NaN: not yet known), also
+``quality``; a position and the fraction after it are one write (:meth:`row_writer`).
+``round_trip`` is the link's timesync median (s, NaN: none yet).
 """
 
 from __future__ import annotations
 
+import functools
 import struct
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import numpy as np
 
 __all__ = ["TelemetryTable"]
 
-_ROW = struct.Struct("<7d")
+_ROW = struct.Struct("<8d")
 
 
 class TelemetryTable:
@@ -39,10 +41,10 @@ class TelemetryTable:
         n = len(self.agents)
         # A bytearray under the array: a row is written with one struct.pack_into (write_state).
         self._buffer = bytearray(_ROW.size * n)
-        self.state: np.ndarray = np.frombuffer(self._buffer, dtype="<f8").reshape(n, 7)
+        self.state: np.ndarray = np.frombuffer(self._buffer, dtype="<f8").reshape(n, 8)
         self.state[:] = np.nan
+        self.quality = self.state[:, 7]  # a view: the fraction is written with the position
         self.connected = np.zeros(n, dtype=bool)
-        self.quality = np.full(n, np.nan)
         self.round_trip = np.full(n, np.nan)
         self.mode: list[str | None] = [None] * n
         self.armed: list[bool | None] = [None] * n
@@ -51,6 +53,9 @@ class TelemetryTable:
     def __len__(self) -> int:
         return len(self.agents)
 
-    def write_state(self, row: int, x: float, y: float, z: float, vx: float, vy: float, vz: float,
-                    received_at: float) -> None:
-        _ROW.pack_into(self._buffer, row * _ROW.size, x, y, z, vx, vy, vz, received_at)
+    def row_writer(self, row: int) -> Callable[..., None]:
+        """``write(x, y, z, vx, vy, vz, received_at, quality)`` for row ``row``: one C call
+        (struct.pack_into bound to the row), as the receive path runs it 50 times a second."""
+        if not 0 <= row < len(self.agents):
+            raise IndexError(f"row {row} is outside a table of {len(self.agents)}")
+        return functools.partial(_ROW.pack_into, self._buffer, row * _ROW.size)

@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 from pymavlink.dialects.v20 import common as mavlink2
 from test_link import HOLD, OFFBOARD, MiniPx4
@@ -31,7 +31,7 @@ def row_from_link(link: VehicleLink) -> dict[str, object]:
 
 
 def row_of(table: TelemetryTable, k: int) -> dict[str, object]:
-    return {"state": table.state[k].tolist(), "connected": bool(table.connected[k]), "mode": table.mode[k],
+    return {"state": table.state[k, :7].tolist(), "connected": bool(table.connected[k]), "mode": table.mode[k],
             "armed": table.armed[k], "landed": table.landed[k], "quality": float(table.quality[k]),
             "round_trip": float(table.round_trip[k])}
 
@@ -60,6 +60,8 @@ STEPS = st.lists(st.one_of(
     st.tuples(st.just("stream"), st.integers(10, 60)),  # that many exchanges 20 ms apart
     st.tuples(st.just("lose"), st.integers(1, 5)),  # frames lost on the way (a seq gap)
     st.tuples(st.just("reboot"), st.none()),
+    st.tuples(st.just("stale"), st.integers(1, 5000)),  # a reordered, older position: dropped
+    st.tuples(st.just("nan"), st.none()),  # a position no vehicle means: dropped
     st.tuples(st.just("silence"), st.floats(1.0, 4.0)),  # long enough to lose the link
     st.tuples(st.just("mode"), st.sampled_from([HOLD, OFFBOARD])),
     st.tuples(st.just("arm"), st.booleans()),
@@ -73,6 +75,10 @@ STEPS = st.lists(st.one_of(
 
 @settings(max_examples=60, deadline=None)
 @given(steps=STEPS, attach_after=st.integers(0, 5))
+# Dropped positions after a loss (the fraction is below 1 and moves with every frame):
+@example(steps=[("stream", 60), ("lose", 3), ("stream", 5), ("nan", None)], attach_after=0)
+@example(steps=[("stream", 60), ("lose", 3), ("stream", 5), ("stale", 100)], attach_after=0)
+@example(steps=[("stream", 60), ("lose", 3), ("stream", 5), ("reboot", None), ("stream", 5)], attach_after=1)
 def test_a_table_row_is_what_its_link_knows_after_any_stream(steps, attach_after):
     link = VehicleLink(3, 3, link_timeout=1.0)
     peer = SyncingPx4()
@@ -108,6 +114,14 @@ def test_a_table_row_is_what_its_link_knows_after_any_stream(steps, attach_after
         elif kind == "reboot":  # a position from a vehicle that just came back up (time_boot_ms 5)
             x, y, z = peer.position
             link.receive_datagram(mavlink2.MAVLink_local_position_ned_message(5, x, y, z, 0, 0, 0).pack(peer.mav),
+                                  now)
+            peer.mav.seq = (peer.mav.seq + 1) % 256
+        elif kind in ("stale", "nan"):
+            x, y, z = peer.position
+            t_ms = max(0, int(now * 1000) - value) if kind == "stale" else int(now * 1000)
+            if kind == "nan":
+                x = math.nan
+            link.receive_datagram(mavlink2.MAVLink_local_position_ned_message(t_ms, x, y, z, 0, 0, 0).pack(peer.mav),
                                   now)
             peer.mav.seq = (peer.mav.seq + 1) % 256
         elif kind == "lose":
