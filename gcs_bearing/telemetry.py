@@ -39,7 +39,7 @@ class TelemetryTable:
         self.agents = tuple(int(a) for a in agents)
         self.index = {a: k for k, a in enumerate(self.agents)}  # agent -> row; never changes
         n = len(self.agents)
-        # A bytearray under the array: a row is written with one struct.pack_into (write_state).
+        # A bytearray under the array: a row is written with one struct.pack_into (row_writer).
         self._buffer = bytearray(_ROW.size * n)
         self.state: np.ndarray = np.frombuffer(self._buffer, dtype="<f8").reshape(n, 8)
         self.state[:] = np.nan

@@ -210,6 +210,14 @@ def test_udpin_locks_onto_the_first_valid_sender_and_a_second_cannot_divert_repl
     run(scenario, loop_kind)
 
 
+async def link_hears(link: VehicleLink, received: int, timeout: float = 1.0) -> None:
+    """Wait until ``link`` has taken exactly ``received`` valid messages (bounded)."""
+    deadline = asyncio.get_running_loop().time() + timeout
+    while link.counters.received < received and asyncio.get_running_loop().time() < deadline:
+        await asyncio.sleep(0.01)
+    assert link.counters.received == received
+
+
 @pytest.mark.parametrize("loop_kind", LOOPS)
 def test_udpin_answers_from_its_own_port_after_the_lock_and_no_other_socket_can_share_it(loop_kind: str) -> None:
     async def scenario() -> None:
@@ -246,11 +254,7 @@ def test_udpin_answers_from_its_own_port_after_the_lock_and_no_other_socket_can_
             before = link.counters.received
             for _ in range(5):  # and what the vehicle sends after the lock still reaches the link
                 vehicle.sendto(MiniPx4(sysid=3).heartbeat(), port)
-            for _ in range(100):
-                if link.counters.received >= before + 5:
-                    break
-                await asyncio.sleep(0.01)
-            assert link.counters.received == before + 5
+            await link_hears(link, before + 5)
             assert gcs.counters(3).conflicts == 0
         finally:
             gcs.close()
@@ -283,11 +287,7 @@ def test_a_locked_vehicle_whose_port_closes_is_reported_and_heard_again_when_it_
             for _ in range(5):
                 vehicle.sendto(MiniPx4(sysid=3).heartbeat(), gcs.local_address(3))
                 await asyncio.sleep(0.02)
-            for _ in range(100):
-                if link.counters.received >= before + 5:
-                    break
-                await asyncio.sleep(0.01)
-            assert link.counters.received == before + 5
+            await link_hears(link, before + 5)
             assert gcs.counters(3).conflicts == 0
         finally:
             gcs.close()
