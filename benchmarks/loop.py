@@ -24,7 +24,8 @@ last sendto of the tick), ``p99_telemetry_age_ms`` (age of each vehicle's positi
 tick uses it), ``setpoint_loss`` / ``telemetry_loss`` (fractions dropped by the kernel),
 ``coordinator_cpu`` / ``stub_cpu`` (share of one core), ``cpu_us_per_vehicle_s``
 (coordinator CPU-µs per vehicle per second), ``overruns`` (ticks that ended after the
-next one was due), ``load_avg`` (1-min load average at the end), and with ``--mavsdk`` a
+next one was due), ``p50/p99_step_ms``, ``p50/p99_pack_ms``, ``p50/p99_send_ms`` (the same
+ticks split into views + step, packing, and the sends: which part makes the tail), ``load_avg`` (1-min load average at the end), and with ``--mavsdk`` a
 ``mavsdk`` object: the same fleet, a fresh vehicle-sim, driven by MAVSDK 4.1
 (``mavsdk.asyncio``, one System per vehicle, a position+velocity telemetry subscription
 and one ``offboard.set_velocity_ned`` per vehicle per tick) with its own figures and
@@ -190,6 +191,7 @@ def coordinator_child(mission_path: str, out: str, warmup: float, seconds: float
         rates = [(b["sent"][k] - a["sent"][k]) / wall for k in a["sent"]]
         tel = [(b["received"][k] - a["received"][k]) / wall for k in a["received"]]
         ttw = [x * 1e3 for x in st.tick_to_wire[a["ticks"]:b["ticks"]]]
+        parts = st.tick_parts[a["ticks"]:b["ticks"]]
         age = [x * 1e3 for x in st.telemetry_age[a["ages"]:b["ages"]]]
         n = len(rates)
         sent_total = sum(rates) * wall
@@ -210,6 +212,9 @@ def coordinator_child(mission_path: str, out: str, warmup: float, seconds: float
             "other_threads_cpu": (b["threads"][1] - a["threads"][1]) / wall,
             "step_share": (b["step"] - a["step"]) / wall, "pack_share": (b["execute"] - a["execute"]) / wall,
             "send_share": (b["flush"] - a["flush"]) / wall,
+            # Which part of the tick makes its tail: each part's p50 and p99 (ms).
+            **{f"p{q}_{name}_ms": percentile([x[k] * 1e3 for x in parts], q)
+               for k, name in enumerate(("step", "pack", "send")) for q in (50, 99)},
         })
         if os.environ.get("LOOP_DUMP"):
             result["ttw_series_ms"] = ttw

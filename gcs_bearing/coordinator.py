@@ -1154,6 +1154,8 @@ class DaemonStats:
     ticks: int = 0
     overruns: int = 0  # ticks that ended after the next was due (missed ticks are skipped)
     tick_to_wire: list[float] = field(default_factory=list)  # wall s from tick start to last sendto
+    # The same ticks split: wall s in views + step, in _execute (packing), in the sends.
+    tick_parts: list[tuple[float, float, float]] = field(default_factory=list)
     telemetry_age: list[float] = field(default_factory=list)  # clock s, per vehicle, at compute time
     setpoints: int = 0
     started_wall: float = 0.0
@@ -1411,6 +1413,7 @@ class Daemon:
                                                        isinstance(a, (SendPosition, SendVelocity)) for a in actions)
                         if self.keep_stats:
                             stats.tick_to_wire.append(t3 - t0)
+                            stats.tick_parts.append((t1 - t0, t2 - t1, t3 - t2))
                             stats.step_s += t1 - t0
                             stats.execute_s += t2 - t1
                             stats.flush_s += t3 - t2
