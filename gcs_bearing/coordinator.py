@@ -67,7 +67,7 @@ from gcs_bearing.safety import Fence, SafetyMonitor
 from gcs_bearing.sensor import BearingSensor
 from gcs_bearing.signing import link_signing, mission_signing
 from gcs_bearing.telemetry import TelemetryTable
-from gcs_bearing.transport import FleetTransport, security_notice
+from gcs_bearing.transport import FleetTransport, Wire, security_notice
 
 __all__ = [
     "EXIT_DONE",
@@ -1241,6 +1241,7 @@ class Daemon:
         self._setpoints = FleetSetpoints(list(self.links.values()))
         self._setpoint_rows = {a: k for k, a in enumerate(self.links)}
         self._batch_rows: dict[tuple[int, ...], np.ndarray] = {}  # SendVelocities.agents -> link rows
+        self._wire: Wire | None = None  # the links' sockets in row order, once the transport runs
         self.transport = FleetTransport(
             self.links, {a: mission.endpoint(a) for a in self.links},
             on_event=self._on_event, on_datagram=self._on_datagram if tlog is not None else None,
@@ -1332,7 +1333,12 @@ class Daemon:
         if rows_parts:
             rows = rows_parts[0] if len(rows_parts) == 1 else np.concatenate(rows_parts)
             ned = enu_to_ned(enu_parts[0] if len(enu_parts) == 1 else np.concatenate(enu_parts))
-            refused = self._setpoints.set_velocity_ned(rows, ned, now)
+            wire = self._wire
+            if wire is None:  # no sockets (not running): queued on the links
+                refused = self._setpoints.set_velocity_ned(rows, ned, now)
+            else:  # straight onto the sockets; the links' counters after the wire (run)
+                packed, frames, refused = self._setpoints.pack_velocity_ned(rows, ned, now)
+                wire.send(packed.tolist(), frames)
             self.stats.setpoints += len(rows) - len(refused)
             for exc in refused:  # the coordinator never builds one; belt and braces
                 self.coord._note(f"warning: {exc}")
@@ -1369,6 +1375,7 @@ class Daemon:
 
         loop = asyncio.get_running_loop()
         await self.transport.start()
+        self._wire = self.transport.wire(list(self.links))
         installed = []
         for sig in (signal.SIGINT, signal.SIGTERM):
             try:
@@ -1402,6 +1409,7 @@ class Daemon:
                     self.transport.send_all()
                     t3 = time.perf_counter()
                     self.transport.arm_all()  # the tick's commands' retry timers, after the wire
+                    self._setpoints.settle()  # and the links' counters
                     report = coord.last_report
                     if self.recorder is not None and report is not None and report.now == now:
                         self.recorder.add(report)  # type: ignore[attr-defined]
@@ -1447,6 +1455,8 @@ class Daemon:
             self._drain_events()
             if view is not None:
                 view.stop()  # type: ignore[attr-defined]
+            self._setpoints.settle()
+            self._wire = None
             self.transport.close()
             if self.peers is not None:
                 self.peers.close()

@@ -367,7 +367,7 @@ class VehicleLink:
     __slots__ = ("_connected", "_dispatch", "_epoch", "_events", "_ever_connected", "_fast_position",
                  "_fast_setpoint", "_handled_ids", "_heartbeat", "_heartbeat_due", "_landed_state",
                  "_lost", "_mav", "_now", "_out", "_pending", "_pos", "_quiet_queue", "_round_trip",
-                 "_round_trips", "_row", "_row_write", "_seq", "_setpoint", "_skim_unhandled", "_status", "_table",
+                 "_round_trips", "_row", "_row_write", "_seq_at", "_seqs", "_setpoint", "_skim_unhandled", "_status", "_table",
                  "_text_chunks", "_timesync_asked", "_timesync_due", "_wrong_sysids", "agent_id",
                  "command_attempts", "command_timeout", "counters", "gcs_compid", "gcs_sysid",
                  "heartbeat_period", "last_heard", "link_timeout", "position_events", "position_rate_hz",
@@ -430,9 +430,12 @@ class VehicleLink:
         mav = mavlink2.MAVLink(None, srcSystem=gcs_sysid, srcComponent=gcs_compid)
         mav.robust_parsing = True  # garbage becomes BAD_DATA instead of an exception
         self._mav = mav
-        # The MAVLink seq of our next frame. Ours, not pymavlink's ``mav.seq`` (set from it
-        # before each pack): a tick's batch of setpoints then reads the link, not 300 more objects.
-        self._seq = 0
+        # The MAVLink seq of our next frame: ``_seqs[_seq_at]``. Ours, not pymavlink's ``mav.seq``
+        # (set from it before each pack), and kept in a byte array that a FleetSetpoints over
+        # this link shares with its other links: a tick's batch reads and advances them all in
+        # one numpy operation, and touches no link to do it.
+        self._seqs = bytearray(1)
+        self._seq_at = 0
         self._now: float | None = None  # the latest `now` any call passed
         self.signing_clock: SignatureClock | None = None
         self.signed: Final = secret is not None
@@ -778,6 +781,10 @@ class VehicleLink:
         if self.signing_clock is not None:
             self.signing_clock.close(self._mav)
 
+    def queue_frame(self, frame: bytes) -> None:
+        """Queue a frame packed elsewhere with this link's next sequence number (FleetSetpoints)."""
+        self._out.append(frame)
+
     @property
     def has_output(self) -> bool:
         """Is anything queued for :meth:`datagrams_to_send`?"""
@@ -1102,9 +1109,10 @@ class VehicleLink:
         clock = self.signing_clock
         if clock is not None:
             clock.advance(mav, self._now)
-        mav.seq = self._seq
+        seqs, at = self._seqs, self._seq_at
+        mav.seq = seqs[at]
         self._out.append(msg.pack(mav))
-        self._seq = (self._seq + 1) & 0xFF
+        seqs[at] = (seqs[at] + 1) & 0xFF
         self.counters.sent += 1
 
     def _send_setpoint(self, msg: Any) -> None:
@@ -1112,9 +1120,10 @@ class VehicleLink:
         if fast is None:
             self._send(msg)
             return
-        self._out.append(fast.pack(self._seq, msg.time_boot_ms, msg.type_mask, msg.x, msg.y, msg.z,
+        seqs, at = self._seqs, self._seq_at
+        self._out.append(fast.pack(seqs[at], msg.time_boot_ms, msg.type_mask, msg.x, msg.y, msg.z,
                                    msg.vx, msg.vy, msg.vz))
-        self._seq = (self._seq + 1) & 0xFF
+        seqs[at] = (seqs[at] + 1) & 0xFF
         self.counters.sent += 1
 
     def _take_events(self) -> list[Event]:
@@ -1133,6 +1142,13 @@ class FleetSetpoints:
     numbers, same counters; tests/test_fastpath.py), but packs them with one
     :class:`fastpath.SetpointBatch` instead of one struct pack per vehicle. Links that
     cannot take the fast path (signed ones) are packed one by one by their own method.
+
+    :meth:`pack_velocity_ned` is the same without the queueing: it hands the frames back
+    for the caller to put on the wire at once (``FleetTransport.wire``), in order, before
+    anything else is queued on those links; the links' counters follow at :meth:`settle`,
+    after the wire. The links' MAVLink sequence numbers live here from construction on (one
+    byte array, see ``VehicleLink._seqs``), so a batch reads and advances them without
+    touching a link.
     """
 
     def __init__(self, links: Sequence[VehicleLink]) -> None:
@@ -1143,16 +1159,38 @@ class FleetSetpoints:
         self._batch = fastpath.SetpointBatch(frames) if self._fast.any() else None
         # Each link's time_boot_ms origin (its first `now`; it never moves): NaN until it is set.
         self._epochs = np.array([math.nan if link._epoch is None else link._epoch for link in self.links])
+        seqs = bytearray(len(self.links))
+        for k, link in enumerate(self.links):
+            seqs[k] = link._seqs[link._seq_at]
+            link._seqs, link._seq_at = seqs, k
+        self._seqs = seqs
+        self._seq = np.frombuffer(seqs, dtype=np.uint8)  # the same bytes, as an array
+        self._counters = [link.counters for link in self.links]
+        self._unsettled: list[int] = []  # rows packed whose counters are not yet counted
 
     def set_velocity_ned(self, rows: np.ndarray, v_ned: np.ndarray, now: float) -> list[NonFiniteSetpoint]:
         """Queue ``v_ned[k]`` (m/s, NED, ``(n, 3)``) on ``links[rows[k]]``.
 
         A non-finite row queues nothing for its vehicle and comes back as a
         :class:`NonFiniteSetpoint` naming it; the other vehicles' setpoints are queued."""
+        packed, frames, refused = self.pack_velocity_ned(rows, v_ned, now)
+        links = self.links
+        for r, frame in zip(packed.tolist(), frames, strict=True):
+            links[r].queue_frame(frame)
+        self.settle()
+        return refused
+
+    def pack_velocity_ned(self, rows: np.ndarray, v_ned: np.ndarray, now: float
+                          ) -> tuple[np.ndarray, list[bytes], list[NonFiniteSetpoint]]:
+        """The frames of :meth:`set_velocity_ned`, not queued: ``(rows packed, frames,
+        refusals)``. ``frames[k]`` is for ``links[packed[k]]``, whose sequence number it has
+        already taken: send it before anything else that link queues. Signed links' frames
+        are queued on them as :meth:`set_velocity_ned` does, and are not among the frames."""
         rows = np.asarray(rows, dtype=np.intp)
         v_ned = np.asarray(v_ned, dtype=float).reshape(len(rows), 3)
         links = self.links
         refused: list[NonFiniteSetpoint] = []
+        self.settle()
         # float32 on the wire: what it cannot hold goes to the per-link path, which refuses it.
         finite = (np.abs(v_ned) <= _F32_MAX).all(axis=1)
         fast = self._fast[rows] & finite
@@ -1162,29 +1200,32 @@ class FleetSetpoints:
             except NonFiniteSetpoint as exc:
                 refused.append(exc)
         if self._batch is None or not fast.any():
-            return refused
+            return rows[:0], [], refused
         if not fast.all():
             rows, v_ned = rows[fast], v_ned[fast]
-        chosen = [links[r] for r in rows.tolist()]
-        seq = [link._seq for link in chosen]
         epochs = self._epochs[rows]
         unset = np.isnan(epochs)
         if unset.any():
             for k in np.flatnonzero(unset).tolist():
-                link = chosen[k]
+                link = links[int(rows[k])]
                 link._clock(now)  # what link._boot_ms does first: the first `now` is the origin
                 self._epochs[rows[k]] = link._epoch
             epochs = self._epochs[rows]
         # link._boot_ms(now) for every row at once: same float ops, same truncation toward zero.
         boot = ((now - epochs) * 1000.0).astype(np.int64) & 0xFFFFFFFF
-        frames = self._batch.pack(rows, np.array(seq, dtype=np.uint8), boot.astype(np.uint32),
-                                  TYPE_MASK_VELOCITY, np.zeros_like(v_ned), v_ned)
-        # Per link only what must be its own: the frame, the next seq, the counts. (Its `_now`
-        # is left alone: only a signed link reads it, and a signed link is never batched.)
-        for link, frame, after in zip(chosen, frames, [(s + 1) & 0xFF for s in seq], strict=True):
-            link._out.append(frame)
-            link._seq = after
-            counters = link.counters
-            counters.sent += 1
-            counters.setpoints_sent += 1
-        return refused
+        seq = self._seq[rows]
+        frames = self._batch.pack(rows, seq, boot.astype(np.uint32), TYPE_MASK_VELOCITY,
+                                  np.zeros_like(v_ned), v_ned)
+        self._seq[rows] = seq + 1  # uint8: wraps at 256, as each link's own does
+        # A link's `_now` is left alone: only a signed link reads it, and one is never batched.
+        self._unsettled = rows.tolist()
+        return rows, frames, refused
+
+    def settle(self) -> None:
+        """Count the last batch on its links (``counters.sent``, ``setpoints_sent``)."""
+        rows, self._unsettled = self._unsettled, []
+        counters = self._counters
+        for r in rows:
+            c = counters[r]
+            c.sent += 1
+            c.setpoints_sent += 1

@@ -38,14 +38,14 @@ from __future__ import annotations
 import asyncio
 import math
 import socket
-from collections.abc import Callable, Coroutine, Mapping
+from collections.abc import Callable, Coroutine, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any, Literal, TypeVar, cast
 
 from gcs_bearing.link import Event, SignatureRejected, VehicleLink
 
 __all__ = ["AddressConflict", "Endpoint", "FleetTransport", "SocketError", "TransportCounters",
-           "TransportError", "run_event_loop", "security_notice"]
+           "TransportError", "Wire", "run_event_loop", "security_notice"]
 
 T = TypeVar("T")
 Endpoint = tuple[Literal["udpin", "udpout"], str, int]
@@ -105,8 +105,9 @@ class TransportCounters:
 class _VehicleProtocol(asyncio.DatagramProtocol):
     """The socket of one vehicle; all logic is in the link."""
 
-    __slots__ = ("_conflicts", "_held", "_peer_task", "agent_id", "connected_socket", "counters", "endpoint",
-                 "fleet", "link", "peer", "peer_transport", "remote", "sock", "timer", "timer_at", "transport")
+    __slots__ = ("_conflicts", "_held", "_peer_task", "agent_id", "connected_socket", "counters", "direct",
+                 "endpoint", "fleet", "link", "peer", "peer_transport", "remote", "sock", "timer", "timer_at",
+                 "transport")
 
     def __init__(self, fleet: FleetTransport, agent_id: int, link: VehicleLink,
                  endpoint: Endpoint) -> None:
@@ -127,6 +128,14 @@ class _VehicleProtocol(asyncio.DatagramProtocol):
         self.timer: asyncio.TimerHandle | None = None
         self.timer_at = math.inf
         self._conflicts: set[Address] = set()
+        # A connected socket's ``send`` while a datagram may go straight to it (nothing held,
+        # no tap), else None: what FleetTransport.wire sends a tick's setpoints on.
+        self.direct: Callable[[bytes], int] | None = None
+
+    def _update_direct(self) -> None:
+        sock = self.peer if self.peer is not None else self.sock if self.connected_socket else None
+        ok = sock is not None and self.transport is not None and self._held is None
+        self.direct = sock.send if ok and self.fleet.on_datagram is None else None  # type: ignore[union-attr]
 
     # asyncio callbacks -------------------------------------------------------
 
@@ -135,6 +144,7 @@ class _VehicleProtocol(asyncio.DatagramProtocol):
         if self.connected_socket:
             peer = self.transport.get_extra_info("peername")
             self.remote = (peer[0], peer[1]) if peer else None
+        self._update_direct()
 
     def datagram_received(self, data: bytes, addr: tuple[str, int]) -> None:
         fleet = self.fleet
@@ -189,6 +199,7 @@ class _VehicleProtocol(asyncio.DatagramProtocol):
         self.transport = None
         self.sock = None
         self._close_peer()
+        self._update_direct()
 
     # the locked sender's own socket (udpin) ------------------------------------
 
@@ -246,10 +257,12 @@ class _VehicleProtocol(asyncio.DatagramProtocol):
             return
         self.peer_transport = transport
         self.peer = sock
+        self._update_direct()
 
     def _peer_lost(self) -> None:
         self.peer = None
         self.peer_transport = None
+        self._update_direct()
 
     def _close_peer(self) -> None:
         task, self._peer_task = self._peer_task, None
@@ -258,6 +271,7 @@ class _VehicleProtocol(asyncio.DatagramProtocol):
         transport, self.peer_transport, self.peer = self.peer_transport, None, None
         if transport is not None:
             transport.close()
+        self._update_direct()
 
     # ours ----------------------------------------------------------------------
 
@@ -275,6 +289,7 @@ class _VehicleProtocol(asyncio.DatagramProtocol):
         held = self._held
         if held is not None and not held.get_write_buffer_size():
             held = self._held = None  # drained: straight to the socket again
+            self._update_direct()
         # The locked vehicle's connected socket (udpin), else ours; nothing else is touched
         # per datagram unless a transport holds some (the tick reaches 300 of these, cold).
         peer = self.peer
@@ -290,8 +305,7 @@ class _VehicleProtocol(asyncio.DatagramProtocol):
                 except (BlockingIOError, InterruptedError):
                     # The kernel's buffer is full: the transport keeps it and sends it when it
                     # drains, and the ones after it queue behind it there.
-                    held = self._held = self.peer_transport if peer is not None else transport
-                    self._queue(held, data)
+                    held = self._hold(data)
                 except OSError as exc:  # ECONNREFUSED: an ICMP error for an earlier datagram
                     self.error_received(exc)
             else:
@@ -300,6 +314,14 @@ class _VehicleProtocol(asyncio.DatagramProtocol):
                 self._queue(held, data)
             if tap is not None:
                 tap("out", agent_id, data, now)
+
+    def _hold(self, data: bytes) -> asyncio.DatagramTransport:
+        """The kernel refused ``data``: the transport keeps it, and what follows, until it drains."""
+        held = self._held = self.peer_transport if self.peer is not None else self.transport
+        assert held is not None
+        self._update_direct()
+        self._queue(held, data)
+        return held
 
     def _queue(self, transport: asyncio.DatagramTransport, data: bytes) -> None:
         if transport is self.peer_transport or self.connected_socket:
@@ -359,6 +381,7 @@ class _VehicleProtocol(asyncio.DatagramProtocol):
         self._close_peer()
         if self.transport is not None:
             self.transport.close()
+        self._update_direct()
 
 
 class _PeerProtocol(asyncio.DatagramProtocol):
@@ -388,6 +411,37 @@ class _PeerProtocol(asyncio.DatagramProtocol):
     def connection_lost(self, exc: Exception | None) -> None:
         if self.owner.peer_transport is not None:
             self.owner._peer_lost()
+
+
+class Wire:
+    """A tick's frames straight onto the sockets: ``send(rows, frames)`` puts ``frames[k]`` on
+    vehicle ``rows[k]``'s socket now (``FleetTransport.wire``'s order).
+
+    It is :meth:`FleetTransport.send_all` for frames a link has not queued, without touching
+    the link: a frame goes to the socket where ``flush`` would send it at once. Where it
+    would not (no lock yet, a transport holding earlier datagrams, the tlog tap on, something
+    already queued on that link), the frame is queued on the link instead, behind what is
+    there, and the next flush sends it. Send errors end as flush's do."""
+
+    __slots__ = ("_protocols",)
+
+    def __init__(self, protocols: list[_VehicleProtocol]) -> None:
+        self._protocols = protocols
+
+    def send(self, rows: Sequence[int], frames: Sequence[bytes]) -> None:
+        protocols = self._protocols
+        for r, data in zip(rows, frames, strict=True):
+            p = protocols[r]
+            send = p.direct
+            if send is None or p.link.has_output:
+                p.link.queue_frame(data)
+                continue
+            try:
+                send(data)
+            except (BlockingIOError, InterruptedError):
+                p._hold(data)
+            except OSError as exc:  # ECONNREFUSED: an ICMP error for an earlier datagram
+                p.error_received(exc)
 
 
 class FleetTransport:
@@ -462,17 +516,21 @@ class FleetTransport:
                 sock.bind(infos[0][4])
             else:
                 sock.connect(infos[0][4])
+            # Ours before the loop has it: a vehicle already streaming is heard (and locked
+            # onto, which opens the connected second socket) as soon as the loop adopts it.
+            protocol.sock = sock
             await loop.create_datagram_endpoint(lambda: protocol, sock=sock)
             if scheme == "udpin":
                 # libuv (uvloop) sets SO_REUSEADDR on a socket it adopts: then another process
                 # that sets it too could bind our port and take the vehicle's datagrams.
                 sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 0)
         except OSError as exc:
+            protocol.sock = None
             if sock is not None:
                 sock.close()
             raise TransportError(f"vehicle {agent_id}: cannot open {scheme}://{host}:{port}: "
                                  f"{exc.strerror or exc}") from exc
-        protocol.sock = sock
+        protocol._update_direct()
         self._protocols[agent_id] = protocol
 
     def flush(self, agent_id: int) -> None:
@@ -499,6 +557,14 @@ class FleetTransport:
         now = self.now()
         for protocol in self._protocols.values():
             protocol.flush(now)
+
+    def wire(self, agents: Sequence[int]) -> Wire:
+        """A sender over these vehicles' sockets, in this order (after :meth:`start`)."""
+        missing = [a for a in agents if a not in self._protocols]
+        if missing:
+            raise TransportError(f"vehicles {missing}: no open socket (not in this fleet, or start() "
+                                 "has not been awaited)")
+        return Wire([self._protocols[a] for a in agents])
 
     def arm_all(self) -> None:
         """Move every link's timer to its ``next_timer()`` (commands queued since the last arm)."""

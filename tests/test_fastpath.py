@@ -73,8 +73,9 @@ def test_a_setpoint_batch_equals_each_vehicles_own_frames_byte_for_byte(targets,
     assert got == want  # rows with a zero coordinate frame are trimmed as pymavlink trims them
 
 
-@pytest.mark.parametrize("kept", [True, False], ids=["one-batch-for-the-run", "a-batch-per-tick"])
-def test_fleet_setpoints_queue_what_each_links_own_setpoint_would_queue(kept):
+@pytest.mark.parametrize(("kept", "packed"), [(True, False), (False, False), (True, True)],
+                         ids=["one-batch-for-the-run", "a-batch-per-tick", "packed-then-sent-by-the-caller"])
+def test_fleet_setpoints_queue_what_each_links_own_setpoint_would_queue(kept, packed):
     key = bytes(range(32))
 
     def fleet() -> list[VehicleLink]:  # two unsigned links, one signed, sysids reused
@@ -87,16 +88,28 @@ def test_fleet_setpoints_queue_what_each_links_own_setpoint_would_queue(kept):
     batched, single = fleet(), fleet()
     batch = FleetSetpoints(batched)
     v = np.array([[1.5, -2.0, 0.25], [0.0, 0.0, 0.0], [3.0, 1.0, -1.0]])
-    for tick in range(3):  # the sequence numbers advance in step
+    for tick in range(260):  # the sequence numbers advance in step, and wrap past 255 alike
         now = 2.0 + 0.0213 * tick
         if not kept:
             batch = FleetSetpoints(batched)
-        assert batch.set_velocity_ned(np.array([2, 0, 1]), v[[2, 0, 1]], now) == []
+        if packed:  # the daemon's way: the frames handed back, the counts after the wire
+            rows, frames, refused = batch.pack_velocity_ned(np.array([2, 0, 1]), v[[2, 0, 1]], now)
+            assert refused == [] and rows.tolist() == [0, 1]  # the signed link queued its own
+            for r, frame in zip(rows.tolist(), frames, strict=True):
+                batched[r].queue_frame(frame)
+            if tick % 2:
+                batch.settle()  # else the next pack settles first
+        else:
+            assert batch.set_velocity_ned(np.array([2, 0, 1]), v[[2, 0, 1]], now) == []
         for link, row in zip(single, v, strict=True):
             link.set_velocity_ned(row.tolist(), now)
+        if tick % 100 == 0 or tick > 250:
+            batched[0].poll(now + 1.0)  # a heartbeat of the link's own in between takes the next seq
+            single[0].poll(now + 1.0)
+    batch.settle()
     for a, b in zip(batched, single, strict=True):
         if a.signed:  # signatures carry a timestamp of their own: compare what the vehicle decodes
-            assert len(a.datagrams_to_send()) == len(b.datagrams_to_send()) == 3
+            assert len(a.datagrams_to_send()) == len(b.datagrams_to_send()) >= 260
         else:
             assert a.datagrams_to_send() == b.datagrams_to_send()
         assert a.counters == b.counters
