@@ -152,13 +152,15 @@ class FleetViews(Mapping[int, VehicleView]):
     """
 
     __slots__ = ("agents", "connected", "position", "velocity", "received_at", "mode", "armed", "landed",
-                 "link_quality", "round_trip", "_index", "_built")
+                 "link_quality", "round_trip", "_index", "_built", "_offboard", "_disarmed")
 
     def __init__(self, agents: Sequence[int], *, connected: np.ndarray, position: np.ndarray,
                  velocity: np.ndarray, received_at: np.ndarray, mode: Sequence[str | None],
                  armed: Sequence[bool | None], landed: Sequence[bool | None], link_quality: np.ndarray,
-                 round_trip: np.ndarray, index: Mapping[int, int] | None = None) -> None:
-        """``index``: ``{agent: row}`` of ``agents`` when the caller keeps one (it is only read)."""
+                 round_trip: np.ndarray, index: Mapping[int, int] | None = None,
+                 offboard: np.ndarray | None = None, disarmed: np.ndarray | None = None) -> None:
+        """``index``: ``{agent: row}`` of ``agents`` when the caller keeps one (it is only read);
+        ``offboard``/``disarmed``: :attr:`offboard` and :attr:`disarmed` when the caller has them."""
         self.agents = tuple(agents)
         self.connected = connected  # (N,) bool
         self.position = position  # (N, 3) ENU m
@@ -171,6 +173,22 @@ class FleetViews(Mapping[int, VehicleView]):
         self.round_trip = round_trip  # (N,) s
         self._index = {a: k for k, a in enumerate(self.agents)} if index is None else index
         self._built: dict[int, VehicleView] = {}
+        self._offboard = offboard
+        self._disarmed = disarmed
+
+    @property
+    def offboard(self) -> np.ndarray:
+        """``(N,)`` bool: the mode is OFFBOARD."""
+        if self._offboard is None:
+            self._offboard = np.array([m == "OFFBOARD" for m in self.mode], dtype=bool)
+        return self._offboard
+
+    @property
+    def disarmed(self) -> np.ndarray:
+        """``(N,)`` bool: known to be disarmed (an unknown state is not)."""
+        if self._disarmed is None:
+            self._disarmed = np.array([a is False for a in self.armed], dtype=bool)
+        return self._disarmed
 
     @classmethod
     def of(cls, views: Mapping[int, VehicleView], agents: Sequence[int]) -> FleetViews:
@@ -611,6 +629,7 @@ class Coordinator:
         self.below_since: float | None = None
         self.stats = _Stats()
         self._unsettled: np.ndarray | None = None  # positions (N, d) whose min distance settle() takes
+        self._unsettled_sent: np.ndarray | None = None  # commands (N_f, d) whose largest norm settle() takes
         self.last_report: TickReport | None = None
         self.events: list[str] = []  # human-readable state changes, drained by the shell
         sf = mission.safety  # separation, geofence, telemetry quality (safety.py; README Failsafes)
@@ -879,8 +898,7 @@ class Coordinator:
         out: list[tuple[int, str]] = []
         fleet = FleetViews.of(views, self.agent_ids)
         age = now - fleet.received_at  # NaN: never received
-        offboard = np.array([m == "OFFBOARD" for m in fleet.mode], dtype=bool)
-        disarmed = np.array([a is False for a in fleet.armed], dtype=bool)
+        offboard, disarmed = fleet.offboard, fleet.disarmed
         flagged = ~fleet.connected | ~(age <= timeout) | ~offboard | disarmed
         for k in np.flatnonzero(flagged).tolist():  # the first reason of each, in agent order
             agent = fleet.agents[k]
@@ -953,9 +971,12 @@ class Coordinator:
             # would steer from where the fleet was): that follower gets zero velocity this tick.
             # Only staleness beyond control.link_timeout holds the fleet (see _problems).
             fresh = now - command_stamp <= self.command_max_age
-            sent[fresh] = u[fresh]
-            # -inf: no command yet; NaN: another coordinator's follower, nothing is sent to it from here.
-            self.stale_commands += int((np.isfinite(command_stamp) & ~fresh).sum())
+            if fresh.all():
+                sent = u
+            else:
+                sent = np.where(fresh[:, None], u, 0.0)
+                # -inf: no command yet; NaN: another coordinator's follower, nothing is sent to it from here.
+                self.stale_commands += int((np.isfinite(command_stamp) & ~fresh).sum())
             sent = saturate(sent, ctl.max_speed)  # ||u_i|| <= max_speed; non-finite rows become 0
             if ctl.integral > 0:
                 # A stale follower flies nothing, its integral term included (which it keeps).
@@ -1057,7 +1078,7 @@ class Coordinator:
         if np.isfinite(p).all():
             self._unsettled = p  # its min distance is taken in settle(), off the tick's critical path
         if sent.size:
-            s.max_command = max(s.max_command, float(np.linalg.norm(sent, axis=1).max()))
+            self._unsettled_sent = sent  # its largest norm is taken in settle(), too
         self.last_report = TickReport(now, t, self.phase, p, age, beta, sent, xi, xi_norm_f, command_age)
         tol = self.mission.control.tolerance
         if math.isfinite(xi_norm_f) and xi_norm_f < tol:
@@ -1071,11 +1092,14 @@ class Coordinator:
 
         Nothing the tick sends depends on them, so the daemon calls this once the tick's
         setpoints are on the wire; the next tick and :meth:`summary` call it too."""
-        p = self._unsettled
+        p, sent = self._unsettled, self._unsettled_sent
+        s = self.stats
         if p is not None:
             self._unsettled = None
-            s = self.stats
             s.min_distance = min(s.min_distance, float(formation.min_distance(p)))
+        if sent is not None:
+            self._unsettled_sent = None
+            s.max_command = max(s.max_command, float(np.linalg.norm(sent, axis=1).max()))
 
     def _check_end(self, now: float, t: float) -> list[Action]:
         ctl = self.mission.control
@@ -1293,7 +1317,8 @@ class Daemon:
         fleet = FleetViews(
             table.agents, connected=table.connected.copy(), position=enu[:, :3], velocity=enu[:, 3:],
             received_at=state[:, 6].copy(), mode=table.mode, armed=table.armed, landed=table.landed,
-            link_quality=table.quality.copy(), round_trip=table.round_trip.copy(), index=table.index)
+            link_quality=table.quality.copy(), round_trip=table.round_trip.copy(), index=table.index,
+            offboard=table.offboard.copy(), disarmed=table.disarmed.copy())
         if self.peers is None:
             return fleet
         # The whole fleet in the coordinator's order: our links' rows, then the peers' states.

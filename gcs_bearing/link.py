@@ -578,6 +578,8 @@ class VehicleLink:
         table.mode[row] = None if st is None else st.mode
         table.armed[row] = None if st is None else st.armed
         table.landed[row] = None if st is None or st.landed_state is None else st.landed_state == 1
+        table.offboard[row] = st is not None and st.mode == "OFFBOARD"
+        table.disarmed[row] = st is not None and st.armed is False
 
     def _note_quality(self) -> None:
         table = self._table

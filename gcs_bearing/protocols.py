@@ -267,6 +267,20 @@ def saturate(u: np.ndarray, max_speed: float | None) -> np.ndarray:
     (..., d) commands, m/s, finite.
     """
     u = np.asarray(u, dtype=float)
+    if max_speed is not None and max_speed > 0 and u.size:
+        # The common case first, in a third of the operations (a tick runs this cold): every
+        # ‖u_i‖² is finite, so nothing is NaN or inf and nothing overflows, and the plain
+        # norm serves. It agrees with the scaled path to rounding (tests/test_protocols.py).
+        n2 = np.einsum("...k,...k->...", u, u)
+        if np.isfinite(n2).all():
+            n = np.sqrt(n2)
+            factor = np.divide(max_speed, n, out=np.ones_like(n), where=n > max_speed)
+            return u * factor[..., None]
+    return _saturate_scaled(u, max_speed)
+
+
+def _saturate_scaled(u: np.ndarray, max_speed: float | None) -> np.ndarray:
+    """:func:`saturate` for any input: NaN/inf rows to zero, norms taken overflow-safe."""
     finite = np.isfinite(u).all(axis=-1, keepdims=True)
     u = np.where(finite, u, 0.0)
     if max_speed is None:

@@ -96,10 +96,15 @@ class BearingSensor:
         eta = p[self._j] - p[self._i]  # (E, d), η_ij = p_j − p_i
         length = np.sqrt(np.einsum("ed,ed->e", eta, eta))
         valid = np.isfinite(length) & (length >= self.min_length)
-        safe = np.where(valid, length, 1.0)
-        beta = np.where(valid[:, None], eta / safe[:, None], 0.0)
         stamp = np.minimum(t[self._i], t[self._j])
-        stamp = np.where(valid & ~np.isnan(stamp), stamp, -np.inf)
+        if valid.all():  # the common case, in fewer operations (a tick runs this cold)
+            beta = eta / length[:, None]
+            if np.isnan(stamp).any():
+                stamp = np.where(np.isnan(stamp), -np.inf, stamp)
+        else:
+            safe = np.where(valid, length, 1.0)
+            beta = np.where(valid[:, None], eta / safe[:, None], 0.0)
+            stamp = np.where(valid & ~np.isnan(stamp), stamp, -np.inf)
         for a in (beta, stamp, valid):
             a.setflags(write=False)  # a measurement is a value: frozen all the way down
         return Bearings(pairs=self.pairs, beta=beta, stamp=stamp, follower_of=self.follower_of, valid=valid)

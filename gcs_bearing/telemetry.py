@@ -32,8 +32,8 @@ _ROW = struct.Struct("<8d")
 class TelemetryTable:
     """The latest of each vehicle's position, velocity, link state and status, one row each."""
 
-    __slots__ = ("_buffer", "agents", "armed", "connected", "index", "landed", "mode", "quality",
-                 "round_trip", "state")
+    __slots__ = ("_buffer", "agents", "armed", "connected", "disarmed", "index", "landed", "mode", "offboard",
+                 "quality", "round_trip", "state")
 
     def __init__(self, agents: Sequence[int]) -> None:
         self.agents = tuple(int(a) for a in agents)
@@ -49,6 +49,9 @@ class TelemetryTable:
         self.mode: list[str | None] = [None] * n
         self.armed: list[bool | None] = [None] * n
         self.landed: list[bool | None] = [None] * n
+        # The same status as the tick's checks read it: mode == "OFFBOARD", armed is False.
+        self.offboard = np.zeros(n, dtype=bool)
+        self.disarmed = np.zeros(n, dtype=bool)
 
     def __len__(self) -> int:
         return len(self.agents)

@@ -225,6 +225,19 @@ def test_saturation_turns_a_non_finite_command_into_hover():
     assert np.isfinite(saturate(u, None)).all()
 
 
+@settings(max_examples=300, deadline=None)
+@given(arrays(np.float64, st.tuples(st.integers(1, 6), st.integers(1, 3)),
+              elements=st.floats(-1e150, 1e150, allow_nan=False) | st.sampled_from([0.0, 1.0, -2.5])),
+       st.floats(min_value=1e-3, max_value=1e3))
+def test_saturation_of_finite_commands_agrees_with_the_overflow_safe_path(u, limit):
+    from gcs_bearing.protocols import _saturate_scaled
+
+    fast, safe = saturate(u, limit), _saturate_scaled(u, limit)
+    np.testing.assert_allclose(fast, safe, rtol=1e-14, atol=0.0)
+    inside = np.linalg.norm(u, axis=-1) <= limit
+    np.testing.assert_array_equal(fast[inside], u[inside])  # a command within the limit is flown as is
+
+
 @settings(max_examples=200, deadline=None)
 @given(arrays(np.float64, (4, 3), elements=st.floats(allow_nan=True, allow_infinity=True, width=64)),
        st.floats(min_value=1e-3, max_value=1e3))

@@ -144,3 +144,22 @@ def test_bearings_are_unit_and_follow_the_geometry_for_random_fleets(seed: int) 
     for (i, j), k in rows.items():
         if (j, i) in rows:
             np.testing.assert_allclose(b.beta[k], -b.beta[rows[(j, i)]])
+
+
+@settings(max_examples=100, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.floats(0.0, 1.0))
+def test_a_missing_stamp_makes_only_its_agents_edges_stale_and_keeps_their_bearings(seed: int, p_nan: float
+                                                                                    ) -> None:
+    geo = load_mission(CONFIGS / "case1.yaml").geometry()
+    sensor = BearingSensor(geo)
+    rng = np.random.default_rng(seed)
+    p = rng.normal(scale=20.0, size=(geo.n, geo.d))
+    t = rng.uniform(0, 5, size=geo.n)
+    t[rng.random(geo.n) < p_nan] = np.nan  # a stamp not known (an agent never heard)
+    b = sensor.measure(p, t)
+    assert b.all_valid  # every geometry is fine: the bearings stand
+    np.testing.assert_allclose(np.linalg.norm(b.beta, axis=1), 1.0)
+    i, j = sensor.pairs[:, 0], sensor.pairs[:, 1]
+    unknown = np.isnan(t[i]) | np.isnan(t[j])
+    assert np.isneginf(b.stamp[unknown]).all()
+    np.testing.assert_array_equal(b.stamp[~unknown], np.minimum(t[i], t[j])[~unknown])

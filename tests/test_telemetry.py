@@ -27,13 +27,16 @@ def row_from_link(link: VehicleLink) -> dict[str, object]:
         "landed": None if status is None or status.landed_state is None else status.landed_state == 1,
         "quality": math.nan if quality is None else quality,
         "round_trip": math.nan if link.round_trip is None else link.round_trip,
+        "offboard": status is not None and status.mode == "OFFBOARD",
+        "disarmed": status is not None and status.armed is False,
     }
 
 
 def row_of(table: TelemetryTable, k: int) -> dict[str, object]:
     return {"state": table.state[k, :7].tolist(), "connected": bool(table.connected[k]), "mode": table.mode[k],
             "armed": table.armed[k], "landed": table.landed[k], "quality": float(table.quality[k]),
-            "round_trip": float(table.round_trip[k])}
+            "round_trip": float(table.round_trip[k]), "offboard": bool(table.offboard[k]),
+            "disarmed": bool(table.disarmed[k])}
 
 
 def same(a: dict[str, object], b: dict[str, object]) -> bool:
@@ -167,7 +170,7 @@ def test_a_row_outside_the_table_is_refused_naming_the_vehicle():
 
 
 def test_the_daemons_views_are_its_links_state_in_enu():
-    from gcs_bearing.coordinator import Daemon
+    from gcs_bearing.coordinator import Daemon, FleetViews
     from gcs_bearing.mission import parse_mission
     from test_coordinator import CONFIGS
 
@@ -187,6 +190,11 @@ def test_the_daemons_views_are_its_links_state_in_enu():
     assert views.received_at[2] == 4.0 and np.isnan(views.received_at[[0, 1, 3, 4, 5]]).all()
     assert views.connected.tolist() == [False, False, True, False, False, False]
     assert views.mode[4] == "OFFBOARD" and views.armed[4] is True and views.landed[4] is True
+    assert views.offboard.tolist() == [False] * 4 + [True, False] and not views.disarmed.any()
+    links[3].status = VehicleStatus(0, "HOLD", False, 4, 1)
+    assert daemon.views().disarmed.tolist() == [False] * 3 + [True, False, False]
+    built = FleetViews.of({a: views[a] for a in views}, views.agents)  # from VehicleViews: the same
+    assert built.offboard.tolist() == views.offboard.tolist() and not built.disarmed.any()
     assert views.round_trip[5] == 0.01
     before = views.position.copy()
     links[2].position = LocalPosition(11, (9.0, 9.0, 9.0), (0.0, 0.0, 0.0), 5.0)
