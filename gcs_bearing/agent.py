@@ -99,6 +99,8 @@ class BatchedControllers:
                                      for k, c in enumerate(self.controllers)]) if rows else np.zeros(0, np.intp)
         self.ij = np.array([(c.follower, j) for c in self.controllers for j in c.neighbours],
                            dtype=np.int64).reshape(-1, 2)
+        for array in (self.beta_star, self.owner):
+            array.setflags(write=False)  # fixed for the batch's life (edge_sum keeps its plan by it)
         self.law = self.controllers[0].law if self.controllers else None
         self._bound = BoundMemo(self.law) if self.law is not None else None
 

@@ -58,14 +58,21 @@ class UnknownLawError(ValueError):
 # --------------------------------------------------------------------------- helpers
 
 _SUM_CACHE: dict[tuple[bytes, int], tuple[np.ndarray | None, np.ndarray, np.ndarray]] = {}
+_LAST_PLAN: list[tuple[np.ndarray, int, tuple[np.ndarray | None, np.ndarray, np.ndarray]] | None] = [None]
 
 
 def _sum_plan(owner: np.ndarray, n_followers: int) -> tuple[np.ndarray | None, np.ndarray, np.ndarray]:
     """How to sum edges per follower (cached per ``owner``): the edge order that groups them
     by follower (None: already grouped), where each non-empty group starts, and which
     followers have one."""
-    owner = np.asarray(owner, dtype=np.intp)
-    key = (owner.tobytes(), int(n_followers))
+    last = _LAST_PLAN[0]
+    # The same read-only array as last time (a batch's own, every tick): no key to build
+    # (hashing the bytes of 900 edges is most of the lookup, and a tick runs it cold).
+    if last is not None and last[0] is owner and last[1] == n_followers:
+        return last[2]
+    array = np.asarray(owner, dtype=np.intp)
+    key = (array.tobytes(), int(n_followers))
+    owner_in, owner = owner, array
     plan = _SUM_CACHE.get(key)
     if plan is None:
         if owner.size and (owner.min() < 0 or owner.max() >= n_followers):
@@ -79,6 +86,8 @@ def _sum_plan(owner: np.ndarray, n_followers: int) -> tuple[np.ndarray | None, n
         if len(_SUM_CACHE) > 64:
             _SUM_CACHE.clear()
         _SUM_CACHE[key] = plan
+    if isinstance(owner_in, np.ndarray) and not owner_in.flags.writeable:
+        _LAST_PLAN[0] = (owner_in, n_followers, plan)
     return plan
 
 

@@ -84,6 +84,20 @@ def test_an_edge_sum_is_the_one_hot_matrix_product_for_any_owners(data, n_follow
     np.testing.assert_allclose(got, one_hot @ terms, rtol=1e-12, atol=1e-6)
 
 
+def test_an_edge_sum_over_read_only_owners_in_turn_uses_each_ones_grouping():
+    # A read-only owner is remembered by identity (a batch's own, every tick): in turn with
+    # another, or with the same numbers in a writable array, each sum is still its own.
+    first, second = np.array([0, 0, 1, 2, 2, 2], dtype=np.intp), np.array([2, 1, 1, 0, 0, 1], dtype=np.intp)
+    for a in (first, second):
+        a.setflags(write=False)
+    terms = np.arange(12, dtype=float).reshape(6, 2)
+    want = {id(a): np.stack([terms[a == k].sum(axis=0) for k in range(3)]) for a in (first, second)}
+    for a in (first, second, second, first, first.copy(), second):
+        key = id(first) if np.array_equal(a, first) else id(second)
+        np.testing.assert_array_equal(protocols.edge_sum(terms, a, 3), want[key])
+    np.testing.assert_array_equal(protocols.edge_sum(terms, first, 4)[3], [0.0, 0.0])  # another N_f: its own
+
+
 def test_a_sum_per_follower_collects_exactly_its_own_edges(case3):
     _, g, _, owner, _ = case3
     E = owner.shape[0]
