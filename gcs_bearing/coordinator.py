@@ -887,6 +887,8 @@ class Coordinator:
     def _measure(self, p: np.ndarray, stamps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """β_ij for every follower edge, from the bearing sensor (sensor.py)."""
         b = self.sensor.measure(p, stamps)
+        if b.all_valid:
+            return b.beta, b.stamp
         # An undefined bearing (coincident ends, unknown position) is stamped -inf by the
         # sensor, so its follower's command is stale and the fleet holds.
         return np.where(b.valid[:, None], b.beta, np.nan), b.stamp
