@@ -218,6 +218,7 @@ def coordinator_child(mission_path: str, out: str, warmup: float, seconds: float
         })
         if os.environ.get("LOOP_DUMP"):
             result["ttw_series_ms"] = ttw
+            result["parts_series_ms"] = [[x * 1e3 for x in part] for part in parts]
     Path(out).write_text(json.dumps(result))
 
 

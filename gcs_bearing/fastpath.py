@@ -115,6 +115,7 @@ class SetpointBatch:
         self._template = template
         # A payload ending in zero bytes is trimmed (MAVLink 2): only those rows go one by one.
         self._untrimmed = template["coordinate_frame"] != 0
+        self._all_untrimmed = bool(self._untrimmed.all())  # the usual fleet: nothing to check per tick
         self._extra = int(_SP.crc_extra)
         assert self._LAYOUT.itemsize == _HEAD.size + _SP_BODY.size + _CRC.size
 
@@ -138,6 +139,8 @@ class SetpointBatch:
         out["crc"] = [crc(data[i + 1:i + size - 1], 0xFFFF) for i in range(0, len(data), size)]
         data = out.tobytes()
         frames = [data[i:i + size] for i in range(0, len(data), size)]
+        if self._all_untrimmed:
+            return frames
         untrimmed = self._untrimmed[rows]
         if not untrimmed.all():
             for k in np.flatnonzero(~untrimmed).tolist():
