@@ -140,8 +140,11 @@ def coordinator_child(mission_path: str, out: str, warmup: float, seconds: float
     bus = BusControllers(mission, batched=os.environ.get("LOOP_BUS", "batched") != "subscriptions",
                          followers=owned)
     config = SequenceConfig(discovery_timeout=60.0, prepare_timeout=180.0, max_attempts=30)
+    # `run`'s tick rehearsal (Daemon.rehearse_lead) by default; LOOP_REHEARSE_MS=0 turns it off.
+    lead_ms = os.environ.get("LOOP_REHEARSE_MS")
+    lead = {} if lead_ms is None else {"rehearse_lead": float(lead_ms) / 1e3 if float(lead_ms) > 0 else None}
     daemon = Daemon(mission, until=warmup + seconds + 1.0, bus=bus, keep_stats=True, config=config,
-                    owned=owned)
+                    owned=owned, **lead)
     st = daemon.stats
 
     def snapshot() -> dict[str, Any]:
@@ -184,7 +187,9 @@ def coordinator_child(mission_path: str, out: str, warmup: float, seconds: float
     finally:
         bus.close()
     result: dict[str, Any] = {"loop": loop_kind, "bus": "batched" if bus.batched else "subscriptions",
+                              "rehearse_lead_ms": None if daemon.rehearse_lead is None else daemon.rehearse_lead * 1e3,
                               "exit": summary.exit_code, "reason": summary.reason,
+                              "gc_collections": st.gc_collections, "gc_ms": st.gc_s * 1e3,
                               "formation_error": summary.formation_error}
     if a is not None and b is not None:
         wall = b["wall"] - a["wall"]

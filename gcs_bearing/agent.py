@@ -459,6 +459,13 @@ class BusControllers:
         self._latest_stale = True
         return u, stamp
 
+    def rehearse_rows(self, beta: np.ndarray, t: float) -> np.ndarray | None:
+        """Batched: the u ``(N_f, d)`` :meth:`publish_rows` would compute, with nothing put on the
+        bus and nothing kept (Coordinator.rehearse); None when not batched or not this layout."""
+        if self.batch is None or beta.shape[0] != self.batch.owner.shape[0]:
+            return None
+        return self.batch.rows(beta, t)
+
     def _publish_batched(self, bearings: Sequence[FollowerBearings]) -> None:
         """Embedded, batched: every β_ij on its key, the laws in one call, every u_i on ``cmd/<i>``."""
         assert self.batch is not None

@@ -921,6 +921,30 @@ class Coordinator:
                 out.append((self.vehicles[nl + k].agent, "controller command stale"))
         return out
 
+    def rehearse(self, now: float, views: Mapping[int, VehicleView]) -> None:
+        """Run a forming tick's arithmetic on ``views`` at ``now`` and throw it away.
+
+        It changes nothing. The daemon calls it just before each tick: on this VM a tick's
+        numpy and Python run 2-10x slower when nothing has run them for the 17 ms since the
+        last tick, and the real tick then finds them warm (Daemon, ``rehearse_lead``).
+        Only the pure parts: positions, bearings, the law (when the bus computes it in
+        this process, :meth:`BusControllers.rehearse_rows`), saturation, the checks and
+        the formation error."""
+        if self.phase is not Phase.FORMING:
+            return
+        ctl = self.mission.control
+        geo = self.geometry
+        views = FleetViews.of(views, self.agent_ids)
+        p, age, ahead = self._positions(views, now)
+        beta, edge_stamp = self._measure(ahead, now - np.maximum(age - 2.0 / float(ctl.rate_hz), 0.0))
+        rehearse_rows = getattr(self.bus, "rehearse_rows", None)
+        if self._row_bus and self._owns_all and rehearse_rows is not None:
+            u = rehearse_rows(beta, self.mission_time(now))
+            if u is not None:
+                saturate(u, ctl.max_speed)
+        self._problems(now, views, np.full(geo.n_followers, now))
+        formation.formation_error(p, geo.p_star, geo.n_leaders)
+
     def _step_forming(self, now: float, views: Mapping[int, VehicleView]) -> list[Action]:
         ctl = self.mission.control
         geo = self.geometry
@@ -1178,6 +1202,7 @@ class DaemonStats:
     """What the benchmark reads: per tick, the cost and the freshness of the loop."""
 
     ticks: int = 0
+    rehearsals: int = 0  # ticks rehearsed before they ran (Daemon.rehearse_lead)
     overruns: int = 0  # ticks that ended after the next was due (missed ticks are skipped)
     tick_to_wire: list[float] = field(default_factory=list)  # wall s from tick start to last sendto
     # The same ticks split: wall s in views + step, in _execute (packing), in the sends.
@@ -1221,9 +1246,13 @@ class Daemon:
     def __init__(self, mission: Mission, *, until: float | None = None, speed: float = 1.0,
                  bus: ControllerBus | None = None, config: SequenceConfig | None = None,
                  view: object | None = None, tlog: object | None = None, recorder: object | None = None,
-                 keep_stats: bool = False, owned: Collection[int] | None = None) -> None:
+                 keep_stats: bool = False, owned: Collection[int] | None = None,
+                 rehearse_lead: float | None = 0.002) -> None:
         """``owned``: fly only these agents' links (``run --owns``); the others' states come
-        from their coordinators over the bus (peers.py), which needs ``bus.session``."""
+        from their coordinators over the bus (peers.py), which needs ``bus.session``.
+        ``rehearse_lead``: this many seconds (wall) before each forming tick, run the tick's
+        arithmetic once on the latest telemetry and discard it (Coordinator.rehearse), so the
+        tick itself runs on warm caches; None: never."""
         self.mission = mission
         self.speed = float(speed)
         self.bus = bus if bus is not None else EmbeddedControllers(make_controllers(mission))
@@ -1245,6 +1274,9 @@ class Daemon:
         self.tlog = tlog
         self.recorder = recorder
         self.keep_stats = keep_stats
+        if rehearse_lead is not None and not (math.isfinite(rehearse_lead) and rehearse_lead > 0):
+            raise ValueError(f"rehearse_lead must be a positive number of seconds or None, got {rehearse_lead}")
+        self.rehearse_lead = rehearse_lead
         self.stats = DaemonStats()
         self._pending: list[Action] = []
         self._finished: Finished | None = None
@@ -1389,6 +1421,12 @@ class Daemon:
             except NonFiniteSetpoint as exc:  # the coordinator never builds one; belt and braces
                 self.coord._note(f"warning: {exc}")
 
+    def _rehearse(self, now: float) -> None:
+        """The coming tick's work, done once and discarded (see ``rehearse_lead``)."""
+        if self.peers is not None:  # views() would drain the peers' bus: not pure
+            return
+        self.coord.rehearse(now, self.views())
+
     def _drain_events(self) -> None:
         view = self.view
         for text in self.coord.drain_events():
@@ -1468,6 +1506,17 @@ class Daemon:
                         # the vehicles); stay on the period grid.
                         stats.overruns += 1
                         next_tick += period * math.ceil(late / period)
+                    lead = self.rehearse_lead
+                    if lead is not None and coord.phase is Phase.FORMING:
+                        wait = (next_tick - clock()) / self.speed - lead
+                        if wait > 0.0:
+                            await asyncio.sleep(wait)
+                            try:
+                                self._rehearse(next_tick)
+                                stats.rehearsals += 1
+                            except Exception as exc:  # an optimisation: never worth a flight
+                                self.rehearse_lead = None
+                                coord._note(f"warning: tick rehearsal off ({type(exc).__name__}: {exc})")
                     await asyncio.sleep(max(0.0, (next_tick - clock()) / self.speed))
             # Give the final Hold commands a moment to be acknowledged on the wire.
             self.transport.flush_all()

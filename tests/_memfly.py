@@ -78,12 +78,15 @@ class MemoryFlight:
             elif isinstance(act, co.RequestHold):
                 link.set_mode_hold(now)
 
-    def fly(self, t_max: float, *, on_tick=None, exchange_hz: float = 500.0) -> co.Finished:
-        """Tick at control.rate_hz, exchange datagrams at ``exchange_hz`` in between."""
+    def fly(self, t_max: float, *, on_tick=None, exchange_hz: float = 500.0, rehearse: bool = False) -> co.Finished:
+        """Tick at control.rate_hz, exchange datagrams at ``exchange_hz`` in between
+        (``rehearse``: Coordinator.rehearse before each tick, as the daemon does)."""
         period = 1.0 / self.mission.control.rate_hz
         sub = max(1, round(period * exchange_hz))
         now = 0.0
         for _ in range(int(t_max / period) + 1):
+            if rehearse:
+                self.coord.rehearse(now, self.views())
             actions = self.pending + self.coord.step(now, self.views())
             self.pending = []
             if on_tick is not None:

@@ -84,3 +84,41 @@ def test_a_vehicle_gone_silent_holds_the_fleet_and_ends_with_exit_3_after_grace(
     # Every follower that still answers ended in Hold at its held point.
     for agent in (3, 4, 5):
         assert flight.links[agent].status.mode == "HOLD"
+
+
+def test_rehearsing_every_tick_changes_nothing_the_fleet_is_sent():
+    # The daemon runs each tick's arithmetic once before the tick (to warm it) and throws
+    # it away: two flights, one rehearsed before every tick, send the same bytes' worth.
+    import time
+
+    from gcs_bearing.agent import BusControllers
+    from gcs_bearing.mission import Bus
+
+    def flight(rehearse: bool):  # batched controllers: the law itself is rehearsed too
+        mission = case3().model_copy(update={"bus": Bus(prefix=f"test/rehearse{time.monotonic_ns()}")})
+        bus = BusControllers(mission, batched=True)
+        try:
+            f = MemoryFlight(mission, until=5.0, bus=bus)
+            done = f.fly(40.0, rehearse=rehearse)
+            return f, done
+        finally:
+            bus.close()
+
+    (plain, done_plain), (rehearsed, done_rehearsed) = flight(False), flight(True)
+    assert done_plain.code == done_rehearsed.code == 0
+    assert len(plain.sent) == len(rehearsed.sent) > 100
+    for (t1, a1), (t2, a2) in zip(plain.sent, rehearsed.sent, strict=True):
+        assert t1 == t2 and type(a1) is type(a2) and getattr(a1, "agent", None) == getattr(a2, "agent", None)
+        for field in ("velocity", "position"):
+            if hasattr(a1, field):
+                np.testing.assert_array_equal(getattr(a1, field), getattr(a2, field))
+    assert plain.coord.summary().as_dict() == rehearsed.coord.summary().as_dict()
+
+
+def test_a_rehearsal_lead_that_is_not_a_positive_time_is_refused():
+    import pytest
+
+    for bad in (0.0, -0.002, float("nan"), float("inf")):
+        with pytest.raises(ValueError, match="rehearse_lead must be a positive number of seconds or None"):
+            co.Daemon(case3(), rehearse_lead=bad)
+    assert co.Daemon(case3(), rehearse_lead=None).rehearse_lead is None

@@ -218,6 +218,31 @@ def test_case3_at_50hz_forms_below_015_with_saturated_commands_and_a_readable_tl
     assert {"trajectories.png", "errors.png", "inputs.png"} <= pngs, pngs
 
 
+def test_the_daemon_rehearses_each_forming_tick_and_the_fleet_still_forms(tmp_path, children):
+    # `run`'s loop runs each forming tick's arithmetic ~2 ms early and throws it away (a warm
+    # tick is 2-3x faster on this VM); the flight is the same. In process, batched controllers,
+    # so the law itself is rehearsed (the in-memory flights check that nothing changes).
+    import asyncio
+
+    from gcs_bearing.agent import BusControllers
+    from gcs_bearing.coordinator import Daemon
+    from gcs_bearing.mission import load_mission
+
+    path, _ = mission_copy(tmp_path, "case3-mavlink.yaml")
+    children.sim(path, SPEED, log=tmp_path / "sim.err")
+    mission = load_mission(path)
+    bus = BusControllers(mission, batched=True, speed=SPEED)
+    try:
+        daemon = Daemon(mission, until=12.0, speed=SPEED, bus=bus)
+        summary = asyncio.run(daemon.run())
+    finally:
+        bus.close()
+    assert summary.exit_code == 0, summary.reason
+    assert summary.formation_error < 0.5
+    forming = 12.0 * mission.control.rate_hz  # ticks while forming; the earlier phases are not rehearsed
+    assert 0.8 * forming <= daemon.stats.rehearsals <= daemon.stats.ticks, (daemon.stats.rehearsals, forming)
+
+
 def test_case3_at_200hz_forms_below_005(tmp_path, children):
     # The thin layer a 200 Hz loop allows (README "MAVLink-ready missions"), without the 50 Hz
     # file's integral term: with it (k_I 2-3) this layer held 0.056-0.093 m, not below 0.05.
