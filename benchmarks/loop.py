@@ -140,7 +140,8 @@ def coordinator_child(mission_path: str, out: str, warmup: float, seconds: float
     bus = BusControllers(mission, batched=os.environ.get("LOOP_BUS", "batched") != "subscriptions",
                          followers=owned)
     config = SequenceConfig(discovery_timeout=60.0, prepare_timeout=180.0, max_attempts=30)
-    # `run`'s tick rehearsal (Daemon.rehearse_lead) by default; LOOP_REHEARSE_MS=0 turns it off.
+    # `run`'s tick rehearsal by default (Daemon.rehearse_lead "auto": on from 150 vehicles);
+    # LOOP_REHEARSE_MS=0 turns it off, a positive value turns it on with that lead.
     lead_ms = os.environ.get("LOOP_REHEARSE_MS")
     lead = {} if lead_ms is None else {"rehearse_lead": float(lead_ms) / 1e3 if float(lead_ms) > 0 else None}
     daemon = Daemon(mission, until=warmup + seconds + 1.0, bus=bus, keep_stats=True, config=config,

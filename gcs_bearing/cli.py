@@ -396,15 +396,17 @@ def _open_bus(mission: Mission, *, distributed: bool, speed: float, batched: boo
 
 def _fly(mission: Mission, *, until: float | None, speed: float, log_dir: Path | None,
          quiet: bool, bus: Any = None, distributed: bool = False, batched: bool = False,
-         owned: frozenset[int] | None = None) -> Any:
-    """Run the coordinator daemon once; returns its Summary (exit code inside)."""
+         owned: frozenset[int] | None = None, rehearse: bool | None = None) -> Any:
+    """Run the coordinator daemon once; returns its Summary (exit code inside).
+    ``rehearse``: the daemon's tick rehearsal on/off (None: its default, by fleet size)."""
     if bus is None:
         bus = _open_bus(mission, distributed=distributed, speed=speed, batched=batched, owned=owned)
         try:
-            return _fly(mission, until=until, speed=speed, log_dir=log_dir, quiet=quiet, bus=bus, owned=owned)
+            return _fly(mission, until=until, speed=speed, log_dir=log_dir, quiet=quiet, bus=bus, owned=owned,
+                        rehearse=rehearse)
         finally:
             bus.close()
-    from gcs_bearing.coordinator import Daemon
+    from gcs_bearing.coordinator import REHEARSE_LEAD, Daemon
     from gcs_bearing.live import make_view
     from gcs_bearing.record import TLOG_NAME, RunRecorder, TlogWriter
     from gcs_bearing.transport import TransportError, run_event_loop
@@ -417,7 +419,7 @@ def _fly(mission: Mission, *, until: float | None, speed: float, log_dir: Path |
     view = make_view(False if quiet else None)
     try:  # a bad signing key or state directory (SigningError, LinkConfigError) is bad input
         daemon = Daemon(mission, until=until, speed=speed, bus=bus, view=view, tlog=tlog, recorder=recorder,
-                        owned=owned)
+                        owned=owned, rehearse_lead="auto" if rehearse is None else REHEARSE_LEAD if rehearse else None)
     except ValueError as exc:
         if tlog is not None:
             tlog.close()
@@ -503,6 +505,10 @@ def run(
                                                 help="zenoh listen endpoint(s) instead of the mission's bus.zenoh.listen"),
     bus_connect: list[str] | None = typer.Option(None, "--bus-connect", metavar="ENDPOINT",
                                                  help="zenoh endpoint(s) to connect to instead of bus.zenoh.connect"),
+    rehearse: bool | None = typer.Option(None, "--rehearse-ticks/--no-rehearse-ticks",
+                                         help="run each forming tick's arithmetic once ~2 ms early and discard it, "
+                                              "so the tick itself runs on warm caches: lower latency for about "
+                                              "one more tick of CPU (default: on from 150 vehicles)"),
 ) -> None:
     """The coordinator daemon: fly the mission's vehicles into formation over MAVLink.
 
@@ -524,7 +530,7 @@ def run(
     if batched and distributed:
         raise fail("--batched-controllers runs the controllers here; --distributed runs none here")
     summary = _fly(mission, until=until, speed=speed, log_dir=log_dir, quiet=quiet, distributed=distributed,
-                   batched=batched, owned=owned)
+                   batched=batched, owned=owned, rehearse=rehearse)
     _finish_run(summary, mission, json_out, log_dir)
     if summary.exit_code != EXIT_OK:
         raise fail(summary.reason, summary.exit_code)

@@ -36,7 +36,7 @@ import math
 import time
 from collections.abc import Collection, Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Final, Literal
 from typing import Protocol as TypingProtocol
 
 import numpy as np
@@ -1222,6 +1222,12 @@ class DaemonStats:
     gc_s: float = 0.0  # wall s in those collections
 
 
+#: How long before a tick ``run`` rehearses it (s, wall): the rehearsal takes ~1.5 ms at 300 vehicles.
+REHEARSE_LEAD: Final = 0.002
+#: The fleet size from which ``run`` rehearses its ticks by default (Daemon ``rehearse_lead="auto"``).
+REHEARSE_FROM: Final = 150
+
+
 def telemetry_rate(rate_hz: float, n_vehicles: int, budget: float = 600.0) -> float:
     """LOCAL_POSITION_NED rate to request per vehicle, Hz.
 
@@ -1247,12 +1253,16 @@ class Daemon:
                  bus: ControllerBus | None = None, config: SequenceConfig | None = None,
                  view: object | None = None, tlog: object | None = None, recorder: object | None = None,
                  keep_stats: bool = False, owned: Collection[int] | None = None,
-                 rehearse_lead: float | None = 0.002) -> None:
+                 rehearse_lead: float | Literal["auto"] | None = "auto") -> None:
         """``owned``: fly only these agents' links (``run --owns``); the others' states come
         from their coordinators over the bus (peers.py), which needs ``bus.session``.
         ``rehearse_lead``: this many seconds (wall) before each forming tick, run the tick's
         arithmetic once on the latest telemetry and discard it (Coordinator.rehearse), so the
-        tick itself runs on warm caches; None: never."""
+        tick itself runs on warm caches; None: never; "auto": :data:`REHEARSE_LEAD` for a fleet
+        of :data:`REHEARSE_FROM` links or more, else never. It costs about one warm tick of CPU
+        per tick (~10 % of the coordinator's CPU at 100 vehicles here) and takes 40-50 % off
+        the Python part of the tick's latency; below ~150 vehicles that part is under a
+        millisecond, so the CPU is not spent there unless asked."""
         self.mission = mission
         self.speed = float(speed)
         self.bus = bus if bus is not None else EmbeddedControllers(make_controllers(mission))
@@ -1274,7 +1284,10 @@ class Daemon:
         self.tlog = tlog
         self.recorder = recorder
         self.keep_stats = keep_stats
-        if rehearse_lead is not None and not (math.isfinite(rehearse_lead) and rehearse_lead > 0):
+        if rehearse_lead == "auto":
+            rehearse_lead = REHEARSE_LEAD if len(owned_ids) >= REHEARSE_FROM else None
+        elif rehearse_lead is not None and not (isinstance(rehearse_lead, (int, float))
+                                                and math.isfinite(rehearse_lead) and rehearse_lead > 0):
             raise ValueError(f"rehearse_lead must be a positive number of seconds or None, got {rehearse_lead}")
         self.rehearse_lead = rehearse_lead
         self.stats = DaemonStats()

@@ -122,3 +122,12 @@ def test_a_rehearsal_lead_that_is_not_a_positive_time_is_refused():
         with pytest.raises(ValueError, match="rehearse_lead must be a positive number of seconds or None"):
             co.Daemon(case3(), rehearse_lead=bad)
     assert co.Daemon(case3(), rehearse_lead=None).rehearse_lead is None
+    assert co.Daemon(case3()).rehearse_lead is None  # "auto": six vehicles are not worth the CPU
+    assert co.Daemon(case3(), rehearse_lead=0.003).rehearse_lead == 0.003
+    import sys
+
+    sys.path.insert(0, str(CONFIGS.parent / "benchmarks"))
+    from swarm import swarm_mission
+
+    big = parse_mission(swarm_mission(co.REHEARSE_FROM, prefix="test/rehearse-auto"), "swarm")
+    assert co.Daemon(big).rehearse_lead == co.REHEARSE_LEAD  # from REHEARSE_FROM vehicles: on

@@ -233,7 +233,7 @@ def test_the_daemon_rehearses_each_forming_tick_and_the_fleet_still_forms(tmp_pa
     mission = load_mission(path)
     bus = BusControllers(mission, batched=True, speed=SPEED)
     try:
-        daemon = Daemon(mission, until=12.0, speed=SPEED, bus=bus)
+        daemon = Daemon(mission, until=12.0, speed=SPEED, bus=bus, rehearse_lead=0.002)  # "auto": off at 6
         summary = asyncio.run(daemon.run())
     finally:
         bus.close()
