@@ -198,6 +198,7 @@ def coordinator_child(mission_path: str, out: str, warmup: float, seconds: float
         tel = [(b["received"][k] - a["received"][k]) / wall for k in a["received"]]
         ttw = [x * 1e3 for x in st.tick_to_wire[a["ticks"]:b["ticks"]]]
         parts = st.tick_parts[a["ticks"]:b["ticks"]]
+        lateness = [x * 1e3 for x in st.tick_lateness[a["ticks"]:b["ticks"]]]
         age = [x * 1e3 for x in st.telemetry_age[a["ages"]:b["ages"]]]
         n = len(rates)
         sent_total = sum(rates) * wall
@@ -221,10 +222,12 @@ def coordinator_child(mission_path: str, out: str, warmup: float, seconds: float
             # Which part of the tick makes its tail: each part's p50 and p99 (ms).
             **{f"p{q}_{name}_ms": percentile([x[k] * 1e3 for x in parts], q)
                for k, name in enumerate(("step", "pack", "send")) for q in (50, 99)},
+            "p50_tick_lateness_ms": percentile(lateness, 50), "p99_tick_lateness_ms": percentile(lateness, 99),
         })
         if os.environ.get("LOOP_DUMP"):
             result["ttw_series_ms"] = ttw
             result["parts_series_ms"] = [[x * 1e3 for x in part] for part in parts]
+            result["lateness_series_ms"] = lateness
     Path(out).write_text(json.dumps(result))
 
 

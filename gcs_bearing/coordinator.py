@@ -1207,6 +1207,8 @@ class DaemonStats:
     tick_to_wire: list[float] = field(default_factory=list)  # wall s from tick start to last sendto
     # The same ticks split: wall s in views + step, in _execute (packing), in the sends.
     tick_parts: list[tuple[float, float, float]] = field(default_factory=list)
+    # The same ticks' start after their due time (clock s): sleeping late, or a loop kept busy.
+    tick_lateness: list[float] = field(default_factory=list)
     telemetry_age: list[float] = field(default_factory=list)  # clock s, per vehicle, at compute time
     setpoints: int = 0
     started_wall: float = 0.0
@@ -1299,11 +1301,13 @@ class Daemon:
         # MAVLink 2 signing when the mission names a key (SigningError, a ValueError, if it is bad).
         self.signing = mission_signing(mission)
         wall = time.time()
+        mine = [a for a in mission.agents if int(a.id) in owned_ids]
+        # Each link's heartbeats and timesync requests a k/N phase into the second (VehicleLink.phase).
         self.links = {
             int(a.id): VehicleLink(int(a.id), mission.sysid(a.id), link_timeout=ctl.link_timeout,
                                    position_rate_hz=rate, quiet_streams=UNREAD_STREAMS, position_events=False,
-                                   **link_signing(self.signing, int(a.id), wall_time=wall))
-            for a in mission.agents if int(a.id) in owned_ids
+                                   phase=k / len(mine), **link_signing(self.signing, int(a.id), wall_time=wall))
+            for k, a in enumerate(mine)
         }
         # What each tick reads, kept by the links as it arrives (telemetry.py), row k = link k.
         self.telemetry = TelemetryTable(tuple(self.links))
@@ -1500,6 +1504,7 @@ class Daemon:
                         if self.keep_stats:
                             stats.tick_to_wire.append(t3 - t0)
                             stats.tick_parts.append((t1 - t0, t2 - t1, t3 - t2))
+                            stats.tick_lateness.append(now - next_tick)
                             stats.step_s += t1 - t0
                             stats.execute_s += t2 - t1
                             stats.flush_s += t3 - t2
@@ -1524,6 +1529,8 @@ class Daemon:
                         wait = (next_tick - clock()) / self.speed - lead
                         if wait > 0.0:
                             await asyncio.sleep(wait)
+                        # Not when woken late (a busy loop, a stalled host): then the tick goes first.
+                        if wait > 0.0 and (next_tick - clock()) / self.speed > 0.25 * lead:
                             try:
                                 self._rehearse(next_tick)
                                 stats.rehearsals += 1

@@ -371,7 +371,7 @@ class VehicleLink:
                  "_text_chunks", "_timesync_asked", "_timesync_due", "_wrong_sysids", "agent_id",
                  "command_attempts", "command_timeout", "counters", "gcs_compid", "gcs_sysid",
                  "heartbeat_period", "last_heard", "link_timeout", "position_events", "position_rate_hz",
-                 "quality", "quiet_streams", "signed", "signing_clock", "sysid", "target_compid",
+                 "phase", "quality", "quiet_streams", "signed", "signing_clock", "sysid", "target_compid",
                  "timesync_period")
 
     def __init__(
@@ -394,7 +394,12 @@ class VehicleLink:
         quiet_streams: Sequence[int] = (),
         timesync_period: float = 1.0,
         position_events: bool = True,
+        phase: float = 0.0,
     ) -> None:
+        """``phase`` in [0, 1): where in each period this link's periodic traffic falls
+        (heartbeats, timesync requests). A fleet spreads its links over the period (the
+        daemon gives link k of N the phase k/N): 300 links on one grid would send 600
+        datagrams in one burst every second, holding the event loop ~15-20 ms."""
         for name, value in (("sysid", sysid), ("gcs_sysid", gcs_sysid)):
             if not 1 <= value <= 255:
                 raise LinkConfigError(f"vehicle {agent_id}: {name} {value} is outside 1..255")
@@ -408,6 +413,8 @@ class VehicleLink:
                 raise LinkConfigError(f"vehicle {agent_id}: {name} must be a positive number, got {fvalue}")
         if command_attempts < 1:
             raise LinkConfigError(f"vehicle {agent_id}: command_attempts must be at least 1")
+        if not 0.0 <= phase < 1.0:
+            raise LinkConfigError(f"vehicle {agent_id}: phase must be in [0, 1), got {phase}")
         secret = signing_key.secret if isinstance(signing_key, SigningKey) else signing_key
         if secret is not None and len(secret) != 32:
             raise LinkConfigError(f"vehicle {agent_id}: a MAVLink 2 signing key has 32 bytes, "
@@ -426,6 +433,7 @@ class VehicleLink:
         self.command_timeout: Final = command_timeout
         self.command_attempts: Final = command_attempts
         self.timesync_period: Final = timesync_period
+        self.phase: Final = float(phase)
 
         mav = mavlink2.MAVLink(None, srcSystem=gcs_sysid, srcComponent=gcs_compid)
         mav.robust_parsing = True  # garbage becomes BAD_DATA instead of an exception
@@ -949,7 +957,8 @@ class VehicleLink:
             self.connected = True
             self._events.append(Connected(self.sysid, self.target_compid))
             self._request_position_stream(now)
-            self._timesync_due = now  # round trips from the first poll after connecting on
+            # Round trips from the first poll after connecting on (a phase later: see `phase`).
+            self._timesync_due = now + self.timesync_period * self.phase
         self._update_status(msg.custom_mode, bool(msg.base_mode & MAV_MODE_FLAG_SAFETY_ARMED),
                             msg.system_status, self._landed_state)
 
@@ -1089,7 +1098,8 @@ class VehicleLink:
         self._now = now
         if self._epoch is None:
             self._epoch = now
-            self._heartbeat_due = now + self.heartbeat_period
+            # The second heartbeat a phase into the period (a whole period at phase 0), then on that grid.
+            self._heartbeat_due = now + self.heartbeat_period * (self.phase or 1.0)
 
     def _ask_timesync(self, now: float) -> None:
         ts1 = int(now * 1e9)

@@ -223,6 +223,30 @@ def test_gcs_heartbeat_repeats_at_one_hertz() -> None:
     assert np.allclose(np.diff(times), 1.0, atol=0.021)
 
 
+def test_links_spread_over_the_second_send_their_heartbeats_and_timesyncs_apart() -> None:
+    # 300 links on one grid would send 600 datagrams in one burst every second.
+    phases = (0.0, 0.25, 0.5, 0.75)
+    pairs = [Pair(VehicleLink(3, 3, phase=phase)) for phase in phases]
+    sent: dict[float, dict[str, list[float]]] = {phase: {"HEARTBEAT": [], "TIMESYNC": []} for phase in phases}
+    for k in range(401):  # 0 .. 4 s, the vehicle answering
+        now = round(k * 0.01, 2)
+        for phase, pair in zip(phases, pairs, strict=True):
+            before = len(pair.to_peer)
+            pair.step(now)
+            for d in pair.to_peer[before:]:
+                msg = decode(d)
+                if msg.get_type() in sent[phase]:
+                    sent[phase][msg.get_type()].append(now)
+    for phase in phases:
+        beats = sent[phase]["HEARTBEAT"][1:]  # after the one sent at construction
+        assert np.allclose(np.diff(beats), 1.0, atol=0.011)  # still 1 Hz
+        assert beats[0] == pytest.approx(phase or 1.0, abs=0.011)  # a phase into the second
+        syncs = sent[phase]["TIMESYNC"]
+        assert syncs[0] == pytest.approx(phase, abs=0.011) and np.allclose(np.diff(syncs), 1.0, atol=0.011)
+    with pytest.raises(LinkConfigError, match="vehicle 3: phase must be in"):
+        VehicleLink(3, 3, phase=1.0)
+
+
 def test_handshake_connects_and_requests_local_position_at_the_rate() -> None:
     pair = Pair(VehicleLink(3, 3, position_rate_hz=50.0))
     pair.step(0.0)
