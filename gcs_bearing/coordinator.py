@@ -1224,6 +1224,8 @@ class DaemonStats:
     gc_s: float = 0.0  # wall s in those collections
 
 
+#: How many phases of the second the daemon's links' periodic traffic is spread over.
+PERIODIC_GROUPS: Final = 10
 #: How long before a tick ``run`` rehearses it (s, wall): the rehearsal takes ~1.5 ms at 300 vehicles.
 REHEARSE_LEAD: Final = 0.002
 #: The fleet size from which ``run`` rehearses its ticks by default (Daemon ``rehearse_lead="auto"``).
@@ -1302,11 +1304,13 @@ class Daemon:
         self.signing = mission_signing(mission)
         wall = time.time()
         mine = [a for a in mission.agents if int(a.id) in owned_ids]
-        # Each link's heartbeats and timesync requests a k/N phase into the second (VehicleLink.phase).
+        # The links' heartbeats and timesync requests in PERIODIC_GROUPS groups spread over the
+        # second (VehicleLink.phase): 300 links on one grid held the loop 15-20 ms once a second,
+        # and every link on a phase of its own woke the loop 600 times a second (~0.09 of a core).
         self.links = {
             int(a.id): VehicleLink(int(a.id), mission.sysid(a.id), link_timeout=ctl.link_timeout,
                                    position_rate_hz=rate, quiet_streams=UNREAD_STREAMS, position_events=False,
-                                   phase=k / len(mine), **link_signing(self.signing, int(a.id), wall_time=wall))
+                                   phase=(k % PERIODIC_GROUPS) / PERIODIC_GROUPS, **link_signing(self.signing, int(a.id), wall_time=wall))
             for k, a in enumerate(mine)
         }
         # What each tick reads, kept by the links as it arrives (telemetry.py), row k = link k.

@@ -130,4 +130,9 @@ def test_a_rehearsal_lead_that_is_not_a_positive_time_is_refused():
     from swarm import swarm_mission
 
     big = parse_mission(swarm_mission(co.REHEARSE_FROM, prefix="test/rehearse-auto"), "swarm")
-    assert co.Daemon(big).rehearse_lead == co.REHEARSE_LEAD  # from REHEARSE_FROM vehicles: on
+    daemon = co.Daemon(big)
+    assert daemon.rehearse_lead == co.REHEARSE_LEAD  # from REHEARSE_FROM vehicles: on
+    # ... and its links' heartbeats fall in PERIODIC_GROUPS equal groups over the second.
+    phases = [link.phase for link in daemon.links.values()]
+    assert sorted(set(phases)) == [k / co.PERIODIC_GROUPS for k in range(co.PERIODIC_GROUPS)]
+    assert max(phases.count(p) for p in phases) - min(phases.count(p) for p in phases) <= 1
