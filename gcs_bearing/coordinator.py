@@ -1310,7 +1310,8 @@ class Daemon:
         self.links = {
             int(a.id): VehicleLink(int(a.id), mission.sysid(a.id), link_timeout=ctl.link_timeout,
                                    position_rate_hz=rate, quiet_streams=UNREAD_STREAMS, position_events=False,
-                                   phase=(k % PERIODIC_GROUPS) / PERIODIC_GROUPS, **link_signing(self.signing, int(a.id), wall_time=wall))
+                                   phase=(k % PERIODIC_GROUPS) / PERIODIC_GROUPS,
+                                   **link_signing(self.signing, int(a.id), wall_time=wall))
             for k, a in enumerate(mine)
         }
         # What each tick reads, kept by the links as it arrives (telemetry.py), row k = link k.

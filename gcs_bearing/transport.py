@@ -30,6 +30,10 @@ to ``transport.sendto``, and so does every later one while that buffer holds any
 so the order on the wire is kept. Any other socket error goes to ``error_received``, as
 the transport's own send would report it.
 
+A tick's velocity setpoints skip the links' queues: :meth:`FleetTransport.wire` gives a
+:class:`Wire` that puts the packed frames straight on the sockets in one pass, where a
+flush would have sent them at once, and queues the others on their links.
+
 Works under the default loop and uvloop alike.
 """
 
