@@ -398,8 +398,9 @@ class VehicleLink:
     ) -> None:
         """``phase`` in [0, 1): where in each period this link's periodic traffic falls
         (heartbeats, timesync requests). A fleet spreads its links over the period (the
-        daemon gives link k of N the phase k/N): 300 links on one grid would send 600
-        datagrams in one burst every second, holding the event loop ~15-20 ms."""
+        daemon puts them in ``coordinator.PERIODIC_GROUPS`` phase groups): 300 links on one
+        grid would send 600 datagrams in one burst every second, holding the event loop
+        ~15-20 ms."""
         for name, value in (("sysid", sysid), ("gcs_sysid", gcs_sysid)):
             if not 1 <= value <= 255:
                 raise LinkConfigError(f"vehicle {agent_id}: {name} {value} is outside 1..255")
