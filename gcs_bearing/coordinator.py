@@ -1203,6 +1203,7 @@ class DaemonStats:
 
     ticks: int = 0
     rehearsals: int = 0  # ticks rehearsed before they ran (Daemon.rehearse_lead)
+    rehearsals_skipped: int = 0  # forming ticks not rehearsed: the loop woke too late for it
     overruns: int = 0  # ticks that ended after the next was due (missed ticks are skipped)
     tick_to_wire: list[float] = field(default_factory=list)  # wall s from tick start to last sendto
     # The same ticks split: wall s in views + step, in _execute (packing), in the sends.
@@ -1214,6 +1215,7 @@ class DaemonStats:
     started_wall: float = 0.0
     forming_wall: float | None = None
     ended_wall: float = 0.0
+    forming_ticks: int = 0  # ticks that ran the law
     forming_setpoints: int = 0
     forming_cpu: float | None = None  # process CPU seconds when forming began
     ended_cpu: float = 0.0
@@ -1504,6 +1506,7 @@ class Daemon:
                         if stats.forming_wall is None:
                             stats.forming_wall = t0
                             stats.forming_cpu = time.process_time()
+                        stats.forming_ticks += 1
                         stats.forming_setpoints += sum(len(a.agents) if type(a) is SendVelocities else
                                                        isinstance(a, (SendPosition, SendVelocity)) for a in actions)
                         if self.keep_stats:
@@ -1542,6 +1545,8 @@ class Daemon:
                             except Exception as exc:  # an optimisation: never worth a flight
                                 self.rehearse_lead = None
                                 coord._note(f"warning: tick rehearsal off ({type(exc).__name__}: {exc})")
+                        else:
+                            stats.rehearsals_skipped += 1
                     await asyncio.sleep(max(0.0, (next_tick - clock()) / self.speed))
             # Give the final Hold commands a moment to be acknowledged on the wire.
             self.transport.flush_all()

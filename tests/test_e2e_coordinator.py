@@ -239,8 +239,12 @@ def test_the_daemon_rehearses_each_forming_tick_and_the_fleet_still_forms(tmp_pa
         bus.close()
     assert summary.exit_code == 0, summary.reason
     assert summary.formation_error < 0.5
-    forming = 12.0 * mission.control.rate_hz  # ticks while forming; the earlier phases are not rehearsed
-    assert 0.8 * forming <= daemon.stats.rehearsals <= daemon.stats.ticks, (daemon.stats.rehearsals, forming)
+    stats = daemon.stats
+    assert stats.forming_ticks >= 0.9 * 12.0 * mission.control.rate_hz  # the earlier phases are not rehearsed
+    # Every forming tick but the first was rehearsed or skipped for a late wake-up (a loaded
+    # host skips some: 128 of 600 in one CI run), and the rehearsal did run.
+    assert stats.rehearsals + stats.rehearsals_skipped == stats.forming_ticks - 1, stats
+    assert stats.rehearsals >= 0.25 * stats.forming_ticks, stats
 
 
 def test_case3_at_200hz_forms_below_005(tmp_path, children):

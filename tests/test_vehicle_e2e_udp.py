@@ -256,8 +256,16 @@ def test_replies_stay_locked_on_the_first_client(tmp_path: Path) -> None:
             # The intruder's command is parsed (its ACK goes to the first client), nothing goes to it.
             ack = first.wait_for("COMMAND_ACK", 2.0, lambda m: m.command == 31000)
             assert ack is not None and ack.target_system == 99
-            with pytest.raises(socket.timeout):
-                intruder.recvfrom(65536)
+            # The intruder's ephemeral port may be another running sim's unbound GCS port (tests
+            # run in parallel), so what counts is that nothing comes from this vehicle.
+            senders = set()
+            deadline = time.monotonic() + 0.3
+            while time.monotonic() < deadline:
+                try:
+                    senders.add(intruder.recvfrom(65536)[1])
+                except socket.timeout:
+                    pass
+            assert vehicle not in senders, senders
             assert first.wait_for("LOCAL_POSITION_NED", 1.0) is not None
     finally:
         first.close()
