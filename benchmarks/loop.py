@@ -25,7 +25,7 @@ tick uses it), ``setpoint_loss`` / ``telemetry_loss`` (fractions dropped by the 
 ``coordinator_cpu`` / ``stub_cpu`` (share of one core), ``cpu_us_per_vehicle_s``
 (coordinator CPU-µs per vehicle per second), ``overruns`` (ticks that ended after the
 next one was due), ``p50/p99_step_ms``, ``p50/p99_pack_ms``, ``p50/p99_send_ms`` (the same
-ticks split into views + step, packing, and the sends: which part makes the tail), ``load_avg`` (1-min load average at the end), and with ``--mavsdk`` a
+ticks split into views + step, packing, and the sends: which part makes the tail), ``rehearsals``/``rehearsals_skipped``, ``load_avg`` (1-min load average at the end), and with ``--mavsdk`` a
 ``mavsdk`` object: the same fleet, a fresh vehicle-sim, driven by MAVSDK 4.1
 (``mavsdk.asyncio``, one System per vehicle, a position+velocity telemetry subscription
 and one ``offboard.set_velocity_ned`` per vehicle per tick) with its own figures and
@@ -152,6 +152,7 @@ def coordinator_child(mission_path: str, out: str, warmup: float, seconds: float
         return {
             "wall": time.perf_counter(), "cpu": time.process_time(), "sim_cpu": cpu_seconds(sim_pid),
             "ticks": len(st.tick_to_wire), "ages": len(st.telemetry_age), "overruns": st.overruns,
+            "rehearsals": st.rehearsals, "rehearsals_skipped": st.rehearsals_skipped,
             "sent": {a: link.counters.setpoints_sent for a, link in daemon.links.items()},
             "received": {a: link.counters.received for a, link in daemon.links.items()},
             "drops_in": udp_drops(ports), "drops_out": udp_drops(sim_ports),
@@ -206,6 +207,8 @@ def coordinator_child(mission_path: str, out: str, warmup: float, seconds: float
         cpu = (b["cpu"] - a["cpu"]) / wall
         result.update({
             "window_s": wall, "ticks": b["ticks"] - a["ticks"], "overruns": b["overruns"] - a["overruns"],
+            "rehearsals": b["rehearsals"] - a["rehearsals"],
+            "rehearsals_skipped": b["rehearsals_skipped"] - a["rehearsals_skipped"],
             "achieved_rate_hz": median(rates), "min_rate_hz": min(rates),
             "telemetry_msgs_per_vehicle_s": median(tel),
             "p50_tick_to_wire_ms": percentile(ttw, 50), "p99_tick_to_wire_ms": percentile(ttw, 99),
