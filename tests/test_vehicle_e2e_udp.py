@@ -272,6 +272,23 @@ def test_replies_stay_locked_on_the_first_client(tmp_path: Path) -> None:
         intruder.close()
 
 
+def test_no_other_socket_can_bind_a_running_vehicles_port(tmp_path: Path) -> None:
+    path = _three(tmp_path)
+    mission = load_mission(path)
+    c = Client(mission.endpoint(3)[2])
+    try:
+        with SimProcess(path):
+            assert c.wait_for("HEARTBEAT", 5.0) is not None  # up, on uvloop
+            for agent in (1, 2, 3):
+                for reuse in (0, 1):  # a second vehicle-sim, a GCS binding with SO_REUSEADDR
+                    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as other:
+                        other.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, reuse)
+                        with pytest.raises(OSError, match="in use"):
+                            other.bind(("127.0.0.1", mission.sim_port(agent)))
+    finally:
+        c.close()
+
+
 def test_twenty_percent_loss_loses_twenty_percent_of_a_counted_stream(tmp_path: Path) -> None:
     path = _three(tmp_path)
     mission = load_mission(path)

@@ -142,6 +142,10 @@ class FleetServer:
             sock.setblocking(False)
             proto = _VehicleSocket(self, agent, dest)
             await loop.create_datagram_endpoint(_factory(proto), sock=sock)
+            # libuv (uvloop) sets SO_REUSEADDR on a socket it adopts: then a second process
+            # that sets it too (another vehicle-sim, a GCS's udpin) could bind this vehicle's
+            # port and take its commands. PX4's port is its own.
+            sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 0)
             self.sockets[agent] = proto
         self._t0 = loop.time()
         self._arm_timer(0.0)
