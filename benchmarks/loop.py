@@ -18,6 +18,10 @@ and telemetry-age samples of :class:`~gcs_bearing.coordinator.DaemonStats`, and 
 per-socket receive-drop counters (/proc/net/udp: on loopback a datagram is only ever lost
 in a full receive buffer, so these are the losses).
 
+``--pin`` pins the coordinator child (and the MAVSDK child) to one CPU and the stub to
+another; ``pinned`` in the JSON says whether it was. On this 2-core VM it made no steady
+difference at 300 vehicles (four interleaved pairs, session 9), so it is off by default.
+
 JSON fields: ``vehicles``, ``rate_hz``, ``achieved_rate_hz`` (median over vehicles of
 setpoints sent per second), ``min_rate_hz``, ``p50/p99_tick_to_wire_ms`` (tick start to the
 last sendto of the tick), ``p99_telemetry_age_ms`` (age of each vehicle's position when a
@@ -393,8 +397,9 @@ def _child_once(kind: str, mission: Path, tmp: Path, warmup: float, seconds: flo
     with SimProcess(mission, ready_timeout=120.0) as sim:
         if nice:
             os.setpriority(os.PRIO_PROCESS, sim.pid, nice)
-        if pin:
-            os.sched_setaffinity(sim.pid, {1})
+        cpus = pin_cpus() if pin else None
+        if cpus is not None:
+            os.sched_setaffinity(sim.pid, {cpus[1]})
         out = tmp / f"{kind}.json"
         cmd = [sys.executable, str(Path(__file__).resolve()), "--child", kind, str(mission), str(out),
                str(warmup), str(seconds), str(sim.pid)]
@@ -405,8 +410,8 @@ def _child_once(kind: str, mission: Path, tmp: Path, warmup: float, seconds: flo
                                 stderr=open(tmp / f"{kind}.err", "w"))  # noqa: SIM115
         if nice:
             os.setpriority(os.PRIO_PROCESS, proc.pid, nice)  # before its threads start
-        if pin:
-            os.sched_setaffinity(proc.pid, {0})
+        if cpus is not None:
+            os.sched_setaffinity(proc.pid, {cpus[0]})
         try:
             code = proc.wait(timeout=warmup + seconds + 240.0)
         except subprocess.TimeoutExpired:
@@ -431,6 +436,15 @@ def _swarm_file(tmp: Path, n: int, rate: float, tag: str) -> Path:
     return path
 
 
+def pin_cpus() -> tuple[int, int] | None:
+    """(coordinator's CPU, stub's CPU): the first two this process may run on, or None."""
+    try:
+        cpus = sorted(os.sched_getaffinity(0))
+    except (AttributeError, OSError):  # not Linux
+        return None
+    return (cpus[0], cpus[1]) if len(cpus) >= 2 else None
+
+
 def measure(n: int, rate: float, seconds: float, warmup: float, with_mavsdk: bool, pin: bool,
             nice: int = 0) -> dict[str, Any]:
     with tempfile.TemporaryDirectory() as tmpdir:
@@ -451,6 +465,7 @@ def measure(n: int, rate: float, seconds: float, warmup: float, with_mavsdk: boo
             result["mavsdk"] = m
         result["load_avg"] = os.getloadavg()[0]
         result["nice"] = nice
+        result["pinned"] = pin
         return result
 
 
@@ -575,7 +590,8 @@ def main() -> None:
     ap.add_argument("--seconds", type=float, default=10.0, help="measured window, s")
     ap.add_argument("--warmup", type=float, default=2.0, help="s of forming before the window")
     ap.add_argument("--mavsdk", action="store_true", help="also drive the same fleet with MAVSDK 4.1")
-    ap.add_argument("--pin", action="store_true", help="pin the coordinator to CPU 0 and the stub to CPU 1")
+    ap.add_argument("--pin", action="store_true",
+                    help="pin the coordinator to one CPU and the stub to another (the first two this process may use)")
     ap.add_argument("--nice", type=int, default=0, help="scheduling niceness of the stub and the measured "
                     "process (negative needs root; for a machine busy with other work)")
     ap.add_argument("--curve", type=Path, metavar="DIR", help="run N = 10, 50, 100, 200, 300, 500 and write "
@@ -587,6 +603,8 @@ def main() -> None:
                     help="split the fleet over K coordinator processes sharing the zenoh bus (run --owns); "
                          "prints the combined figures and each coordinator's")
     args = ap.parse_args()
+    if args.pin and pin_cpus() is None:
+        ap.error("--pin needs two CPUs this process may run on")
     if args.coordinators > 1:
         r = measure_split(args.vehicles, args.coordinators, args.rate, args.seconds, args.warmup)
         print(json.dumps(r) if args.json else table([r]), flush=True)
