@@ -79,6 +79,25 @@ def udp_drops(ports: set[int]) -> int:
     return total
 
 
+def runqueue_wait() -> float:
+    """Seconds this (main) thread has spent runnable but waiting for a CPU (schedstat)."""
+    try:
+        with open(f"/proc/self/task/{os.getpid()}/schedstat", encoding="ascii") as fh:
+            return int(fh.read().split()[1]) / 1e9
+    except (OSError, IndexError, ValueError):  # no schedstats in this kernel
+        return math.nan
+
+
+def steal_seconds() -> float:
+    """CPU seconds the hypervisor took from this machine's CPUs (/proc/stat, all CPUs)."""
+    try:
+        with open("/proc/stat", encoding="ascii") as fh:
+            fields = fh.readline().split()
+        return int(fields[8]) / os.sysconf("SC_CLK_TCK")
+    except (OSError, IndexError, ValueError):
+        return math.nan
+
+
 def thread_cpu() -> tuple[float, float]:
     """(main thread, all other threads) CPU seconds of this process."""
     ticks = os.sysconf("SC_CLK_TCK")
@@ -161,6 +180,7 @@ def coordinator_child(mission_path: str, out: str, warmup: float, seconds: float
             "received": {a: link.counters.received for a, link in daemon.links.items()},
             "drops_in": udp_drops(ports), "drops_out": udp_drops(sim_ports),
             "step": st.step_s, "execute": st.execute_s, "flush": st.flush_s, "threads": thread_cpu(),
+            "runqueue": runqueue_wait(), "steal": steal_seconds(),
         }
 
     prof = None
@@ -224,6 +244,8 @@ def coordinator_child(mission_path: str, out: str, warmup: float, seconds: float
             "cpu_us_per_vehicle_s": cpu / n * 1e6,
             "main_thread_cpu": (b["threads"][0] - a["threads"][0]) / wall,
             "other_threads_cpu": (b["threads"][1] - a["threads"][1]) / wall,
+            "runqueue_wait_ms": (b["runqueue"] - a["runqueue"]) * 1e3,
+            "steal_ms": (b["steal"] - a["steal"]) * 1e3,
             "step_share": (b["step"] - a["step"]) / wall, "pack_share": (b["execute"] - a["execute"]) / wall,
             "send_share": (b["flush"] - a["flush"]) / wall,
             # Which part of the tick makes its tail: each part's p50 and p99 (ms).

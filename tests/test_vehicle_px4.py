@@ -10,7 +10,7 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink2
 
 from gcs_bearing.mission import parse_mission
-from vehicle_sim.fleet import SimFleet
+from vehicle_sim.fleet import SimFleet, stream_phase
 from vehicle_sim.px4 import (
     MODE_HOLD,
     MODE_LAND,
@@ -487,3 +487,30 @@ def test_a_fleet_on_staggered_stream_phases_keeps_every_rate_and_answers_at_once
         t = max(fleet.next_timer(), t + 1e-4)
     assert all(95 <= n <= 101 for n in counts.values()), counts  # 50 Hz each for 2 s
     assert wakes < 1000  # woken for what is due, not polled
+
+
+def test_a_fleets_vehicles_send_their_first_heartbeat_at_once_then_each_on_its_own_phase() -> None:
+    # Real vehicles booted at different moments: their 1 Hz streams are not in step. In one
+    # sim process they would be, and 300 vehicles would send their HEARTBEAT, SYS_STATUS... in
+    # one millisecond.
+    agents = [("leader", (4.0 * k, 0.0, 4.0), None) for k in range(2)] + \
+        [("follower", (4.0 * k, 4.0, 4.0), (4.0 * k, 3.0, 4.0)) for k in range(8)]
+    mission = parse_mission(mission_dict(agents, [(1, k) for k in range(3, 11)] + [(2, k) for k in range(3, 11)]))
+    fleet = SimFleet(mission, spawn="air")
+    beats: dict[int, list[float]] = {a: [] for a in fleet.ids}
+    t = 0.0
+    while t < 3.0:
+        for agent, data in fleet.datagrams_to_send(t):
+            beats[agent] += [t] * sum(m.get_type() == "HEARTBEAT" for m in mavlink2.MAVLink(None).parse_buffer(data) or [])
+        t = max(fleet.next_timer(), t + 1e-4)
+    assert all(b[0] == 0.0 for b in beats.values())  # PX4 streams from boot
+    for k, agent in enumerate(fleet.ids):
+        later = np.array(beats[agent][1:])
+        assert len(later) in (2, 3), (agent, later)
+        assert np.allclose(np.diff(later), 1.0, atol=2e-3)  # 1 Hz
+        phase = stream_phase(k) or 1.0
+        assert later[0] == pytest.approx(phase, abs=2e-3)
+    seconds = sorted(round(beats[a][1] % 1.0, 3) for a in fleet.ids)
+    assert np.diff(seconds).min() > 0.05  # ten vehicles, ten places in the second
+    with pytest.raises(ValueError, match="stream_phase must be in"):
+        Px4Vehicle(SYSID, Kinematics.standalone(), Demand.standalone(), stream_phase=1.0)

@@ -37,13 +37,24 @@ from vehicle_sim.dynamics import Dynamics, DynamicsParams, PositionLimits, posit
 from vehicle_sim.impair import ImpairmentSettings, LinkImpairment
 from vehicle_sim.px4 import Demand, Kinematics, Px4Vehicle, Signing
 
-__all__ = ["SimFleet", "Spawn"]
+__all__ = ["SimFleet", "Spawn", "stream_phase"]
 
 Spawn = Literal["air", "ground"]
 
 #: At most this much simulation time is integrated per advance() call; beyond it the
 #: clock jumps (a suspended process must not spin through hours of steps), s.
 MAX_CATCH_UP = 5.0
+
+
+def stream_phase(k: int) -> float:
+    """Vehicle ``k``'s place in its default streams' periods, in [0, 1).
+
+    Real vehicles boot at different moments, so their 1 Hz streams (HEARTBEAT, SYS_STATUS…)
+    are not in step; a fleet started in one process would send all of them in the same
+    millisecond, a burst no real fleet makes. The golden-ratio sequence spreads any number of
+    vehicles evenly over the period, the same way every run.
+    """
+    return (k * 0.6180339887498949) % 1.0
 
 
 def _compiled(vec: VectorExpression | None) -> CompiledVector | None:
@@ -114,7 +125,8 @@ class SimFleet:
                          self.demand_limits[k], self.armed[k:k + 1])
             self.vehicles[agent] = Px4Vehicle(
                 mission.sysid(agent), kin, dem, home=home, armed=spawn == "air", now=0.0,
-                geodetic=self._geodetic_for(k), signing=signing, max_yaw_rate=sim.max_rate)
+                geodetic=self._geodetic_for(k), signing=signing, max_yaw_rate=sim.max_rate,
+                stream_phase=stream_phase(k))
         self._vehicle_list = [self.vehicles[a] for a in self.ids]
         settings = impairments if impairments is not None else ImpairmentSettings(
             loss=sim.impairments.loss, latency=sim.impairments.latency,

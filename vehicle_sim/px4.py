@@ -422,6 +422,10 @@ class Px4Vehicle:
         (the fleet passes a vectorised cache instead).
     signing : Signing, optional
         MAVLink 2 signing of this link (see :class:`Signing`).
+    stream_phase : float in [0, 1)
+        Where in each period this vehicle's default streams fall after their first message,
+        which goes at ``now`` (PX4 streams from boot). A fleet of real vehicles booted at
+        different moments, so their 1 Hz streams are not in step; 0 keeps them on ``now``'s grid.
     """
 
     # Slots: 33 attributes are past CPython's shared-key instance dicts (30), and the
@@ -445,9 +449,12 @@ class Px4Vehicle:
         geodetic: Callable[[], tuple[float, float, float]] | None = None,
         signing: Signing | None = None,
         max_yaw_rate: float = 6.0,
+        stream_phase: float = 0.0,
     ) -> None:
         if not 1 <= sysid <= 255:
             raise ValueError(f"sysid {sysid} out of range 1..255")
+        if not 0.0 <= stream_phase < 1.0:
+            raise ValueError(f"stream_phase must be in [0, 1), got {stream_phase}")
         self.sysid = sysid
         self.kin = kinematics
         self.demand = demand
@@ -465,7 +472,10 @@ class Px4Vehicle:
         self._param_index = {p.name: k for k, p in enumerate(self._params)}
         self._streams = {mid: _Stream(iv, now) for mid, iv in _DEFAULT_INTERVALS.items()}
         # (due, msg id, generation): a heap, so a tick looks only at what is due.
-        self._stream_heap = [(now, mid, 0) for mid, s in self._streams.items() if s.interval > 0]
+        # The first of each at once; the next one period later, or stream_phase of one
+        # (a grid point one period back, which _emit_streams sends at `now`).
+        self._stream_heap = [(now - (1.0 - stream_phase) * s.interval if stream_phase else now, mid, 0)
+                             for mid, s in self._streams.items() if s.interval > 0]
         heapq.heapify(self._stream_heap)
         self._next_stream = now
         self._next_state = now
