@@ -29,7 +29,8 @@ tick uses it), ``setpoint_loss`` / ``telemetry_loss`` (fractions dropped by the 
 ``coordinator_cpu`` / ``stub_cpu`` (share of one core), ``cpu_us_per_vehicle_s``
 (coordinator CPU-µs per vehicle per second), ``overruns`` (ticks that ended after the
 next one was due), ``p50/p99_step_ms``, ``p50/p99_pack_ms``, ``p50/p99_send_ms`` (the same
-ticks split into views + step, packing, and the sends: which part makes the tail), ``rehearsals``/``rehearsals_skipped``, ``load_avg`` (1-min load average at the end), and with ``--mavsdk`` a
+ticks split into views + step, packing, and the sends: which part makes the tail), ``rehearsals``/``rehearsals_skipped``, ``runqueue_wait_ms`` / ``steal_ms`` (the main
+thread's wait for a CPU, the machine's steal time: a host stall shows here), ``load_avg`` (1-min load average at the end), and with ``--mavsdk`` a
 ``mavsdk`` object: the same fleet, a fresh vehicle-sim, driven by MAVSDK 4.1
 (``mavsdk.asyncio``, one System per vehicle, a position+velocity telemetry subscription
 and one ``offboard.set_velocity_ned`` per vehicle per tick) with its own figures and
