@@ -46,15 +46,21 @@ Spawn = Literal["air", "ground"]
 MAX_CATCH_UP = 5.0
 
 
+#: How many places in their periods a fleet's default streams are spread over.
+STREAM_PHASE_GROUPS = 10
+
+
 def stream_phase(k: int) -> float:
     """Vehicle ``k``'s place in its default streams' periods, in [0, 1).
 
     Real vehicles boot at different moments, so their 1 Hz streams (HEARTBEAT, SYS_STATUS…)
     are not in step; a fleet started in one process would send all of them in the same
-    millisecond, a burst no real fleet makes. The golden-ratio sequence spreads any number of
-    vehicles evenly over the period, the same way every run.
+    millisecond, a burst no real fleet makes. Groups, not a phase per vehicle: each distinct
+    moment costs the fleet a wake-up and the GPS messages a geodetic conversion of the fleet
+    (pymap3d, ~150 µs however many vehicles): at 300 vehicles a phase each put 5.8 % of the
+    stub's samples (py-spy) in that conversion.
     """
-    return (k * 0.6180339887498949) % 1.0
+    return (k % STREAM_PHASE_GROUPS) / STREAM_PHASE_GROUPS
 
 
 def _compiled(vec: VectorExpression | None) -> CompiledVector | None:
