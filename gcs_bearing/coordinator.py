@@ -1265,10 +1265,10 @@ class Daemon:
         ``rehearse_lead``: this many seconds (wall) before each forming tick, run the tick's
         arithmetic once on the latest telemetry and discard it (Coordinator.rehearse), so the
         tick itself runs on warm caches; None: never; "auto": :data:`REHEARSE_LEAD` for a fleet
-        of :data:`REHEARSE_FROM` links or more, else never. It costs about one warm tick of CPU
-        per tick (~10 % of the coordinator's CPU at 100 vehicles here) and takes 40-50 % off
-        the Python part of the tick's latency; below ~150 vehicles that part is under a
-        millisecond, so the CPU is not spent there unless asked."""
+        of :data:`REHEARSE_FROM` links or more, else never; never with peers (``owned``). It
+        costs about one warm tick of CPU per tick (~10 % of the coordinator's CPU at 100
+        vehicles here) and takes 40-50 % off the Python part of the tick's latency; below ~150
+        vehicles that part is under a millisecond, so the CPU is not spent there unless asked."""
         self.mission = mission
         self.speed = float(speed)
         self.bus = bus if bus is not None else EmbeddedControllers(make_controllers(mission))
@@ -1295,7 +1295,8 @@ class Daemon:
         elif rehearse_lead is not None and not (isinstance(rehearse_lead, (int, float))
                                                 and math.isfinite(rehearse_lead) and rehearse_lead > 0):
             raise ValueError(f"rehearse_lead must be a positive number of seconds or None, got {rehearse_lead}")
-        self.rehearse_lead = rehearse_lead
+        # With peers, views() drains their bus, so a rehearsal would not be pure: none.
+        self.rehearse_lead = rehearse_lead if self.peers is None else None
         self.stats = DaemonStats()
         self._pending: list[Action] = []
         self._finished: Finished | None = None
@@ -1447,8 +1448,6 @@ class Daemon:
 
     def _rehearse(self, now: float) -> None:
         """The coming tick's work, done once and discarded (see ``rehearse_lead``)."""
-        if self.peers is not None:  # views() would drain the peers' bus: not pure
-            return
         self.coord.rehearse(now, self.views())
 
     def _drain_events(self) -> None:

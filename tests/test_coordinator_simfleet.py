@@ -124,6 +124,15 @@ def test_a_rehearsal_lead_that_is_not_a_positive_time_is_refused():
     assert co.Daemon(case3(), rehearse_lead=None).rehearse_lead is None
     assert co.Daemon(case3()).rehearse_lead is None  # "auto": six vehicles are not worth the CPU
     assert co.Daemon(case3(), rehearse_lead=0.003).rehearse_lead == 0.003
+    # A coordinator with peers (`run --owns`) reads their bus in views(): it never rehearses.
+    from gcs_bearing.agent import BusControllers
+
+    mission = case3()
+    bus = BusControllers(mission, batched=True, followers={3, 4})
+    try:
+        assert co.Daemon(mission, bus=bus, owned={1, 3, 4}, rehearse_lead=0.003).rehearse_lead is None
+    finally:
+        bus.close()
     import sys
 
     sys.path.insert(0, str(CONFIGS.parent / "benchmarks"))
