@@ -3,13 +3,13 @@
     .venv/bin/python benchmarks/bus.py                     # N_f = 10, 100, 300 at 50 Hz, 10 s each
     .venv/bin/python benchmarks/bus.py --followers 300 --seconds 20 --json
 
-The coordinator side (this process) is :class:`gcs_bearing.agent.BusControllers`
+The coordinator side (this process) is :class:`gcs_bearing.bus.agent.BusControllers`
 in distributed mode: every tick it publishes each follower's β_ij on
 ``<prefix>/bearing/<i>/<j>`` and waits for the commands on ``<prefix>/cmd/<i>``.
 The followers' controllers run in ``--hosts`` separate ``gcs-bearing agent
 MISSION --id a-b`` processes (default 1), the command users run: each follower
 keeps its own wildcard subscription, and each process evaluates the laws of the
-followers that came due together (:class:`gcs_bearing.agent.AgentGroup`).
+followers that came due together (:class:`gcs_bearing.bus.agent.AgentGroup`).
 
 Latency is one way, bearing published -> command received by the coordinator
 (both ends on this machine's clock), so it includes the law and both hops.
@@ -48,10 +48,10 @@ import yaml
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from swarm import swarm_mission  # noqa: E402
 
-from gcs_bearing import formation  # noqa: E402
-from gcs_bearing.agent import BusControllers  # noqa: E402
-from gcs_bearing.coordinator import follower_bearings  # noqa: E402
-from gcs_bearing.mission import parse_mission  # noqa: E402
+from gcs_bearing.control import formation  # noqa: E402
+from gcs_bearing.bus.agent import BusControllers  # noqa: E402
+from gcs_bearing.fleet.sequence import follower_bearings  # noqa: E402
+from gcs_bearing.mission.model import parse_mission  # noqa: E402
 
 
 def free_port() -> int:

@@ -6,15 +6,15 @@
 
 Three processes per measurement: this one (orchestration only), ``vehicle-sim`` (the SITL
 stub, one UDP socket per vehicle), and the coordinator child. The coordinator child is the
-product's code path of ``gcs-bearing run``: :class:`gcs_bearing.agent.BusControllers` (the
-zenoh bus, embedded controllers) behind :class:`gcs_bearing.coordinator.Daemon`, on uvloop
+product's code path of ``gcs-bearing run``: :class:`gcs_bearing.bus.agent.BusControllers` (the
+zenoh bus, embedded controllers) behind :class:`gcs_bearing.fleet.sequence.Daemon`, on uvloop
 when it is installed (as ``run`` does). The mission is ``benchmarks/swarm.py``'s strip
 (2 leaders + N - 2 followers, 3 bearings each, faults on; sysids reused beyond 255).
 
 The measured window starts ``--warmup`` seconds after the fleet starts forming and lasts
 ``--seconds``. Inside it the child snapshots, at both ends, its own CPU time (all threads,
 zenoh's included), the stub's CPU time (/proc/<pid>/stat), every link's counters, the tick
-and telemetry-age samples of :class:`~gcs_bearing.coordinator.DaemonStats`, and the kernel's
+and telemetry-age samples of :class:`~gcs_bearing.fleet.sequence.DaemonStats`, and the kernel's
 per-socket receive-drop counters (/proc/net/udp: on loopback a datagram is only ever lost
 in a full receive buffer, so these are the losses).
 
@@ -146,10 +146,10 @@ def coordinator_child(mission_path: str, out: str, warmup: float, seconds: float
                       owns: str = "", listen: str = "", connect: str = "") -> None:
     """``owns`` (``run --owns``), ``listen``/``connect`` (``--bus-listen/--bus-connect``): one of
     several coordinators sharing the fleet (``--coordinators K``)."""
-    from gcs_bearing.agent import BusControllers
-    from gcs_bearing.coordinator import Daemon, SequenceConfig
-    from gcs_bearing.mission import load_mission
-    from gcs_bearing.peers import parse_owned
+    from gcs_bearing.bus.agent import BusControllers
+    from gcs_bearing.fleet.sequence import Daemon, SequenceConfig
+    from gcs_bearing.mission.model import load_mission
+    from gcs_bearing.fleet.peers import parse_owned
 
     loop_kind = _use_uvloop()
     mission = load_mission(mission_path)
@@ -271,7 +271,7 @@ def mavsdk_child(mission_path: str, out: str, warmup: float, seconds: float, sim
     from mavsdk.asyncio.plugins.offboard import OffboardAsync, VelocityNedYaw
     from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 
-    from gcs_bearing.mission import load_mission
+    from gcs_bearing.mission.model import load_mission
 
     mission = load_mission(mission_path)
     rate = float(mission.control.rate_hz)

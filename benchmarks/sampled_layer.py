@@ -13,7 +13,7 @@ For each (rate, ε) it prints
 - the same with no drift and no fault at all, started 1 mm off the target, with
   Q frozen at its t = 30 s value: a pure test of the sampled loop, where any
   residual is a limit cycle of the loop itself;
-- the rule's verdict (:mod:`gcs_bearing.sampled`): g/a_crit and accepted or not.
+- the rule's verdict (:mod:`gcs_bearing.control.sampled`): g/a_crit and accepted or not.
 
 Run: ``.venv/bin/python benchmarks/sampled_layer.py [MISSION] [--quick]``
 (about a minute for the full table on one core).
@@ -27,10 +27,10 @@ from pathlib import Path
 
 import numpy as np
 
-from gcs_bearing import formation as F
-from gcs_bearing import sampled
-from gcs_bearing.mission import Mission, load_mission
-from gcs_bearing.protocols import make_law
+from gcs_bearing.control import formation as F
+from gcs_bearing.control import sampled
+from gcs_bearing.mission.model import Mission, load_mission
+from gcs_bearing.control.laws import make_law
 
 ROOT = Path(__file__).resolve().parents[1]
 H = 1.0e-3  # physics step, s

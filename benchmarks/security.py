@@ -2,8 +2,8 @@
 
     .venv/bin/python benchmarks/security.py [--n 20000] [--seed 1]
 
-Feeds the coordinator's :class:`gcs_bearing.link.VehicleLink` and the stub's
-:class:`vehicle_sim.px4.Px4Vehicle` (in memory, unsigned and signed) ``--n`` datagrams
+Feeds the coordinator's :class:`gcs_bearing.mavlink.link.VehicleLink` and the stub's
+:class:`vehicle_sim.px4.vehicle.Px4Vehicle` (in memory, unsigned and signed) ``--n`` datagrams
 of each kind — random bytes, bit-flipped genuine frames, truncated genuine frames,
 oversized garbage, genuine frames with absurd values, and (signed) unsigned or
 wrong-key frames — and prints, per kind and side: datagrams tried, frames counted as
@@ -24,9 +24,9 @@ from typing import Any
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
-from gcs_bearing.link import VehicleLink
-from gcs_bearing.signing import codec, signing_timestamp
-from vehicle_sim.px4 import Demand, Kinematics, Px4Vehicle, Signing
+from gcs_bearing.mavlink.link import VehicleLink
+from gcs_bearing.mavlink.signing import codec, signing_timestamp
+from vehicle_sim.px4.vehicle import Demand, Kinematics, Px4Vehicle, Signing
 
 KEY = bytes(range(7, 39))
 WRONG = bytes(range(50, 82))

@@ -15,10 +15,10 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import typer
 
-from gcs_bearing.mission import Mission, MissionError, Protocol, load_mission
+from gcs_bearing.mission.model import Mission, MissionError, Protocol, load_mission
 
 if TYPE_CHECKING:
-    from gcs_bearing.checks import CheckReport
+    from gcs_bearing.offline.checks import CheckReport
 
 EXIT_OK = 0
 EXIT_BAD_INPUT = 2
@@ -64,8 +64,8 @@ def agent(
     """Followers' controllers on the zenoh bus (each subscribes <prefix>/bearing/I/*, publishes <prefix>/cmd/I)."""
     import logging
 
-    from gcs_bearing.agent import run_agent
-    from gcs_bearing.peers import parse_owned
+    from gcs_bearing.bus.agent import run_agent
+    from gcs_bearing.fleet.peers import parse_owned
 
     logging.basicConfig(level=logging.INFO if verbose else logging.WARNING, stream=sys.stderr,
                         format="%(asctime)s %(name)s %(levelname)s %(message)s")
@@ -86,7 +86,7 @@ def agent(
 # --------------------------------------------------------------------------- check, simulate
 # (offline tool: the paper's conditions, and the first-order model without MAVLink)
 
-#: Integrators of `simulate --method` (gcs_bearing.simulate.Method).
+#: Integrators of `simulate --method` (gcs_bearing.offline.simulate.Method).
 METHODS = ("auto", "implicit", "euler", "lsoda", "radau")
 #: The law names a mission may use (protocol.law), from the schema itself.
 LAW_NAMES: tuple[str, ...] = typing.get_args(Protocol.model_fields["law"].annotation)
@@ -116,7 +116,7 @@ def check(
     """Validate a mission; print N, N_f, M, λ_min(B_ff), κ, c, S_0, the gain bounds (23)/(40), (39), ψ(ε), Ω and the sampled-loop rule."""
     import json
 
-    from gcs_bearing.checks import check_mission
+    from gcs_bearing.offline.checks import check_mission
 
     _check_law(law)
     if gain is not None and not gain > 0:
@@ -143,7 +143,7 @@ def check(
 
 
 def _check_lines(report: CheckReport) -> list[str]:
-    from gcs_bearing.checks import COLLISION_FREE_LAWS
+    from gcs_bearing.offline.checks import COLLISION_FREE_LAWS
 
     b = report.bounds
     loop = report.loop
@@ -205,9 +205,9 @@ def simulate(
     """Fast offline run of the first-order model (6)/(29): no MAVLink, no bus."""
     import json
 
-    from gcs_bearing.checks import LITERAL_WARNING
-    from gcs_bearing.simulate import random_starts, summary
-    from gcs_bearing.simulate import simulate as integrate
+    from gcs_bearing.offline.checks import LITERAL_WARNING
+    from gcs_bearing.offline.simulate import random_starts, summary
+    from gcs_bearing.offline.simulate import simulate as integrate
 
     _check_law(law)
     _check_law(compare)
@@ -337,7 +337,7 @@ def _summary_lines(out: dict[str, Any]) -> list[str]:
 
 def _simulation_plots(mission: Mission, result: Any, other: Any, compare: str | None,
                       directory: Path, delays: list[float] | None = None) -> list[Path]:
-    from gcs_bearing import plot
+    from gcs_bearing.records import plot
 
     geo = mission.geometry()
     ids = [int(i) for i in geo.ids]
@@ -378,7 +378,7 @@ def _open_bus(mission: Mission, *, distributed: bool, speed: float, batched: boo
     """
     import asyncio
 
-    from gcs_bearing.agent import AgentNotReady, BusControllers
+    from gcs_bearing.bus.agent import AgentNotReady, BusControllers
 
     try:
         bus = BusControllers(mission, distributed=distributed, speed=speed,
@@ -406,10 +406,10 @@ def _fly(mission: Mission, *, until: float | None, speed: float, log_dir: Path |
                         rehearse=rehearse)
         finally:
             bus.close()
-    from gcs_bearing.coordinator import REHEARSE_LEAD, Daemon
-    from gcs_bearing.live import make_view
-    from gcs_bearing.record import TLOG_NAME, RunRecorder, TlogWriter
-    from gcs_bearing.transport import TransportError, run_event_loop
+    from gcs_bearing.fleet.sequence import REHEARSE_LEAD, Daemon
+    from gcs_bearing.fleet.live import make_view
+    from gcs_bearing.records.run import TLOG_NAME, RunRecorder, TlogWriter
+    from gcs_bearing.mavlink.transport import TransportError, run_event_loop
 
     tlog = recorder = None
     if log_dir is not None:
@@ -449,7 +449,7 @@ def _run_lines(summary: Any, tolerance: float) -> list[str]:
 
 
 def _refuse_unflyable(mission: Mission, mission_path: Path, force: bool) -> None:
-    from gcs_bearing.checks import check_mission
+    from gcs_bearing.offline.checks import check_mission
 
     report = check_mission(mission)
     if report.refusals and not force:
@@ -519,7 +519,7 @@ def run(
     _refuse_unflyable(mission, mission_path, force)
     owned = None
     if owns is not None:
-        from gcs_bearing.peers import parse_owned
+        from gcs_bearing.fleet.peers import parse_owned
 
         try:
             owned = parse_owned(owns, [int(a.id) for a in mission.agents])
@@ -539,8 +539,8 @@ def run(
 def _record_figures(log_dir: Path, out_dir: Path | None = None) -> list[Path]:
     import numpy as np
 
-    from gcs_bearing import plot
-    from gcs_bearing.record import load_run
+    from gcs_bearing.records import plot
+    from gcs_bearing.records.run import load_run
 
     rec = load_run(log_dir)
     if rec.t.size < 2:
@@ -561,7 +561,7 @@ def plot_command(
     out_dir: Path | None = typer.Option(None, "--out", help="write the PNGs here (default: LOG_DIR)"),
 ) -> None:
     """Paper-style figures (trajectories, ||xi_i(t)||, control inputs, snapshots) from a run's log."""
-    from gcs_bearing.record import RecordError
+    from gcs_bearing.records.run import RecordError
 
     try:
         figures = _record_figures(log_dir, out_dir)
@@ -588,7 +588,7 @@ def demo(
 
     Exits 0 only if the formation was reached (||xi|| below control.tolerance and staying there).
     """
-    from gcs_bearing.record import RecordError
+    from gcs_bearing.records.run import RecordError
 
     mission = mission_or_exit(mission_path)
     _refuse_unflyable(mission, mission_path, False)

@@ -15,12 +15,12 @@ import numpy as np
 import pytest
 import yaml
 
-from gcs_bearing import formation
-from gcs_bearing.agent import AgentGroup, AgentNotReady, BusControllers, StaleBearing
-from gcs_bearing.bus import BearingBatch, BearingSample, CommandSample, Keys, StatusSample, open_session
-from gcs_bearing.coordinator import FollowerBearings, make_controllers
-from gcs_bearing.mission import load_mission, parse_mission
-from gcs_bearing.protocols import make_law
+from gcs_bearing.control import formation
+from gcs_bearing.bus.agent import AgentGroup, AgentNotReady, BusControllers, StaleBearing
+from gcs_bearing.bus.payloads import BearingBatch, BearingSample, CommandSample, Keys, StatusSample, open_session
+from gcs_bearing.fleet.sequence import FollowerBearings, make_controllers
+from gcs_bearing.mission.model import load_mission, parse_mission
+from gcs_bearing.control.laws import make_law
 
 CASE3 = Path(__file__).resolve().parents[1] / "configs" / "case3.yaml"
 
@@ -84,7 +84,7 @@ def test_embedded_controllers_answer_through_zenoh_with_the_laws_commands():
     rng = np.random.default_rng(1)
     p = geo.p_star + rng.normal(scale=0.5, size=geo.p_star.shape)
     beta = formation.bearings(p, pairs)
-    from gcs_bearing.coordinator import follower_bearings
+    from gcs_bearing.fleet.sequence import follower_bearings
 
 
     bus = BusControllers(m, answer_timeout=0.5)

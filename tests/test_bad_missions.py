@@ -15,7 +15,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from gcs_bearing.mission import MissionError, load_mission
+from gcs_bearing.mission.model import MissionError, load_mission
 
 CASE3 = yaml.safe_load((Path(__file__).resolve().parents[1] / "configs" / "case3.yaml").read_text())
 

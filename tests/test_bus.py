@@ -10,7 +10,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from gcs_bearing.bus import (
+from gcs_bearing.bus.payloads import (
     BearingSample,
     BusPayloadError,
     CommandSample,
@@ -19,7 +19,7 @@ from gcs_bearing.bus import (
     StatusSample,
     open_session,
 )
-from gcs_bearing.mission import Bus, ZenohConfig
+from gcs_bearing.mission.model import Bus, ZenohConfig
 
 
 def free_tcp_port() -> int:

@@ -235,7 +235,7 @@ def test_run_hands_the_tick_rehearsal_choice_to_the_daemon(tmp_path, monkeypatch
     # The daemon itself is stopped at construction: this is only the option's wiring.
     import time
 
-    import gcs_bearing.coordinator as co
+    import gcs_bearing.fleet.sequence as co
 
     data = yaml.safe_load((ROOT / "configs" / "case3-mavlink.yaml").read_text())
     data["bus"] = {"prefix": f"test/cli{time.monotonic_ns()}", "zenoh": {"mode": "peer", "listen": [], "connect": []}}

@@ -13,9 +13,9 @@ import numpy as np
 import pytest
 import yaml
 
-from gcs_bearing import coordinator as co
-from gcs_bearing import formation
-from gcs_bearing.mission import load_mission, parse_mission
+from gcs_bearing.fleet import sequence as co
+from gcs_bearing.control import formation
+from gcs_bearing.mission.model import load_mission, parse_mission
 
 CONFIGS = Path(__file__).resolve().parents[1] / "configs"
 
@@ -387,7 +387,7 @@ def test_bearings_are_measured_at_positions_predicted_by_velocity_age_and_lead()
 def test_live_table_shows_every_vehicle_and_log_view_logs_state_changes_once(caplog):
     from rich.console import Console
 
-    from gcs_bearing.live import LiveView, LogView
+    from gcs_bearing.fleet.live import LiveView, LogView
 
     m = case3()
     fleet = FakeFleet(m)
@@ -401,7 +401,7 @@ def test_live_table_shows_every_vehicle_and_log_view_logs_state_changes_once(cap
         assert f"\n│ {agent} " in text or f"│     {agent} │" in text or f" {agent} │" in text
     assert "HOLD" in text and "m/s" in text
     log = LogView()
-    with caplog.at_level("INFO", logger="gcs_bearing.coordinator"):
+    with caplog.at_level("INFO", logger="gcs_bearing.fleet.sequence"):
         log.update(coord, views, 10.0)
         log.update(coord, views, 10.1)
     assert len([r for r in caplog.records if "vehicle 3: mode=HOLD" in r.getMessage()]) == 1
@@ -430,7 +430,7 @@ def test_a_stale_command_is_never_flown_the_follower_gets_zero_velocity_then_the
 
 
 def test_fleet_views_are_the_vehicle_views_they_were_built_from_as_arrays_and_as_a_mapping():
-    from gcs_bearing.coordinator import FleetViews, VehicleView
+    from gcs_bearing.fleet.sequence import FleetViews, VehicleView
 
     views = {
         1: VehicleView(True, np.array([1.0, 2.0, 3.0]), 5.0, "OFFBOARD", True, False,

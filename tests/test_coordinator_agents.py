@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from test_coordinator import FakeFleet, case3, fly
 
-from gcs_bearing import coordinator as co
+from gcs_bearing.fleet import sequence as co
 
 
 class SilencingBus:

@@ -12,8 +12,8 @@ import numpy as np
 import yaml
 from _memfly import MemoryFlight
 
-from gcs_bearing import coordinator as co
-from gcs_bearing.mission import parse_mission
+from gcs_bearing.fleet import sequence as co
+from gcs_bearing.mission.model import parse_mission
 
 CONFIGS = Path(__file__).resolve().parents[1] / "configs"
 
@@ -91,8 +91,8 @@ def test_rehearsing_every_tick_changes_nothing_the_fleet_is_sent():
     # it away: two flights, one rehearsed before every tick, send the same bytes' worth.
     import time
 
-    from gcs_bearing.agent import BusControllers
-    from gcs_bearing.mission import Bus
+    from gcs_bearing.bus.agent import BusControllers
+    from gcs_bearing.mission.model import Bus
 
     def flight(rehearse: bool):  # batched controllers: the law itself is rehearsed too
         mission = case3().model_copy(update={"bus": Bus(prefix=f"test/rehearse{time.monotonic_ns()}")})
@@ -125,7 +125,7 @@ def test_a_rehearsal_lead_that_is_not_a_positive_time_is_refused():
     assert co.Daemon(case3()).rehearse_lead is None  # "auto": six vehicles are not worth the CPU
     assert co.Daemon(case3(), rehearse_lead=0.003).rehearse_lead == 0.003
     # A coordinator with peers (`run --owns`) reads their bus in views(): it never rehearses.
-    from gcs_bearing.agent import BusControllers
+    from gcs_bearing.bus.agent import BusControllers
 
     mission = case3()
     bus = BusControllers(mission, batched=True, followers={3, 4})

@@ -22,8 +22,8 @@ import numpy as np
 import pytest
 import yaml
 
-from gcs_bearing.bus import BearingSample, Keys, open_session
-from gcs_bearing.mission import Bus, ZenohConfig
+from gcs_bearing.bus.payloads import BearingSample, Keys, open_session
+from gcs_bearing.mission.model import Bus, ZenohConfig
 from vehicle_sim.testing import SimProcess, write_mission
 
 pytestmark = pytest.mark.e2e

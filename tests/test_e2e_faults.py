@@ -28,7 +28,7 @@ from test_e2e_coordinator import (  # noqa: F401 - children is a fixture
     tlog_messages,
 )
 
-from gcs_bearing.link import TYPE_MASK_POSITION, TYPE_MASK_VELOCITY
+from gcs_bearing.mavlink.link import TYPE_MASK_POSITION, TYPE_MASK_VELOCITY
 
 pytestmark = pytest.mark.e2e
 

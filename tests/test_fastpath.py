@@ -12,12 +12,13 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from pymavlink.dialects.v20 import common as mavlink2
 
-from gcs_bearing import fastpath, formation
-from gcs_bearing.agent import BatchedControllers
-from gcs_bearing.bus import BearingBatch, BearingSample, CommandBatch, CommandSample
-from gcs_bearing.coordinator import follower_bearings, make_controllers
-from gcs_bearing.link import TYPE_MASK_POSITION, TYPE_MASK_VELOCITY, FleetSetpoints, NonFiniteSetpoint, VehicleLink
-from gcs_bearing.mission import load_mission
+from gcs_bearing.mavlink import codec as fastpath
+from gcs_bearing.control import formation
+from gcs_bearing.bus.agent import BatchedControllers
+from gcs_bearing.bus.payloads import BearingBatch, BearingSample, CommandBatch, CommandSample
+from gcs_bearing.fleet.sequence import follower_bearings, make_controllers
+from gcs_bearing.mavlink.link import TYPE_MASK_POSITION, TYPE_MASK_VELOCITY, FleetSetpoints, NonFiniteSetpoint, VehicleLink
+from gcs_bearing.mission.model import load_mission
 
 
 
@@ -263,7 +264,7 @@ def test_batched_controllers_give_each_followers_own_command(case):
 
 def _case3_rows(prefix: str, seed: int):
     """case 3 on a private bus prefix, with measured β of a perturbed formation and edge stamps."""
-    from gcs_bearing.mission import Bus
+    from gcs_bearing.mission.model import Bus
 
     mission = load_mission(CASES / "case3.yaml").model_copy(
         update={"bus": Bus(prefix=f"test/{prefix}{id(object())}")})
@@ -275,7 +276,7 @@ def _case3_rows(prefix: str, seed: int):
 
 
 def test_the_batched_bus_gives_the_same_commands_and_stamps_for_rows_as_for_per_follower_bearings():
-    from gcs_bearing.agent import BusControllers
+    from gcs_bearing.bus.agent import BusControllers
 
     mission, geo, pairs, beta, edge_stamp = _case3_rows("rows", 8)
     bus = BusControllers(mission)
@@ -301,9 +302,9 @@ def test_batched_bus_puts_every_bearing_and_command_once_someone_listens(remote,
     import socket
     import time
 
-    from gcs_bearing.agent import BusControllers
-    from gcs_bearing.bus import Keys, open_session
-    from gcs_bearing.mission import Bus, ZenohConfig
+    from gcs_bearing.bus.agent import BusControllers
+    from gcs_bearing.bus.payloads import Keys, open_session
+    from gcs_bearing.mission.model import Bus, ZenohConfig
 
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
@@ -352,8 +353,8 @@ def test_batched_bus_puts_every_bearing_and_command_once_someone_listens(remote,
 
 
 def test_a_coordinator_owning_some_followers_hands_the_batched_bus_only_their_rows():
-    from gcs_bearing.agent import BusControllers
-    from gcs_bearing.coordinator import Coordinator
+    from gcs_bearing.bus.agent import BusControllers
+    from gcs_bearing.fleet.sequence import Coordinator
 
     mission, geo, _pairs, beta, edge_stamp = _case3_rows("ownrows", 9)
     full, part = BusControllers(mission), BusControllers(mission, followers={4, 6})
@@ -374,7 +375,7 @@ def test_a_coordinator_owning_some_followers_hands_the_batched_bus_only_their_ro
 
 
 def test_a_daemon_puts_the_same_bytes_on_every_link_for_a_velocity_batch_as_for_one_action_per_vehicle():
-    from gcs_bearing import coordinator as co  # noqa: PLC0415
+    from gcs_bearing.fleet import sequence as co  # noqa: PLC0415
 
     mission = load_mission(Path(__file__).resolve().parents[1] / "configs" / "case3-mavlink.yaml")
     batched, single = co.Daemon(mission), co.Daemon(mission)  # embedded controllers, no sockets
@@ -395,7 +396,7 @@ def test_a_daemon_puts_the_same_bytes_on_every_link_for_a_velocity_batch_as_for_
 
 
 def test_a_coordinator_owning_part_of_the_fleet_keeps_only_its_own_rows_of_the_velocity_batch():
-    from gcs_bearing import coordinator as co  # noqa: PLC0415
+    from gcs_bearing.fleet import sequence as co  # noqa: PLC0415
 
     mission = load_mission(Path(__file__).resolve().parents[1] / "configs" / "case3-mavlink.yaml")
     coord = co.Coordinator(mission, co.EmbeddedControllers(make_controllers(mission)), owned={1, 4, 6})

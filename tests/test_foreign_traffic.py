@@ -19,11 +19,11 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mavlink2
 
-from gcs_bearing.coordinator import Daemon, SequenceConfig
-from gcs_bearing.link import VehicleLink, WrongSysid
-from gcs_bearing.mission import load_mission, parse_mission
+from gcs_bearing.fleet.sequence import Daemon, SequenceConfig
+from gcs_bearing.mavlink.link import VehicleLink, WrongSysid
+from gcs_bearing.mission.model import load_mission, parse_mission
 from vehicle_sim.fleet import SimFleet
-from vehicle_sim.px4 import MODE_HOLD
+from vehicle_sim.px4.vehicle import MODE_HOLD
 from vehicle_sim.testing import SimProcess, mission_dict, write_mission
 
 HOLD = (4 << 16) | (3 << 24)
@@ -174,7 +174,7 @@ def test_vehicle_sim_replies_stay_with_the_first_client_whatever_a_second_endpoi
 @pytest.mark.e2e
 @pytest.mark.timeout(60)
 def test_signed_vehicle_sim_is_not_captured_by_an_intruder_that_speaks_first(tmp_path: Path) -> None:
-    from gcs_bearing.signing import harden, signing_timestamp
+    from gcs_bearing.mavlink.signing import harden, signing_timestamp
 
     key = bytes(range(1, 33))
     (tmp_path / "k").write_text(key.hex())

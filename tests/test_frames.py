@@ -1,4 +1,4 @@
-"""ENU <-> NED lives in gcs_bearing.frames and nowhere else."""
+"""ENU <-> NED lives in gcs_bearing.mavlink.frames and nowhere else."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from gcs_bearing.frames import FrameError, enu_to_ned, ned_to_enu
+from gcs_bearing.mavlink.frames import FrameError, enu_to_ned, ned_to_enu
 
 
 def test_axes_map_east_north_up_to_north_east_down() -> None:

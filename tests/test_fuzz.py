@@ -33,12 +33,12 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from pymavlink.dialects.v20 import common as mavlink2
 
-from gcs_bearing.link import LinkLost, PositionReceived, VehicleLink
-from gcs_bearing.mission import load_mission, parse_mission
-from gcs_bearing.signing import codec, signing_timestamp
-from gcs_bearing.transport import FleetTransport
+from gcs_bearing.mavlink.link import LinkLost, PositionReceived, VehicleLink
+from gcs_bearing.mission.model import load_mission, parse_mission
+from gcs_bearing.mavlink.signing import codec, signing_timestamp
+from gcs_bearing.mavlink.transport import FleetTransport
 from vehicle_sim.fleet import SimFleet
-from vehicle_sim.px4 import MODE_OFFBOARD
+from vehicle_sim.px4.vehicle import MODE_OFFBOARD
 from vehicle_sim.testing import SimProcess, mission_dict, write_mission
 
 EXAMPLES = int(os.environ.get("FUZZ_EXAMPLES", "150"))
@@ -150,7 +150,7 @@ def test_link_survives_random_datagrams_and_counts_each(data: bytes, signed: boo
 def test_vehicle_survives_random_datagrams_and_counts_each(data: bytes, signed: bool) -> None:
     v, fleet = _signed_vehicle()
     if signed:
-        from vehicle_sim.px4 import Signing
+        from vehicle_sim.px4.vehicle import Signing
 
         v.configure_signing(Signing(KEY, initial_timestamp=signing_timestamp(time.time())))
     before = _vehicle_bad(v)
@@ -221,7 +221,7 @@ def test_vehicle_counts_every_bit_flipped_frame_exactly_once(picks: list[tuple[i
     v, fleet = _signed_vehicle()
     gcs = _mav(255, 190, KEY if signed else None)
     if signed:
-        from vehicle_sim.px4 import Signing
+        from vehicle_sim.px4.vehicle import Signing
 
         v.configure_signing(Signing(KEY, initial_timestamp=signing_timestamp(time.time())))
     frames = _gcs_frames(gcs)

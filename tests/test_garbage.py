@@ -5,7 +5,7 @@ from __future__ import annotations
 import gc
 import weakref
 
-from gcs_bearing.garbage import TickCollector
+from gcs_bearing.fleet.garbage import TickCollector
 
 
 class _Node:

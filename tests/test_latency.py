@@ -16,9 +16,9 @@ import yaml
 from _memfly import MemoryFlight
 from pymavlink.dialects.v20 import common as mavlink2
 
-from gcs_bearing.link import VehicleLink
-from gcs_bearing.mission import MissionError, parse_mission
-from gcs_bearing.predict import CommandHistory, predict
+from gcs_bearing.mavlink.link import VehicleLink
+from gcs_bearing.mission.model import MissionError, parse_mission
+from gcs_bearing.control.predict import CommandHistory, predict
 
 CONFIGS = Path(__file__).resolve().parents[1] / "configs"
 

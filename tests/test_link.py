@@ -3,7 +3,7 @@
 Time is an argument everywhere; nothing sleeps. ``MiniPx4`` below is a small
 pymavlink-made peer with PX4's rules that matter to the link (heartbeat,
 COMMAND_ACK, SET_MESSAGE_INTERVAL, OFFBOARD refused without a setpoint stream);
-the stub's full personality (vehicle_sim.px4) is exercised in its own tests.
+the stub's full personality (vehicle_sim.px4.vehicle) is exercised in its own tests.
 """
 
 from __future__ import annotations
@@ -19,8 +19,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from pymavlink.dialects.v20 import common as mavlink2
 
-from gcs_bearing.frames import enu_to_ned, ned_to_enu
-from gcs_bearing.link import (
+from gcs_bearing.mavlink.frames import enu_to_ned, ned_to_enu
+from gcs_bearing.mavlink.link import (
     FAST_CRC,
     RESULT_TIMEOUT,
     TYPE_MASK_POSITION,
@@ -41,7 +41,7 @@ from gcs_bearing.link import (
     decode_px4_mode,
     px4_custom_mode,
 )
-from gcs_bearing.mission import load_mission
+from gcs_bearing.mission.model import load_mission
 
 OFFBOARD = px4_custom_mode(6)
 HOLD = px4_custom_mode(4, 3)

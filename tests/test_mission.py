@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import yaml
 
-from gcs_bearing.mission import MissionError, load_mission
+from gcs_bearing.mission.model import MissionError, load_mission
 
 CONFIGS = Path(__file__).resolve().parents[1] / "configs"
 
@@ -223,7 +223,7 @@ def test_compiled_expressions_agree_with_the_reference_evaluator(vec):
 
 
 def test_compiled_expressions_cover_every_operator_and_function():
-    from gcs_bearing.mission import AGENT_NAMES, Expression, VectorExpression
+    from gcs_bearing.mission.model import AGENT_NAMES, Expression, VectorExpression
 
     texts = ["-px + 2*py - pz/3 % 2", "sqrt(abs(px*py)) + max(px, 1) - min(py, 0)", "atan2(py, px) + exp(-t**2)",
              "sin(i)*cos(t) + tan(0.1) + asin(0.5) + acos(0.5) + atan(px) + sinh(0.1) + cosh(0.2) + tanh(py)",
@@ -257,7 +257,7 @@ def _expressions() -> st.SearchStrategy[str]:
 @settings(max_examples=200, deadline=None)
 @given(text=_expressions(), t=st.floats(0, 100))
 def test_a_compiled_expression_computes_exactly_what_simpleeval_does(text, t):
-    from gcs_bearing.mission import AGENT_NAMES, Expression
+    from gcs_bearing.mission.model import AGENT_NAMES, Expression
 
     try:
         expr = Expression.parse(text, AGENT_NAMES)
@@ -273,7 +273,7 @@ def test_a_compiled_expression_computes_exactly_what_simpleeval_does(text, t):
 
 
 def test_an_expression_that_would_call_with_keywords_is_not_compiled():
-    from gcs_bearing.mission import Expression, _compiled
+    from gcs_bearing.mission.model import Expression, _compiled
 
     import ast
 

@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 from test_coordinator import FakeFleet, case3
 
-from gcs_bearing import coordinator as co
-from gcs_bearing.peers import PeerVehicles, parse_owned
+from gcs_bearing.fleet import sequence as co
+from gcs_bearing.fleet.peers import PeerVehicles, parse_owned
 
 A, B = frozenset({1, 3, 4}), frozenset({2, 5, 6})
 

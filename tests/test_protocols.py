@@ -11,9 +11,10 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from gcs_bearing import formation, protocols
-from gcs_bearing.mission import load_mission
-from gcs_bearing.protocols import Law, make_law, saturate, velocity_command
+from gcs_bearing.control import formation
+from gcs_bearing.control import laws as protocols
+from gcs_bearing.mission.model import load_mission
+from gcs_bearing.control.laws import Law, make_law, saturate, velocity_command
 
 CONFIGS = Path(__file__).resolve().parents[1] / "configs"
 LAW_NAMES = list(protocols.LAWS)
@@ -244,7 +245,7 @@ def test_saturation_turns_a_non_finite_command_into_hover():
               elements=st.floats(-1e150, 1e150, allow_nan=False) | st.sampled_from([0.0, 1.0, -2.5])),
        st.floats(min_value=1e-3, max_value=1e3))
 def test_saturation_of_finite_commands_agrees_with_the_overflow_safe_path(u, limit):
-    from gcs_bearing.protocols import _saturate_scaled
+    from gcs_bearing.control.laws import _saturate_scaled
 
     fast, safe = saturate(u, limit), _saturate_scaled(u, limit)
     np.testing.assert_allclose(fast, safe, rtol=1e-14, atol=0.0)

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from gcs_bearing.mission import Mission
-from gcs_bearing.reference import BEGIN, END, mission_fields, mission_reference
+from gcs_bearing.mission.model import Mission
+from gcs_bearing.mission.reference import BEGIN, END, mission_fields, mission_reference
 
 README = Path(__file__).resolve().parents[1] / "README.md"
 
@@ -16,7 +16,7 @@ def test_readme_mission_reference_matches_the_models():
     block = text[text.index(BEGIN): text.index(END) + len(END)]
     assert block == mission_reference(), (
         "README's mission reference is stale: paste the output of "
-        "`.venv/bin/python -m gcs_bearing.reference` between the markers")
+        "`.venv/bin/python -m gcs_bearing.mission.reference` between the markers")
 
 
 def test_every_mission_field_is_described():

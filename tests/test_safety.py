@@ -17,9 +17,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from test_coordinator import CONFIGS, FakeFleet, fly
 
-from gcs_bearing import coordinator as co
-from gcs_bearing.mission import parse_mission
-from gcs_bearing.safety import (
+from gcs_bearing.fleet import sequence as co
+from gcs_bearing.mission.model import parse_mission
+from gcs_bearing.fleet.safety import (
     EpisodeTracker,
     Fence,
     SequenceLoss,

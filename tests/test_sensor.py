@@ -9,9 +9,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from gcs_bearing import formation
-from gcs_bearing.mission import load_mission
-from gcs_bearing.sensor import BearingSensor, SensorError
+from gcs_bearing.control import formation
+from gcs_bearing.mission.model import load_mission
+from gcs_bearing.fleet.sensor import BearingSensor, SensorError
 
 CONFIGS = Path(__file__).resolve().parents[1] / "configs"
 

@@ -1,6 +1,6 @@
 """MAVLink 2 signing, as a specification: the key, the timestamps, and intruders that try.
 
-Sans-IO first (gcs_bearing.signing, VehicleLink, Px4Vehicle paired in memory), then
+Sans-IO first (gcs_bearing.mavlink.signing, VehicleLink, Px4Vehicle paired in memory), then
 real UDP: a rogue *process* on this machine sends unsigned and wrong-key arm, mode and
 setpoint packets to a signed ``vehicle-sim`` vehicle while a properly signed client
 watches its state; a rogue "vehicle" with the mission's sysid but no valid signature
@@ -27,13 +27,13 @@ from typing import Any
 import pytest
 from pymavlink.dialects.v20 import common as mavlink2
 
-from gcs_bearing.link import (
+from gcs_bearing.mavlink.link import (
     Connected,
     SignatureRejected,
     VehicleLink,
 )
-from gcs_bearing.mission import load_mission
-from gcs_bearing.signing import (
+from gcs_bearing.mission.model import load_mission
+from gcs_bearing.mavlink.signing import (
     UNITS_PER_SECOND,
     SignatureClock,
     SigningError,
@@ -47,8 +47,8 @@ from gcs_bearing.signing import (
     signing_timestamp,
     vehicle_stream,
 )
-from gcs_bearing.transport import AddressConflict, FleetTransport, security_notice
-from vehicle_sim.px4 import MODE_HOLD, MODE_OFFBOARD, Signing
+from gcs_bearing.mavlink.transport import AddressConflict, FleetTransport, security_notice
+from vehicle_sim.px4.vehicle import MODE_HOLD, MODE_OFFBOARD, Signing
 from vehicle_sim.testing import SimProcess, mission_dict, write_mission
 
 KEY = bytes(range(1, 33))
@@ -305,7 +305,7 @@ def test_rogue_vehicle_with_the_mission_sysid_but_no_valid_signature_is_ignored(
 
 
 def _signed_vehicle() -> Any:
-    from vehicle_sim.px4 import Demand, Kinematics, Px4Vehicle
+    from vehicle_sim.px4.vehicle import Demand, Kinematics, Px4Vehicle
 
     v = Px4Vehicle(SYSID, Kinematics.standalone((0.0, 0.0, 5.0)), Demand.standalone(), armed=True,
                    signing=Signing(KEY, initial_timestamp=signing_timestamp(time.time())))
@@ -334,7 +334,7 @@ def test_signed_vehicle_ignores_unsigned_wrong_key_and_replayed_commands() -> No
 
 def test_the_same_attack_packets_do_take_over_an_unsigned_vehicle() -> None:
     """The control experiment: without signing, these very packets disarm and steer it."""
-    from vehicle_sim.px4 import Demand, Kinematics, Px4Vehicle
+    from vehicle_sim.px4.vehicle import Demand, Kinematics, Px4Vehicle
 
     v = Px4Vehicle(SYSID, Kinematics.standalone((0.0, 0.0, 5.0)), Demand.standalone(), armed=True)
     v.datagrams_to_send(0.0)
@@ -540,7 +540,7 @@ def test_rogue_vehicle_over_udp_is_ignored_and_the_genuine_one_locks_the_link() 
 
 
 def test_the_daemon_refuses_a_bad_key_before_opening_a_socket(tmp_path: Path) -> None:
-    from gcs_bearing.coordinator import Daemon
+    from gcs_bearing.fleet.sequence import Daemon
 
     path = _signed_mission(tmp_path)
     (tmp_path / "fleet.key").write_text("00" * 31)

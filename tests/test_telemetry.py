@@ -11,8 +11,8 @@ from hypothesis import strategies as st
 from pymavlink.dialects.v20 import common as mavlink2
 from test_link import HOLD, OFFBOARD, MiniPx4
 
-from gcs_bearing.link import LocalPosition, VehicleLink, VehicleStatus
-from gcs_bearing.telemetry import TelemetryTable
+from gcs_bearing.mavlink.link import LocalPosition, VehicleLink, VehicleStatus
+from gcs_bearing.fleet.telemetry import TelemetryTable
 
 
 def row_from_link(link: VehicleLink) -> dict[str, object]:
@@ -170,8 +170,8 @@ def test_a_row_outside_the_table_is_refused_naming_the_vehicle():
 
 
 def test_the_daemons_views_are_its_links_state_in_enu():
-    from gcs_bearing.coordinator import Daemon, FleetViews
-    from gcs_bearing.mission import parse_mission
+    from gcs_bearing.fleet.sequence import Daemon, FleetViews
+    from gcs_bearing.mission.model import parse_mission
     from test_coordinator import CONFIGS
 
     import yaml

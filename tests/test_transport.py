@@ -14,7 +14,7 @@ import uvloop
 from pymavlink.dialects.v20 import common as mavlink2
 from test_link import MiniPx4
 
-from gcs_bearing.link import (
+from gcs_bearing.mavlink.link import (
     CommandAccepted,
     FleetSetpoints,
     Connected,
@@ -23,7 +23,7 @@ from gcs_bearing.link import (
     PositionReceived,
     VehicleLink,
 )
-from gcs_bearing.transport import AddressConflict, FleetTransport, SocketError, TransportError
+from gcs_bearing.mavlink.transport import AddressConflict, FleetTransport, SocketError, TransportError
 
 LOOPS = ["asyncio", "uvloop"]
 
@@ -573,8 +573,8 @@ def test_a_vehicle_sim_vehicle_commanded_up_over_udp_climbs() -> None:
 
     import yaml
 
-    from gcs_bearing.frames import enu_to_ned
-    from gcs_bearing.mission import parse_mission
+    from gcs_bearing.mavlink.frames import enu_to_ned
+    from gcs_bearing.mission.model import parse_mission
     from vehicle_sim.server import FleetServer, ServerOptions
 
     data = yaml.safe_load((Path(__file__).resolve().parents[1] / "configs" / "case3.yaml").read_text())

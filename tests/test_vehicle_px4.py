@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mavlink2
 
-from gcs_bearing.mission import parse_mission
+from gcs_bearing.mission.model import parse_mission
 from vehicle_sim.fleet import SimFleet, stream_phase
-from vehicle_sim.px4 import (
+from vehicle_sim.px4.vehicle import (
     MODE_HOLD,
     MODE_LAND,
     MODE_OFFBOARD,
@@ -366,7 +366,7 @@ def test_after_offboard_loss_the_fleet_vehicle_holds_its_position() -> None:
 
 
 def test_signing_hook_signs_replies_and_rejects_unsigned_commands() -> None:
-    from vehicle_sim.px4 import Signing
+    from vehicle_sim.px4.vehicle import Signing
 
     key = bytes(range(32))
     vehicle, gcs = hovering()
@@ -420,7 +420,7 @@ def _setpoint_frame(mav: mavlink2.MAVLink, target: int, frame: int, mask: int, v
     (0, 0, (0.0,) * 6),                                                        # payload trimmed to nothing
 ])
 def test_the_setpoint_fast_path_decodes_what_pymavlink_decodes(frame: int, mask: int, values: tuple) -> None:
-    from vehicle_sim.px4 import decode_setpoint
+    from vehicle_sim.px4.vehicle import decode_setpoint
 
     data = _setpoint_frame(mavlink2.MAVLink(None, 245, 190), SYSID, frame, mask, values)
     ref = mavlink2.MAVLink(None).decode(bytearray(data))
@@ -430,7 +430,7 @@ def test_the_setpoint_fast_path_decodes_what_pymavlink_decodes(frame: int, mask:
 
 
 def test_the_setpoint_fast_path_leaves_everything_else_to_pymavlink() -> None:
-    from vehicle_sim.px4 import decode_setpoint
+    from vehicle_sim.px4.vehicle import decode_setpoint
 
     mav = mavlink2.MAVLink(None, 245, 190)
     good = _setpoint_frame(mav, SYSID, mavlink2.MAV_FRAME_LOCAL_NED, 0xDC7, (0.0, 0.0, 0.0, 1.0, 0.0, 0.0))

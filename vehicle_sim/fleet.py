@@ -12,7 +12,7 @@ pair with a link session (h11 ``ConnectionPair`` style)::
 
 Time is simulation time in seconds from 0 (boot). Physics runs at ``physics_hz`` on a fixed
 step; the autopilots' position controllers are evaluated for all vehicles at once, every
-step, from the demands each :class:`~vehicle_sim.px4.Px4Vehicle` writes.
+step, from the demands each :class:`~vehicle_sim.px4.vehicle.Px4Vehicle` writes.
 
 Spawn: ``"air"`` (default) hovers each vehicle armed in Hold at its start (followers at
 ``initial``, leaders at ``target``, at the mission altitude in 2D); ``"ground"`` puts it
@@ -32,10 +32,10 @@ from typing import Literal
 import numpy as np
 import pymap3d
 
-from gcs_bearing.mission import CompiledVector, Mission, VectorExpression
+from gcs_bearing.mission.model import CompiledVector, Mission, VectorExpression
 from vehicle_sim.dynamics import Dynamics, DynamicsParams, PositionLimits, position_control
 from vehicle_sim.impair import ImpairmentSettings, LinkImpairment
-from vehicle_sim.px4 import Demand, Kinematics, Px4Vehicle, Signing
+from vehicle_sim.px4.vehicle import Demand, Kinematics, Px4Vehicle, Signing
 
 __all__ = ["SimFleet", "Spawn", "stream_phase"]
 

@@ -27,11 +27,11 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
-from gcs_bearing.mission import Mission, MissionError, load_mission
-from gcs_bearing.signing import ClockGroup, mission_signing, vehicle_stream
+from gcs_bearing.mission.model import Mission, MissionError, load_mission
+from gcs_bearing.mavlink.signing import ClockGroup, mission_signing, vehicle_stream
 from vehicle_sim.fleet import SimFleet
 from vehicle_sim.impair import ImpairmentSettings
-from vehicle_sim.px4 import Signing
+from vehicle_sim.px4.vehicle import Signing
 
 __all__ = ["FleetServer", "ServerOptions", "main"]
 
@@ -103,7 +103,7 @@ class FleetServer:
             raise ValueError(f"--speed must be > 0, got {options.speed}")
         self.mission = mission
         self.options = options
-        # MAVLink 2 signing when the mission names a key (gcs_bearing.signing): every vehicle
+        # MAVLink 2 signing when the mission names a key (gcs_bearing.mavlink.signing): every vehicle
         # signs and drops what is not signed with it; timestamps persist per vehicle.
         self.signing = mission_signing(mission)
         self.fleet = SimFleet(mission, spawn=options.spawn, seed=options.seed,  # type: ignore[arg-type]

@@ -3,7 +3,7 @@
     ṗ_i(t) = sat(u_i(t)) + f_i(t) + φ_i(p_i(t − τ)),   i ∈ V_f        (6)/(29)
 
 Leaders are held at their targets and get no φ or f. The commands u_i come from
-:mod:`gcs_bearing.protocols` fed with bearings only: this module is the bearing
+:mod:`gcs_bearing.control.laws` fed with bearings only: this module is the bearing
 sensor of the offline world (it turns positions into β_ij) and the plant.
 History for the delay: p(s) = p(0) for s < 0.
 
@@ -58,9 +58,9 @@ from typing import Any, Literal
 import numpy as np
 from scipy.integrate import solve_ivp  # type: ignore[import-untyped]
 
-from gcs_bearing import formation
-from gcs_bearing.mission import CompiledVector, Mission, VectorExpression
-from gcs_bearing.protocols import Law, make_law, saturate
+from gcs_bearing.control import formation
+from gcs_bearing.mission.model import CompiledVector, Mission, VectorExpression
+from gcs_bearing.control.laws import Law, make_law, saturate
 
 __all__ = ["SimResult", "SimulationError", "random_starts", "simulate", "summary"]
 

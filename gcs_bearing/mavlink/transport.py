@@ -1,4 +1,4 @@
-"""A thin asyncio adapter around :class:`gcs_bearing.link.VehicleLink` sessions.
+"""A thin asyncio adapter around :class:`gcs_bearing.mavlink.link.VehicleLink` sessions.
 
 One UDP socket (``asyncio.DatagramProtocol``) per vehicle, all on one event
 loop, in the shape of aioquic's ``asyncio/protocol.py``: every received datagram
@@ -46,7 +46,7 @@ from collections.abc import Callable, Coroutine, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any, Literal, TypeVar, cast
 
-from gcs_bearing.link import Event, SignatureRejected, VehicleLink
+from gcs_bearing.mavlink.link import Event, SignatureRejected, VehicleLink
 
 __all__ = ["AddressConflict", "Endpoint", "FleetTransport", "SocketError", "TransportCounters",
            "TransportError", "Wire", "run_event_loop", "security_notice"]

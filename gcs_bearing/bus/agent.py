@@ -1,6 +1,6 @@
 """Followers' controllers on the zenoh bus: one per follower, in any process.
 
-Two sides of one bus (keys in :mod:`gcs_bearing.bus`):
+Two sides of one bus (keys in :mod:`gcs_bearing.bus.payloads`):
 
 - :class:`AgentGroup` is the controllers of one or more followers, sans-IO: it is
   offered bearing payloads from ``<prefix>/bearing/i/<j>`` and gives the command
@@ -9,7 +9,7 @@ Two sides of one bus (keys in :mod:`gcs_bearing.bus`):
   knows its own id, its neighbours, their target bearings β*_ij and its law; it
   never sees a position. :class:`AgentDispatch` is what a process does with a group
   between zenoh's callbacks and the puts.
-- :class:`BusControllers` is the coordinator's :class:`~gcs_bearing.coordinator.ControllerBus`:
+- :class:`BusControllers` is the coordinator's :class:`~gcs_bearing.fleet.sequence.ControllerBus`:
   it publishes every β_ij and reads back every follower's command. Embedded
   (the default) it also hosts one group per follower on the same zenoh session,
   each behind its own wildcard subscription — exactly the path a distributed
@@ -32,7 +32,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from gcs_bearing.bus import (
+from gcs_bearing.bus.payloads import (
     BearingBatch,
     BearingRows,
     BearingSample,
@@ -44,19 +44,19 @@ from gcs_bearing.bus import (
     StatusSample,
     open_session,
 )
-from gcs_bearing.coordinator import (
+from gcs_bearing.fleet.sequence import (
     BoundMemo,
     Command,
     FollowerBearings,
     FollowerController,
     make_controllers,
 )
-from gcs_bearing.mission import Mission
+from gcs_bearing.mission.model import Mission
 
 __all__ = ["AgentDispatch", "AgentGroup", "StaleBearing", "BatchedControllers", "BusControllers", "AgentNotReady", "run_agent",
            "STATUS_PERIOD"]
 
-log = logging.getLogger("gcs_bearing.agent")
+log = logging.getLogger("gcs_bearing.bus.agent")
 
 #: Seconds (wall) between status heartbeats of an agent.
 STATUS_PERIOD = 0.25

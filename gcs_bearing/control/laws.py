@@ -6,7 +6,7 @@ function in this module sees a position**: that is what makes the protocols
 bearing-only (Remark 2) and lets the same code run in the coordinator, in a
 distributed ``gcs-bearing agent`` and in the offline simulator.
 
-Shapes (``E`` directed follower-edges, see :func:`gcs_bearing.formation.follower_edges`):
+Shapes (``E`` directed follower-edges, see :func:`gcs_bearing.control.formation.follower_edges`):
 
 - ``beta``       ``(..., E, d)``  measured bearings β_ij, row e = (i, j), j ∈ N_i
 - ``beta_star``  ``(E, d)``       target bearings β*_ij
@@ -28,7 +28,7 @@ from typing import TYPE_CHECKING, Final
 import numpy as np
 
 if TYPE_CHECKING:  # mission imports pydantic; keep this module importable without it at runtime
-    from gcs_bearing.mission import Protocol
+    from gcs_bearing.mission.model import Protocol
 
 __all__ = [
     "LAWS",

@@ -1,6 +1,6 @@
 """The mission file reference (README "Mission files"), generated from the pydantic models.
 
-``python -m gcs_bearing.reference`` prints the Markdown table; a test checks that
+``python -m gcs_bearing.mission.reference`` prints the Markdown table; a test checks that
 the README carries exactly this table, so the schema and its documentation
 cannot drift apart (STYLE.md, "config that explains itself").
 """
@@ -13,11 +13,11 @@ from collections.abc import Iterator
 from pydantic import BaseModel
 from pydantic.fields import FieldInfo
 
-from gcs_bearing.mission import Mission
+from gcs_bearing.mission.model import Mission
 
 __all__ = ["BEGIN", "END", "mission_fields", "mission_reference"]
 
-BEGIN = "<!-- mission-reference:begin (generated: python -m gcs_bearing.reference) -->"
+BEGIN = "<!-- mission-reference:begin (generated: python -m gcs_bearing.mission.reference) -->"
 END = "<!-- mission-reference:end -->"
 
 

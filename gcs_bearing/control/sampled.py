@@ -39,7 +39,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from gcs_bearing import formation
+from gcs_bearing.control import formation
 
 __all__ = [
     "LAYER_LAWS",

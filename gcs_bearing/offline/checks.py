@@ -1,9 +1,9 @@
 """What ``gcs-bearing check`` says about a mission: the paper's conditions, our warnings.
 
-Pure: a validated :class:`~gcs_bearing.mission.Mission` in, a frozen
+Pure: a validated :class:`~gcs_bearing.mission.model.Mission` in, a frozen
 :class:`CheckReport` out. The command line prints it (human or ``--json``).
 
-- **Bounds** (:class:`gcs_bearing.formation.Bounds`): λ_min(B_ff), κ, c, S_0,
+- **Bounds** (:class:`gcs_bearing.control.formation.Bounds`): λ_min(B_ff), κ, c, S_0,
   the gain conditions (23) (law (9)) and (40) (laws (37)/(51)), the
   collision-free condition (39), ψ(ε) and the radius of Ω (Theorem 4).
 - **Refusals** (exit 2 unless ``--force``): a bound R(t)/Q(t) that is negative
@@ -11,7 +11,7 @@ Pure: a validated :class:`~gcs_bearing.mission.Mission` in, a frozen
   collision-free laws (37)/(51), initial positions that break (39).
 - **Warnings**: the literal (9) is ill-posed; (23)/(40) not met (they are
   sufficient, not necessary); a boundary layer too thin for ``control.rate_hz``
-  (:mod:`gcs_bearing.sampled`).
+  (:mod:`gcs_bearing.control.sampled`).
 """
 
 from __future__ import annotations
@@ -22,8 +22,9 @@ from typing import Any
 
 import numpy as np
 
-from gcs_bearing import formation, sampled
-from gcs_bearing.mission import Mission
+from gcs_bearing.control import formation
+from gcs_bearing.control import sampled
+from gcs_bearing.mission.model import Mission
 
 __all__ = [
     "COLLISION_FREE_LAWS",

@@ -36,7 +36,7 @@ import numpy as np
 import pymap3d
 from pymavlink.dialects.v20 import common as mavlink2
 
-from gcs_bearing.signing import harden, rejection_kind
+from gcs_bearing.mavlink.signing import harden, rejection_kind
 from vehicle_sim.dynamics import PositionLimits, position_control
 
 __all__ = [

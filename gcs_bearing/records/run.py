@@ -45,8 +45,8 @@ from typing import BinaryIO
 
 import numpy as np
 
-from gcs_bearing.coordinator import Phase, Summary, TickReport
-from gcs_bearing.mission import Mission
+from gcs_bearing.fleet.sequence import Phase, Summary, TickReport
+from gcs_bearing.mission.model import Mission
 
 __all__ = [
     "RECORD_NAME",
@@ -135,7 +135,7 @@ class RunRecorder:
         directory = Path(directory)
         directory.mkdir(parents=True, exist_ok=True)
         geo = self.mission.geometry()
-        from gcs_bearing.formation import follower_edges
+        from gcs_bearing.control.formation import follower_edges
 
         pairs, _ = follower_edges(geo.edges, geo.n_leaders)
         r = self.reports

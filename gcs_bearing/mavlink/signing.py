@@ -1,7 +1,7 @@
 """MAVLink 2 signing: where the key comes from, and timestamps that never go backwards.
 
-Both sides of every link (the coordinator's :class:`gcs_bearing.link.VehicleLink` and
-vehicle_sim's :class:`vehicle_sim.px4.Px4Vehicle`) sign with pymavlink's own signing
+Both sides of every link (the coordinator's :class:`gcs_bearing.mavlink.link.VehicleLink` and
+vehicle_sim's :class:`vehicle_sim.px4.vehicle.Px4Vehicle`) sign with pymavlink's own signing
 (``MAVLink.signing``: ``secret_key``, ``sign_outgoing``, ``timestamp``, ``link_id``,
 ``allow_unsigned_callback``). This module adds what pymavlink leaves to its user:
 

@@ -18,11 +18,11 @@ from typing import Protocol as TypingProtocol
 
 import numpy as np
 
-from gcs_bearing.coordinator import Coordinator, VehicleView
+from gcs_bearing.fleet.sequence import Coordinator, VehicleView
 
 __all__ = ["LiveView", "LogView", "View", "logger", "make_view"]
 
-logger = logging.getLogger("gcs_bearing.coordinator")
+logger = logging.getLogger("gcs_bearing.fleet.sequence")
 
 
 class View(TypingProtocol):

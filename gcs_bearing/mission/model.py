@@ -36,7 +36,7 @@ from pydantic import (
 )
 from simpleeval import SimpleEval
 
-from gcs_bearing import formation
+from gcs_bearing.control import formation
 
 __all__ = [
     "MissionError",
@@ -729,7 +729,7 @@ class Mission(BaseModel):
                               f"follower(s) {names} are not pinned by the leaders' bearings")
         self._check_vehicles()
         s = self.safety
-        from gcs_bearing.safety import mission_problem  # noqa: PLC0415 - safety.py owns these checks
+        from gcs_bearing.fleet.safety import mission_problem  # noqa: PLC0415 - safety.py owns these checks
 
         problem = mission_problem(
             dimension=d, altitude=self.altitude, min_separation=s.min_separation, floor=s.floor,

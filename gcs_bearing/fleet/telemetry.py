@@ -5,7 +5,7 @@ link, that is a dozen Python objects per vehicle (the link, its LocalPosition an
 tuples, its status, its sequence-loss counter), and on this VM whatever a tick
 touches is cold after the idle gap between ticks: ``benchmarks/tick.py 300`` cost
 1.1 µs per vehicle for the gathering back to back and 3.1-3.6 µs with a 17 ms sleep
-between ticks. So each :class:`~gcs_bearing.link.VehicleLink` attached to a table
+between ticks. So each :class:`~gcs_bearing.mavlink.link.VehicleLink` attached to a table
 (:meth:`VehicleLink.attach`) also writes what it learns into its row here, on the
 receive path, where the link is warm anyway; the tick copies a few arrays.
 

@@ -5,7 +5,7 @@ sans-IO state machine: it is fed what the links know (:class:`VehicleView` per
 vehicle), the link's notable events and the time ``now`` (seconds of the
 coordinator clock), and it returns :class:`Action` values for the links to
 carry out. It never reads a clock and never touches a socket, so the tests
-drive it with explicit times. The asyncio daemon (:mod:`gcs_bearing.live`'s
+drive it with explicit times. The asyncio daemon (:mod:`gcs_bearing.fleet.live`'s
 :func:`run_daemon`) is a thin shell around it.
 
 Data flow of one tick (DESIGN.md)::
@@ -41,10 +41,10 @@ from typing import Protocol as TypingProtocol
 
 import numpy as np
 
-from gcs_bearing import formation
-from gcs_bearing.frames import enu_to_ned
-from gcs_bearing.garbage import TickCollector
-from gcs_bearing.link import (
+from gcs_bearing.control import formation
+from gcs_bearing.mavlink.frames import enu_to_ned
+from gcs_bearing.fleet.garbage import TickCollector
+from gcs_bearing.mavlink.link import (
     UNREAD_STREAMS,
     CommandFailed,
     Event,
@@ -59,15 +59,15 @@ from gcs_bearing.link import (
     VehicleLink,
     WrongSysid,
 )
-from gcs_bearing.mission import Mission
-from gcs_bearing.peers import PeerBus, PeerVehicles
-from gcs_bearing.predict import CommandHistory, horizon_steps, predict
-from gcs_bearing.protocols import Law, make_law, saturate
-from gcs_bearing.safety import Fence, SafetyMonitor
-from gcs_bearing.sensor import BearingSensor
-from gcs_bearing.signing import link_signing, mission_signing
-from gcs_bearing.telemetry import TelemetryTable
-from gcs_bearing.transport import FleetTransport, Wire, security_notice
+from gcs_bearing.mission.model import Mission
+from gcs_bearing.fleet.peers import PeerBus, PeerVehicles
+from gcs_bearing.control.predict import CommandHistory, horizon_steps, predict
+from gcs_bearing.control.laws import Law, make_law, saturate
+from gcs_bearing.fleet.safety import Fence, SafetyMonitor
+from gcs_bearing.fleet.sensor import BearingSensor
+from gcs_bearing.mavlink.signing import link_signing, mission_signing
+from gcs_bearing.fleet.telemetry import TelemetryTable
+from gcs_bearing.mavlink.transport import FleetTransport, Wire, security_notice
 
 __all__ = [
     "EXIT_DONE",

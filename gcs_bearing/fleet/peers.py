@@ -26,7 +26,7 @@ from typing import Any, Final
 
 import numpy as np
 
-from gcs_bearing.bus import SCHEMA_VERSION, BusPayloadError, Inbox
+from gcs_bearing.bus.payloads import SCHEMA_VERSION, BusPayloadError, Inbox
 
 __all__ = ["PeerBus", "PeerVehicles", "parse_owned", "vehicle_key"]
 
@@ -88,7 +88,7 @@ class PeerVehicles:
     # ------------------------------------------------------------------ ours, out
 
     def encode(self, agent: int, view: Any, now: float, wall: float) -> bytes:
-        """One owned vehicle's :class:`~gcs_bearing.coordinator.VehicleView` as a payload."""
+        """One owned vehicle's :class:`~gcs_bearing.fleet.sequence.VehicleView` as a payload."""
         flags = _CONNECTED if view.connected else 0
         pos = vel = (0.0, 0.0, 0.0)
         received = 0.0
@@ -110,7 +110,7 @@ class PeerVehicles:
                            *pos, *vel, quality, rtt, mode)
 
     def encode_fleet(self, fleet: Any, agents: Collection[int], now: float, wall: float) -> bytes:
-        """The states of ``agents`` from a :class:`~gcs_bearing.coordinator.FleetViews`, as one payload:
+        """The states of ``agents`` from a :class:`~gcs_bearing.fleet.sequence.FleetViews`, as one payload:
         the records :meth:`encode` gives, one after the other (the tests check it byte for byte)."""
         index = {a: k for k, a in enumerate(fleet.agents)}
         rows = np.array([index[a] for a in agents], dtype=np.intp)
@@ -184,7 +184,7 @@ class PeerVehicles:
 
     def fill(self, fleet: Any, now: float, wall: float) -> None:
         """Write every remote vehicle heard from into its row of a
-        :class:`~gcs_bearing.coordinator.FleetViews` (what :meth:`views` gives, as arrays)."""
+        :class:`~gcs_bearing.fleet.sequence.FleetViews` (what :meth:`views` gives, as arrays)."""
         index = {a: k for k, a in enumerate(fleet.agents)}
         for agent, (sent, f) in self._latest.items():
             k = index.get(agent)

@@ -26,8 +26,8 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from gcs_bearing import formation
-from gcs_bearing.mission import Geometry
+from gcs_bearing.control import formation
+from gcs_bearing.mission.model import Geometry
 
 __all__ = ["BearingSensor", "Bearings", "SensorError"]
 

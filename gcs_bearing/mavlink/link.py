@@ -2,7 +2,7 @@
 
 Datagrams and the time go in, datagrams and events come out; nothing here
 touches a socket or reads a monotonic clock (h11 / aioquic style). The
-transport (``gcs_bearing.transport``) feeds whole UDP datagrams to
+transport (``gcs_bearing.mavlink.transport``) feeds whole UDP datagrams to
 :meth:`VehicleLink.receive_datagram`, calls :meth:`VehicleLink.poll` when
 :meth:`VehicleLink.next_timer` is due, and sends what
 :meth:`VehicleLink.datagrams_to_send` returns.
@@ -33,13 +33,13 @@ What the session does (PX4-FACTS.md):
   another sysid yields :class:`WrongSysid` once per sysid;
 - datagrams that do not parse are counted in ``counters.bad_packets``; nothing
   a peer sends makes this class raise;
-- with a signing key (``gcs_bearing.signing``) every frame sent is signed and
+- with a signing key (``gcs_bearing.mavlink.signing``) every frame sent is signed and
   every frame received must carry a valid signature: unsigned frames are dropped
   into ``counters.unsigned_packets``, wrongly signed ones (wrong key, replayed or
   stale timestamp) into ``counters.bad_signatures``; neither proves the vehicle
   alive. The key never appears in a repr or message.
 
-Setpoints are NED; the mission's ENU is converted by ``gcs_bearing.frames``
+Setpoints are NED; the mission's ENU is converted by ``gcs_bearing.mavlink.frames``
 before it reaches this module.
 """
 
@@ -55,10 +55,10 @@ from typing import Any, Final
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
-from gcs_bearing import fastpath
-from gcs_bearing.safety import SequenceLoss
-from gcs_bearing.signing import SignatureClock, SigningError, SigningKey, harden, rejection_kind
-from gcs_bearing.telemetry import TelemetryTable
+from gcs_bearing.mavlink import codec as fastpath
+from gcs_bearing.fleet.safety import SequenceLoss
+from gcs_bearing.mavlink.signing import SignatureClock, SigningError, SigningKey, harden, rejection_kind
+from gcs_bearing.fleet.telemetry import TelemetryTable
 
 __all__ = [
     "UNREAD_STREAMS",
@@ -500,7 +500,7 @@ class VehicleLink:
         self._setpoint = mavlink2.MAVLink_set_position_target_local_ned_message(
             0, sysid, target_compid, MAV_FRAME_LOCAL_NED, TYPE_MASK_VELOCITY,
             0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
-        # Unsigned: the two hot messages skip the generic codec (gcs_bearing.fastpath, checked
+        # Unsigned: the two hot messages skip the generic codec (gcs_bearing.mavlink.codec, checked
         # byte for byte against pymavlink in tests/test_fastpath.py); signed links use pymavlink.
         fast = self._skim_unhandled and not self.signed and fastpath.available()
         self._fast_setpoint = (fastpath.SetpointFrames(gcs_sysid, gcs_compid, sysid, target_compid,
