@@ -1,0 +1,247 @@
+"""The bearing bus end to end: vehicle-sim, the coordinator and agents as separate processes.
+
+Every process here is a real one (``vehicle-sim``, ``gcs-bearing run``,
+``gcs-bearing agent``), every byte real UDP / zenoh TCP on 127.0.0.1 (or on
+a veth link into a network namespace the test makes), every port picked free
+by the test, every child killed by its pid.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from gcs_bearing.bus.payloads import BearingSample, Keys, open_session
+from gcs_bearing.mission.model import Bus, ZenohConfig
+from vehicle_sim.testing import SimProcess, write_mission
+
+CONFIGS = Path(__file__).resolve().parents[2] / "configs"
+#: Clock scale of sped-up runs. Runs with one agent process per follower fly in real
+#: time: six flight processes share the two cores, and the sampled loop of (51) needs
+#: each command back within half a control period.
+SPEED = 2.0
+REAL_TIME = 1.0
+
+
+def held_error(log: Path, seconds: float = 5.0) -> float:
+    """||xi|| held over the last ``seconds`` of a run record: the median, so one scheduler
+    stall of a loaded machine (vehicles coasting on their last setpoint) does not decide it."""
+    rec = np.load(log / "run.npz")
+    t, xi = rec["t"], rec["xi_norm"]
+    return float(np.median(xi[t > t[-1] - seconds]))
+GCS = [sys.executable, "-m", "gcs_bearing.cli"]
+
+
+def free_tcp_port(host: str = "127.0.0.1") -> int:
+    with socket.socket() as s:
+        s.bind((host, 0))
+        return s.getsockname()[1]
+
+
+def case3_mission(tmp_path: Path, name: str, *, listen: list[str], connect: list[str] | None = None,
+                  prefix: str | None = None, control: dict | None = None) -> Path:
+    data = yaml.safe_load((CONFIGS / "case3-mavlink.yaml").read_text())
+    data["bus"] = {"prefix": prefix or f"test/{name}{os.getpid()}",
+                   "zenoh": {"mode": "peer", "listen": listen, "connect": connect or []}}
+    data["control"].update(control or {})
+    return write_mission(tmp_path / f"{name}.yaml", data)
+
+
+class Children:
+    """Child processes of one test, each stopped by its pid at the end."""
+
+    def __init__(self) -> None:
+        self.procs: list[subprocess.Popen] = []
+
+    def start(self, argv: list[str], **kw) -> subprocess.Popen:
+        proc = subprocess.Popen(argv, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
+                                stderr=subprocess.PIPE, text=True, **kw)
+        self.procs.append(proc)
+        return proc
+
+    def stop_all(self) -> None:
+        for proc in self.procs:
+            if proc.poll() is None:
+                proc.send_signal(signal.SIGTERM)
+        for proc in self.procs:
+            try:
+                proc.wait(timeout=5)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait(timeout=5)
+
+
+@pytest.fixture
+def children():
+    c = Children()
+    try:
+        yield c
+    finally:
+        c.stop_all()
+
+
+def agents(children: Children, mission: Path, ids, prefix_argv: list[str] | None = None,
+           speed: float = REAL_TIME) -> dict[int, subprocess.Popen]:
+    return {i: children.start([*(prefix_argv or []), *GCS, "agent", str(mission), "--id", str(i),
+                               "--speed", str(speed)]) for i in ids}
+
+
+def coordinator(children: Children, mission: Path, until: float, *extra: str,
+                speed: float = SPEED) -> subprocess.Popen:
+    return children.start([*GCS, "run", str(mission), "--until", str(until), "--speed", str(speed),
+                           "--json", "--quiet", *extra])
+
+
+def finish(proc: subprocess.Popen, timeout: float) -> tuple[int, dict | None, str]:
+    out, err = proc.communicate(timeout=timeout)
+    lines = [line for line in out.splitlines() if line.startswith("{")]
+    return proc.returncode, (json.loads(lines[-1]) if lines else None), err
+
+
+def test_embedded_run_publishes_every_bearing_on_the_bus(tmp_path, children):
+    port = free_tcp_port()
+    mission = case3_mission(tmp_path, "observed", listen=[f"tcp/127.0.0.1:{port}"])
+    prefix = yaml.safe_load(mission.read_text())["bus"]["prefix"]
+    seen: dict[str, BearingSample] = {}
+    lock = threading.Lock()
+
+    def on_sample(sample) -> None:
+        with lock:
+            seen[str(sample.key_expr)] = BearingSample.decode(sample.payload.to_bytes())
+
+    with SimProcess(mission, "--speed", str(SPEED)):
+        run = coordinator(children, mission, 6.0)
+        watcher = None
+        deadline = time.monotonic() + 30
+        while watcher is None and time.monotonic() < deadline:
+            try:  # the coordinator's listener appears once it has started
+                watcher = open_session(Bus(prefix=prefix, zenoh=ZenohConfig(connect=[f"tcp/127.0.0.1:{port}"])))
+            except RuntimeError:
+                time.sleep(0.2)
+        assert watcher is not None
+        sub = watcher.declare_subscriber(Keys(prefix).all_bearings(), on_sample)
+        code, summary, err = finish(run, 60)
+        sub.undeclare()
+        watcher.close()
+    assert code == 0, err
+    expected = {f"{prefix}/bearing/{i}/{j}" for i, js in
+                {3: (1, 2), 4: (1, 2, 5), 5: (1, 2, 4, 6), 6: (1, 2, 5)}.items() for j in js}
+    assert set(seen) == expected
+    assert all(abs(sum(b * b for b in s.beta) - 1.0) < 1e-9 for s in seen.values())
+
+
+@pytest.mark.parametrize("hosts", [(3, 4, 5, 6), ("3-6",)], ids=["a-process-per-follower", "one-agents-host"])
+def test_distributed_run_with_agent_processes_forms(tmp_path, children, hosts):
+    port = free_tcp_port()
+    mission = case3_mission(tmp_path, "distributed", listen=[f"tcp/127.0.0.1:{port}"])
+    agent_mission = case3_mission(tmp_path, "distributed-agents", listen=[],
+                                  connect=[f"tcp/127.0.0.1:{port}"],
+                                  prefix=yaml.safe_load(mission.read_text())["bus"]["prefix"])
+    with SimProcess(mission):
+        # 30 s: under a loaded CI machine (the other worker's suite beside it) 20 s was once short.
+        run = coordinator(children, mission, 30.0, "--distributed", "--log", str(tmp_path / "log"),
+                          speed=REAL_TIME)
+        procs = agents(children, agent_mission, hosts)
+        code, summary, err = finish(run, 90)
+    assert code == 0, err
+    assert summary is not None and summary["converged_at"] is not None, summary
+    assert held_error(tmp_path / "log") < 0.15, summary
+    # The coordinator waits (<= half a period) for the agents: what it flies is this tick's answer.
+    age = np.load(tmp_path / "log" / "run.npz")["command_age"]
+    assert np.median(age[np.isfinite(age)]) < 1.0 / 50
+    assert all(p.poll() is None for p in procs.values()), "agents keep running after the run"
+
+
+def test_distributed_run_without_its_agents_names_them_before_anything_moves(tmp_path, children):
+    mission = case3_mission(tmp_path, "noagents", listen=[f"tcp/127.0.0.1:{free_tcp_port()}"])
+    with SimProcess(mission, "--speed", str(SPEED)) as sim:
+        run = coordinator(children, mission, 5.0, "--distributed", speed=SPEED)
+        code, summary, err = finish(run, 60)
+        assert sim.proc.poll() is None
+    assert code == 3
+    assert "follower(s) 3, 4, 5, 6" in err and "nothing was armed or moved" in err
+
+
+@pytest.mark.parametrize("restart", [False, True], ids=["stays-dead", "restarted-within-grace"])
+def test_an_agent_killed_mid_run(tmp_path, children, restart):
+    port = free_tcp_port()
+    mission = case3_mission(tmp_path, "killed", listen=[f"tcp/127.0.0.1:{port}"], control={"grace": 6.0})
+    agent_mission = case3_mission(tmp_path, "killed-agents", listen=[], connect=[f"tcp/127.0.0.1:{port}"],
+                                  prefix=yaml.safe_load(mission.read_text())["bus"]["prefix"])
+    with SimProcess(mission):
+        run = coordinator(children, mission, 25.0, "--distributed", "--log", str(tmp_path / "log"),
+                          speed=REAL_TIME)
+        procs = agents(children, agent_mission, (3, 4, 5, 6))
+        time.sleep(10.0)  # discovery, climb, offboard, some forming
+        assert run.poll() is None
+        procs[5].kill()
+        procs[5].wait(5)
+        if restart:
+            time.sleep(2.0)
+            agents(children, agent_mission, (5,))
+        code, summary, err = finish(run, 90)
+    if restart:
+        assert code == 0, err
+        assert "fleet holds" in err and "resumed" in err
+        assert held_error(tmp_path / "log") < 0.15, summary
+    else:
+        assert code == 3, err
+        assert "agent 5" in err and "controller command stale" in err and "grace" in err
+
+
+def test_two_missions_with_different_prefixes_fly_independently_on_one_bus(tmp_path, children):
+    port = free_tcp_port()
+    a = case3_mission(tmp_path, "alpha", listen=[f"tcp/127.0.0.1:{port}"], prefix=f"test/alpha{os.getpid()}")
+    b = case3_mission(tmp_path, "beta", listen=[], connect=[f"tcp/127.0.0.1:{port}"],
+                      prefix=f"test/beta{os.getpid()}")
+    # Four flight processes share two cores here: real time, not sped up.
+    with SimProcess(a), SimProcess(b):
+        run_a = coordinator(children, a, 12.0, "--log", str(tmp_path / "log-a"), speed=REAL_TIME)
+        time.sleep(1.0)
+        run_b = coordinator(children, b, 12.0, "--log", str(tmp_path / "log-b"), speed=REAL_TIME)
+        code_a, sum_a, err_a = finish(run_a, 90)
+        code_b, sum_b, err_b = finish(run_b, 90)
+    assert code_a == 0 and code_b == 0, (err_a, err_b)
+    assert held_error(tmp_path / "log-a") < 0.15 and held_error(tmp_path / "log-b") < 0.15, (sum_a, sum_b)
+
+
+def test_an_agent_in_its_own_network_namespace_reaches_the_coordinator_over_tcp(tmp_path, children):
+    from support.netns import NetnsUnavailable, test_host
+
+    try:
+        host_cm = test_host()
+        host = host_cm.__enter__()
+    except NetnsUnavailable as exc:
+        pytest.fail(f"cannot make a network namespace for the remote agent: {exc}")
+    try:
+        local_port, link_port = free_tcp_port(), free_tcp_port(host.host_ip)
+        mission = case3_mission(tmp_path, "netns",
+                                listen=[f"tcp/127.0.0.1:{local_port}", f"tcp/{host.host_ip}:{link_port}"])
+        prefix = yaml.safe_load(mission.read_text())["bus"]["prefix"]
+        local = case3_mission(tmp_path, "netns-local", listen=[], connect=[f"tcp/127.0.0.1:{local_port}"],
+                              prefix=prefix)
+        remote = case3_mission(tmp_path, "netns-remote", listen=[],
+                               connect=[f"tcp/{host.host_ip}:{link_port}"], prefix=prefix)
+        with SimProcess(mission):
+            run = coordinator(children, mission, 20.0, "--distributed", "--log", str(tmp_path / "log"),
+                              speed=REAL_TIME)
+            agents(children, local, (3, 4, 5))
+            # Agent 6 runs inside the namespace: its only route to the coordinator is the veth link.
+            agents(children, remote, (6,), prefix_argv=host.command())
+            code, summary, err = finish(run, 90)
+        assert code == 0, err
+        assert held_error(tmp_path / "log") < 0.15, summary
+    finally:
+        children.stop_all()
+        host_cm.__exit__(None, None, None)

@@ -1,0 +1,131 @@
+"""The flight sequence as a specification, driven with explicit times (no sockets).
+
+A tiny kinematic stand-in for the vehicles (a unit of logic, not the simulator:
+PX4's rules that matter here — arm, OFFBOARD only after a setpoint stream, a
+velocity lag — are modelled in a few lines) lets each rule be checked alone.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from gcs_bearing.fleet import sequence as co
+from gcs_bearing.mission.model import parse_mission
+
+CONFIGS = Path(__file__).resolve().parents[2] / "configs"
+
+
+def case3(**control) -> object:
+    data = yaml.safe_load((CONFIGS / "case3-mavlink.yaml").read_text())
+    data["control"].update(control)
+    return parse_mission(data, "case3-mavlink.yaml")
+
+
+class FakeVehicle:
+    """Just enough PX4: arm, OFFBOARD after >= 0.5 s of setpoints, 0.1 s velocity lag, Hold."""
+
+    def __init__(self, p: np.ndarray, *, on_ground: bool = False) -> None:
+        self.p = np.array(p, dtype=float)
+        self.v = np.zeros(3)
+        self.armed = not on_ground
+        self.landed = on_ground
+        self.mode = "HOLD" if not on_ground else "POSCTL"
+        self.first_setpoint: float | None = None
+        self.last_setpoint_at: float | None = None
+        self.setpoint: tuple[str, np.ndarray] | None = None
+        self.offboard_requested_after: float | None = None
+        self.hold_point = self.p.copy()
+        self.alive = True
+
+    def apply(self, action: co.Action, now: float) -> None:
+        if isinstance(action, (co.SendPosition, co.SendVelocity)):
+            value = action.position if isinstance(action, co.SendPosition) else action.velocity
+            assert np.isfinite(value).all(), f"non-finite setpoint {action}"
+            self.setpoint = ("p" if isinstance(action, co.SendPosition) else "v", np.array(value))
+            if self.first_setpoint is None:
+                self.first_setpoint = now
+            self.last_setpoint_at = now
+        elif isinstance(action, co.Arm):
+            self.armed = True
+        elif isinstance(action, co.RequestOffboard):
+            self.offboard_requested_after = now - (now if self.first_setpoint is None else self.first_setpoint)
+            if self.armed and self.first_setpoint is not None and now - self.first_setpoint >= 0.5:
+                self.mode = "OFFBOARD"
+        elif isinstance(action, co.RequestHold):
+            self.mode = "HOLD"
+            self.hold_point = self.p.copy()
+
+    def advance(self, dt: float) -> None:
+        if self.mode == "OFFBOARD" and self.setpoint is not None:
+            kind, value = self.setpoint
+            want = value if kind == "v" else np.clip(2.0 * (value - self.p), -5, 5)
+        elif self.mode == "HOLD" and self.armed and not self.landed:
+            want = np.clip(2.0 * (self.hold_point - self.p), -5, 5)
+        else:
+            want = np.zeros(3)
+        self.v += (want - self.v) * min(1.0, dt / 0.1)
+        self.p += self.v * dt
+        if self.landed and self.p[2] > 0.2:
+            self.landed = False
+
+
+class FakeFleet:
+    def __init__(self, mission, *, on_ground: bool = False, answering: set[int] | None = None) -> None:
+        geo = mission.geometry()
+        self.mission = mission
+        self.vehicles = {}
+        for k, agent in enumerate(mission.agents):
+            p = mission.to_enu(geo.p0[k]).copy()
+            if on_ground:
+                p[2] = 0.0
+            self.vehicles[int(agent.id)] = FakeVehicle(p, on_ground=on_ground)
+        self.answering = set(self.vehicles) if answering is None else answering
+        self.actions: list[tuple[float, co.Action]] = []
+
+    def views(self, now: float) -> dict[int, co.VehicleView]:
+        out = {}
+        for a, v in self.vehicles.items():
+            if a in self.answering and v.alive:
+                out[a] = co.VehicleView(True, v.p.copy(), now, v.mode, v.armed, v.landed)
+            elif a in self.answering:
+                out[a] = co.VehicleView(False, v.p.copy(), now - 99.0, v.mode, v.armed, v.landed)
+        return out
+
+    def apply(self, actions, now: float) -> co.Finished | None:
+        done = None
+        for action in co.each_action(actions):  # the tick's SendVelocities as one SendVelocity each
+            self.actions.append((now, action))
+            if isinstance(action, co.Finished):
+                done = action
+            else:
+                self.vehicles[action.agent].apply(action, now)
+        return done
+
+
+def fly(mission, fleet: FakeFleet, *, until: float | None = None, t_max: float = 120.0,
+        bus=None, on_tick=None) -> tuple[co.Coordinator, co.Finished]:
+    bus = bus or co.EmbeddedControllers(co.make_controllers(mission))
+    coord = co.Coordinator(mission, bus, until=until)
+    dt = 1.0 / mission.control.rate_hz
+    now = 0.0
+    for _ in range(int(t_max / dt)):
+        done = fleet.apply(coord.step(now, fleet.views(now)), now)
+        if done is not None:
+            return coord, done
+        if on_tick is not None:
+            done = fleet.apply(on_tick(coord, fleet, now), now)
+            if done is not None:
+                return coord, done
+        for v in fleet.vehicles.values():
+            v.advance(dt)
+        now = round(now + dt, 9)
+    raise AssertionError(f"run did not finish within {t_max} s (phase {coord.phase})")
+
+
+def kinds(fleet: FakeFleet, agent: int | None = None) -> set[type]:
+    return {type(a) for _, a in fleet.actions if agent is None or getattr(a, "agent", None) == agent}
+
+

@@ -1,0 +1,283 @@
+"""The mission file: loading, derived views, and one test per refusal."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from gcs_bearing.mission.model import MissionError, load_mission
+
+CONFIGS = Path(__file__).resolve().parents[2] / "configs"
+
+
+def write(tmp_path: Path, data: dict, name: str = "m.yaml") -> Path:
+    path = tmp_path / name
+    path.write_text(yaml.safe_dump(data))
+    return path
+
+
+def case3() -> dict:
+    return yaml.safe_load((CONFIGS / "case3.yaml").read_text())
+
+
+def test_case3_loads_with_its_geometry():
+    m = load_mission(CONFIGS / "case3.yaml")
+    g = m.geometry()
+    assert (g.n, g.n_leaders, g.m, g.d) == (6, 2, 10, 2)
+    assert m.endpoint(3) == ("udpin", "127.0.0.1", 14543)
+    assert m.sysid(3) == 3
+
+
+def test_agent_expressions_evaluate_for_all_agents_at_once():
+    m = load_mission(CONFIGS / "case3.yaml")
+    g = m.geometry()
+    phi = m.simulation.drift()(2.0, g.ids[2:], g.p0[2:])
+    assert phi.shape == (4, 2)
+    i, px = g.ids[2], g.p0[2, 0]
+    assert phi[0, 0] == pytest.approx(2.0 * np.sin(i * px * np.pi / 8) / 9.0)
+
+
+def test_unknown_key_names_its_path(tmp_path):
+    data = case3()
+    data["control"]["rate"] = 50
+    with pytest.raises(MissionError) as exc:
+        load_mission(write(tmp_path, data))
+    assert exc.value.field == "control.rate"
+    assert "unknown key" in str(exc.value)
+    assert "m.yaml" in str(exc.value)
+
+
+# --------------------------------------------------------------------------- one test per refusal
+
+
+def refused(tmp_path: Path, data: dict) -> MissionError:
+    with pytest.raises(MissionError) as exc:
+        load_mission(write(tmp_path, data))
+    assert str(exc.value).startswith(str(tmp_path / "m.yaml"))
+    return exc.value
+
+
+def test_unknown_key_inside_an_agent_names_the_agent_path(tmp_path):
+    data = case3()
+    data["agents"][2]["colour"] = "red"
+    err = refused(tmp_path, data)
+    assert (err.field, err.reason) == ("agents.2.colour", "unknown key")
+
+
+def test_target_with_the_wrong_dimension_is_refused(tmp_path):
+    data = case3()
+    data["agents"][2]["target"] = [1.0, 2.0, 3.0]
+    err = refused(tmp_path, data)
+    assert err.field == "agents.2.target"
+    assert "agent 3: expected 2 coordinates, got 3" in err.reason
+
+
+def test_duplicate_agent_id_is_refused(tmp_path):
+    data = case3()
+    data["agents"][3]["id"] = 3
+    err = refused(tmp_path, data)
+    assert err.field == "agents.3.id"
+    assert "duplicate agent id 3" in err.reason
+
+
+def test_edge_to_an_unknown_agent_is_refused(tmp_path):
+    data = case3()
+    data["edges"].append([3, 9])
+    err = refused(tmp_path, data)
+    assert err.field == "edges.10"
+    assert "unknown agent 9" in err.reason
+
+
+def test_self_loop_is_refused(tmp_path):
+    data = case3()
+    data["edges"].append([4, 4])
+    err = refused(tmp_path, data)
+    assert err.field == "edges.10"
+    assert "self-loop" in err.reason
+
+
+def test_leader_listed_after_a_follower_is_refused(tmp_path):
+    data = case3()
+    data["agents"].insert(3, data["agents"].pop(1))  # leader 2 after follower 3
+    err = refused(tmp_path, data)
+    assert err.field == "agents.3.role"
+    assert "leader 2 is listed after follower 3" in err.reason
+
+
+def test_coincident_targets_are_refused(tmp_path):
+    data = case3()
+    data["agents"][4]["target"] = list(data["agents"][3]["target"])
+    err = refused(tmp_path, data)
+    assert err.field == "agents.4.target"
+    assert "agents 4 and 5 have coincident targets" in err.reason
+
+
+def test_non_unique_target_formation_names_the_unpinned_followers(tmp_path):
+    data = case3()
+    # Follower 3 keeps a single bearing (to leader 1): it can slide along it.
+    data["edges"] = [e for e in data["edges"] if 3 not in e] + [[3, 1]]
+    err = refused(tmp_path, data)
+    assert err.field == "edges"
+    assert "not unique" in err.reason and "B_ff singular" in err.reason
+    assert "follower(s) 3 are not pinned" in err.reason
+
+
+def test_expression_that_does_not_parse_is_refused(tmp_path):
+    data = case3()
+    data["protocol"]["bound"] = "1 + (t"
+    err = refused(tmp_path, data)
+    assert err.field == "protocol.bound"
+    assert "does not parse" in err.reason
+
+
+def test_expression_with_an_unknown_name_is_refused(tmp_path):
+    data = case3()
+    data["simulation"]["nonlinearity"] = ["sin(q)", "t"]
+    err = refused(tmp_path, data)
+    assert err.field == "simulation.nonlinearity"
+    assert "component 0: unknown name 'q'" in err.reason
+
+
+@pytest.mark.parametrize("gain", [0, -1.5])
+def test_non_positive_gain_is_refused(tmp_path, gain):
+    data = case3()
+    data["protocol"]["gain"] = gain
+    err = refused(tmp_path, data)
+    assert err.field == "protocol.gain"
+    assert "greater than 0" in err.reason
+
+
+def test_non_positive_control_rate_is_refused(tmp_path):
+    data = case3()
+    data["control"]["rate_hz"] = 0
+    err = refused(tmp_path, data)
+    assert err.field == "control.rate_hz"
+    assert "greater than 0" in err.reason
+
+
+def test_malformed_yaml_is_refused_with_its_line(tmp_path):
+    path = tmp_path / "m.yaml"
+    path.write_text("name: x\nagents: [\n  {id: 1, role: leader\n")
+    with pytest.raises(MissionError) as exc:
+        load_mission(path)
+    assert exc.value.field == ""
+    assert "malformed YAML" in exc.value.reason and "line" in exc.value.reason
+
+
+def test_nan_in_a_target_is_refused(tmp_path):
+    data = case3()
+    data["agents"][2]["target"] = [float("nan"), 6.0]
+    err = refused(tmp_path, data)
+    assert err.field == "agents.2.target.0"
+    assert "finite" in err.reason
+
+
+def test_agent_id_above_255_without_explicit_sysid_is_refused(tmp_path):
+    data = case3()
+    data["agents"][5]["id"] = 300
+    data["edges"] = [[300 if a == 6 else a for a in e] for e in data["edges"]]
+    data["vehicles"]["base_port"] = 10000
+    err = refused(tmp_path, data)
+    assert err.field == "agents.5.id"
+    assert "sysid" in err.reason and "1..255" in err.reason
+    # ...and accepted once the vehicle entry gives a sysid.
+    data["vehicles"]["entries"] = [{"id": 300, "sysid": 6}]
+    assert load_mission(write(tmp_path, data)).sysid(300) == 6
+
+
+def test_cli_check_exits_2_with_the_refusal_on_stderr(tmp_path):
+    from typer.testing import CliRunner
+
+    from gcs_bearing.cli import app
+
+    data = case3()
+    data["edges"].append([4, 4])
+    path = write(tmp_path, data, "bad.yaml")
+    result = CliRunner().invoke(app, ["check", str(path)])
+    assert result.exit_code == 2
+    assert f"{path}: edges.10: edge [4, 4] is a self-loop" in result.stderr
+    assert result.stdout == ""
+
+
+def _config_vectors():
+    out = []
+    for path in sorted(CONFIGS.glob("*.yaml")):
+        sim = load_mission(path).simulation
+        for name, vec in (("drift", sim.drift()), ("fault", sim.actuator_fault())):
+            if vec is not None:
+                out.append(pytest.param(vec, id=f"{path.stem}-{name}"))
+    return out
+
+
+@pytest.mark.parametrize("vec", _config_vectors())
+def test_compiled_expressions_agree_with_the_reference_evaluator(vec):
+    fast = vec.compiled()
+    rng = np.random.default_rng(3)
+    ids = np.array([3.0, 4.0, 7.0])
+    for t in (0.0, 0.37, 12.5):
+        p = rng.uniform(-5, 5, size=(2, 3, vec.dimension))  # a batch of two runs
+        np.testing.assert_allclose(fast(t, ids, p), vec(t, ids, p), rtol=1e-13, atol=1e-13)
+
+
+def test_compiled_expressions_cover_every_operator_and_function():
+    from gcs_bearing.mission.model import AGENT_NAMES, Expression, VectorExpression
+
+    texts = ["-px + 2*py - pz/3 % 2", "sqrt(abs(px*py)) + max(px, 1) - min(py, 0)", "atan2(py, px) + exp(-t**2)",
+             "sin(i)*cos(t) + tan(0.1) + asin(0.5) + acos(0.5) + atan(px) + sinh(0.1) + cosh(0.2) + tanh(py)",
+             "log(1 + abs(px)) + sign(py) + e + pi + (+t)"]
+    vec = VectorExpression(tuple(Expression.parse(c, AGENT_NAMES) for c in texts))
+    p = np.random.default_rng(0).uniform(-3, 3, size=(4, 3))
+    ids = np.arange(4.0)
+    np.testing.assert_allclose(vec.compiled()(1.7, ids, p), vec(1.7, ids, p), rtol=1e-13, atol=1e-13)
+
+
+# --------------------------------------------------------------------------- compiled expressions
+
+from hypothesis import given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+_LEAVES = st.one_of(st.sampled_from(["t", "i", "px", "py", "pz", "pi", "e"]),
+                    st.integers(0, 12).map(str), st.floats(-20, 20, allow_nan=False).map(repr))
+_UNARY = ["sin", "cos", "tan", "asin", "acos", "atan", "sinh", "cosh", "tanh", "exp", "log", "sqrt", "abs",
+          "sign"]
+
+
+def _expressions() -> st.SearchStrategy[str]:
+    return st.recursive(_LEAVES, lambda inner: st.one_of(
+        st.tuples(inner, st.sampled_from(["+", "-", "*", "/", "**", "%"]), inner).map(lambda x: f"({x[0]} {x[1]} {x[2]})"),
+        st.tuples(st.sampled_from(["-", "+"]), inner).map(lambda x: f"{x[0]}{x[1]}"),
+        st.tuples(st.sampled_from(_UNARY), inner).map(lambda x: f"{x[0]}({x[1]})"),
+        st.tuples(st.sampled_from(["atan2", "min", "max"]), inner, inner).map(lambda x: f"{x[0]}({x[1]}, {x[2]})"),
+    ), max_leaves=8)
+
+
+@settings(max_examples=200, deadline=None)
+@given(text=_expressions(), t=st.floats(0, 100))
+def test_a_compiled_expression_computes_exactly_what_simpleeval_does(text, t):
+    from gcs_bearing.mission.model import AGENT_NAMES, Expression
+
+    try:
+        expr = Expression.parse(text, AGENT_NAMES)
+    except ValueError:
+        return  # refused (e.g. it cannot be evaluated): nothing is compiled then either
+    assert expr._code is not None, text
+    names = {"t": t, "i": np.array([1.0, 2.0, 7.0]), "px": np.array([0.5, -3.0, 40.0]),
+             "py": np.array([1.0, 0.0, -1.0]), "pz": np.array([10.0, 10.0, 0.0])}
+    with np.errstate(all="ignore"):
+        compiled = np.asarray(expr._eval(dict(names)), dtype=float)
+        walked = np.asarray(expr._simple_eval(dict(names)), dtype=float)
+    np.testing.assert_array_equal(compiled, walked)  # NaN where NaN, bit for bit elsewhere
+
+
+def test_an_expression_that_would_call_with_keywords_is_not_compiled():
+    import ast
+
+    from gcs_bearing.mission.model import Expression, _compiled
+
+    assert _compiled(ast.parse("sin(t, out=t)", mode="eval")) is None
+    assert _compiled(ast.parse("sin(*t)", mode="eval")) is None
+    assert _compiled(ast.parse("t.real", mode="eval")) is None
+    assert Expression.parse("1 + t/(t+1)")._code is not None
