@@ -100,15 +100,14 @@ class BatchedControllers:
         self.ij = np.array([(c.follower, j) for c in self.controllers for j in c.neighbours],
                            dtype=np.int64).reshape(-1, 2)
         for array in (self.beta_star, self.owner):
-            array.setflags(write=False)  # fixed for the batch's life (edge_sum keeps its plan by it)
+            array.setflags(write=False)  # fixed for the batch's life
         self.law = self.controllers[0].law if self.controllers else None
         self._bound = BoundMemo(self.law) if self.law is not None else None
 
     def rows(self, beta: np.ndarray, t: float) -> np.ndarray:
         """u ``(N_f, d)`` for the stacked rows ``beta`` ``(E, d)`` of :attr:`layout`, at mission time ``t``."""
         assert self.law is not None and self._bound is not None
-        law = self.law.with_bound_value(self._bound(t))
-        return law(beta, self.beta_star, self.owner, len(self.controllers), t)
+        return self.law.commands(beta, self.beta_star, self.owner, len(self.controllers), self._bound(t))
 
     def commands(self, bearings: Sequence[FollowerBearings]) -> np.ndarray:
         """u ``(N_f, d)`` for ``bearings`` laid out as :attr:`layout` (one row block per follower)."""
@@ -234,7 +233,7 @@ class AgentGroup:
                 rows = np.concatenate([self._rows_of[k] for k in ks])
                 owner = np.repeat(np.arange(len(ks), dtype=np.intp), [self._degree[k] for k in ks])
             # (9)/(37)/(51)/baseline: each follower's sum over its own rows only.
-            u = self.law.with_bound_value(self._bound(t))(beta, self.beta_star[rows], owner, len(ks), t)
+            u = self.law.commands(beta, self.beta_star[rows], owner, len(ks), self._bound(t))
             valid = np.ones(len(ks), dtype=bool)
             if not ok.all():
                 np.logical_and.at(valid, owner, ok)

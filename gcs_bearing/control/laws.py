@@ -1,38 +1,46 @@
 """The followers' control laws: bearings in, velocity out.
 
-Every law here is a pure, vectorised function of the measured bearings of one
-follower's own edges, the target bearings, the time and its parameters. **No
-function in this module sees a position**: that is what makes the protocols
+Every law of the paper is a sum over a follower's own edges of a scalar weight times
+the bearing error::
+
+    u_i = Σ_{j ∈ N_i} g(‖ζ_ij‖) ζ_ij,      ζ_ij = β_ij − β*_ij
+
+so each law is defined here exactly once, by its weight ``g`` (the ``*_weight``
+functions, each citing its equation); :class:`Law` binds a weight to its parameters,
+and the public law functions (:func:`continuous`, ...) are that one definition applied.
+**No function in this module sees a position**: that is what makes the protocols
 bearing-only (Remark 2) and lets the same code run in the coordinator, in a
 distributed ``gcs-bearing agent`` and in the offline simulator.
 
 Shapes (``E`` directed follower-edges, see :func:`gcs_bearing.control.formation.follower_edges`):
 
-- ``beta``       ``(..., E, d)``  measured bearings β_ij, row e = (i, j), j ∈ N_i
-- ``beta_star``  ``(E, d)``       target bearings β*_ij
-- ``owner``      ``(E,)``         follower index (0 .. N_f − 1) of row e's i
+- ``beta``       ``(..., E, d)``   measured bearings β_ij, row e = (i, j), j ∈ N_i
+- ``beta_star``  ``(E, d)``        target bearings β*_ij
+- ``owner``      ``(E,)``          follower index (0 .. N_f − 1) of row e's i, or the
+                                   :class:`EdgeSum` built from it once
 - returns        ``(..., N_f, d)`` velocity commands u_i, m/s
 
 Leading batch dimensions ``...`` (several runs, several times) broadcast.
 
-Sign convention: with β_ij = (p_j − p_i)/‖p_j − p_i‖ and ζ_ij = β_ij − β*_ij the
-laws read u_i = +Σ_j (…); the opposite sign diverges (CASES.md).
+Sign convention: with β_ij = (p_j − p_i)/‖p_j − p_i‖ the laws read u_i = +Σ_j (…);
+the opposite sign diverges.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Final
+from typing import TYPE_CHECKING, Final, Protocol
 
 import numpy as np
 
-if TYPE_CHECKING:  # mission imports pydantic; keep this module importable without it at runtime
-    from gcs_bearing.mission.model import Protocol
+if TYPE_CHECKING:  # mission imports pydantic; this module stays importable without it
+    from gcs_bearing.mission.model import Protocol as ProtocolSection
 
 __all__ = [
     "LAWS",
     "Bound",
+    "EdgeSum",
     "Law",
     "UnknownLawError",
     "baseline",
@@ -55,60 +63,52 @@ class UnknownLawError(ValueError):
     """A law name that this module does not implement."""
 
 
-# --------------------------------------------------------------------------- helpers
-
-_SUM_CACHE: dict[tuple[bytes, int], tuple[np.ndarray | None, np.ndarray, np.ndarray]] = {}
-_LAST_PLAN: list[tuple[np.ndarray, int, tuple[np.ndarray | None, np.ndarray, np.ndarray]] | None] = [None]
+# --------------------------------------------------------------------------- sums over edges
 
 
-def _sum_plan(owner: np.ndarray, n_followers: int) -> tuple[np.ndarray | None, np.ndarray, np.ndarray]:
-    """How to sum edges per follower (cached per ``owner``): the edge order that groups them
-    by follower (None: already grouped), where each non-empty group starts, and which
-    followers have one."""
-    last = _LAST_PLAN[0]
-    # The same read-only array as last time (a batch's own, every tick): no key to build
-    # (hashing the bytes of 900 edges is most of the lookup, and a tick runs it cold).
-    if last is not None and last[0] is owner and last[1] == n_followers:
-        return last[2]
-    array = np.asarray(owner, dtype=np.intp)
-    key = (array.tobytes(), int(n_followers))
-    owner_in, owner = owner, array
-    plan = _SUM_CACHE.get(key)
-    if plan is None:
+class EdgeSum:
+    """Σ_{j ∈ N_i} of per-edge terms for one fixed ``owner`` ``(E,)``: ``(..., E, d)`` -> ``(..., N_f, d)``.
+
+    Built once for a set of edges (a controller, a batch, a simulated plant) and applied
+    every tick. Each follower's edges are added in edge order, contiguously
+    (``np.add.reduceat``): no ``(N_f, E)`` one-hot matrix. A follower without edges
+    sums to zero.
+    """
+
+    __slots__ = ("n_followers", "_order", "_present", "_starts")
+
+    def __init__(self, owner: np.ndarray, n_followers: int) -> None:
+        owner = np.asarray(owner, dtype=np.intp)
         if owner.size and (owner.min() < 0 or owner.max() >= n_followers):
-            raise ValueError(f"owner indices must lie in 0..{n_followers - 1}, got {owner.min()}..{owner.max()}")
+            raise ValueError(f"owner indices must lie in 0..{n_followers - 1}, "
+                             f"got {owner.min()}..{owner.max()}")
+        self.n_followers = int(n_followers)
         order = np.argsort(owner, kind="stable")
-        counts = np.bincount(owner, minlength=int(n_followers))
-        present = np.flatnonzero(counts)
-        starts = np.concatenate(([0], np.cumsum(counts[present])[:-1])).astype(np.intp)
+        counts = np.bincount(owner, minlength=self.n_followers)
+        self._present = np.flatnonzero(counts)
+        self._starts = np.concatenate(([0], np.cumsum(counts[self._present])[:-1])).astype(np.intp)
         grouped = bool((order == np.arange(owner.size)).all())
-        plan = (None if grouped else order, starts, present)
-        if len(_SUM_CACHE) > 64:
-            _SUM_CACHE.clear()
-        _SUM_CACHE[key] = plan
-    if isinstance(owner_in, np.ndarray) and not owner_in.flags.writeable:
-        _LAST_PLAN[0] = (owner_in, n_followers, plan)
-    return plan
+        self._order = None if grouped else order
+
+    def __call__(self, terms: np.ndarray) -> np.ndarray:
+        terms = np.asarray(terms, dtype=float)
+        if self._order is not None:
+            terms = terms[..., self._order, :]
+        shape = terms.shape[:-2] + (self.n_followers, terms.shape[-1])
+        if self._present.size == 0:
+            return np.zeros(shape)
+        sums = np.add.reduceat(terms, self._starts, axis=-2)
+        if self._present.size == self.n_followers:
+            return sums
+        out = np.zeros(shape)
+        out[..., self._present, :] = sums
+        return out
 
 
-def edge_sum(terms: np.ndarray, owner: np.ndarray, n_followers: int) -> np.ndarray:
-    """Σ_{j ∈ N_i} of per-edge terms: ``(..., E, d)`` -> ``(..., N_f, d)``.
-
-    Each follower's edges are added in edge order, contiguous (``np.add.reduceat``): no
-    ``(N_f, E)`` one-hot matrix, which at 300 vehicles is 2 MB read every tick."""
-    order, starts, present = _sum_plan(owner, n_followers)
-    terms = np.asarray(terms, dtype=float)
-    if order is not None:
-        terms = terms[..., order, :]
-    shape = terms.shape[:-2] + (int(n_followers), terms.shape[-1])
-    if present.size == 0:
-        return np.zeros(shape)
-    sums = np.add.reduceat(terms, starts, axis=-2)
-    if present.size == n_followers:
-        return sums
-    out = np.zeros(shape)
-    out[..., present, :] = sums  # a follower without edges sums to zero
-    return out
+def edge_sum(terms: np.ndarray, owner: np.ndarray | EdgeSum, n_followers: int) -> np.ndarray:
+    """Σ_{j ∈ N_i} of per-edge terms ``(..., E, d)`` -> ``(..., N_f, d)`` (see :class:`EdgeSum`)."""
+    plan = owner if isinstance(owner, EdgeSum) else EdgeSum(owner, n_followers)
+    return plan(terms)
 
 
 def bearing_error(beta: np.ndarray, beta_star: np.ndarray) -> np.ndarray:
@@ -123,193 +123,171 @@ def _value(bound: Bound, t: float) -> float:
 
 
 def _norm(z: np.ndarray) -> np.ndarray:
-    """‖ζ_ij‖ with a trailing axis kept, ``(..., E, 1)``."""
-    out: np.ndarray = np.sqrt(np.einsum("...k,...k->...", z, z))[..., None]
+    """‖ζ_ij‖, ``(..., E)``."""
+    out: np.ndarray = np.sqrt(np.einsum("...k,...k->...", z, z))
     return out
 
 
-# --------------------------------------------------------------------------- the laws
+# --------------------------------------------------------------------------- the laws, by weight
+#
+# Each weight takes ‖ζ_ij‖ ``(..., E)``, the bound's value (R(t) or Q(t); a number, or an
+# array broadcasting against ‖ζ‖) and the law's parameters, and returns g ``(..., E)``.
 
 
-def fault_tolerant_literal(beta: np.ndarray, beta_star: np.ndarray, owner: np.ndarray,
+def fault_tolerant_literal_weight(zeta_norm: np.ndarray, bound: float | np.ndarray, *,
+                                  gain: float, epsilon: float, delta: float) -> np.ndarray:
+    """(9) **exactly as written**: g = k_f + R/‖ζ‖² (the R term is 0 at ζ = 0).
+
+    Ill-posed: ‖R ζ/‖ζ‖²‖ = R/‖ζ‖ grows without bound as an edge's bearing error goes
+    to zero, so whenever one ζ_ij passes near zero a single integration step throws
+    the agent tens of metres; it does not converge under any step size tried, and
+    with saturation the error stalls near 4. Kept for the record; fly
+    :func:`fault_tolerant_weight` (our regularised (9)).
+    """
+    n = np.asarray(zeta_norm, dtype=float)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.where(n > 0.0, gain + bound / np.where(n > 0.0, n, 1.0) ** 2, gain)
+
+
+def fault_tolerant_weight(zeta_norm: np.ndarray, bound: float | np.ndarray, *,
+                          gain: float, epsilon: float, delta: float) -> np.ndarray:
+    """(9) with a boundary layer (our addition): g = k_f + R/max(‖ζ‖, δ)².
+
+    Outside the layer ‖ζ‖ > δ this is (9) unchanged; inside it the compensation is the
+    linear R ζ/δ², whose size R‖ζ‖/δ² ≤ R/δ stays bounded and goes to zero with ζ, so
+    the command is continuous.
+    """
+    n = np.asarray(zeta_norm, dtype=float)
+    return np.asarray(gain + bound / np.maximum(n, delta) ** 2)
+
+
+def collision_free_weight(zeta_norm: np.ndarray, bound: float | np.ndarray, *,
+                          gain: float, epsilon: float, delta: float) -> np.ndarray:
+    """(37): g = 1 + ΓQ/‖ζ‖ (the Q term is 0 at ζ = 0).
+
+    The Q term is Γ Q ζ/‖ζ‖, a unit vector: discontinuous at ζ = 0, hence chattering;
+    (51) is its continuous version.
+    """
+    n = np.asarray(zeta_norm, dtype=float)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.where(n > 0.0, 1.0 + gain * bound / np.where(n > 0.0, n, 1.0), 1.0)
+
+
+def continuous_weight(zeta_norm: np.ndarray, bound: float | np.ndarray, *,
+                      gain: float, epsilon: float, delta: float) -> np.ndarray:
+    """(51) with the boundary layer (52): g = 1 + ΓQ/max(‖ζ‖, ε).
+
+    (52)'s Φ̄_c(ζ) = Q ζ/‖ζ‖ outside the layer and Q ζ/ε inside it is Q ζ/max(‖ζ‖, ε),
+    continuous in ζ. Inside the layer the gain is ΓQ/ε (≈ 2e4 for ε = 1e-3), which
+    makes the closed loop stiff and a sampled loop chatter unless ε is wide enough.
+    """
+    n = np.asarray(zeta_norm, dtype=float)
+    return np.asarray(1.0 + gain * bound / np.maximum(n, epsilon))
+
+
+def baseline_weight(zeta_norm: np.ndarray, bound: float | np.ndarray, *,
+                    gain: float, epsilon: float, delta: float) -> np.ndarray:
+    """The traditional bearing-only law (section V-D): g = k."""
+    return np.full(np.shape(zeta_norm), float(gain))
+
+
+class Weight(Protocol):
+    def __call__(self, zeta_norm: np.ndarray, bound: float | np.ndarray, *,
+                 gain: float, epsilon: float, delta: float) -> np.ndarray: ...
+
+
+#: Law name (``protocol.law``) -> its edge weight.
+WEIGHTS: Final[dict[str, Weight]] = {
+    "fault_tolerant_literal": fault_tolerant_literal_weight,
+    "fault_tolerant": fault_tolerant_weight,
+    "collision_free": collision_free_weight,
+    "continuous": continuous_weight,
+    "baseline": baseline_weight,
+}
+#: The laws whose command depends on a bound R(t) / Q(t).
+BOUNDED: Final = frozenset(WEIGHTS) - {"baseline"}
+
+
+@dataclass(frozen=True, slots=True)
+class Law:
+    """One law with its parameters bound: ``law(beta, beta_star, owner, n_followers, t)``.
+
+    ``gain`` is k_f for (9), Γ for (37)/(51), k for the baseline; ``bound`` is R(t) for
+    (9) and Q(t) for (37)/(51) (a number or a callable of t); ``epsilon`` is the layer of
+    (52), ``delta`` that of the regularised (9).
+    """
+
+    name: str
+    gain: float
+    bound: Bound = 1.0
+    epsilon: float = 1.0e-3
+    delta: float = 0.03
+
+    def __post_init__(self) -> None:
+        if self.name not in WEIGHTS:
+            raise UnknownLawError(f"unknown law {self.name!r}; known: {', '.join(WEIGHTS)}")
+        for field in ("gain", "epsilon", "delta"):
+            value = getattr(self, field)
+            if not (np.isfinite(value) and value > 0):
+                raise ValueError(f"law {self.name}: {field} must be a positive finite number, got {value}")
+
+    def bound_at(self, t: float) -> float:
+        """R(t) or Q(t)."""
+        return _value(self.bound, t)
+
+    def weights(self, zeta_norm: np.ndarray, bound: float | np.ndarray) -> np.ndarray:
+        """The edge weights g(‖ζ_ij‖) ``(..., E)`` at the bound's value ``bound``."""
+        return WEIGHTS[self.name](np.asarray(zeta_norm, dtype=float), bound, gain=self.gain,
+                                  epsilon=self.epsilon, delta=self.delta)
+
+    def commands(self, beta: np.ndarray, beta_star: np.ndarray, owner: np.ndarray | EdgeSum,
+                 n_followers: int, bound: float) -> np.ndarray:
+        """u ``(..., N_f, d)`` with R/Q at the value ``bound`` (for callers that evaluate it once)."""
+        z = bearing_error(beta, beta_star)
+        return edge_sum(self.weights(_norm(z), bound)[..., None] * z, owner, n_followers)
+
+    def __call__(self, beta: np.ndarray, beta_star: np.ndarray, owner: np.ndarray | EdgeSum,
+                 n_followers: int, t: float) -> np.ndarray:
+        """u ``(..., N_f, d)`` for bearings ``beta (..., E, d)`` at time ``t``."""
+        return self.commands(beta, beta_star, owner, n_followers, self.bound_at(t))
+
+
+# --------------------------------------------------------------------------- the laws, as functions
+
+
+def fault_tolerant_literal(beta: np.ndarray, beta_star: np.ndarray, owner: np.ndarray | EdgeSum,
                            n_followers: int, t: float, *, gain: float, bound: Bound) -> np.ndarray:
-    """Eq. (9) **exactly as written** — ill-posed, kept for the record.
-
-    u_i = k_f Σ_j ζ_ij + Σ_j Φ_i(ζ_ij),  Φ_i(ζ) = R(t) ζ/‖ζ‖²  (ζ ≠ 0),  0  (ζ = 0).
-
-    WARNING: this law is ill-posed. ‖Φ_i(ζ)‖ = R/‖ζ‖ grows without bound as an
-    edge's bearing error goes to zero, so whenever one ζ_ij passes near zero a
-    single integration step throws the agent tens of metres. It does not
-    converge under any step size tried (CASES.md); with saturation the error
-    stalls near 4. Use :func:`fault_tolerant` (our regularised (9)) to fly.
-
-    Parameters
-    ----------
-    beta : (..., E, d) measured bearings β_ij.
-    beta_star : (E, d) target bearings β*_ij.
-    owner : (E,) follower index of each row.
-    n_followers : N_f.
-    t : time, s (for R(t)).
-    gain : k_f, 1/s·m.
-    bound : R(t) = φ̃²(t) + f̃², eq. (10), m²/s².
-
-    Returns
-    -------
-    (..., N_f, d) velocity commands, m/s. Exactly zero when every ζ_ij = 0.
-    """
-    z = bearing_error(beta, beta_star)
-    n2 = np.einsum("...k,...k->...", z, z)[..., None]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        comp = np.where(n2 > 0.0, z / np.where(n2 > 0.0, n2, 1.0), 0.0)
-    return edge_sum(gain * z + _value(bound, t) * comp, owner, n_followers)
+    """(9) exactly as written, u_i = k_f Σ_j ζ_ij + R(t) Σ_j ζ_ij/‖ζ_ij‖² — ill-posed
+    (:func:`fault_tolerant_literal_weight`). ``gain`` k_f; ``bound`` R(t) (10), m²/s²."""
+    return Law("fault_tolerant_literal", gain, bound)(beta, beta_star, owner, n_followers, t)
 
 
-def fault_tolerant(beta: np.ndarray, beta_star: np.ndarray, owner: np.ndarray,
-                   n_followers: int, t: float, *, gain: float, bound: Bound,
-                   delta: float) -> np.ndarray:
-    """Eq. (9) with our boundary-layer regularisation (not in the paper).
-
-    u_i = k_f Σ_j ζ_ij + R(t) Σ_j ζ_ij / max(‖ζ_ij‖, δ)².
-
-    Our addition: outside the layer ‖ζ‖ > δ this is (9) unchanged; inside it the
-    compensation becomes the linear R ζ/δ², so its size R‖ζ‖/δ² ≤ R/δ stays
-    bounded and goes to zero with ζ, and the command is continuous. The literal
-    (9) (:func:`fault_tolerant_literal`) is ill-posed: R/‖ζ‖ is unbounded near
-    ζ = 0. δ = 0.03 with dt = 1e-4 brings case 1 to ‖ξ‖ ≈ 0.005–0.025 (CASES.md).
-
-    Parameters
-    ----------
-    beta, beta_star, owner, n_followers, t : as :func:`fault_tolerant_literal`.
-    gain : k_f.
-    bound : R(t).
-    delta : δ > 0, the layer's width in bearing-error units (dimensionless).
-
-    Returns
-    -------
-    (..., N_f, d) velocity commands, m/s.
-    """
-    z = bearing_error(beta, beta_star)
-    scale = np.maximum(_norm(z), delta) ** 2
-    return edge_sum(gain * z + _value(bound, t) * (z / scale), owner, n_followers)
+def fault_tolerant(beta: np.ndarray, beta_star: np.ndarray, owner: np.ndarray | EdgeSum,
+                   n_followers: int, t: float, *, gain: float, bound: Bound, delta: float) -> np.ndarray:
+    """Regularised (9), u_i = k_f Σ_j ζ_ij + R(t) Σ_j ζ_ij/max(‖ζ_ij‖, δ)²
+    (:func:`fault_tolerant_weight`). ``gain`` k_f; ``bound`` R(t); ``delta`` δ."""
+    return Law("fault_tolerant", gain, bound, delta=delta)(beta, beta_star, owner, n_followers, t)
 
 
-def collision_free(beta: np.ndarray, beta_star: np.ndarray, owner: np.ndarray,
+def collision_free(beta: np.ndarray, beta_star: np.ndarray, owner: np.ndarray | EdgeSum,
                    n_followers: int, t: float, *, gain: float, bound: Bound) -> np.ndarray:
-    """Eq. (37): u_i = Σ_j ζ_ij + Γ Σ_j Φ̄_i(ζ_ij), Φ̄_i(ζ) = Q(t) ζ/‖ζ‖ (0 at ζ = 0).
-
-    Discontinuous at ζ = 0 (a unit-vector term), hence chattering; see
-    :func:`continuous` for (51).
-
-    Parameters
-    ----------
-    beta, beta_star, owner, n_followers, t : as :func:`fault_tolerant_literal`.
-    gain : Γ, m/s.
-    bound : Q(t) = φ̃(t) + f̃, eq. (38), m/s.
-
-    Returns
-    -------
-    (..., N_f, d) velocity commands, m/s.
-    """
-    z = bearing_error(beta, beta_star)
-    n = _norm(z)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        unit = np.where(n > 0.0, z / np.where(n > 0.0, n, 1.0), 0.0)
-    return edge_sum(z + (gain * _value(bound, t)) * unit, owner, n_followers)
+    """(37), u_i = Σ_j ζ_ij + Γ Q(t) Σ_j ζ_ij/‖ζ_ij‖ (:func:`collision_free_weight`).
+    ``gain`` Γ; ``bound`` Q(t) (38), m/s."""
+    return Law("collision_free", gain, bound)(beta, beta_star, owner, n_followers, t)
 
 
-def continuous(beta: np.ndarray, beta_star: np.ndarray, owner: np.ndarray,
-               n_followers: int, t: float, *, gain: float, bound: Bound,
-               epsilon: float) -> np.ndarray:
-    """Eq. (51) with the boundary layer (52).
-
-    u_i = Σ_j ζ_ij + Γ Σ_j Φ̄_c(ζ_ij), Φ̄_c(ζ) = Q(t) ζ/‖ζ‖ for ‖ζ‖ > ε and
-    Q(t) ζ/ε for ‖ζ‖ ≤ ε, i.e. Q(t) ζ / max(‖ζ‖, ε) — the same function, written
-    without a branch. Continuous in ζ. Inside the layer the gain is ΓQ/ε (≈ 2e4
-    for the paper's ε = 1e-3), which makes the closed loop stiff.
-
-    Parameters
-    ----------
-    beta, beta_star, owner, n_followers, t : as :func:`fault_tolerant_literal`.
-    gain : Γ, m/s.
-    bound : Q(t), m/s.
-    epsilon : ε > 0, the layer's width (dimensionless).
-
-    Returns
-    -------
-    (..., N_f, d) velocity commands, m/s.
-    """
-    z = bearing_error(beta, beta_star)
-    comp = z / np.maximum(_norm(z), epsilon)
-    return edge_sum(z + (gain * _value(bound, t)) * comp, owner, n_followers)
+def continuous(beta: np.ndarray, beta_star: np.ndarray, owner: np.ndarray | EdgeSum,
+               n_followers: int, t: float, *, gain: float, bound: Bound, epsilon: float) -> np.ndarray:
+    """(51)+(52), u_i = Σ_j ζ_ij + Γ Q(t) Σ_j ζ_ij/max(‖ζ_ij‖, ε) (:func:`continuous_weight`).
+    ``gain`` Γ; ``bound`` Q(t), m/s; ``epsilon`` ε."""
+    return Law("continuous", gain, bound, epsilon=epsilon)(beta, beta_star, owner, n_followers, t)
 
 
-def baseline(beta: np.ndarray, beta_star: np.ndarray, owner: np.ndarray,
+def baseline(beta: np.ndarray, beta_star: np.ndarray, owner: np.ndarray | EdgeSum,
              n_followers: int, t: float, *, gain: float) -> np.ndarray:
-    """The traditional bearing-only law of [47] (section V-D): u_i = k Σ_j ζ_ij.
+    """The traditional law, u_i = k Σ_j ζ_ij (:func:`baseline_weight`); ``t`` unused."""
+    return Law("baseline", gain)(beta, beta_star, owner, n_followers, t)
 
-    Parameters
-    ----------
-    beta, beta_star, owner, n_followers, t : as :func:`fault_tolerant_literal`
-        (``t`` is unused; kept so every law has one signature).
-    gain : k.
-
-    Returns
-    -------
-    (..., N_f, d) velocity commands, m/s.
-    """
-    return edge_sum(gain * bearing_error(beta, beta_star), owner, n_followers)
-
-
-def saturate(u: np.ndarray, max_speed: float | None) -> np.ndarray:
-    """Limit each follower's command to ``‖u_i‖ ≤ max_speed`` (direction kept).
-
-    NaN-safe: a command with any non-finite component becomes zero (hover), so
-    no NaN or inf is ever returned. ``max_speed=None`` only cleans non-finite rows.
-
-    Parameters
-    ----------
-    u : (..., d) commands, m/s.
-    max_speed : the norm limit, m/s (> 0), or None for no limit.
-
-    Returns
-    -------
-    (..., d) commands, m/s, finite.
-    """
-    u = np.asarray(u, dtype=float)
-    if max_speed is not None and max_speed > 0 and u.size:
-        # The common case first, in a third of the operations (a tick runs this cold): every
-        # ‖u_i‖² is finite, so nothing is NaN or inf and nothing overflows, and the plain
-        # norm serves. It agrees with the scaled path to rounding (tests/test_protocols.py).
-        n2 = np.einsum("...k,...k->...", u, u)
-        if np.isfinite(n2).all():
-            n = np.sqrt(n2)
-            factor = np.divide(max_speed, n, out=np.ones_like(n), where=n > max_speed)
-            return u * factor[..., None]
-    return _saturate_scaled(u, max_speed)
-
-
-def _saturate_scaled(u: np.ndarray, max_speed: float | None) -> np.ndarray:
-    """:func:`saturate` for any input: NaN/inf rows to zero, norms taken overflow-safe."""
-    finite = np.isfinite(u).all(axis=-1, keepdims=True)
-    u = np.where(finite, u, 0.0)
-    if max_speed is None:
-        return u
-    if not max_speed > 0:
-        raise ValueError(f"max_speed must be positive, got {max_speed}")
-    # ‖u‖ = m·r with m = max |u_k| and r = ‖u/m‖ in [1, √d], so that a huge finite command
-    # does not overflow; where even m·r does (within √d of float's limit) the scale is taken
-    # from r alone, so the direction is kept there too.
-    m = np.abs(u).max(axis=-1, keepdims=True)
-    safe = np.where(m > 0, m, 1.0)
-    r = _norm(u / safe)
-    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):  # in rows np.where drops
-        n = m * r
-        scale = np.where(np.isfinite(n), n / safe, r)  # = r, up to rounding
-        factor = np.where(n > max_speed, (max_speed / safe) / np.where(scale > 0, scale, 1.0), 1.0)
-    return u * factor
-
-
-# --------------------------------------------------------------------------- dispatch
 
 #: Law name (``protocol.law``) -> its function.
 LAWS: Final[dict[str, Callable[..., np.ndarray]]] = {
@@ -321,74 +299,48 @@ LAWS: Final[dict[str, Callable[..., np.ndarray]]] = {
 }
 
 
-@dataclass(frozen=True, slots=True)
-class Law:
-    """One law with its parameters bound: ``law(beta, beta_star, owner, n_followers, t)``.
+# --------------------------------------------------------------------------- saturation
 
-    ``bound`` is R(t) for (9) and Q(t) for (37)/(51) (a number or a callable of t);
-    ``epsilon`` is used by ``continuous``, ``delta`` by ``fault_tolerant``.
+
+def saturate(u: np.ndarray, max_speed: float | None) -> np.ndarray:
+    """Limit each command to ``‖u_i‖ ≤ max_speed`` (direction kept).
+
+    NaN-safe: a command with any non-finite component becomes zero (hover), so no NaN
+    or inf is ever returned; norms are taken without overflow, so a huge finite
+    command keeps its direction. ``max_speed=None`` only cleans non-finite rows.
+
+    Parameters
+    ----------
+    u : (..., d) commands, m/s.
+    max_speed : the norm limit, m/s (> 0), or None for no limit.
+
+    Returns
+    -------
+    (..., d) commands, m/s, finite.
     """
-
-    name: str
-    gain: float
-    bound: Bound = 1.0
-    epsilon: float = 1.0e-3
-    delta: float = 0.03
-
-    def __post_init__(self) -> None:
-        if self.name not in LAWS:
-            raise UnknownLawError(f"unknown law {self.name!r}; known: {', '.join(LAWS)}")
-        for field in ("gain", "epsilon", "delta"):
-            value = getattr(self, field)
-            if not (np.isfinite(value) and value > 0):
-                raise ValueError(f"law {self.name}: {field} must be a positive finite number, got {value}")
-
-    def bound_at(self, t: float) -> float:
-        """R(t) or Q(t)."""
-        return _value(self.bound, t)
-
-    def edge_gain(self, zeta_norm: np.ndarray, bound: float | np.ndarray) -> np.ndarray:
-        """The scalar weight g of each edge: every law here is u_i = Σ_j g(‖ζ_ij‖) ζ_ij.
-
-        ``zeta_norm`` is ‖ζ_ij‖ ``(..., E)``; ``bound`` is R(t) or Q(t) at the time
-        (a number, or an array broadcasting against ``zeta_norm``).
-        (9): k_f + R/‖ζ‖² (0 at ζ = 0); regularised (9): k_f + R/max(‖ζ‖, δ)²;
-        (37): 1 + ΓQ/‖ζ‖ (0 at ζ = 0); (51)/(52): 1 + ΓQ/max(‖ζ‖, ε); baseline: k.
-        The simulator's linearly implicit step uses these weights to build its
-        Jacobian approximation; tests check Σ g ζ against the law functions.
-        """
-        n = np.asarray(zeta_norm, dtype=float)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            if self.name == "baseline":
-                return np.full(n.shape, self.gain)
-            if self.name == "continuous":
-                return np.asarray(1.0 + self.gain * bound / np.maximum(n, self.epsilon))
-            if self.name == "fault_tolerant":
-                return np.asarray(self.gain + bound / np.maximum(n, self.delta) ** 2)
-            if self.name == "collision_free":
-                return np.where(n > 0, 1.0 + self.gain * bound / np.where(n > 0, n, 1.0), 1.0)
-            return np.where(n > 0, self.gain + bound / np.where(n > 0, n, 1.0) ** 2, self.gain)
-
-    def __call__(self, beta: np.ndarray, beta_star: np.ndarray, owner: np.ndarray,
-                 n_followers: int, t: float) -> np.ndarray:
-        """The commands ``(..., N_f, d)`` for bearings ``beta (..., E, d)`` at time ``t``."""
-        return self.with_bound_value(self.bound_at(t))(beta, beta_star, owner, n_followers, t)
-
-    def with_bound_value(self, value: float) -> Callable[..., np.ndarray]:
-        """The law with R/Q frozen at ``value`` (callers that evaluate the bound themselves)."""
-        fn = LAWS[self.name]
-        if self.name == "baseline":
-            return lambda b, bs, o, nf, t: fn(b, bs, o, nf, t, gain=self.gain)
-        if self.name == "continuous":
-            return lambda b, bs, o, nf, t: fn(b, bs, o, nf, t, gain=self.gain, bound=value,
-                                              epsilon=self.epsilon)
-        if self.name == "fault_tolerant":
-            return lambda b, bs, o, nf, t: fn(b, bs, o, nf, t, gain=self.gain, bound=value,
-                                              delta=self.delta)
-        return lambda b, bs, o, nf, t: fn(b, bs, o, nf, t, gain=self.gain, bound=value)
+    u = np.asarray(u, dtype=float)
+    finite = np.isfinite(u).all(axis=-1, keepdims=True)
+    u = np.where(finite, u, 0.0)
+    if max_speed is None:
+        return u
+    if not max_speed > 0:
+        raise ValueError(f"max_speed must be positive, got {max_speed}")
+    # ‖u‖ = m·r with m = max |u_k| and r = ‖u/m‖ in [1, √d]: a huge finite command does not
+    # overflow; where even m·r does (within √d of float's limit) the scale comes from r alone.
+    m = np.abs(u).max(axis=-1, keepdims=True)
+    safe = np.where(m > 0, m, 1.0)
+    r = _norm(u / safe)[..., None]
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):  # in rows np.where drops
+        n = m * r
+        scale = np.where(np.isfinite(n), n / safe, r)  # = r, up to rounding
+        factor = np.where(n > max_speed, (max_speed / safe) / np.where(scale > 0, scale, 1.0), 1.0)
+    return u * factor
 
 
-def make_law(protocol: Protocol, *, law: str | None = None, gain: float | None = None,
+# --------------------------------------------------------------------------- from a mission
+
+
+def make_law(protocol: ProtocolSection, *, law: str | None = None, gain: float | None = None,
              epsilon: float | None = None, delta: float | None = None) -> Law:
     """The :class:`Law` a mission's ``protocol`` section describes (overrides optional)."""
     return Law(
@@ -400,7 +352,7 @@ def make_law(protocol: Protocol, *, law: str | None = None, gain: float | None =
     )
 
 
-def velocity_command(protocol: Protocol, beta: np.ndarray, beta_star: np.ndarray,
-                     owner: np.ndarray, n_followers: int, t: float) -> np.ndarray:
-    """Dispatch on ``protocol.law``: the unsaturated commands ``(..., N_f, d)``."""
+def velocity_command(protocol: ProtocolSection, beta: np.ndarray, beta_star: np.ndarray,
+                     owner: np.ndarray | EdgeSum, n_followers: int, t: float) -> np.ndarray:
+    """The unsaturated commands ``(..., N_f, d)`` of the mission's law."""
     return make_law(protocol)(beta, beta_star, owner, n_followers, t)

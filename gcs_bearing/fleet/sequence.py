@@ -325,8 +325,7 @@ class FollowerController:
             raise ValueError(f"controller of agent {self.follower} was handed the bearings of "
                              f"agent {bearings.follower} / neighbours {bearings.neighbours}")
         # (9)/(37)/(51)/baseline summed over this follower's own edges only.
-        law = self.law.with_bound_value(self._bound(bearings.t))
-        u = law(bearings.beta, self.beta_star, self._owner, 1, bearings.t)[0]
+        u = self.law.commands(bearings.beta, self.beta_star, self._owner, 1, self._bound(bearings.t))[0]
         return Command(self.follower, u, bearings.stamp)
 
 

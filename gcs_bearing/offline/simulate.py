@@ -148,20 +148,19 @@ class _Plant:
 
     def command(self, x: np.ndarray, t: float, bound: float) -> np.ndarray:
         """sat(u_i) ``(..., N_f, d)``; the law sees bearings only."""
-        u = self.law.with_bound_value(bound)(self.bearings(x), self.beta_star, self.owner,
-                                             self.n_followers, t)
+        u = self.law.commands(self.bearings(x), self.beta_star, self.owner, self.n_followers, bound)
         return saturate(u, self.max_speed)
 
     def commands(self, x: np.ndarray, bounds: np.ndarray) -> np.ndarray:
         """sat(u) for many states at once: ``x (..., T, N_f, d)``, ``bounds (T,)`` -> ``(..., T, N_f, d)``.
 
-        Uses the edge weights of :meth:`Law.edge_gain` (u_i = Σ_j g_ij ζ_ij, the
+        Uses the edge weights of :meth:`Law.weights` (u_i = Σ_j g_ij ζ_ij, the
         same commands as the law functions, checked by the tests) so that the
         bound may differ per sample.
         """
         zeta = self.bearings(x) - self.beta_star
         zn = np.sqrt((zeta * zeta).sum(axis=-1))
-        g = self.law.edge_gain(zn, np.asarray(bounds, dtype=float)[:, None])
+        g = self.law.weights(zn, np.asarray(bounds, dtype=float)[:, None])
         return saturate(self.edge_to_owner @ (g[..., None] * zeta), self.max_speed)
 
     def implicit_increment(self, x: np.ndarray, t: float, bound: float, forced: np.ndarray | float,
@@ -169,7 +168,7 @@ class _Plant:
         """One linearly implicit (Rosenbrock–W, first order) step: Δx = dt (I − dt W)⁻¹ F(x).
 
         F(x) = sat(u) + forcing. W approximates ∂ sat(u)/∂x with the edge weights
-        frozen: every law is u_i = Σ_j g_ij ζ_ij (:meth:`Law.edge_gain`) and
+        frozen: every law is u_i = Σ_j g_ij ζ_ij (:meth:`Law.weights`) and
         ∂ζ_ij/∂p_i = −P_{β_ij}/‖η_ij‖, ∂ζ_ij/∂p_j = +P_{β_ij}/‖η_ij‖, so
         W = Σ_e g_e P_e/‖η_e‖ scattered on the (i, i) and (i, j) blocks, rows
         scaled by the saturation factor v_max/‖u_i‖. (Not the exact ∂ sat/∂u =
@@ -190,7 +189,7 @@ class _Plant:
             beta = eta / r[..., None]
             zeta = beta - self.beta_star
             zn = np.sqrt(np.einsum("kex,kex->ke", zeta, zeta))
-            g = self.law.edge_gain(zn, bound)
+            g = self.law.weights(zn, bound)
             u = self.edge_to_owner @ (g[..., None] * zeta)
             un = np.sqrt(np.einsum("kix,kix->ki", u, u))
             if self.max_speed is None:

@@ -85,17 +85,15 @@ def test_an_edge_sum_is_the_one_hot_matrix_product_for_any_owners(data, n_follow
     np.testing.assert_allclose(got, one_hot @ terms, rtol=1e-12, atol=1e-6)
 
 
-def test_an_edge_sum_over_read_only_owners_in_turn_uses_each_ones_grouping():
-    # A read-only owner is remembered by identity (a batch's own, every tick): in turn with
-    # another, or with the same numbers in a writable array, each sum is still its own.
+def test_an_edge_sum_built_once_gives_each_owners_grouping_every_time():
     first, second = np.array([0, 0, 1, 2, 2, 2], dtype=np.intp), np.array([2, 1, 1, 0, 0, 1], dtype=np.intp)
-    for a in (first, second):
-        a.setflags(write=False)
     terms = np.arange(12, dtype=float).reshape(6, 2)
-    want = {id(a): np.stack([terms[a == k].sum(axis=0) for k in range(3)]) for a in (first, second)}
-    for a in (first, second, second, first, first.copy(), second):
-        key = id(first) if np.array_equal(a, first) else id(second)
-        np.testing.assert_array_equal(protocols.edge_sum(terms, a, 3), want[key])
+    plans = {0: protocols.EdgeSum(first, 3), 1: protocols.EdgeSum(second, 3)}
+    want = {k: np.stack([terms[a == i].sum(axis=0) for i in range(3)]) for k, a in enumerate((first, second))}
+    for k in (0, 1, 1, 0, 0, 1):
+        np.testing.assert_array_equal(plans[k](terms), want[k])
+        np.testing.assert_array_equal(protocols.edge_sum(terms, plans[k], 3), want[k])
+        np.testing.assert_array_equal(protocols.edge_sum(terms, (first, second)[k], 3), want[k])
     np.testing.assert_array_equal(protocols.edge_sum(terms, first, 4)[3], [0.0, 0.0])  # another N_f: its own
 
 
@@ -187,13 +185,13 @@ def test_collision_free_37_adds_a_unit_vector_per_edge(case3):
 
 
 @pytest.mark.parametrize("name", LAW_NAMES)
-def test_edge_gain_reproduces_each_law(case3, name):
+def test_the_edge_weights_reproduce_each_law(case3, name):
     _, g, pairs, owner, beta_star = case3
     beta = measured(g, pairs, np.random.default_rng(5), runs=(4,), spread=0.05)
     beta[0, 0] = beta_star[0]  # one edge exactly at its target bearing
     law = Law(name=name, gain=7.0, bound=1.7, epsilon=0.02, delta=0.03)
     zeta = beta - beta_star
-    weights = law.edge_gain(np.linalg.norm(zeta, axis=-1), 1.7)
+    weights = law.weights(np.linalg.norm(zeta, axis=-1), 1.7)
     np.testing.assert_allclose(protocols.edge_sum(weights[..., None] * zeta, owner, g.n_followers),
                                law(beta, beta_star, owner, g.n_followers, 0.0), rtol=1e-10, atol=1e-12)
 
@@ -244,13 +242,14 @@ def test_saturation_turns_a_non_finite_command_into_hover():
 @given(arrays(np.float64, st.tuples(st.integers(1, 6), st.integers(1, 3)),
               elements=st.floats(-1e150, 1e150, allow_nan=False) | st.sampled_from([0.0, 1.0, -2.5])),
        st.floats(min_value=1e-3, max_value=1e3))
-def test_saturation_of_finite_commands_agrees_with_the_overflow_safe_path(u, limit):
-    from gcs_bearing.control.laws import _saturate_scaled
-
-    fast, safe = saturate(u, limit), _saturate_scaled(u, limit)
-    np.testing.assert_allclose(fast, safe, rtol=1e-14, atol=0.0)
-    inside = np.linalg.norm(u, axis=-1) <= limit
-    np.testing.assert_array_equal(fast[inside], u[inside])  # a command within the limit is flown as is
+def test_saturation_of_finite_commands_keeps_the_direction_and_scales_to_the_limit(u, limit):
+    out = saturate(u, limit)
+    norm = np.linalg.norm(u, axis=-1, keepdims=True)
+    plain = (norm[:, 0] > 1e-100) & (norm[:, 0] < 1e100)  # where the textbook formula itself is exact
+    expected = u * np.minimum(1.0, limit / np.where(norm > 0, norm, 1.0))
+    np.testing.assert_allclose(out[plain], expected[plain], rtol=1e-12, atol=0.0)
+    inside = norm[:, 0] <= limit
+    np.testing.assert_array_equal(out[inside], u[inside])  # a command within the limit is flown as is
 
 
 @settings(max_examples=200, deadline=None)
