@@ -1,8 +1,7 @@
-# Case 1 of the paper (section V-A): the fault-tolerant law (9), 3D, two stationary
-# leaders and eight followers forming "two hexagons together". The paper gives no
-# p* nor graph (its Fig. 3(a) is a picture); the design is CASES.md's: two regular
-# hexagons of side 2 hinged on the leader edge 1-2, one in the plane z = 6 and one in
-# the plane y = 1, so the shape is truly 3D. lambda_min(B_ff) ~ 0.0563.
+# Case 1 of the paper (section V-A): law (9), 3D, two stationary leaders and eight
+# followers forming two regular hexagons of side 2 hinged on the leader edge 1-2, one in
+# the plane z = 6 and one in y = 1 (the paper gives no p* or graph); lambda_min(B_ff) ~ 0.0563.
+# delta 0.03 is for the offline model; configs/case1-mavlink.yaml is the flyable variant.
 name: case1
 dimension: 3
 agents:

@@ -1,8 +1,7 @@
 # Case 2 of the paper (section V-B): case 1's formation, graph, faults (68) and law (9)
-# with a delayed drift: phi_i, eq. (70), is evaluated at p_i(t - tau). The paper runs
-# tau in {0.5, 1.5, 3, 5} s; this file sets tau = 1.5 s and `gcs-bearing simulate
-# configs/case2.yaml --delay TAU` overrides it. Before t = tau the history is p(s) = p(0).
-# Design of p* and the graph: CASES.md (two hexagons of side 2, lambda_min(B_ff) ~ 0.0563).
+# with a delayed drift, eq. (70) evaluated at p_i(t - tau), history p(s) = p(0) for s < 0.
+# The paper runs tau in {0.5, 1.5, 3, 5} s; this file sets 1.5 s and
+# `gcs-bearing simulate configs/case2.yaml --delay TAU` (repeatable) overrides it.
 name: case2
 dimension: 3
 agents:

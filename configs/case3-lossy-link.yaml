@@ -1,26 +1,9 @@
-# Case 3 (CASES.md) for a lossy, delayed link: the same formation, graph, drift (71),
-# faults (72), law (51), Gamma and tolerance (0.15 m) as configs/case3-mavlink.yaml, tuned
-# for links like issue 6's 20 % loss, 50 ms latency and 20 ms jitter each way.
-#
-# With ~120 ms of round trip on top of the vehicle's 0.1 s velocity lag, case3-mavlink's
-# tuning (epsilon 0.1, lead 0.1 s at the time; 0.25 with integral 3 now does too) settles near 1 m: it steers from where the vehicles were
-# 60 ms ago, and its command acts 60 ms late. Widening the layer alone does not fix that
-# (epsilon 0.3 or 0.5 without prediction: ~0.9-1.1 m). Three mission fields do
-# (README "Link latency"):
-#   latency: auto    each follower's position is predicted across the link's one-way
-#                    latency (half its TIMESYNC round trip) by replaying the commands
-#                    already sent through a velocity lag of `velocity_lag` (a Smith predictor)
-#   epsilon 0.3, lead 0.04 s: the layer and the lead the predicted loop tolerates
-#   integral: 3      k_I: the command plus k_I times its running integral (bearing-only:
-#                    an integral of the law's own output), taking out the steady error
-#                    the wider layer leaves against (71)/(72)
-# Measured in memory (tests/_memfly.py, faults and drift on, 20 s; mean / max of the last 5 s):
-#   20 % loss, 50 ms + 20 ms jitter:  case3-mavlink 0.95 / 2.3;  prediction only (eps 0.3,
-#                                     lead 0.04) 0.17 / 0.25;  this file 0.078 / 0.10
-#                                     (seeds 1-3: 0.083-0.087); latency 30 ms: 0.061
-#   a clean link:                     this file 0.033 / 0.055 (case3-mavlink with eps 0.1, no integral: 0.057 / 0.08)
-# The predictor needs the latency right to ~20 ms: declaring 40 or 80 ms on this link
-# instead of measuring it leaves 0.36-0.45 m.
+# Case 3 for a lossy, delayed link (20 % loss, 50 ms latency, 20 ms jitter each way):
+# case3-mavlink's formation, graph, drift, faults, law, Gamma and tolerance, plus latency
+# prediction (latency: auto, velocity_lag 0.1 s), the layer and lead the predicted loop
+# tolerates (epsilon 0.3, lead 0.04 s) and the integral term. The predictor needs the
+# latency right to ~20 ms, so it is measured by TIMESYNC, not declared.
+# Measured: benchmarks/results/2026-12-14-cb630f2/.
 name: case3-lossy-link
 dimension: 2
 altitude: 10.0

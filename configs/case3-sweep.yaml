@@ -1,8 +1,6 @@
-# Case 3's sweep (section V-C, Fig. 10): case 3's formation, graph, law (51)+(52) and
-# faults (72), with the heterogeneous drift (73), phi_i = i [t sin(i px pi/8), t cos(i py pi/8)]/(6(t+1)).
-# The paper runs Gamma in {12, 2, 0.01}; this file sets Gamma = 12 (which meets (40),
-# Gamma >= 9.007) and `gcs-bearing simulate configs/case3-sweep.yaml --gain G` overrides it.
-# Design: CASES.md ("four equilateral triangles", lambda_min(B_ff) ~ 0.1972).
+# Case 3's sweep (section V-C, Fig. 10): case 3 with the heterogeneous drift (73).
+# The paper runs Gamma in {12, 2, 0.01}; this file sets 12 (which meets (40), Gamma >= 9.007)
+# and `gcs-bearing simulate configs/case3-sweep.yaml --gain G` overrides it.
 name: case3-sweep
 dimension: 2
 altitude: 10.0                      # m up; the 2D formation flies level

@@ -1,6 +1,7 @@
-# Case 3 of the paper (section V-C): continuous law (51)+(52), 2D, two leaders,
-# four followers forming "four equilateral triangles" (a triangle of side 12 cut
-# into four of side 6; the leaders are two adjacent midpoints). Design: CASES.md.
+# Case 3 of the paper (section V-C): law (51)+(52), 2D, two leaders and four followers
+# forming four equilateral triangles (a triangle of side 12 cut into four of side 6, the
+# leaders at two adjacent midpoints); lambda_min(B_ff) ~ 0.1972. The paper's epsilon
+# 1e-3 is for the offline model; configs/case3-mavlink.yaml is the flyable variant.
 name: case3
 dimension: 2
 altitude: 10.0                      # m up; the 2D formation flies level

@@ -1,11 +1,7 @@
-# Case 4 of the paper (section V-D, Fig. 11): case 3's formation, graph, drift (71),
-# faults (72) and law (51)+(52), Gamma = 10, epsilon = 1e-3, run as a Monte Carlo:
-# `gcs-bearing simulate configs/case4.yaml --runs 50 --seed 1` draws every follower's
-# start uniformly in initial_box^2 = [-5, 5]^2; `--compare baseline` adds the baseline
-# law u_i = k sum zeta_ij [47] over the same starts (Fig. 11(b)). Random starts break the
-# collision-free condition (39), so expect near-collisions; min_distance reports them.
-# The `initial` positions below (case 3's) are the single run without --runs.
-# Design: CASES.md ("four equilateral triangles", lambda_min(B_ff) ~ 0.1972).
+# Case 4 of the paper (section V-D, Fig. 11): case 3 as a Monte Carlo.
+# `gcs-bearing simulate configs/case4.yaml --runs 50 --seed 1 --compare baseline` draws every
+# follower's start uniformly in initial_box^2 and flies the baseline u_i = k sum zeta_ij [47]
+# from the same starts. Random starts break (39): expect near-collisions (min_distance).
 name: case4
 dimension: 2
 altitude: 10.0                      # m up; the 2D formation flies level
