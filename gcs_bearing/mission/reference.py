@@ -1,8 +1,9 @@
-"""The mission file reference (README "Mission files"), generated from the pydantic models.
+"""The mission file reference of ``docs/missions.md``, generated from the pydantic models.
 
-``python -m gcs_bearing.mission.reference`` prints the Markdown table; a test checks that
-the README carries exactly this table, so the schema and its documentation
-cannot drift apart (STYLE.md, "config that explains itself").
+``python -m gcs_bearing.mission.reference`` prints the Markdown table, between the
+:data:`BEGIN` and :data:`END` markers; ``tests/test_readme.py`` checks that
+``docs/missions.md`` carries exactly this table, so the schema and its documentation
+cannot drift apart: every field's description, default and unit live in the models.
 """
 
 from __future__ import annotations
