@@ -3,13 +3,13 @@
     .venv/bin/python benchmarks/bus.py                     # N_f = 10, 100, 300 at 50 Hz, 10 s each
     .venv/bin/python benchmarks/bus.py --followers 300 --seconds 20 --json
 
-The coordinator side (this process) is :class:`gcs_bearing.bus.agent.BusControllers`
-in distributed mode: every tick it publishes each follower's β_ij on
-``<prefix>/bearing/<i>/<j>`` and waits for the commands on ``<prefix>/cmd/<i>``.
+The coordinator side (this process) is :class:`gcs_bearing.bus.controllers.BusControllers`
+in distributed mode: every tick it publishes each follower's bearings on
+``<prefix>/bearings/<i>`` and waits (on its event loop) for the commands on ``<prefix>/cmd/<i>``.
 The followers' controllers run in ``--hosts`` separate ``gcs-bearing agent
-MISSION --id a-b`` processes (default 1), the command users run: each follower
-keeps its own wildcard subscription, and each process evaluates the laws of the
-followers that came due together (:class:`gcs_bearing.bus.agent.AgentGroup`).
+MISSION --id a-b`` processes (default 1), the command users run: each process holds one
+subscription for its followers and evaluates the laws of the followers that came due
+together (:class:`gcs_bearing.bus.agent.AgentHost`).
 
 Latency is one way, bearing published -> command received by the coordinator
 (both ends on this machine's clock), so it includes the law and both hops.
@@ -18,7 +18,7 @@ CPU is each process's user+system time over the run, as a share of one core.
     .venv/bin/python benchmarks/bus.py --floor             # what zenoh alone costs, same keys and rate
 
 ``--floor`` measures the bus without any of our code: this process puts the same
-``<prefix>/bearing/<i>/<j>`` keys with payloads of a BearingSample's size at the same
+``<prefix>/bearings/<i>`` keys with payloads of a bearings payload's size at the same
 rate, and a second process holds one wildcard subscription, as an agents host does.
 ``python``: its callback only counts, and puts one ``ack`` when a tick's last sample is
 in (latency = first put -> ack back, so both hops). ``zenoh``: a channel subscription
@@ -33,9 +33,9 @@ import argparse
 import asyncio
 import json
 import os
+import shutil
 import signal
 import socket
-import shutil
 import subprocess
 import sys
 import tempfile
@@ -48,9 +48,9 @@ import yaml
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from swarm import swarm_mission  # noqa: E402
 
+from gcs_bearing.bus.controllers import BusControllers  # noqa: E402
 from gcs_bearing.control import formation  # noqa: E402
-from gcs_bearing.bus.agent import BusControllers  # noqa: E402
-from gcs_bearing.fleet.sequence import follower_bearings  # noqa: E402
+from gcs_bearing.control.follower import BearingRows  # noqa: E402
 from gcs_bearing.mission.model import parse_mission  # noqa: E402
 
 
@@ -85,7 +85,7 @@ async def measure(n_followers: int, rate: float, seconds: float, hosts: int) -> 
     mission = parse_mission(raw, "bench")
     workdir = Path(tempfile.mkdtemp(prefix="gcs-bus-bench-"))
     procs = agents_hosts(raw, port, hosts, workdir)
-    bus = BusControllers(mission, distributed=True, answer_timeout=0.9 / rate)
+    bus = BusControllers(mission, distributed=True)
     try:
         await bus.wait_for_agents(timeout=60)
         geo = mission.geometry()
@@ -104,14 +104,12 @@ async def measure(n_followers: int, rate: float, seconds: float, hosts: int) -> 
             if delay > 0:
                 await asyncio.sleep(delay)
             p = geo.p_star + rng.normal(scale=0.3, size=geo.p_star.shape)
-            rows = follower_bearings(geo.ids, pairs, formation.bearings(p, pairs), np.full(len(pairs), float(k)),
-                                     t=k * period)
+            rows = BearingRows(formation.bearings(p, pairs), np.full(len(pairs), float(k)), k * period, float(k))
             sent = time.time()
-            bus.publish(rows, now=float(k))
-            expected += len(rows)
-            for cmd in bus.commands(float(k)).values():
-                if cmd.stamp == float(k):
-                    answered += 1
+            bus.publish(rows)
+            await bus.wait(0.9 * period)
+            expected += len(bus.layout.followers)
+            answered += int((bus.commands().stamp == float(k)).sum())
             # arrival time of each command of this tick
             for _key, arrived in list(bus.last_arrivals.items()):
                 if arrived >= sent:
@@ -135,7 +133,7 @@ async def measure(n_followers: int, rate: float, seconds: float, hosts: int) -> 
         "followers": n_followers,
         "agent_processes": len(procs),
         "rate_hz": rate,
-        "bearing_keys": int(len(pairs)),
+        "bearing_samples_per_tick": len(bus.layout.followers),
         "ticks": ticks,
         "p50_ms": float(np.percentile(lat, 50)) if lat.size else None,
         "p99_ms": float(np.percentile(lat, 99)) if lat.size else None,
@@ -164,9 +162,9 @@ def on_sample(sample):
         seen[0] = 0
         ack.put(b"")
 if mode == "python":
-    sub = session.declare_subscriber(prefix + "/bearing/*/*", on_sample)
+    sub = session.declare_subscriber(prefix + "/bearings/*", on_sample)
 else:
-    sub = session.declare_subscriber(prefix + "/bearing/*/*", zenoh.handlers.RingChannel(1))
+    sub = session.declare_subscriber(prefix + "/bearings/*", zenoh.handlers.RingChannel(1))
 ack.put(b"ready")
 time.sleep(3600)
 """
@@ -199,8 +197,11 @@ def floor(n_followers: int, rate: float, seconds: float, mode: str) -> dict:
             acks.append(time.time())
 
     ack_sub = session.declare_subscriber(f"{prefix}/ack", on_ack)
-    pubs = [session.declare_publisher(f"{prefix}/bearing/{geo.ids[i]}/{geo.ids[j]}") for i, j in pairs]
-    payload = bytes(52)  # a BearingSample's encoded size
+    followers = [int(i) for i in geo.ids[geo.n_leaders:]]
+    pubs = [session.declare_publisher(f"{prefix}/bearings/{i}") for i in followers]
+    # A bearings payload's size for the mean degree: 32-byte header, d floats and an id per neighbour.
+    degree = len(pairs) / len(followers)
+    payload = bytes(32 + int(round(degree * (8 * geo.d + 4))))
     child = subprocess.Popen([sys.executable, "-c", FLOOR_SUBSCRIBER, mode, f"tcp/127.0.0.1:{port}", prefix,
                               str(len(pubs))])
     try:
@@ -233,7 +234,7 @@ def floor(n_followers: int, rate: float, seconds: float, mode: str) -> dict:
         ack_sub.undeclare()
         session.close()
     lat = np.array(latencies) * 1e3
-    return {"followers": n_followers, "bearing_keys": len(pubs), "mode": mode, "ticks": ticks,
+    return {"followers": n_followers, "bearing_samples_per_tick": len(pubs), "mode": mode, "ticks": ticks,
             "p50_ms": float(np.percentile(lat, 50)) if lat.size else None,
             "p99_ms": float(np.percentile(lat, 99)) if lat.size else None,
             "ticks_answered": int(lat.size),
@@ -255,22 +256,22 @@ def main() -> None:
         if args.json:
             print(json.dumps(found))
             return
-        print(f"{'N_f':>5} {'keys':>6} {'subscriber':>10} {'p50 ms':>8} {'p99 ms':>8} {'answered':>9} "
+        print(f"{'N_f':>5} {'samples':>7} {'subscriber':>10} {'p50 ms':>8} {'p99 ms':>8} {'answered':>9} "
               f"{'sub cpu':>8} {'µs/sample':>9}")
         for r in found:
             p50 = "-" if r["p50_ms"] is None else f"{r['p50_ms']:.2f}"
             p99 = "-" if r["p99_ms"] is None else f"{r['p99_ms']:.2f}"
             answered = f"{r['ticks_answered']}/{r['ticks']}" if r["mode"] == "python" else "-"
-            print(f"{r['followers']:>5} {r['bearing_keys']:>6} {r['mode']:>10} {p50:>8} {p99:>8} {answered:>9} "
+            print(f"{r['followers']:>5} {r['bearing_samples_per_tick']:>6} {r['mode']:>10} {p50:>8} {p99:>8} {answered:>9} "
                   f"{r['subscriber_cpu']:>8.1%} {r['subscriber_us_per_sample']:>9.2f}")
         return
     rows = [asyncio.run(measure(n, args.rate, args.seconds, args.hosts)) for n in args.followers]
     if args.json:
         print(json.dumps(rows))
         return
-    print(f"{'N_f':>5} {'keys':>6} {'p50 ms':>8} {'p99 ms':>8} {'max ms':>8} {'loss':>7} {'coord cpu':>10} {'agents cpu':>10}")
+    print(f"{'N_f':>5} {'samples':>7} {'p50 ms':>8} {'p99 ms':>8} {'max ms':>8} {'loss':>7} {'coord cpu':>10} {'agents cpu':>10}")
     for r in rows:
-        print(f"{r['followers']:>5} {r['bearing_keys']:>6} {r['p50_ms']:>8.2f} {r['p99_ms']:>8.2f} {r['max_ms']:>8.2f} "
+        print(f"{r['followers']:>5} {r['bearing_samples_per_tick']:>6} {r['p50_ms']:>8.2f} {r['p99_ms']:>8.2f} {r['max_ms']:>8.2f} "
               f"{r['loss']:>7.2%} {r['coordinator_bus_cpu']:>10.1%} {r['agents_cpu']:>10.1%}")
 
 

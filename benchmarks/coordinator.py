@@ -37,7 +37,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from swarm import swarm_mission
 
-from gcs_bearing.fleet.sequence import Daemon, SequenceConfig
+from gcs_bearing.fleet.daemon import Daemon
+from gcs_bearing.fleet.sequence import SequenceConfig
 from gcs_bearing.mission.model import load_mission
 
 BIN = Path(sys.executable).parent

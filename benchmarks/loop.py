@@ -6,21 +6,20 @@
 
 Three processes per measurement: this one (orchestration only), ``vehicle-sim`` (the SITL
 stub, one UDP socket per vehicle), and the coordinator child. The coordinator child is the
-product's code path of ``gcs-bearing run``: :class:`gcs_bearing.bus.agent.BusControllers` (the
-zenoh bus, embedded controllers) behind :class:`gcs_bearing.fleet.sequence.Daemon`, on uvloop
+product's code path of ``gcs-bearing run``: :class:`gcs_bearing.bus.controllers.BusControllers` (the
+zenoh bus, embedded controllers) behind :class:`gcs_bearing.fleet.daemon.Daemon`, on uvloop
 when it is installed (as ``run`` does). The mission is ``benchmarks/swarm.py``'s strip
 (2 leaders + N - 2 followers, 3 bearings each, faults on; sysids reused beyond 255).
 
 The measured window starts ``--warmup`` seconds after the fleet starts forming and lasts
 ``--seconds``. Inside it the child snapshots, at both ends, its own CPU time (all threads,
 zenoh's included), the stub's CPU time (/proc/<pid>/stat), every link's counters, the tick
-and telemetry-age samples of :class:`~gcs_bearing.fleet.sequence.DaemonStats`, and the kernel's
+and telemetry-age samples of :class:`~gcs_bearing.fleet.daemon.DaemonStats`, and the kernel's
 per-socket receive-drop counters (/proc/net/udp: on loopback a datagram is only ever lost
 in a full receive buffer, so these are the losses).
 
 ``--pin`` pins the coordinator child (and the MAVSDK child) to one CPU and the stub to
-another; ``pinned`` in the JSON says whether it was. On this 2-core VM it made no steady
-difference at 300 vehicles (four interleaved pairs, session 9), so it is off by default.
+another; ``pinned`` in the JSON says whether it was (off by default).
 
 JSON fields: ``vehicles``, ``rate_hz``, ``achieved_rate_hz`` (median over vehicles of
 setpoints sent per second), ``min_rate_hz``, ``p50/p99_tick_to_wire_ms`` (tick start to the
@@ -29,8 +28,9 @@ tick uses it), ``setpoint_loss`` / ``telemetry_loss`` (fractions dropped by the 
 ``coordinator_cpu`` / ``stub_cpu`` (share of one core), ``cpu_us_per_vehicle_s``
 (coordinator CPU-µs per vehicle per second), ``overruns`` (ticks that ended after the
 next one was due), ``p50/p99_step_ms``, ``p50/p99_pack_ms``, ``p50/p99_send_ms`` (the same
-ticks split into views + step, packing, and the sends: which part makes the tail), ``rehearsals``/``rehearsals_skipped``, ``runqueue_wait_ms`` / ``steal_ms`` (the main
-thread's wait for a CPU, the machine's steal time: a host stall shows here), ``load_avg`` (1-min load average at the end), and with ``--mavsdk`` a
+ticks split into views + step, packing, and the sends: which part makes the tail),
+``runqueue_wait_ms`` / ``steal_ms`` (the main thread's wait for a CPU, the machine's steal
+time: a host stall shows here), ``load_avg`` (1-min load average at the end), and with ``--mavsdk`` a
 ``mavsdk`` object: the same fleet, a fresh vehicle-sim, driven by MAVSDK 4.1
 (``mavsdk.asyncio``, one System per vehicle, a position+velocity telemetry subscription
 and one ``offboard.set_velocity_ned`` per vehicle per tick) with its own figures and
@@ -146,10 +146,11 @@ def coordinator_child(mission_path: str, out: str, warmup: float, seconds: float
                       owns: str = "", listen: str = "", connect: str = "") -> None:
     """``owns`` (``run --owns``), ``listen``/``connect`` (``--bus-listen/--bus-connect``): one of
     several coordinators sharing the fleet (``--coordinators K``)."""
-    from gcs_bearing.bus.agent import BusControllers
-    from gcs_bearing.fleet.sequence import Daemon, SequenceConfig
-    from gcs_bearing.mission.model import load_mission
+    from gcs_bearing.bus.controllers import BusControllers
+    from gcs_bearing.fleet.daemon import Daemon
     from gcs_bearing.fleet.peers import parse_owned
+    from gcs_bearing.fleet.sequence import SequenceConfig
+    from gcs_bearing.mission.model import load_mission
 
     loop_kind = _use_uvloop()
     mission = load_mission(mission_path)
@@ -159,24 +160,17 @@ def coordinator_child(mission_path: str, out: str, warmup: float, seconds: float
     mine = [a for a in mission.agents if owned is None or a.id in owned]
     ports = {mission.endpoint(a.id)[2] for a in mine}
     sim_ports = {mission.sim_port(a.id) for a in mine}
-    # `run --batched-controllers` (one vectorised law evaluation per tick); LOOP_BUS=subscriptions
-    # measures `run`'s default instead: one controller per follower behind its own subscription.
-    bus = BusControllers(mission, batched=os.environ.get("LOOP_BUS", "batched") != "subscriptions",
-                         followers=owned)
+    # `run`'s default: the zenoh bus with the controllers embedded (one vectorised evaluation).
+    bus = BusControllers(mission, followers=owned)
     config = SequenceConfig(discovery_timeout=60.0, prepare_timeout=180.0, max_attempts=30)
-    # `run`'s tick rehearsal by default (Daemon.rehearse_lead "auto": on from 150 vehicles);
-    # LOOP_REHEARSE_MS=0 turns it off, a positive value turns it on with that lead.
-    lead_ms = os.environ.get("LOOP_REHEARSE_MS")
-    lead = {} if lead_ms is None else {"rehearse_lead": float(lead_ms) / 1e3 if float(lead_ms) > 0 else None}
     daemon = Daemon(mission, until=warmup + seconds + 1.0, bus=bus, keep_stats=True, config=config,
-                    owned=owned, **lead)
+                    owned=owned, session=bus.session)
     st = daemon.stats
 
     def snapshot() -> dict[str, Any]:
         return {
             "wall": time.perf_counter(), "cpu": time.process_time(), "sim_cpu": cpu_seconds(sim_pid),
             "ticks": len(st.tick_to_wire), "ages": len(st.telemetry_age), "overruns": st.overruns,
-            "rehearsals": st.rehearsals, "rehearsals_skipped": st.rehearsals_skipped,
             "sent": {a: link.counters.setpoints_sent for a, link in daemon.links.items()},
             "received": {a: link.counters.received for a, link in daemon.links.items()},
             "drops_in": udp_drops(ports), "drops_out": udp_drops(sim_ports),
@@ -213,10 +207,7 @@ def coordinator_child(mission_path: str, out: str, warmup: float, seconds: float
         summary, a, b = asyncio.run(main())
     finally:
         bus.close()
-    result: dict[str, Any] = {"loop": loop_kind, "bus": "batched" if bus.batched else "subscriptions",
-                              "rehearse_lead_ms": None if daemon.rehearse_lead is None else daemon.rehearse_lead * 1e3,
-                              "exit": summary.exit_code, "reason": summary.reason,
-                              "gc_collections": st.gc_collections, "gc_ms": st.gc_s * 1e3,
+    result: dict[str, Any] = {"loop": loop_kind, "exit": summary.exit_code, "reason": summary.reason,
                               "formation_error": summary.formation_error}
     if a is not None and b is not None:
         wall = b["wall"] - a["wall"]
@@ -232,8 +223,6 @@ def coordinator_child(mission_path: str, out: str, warmup: float, seconds: float
         cpu = (b["cpu"] - a["cpu"]) / wall
         result.update({
             "window_s": wall, "ticks": b["ticks"] - a["ticks"], "overruns": b["overruns"] - a["overruns"],
-            "rehearsals": b["rehearsals"] - a["rehearsals"],
-            "rehearsals_skipped": b["rehearsals_skipped"] - a["rehearsals_skipped"],
             "achieved_rate_hz": median(rates), "min_rate_hz": min(rates),
             "telemetry_msgs_per_vehicle_s": median(tel),
             "p50_tick_to_wire_ms": percentile(ttw, 50), "p99_tick_to_wire_ms": percentile(ttw, 99),

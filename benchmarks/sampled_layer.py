@@ -29,8 +29,8 @@ import numpy as np
 
 from gcs_bearing.control import formation as F
 from gcs_bearing.control import sampled
-from gcs_bearing.mission.model import Mission, load_mission
 from gcs_bearing.control.laws import make_law
+from gcs_bearing.mission.model import Mission, load_mission
 
 ROOT = Path(__file__).resolve().parents[1]
 H = 1.0e-3  # physics step, s

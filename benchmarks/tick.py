@@ -33,7 +33,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from swarm import swarm_mission
 
 from gcs_bearing.bus.agent import BusControllers
-from gcs_bearing.fleet.sequence import Daemon, Phase
+from gcs_bearing.fleet.daemon import Daemon
+from gcs_bearing.fleet.states import Phase
 from gcs_bearing.mavlink.frames import enu_to_ned
 from gcs_bearing.mavlink.link import LocalPosition, VehicleStatus
 from gcs_bearing.mission.model import load_mission

@@ -1,7 +1,7 @@
 """Command line: ``gcs-bearing check|simulate|run|agent|demo|plot``.
 
-Exit codes (DESIGN.md): 0 done, 2 bad input, 3 a vehicle was lost or failed,
-130 interrupted. Results go to stdout (``--json``: one JSON object); logs and
+Exit codes (:mod:`gcs_bearing.exit_codes`): 0 done, 2 bad input, 3 a vehicle was lost or
+failed, 130 interrupted. Results go to stdout (``--json``: one JSON object); logs and
 progress go to stderr.
 """
 
@@ -15,15 +15,12 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import typer
 
+from gcs_bearing.exit_codes import EXIT_BAD_INPUT, EXIT_DONE, EXIT_INTERRUPTED, EXIT_LOST
 from gcs_bearing.mission.model import Mission, MissionError, Protocol, load_mission
 
 if TYPE_CHECKING:
     from gcs_bearing.offline.checks import CheckReport
 
-EXIT_OK = 0
-EXIT_BAD_INPUT = 2
-EXIT_LOST = 3
-EXIT_INTERRUPTED = 130
 
 app = typer.Typer(
     add_completion=False,
@@ -61,7 +58,7 @@ def agent(
                                 help="clock scale of a sped-up vehicle-sim run (bearing age limits shrink by it)"),
     verbose: bool = typer.Option(False, "--verbose", "-v", help="log every state change on stderr"),
 ) -> None:
-    """Followers' controllers on the zenoh bus (each subscribes <prefix>/bearing/I/*, publishes <prefix>/cmd/I)."""
+    """Followers' controllers on the zenoh bus (each takes <prefix>/bearings/I, publishes <prefix>/cmd/I)."""
     import logging
 
     from gcs_bearing.bus.agent import run_agent
@@ -368,72 +365,16 @@ def _bus_override(mission: Mission, listen: list[str] | None, connect: list[str]
         raise fail(f"--bus-listen/--bus-connect: {exc}") from None
 
 
-def _open_bus(mission: Mission, *, distributed: bool, speed: float, batched: bool = False,
-              owned: frozenset[int] | None = None) -> Any:
-    """The zenoh bus between the tick loop and the followers' controllers (issue 5).
-
-    Embedded (the default) runs every controller in this process, but behind its
-    own subscription on the bus, so every run takes the path a distributed run
-    takes; distributed waits for each follower's ``gcs-bearing agent`` first.
-    """
-    import asyncio
-
-    from gcs_bearing.bus.agent import AgentNotReady, BusControllers
+def _fly(mission: Mission, *, until: float | None, speed: float, log_dir: Path | None, quiet: bool,
+         distributed: bool = False, owned: frozenset[int] | None = None) -> Any:
+    """Run the coordinator daemon once; returns its Summary (exit code inside)."""
+    from gcs_bearing.fleet.launch import FlightRefused, fly
 
     try:
-        bus = BusControllers(mission, distributed=distributed, speed=speed,
-                             batched=False if distributed else batched, followers=owned)
-    except RuntimeError as exc:
-        raise fail(f"bus: {exc}") from None
-    if distributed:
-        try:
-            asyncio.run(bus.wait_for_agents(timeout=10.0))
-        except AgentNotReady as exc:
-            bus.close()
-            raise fail(f"{exc}; nothing was armed or moved", EXIT_LOST) from None
-    return bus
-
-
-def _fly(mission: Mission, *, until: float | None, speed: float, log_dir: Path | None,
-         quiet: bool, bus: Any = None, distributed: bool = False, batched: bool = False,
-         owned: frozenset[int] | None = None, rehearse: bool | None = None) -> Any:
-    """Run the coordinator daemon once; returns its Summary (exit code inside).
-    ``rehearse``: the daemon's tick rehearsal on/off (None: its default, by fleet size)."""
-    if bus is None:
-        bus = _open_bus(mission, distributed=distributed, speed=speed, batched=batched, owned=owned)
-        try:
-            return _fly(mission, until=until, speed=speed, log_dir=log_dir, quiet=quiet, bus=bus, owned=owned,
-                        rehearse=rehearse)
-        finally:
-            bus.close()
-    from gcs_bearing.fleet.sequence import REHEARSE_LEAD, Daemon
-    from gcs_bearing.fleet.live import make_view
-    from gcs_bearing.records.run import TLOG_NAME, RunRecorder, TlogWriter
-    from gcs_bearing.mavlink.transport import TransportError, run_event_loop
-
-    tlog = recorder = None
-    if log_dir is not None:
-        log_dir.mkdir(parents=True, exist_ok=True)
-        tlog = TlogWriter(log_dir / TLOG_NAME)
-        recorder = RunRecorder(mission)
-    view = make_view(False if quiet else None)
-    try:  # a bad signing key or state directory (SigningError, LinkConfigError) is bad input
-        daemon = Daemon(mission, until=until, speed=speed, bus=bus, view=view, tlog=tlog, recorder=recorder,
-                        owned=owned, rehearse_lead="auto" if rehearse is None else REHEARSE_LEAD if rehearse else None)
-    except ValueError as exc:
-        if tlog is not None:
-            tlog.close()
-        raise fail(str(exc)) from None
-    try:
-        summary = run_event_loop(daemon.run())  # uvloop when installed
-    except TransportError as exc:
-        raise fail(str(exc)) from None
-    finally:
-        if tlog is not None:
-            tlog.close()
-    if recorder is not None and log_dir is not None:
-        recorder.save(log_dir, summary)
-    return summary
+        return fly(mission, until=until, speed=speed, log_dir=log_dir, quiet=quiet, distributed=distributed,
+                   owned=owned)
+    except FlightRefused as exc:
+        raise fail(str(exc), exc.code) from None
 
 
 def _run_lines(summary: Any, tolerance: float) -> list[str]:
@@ -494,10 +435,6 @@ def run(
     distributed: bool = typer.Option(False, "--distributed",
                                      help="run no controllers here: each follower's `gcs-bearing agent` "
                                           "computes its command from the bus"),
-    batched: bool = typer.Option(False, "--batched-controllers",
-                                 help="large fleets: evaluate every embedded follower's law in one vectorised "
-                                      "call (bearings and commands are still published on the bus) instead of "
-                                      "one bus subscriber per follower"),
     owns: str | None = typer.Option(None, "--owns", metavar="IDS",
                                     help="fly only these agents' MAVLink links, e.g. 1-150 or 1,3,4; other "
                                          "coordinators of the same mission own the rest (they share the bus)"),
@@ -505,10 +442,6 @@ def run(
                                                 help="zenoh listen endpoint(s) instead of the mission's bus.zenoh.listen"),
     bus_connect: list[str] | None = typer.Option(None, "--bus-connect", metavar="ENDPOINT",
                                                  help="zenoh endpoint(s) to connect to instead of bus.zenoh.connect"),
-    rehearse: bool | None = typer.Option(None, "--rehearse-ticks/--no-rehearse-ticks",
-                                         help="run each forming tick's arithmetic once ~2 ms early and discard it, "
-                                              "so the tick itself runs on warm caches: lower latency for about "
-                                              "one more tick of CPU (default: on from 150 vehicles)"),
 ) -> None:
     """The coordinator daemon: fly the mission's vehicles into formation over MAVLink.
 
@@ -527,12 +460,10 @@ def run(
             raise fail(f"{mission_path}: {exc}") from None
     if until is None and mission.control.settle_time is None:
         _echo_warning("neither --until nor control.settle_time is set: flying until interrupted")
-    if batched and distributed:
-        raise fail("--batched-controllers runs the controllers here; --distributed runs none here")
     summary = _fly(mission, until=until, speed=speed, log_dir=log_dir, quiet=quiet, distributed=distributed,
-                   batched=batched, owned=owned, rehearse=rehearse)
+                   owned=owned)
     _finish_run(summary, mission, json_out, log_dir)
-    if summary.exit_code != EXIT_OK:
+    if summary.exit_code != EXIT_DONE:
         raise fail(summary.reason, summary.exit_code)
 
 
@@ -603,7 +534,7 @@ def demo(
         _echo_warning(f"no figures: {exc}")
         figures = []
     _finish_run(summary, mission, json_out, log_dir, figures)
-    if summary.exit_code != EXIT_OK:
+    if summary.exit_code != EXIT_DONE:
         raise fail(summary.reason, summary.exit_code)
     if summary.converged_at is None:
         raise fail(f"the formation was not reached: ||xi|| = {_fmt(summary.formation_error, ' m')} "

@@ -1,235 +1,207 @@
-"""The zenoh bearing bus: session setup, key layout and payload schemas.
+"""The bus's payloads: small versioned binary records, validated on arrival.
 
-Keys (DESIGN.md, "Bus"), under the mission's ``bus.prefix``:
+Under the mission's ``bus.prefix`` (keys in :mod:`gcs_bearing.bus.session`):
 
-- ``<prefix>/bearing/<i>/<j>``  β_ij measured for follower i toward neighbour j
-- ``<prefix>/cmd/<i>``          follower i's velocity command (mission frame, ENU)
-- ``<prefix>/status/<i>``       heartbeats of agent i's controller (or of the coordinator, ``i = 0``)
+- ``<prefix>/bearings/<i>``  all of follower i's β_ij (j ∈ N_i) of one tick: :class:`Bearings`
+- ``<prefix>/cmd/<i>``       follower i's velocity command (mission frame, m/s): :class:`CommandSample`
+- ``<prefix>/status/<i>``    heartbeats of the agent hosting follower i (JSON): :class:`StatusSample`
 
-Payloads are small, versioned binary records (``struct``), validated when they
-arrive: the bus carries 3 × N_f bearings per control tick, so JSON would cost
-more than the control law itself. Every payload carries two times:
+One bearings payload per follower per tick (not one per edge): zenoh's cost is per
+sample. Every payload carries two times:
 
-- ``t``     the mission clock of the coordinator (s since the run started, scaled
-            by ``--speed``), which the laws use for R(t)/Q(t);
-- ``wall``  UNIX time when it was produced, from which receivers compute the
-            age; distributed hosts must have synchronised clocks (NTP/PTP).
+- ``t``     the mission time (s since forming began, on the coordinator's clock, scaled by
+            ``--speed``): the laws use it for R(t)/Q(t), and a command echoes the ``t`` of
+            the bearings it was computed from, which names the tick it answers;
+- ``wall``  UNIX time when it was produced, from which receivers compute its age
+            (hosts on different machines need synchronised clocks, NTP/PTP).
 
-zenoh delivers samples on its own threads. :class:`Inbox` hands them to an
-asyncio loop safely: latest-wins per key under a lock, and at most one pending
-``call_soon_threadsafe`` wake-up however many samples arrive.
+Layouts (little-endian)::
+
+    bearings  <BBBx i I 4x d d>  version, kind 1, d, follower i, n neighbours, t, wall   (32 bytes)
+              then n·d float64 β (row k toward neighbour k), then n int32 neighbour ids
+    command   <BBBx i d d>       version, kind 2, d, follower i, t (of its bearings), wall (24 bytes)
+              then d float64 u
 """
 
 from __future__ import annotations
 
-import asyncio
 import json
 import math
 import struct
-import threading
-import time
-from collections.abc import Callable
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Final
 
 import numpy as np
-import zenoh
 
-from gcs_bearing.mission.model import Bus
+from gcs_bearing.control.follower import FollowerLayout
 
 __all__ = [
     "SCHEMA_VERSION",
+    "Bearings",
+    "BearingsEncoder",
     "BusPayloadError",
-    "BearingSample",
-    "BearingRows",
+    "CommandEncoder",
     "CommandSample",
     "StatusSample",
-    "Keys",
-    "zenoh_config",
-    "open_session",
-    "Inbox",
-    "BearingBatch",
-    "CommandBatch",
 ]
 
-SCHEMA_VERSION = 1
-
-_KIND_BEARING = 1
-_KIND_COMMAND = 2
-_KIND_STATUS = 3
-# version, kind, dimension, pad | i, j | t, wall | components
-_HEADER = struct.Struct("<BBBxii dd")
-_MAX_DIM = 3
+SCHEMA_VERSION: Final = 2
+_KIND_BEARINGS: Final = 1
+_KIND_COMMAND: Final = 2
+_BEARINGS_HEAD = struct.Struct("<BBBxiI4xdd")
+_COMMAND_HEAD = struct.Struct("<BBBxidd")
+_MAX_DIM: Final = 3
+_MAX_NEIGHBOURS: Final = 4096
+#: How far a received β may be from a unit vector.
+UNIT_TOLERANCE: Final = 1e-6
 
 
 class BusPayloadError(ValueError):
     """A payload on the bus that does not match its schema (it is counted and dropped)."""
 
 
-def _pack(kind: int, i: int, j: int, t: float, wall: float, values: tuple[float, ...]) -> bytes:
-    return _HEADER.pack(SCHEMA_VERSION, kind, len(values), i, j, t, wall) + struct.pack(
-        f"<{len(values)}d", *values
-    )
-
-
-def _unpack(data: bytes, kind: int) -> tuple[int, int, float, float, tuple[float, ...]]:
-    if len(data) < _HEADER.size:
-        raise BusPayloadError(f"payload of {len(data)} bytes is shorter than the {_HEADER.size}-byte header")
-    version, got_kind, d, i, j, t, wall = _HEADER.unpack_from(data)
-    if version != SCHEMA_VERSION:
-        raise BusPayloadError(f"schema version {version}, this build speaks {SCHEMA_VERSION}")
-    if got_kind != kind:
-        raise BusPayloadError(f"payload kind {got_kind}, expected {kind}")
-    if not 1 <= d <= _MAX_DIM or len(data) != _HEADER.size + 8 * d:
-        raise BusPayloadError(f"dimension {d} does not match a payload of {len(data)} bytes")
-    values = struct.unpack_from(f"<{d}d", data, _HEADER.size)
-    if not all(math.isfinite(v) for v in (t, wall, *values)):
-        raise BusPayloadError("non-finite value in payload")
-    return i, j, t, wall, values
-
-
-def _records(n: int, d: int, kind: int) -> np.ndarray:
-    """``n`` payloads of ``d`` values as one packed structured array laid out like ``_HEADER``."""
-    dtype = np.dtype({"names": ["version", "kind", "d", "pad", "i", "j", "t", "wall", "values"],
-                      "formats": ["u1", "u1", "u1", "u1", "<i4", "<i4", "<f8", "<f8", ("<f8", (d,))],
-                      "offsets": [0, 1, 2, 3, 4, 8, 12, 20, 28], "itemsize": _HEADER.size + 8 * d})
-    rec = np.zeros(n, dtype=dtype)
-    rec["version"], rec["kind"], rec["d"] = SCHEMA_VERSION, kind, d
-    return rec
-
-
-class BearingBatch:
-    """Every β_ij payload of one tick encoded at once (fast path of :meth:`BearingSample.encode`).
-
-    ``ij`` ``(E, 2)`` agent ids (follower i, neighbour j) of the rows; :meth:`encode`
-    takes ``beta (E, d)`` and returns E payloads, byte for byte what
-    ``BearingSample(i, j, beta[e], t, wall).encode()`` gives (the tests cross-check).
-    """
-
-    def __init__(self, ij: np.ndarray, d: int) -> None:
-        ij = np.asarray(ij, dtype=np.int64).reshape(-1, 2)
-        self.size = _HEADER.size + 8 * d
-        self._rec = _records(ij.shape[0], d, _KIND_BEARING)
-        self._rec["i"], self._rec["j"] = ij[:, 0], ij[:, 1]
-
-    def encode(self, beta: np.ndarray, t: float, wall: float) -> list[bytes]:
-        rec = self._rec
-        rec["t"], rec["wall"], rec["values"] = t, wall, beta
-        buf = rec.tobytes()
-        s = self.size
-        return [buf[k:k + s] for k in range(0, len(buf), s)]
-
-
-class CommandBatch:
-    """Every follower's command payload of one tick at once (fast path of :meth:`CommandSample.encode`).
-
-    ``followers`` ``(N_f,)`` agent ids; :meth:`encode` takes ``u (N_f, d)`` and
-    ``basis_t (N_f,)`` and returns what ``CommandSample(i, u[k], t, wall, basis_t[k]).encode()`` gives.
-    """
-
-    def __init__(self, followers: np.ndarray, d: int) -> None:
-        self.d = int(d)
-        self.size = _HEADER.size + 8 * (d + 1)
-        self._rec = _records(len(followers), d + 1, _KIND_COMMAND)
-        self._rec["i"] = np.asarray(followers, dtype=np.int64)
-
-    def encode(self, u: np.ndarray, basis_t: np.ndarray | float, t: float, wall: float) -> list[bytes]:
-        rec = self._rec
-        rec["t"], rec["wall"] = t, wall
-        values = rec["values"]
-        values[:, :self.d] = u
-        values[:, self.d] = basis_t
-        buf = rec.tobytes()
-        s = self.size
-        return [buf[k:k + s] for k in range(0, len(buf), s)]
-
-
-class BearingRows:
-    """Bearing payloads of dimension ``d`` validated in two steps, for a host of many followers.
-
-    :meth:`header` is the cheap per-sample part (length, version, kind, dimension,
-    finite times) that decides where a sample goes; :meth:`values` checks and decodes
-    the β of many payloads in one array operation (finite, unit norm), with the same
-    rules as :meth:`BearingSample.decode`.
-    """
-
-    def __init__(self, d: int) -> None:
-        self.d = int(d)
-        self.size = _HEADER.size + 8 * self.d
-        self._dtype = _records(0, self.d, _KIND_BEARING).dtype
-        self._unpack = _HEADER.unpack_from
-
-    def header(self, data: bytes) -> tuple[int, int, float, float]:
-        """``(i, j, t, wall)``; BusPayloadError if the payload is not a finite-time bearing of dimension d."""
-        if len(data) != self.size:
-            raise BusPayloadError(f"bearing payload of {len(data)} bytes, expected {self.size} (dimension {self.d})")
-        version, kind, d, i, j, t, wall = self._unpack(data)
-        if version != SCHEMA_VERSION or kind != _KIND_BEARING or d != self.d:
-            raise BusPayloadError(f"expected a v{SCHEMA_VERSION} bearing of dimension {self.d}, "
-                                  f"got kind {kind} v{version} dimension {d}")
-        if not (math.isfinite(t) and math.isfinite(wall)):
-            raise BusPayloadError("non-finite time in bearing")
-        return i, j, t, wall
-
-    def values(self, payloads: list[bytes]) -> tuple[np.ndarray, np.ndarray]:
-        """β ``(E, d)`` of payloads that passed :meth:`header`, and which rows are valid ``(E,)``."""
-        rec = np.frombuffer(b"".join(payloads), dtype=self._dtype)
-        beta = np.array(rec["values"], dtype=float).reshape(-1, self.d)
-        with np.errstate(invalid="ignore", over="ignore"):
-            ok = np.isfinite(beta).all(axis=1) & (np.abs(np.sqrt((beta * beta).sum(axis=1)) - 1.0) <= 1e-6)
-        return beta, ok
+def _bearings_size(n: int, d: int) -> int:
+    return _BEARINGS_HEAD.size + 8 * n * d + 4 * n
 
 
 @dataclass(frozen=True, slots=True)
-class BearingSample:
-    """β_ij (a unit vector in the mission frame) for follower ``i`` toward ``j``."""
+class Bearings:
+    """All of follower ``i``'s bearings of one tick: ``beta[k]`` (a unit d-vector, mission frame)
+    toward ``neighbours[k]``, at mission time ``t``, produced at UNIX time ``wall``."""
 
     i: int
-    j: int
-    beta: tuple[float, ...]
+    neighbours: tuple[int, ...]
+    beta: np.ndarray  # (n, d)
     t: float
     wall: float
 
     def encode(self) -> bytes:
-        return _pack(_KIND_BEARING, self.i, self.j, self.t, self.wall, self.beta)
+        beta = np.asarray(self.beta, dtype="<f8")
+        n, d = beta.shape
+        return (_BEARINGS_HEAD.pack(SCHEMA_VERSION, _KIND_BEARINGS, d, self.i, n, self.t, self.wall)
+                + beta.tobytes() + np.asarray(self.neighbours, dtype="<i4").tobytes())
 
     @classmethod
-    def decode(cls, data: bytes) -> BearingSample:
-        i, j, t, wall, beta = _unpack(data, _KIND_BEARING)
-        norm = math.sqrt(sum(b * b for b in beta))
-        if abs(norm - 1.0) > 1e-6:
-            raise BusPayloadError(f"bearing {i}->{j} is not a unit vector (norm {norm:.6g})")
-        return cls(i, j, beta, t, wall)
+    def decode(cls, data: bytes) -> Bearings:
+        """Validate and decode; :class:`BusPayloadError` names what is wrong."""
+        if len(data) < _BEARINGS_HEAD.size:
+            raise BusPayloadError(f"bearings payload of {len(data)} bytes is shorter than its "
+                                  f"{_BEARINGS_HEAD.size}-byte header")
+        version, kind, d, i, n, t, wall = _BEARINGS_HEAD.unpack_from(data)
+        if version != SCHEMA_VERSION:
+            raise BusPayloadError(f"schema version {version}, this build speaks {SCHEMA_VERSION}")
+        if kind != _KIND_BEARINGS:
+            raise BusPayloadError(f"payload kind {kind}, expected bearings ({_KIND_BEARINGS})")
+        if not 1 <= d <= _MAX_DIM or not 1 <= n <= _MAX_NEIGHBOURS or len(data) != _bearings_size(n, d):
+            raise BusPayloadError(f"bearings of dimension {d} toward {n} neighbours do not fit "
+                                  f"{len(data)} bytes")
+        if not (math.isfinite(t) and math.isfinite(wall)):
+            raise BusPayloadError("non-finite time in bearings")
+        start = _BEARINGS_HEAD.size
+        beta = np.frombuffer(data, dtype="<f8", count=n * d, offset=start).reshape(n, d).astype(float)
+        ids = np.frombuffer(data, dtype="<i4", count=n, offset=start + 8 * n * d)
+        with np.errstate(invalid="ignore", over="ignore"):
+            norms = np.sqrt((beta * beta).sum(axis=1))
+        bad = ~(np.abs(norms - 1.0) <= UNIT_TOLERANCE)
+        if bad.any():
+            k = int(np.flatnonzero(bad)[0])
+            raise BusPayloadError(f"bearing {i}->{int(ids[k])} is not a unit vector (norm {norms[k]:.6g})")
+        return cls(i, tuple(int(j) for j in ids), beta, t, wall)
+
+
+class BearingsEncoder:
+    """Every follower's :class:`Bearings` payload of one tick, encoded at once.
+
+    Built once for a :class:`~gcs_bearing.control.follower.FollowerLayout`: the payloads sit
+    back to back in one buffer with their fixed parts (header, neighbour ids) written once;
+    a tick writes its t, wall and β rows with three array assignments. :meth:`encode` gives,
+    byte for byte, what ``Bearings(...).encode()`` gives per follower (tests cross-check).
+    """
+
+    def __init__(self, layout: FollowerLayout, d: int) -> None:
+        self.layout = layout
+        self.d = int(d)
+        sizes = [_bearings_size(len(nb), d) for nb in layout.neighbours]
+        padded = [8 * math.ceil(s / 8) for s in sizes]  # each payload starts on an 8-byte boundary
+        offsets = np.concatenate(([0], np.cumsum(padded)[:-1])).astype(np.intp) if sizes else np.zeros(0, np.intp)
+        self._buffer = bytearray(int(sum(padded)))
+        self._spans = [(int(o), int(o) + s) for o, s in zip(offsets, sizes, strict=True)]
+        for (start, _), i, nb in zip(self._spans, layout.followers, layout.neighbours, strict=True):
+            _BEARINGS_HEAD.pack_into(self._buffer, start, SCHEMA_VERSION, _KIND_BEARINGS, d, i, len(nb), 0.0, 0.0)
+            ids = np.asarray(nb, dtype="<i4").tobytes()
+            at = start + _BEARINGS_HEAD.size + 8 * len(nb) * d
+            self._buffer[at:at + len(ids)] = ids
+        words = offsets // 8
+        self._t = words + 2  # the header's t and wall are its third and fourth words
+        self._wall = words + 3
+        self._beta = np.concatenate([np.arange(w + 4, w + 4 + len(nb) * d)
+                                     for w, nb in zip(words.tolist(), layout.neighbours, strict=True)]
+                                    ) if sizes else np.zeros(0, np.intp)
+        self._words = np.frombuffer(self._buffer, dtype="<f8")
+
+    def encode(self, beta: np.ndarray, t: float, wall: float) -> list[bytes]:
+        """The payloads, one per follower of the layout, for stacked rows ``beta`` ``(E, d)``."""
+        words = self._words
+        words[self._t] = t
+        words[self._wall] = wall
+        words[self._beta] = np.asarray(beta, dtype=float).reshape(-1)
+        view = memoryview(self._buffer)
+        return [bytes(view[a:b]) for a, b in self._spans]
 
 
 @dataclass(frozen=True, slots=True)
 class CommandSample:
-    """Follower ``i``'s velocity command u_i (mission frame, m/s), computed at ``t``."""
+    """Follower ``i``'s velocity command u_i (mission frame, m/s), computed from the bearings of
+    mission time ``t``, produced at UNIX time ``wall``."""
 
     i: int
     u: tuple[float, ...]
     t: float
     wall: float
-    #: the oldest bearing the command was computed from (mission clock)
-    basis_t: float
 
     def encode(self) -> bytes:
-        return _pack(_KIND_COMMAND, self.i, 0, self.t, self.wall, (*self.u, self.basis_t))
+        d = len(self.u)
+        return _COMMAND_HEAD.pack(SCHEMA_VERSION, _KIND_COMMAND, d, self.i, self.t, self.wall) + struct.pack(
+            f"<{d}d", *self.u)
 
     @classmethod
     def decode(cls, data: bytes) -> CommandSample:
-        # The last component carries basis_t, so a d-vector is d + 1 values.
-        if len(data) < _HEADER.size:
-            raise BusPayloadError(f"payload of {len(data)} bytes is shorter than the {_HEADER.size}-byte header")
-        version, kind, n, i, _, t, wall = _HEADER.unpack_from(data)
-        if version != SCHEMA_VERSION or kind != _KIND_COMMAND:
-            raise BusPayloadError(f"expected a v{SCHEMA_VERSION} command, got kind {kind} v{version}")
-        if not 3 <= n <= _MAX_DIM + 1 or len(data) != _HEADER.size + 8 * n:
-            raise BusPayloadError(f"command of {len(data)} bytes does not hold {n} values")
-        values = struct.unpack_from(f"<{n}d", data, _HEADER.size)
-        if not all(math.isfinite(v) for v in (t, wall, *values)):
+        if len(data) < _COMMAND_HEAD.size:
+            raise BusPayloadError(f"command payload of {len(data)} bytes is shorter than its "
+                                  f"{_COMMAND_HEAD.size}-byte header")
+        version, kind, d, i, t, wall = _COMMAND_HEAD.unpack_from(data)
+        if version != SCHEMA_VERSION:
+            raise BusPayloadError(f"schema version {version}, this build speaks {SCHEMA_VERSION}")
+        if kind != _KIND_COMMAND:
+            raise BusPayloadError(f"payload kind {kind}, expected a command ({_KIND_COMMAND})")
+        if not 1 <= d <= _MAX_DIM or len(data) != _COMMAND_HEAD.size + 8 * d:
+            raise BusPayloadError(f"command of dimension {d} does not fit {len(data)} bytes")
+        u = struct.unpack_from(f"<{d}d", data, _COMMAND_HEAD.size)
+        if not all(math.isfinite(v) for v in (t, wall, *u)):
             raise BusPayloadError("non-finite value in command")
-        return cls(i, values[:-1], t, wall, values[-1])
+        return cls(i, u, t, wall)
+
+
+class CommandEncoder:
+    """Many followers' command payloads of one tick at once, byte for byte as :class:`CommandSample`."""
+
+    def __init__(self, followers: Sequence[int], d: int) -> None:
+        self.d = int(d)
+        dtype = np.dtype({"names": ["version", "kind", "d", "pad", "i", "t", "wall", "u"],
+                          "formats": ["u1", "u1", "u1", "u1", "<i4", "<f8", "<f8", ("<f8", (d,))],
+                          "offsets": [0, 1, 2, 3, 4, 8, 16, 24], "itemsize": _COMMAND_HEAD.size + 8 * d})
+        self._rec = np.zeros(len(followers), dtype=dtype)
+        self._rec["version"], self._rec["kind"], self._rec["d"] = SCHEMA_VERSION, _KIND_COMMAND, d
+        self._rec["i"] = np.asarray(followers, dtype=np.int64)
+
+    def encode(self, u: np.ndarray, t: float | np.ndarray, wall: float) -> list[bytes]:
+        """Payloads for commands ``u`` ``(F, d)`` answering the bearings of mission time ``t``."""
+        rec = self._rec
+        rec["t"], rec["wall"], rec["u"] = t, wall, u
+        buf = rec.tobytes()
+        s = rec.dtype.itemsize
+        return [buf[k:k + s] for k in range(0, len(buf), s)]
 
 
 @dataclass(frozen=True, slots=True)
@@ -270,107 +242,3 @@ class StatusSample:
                 and isinstance(note, str) and math.isfinite(t) and math.isfinite(wall)):
             raise BusPayloadError("status fields have the wrong types")
         return cls(agent, state, t, wall, seq, note)
-
-
-@dataclass(frozen=True, slots=True)
-class Keys:
-    """The key layout of one mission (its ``bus.prefix``)."""
-
-    prefix: str
-
-    def bearing(self, i: int, j: int) -> str:
-        return f"{self.prefix}/bearing/{i}/{j}"
-
-    def bearings_of(self, i: int) -> str:
-        """The one wildcard subscription of follower i's controller."""
-        return f"{self.prefix}/bearing/{i}/*"
-
-    def all_bearings(self) -> str:
-        return f"{self.prefix}/bearing/*/*"
-
-    def follower_of_bearing(self, key: str) -> int:
-        """i of ``…/bearing/<i>/<j>``; ValueError if it is not an integer."""
-        return int(key.rsplit("/", 2)[1])
-
-    def cmd(self, i: int) -> str:
-        return f"{self.prefix}/cmd/{i}"
-
-    def all_cmds(self) -> str:
-        return f"{self.prefix}/cmd/*"
-
-    def status(self, i: int) -> str:
-        return f"{self.prefix}/status/{i}"
-
-    def all_status(self) -> str:
-        return f"{self.prefix}/status/*"
-
-    def last_id(self, key: str) -> int:
-        """The trailing integer of a key (``…/cmd/7`` -> 7); ValueError if there is none."""
-        return int(key.rsplit("/", 1)[1])
-
-
-def zenoh_config(bus: Bus) -> zenoh.Config:
-    """A zenoh config from the mission's ``bus`` section.
-
-    Multicast scouting is off unless the mission turns it on, so with the
-    default (peer mode, loopback endpoints) nothing leaves the machine.
-    """
-    z = bus.zenoh
-    config = zenoh.Config()
-    config.insert_json5("mode", json.dumps(z.mode))
-    config.insert_json5("listen/endpoints", json.dumps(list(z.listen)))
-    config.insert_json5("connect/endpoints", json.dumps(list(z.connect)))
-    config.insert_json5("scouting/multicast/enabled", json.dumps(bool(z.multicast_scouting)))
-    return config
-
-
-def open_session(bus: Bus) -> zenoh.Session:
-    """Open a zenoh session for ``bus``; a bad endpoint raises a clear ``RuntimeError``."""
-    try:
-        return zenoh.open(zenoh_config(bus))
-    except zenoh.ZError as exc:
-        z = bus.zenoh
-        raise RuntimeError(
-            f"cannot open zenoh session (mode {z.mode}, listen {z.listen}, connect {z.connect}): {exc}"
-        ) from None
-
-
-class Inbox:
-    """Hands zenoh samples from its threads to one asyncio loop, latest-wins per key.
-
-    ``on_sample`` runs on zenoh's thread and only stores the bytes; ``drain()``
-    (on the loop) returns everything new since the last call. ``wakeup`` is
-    scheduled on the loop, at most once per batch, when new data arrives.
-    """
-
-    def __init__(self, loop: asyncio.AbstractEventLoop | None = None,
-                 wakeup: Callable[[], None] | None = None) -> None:
-        self._lock = threading.Lock()
-        self._latest: dict[str, tuple[bytes, float]] = {}
-        self._loop = loop
-        self._wakeup = wakeup
-        self._pending = False
-        self.received = 0
-
-    def on_sample(self, sample: Any) -> None:
-        key = str(sample.key_expr)
-        data = sample.payload.to_bytes()
-        arrived = time.time()
-        with self._lock:
-            self._latest[key] = (data, arrived)
-            self.received += 1
-            notify = not self._pending and self._loop is not None and self._wakeup is not None
-            self._pending = self._pending or notify
-        if notify:
-            assert self._loop is not None and self._wakeup is not None
-            try:
-                self._loop.call_soon_threadsafe(self._wakeup)
-            except RuntimeError:  # the loop closed while zenoh was still delivering
-                pass
-
-    def drain(self) -> dict[str, tuple[bytes, float]]:
-        """Everything new since the last drain: ``{key: (payload, arrival wall time)}``."""
-        with self._lock:
-            latest, self._latest = self._latest, {}
-            self._pending = False
-        return latest

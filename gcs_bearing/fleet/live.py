@@ -18,11 +18,12 @@ from typing import Protocol as TypingProtocol
 
 import numpy as np
 
-from gcs_bearing.fleet.sequence import Coordinator, VehicleView
+from gcs_bearing.fleet.sequence import Coordinator
+from gcs_bearing.fleet.views import VehicleView
 
 __all__ = ["LiveView", "LogView", "View", "logger", "make_view"]
 
-logger = logging.getLogger("gcs_bearing.fleet.sequence")
+logger = logging.getLogger("gcs_bearing.fleet")
 
 
 class View(TypingProtocol):

@@ -21,25 +21,22 @@ from __future__ import annotations
 import math
 import struct
 import time
-from collections.abc import Callable, Collection, Iterable, Mapping
+from collections.abc import Callable, Collection, Iterable
 from typing import Any, Final
 
 import numpy as np
 
-from gcs_bearing.bus.payloads import SCHEMA_VERSION, BusPayloadError, Inbox
+from gcs_bearing.bus.payloads import SCHEMA_VERSION, BusPayloadError
+from gcs_bearing.bus.session import Inbox, Keys
+from gcs_bearing.fleet.views import FleetViews
 
-__all__ = ["PeerBus", "PeerVehicles", "parse_owned", "vehicle_key"]
+__all__ = ["PeerBus", "PeerVehicles", "parse_owned"]
 
 _KIND_VEHICLE: Final = 4
 # version, kind, pad | agent, flags | received wall, sent wall | position 3, velocity 3 |
 # link quality, round trip (-1: unknown) | mode name (UTF-8, NUL padded)
 _STATE = struct.Struct("<BBxx iI dd 3d 3d dd 24s")
 _CONNECTED, _POSITION, _VELOCITY, _ARMED, _ARMED_KNOWN, _LANDED, _LANDED_KNOWN = (1 << k for k in range(7))
-
-
-def vehicle_key(prefix: str, owner: int | str) -> str:
-    """The key of the states published by the coordinator whose smallest owned id is ``owner``."""
-    return f"{prefix}/vehicles/{owner}"
 
 
 # _STATE as a numpy record, to encode a whole fleet's states in one operation.
@@ -231,17 +228,13 @@ class PeerBus:
         self.peers = peers
         self.owned = sorted(int(a) for a in owned)
         self._inbox = Inbox()
-        self.key = vehicle_key(prefix, self.owned[0])
+        self.key = Keys(prefix).vehicles(self.owned[0])
         self._pub = session.declare_publisher(self.key)
-        self._sub = session.declare_subscriber(vehicle_key(prefix, "*"), self._inbox.on_sample)
+        self._sub = session.declare_subscriber(Keys(prefix).vehicles("*"), self._inbox.on_sample)
 
-    def publish(self, views: Mapping[int, Any], now: float) -> None:
-        wall = time.time()
-        if hasattr(views, "position") and all(a in views for a in self.owned):  # FleetViews: arrays
-            self._pub.put(self.peers.encode_fleet(views, self.owned, now, wall))
-            return
-        encode = self.peers.encode
-        self._pub.put(b"".join(encode(a, views[a], now, wall) for a in self.owned if a in views))
+    def publish(self, views: FleetViews, now: float) -> None:
+        """The owned vehicles' states of ``views`` (the whole fleet's) in one sample."""
+        self._pub.put(self.peers.encode_fleet(views, self.owned, now, time.time()))
 
     def drain(self) -> None:
         for key, (data, _arrived) in self._inbox.drain().items():

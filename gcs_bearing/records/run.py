@@ -45,7 +45,8 @@ from typing import BinaryIO
 
 import numpy as np
 
-from gcs_bearing.fleet.sequence import Phase, Summary, TickReport
+from gcs_bearing.fleet.report import Summary, TickReport
+from gcs_bearing.fleet.states import Phase
 from gcs_bearing.mission.model import Mission
 
 __all__ = [

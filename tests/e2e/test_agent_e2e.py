@@ -1,4 +1,4 @@
-"""Followers' controllers on the bus: the sans-IO core, and real zenoh sessions."""
+"""`gcs-bearing agent` as a process: status, commands, refusals, a clean stop."""
 
 from __future__ import annotations
 
@@ -8,18 +8,14 @@ import subprocess
 import sys
 import time
 
+import numpy as np
 import pytest
 import yaml
 from support.bus import CASE3, free_tcp_port, mission_on_port
 
-from gcs_bearing.bus.payloads import (
-    BearingSample,
-    CommandSample,
-    Keys,
-    StatusSample,
-    open_session,
-)
-from gcs_bearing.fleet.sequence import make_controllers
+from gcs_bearing.bus.payloads import Bearings, CommandSample, StatusSample
+from gcs_bearing.bus.session import Keys, open_session
+from gcs_bearing.control.follower import make_controllers
 
 
 @pytest.mark.parametrize("ids", ["3", "3-6"])
@@ -47,9 +43,8 @@ def test_agent_process_publishes_status_and_commands_and_stops_on_sigterm(tmp_pa
         t = 1.0
         while time.monotonic() < deadline and {c.i for c in cmds} != set(hosted):
             for i in hosted:
-                for j in neighbours[i]:
-                    hub.put(keys.bearing(i, j), BearingSample(i, j, (1.0, 0.0) if j % 2 else (0.0, 1.0), t,
-                                                              time.time()).encode())
+                beta = np.array([(1.0, 0.0) if j % 2 else (0.0, 1.0) for j in neighbours[i]])
+                hub.put(keys.bearings(i), Bearings(i, neighbours[i], beta, t, time.time()).encode())
             t += 0.02
             time.sleep(0.02)
         assert {c.i for c in cmds} == set(hosted) and all(len(c.u) == 2 for c in cmds)

@@ -22,7 +22,8 @@ import numpy as np
 import pytest
 import yaml
 
-from gcs_bearing.bus.payloads import BearingSample, Keys, open_session
+from gcs_bearing.bus.payloads import Bearings
+from gcs_bearing.bus.session import BusError, Keys, open_session
 from gcs_bearing.mission.model import Bus, ZenohConfig
 from vehicle_sim.testing import SimProcess, write_mission
 
@@ -113,12 +114,12 @@ def test_embedded_run_publishes_every_bearing_on_the_bus(tmp_path, children):
     port = free_tcp_port()
     mission = case3_mission(tmp_path, "observed", listen=[f"tcp/127.0.0.1:{port}"])
     prefix = yaml.safe_load(mission.read_text())["bus"]["prefix"]
-    seen: dict[str, BearingSample] = {}
+    seen: dict[str, Bearings] = {}
     lock = threading.Lock()
 
     def on_sample(sample) -> None:
         with lock:
-            seen[str(sample.key_expr)] = BearingSample.decode(sample.payload.to_bytes())
+            seen[str(sample.key_expr)] = Bearings.decode(sample.payload.to_bytes())
 
     with SimProcess(mission, "--speed", str(SPEED)):
         run = coordinator(children, mission, 6.0)
@@ -127,7 +128,7 @@ def test_embedded_run_publishes_every_bearing_on_the_bus(tmp_path, children):
         while watcher is None and time.monotonic() < deadline:
             try:  # the coordinator's listener appears once it has started
                 watcher = open_session(Bus(prefix=prefix, zenoh=ZenohConfig(connect=[f"tcp/127.0.0.1:{port}"])))
-            except RuntimeError:
+            except BusError:
                 time.sleep(0.2)
         assert watcher is not None
         sub = watcher.declare_subscriber(Keys(prefix).all_bearings(), on_sample)
@@ -135,10 +136,12 @@ def test_embedded_run_publishes_every_bearing_on_the_bus(tmp_path, children):
         sub.undeclare()
         watcher.close()
     assert code == 0, err
-    expected = {f"{prefix}/bearing/{i}/{j}" for i, js in
-                {3: (1, 2), 4: (1, 2, 5), 5: (1, 2, 4, 6), 6: (1, 2, 5)}.items() for j in js}
-    assert set(seen) == expected
-    assert all(abs(sum(b * b for b in s.beta) - 1.0) < 1e-9 for s in seen.values())
+    neighbours = {3: (1, 2), 4: (1, 2, 5), 5: (1, 2, 4, 6), 6: (1, 2, 5)}
+    assert set(seen) == {f"{prefix}/bearings/{i}" for i in neighbours}
+    for i, js in neighbours.items():
+        b = seen[f"{prefix}/bearings/{i}"]
+        assert b.i == i and b.neighbours == js
+        np.testing.assert_allclose(np.linalg.norm(b.beta, axis=1), 1.0, atol=1e-9)
 
 
 @pytest.mark.parametrize("hosts", [(3, 4, 5, 6), ("3-6",)], ids=["a-process-per-follower", "one-agents-host"])

@@ -79,36 +79,6 @@ def test_case3_at_50hz_forms_below_015_with_saturated_commands_and_a_readable_tl
     assert {"trajectories.png", "errors.png", "inputs.png"} <= pngs, pngs
 
 
-def test_the_daemon_rehearses_each_forming_tick_and_the_fleet_still_forms(tmp_path, children):
-    # `run`'s loop runs each forming tick's arithmetic ~2 ms early and throws it away (a warm
-    # tick is 2-3x faster on this VM); the flight is the same. In process, batched controllers,
-    # so the law itself is rehearsed (the in-memory flights check that nothing changes).
-    import asyncio
-
-    from gcs_bearing.bus.agent import BusControllers
-    from gcs_bearing.fleet.sequence import Daemon
-    from gcs_bearing.mission.model import load_mission
-
-    path, _ = mission_copy(tmp_path, "case3-mavlink.yaml")
-    children.sim(path, SPEED, log=tmp_path / "sim.err")
-    mission = load_mission(path)
-    bus = BusControllers(mission, batched=True, speed=SPEED)
-    try:
-        daemon = Daemon(mission, until=12.0, speed=SPEED, bus=bus, rehearse_lead=0.002)  # "auto": off at 6
-        summary = asyncio.run(daemon.run())
-    finally:
-        bus.close()
-    assert summary.exit_code == 0, summary.reason
-    assert summary.formation_error < 0.5
-    stats = daemon.stats
-    assert stats.forming_ticks >= 0.9 * 12.0 * mission.control.rate_hz  # the earlier phases are not rehearsed
-    # A forming tick is rehearsed, or not when the loop woke too late for it (a loaded host
-    # skips some: 128 of 600 in one CI run; alone here 50 of 601) or the fleet was holding
-    # (PAUSED); the first is not (the tick before it was preparing). Most were rehearsed.
-    assert stats.rehearsals + stats.rehearsals_skipped <= stats.forming_ticks - 1, stats
-    assert stats.rehearsals >= 0.25 * stats.forming_ticks, stats
-
-
 def test_case3_at_200hz_forms_below_005(tmp_path, children):
     # The thin layer a 200 Hz loop allows (README "MAVLink-ready missions"), without the 50 Hz
     # file's integral term: with it (k_I 2-3) this layer held 0.056-0.093 m, not below 0.05.
@@ -117,13 +87,7 @@ def test_case3_at_200hz_forms_below_005(tmp_path, children):
     logdir = tmp_path / "log"
     speed = min(SPEED, 1.0)  # 200 ticks/s of sim time: keep the wall rate within a loaded core
     children.sim(mission, speed, log=tmp_path / "sim.err")
-    # Batched controllers: at 200 Hz a tick has 5 ms, and `run`'s default waits up to half a
-    # period for each follower's command to come back over zenoh. On a host slowed 2-3x that
-    # wait plus the tick overran every other tick (median interval 10 ms, ||xi|| 0.10 m) with
-    # the code before and after this test was changed; batched, the same host ticked at 200 Hz
-    # and held 0.023 m. The default path is flown by the 50 Hz tests.
-    run = children.run(mission, speed, "--until", "15", "--json", "--log", logdir, "--batched-controllers",
-                       log=tmp_path / "run.err")
+    run = children.run(mission, speed, "--until", "15", "--json", "--log", logdir, log=tmp_path / "run.err")
     code, out = finish(run, 120)
     assert code == 0, (tmp_path / "run.err").read_text()[-3000:]
     rec = record(logdir)
@@ -139,11 +103,7 @@ def test_case1_at_100hz_forms_below_05_within_60s(tmp_path, children):
     logdir = tmp_path / "log"
     speed = min(SPEED, 1.0)  # 1000 vehicle-ticks/s of sim time: keep the wall rate within a loaded core
     children.sim(mission, speed, log=tmp_path / "sim.err")
-    # Batched controllers, as at 200 Hz below: in the full suite on a host slowed ~2x, `run`'s
-    # default (a zenoh round trip per tick, waited for up to half the 10 ms period) recorded
-    # 2643 ticks over t = 20-60 s (66 a second) and came down only to 0.506 m; alone it passed.
-    run = children.run(mission, speed, "--until", "60", "--json", "--log", logdir, "--batched-controllers",
-                       log=tmp_path / "run.err")
+    run = children.run(mission, speed, "--until", "60", "--json", "--log", logdir, log=tmp_path / "run.err")
     code, out = finish(run, 180)
     assert code == 0, (tmp_path / "run.err").read_text()[-3000:]
     rec = record(logdir)

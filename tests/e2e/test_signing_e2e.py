@@ -302,7 +302,7 @@ def test_mavsdk_sees_a_signed_vehicle_but_cannot_command_it(tmp_path: Path) -> N
 
 
 def test_the_daemon_refuses_a_bad_key_before_opening_a_socket(tmp_path: Path) -> None:
-    from gcs_bearing.fleet.sequence import Daemon
+    from gcs_bearing.fleet.daemon import Daemon
 
     path = _signed_mission(tmp_path)
     (tmp_path / "fleet.key").write_text("00" * 31)

@@ -6,19 +6,22 @@ import asyncio
 import socket
 import time
 
+import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from gcs_bearing.bus.payloads import (
-    BearingSample,
+    SCHEMA_VERSION,
+    Bearings,
+    BearingsEncoder,
     BusPayloadError,
+    CommandEncoder,
     CommandSample,
-    Inbox,
-    Keys,
     StatusSample,
-    open_session,
 )
+from gcs_bearing.bus.session import BusError, Inbox, Keys, open_session
+from gcs_bearing.control.follower import FollowerLayout
 from gcs_bearing.mission.model import Bus, ZenohConfig
 
 
@@ -28,16 +31,33 @@ def free_tcp_port() -> int:
         return s.getsockname()[1]
 
 
-def test_bearing_round_trips_and_is_checked_for_unit_norm():
-    b = BearingSample(3, 1, (0.6, 0.8), t=1.5, wall=100.0)
-    assert BearingSample.decode(b.encode()) == b
-    with pytest.raises(BusPayloadError, match="unit vector"):
-        BearingSample.decode(BearingSample(3, 1, (0.6, 0.9), 1.5, 100.0).encode())
+def test_a_followers_bearings_round_trip_and_each_is_checked_for_unit_norm():
+    b = Bearings(3, (1, 2), np.array([[0.6, 0.8], [0.0, -1.0]]), t=1.5, wall=100.0)
+    got = Bearings.decode(b.encode())
+    assert (got.i, got.neighbours, got.t, got.wall) == (3, (1, 2), 1.5, 100.0)
+    np.testing.assert_array_equal(got.beta, b.beta)
+    with pytest.raises(BusPayloadError, match="bearing 3->2 is not a unit vector"):
+        Bearings.decode(Bearings(3, (1, 2), np.array([[0.6, 0.8], [0.0, -0.9]]), 1.5, 100.0).encode())
 
 
-def test_command_round_trips_with_its_basis_time():
-    c = CommandSample(4, (1.0, -2.0, 0.5), t=2.0, wall=5.0, basis_t=1.98)
+def test_one_tick_of_bearings_encodes_at_once_exactly_as_each_payload_alone():
+    layout = FollowerLayout((3, 4, 5), ((1, 2), (1, 3, 5), (2,)))
+    rng = np.random.default_rng(0)
+    for d in (2, 3):
+        encoder = BearingsEncoder(layout, d)
+        for t in (0.5, 7.25):
+            beta = rng.normal(size=(layout.n_rows, d))
+            beta /= np.linalg.norm(beta, axis=1, keepdims=True)
+            payloads = encoder.encode(beta, t, 1.7e9 + t)
+            for k, (f, nb) in enumerate(zip(layout.followers, layout.neighbours, strict=True)):
+                assert payloads[k] == Bearings(f, nb, beta[layout.rows_of(k)], t, 1.7e9 + t).encode()
+
+
+def test_a_command_round_trips_and_names_the_tick_it_answers():
+    c = CommandSample(4, (1.0, -2.0, 0.5), t=2.0, wall=5.0)
     assert CommandSample.decode(c.encode()) == c
+    encoded = CommandEncoder([4, 7], 3).encode(np.array([[1.0, -2.0, 0.5], [0.0, 0.0, 1.0]]), 2.0, 5.0)
+    assert encoded == [c.encode(), CommandSample(7, (0.0, 0.0, 1.0), 2.0, 5.0).encode()]
 
 
 def test_status_round_trips_and_rejects_foreign_json():
@@ -47,23 +67,30 @@ def test_status_round_trips_and_rejects_foreign_json():
         StatusSample.decode(b'{"agent": 5}')
 
 
-def test_payload_of_another_kind_is_refused():
+def test_a_payload_of_another_kind_or_version_is_refused():
     with pytest.raises(BusPayloadError, match="kind"):
-        BearingSample.decode(CommandSample(4, (1.0, 2.0), 0.0, 0.0, 0.0).encode())
+        Bearings.decode(CommandSample(4, (1.0, 2.0), 0.0, 0.0).encode() + bytes(8))
+    with pytest.raises(BusPayloadError, match="kind"):
+        CommandSample.decode(Bearings(3, (1,), np.array([[1.0, 0.0]]), 0.0, 0.0).encode())
+    old = bytearray(Bearings(3, (1,), np.array([[1.0, 0.0]]), 0.0, 0.0).encode())
+    old[0] = SCHEMA_VERSION - 1
+    with pytest.raises(BusPayloadError, match="schema version"):
+        Bearings.decode(bytes(old))
 
 
-def test_nan_in_a_bearing_is_refused():
-    raw = BearingSample(3, 1, (1.0, 0.0), 0.0, 0.0).encode()
-    nan = bytearray(raw)
-    nan[-8:] = b"\x00\x00\x00\x00\x00\x00\xf8\x7f"
+def test_nan_in_a_bearing_or_a_command_is_refused():
+    raw = bytearray(Bearings(3, (1,), np.array([[1.0, 0.0]]), 0.0, 0.0).encode())
+    raw[32:40] = b"\x00\x00\x00\x00\x00\x00\xf8\x7f"
     with pytest.raises(BusPayloadError):
-        BearingSample.decode(bytes(nan))
+        Bearings.decode(bytes(raw))
+    with pytest.raises(BusPayloadError, match="non-finite"):
+        CommandSample.decode(CommandSample(3, (float("nan"), 0.0), 0.0, 0.0).encode())
 
 
 @settings(max_examples=300, deadline=None)
 @given(st.binary(max_size=200))
 def test_random_bytes_only_ever_raise_payload_errors(data):
-    for decode in (BearingSample.decode, CommandSample.decode, StatusSample.decode):
+    for decode in (Bearings.decode, CommandSample.decode, StatusSample.decode):
         try:
             decode(data)
         except BusPayloadError:
@@ -86,15 +113,15 @@ def test_inbox_delivers_zenoh_samples_to_the_loop_latest_wins():
         a = open_session(bus(keys.prefix, [endpoint], []))
         b = open_session(bus(keys.prefix, [], [endpoint]))
         try:
-            sub = b.declare_subscriber(keys.bearings_of(3), inbox.on_sample)
+            sub = b.declare_subscriber(keys.bearings(3), inbox.on_sample)
             deadline = time.monotonic() + 10
             got: dict = {}
             k = 0
-            while time.monotonic() < deadline and keys.bearing(3, 2) not in got:
+            while time.monotonic() < deadline and keys.bearings(3) not in got:
                 k += 1
-                a.put(keys.bearing(3, 1), BearingSample(3, 1, (1.0, 0.0), k, time.time()).encode())
-                a.put(keys.bearing(3, 2), BearingSample(3, 2, (0.0, 1.0), k, time.time()).encode())
-                a.put(keys.bearing(4, 1), BearingSample(4, 1, (0.0, 1.0), k, time.time()).encode())
+                a.put(keys.cmd(3), CommandSample(3, (1.0, 0.0), k, time.time()).encode())
+                a.put(keys.bearings(3), Bearings(3, (1,), np.array([[0.0, 1.0]]), k, time.time()).encode())
+                a.put(keys.bearings(4), Bearings(4, (1,), np.array([[1.0, 0.0]]), k, time.time()).encode())
                 try:
                     await asyncio.wait_for(woke.wait(), 0.2)
                 except TimeoutError:
@@ -108,9 +135,8 @@ def test_inbox_delivers_zenoh_samples_to_the_loop_latest_wins():
             b.close()
 
     got = asyncio.run(scenario())
-    assert keys.bearing(3, 2) in got
-    assert all(k.startswith("test/inbox/bearing/3/") for k in got), "subscription is follower 3's only"
-    assert BearingSample.decode(got[keys.bearing(3, 2)][0]).beta == (0.0, 1.0)
+    assert list(got) == [keys.bearings(3)], "the subscription is follower 3's bearings only"
+    np.testing.assert_array_equal(Bearings.decode(got[keys.bearings(3)][0]).beta, [[0.0, 1.0]])
 
 
 def test_two_prefixes_on_one_network_do_not_see_each_other():
@@ -126,8 +152,8 @@ def test_two_prefixes_on_one_network_do_not_see_each_other():
         ]
         deadline = time.monotonic() + 10
         while time.monotonic() < deadline and not (seen["m1"] and seen["m2"]):
-            other.put(Keys("m1").cmd(3), CommandSample(3, (0.0, 0.0), 0, 0, 0).encode())
-            other.put(Keys("m2").cmd(3), CommandSample(3, (0.0, 0.0), 0, 0, 0).encode())
+            other.put(Keys("m1").cmd(3), CommandSample(3, (0.0, 0.0), 0, 0).encode())
+            other.put(Keys("m2").cmd(3), CommandSample(3, (0.0, 0.0), 0, 0).encode())
             time.sleep(0.05)
         for s in subs:
             s.undeclare()
@@ -140,5 +166,5 @@ def test_two_prefixes_on_one_network_do_not_see_each_other():
 
 
 def test_bad_endpoint_is_a_clear_error():
-    with pytest.raises(RuntimeError, match="cannot open zenoh session"):
+    with pytest.raises(BusError, match="cannot open zenoh session"):
         open_session(bus("x", ["nonsense/1.2.3.4"], []))

@@ -211,31 +211,3 @@ def test_simulate_several_delays_fly_one_run_each_from_the_same_start(tmp_path):
     assert (tmp_path / "errors_by_delay.png").stat().st_size > 5000  # Fig. 6
     refused = run("simulate", case2, "--runs", "2", "--delay", "0.1", "--delay", "0.3")
     assert refused.exit_code == 2 and "--runs and several --delay" in refused.stderr
-
-
-@pytest.mark.parametrize(("flag", "daemon_gets"), [((), "auto"), (("--rehearse-ticks",), 0.002),
-                                                    (("--no-rehearse-ticks",), None)])
-def test_run_hands_the_tick_rehearsal_choice_to_the_daemon(tmp_path, monkeypatch, flag, daemon_gets):
-    # The daemon itself is stopped at construction: this is only the option's wiring.
-    import time
-
-    import gcs_bearing.fleet.sequence as co
-
-    data = yaml.safe_load((ROOT / "configs" / "case3-mavlink.yaml").read_text())
-    data["bus"] = {"prefix": f"test/cli{time.monotonic_ns()}", "zenoh": {"mode": "peer", "listen": [], "connect": []}}
-    mission = tmp_path / "m.yaml"
-    mission.write_text(yaml.safe_dump(data))
-
-    seen = {}
-
-    class Stop(Exception):
-        pass
-
-    def daemon(*args, rehearse_lead="unset", **kwargs):
-        seen["rehearse_lead"] = rehearse_lead
-        raise Stop
-
-    monkeypatch.setattr(co, "Daemon", daemon)
-    result = run("run", mission, "--until", "1", "--quiet", *flag)
-    assert isinstance(result.exception, Stop), result.output
-    assert seen["rehearse_lead"] == daemon_gets

@@ -12,7 +12,20 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from gcs_bearing.fleet import sequence as co
+from gcs_bearing.control.controllers import EmbeddedControllers
+from gcs_bearing.control.follower import make_controllers
+from gcs_bearing.fleet.actions import (
+    Action,
+    Arm,
+    Finished,
+    RequestHold,
+    RequestOffboard,
+    SendPosition,
+    SendVelocity,
+    each_action,
+)
+from gcs_bearing.fleet.sequence import Coordinator
+from gcs_bearing.fleet.views import VehicleView
 from gcs_bearing.mission.model import parse_mission
 
 CONFIGS = Path(__file__).resolve().parents[2] / "configs"
@@ -40,21 +53,21 @@ class FakeVehicle:
         self.hold_point = self.p.copy()
         self.alive = True
 
-    def apply(self, action: co.Action, now: float) -> None:
-        if isinstance(action, (co.SendPosition, co.SendVelocity)):
-            value = action.position if isinstance(action, co.SendPosition) else action.velocity
+    def apply(self, action: Action, now: float) -> None:
+        if isinstance(action, (SendPosition, SendVelocity)):
+            value = action.position if isinstance(action, SendPosition) else action.velocity
             assert np.isfinite(value).all(), f"non-finite setpoint {action}"
-            self.setpoint = ("p" if isinstance(action, co.SendPosition) else "v", np.array(value))
+            self.setpoint = ("p" if isinstance(action, SendPosition) else "v", np.array(value))
             if self.first_setpoint is None:
                 self.first_setpoint = now
             self.last_setpoint_at = now
-        elif isinstance(action, co.Arm):
+        elif isinstance(action, Arm):
             self.armed = True
-        elif isinstance(action, co.RequestOffboard):
+        elif isinstance(action, RequestOffboard):
             self.offboard_requested_after = now - (now if self.first_setpoint is None else self.first_setpoint)
             if self.armed and self.first_setpoint is not None and now - self.first_setpoint >= 0.5:
                 self.mode = "OFFBOARD"
-        elif isinstance(action, co.RequestHold):
+        elif isinstance(action, RequestHold):
             self.mode = "HOLD"
             self.hold_point = self.p.copy()
 
@@ -83,22 +96,22 @@ class FakeFleet:
                 p[2] = 0.0
             self.vehicles[int(agent.id)] = FakeVehicle(p, on_ground=on_ground)
         self.answering = set(self.vehicles) if answering is None else answering
-        self.actions: list[tuple[float, co.Action]] = []
+        self.actions: list[tuple[float, Action]] = []
 
-    def views(self, now: float) -> dict[int, co.VehicleView]:
+    def views(self, now: float) -> dict[int, VehicleView]:
         out = {}
         for a, v in self.vehicles.items():
             if a in self.answering and v.alive:
-                out[a] = co.VehicleView(True, v.p.copy(), now, v.mode, v.armed, v.landed)
+                out[a] = VehicleView(True, v.p.copy(), now, v.mode, v.armed, v.landed)
             elif a in self.answering:
-                out[a] = co.VehicleView(False, v.p.copy(), now - 99.0, v.mode, v.armed, v.landed)
+                out[a] = VehicleView(False, v.p.copy(), now - 99.0, v.mode, v.armed, v.landed)
         return out
 
-    def apply(self, actions, now: float) -> co.Finished | None:
+    def apply(self, actions, now: float) -> Finished | None:
         done = None
-        for action in co.each_action(actions):  # the tick's SendVelocities as one SendVelocity each
+        for action in each_action(actions):  # the tick's SendVelocities as one SendVelocity each
             self.actions.append((now, action))
-            if isinstance(action, co.Finished):
+            if isinstance(action, Finished):
                 done = action
             else:
                 self.vehicles[action.agent].apply(action, now)
@@ -106,9 +119,9 @@ class FakeFleet:
 
 
 def fly(mission, fleet: FakeFleet, *, until: float | None = None, t_max: float = 120.0,
-        bus=None, on_tick=None) -> tuple[co.Coordinator, co.Finished]:
-    bus = bus or co.EmbeddedControllers(co.make_controllers(mission))
-    coord = co.Coordinator(mission, bus, until=until)
+        bus=None, on_tick=None) -> tuple[Coordinator, Finished]:
+    bus = bus or EmbeddedControllers(make_controllers(mission))
+    coord = Coordinator(mission, bus, until=until)
     dt = 1.0 / mission.control.rate_hz
     now = 0.0
     for _ in range(int(t_max / dt)):

@@ -8,7 +8,21 @@ from __future__ import annotations
 
 import numpy as np
 
-from gcs_bearing.fleet import sequence as co
+from gcs_bearing.control.controllers import EmbeddedControllers
+from gcs_bearing.control.follower import make_controllers
+from gcs_bearing.fleet.actions import (
+    Action,
+    Arm,
+    Finished,
+    RequestHold,
+    RequestOffboard,
+    SendPosition,
+    SendVelocity,
+    each_action,
+)
+from gcs_bearing.fleet.daemon import telemetry_rate
+from gcs_bearing.fleet.sequence import Coordinator
+from gcs_bearing.fleet.views import VehicleView
 from gcs_bearing.mavlink.frames import enu_to_ned, ned_to_enu
 from gcs_bearing.mavlink.link import CommandFailed, VehicleLink, WrongSysid
 from vehicle_sim.fleet import SimFleet
@@ -19,23 +33,23 @@ class MemoryFlight:
                  fleet_mission=None, bus=None, config=None) -> None:
         self.mission = mission
         self.fleet = SimFleet(fleet_mission or mission, spawn=spawn, seed=seed)
-        self.bus = bus or co.EmbeddedControllers(co.make_controllers(mission))
-        self.coord = co.Coordinator(mission, self.bus, until=until, config=config)
+        self.bus = bus or EmbeddedControllers(make_controllers(mission))
+        self.coord = Coordinator(mission, self.bus, until=until, config=config)
         ctl = mission.control
         self.links = {int(a.id): VehicleLink(int(a.id), mission.sysid(a.id),
                                              link_timeout=ctl.link_timeout,
-                                             position_rate_hz=co.telemetry_rate(ctl.rate_hz, len(mission.agents)))
+                                             position_rate_hz=telemetry_rate(ctl.rate_hz, len(mission.agents)))
                       for a in mission.agents}
         self.dead: set[int] = set()  # agents whose datagrams are dropped both ways
-        self.sent: list[tuple[float, co.Action]] = []
-        self.pending: list[co.Action] = []
-        self.finished: co.Finished | None = None
+        self.sent: list[tuple[float, Action]] = []
+        self.pending: list[Action] = []
+        self.finished: Finished | None = None
 
-    def views(self) -> dict[int, co.VehicleView]:
+    def views(self) -> dict[int, VehicleView]:
         out = {}
         for a, link in self.links.items():
             pos, st = link.position, link.status
-            out[a] = co.VehicleView(link.connected, None if pos is None else ned_to_enu(pos.position_ned),
+            out[a] = VehicleView(link.connected, None if pos is None else ned_to_enu(pos.position_ned),
                                     None if pos is None else pos.received_at,
                                     None if st is None else st.mode, None if st is None else st.armed,
                                     None if st is None or st.landed_state is None else st.landed_state == 1,
@@ -61,32 +75,29 @@ class MemoryFlight:
                 self._events(a, self.links[a].receive_datagram(d, now), now)
 
     def execute(self, actions, now: float) -> None:
-        for act in co.each_action(actions):
+        for act in each_action(actions):
             self.sent.append((now, act))
-            if isinstance(act, co.Finished):
+            if isinstance(act, Finished):
                 self.finished = act
                 continue
             link = self.links[act.agent]
-            if isinstance(act, co.SendVelocity):
+            if isinstance(act, SendVelocity):
                 link.set_velocity_ned(enu_to_ned(act.velocity), now)
-            elif isinstance(act, co.SendPosition):
+            elif isinstance(act, SendPosition):
                 link.set_position_ned(enu_to_ned(act.position), now)
-            elif isinstance(act, co.Arm):
+            elif isinstance(act, Arm):
                 link.arm(now)
-            elif isinstance(act, co.RequestOffboard):
+            elif isinstance(act, RequestOffboard):
                 link.set_mode_offboard(now)
-            elif isinstance(act, co.RequestHold):
+            elif isinstance(act, RequestHold):
                 link.set_mode_hold(now)
 
-    def fly(self, t_max: float, *, on_tick=None, exchange_hz: float = 500.0, rehearse: bool = False) -> co.Finished:
-        """Tick at control.rate_hz, exchange datagrams at ``exchange_hz`` in between
-        (``rehearse``: Coordinator.rehearse before each tick, as the daemon does)."""
+    def fly(self, t_max: float, *, on_tick=None, exchange_hz: float = 500.0) -> Finished:
+        """Tick at control.rate_hz, exchange datagrams at ``exchange_hz`` in between."""
         period = 1.0 / self.mission.control.rate_hz
         sub = max(1, round(period * exchange_hz))
         now = 0.0
         for _ in range(int(t_max / period) + 1):
-            if rehearse:
-                self.coord.rehearse(now, self.views())
             actions = self.pending + self.coord.step(now, self.views())
             self.pending = []
             if on_tick is not None:

@@ -12,7 +12,20 @@ import pytest
 from support.fakefleet import CONFIGS, FakeFleet, case3, fly, kinds
 
 from gcs_bearing.control import formation
-from gcs_bearing.fleet import sequence as co
+from gcs_bearing.control.controllers import EmbeddedControllers
+from gcs_bearing.control.follower import CommandRows, FollowerLayout, make_controllers
+from gcs_bearing.exit_codes import EXIT_INTERRUPTED, EXIT_LOST
+from gcs_bearing.fleet.actions import (
+    Arm,
+    Finished,
+    RequestHold,
+    SendPosition,
+    SendVelocity,
+    each_action,
+)
+from gcs_bearing.fleet.sequence import Coordinator
+from gcs_bearing.fleet.states import Phase
+from gcs_bearing.fleet.views import FleetViews, VehicleView
 from gcs_bearing.mission.model import load_mission
 
 
@@ -20,19 +33,19 @@ def test_nothing_is_commanded_until_every_vehicle_answers_and_a_missing_one_is_n
     m = case3()
     fleet = FakeFleet(m, answering={1, 2, 3, 5, 6})
     coord, done = fly(m, fleet)
-    assert done.code == co.EXIT_LOST
+    assert done.code == EXIT_LOST
     assert "agent 4" in done.reason and "sysid 4" in done.reason and ":14544" in done.reason
-    assert kinds(fleet) == {co.Finished}, "nothing may be armed or moved"
-    assert coord.phase is co.Phase.DONE
+    assert kinds(fleet) == {Finished}, "nothing may be armed or moved"
+    assert coord.phase is Phase.DONE
 
 
 def test_wrong_sysid_is_an_error_before_anything_moves():
     m = case3()
-    coord = co.Coordinator(m, co.EmbeddedControllers(co.make_controllers(m)))
+    coord = Coordinator(m, EmbeddedControllers(make_controllers(m)))
     assert coord.step(0.0, {}) == []
     actions = coord.wrong_sysid(4, 44, 0.1)
-    assert len(actions) == 1 and isinstance(actions[0], co.Finished)
-    assert actions[0].code == co.EXIT_LOST
+    assert len(actions) == 1 and isinstance(actions[0], Finished)
+    assert actions[0].code == EXIT_LOST
     assert "agent 4" in actions[0].reason and "expected MAVLink sysid 4" in actions[0].reason
     assert "heard sysid 44" in actions[0].reason
 
@@ -43,15 +56,15 @@ def test_grounded_vehicles_are_armed_stream_a_second_then_offboard_and_climb():
     _, done = fly(m, fleet, until=1.0)
     assert done.code == 0
     for a, v in fleet.vehicles.items():
-        assert co.Arm in kinds(fleet, a)
+        assert Arm in kinds(fleet, a)
         assert v.offboard_requested_after is not None and v.offboard_requested_after >= 1.0
         assert v.p[2] > 9.0, f"agent {a} did not climb to the 10 m altitude"
     # The first command to any vehicle is a position setpoint, never a velocity.
     first = {}
     for _, a in fleet.actions:
-        if isinstance(a, (co.SendPosition, co.SendVelocity)):
+        if isinstance(a, (SendPosition, SendVelocity)):
             first.setdefault(a.agent, a)
-    assert all(isinstance(a, co.SendPosition) for a in first.values())
+    assert all(isinstance(a, SendPosition) for a in first.values())
 
 
 def test_case3_forms_with_saturated_finite_commands_and_leaders_held_on_target():
@@ -65,10 +78,10 @@ def test_case3_forms_with_saturated_finite_commands_and_leaders_held_on_target()
     assert s.min_distance is not None and s.min_distance > m.protocol.c
     assert s.converged_at is not None and s.converged_at < 20.0
     for _, a in fleet.actions:
-        if isinstance(a, co.SendVelocity):
+        if isinstance(a, SendVelocity):
             assert a.agent >= 3 and a.velocity.shape == (3,) and a.velocity[2] == 0.0
             assert np.linalg.norm(a.velocity) <= 5.0 + 1e-9
-        if isinstance(a, co.SendPosition) and a.agent <= 2:
+        if isinstance(a, SendPosition) and a.agent <= 2:
             assert a.position[2] == 10.0
     # Ending: every vehicle was asked to Hold.
     assert all(v.mode == "HOLD" for v in fleet.vehicles.values())
@@ -81,9 +94,9 @@ def test_stale_telemetry_holds_every_follower_and_the_run_resumes_within_grace()
 
     def kill_and_revive(coord, fleet, now):
         t = coord.mission_time(now)
-        if coord.phase is co.Phase.FORMING and 3.0 <= t < 3.05:
+        if coord.phase is Phase.FORMING and 3.0 <= t < 3.05:
             fleet.vehicles[4].alive = False
-        if coord.phase is co.Phase.PAUSED:
+        if coord.phase is Phase.PAUSED:
             paused_at.append(t)
         if t >= 6.0:
             fleet.vehicles[4].alive = True
@@ -98,8 +111,8 @@ def test_stale_telemetry_holds_every_follower_and_the_run_resumes_within_grace()
     paused_actions = [a for now, a in fleet.actions
                       if coord.forming_since is not None and t0 < now - coord.forming_since < hi]
     assert paused_actions
-    assert not any(isinstance(a, co.SendVelocity) for a in paused_actions)
-    assert {a.agent for a in paused_actions if isinstance(a, co.SendPosition)} >= {3, 5, 6}
+    assert not any(isinstance(a, SendVelocity) for a in paused_actions)
+    assert {a.agent for a in paused_actions if isinstance(a, SendPosition)} >= {3, 5, 6}
     assert coord.summary().formation_error < 0.15
 
 
@@ -110,20 +123,20 @@ def test_a_paused_follower_holds_where_it_was_last_seen_while_it_drifts(as_array
     if as_arrays:  # the daemon's views: the arrays, rebuilt every tick
         agents = tuple(int(a.id) for a in m.agents)
         mapping = fleet.views
-        fleet.views = lambda now: co.FleetViews.of(mapping(now), agents)
+        fleet.views = lambda now: FleetViews.of(mapping(now), agents)
     seen: dict[int, np.ndarray] = {}  # each follower's position in the views of the tick that paused
     holds: dict[int, list[np.ndarray]] = {}
 
     def kill_then_watch(coord, fleet, now):
-        if coord.phase is co.Phase.FORMING and coord.mission_time(now) >= 3.0:
+        if coord.phase is Phase.FORMING and coord.mission_time(now) >= 3.0:
             fleet.vehicles[4].alive = False
-        if coord.phase is co.Phase.PAUSED and not seen:  # the tick that paused: its views said this
+        if coord.phase is Phase.PAUSED and not seen:  # the tick that paused: its views said this
             seen.update({a: fleet.vehicles[a].p.copy() for a in (3, 5, 6)})
         return []
 
     def record(actions, now):
-        for a in co.each_action(actions):
-            if isinstance(a, co.SendPosition) and a.agent in (3, 5, 6):
+        for a in each_action(actions):
+            if isinstance(a, SendPosition) and a.agent in (3, 5, 6):
                 holds.setdefault(a.agent, []).append(np.array(a.position))
         return FakeFleet.apply(fleet, actions, now)
 
@@ -147,9 +160,9 @@ def test_a_vehicle_lost_beyond_grace_ends_with_exit_3_naming_it_and_all_to_hold(
         return []
 
     coord, done = fly(m, fleet, until=30.0, on_tick=kill)
-    assert done.code == co.EXIT_LOST
+    assert done.code == EXIT_LOST
     assert "agent 5" in done.reason and "grace" in done.reason
-    holds = {a.agent for _, a in fleet.actions if isinstance(a, co.RequestHold)}
+    holds = {a.agent for _, a in fleet.actions if isinstance(a, RequestHold)}
     assert holds == {1, 2, 3, 4, 5, 6}
     assert 3.0 <= coord.summary().t_end <= 5.5
 
@@ -167,7 +180,7 @@ def test_a_vehicle_leaving_offboard_by_itself_is_reported_and_the_fleet_holds():
     coord, done = fly(m, fleet, until=30.0, on_tick=operator_takes_over)
     assert any("agent 3: left OFFBOARD (mode POSCTL)" in e for e in coord.events) or \
         "agent 3: left OFFBOARD" in done.reason
-    assert done.code == co.EXIT_LOST and "agent 3" in done.reason
+    assert done.code == EXIT_LOST and "agent 3" in done.reason
 
 
 def test_interrupt_switches_every_vehicle_to_hold_and_exits_130():
@@ -175,53 +188,57 @@ def test_interrupt_switches_every_vehicle_to_hold_and_exits_130():
     fleet = FakeFleet(m)
 
     def sigint(coord, fleet, now):
-        if coord.phase is co.Phase.FORMING and coord.mission_time(now) >= 1.0:
+        if coord.phase is Phase.FORMING and coord.mission_time(now) >= 1.0:
             return coord.interrupt(now, "SIGINT")
         return []
 
     _, done = fly(m, fleet, until=30.0, on_tick=sigint)
-    assert done.code == co.EXIT_INTERRUPTED and "SIGINT" in done.reason
+    assert done.code == EXIT_INTERRUPTED and "SIGINT" in done.reason
     assert all(v.mode == "HOLD" for v in fleet.vehicles.values())
 
 
 class PoisonBus:
     """A controller bus whose commands are NaN / inf / huge: they must never reach a link."""
 
-    def __init__(self, followers):
-        self.followers = followers
+    def __init__(self, mission):
+        self.layout = FollowerLayout.of_mission(mission)
         self.k = 0
+        self.stamp = np.full(len(self.layout.followers), -np.inf)
 
-    def publish(self, bearings, now):
-        self.now = now
+    def publish(self, rows):
+        self.stamp = self.layout.oldest(rows.stamp)
 
-    def commands(self, now):
+    def commands(self):
         self.k += 1
         bad = [np.array([np.nan, 1.0]), np.array([np.inf, 0.0]), np.array([1e300, -1e300]),
                np.array([3.0, 4.0])]
-        return {f: co.Command(f, bad[(self.k + n) % 4], now) for n, f in enumerate(self.followers)}
+        return CommandRows(np.array([bad[(self.k + n) % 4] for n in range(len(self.layout.followers))]), self.stamp)
+
+    async def wait(self, timeout):
+        return None
 
 
 def test_no_nan_or_infinite_value_is_ever_sent():
     m = case3()
     fleet = FakeFleet(m)
-    fly(m, fleet, until=1.0, bus=PoisonBus([3, 4, 5, 6]))
-    sent = [a.velocity for _, a in fleet.actions if isinstance(a, co.SendVelocity)]
+    fly(m, fleet, until=1.0, bus=PoisonBus(m))
+    sent = [a.velocity for _, a in fleet.actions if isinstance(a, SendVelocity)]
     assert len(sent) > 100
     assert all(np.isfinite(v).all() and np.linalg.norm(v) <= 5.0 + 1e-9 for v in sent)
 
 
 def test_each_controller_sees_only_its_own_bearings():
     m = load_mission(CONFIGS / "case3-mavlink.yaml")
-    controllers = co.make_controllers(m)
+    controllers = make_controllers(m)
     by_id = {c.follower: c for c in controllers}
     assert set(by_id[5].neighbours) == {1, 2, 4, 6}
     assert set(by_id[3].neighbours) == {1, 2}
     seen = []
 
-    class Spy(co.EmbeddedControllers):
-        def publish(self, bearings, now):
-            seen.extend(bearings)
-            super().publish(bearings, now)
+    class Spy(EmbeddedControllers):
+        def publish(self, rows):
+            seen.extend(self.layout.split(rows))
+            super().publish(rows)
 
     fleet = FakeFleet(m)
     fly(m, fleet, until=0.2, bus=Spy(controllers))
@@ -246,18 +263,18 @@ def test_bearings_are_measured_at_positions_predicted_by_velocity_age_and_lead()
     m = case3(lead=0.1)
     seen = []
 
-    class Spy(co.EmbeddedControllers):
-        def publish(self, bearings, now):
-            seen.append(bearings)
-            super().publish(bearings, now)
+    class Spy(EmbeddedControllers):
+        def publish(self, rows):
+            seen.append(self.layout.split(rows))
+            super().publish(rows)
 
-    coord = co.Coordinator(m, Spy(co.make_controllers(m)))
-    coord.phase, coord.forming_since = co.Phase.FORMING, 0.0
+    coord = Coordinator(m, Spy(make_controllers(m)))
+    coord.phase, coord.forming_since = Phase.FORMING, 0.0
     geo = m.geometry()
     p = m.to_enu(geo.p_star)
     v = np.zeros((6, 3))
     v[2] = [1.0, 0.0, 0.0]  # agent 3 flies east at 1 m/s; its position is 0.05 s old
-    views = {int(a): co.VehicleView(True, p[k], 1.0 - (0.05 if a == 3 else 0.0), "OFFBOARD", True, False, v[k])
+    views = {int(a): VehicleView(True, p[k], 1.0 - (0.05 if a == 3 else 0.0), "OFFBOARD", True, False, v[k])
              for k, a in enumerate(geo.ids)}
     coord.step(1.0, views)
     b3 = next(b for b in seen[-1] if b.follower == 3)
@@ -286,18 +303,18 @@ def test_live_table_shows_every_vehicle_and_log_view_logs_state_changes_once(cap
         assert f"\n│ {agent} " in text or f"│     {agent} │" in text or f" {agent} │" in text
     assert "HOLD" in text and "m/s" in text
     log = LogView()
-    with caplog.at_level("INFO", logger="gcs_bearing.fleet.sequence"):
+    with caplog.at_level("INFO", logger="gcs_bearing.fleet"):
         log.update(coord, views, 10.0)
         log.update(coord, views, 10.1)
     assert len([r for r in caplog.records if "vehicle 3: mode=HOLD" in r.getMessage()]) == 1
 
 
-class LaggingBus(co.EmbeddedControllers):
+class LaggingBus(EmbeddedControllers):
     """Commands that stop being refreshed after t = 1 s (a controller that went quiet)."""
 
-    def publish(self, bearings, now):
-        if now < 1.0 + 2.74:  # forming starts ~2.7 s in with FakeFleet
-            super().publish(bearings, now)
+    def publish(self, rows):
+        if rows.now < 1.0 + 2.74:  # forming starts ~2.7 s in with FakeFleet
+            super().publish(rows)
 
 
 @pytest.mark.parametrize("integral", [0.0, 2.0], ids=["paper-law", "with-integral-term"])
@@ -305,17 +322,17 @@ def test_a_stale_command_is_never_flown_the_follower_gets_zero_velocity_then_the
     # With control.integral the integral term is not flown either (it was, once).
     m = case3(link_timeout=0.5, grace=1.0, integral=integral)
     fleet = FakeFleet(m)
-    coord, done = fly(m, fleet, until=30.0, bus=LaggingBus(co.make_controllers(m)))
-    assert done.code == co.EXIT_LOST and "controller command stale" in done.reason
-    last_fresh = max(c.stamp for c in coord.bus.commands(0.0).values())
+    coord, done = fly(m, fleet, until=30.0, bus=LaggingBus(make_controllers(m)))
+    assert done.code == EXIT_LOST and "controller command stale" in done.reason
+    last_fresh = coord.bus.commands().stamp.max()
     late = [(now, a) for now, a in fleet.actions
-            if isinstance(a, co.SendVelocity) and now - last_fresh > coord.command_max_age + 1e-9]
+            if isinstance(a, SendVelocity) and now - last_fresh > coord.command_max_age + 1e-9]
     assert late and all(np.all(a.velocity == 0.0) for _, a in late)
     assert coord.stale_commands > 0
 
 
 def test_fleet_views_are_the_vehicle_views_they_were_built_from_as_arrays_and_as_a_mapping():
-    from gcs_bearing.fleet.sequence import FleetViews, VehicleView
+    from gcs_bearing.fleet.views import FleetViews, VehicleView
 
     views = {
         1: VehicleView(True, np.array([1.0, 2.0, 3.0]), 5.0, "OFFBOARD", True, False,

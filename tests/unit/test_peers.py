@@ -11,17 +11,22 @@ import numpy as np
 import pytest
 from support.fakefleet import FakeFleet, case3
 
-from gcs_bearing.fleet import sequence as co
+from gcs_bearing.control.controllers import EmbeddedControllers
+from gcs_bearing.control.follower import make_controllers
+from gcs_bearing.exit_codes import EXIT_DONE
+from gcs_bearing.fleet.actions import Finished, SendVelocity, each_action
 from gcs_bearing.fleet.peers import PeerVehicles, parse_owned
+from gcs_bearing.fleet.sequence import Coordinator
+from gcs_bearing.fleet.views import FleetViews, VehicleView
 
 A, B = frozenset({1, 3, 4}), frozenset({2, 5, 6})
 
 
 def fly_two(mission, fleet: FakeFleet, *, until: float, t_max: float = 60.0):
-    coords = [co.Coordinator(mission, co.EmbeddedControllers(
-        [c for c in co.make_controllers(mission) if c.follower in owned]), until=until, owned=owned)
+    coords = [Coordinator(mission, EmbeddedControllers(
+        [c for c in make_controllers(mission) if c.follower in owned]), until=until, owned=owned)
         for owned in (A, B)]
-    done: dict[int, co.Finished] = {}
+    done: dict[int, Finished] = {}
     dt = 1.0 / mission.control.rate_hz
     now = 0.0
     for _ in range(int(t_max / dt)):
@@ -29,7 +34,7 @@ def fly_two(mission, fleet: FakeFleet, *, until: float, t_max: float = 60.0):
         for k, c in enumerate(coords):
             if k not in done:
                 actions = c.step(now, views)
-                assert all(isinstance(a, co.Finished) or a.agent in c.owned for a in co.each_action(actions))
+                assert all(isinstance(a, Finished) or a.agent in c.owned for a in each_action(actions))
                 finished = fleet.apply(actions, now)
                 if finished is not None:
                     done[k] = finished
@@ -45,16 +50,16 @@ def test_two_coordinators_owning_halves_form_the_fleet_and_address_only_their_ow
     m = case3()
     fleet = FakeFleet(m)
     coords, done = fly_two(m, fleet, until=10.0)
-    assert {d.code for d in done.values()} == {co.EXIT_DONE}
+    assert {d.code for d in done.values()} == {EXIT_DONE}
     for c in coords:  # each measures the whole fleet's error from the shared views
         assert c.stats.xi_norm[0] > 2.0 and c.stats.xi_norm[-1] < 0.1, c.stats.xi_norm[-1]
-    by_agent = {a.agent for _, a in fleet.actions if isinstance(a, co.SendVelocity)}
+    by_agent = {a.agent for _, a in fleet.actions if isinstance(a, SendVelocity)}
     assert by_agent == {3, 4, 5, 6}
 
 
 def test_a_coordinator_refuses_to_own_an_agent_outside_the_mission():
     with pytest.raises(ValueError, match="not in the mission"):
-        co.Coordinator(case3(), co.EmbeddedControllers([]), owned={1, 99})
+        Coordinator(case3(), EmbeddedControllers([]), owned={1, 99})
 
 
 def test_parse_owned_reads_ids_and_ranges_and_names_what_is_wrong():
@@ -72,7 +77,7 @@ def _view(**kw):
             "armed": True, "landed": False, "velocity": np.array([0.5, -0.25, 0.0]), "link_quality": 0.9,
             "round_trip": 0.004}
     base.update(kw)
-    return co.VehicleView(**base)
+    return VehicleView(**base)
 
 
 def test_a_vehicle_state_crosses_as_bytes_onto_the_peers_clock():
@@ -80,7 +85,7 @@ def test_a_vehicle_state_crosses_as_bytes_onto_the_peers_clock():
     theirs = PeerVehicles([5], speed=2.0)
     # Ours: coordinator clock 10.0 at wall 1000.0; the position arrived 0.05 s (clock) ago.
     theirs.offer(ours.encode(5, _view(), now=10.0, wall=1000.0))
-    (view,) = theirs.views(now=50.0, wall=1000.01, make_view=co.VehicleView).values()
+    (view,) = theirs.views(now=50.0, wall=1000.01, make_view=VehicleView).values()
     assert view.connected and view.mode == "OFFBOARD" and view.armed and view.landed is False
     assert np.allclose(view.position, [1.0, 2.0, 10.0]) and np.allclose(view.velocity, [0.5, -0.25, 0.0])
     # 0.05 clock-s old when sent, then 0.01 wall-s (0.02 clock-s at speed 2) on the way.
@@ -92,10 +97,10 @@ def test_unknowns_stay_unknown_and_a_silent_peer_makes_its_vehicles_disconnected
     p = PeerVehicles([5], link_timeout=1.0)
     p.offer(PeerVehicles([]).encode(5, _view(position=None, received_at=None, armed=None, mode=None,
                                              link_quality=None, round_trip=None), now=1.0, wall=100.0))
-    view = p.views(now=1.0, wall=100.5, make_view=co.VehicleView)[5]
+    view = p.views(now=1.0, wall=100.5, make_view=VehicleView)[5]
     assert view.position is None and view.received_at is None and view.armed is None and view.mode is None
     assert view.connected and view.link_quality is None and view.round_trip is None
-    assert not p.views(now=3.0, wall=101.5, make_view=co.VehicleView)[5].connected
+    assert not p.views(now=3.0, wall=101.5, make_view=VehicleView)[5].connected
 
 
 def test_bad_foreign_and_older_states_are_counted_and_dropped():
@@ -109,7 +114,7 @@ def test_bad_foreign_and_older_states_are_counted_and_dropped():
     bad[20:28] = np.float64(np.nan).tobytes()  # a NaN where a number must be
     p.offer(bytes(bad))
     assert (p.bad_payloads, p.foreign, p.received) == (2, 1, 1)
-    assert p.views(now=1.0, wall=100.0, make_view=co.VehicleView)[5].mode == "OFFBOARD"
+    assert p.views(now=1.0, wall=100.0, make_view=VehicleView)[5].mode == "OFFBOARD"
 
 
 def test_with_endpoints_replaces_the_zenoh_endpoints_and_validates_them():
@@ -122,18 +127,18 @@ def test_with_endpoints_replaces_the_zenoh_endpoints_and_validates_them():
 
 def test_a_fleets_states_encode_at_once_byte_for_byte_as_one_record_each_and_cross_as_one_sample():
     views = {
-        1: co.VehicleView(True, np.array([1.0, -2.0, 10.0]), 99.5, "OFFBOARD", True, False,
+        1: VehicleView(True, np.array([1.0, -2.0, 10.0]), 99.5, "OFFBOARD", True, False,
                           np.array([0.5, 0.25, -0.1]), 0.96, 0.031),
-        3: co.VehicleView(False, None, None, None, None, None, None, None, None),
-        4: co.VehicleView(True, np.array([4.0, 5.0, 6.0]), 99.9, "HOLD", False, True, None, None, 0.2),
+        3: VehicleView(False, None, None, None, None, None, None, None, None),
+        4: VehicleView(True, np.array([4.0, 5.0, 6.0]), 99.9, "HOLD", False, True, None, None, 0.2),
     }
-    fleet = co.FleetViews.of(views, (1, 2, 3, 4))
+    fleet = FleetViews.of(views, (1, 2, 3, 4))
     ours = PeerVehicles({2, 5, 6}, speed=2.0)
     batch = ours.encode_fleet(fleet, (1, 3, 4), now=100.0, wall=1.7e9)
     assert batch == b"".join(ours.encode(a, views[a], 100.0, 1.7e9) for a in (1, 3, 4))
     theirs = PeerVehicles({1, 3, 4}, speed=2.0)
     theirs.offer_many(batch)
-    got = theirs.views(50.0, 1.7e9, co.VehicleView)
+    got = theirs.views(50.0, 1.7e9, VehicleView)
     assert sorted(got) == [1, 3, 4] and got[3].position is None and got[4].velocity is None
     np.testing.assert_allclose(got[1].position, [1.0, -2.0, 10.0])
     assert got[1].received_at == pytest.approx(50.0 - 0.5)  # 0.5 s old on either clock
@@ -142,15 +147,15 @@ def test_a_fleets_states_encode_at_once_byte_for_byte_as_one_record_each_and_cro
 
 
 def test_peer_states_fill_the_fleet_views_as_their_vehicle_views_read():
-    state = co.VehicleView(True, np.array([1.0, 2.0, 3.0]), 9.0, "OFFBOARD", True, False,
+    state = VehicleView(True, np.array([1.0, 2.0, 3.0]), 9.0, "OFFBOARD", True, False,
                            np.array([0.1, 0.0, 0.0]), 0.9, 0.02)
     ours = PeerVehicles({2, 5, 6})
     theirs = PeerVehicles({1, 3, 4})
     theirs.offer(ours.encode(1, state, 10.0, 5000.0))
-    theirs.offer(ours.encode(3, co.VehicleView(True, None, None, "HOLD"), 10.0, 5000.0))
-    fleet = co.FleetViews.unknown((1, 2, 3, 4))
+    theirs.offer(ours.encode(3, VehicleView(True, None, None, "HOLD"), 10.0, 5000.0))
+    fleet = FleetViews.unknown((1, 2, 3, 4))
     theirs.fill(fleet, 20.0, 5000.5)
-    want = theirs.views(20.0, 5000.5, co.VehicleView)
+    want = theirs.views(20.0, 5000.5, VehicleView)
     for agent in (1, 3):
         got, exp = fleet[agent], want[agent]
         assert (got.connected, got.received_at, got.mode, got.armed, got.landed, got.link_quality,
@@ -158,4 +163,4 @@ def test_peer_states_fill_the_fleet_views_as_their_vehicle_views_read():
                                     exp.link_quality, exp.round_trip)
         assert (got.position is None) == (exp.position is None)
     np.testing.assert_array_equal(fleet[1].velocity, want[1].velocity)
-    assert fleet[4] == co.VehicleView()  # never heard from
+    assert fleet[4] == VehicleView()  # never heard from

@@ -17,7 +17,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from support.fakefleet import CONFIGS, FakeFleet, fly
 
-from gcs_bearing.fleet import sequence as co
+from gcs_bearing.exit_codes import EXIT_LOST
+from gcs_bearing.fleet.actions import Arm, RequestHold, SendPosition, SendVelocity
 from gcs_bearing.fleet.safety import (
     EpisodeTracker,
     Fence,
@@ -25,6 +26,8 @@ from gcs_bearing.fleet.safety import (
     TelemetryQuality,
     separation_breaches,
 )
+from gcs_bearing.fleet.states import Phase
+from gcs_bearing.fleet.views import VehicleView
 from gcs_bearing.mission.model import parse_mission
 
 
@@ -230,15 +233,15 @@ def test_a_pair_closer_than_min_separation_holds_the_fleet_and_ends_with_exit_3_
     m = case3({"min_separation": 5.0})
     fleet = FakeFleet(m)
     coord, done = fly(m, fleet, until=30.0)
-    assert done.code == co.EXIT_LOST
+    assert done.code == EXIT_LOST
     assert "agent 5" in done.reason and "agent 6" in done.reason and "4.12 m" in done.reason
     assert "min_separation 5" in done.reason and "grace" in done.reason
     held = coord.paused_since
     assert held is not None
     # From the breach on, followers got position setpoints (holds), never a velocity; all to Hold.
-    assert _after(fleet, held, co.SendVelocity) == []
-    assert {a.agent for a in _after(fleet, held, co.SendPosition)} == {1, 2, 3, 4, 5, 6}
-    assert {a.agent for a in _after(fleet, held, co.RequestHold)} == {1, 2, 3, 4, 5, 6}
+    assert _after(fleet, held, SendVelocity) == []
+    assert {a.agent for a in _after(fleet, held, SendPosition)} == {1, 2, 3, 4, 5, 6}
+    assert {a.agent for a in _after(fleet, held, RequestHold)} == {1, 2, 3, 4, 5, 6}
     assert coord.safety.worst_separation is not None and coord.safety.worst_separation.distance < 5.0
 
 
@@ -248,13 +251,13 @@ def test_a_separation_breach_mid_flight_holds_at_once():
     moved: list[float] = []
 
     def push_together(coord, fleet, now):
-        if coord.phase is co.Phase.FORMING and coord.mission_time(now) > 3.0 and not moved:
+        if coord.phase is Phase.FORMING and coord.mission_time(now) > 3.0 and not moved:
             moved.append(now)  # a gust: agent 6 pushed 0.5 m next to agent 5
             fleet.vehicles[6].p[:2] = fleet.vehicles[5].p[:2] + [0.0, -3.5]
         return []
 
     coord, done = fly(m, fleet, until=30.0, on_tick=push_together)
-    assert moved and done.code == co.EXIT_LOST
+    assert moved and done.code == EXIT_LOST
     assert coord.paused_since is not None and coord.paused_since - moved[0] <= 0.021  # the next tick
     assert "agent 5: 3.50 m from agent 6" in done.reason
 
@@ -276,7 +279,7 @@ def test_setpoints_that_would_leave_the_fence_are_clipped_and_reported_once_per_
     assert coord.safety.clipped_setpoints > len(notes) >= 1
     assert notes[0].startswith("agent 3: velocity setpoint clipped") and "max_distance 15.5 m" in notes[0]
     assert len(notes) == coord.safety.clipping.episodes
-    speeds = [np.linalg.norm(a.velocity) for _, a in fleet.actions if isinstance(a, co.SendVelocity)]
+    speeds = [np.linalg.norm(a.velocity) for _, a in fleet.actions if isinstance(a, SendVelocity)]
     assert max(speeds) <= m.control.max_speed + 1e-9
 
 
@@ -288,13 +291,13 @@ def test_degraded_telemetry_holds_the_fleet_and_names_the_vehicle():
     def lossy(now):
         out = views(now)
         v = out[4]
-        out[4] = co.VehicleView(v.connected, v.position, v.received_at, v.mode, v.armed, v.landed,
+        out[4] = VehicleView(v.connected, v.position, v.received_at, v.mode, v.armed, v.landed,
                                 v.velocity, link_quality=0.4 if now > 8.0 else 0.9)
         return out
 
     fleet.views = lossy  # type: ignore[method-assign]
     _, done = fly(m, fleet, until=60.0)
-    assert done.code == co.EXIT_LOST
+    assert done.code == EXIT_LOST
     assert "agent 4: telemetry degraded (link quality: 40 %" in done.reason
 
 
@@ -303,14 +306,14 @@ def test_a_vehicle_that_comes_back_disarmed_is_not_flown_on():
     fleet = FakeFleet(m)
 
     def disarm(coord, fleet, now):
-        if coord.phase is co.Phase.FORMING and coord.mission_time(now) > 2.0:
+        if coord.phase is Phase.FORMING and coord.mission_time(now) > 2.0:
             fleet.vehicles[6].armed = False
         return []
 
     coord, done = fly(m, fleet, until=60.0, on_tick=disarm)
-    assert done.code == co.EXIT_LOST and "agent 6: disarmed" in done.reason
+    assert done.code == EXIT_LOST and "agent 6: disarmed" in done.reason
     assert coord.forming_since is not None
-    assert _after(fleet, coord.forming_since, co.Arm) == []  # never re-armed mid-mission
+    assert _after(fleet, coord.forming_since, Arm) == []  # never re-armed mid-mission
 
 
 def test_a_floor_in_3d_clips_the_vertical_speed_of_followers_that_would_dip_below_it():
@@ -323,7 +326,7 @@ def test_a_floor_in_3d_clips_the_vertical_speed_of_followers_that_would_dip_belo
     lowest: dict[int, float] = {}  # each agent's lowest altitude while forming
 
     def watch(coord, fleet, now):
-        if coord.phase is co.Phase.FORMING:
+        if coord.phase is Phase.FORMING:
             for a, v in fleet.vehicles.items():
                 lowest[a] = min(lowest.get(a, np.inf), float(v.p[2]))
         return []

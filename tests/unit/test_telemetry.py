@@ -173,7 +173,8 @@ def test_the_daemons_views_are_its_links_state_in_enu():
     import yaml
     from support.fakefleet import CONFIGS
 
-    from gcs_bearing.fleet.sequence import Daemon, FleetViews
+    from gcs_bearing.fleet.daemon import Daemon
+    from gcs_bearing.fleet.views import FleetViews
     from gcs_bearing.mission.model import parse_mission
 
     mission = parse_mission(yaml.safe_load((CONFIGS / "case3-mavlink.yaml").read_text()), "case3")
