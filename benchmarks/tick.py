@@ -2,9 +2,8 @@
 
     .venv/bin/python benchmarks/tick.py 300          # N = 300, 500 ticks, thread CPU time
     .venv/bin/python benchmarks/tick.py 300 --gap 17 # ... with 17 ms idle before each tick, as live
-    .venv/bin/python benchmarks/tick.py 300 --gap 17 --rehearse  # ... and the daemon's rehearsal after it
 
-Builds `gcs-bearing run`'s Daemon (batched bus controllers on a private zenoh session) for
+Builds `gcs-bearing run`'s Daemon (embedded bus controllers on a private zenoh session) for
 benchmarks/swarm.py's N-vehicle strip without opening sockets, gives every link a fresh
 position and an OFFBOARD heartbeat, puts the fleet in the forming phase and times (thread
 CPU, so a busy machine does not inflate it) views(), Coordinator.step() and _execute()
@@ -13,9 +12,6 @@ CPU, so a busy machine does not inflate it) views(), Coordinator.step() and _exe
 Back to back, a tick runs on warm caches; the live loop idles ~17 ms between ticks at
 300 vehicles and 50 Hz, and on this VM the same work then costs 2-3x more CPU.
 ``--gap MS`` sleeps that long before each timed tick to measure it that way.
-``--rehearse`` then runs the daemon's rehearsal of the tick (``Daemon.rehearse_lead``:
-the tick's arithmetic once, discarded) between the gap and the tick, as ``run`` does,
-and reports its CPU separately.
 """
 
 from __future__ import annotations
@@ -32,7 +28,7 @@ import yaml
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from swarm import swarm_mission
 
-from gcs_bearing.bus.agent import BusControllers
+from gcs_bearing.bus.controllers import BusControllers
 from gcs_bearing.fleet.daemon import Daemon
 from gcs_bearing.fleet.states import Phase
 from gcs_bearing.mavlink.frames import enu_to_ned
@@ -47,14 +43,13 @@ def main() -> None:
     ap.add_argument("--warmup", type=int, default=20, help="untimed first ticks (lazy imports, caches)")
     ap.add_argument("--profile", action="store_true")
     ap.add_argument("--gap", type=float, default=0.0, help="ms idle before each tick (the live loop's gap)")
-    ap.add_argument("--rehearse", action="store_true", help="the daemon's rehearsal before each tick")
     args = ap.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "m.yaml"
         path.write_text(yaml.safe_dump(swarm_mission(args.n, prefix=f"bench/tick{time.monotonic_ns()}")))
         mission = load_mission(path)
     bus = BusControllers(mission)
-    daemon = Daemon(mission, bus=bus)
+    daemon = Daemon(mission, bus=bus, session=bus.session)
     coord = daemon.coord
     geo = coord.geometry
     period = 1.0 / mission.control.rate_hz
@@ -68,7 +63,7 @@ def main() -> None:
         link.connected = True
         link.status = VehicleStatus(6 << 16, "OFFBOARD", True, 4, 2)
         link.position = LocalPosition(0, tuple(enu_to_ned(mission.to_enu(geo.p0[k]))), (0.0, 0.0, 0.0), now)
-    t_views = t_step = t_exec = t_after = t_rehearse = 0.0
+    t_views = t_step = t_exec = t_after = 0.0
     prof = None
     if args.profile:
         import cProfile
@@ -84,11 +79,6 @@ def main() -> None:
             link.last_heard = now
         if args.gap > 0:
             time.sleep(args.gap / 1e3)
-        if args.rehearse:
-            r0 = time.thread_time()
-            daemon._rehearse(now)
-            if tick >= 0:
-                t_rehearse += time.thread_time() - r0
         c0 = time.thread_time()
         views = daemon.views()
         c1 = time.thread_time()
@@ -114,7 +104,6 @@ def main() -> None:
     per = 1e6 / (args.ticks * args.n)
     wire = t_views + t_step + t_exec
     gap = f" after {args.gap:g} ms idle each" if args.gap > 0 else ""
-    gap += f" (rehearsed first: {t_rehearse * per:.1f} µs per vehicle·tick)" if args.rehearse else ""
     print(f"N={args.n}{gap} phase={coord.phase.value}: CPU µs per vehicle·tick: views {t_views * per:.1f}, "
           f"step {t_step * per:.1f}, execute+pack {t_exec * per:.1f}, total to the wire {wire * per:.1f}; "
           f"after it (statistics) {t_after * per:.1f} -> {(wire + t_after) / (args.ticks * period):.2f} of a "
