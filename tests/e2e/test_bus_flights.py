@@ -93,9 +93,10 @@ def children():
 
 
 def agents(children: Children, mission: Path, ids, prefix_argv: list[str] | None = None,
-           speed: float = REAL_TIME) -> dict[int, subprocess.Popen]:
+           speed: float = REAL_TIME, extra: list[str] | None = None) -> dict[int, subprocess.Popen]:
+    """``gcs-bearing agent`` processes started with the coordinator's own mission file."""
     return {i: children.start([*(prefix_argv or []), *GCS, "agent", str(mission), "--id", str(i),
-                               "--speed", str(speed)]) for i in ids}
+                               "--speed", str(speed), *(extra or [])]) for i in ids}
 
 
 def coordinator(children: Children, mission: Path, until: float, *extra: str,
@@ -148,14 +149,11 @@ def test_embedded_run_publishes_every_bearing_on_the_bus(tmp_path, children):
 def test_distributed_run_with_agent_processes_forms(tmp_path, children, hosts):
     port = free_tcp_port()
     mission = case3_mission(tmp_path, "distributed", listen=[f"tcp/127.0.0.1:{port}"])
-    agent_mission = case3_mission(tmp_path, "distributed-agents", listen=[],
-                                  connect=[f"tcp/127.0.0.1:{port}"],
-                                  prefix=yaml.safe_load(mission.read_text())["bus"]["prefix"])
     with SimProcess(mission):
         # 30 s: under a loaded CI machine (the other worker's suite beside it) 20 s was once short.
         run = coordinator(children, mission, 30.0, "--distributed", "--log", str(tmp_path / "log"),
                           speed=REAL_TIME)
-        procs = agents(children, agent_mission, hosts)
+        procs = agents(children, mission, hosts)
         code, summary, err = finish(run, 90)
     assert code == 0, err
     assert summary is not None and summary["converged_at"] is not None, summary
@@ -180,19 +178,17 @@ def test_distributed_run_without_its_agents_names_them_before_anything_moves(tmp
 def test_an_agent_killed_mid_run(tmp_path, children, restart):
     port = free_tcp_port()
     mission = case3_mission(tmp_path, "killed", listen=[f"tcp/127.0.0.1:{port}"], control={"grace": 6.0})
-    agent_mission = case3_mission(tmp_path, "killed-agents", listen=[], connect=[f"tcp/127.0.0.1:{port}"],
-                                  prefix=yaml.safe_load(mission.read_text())["bus"]["prefix"])
     with SimProcess(mission):
         run = coordinator(children, mission, 25.0, "--distributed", "--log", str(tmp_path / "log"),
                           speed=REAL_TIME)
-        procs = agents(children, agent_mission, (3, 4, 5, 6))
+        procs = agents(children, mission, (3, 4, 5, 6))
         time.sleep(10.0)  # discovery, climb, offboard, some forming
         assert run.poll() is None
         procs[5].kill()
         procs[5].wait(5)
         if restart:
             time.sleep(2.0)
-            agents(children, agent_mission, (5,))
+            agents(children, mission, (5,))
         code, summary, err = finish(run, 90)
     if restart:
         assert code == 0, err
@@ -231,17 +227,15 @@ def test_an_agent_in_its_own_network_namespace_reaches_the_coordinator_over_tcp(
         local_port, link_port = free_tcp_port(), free_tcp_port(host.host_ip)
         mission = case3_mission(tmp_path, "netns",
                                 listen=[f"tcp/127.0.0.1:{local_port}", f"tcp/{host.host_ip}:{link_port}"])
-        prefix = yaml.safe_load(mission.read_text())["bus"]["prefix"]
-        local = case3_mission(tmp_path, "netns-local", listen=[], connect=[f"tcp/127.0.0.1:{local_port}"],
-                              prefix=prefix)
-        remote = case3_mission(tmp_path, "netns-remote", listen=[],
-                               connect=[f"tcp/{host.host_ip}:{link_port}"], prefix=prefix)
         with SimProcess(mission):
             run = coordinator(children, mission, 20.0, "--distributed", "--log", str(tmp_path / "log"),
                               speed=REAL_TIME)
-            agents(children, local, (3, 4, 5))
-            # Agent 6 runs inside the namespace: its only route to the coordinator is the veth link.
-            agents(children, remote, (6,), prefix_argv=host.command())
+            # One mission file for every process: the local agents connect where it says the
+            # coordinator listens; agent 6 runs inside the namespace, whose only route to the
+            # coordinator is the veth link, and is pointed there on its command line.
+            agents(children, mission, (3, 4, 5))
+            agents(children, mission, (6,), prefix_argv=host.command(),
+                   extra=["--bus-connect", f"tcp/{host.host_ip}:{link_port}"])
             code, summary, err = finish(run, 90)
         assert code == 0, err
         assert held_error(tmp_path / "log") < 0.15, summary
