@@ -73,12 +73,12 @@ def codec() -> None:
     for name, dgs, frames in (("1 frame/datagram", single, 1), ("4 frames/datagram", multi, 4)):
         link = VehicleLink(3, 3)
         fast = best(lambda: [link.receive_datagram(d, 0.0) for d in dgs])  # noqa: B023
-        walker = link_module._frames
-        link_module._frames = lambda data: None  # force the codec's byte parser
+        walker = link_module.split_frames
+        link_module.split_frames = lambda data: None  # force pymavlink's byte parser
         try:
             slow = best(lambda: [link.receive_datagram(d, 0.0) for d in dgs])  # noqa: B023
         finally:
-            link_module._frames = walker
+            link_module.split_frames = walker
         mav = mavlink2.MAVLink(None)
         mav.robust_parsing = True
         bare = best(lambda: [mav.parse_buffer(d) for d in dgs])  # noqa: B023

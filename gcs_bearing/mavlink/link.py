@@ -9,9 +9,11 @@ transport (``gcs_bearing.mavlink.transport``) feeds whole UDP datagrams to
 
 The codec is pymavlink's generated MAVLink 2 dialect (``common``), used only for
 ``parse_buffer`` on whole datagrams and ``pack``; pymavlink picks up ``fastcrc``
-for the X.25 checksum by itself (see :data:`FAST_CRC`).
+for the X.25 checksum by itself (see :data:`FAST_CRC`). The hot frames of an unsigned
+link (setpoints out, positions in) and the CRC of frames it has no handler for are
+framed by hand in ``gcs_bearing.mavlink.codec``.
 
-What the session does (PX4-FACTS.md):
+What the session does:
 
 - sends a GCS HEARTBEAT (type GCS, autopilot INVALID) every ``heartbeat_period``;
 - on the first HEARTBEAT from ``(sysid, target_compid)`` emits :class:`Connected`
@@ -56,6 +58,7 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
 from gcs_bearing.mavlink import codec as fastpath
+from gcs_bearing.mavlink.codec import crc_extra, frame_crc_ok, split_frames
 from gcs_bearing.fleet.safety import SequenceLoss
 from gcs_bearing.mavlink.signing import SignatureClock, SigningError, SigningKey, harden, rejection_kind
 from gcs_bearing.fleet.telemetry import TelemetryTable
@@ -315,39 +318,7 @@ _LPN_ID = mavlink2.MAVLINK_MSG_ID_LOCAL_POSITION_NED
 #: LOCAL_POSITION_NED, COMMAND_ACK, EXTENDED_SYS_STATE, STATUSTEXT); pass as ``quiet_streams``.
 UNREAD_STREAMS: Final = (mavlink2.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, mavlink2.MAVLINK_MSG_ID_ATTITUDE,
                          mavlink2.MAVLINK_MSG_ID_ATTITUDE_QUATERNION)
-_CRC_EXTRA_BYTES = [bytes((k,)) for k in range(256)]
 _F32_MAX: Final = float(np.finfo(np.float32).max)
-_MCRF4XX: Callable[[bytes, int], int] | None = mavlink2.mcrf4xx if FAST_CRC else None
-
-
-def _frames(data: bytes) -> list[tuple[int, int]] | None:
-    """``(start, stop)`` of each frame if whole MAVLink frames tile ``data`` exactly, else None.
-
-    MAVLink 2: 0xFD, len, incompat (only the signed bit known) -> 12 + len (+13 signed);
-    MAVLink 1: 0xFE, len -> 8 + len. Anything else (garbage, truncation) is None and goes
-    to the codec's robust byte parser.
-    """
-    n = len(data)
-    off = 0
-    out = []
-    while off < n:
-        if n - off < 8:
-            return None
-        magic = data[off]
-        if magic == 0xFD:
-            flags = data[off + 2]
-            if flags & 0xFE:
-                return None
-            stop = off + data[off + 1] + (25 if flags else 12)
-        elif magic == 0xFE:
-            stop = off + data[off + 1] + 8
-        else:
-            return None
-        if stop > n:
-            return None
-        out.append((off, stop))
-        off = stop
-    return out if out else None
 
 
 @dataclass(slots=True)
@@ -501,7 +472,7 @@ class VehicleLink:
             0, sysid, target_compid, MAV_FRAME_LOCAL_NED, TYPE_MASK_VELOCITY,
             0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
         # Unsigned: the two hot messages skip the generic codec (gcs_bearing.mavlink.codec, checked
-        # byte for byte against pymavlink in tests/test_fastpath.py); signed links use pymavlink.
+        # byte for byte against pymavlink in tests/unit/test_codec.py); signed links use pymavlink.
         fast = self._skim_unhandled and not self.signed and fastpath.available()
         self._fast_setpoint = (fastpath.SetpointFrames(gcs_sysid, gcs_compid, sysid, target_compid,
                                                        MAV_FRAME_LOCAL_NED) if fast else None)
@@ -616,7 +587,7 @@ class VehicleLink:
             if fields is not None:
                 self._accept_position(fields, now, data[4])
                 return self._take_events()
-        bounds = _frames(data)
+        bounds = split_frames(data)
         if bounds is None:
             self._receive_irregular(data, now)
         else:
@@ -675,18 +646,11 @@ class VehicleLink:
     def _skim(self, data: bytes, start: int, stop: int, v2: bool, msgid: int, now: float) -> None:
         """Account for a frame we have no handler for, after checking its CRC."""
         counters = self.counters
-        cls = mavlink2.mavlink_map.get(msgid)
-        if cls is None:
+        extra = crc_extra(msgid)
+        if extra is None:
             counters.unknown_packets += 1
             return
-        crc_end = stop - 13 if v2 and data[start + 2] & 1 else stop
-        if _MCRF4XX is not None:  # the codec's own CRC function (fastcrc), without its wrapper
-            crc = _MCRF4XX(_CRC_EXTRA_BYTES[cls.crc_extra], _MCRF4XX(data[start + 1:crc_end - 2], 0xFFFF))
-        else:
-            acc = mavlink2.x25crc(data[start + 1:crc_end - 2])
-            acc.accumulate(_CRC_EXTRA_BYTES[cls.crc_extra])
-            crc = acc.crc
-        if crc != data[crc_end - 2] | (data[crc_end - 1] << 8):
+        if not frame_crc_ok(data, start, stop, extra):
             counters.bad_packets += 1
             return
         if v2:
@@ -1152,7 +1116,7 @@ class FleetSetpoints:
 
     ``set_velocity_ned(rows, v_ned, now)`` queues on ``links[rows[k]]`` exactly the frame
     ``links[rows[k]].set_velocity_ned(v_ned[k], now)`` would (same bytes, same sequence
-    numbers, same counters; tests/test_fastpath.py), but packs them with one
+    numbers, same counters; tests/integration/test_fastpath.py), but packs them with one
     :class:`fastpath.SetpointBatch` instead of one struct pack per vehicle. Links that
     cannot take the fast path (signed ones) are packed one by one by their own method.
 

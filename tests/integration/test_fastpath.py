@@ -1,5 +1,7 @@
-"""The fast paths agree with their references byte for byte: MAVLink framing (pymavlink),
-bus payloads (BearingSample/CommandSample.encode) and batched controllers (FollowerController)."""
+"""The fast paths agree with their references: the link's batched setpoints and fast-decoded
+positions with what its own per-link path and pymavlink do (the framing itself is checked
+against pymavlink in tests/unit/test_codec.py), bus payloads (BearingSample/CommandSample.encode)
+and batched controllers (FollowerController)."""
 
 from __future__ import annotations
 
@@ -16,7 +18,6 @@ from gcs_bearing.bus.agent import BatchedControllers
 from gcs_bearing.bus.payloads import BearingBatch, BearingSample, CommandBatch, CommandSample
 from gcs_bearing.control import formation
 from gcs_bearing.fleet.sequence import follower_bearings, make_controllers
-from gcs_bearing.mavlink import codec as fastpath
 from gcs_bearing.mavlink.link import (
     TYPE_MASK_POSITION,
     TYPE_MASK_VELOCITY,
@@ -26,57 +27,7 @@ from gcs_bearing.mavlink.link import (
 )
 from gcs_bearing.mission.model import load_mission
 
-
-def test_the_fast_path_is_available_with_the_pinned_dependencies():
-    # fastcrc is a dependency (pyproject.toml): every test below runs, none is skipped.
-    assert fastpath.available()
-
 CASES = Path(__file__).resolve().parents[2] / "configs"
-f32 = st.floats(width=32, allow_nan=False, allow_infinity=False)
-byte = st.integers(0, 255)
-
-
-def _reference_setpoint(src: tuple[int, int], target: tuple[int, int], seq: int, t_ms: int, mask: int,
-                        x: float, y: float, z: float, vx: float, vy: float, vz: float) -> bytes:
-    mav = mavlink2.MAVLink(None, srcSystem=src[0], srcComponent=src[1])
-    mav.seq = seq
-    msg = mavlink2.MAVLink_set_position_target_local_ned_message(
-        t_ms, target[0], target[1], 1, mask, x, y, z, vx, vy, vz, 0.0, 0.0, 0.0, 0.0, 0.0)
-    return bytes(msg.pack(mav))
-
-
-@settings(max_examples=300, deadline=None)
-@given(src=st.tuples(byte, byte), target=st.tuples(byte, byte), seq=byte, t_ms=st.integers(0, 2**32 - 1),
-       mask=st.sampled_from([TYPE_MASK_VELOCITY, TYPE_MASK_POSITION, 0]),
-       values=st.lists(st.one_of(st.just(0.0), f32), min_size=6, max_size=6))
-def test_setpoint_frames_equal_pymavlink_pack_byte_for_byte(src, target, seq, t_ms, mask, values):
-    fast = fastpath.SetpointFrames(src[0], src[1], target[0], target[1], 1)
-    assert fast.pack(seq, t_ms, mask, *values) == _reference_setpoint(src, target, seq, t_ms, mask, *values)
-
-
-def test_setpoint_frame_with_a_zero_tail_is_trimmed_as_pymavlink_trims_it():
-    # coordinate frame 0 and target 0/0: MAVLink 2 drops the trailing zero bytes of the payload.
-    fast = fastpath.SetpointFrames(255, 190, 0, 0, 0)
-    mav = mavlink2.MAVLink(None, 255, 190)
-    ref = mavlink2.MAVLink_set_position_target_local_ned_message(
-        7, 0, 0, 0, 0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0).pack(mav)
-    got = fast.pack(0, 7, 0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
-    assert got == bytes(ref) and got[1] < mavlink2.MAVLink_set_position_target_local_ned_message.unpacker.size
-
-
-@settings(max_examples=100, deadline=None)
-@given(targets=st.lists(st.tuples(byte, byte, st.sampled_from([1, 0])), min_size=1, max_size=12),
-       seq=byte, t_ms=st.integers(0, 2**32 - 1), data=st.data())
-def test_a_setpoint_batch_equals_each_vehicles_own_frames_byte_for_byte(targets, seq, t_ms, data):
-    frames = [fastpath.SetpointFrames(255, 190, ts, tc, frame) for ts, tc, frame in targets]
-    rows = np.array(data.draw(st.lists(st.integers(0, len(frames) - 1), min_size=1, max_size=12)))
-    values = np.array(data.draw(st.lists(st.lists(st.one_of(st.just(0.0), f32), min_size=6, max_size=6),
-                                         min_size=len(rows), max_size=len(rows))))
-    seqs = (seq + np.arange(len(rows))) % 256
-    boot = np.full(len(rows), t_ms, dtype=np.uint32)
-    got = fastpath.SetpointBatch(frames).pack(rows, seqs, boot, TYPE_MASK_VELOCITY, values[:, :3], values[:, 3:])
-    want = [frames[r].pack(int(s), t_ms, TYPE_MASK_VELOCITY, *v) for r, s, v in zip(rows, seqs, values.tolist())]
-    assert got == want  # rows with a zero coordinate frame are trimmed as pymavlink trims them
 
 
 @pytest.mark.parametrize(("kept", "packed"), [(True, False), (False, False), (True, True)],
@@ -131,34 +82,6 @@ def test_fleet_setpoints_refuse_a_non_finite_row_and_send_the_others():
     assert "vehicle 2" in str(refused[0]) and "vehicle 3" in str(refused[1])
     assert [len(link.datagrams_to_send()) for link in links] == [1, 0, 0]
     assert [link.counters.setpoints_sent for link in links] == [1, 0, 0]
-
-
-@settings(max_examples=300, deadline=None)
-@given(sysid=byte, compid=byte, seq=byte, t_ms=st.integers(0, 2**32 - 1),
-       values=st.lists(st.one_of(st.just(0.0), f32), min_size=6, max_size=6))
-def test_local_position_decode_equals_pymavlink_decode(sysid, compid, seq, t_ms, values):
-    mav = mavlink2.MAVLink(None, sysid, compid)
-    mav.seq = seq
-    frame = bytes(mavlink2.MAVLink_local_position_ned_message(t_ms, *values).pack(mav))
-    ref = mavlink2.MAVLink(None, 1, 1).decode(bytearray(frame))
-    got = fastpath.decode_local_position(frame)
-    assert got is not None
-    assert got[:2] == (ref._header.srcSystem, ref._header.srcComponent)
-    assert got[2] == (ref.time_boot_ms, ref.x, ref.y, ref.z, ref.vx, ref.vy, ref.vz)
-
-
-def test_local_position_decode_refuses_bad_crc_signed_and_other_messages():
-    mav = mavlink2.MAVLink(None, 3, 1)
-    frame = bytearray(mavlink2.MAVLink_local_position_ned_message(10, 1.0, 2.0, 3.0, 0.0, 0.0, 0.0).pack(mav))
-    bad = bytearray(frame)
-    bad[12] ^= 0x40
-    assert fastpath.decode_local_position(bytes(bad)) is None
-    signed = bytearray(frame)
-    signed[2] = 1  # MAVLINK_IFLAG_SIGNED
-    assert fastpath.decode_local_position(bytes(signed)) is None
-    hb = mavlink2.MAVLink_heartbeat_message(2, 12, 0, 0, 4, 3).pack(mav)
-    assert fastpath.decode_local_position(bytes(hb)) is None
-    assert fastpath.decode_local_position(bytes(frame[:-1])) is None
 
 
 def test_link_setpoints_decode_with_pymavlink_to_what_was_asked():
@@ -380,7 +303,7 @@ def test_a_coordinator_owning_some_followers_hands_the_batched_bus_only_their_ro
 
 
 def test_a_daemon_puts_the_same_bytes_on_every_link_for_a_velocity_batch_as_for_one_action_per_vehicle():
-    from gcs_bearing.fleet import sequence as co  # noqa: PLC0415
+    from gcs_bearing.fleet import sequence as co
 
     mission = load_mission(Path(__file__).resolve().parents[2] / "configs" / "case3-mavlink.yaml")
     batched, single = co.Daemon(mission), co.Daemon(mission)  # embedded controllers, no sockets
@@ -401,7 +324,7 @@ def test_a_daemon_puts_the_same_bytes_on_every_link_for_a_velocity_batch_as_for_
 
 
 def test_a_coordinator_owning_part_of_the_fleet_keeps_only_its_own_rows_of_the_velocity_batch():
-    from gcs_bearing.fleet import sequence as co  # noqa: PLC0415
+    from gcs_bearing.fleet import sequence as co
 
     mission = load_mission(Path(__file__).resolve().parents[2] / "configs" / "case3-mavlink.yaml")
     coord = co.Coordinator(mission, co.EmbeddedControllers(make_controllers(mission)), owned={1, 4, 6})

@@ -70,3 +70,11 @@ def vehicle_burst(mav: mavlink2.MAVLink, x: float, t_ms: int) -> bytes:
             + pack(mav, mavlink2.MAVLink_local_position_ned_message(t_ms, x, x, -x, 1.0, 1.0, 1.0))
             + pack(mav, mavlink2.MAVLink_command_ack_message(400, 0, 0, 0, 255, 190))
             + pack(mav, mavlink2.MAVLink_extended_sys_state_message(0, 2)))
+
+
+def setpoint_frame(mav: mavlink2.MAVLink, target: int, frame: int, mask: int,
+                   values: tuple[float, ...]) -> bytes:
+    """A SET_POSITION_TARGET_LOCAL_NED to ``target`` (component 1): ``values`` are x..vz,
+    the yaw is 0.25 rad, the rest zero."""
+    return bytes(mavlink2.MAVLink_set_position_target_local_ned_message(
+        1234, target, 1, frame, mask, *values, 0.0, 0.0, 0.0, 0.25, 0.0).pack(mav))
