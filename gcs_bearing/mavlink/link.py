@@ -11,7 +11,9 @@ The codec is pymavlink's generated MAVLink 2 dialect (``common``), used only for
 ``parse_buffer`` on whole datagrams and ``pack``; pymavlink picks up ``fastcrc``
 for the X.25 checksum by itself (see :data:`FAST_CRC`). The hot frames of an unsigned
 link (setpoints out, positions in) and the CRC of frames it has no handler for are
-framed by hand in ``gcs_bearing.mavlink.codec``.
+framed by hand in ``gcs_bearing.mavlink.codec``. What the vehicle's modes and
+command answers mean comes from its autopilot personality
+(``gcs_bearing.mavlink.autopilots``, chosen by its HEARTBEAT; PX4 until one is heard).
 
 What the session does:
 
@@ -57,7 +59,9 @@ from typing import Any, Final
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
+from gcs_bearing.mavlink import autopilots
 from gcs_bearing.mavlink import codec as fastpath
+from gcs_bearing.mavlink.autopilots import AckOutcome, Autopilot
 from gcs_bearing.mavlink.codec import crc_extra, frame_crc_ok, split_frames
 from gcs_bearing.fleet.safety import SequenceLoss
 from gcs_bearing.mavlink.signing import SignatureClock, SigningError, SigningKey, harden, rejection_kind
@@ -90,8 +94,6 @@ __all__ = [
     "VehicleStatus",
     "WrongSysid",
     "command_name",
-    "decode_px4_mode",
-    "px4_custom_mode",
     "result_name",
 ]
 
@@ -103,9 +105,7 @@ MAV_TYPE_GCS: Final = 6
 MAV_AUTOPILOT_INVALID: Final = 8
 MAV_STATE_ACTIVE: Final = 4
 MAV_MODE_FLAG_SAFETY_ARMED: Final = 128
-MAV_MODE_FLAG_CUSTOM_MODE_ENABLED: Final = 1
 MSG_ID_LOCAL_POSITION_NED: Final = 32
-FORCE_DISARM_MAGIC: Final = 21196.0
 
 # POSITION_TARGET_TYPEMASK bits: 1 2 4 ignore x y z, 8 16 32 ignore vx vy vz,
 # 64 128 256 ignore afx afy afz, 1024 ignore yaw, 2048 ignore yaw rate.
@@ -124,34 +124,6 @@ SIGNATURE_REJECTED_UNSIGNED: Final = "unsigned"
 
 #: ``CommandFailed.result`` when no COMMAND_ACK came after every attempt.
 RESULT_TIMEOUT: Final = -1
-_RESULT_IN_PROGRESS: Final = 5
-
-# PX4 main modes (custom_mode bits 16..23) and AUTO sub modes (bits 24..31).
-_PX4_MAIN = {1: "MANUAL", 2: "ALTCTL", 3: "POSCTL", 6: "OFFBOARD", 7: "STABILIZED"}
-_PX4_AUTO = {2: "TAKEOFF", 3: "HOLD", 4: "MISSION", 5: "RTL", 6: "LAND"}
-_PX4_MAIN_AUTO: Final = 4
-
-
-def px4_custom_mode(main: int, sub: int = 0) -> int:
-    """PX4's ``custom_mode``: ``(main << 16) | (sub << 24)``."""
-    return (main << 16) | (sub << 24)
-
-
-def decode_px4_mode(custom_mode: int) -> str:
-    """The flight mode name of a PX4 ``custom_mode``, or ``"UNKNOWN(<n>)"``.
-
-    >>> decode_px4_mode(393216), decode_px4_mode(50593792)
-    ('OFFBOARD', 'HOLD')
-    """
-    main = (custom_mode >> 16) & 0xFF
-    sub = (custom_mode >> 24) & 0xFF
-    if main == _PX4_MAIN_AUTO:
-        name = _PX4_AUTO.get(sub)
-    elif custom_mode & 0xFFFF == 0 and sub == 0:
-        name = _PX4_MAIN.get(main)
-    else:
-        name = None
-    return name if name is not None else f"UNKNOWN({custom_mode})"
 
 
 def command_name(command: int) -> str:
@@ -188,7 +160,7 @@ class VehicleStatus:
     """What the latest HEARTBEAT (and EXTENDED_SYS_STATE) said."""
 
     custom_mode: int
-    mode: str  # see decode_px4_mode
+    mode: str  # the autopilot's name of custom_mode (Autopilot.decode_mode): "OFFBOARD"
     armed: bool
     system_status: int  # MAV_STATE
     landed_state: int | None  # MAV_LANDED_STATE, None until EXTENDED_SYS_STATE arrives
@@ -335,15 +307,60 @@ class VehicleLink:
 
     # Slots: a fleet tick reads a dozen of these per link, and 45 attributes are past what
     # CPython's shared-key instance dicts hold, so each link would carry a 1.6 kB hash table.
-    __slots__ = ("_connected", "_dispatch", "_epoch", "_events", "_ever_connected", "_fast_position",
-                 "_fast_setpoint", "_handled_ids", "_heartbeat", "_heartbeat_due", "_landed_state",
-                 "_lost", "_mav", "_now", "_out", "_pending", "_pos", "_quiet_queue", "_round_trip",
-                 "_round_trips", "_row", "_row_write", "_seq_at", "_seqs", "_setpoint", "_skim_unhandled", "_status", "_table",
-                 "_text_chunks", "_timesync_asked", "_timesync_due", "_wrong_sysids", "agent_id",
-                 "command_attempts", "command_timeout", "counters", "gcs_compid", "gcs_sysid",
-                 "heartbeat_period", "last_heard", "link_timeout", "position_events", "position_rate_hz",
-                 "phase", "quality", "quiet_streams", "signed", "signing_clock", "sysid", "target_compid",
-                 "timesync_period")
+    __slots__ = (
+        "_autopilot",
+        "_connected",
+        "_dispatch",
+        "_epoch",
+        "_events",
+        "_ever_connected",
+        "_fast_position",
+        "_fast_setpoint",
+        "_handled_ids",
+        "_heartbeat",
+        "_heartbeat_due",
+        "_landed_state",
+        "_lost",
+        "_mav",
+        "_now",
+        "_out",
+        "_pending",
+        "_pos",
+        "_quiet_queue",
+        "_round_trip",
+        "_round_trips",
+        "_row",
+        "_row_write",
+        "_seq_at",
+        "_seqs",
+        "_setpoint",
+        "_skim_unhandled",
+        "_status",
+        "_table",
+        "_text_chunks",
+        "_timesync_asked",
+        "_timesync_due",
+        "_wrong_sysids",
+        "agent_id",
+        "command_attempts",
+        "command_timeout",
+        "counters",
+        "gcs_compid",
+        "gcs_sysid",
+        "heartbeat_period",
+        "last_heard",
+        "link_timeout",
+        "phase",
+        "position_events",
+        "position_rate_hz",
+        "quality",
+        "quiet_streams",
+        "signed",
+        "signing_clock",
+        "sysid",
+        "target_compid",
+        "timesync_period",
+    )
 
     def __init__(
         self,
@@ -452,6 +469,8 @@ class VehicleLink:
         self._round_trip: float | None = None
         self._ever_connected = False
         self._lost = False
+        # Until the vehicle's HEARTBEAT names its flight stack, a PX4 is assumed.
+        self._autopilot: Autopilot = autopilots.DEFAULT
         self._landed_state: int | None = None
         self._pending: dict[int, _Pending] = {}
         self._wrong_sysids: set[int] = set()
@@ -804,19 +823,21 @@ class VehicleLink:
         return command in self._pending
 
     def arm(self, now: float) -> None:
-        self.send_command(mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, (1.0,), now)
+        self.send_command(mavlink2.MAV_CMD_COMPONENT_ARM_DISARM,
+                          self._autopilot.arm_command(True), now)
 
     def disarm(self, now: float, force: bool = False) -> None:
+        """Disarm; ``force`` with the autopilot's magic (PX4: 21196), which lands no one."""
         self.send_command(mavlink2.MAV_CMD_COMPONENT_ARM_DISARM,
-                          (0.0, FORCE_DISARM_MAGIC if force else 0.0), now)
+                          self._autopilot.arm_command(False, force), now)
 
     def set_mode_offboard(self, now: float) -> None:
-        """DO_SET_MODE (129, 6, 0), as MAVSDK's offboard start."""
-        self._set_mode(6, 0, now)
+        """DO_SET_MODE (129, 6, 0) on PX4, as MAVSDK's offboard start."""
+        self._set_mode("OFFBOARD", now)
 
     def set_mode_hold(self, now: float) -> None:
-        """DO_SET_MODE (129, 4, 3): AUTO.LOITER, PX4's Hold."""
-        self._set_mode(_PX4_MAIN_AUTO, 3, now)
+        """DO_SET_MODE (129, 4, 3) on PX4: AUTO.LOITER, its Hold."""
+        self._set_mode("HOLD", now)
 
     def takeoff(self, altitude: float, now: float) -> None:
         """NAV_TAKEOFF; ``altitude`` is param 7, metres **AMSL** as MAVLink defines it.
@@ -833,9 +854,11 @@ class VehicleLink:
         nan = math.nan
         self.send_command(mavlink2.MAV_CMD_NAV_LAND, (0.0, 0.0, 0.0, nan, nan, nan, nan), now)
 
-    def _set_mode(self, main: int, sub: int, now: float) -> None:
-        base = float(MAV_MODE_FLAG_SAFETY_ARMED | MAV_MODE_FLAG_CUSTOM_MODE_ENABLED)
-        self.send_command(mavlink2.MAV_CMD_DO_SET_MODE, (base, float(main), float(sub)), now)
+    def _set_mode(self, mode: str, now: float) -> None:
+        # The armed bit is always set (129): PX4 ignores it in DO_SET_MODE, arming is
+        # COMPONENT_ARM_DISARM's.
+        params = self._autopilot.mode_command(mode, armed=True)
+        self.send_command(mavlink2.MAV_CMD_DO_SET_MODE, params, now)
 
     def _transmit(self, pending: _Pending, now: float) -> None:
         p = pending.params
@@ -917,6 +940,7 @@ class VehicleLink:
     # ------------------------------------------------------------------ message handlers
 
     def _handle_message_HEARTBEAT(self, msg: Any, now: float) -> None:
+        self._autopilot = autopilots.for_heartbeat(msg.autopilot, self._autopilot)
         if not self._ever_connected:
             self._ever_connected = True
             self.connected = True
@@ -966,11 +990,15 @@ class VehicleLink:
         if pending is None:
             return  # duplicate ACK of a retried command, or not ours
         result = msg.result
-        chained = msg.command == mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL and result != _RESULT_IN_PROGRESS
-        if result == mavlink2.MAV_RESULT_ACCEPTED:
+        outcome = self._autopilot.ack_outcome(msg.command, result)
+        chained = (msg.command == mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL
+                   and outcome is not AckOutcome.IN_PROGRESS)
+        if outcome is AckOutcome.ACCEPTED:
+            # PX4 acknowledges DO_SET_MODE twice (ACCEPTED, then the commander's result): the
+            # second finds nothing pending. The HEARTBEAT's mode is the confirmation.
             del self._pending[msg.command]
             self._events.append(CommandAccepted(msg.command, command_name(msg.command)))
-        elif result == _RESULT_IN_PROGRESS:
+        elif outcome is AckOutcome.IN_PROGRESS:
             # Stop resending; give the vehicle the whole retry budget once more to finish.
             pending.in_progress = True
             pending.deadline = now + self.command_timeout * self.command_attempts
@@ -1055,7 +1083,8 @@ class VehicleLink:
         if (old is not None and old.custom_mode == custom_mode and old.armed == armed
                 and old.system_status == system_status and old.landed_state == landed_state):
             return
-        new = VehicleStatus(custom_mode, decode_px4_mode(custom_mode), armed, system_status, landed_state)
+        mode = self._autopilot.decode_mode(custom_mode)
+        new = VehicleStatus(custom_mode, mode, armed, system_status, landed_state)
         self.status = new
         self._events.append(StatusChanged(old, new))
 

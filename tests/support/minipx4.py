@@ -11,15 +11,13 @@ from __future__ import annotations
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
-from gcs_bearing.mavlink.link import (
-    TYPE_MASK_VELOCITY,
-    px4_custom_mode,
-)
+from gcs_bearing.mavlink.autopilots.px4 import custom_mode
+from gcs_bearing.mavlink.link import TYPE_MASK_VELOCITY
 
-OFFBOARD = px4_custom_mode(6)
+OFFBOARD = custom_mode(6)
 
 
-HOLD = px4_custom_mode(4, 3)
+HOLD = custom_mode(4, 3)
 
 
 class MiniPx4:
@@ -92,7 +90,7 @@ class MiniPx4:
             self.armed = msg.param1 == 1.0  # type: ignore[attr-defined]
             self._ack(cmd, 0)
         elif cmd == 176:
-            mode = px4_custom_mode(int(msg.param2), int(msg.param3))  # type: ignore[attr-defined]
+            mode = custom_mode(int(msg.param2), int(msg.param3))  # type: ignore[attr-defined]
             recent = [t for t in self.setpoint_times if now - t <= 1.0]
             if mode == OFFBOARD and len(recent) < 3:
                 self.send(mavlink2.MAVLink_statustext_message(3, b"Offboard: no setpoint stream"))

@@ -39,8 +39,6 @@ from gcs_bearing.mavlink.link import (
     StatusText,
     VehicleLink,
     WrongSysid,
-    decode_px4_mode,
-    px4_custom_mode,
 )
 from gcs_bearing.mission.model import load_mission
 
@@ -461,18 +459,7 @@ def test_commanded_up_in_enu_climbs() -> None:
     np.testing.assert_allclose(end[:2], start[:2])
 
 
-# --------------------------------------------------------------------------- modes, config
-
-
-@pytest.mark.parametrize("custom_mode, name", [
-    (393216, "OFFBOARD"), (50593792, "HOLD"), (px4_custom_mode(4, 2), "TAKEOFF"),
-    (px4_custom_mode(4, 6), "LAND"), (px4_custom_mode(4, 5), "RTL"), (px4_custom_mode(4, 4), "MISSION"),
-    (px4_custom_mode(3), "POSCTL"), (px4_custom_mode(2), "ALTCTL"), (px4_custom_mode(1), "MANUAL"),
-    (px4_custom_mode(7), "STABILIZED"), (px4_custom_mode(4, 9), f"UNKNOWN({px4_custom_mode(4, 9)})"),
-    (0, "UNKNOWN(0)"), (px4_custom_mode(9), f"UNKNOWN({px4_custom_mode(9)})"),
-])
-def test_px4_custom_mode_is_decoded(custom_mode: int, name: str) -> None:
-    assert decode_px4_mode(custom_mode) == name
+# --------------------------------------------------------------------------- config
 
 
 @pytest.mark.parametrize("kwargs, field", [
