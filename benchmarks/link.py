@@ -29,7 +29,8 @@ from collections.abc import Callable
 from pymavlink.dialects.v20 import common as mavlink2
 
 from gcs_bearing.mavlink import link as link_module
-from gcs_bearing.mavlink.link import FAST_CRC, PositionReceived, VehicleLink
+from gcs_bearing.mavlink.events import PositionReceived
+from gcs_bearing.mavlink.link import FAST_CRC, VehicleLink
 from gcs_bearing.mavlink.transport import FleetTransport
 
 SENDER = r"""

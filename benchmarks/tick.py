@@ -34,8 +34,8 @@ from swarm import swarm_mission
 
 from gcs_bearing.bus.agent import BusControllers
 from gcs_bearing.fleet.sequence import Daemon, Phase
+from gcs_bearing.mavlink.events import LocalPosition, VehicleStatus
 from gcs_bearing.mavlink.frames import enu_to_ned
-from gcs_bearing.mavlink.link import LocalPosition, VehicleStatus
 from gcs_bearing.mission.model import load_mission
 
 

@@ -44,21 +44,18 @@ import numpy as np
 from gcs_bearing.control import formation
 from gcs_bearing.mavlink.frames import enu_to_ned
 from gcs_bearing.fleet.garbage import TickCollector
-from gcs_bearing.mavlink.link import (
-    UNREAD_STREAMS,
+from gcs_bearing.mavlink.events import (
     CommandFailed,
     Event,
-    FleetSetpoints,
     LinkLost,
     LinkRestored,
-    NonFiniteSetpoint,
     PositionReceived,
     Rebooted,
     StatusChanged,
     StatusText,
-    VehicleLink,
     WrongSysid,
 )
+from gcs_bearing.mavlink.link import UNREAD_STREAMS, FleetSetpoints, NonFiniteSetpoint, VehicleLink
 from gcs_bearing.mission.model import Mission
 from gcs_bearing.fleet.peers import PeerBus, PeerVehicles
 from gcs_bearing.control.predict import CommandHistory, horizon_steps, predict

@@ -14,6 +14,7 @@ link (setpoints out, positions in) and the CRC of frames it has no handler for a
 framed by hand in ``gcs_bearing.mavlink.codec``. What the vehicle's modes and
 command answers mean comes from its autopilot personality
 (``gcs_bearing.mavlink.autopilots``, chosen by its HEARTBEAT; PX4 until one is heard).
+The link reports :mod:`gcs_bearing.mavlink.events`.
 
 What the session does:
 
@@ -59,40 +60,48 @@ from typing import Any, Final
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
+from gcs_bearing.fleet.safety import SequenceLoss
+from gcs_bearing.fleet.telemetry import TelemetryTable
 from gcs_bearing.mavlink import autopilots
 from gcs_bearing.mavlink import codec as fastpath
 from gcs_bearing.mavlink.autopilots import AckOutcome, Autopilot
 from gcs_bearing.mavlink.codec import crc_extra, frame_crc_ok, split_frames
-from gcs_bearing.fleet.safety import SequenceLoss
-from gcs_bearing.mavlink.signing import SignatureClock, SigningError, SigningKey, harden, rejection_kind
-from gcs_bearing.fleet.telemetry import TelemetryTable
+from gcs_bearing.mavlink.events import (
+    RESULT_TIMEOUT,
+    CommandAccepted,
+    CommandFailed,
+    Connected,
+    Event,
+    LinkLost,
+    LinkRestored,
+    LocalPosition,
+    PositionReceived,
+    Rebooted,
+    SignatureRejected,
+    StatusChanged,
+    StatusText,
+    VehicleStatus,
+    WrongSysid,
+)
+from gcs_bearing.mavlink.signing import (
+    SignatureClock,
+    SigningError,
+    SigningKey,
+    harden,
+    rejection_kind,
+)
 
 __all__ = [
-    "UNREAD_STREAMS",
     "FAST_CRC",
     "MAV_FRAME_LOCAL_NED",
-    "RESULT_TIMEOUT",
-    "SIGNATURE_REJECTED_UNSIGNED",
     "TYPE_MASK_POSITION",
     "TYPE_MASK_VELOCITY",
-    "CommandAccepted",
-    "CommandFailed",
-    "Connected",
-    "Event",
+    "UNREAD_STREAMS",
     "FleetSetpoints",
+    "LinkConfigError",
     "LinkCounters",
-    "LinkLost",
-    "LinkRestored",
-    "LocalPosition",
     "NonFiniteSetpoint",
-    "PositionReceived",
-    "SignatureRejected",
-    "StatusChanged",
-    "Rebooted",
-    "StatusText",
     "VehicleLink",
-    "VehicleStatus",
-    "WrongSysid",
     "command_name",
     "result_name",
 ]
@@ -119,12 +128,6 @@ TYPE_MASK_VELOCITY: Final = _IGNORE_POS | _IGNORE_ACC | _IGNORE_YAW | _IGNORE_YA
 #: Position-only setpoint: velocity, acceleration, yaw and yaw rate ignored (0xDF8).
 TYPE_MASK_POSITION: Final = _IGNORE_VEL | _IGNORE_ACC | _IGNORE_YAW | _IGNORE_YAW_RATE
 
-#: ``SignatureRejected.kind`` of a frame that carried no signature on a signed link.
-SIGNATURE_REJECTED_UNSIGNED: Final = "unsigned"
-
-#: ``CommandFailed.result`` when no COMMAND_ACK came after every attempt.
-RESULT_TIMEOUT: Final = -1
-
 
 def command_name(command: int) -> str:
     """``MAV_CMD_…`` name of a command id (``MAV_CMD_<n>`` when unknown)."""
@@ -142,28 +145,7 @@ def result_name(result: int) -> str:
     return str(entry.name).removeprefix("MAV_RESULT_")
 
 
-# --------------------------------------------------------------------------- values
-
-
-@dataclass(frozen=True, slots=True)
-class LocalPosition:
-    """One LOCAL_POSITION_NED, stamped with the time it arrived (``now`` of the receive)."""
-
-    time_boot_ms: int
-    position_ned: tuple[float, float, float]  # m, NED
-    velocity_ned: tuple[float, float, float]  # m/s, NED
-    received_at: float  # s, the link's clock
-
-
-@dataclass(frozen=True, slots=True)
-class VehicleStatus:
-    """What the latest HEARTBEAT (and EXTENDED_SYS_STATE) said."""
-
-    custom_mode: int
-    mode: str  # the autopilot's name of custom_mode (Autopilot.decode_mode): "OFFBOARD"
-    armed: bool
-    system_status: int  # MAV_STATE
-    landed_state: int | None  # MAV_LANDED_STATE, None until EXTENDED_SYS_STATE arrives
+# --------------------------------------------------------------------------- counters
 
 
 @dataclass(slots=True)
@@ -186,88 +168,6 @@ class LinkCounters:
         """Frames that changed nothing because they were not valid MAVLink from a key holder."""
         return (self.bad_packets + self.unknown_packets + self.unsigned_packets + self.bad_signatures
                 + self.invalid_values)
-
-
-# --------------------------------------------------------------------------- events
-
-
-@dataclass(frozen=True, slots=True)
-class Event:
-    """Base class of everything a link reports."""
-
-
-@dataclass(frozen=True, slots=True)
-class Connected(Event):
-    sysid: int
-    compid: int
-
-
-@dataclass(frozen=True, slots=True)
-class PositionReceived(Event):
-    position: LocalPosition
-
-
-@dataclass(frozen=True, slots=True)
-class StatusChanged(Event):
-    old: VehicleStatus | None
-    new: VehicleStatus
-
-
-@dataclass(frozen=True, slots=True)
-class CommandAccepted(Event):
-    command: int
-    name: str
-
-
-@dataclass(frozen=True, slots=True)
-class CommandFailed(Event):
-    command: int
-    name: str
-    result: int  # MAV_RESULT, or RESULT_TIMEOUT
-    result_name: str
-    message: str  # names the vehicle, the command and the result
-
-
-@dataclass(frozen=True, slots=True)
-class LinkLost(Event):
-    silent_for: float  # s since the vehicle was last heard
-
-
-@dataclass(frozen=True, slots=True)
-class LinkRestored(Event):
-    pass
-
-
-@dataclass(frozen=True, slots=True)
-class Rebooted(Event):
-    """The vehicle's clock went back by more than 10 s: it restarted (its OFFBOARD state is gone)."""
-
-    old_boot_ms: int
-    new_boot_ms: int
-
-
-@dataclass(frozen=True, slots=True)
-class StatusText(Event):
-    severity: int  # MAV_SEVERITY
-    text: str
-
-
-@dataclass(frozen=True, slots=True)
-class SignatureRejected(Event):
-    """Signing is on and frames without a valid signature were dropped.
-
-    Reported at the 1st, 10th, 100th, ... drop of each ``kind`` (``"unsigned"`` or
-    ``"bad_signature"``); ``total`` is the count so far. Every drop is counted in
-    :class:`LinkCounters` regardless.
-    """
-
-    kind: str
-    total: int
-
-
-@dataclass(frozen=True, slots=True)
-class WrongSysid(Event):
-    sysid: int  # a vehicle HEARTBEAT from this sysid arrived on this vehicle's endpoint
 
 
 class NonFiniteSetpoint(ValueError):

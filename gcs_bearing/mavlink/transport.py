@@ -46,7 +46,8 @@ from collections.abc import Callable, Coroutine, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any, Literal, TypeVar, cast
 
-from gcs_bearing.mavlink.link import Event, SignatureRejected, VehicleLink
+from gcs_bearing.mavlink.events import Event, SignatureRejected
+from gcs_bearing.mavlink.link import VehicleLink
 
 __all__ = ["AddressConflict", "Endpoint", "FleetTransport", "SocketError", "TransportCounters",
            "TransportError", "Wire", "run_event_loop", "security_notice"]

@@ -28,7 +28,8 @@ from typing import Any
 import pytest
 from support.mav import SYSID, THREE
 
-from gcs_bearing.mavlink.link import LinkLost, PositionReceived, VehicleLink
+from gcs_bearing.mavlink.events import LinkLost, PositionReceived
+from gcs_bearing.mavlink.link import VehicleLink
 from gcs_bearing.mavlink.transport import FleetTransport
 from gcs_bearing.mission.model import load_mission
 from vehicle_sim.testing import SimProcess, mission_dict, write_mission

@@ -37,10 +37,8 @@ from support.mav import (
     unsigned_mav,
 )
 
-from gcs_bearing.mavlink.link import (
-    SignatureRejected,
-    VehicleLink,
-)
+from gcs_bearing.mavlink.events import SignatureRejected
+from gcs_bearing.mavlink.link import VehicleLink
 from gcs_bearing.mavlink.signing import (
     UNITS_PER_SECOND,
     SigningError,

@@ -8,10 +8,8 @@ from typing import Any
 
 from support.udp import Recorder, run
 
-from gcs_bearing.mavlink.link import (
-    CommandAccepted,
-    VehicleLink,
-)
+from gcs_bearing.mavlink.events import CommandAccepted
+from gcs_bearing.mavlink.link import VehicleLink
 from gcs_bearing.mavlink.transport import (
     FleetTransport,
 )

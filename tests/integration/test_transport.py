@@ -13,15 +13,8 @@ from pymavlink.dialects.v20 import common as mavlink2
 from support.minipx4 import MiniPx4
 from support.udp import LOOPS, Recorder, run
 
-from gcs_bearing.mavlink.link import (
-    CommandAccepted,
-    Connected,
-    Event,
-    FleetSetpoints,
-    LinkLost,
-    PositionReceived,
-    VehicleLink,
-)
+from gcs_bearing.mavlink.events import CommandAccepted, Connected, Event, LinkLost, PositionReceived
+from gcs_bearing.mavlink.link import FleetSetpoints, VehicleLink
 from gcs_bearing.mavlink.transport import (
     AddressConflict,
     FleetTransport,

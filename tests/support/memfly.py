@@ -9,8 +9,9 @@ from __future__ import annotations
 import numpy as np
 
 from gcs_bearing.fleet import sequence as co
+from gcs_bearing.mavlink.events import CommandFailed, WrongSysid
 from gcs_bearing.mavlink.frames import enu_to_ned, ned_to_enu
-from gcs_bearing.mavlink.link import CommandFailed, VehicleLink, WrongSysid
+from gcs_bearing.mavlink.link import VehicleLink
 from vehicle_sim.fleet import SimFleet
 
 

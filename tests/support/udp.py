@@ -8,9 +8,7 @@ from typing import Any
 
 import uvloop
 
-from gcs_bearing.mavlink.link import (
-    Event,
-)
+from gcs_bearing.mavlink.events import Event
 
 LOOPS = ["asyncio", "uvloop"]
 

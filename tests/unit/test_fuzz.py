@@ -27,7 +27,8 @@ from hypothesis import strategies as st
 from pymavlink.dialects.v20 import common as mavlink2
 from support.mav import SYSID, THREE
 
-from gcs_bearing.mavlink.link import PositionReceived, VehicleLink
+from gcs_bearing.mavlink.events import PositionReceived
+from gcs_bearing.mavlink.link import VehicleLink
 from gcs_bearing.mavlink.signing import codec, signing_timestamp
 from gcs_bearing.mission.model import parse_mission
 from vehicle_sim.fleet import SimFleet

@@ -20,25 +20,27 @@ from hypothesis import strategies as st
 from pymavlink.dialects.v20 import common as mavlink2
 from support.minipx4 import HOLD, OFFBOARD, MiniPx4
 
-from gcs_bearing.mavlink.frames import enu_to_ned, ned_to_enu
-from gcs_bearing.mavlink.link import (
-    FAST_CRC,
+from gcs_bearing.mavlink.events import (
     RESULT_TIMEOUT,
-    TYPE_MASK_POSITION,
-    TYPE_MASK_VELOCITY,
     CommandAccepted,
     CommandFailed,
     Connected,
     Event,
-    LinkConfigError,
     LinkLost,
     LinkRestored,
-    NonFiniteSetpoint,
     PositionReceived,
     StatusChanged,
     StatusText,
-    VehicleLink,
     WrongSysid,
+)
+from gcs_bearing.mavlink.frames import enu_to_ned, ned_to_enu
+from gcs_bearing.mavlink.link import (
+    FAST_CRC,
+    TYPE_MASK_POSITION,
+    TYPE_MASK_VELOCITY,
+    LinkConfigError,
+    NonFiniteSetpoint,
+    VehicleLink,
 )
 from gcs_bearing.mission.model import load_mission
 

@@ -4,7 +4,8 @@ from __future__ import annotations
 
 from pymavlink.dialects.v20 import common as mavlink2
 
-from gcs_bearing.mavlink.link import UNREAD_STREAMS, CommandFailed, VehicleLink
+from gcs_bearing.mavlink.events import CommandFailed
+from gcs_bearing.mavlink.link import UNREAD_STREAMS, VehicleLink
 from vehicle_sim.px4.vehicle import Demand, Kinematics, Px4Vehicle
 
 SYSID = 7

@@ -29,11 +29,8 @@ from support.mav import (
     unsigned_mav,
 )
 
-from gcs_bearing.mavlink.link import (
-    Connected,
-    SignatureRejected,
-    VehicleLink,
-)
+from gcs_bearing.mavlink.events import Connected, SignatureRejected
+from gcs_bearing.mavlink.link import VehicleLink
 from gcs_bearing.mavlink.signing import (
     UNITS_PER_SECOND,
     SignatureClock,

@@ -12,7 +12,8 @@ from pymavlink.dialects.v20 import common as mavlink2
 from support.minipx4 import HOLD, OFFBOARD, MiniPx4
 
 from gcs_bearing.fleet.telemetry import TelemetryTable
-from gcs_bearing.mavlink.link import LocalPosition, VehicleLink, VehicleStatus
+from gcs_bearing.mavlink.events import LocalPosition, VehicleStatus
+from gcs_bearing.mavlink.link import VehicleLink
 
 
 def row_from_link(link: VehicleLink) -> dict[str, object]:
