@@ -7,15 +7,28 @@ Both maps are the same involution::
     x_ned = y_enu,   y_ned = x_enu,   z_ned = −z_enu
 
 Arrays are ``(..., 3)``; a new float array is returned and the input is never
-modified.
+modified. For one vector in a hot path (a simulated vehicle's telemetry, thousands a
+second) :func:`enu_to_ned_tuple` and :func:`ned_to_enu_tuple` return plain floats, and
+:data:`AXIS_MAP` with :data:`AXIS_SIGN` map one axis at a time (a setpoint's per-axis mask).
+vehicle-sim converts through here too.
 """
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+from typing import Final
+
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-__all__ = ["FrameError", "enu_to_ned", "ned_to_enu"]
+__all__ = ["AXIS_MAP", "AXIS_SIGN", "FrameError", "enu_to_ned", "enu_to_ned_tuple", "ned_to_enu",
+           "ned_to_enu_tuple"]
+
+#: Axis k of one frame is axis ``AXIS_MAP[k]`` of the other: NED x (north) is ENU y, NED y
+#: (east) is ENU x, z is z. The map is its own inverse, so it reads both ways.
+AXIS_MAP: Final = (1, 0, 2)
+#: The factor axis k takes from one frame to the other (down is minus up).
+AXIS_SIGN: Final = (1.0, 1.0, -1.0)
 
 
 class FrameError(ValueError):
@@ -47,3 +60,15 @@ def enu_to_ned(v: ArrayLike) -> NDArray[np.float64]:
 def ned_to_enu(v: ArrayLike) -> NDArray[np.float64]:
     """MAVLink local NED ``(..., 3)`` (z down) -> mission ENU ``(..., 3)`` (z up)."""
     return _swap(v, "ned_to_enu")
+
+
+def enu_to_ned_tuple(v: NDArray[np.float64] | Sequence[float]) -> tuple[float, float, float]:
+    """One ENU vector ``(3,)`` (z up) -> its MAVLink NED ``(north, east, down)`` as floats."""
+    east, north, up = v.tolist() if type(v) is np.ndarray else v
+    return north, east, -up
+
+
+def ned_to_enu_tuple(v: NDArray[np.float64] | Sequence[float]) -> tuple[float, float, float]:
+    """One MAVLink NED vector ``(3,)`` (z down) -> its ENU ``(east, north, up)`` as floats."""
+    north, east, down = v.tolist() if type(v) is np.ndarray else v
+    return east, north, -down

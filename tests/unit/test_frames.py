@@ -8,7 +8,15 @@ from hypothesis import given
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from gcs_bearing.mavlink.frames import FrameError, enu_to_ned, ned_to_enu
+from gcs_bearing.mavlink.frames import (
+    AXIS_MAP,
+    AXIS_SIGN,
+    FrameError,
+    enu_to_ned,
+    enu_to_ned_tuple,
+    ned_to_enu,
+    ned_to_enu_tuple,
+)
 
 
 def test_axes_map_east_north_up_to_north_east_down() -> None:
@@ -45,3 +53,22 @@ def test_round_trip_is_identity(p: np.ndarray) -> None:
 def test_non_3_vectors_are_refused_with_their_shape(bad: object) -> None:
     with pytest.raises(FrameError, match="shape"):
         enu_to_ned(bad)  # type: ignore[arg-type]
+
+
+def test_frame_conversion_is_an_involution() -> None:
+    v = np.array([[1.0, 2.0, 3.0], [-4.0, 5.0, -6.0]])
+    np.testing.assert_allclose(enu_to_ned(v), [[2.0, 1.0, -3.0], [5.0, -4.0, 6.0]])
+    np.testing.assert_allclose(ned_to_enu(enu_to_ned(v)), v)
+
+
+@given(st.lists(st.floats(-1e6, 1e6, allow_nan=False), min_size=3, max_size=3))
+def test_one_vector_as_floats_is_what_the_array_functions_give(v: list[float]) -> None:
+    for forward, tuple_forward in ((enu_to_ned, enu_to_ned_tuple), (ned_to_enu, ned_to_enu_tuple)):
+        want = forward(v).tolist()
+        for given_as in (np.array(v), tuple(v), v):
+            got = tuple_forward(given_as)
+            assert list(got) == want and all(type(x) is float for x in got)
+    # Axis by axis: NED axis k is ENU axis AXIS_MAP[k] times AXIS_SIGN[k], and back.
+    ned = enu_to_ned(v)
+    assert [AXIS_SIGN[k] * v[AXIS_MAP[k]] for k in range(3)] == ned.tolist()
+    assert [AXIS_SIGN[k] * ned[AXIS_MAP[k]] for k in range(3)] == ned_to_enu(ned).tolist()
