@@ -26,7 +26,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 
 from gcs_bearing.mavlink.link import VehicleLink
 from gcs_bearing.mavlink.signing import codec, signing_timestamp
-from vehicle_sim.px4.vehicle import Demand, Kinematics, Px4Vehicle, Signing
+from vehicle_sim.px4 import Demand, Kinematics, Px4Vehicle, Signing
 
 KEY = bytes(range(7, 39))
 WRONG = bytes(range(50, 82))

@@ -35,7 +35,7 @@ import pymap3d
 from gcs_bearing.mission.model import CompiledVector, Mission, VectorExpression
 from vehicle_sim.dynamics import Dynamics, DynamicsParams, PositionLimits, position_control
 from vehicle_sim.impair import ImpairmentSettings, LinkImpairment
-from vehicle_sim.px4.vehicle import Demand, Kinematics, Px4Vehicle, Signing
+from vehicle_sim.px4 import Demand, Kinematics, Px4Vehicle, Signing
 
 __all__ = ["SimFleet", "Spawn", "stream_phase"]
 

@@ -27,11 +27,11 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
-from gcs_bearing.mission.model import Mission, MissionError, load_mission
 from gcs_bearing.mavlink.signing import ClockGroup, mission_signing, vehicle_stream
+from gcs_bearing.mission.model import Mission, MissionError, load_mission
 from vehicle_sim.fleet import SimFleet
 from vehicle_sim.impair import ImpairmentSettings
-from vehicle_sim.px4.vehicle import Signing
+from vehicle_sim.px4 import Signing
 
 __all__ = ["FleetServer", "ServerOptions", "main"]
 

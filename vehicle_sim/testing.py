@@ -24,7 +24,7 @@ from typing import Any, Self
 import yaml
 from pymavlink.dialects.v20 import common as mavlink2
 
-from vehicle_sim.px4.vehicle import Px4Vehicle
+from vehicle_sim.px4 import Px4Vehicle
 
 __all__ = [
     "Gcs",

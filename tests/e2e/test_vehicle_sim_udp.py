@@ -16,7 +16,7 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink2
 
 from gcs_bearing.mission.model import load_mission
-from vehicle_sim.px4.vehicle import MODE_HOLD, MODE_OFFBOARD, MODE_TAKEOFF
+from vehicle_sim.px4 import MODE_HOLD, MODE_OFFBOARD, MODE_TAKEOFF
 from vehicle_sim.testing import SimProcess, mission_dict, write_mission
 
 pytestmark = pytest.mark.timeout(90)
@@ -263,7 +263,7 @@ def test_replies_stay_locked_on_the_first_client(tmp_path: Path) -> None:
             while time.monotonic() < deadline:
                 try:
                     senders.add(intruder.recvfrom(65536)[1])
-                except socket.timeout:
+                except TimeoutError:
                     pass
             assert vehicle not in senders, senders
             assert first.wait_for("LOCAL_POSITION_NED", 1.0) is not None
@@ -367,7 +367,7 @@ def test_stops_cleanly_on_signals(tmp_path: Path, sig: int, code: int) -> None:
 def test_bad_mission_is_refused_with_exit_2(tmp_path: Path) -> None:
     bad = tmp_path / "bad.yaml"
     bad.write_text("name: x\ndimension: 4\n")
-    proc = subprocess.run([sys.executable, "-m", "vehicle_sim.server", str(bad)], capture_output=True,
-                          text=True, timeout=30)
+    proc = subprocess.run([sys.executable, "-m", "vehicle_sim.server", str(bad)],
+                          capture_output=True, text=True, timeout=30, check=False)
     assert proc.returncode == 2
     assert "bad.yaml" in proc.stderr and "Traceback" not in proc.stderr

@@ -32,7 +32,7 @@ from gcs_bearing.mavlink.link import VehicleLink
 from gcs_bearing.mavlink.signing import codec, signing_timestamp
 from gcs_bearing.mission.model import parse_mission
 from vehicle_sim.fleet import SimFleet
-from vehicle_sim.px4.vehicle import MODE_OFFBOARD
+from vehicle_sim.px4 import MODE_OFFBOARD
 from vehicle_sim.testing import mission_dict
 
 EXAMPLES = int(os.environ.get("FUZZ_EXAMPLES", "150"))
@@ -141,7 +141,7 @@ def test_link_survives_random_datagrams_and_counts_each(data: bytes, signed: boo
 def test_vehicle_survives_random_datagrams_and_counts_each(data: bytes, signed: bool) -> None:
     v, fleet = _signed_vehicle()
     if signed:
-        from vehicle_sim.px4.vehicle import Signing
+        from vehicle_sim.px4 import Signing
 
         v.configure_signing(Signing(KEY, initial_timestamp=signing_timestamp(time.time())))
     before = _vehicle_bad(v)
@@ -212,7 +212,7 @@ def test_vehicle_counts_every_bit_flipped_frame_exactly_once(picks: list[tuple[i
     v, fleet = _signed_vehicle()
     gcs = _mav(255, 190, KEY if signed else None)
     if signed:
-        from vehicle_sim.px4.vehicle import Signing
+        from vehicle_sim.px4 import Signing
 
         v.configure_signing(Signing(KEY, initial_timestamp=signing_timestamp(time.time())))
     frames = _gcs_frames(gcs)

@@ -3,7 +3,7 @@
 Time is an argument everywhere; nothing sleeps. ``MiniPx4`` below is a small
 pymavlink-made peer with PX4's rules that matter to the link (heartbeat,
 COMMAND_ACK, SET_MESSAGE_INTERVAL, OFFBOARD refused without a setpoint stream);
-the stub's full personality (vehicle_sim.px4.vehicle) is exercised in its own tests.
+the stub's full personality (vehicle_sim.px4) is exercised in its own tests.
 """
 
 from __future__ import annotations

@@ -6,7 +6,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 
 from gcs_bearing.mavlink.events import CommandFailed
 from gcs_bearing.mavlink.link import UNREAD_STREAMS, VehicleLink
-from vehicle_sim.px4.vehicle import Demand, Kinematics, Px4Vehicle
+from vehicle_sim.px4 import Demand, Kinematics, Px4Vehicle
 
 SYSID = 7
 

@@ -44,7 +44,7 @@ from gcs_bearing.mavlink.signing import (
     signing_timestamp,
 )
 from gcs_bearing.mavlink.transport import AddressConflict, security_notice
-from vehicle_sim.px4.vehicle import MODE_HOLD, MODE_OFFBOARD, Signing
+from vehicle_sim.px4 import MODE_HOLD, MODE_OFFBOARD, Signing
 
 
 def _attack_messages(mav: mavlink2.MAVLink, target: int) -> list[bytes]:
@@ -258,7 +258,7 @@ def test_rogue_vehicle_with_the_mission_sysid_but_no_valid_signature_is_ignored(
 
 
 def _signed_vehicle() -> Any:
-    from vehicle_sim.px4.vehicle import Demand, Kinematics, Px4Vehicle
+    from vehicle_sim.px4 import Demand, Kinematics, Px4Vehicle
 
     v = Px4Vehicle(SYSID, Kinematics.standalone((0.0, 0.0, 5.0)), Demand.standalone(), armed=True,
                    signing=Signing(KEY, initial_timestamp=signing_timestamp(time.time())))
@@ -287,7 +287,7 @@ def test_signed_vehicle_ignores_unsigned_wrong_key_and_replayed_commands() -> No
 
 def test_the_same_attack_packets_do_take_over_an_unsigned_vehicle() -> None:
     """The control experiment: without signing, these very packets disarm and steer it."""
-    from vehicle_sim.px4.vehicle import Demand, Kinematics, Px4Vehicle
+    from vehicle_sim.px4 import Demand, Kinematics, Px4Vehicle
 
     v = Px4Vehicle(SYSID, Kinematics.standalone((0.0, 0.0, 5.0)), Demand.standalone(), armed=True)
     v.datagrams_to_send(0.0)

@@ -8,20 +8,18 @@ import struct
 import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mavlink2
+from support.mav import setpoint_frame
 
 from gcs_bearing.mission.model import parse_mission
 from vehicle_sim.fleet import SimFleet, stream_phase
-from vehicle_sim.px4.vehicle import (
+from vehicle_sim.px4 import (
     MODE_HOLD,
     MODE_LAND,
     MODE_OFFBOARD,
     MODE_TAKEOFF,
     Demand,
-    FastPacker,
     Kinematics,
     Px4Vehicle,
-    enu_to_ned,
-    ned_to_enu,
 )
 from vehicle_sim.testing import Gcs, mission_dict
 
@@ -278,34 +276,6 @@ def test_telemetry_timestamps_are_simulation_time_and_ned() -> None:
     assert ess.landed_state == mavlink2.MAV_LANDED_STATE_IN_AIR
 
 
-def test_frame_conversion_is_an_involution() -> None:
-    v = np.array([[1.0, 2.0, 3.0], [-4.0, 5.0, -6.0]])
-    np.testing.assert_allclose(enu_to_ned(v), [[2.0, 1.0, -3.0], [5.0, -4.0, 6.0]])
-    np.testing.assert_allclose(ned_to_enu(enu_to_ned(v)), v)
-
-
-@pytest.mark.parametrize("message_class, values", [
-    (mavlink2.MAVLink_local_position_ned_message, (123456, 1.5, -2.25, -10.0, 0.1, 0.0, -0.3)),
-    (mavlink2.MAVLink_local_position_ned_message, (0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)),
-    (mavlink2.MAVLink_attitude_message, (99, 0.01, -0.02, 3.0, 0.0, 0.0, 0.5)),
-    (mavlink2.MAVLink_global_position_int_message, (5, 473977420, 85455940, 498000, 10000, -12, 30, 0, 35999)),
-    (mavlink2.MAVLink_attitude_quaternion_message, (7, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.25, [0.0] * 4)),
-    (mavlink2.MAVLink_attitude_quaternion_message, (7, 0.9, 0.1, -0.1, 0.4, 0.01, 0.0, 0.25, [0.5, 0, 0, 1.0])),
-])
-def test_fast_packer_matches_pymavlink_byte_for_byte(message_class: type, values: tuple) -> None:
-    fast = mavlink2.MAVLink(None, srcSystem=42, srcComponent=1)
-    ref = mavlink2.MAVLink(None, srcSystem=42, srcComponent=1)
-    packer = FastPacker(message_class)
-    flat: list = []
-    for v in values:
-        flat.extend(v if isinstance(v, list) else [v])
-    for seq in range(300):  # across the sequence wrap
-        fast.seq = ref.seq = seq % 256
-        expected = message_class(*values).pack(ref)
-        assert packer.pack(fast, *flat) == expected
-        assert fast.seq == (seq + 1) % 256
-
-
 def test_takeoff_from_the_ground_then_land_and_disarm_in_a_fleet() -> None:
     mission = parse_mission(mission_dict(
         [("leader", (0.0, 0.0, 4.0), None), ("leader", (4.0, 0.0, 4.0), None),
@@ -366,7 +336,7 @@ def test_after_offboard_loss_the_fleet_vehicle_holds_its_position() -> None:
 
 
 def test_signing_hook_signs_replies_and_rejects_unsigned_commands() -> None:
-    from vehicle_sim.px4.vehicle import Signing
+    from vehicle_sim.px4 import Signing
 
     key = bytes(range(32))
     vehicle, gcs = hovering()
@@ -408,48 +378,16 @@ def test_return_to_launch_climbs_flies_home_lands_and_disarms() -> None:
     np.testing.assert_allclose(fleet.position_enu(3), [0.0, 0.0, 0.0], atol=0.35)  # home, on the ground
 
 
-def _setpoint_frame(mav: mavlink2.MAVLink, target: int, frame: int, mask: int, values: tuple) -> bytes:
-    return bytes(mavlink2.MAVLink_set_position_target_local_ned_message(
-        1234, target, 1, frame, mask, *values, 0.0, 0.0, 0.0, 0.25, 0.0).pack(mav))
-
-
-@pytest.mark.parametrize("frame, mask, values", [
-    (mavlink2.MAV_FRAME_LOCAL_NED, 0xDC7, (0.0, 0.0, 0.0, 1.5, -2.0, 0.25)),  # velocity, as we send it
-    (mavlink2.MAV_FRAME_LOCAL_NED, 0xDF8, (4.0, 5.0, -10.0, 0.0, 0.0, 0.0)),  # position
-    (mavlink2.MAV_FRAME_LOCAL_NED, 0x9C7, (0.0, 0.0, 0.0, 0.0, 0.0, -1.0)),   # MAVSDK's velocity + yaw
-    (0, 0, (0.0,) * 6),                                                        # payload trimmed to nothing
-])
-def test_the_setpoint_fast_path_decodes_what_pymavlink_decodes(frame: int, mask: int, values: tuple) -> None:
-    from vehicle_sim.px4.vehicle import decode_setpoint
-
-    data = _setpoint_frame(mavlink2.MAVLink(None, 245, 190), SYSID, frame, mask, values)
-    ref = mavlink2.MAVLink(None).decode(bytearray(data))
-    got = decode_setpoint(data)
-    assert got is not None
-    assert got._asdict() == {name: getattr(ref, name) for name in got._fields}
-
-
-def test_the_setpoint_fast_path_leaves_everything_else_to_pymavlink() -> None:
-    from vehicle_sim.px4.vehicle import decode_setpoint
-
-    mav = mavlink2.MAVLink(None, 245, 190)
-    good = _setpoint_frame(mav, SYSID, mavlink2.MAV_FRAME_LOCAL_NED, 0xDC7, (0.0, 0.0, 0.0, 1.0, 0.0, 0.0))
-    assert decode_setpoint(good) is not None
-    bad_crc = good[:-1] + bytes([good[-1] ^ 0xFF])
-    heartbeat = bytes(mavlink2.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3).pack(mav))
-    for data in (bad_crc, good[:-1], good + good, heartbeat + good, heartbeat, b"", b"\xfd" * 40):
-        assert decode_setpoint(data) is None
-
-
 def test_a_vehicle_flies_the_same_setpoints_through_either_decoder() -> None:
     fast, _ = hovering()
     slow, _ = hovering()
     slow.fast_setpoints = False
     mav = mavlink2.MAVLink(None, 245, 190)
-    datagrams = [_setpoint_frame(mav, SYSID, mavlink2.MAV_FRAME_LOCAL_NED, 0xDC7, (0.0, 0.0, 0.0, 1.0, 0.5, -0.2)),
-                 _setpoint_frame(mav, SYSID + 1, mavlink2.MAV_FRAME_LOCAL_NED, 0xDC7, (0.0,) * 6),  # another vehicle's
-                 _setpoint_frame(mav, SYSID, mavlink2.MAV_FRAME_BODY_NED, 0xDC7, (0.0,) * 6),  # a frame PX4 ignores here
-                 _setpoint_frame(mav, SYSID, mavlink2.MAV_FRAME_LOCAL_NED, 0xDF8, (3.0, 4.0, -12.0, 0.0, 0.0, 0.0))]
+    local, body = mavlink2.MAV_FRAME_LOCAL_NED, mavlink2.MAV_FRAME_BODY_NED
+    datagrams = [setpoint_frame(mav, SYSID, local, 0xDC7, (0.0, 0.0, 0.0, 1.0, 0.5, -0.2)),
+                 setpoint_frame(mav, SYSID + 1, local, 0xDC7, (0.0,) * 6),  # another vehicle's
+                 setpoint_frame(mav, SYSID, body, 0xDC7, (0.0,) * 6),  # a frame PX4 ignores here
+                 setpoint_frame(mav, SYSID, local, 0xDF8, (3.0, 4.0, -12.0, 0.0, 0.0, 0.0))]
     for k, data in enumerate(datagrams):
         for vehicle in (fast, slow):
             vehicle.receive_datagram(data, 1.0 + 0.02 * k)

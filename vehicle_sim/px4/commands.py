@@ -1,0 +1,165 @@
+"""How a simulated PX4 vehicle answers COMMAND_LONG and COMMAND_INT.
+
+Every command gets exactly one COMMAND_ACK, to the sender's system and component; a
+command with no handler here is UNSUPPORTED, one whose params do not convert is DENIED.
+Handled: arming and disarming (a disarm in the air only with PX4's force magic),
+DO_SET_MODE (PX4's main and sub modes, see :mod:`gcs_bearing.mavlink.autopilots.px4`),
+takeoff, land, return, and the stream commands of :class:`~vehicle_sim.px4.streams.
+Px4Streams`. A message a command asks for (REQUEST_MESSAGE) follows its ACK.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+from pymavlink.dialects.v20 import common as mavlink2
+
+from gcs_bearing.mavlink.autopilots.px4 import FORCE_DISARM, PX4, AutoSubMode, MainMode
+from vehicle_sim.px4.streams import Px4Streams
+
+__all__ = ["Command", "Px4Commands"]
+
+_ACCEPTED: int = mavlink2.MAV_RESULT_ACCEPTED
+_TEMP_REJECTED: int = mavlink2.MAV_RESULT_TEMPORARILY_REJECTED
+_DENIED: int = mavlink2.MAV_RESULT_DENIED
+_UNSUPPORTED: int = mavlink2.MAV_RESULT_UNSUPPORTED
+_MANUAL_MODES = (MainMode.MANUAL, MainMode.ALTCTL, MainMode.POSCTL, MainMode.ACRO,
+                 MainMode.STABILIZED, MainMode.RATTITUDE_LEGACY)
+
+
+@dataclass(frozen=True, slots=True)
+class Command:
+    """A COMMAND_LONG or COMMAND_INT as the handlers see it (COMMAND_INT's x, y as floats)."""
+
+    command: int
+    params: tuple[float, float, float, float, float, float, float]
+    source_system: int
+    source_component: int
+
+
+class Px4Commands(Px4Streams):
+    """The command handlers of :class:`~vehicle_sim.px4.vehicle.Px4Vehicle`."""
+
+    __slots__ = ()
+
+    def _command_handlers(self) -> dict[int, Callable[[Command, float], int]]:
+        """MAV_CMD -> handler, each returning the MAV_RESULT of its COMMAND_ACK."""
+        return {
+            mavlink2.MAV_CMD_COMPONENT_ARM_DISARM: self._command_arm_disarm,
+            mavlink2.MAV_CMD_DO_SET_MODE: self._command_do_set_mode,
+            mavlink2.MAV_CMD_NAV_TAKEOFF: self._command_nav_takeoff,
+            mavlink2.MAV_CMD_NAV_LAND: self._command_nav_land,
+            mavlink2.MAV_CMD_NAV_RETURN_TO_LAUNCH: self._command_nav_return_to_launch,
+            mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL: self._command_set_message_interval,
+            mavlink2.MAV_CMD_REQUEST_MESSAGE: self._command_request_message,
+            mavlink2.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
+                self._command_request_autopilot_capabilities,
+        }
+
+    def _handle_message_command_long(self, msg: Any, now: float) -> None:
+        cmd = Command(int(msg.command), (msg.param1, msg.param2, msg.param3, msg.param4,
+                                          msg.param5, msg.param6, msg.param7),
+                       msg.get_srcSystem(), msg.get_srcComponent())
+        self._run_command(cmd, now)
+
+    def _handle_message_command_int(self, msg: Any, now: float) -> None:
+        cmd = Command(int(msg.command), (msg.param1, msg.param2, msg.param3, msg.param4,
+                                          float(msg.x), float(msg.y), msg.z),
+                       msg.get_srcSystem(), msg.get_srcComponent())
+        self._run_command(cmd, now)
+
+    def _run_command(self, cmd: Command, now: float) -> None:
+        self.stats.commands += 1
+        handler = self._commands.get(cmd.command)
+        self._after_ack.clear()
+        if handler is None:
+            result = _UNSUPPORTED
+        else:
+            try:
+                result = handler(cmd, now)
+            except (ValueError, OverflowError):
+                result = _DENIED
+        self._queue(self.mav.command_ack_encode(cmd.command, result, 0, 0,
+                                                cmd.source_system, cmd.source_component))
+        for mid in self._after_ack:
+            self._send_message(mid, now)
+        self._after_ack.clear()
+
+    # ------------------------------------------------------------------ command handlers
+    # Each returns the MAV_RESULT; messages to send after the ACK go to self._after_ack.
+
+    def _command_arm_disarm(self, cmd: Command, now: float) -> int:
+        arm = cmd.params[0] > 0.5
+        if arm:
+            if not self.armed:
+                self._arm(now)
+            return _ACCEPTED
+        if not self.armed:
+            return _ACCEPTED
+        forced = round(cmd.params[1]) == FORCE_DISARM
+        if not self.landed and not forced:
+            self._statustext(mavlink2.MAV_SEVERITY_CRITICAL, "Disarming denied: not landed")
+            return _TEMP_REJECTED
+        self._disarm(now)
+        return _ACCEPTED
+
+    def _command_do_set_mode(self, cmd: Command, now: float) -> int:
+        requested = PX4.requested_mode(cmd.params)
+        if requested is None:  # no custom-mode bit in the base mode
+            return _DENIED
+        main, sub = requested
+        if main == MainMode.OFFBOARD:
+            if not self.setpoint_stream_live(now):
+                self._statustext(mavlink2.MAV_SEVERITY_CRITICAL, "Switching to Offboard is "
+                                 "currently not available: no setpoint stream")
+                return _TEMP_REJECTED
+            self._enter_offboard(now)
+            return _ACCEPTED
+        if main == MainMode.AUTO:
+            if sub == AutoSubMode.LOITER:
+                self._enter_hold(now)
+                return _ACCEPTED
+            if sub == AutoSubMode.LAND:
+                self._enter_land(now)
+                return _ACCEPTED
+            if sub == AutoSubMode.RTL:
+                self._enter_rtl(now)
+                return _ACCEPTED
+            if sub == AutoSubMode.TAKEOFF:
+                return self._takeoff(now, math.nan)
+            if sub in (AutoSubMode.MISSION, AutoSubMode.READY):
+                self._statustext(mavlink2.MAV_SEVERITY_CRITICAL,
+                                 "Mission mode not available: no mission")
+                return _TEMP_REJECTED
+            return _DENIED
+        if main in _MANUAL_MODES:
+            self._statustext(mavlink2.MAV_SEVERITY_CRITICAL,
+                             "Manual control lost: mode not available")
+            return _TEMP_REJECTED
+        return _DENIED
+
+    def _takeoff(self, now: float, altitude_amsl: float) -> int:
+        if not self.armed:
+            self._statustext(mavlink2.MAV_SEVERITY_CRITICAL, "Takeoff denied: disarmed")
+            return _TEMP_REJECTED
+        if math.isfinite(altitude_amsl):
+            altitude = altitude_amsl - self.home.alt
+        else:
+            altitude = self.param("MIS_TAKEOFF_ALT")  # above home (the ground, z = 0)
+        altitude = max(altitude, float(self.kin.position[2]))
+        self._enter_takeoff(now, altitude)
+        return _ACCEPTED
+
+    def _command_nav_takeoff(self, cmd: Command, now: float) -> int:
+        return self._takeoff(now, float(cmd.params[6]))
+
+    def _command_nav_land(self, cmd: Command, now: float) -> int:
+        self._enter_land(now)
+        return _ACCEPTED
+
+    def _command_nav_return_to_launch(self, cmd: Command, now: float) -> int:
+        self._enter_rtl(now)
+        return _ACCEPTED
