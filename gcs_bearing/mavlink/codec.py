@@ -18,8 +18,9 @@ What is here:
   (vehicle-sim's telemetry streams);
 - :func:`decode_local_position`, :func:`decode_setpoint`: one whole LOCAL_POSITION_NED or
   SET_POSITION_TARGET_LOCAL_NED datagram decoded, or None for pymavlink to sort out;
-- :func:`split_frames`, :func:`crc_extra`, :func:`frame_crc_ok`: a datagram's frame
-  boundaries and a raw frame's CRC, for frames nobody needs decoded.
+- :func:`split_frames`, :func:`frame_source`, :func:`crc_extra`, :func:`frame_crc_ok`: a
+  datagram's frames (where, which message, from whom) and a raw frame's CRC, for frames
+  nobody needs decoded.
 
 Only unsigned MAVLink 2 frames are packed or decoded here; a signed link goes through
 pymavlink, which signs and checks signatures. ``tests/unit/test_codec.py`` checks every
@@ -54,6 +55,7 @@ __all__ = [
     "decode_local_position",
     "decode_setpoint",
     "frame_crc_ok",
+    "frame_source",
     "split_frames",
 ]
 
@@ -104,8 +106,9 @@ def available() -> bool:
 # --------------------------------------------------------------------------- datagrams
 
 
-def split_frames(data: bytes) -> list[tuple[int, int]] | None:
-    """``(start, stop)`` of each frame if whole MAVLink frames tile ``data`` exactly, else None.
+def split_frames(data: bytes) -> list[tuple[int, int, int]] | None:
+    """``(start, stop, msgid)`` of each frame if whole MAVLink frames tile ``data`` exactly,
+    else None.
 
     MAVLink 2: 0xFD, len, incompat (only the signed bit known) -> 12 + len (+13 signed);
     MAVLink 1: 0xFE, len -> 8 + len. Anything else (garbage, truncation) is None, for
@@ -123,15 +126,27 @@ def split_frames(data: bytes) -> list[tuple[int, int]] | None:
             if flags & ~_SIGNED:
                 return None
             stop = off + data[off + 1] + (_V2_SIGNED_OVERHEAD if flags else _V2_OVERHEAD)
+            if stop > n:
+                return None
+            msgid = data[off + 7] | (data[off + 8] << 8) | (data[off + 9] << 16)
         elif magic == _V1:
             stop = off + data[off + 1] + _V1_OVERHEAD
+            if stop > n:
+                return None
+            msgid = data[off + 5]
         else:
             return None
-        if stop > n:
-            return None
-        out.append((off, stop))
+        out.append((off, stop, msgid))
         off = stop
     return out if out else None
+
+
+def frame_source(data: bytes, start: int) -> tuple[int, int, int]:
+    """``(sysid, compid, seq)`` of the frame at ``data[start]`` (MAVLink 1 or 2, as
+    :func:`split_frames` found it)."""
+    if data[start] == _V2:
+        return data[start + 5], data[start + 6], data[start + 4]
+    return data[start + 3], data[start + 4], data[start + 2]
 
 
 def crc_extra(msgid: int) -> int | None:
@@ -300,8 +315,8 @@ class SetpointBatch:
 
 
 def decode_local_position(frame: bytes | bytearray | memoryview
-                          ) -> tuple[int, int, LocalPositionFields] | None:
-    """``(sysid, compid, (time_boot_ms, x, y, z, vx, vy, vz))`` of one unsigned MAVLink 2
+                          ) -> tuple[int, int, int, LocalPositionFields] | None:
+    """``(sysid, compid, seq, (time_boot_ms, x, y, z, vx, vy, vz))`` of one unsigned MAVLink 2
     LOCAL_POSITION_NED frame, or None when it is anything else or its CRC is wrong
     (the caller then hands it to pymavlink, which counts the reason)."""
     n = len(frame)
@@ -316,10 +331,10 @@ def decode_local_position(frame: bytes | bytearray | memoryview
     if _mcrf4xx is None or got != _mcrf4xx(_LPN_EXTRA, _mcrf4xx(bytes(frame[1:stop]), 0xFFFF)):
         return None
     if length == _LPN_BODY.size:
-        return frame[5], frame[6], _LPN_BODY.unpack_from(frame, 10)
+        return frame[5], frame[6], frame[4], _LPN_BODY.unpack_from(frame, 10)
     # MAVLink 2 trimmed trailing zeros (a zero vz, say): put them back.
     values = _LPN_BODY.unpack(bytes(frame[10:stop]) + bytes(_LPN_BODY.size - length))
-    return frame[5], frame[6], values
+    return frame[5], frame[6], frame[4], values
 
 
 _SP_MSGID: Final = bytes((_SP.id & 0xFF, (_SP.id >> 8) & 0xFF, _SP.id >> 16))

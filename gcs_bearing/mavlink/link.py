@@ -65,7 +65,13 @@ from gcs_bearing.fleet.telemetry import TelemetryTable
 from gcs_bearing.mavlink import autopilots
 from gcs_bearing.mavlink import codec as fastpath
 from gcs_bearing.mavlink.autopilots import AckOutcome, Autopilot
-from gcs_bearing.mavlink.codec import crc_extra, frame_crc_ok, split_frames
+from gcs_bearing.mavlink.codec import (
+    LocalPositionFields,
+    crc_extra,
+    frame_crc_ok,
+    frame_source,
+    split_frames,
+)
 from gcs_bearing.mavlink.events import (
     RESULT_TIMEOUT,
     CommandAccepted,
@@ -504,7 +510,7 @@ class VehicleLink:
             # counts what is wrong.
             fields = fastpath.decode_local_position(data)
             if fields is not None:
-                self._accept_position(fields, now, data[4])
+                self._accept_position(fields, now)
                 return self._take_events()
         bounds = split_frames(data)
         if bounds is None:
@@ -518,19 +524,14 @@ class VehicleLink:
             decode = self._mav.decode
             skim = self._skim_unhandled
             handled = self._handled_ids
-            for start, stop in bounds:
-                v2 = data[start] == 0xFD
-                if v2:
-                    msgid = data[start + 7] | (data[start + 8] << 8) | (data[start + 9] << 16)
-                else:
-                    msgid = data[start + 5]
+            for start, stop, msgid in bounds:
                 if skim and msgid not in handled:
-                    self._skim(data, start, stop, v2, msgid, now)
+                    self._skim(data, start, stop, msgid, now)
                     continue
-                if msgid == _LPN_ID and v2 and self._fast_position:
+                if msgid == _LPN_ID and self._fast_position:
                     fields = fastpath.decode_local_position(data[start:stop])
                     if fields is not None:  # else pymavlink decodes it and counts what is wrong
-                        self._accept_position(fields, now, data[start + 4])
+                        self._accept_position(fields, now)
                         continue
                 try:
                     msg = decode(bytearray(data[start:stop]))
@@ -562,7 +563,7 @@ class VehicleLink:
         for msg in msgs or ():
             self._accept(msg, now)
 
-    def _skim(self, data: bytes, start: int, stop: int, v2: bool, msgid: int, now: float) -> None:
+    def _skim(self, data: bytes, start: int, stop: int, msgid: int, now: float) -> None:
         """Account for a frame we have no handler for, after checking its CRC."""
         counters = self.counters
         extra = crc_extra(msgid)
@@ -572,10 +573,7 @@ class VehicleLink:
         if not frame_crc_ok(data, start, stop, extra):
             counters.bad_packets += 1
             return
-        if v2:
-            src, comp = data[start + 5], data[start + 6]
-        else:
-            src, comp = data[start + 3], data[start + 4]
+        src, comp, seq = frame_source(data, start)
         if src != self.sysid or comp != self.target_compid:
             counters.foreign_packets += 1
             return
@@ -583,7 +581,7 @@ class VehicleLink:
         self.last_heard = now
         if self._lost:
             self._restore(now)
-        self.quality.frame(data[start + 4] if v2 else data[start + 2], now)
+        self.quality.frame(seq, now)
         if self._table is not None:
             self._note_quality()
 
@@ -614,10 +612,10 @@ class VehicleLink:
         if handler is not None:
             handler(msg, now)
 
-    def _accept_position(self, fields: tuple[int, int, tuple[int, float, float, float, float, float, float]],
-                         now: float, seq: int = 0) -> None:
+    def _accept_position(self, fields: tuple[int, int, int, LocalPositionFields],
+                         now: float) -> None:
         """:meth:`_accept` for a LOCAL_POSITION_NED the fast path decoded."""
-        sysid, compid, values = fields
+        sysid, compid, seq, values = fields
         if sysid != self.sysid or compid != self.target_compid:
             self.counters.foreign_packets += 1
             return

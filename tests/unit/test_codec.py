@@ -18,6 +18,7 @@ from gcs_bearing.mavlink.codec import (
     crc_extra,
     decode_setpoint,
     frame_crc_ok,
+    frame_source,
     split_frames,
 )
 from gcs_bearing.mavlink.link import TYPE_MASK_POSITION, TYPE_MASK_VELOCITY
@@ -137,8 +138,8 @@ def test_local_position_decode_equals_pymavlink_decode(sysid, compid, seq, t_ms,
     ref = mavlink2.MAVLink(None, 1, 1).decode(bytearray(frame))
     got = fastpath.decode_local_position(frame)
     assert got is not None
-    assert got[:2] == (ref._header.srcSystem, ref._header.srcComponent)
-    assert got[2] == (ref.time_boot_ms, ref.x, ref.y, ref.z, ref.vx, ref.vy, ref.vz)
+    assert got[:3] == (ref._header.srcSystem, ref._header.srcComponent, ref._header.seq)
+    assert got[3] == (ref.time_boot_ms, ref.x, ref.y, ref.z, ref.vx, ref.vy, ref.vz)
 
 
 def test_local_position_decode_refuses_bad_crc_signed_and_other_messages():
@@ -219,23 +220,28 @@ def _any_message(kind: int, k: int) -> object:
                 min_size=1, max_size=8))
 def test_frames_are_split_where_pymavlink_finds_them_and_their_crc_checks(spec):
     v2, signed = unsigned_mav(3, 1), signed_mav(KEY, 3, 1)
-    frames = []
+    frames, sources = [], []
     for k, (kind, version) in enumerate(spec):
         msg = _any_message(kind, k)
+        codec = signed if version == "signed" else v2
+        sources.append((3, 1, codec.seq))
         if version == "v1":
             data = bytes(msg.pack(v2, force_mavlink1=True))  # type: ignore[attr-defined]
+            v2.seq = (v2.seq + 1) & 0xFF
         else:
-            data = pack(signed if version == "signed" else v2, msg)
+            data = pack(codec, msg)
         frames.append(data)
     datagram = b"".join(frames)
     bounds = split_frames(datagram)
-    assert bounds is not None and [datagram[a:b] for a, b in bounds] == frames
+    assert bounds is not None and [datagram[a:b] for a, b, _ in bounds] == frames
+    assert [msgid for _, _, msgid in bounds] == [
+        _any_message(kind, 0).get_msgId() for kind, _ in spec]  # type: ignore[attr-defined]
+    assert [frame_source(datagram, a) for a, _, _ in bounds] == sources
     parser = mavlink2.MAVLink(None)
     parser.signing.secret_key = KEY  # so pymavlink accepts the signed frames it parses
     parser.signing.allow_unsigned_callback = lambda *_: True
     assert len(parser.parse_buffer(datagram) or []) == len(frames)
-    for (start, stop), (kind, _) in zip(bounds, spec, strict=True):
-        msgid = _any_message(kind, 0).get_msgId()  # type: ignore[attr-defined]
+    for start, stop, msgid in bounds:
         extra = crc_extra(msgid)
         assert extra is not None and frame_crc_ok(datagram, start, stop, extra)
         corrupt = bytearray(datagram)
@@ -246,10 +252,28 @@ def test_frames_are_split_where_pymavlink_finds_them_and_their_crc_checks(spec):
 def test_what_is_not_whole_frames_is_not_split() -> None:
     mav = unsigned_mav(3, 1)
     frame = pack(mav, mavlink2.MAVLink_heartbeat_message(2, 12, 129, 393216, 4, 3))
-    for data in (b"", frame[:-1], frame + frame[:5], b"\x00" + frame, bytes(range(40)),
+    for data in (b"", frame[:-1], frame + frame[:5], frame + frame[:9], b"\x00" + frame,
+                 bytes(range(40)),
                  b"\xfd\x09\x04" + frame[3:]):  # an incompat flag nobody knows
         assert split_frames(data) is None, data
-    assert split_frames(frame + frame) == [(0, len(frame)), (len(frame), 2 * len(frame))]
+    hb = mavlink2.MAVLINK_MSG_ID_HEARTBEAT
+    assert split_frames(frame + frame) == [(0, len(frame), hb), (len(frame), 2 * len(frame), hb)]
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.binary(max_size=80), st.integers(0, 60))
+def test_splitting_never_raises_and_never_splits_a_cut_frame(junk: bytes, cut: int) -> None:
+    mav = unsigned_mav(3, 1)
+    first = pack(mav, mavlink2.MAVLink_heartbeat_message(2, 12, 129, 393216, 4, 3))
+    datagram = first + pack(mav, mavlink2.MAVLink_local_position_ned_message(1, 1.0, 2.0, 3.0,
+                                                                             0, 0, 0))
+    cut %= len(datagram)
+    for data in (junk, datagram[:cut], datagram + junk, junk + datagram):
+        bounds = split_frames(data)
+        assert bounds is None or (bounds[0][0] == 0 and bounds[-1][1] == len(data))
+    # A cut leaves the first frame whole, or nothing.
+    want = [(0, len(first), mavlink2.MAVLINK_MSG_ID_HEARTBEAT)] if cut == len(first) else None
+    assert split_frames(datagram[:cut]) == want
 
 
 def test_crc_extra_is_the_dialects_and_unknown_ids_have_none() -> None:
