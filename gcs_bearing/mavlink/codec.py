@@ -149,10 +149,12 @@ def frame_source(data: bytes, start: int) -> tuple[int, int, int]:
     return data[start + 3], data[start + 4], data[start + 2]
 
 
-def crc_extra(msgid: int) -> int | None:
-    """The dialect's ``crc_extra`` of message ``msgid``; None for an id outside the dialect."""
-    cls = mavlink2.mavlink_map.get(msgid)
-    return None if cls is None else int(cls.crc_extra)
+_CRC_EXTRAS: Final[dict[int, int]] = {
+    int(msgid): int(cls.crc_extra) for msgid, cls in mavlink2.mavlink_map.items()}
+
+#: ``crc_extra(msgid)``: the dialect's ``crc_extra`` of message ``msgid``, None for an id
+#: outside the dialect (a dict lookup: it runs for every frame a link only CRC-checks).
+crc_extra: Final[Callable[[int], int | None]] = _CRC_EXTRAS.get
 
 
 def frame_crc_ok(data: bytes, start: int, stop: int, extra: int) -> bool:
