@@ -601,7 +601,7 @@ class FleetTransport:
 
 def run_event_loop(main: Coroutine[Any, Any, T]) -> T:
     """``asyncio.run(main)`` on uvloop when it is installed (a datagram costs ~4 µs there
-    against 25–50 µs on the default loop; PX4-FACTS.md), else on the default loop."""
+    against 25–50 µs on the default loop), else on the default loop."""
     try:
         import uvloop
     except ImportError:
