@@ -8,6 +8,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 from gcs_bearing.mavlink import autopilots
 from gcs_bearing.mavlink.autopilots import AckOutcome, Autopilot
 from gcs_bearing.mavlink.autopilots.px4 import (
+    COMMANDS,
     FORCE_DISARM,
     MODE_HOLD,
     MODE_LAND,
@@ -113,3 +114,28 @@ def test_the_registry_is_keyed_by_heartbeat_autopilot_and_falls_back_to_px4() ->
     sentinel = object()
     assert autopilots.for_heartbeat(mavlink2.MAV_AUTOPILOT_ARDUPILOTMEGA,
                                     default=sentinel) is sentinel  # type: ignore[arg-type]
+
+
+def test_vehicle_sim_models_exactly_the_commands_the_personality_names() -> None:
+    from vehicle_sim.px4 import Demand, Kinematics, Px4Vehicle
+
+    vehicle = Px4Vehicle(3, Kinematics.standalone(), Demand.standalone())
+    assert set(vehicle._commands) == COMMANDS
+    assert mavlink2.MAV_CMD_DO_REPOSITION not in COMMANDS  # answered UNSUPPORTED
+
+
+def test_every_command_the_link_sends_is_one_px4_answers() -> None:
+    from gcs_bearing.mavlink.link import VehicleLink
+
+    link = VehicleLink(3, 3)
+    vehicle = mavlink2.MAVLink(None, 3, 1)
+    link.receive_datagram(bytes(mavlink2.MAVLink_heartbeat_message(
+        2, 12, 0, MODE_HOLD, 3, 3).pack(vehicle)), 0.0)  # connected: the stream request
+    for k, ask in enumerate((link.arm, link.disarm, link.set_mode_offboard, link.set_mode_hold,
+                             link.land)):
+        ask(0.1 * k)
+    link.takeoff(float("nan"), 1.0)
+    parser = mavlink2.MAVLink(None, 255, 190)
+    sent = {m.command for d in link.datagrams_to_send() for m in parser.parse_buffer(d) or []
+            if m.get_type() == "COMMAND_LONG"}
+    assert len(sent) == 5 and sent <= COMMANDS

@@ -37,6 +37,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 from gcs_bearing.mavlink.autopilots.base import AckOutcome
 
 __all__ = [
+    "COMMANDS",
     "FORCE_DISARM",
     "MAV_AUTOPILOT_PX4",
     "MODES",
@@ -166,6 +167,22 @@ MODE_OFFBOARD: Final[int] = custom_mode(MainMode.OFFBOARD)  # 393216
 
 #: COMPONENT_ARM_DISARM param 2 that forces an arm or disarm.
 FORCE_DISARM: Final[int] = 21196
+
+#: The commands (MAVLink's ids) PX4 answers that the link sends and vehicle-sim models:
+#: arming, DO_SET_MODE, NAV_TAKEOFF (param 7 the altitude AMSL; NaN: MIS_TAKEOFF_ALT above
+#: home), NAV_LAND, NAV_RETURN_TO_LAUNCH, SET_MESSAGE_INTERVAL (param 1 the message id, param
+#: 2 µs, -1 off, 0 default; per link), REQUEST_MESSAGE (param 1 the message id, sent after
+#: the ACK) and REQUEST_AUTOPILOT_CAPABILITIES. Any other gets UNSUPPORTED.
+COMMANDS: Final[frozenset[int]] = frozenset({
+    mavlink2.MAV_CMD_COMPONENT_ARM_DISARM,
+    mavlink2.MAV_CMD_DO_SET_MODE,
+    mavlink2.MAV_CMD_NAV_TAKEOFF,
+    mavlink2.MAV_CMD_NAV_LAND,
+    mavlink2.MAV_CMD_NAV_RETURN_TO_LAUNCH,
+    mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL,
+    mavlink2.MAV_CMD_REQUEST_MESSAGE,
+    mavlink2.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES,
+})
 
 _CUSTOM: Final[int] = mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
 _ARMED: Final[int] = mavlink2.MAV_MODE_FLAG_SAFETY_ARMED
