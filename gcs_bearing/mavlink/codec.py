@@ -18,9 +18,8 @@ What is here:
   (vehicle-sim's telemetry streams);
 - :func:`decode_local_position`, :func:`decode_setpoint`: one whole LOCAL_POSITION_NED or
   SET_POSITION_TARGET_LOCAL_NED datagram decoded, or None for pymavlink to sort out;
-- :func:`split_frames`, :func:`frame_source`, :func:`crc_extra`, :func:`frame_crc_ok`: a
-  datagram's frames (where, which message, from whom) and a raw frame's CRC, for frames
-  nobody needs decoded.
+- :func:`split_frames`, :func:`crc_extra`, :func:`check_frame`: a datagram's frames (where,
+  which message) and a raw frame's CRC and sender, for frames nobody needs decoded.
 
 Only unsigned MAVLink 2 frames are packed or decoded here; a signed link goes through
 pymavlink, which signs and checks signatures. ``tests/unit/test_codec.py`` checks every
@@ -51,11 +50,10 @@ __all__ = [
     "SetpointFields",
     "SetpointFrames",
     "available",
+    "check_frame",
     "crc_extra",
     "decode_local_position",
     "decode_setpoint",
-    "frame_crc_ok",
-    "frame_source",
     "split_frames",
 ]
 
@@ -141,12 +139,6 @@ def split_frames(data: bytes) -> list[tuple[int, int, int]] | None:
     return out if out else None
 
 
-def frame_source(data: bytes, start: int) -> tuple[int, int, int]:
-    """``(sysid, compid, seq)`` of the frame at ``data[start]`` (MAVLink 1 or 2, as
-    :func:`split_frames` found it)."""
-    if data[start] == _V2:
-        return data[start + 5], data[start + 6], data[start + 4]
-    return data[start + 3], data[start + 4], data[start + 2]
 
 
 _CRC_EXTRAS: Final[dict[int, int]] = {
@@ -157,16 +149,23 @@ _CRC_EXTRAS: Final[dict[int, int]] = {
 crc_extra: Final[Callable[[int], int | None]] = _CRC_EXTRAS.get
 
 
-def frame_crc_ok(data: bytes, start: int, stop: int, extra: int) -> bool:
-    """Does the frame ``data[start:stop]`` (MAVLink 1 or 2, signed or not, as
-    :func:`split_frames` found it) carry the right CRC for a message with ``crc_extra``
-    ``extra``? A signature is not checked: that needs the key, and pymavlink."""
-    end = stop - 13 if data[start] == _V2 and data[start + 2] & _SIGNED else stop
+def check_frame(data: bytes, start: int, stop: int, extra: int) -> tuple[int, int, int] | None:
+    """``(sysid, compid, seq)`` of the frame ``data[start:stop]`` (MAVLink 1 or 2, signed or
+    not, as :func:`split_frames` found it) if it carries the right CRC for a message with
+    ``crc_extra`` ``extra``, else None. A signature is not checked: that needs the key, and
+    pymavlink."""
+    v2 = data[start] == _V2
+    end = stop - 13 if v2 and data[start + 2] & _SIGNED else stop
     got = data[end - 2] | (data[end - 1] << 8)
     crc = _mcrf4xx
     if crc is not None:
-        return got == crc(_EXTRA_BYTE[extra], crc(data[start + 1:end - 2], 0xFFFF))
-    return got == _crc(data[start + 1:end - 2], extra)  # pragma: no cover - without fastcrc
+        if got != crc(_EXTRA_BYTE[extra], crc(data[start + 1:end - 2], 0xFFFF)):
+            return None
+    elif got != _crc(data[start + 1:end - 2], extra):  # pragma: no cover - without fastcrc
+        return None
+    if v2:
+        return data[start + 5], data[start + 6], data[start + 4]
+    return data[start + 3], data[start + 4], data[start + 2]
 
 
 # --------------------------------------------------------------------------- packing

@@ -65,13 +65,7 @@ from gcs_bearing.fleet.telemetry import TelemetryTable
 from gcs_bearing.mavlink import autopilots
 from gcs_bearing.mavlink import codec as fastpath
 from gcs_bearing.mavlink.autopilots import AckOutcome, Autopilot
-from gcs_bearing.mavlink.codec import (
-    LocalPositionFields,
-    crc_extra,
-    frame_crc_ok,
-    frame_source,
-    split_frames,
-)
+from gcs_bearing.mavlink.codec import LocalPositionFields, check_frame, crc_extra, split_frames
 from gcs_bearing.mavlink.events import (
     RESULT_TIMEOUT,
     CommandAccepted,
@@ -570,10 +564,11 @@ class VehicleLink:
         if extra is None:
             counters.unknown_packets += 1
             return
-        if not frame_crc_ok(data, start, stop, extra):
+        source = check_frame(data, start, stop, extra)
+        if source is None:  # a CRC failure
             counters.bad_packets += 1
             return
-        src, comp, seq = frame_source(data, start)
+        src, comp, seq = source
         if src != self.sysid or comp != self.target_compid:
             counters.foreign_packets += 1
             return

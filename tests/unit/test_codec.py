@@ -15,10 +15,9 @@ from support.mav import KEY, pack, setpoint_frame, signed_mav, unsigned_mav
 from gcs_bearing.mavlink import codec as fastpath
 from gcs_bearing.mavlink.codec import (
     FastPacker,
+    check_frame,
     crc_extra,
     decode_setpoint,
-    frame_crc_ok,
-    frame_source,
     split_frames,
 )
 from gcs_bearing.mavlink.link import TYPE_MASK_POSITION, TYPE_MASK_VELOCITY
@@ -236,17 +235,19 @@ def test_frames_are_split_where_pymavlink_finds_them_and_their_crc_checks(spec):
     assert bounds is not None and [datagram[a:b] for a, b, _ in bounds] == frames
     assert [msgid for _, _, msgid in bounds] == [
         _any_message(kind, 0).get_msgId() for kind, _ in spec]  # type: ignore[attr-defined]
-    assert [frame_source(datagram, a) for a, _, _ in bounds] == sources
+    checked = []
     parser = mavlink2.MAVLink(None)
     parser.signing.secret_key = KEY  # so pymavlink accepts the signed frames it parses
     parser.signing.allow_unsigned_callback = lambda *_: True
     assert len(parser.parse_buffer(datagram) or []) == len(frames)
     for start, stop, msgid in bounds:
         extra = crc_extra(msgid)
-        assert extra is not None and frame_crc_ok(datagram, start, stop, extra)
+        assert extra is not None
+        checked.append(check_frame(datagram, start, stop, extra))
         corrupt = bytearray(datagram)
         corrupt[start + 4] ^= 0x01  # the sequence number: framing intact, CRC wrong
-        assert not frame_crc_ok(bytes(corrupt), start, stop, extra)
+        assert check_frame(bytes(corrupt), start, stop, extra) is None
+    assert checked == sources  # (sysid, compid, seq) of each frame, its CRC right
 
 
 def test_what_is_not_whole_frames_is_not_split() -> None:
