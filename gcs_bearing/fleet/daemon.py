@@ -40,22 +40,19 @@ from gcs_bearing.fleet.report import Summary
 from gcs_bearing.fleet.sequence import Coordinator, SequenceConfig
 from gcs_bearing.fleet.telemetry import TelemetryTable
 from gcs_bearing.fleet.views import FleetViews
-from gcs_bearing.mavlink.frames import enu_to_ned, ned_to_enu
-from gcs_bearing.mavlink.link import (
-    UNREAD_STREAMS,
+from gcs_bearing.mavlink.events import (
     CommandFailed,
     Event,
-    FleetSetpoints,
     LinkLost,
     LinkRestored,
-    NonFiniteSetpoint,
     PositionReceived,
     Rebooted,
     StatusChanged,
     StatusText,
-    VehicleLink,
     WrongSysid,
 )
+from gcs_bearing.mavlink.frames import enu_to_ned, ned_to_enu
+from gcs_bearing.mavlink.link import UNREAD_STREAMS, FleetSetpoints, NonFiniteSetpoint, VehicleLink
 from gcs_bearing.mavlink.signing import link_signing, mission_signing
 from gcs_bearing.mavlink.transport import FleetTransport, Wire, security_notice
 from gcs_bearing.mission.model import Mission

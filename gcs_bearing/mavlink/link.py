@@ -9,9 +9,14 @@ transport (``gcs_bearing.mavlink.transport``) feeds whole UDP datagrams to
 
 The codec is pymavlink's generated MAVLink 2 dialect (``common``), used only for
 ``parse_buffer`` on whole datagrams and ``pack``; pymavlink picks up ``fastcrc``
-for the X.25 checksum by itself (see :data:`FAST_CRC`).
+for the X.25 checksum by itself (see :data:`FAST_CRC`). The hot frames of an unsigned
+link (setpoints out, positions in) and the CRC of frames it has no handler for are
+framed by hand in ``gcs_bearing.mavlink.codec``. What the vehicle's modes and
+command answers mean comes from its autopilot personality
+(``gcs_bearing.mavlink.autopilots``, chosen by its HEARTBEAT; PX4 until one is heard).
+The link reports :mod:`gcs_bearing.mavlink.events`.
 
-What the session does (PX4-FACTS.md):
+What the session does:
 
 - sends a GCS HEARTBEAT (type GCS, autopilot INVALID) every ``heartbeat_period``;
 - on the first HEARTBEAT from ``(sysid, target_compid)`` emits :class:`Connected`
@@ -55,40 +60,49 @@ from typing import Any, Final
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
-from gcs_bearing.mavlink import codec as fastpath
 from gcs_bearing.fleet.safety import SequenceLoss
-from gcs_bearing.mavlink.signing import SignatureClock, SigningError, SigningKey, harden, rejection_kind
 from gcs_bearing.fleet.telemetry import TelemetryTable
+from gcs_bearing.mavlink import autopilots
+from gcs_bearing.mavlink import codec as fastpath
+from gcs_bearing.mavlink.autopilots import AckOutcome, Autopilot
+from gcs_bearing.mavlink.codec import LocalPositionFields, check_frame, crc_extra, split_frames
+from gcs_bearing.mavlink.events import (
+    RESULT_TIMEOUT,
+    CommandAccepted,
+    CommandFailed,
+    Connected,
+    Event,
+    LinkLost,
+    LinkRestored,
+    LocalPosition,
+    PositionReceived,
+    Rebooted,
+    SignatureRejected,
+    StatusChanged,
+    StatusText,
+    VehicleStatus,
+    WrongSysid,
+)
+from gcs_bearing.mavlink.signing import (
+    SignatureClock,
+    SigningError,
+    SigningKey,
+    harden,
+    rejection_kind,
+)
 
 __all__ = [
-    "UNREAD_STREAMS",
     "FAST_CRC",
     "MAV_FRAME_LOCAL_NED",
-    "RESULT_TIMEOUT",
-    "SIGNATURE_REJECTED_UNSIGNED",
     "TYPE_MASK_POSITION",
     "TYPE_MASK_VELOCITY",
-    "CommandAccepted",
-    "CommandFailed",
-    "Connected",
-    "Event",
+    "UNREAD_STREAMS",
     "FleetSetpoints",
+    "LinkConfigError",
     "LinkCounters",
-    "LinkLost",
-    "LinkRestored",
-    "LocalPosition",
     "NonFiniteSetpoint",
-    "PositionReceived",
-    "SignatureRejected",
-    "StatusChanged",
-    "Rebooted",
-    "StatusText",
     "VehicleLink",
-    "VehicleStatus",
-    "WrongSysid",
     "command_name",
-    "decode_px4_mode",
-    "px4_custom_mode",
     "result_name",
 ]
 
@@ -100,9 +114,7 @@ MAV_TYPE_GCS: Final = 6
 MAV_AUTOPILOT_INVALID: Final = 8
 MAV_STATE_ACTIVE: Final = 4
 MAV_MODE_FLAG_SAFETY_ARMED: Final = 128
-MAV_MODE_FLAG_CUSTOM_MODE_ENABLED: Final = 1
 MSG_ID_LOCAL_POSITION_NED: Final = 32
-FORCE_DISARM_MAGIC: Final = 21196.0
 
 # POSITION_TARGET_TYPEMASK bits: 1 2 4 ignore x y z, 8 16 32 ignore vx vy vz,
 # 64 128 256 ignore afx afy afz, 1024 ignore yaw, 2048 ignore yaw rate.
@@ -115,40 +127,6 @@ _IGNORE_YAW_RATE: Final = 0x800
 TYPE_MASK_VELOCITY: Final = _IGNORE_POS | _IGNORE_ACC | _IGNORE_YAW | _IGNORE_YAW_RATE
 #: Position-only setpoint: velocity, acceleration, yaw and yaw rate ignored (0xDF8).
 TYPE_MASK_POSITION: Final = _IGNORE_VEL | _IGNORE_ACC | _IGNORE_YAW | _IGNORE_YAW_RATE
-
-#: ``SignatureRejected.kind`` of a frame that carried no signature on a signed link.
-SIGNATURE_REJECTED_UNSIGNED: Final = "unsigned"
-
-#: ``CommandFailed.result`` when no COMMAND_ACK came after every attempt.
-RESULT_TIMEOUT: Final = -1
-_RESULT_IN_PROGRESS: Final = 5
-
-# PX4 main modes (custom_mode bits 16..23) and AUTO sub modes (bits 24..31).
-_PX4_MAIN = {1: "MANUAL", 2: "ALTCTL", 3: "POSCTL", 6: "OFFBOARD", 7: "STABILIZED"}
-_PX4_AUTO = {2: "TAKEOFF", 3: "HOLD", 4: "MISSION", 5: "RTL", 6: "LAND"}
-_PX4_MAIN_AUTO: Final = 4
-
-
-def px4_custom_mode(main: int, sub: int = 0) -> int:
-    """PX4's ``custom_mode``: ``(main << 16) | (sub << 24)``."""
-    return (main << 16) | (sub << 24)
-
-
-def decode_px4_mode(custom_mode: int) -> str:
-    """The flight mode name of a PX4 ``custom_mode``, or ``"UNKNOWN(<n>)"``.
-
-    >>> decode_px4_mode(393216), decode_px4_mode(50593792)
-    ('OFFBOARD', 'HOLD')
-    """
-    main = (custom_mode >> 16) & 0xFF
-    sub = (custom_mode >> 24) & 0xFF
-    if main == _PX4_MAIN_AUTO:
-        name = _PX4_AUTO.get(sub)
-    elif custom_mode & 0xFFFF == 0 and sub == 0:
-        name = _PX4_MAIN.get(main)
-    else:
-        name = None
-    return name if name is not None else f"UNKNOWN({custom_mode})"
 
 
 def command_name(command: int) -> str:
@@ -167,28 +145,7 @@ def result_name(result: int) -> str:
     return str(entry.name).removeprefix("MAV_RESULT_")
 
 
-# --------------------------------------------------------------------------- values
-
-
-@dataclass(frozen=True, slots=True)
-class LocalPosition:
-    """One LOCAL_POSITION_NED, stamped with the time it arrived (``now`` of the receive)."""
-
-    time_boot_ms: int
-    position_ned: tuple[float, float, float]  # m, NED
-    velocity_ned: tuple[float, float, float]  # m/s, NED
-    received_at: float  # s, the link's clock
-
-
-@dataclass(frozen=True, slots=True)
-class VehicleStatus:
-    """What the latest HEARTBEAT (and EXTENDED_SYS_STATE) said."""
-
-    custom_mode: int
-    mode: str  # see decode_px4_mode
-    armed: bool
-    system_status: int  # MAV_STATE
-    landed_state: int | None  # MAV_LANDED_STATE, None until EXTENDED_SYS_STATE arrives
+# --------------------------------------------------------------------------- counters
 
 
 @dataclass(slots=True)
@@ -213,88 +170,6 @@ class LinkCounters:
                 + self.invalid_values)
 
 
-# --------------------------------------------------------------------------- events
-
-
-@dataclass(frozen=True, slots=True)
-class Event:
-    """Base class of everything a link reports."""
-
-
-@dataclass(frozen=True, slots=True)
-class Connected(Event):
-    sysid: int
-    compid: int
-
-
-@dataclass(frozen=True, slots=True)
-class PositionReceived(Event):
-    position: LocalPosition
-
-
-@dataclass(frozen=True, slots=True)
-class StatusChanged(Event):
-    old: VehicleStatus | None
-    new: VehicleStatus
-
-
-@dataclass(frozen=True, slots=True)
-class CommandAccepted(Event):
-    command: int
-    name: str
-
-
-@dataclass(frozen=True, slots=True)
-class CommandFailed(Event):
-    command: int
-    name: str
-    result: int  # MAV_RESULT, or RESULT_TIMEOUT
-    result_name: str
-    message: str  # names the vehicle, the command and the result
-
-
-@dataclass(frozen=True, slots=True)
-class LinkLost(Event):
-    silent_for: float  # s since the vehicle was last heard
-
-
-@dataclass(frozen=True, slots=True)
-class LinkRestored(Event):
-    pass
-
-
-@dataclass(frozen=True, slots=True)
-class Rebooted(Event):
-    """The vehicle's clock went back by more than 10 s: it restarted (its OFFBOARD state is gone)."""
-
-    old_boot_ms: int
-    new_boot_ms: int
-
-
-@dataclass(frozen=True, slots=True)
-class StatusText(Event):
-    severity: int  # MAV_SEVERITY
-    text: str
-
-
-@dataclass(frozen=True, slots=True)
-class SignatureRejected(Event):
-    """Signing is on and frames without a valid signature were dropped.
-
-    Reported at the 1st, 10th, 100th, ... drop of each ``kind`` (``"unsigned"`` or
-    ``"bad_signature"``); ``total`` is the count so far. Every drop is counted in
-    :class:`LinkCounters` regardless.
-    """
-
-    kind: str
-    total: int
-
-
-@dataclass(frozen=True, slots=True)
-class WrongSysid(Event):
-    sysid: int  # a vehicle HEARTBEAT from this sysid arrived on this vehicle's endpoint
-
-
 class NonFiniteSetpoint(ValueError):
     """A setpoint with a NaN or infinite component; nothing was sent."""
 
@@ -315,39 +190,7 @@ _LPN_ID = mavlink2.MAVLINK_MSG_ID_LOCAL_POSITION_NED
 #: LOCAL_POSITION_NED, COMMAND_ACK, EXTENDED_SYS_STATE, STATUSTEXT); pass as ``quiet_streams``.
 UNREAD_STREAMS: Final = (mavlink2.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, mavlink2.MAVLINK_MSG_ID_ATTITUDE,
                          mavlink2.MAVLINK_MSG_ID_ATTITUDE_QUATERNION)
-_CRC_EXTRA_BYTES = [bytes((k,)) for k in range(256)]
 _F32_MAX: Final = float(np.finfo(np.float32).max)
-_MCRF4XX: Callable[[bytes, int], int] | None = mavlink2.mcrf4xx if FAST_CRC else None
-
-
-def _frames(data: bytes) -> list[tuple[int, int]] | None:
-    """``(start, stop)`` of each frame if whole MAVLink frames tile ``data`` exactly, else None.
-
-    MAVLink 2: 0xFD, len, incompat (only the signed bit known) -> 12 + len (+13 signed);
-    MAVLink 1: 0xFE, len -> 8 + len. Anything else (garbage, truncation) is None and goes
-    to the codec's robust byte parser.
-    """
-    n = len(data)
-    off = 0
-    out = []
-    while off < n:
-        if n - off < 8:
-            return None
-        magic = data[off]
-        if magic == 0xFD:
-            flags = data[off + 2]
-            if flags & 0xFE:
-                return None
-            stop = off + data[off + 1] + (25 if flags else 12)
-        elif magic == 0xFE:
-            stop = off + data[off + 1] + 8
-        else:
-            return None
-        if stop > n:
-            return None
-        out.append((off, stop))
-        off = stop
-    return out if out else None
 
 
 @dataclass(slots=True)
@@ -364,15 +207,60 @@ class VehicleLink:
 
     # Slots: a fleet tick reads a dozen of these per link, and 45 attributes are past what
     # CPython's shared-key instance dicts hold, so each link would carry a 1.6 kB hash table.
-    __slots__ = ("_connected", "_dispatch", "_epoch", "_events", "_ever_connected", "_fast_position",
-                 "_fast_setpoint", "_handled_ids", "_heartbeat", "_heartbeat_due", "_landed_state",
-                 "_lost", "_mav", "_now", "_out", "_pending", "_pos", "_quiet_queue", "_round_trip",
-                 "_round_trips", "_row", "_row_write", "_seq_at", "_seqs", "_setpoint", "_skim_unhandled", "_status", "_table",
-                 "_text_chunks", "_timesync_asked", "_timesync_due", "_wrong_sysids", "agent_id",
-                 "command_attempts", "command_timeout", "counters", "gcs_compid", "gcs_sysid",
-                 "heartbeat_period", "last_heard", "link_timeout", "position_events", "position_rate_hz",
-                 "phase", "quality", "quiet_streams", "signed", "signing_clock", "sysid", "target_compid",
-                 "timesync_period")
+    __slots__ = (
+        "_autopilot",
+        "_connected",
+        "_dispatch",
+        "_epoch",
+        "_events",
+        "_ever_connected",
+        "_fast_position",
+        "_fast_setpoint",
+        "_handled_ids",
+        "_heartbeat",
+        "_heartbeat_due",
+        "_landed_state",
+        "_lost",
+        "_mav",
+        "_now",
+        "_out",
+        "_pending",
+        "_pos",
+        "_quiet_queue",
+        "_round_trip",
+        "_round_trips",
+        "_row",
+        "_row_write",
+        "_seq_at",
+        "_seqs",
+        "_setpoint",
+        "_skim_unhandled",
+        "_status",
+        "_table",
+        "_text_chunks",
+        "_timesync_asked",
+        "_timesync_due",
+        "_wrong_sysids",
+        "agent_id",
+        "command_attempts",
+        "command_timeout",
+        "counters",
+        "gcs_compid",
+        "gcs_sysid",
+        "heartbeat_period",
+        "last_heard",
+        "link_timeout",
+        "phase",
+        "position_events",
+        "position_rate_hz",
+        "quality",
+        "quiet_streams",
+        "signed",
+        "signing_clock",
+        "sysid",
+        "target_compid",
+        "timesync_period",
+    )
 
     def __init__(
         self,
@@ -481,6 +369,8 @@ class VehicleLink:
         self._round_trip: float | None = None
         self._ever_connected = False
         self._lost = False
+        # Until the vehicle's HEARTBEAT names its flight stack, a PX4 is assumed.
+        self._autopilot: Autopilot = autopilots.DEFAULT
         self._landed_state: int | None = None
         self._pending: dict[int, _Pending] = {}
         self._wrong_sysids: set[int] = set()
@@ -501,7 +391,7 @@ class VehicleLink:
             0, sysid, target_compid, MAV_FRAME_LOCAL_NED, TYPE_MASK_VELOCITY,
             0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
         # Unsigned: the two hot messages skip the generic codec (gcs_bearing.mavlink.codec, checked
-        # byte for byte against pymavlink in tests/test_fastpath.py); signed links use pymavlink.
+        # byte for byte against pymavlink in tests/unit/test_codec.py); signed links use pymavlink.
         fast = self._skim_unhandled and not self.signed and fastpath.available()
         self._fast_setpoint = (fastpath.SetpointFrames(gcs_sysid, gcs_compid, sysid, target_compid,
                                                        MAV_FRAME_LOCAL_NED) if fast else None)
@@ -614,9 +504,9 @@ class VehicleLink:
             # counts what is wrong.
             fields = fastpath.decode_local_position(data)
             if fields is not None:
-                self._accept_position(fields, now, data[4])
+                self._accept_position(fields, now)
                 return self._take_events()
-        bounds = _frames(data)
+        bounds = split_frames(data)
         if bounds is None:
             self._receive_irregular(data, now)
         else:
@@ -628,19 +518,14 @@ class VehicleLink:
             decode = self._mav.decode
             skim = self._skim_unhandled
             handled = self._handled_ids
-            for start, stop in bounds:
-                v2 = data[start] == 0xFD
-                if v2:
-                    msgid = data[start + 7] | (data[start + 8] << 8) | (data[start + 9] << 16)
-                else:
-                    msgid = data[start + 5]
+            for start, stop, msgid in bounds:
                 if skim and msgid not in handled:
-                    self._skim(data, start, stop, v2, msgid, now)
+                    self._skim(data, start, stop, msgid, now)
                     continue
-                if msgid == _LPN_ID and v2 and self._fast_position:
+                if msgid == _LPN_ID and self._fast_position:
                     fields = fastpath.decode_local_position(data[start:stop])
                     if fields is not None:  # else pymavlink decodes it and counts what is wrong
-                        self._accept_position(fields, now, data[start + 4])
+                        self._accept_position(fields, now)
                         continue
                 try:
                     msg = decode(bytearray(data[start:stop]))
@@ -672,27 +557,18 @@ class VehicleLink:
         for msg in msgs or ():
             self._accept(msg, now)
 
-    def _skim(self, data: bytes, start: int, stop: int, v2: bool, msgid: int, now: float) -> None:
+    def _skim(self, data: bytes, start: int, stop: int, msgid: int, now: float) -> None:
         """Account for a frame we have no handler for, after checking its CRC."""
         counters = self.counters
-        cls = mavlink2.mavlink_map.get(msgid)
-        if cls is None:
+        extra = crc_extra(msgid)
+        if extra is None:
             counters.unknown_packets += 1
             return
-        crc_end = stop - 13 if v2 and data[start + 2] & 1 else stop
-        if _MCRF4XX is not None:  # the codec's own CRC function (fastcrc), without its wrapper
-            crc = _MCRF4XX(_CRC_EXTRA_BYTES[cls.crc_extra], _MCRF4XX(data[start + 1:crc_end - 2], 0xFFFF))
-        else:
-            acc = mavlink2.x25crc(data[start + 1:crc_end - 2])
-            acc.accumulate(_CRC_EXTRA_BYTES[cls.crc_extra])
-            crc = acc.crc
-        if crc != data[crc_end - 2] | (data[crc_end - 1] << 8):
+        source = check_frame(data, start, stop, extra)
+        if source is None:  # a CRC failure
             counters.bad_packets += 1
             return
-        if v2:
-            src, comp = data[start + 5], data[start + 6]
-        else:
-            src, comp = data[start + 3], data[start + 4]
+        src, comp, seq = source
         if src != self.sysid or comp != self.target_compid:
             counters.foreign_packets += 1
             return
@@ -700,7 +576,7 @@ class VehicleLink:
         self.last_heard = now
         if self._lost:
             self._restore(now)
-        self.quality.frame(data[start + 4] if v2 else data[start + 2], now)
+        self.quality.frame(seq, now)
         if self._table is not None:
             self._note_quality()
 
@@ -731,10 +607,10 @@ class VehicleLink:
         if handler is not None:
             handler(msg, now)
 
-    def _accept_position(self, fields: tuple[int, int, tuple[int, float, float, float, float, float, float]],
-                         now: float, seq: int = 0) -> None:
+    def _accept_position(self, fields: tuple[int, int, int, LocalPositionFields],
+                         now: float) -> None:
         """:meth:`_accept` for a LOCAL_POSITION_NED the fast path decoded."""
-        sysid, compid, values = fields
+        sysid, compid, seq, values = fields
         if sysid != self.sysid or compid != self.target_compid:
             self.counters.foreign_packets += 1
             return
@@ -840,19 +716,21 @@ class VehicleLink:
         return command in self._pending
 
     def arm(self, now: float) -> None:
-        self.send_command(mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, (1.0,), now)
+        self.send_command(mavlink2.MAV_CMD_COMPONENT_ARM_DISARM,
+                          self._autopilot.arm_command(True), now)
 
     def disarm(self, now: float, force: bool = False) -> None:
+        """Disarm; ``force`` with the autopilot's magic (PX4: 21196), which lands no one."""
         self.send_command(mavlink2.MAV_CMD_COMPONENT_ARM_DISARM,
-                          (0.0, FORCE_DISARM_MAGIC if force else 0.0), now)
+                          self._autopilot.arm_command(False, force), now)
 
     def set_mode_offboard(self, now: float) -> None:
-        """DO_SET_MODE (129, 6, 0), as MAVSDK's offboard start."""
-        self._set_mode(6, 0, now)
+        """DO_SET_MODE (129, 6, 0) on PX4, as MAVSDK's offboard start."""
+        self._set_mode("OFFBOARD", now)
 
     def set_mode_hold(self, now: float) -> None:
-        """DO_SET_MODE (129, 4, 3): AUTO.LOITER, PX4's Hold."""
-        self._set_mode(_PX4_MAIN_AUTO, 3, now)
+        """DO_SET_MODE (129, 4, 3) on PX4: AUTO.LOITER, its Hold."""
+        self._set_mode("HOLD", now)
 
     def takeoff(self, altitude: float, now: float) -> None:
         """NAV_TAKEOFF; ``altitude`` is param 7, metres **AMSL** as MAVLink defines it.
@@ -869,9 +747,11 @@ class VehicleLink:
         nan = math.nan
         self.send_command(mavlink2.MAV_CMD_NAV_LAND, (0.0, 0.0, 0.0, nan, nan, nan, nan), now)
 
-    def _set_mode(self, main: int, sub: int, now: float) -> None:
-        base = float(MAV_MODE_FLAG_SAFETY_ARMED | MAV_MODE_FLAG_CUSTOM_MODE_ENABLED)
-        self.send_command(mavlink2.MAV_CMD_DO_SET_MODE, (base, float(main), float(sub)), now)
+    def _set_mode(self, mode: str, now: float) -> None:
+        # The armed bit is always set (129): PX4 ignores it in DO_SET_MODE, arming is
+        # COMPONENT_ARM_DISARM's.
+        params = self._autopilot.mode_command(mode, armed=True)
+        self.send_command(mavlink2.MAV_CMD_DO_SET_MODE, params, now)
 
     def _transmit(self, pending: _Pending, now: float) -> None:
         p = pending.params
@@ -953,6 +833,7 @@ class VehicleLink:
     # ------------------------------------------------------------------ message handlers
 
     def _handle_message_HEARTBEAT(self, msg: Any, now: float) -> None:
+        self._autopilot = autopilots.for_heartbeat(msg.autopilot, self._autopilot)
         if not self._ever_connected:
             self._ever_connected = True
             self.connected = True
@@ -1002,11 +883,15 @@ class VehicleLink:
         if pending is None:
             return  # duplicate ACK of a retried command, or not ours
         result = msg.result
-        chained = msg.command == mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL and result != _RESULT_IN_PROGRESS
-        if result == mavlink2.MAV_RESULT_ACCEPTED:
+        outcome = self._autopilot.ack_outcome(msg.command, result)
+        chained = (msg.command == mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL
+                   and outcome is not AckOutcome.IN_PROGRESS)
+        if outcome is AckOutcome.ACCEPTED:
+            # PX4 acknowledges DO_SET_MODE twice (ACCEPTED, then the commander's result): the
+            # second finds nothing pending. The HEARTBEAT's mode is the confirmation.
             del self._pending[msg.command]
             self._events.append(CommandAccepted(msg.command, command_name(msg.command)))
-        elif result == _RESULT_IN_PROGRESS:
+        elif outcome is AckOutcome.IN_PROGRESS:
             # Stop resending; give the vehicle the whole retry budget once more to finish.
             pending.in_progress = True
             pending.deadline = now + self.command_timeout * self.command_attempts
@@ -1091,7 +976,8 @@ class VehicleLink:
         if (old is not None and old.custom_mode == custom_mode and old.armed == armed
                 and old.system_status == system_status and old.landed_state == landed_state):
             return
-        new = VehicleStatus(custom_mode, decode_px4_mode(custom_mode), armed, system_status, landed_state)
+        mode = self._autopilot.decode_mode(custom_mode)
+        new = VehicleStatus(custom_mode, mode, armed, system_status, landed_state)
         self.status = new
         self._events.append(StatusChanged(old, new))
 
@@ -1152,7 +1038,7 @@ class FleetSetpoints:
 
     ``set_velocity_ned(rows, v_ned, now)`` queues on ``links[rows[k]]`` exactly the frame
     ``links[rows[k]].set_velocity_ned(v_ned[k], now)`` would (same bytes, same sequence
-    numbers, same counters; tests/test_fastpath.py), but packs them with one
+    numbers, same counters; tests/integration/test_fastpath.py), but packs them with one
     :class:`fastpath.SetpointBatch` instead of one struct pack per vehicle. Links that
     cannot take the fast path (signed ones) are packed one by one by their own method.
 

@@ -46,7 +46,8 @@ from collections.abc import Callable, Coroutine, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any, Literal, TypeVar, cast
 
-from gcs_bearing.mavlink.link import Event, SignatureRejected, VehicleLink
+from gcs_bearing.mavlink.events import Event, SignatureRejected
+from gcs_bearing.mavlink.link import VehicleLink
 
 __all__ = ["AddressConflict", "Endpoint", "FleetTransport", "SocketError", "TransportCounters",
            "TransportError", "Wire", "run_event_loop", "security_notice"]
@@ -600,7 +601,7 @@ class FleetTransport:
 
 def run_event_loop(main: Coroutine[Any, Any, T]) -> T:
     """``asyncio.run(main)`` on uvloop when it is installed (a datagram costs ~4 µs there
-    against 25–50 µs on the default loop; PX4-FACTS.md), else on the default loop."""
+    against 25–50 µs on the default loop), else on the default loop."""
     try:
         import uvloop
     except ImportError:

@@ -37,10 +37,8 @@ from support.mav import (
     unsigned_mav,
 )
 
-from gcs_bearing.mavlink.link import (
-    SignatureRejected,
-    VehicleLink,
-)
+from gcs_bearing.mavlink.events import SignatureRejected
+from gcs_bearing.mavlink.link import VehicleLink
 from gcs_bearing.mavlink.signing import (
     UNITS_PER_SECOND,
     SigningError,
@@ -51,7 +49,7 @@ from gcs_bearing.mavlink.signing import (
 )
 from gcs_bearing.mavlink.transport import FleetTransport
 from gcs_bearing.mission.model import load_mission
-from vehicle_sim.px4.vehicle import MODE_HOLD, MODE_OFFBOARD
+from vehicle_sim.px4 import MODE_HOLD, MODE_OFFBOARD
 from vehicle_sim.testing import SimProcess, mission_dict, write_mission
 
 

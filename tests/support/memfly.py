@@ -23,8 +23,9 @@ from gcs_bearing.fleet.actions import (
 from gcs_bearing.fleet.daemon import telemetry_rate
 from gcs_bearing.fleet.sequence import Coordinator
 from gcs_bearing.fleet.views import VehicleView
+from gcs_bearing.mavlink.events import CommandFailed, WrongSysid
 from gcs_bearing.mavlink.frames import enu_to_ned, ned_to_enu
-from gcs_bearing.mavlink.link import CommandFailed, VehicleLink, WrongSysid
+from gcs_bearing.mavlink.link import VehicleLink
 from vehicle_sim.fleet import SimFleet
 
 

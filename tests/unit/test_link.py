@@ -3,7 +3,7 @@
 Time is an argument everywhere; nothing sleeps. ``MiniPx4`` below is a small
 pymavlink-made peer with PX4's rules that matter to the link (heartbeat,
 COMMAND_ACK, SET_MESSAGE_INTERVAL, OFFBOARD refused without a setpoint stream);
-the stub's full personality (vehicle_sim.px4.vehicle) is exercised in its own tests.
+the stub's full personality (vehicle_sim.px4) is exercised in its own tests.
 """
 
 from __future__ import annotations
@@ -20,27 +20,27 @@ from hypothesis import strategies as st
 from pymavlink.dialects.v20 import common as mavlink2
 from support.minipx4 import HOLD, OFFBOARD, MiniPx4
 
-from gcs_bearing.mavlink.frames import enu_to_ned, ned_to_enu
-from gcs_bearing.mavlink.link import (
-    FAST_CRC,
+from gcs_bearing.mavlink.events import (
     RESULT_TIMEOUT,
-    TYPE_MASK_POSITION,
-    TYPE_MASK_VELOCITY,
     CommandAccepted,
     CommandFailed,
     Connected,
     Event,
-    LinkConfigError,
     LinkLost,
     LinkRestored,
-    NonFiniteSetpoint,
     PositionReceived,
     StatusChanged,
     StatusText,
-    VehicleLink,
     WrongSysid,
-    decode_px4_mode,
-    px4_custom_mode,
+)
+from gcs_bearing.mavlink.frames import enu_to_ned, ned_to_enu
+from gcs_bearing.mavlink.link import (
+    FAST_CRC,
+    TYPE_MASK_POSITION,
+    TYPE_MASK_VELOCITY,
+    LinkConfigError,
+    NonFiniteSetpoint,
+    VehicleLink,
 )
 from gcs_bearing.mission.model import load_mission
 
@@ -461,18 +461,7 @@ def test_commanded_up_in_enu_climbs() -> None:
     np.testing.assert_allclose(end[:2], start[:2])
 
 
-# --------------------------------------------------------------------------- modes, config
-
-
-@pytest.mark.parametrize("custom_mode, name", [
-    (393216, "OFFBOARD"), (50593792, "HOLD"), (px4_custom_mode(4, 2), "TAKEOFF"),
-    (px4_custom_mode(4, 6), "LAND"), (px4_custom_mode(4, 5), "RTL"), (px4_custom_mode(4, 4), "MISSION"),
-    (px4_custom_mode(3), "POSCTL"), (px4_custom_mode(2), "ALTCTL"), (px4_custom_mode(1), "MANUAL"),
-    (px4_custom_mode(7), "STABILIZED"), (px4_custom_mode(4, 9), f"UNKNOWN({px4_custom_mode(4, 9)})"),
-    (0, "UNKNOWN(0)"), (px4_custom_mode(9), f"UNKNOWN({px4_custom_mode(9)})"),
-])
-def test_px4_custom_mode_is_decoded(custom_mode: int, name: str) -> None:
-    assert decode_px4_mode(custom_mode) == name
+# --------------------------------------------------------------------------- config
 
 
 @pytest.mark.parametrize("kwargs, field", [
