@@ -32,7 +32,7 @@ from typing import Literal
 import numpy as np
 import pymap3d
 
-from gcs_bearing.mission.model import CompiledVector, Mission, VectorExpression
+from gcs_bearing.mission.model import Mission
 from vehicle_sim.dynamics import Dynamics, DynamicsParams, PositionLimits, position_control
 from vehicle_sim.impair import ImpairmentSettings, LinkImpairment
 from vehicle_sim.px4.vehicle import Demand, Kinematics, Px4Vehicle, Signing
@@ -61,10 +61,6 @@ def stream_phase(k: int) -> float:
     stub's samples (py-spy) in that conversion.
     """
     return (k % STREAM_PHASE_GROUPS) / STREAM_PHASE_GROUPS
-
-
-def _compiled(vec: VectorExpression | None) -> CompiledVector | None:
-    return None if vec is None else vec.compiled()
 
 
 class SimFleet:
@@ -111,7 +107,7 @@ class SimFleet:
             physics_hz=sim.physics_hz, delay=sim.delay, dimension=mission.dimension,
         )
         self.dynamics = Dynamics(self.params, geo.ids, followers, p0,
-                                 drift=_compiled(sim.drift()), fault=_compiled(sim.actuator_fault()))
+                                 drift=sim.drift(), fault=sim.actuator_fault())
         self.t = 0.0  # physics clock (time of the last completed step)
         self._steps = 0
         # The autopilots' demands, one row per vehicle (Px4Vehicle writes through views).

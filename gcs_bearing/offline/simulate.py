@@ -35,8 +35,8 @@ Integrators (``method``):
 
 The forcing that does not depend on the current state (f_i(t) when it has no
 position in it, and φ_i(p_i(t − τ)) when τ > 0, whose argument is already in
-the history) is evaluated for a whole block of fixed steps at once. The mission's
-expressions run as their compiled closures (:meth:`VectorExpression.compiled`).
+the history) is evaluated for a whole block of fixed steps at once. Each call of the
+mission's expressions (:class:`VectorExpression`) covers every follower of every run.
 
 Outputs are sampled on a fixed grid (``sample`` s, default 0.01), not every step.
 ``min_distance`` is the smallest pair distance *at the samples*.
@@ -59,7 +59,7 @@ import numpy as np
 from scipy.integrate import solve_ivp  # type: ignore[import-untyped]
 
 from gcs_bearing.control import formation
-from gcs_bearing.mission.model import CompiledVector, Mission, VectorExpression
+from gcs_bearing.mission.model import Mission, VectorExpression
 from gcs_bearing.control.laws import Law, make_law, saturate
 
 __all__ = ["SimResult", "SimulationError", "random_starts", "simulate", "summary"]
@@ -118,8 +118,8 @@ class _Plant:
     head: np.ndarray  # (E,) agent index of the sensed end j
     beta_star: np.ndarray  # (E, d)
     ids: np.ndarray  # (N_f,) follower agent ids, float (for i in expressions)
-    drift: CompiledVector | None  # φ_i
-    fault: CompiledVector | None  # f_i
+    drift: VectorExpression | None  # φ_i
+    fault: VectorExpression | None  # f_i
     law: Law
     max_speed: float | None
     edge_to_owner: np.ndarray  # (N_f, E) one-hot: Σ_{j ∈ N_i} as a matrix product
@@ -223,10 +223,6 @@ class _Plant:
         return out
 
 
-def _fast(vec: VectorExpression | None) -> CompiledVector | None:
-    return None if vec is None else vec.compiled()
-
-
 def _plant(mission: Mission, law: str | None, gain: float | None,
            max_speed: float | None | Literal["mission"]) -> _Plant:
     geo = mission.geometry()
@@ -259,8 +255,8 @@ def _plant(mission: Mission, law: str | None, gain: float | None,
         head=np.asarray(pairs[:, 1], dtype=np.intp),
         beta_star=beta_star,
         ids=np.asarray(geo.ids[geo.n_leaders:], dtype=float),
-        drift=_fast(mission.simulation.drift()),
-        fault=_fast(mission.simulation.actuator_fault()),
+        drift=mission.simulation.drift(),
+        fault=mission.simulation.actuator_fault(),
         law=make_law(mission.protocol, law=law, gain=gain),
         max_speed=limit,
     )

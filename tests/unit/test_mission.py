@@ -3,12 +3,18 @@
 from __future__ import annotations
 
 from pathlib import Path
+from unittest import mock
 
 import numpy as np
 import pytest
 import yaml
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from simpleeval import SimpleEval
+from support.expressions import simpleeval_value, simpleeval_vector
 
-from gcs_bearing.mission.model import MissionError, load_mission
+from gcs_bearing.mission.expressions import AGENT_NAMES
+from gcs_bearing.mission.model import Expression, MissionError, VectorExpression, load_mission
 
 CONFIGS = Path(__file__).resolve().parents[2] / "configs"
 
@@ -213,31 +219,56 @@ def _config_vectors():
 
 
 @pytest.mark.parametrize("vec", _config_vectors())
-def test_compiled_expressions_agree_with_the_reference_evaluator(vec):
-    fast = vec.compiled()
+def test_the_missions_expressions_agree_with_the_reference_evaluator(vec):
     rng = np.random.default_rng(3)
     ids = np.array([3.0, 4.0, 7.0])
     for t in (0.0, 0.37, 12.5):
         p = rng.uniform(-5, 5, size=(2, 3, vec.dimension))  # a batch of two runs
-        np.testing.assert_allclose(fast(t, ids, p), vec(t, ids, p), rtol=1e-13, atol=1e-13)
+        np.testing.assert_allclose(vec(t, ids, p), simpleeval_vector(vec, t, ids, p), rtol=1e-13, atol=1e-13)
+        np.testing.assert_array_equal(vec(t, ids, p), simpleeval_vector(vec, t, ids, p))
 
 
-def test_compiled_expressions_cover_every_operator_and_function():
-    from gcs_bearing.mission.model import AGENT_NAMES, Expression, VectorExpression
-
+def test_expressions_cover_every_operator_and_function():
     texts = ["-px + 2*py - pz/3 % 2", "sqrt(abs(px*py)) + max(px, 1) - min(py, 0)", "atan2(py, px) + exp(-t**2)",
              "sin(i)*cos(t) + tan(0.1) + asin(0.5) + acos(0.5) + atan(px) + sinh(0.1) + cosh(0.2) + tanh(py)",
              "log(1 + abs(px)) + sign(py) + e + pi + (+t)"]
     vec = VectorExpression(tuple(Expression.parse(c, AGENT_NAMES) for c in texts))
-    p = np.random.default_rng(0).uniform(-3, 3, size=(4, 3))
     ids = np.arange(4.0)
-    np.testing.assert_allclose(vec.compiled()(1.7, ids, p), vec(1.7, ids, p), rtol=1e-13, atol=1e-13)
+    for d in (3, 2):  # in 2D, pz is zero
+        p = np.random.default_rng(0).uniform(-3, 3, size=(4, d))
+        reference = simpleeval_vector(vec, 1.7, ids, p)
+        np.testing.assert_allclose(vec(1.7, ids, p), reference, rtol=1e-13, atol=1e-13)
+        np.testing.assert_array_equal(vec(1.7, ids, p), reference)
 
 
-# --------------------------------------------------------------------------- compiled expressions
+def test_a_vector_expression_broadcasts_times_against_runs_and_knows_what_it_reads():
+    drift = VectorExpression(tuple(Expression.parse(c, AGENT_NAMES) for c in ["t*px", "i + 0*t"]))
+    fault = VectorExpression(tuple(Expression.parse(c, AGENT_NAMES) for c in ["cos(t)", "sin(t)"]))
+    assert drift.uses_position and not fault.uses_position
+    assert drift.dimension == 2
+    ids = np.array([3.0, 4.0])
+    p = np.arange(12.0).reshape(3, 2, 2)  # three runs of two agents
+    times = np.array([0.0, 1.0, 2.0])[:, None]
+    out = drift(times, ids, p)
+    assert out.shape == (3, 2, 2)
+    np.testing.assert_array_equal(out[..., 0], times * p[..., 0])
+    np.testing.assert_array_equal(out[..., 1], np.broadcast_to(ids, (3, 2)))
+    np.testing.assert_array_equal(out, simpleeval_vector(drift, times, ids, p))
+    np.testing.assert_array_equal(fault(0.5, ids, p)[..., 0], np.full((3, 2), np.cos(0.5)))
 
-from hypothesis import given, settings  # noqa: E402
-from hypothesis import strategies as st  # noqa: E402
+
+def test_a_bound_at_one_time_is_a_number_and_over_times_an_array():
+    bound = Expression.parse("1 + t/(t+1)")
+    assert bound(1.0).shape == () and float(bound(1.0)) == 1.5
+    assert float(bound(1)) == 1.5  # an integer time computes in floating point too
+    times = np.linspace(0, 9, 4)
+    np.testing.assert_array_equal(bound(times), simpleeval_value(bound, times))
+    constant = Expression.parse(2)
+    assert constant.text == "2.0" and constant.variables == frozenset()
+    np.testing.assert_array_equal(constant(times), np.full(4, 2.0))
+
+
+# --------------------------------------------------------------------------- the evaluator against simpleeval
 
 _LEAVES = st.one_of(st.sampled_from(["t", "i", "px", "py", "pz", "pi", "e"]),
                     st.integers(0, 12).map(str), st.floats(-20, 20, allow_nan=False).map(repr))
@@ -256,28 +287,40 @@ def _expressions() -> st.SearchStrategy[str]:
 
 @settings(max_examples=200, deadline=None)
 @given(text=_expressions(), t=st.floats(0, 100))
-def test_a_compiled_expression_computes_exactly_what_simpleeval_does(text, t):
-    from gcs_bearing.mission.model import AGENT_NAMES, Expression
-
+def test_an_expression_computes_exactly_what_simpleeval_does(text, t):
     try:
         expr = Expression.parse(text, AGENT_NAMES)
     except ValueError:
-        return  # refused (e.g. it cannot be evaluated): nothing is compiled then either
-    assert expr._code is not None, text
-    names = {"t": t, "i": np.array([1.0, 2.0, 7.0]), "px": np.array([0.5, -3.0, 40.0]),
-             "py": np.array([1.0, 0.0, -1.0]), "pz": np.array([10.0, 10.0, 0.0])}
-    with np.errstate(all="ignore"):
-        compiled = np.asarray(expr._eval(dict(names)), dtype=float)
-        walked = np.asarray(expr._simple_eval(dict(names)), dtype=float)
-    np.testing.assert_array_equal(compiled, walked)  # NaN where NaN, bit for bit elsewhere
+        return  # refused (e.g. it cannot be evaluated): nothing is built then either
+    agents = {"i": np.array([1.0, 2.0, 7.0]), "px": np.array([0.5, -3.0, 40.0]),
+              "py": np.array([1.0, 0.0, -1.0]), "pz": np.array([10.0, 10.0, 0.0])}
+    with mock.patch.object(SimpleEval, "_eval", side_effect=AssertionError("simpleeval walked the tree")):
+        value = expr(t, **agents)  # the closures alone: simpleeval only validated it
+    walked = simpleeval_value(expr, t, **agents)
+    np.testing.assert_array_equal(value, walked)  # NaN where NaN, bit for bit elsewhere
 
 
-def test_an_expression_that_would_call_with_keywords_is_not_compiled():
-    import ast
+def test_calls_with_keywords_or_unpacking_and_attributes_are_refused():
+    with pytest.raises(ValueError, match="keyword arguments are not allowed"):
+        Expression.parse("sin(px, out=px)", AGENT_NAMES)
+    with pytest.raises(ValueError, match="keyword arguments are not allowed"):
+        Expression.parse("sin(t, out=t)")
+    with pytest.raises(ValueError, match="cannot be evaluated: .*Starred"):
+        Expression.parse("sin(*t)")
+    with pytest.raises(ValueError, match="attribute access 't.real' is not allowed"):
+        Expression.parse("t.real")
+    assert float(Expression.parse("1 + t/(t+1)")(1.0)) == 1.5
 
-    from gcs_bearing.mission.model import Expression, _compiled
 
-    assert _compiled(ast.parse("sin(t, out=t)", mode="eval")) is None
-    assert _compiled(ast.parse("sin(*t)", mode="eval")) is None
-    assert _compiled(ast.parse("t.real", mode="eval")) is None
-    assert Expression.parse("1 + t/(t+1)")._code is not None
+@pytest.mark.parametrize(("text", "reason"), [
+    ("sin", "function 'sin' is not called"),  # a function is not a value
+    ("sin + 1", "function 'sin' is not called"),
+    ("f'{t}'", "cannot be evaluated: Sorry, JoinedStr is not available"),  # no strings, even formatted
+    ("atan2(t)", "cannot be evaluated: arctan2() takes from 2 to 3 positional arguments"),
+    ("atan2(t) * q", "unknown name 'q'"),  # a refusal naming the culprit wins over "cannot be evaluated"
+    ("-" * 900 + "t", "cannot be evaluated: maximum recursion depth"),
+])
+def test_what_simpleeval_refuses_is_refused_with_a_reason(text, reason):
+    with pytest.raises(ValueError) as exc:
+        Expression.parse(text)
+    assert reason in str(exc.value)

@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from support.expressions import simpleeval_vector
 
 from gcs_bearing.control import formation
 from gcs_bearing.control import laws as protocols
@@ -204,7 +205,7 @@ def test_a_delay_stalls_the_drift_at_its_start_value_until_tau():
     assert r.p[0, -1, 2, 0] > 2.0 + 0.2 * 1.0  # after τ the drift sees the moved follower
 
 
-def test_compiled_expressions_give_the_missions_own_values():
+def test_the_simulators_expressions_give_simpleevals_values():
     rng = np.random.default_rng(8)
     for name in ("case1", "case2", "case3", "case3-sweep"):
         m = mission(name)
@@ -212,7 +213,9 @@ def test_compiled_expressions_give_the_missions_own_values():
         p = rng.normal(scale=5.0, size=(3, len(ids), m.dimension))
         for vec in (m.simulation.drift(), m.simulation.actuator_fault()):
             for t in (0.0, 1.7, np.linspace(0, 9, 3)[:, None]):
-                np.testing.assert_allclose(vec.compiled()(t, ids, p), vec(t, ids, p), rtol=1e-14, atol=0)
+                reference = simpleeval_vector(vec, t, ids, p)
+                np.testing.assert_allclose(vec(t, ids, p), reference, rtol=1e-14, atol=0)
+                np.testing.assert_array_equal(vec(t, ids, p), reference)
 
 
 def test_random_starts_put_followers_in_the_box_and_leaders_on_target():
