@@ -51,7 +51,7 @@ from swarm import swarm_mission  # noqa: E402
 from gcs_bearing.control import formation  # noqa: E402
 from gcs_bearing.bus.agent import BusControllers  # noqa: E402
 from gcs_bearing.fleet.sequence import follower_bearings  # noqa: E402
-from gcs_bearing.mission.model import parse_mission  # noqa: E402
+from gcs_bearing.mission import parse_mission  # noqa: E402
 
 
 def free_port() -> int:

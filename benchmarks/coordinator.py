@@ -38,7 +38,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from swarm import swarm_mission
 
 from gcs_bearing.fleet.sequence import Daemon, SequenceConfig
-from gcs_bearing.mission.model import load_mission
+from gcs_bearing.mission import load_mission
 
 BIN = Path(sys.executable).parent
 

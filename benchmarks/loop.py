@@ -148,7 +148,7 @@ def coordinator_child(mission_path: str, out: str, warmup: float, seconds: float
     several coordinators sharing the fleet (``--coordinators K``)."""
     from gcs_bearing.bus.agent import BusControllers
     from gcs_bearing.fleet.sequence import Daemon, SequenceConfig
-    from gcs_bearing.mission.model import load_mission
+    from gcs_bearing.mission import load_mission
     from gcs_bearing.fleet.peers import parse_owned
 
     loop_kind = _use_uvloop()
@@ -271,7 +271,7 @@ def mavsdk_child(mission_path: str, out: str, warmup: float, seconds: float, sim
     from mavsdk.asyncio.plugins.offboard import OffboardAsync, VelocityNedYaw
     from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 
-    from gcs_bearing.mission.model import load_mission
+    from gcs_bearing.mission import load_mission
 
     mission = load_mission(mission_path)
     rate = float(mission.control.rate_hz)

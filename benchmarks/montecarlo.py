@@ -28,7 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
-from gcs_bearing.mission.model import load_mission
+from gcs_bearing.mission import load_mission
 from gcs_bearing.offline.simulate import random_starts, simulate, summary
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -29,7 +29,7 @@ import numpy as np
 
 from gcs_bearing.control import formation as F
 from gcs_bearing.control import sampled
-from gcs_bearing.mission.model import Mission, load_mission
+from gcs_bearing.mission import Mission, load_mission
 from gcs_bearing.control.laws import make_law
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -43,7 +43,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from swarm import swarm_mission
 
 from gcs_bearing.fleet.sequence import Daemon, Phase, SequenceConfig
-from gcs_bearing.mission.model import load_mission
+from gcs_bearing.mission import load_mission
 from vehicle_sim.testing import free_port_block
 
 BIN = Path(sys.executable).parent

@@ -36,7 +36,7 @@ from gcs_bearing.bus.agent import BusControllers
 from gcs_bearing.fleet.sequence import Daemon, Phase
 from gcs_bearing.mavlink.frames import enu_to_ned
 from gcs_bearing.mavlink.link import LocalPosition, VehicleStatus
-from gcs_bearing.mission.model import load_mission
+from gcs_bearing.mission import load_mission
 
 
 def main() -> None:

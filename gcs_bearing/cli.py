@@ -15,7 +15,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import typer
 
-from gcs_bearing.mission.model import Mission, MissionError, Protocol, load_mission
+from gcs_bearing.mission import Mission, MissionError, Protocol, load_mission
 
 if TYPE_CHECKING:
     from gcs_bearing.offline.checks import CheckReport

@@ -32,7 +32,7 @@ from typing import Literal
 import numpy as np
 import pymap3d
 
-from gcs_bearing.mission.model import Mission
+from gcs_bearing.mission import Mission
 from vehicle_sim.dynamics import Dynamics, DynamicsParams, PositionLimits, position_control
 from vehicle_sim.impair import ImpairmentSettings, LinkImpairment
 from vehicle_sim.px4.vehicle import Demand, Kinematics, Px4Vehicle, Signing

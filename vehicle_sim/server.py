@@ -27,7 +27,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
-from gcs_bearing.mission.model import Mission, MissionError, load_mission
+from gcs_bearing.mission import Mission, MissionError, load_mission
 from gcs_bearing.mavlink.signing import ClockGroup, mission_signing, vehicle_stream
 from vehicle_sim.fleet import SimFleet
 from vehicle_sim.impair import ImpairmentSettings

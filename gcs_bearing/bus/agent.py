@@ -51,7 +51,7 @@ from gcs_bearing.fleet.sequence import (
     FollowerController,
     make_controllers,
 )
-from gcs_bearing.mission.model import Mission
+from gcs_bearing.mission import Mission
 
 __all__ = ["AgentDispatch", "AgentGroup", "StaleBearing", "BatchedControllers", "BusControllers", "AgentNotReady", "run_agent",
            "STATUS_PERIOD"]

@@ -35,7 +35,7 @@ from typing import Any
 import numpy as np
 import zenoh
 
-from gcs_bearing.mission.model import Bus
+from gcs_bearing.mission import Bus
 
 __all__ = [
     "SCHEMA_VERSION",

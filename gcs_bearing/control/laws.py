@@ -28,7 +28,7 @@ from typing import TYPE_CHECKING, Final
 import numpy as np
 
 if TYPE_CHECKING:  # mission imports pydantic; keep this module importable without it at runtime
-    from gcs_bearing.mission.model import Protocol
+    from gcs_bearing.mission import Protocol
 
 __all__ = [
     "LAWS",

@@ -27,7 +27,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from gcs_bearing.control import formation
-from gcs_bearing.mission.model import Geometry
+from gcs_bearing.mission import Geometry
 
 __all__ = ["BearingSensor", "Bearings", "SensorError"]
 

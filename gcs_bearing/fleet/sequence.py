@@ -59,7 +59,7 @@ from gcs_bearing.mavlink.link import (
     VehicleLink,
     WrongSysid,
 )
-from gcs_bearing.mission.model import Mission
+from gcs_bearing.mission import Mission
 from gcs_bearing.fleet.peers import PeerBus, PeerVehicles
 from gcs_bearing.control.predict import CommandHistory, horizon_steps, predict
 from gcs_bearing.control.laws import Law, make_law, saturate

@@ -1,1 +1,55 @@
-"""mission."""
+"""The mission: one YAML file that says what a team flies and how.
+
+A mission names the formation (agents, their targets and the sensing graph), the law
+the followers fly, the coordinator's loop, the simulator's truth, the links to the
+vehicles, the bus and the safety limits. It is validated once, when it is loaded;
+everything downstream receives the frozen :class:`Mission`.
+
+- :mod:`~gcs_bearing.mission.load`: :func:`load_mission` / :func:`parse_mission`, and
+  :class:`MissionError`, the refusal that names the file, the field and the reason;
+- :mod:`~gcs_bearing.mission.model`: the sections as pydantic models, :class:`Mission`
+  and the arrays it derives (:class:`Geometry`);
+- :mod:`~gcs_bearing.mission.expressions`: the formulas in a mission, R(t)/Q(t)
+  (:class:`Expression`) and φ_i, f_i (:class:`VectorExpression`);
+- :mod:`~gcs_bearing.mission.reference`: the field reference in the README, generated
+  from the models.
+"""
+
+from gcs_bearing.mission.expressions import Expression, VectorExpression
+from gcs_bearing.mission.load import MissionError, load_mission, parse_mission
+from gcs_bearing.mission.model import (
+    Agent,
+    Bus,
+    Control,
+    Geometry,
+    Impairments,
+    Mission,
+    Protocol,
+    Safety,
+    Simulation,
+    VehicleEntry,
+    Vehicles,
+    ZenohConfig,
+    parse_connection,
+)
+
+__all__ = [
+    "Agent",
+    "Bus",
+    "Control",
+    "Expression",
+    "Geometry",
+    "Impairments",
+    "Mission",
+    "MissionError",
+    "Protocol",
+    "Safety",
+    "Simulation",
+    "VectorExpression",
+    "VehicleEntry",
+    "Vehicles",
+    "ZenohConfig",
+    "load_mission",
+    "parse_connection",
+    "parse_mission",
+]

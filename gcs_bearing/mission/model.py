@@ -1,71 +1,63 @@
-"""The mission file: pydantic models, YAML loading, validation and expressions.
+"""The mission's sections as pydantic models, and the arrays a mission derives.
 
-A mission is validated once, at the edge; everything downstream receives a
-:class:`Mission` (pydantic, frozen) or the frozen arrays it derives
-(:meth:`Mission.geometry`). Every refusal is a :class:`MissionError` that names
-the file, the field path and the reason.
+:class:`Mission` is a whole mission file once validated (pydantic, frozen): the formation
+(``agents``, ``edges``), the law the followers fly (:class:`Protocol`), the coordinator's
+sampled loop (:class:`Control`), the simulator's truth (:class:`Simulation`), where each
+vehicle is reached (:class:`Vehicles`), the zenoh bus (:class:`Bus`) and the limits the
+coordinator enforces (:class:`Safety`). Validators that look across fields raise
+:class:`FieldError` with the field's path; loading a file (:mod:`gcs_bearing.mission.load`)
+turns it into a ``MissionError`` naming the file.
 
 Coordinates are the paper's ``x, y, z`` in metres with z up (ENU). Agent ids
 are the paper's labels; leaders are listed first. Arrays derived here use the
 agents' order in the file: ``(N, d)`` for positions, ``(M, 2)`` for edges as
-zero-based agent indices.
+zero-based agent indices (:class:`Geometry`, from :meth:`Mission.geometry`).
 
 Expressions (``protocol.bound``, ``simulation.nonlinearity``/``fault``) are
-:class:`~gcs_bearing.mission.expressions.Expression` objects, validated when the
-file is.
+:class:`~gcs_bearing.mission.expressions.Expression` objects, validated with the field.
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Annotated, Any, Literal
 
 import numpy as np
-import yaml
-from pydantic import (
-    BaseModel,
-    ConfigDict,
-    Field,
-    ValidationError,
-    field_validator,
-    model_validator,
-)
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 from gcs_bearing.control import formation
 from gcs_bearing.mission.expressions import AGENT_NAMES, TIME_NAMES, Expression, VectorExpression
 
 __all__ = [
-    "MissionError",
-    "Expression",
-    "VectorExpression",
     "Agent",
-    "Protocol",
+    "Bus",
     "Control",
-    "Simulation",
+    "FieldError",
+    "Geometry",
     "Impairments",
+    "Mission",
+    "Protocol",
+    "Safety",
+    "Simulation",
     "VehicleEntry",
     "Vehicles",
     "ZenohConfig",
-    "Bus",
-    "Safety",
-    "Mission",
-    "Geometry",
-    "load_mission",
-    "parse_mission",
+    "parse_connection",
 ]
 
 
-class MissionError(ValueError):
-    """A mission file was refused. ``str()`` is ``"<file>: <field>: <reason>"``."""
+class FieldError(ValueError):
+    """A refusal raised inside the models' validators: ``field`` (a dotted path) and ``reason``.
 
-    def __init__(self, source: str, field: str, reason: str) -> None:
-        self.source = source
+    :func:`~gcs_bearing.mission.load.parse_mission` turns it into a :class:`MissionError`
+    naming the file.
+    """
+
+    def __init__(self, field: str, reason: str) -> None:
         self.field = field
         self.reason = reason
-        where = f"{source}: {field}" if field else source
-        super().__init__(f"{where}: {reason}")
+        super().__init__(reason)
 
 
 def _expression(names: tuple[str, ...]) -> Any:
@@ -354,63 +346,63 @@ class Mission(BaseModel):
     def _check_structure(self) -> Mission:
         d = self.dimension
         if d == 2 and self.altitude is None:
-            raise _FieldError("altitude", "dimension 2 needs an altitude (m up)")
+            raise FieldError("altitude", "dimension 2 needs an altitude (m up)")
         if d == 3 and self.altitude is not None:
-            raise _FieldError("altitude", "only dimension 2 missions take an altitude")
+            raise FieldError("altitude", "only dimension 2 missions take an altitude")
         if len(self.agents) < 2:
-            raise _FieldError("agents", "a formation needs at least two agents")
+            raise FieldError("agents", "a formation needs at least two agents")
         seen: dict[int, int] = {}
         for k, a in enumerate(self.agents):
             if a.id in seen:
-                raise _FieldError(f"agents.{k}.id", f"duplicate agent id {a.id} (also agents.{seen[a.id]})")
+                raise FieldError(f"agents.{k}.id", f"duplicate agent id {a.id} (also agents.{seen[a.id]})")
             seen[a.id] = k
             if len(a.target) != d:
-                raise _FieldError(f"agents.{k}.target", f"agent {a.id}: expected {d} coordinates, got {len(a.target)}")
+                raise FieldError(f"agents.{k}.target", f"agent {a.id}: expected {d} coordinates, got {len(a.target)}")
             if a.initial is not None and len(a.initial) != d:
-                raise _FieldError(f"agents.{k}.initial", f"agent {a.id}: expected {d} coordinates, got {len(a.initial)}")
+                raise FieldError(f"agents.{k}.initial", f"agent {a.id}: expected {d} coordinates, got {len(a.initial)}")
             if a.role == "follower" and a.initial is None:
-                raise _FieldError(f"agents.{k}.initial", f"follower {a.id} needs an initial position")
+                raise FieldError(f"agents.{k}.initial", f"follower {a.id} needs an initial position")
         roles = [a.role for a in self.agents]
         if "leader" not in roles:
-            raise _FieldError("agents", "at least one leader is needed (Lemma 1)")
+            raise FieldError("agents", "at least one leader is needed (Lemma 1)")
         if "follower" not in roles:
-            raise _FieldError("agents", "at least one follower is needed")
+            raise FieldError("agents", "at least one follower is needed")
         first_follower = roles.index("follower")
         if "leader" in roles[first_follower:]:
             k = first_follower + roles[first_follower:].index("leader")
-            raise _FieldError(f"agents.{k}.role",
+            raise FieldError(f"agents.{k}.role",
                               f"leader {self.agents[k].id} is listed after follower "
                               f"{self.agents[first_follower].id}; list leaders first, as in the paper")
         pairs: set[frozenset[int]] = set()
         for k, (i, j) in enumerate(self.edges):
             for end in (i, j):
                 if end not in seen:
-                    raise _FieldError(f"edges.{k}", f"edge [{i}, {j}] names unknown agent {end}")
+                    raise FieldError(f"edges.{k}", f"edge [{i}, {j}] names unknown agent {end}")
             if i == j:
-                raise _FieldError(f"edges.{k}", f"edge [{i}, {j}] is a self-loop")
+                raise FieldError(f"edges.{k}", f"edge [{i}, {j}] is a self-loop")
             key = frozenset((i, j))
             if key in pairs:
-                raise _FieldError(f"edges.{k}", f"edge [{i}, {j}] is listed twice (the graph is undirected)")
+                raise FieldError(f"edges.{k}", f"edge [{i}, {j}] is listed twice (the graph is undirected)")
             pairs.add(key)
         if not self.edges:
-            raise _FieldError("edges", "the sensing graph has no edges")
+            raise FieldError("edges", "the sensing graph has no edges")
         targets = np.array([a.target for a in self.agents], dtype=float)
         diff = np.linalg.norm(targets[:, None, :] - targets[None, :, :], axis=-1)
         np.fill_diagonal(diff, np.inf)
         a_idx, b_idx = np.unravel_index(np.argmin(diff), diff.shape)
         if diff[a_idx, b_idx] < 1e-9:
-            raise _FieldError(f"agents.{max(a_idx, b_idx)}.target",
+            raise FieldError(f"agents.{max(a_idx, b_idx)}.target",
                               f"agents {self.agents[a_idx].id} and {self.agents[b_idx].id} "
                               "have coincident targets (bearing undefined)")
         for name in ("nonlinearity", "fault"):
             vec = getattr(self.simulation, name)
             if vec is not None and len(vec) != d:
-                raise _FieldError(f"simulation.{name}", f"expected {d} components, got {len(vec)}")
+                raise FieldError(f"simulation.{name}", f"expected {d} components, got {len(vec)}")
         geo = self.geometry()
         unpinned = formation.unpinned_followers(geo.p_star, geo.edges, geo.n_leaders)
         if unpinned:
             names = ", ".join(str(int(geo.ids[k])) for k in unpinned)
-            raise _FieldError("edges", "target formation is not unique (B_ff singular, Lemma 1): "
+            raise FieldError("edges", "target formation is not unique (B_ff singular, Lemma 1): "
                               f"follower(s) {names} are not pinned by the leaders' bearings")
         self._check_vehicles()
         s = self.safety
@@ -422,7 +414,7 @@ class Mission(BaseModel):
             targets=geo.p_star, initials=geo.p0,
             initial_rows=[k for k, a in enumerate(self.agents) if a.initial is not None])
         if problem is not None:
-            raise _FieldError(*problem)
+            raise FieldError(*problem)
         return self
 
     def _check_vehicles(self) -> None:
@@ -430,9 +422,9 @@ class Mission(BaseModel):
         seen: set[int] = set()
         for k, e in enumerate(self.vehicles.entries):
             if e.id not in ids:
-                raise _FieldError(f"vehicles.entries.{k}.id", f"no agent with id {e.id}")
+                raise FieldError(f"vehicles.entries.{k}.id", f"no agent with id {e.id}")
             if e.id in seen:
-                raise _FieldError(f"vehicles.entries.{k}.id", f"agent {e.id} has two vehicle entries")
+                raise FieldError(f"vehicles.entries.{k}.id", f"agent {e.id} has two vehicle entries")
             seen.add(e.id)
         endpoints: dict[tuple[str, str, int], int] = {}
         sim_ports: dict[int, int] = {}
@@ -440,28 +432,28 @@ class Mission(BaseModel):
             entry = self.vehicle_entry(a.id)
             sysid = entry.sysid if entry and entry.sysid is not None else a.id
             if not 1 <= sysid <= 255:
-                raise _FieldError(f"agents.{self.index_of(a.id)}.id",
+                raise FieldError(f"agents.{self.index_of(a.id)}.id",
                                   f"agent {a.id}: the MAVLink sysid defaults to the agent id and must be "
                                   "1..255; set vehicles.entries[].sysid for ids above 255")
             scheme, host, port = self.endpoint(a.id)
             if not 1 <= port <= 65535:
-                raise _FieldError("vehicles.base_port",
+                raise FieldError("vehicles.base_port",
                                   f"agent {a.id}: port base_port + id = {port} is out of range 1..65535")
             key = (scheme, host, port)
             if key in endpoints:
-                raise _FieldError("vehicles", f"agents {endpoints[key]} and {a.id} share endpoint {scheme}://{host}:{port}")
+                raise FieldError("vehicles", f"agents {endpoints[key]} and {a.id} share endpoint {scheme}://{host}:{port}")
             endpoints[key] = a.id
             sp = self.sim_port(a.id)
             if not 1 <= sp <= 65535:
-                raise _FieldError("vehicles.sim_base_port",
+                raise FieldError("vehicles.sim_base_port",
                                   f"agent {a.id}: sim port sim_base_port + id = {sp} is out of range 1..65535")
             if sp in sim_ports:
-                raise _FieldError("vehicles", f"agents {sim_ports[sp]} and {a.id} share vehicle-sim port {sp}")
+                raise FieldError("vehicles", f"agents {sim_ports[sp]} and {a.id} share vehicle-sim port {sp}")
             sim_ports[sp] = a.id
         clash = {p for (_, h, p) in endpoints} & set(sim_ports)
         if clash:
             port = min(clash)
-            raise _FieldError("vehicles.sim_base_port",
+            raise FieldError("vehicles.sim_base_port",
                               f"port {port} is both a coordinator endpoint and a vehicle-sim port; "
                               "move sim_base_port clear of base_port + ids")
 
@@ -541,69 +533,3 @@ class Mission(BaseModel):
             z["connect"] = list(connect)
         zenoh_cfg = ZenohConfig.model_validate(z)
         return self.model_copy(update={"bus": self.bus.model_copy(update={"zenoh": zenoh_cfg})})
-
-
-class _FieldError(ValueError):
-    """Raised inside model validators to carry a field path out to MissionError."""
-
-    def __init__(self, field: str, reason: str) -> None:
-        self.field = field
-        self.reason = reason
-        super().__init__(reason)
-
-
-# --------------------------------------------------------------------------- loading
-
-
-def _format_loc(loc: tuple[Any, ...]) -> str:
-    return ".".join(str(p) for p in loc if not (isinstance(p, str) and p.startswith("function-")))
-
-
-def parse_mission(data: Any, source: str = "<mission>") -> Mission:
-    """Validate an already-parsed YAML document."""
-    if not isinstance(data, dict):
-        raise MissionError(source, "", f"expected a mapping at the top level, got {type(data).__name__}")
-    try:
-        return Mission.model_validate(data)
-    except _FieldError as exc:
-        raise MissionError(source, exc.field, exc.reason) from None
-    except ValidationError as exc:
-        err = exc.errors()[0]
-        field = _format_loc(tuple(err.get("loc", ())))
-        ctx_error = (err.get("ctx") or {}).get("error")
-        if isinstance(ctx_error, _FieldError):
-            raise MissionError(source, ctx_error.field, ctx_error.reason) from None
-        msg = err.get("msg", "invalid")
-        if err.get("type") == "extra_forbidden":
-            msg = "unknown key"
-        msg = msg.removeprefix("Value error, ")
-        if "input" in err and err.get("type") not in ("extra_forbidden", "missing"):
-            shown = repr(err["input"])
-            if len(shown) < 80:
-                msg = f"{msg} (got {shown})"
-        more = len(exc.errors()) - 1
-        if more:
-            msg += f" (and {more} more problem{'s' if more > 1 else ''})"
-        raise MissionError(source, field, msg) from None
-
-
-def load_mission(path: str | Path) -> Mission:
-    """Load and validate a mission YAML file; raises :class:`MissionError`."""
-    path = Path(path)
-    source = str(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise MissionError(source, "", "file not found") from None
-    except OSError as exc:
-        raise MissionError(source, "", f"cannot read: {exc.strerror}") from None
-    except UnicodeDecodeError:
-        raise MissionError(source, "", "not UTF-8 text") from None
-    try:
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        where = f"line {mark.line + 1}, column {mark.column + 1}: " if mark else ""
-        problem = getattr(exc, "problem", None) or str(exc)
-        raise MissionError(source, "", f"malformed YAML: {where}{problem}") from None
-    return parse_mission(data, source)

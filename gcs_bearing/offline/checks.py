@@ -24,7 +24,7 @@ import numpy as np
 
 from gcs_bearing.control import formation
 from gcs_bearing.control import sampled
-from gcs_bearing.mission.model import Mission
+from gcs_bearing.mission import Mission
 
 __all__ = [
     "COLLISION_FREE_LAWS",

@@ -59,7 +59,7 @@ import numpy as np
 from scipy.integrate import solve_ivp  # type: ignore[import-untyped]
 
 from gcs_bearing.control import formation
-from gcs_bearing.mission.model import Mission, VectorExpression
+from gcs_bearing.mission import Mission, VectorExpression
 from gcs_bearing.control.laws import Law, make_law, saturate
 
 __all__ = ["SimResult", "SimulationError", "random_starts", "simulate", "summary"]

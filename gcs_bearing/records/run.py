@@ -46,7 +46,7 @@ from typing import BinaryIO
 import numpy as np
 
 from gcs_bearing.fleet.sequence import Phase, Summary, TickReport
-from gcs_bearing.mission.model import Mission
+from gcs_bearing.mission import Mission
 
 __all__ = [
     "RECORD_NAME",

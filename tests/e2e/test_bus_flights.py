@@ -23,7 +23,7 @@ import pytest
 import yaml
 
 from gcs_bearing.bus.payloads import BearingSample, Keys, open_session
-from gcs_bearing.mission.model import Bus, ZenohConfig
+from gcs_bearing.mission import Bus, ZenohConfig
 from vehicle_sim.testing import SimProcess, write_mission
 
 CONFIGS = Path(__file__).resolve().parents[2] / "configs"

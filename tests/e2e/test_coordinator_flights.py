@@ -87,7 +87,7 @@ def test_the_daemon_rehearses_each_forming_tick_and_the_fleet_still_forms(tmp_pa
 
     from gcs_bearing.bus.agent import BusControllers
     from gcs_bearing.fleet.sequence import Daemon
-    from gcs_bearing.mission.model import load_mission
+    from gcs_bearing.mission import load_mission
 
     path, _ = mission_copy(tmp_path, "case3-mavlink.yaml")
     children.sim(path, SPEED, log=tmp_path / "sim.err")

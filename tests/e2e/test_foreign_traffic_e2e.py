@@ -20,7 +20,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 from support.mav import EDGES, THREE, pack, unsigned_mav, vehicle_burst
 
 from gcs_bearing.fleet.sequence import Daemon, SequenceConfig
-from gcs_bearing.mission.model import load_mission
+from gcs_bearing.mission import load_mission
 from vehicle_sim.px4.vehicle import MODE_HOLD
 from vehicle_sim.testing import SimProcess, mission_dict, write_mission
 

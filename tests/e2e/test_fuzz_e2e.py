@@ -30,7 +30,7 @@ from support.mav import SYSID, THREE
 
 from gcs_bearing.mavlink.link import LinkLost, PositionReceived, VehicleLink
 from gcs_bearing.mavlink.transport import FleetTransport
-from gcs_bearing.mission.model import load_mission
+from gcs_bearing.mission import load_mission
 from vehicle_sim.testing import SimProcess, mission_dict, write_mission
 
 _FLOODER = textwrap.dedent("""

@@ -39,7 +39,7 @@ def test_mavsdk_connects_flies_offboard_velocity_climbs_holds_and_lands(tmp_path
     from mavsdk.asyncio.plugins.offboard import OffboardAsync, OffboardError, VelocityNedYaw
     from mavsdk.asyncio.plugins.telemetry import FlightMode, TelemetryAsync
 
-    from gcs_bearing.mission.model import load_mission
+    from gcs_bearing.mission import load_mission
 
     path = _mission(tmp_path)
     mission = load_mission(path)

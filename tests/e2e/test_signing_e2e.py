@@ -50,7 +50,7 @@ from gcs_bearing.mavlink.signing import (
     vehicle_stream,
 )
 from gcs_bearing.mavlink.transport import FleetTransport
-from gcs_bearing.mission.model import load_mission
+from gcs_bearing.mission import load_mission
 from vehicle_sim.px4.vehicle import MODE_HOLD, MODE_OFFBOARD
 from vehicle_sim.testing import SimProcess, mission_dict, write_mission
 

@@ -45,7 +45,7 @@ def test_a_vehicle_sim_vehicle_commanded_up_over_udp_climbs() -> None:
     import yaml
 
     from gcs_bearing.mavlink.frames import enu_to_ned
-    from gcs_bearing.mission.model import parse_mission
+    from gcs_bearing.mission import parse_mission
     from vehicle_sim.server import FleetServer, ServerOptions
 
     data = yaml.safe_load((Path(__file__).resolve().parents[2] / "configs" / "case3.yaml").read_text())

@@ -15,7 +15,7 @@ from pathlib import Path
 import pytest
 from pymavlink.dialects.v20 import common as mavlink2
 
-from gcs_bearing.mission.model import load_mission
+from gcs_bearing.mission import load_mission
 from vehicle_sim.px4.vehicle import MODE_HOLD, MODE_OFFBOARD, MODE_TAKEOFF
 from vehicle_sim.testing import SimProcess, mission_dict, write_mission
 

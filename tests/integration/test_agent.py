@@ -18,7 +18,7 @@ from gcs_bearing.bus.payloads import (
 from gcs_bearing.control import formation
 from gcs_bearing.control.laws import make_law
 from gcs_bearing.fleet.sequence import FollowerBearings, make_controllers
-from gcs_bearing.mission.model import load_mission
+from gcs_bearing.mission import load_mission
 
 
 def group_for(follower: int, stale_after: float = 0.04) -> AgentGroup:

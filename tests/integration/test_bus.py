@@ -19,7 +19,7 @@ from gcs_bearing.bus.payloads import (
     StatusSample,
     open_session,
 )
-from gcs_bearing.mission.model import Bus, ZenohConfig
+from gcs_bearing.mission import Bus, ZenohConfig
 
 
 def free_tcp_port() -> int:

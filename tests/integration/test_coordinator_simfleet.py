@@ -13,7 +13,7 @@ import yaml
 from support.memfly import MemoryFlight
 
 from gcs_bearing.fleet import sequence as co
-from gcs_bearing.mission.model import parse_mission
+from gcs_bearing.mission import parse_mission
 
 CONFIGS = Path(__file__).resolve().parents[2] / "configs"
 
@@ -92,7 +92,7 @@ def test_rehearsing_every_tick_changes_nothing_the_fleet_is_sent():
     import time
 
     from gcs_bearing.bus.agent import BusControllers
-    from gcs_bearing.mission.model import Bus
+    from gcs_bearing.mission import Bus
 
     def flight(rehearse: bool):  # batched controllers: the law itself is rehearsed too
         mission = case3().model_copy(update={"bus": Bus(prefix=f"test/rehearse{time.monotonic_ns()}")})

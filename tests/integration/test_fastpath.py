@@ -24,7 +24,7 @@ from gcs_bearing.mavlink.link import (
     NonFiniteSetpoint,
     VehicleLink,
 )
-from gcs_bearing.mission.model import load_mission
+from gcs_bearing.mission import load_mission
 
 
 def test_the_fast_path_is_available_with_the_pinned_dependencies():
@@ -269,7 +269,7 @@ def test_batched_controllers_give_each_followers_own_command(case):
 
 def _case3_rows(prefix: str, seed: int):
     """case 3 on a private bus prefix, with measured β of a perturbed formation and edge stamps."""
-    from gcs_bearing.mission.model import Bus
+    from gcs_bearing.mission import Bus
 
     mission = load_mission(CASES / "case3.yaml").model_copy(
         update={"bus": Bus(prefix=f"test/{prefix}{id(object())}")})
@@ -309,7 +309,7 @@ def test_batched_bus_puts_every_bearing_and_command_once_someone_listens(remote,
 
     from gcs_bearing.bus.agent import BusControllers
     from gcs_bearing.bus.payloads import Keys, open_session
-    from gcs_bearing.mission.model import Bus, ZenohConfig
+    from gcs_bearing.mission import Bus, ZenohConfig
 
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))

@@ -18,7 +18,7 @@ from support.memfly import MemoryFlight
 
 from gcs_bearing.control.predict import CommandHistory, predict
 from gcs_bearing.mavlink.link import VehicleLink
-from gcs_bearing.mission.model import MissionError, parse_mission
+from gcs_bearing.mission import MissionError, parse_mission
 
 CONFIGS = Path(__file__).resolve().parents[2] / "configs"
 

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import yaml
 
-from gcs_bearing.mission.model import parse_mission
+from gcs_bearing.mission import parse_mission
 
 CASE3 = Path(__file__).resolve().parents[2] / "configs" / "case3.yaml"
 

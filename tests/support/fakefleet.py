@@ -13,7 +13,7 @@ import numpy as np
 import yaml
 
 from gcs_bearing.fleet import sequence as co
-from gcs_bearing.mission.model import parse_mission
+from gcs_bearing.mission import parse_mission
 
 CONFIGS = Path(__file__).resolve().parents[2] / "configs"
 

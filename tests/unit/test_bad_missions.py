@@ -10,7 +10,7 @@ from __future__ import annotations
 import pytest
 from support.bad_missions import BAD
 
-from gcs_bearing.mission.model import MissionError, load_mission
+from gcs_bearing.mission import MissionError, load_mission
 
 
 @pytest.mark.parametrize("case,build,field,word", BAD, ids=[b[0] for b in BAD])

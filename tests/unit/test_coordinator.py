@@ -13,7 +13,7 @@ from support.fakefleet import CONFIGS, FakeFleet, case3, fly, kinds
 
 from gcs_bearing.control import formation
 from gcs_bearing.fleet import sequence as co
-from gcs_bearing.mission.model import load_mission
+from gcs_bearing.mission import load_mission
 
 
 def test_nothing_is_commanded_until_every_vehicle_answers_and_a_missing_one_is_named():

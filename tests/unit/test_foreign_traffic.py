@@ -16,7 +16,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 from support.mav import EDGES, THREE, pack, unsigned_mav, vehicle_burst
 
 from gcs_bearing.mavlink.link import VehicleLink, WrongSysid
-from gcs_bearing.mission.model import parse_mission
+from gcs_bearing.mission import parse_mission
 from vehicle_sim.fleet import SimFleet
 from vehicle_sim.testing import mission_dict
 

@@ -15,7 +15,7 @@ from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
 from gcs_bearing.control import formation as F
-from gcs_bearing.mission.model import load_mission
+from gcs_bearing.mission import load_mission
 
 CONFIGS = Path(__file__).resolve().parents[2] / "configs"
 PROPERTY = settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])

@@ -29,7 +29,7 @@ from support.mav import SYSID, THREE
 
 from gcs_bearing.mavlink.link import PositionReceived, VehicleLink
 from gcs_bearing.mavlink.signing import codec, signing_timestamp
-from gcs_bearing.mission.model import parse_mission
+from gcs_bearing.mission import parse_mission
 from vehicle_sim.fleet import SimFleet
 from vehicle_sim.px4.vehicle import MODE_OFFBOARD
 from vehicle_sim.testing import mission_dict

@@ -14,7 +14,7 @@ from hypothesis.extra.numpy import arrays
 from gcs_bearing.control import formation
 from gcs_bearing.control import laws as protocols
 from gcs_bearing.control.laws import Law, make_law, saturate, velocity_command
-from gcs_bearing.mission.model import load_mission
+from gcs_bearing.mission import load_mission
 
 CONFIGS = Path(__file__).resolve().parents[2] / "configs"
 LAW_NAMES = list(protocols.LAWS)

@@ -42,7 +42,7 @@ from gcs_bearing.mavlink.link import (
     decode_px4_mode,
     px4_custom_mode,
 )
-from gcs_bearing.mission.model import load_mission
+from gcs_bearing.mission import load_mission
 
 
 class Pair:

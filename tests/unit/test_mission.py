@@ -13,8 +13,8 @@ from hypothesis import strategies as st
 from simpleeval import SimpleEval
 from support.expressions import simpleeval_value, simpleeval_vector
 
+from gcs_bearing.mission import Expression, MissionError, VectorExpression, load_mission
 from gcs_bearing.mission.expressions import AGENT_NAMES
-from gcs_bearing.mission.model import Expression, MissionError, VectorExpression, load_mission
 
 CONFIGS = Path(__file__).resolve().parents[2] / "configs"
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from gcs_bearing.mission.model import Mission
+from gcs_bearing.mission import Mission
 from gcs_bearing.mission.reference import BEGIN, END, mission_fields, mission_reference
 
 README = Path(__file__).resolve().parents[2] / "README.md"

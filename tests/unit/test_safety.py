@@ -25,7 +25,7 @@ from gcs_bearing.fleet.safety import (
     TelemetryQuality,
     separation_breaches,
 )
-from gcs_bearing.mission.model import parse_mission
+from gcs_bearing.mission import parse_mission
 
 
 def case3(safety: dict | None = None, **control) -> object:

@@ -11,7 +11,7 @@ from scipy.linalg import expm
 
 from gcs_bearing.control import formation as F
 from gcs_bearing.control import sampled as S
-from gcs_bearing.mission.model import load_mission
+from gcs_bearing.mission import load_mission
 
 CONFIGS = Path(__file__).resolve().parents[2] / "configs"
 

@@ -11,7 +11,7 @@ from hypothesis import strategies as st
 
 from gcs_bearing.control import formation
 from gcs_bearing.fleet.sensor import BearingSensor, SensorError
-from gcs_bearing.mission.model import load_mission
+from gcs_bearing.mission import load_mission
 
 CONFIGS = Path(__file__).resolve().parents[2] / "configs"
 

@@ -11,7 +11,7 @@ from support.expressions import simpleeval_vector
 
 from gcs_bearing.control import formation
 from gcs_bearing.control import laws as protocols
-from gcs_bearing.mission.model import load_mission
+from gcs_bearing.mission import load_mission
 from gcs_bearing.offline.simulate import SimulationError, random_starts, simulate, summary
 
 CONFIGS = Path(__file__).resolve().parents[2] / "configs"
@@ -196,7 +196,7 @@ def test_a_delay_stalls_the_drift_at_its_start_value_until_tau():
         "protocol": {"law": "baseline", "gain": 1e-9},
         "simulation": {"nonlinearity": ["px/10", "0"], "delay": 0.5},
     }
-    from gcs_bearing.mission.model import parse_mission
+    from gcs_bearing.mission import parse_mission
 
     m = parse_mission(data)
     r = simulate(m, until=1.0, dt=1e-3)

@@ -174,7 +174,7 @@ def test_the_daemons_views_are_its_links_state_in_enu():
     from support.fakefleet import CONFIGS
 
     from gcs_bearing.fleet.sequence import Daemon, FleetViews
-    from gcs_bearing.mission.model import parse_mission
+    from gcs_bearing.mission import parse_mission
 
     mission = parse_mission(yaml.safe_load((CONFIGS / "case3-mavlink.yaml").read_text()), "case3")
     daemon = Daemon(mission)

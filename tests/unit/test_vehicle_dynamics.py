@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mavlink2
 
-from gcs_bearing.mission.model import parse_mission
+from gcs_bearing.mission import parse_mission
 from vehicle_sim.dynamics import Dynamics, DynamicsParams, heading_unit
 from vehicle_sim.fleet import SimFleet
 from vehicle_sim.testing import Gcs, mission_dict

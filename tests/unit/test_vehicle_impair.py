@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 from pymavlink.dialects.v20 import common as mavlink2
 
-from gcs_bearing.mission.model import parse_mission
+from gcs_bearing.mission import parse_mission
 from vehicle_sim.fleet import SimFleet
 from vehicle_sim.impair import ImpairmentSettings, LinkImpairment
 from vehicle_sim.testing import mission_dict

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mavlink2
 
-from gcs_bearing.mission.model import parse_mission
+from gcs_bearing.mission import parse_mission
 from vehicle_sim.fleet import SimFleet, stream_phase
 from vehicle_sim.px4.vehicle import (
     MODE_HOLD,
