@@ -14,8 +14,10 @@ to do with the answers (README "Failsafes"):
 - :class:`SequenceLoss` — the fraction of a vehicle's MAVLink frames that arrive, from
   the 8-bit sequence numbers (what the link uses for ``control.min_link_quality``);
 - :class:`TelemetryQuality` — the fraction of a vehicle's LOCAL_POSITION_NED stream that
-  arrives, measured on the vehicle's own clock (``time_boot_ms``);
-- :func:`mission_problem` — load-time checks of a mission against its own limits.
+  arrives, measured on the vehicle's own clock (``time_boot_ms``).
+
+A mission's limits are checked against its own formation when it is loaded
+(:mod:`gcs_bearing.mission.safety`).
 """
 
 from __future__ import annotations
@@ -27,6 +29,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from gcs_bearing.mission import fence_text
+
 __all__ = [
     "Breach",
     "EpisodeTracker",
@@ -34,7 +38,6 @@ __all__ = [
     "SafetyMonitor",
     "SequenceLoss",
     "TelemetryQuality",
-    "mission_problem",
     "separation_breaches",
 ]
 
@@ -343,7 +346,7 @@ class SafetyMonitor:
         rows = {int(a): k for k, a in enumerate(agents)}
         for a in started:
             k = rows[int(a)]
-            notes.append(f"agent {a}: {what} setpoint clipped at the geofence ({_fence_text(self.fence)}): "
+            notes.append(f"agent {a}: {what} setpoint clipped at the geofence ({fence_text(self.fence)}): "
                          f"{np.round(old[k], 2).tolist()} -> {np.round(new[k], 2).tolist()} {unit} ENU "
                          "(reported once until it is back inside)")
         return notes
@@ -438,55 +441,3 @@ class SequenceLoss:
         if sent < self.min_frames:
             return None
         return min(1.0, self._arrived / sent)
-
-
-def mission_problem(*, dimension: int, altitude: float | None, min_separation: float | None,
-                    floor: float | None, ceiling: float | None, max_distance: float | None,
-                    ids: Sequence[int], targets: np.ndarray, initials: np.ndarray,
-                    initial_rows: Sequence[int]) -> tuple[str, str] | None:
-    """``(field path, reason)`` if the mission cannot be flown within its own limits, else None.
-
-    ``targets`` ``(N, d)`` and ``initials`` ``(N, d)`` (leaders at their targets) are in
-    mission coordinates (z up); ``initial_rows`` are the agent rows that list an
-    ``initial`` in the file (followers).
-    """
-    if floor is not None and ceiling is not None and not floor < ceiling:
-        return "safety.ceiling", f"ceiling {ceiling} must be above floor {floor}"
-    if dimension == 2 and altitude is not None:
-        if floor is not None and altitude < floor:
-            return "altitude", f"altitude {altitude} m is below safety.floor {floor} m"
-        if ceiling is not None and altitude > ceiling:
-            return "altitude", f"altitude {altitude} m is above safety.ceiling {ceiling} m"
-    fence = Fence(floor, ceiling, max_distance)
-    if fence.active:
-        def enu(q: np.ndarray) -> np.ndarray:
-            if dimension == 3:
-                return q
-            return np.column_stack([q, np.full(q.shape[0], float(altitude or 0.0))])
-
-        for what, pts, rows in (("target", targets, range(len(ids))), ("initial", initials, initial_rows)):
-            inside = fence.contains(enu(np.asarray(pts, dtype=float)))
-            for k in rows:
-                if not inside[k]:
-                    return (f"agents.{k}.{what}",
-                            (f"agent {ids[k]}: {what} {np.asarray(pts[k]).tolist()} is outside the geofence "
-                            f"({_fence_text(fence)})"))
-    if min_separation is not None:
-        breaches = separation_breaches(np.asarray(targets, dtype=float), min_separation)
-        if breaches:
-            b = breaches[0]
-            return ("safety.min_separation",
-                    (f"min_separation {min_separation:g} m can never hold: the target formation puts agents "
-                    f"{ids[b.i]} and {ids[b.j]} {b.distance:.3g} m apart"))
-    return None
-
-
-def _fence_text(fence: Fence) -> str:
-    parts = []
-    if fence.floor is not None:
-        parts.append(f"floor {fence.floor:g} m")
-    if fence.ceiling is not None:
-        parts.append(f"ceiling {fence.ceiling:g} m")
-    if fence.max_distance is not None:
-        parts.append(f"max_distance {fence.max_distance:g} m from the origin")
-    return ", ".join(parts)

@@ -11,6 +11,8 @@ everything downstream receives the frozen :class:`Mission`.
   and the arrays it derives (:class:`Geometry`);
 - :mod:`~gcs_bearing.mission.expressions`: the formulas in a mission, R(t)/Q(t)
   (:class:`Expression`) and φ_i, f_i (:class:`VectorExpression`);
+- :mod:`~gcs_bearing.mission.safety`: the safety limits checked against the mission's
+  own formation, and the geofence in words (:func:`fence_text`);
 - :mod:`~gcs_bearing.mission.reference`: the field reference in the README, generated
   from the models.
 """
@@ -32,6 +34,7 @@ from gcs_bearing.mission.model import (
     ZenohConfig,
     parse_connection,
 )
+from gcs_bearing.mission.safety import fence_text
 
 __all__ = [
     "Agent",
@@ -49,6 +52,7 @@ __all__ = [
     "VehicleEntry",
     "Vehicles",
     "ZenohConfig",
+    "fence_text",
     "load_mission",
     "parse_connection",
     "parse_mission",

@@ -28,6 +28,7 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator, model_valida
 
 from gcs_bearing.control import formation
 from gcs_bearing.mission.expressions import AGENT_NAMES, TIME_NAMES, Expression, VectorExpression
+from gcs_bearing.mission.safety import safety_problem
 
 __all__ = [
     "Agent",
@@ -405,12 +406,8 @@ class Mission(BaseModel):
             raise FieldError("edges", "target formation is not unique (B_ff singular, Lemma 1): "
                               f"follower(s) {names} are not pinned by the leaders' bearings")
         self._check_vehicles()
-        s = self.safety
-        from gcs_bearing.fleet.safety import mission_problem  # noqa: PLC0415 - safety.py owns these checks
-
-        problem = mission_problem(
-            dimension=d, altitude=self.altitude, min_separation=s.min_separation, floor=s.floor,
-            ceiling=s.ceiling, max_distance=s.max_distance, ids=[int(i) for i in geo.ids],
+        problem = safety_problem(
+            self.safety, dimension=d, altitude=self.altitude, ids=[int(i) for i in geo.ids],
             targets=geo.p_star, initials=geo.p0,
             initial_rows=[k for k, a in enumerate(self.agents) if a.initial is not None])
         if problem is not None:

@@ -324,3 +324,39 @@ def test_what_simpleeval_refuses_is_refused_with_a_reason(text, reason):
     with pytest.raises(ValueError) as exc:
         Expression.parse(text)
     assert reason in str(exc.value)
+
+
+# --------------------------------------------------------------------------- the mission's own limits
+
+
+def test_the_closest_pair_of_targets_is_named_first_in_row_order_when_pairs_tie():
+    from gcs_bearing.mission import Safety
+    from gcs_bearing.mission.safety import safety_problem
+
+    targets = np.array([[0.0, 0.0], [5.0, 0.0], [5.0, 1.0], [0.0, 1.0]])  # (1, 4) and (2, 3) tie at 1 m
+    problem = safety_problem(Safety(min_separation=2.0), dimension=2, altitude=10.0, ids=[1, 2, 3, 4],
+                             targets=targets, initials=targets, initial_rows=[2, 3])
+    assert problem == ("safety.min_separation", "min_separation 2 m can never hold: the target "
+                       "formation puts agents 1 and 4 1 m apart")
+    assert safety_problem(Safety(min_separation=0.9), dimension=2, altitude=10.0, ids=[1, 2, 3, 4],
+                          targets=targets, initials=targets, initial_rows=[2, 3]) is None
+
+
+def test_the_geofence_is_worded_alike_for_the_mission_and_the_fleet():
+    from gcs_bearing.fleet.safety import Fence
+    from gcs_bearing.mission import Safety, fence_text
+
+    assert fence_text(Safety(floor=2.0, max_distance=10.0)) == "floor 2 m, max_distance 10 m from the origin"
+    assert fence_text(Fence(2.0, 20.0, 10.0)) == fence_text(Safety(floor=2.0, ceiling=20.0, max_distance=10.0))
+
+
+def test_the_mission_imports_nothing_from_the_fleet():
+    import subprocess
+    import sys
+
+    code = ("import sys, gcs_bearing.mission; "
+            "print(sorted(m for m in sys.modules if m.startswith(('gcs_bearing.fleet', 'gcs_bearing.bus', "
+            "'gcs_bearing.mavlink', 'vehicle_sim'))))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
+                         cwd=CONFIGS.parent)  # this checkout's package first
+    assert out.stdout.strip() == "[]"
