@@ -218,6 +218,8 @@ def _build(node: ast.AST) -> tuple[_Closure, bool]:
     integer computes as on that float), and constant sub-formulas are folded once here.
     """
     if isinstance(node, ast.Constant):
+        if not isinstance(node.value, (int, float)):  # pragma: no cover - the validator refuses it
+            raise TypeError(f"cannot build constant {node.value!r}")
         value = float(node.value)
         return (lambda env: value), True
     if isinstance(node, ast.Name):

@@ -36,9 +36,14 @@ def _format_loc(loc: tuple[Any, ...]) -> str:
 
 
 def parse_mission(data: Any, source: str = "<mission>") -> Mission:
-    """Validate an already-parsed YAML document."""
+    """Validate an already-parsed YAML document; raises :class:`MissionError`.
+
+    ``source`` names the document in the refusal (the file, for :func:`load_mission`).
+    Of several problems the first is reported, with how many more there are.
+    """
     if not isinstance(data, dict):
-        raise MissionError(source, "", f"expected a mapping at the top level, got {type(data).__name__}")
+        raise MissionError(source, "",
+                           f"expected a mapping at the top level, got {type(data).__name__}")
     try:
         return Mission.model_validate(data)
     except FieldError as exc:

@@ -1,8 +1,8 @@
 """The mission file reference (README "Mission files"), generated from the pydantic models.
 
 ``python -m gcs_bearing.mission.reference`` prints the Markdown table; a test checks that
-the README carries exactly this table, so the schema and its documentation
-cannot drift apart (STYLE.md, "config that explains itself").
+the README carries exactly this table, so the schema and its documentation cannot drift
+apart: every field of a mission file is explained by the models themselves.
 """
 
 from __future__ import annotations
@@ -70,7 +70,8 @@ _NOTES = {
 }
 
 
-def mission_fields(model: type[BaseModel] = Mission, prefix: str = "") -> Iterator[tuple[str, str, str]]:
+def mission_fields(model: type[BaseModel] = Mission,
+                   prefix: str = "") -> Iterator[tuple[str, str, str]]:
     """``(path, default, description)`` for every field, depth first, in declaration order."""
     for name, info in model.model_fields.items():
         inner, is_list = _submodel(info.annotation)
