@@ -17,7 +17,7 @@ to do with the answers (README "Failsafes"):
   arrives, measured on the vehicle's own clock (``time_boot_ms``).
 
 A mission's limits are checked against its own formation when it is loaded
-(:mod:`gcs_bearing.mission.safety`).
+(:mod:`gcs_bearing.mission.checks`).
 """
 
 from __future__ import annotations

@@ -11,12 +11,14 @@ everything downstream receives the frozen :class:`Mission`.
   and the arrays it derives (:class:`Geometry`);
 - :mod:`~gcs_bearing.mission.expressions`: the formulas in a mission, R(t)/Q(t)
   (:class:`Expression`) and φ_i, f_i (:class:`VectorExpression`);
-- :mod:`~gcs_bearing.mission.safety`: the safety limits checked against the mission's
-  own formation, and the geofence in words (:func:`fence_text`);
+- :mod:`~gcs_bearing.mission.checks`: what refuses a mission beyond its field types, the
+  checks across its sections (the formation, the links, the safety limits against the
+  formation), and the geofence in words (:func:`fence_text`);
 - :mod:`~gcs_bearing.mission.reference`: the field reference in the README, generated
   from the models.
 """
 
+from gcs_bearing.mission.checks import fence_text
 from gcs_bearing.mission.expressions import Expression, VectorExpression
 from gcs_bearing.mission.load import MissionError, load_mission, parse_mission
 from gcs_bearing.mission.model import (
@@ -34,7 +36,6 @@ from gcs_bearing.mission.model import (
     ZenohConfig,
     parse_connection,
 )
-from gcs_bearing.mission.safety import fence_text
 
 __all__ = [
     "Agent",

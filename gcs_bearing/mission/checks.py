@@ -1,14 +1,23 @@
-"""The mission's safety limits checked against its own formation, when it is loaded.
+"""What refuses a mission beyond the types of its fields: the checks across its sections.
 
-The ``safety`` section sets the limits the coordinator enforces in flight: the geofence
-(``floor`` and ``ceiling``, m up, and ``max_distance``, horizontal metres from the mission
-origin) and the separation every pair of agents keeps (``min_separation``, m). A mission
-whose own formation breaks them could never be flown, so it is refused at load:
+Each check returns ``(field path, reason)`` for the first problem it finds, or None. The
+:class:`~gcs_bearing.mission.model.Mission` validator runs them in this order, and the
+first problem is the refusal (once loaded, a ``MissionError`` that also names the file):
 
-- a ceiling that is not above the floor;
-- a 2D mission whose ``altitude`` is outside [floor, ceiling];
-- a target, or a follower's initial position, outside the geofence;
-- two targets closer than ``min_separation`` (the formation itself would breach it).
+- :func:`structure_problem`: the formation. A 2D mission has an altitude (a 3D one none);
+  at least two agents, ids unique, leaders listed first and at least one of each role;
+  coordinates and the simulator's vectors with d components; edges between listed
+  agents, no self-loops or duplicates; no two targets at one point (the bearing would
+  be undefined); every follower pinned by the leaders' bearings (B_ff non-singular,
+  Lemma 1), so that the target formation is unique;
+- :func:`links_problem`: the vehicles' links. Overrides name listed agents, once each;
+  MAVLink system ids in 1..255; every coordinator endpoint and vehicle-sim port in
+  range and distinct, and no port both;
+- :func:`safety_problem`: the ``safety`` section's limits, which the mission's own
+  formation must keep. The ceiling above the floor; a 2D mission's altitude in
+  [floor, ceiling]; targets and followers' initial positions inside the geofence
+  (``floor``/``ceiling``, m up; ``max_distance``, horizontal m from the origin); no two
+  targets closer than ``min_separation`` (m).
 
 :func:`fence_text` words the geofence for these refusals and for the coordinator's
 reports of setpoints clipped at the fence, so that both say the same.
@@ -17,15 +26,171 @@ reports of setpoints clipped at the fence, so that both say the same.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import Protocol
+from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
 from scipy.spatial.distance import pdist  # type: ignore[import-untyped]
 
-__all__ = ["FenceLimits", "SafetyLimits", "fence_text", "safety_problem"]
+from gcs_bearing.control import formation
+
+if TYPE_CHECKING:
+    from gcs_bearing.mission.model import Mission
+
+__all__ = [
+    "FenceLimits",
+    "Problem",
+    "SafetyLimits",
+    "fence_text",
+    "links_problem",
+    "safety_problem",
+    "structure_problem",
+]
+
+#: A refusal: (field path, e.g. ``"agents.2.initial"``, reason).
+Problem = tuple[str, str]
 
 #: Points this close outside the fence (m) count as inside, as in flight.
 _SLACK = 1e-9
+
+
+def structure_problem(mission: Mission) -> Problem | None:
+    """The first problem with the mission's formation (agents, edges, targets), or None."""
+    return (_dimension_problem(mission) or _agents_problem(mission) or _edges_problem(mission)
+            or _targets_problem(mission) or _vectors_problem(mission)
+            or _pinning_problem(mission))
+
+
+def _dimension_problem(mission: Mission) -> Problem | None:
+    if mission.dimension == 2 and mission.altitude is None:
+        return "altitude", "dimension 2 needs an altitude (m up)"
+    if mission.dimension == 3 and mission.altitude is not None:
+        return "altitude", "only dimension 2 missions take an altitude"
+    return None
+
+
+def _agents_problem(mission: Mission) -> Problem | None:
+    d, agents = mission.dimension, mission.agents
+    if len(agents) < 2:
+        return "agents", "a formation needs at least two agents"
+    seen: dict[int, int] = {}
+    for k, a in enumerate(agents):
+        if a.id in seen:
+            return f"agents.{k}.id", f"duplicate agent id {a.id} (also agents.{seen[a.id]})"
+        seen[a.id] = k
+        if len(a.target) != d:
+            return (f"agents.{k}.target",
+                    f"agent {a.id}: expected {d} coordinates, got {len(a.target)}")
+        if a.initial is not None and len(a.initial) != d:
+            return (f"agents.{k}.initial",
+                    f"agent {a.id}: expected {d} coordinates, got {len(a.initial)}")
+        if a.role == "follower" and a.initial is None:
+            return f"agents.{k}.initial", f"follower {a.id} needs an initial position"
+    roles = [a.role for a in agents]
+    if "leader" not in roles:
+        return "agents", "at least one leader is needed (Lemma 1)"
+    if "follower" not in roles:
+        return "agents", "at least one follower is needed"
+    first_follower = roles.index("follower")
+    if "leader" in roles[first_follower:]:
+        k = first_follower + roles[first_follower:].index("leader")
+        return (f"agents.{k}.role",
+                (f"leader {agents[k].id} is listed after follower {agents[first_follower].id}; "
+                 "list leaders first, as in the paper"))
+    return None
+
+
+def _edges_problem(mission: Mission) -> Problem | None:
+    ids = {a.id for a in mission.agents}
+    pairs: set[frozenset[int]] = set()
+    for k, (i, j) in enumerate(mission.edges):
+        for end in (i, j):
+            if end not in ids:
+                return f"edges.{k}", f"edge [{i}, {j}] names unknown agent {end}"
+        if i == j:
+            return f"edges.{k}", f"edge [{i}, {j}] is a self-loop"
+        key = frozenset((i, j))
+        if key in pairs:
+            return f"edges.{k}", f"edge [{i}, {j}] is listed twice (the graph is undirected)"
+        pairs.add(key)
+    if not mission.edges:
+        return "edges", "the sensing graph has no edges"
+    return None
+
+
+def _targets_problem(mission: Mission) -> Problem | None:
+    agents = mission.agents
+    targets = np.array([a.target for a in agents], dtype=float)
+    diff = np.linalg.norm(targets[:, None, :] - targets[None, :, :], axis=-1)
+    np.fill_diagonal(diff, np.inf)
+    a_idx, b_idx = np.unravel_index(np.argmin(diff), diff.shape)
+    if diff[a_idx, b_idx] < 1e-9:
+        return (f"agents.{max(a_idx, b_idx)}.target",
+                (f"agents {agents[a_idx].id} and {agents[b_idx].id} "
+                 "have coincident targets (bearing undefined)"))
+    return None
+
+
+def _vectors_problem(mission: Mission) -> Problem | None:
+    for name in ("nonlinearity", "fault"):
+        vec = getattr(mission.simulation, name)
+        if vec is not None and len(vec) != mission.dimension:
+            return f"simulation.{name}", f"expected {mission.dimension} components, got {len(vec)}"
+    return None
+
+
+def _pinning_problem(mission: Mission) -> Problem | None:
+    geo = mission.geometry()
+    unpinned = formation.unpinned_followers(geo.p_star, geo.edges, geo.n_leaders)
+    if unpinned:
+        names = ", ".join(str(int(geo.ids[k])) for k in unpinned)
+        return ("edges",
+                ("target formation is not unique (B_ff singular, Lemma 1): "
+                 f"follower(s) {names} are not pinned by the leaders' bearings"))
+    return None
+
+
+def links_problem(mission: Mission) -> Problem | None:
+    """The first problem with how the vehicles are reached (``vehicles``), or None."""
+    ids = {a.id for a in mission.agents}
+    seen: set[int] = set()
+    for k, e in enumerate(mission.vehicles.entries):
+        if e.id not in ids:
+            return f"vehicles.entries.{k}.id", f"no agent with id {e.id}"
+        if e.id in seen:
+            return f"vehicles.entries.{k}.id", f"agent {e.id} has two vehicle entries"
+        seen.add(e.id)
+    endpoints: dict[tuple[str, str, int], int] = {}
+    sim_ports: dict[int, int] = {}
+    for a in mission.agents:
+        if not 1 <= mission.sysid(a.id) <= 255:
+            return (f"agents.{mission.index_of(a.id)}.id",
+                    (f"agent {a.id}: the MAVLink sysid defaults to the agent id and must be "
+                     "1..255; set vehicles.entries[].sysid for ids above 255"))
+        scheme, host, port = mission.endpoint(a.id)
+        if not 1 <= port <= 65535:
+            return ("vehicles.base_port",
+                    f"agent {a.id}: port base_port + id = {port} is out of range 1..65535")
+        key = (scheme, host, port)
+        if key in endpoints:
+            return ("vehicles",
+                    f"agents {endpoints[key]} and {a.id} share endpoint {scheme}://{host}:{port}")
+        endpoints[key] = a.id
+        sp = mission.sim_port(a.id)
+        if not 1 <= sp <= 65535:
+            return ("vehicles.sim_base_port",
+                    f"agent {a.id}: sim port sim_base_port + id = {sp} is out of range 1..65535")
+        if sp in sim_ports:
+            return "vehicles", f"agents {sim_ports[sp]} and {a.id} share vehicle-sim port {sp}"
+        sim_ports[sp] = a.id
+    clash = {p for (_, _, p) in endpoints} & set(sim_ports)
+    if clash:
+        return ("vehicles.sim_base_port",
+                (f"port {min(clash)} is both a coordinator endpoint and a vehicle-sim port; "
+                 "move sim_base_port clear of base_port + ids"))
+    return None
+
+
+# --------------------------------------------------------------------------- safety
 
 
 class FenceLimits(Protocol):
@@ -74,13 +239,15 @@ def _inside(fence: FenceLimits, q: np.ndarray) -> np.ndarray:
 
 def safety_problem(limits: SafetyLimits, *, dimension: int, altitude: float | None,
                    ids: Sequence[int], targets: np.ndarray, initials: np.ndarray,
-                   initial_rows: Sequence[int]) -> tuple[str, str] | None:
+                   initial_rows: Sequence[int]) -> Problem | None:
     """``(field path, reason)`` if the mission cannot be flown within ``limits``, else None.
 
-    ``limits`` is the mission's ``safety`` section. ``targets`` ``(N, d)`` and ``initials`` ``(N, d)`` (leaders at their targets) are in
-    mission coordinates (m, z up; a 2D mission flies at ``altitude``); ``ids`` ``(N,)`` are
-    the agent ids of their rows, ``initial_rows`` the rows that list an ``initial`` in the
-    file (followers). The first problem found is reported, in the order of the module's list.
+    ``limits`` is the mission's ``safety`` section (m). ``targets`` ``(N, d)`` and
+    ``initials`` ``(N, d)`` (leaders at their targets) are in mission coordinates (m, z up;
+    a 2D mission flies at ``altitude``, m up); ``ids`` ``(N,)`` are the agent ids of their
+    rows, ``initial_rows`` the rows that list an ``initial`` in the file (followers). The
+    first problem found is reported, in the order of the module's list; of several pairs of
+    targets equally close, the first in row order.
     """
     floor, ceiling, max_distance = limits.floor, limits.ceiling, limits.max_distance
     min_separation = limits.min_separation
@@ -103,8 +270,8 @@ def safety_problem(limits: SafetyLimits, *, dimension: int, altitude: float | No
             for k in rows:
                 if not inside[k]:
                     return (f"agents.{k}.{what}",
-                            f"agent {ids[k]}: {what} {np.asarray(pts[k]).tolist()} is outside "
-                            f"the geofence ({fence_text(limits)})")
+                            (f"agent {ids[k]}: {what} {np.asarray(pts[k]).tolist()} is outside "
+                             f"the geofence ({fence_text(limits)})"))
     if min_separation is not None and min_separation > 0 and len(ids) >= 2:
         distances = pdist(np.asarray(targets, dtype=float))  # pairs (i < j) in row order
         closest = int(np.argmin(distances))  # the first of the closest pairs
@@ -112,6 +279,6 @@ def safety_problem(limits: SafetyLimits, *, dimension: int, altitude: float | No
             rows_i, rows_j = np.triu_indices(len(ids), k=1)
             i, j = int(rows_i[closest]), int(rows_j[closest])
             return ("safety.min_separation",
-                    f"min_separation {min_separation:g} m can never hold: the target formation "
-                    f"puts agents {ids[i]} and {ids[j]} {distances[closest]:.3g} m apart")
+                    (f"min_separation {min_separation:g} m can never hold: the target formation "
+                     f"puts agents {ids[i]} and {ids[j]} {distances[closest]:.3g} m apart"))
     return None

@@ -19,16 +19,15 @@ Expressions (``protocol.bound``, ``simulation.nonlinearity``/``fault``) are
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Annotated, Any, Literal
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
-from gcs_bearing.control import formation
+from gcs_bearing.mission.checks import links_problem, safety_problem, structure_problem
 from gcs_bearing.mission.expressions import AGENT_NAMES, TIME_NAMES, Expression, VectorExpression
-from gcs_bearing.mission.safety import safety_problem
 
 __all__ = [
     "Agent",
@@ -61,7 +60,9 @@ class FieldError(ValueError):
         super().__init__(reason)
 
 
-def _expression(names: tuple[str, ...]) -> Any:
+def _expression(names: tuple[str, ...]) -> Callable[[Any], Expression]:
+    """A field's parser: an :class:`Expression` of ``names`` from a formula or a number."""
+
     def check(value: Any) -> Expression:
         if isinstance(value, Expression):
             return value
@@ -79,6 +80,7 @@ Positive = Annotated[float, Field(gt=0, allow_inf_nan=False)]
 NonNegative = Annotated[float, Field(ge=0, allow_inf_nan=False)]
 Port = Annotated[int, Field(ge=1, le=65535)]
 SysId = Annotated[int, Field(ge=1, le=255)]
+_Bound = Annotated[Expression, Field(description="R(t) for (9), Q(t) for (37)/(51)")]
 
 
 class Agent(BaseModel):
@@ -104,11 +106,13 @@ class Protocol(BaseModel):
         "fault_tolerant_literal: (9) exactly as written (ill-posed); "
         "collision_free: (37); continuous: (51)+(52); baseline: u = k sum zeta",
     )
-    gain: Positive = Field(default=10.0, description="k_f for (9); Gamma for (37)/(51); k for baseline")
+    gain: Positive = Field(default=10.0,
+                           description="k_f for (9); Gamma for (37)/(51); k for baseline")
     epsilon: Positive = Field(default=1.0e-3, description="(52) boundary layer width")
     delta: Positive = Field(default=0.03, description="boundary layer of our regularised (9)")
-    c: Positive | None = Field(default=None, description="c of Assumption 4 and (39): distance kept between agents, m")
-    bound: Annotated[Expression, Field(description="R(t) for (9), Q(t) for (37)/(51)")] = None  # type: ignore[assignment]
+    c: Positive | None = Field(
+        default=None, description="c of Assumption 4 and (39): distance kept between agents, m")
+    bound: _Bound = None  # type: ignore[assignment]  # None: the default, 1 (_default_bound)
 
     @field_validator("bound", mode="before")
     @classmethod
@@ -128,15 +132,21 @@ class Control(BaseModel):
 
     model_config = _STRICT
     rate_hz: Positive = Field(default=50.0, description="setpoint rate per vehicle, Hz")
-    max_speed: Positive = Field(default=5.0, description="norm limit on every velocity setpoint, m/s")
-    tolerance: Positive = Field(default=0.05, description="||xi|| below which the formation is reached, m")
+    max_speed: Positive = Field(default=5.0,
+                                description="norm limit on every velocity setpoint, m/s")
+    tolerance: Positive = Field(default=0.05,
+                                description="||xi|| below which the formation is reached, m")
     settle_time: NonNegative | None = Field(
-        default=None, description="end the run once ||xi|| < tolerance for this long, s (None: run to --until)"
+        default=None,
+        description="end the run once ||xi|| < tolerance for this long, s (None: run to --until)",
     )
-    link_timeout: Positive = Field(default=1.0, description="no message for this long: link stale, s")
-    grace: Positive = Field(default=5.0, description="a lost vehicle or agent may return within this, s")
+    link_timeout: Positive = Field(default=1.0,
+                                   description="no message for this long: link stale, s")
+    grace: Positive = Field(default=5.0,
+                            description="a lost vehicle or agent may return within this, s")
     min_link_quality: Annotated[float, Field(ge=0, le=1)] = Field(
-        default=0.5, description="the fleet holds while less than this fraction of a vehicle's position "
+        default=0.5,
+        description="the fleet holds while less than this fraction of a vehicle's position "
         "stream arrived over the last second of its clock (README Failsafes); 0 disables")
     lead: NonNegative = Field(
         default=0.0,
@@ -145,17 +155,21 @@ class Control(BaseModel):
     )
     latency: NonNegative | Literal["auto"] = Field(
         default=0.0,
-        description="coordinator: one-way link latency the followers' positions are predicted across "
-        "by replaying the commands sent (README Link latency), s; 'auto': half of each link's "
+        description="coordinator: one-way link latency the followers' positions are predicted "
+        "across by replaying the commands sent (README Link latency), s; 'auto': half of each "
+        "link's "
         "TIMESYNC round trip; 0: no prediction",
     )
     velocity_lag: Positive = Field(
-        default=0.1, description="the vehicles' velocity response time constant the latency predictor assumes, s"
+        default=0.1,
+        description="the vehicles' velocity response time constant the latency predictor "
+        "assumes, s",
     )
     integral: NonNegative = Field(
         default=0.0,
         description="k_I: each follower flies its controller's command plus k_I times its running "
-        "integral (held to max_speed/2; reset whenever the fleet holds); our addition, 0 = the paper's law, 1/s",
+        "integral (held to max_speed/2; reset whenever the fleet holds); our addition, "
+        "0 = the paper's law, 1/s",
     )
 
 
@@ -166,24 +180,31 @@ class Impairments(BaseModel):
     loss: Annotated[float, Field(ge=0, le=1)] = Field(default=0.0, description="drop probability")
     latency: NonNegative = Field(default=0.0, description="one-way delay, s")
     jitter: NonNegative = Field(default=0.0, description="uniform extra delay in [0, jitter], s")
-    duplicate: Annotated[float, Field(ge=0, le=1)] = Field(default=0.0, description="duplication probability")
+    duplicate: Annotated[float, Field(ge=0, le=1)] = Field(default=0.0,
+                                                           description="duplication probability")
 
 
 class Simulation(BaseModel):
     """The simulator's truth (faults, drift, delay). The coordinator never reads it."""
 
     model_config = _STRICT
-    nonlinearity: list[Expression] | None = Field(default=None, description="phi_i(p, t), d components")
+    nonlinearity: list[Expression] | None = Field(default=None,
+                                                  description="phi_i(p, t), d components")
     fault: list[Expression] | None = Field(default=None, description="f_i(t), d components")
     delay: NonNegative = Field(default=0.0, description="tau in phi_i(p_i(t - tau)), s")
-    initial_box: tuple[Finite, Finite] = Field(default=(-5.0, 5.0), description="simulate --runs box, m")
-    velocity_tau: Positive = Field(default=0.1, description="vehicle velocity tracking time constant, s")
-    attitude_tau: Positive = Field(default=0.02, description="heading/pitch tracking time constant, s")
+    initial_box: tuple[Finite, Finite] = Field(default=(-5.0, 5.0),
+                                               description="simulate --runs box, m")
+    velocity_tau: Positive = Field(default=0.1,
+                                   description="vehicle velocity tracking time constant, s")
+    attitude_tau: Positive = Field(default=0.02,
+                                   description="heading/pitch tracking time constant, s")
     vehicle_max_speed: Positive = Field(default=15.0, description="airframe speed limit, m/s")
     max_rate: Positive = Field(default=6.0, description="limit on omega_chi, omega_gamma, rad/s")
-    physics_hz: Annotated[float, Field(ge=250, allow_inf_nan=False)] = Field(default=500.0, description="fixed physics step rate, Hz")
+    physics_hz: Annotated[float, Field(ge=250, allow_inf_nan=False)] = Field(
+        default=500.0, description="fixed physics step rate, Hz")
     home: tuple[Finite, Finite, Finite] = Field(
-        default=(47.397742, 8.545594, 488.0), description="lat, lon (deg), alt (m AMSL) of the local origin"
+        default=(47.397742, 8.545594, 488.0),
+        description="lat, lon (deg), alt (m AMSL) of the local origin",
     )
     impairments: Impairments = Field(default_factory=Impairments)
 
@@ -192,8 +213,8 @@ class Simulation(BaseModel):
     def _parse_vector(cls, v: Any) -> Any:
         if v is None:
             return None
-        if not isinstance(v, (list, tuple)):
-            raise ValueError("expected a list of expressions, one per dimension")
+        if not isinstance(v, (list, tuple)):  # ValueError: what pydantic reports as a refusal
+            raise ValueError("expected a list of expressions, one per dimension")  # noqa: TRY004
         out = []
         for k, item in enumerate(v):
             try:
@@ -210,9 +231,11 @@ class Simulation(BaseModel):
         return v
 
     def drift(self) -> VectorExpression | None:
+        """φ_i of ``nonlinearity``, m/s per agent (None: no drift): a :class:`VectorExpression`."""
         return VectorExpression(tuple(self.nonlinearity)) if self.nonlinearity else None
 
     def actuator_fault(self) -> VectorExpression | None:
+        """f_i of ``fault``, m/s per agent (None: no fault); see :class:`VectorExpression`."""
         return VectorExpression(tuple(self.fault)) if self.fault else None
 
 
@@ -223,10 +246,13 @@ class VehicleEntry(BaseModel):
     id: Annotated[int, Field(ge=1)]
     connection: str | None = Field(
         default=None,
-        description='"udpin://HOST:PORT" (coordinator listens) or "udpout://HOST:PORT" (coordinator sends first)',
+        description='"udpin://HOST:PORT" (coordinator listens) or '
+        '"udpout://HOST:PORT" (coordinator sends first)',
     )
-    sysid: SysId | None = Field(default=None, description="MAVLink system id (default: the agent id)")
-    sim_port: Port | None = Field(default=None, description="UDP port vehicle-sim binds for this vehicle")
+    sysid: SysId | None = Field(default=None,
+                                description="MAVLink system id (default: the agent id)")
+    sim_port: Port | None = Field(default=None,
+                                  description="UDP port vehicle-sim binds for this vehicle")
 
     @field_validator("connection")
     @classmethod
@@ -259,24 +285,33 @@ class Vehicles(BaseModel):
     model_config = _STRICT
     host: str = Field(default="127.0.0.1", description="address the coordinator listens on")
     base_port: Port = Field(default=14540, description="agent i is reached at base_port + i")
-    sim_base_port: Port = Field(default=14580, description="vehicle-sim binds sim_base_port + i for agent i")
+    sim_base_port: Port = Field(default=14580,
+                                description="vehicle-sim binds sim_base_port + i for agent i")
     entries: list[VehicleEntry] = Field(default_factory=list, description="per-agent overrides")
-    signing_key_file: str | None = Field(default=None, description="file with the 32-byte MAVLink 2 signing key (hex or raw)")
-    signing_key_env: str | None = Field(default=None, description="environment variable holding the signing key (hex)")
+    signing_key_file: str | None = Field(
+        default=None, description="file with the 32-byte MAVLink 2 signing key (hex or raw)")
+    signing_key_env: str | None = Field(
+        default=None, description="environment variable holding the signing key (hex)")
     signing_state_dir: str | None = Field(
         default=None, description="directory of the signature timestamp state files (default "
         "$XDG_STATE_HOME/gcs-bearing/signing or ~/.local/state/gcs-bearing/signing)")
 
 
 class ZenohConfig(BaseModel):
+    """The zenoh session of the bus: peer or client, the endpoints, scouting."""
+
     model_config = _STRICT
     mode: Literal["peer", "client"] = "peer"
-    listen: list[str] = Field(default_factory=list, description="zenoh endpoints, e.g. tcp/127.0.0.1:7447")
+    listen: list[str] = Field(default_factory=list,
+                              description="zenoh endpoints, e.g. tcp/127.0.0.1:7447")
     connect: list[str] = Field(default_factory=list)
-    multicast_scouting: bool = Field(default=False, description="off: nothing leaves the machine unless listed")
+    multicast_scouting: bool = Field(
+        default=False, description="off: nothing leaves the machine unless listed")
 
 
 class Bus(BaseModel):
+    """The zenoh bus the distributed controllers talk over."""
+
     model_config = _STRICT
     prefix: str = Field(default="gcs_bearing", description="key prefix of this mission's traffic")
     zenoh: ZenohConfig = Field(default_factory=ZenohConfig)
@@ -284,25 +319,39 @@ class Bus(BaseModel):
     @field_validator("prefix")
     @classmethod
     def _check_prefix(cls, v: str) -> str:
-        if not v or any(c in v for c in "*$?#") or v.startswith("/") or v.endswith("/") or "//" in v:
-            raise ValueError(f"prefix {v!r} must be a plain zenoh key (no wildcards, no leading/trailing '/')")
+        if (not v or any(c in v for c in "*$?#") or v.startswith("/") or v.endswith("/")
+                or "//" in v):
+            raise ValueError(f"prefix {v!r} must be a plain zenoh key "
+                             "(no wildcards, no leading/trailing '/')")
         return v
 
 
 class Safety(BaseModel):
+    """The limits the coordinator enforces: pair separation and the geofence.
+
+    Checked against the mission's own formation when it is loaded
+    (:mod:`gcs_bearing.mission.checks`).
+    """
+
     model_config = _STRICT
-    min_separation: Positive | None = Field(default=None, description="hold the fleet below this pair distance, m")
+    min_separation: Positive | None = Field(
+        default=None, description="hold the fleet below this pair distance, m")
     floor: Finite | None = Field(default=None, description="lowest altitude allowed, m up")
     ceiling: Finite | None = Field(default=None, description="highest altitude allowed, m up")
-    max_distance: Positive | None = Field(default=None, description="largest horizontal distance from the origin, m")
+    max_distance: Positive | None = Field(
+        default=None, description="largest horizontal distance from the origin, m")
     fence_horizon: Positive = Field(
-        default=1.0, description="velocity setpoints are clipped so that flying one this long stays inside "
+        default=1.0,
+        description="velocity setpoints are clipped so that flying one this long stays inside "
         "the fence (floor, ceiling, max_distance), s")
 
 
 @dataclass(frozen=True, slots=True)
 class Geometry:
-    """The mission's formation as arrays (agents in file order)."""
+    """The mission's formation as read-only arrays (agents in file order, leaders first).
+
+    Positions are in mission coordinates, m (z up).
+    """
 
     ids: np.ndarray  # (N,) agent ids
     n_leaders: int
@@ -312,23 +361,32 @@ class Geometry:
 
     @property
     def n(self) -> int:
+        """N, the number of agents."""
         return int(self.ids.shape[0])
 
     @property
     def d(self) -> int:
+        """d, the dimension (2 or 3)."""
         return int(self.p_star.shape[1])
 
     @property
     def n_followers(self) -> int:
+        """N_f, the number of followers."""
         return self.n - self.n_leaders
 
     @property
     def m(self) -> int:
+        """M, the number of edges."""
         return int(self.edges.shape[0])
 
 
 class Mission(BaseModel):
-    """A whole mission file (see DESIGN.md)."""
+    """A whole mission file, validated: the formation and every section.
+
+    The formation is ``agents`` (leaders first) and ``edges``, the undirected sensing
+    graph; the validators refuse a formation the followers cannot be pinned in (B_ff
+    singular, Lemma 1), links that collide, and limits the formation itself breaks.
+    """
 
     model_config = _STRICT
     name: str
@@ -344,131 +402,37 @@ class Mission(BaseModel):
     safety: Safety = Field(default_factory=Safety)
 
     @model_validator(mode="after")
-    def _check_structure(self) -> Mission:
-        d = self.dimension
-        if d == 2 and self.altitude is None:
-            raise FieldError("altitude", "dimension 2 needs an altitude (m up)")
-        if d == 3 and self.altitude is not None:
-            raise FieldError("altitude", "only dimension 2 missions take an altitude")
-        if len(self.agents) < 2:
-            raise FieldError("agents", "a formation needs at least two agents")
-        seen: dict[int, int] = {}
-        for k, a in enumerate(self.agents):
-            if a.id in seen:
-                raise FieldError(f"agents.{k}.id", f"duplicate agent id {a.id} (also agents.{seen[a.id]})")
-            seen[a.id] = k
-            if len(a.target) != d:
-                raise FieldError(f"agents.{k}.target", f"agent {a.id}: expected {d} coordinates, got {len(a.target)}")
-            if a.initial is not None and len(a.initial) != d:
-                raise FieldError(f"agents.{k}.initial", f"agent {a.id}: expected {d} coordinates, got {len(a.initial)}")
-            if a.role == "follower" and a.initial is None:
-                raise FieldError(f"agents.{k}.initial", f"follower {a.id} needs an initial position")
-        roles = [a.role for a in self.agents]
-        if "leader" not in roles:
-            raise FieldError("agents", "at least one leader is needed (Lemma 1)")
-        if "follower" not in roles:
-            raise FieldError("agents", "at least one follower is needed")
-        first_follower = roles.index("follower")
-        if "leader" in roles[first_follower:]:
-            k = first_follower + roles[first_follower:].index("leader")
-            raise FieldError(f"agents.{k}.role",
-                              f"leader {self.agents[k].id} is listed after follower "
-                              f"{self.agents[first_follower].id}; list leaders first, as in the paper")
-        pairs: set[frozenset[int]] = set()
-        for k, (i, j) in enumerate(self.edges):
-            for end in (i, j):
-                if end not in seen:
-                    raise FieldError(f"edges.{k}", f"edge [{i}, {j}] names unknown agent {end}")
-            if i == j:
-                raise FieldError(f"edges.{k}", f"edge [{i}, {j}] is a self-loop")
-            key = frozenset((i, j))
-            if key in pairs:
-                raise FieldError(f"edges.{k}", f"edge [{i}, {j}] is listed twice (the graph is undirected)")
-            pairs.add(key)
-        if not self.edges:
-            raise FieldError("edges", "the sensing graph has no edges")
-        targets = np.array([a.target for a in self.agents], dtype=float)
-        diff = np.linalg.norm(targets[:, None, :] - targets[None, :, :], axis=-1)
-        np.fill_diagonal(diff, np.inf)
-        a_idx, b_idx = np.unravel_index(np.argmin(diff), diff.shape)
-        if diff[a_idx, b_idx] < 1e-9:
-            raise FieldError(f"agents.{max(a_idx, b_idx)}.target",
-                              f"agents {self.agents[a_idx].id} and {self.agents[b_idx].id} "
-                              "have coincident targets (bearing undefined)")
-        for name in ("nonlinearity", "fault"):
-            vec = getattr(self.simulation, name)
-            if vec is not None and len(vec) != d:
-                raise FieldError(f"simulation.{name}", f"expected {d} components, got {len(vec)}")
-        geo = self.geometry()
-        unpinned = formation.unpinned_followers(geo.p_star, geo.edges, geo.n_leaders)
-        if unpinned:
-            names = ", ".join(str(int(geo.ids[k])) for k in unpinned)
-            raise FieldError("edges", "target formation is not unique (B_ff singular, Lemma 1): "
-                              f"follower(s) {names} are not pinned by the leaders' bearings")
-        self._check_vehicles()
-        problem = safety_problem(
-            self.safety, dimension=d, altitude=self.altitude, ids=[int(i) for i in geo.ids],
-            targets=geo.p_star, initials=geo.p0,
-            initial_rows=[k for k, a in enumerate(self.agents) if a.initial is not None])
+    def _check_across_sections(self) -> Mission:
+        """The checks of :mod:`gcs_bearing.mission.checks`, in order; the first problem refuses."""
+        problem = structure_problem(self) or links_problem(self)
+        if problem is None:
+            geo = self.geometry()
+            problem = safety_problem(
+                self.safety, dimension=self.dimension, altitude=self.altitude,
+                ids=[int(i) for i in geo.ids], targets=geo.p_star, initials=geo.p0,
+                initial_rows=[k for k, a in enumerate(self.agents) if a.initial is not None])
         if problem is not None:
             raise FieldError(*problem)
         return self
 
-    def _check_vehicles(self) -> None:
-        ids = {a.id for a in self.agents}
-        seen: set[int] = set()
-        for k, e in enumerate(self.vehicles.entries):
-            if e.id not in ids:
-                raise FieldError(f"vehicles.entries.{k}.id", f"no agent with id {e.id}")
-            if e.id in seen:
-                raise FieldError(f"vehicles.entries.{k}.id", f"agent {e.id} has two vehicle entries")
-            seen.add(e.id)
-        endpoints: dict[tuple[str, str, int], int] = {}
-        sim_ports: dict[int, int] = {}
-        for a in self.agents:
-            entry = self.vehicle_entry(a.id)
-            sysid = entry.sysid if entry and entry.sysid is not None else a.id
-            if not 1 <= sysid <= 255:
-                raise FieldError(f"agents.{self.index_of(a.id)}.id",
-                                  f"agent {a.id}: the MAVLink sysid defaults to the agent id and must be "
-                                  "1..255; set vehicles.entries[].sysid for ids above 255")
-            scheme, host, port = self.endpoint(a.id)
-            if not 1 <= port <= 65535:
-                raise FieldError("vehicles.base_port",
-                                  f"agent {a.id}: port base_port + id = {port} is out of range 1..65535")
-            key = (scheme, host, port)
-            if key in endpoints:
-                raise FieldError("vehicles", f"agents {endpoints[key]} and {a.id} share endpoint {scheme}://{host}:{port}")
-            endpoints[key] = a.id
-            sp = self.sim_port(a.id)
-            if not 1 <= sp <= 65535:
-                raise FieldError("vehicles.sim_base_port",
-                                  f"agent {a.id}: sim port sim_base_port + id = {sp} is out of range 1..65535")
-            if sp in sim_ports:
-                raise FieldError("vehicles", f"agents {sim_ports[sp]} and {a.id} share vehicle-sim port {sp}")
-            sim_ports[sp] = a.id
-        clash = {p for (_, h, p) in endpoints} & set(sim_ports)
-        if clash:
-            port = min(clash)
-            raise FieldError("vehicles.sim_base_port",
-                              f"port {port} is both a coordinator endpoint and a vehicle-sim port; "
-                              "move sim_base_port clear of base_port + ids")
-
     # ------------------------------------------------------------------ derived views
 
     def index_of(self, agent_id: int) -> int:
+        """The row of agent ``agent_id`` in ``agents`` (and in every derived array)."""
         for k, a in enumerate(self.agents):
             if a.id == agent_id:
                 return k
         raise KeyError(agent_id)
 
     def vehicle_entry(self, agent_id: int) -> VehicleEntry | None:
+        """The ``vehicles.entries`` override of agent ``agent_id``, if any."""
         for e in self.vehicles.entries:
             if e.id == agent_id:
                 return e
         return None
 
     def sysid(self, agent_id: int) -> int:
+        """The MAVLink system id of agent ``agent_id`` (its id unless overridden)."""
         e = self.vehicle_entry(agent_id)
         return e.sysid if e and e.sysid is not None else agent_id
 
@@ -490,13 +454,16 @@ class Mission(BaseModel):
 
     @property
     def leaders(self) -> list[Agent]:
+        """The leaders, in file order."""
         return [a for a in self.agents if a.role == "leader"]
 
     @property
     def followers(self) -> list[Agent]:
+        """The followers, in file order."""
         return [a for a in self.agents if a.role == "follower"]
 
     def geometry(self) -> Geometry:
+        """The formation as read-only arrays (:class:`Geometry`)."""
         index = {a.id: k for k, a in enumerate(self.agents)}
         p_star = np.array([a.target for a in self.agents], dtype=float)
         p0 = np.array([a.initial if (a.initial is not None and a.role == "follower") else a.target
@@ -509,7 +476,10 @@ class Mission(BaseModel):
         return Geometry(ids=ids, n_leaders=len(self.leaders), p_star=p_star, p0=p0, edges=edges)
 
     def to_enu(self, p: np.ndarray) -> np.ndarray:
-        """Mission coordinates ``(..., d)`` -> 3D ENU ``(..., 3)`` (2D missions fly at ``altitude``)."""
+        """Mission coordinates ``(..., d)`` -> 3D ENU ``(..., 3)``, m.
+
+        2D missions fly at ``altitude``.
+        """
         p = np.asarray(p, dtype=float)
         if self.dimension == 3:
             return p
@@ -520,9 +490,11 @@ class Mission(BaseModel):
         """3D ENU ``(..., 3)`` -> mission coordinates ``(..., d)``."""
         return np.asarray(p, dtype=float)[..., : self.dimension]
 
-    def with_endpoints(self, listen: Sequence[str] | None = None, connect: Sequence[str] | None = None) -> Mission:
-        """This mission with its zenoh listen/connect endpoints replaced (each validated as in a file);
-        None keeps the mission's. ``run --bus-listen/--bus-connect`` and several coordinators of one file."""
+    def with_endpoints(self, listen: Sequence[str] | None = None,
+                       connect: Sequence[str] | None = None) -> Mission:
+        """This mission with its zenoh listen/connect endpoints replaced (each validated as in
+        a file); None keeps the mission's. ``run --bus-listen/--bus-connect`` and several
+        coordinators of one file."""
         z = self.bus.zenoh.model_dump()
         if listen is not None:
             z["listen"] = list(listen)

@@ -331,7 +331,7 @@ def test_what_simpleeval_refuses_is_refused_with_a_reason(text, reason):
 
 def test_the_closest_pair_of_targets_is_named_first_in_row_order_when_pairs_tie():
     from gcs_bearing.mission import Safety
-    from gcs_bearing.mission.safety import safety_problem
+    from gcs_bearing.mission.checks import safety_problem
 
     targets = np.array([[0.0, 0.0], [5.0, 0.0], [5.0, 1.0], [0.0, 1.0]])  # (1, 4) and (2, 3) tie at 1 m
     problem = safety_problem(Safety(min_separation=2.0), dimension=2, altitude=10.0, ids=[1, 2, 3, 4],
