@@ -49,10 +49,6 @@ __all__ = [
 #: A refusal: (field path, e.g. ``"agents.2.initial"``, reason).
 Problem = tuple[str, str]
 
-#: Points this close outside the fence (m) count as inside, as in flight.
-_SLACK = 1e-9
-
-
 def structure_problem(mission: Mission) -> Problem | None:
     """The first problem with the mission's formation (agents, edges, targets), or None."""
     return (_dimension_problem(mission) or _agents_problem(mission) or _edges_problem(mission)
@@ -191,6 +187,9 @@ def links_problem(mission: Mission) -> Problem | None:
 
 
 # --------------------------------------------------------------------------- safety
+
+#: Points this close outside the fence (m) count as inside, as in flight.
+_SLACK = 1e-9
 
 
 class FenceLimits(Protocol):

@@ -213,14 +213,15 @@ _Closure = Callable[[dict[str, Any]], Any]
 def _build(node: ast.AST) -> tuple[_Closure, bool]:
     """A validated formula node -> (closure of the variables, whether it is constant).
 
-    Every operation is the numpy function simpleeval applies for it. Constants are floats
-    (simpleeval's operators convert their operands to floats; a function called on an
-    integer computes as on that float), and constant sub-formulas are folded once here.
+    Every operation is the numpy function simpleeval applies for it, on the same operands:
+    the variables are floats (every call converts them), so a sub-formula that reads one
+    is a float; a constant one is folded here, once, by simpleeval's own operators, so it
+    keeps simpleeval's value to the bit, integer or float (``-0`` is the integer 0, not
+    the float -0.0, as ``atan2(t, -0)`` shows). Like simpleeval's operators, the closures
+    of ``+ - * / ** %`` take a constant operand in floating point.
     """
     if isinstance(node, ast.Constant):
-        if not isinstance(node.value, (int, float)):  # pragma: no cover - the validator refuses it
-            raise TypeError(f"cannot build constant {node.value!r}")
-        value = float(node.value)
+        value = node.value  # an int or a float: the validator refused the rest
         return (lambda env: value), True
     if isinstance(node, ast.Name):
         if node.id in CONSTANTS:
@@ -234,17 +235,21 @@ def _build(node: ast.AST) -> tuple[_Closure, bool]:
         arg, const = _build(node.operand)
         out = lambda env: unary(arg(env))
     elif isinstance(node, ast.BinOp):
-        binary = _BINARY[type(node.op)]
         (left, left_const), (right, right_const) = _build(node.left), _build(node.right)
         const = left_const and right_const
-        if left_const and not const:
-            a = _fold(left)
-            out = lambda env: binary(a, right(env))
-        elif right_const and not const:
-            b = _fold(right)
-            out = lambda env: binary(left(env), b)
+        if const:
+            reference = OPERATORS[type(node.op)]
+            out = lambda env: reference(left(env), right(env))
         else:
-            out = lambda env: binary(left(env), right(env))
+            binary = _BINARY[type(node.op)]
+            if left_const:
+                a = np.asarray(_fold(left), dtype=float)[()]
+                out = lambda env: binary(a, right(env))
+            elif right_const:
+                b = np.asarray(_fold(right), dtype=float)[()]
+                out = lambda env: binary(left(env), b)
+            else:
+                out = lambda env: binary(left(env), right(env))
     elif isinstance(node, ast.Call) and isinstance(node.func, ast.Name):
         fn = FUNCTIONS[node.func.id]
         parts = [_build(a) for a in node.args]

@@ -4,9 +4,10 @@
 (``agents``, ``edges``), the law the followers fly (:class:`Protocol`), the coordinator's
 sampled loop (:class:`Control`), the simulator's truth (:class:`Simulation`), where each
 vehicle is reached (:class:`Vehicles`), the zenoh bus (:class:`Bus`) and the limits the
-coordinator enforces (:class:`Safety`). Validators that look across fields raise
-:class:`FieldError` with the field's path; loading a file (:mod:`gcs_bearing.mission.load`)
-turns it into a ``MissionError`` naming the file.
+coordinator enforces (:class:`Safety`). Its validator runs the checks across sections
+(:mod:`gcs_bearing.mission.checks`) and raises the first problem as a :class:`FieldError`
+with the field's path; loading a file (:mod:`gcs_bearing.mission.load`) turns that into a
+``MissionError`` naming the file.
 
 Coordinates are the paper's ``x, y, z`` in metres with z up (ENU). Agent ids
 are the paper's labels; leaders are listed first. Arrays derived here use the
@@ -50,8 +51,8 @@ __all__ = [
 class FieldError(ValueError):
     """A refusal raised inside the models' validators: ``field`` (a dotted path) and ``reason``.
 
-    :func:`~gcs_bearing.mission.load.parse_mission` turns it into a :class:`MissionError`
-    naming the file.
+    :func:`~gcs_bearing.mission.load.parse_mission` turns it into a
+    :class:`~gcs_bearing.mission.load.MissionError` naming the file.
     """
 
     def __init__(self, field: str, reason: str) -> None:

@@ -297,7 +297,9 @@ def test_an_expression_computes_exactly_what_simpleeval_does(text, t):
     with mock.patch.object(SimpleEval, "_eval", side_effect=AssertionError("simpleeval walked the tree")):
         value = expr(t, **agents)  # the closures alone: simpleeval only validated it
     walked = simpleeval_value(expr, t, **agents)
-    np.testing.assert_array_equal(value, walked)  # NaN where NaN, bit for bit elsewhere
+    np.testing.assert_array_equal(value, walked)  # NaN where NaN, equal elsewhere...
+    np.testing.assert_array_equal(np.ascontiguousarray(value).view(np.uint64),
+                                  np.ascontiguousarray(walked).view(np.uint64))  # ...bit for bit
 
 
 def test_calls_with_keywords_or_unpacking_and_attributes_are_refused():
@@ -336,8 +338,8 @@ def test_the_closest_pair_of_targets_is_named_first_in_row_order_when_pairs_tie(
     targets = np.array([[0.0, 0.0], [5.0, 0.0], [5.0, 1.0], [0.0, 1.0]])  # (1, 4) and (2, 3) tie at 1 m
     problem = safety_problem(Safety(min_separation=2.0), dimension=2, altitude=10.0, ids=[1, 2, 3, 4],
                              targets=targets, initials=targets, initial_rows=[2, 3])
-    assert problem == ("safety.min_separation", "min_separation 2 m can never hold: the target "
-                       "formation puts agents 1 and 4 1 m apart")
+    assert problem == ("safety.min_separation",
+                       "min_separation 2 m can never hold: the target formation puts agents 1 and 4 1 m apart")
     assert safety_problem(Safety(min_separation=0.9), dimension=2, altitude=10.0, ids=[1, 2, 3, 4],
                           targets=targets, initials=targets, initial_rows=[2, 3]) is None
 
@@ -360,3 +362,16 @@ def test_the_mission_imports_nothing_from_the_fleet():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
                          cwd=CONFIGS.parent)  # this checkout's package first
     assert out.stdout.strip() == "[]"
+
+
+@pytest.mark.parametrize("text", ["atan2(t, -0)", "1/-0 + t", "atan2(-0, t - 1)", "-0.0 * 0 + t",
+                                  "min(-0, t) - t", "2**70 + t", "abs(-3)**-1 * t", "sign(-0) / 0 + t",
+                                  "10000000000000000000000 * t", "-(9223372036854775808) + t"])
+def test_constants_keep_simpleevals_values_to_the_bit(text):
+    # A constant sub-formula is folded as simpleeval computes it: -0 is the integer 0 (so
+    # atan2(t, -0) is 0 at t = 0, not pi) and only the operators take it as a float.
+    expr = Expression.parse(text, AGENT_NAMES)
+    for t in (0.0, 0.5, 2.0):
+        value, walked = expr(t), simpleeval_value(expr, t)
+        np.testing.assert_array_equal(value, walked)
+        np.testing.assert_array_equal(np.signbit(value), np.signbit(walked))
