@@ -20,9 +20,10 @@ A formula is parsed once and then:
 
 simpleeval, with the tables of this module (:data:`OPERATORS`, :data:`FUNCTIONS`,
 :data:`CONSTANTS`), is the reference semantics. The closures call the same numpy functions
-in the same order on the same floats, so their values are simpleeval's bit for bit (a test
-compares the two on many formulas); they only do it without walking the tree on every
-call, which the offline simulator (one call of φ_i and f_i per step) would pay for.
+in the same order on the same operands, so their values are simpleeval's bit for bit (a
+test compares the two on many formulas); they only do it without walking the tree on
+every call, which the offline simulator (one call of φ_i and f_i per step) would pay for.
+The variables are taken as floats: ``t`` (s) a float or an array, the others arrays.
 """
 
 from __future__ import annotations
@@ -369,6 +370,7 @@ class VectorExpression:
 
     @property
     def dimension(self) -> int:
+        """d, the number of components."""
         return len(self.components)
 
     def __call__(self, t: float | np.ndarray, ids: np.ndarray, p: np.ndarray) -> np.ndarray:
