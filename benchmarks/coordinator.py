@@ -39,7 +39,7 @@ from swarm import swarm_mission
 
 from gcs_bearing.fleet.daemon import Daemon
 from gcs_bearing.fleet.sequence import SequenceConfig
-from gcs_bearing.mission.model import load_mission
+from gcs_bearing.mission import load_mission
 
 BIN = Path(sys.executable).parent
 

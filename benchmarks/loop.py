@@ -150,7 +150,7 @@ def coordinator_child(mission_path: str, out: str, warmup: float, seconds: float
     from gcs_bearing.fleet.daemon import Daemon
     from gcs_bearing.fleet.peers import parse_owned
     from gcs_bearing.fleet.sequence import SequenceConfig
-    from gcs_bearing.mission.model import load_mission
+    from gcs_bearing.mission import load_mission
 
     loop_kind = _use_uvloop()
     mission = load_mission(mission_path)
@@ -260,7 +260,7 @@ def mavsdk_child(mission_path: str, out: str, warmup: float, seconds: float, sim
     from mavsdk.asyncio.plugins.offboard import OffboardAsync, VelocityNedYaw
     from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 
-    from gcs_bearing.mission.model import load_mission
+    from gcs_bearing.mission import load_mission
 
     mission = load_mission(mission_path)
     rate = float(mission.control.rate_hz)

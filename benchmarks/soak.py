@@ -45,7 +45,7 @@ from swarm import swarm_mission
 from gcs_bearing.fleet.daemon import Daemon
 from gcs_bearing.fleet.sequence import SequenceConfig
 from gcs_bearing.fleet.states import Phase
-from gcs_bearing.mission.model import load_mission
+from gcs_bearing.mission import load_mission
 from vehicle_sim.testing import free_port_block
 
 BIN = Path(sys.executable).parent

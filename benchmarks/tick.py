@@ -33,7 +33,7 @@ from gcs_bearing.fleet.daemon import Daemon
 from gcs_bearing.fleet.states import Phase
 from gcs_bearing.mavlink.events import LocalPosition, VehicleStatus
 from gcs_bearing.mavlink.frames import enu_to_ned
-from gcs_bearing.mission.model import load_mission
+from gcs_bearing.mission import load_mission
 
 
 def main() -> None:

@@ -16,7 +16,7 @@ import numpy as np
 import typer
 
 from gcs_bearing.exit_codes import EXIT_BAD_INPUT, EXIT_DONE, EXIT_INTERRUPTED, EXIT_LOST
-from gcs_bearing.mission.model import Mission, MissionError, Protocol, load_mission
+from gcs_bearing.mission import Mission, MissionError, Protocol, load_mission
 
 if TYPE_CHECKING:
     from gcs_bearing.offline.checks import CheckReport

@@ -29,7 +29,7 @@ from gcs_bearing.bus.payloads import Bearings, BusPayloadError, CommandEncoder, 
 from gcs_bearing.bus.session import Keys, open_session
 from gcs_bearing.control.follower import BatchedControllers, FollowerController, make_controllers
 from gcs_bearing.exit_codes import EXIT_DONE
-from gcs_bearing.mission.model import Mission
+from gcs_bearing.mission import Mission
 
 __all__ = ["AgentDispatch", "AgentHost", "StaleBearing", "run_agent"]
 

@@ -40,7 +40,7 @@ from gcs_bearing.control.follower import (
     FollowerLayout,
     make_controllers,
 )
-from gcs_bearing.mission.model import Mission
+from gcs_bearing.mission import Mission
 
 __all__ = ["AgentNotReady", "BusControllers", "STATUS_PERIOD"]
 

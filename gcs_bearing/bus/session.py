@@ -24,7 +24,7 @@ from typing import Any
 
 import zenoh
 
-from gcs_bearing.mission.model import Bus
+from gcs_bearing.mission import Bus
 
 __all__ = ["BusError", "Inbox", "Keys", "open_session", "zenoh_config"]
 

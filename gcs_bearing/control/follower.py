@@ -25,7 +25,7 @@ from gcs_bearing.control import formation
 from gcs_bearing.control.laws import EdgeSum, Law, make_law
 
 if TYPE_CHECKING:
-    from gcs_bearing.mission.model import Mission
+    from gcs_bearing.mission import Mission
 
 __all__ = [
     "BatchedControllers",

@@ -35,7 +35,7 @@ from typing import TYPE_CHECKING, Final, Protocol
 import numpy as np
 
 if TYPE_CHECKING:  # mission imports pydantic; this module stays importable without it
-    from gcs_bearing.mission.model import Protocol as ProtocolSection
+    from gcs_bearing.mission import Protocol as ProtocolSection
 
 __all__ = [
     "LAWS",

@@ -55,7 +55,7 @@ from gcs_bearing.mavlink.frames import enu_to_ned, ned_to_enu
 from gcs_bearing.mavlink.link import UNREAD_STREAMS, FleetSetpoints, NonFiniteSetpoint, VehicleLink
 from gcs_bearing.mavlink.signing import link_signing, mission_signing
 from gcs_bearing.mavlink.transport import FleetTransport, Wire, security_notice
-from gcs_bearing.mission.model import Mission
+from gcs_bearing.mission import Mission
 from gcs_bearing.records.run import RunRecorder, TlogWriter
 
 __all__ = ["PERIODIC_GROUPS", "Daemon", "DaemonStats", "telemetry_rate"]

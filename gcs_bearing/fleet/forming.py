@@ -18,7 +18,7 @@ import numpy as np
 
 from gcs_bearing.control.predict import CommandHistory, horizon_steps, predict
 from gcs_bearing.fleet.views import FleetViews
-from gcs_bearing.mission.model import Mission
+from gcs_bearing.mission import Mission
 
 __all__ = ["MeasurePoints", "Positions"]
 

@@ -18,7 +18,7 @@ from gcs_bearing.fleet.daemon import Daemon
 from gcs_bearing.fleet.live import make_view
 from gcs_bearing.fleet.report import Summary
 from gcs_bearing.mavlink.transport import TransportError, run_event_loop
-from gcs_bearing.mission.model import Mission
+from gcs_bearing.mission import Mission
 from gcs_bearing.records.run import TLOG_NAME, RunRecorder, TlogWriter
 
 __all__ = ["FlightRefused", "fly", "open_controllers"]

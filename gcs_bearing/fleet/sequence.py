@@ -51,7 +51,7 @@ from gcs_bearing.fleet.safety import Fence, SafetyMonitor
 from gcs_bearing.fleet.sensor import BearingSensor
 from gcs_bearing.fleet.states import Phase, Trigger, next_phase
 from gcs_bearing.fleet.views import FleetViews, VehicleView
-from gcs_bearing.mission.model import Mission
+from gcs_bearing.mission import Mission
 
 __all__ = ["Coordinator", "SequenceConfig"]
 

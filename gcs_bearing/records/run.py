@@ -47,7 +47,7 @@ import numpy as np
 
 from gcs_bearing.fleet.report import Summary, TickReport
 from gcs_bearing.fleet.states import Phase
-from gcs_bearing.mission.model import Mission
+from gcs_bearing.mission import Mission
 
 __all__ = [
     "RECORD_NAME",

@@ -22,7 +22,7 @@ from gcs_bearing.control.follower import (
     make_controllers,
 )
 from gcs_bearing.control.laws import make_law
-from gcs_bearing.mission.model import load_mission
+from gcs_bearing.mission import load_mission
 
 
 def host_for(follower: int, stale_after: float = 0.04) -> AgentHost:

@@ -22,7 +22,7 @@ from gcs_bearing.bus.payloads import (
 )
 from gcs_bearing.bus.session import BusError, Inbox, Keys, open_session
 from gcs_bearing.control.follower import FollowerLayout
-from gcs_bearing.mission.model import Bus, ZenohConfig
+from gcs_bearing.mission import Bus, ZenohConfig
 
 
 def free_tcp_port() -> int:

@@ -26,7 +26,7 @@ from gcs_bearing.fleet.daemon import Daemon
 from gcs_bearing.fleet.sequence import Coordinator
 from gcs_bearing.fleet.states import Phase
 from gcs_bearing.fleet.views import VehicleView
-from gcs_bearing.mission.model import Bus, ZenohConfig, load_mission
+from gcs_bearing.mission import Bus, ZenohConfig, load_mission
 
 CASES = Path(__file__).resolve().parents[2] / "configs"
 

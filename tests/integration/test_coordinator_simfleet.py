@@ -15,7 +15,7 @@ from support.memfly import MemoryFlight
 from gcs_bearing.exit_codes import EXIT_LOST
 from gcs_bearing.fleet.actions import Arm, Finished, RequestOffboard, SendPosition, SendVelocity
 from gcs_bearing.fleet.states import Phase
-from gcs_bearing.mission.model import parse_mission
+from gcs_bearing.mission import parse_mission
 
 CONFIGS = Path(__file__).resolve().parents[2] / "configs"
 

@@ -26,7 +26,7 @@ from gcs_bearing.fleet.actions import (
 )
 from gcs_bearing.fleet.sequence import Coordinator
 from gcs_bearing.fleet.views import VehicleView
-from gcs_bearing.mission.model import parse_mission
+from gcs_bearing.mission import parse_mission
 
 CONFIGS = Path(__file__).resolve().parents[2] / "configs"
 

@@ -26,7 +26,7 @@ from gcs_bearing.fleet.actions import (
 from gcs_bearing.fleet.sequence import Coordinator
 from gcs_bearing.fleet.states import Phase
 from gcs_bearing.fleet.views import FleetViews, VehicleView
-from gcs_bearing.mission.model import load_mission
+from gcs_bearing.mission import load_mission
 
 
 def test_nothing_is_commanded_until_every_vehicle_answers_and_a_missing_one_is_named():

@@ -42,7 +42,7 @@ from gcs_bearing.mavlink.link import (
     NonFiniteSetpoint,
     VehicleLink,
 )
-from gcs_bearing.mission.model import load_mission
+from gcs_bearing.mission import load_mission
 
 
 class Pair:

@@ -6,7 +6,7 @@ from __future__ import annotations
 import re
 from pathlib import Path
 
-from gcs_bearing.mission.model import Mission
+from gcs_bearing.mission import Mission
 from gcs_bearing.mission.reference import BEGIN, END, mission_fields, mission_reference
 
 ROOT = Path(__file__).resolve().parents[2]

@@ -28,7 +28,7 @@ from gcs_bearing.fleet.safety import (
 )
 from gcs_bearing.fleet.states import Phase
 from gcs_bearing.fleet.views import VehicleView
-from gcs_bearing.mission.model import parse_mission
+from gcs_bearing.mission import parse_mission
 
 
 def case3(safety: dict | None = None, **control) -> object:

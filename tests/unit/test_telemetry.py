@@ -176,7 +176,7 @@ def test_the_daemons_views_are_its_links_state_in_enu():
 
     from gcs_bearing.fleet.daemon import Daemon
     from gcs_bearing.fleet.views import FleetViews
-    from gcs_bearing.mission.model import parse_mission
+    from gcs_bearing.mission import parse_mission
 
     mission = parse_mission(yaml.safe_load((CONFIGS / "case3-mavlink.yaml").read_text()), "case3")
     daemon = Daemon(mission)

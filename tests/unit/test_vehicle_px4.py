@@ -10,7 +10,7 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink2
 from support.mav import setpoint_frame
 
-from gcs_bearing.mission.model import parse_mission
+from gcs_bearing.mission import parse_mission
 from vehicle_sim.fleet import SimFleet, stream_phase
 from vehicle_sim.px4 import (
     MODE_HOLD,
