@@ -46,12 +46,12 @@ import numpy as np
 import yaml
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from swarm import swarm_mission  # noqa: E402
+from swarm import swarm_mission
 
-from gcs_bearing.bus.controllers import BusControllers  # noqa: E402
-from gcs_bearing.control import formation  # noqa: E402
-from gcs_bearing.control.follower import BearingRows  # noqa: E402
-from gcs_bearing.mission import parse_mission  # noqa: E402
+from gcs_bearing.bus.controllers import BusControllers
+from gcs_bearing.control import formation
+from gcs_bearing.control.follower import BearingRows
+from gcs_bearing.mission import parse_mission
 
 
 def free_port() -> int:
@@ -65,16 +65,35 @@ def cpu_seconds(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
-def agents_hosts(mission_dict: dict, port: int, hosts: int, workdir: Path) -> list[subprocess.Popen]:
+def agents_hosts(
+    mission_dict: dict, port: int, hosts: int, workdir: Path
+) -> list[subprocess.Popen]:
     """``hosts`` ``gcs-bearing agent MISSION --id a-b`` processes sharing the followers, as users run them."""
-    dialled = {**mission_dict, "bus": {**mission_dict["bus"],
-                                       "zenoh": {"mode": "peer", "listen": [], "connect": [f"tcp/127.0.0.1:{port}"]}}}
+    dialled = {
+        **mission_dict,
+        "bus": {
+            **mission_dict["bus"],
+            "zenoh": {"mode": "peer", "listen": [], "connect": [f"tcp/127.0.0.1:{port}"]},
+        },
+    }
     path = workdir / "agents.yaml"
     path.write_text(yaml.safe_dump(dialled, sort_keys=False))
     followers = [a["id"] for a in mission_dict["agents"] if a["role"] == "follower"]
     shares = [part for part in np.array_split(np.array(followers), hosts) if part.size]
-    return [subprocess.Popen([sys.executable, "-m", "gcs_bearing.cli", "agent", str(path),
-                              "--id", f"{part[0]}-{part[-1]}"]) for part in shares]
+    return [
+        subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "gcs_bearing.cli",
+                "agent",
+                str(path),
+                "--id",
+                f"{part[0]}-{part[-1]}",
+            ]
+        )
+        for part in shares
+    ]
 
 
 async def measure(n_followers: int, rate: float, seconds: float, hosts: int) -> dict:
@@ -104,7 +123,9 @@ async def measure(n_followers: int, rate: float, seconds: float, hosts: int) -> 
             if delay > 0:
                 await asyncio.sleep(delay)
             p = geo.p_star + rng.normal(scale=0.3, size=geo.p_star.shape)
-            rows = BearingRows(formation.bearings(p, pairs), np.full(len(pairs), float(k)), k * period, float(k))
+            rows = BearingRows(
+                formation.bearings(p, pairs), np.full(len(pairs), float(k)), k * period, float(k)
+            )
             sent = time.time()
             bus.publish(rows)
             await bus.wait(0.9 * period)
@@ -197,13 +218,22 @@ def floor(n_followers: int, rate: float, seconds: float, mode: str) -> dict:
             acks.append(time.time())
 
     ack_sub = session.declare_subscriber(f"{prefix}/ack", on_ack)
-    followers = [int(i) for i in geo.ids[geo.n_leaders:]]
+    followers = [int(i) for i in geo.ids[geo.n_leaders :]]
     pubs = [session.declare_publisher(f"{prefix}/bearings/{i}") for i in followers]
     # A bearings payload's size for the mean degree: 32-byte header, d floats and an id per neighbour.
     degree = len(pairs) / len(followers)
     payload = bytes(32 + int(round(degree * (8 * geo.d + 4))))
-    child = subprocess.Popen([sys.executable, "-c", FLOOR_SUBSCRIBER, mode, f"tcp/127.0.0.1:{port}", prefix,
-                              str(len(pubs))])
+    child = subprocess.Popen(
+        [
+            sys.executable,
+            "-c",
+            FLOOR_SUBSCRIBER,
+            mode,
+            f"tcp/127.0.0.1:{port}",
+            prefix,
+            str(len(pubs)),
+        ]
+    )
     try:
         if not ready.wait(30):
             raise RuntimeError("the floor subscriber did not come up within 30 s")
@@ -234,45 +264,71 @@ def floor(n_followers: int, rate: float, seconds: float, mode: str) -> dict:
         ack_sub.undeclare()
         session.close()
     lat = np.array(latencies) * 1e3
-    return {"followers": n_followers, "bearing_samples_per_tick": len(pubs), "mode": mode, "ticks": ticks,
-            "p50_ms": float(np.percentile(lat, 50)) if lat.size else None,
-            "p99_ms": float(np.percentile(lat, 99)) if lat.size else None,
-            "ticks_answered": int(lat.size),
-            "subscriber_cpu": cpu, "subscriber_us_per_sample": cpu / (rate * len(pubs)) * 1e6}
+    return {
+        "followers": n_followers,
+        "bearing_samples_per_tick": len(pubs),
+        "mode": mode,
+        "ticks": ticks,
+        "p50_ms": float(np.percentile(lat, 50)) if lat.size else None,
+        "p99_ms": float(np.percentile(lat, 99)) if lat.size else None,
+        "ticks_answered": int(lat.size),
+        "subscriber_cpu": cpu,
+        "subscriber_us_per_sample": cpu / (rate * len(pubs)) * 1e6,
+    }
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     ap.add_argument("--followers", type=int, nargs="*", default=[10, 100, 300])
     ap.add_argument("--rate", type=float, default=50.0)
     ap.add_argument("--seconds", type=float, default=10.0)
-    ap.add_argument("--hosts", type=int, default=1,
-                    help="agent processes sharing the followers (`gcs-bearing agent --id a-b` each)")
+    ap.add_argument(
+        "--hosts",
+        type=int,
+        default=1,
+        help="agent processes sharing the followers (`gcs-bearing agent --id a-b` each)",
+    )
     ap.add_argument("--json", action="store_true")
-    ap.add_argument("--floor", action="store_true", help="bare zenoh at the same keys and rate (docstring)")
+    ap.add_argument(
+        "--floor", action="store_true", help="bare zenoh at the same keys and rate (docstring)"
+    )
     args = ap.parse_args()
     if args.floor:
-        found = [floor(n, args.rate, args.seconds, mode) for n in args.followers for mode in ("python", "zenoh")]
+        found = [
+            floor(n, args.rate, args.seconds, mode)
+            for n in args.followers
+            for mode in ("python", "zenoh")
+        ]
         if args.json:
             print(json.dumps(found))
             return
-        print(f"{'N_f':>5} {'samples':>7} {'subscriber':>10} {'p50 ms':>8} {'p99 ms':>8} {'answered':>9} "
-              f"{'sub cpu':>8} {'µs/sample':>9}")
+        print(
+            f"{'N_f':>5} {'samples':>7} {'subscriber':>10} {'p50 ms':>8} {'p99 ms':>8} {'answered':>9} "
+            f"{'sub cpu':>8} {'µs/sample':>9}"
+        )
         for r in found:
             p50 = "-" if r["p50_ms"] is None else f"{r['p50_ms']:.2f}"
             p99 = "-" if r["p99_ms"] is None else f"{r['p99_ms']:.2f}"
             answered = f"{r['ticks_answered']}/{r['ticks']}" if r["mode"] == "python" else "-"
-            print(f"{r['followers']:>5} {r['bearing_samples_per_tick']:>6} {r['mode']:>10} {p50:>8} {p99:>8} {answered:>9} "
-                  f"{r['subscriber_cpu']:>8.1%} {r['subscriber_us_per_sample']:>9.2f}")
+            print(
+                f"{r['followers']:>5} {r['bearing_samples_per_tick']:>6} {r['mode']:>10} {p50:>8} {p99:>8} {answered:>9} "
+                f"{r['subscriber_cpu']:>8.1%} {r['subscriber_us_per_sample']:>9.2f}"
+            )
         return
     rows = [asyncio.run(measure(n, args.rate, args.seconds, args.hosts)) for n in args.followers]
     if args.json:
         print(json.dumps(rows))
         return
-    print(f"{'N_f':>5} {'samples':>7} {'p50 ms':>8} {'p99 ms':>8} {'max ms':>8} {'loss':>7} {'coord cpu':>10} {'agents cpu':>10}")
+    print(
+        f"{'N_f':>5} {'samples':>7} {'p50 ms':>8} {'p99 ms':>8} {'max ms':>8} {'loss':>7} {'coord cpu':>10} {'agents cpu':>10}"
+    )
     for r in rows:
-        print(f"{r['followers']:>5} {r['bearing_samples_per_tick']:>6} {r['p50_ms']:>8.2f} {r['p99_ms']:>8.2f} {r['max_ms']:>8.2f} "
-              f"{r['loss']:>7.2%} {r['coordinator_bus_cpu']:>10.1%} {r['agents_cpu']:>10.1%}")
+        print(
+            f"{r['followers']:>5} {r['bearing_samples_per_tick']:>6} {r['p50_ms']:>8.2f} {r['p99_ms']:>8.2f} {r['max_ms']:>8.2f} "
+            f"{r['loss']:>7.2%} {r['coordinator_bus_cpu']:>10.1%} {r['agents_cpu']:>10.1%}"
+        )
 
 
 if __name__ == "__main__":

@@ -71,13 +71,19 @@ def measure(n: int, until: float, rate_hz: float) -> dict[str, float]:
         path = Path(tmp) / f"swarm-{n}.yaml"
         path.write_text(yaml.safe_dump(data, sort_keys=False))
         err = open(Path(tmp) / "sim.err", "w")  # noqa: SIM115
-        child = subprocess.Popen([str(BIN / "vehicle-sim"), str(path)], stdin=subprocess.DEVNULL,
-                                 stdout=subprocess.DEVNULL, stderr=err)
+        child = subprocess.Popen(
+            [str(BIN / "vehicle-sim"), str(path)],
+            stdin=subprocess.DEVNULL,
+            stdout=subprocess.DEVNULL,
+            stderr=err,
+        )
         try:
             deadline = time.monotonic() + 60
             while "ready" not in (Path(tmp) / "sim.err").read_text():
                 if child.poll() is not None or time.monotonic() > deadline:
-                    raise RuntimeError(f"vehicle-sim did not start: {(Path(tmp) / 'sim.err').read_text()}")
+                    raise RuntimeError(
+                        f"vehicle-sim did not start: {(Path(tmp) / 'sim.err').read_text()}"
+                    )
                 time.sleep(0.1)
             mission = load_mission(path)
             # A loaded machine may refuse a few OFFBOARD requests of a large fleet: be patient.
@@ -99,12 +105,17 @@ def measure(n: int, until: float, rate_hz: float) -> dict[str, float]:
     age = np.asarray(st.telemetry_age) * 1e3
     ttw = np.asarray(st.tick_to_wire) * 1e3
     return {
-        "N": n, "exit": summary.exit_code,
+        "N": n,
+        "exit": summary.exit_code,
         "rate": st.forming_setpoints / wall / n,
         "cpu": (st.ended_cpu - (st.forming_cpu or 0.0)) / wall,
-        "age50": float(np.percentile(age, 50)), "age99": float(np.percentile(age, 99)),
-        "ttw50": float(np.percentile(ttw, 50)), "ttw99": float(np.percentile(ttw, 99)),
-        "step": st.step_s / wall, "pack": st.execute_s / wall, "send": st.flush_s / wall,
+        "age50": float(np.percentile(age, 50)),
+        "age99": float(np.percentile(age, 99)),
+        "ttw50": float(np.percentile(ttw, 50)),
+        "ttw99": float(np.percentile(ttw, 99)),
+        "step": st.step_s / wall,
+        "pack": st.execute_s / wall,
+        "send": st.flush_s / wall,
         "xi": summary.formation_error or float("nan"),
     }
 
@@ -115,16 +126,23 @@ def main() -> None:
     ap.add_argument("--until", type=float, default=10.0, help="seconds of forming per size")
     ap.add_argument("--rate", type=float, default=50.0, help="control.rate_hz")
     args = ap.parse_args()
-    print(f"coordinator vs vehicle-sim, control {args.rate:g} Hz, {args.until:g} s forming per size "
-          f"(CPU share: 1.0 = one core; step/pack/send: share of wall time in each tick part)")
-    head = (f"{'N':>5} {'sp/s/veh':>9} {'cpu':>6} {'age p50':>8} {'age p99':>8} {'ttw p50':>8} "
-            f"{'ttw p99':>8} {'step':>6} {'pack':>6} {'send':>6} {'||xi||':>7} exit")
+    print(
+        f"coordinator vs vehicle-sim, control {args.rate:g} Hz, {args.until:g} s forming per size "
+        f"(CPU share: 1.0 = one core; step/pack/send: share of wall time in each tick part)"
+    )
+    head = (
+        f"{'N':>5} {'sp/s/veh':>9} {'cpu':>6} {'age p50':>8} {'age p99':>8} {'ttw p50':>8} "
+        f"{'ttw p99':>8} {'step':>6} {'pack':>6} {'send':>6} {'||xi||':>7} exit"
+    )
     print(head)
     for n in args.sizes:
         r = measure(n, args.until, args.rate)
-        print(f"{r['N']:>5} {r['rate']:>9.1f} {r['cpu']:>6.2f} {r['age50']:>6.1f}ms {r['age99']:>6.1f}ms "
-              f"{r['ttw50']:>6.2f}ms {r['ttw99']:>6.2f}ms {r['step']:>6.3f} {r['pack']:>6.3f} "
-              f"{r['send']:>6.3f} {r['xi']:>7.3f} {r['exit']:>4}", flush=True)
+        print(
+            f"{r['N']:>5} {r['rate']:>9.1f} {r['cpu']:>6.2f} {r['age50']:>6.1f}ms {r['age99']:>6.1f}ms "
+            f"{r['ttw50']:>6.2f}ms {r['ttw99']:>6.2f}ms {r['step']:>6.3f} {r['pack']:>6.3f} "
+            f"{r['send']:>6.3f} {r['xi']:>7.3f} {r['exit']:>4}",
+            flush=True,
+        )
 
 
 if __name__ == "__main__":

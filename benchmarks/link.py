@@ -65,11 +65,18 @@ def best(fn: Callable[[], object], reps: int = 7) -> float:
 
 def codec() -> None:
     peer = mavlink2.MAVLink(None, 3, 1)
-    single = [mavlink2.MAVLink_local_position_ned_message(k, 1.0, 2.0, -3.0, 0.1, 0.2, 0.3).pack(peer)
-              for k in range(5000)]
-    multi = [b"".join(mavlink2.MAVLink_local_position_ned_message(k, 1.0, 2.0, -3.0, 0, 0, 0).pack(peer)
-                      for _ in range(3)) + mavlink2.MAVLink_attitude_message(k, 0, 0, 0, 0, 0, 0).pack(peer)
-             for k in range(2000)]
+    single = [
+        mavlink2.MAVLink_local_position_ned_message(k, 1.0, 2.0, -3.0, 0.1, 0.2, 0.3).pack(peer)
+        for k in range(5000)
+    ]
+    multi = [
+        b"".join(
+            mavlink2.MAVLink_local_position_ned_message(k, 1.0, 2.0, -3.0, 0, 0, 0).pack(peer)
+            for _ in range(3)
+        )
+        + mavlink2.MAVLink_attitude_message(k, 0, 0, 0, 0, 0, 0).pack(peer)
+        for k in range(2000)
+    ]
     print(f"fastcrc in use: {FAST_CRC}")
     for name, dgs, frames in (("1 frame/datagram", single, 1), ("4 frames/datagram", multi, 4)):
         link = VehicleLink(3, 3)
@@ -84,8 +91,10 @@ def codec() -> None:
         mav.robust_parsing = True
         bare = best(lambda: [mav.parse_buffer(d) for d in dgs])  # noqa: B023
         n = len(dgs) * frames
-        print(f"receive_datagram, {name}: {n / fast:>9,.0f} frames/s "
-              f"(via parse_buffer {n / slow:,.0f}; bare parse_buffer {n / bare:,.0f})")
+        print(
+            f"receive_datagram, {name}: {n / fast:>9,.0f} frames/s "
+            f"(via parse_buffer {n / slow:,.0f}; bare parse_buffer {n / bare:,.0f})"
+        )
     link = VehicleLink(3, 3)
     n = 20000
 
@@ -122,7 +131,7 @@ async def udp(n_vehicles: int, per: int, loop_name: str) -> None:
         sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
     ports = ",".join(str(fleet.local_address(a)[1]) for a in links)
     c0, w0 = time.process_time(), time.perf_counter()
-    child = subprocess.Popen([sys.executable, "-c", SENDER, ports, str(per)])  # noqa: ASYNC220
+    child = subprocess.Popen([sys.executable, "-c", SENDER, ports, str(per)])
     try:
         await asyncio.wait_for(done, 60.0)
     except TimeoutError:
@@ -136,14 +145,20 @@ async def udp(n_vehicles: int, per: int, loop_name: str) -> None:
             child.wait()
         fleet.close()
     cpu_us = (c1 - c0) / max(got, 1) * 1e6
-    print(f"UDP receive path, {loop_name}, N={n_vehicles:>3}: {got}/{total} datagrams in "
-          f"{w1 - w0:.2f} s; {cpu_us:.1f} µs CPU each -> {cpu_us * 15000 / 1e4:.0f}% of a core "
-          "at 300 vehicles x 50 Hz")
+    print(
+        f"UDP receive path, {loop_name}, N={n_vehicles:>3}: {got}/{total} datagrams in "
+        f"{w1 - w0:.2f} s; {cpu_us:.1f} µs CPU each -> {cpu_us * 15000 / 1e4:.0f}% of a core "
+        "at 300 vehicles x 50 Hz"
+    )
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--vehicles", type=int, action="append", help="N (repeatable); default 10, 100, 300")
+    ap = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    ap.add_argument(
+        "--vehicles", type=int, action="append", help="N (repeatable); default 10, 100, 300"
+    )
     ap.add_argument("--per-vehicle", type=int, default=200, help="datagrams each vehicle sends")
     ap.add_argument("--loop", choices=["uvloop", "asyncio"], default="uvloop")
     ap.add_argument("--no-codec", action="store_true", help="skip the in-memory part")

@@ -142,8 +142,16 @@ def _use_uvloop() -> str:
 # --------------------------------------------------------------------------- the coordinator child
 
 
-def coordinator_child(mission_path: str, out: str, warmup: float, seconds: float, sim_pid: int,
-                      owns: str = "", listen: str = "", connect: str = "") -> None:
+def coordinator_child(
+    mission_path: str,
+    out: str,
+    warmup: float,
+    seconds: float,
+    sim_pid: int,
+    owns: str = "",
+    listen: str = "",
+    connect: str = "",
+) -> None:
     """``owns`` (``run --owns``), ``listen``/``connect`` (``--bus-listen/--bus-connect``): one of
     several coordinators sharing the fleet (``--coordinators K``)."""
     from gcs_bearing.bus.controllers import BusControllers
@@ -163,19 +171,35 @@ def coordinator_child(mission_path: str, out: str, warmup: float, seconds: float
     # `run`'s default: the zenoh bus with the controllers embedded (one vectorised evaluation).
     bus = BusControllers(mission, followers=owned)
     config = SequenceConfig(discovery_timeout=60.0, prepare_timeout=180.0, max_attempts=30)
-    daemon = Daemon(mission, until=warmup + seconds + 1.0, bus=bus, keep_stats=True, config=config,
-                    owned=owned, session=bus.session)
+    daemon = Daemon(
+        mission,
+        until=warmup + seconds + 1.0,
+        bus=bus,
+        keep_stats=True,
+        config=config,
+        owned=owned,
+        session=bus.session,
+    )
     st = daemon.stats
 
     def snapshot() -> dict[str, Any]:
         return {
-            "wall": time.perf_counter(), "cpu": time.process_time(), "sim_cpu": cpu_seconds(sim_pid),
-            "ticks": len(st.tick_to_wire), "ages": len(st.telemetry_age), "overruns": st.overruns,
+            "wall": time.perf_counter(),
+            "cpu": time.process_time(),
+            "sim_cpu": cpu_seconds(sim_pid),
+            "ticks": len(st.tick_to_wire),
+            "ages": len(st.telemetry_age),
+            "overruns": st.overruns,
             "sent": {a: link.counters.setpoints_sent for a, link in daemon.links.items()},
             "received": {a: link.counters.received for a, link in daemon.links.items()},
-            "drops_in": udp_drops(ports), "drops_out": udp_drops(sim_ports),
-            "step": st.step_s, "execute": st.execute_s, "flush": st.flush_s, "threads": thread_cpu(),
-            "runqueue": runqueue_wait(), "steal": steal_seconds(),
+            "drops_in": udp_drops(ports),
+            "drops_out": udp_drops(sim_ports),
+            "step": st.step_s,
+            "execute": st.execute_s,
+            "flush": st.flush_s,
+            "threads": thread_cpu(),
+            "runqueue": runqueue_wait(),
+            "steal": steal_seconds(),
         }
 
     prof = None
@@ -207,42 +231,60 @@ def coordinator_child(mission_path: str, out: str, warmup: float, seconds: float
         summary, a, b = asyncio.run(main())
     finally:
         bus.close()
-    result: dict[str, Any] = {"loop": loop_kind, "exit": summary.exit_code, "reason": summary.reason,
-                              "formation_error": summary.formation_error}
+    result: dict[str, Any] = {
+        "loop": loop_kind,
+        "exit": summary.exit_code,
+        "reason": summary.reason,
+        "formation_error": summary.formation_error,
+    }
     if a is not None and b is not None:
         wall = b["wall"] - a["wall"]
         rates = [(b["sent"][k] - a["sent"][k]) / wall for k in a["sent"]]
         tel = [(b["received"][k] - a["received"][k]) / wall for k in a["received"]]
-        ttw = [x * 1e3 for x in st.tick_to_wire[a["ticks"]:b["ticks"]]]
-        parts = st.tick_parts[a["ticks"]:b["ticks"]]
-        lateness = [x * 1e3 for x in st.tick_lateness[a["ticks"]:b["ticks"]]]
-        age = [x * 1e3 for x in st.telemetry_age[a["ages"]:b["ages"]]]
+        ttw = [x * 1e3 for x in st.tick_to_wire[a["ticks"] : b["ticks"]]]
+        parts = st.tick_parts[a["ticks"] : b["ticks"]]
+        lateness = [x * 1e3 for x in st.tick_lateness[a["ticks"] : b["ticks"]]]
+        age = [x * 1e3 for x in st.telemetry_age[a["ages"] : b["ages"]]]
         n = len(rates)
         sent_total = sum(rates) * wall
         tel_total = sum(tel) * wall
         cpu = (b["cpu"] - a["cpu"]) / wall
-        result.update({
-            "window_s": wall, "ticks": b["ticks"] - a["ticks"], "overruns": b["overruns"] - a["overruns"],
-            "achieved_rate_hz": median(rates), "min_rate_hz": min(rates),
-            "telemetry_msgs_per_vehicle_s": median(tel),
-            "p50_tick_to_wire_ms": percentile(ttw, 50), "p99_tick_to_wire_ms": percentile(ttw, 99),
-            "max_tick_to_wire_ms": max(ttw) if ttw else math.nan,
-            "p50_telemetry_age_ms": percentile(age, 50), "p99_telemetry_age_ms": percentile(age, 99),
-            "setpoint_loss": (b["drops_out"] - a["drops_out"]) / max(1.0, sent_total),
-            "telemetry_loss": (b["drops_in"] - a["drops_in"]) / max(1.0, tel_total + b["drops_in"] - a["drops_in"]),
-            "coordinator_cpu": cpu, "stub_cpu": (b["sim_cpu"] - a["sim_cpu"]) / wall,
-            "cpu_us_per_vehicle_s": cpu / n * 1e6,
-            "main_thread_cpu": (b["threads"][0] - a["threads"][0]) / wall,
-            "other_threads_cpu": (b["threads"][1] - a["threads"][1]) / wall,
-            "runqueue_wait_ms": (b["runqueue"] - a["runqueue"]) * 1e3,
-            "steal_ms": (b["steal"] - a["steal"]) * 1e3,
-            "step_share": (b["step"] - a["step"]) / wall, "pack_share": (b["execute"] - a["execute"]) / wall,
-            "send_share": (b["flush"] - a["flush"]) / wall,
-            # Which part of the tick makes its tail: each part's p50 and p99 (ms).
-            **{f"p{q}_{name}_ms": percentile([x[k] * 1e3 for x in parts], q)
-               for k, name in enumerate(("step", "pack", "send")) for q in (50, 99)},
-            "p50_tick_lateness_ms": percentile(lateness, 50), "p99_tick_lateness_ms": percentile(lateness, 99),
-        })
+        result.update(
+            {
+                "window_s": wall,
+                "ticks": b["ticks"] - a["ticks"],
+                "overruns": b["overruns"] - a["overruns"],
+                "achieved_rate_hz": median(rates),
+                "min_rate_hz": min(rates),
+                "telemetry_msgs_per_vehicle_s": median(tel),
+                "p50_tick_to_wire_ms": percentile(ttw, 50),
+                "p99_tick_to_wire_ms": percentile(ttw, 99),
+                "max_tick_to_wire_ms": max(ttw) if ttw else math.nan,
+                "p50_telemetry_age_ms": percentile(age, 50),
+                "p99_telemetry_age_ms": percentile(age, 99),
+                "setpoint_loss": (b["drops_out"] - a["drops_out"]) / max(1.0, sent_total),
+                "telemetry_loss": (b["drops_in"] - a["drops_in"])
+                / max(1.0, tel_total + b["drops_in"] - a["drops_in"]),
+                "coordinator_cpu": cpu,
+                "stub_cpu": (b["sim_cpu"] - a["sim_cpu"]) / wall,
+                "cpu_us_per_vehicle_s": cpu / n * 1e6,
+                "main_thread_cpu": (b["threads"][0] - a["threads"][0]) / wall,
+                "other_threads_cpu": (b["threads"][1] - a["threads"][1]) / wall,
+                "runqueue_wait_ms": (b["runqueue"] - a["runqueue"]) * 1e3,
+                "steal_ms": (b["steal"] - a["steal"]) * 1e3,
+                "step_share": (b["step"] - a["step"]) / wall,
+                "pack_share": (b["execute"] - a["execute"]) / wall,
+                "send_share": (b["flush"] - a["flush"]) / wall,
+                # Which part of the tick makes its tail: each part's p50 and p99 (ms).
+                **{
+                    f"p{q}_{name}_ms": percentile([x[k] * 1e3 for x in parts], q)
+                    for k, name in enumerate(("step", "pack", "send"))
+                    for q in (50, 99)
+                },
+                "p50_tick_lateness_ms": percentile(lateness, 50),
+                "p99_tick_lateness_ms": percentile(lateness, 99),
+            }
+        )
         if os.environ.get("LOOP_DUMP"):
             result["ttw_series_ms"] = ttw
             result["parts_series_ms"] = [[x * 1e3 for x in part] for part in parts]
@@ -340,9 +382,13 @@ def mavsdk_child(mission_path: str, out: str, warmup: float, seconds: float, sim
             while True:
                 now = time.perf_counter()
                 if not snap and now - start >= warmup:
-                    snap.append(_msnap(updates, setpoints, sim_pid, ports, sim_ports, len(lateness)))
+                    snap.append(
+                        _msnap(updates, setpoints, sim_pid, ports, sim_ports, len(lateness))
+                    )
                 elif snap and now - snap[0]["wall"] >= seconds:
-                    snap.append(_msnap(updates, setpoints, sim_pid, ports, sim_ports, len(lateness)))
+                    snap.append(
+                        _msnap(updates, setpoints, sim_pid, ports, sim_ports, len(lateness))
+                    )
                     break
                 lateness.append(now - next_tick)
                 await asyncio.gather(*(command(a) for a in agents))
@@ -358,16 +404,21 @@ def mavsdk_child(mission_path: str, out: str, warmup: float, seconds: float, sim
             rates = [(b0["setpoints"][k] - a0["setpoints"][k]) / wall for k in agents]
             tel_rates = [(b0["updates"][k] - a0["updates"][k]) / wall for k in agents]
             cpu = (b0["cpu"] - a0["cpu"]) / wall
-            late_ms = [x * 1e3 for x in lateness[a0["late"]:b0["late"]]]
+            late_ms = [x * 1e3 for x in lateness[a0["late"] : b0["late"]]]
             return {
-                "window_s": wall, "achieved_rate_hz": median(rates), "min_rate_hz": min(rates),
-                "telemetry_rate_hz": median(tel_rates), "min_telemetry_rate_hz": min(tel_rates),
+                "window_s": wall,
+                "achieved_rate_hz": median(rates),
+                "min_rate_hz": min(rates),
+                "telemetry_rate_hz": median(tel_rates),
+                "min_telemetry_rate_hz": min(tel_rates),
                 "p99_tick_lateness_ms": percentile(late_ms, 99),
                 "setpoint_loss": (b0["drops_out"] - a0["drops_out"]) / max(1.0, sum(rates) * wall),
                 "telemetry_loss": (b0["drops_in"] - a0["drops_in"])
                 / max(1.0, sum(tel_rates) * wall + b0["drops_in"] - a0["drops_in"]),
-                "cpu": cpu, "stub_cpu": (b0["sim_cpu"] - a0["sim_cpu"]) / wall,
-                "cpu_us_per_vehicle_s": cpu / len(agents) * 1e6, "threads": threading_count(),
+                "cpu": cpu,
+                "stub_cpu": (b0["sim_cpu"] - a0["sim_cpu"]) / wall,
+                "cpu_us_per_vehicle_s": cpu / len(agents) * 1e6,
+                "threads": threading_count(),
             }
         finally:
             for inst in instances:
@@ -382,18 +433,32 @@ def threading_count() -> int:
     return len(os.listdir("/proc/self/task"))
 
 
-def _msnap(updates: dict[int, int], setpoints: dict[int, int], sim_pid: int, ports: set[int],
-           sim_ports: set[int], late: int) -> dict[str, Any]:
-    return {"wall": time.perf_counter(), "cpu": time.process_time(), "sim_cpu": cpu_seconds(sim_pid),
-            "updates": dict(updates), "setpoints": dict(setpoints), "late": late,
-            "drops_in": udp_drops(ports), "drops_out": udp_drops(sim_ports)}
+def _msnap(
+    updates: dict[int, int],
+    setpoints: dict[int, int],
+    sim_pid: int,
+    ports: set[int],
+    sim_ports: set[int],
+    late: int,
+) -> dict[str, Any]:
+    return {
+        "wall": time.perf_counter(),
+        "cpu": time.process_time(),
+        "sim_cpu": cpu_seconds(sim_pid),
+        "updates": dict(updates),
+        "setpoints": dict(setpoints),
+        "late": late,
+        "drops_in": udp_drops(ports),
+        "drops_out": udp_drops(sim_ports),
+    }
 
 
 # --------------------------------------------------------------------------- orchestration
 
 
-def _child(kind: str, mission: Path, tmp: Path, warmup: float, seconds: float, pin: bool,
-           nice: int = 0) -> dict[str, Any]:
+def _child(
+    kind: str, mission: Path, tmp: Path, warmup: float, seconds: float, pin: bool, nice: int = 0
+) -> dict[str, Any]:
     """One measurement; a run that never reached its window (a refused OFFBOARD on a loaded
     machine) is tried once more."""
     result: dict[str, Any] = {}
@@ -404,8 +469,9 @@ def _child(kind: str, mission: Path, tmp: Path, warmup: float, seconds: float, p
     return result
 
 
-def _child_once(kind: str, mission: Path, tmp: Path, warmup: float, seconds: float, pin: bool,
-                nice: int) -> dict[str, Any]:
+def _child_once(
+    kind: str, mission: Path, tmp: Path, warmup: float, seconds: float, pin: bool, nice: int
+) -> dict[str, Any]:
     with SimProcess(mission, ready_timeout=120.0) as sim:
         if nice:
             os.setpriority(os.PRIO_PROCESS, sim.pid, nice)
@@ -413,13 +479,38 @@ def _child_once(kind: str, mission: Path, tmp: Path, warmup: float, seconds: flo
         if cpus is not None:
             os.sched_setaffinity(sim.pid, {cpus[1]})
         out = tmp / f"{kind}.json"
-        cmd = [sys.executable, str(Path(__file__).resolve()), "--child", kind, str(mission), str(out),
-               str(warmup), str(seconds), str(sim.pid)]
+        cmd = [
+            sys.executable,
+            str(Path(__file__).resolve()),
+            "--child",
+            kind,
+            str(mission),
+            str(out),
+            str(warmup),
+            str(seconds),
+            str(sim.pid),
+        ]
         if os.environ.get("LOOP_PROFILE") and kind == "coordinator":  # collapsed stacks for py-spy
-            cmd = [str(Path(sys.executable).parent / "py-spy"), "record", "--format", "raw", "--rate", "250",
-                   "--threads", *(["--idle"] if os.environ.get("LOOP_IDLE") else []), "-o", os.environ["LOOP_PROFILE"], "--", *cmd]
-        proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
-                                stderr=open(tmp / f"{kind}.err", "w"))  # noqa: SIM115
+            cmd = [
+                str(Path(sys.executable).parent / "py-spy"),
+                "record",
+                "--format",
+                "raw",
+                "--rate",
+                "250",
+                "--threads",
+                *(["--idle"] if os.environ.get("LOOP_IDLE") else []),
+                "-o",
+                os.environ["LOOP_PROFILE"],
+                "--",
+                *cmd,
+            ]
+        proc = subprocess.Popen(
+            cmd,
+            stdin=subprocess.DEVNULL,
+            stdout=subprocess.DEVNULL,
+            stderr=open(tmp / f"{kind}.err", "w"),
+        )
         if nice:
             os.setpriority(os.PRIO_PROCESS, proc.pid, nice)  # before its threads start
         if cpus is not None:
@@ -439,8 +530,13 @@ def _child_once(kind: str, mission: Path, tmp: Path, warmup: float, seconds: flo
 def _swarm_file(tmp: Path, n: int, rate: float, tag: str) -> Path:
     """benchmarks/swarm.py's N-vehicle strip on free ports, written to ``tmp``."""
     base, sim_base = free_port_block(range(1, n + 1))
-    data = swarm_mission(n, rate_hz=rate, base_port=base, sim_base_port=sim_base,
-                         prefix=f"bench/{tag}{os.getpid()}_{n}")
+    data = swarm_mission(
+        n,
+        rate_hz=rate,
+        base_port=base,
+        sim_base_port=sim_base,
+        prefix=f"bench/{tag}{os.getpid()}_{n}",
+    )
     data["control"]["grace"] = 30.0
     data["control"]["link_timeout"] = 2.0
     path = tmp / f"swarm-{n}.yaml"
@@ -457,8 +553,9 @@ def pin_cpus() -> tuple[int, int] | None:
     return (cpus[0], cpus[1]) if len(cpus) >= 2 else None
 
 
-def measure(n: int, rate: float, seconds: float, warmup: float, with_mavsdk: bool, pin: bool,
-            nice: int = 0) -> dict[str, Any]:
+def measure(
+    n: int, rate: float, seconds: float, warmup: float, with_mavsdk: bool, pin: bool, nice: int = 0
+) -> dict[str, Any]:
     with tempfile.TemporaryDirectory() as tmpdir:
         tmp = Path(tmpdir)
         path = _swarm_file(tmp, n, rate, "loop")
@@ -467,13 +564,24 @@ def measure(n: int, rate: float, seconds: float, warmup: float, with_mavsdk: boo
         if with_mavsdk:
             try:
                 m = _child("mavsdk", path, tmp, warmup, seconds, pin, nice)
-            except RuntimeError as exc:  # e.g. MAVSDK's offboard.start() timed out for this many vehicles
-                m = {"error": str(exc).strip().splitlines()[-1][:300], "achieved_rate_hz": 0.0,
-                     "min_telemetry_rate_hz": 0.0, "setpoint_loss": math.nan, "telemetry_loss": math.nan}
+            except (
+                RuntimeError
+            ) as exc:  # e.g. MAVSDK's offboard.start() timed out for this many vehicles
+                m = {
+                    "error": str(exc).strip().splitlines()[-1][:300],
+                    "achieved_rate_hz": 0.0,
+                    "min_telemetry_rate_hz": 0.0,
+                    "setpoint_loss": math.nan,
+                    "telemetry_loss": math.nan,
+                }
             if "cpu_us_per_vehicle_s" in r and "cpu_us_per_vehicle_s" in m:
                 m["cpu_ratio"] = m["cpu_us_per_vehicle_s"] / r["cpu_us_per_vehicle_s"]
-            m["keeps_up"] = "error" not in m and bool(m["achieved_rate_hz"] >= 0.99 * rate and m["min_telemetry_rate_hz"] >= 0.9 * rate
-                                 and m["setpoint_loss"] == 0 and m["telemetry_loss"] == 0)
+            m["keeps_up"] = "error" not in m and bool(
+                m["achieved_rate_hz"] >= 0.99 * rate
+                and m["min_telemetry_rate_hz"] >= 0.9 * rate
+                and m["setpoint_loss"] == 0
+                and m["telemetry_loss"] == 0
+            )
             result["mavsdk"] = m
         result["load_avg"] = os.getloadavg()[0]
         result["nice"] = nice
@@ -482,7 +590,7 @@ def measure(n: int, rate: float, seconds: float, warmup: float, with_mavsdk: boo
 
 
 def free_tcp_port() -> int:
-    import socket  # noqa: PLC0415
+    import socket
 
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
         sock.bind(("127.0.0.1", 0))
@@ -502,10 +610,31 @@ def measure_split(n: int, k: int, rate: float, seconds: float, warmup: float) ->
                 out = tmp / f"coordinator{c}.json"
                 owns = f"{bounds[c] + 1}-{bounds[c + 1]}"
                 connect = f"tcp/127.0.0.1:{ports[0]}" if c else ""
-                cmd = [sys.executable, str(Path(__file__).resolve()), "--child", "coordinator", str(path), str(out),
-                       str(warmup), str(seconds), str(sim.pid), owns, f"tcp/127.0.0.1:{ports[c]}", connect]
-                procs.append((out, subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
-                                                    stderr=open(tmp / f"coordinator{c}.err", "w"))))  # noqa: SIM115
+                cmd = [
+                    sys.executable,
+                    str(Path(__file__).resolve()),
+                    "--child",
+                    "coordinator",
+                    str(path),
+                    str(out),
+                    str(warmup),
+                    str(seconds),
+                    str(sim.pid),
+                    owns,
+                    f"tcp/127.0.0.1:{ports[c]}",
+                    connect,
+                ]
+                procs.append(
+                    (
+                        out,
+                        subprocess.Popen(
+                            cmd,
+                            stdin=subprocess.DEVNULL,
+                            stdout=subprocess.DEVNULL,
+                            stderr=open(tmp / f"coordinator{c}.err", "w"),
+                        ),
+                    )
+                )
             parts = []
             for c, (out, proc) in enumerate(procs):
                 try:
@@ -515,13 +644,23 @@ def measure_split(n: int, k: int, rate: float, seconds: float, warmup: float) ->
                     proc.wait()
                 if not out.exists():
                     tail = (tmp / f"coordinator{c}.err").read_text()[-2000:]
-                    raise RuntimeError(f"coordinator {c} exited {proc.returncode} without a result:\n{tail}")
+                    raise RuntimeError(
+                        f"coordinator {c} exited {proc.returncode} without a result:\n{tail}"
+                    )
                 parts.append(json.loads(out.read_text()))
     if not all("cpu_us_per_vehicle_s" in p for p in parts):
-        return {"vehicles": n, "coordinators": k, "error": "a coordinator never reached its window", "parts": parts}
+        return {
+            "vehicles": n,
+            "coordinators": k,
+            "error": "a coordinator never reached its window",
+            "parts": parts,
+        }
     cpu = sum(p["coordinator_cpu"] for p in parts)
     return {
-        "vehicles": n, "coordinators": k, "rate_hz": rate, "seconds": seconds,
+        "vehicles": n,
+        "coordinators": k,
+        "rate_hz": rate,
+        "seconds": seconds,
         "achieved_rate_hz": min(p["achieved_rate_hz"] for p in parts),
         "min_rate_hz": min(p["min_rate_hz"] for p in parts),
         "p50_tick_to_wire_ms": max(p["p50_tick_to_wire_ms"] for p in parts),
@@ -529,10 +668,14 @@ def measure_split(n: int, k: int, rate: float, seconds: float, warmup: float) ->
         "p99_telemetry_age_ms": max(p["p99_telemetry_age_ms"] for p in parts),
         "setpoint_loss": max(p["setpoint_loss"] for p in parts),
         "telemetry_loss": max(p["telemetry_loss"] for p in parts),
-        "coordinator_cpu": cpu, "stub_cpu": parts[0]["stub_cpu"],
-        "cpu_us_per_vehicle_s": cpu / n * 1e6, "cpu_us_per_vehicle_tick": cpu / n * 1e6 / rate,
-        "formation_error": parts[0]["formation_error"], "exit": [p["exit"] for p in parts],
-        "load_avg": os.getloadavg()[0], "parts": parts,
+        "coordinator_cpu": cpu,
+        "stub_cpu": parts[0]["stub_cpu"],
+        "cpu_us_per_vehicle_s": cpu / n * 1e6,
+        "cpu_us_per_vehicle_tick": cpu / n * 1e6 / rate,
+        "formation_error": parts[0]["formation_error"],
+        "exit": [p["exit"] for p in parts],
+        "load_avg": os.getloadavg()[0],
+        "parts": parts,
     }
 
 
@@ -541,8 +684,10 @@ def _fmt(x: Any, spec: str) -> str:
 
 
 def table(rows: list[dict[str, Any]]) -> str:
-    head = ("| N | achieved Hz | p50 ttw ms | p99 ttw ms | p99 age ms | sp loss | tel loss | coord CPU | "
-            "CPU-µs/veh·s | stub CPU | MAVSDK Hz | MAVSDK tel Hz | MAVSDK CPU | MAVSDK CPU-µs/veh·s | ratio | load |")
+    head = (
+        "| N | achieved Hz | p50 ttw ms | p99 ttw ms | p99 age ms | sp loss | tel loss | coord CPU | "
+        "CPU-µs/veh·s | stub CPU | MAVSDK Hz | MAVSDK tel Hz | MAVSDK CPU | MAVSDK CPU-µs/veh·s | ratio | load |"
+    )
     lines = [head, "|" + "---|" * (head.count("|") - 1)]
     for r in rows:
         m = r.get("mavsdk", {})
@@ -554,7 +699,8 @@ def table(rows: list[dict[str, Any]]) -> str:
             f"{_fmt(r.get('stub_cpu'), '.2f')} | {_fmt(m.get('achieved_rate_hz'), '.1f')} | "
             f"{_fmt(m.get('telemetry_rate_hz'), '.1f')} | {_fmt(m.get('cpu'), '.2f')} | "
             f"{_fmt(m.get('cpu_us_per_vehicle_s'), '.0f')} | {_fmt(m.get('cpu_ratio'), '.1f')} | "
-            f"{_fmt(r.get('load_avg'), '.1f')} |")
+            f"{_fmt(r.get('load_avg'), '.1f')} |"
+        )
     return "\n".join(lines)
 
 
@@ -566,17 +712,25 @@ def plot(rows: list[dict[str, Any]], path: Path) -> None:
 
     n = [r["vehicles"] for r in rows]
     fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(11, 4.2))
-    ax1.plot(n, [r.get("coordinator_cpu", math.nan) for r in rows], "o-", label="gcs-bearing coordinator")
+    ax1.plot(
+        n, [r.get("coordinator_cpu", math.nan) for r in rows], "o-", label="gcs-bearing coordinator"
+    )
     if any("mavsdk" in r for r in rows):
-        ax1.plot(n, [r.get("mavsdk", {}).get("cpu", math.nan) for r in rows], "s--", label="MAVSDK 4.1")
+        ax1.plot(
+            n, [r.get("mavsdk", {}).get("cpu", math.nan) for r in rows], "s--", label="MAVSDK 4.1"
+        )
     ax1.plot(n, [r.get("stub_cpu", math.nan) for r in rows], "^:", label="vehicle-sim (stub)")
     ax1.axhline(1.0, color="grey", lw=0.8)
     ax1.set_xlabel("vehicles N")
     ax1.set_ylabel("CPU, share of one core")
     ax1.set_title(f"CPU at {rows[0]['rate_hz']:g} Hz per vehicle")
     ax1.legend()
-    ax2.plot(n, [r.get("p99_tick_to_wire_ms", math.nan) for r in rows], "o-", label="p99 tick to wire")
-    ax2.plot(n, [r.get("p99_telemetry_age_ms", math.nan) for r in rows], "s-", label="p99 telemetry age")
+    ax2.plot(
+        n, [r.get("p99_tick_to_wire_ms", math.nan) for r in rows], "o-", label="p99 tick to wire"
+    )
+    ax2.plot(
+        n, [r.get("p99_telemetry_age_ms", math.nan) for r in rows], "s-", label="p99 telemetry age"
+    )
     ax2.axhline(5.0, color="grey", lw=0.8, ls="--")
     ax2.axhline(2000.0 / rows[0]["rate_hz"], color="grey", lw=0.8, ls=":")
     ax2.set_xlabel("vehicles N")
@@ -592,28 +746,54 @@ def main() -> None:
     if len(sys.argv) > 1 and sys.argv[1] == "--child":
         kind, mission, out, warmup, seconds, sim_pid = sys.argv[2:8]
         if kind == "coordinator":
-            coordinator_child(mission, out, float(warmup), float(seconds), int(sim_pid), *sys.argv[8:11])
+            coordinator_child(
+                mission, out, float(warmup), float(seconds), int(sim_pid), *sys.argv[8:11]
+            )
         else:
             mavsdk_child(mission, out, float(warmup), float(seconds), int(sim_pid))
         return
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     ap.add_argument("--vehicles", type=int, default=100)
     ap.add_argument("--rate", type=float, default=50.0, help="control.rate_hz")
     ap.add_argument("--seconds", type=float, default=10.0, help="measured window, s")
     ap.add_argument("--warmup", type=float, default=2.0, help="s of forming before the window")
-    ap.add_argument("--mavsdk", action="store_true", help="also drive the same fleet with MAVSDK 4.1")
-    ap.add_argument("--pin", action="store_true",
-                    help="pin the coordinator to one CPU and the stub to another (the first two this process may use)")
-    ap.add_argument("--nice", type=int, default=0, help="scheduling niceness of the stub and the measured "
-                    "process (negative needs root; for a machine busy with other work)")
-    ap.add_argument("--curve", type=Path, metavar="DIR", help="run N = 10, 50, 100, 200, 300, 500 and write "
-                    "curve.md, curve.json and curve.png into DIR")
+    ap.add_argument(
+        "--mavsdk", action="store_true", help="also drive the same fleet with MAVSDK 4.1"
+    )
+    ap.add_argument(
+        "--pin",
+        action="store_true",
+        help="pin the coordinator to one CPU and the stub to another (the first two this process may use)",
+    )
+    ap.add_argument(
+        "--nice",
+        type=int,
+        default=0,
+        help="scheduling niceness of the stub and the measured "
+        "process (negative needs root; for a machine busy with other work)",
+    )
+    ap.add_argument(
+        "--curve",
+        type=Path,
+        metavar="DIR",
+        help="run N = 10, 50, 100, 200, 300, 500 and write "
+        "curve.md, curve.json and curve.png into DIR",
+    )
     ap.add_argument("--sizes", type=int, nargs="+", default=list(CURVE_SIZES), help="N for --curve")
-    ap.add_argument("--mavsdk-max", type=int, default=300, help="--curve: largest N driven with MAVSDK")
+    ap.add_argument(
+        "--mavsdk-max", type=int, default=300, help="--curve: largest N driven with MAVSDK"
+    )
     ap.add_argument("--json", action="store_true", help="print one JSON object")
-    ap.add_argument("--coordinators", type=int, default=1, metavar="K",
-                    help="split the fleet over K coordinator processes sharing the zenoh bus (run --owns); "
-                         "prints the combined figures and each coordinator's")
+    ap.add_argument(
+        "--coordinators",
+        type=int,
+        default=1,
+        metavar="K",
+        help="split the fleet over K coordinator processes sharing the zenoh bus (run --owns); "
+        "prints the combined figures and each coordinator's",
+    )
     args = ap.parse_args()
     if args.pin and pin_cpus() is None:
         ap.error("--pin needs two CPUs this process may run on")
@@ -622,14 +802,23 @@ def main() -> None:
         print(json.dumps(r) if args.json else table([r]), flush=True)
         return
     if args.curve is None:
-        r = measure(args.vehicles, args.rate, args.seconds, args.warmup, args.mavsdk, args.pin, args.nice)
+        r = measure(
+            args.vehicles, args.rate, args.seconds, args.warmup, args.mavsdk, args.pin, args.nice
+        )
         print(json.dumps(r) if args.json else table([r]), flush=True)
         return
     args.curve.mkdir(parents=True, exist_ok=True)
     rows = []
     for n in args.sizes:
-        r = measure(n, args.rate, args.seconds, args.warmup, args.mavsdk and n <= args.mavsdk_max, args.pin,
-                    args.nice)
+        r = measure(
+            n,
+            args.rate,
+            args.seconds,
+            args.warmup,
+            args.mavsdk and n <= args.mavsdk_max,
+            args.pin,
+            args.nice,
+        )
         rows.append(r)
         print(json.dumps(r), file=sys.stderr, flush=True)
         (args.curve / "curve.json").write_text(json.dumps(rows, indent=1))

@@ -44,7 +44,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--runs", type=int, default=50)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--until", type=float, default=20.0)
-    ap.add_argument("--dt", type=float, default=None, help="step of the fast integrator (default: simulate's)")
+    ap.add_argument(
+        "--dt", type=float, default=None, help="step of the fast integrator (default: simulate's)"
+    )
     ap.add_argument("--reference-dt", type=float, default=1e-4)
     ap.add_argument("--skip-reference", action="store_true")
     ap.add_argument("--json", action="store_true", help="one JSON object on stdout")
@@ -69,29 +71,48 @@ def main(argv: list[str] | None = None) -> int:
         steps = args.until / result.dt if result.dt else float(result.evaluations)
         fast[law] = result.xi[:, -1]
         entry = {
-            "method": result.method, "dt": result.dt, "wall_s": wall,
-            "integration_s": result.wall_time, "run_steps_per_s": args.runs * steps / wall,
-            "formation_error_mean": s["formation_error_mean"] if args.runs > 1 else s["formation_error"],
-            "formation_error_max": s["formation_error_max"] if args.runs > 1 else s["formation_error"],
+            "method": result.method,
+            "dt": result.dt,
+            "wall_s": wall,
+            "integration_s": result.wall_time,
+            "run_steps_per_s": args.runs * steps / wall,
+            "formation_error_mean": s["formation_error_mean"]
+            if args.runs > 1
+            else s["formation_error"],
+            "formation_error_max": s["formation_error_max"]
+            if args.runs > 1
+            else s["formation_error"],
             "converged_runs": s.get("converged_runs", int(s["converged_at"] is not None)),
             "near_collisions": s.get("near_collisions"),
         }
         report["laws"][law] = entry
-        print(f"{law:11s} {result.method} dt={result.dt}: wall {wall:.2f} s (integration "
-              f"{result.wall_time:.2f} s), {entry['run_steps_per_s']:.3g} run·steps/s, final ||xi|| "
-              f"mean {entry['formation_error_mean']:.4g} max {entry['formation_error_max']:.4g} m, "
-              f"converged {entry['converged_runs']}/{args.runs}, near-collisions "
-              f"{entry['near_collisions']}", file=log)
+        print(
+            f"{law:11s} {result.method} dt={result.dt}: wall {wall:.2f} s (integration "
+            f"{result.wall_time:.2f} s), {entry['run_steps_per_s']:.3g} run·steps/s, final ||xi|| "
+            f"mean {entry['formation_error_mean']:.4g} max {entry['formation_error_max']:.4g} m, "
+            f"converged {entry['converged_runs']}/{args.runs}, near-collisions "
+            f"{entry['near_collisions']}",
+            file=log,
+        )
     report["total_wall_s"] = total
-    print(f"total wall, both laws: {total:.2f} s (target <= {TIME_TARGET:.0f} s: "
-          f"{'met' if total <= TIME_TARGET else 'MISSED'})", file=log)
+    print(
+        f"total wall, both laws: {total:.2f} s (target <= {TIME_TARGET:.0f} s: "
+        f"{'met' if total <= TIME_TARGET else 'MISSED'})",
+        file=log,
+    )
 
     ok = True
     if not args.skip_reference:
         for law in LAWS:
             t0 = time.perf_counter()
-            ref = simulate(mission, until=args.until, dt=args.reference_dt, method="euler",
-                           starts=starts, law=law)
+            ref = simulate(
+                mission,
+                until=args.until,
+                dt=args.reference_dt,
+                method="euler",
+                starts=starts,
+                law=law,
+            )
             wall = time.perf_counter() - t0
             e = ref.xi[:, -1]
             rel = np.abs(fast[law] - e) / np.maximum(e, FLOOR)
@@ -99,19 +120,30 @@ def main(argv: list[str] | None = None) -> int:
             ok &= within == args.runs
             steps = args.until / args.reference_dt
             report["laws"][law]["reference"] = {
-                "dt": args.reference_dt, "wall_s": wall, "run_steps_per_s": args.runs * steps / wall,
-                "formation_error_mean": float(e.mean()), "relative_difference_max": float(rel.max()),
+                "dt": args.reference_dt,
+                "wall_s": wall,
+                "run_steps_per_s": args.runs * steps / wall,
+                "formation_error_mean": float(e.mean()),
+                "relative_difference_max": float(rel.max()),
                 "relative_difference_mean": float(rel.mean()),
-                "mean_relative_difference": float(abs(fast[law].mean() - e.mean()) / max(e.mean(), FLOOR)),
+                "mean_relative_difference": float(
+                    abs(fast[law].mean() - e.mean()) / max(e.mean(), FLOOR)
+                ),
                 "runs_within_10_percent": within,
             }
-            print(f"{law:11s} Euler dt={args.reference_dt:g}: wall {wall:.1f} s, "
-                  f"{args.runs * steps / wall:.3g} run·steps/s, final ||xi|| mean {e.mean():.4g} m; "
-                  f"fast vs Euler per run: max {100 * rel.max():.3f} %, mean {100 * rel.mean():.3f} %, "
-                  f"{within}/{args.runs} within 10 %", file=log)
+            print(
+                f"{law:11s} Euler dt={args.reference_dt:g}: wall {wall:.1f} s, "
+                f"{args.runs * steps / wall:.3g} run·steps/s, final ||xi|| mean {e.mean():.4g} m; "
+                f"fast vs Euler per run: max {100 * rel.max():.3f} %, mean {100 * rel.mean():.3f} %, "
+                f"{within}/{args.runs} within 10 %",
+                file=log,
+            )
         report["accuracy_met"] = bool(ok)
-        print(f"accuracy target (every run within 10 % of Euler {args.reference_dt:g}): "
-              f"{'met' if ok else 'MISSED'}", file=log)
+        print(
+            f"accuracy target (every run within 10 % of Euler {args.reference_dt:g}): "
+            f"{'met' if ok else 'MISSED'}",
+            file=log,
+        )
     if args.json:
         print(json.dumps(report))
     return 0 if ok else 1

@@ -37,12 +37,27 @@ H = 1.0e-3  # physics step, s
 LAG = 0.1  # vehicle velocity lag, s
 VMAX = 5.0  # command limit, m/s
 
-TABLE = [(50, 1e-3), (50, 0.05), (50, 0.085), (50, 0.095), (50, 0.1), (50, 0.11), (50, 0.2),
-         (100, 0.04), (100, 0.045), (100, 0.05), (250, 0.016), (250, 0.018), (250, 0.02)]
+TABLE = [
+    (50, 1e-3),
+    (50, 0.05),
+    (50, 0.085),
+    (50, 0.095),
+    (50, 0.1),
+    (50, 0.11),
+    (50, 0.2),
+    (100, 0.04),
+    (100, 0.045),
+    (100, 0.05),
+    (250, 0.016),
+    (250, 0.018),
+    (250, 0.02),
+]
 QUICK = [(50, 1e-3), (50, 0.095), (50, 0.1), (50, 0.11)]
 
 
-def fly(mission: Mission, rate: float, epsilon: float, *, until: float, disturbed: bool) -> np.ndarray:
+def fly(
+    mission: Mission, rate: float, epsilon: float, *, until: float, disturbed: bool
+) -> np.ndarray:
     """Fleet ‖ξ‖ sampled every 0.1 s of one sampled-loop run."""
     g = mission.geometry()
     nl, nf, d = g.n_leaders, g.n_followers, g.d
@@ -86,20 +101,35 @@ def main(argv: list[str]) -> None:
     mission = load_mission(paths[0] if paths else ROOT / "configs" / "case3.yaml")
     g = mission.geometry()
     q_max = float(np.max(mission.protocol.bound(np.linspace(0, 60, 601))))
-    print(f"{mission.name}: Gamma {mission.protocol.gain:g}, Q_max {q_max:.3g}, lag {LAG} s, "
-          f"limit {VMAX} m/s, margin {sampled.MARGIN}")
-    print(f"{'rate':>5} {'eps':>7} | {'xi end':>8} {'xi max5s':>8} | {'no drift':>9} {'max5s':>9} |"
-          f" {'g/a_crit':>8} rule")
+    print(
+        f"{mission.name}: Gamma {mission.protocol.gain:g}, Q_max {q_max:.3g}, lag {LAG} s, "
+        f"limit {VMAX} m/s, margin {sampled.MARGIN}"
+    )
+    print(
+        f"{'rate':>5} {'eps':>7} | {'xi end':>8} {'xi max5s':>8} | {'no drift':>9} {'max5s':>9} |"
+        f" {'g/a_crit':>8} rule"
+    )
     started = time.perf_counter()
-    for rate, eps in (QUICK if quick else TABLE):
+    for rate, eps in QUICK if quick else TABLE:
         dist = fly(mission, rate, eps, until=30.0, disturbed=True)
         pure = fly(mission, rate, eps, until=10.0, disturbed=False)
-        loop = sampled.sampled_loop(g.p_star, g.edges, g.n_leaders, law="continuous",
-                                    gain=mission.protocol.gain, bound_max=q_max, epsilon=eps,
-                                    delta=mission.protocol.delta, rate_hz=rate)
+        loop = sampled.sampled_loop(
+            g.p_star,
+            g.edges,
+            g.n_leaders,
+            law="continuous",
+            gain=mission.protocol.gain,
+            bound_max=q_max,
+            epsilon=eps,
+            delta=mission.protocol.delta,
+            rate_hz=rate,
+        )
         verdict = "accept" if loop.ok else "REFUSE"
-        print(f"{rate:5g} {eps:7.3g} | {dist[-1]:8.3g} {dist[-50:].max():8.3g} | {pure[-1]:9.2g} "
-              f"{pure[-30:].max():9.2g} | {loop.loop_gain / loop.critical_gain:8.3f} {verdict}", flush=True)
+        print(
+            f"{rate:5g} {eps:7.3g} | {dist[-1]:8.3g} {dist[-50:].max():8.3g} | {pure[-1]:9.2g} "
+            f"{pure[-30:].max():9.2g} | {loop.loop_gain / loop.critical_gain:8.3f} {verdict}",
+            flush=True,
+        )
     print(f"({time.perf_counter() - started:.0f} s)")
 
 

@@ -49,8 +49,12 @@ def _to_link(mav: Any, rng: np.random.Generator) -> bytes:
     if k == 0:
         return _pack(mav, mavlink2.MAVLink_heartbeat_message(2, 12, 129, HOLD, 4, 3))
     if k == 1:
-        return _pack(mav, mavlink2.MAVLink_local_position_ned_message(int(rng.integers(1 << 31)),
-                                                                      *rng.normal(size=6)))
+        return _pack(
+            mav,
+            mavlink2.MAVLink_local_position_ned_message(
+                int(rng.integers(1 << 31)), *rng.normal(size=6)
+            ),
+        )
     if k == 2:
         return _pack(mav, mavlink2.MAVLink_command_ack_message(400, 0, 0, 0, 255, 190))
     return _pack(mav, mavlink2.MAVLink_attitude_message(1, 0.1, 0.2, 0.3, 0, 0, 0))
@@ -62,8 +66,12 @@ def _to_vehicle(mav: Any, rng: np.random.Generator) -> bytes:
         return _pack(mav, mav.command_long_encode(SYSID, 1, 400, 0, 0, 21196, 0, 0, 0, 0, 0))
     if k == 1:
         return _pack(mav, mav.command_long_encode(SYSID, 1, 176, 0, 129, 6, 0, 0, 0, 0, 0))
-    return _pack(mav, mav.set_position_target_local_ned_encode(0, SYSID, 1, 1, 0x9C7, 0, 0, 0,
-                                                               *rng.normal(size=3), 0, 0, 0, 0, 0))
+    return _pack(
+        mav,
+        mav.set_position_target_local_ned_encode(
+            0, SYSID, 1, 1, 0x9C7, 0, 0, 0, *rng.normal(size=3), 0, 0, 0, 0, 0
+        ),
+    )
 
 
 _ABSURD = np.array([math.nan, math.inf, -math.inf, 3.4e38, -3.4e38, 1e30, 0.0])
@@ -81,7 +89,9 @@ def _absurd_to_vehicle(mav: Any, rng: np.random.Generator) -> bytes:
     return _pack(mav, mav.set_position_target_local_ned_encode(0, SYSID, 1, 1, 0, *v))
 
 
-def _kinds(signed: bool, to_vehicle: bool) -> dict[str, Callable[[np.random.Generator], list[bytes]]]:
+def _kinds(
+    signed: bool, to_vehicle: bool
+) -> dict[str, Callable[[np.random.Generator], list[bytes]]]:
     key = KEY if signed else None
     peer = _mav(255, 190, key) if to_vehicle else _mav(SYSID, 1, key)
     genuine = _to_vehicle if to_vehicle else _to_link
@@ -94,7 +104,7 @@ def _kinds(signed: bool, to_vehicle: bool) -> dict[str, Callable[[np.random.Gene
 
     def truncated(rng: np.random.Generator) -> list[bytes]:
         f = genuine(peer, rng)
-        return [f[:1 + int(rng.integers(len(f) - 1))]]
+        return [f[: 1 + int(rng.integers(len(f) - 1))]]
 
     kinds: dict[str, Callable[[np.random.Generator], list[bytes]]] = {
         "random": lambda rng: [rng.bytes(1 + int(rng.integers(600)))],
@@ -111,11 +121,14 @@ def _kinds(signed: bool, to_vehicle: bool) -> dict[str, Callable[[np.random.Gene
     return kinds
 
 
-def _link_side(signed: bool) -> tuple[Any, Callable[[bytes, float], None], Callable[[], tuple[int, int]],
-                                     Callable[[], bool]]:
+def _link_side(
+    signed: bool,
+) -> tuple[Any, Callable[[bytes, float], None], Callable[[], tuple[int, int]], Callable[[], bool]]:
     link = VehicleLink(3, SYSID, signing_key=KEY if signed else None)
     vehicle = _mav(SYSID, 1, KEY if signed else None)
-    link.receive_datagram(_pack(vehicle, mavlink2.MAVLink_local_position_ned_message(1, 1, 2, 3, 0, 0, 0)), 0.0)
+    link.receive_datagram(
+        _pack(vehicle, mavlink2.MAVLink_local_position_ned_message(1, 1, 2, 3, 0, 0, 0)), 0.0
+    )
 
     def counts() -> tuple[int, int]:
         c = link.counters
@@ -128,10 +141,16 @@ def _link_side(signed: bool) -> tuple[Any, Callable[[bytes, float], None], Calla
     return link, lambda d, t: (link.receive_datagram(d, t), None)[1], counts, ok
 
 
-def _vehicle_side(signed: bool) -> tuple[Any, Callable[[bytes, float], None], Callable[[], tuple[int, int]],
-                                        Callable[[], bool]]:
-    v = Px4Vehicle(SYSID, Kinematics.standalone((0.0, 0.0, 5.0)), Demand.standalone(), armed=True,
-                   signing=Signing(KEY, initial_timestamp=signing_timestamp(time.time())) if signed else None)
+def _vehicle_side(
+    signed: bool,
+) -> tuple[Any, Callable[[bytes, float], None], Callable[[], tuple[int, int]], Callable[[], bool]]:
+    v = Px4Vehicle(
+        SYSID,
+        Kinematics.standalone((0.0, 0.0, 5.0)),
+        Demand.standalone(),
+        armed=True,
+        signing=Signing(KEY, initial_timestamp=signing_timestamp(time.time())) if signed else None,
+    )
 
     def counts() -> tuple[int, int]:
         s = v.stats
@@ -152,13 +171,19 @@ def _vehicle_side(signed: bool) -> tuple[Any, Callable[[bytes, float], None], Ca
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--n", type=int, default=20000, help="datagrams per kind and side (oversized: n/20)")
+    p.add_argument(
+        "--n", type=int, default=20000, help="datagrams per kind and side (oversized: n/20)"
+    )
     p.add_argument("--seed", type=int, default=1)
     args = p.parse_args()
-    print(f"{'side':<28}{'kind':<15}{'datagrams':>10}{'refused':>10}{'accepted':>10}{'raised':>8}  invariants")
+    print(
+        f"{'side':<28}{'kind':<15}{'datagrams':>10}{'refused':>10}{'accepted':>10}{'raised':>8}  invariants"
+    )
     totals = [0, 0, 0, 0]
-    for side_name, side, to_vehicle in (("coordinator link", _link_side, False),
-                                        ("stub vehicle", _vehicle_side, True)):
+    for side_name, side, to_vehicle in (
+        ("coordinator link", _link_side, False),
+        ("stub vehicle", _vehicle_side, True),
+    ):
         for signed in (False, True):
             for kind, make in _kinds(signed, to_vehicle).items():
                 rng = np.random.default_rng([args.seed, len(kind), signed, to_vehicle])
@@ -171,7 +196,7 @@ def main() -> None:
                     for d in make(rng):
                         try:
                             feed(d, t)
-                        except Exception:  # noqa: BLE001 - the figure is how many escape
+                        except Exception:
                             raised += 1
                     t += 0.001
                 r1, a1 = counts()

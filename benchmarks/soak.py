@@ -76,7 +76,9 @@ class SoakView:
         self.link_lost = 0
         self.worst_quality = 1.0
         self._paused = False
-        self.samples: list[tuple[float, float, float]] = []  # (wall s since forming, coord MiB, stub MiB)
+        self.samples: list[
+            tuple[float, float, float]
+        ] = []  # (wall s since forming, coord MiB, stub MiB)
         self._forming_wall: float | None = None
         self._next_sample = 0.0
 
@@ -97,8 +99,14 @@ class SoakView:
         if self._forming_wall is None:
             self._forming_wall = wall
         self.ticks += 1
-        age = np.fromiter((now - w.received_at if w.received_at is not None else math.inf
-                           for w in views.values()), dtype=float, count=len(views))
+        age = np.fromiter(
+            (
+                now - w.received_at if w.received_at is not None else math.inf
+                for w in views.values()
+            ),
+            dtype=float,
+            count=len(views),
+        )
         self.worst_age = max(self.worst_age, float(age.max()))
         self.stale += int((age > self.link_timeout).sum())
         if self.ticks % 10 == 0:  # a sample of ages for the percentile, bounded memory
@@ -117,9 +125,11 @@ class SoakView:
             self._next_sample += self.every
             self.samples.append((t, rss_mib(), rss_mib(self.stub_pid)))
             s = self.samples[-1]
-            print(f"  t={s[0]:7.1f} s  RSS coordinator {s[1]:7.1f} MiB  stub {s[2]:7.1f} MiB  "
-                  f"worst age {self.worst_age * 1e3:7.1f} ms  stale {self.stale}  holds {self.hold_episodes}",
-                  flush=True)
+            print(
+                f"  t={s[0]:7.1f} s  RSS coordinator {s[1]:7.1f} MiB  stub {s[2]:7.1f} MiB  "
+                f"worst age {self.worst_age * 1e3:7.1f} ms  stale {self.stale}  holds {self.hold_episodes}",
+                flush=True,
+            )
 
     def age_p99(self) -> float:
         if not self._chunks:
@@ -132,7 +142,9 @@ def main() -> int:
     ap.add_argument("--vehicles", type=int, default=50)
     ap.add_argument("--rate", type=float, default=50.0, help="control.rate_hz")
     ap.add_argument("--minutes", type=float, default=10.0, help="minutes of forming")
-    ap.add_argument("--loss", type=float, default=0.05, help="drop probability per datagram, each way")
+    ap.add_argument(
+        "--loss", type=float, default=0.05, help="drop probability per datagram, each way"
+    )
     ap.add_argument("--grace", type=float, default=60.0, help="control.grace for the soak, s")
     ap.add_argument("--every", type=float, default=30.0, help="print a memory sample this often, s")
     ap.add_argument("--seed", type=int, default=1)
@@ -148,9 +160,20 @@ def main() -> int:
         path.write_text(yaml.safe_dump(data, sort_keys=False))
         err_path = Path(tmp) / "sim.err"
         err = open(err_path, "w")  # noqa: SIM115
-        child = subprocess.Popen([str(BIN / "vehicle-sim"), str(path), "--loss", str(args.loss),
-                                  "--seed", str(args.seed), "-v"],
-                                 stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=err)
+        child = subprocess.Popen(
+            [
+                str(BIN / "vehicle-sim"),
+                str(path),
+                "--loss",
+                str(args.loss),
+                "--seed",
+                str(args.seed),
+                "-v",
+            ],
+            stdin=subprocess.DEVNULL,
+            stdout=subprocess.DEVNULL,
+            stderr=err,
+        )
         try:
             deadline = time.monotonic() + 60
             while "ready" not in err_path.read_text():
@@ -158,10 +181,16 @@ def main() -> int:
                     raise RuntimeError(f"vehicle-sim did not start: {err_path.read_text()}")
                 time.sleep(0.1)
             mission = load_mission(path)
-            print(f"soak: {n} vehicles, {args.rate:g} Hz, {args.minutes:g} min of forming, loss {args.loss:g} "
-                  f"each way (vehicle-sim pid {child.pid})", flush=True)
+            print(
+                f"soak: {n} vehicles, {args.rate:g} Hz, {args.minutes:g} min of forming, loss {args.loss:g} "
+                f"each way (vehicle-sim pid {child.pid})",
+                flush=True,
+            )
             start = (rss_mib(), rss_mib(child.pid))
-            print(f"  before the run: RSS coordinator {start[0]:.1f} MiB  stub {start[1]:.1f} MiB", flush=True)
+            print(
+                f"  before the run: RSS coordinator {start[0]:.1f} MiB  stub {start[1]:.1f} MiB",
+                flush=True,
+            )
             probe = SoakView(mission.control.link_timeout, args.every, child.pid)
             config = SequenceConfig(discovery_timeout=60.0, prepare_timeout=180.0, max_attempts=30)
             daemon = Daemon(mission, until=until, config=config, view=probe)
@@ -191,23 +220,37 @@ def main() -> int:
     print(f"exit {summary.exit_code}: {summary.reason}")
     if probe.samples:
         first, last = probe.samples[0], probe.samples[-1]
-        print(f"RSS coordinator: {first[1]:.1f} MiB when forming began -> {end[0]:.1f} MiB at the end")
-        print(f"RSS stub:        {first[2]:.1f} MiB when forming began -> {end[1]:.1f} MiB at the end")
+        print(
+            f"RSS coordinator: {first[1]:.1f} MiB when forming began -> {end[0]:.1f} MiB at the end"
+        )
+        print(
+            f"RSS stub:        {first[2]:.1f} MiB when forming began -> {end[1]:.1f} MiB at the end"
+        )
         del last
     up_sent, down_rx = counts["out"], counts["in"]
     if stub_rx is not None and stub_tx is not None:
-        print(f"coordinator -> vehicles: {up_sent} datagrams sent, {up_sent - stub_rx} dropped "
-              f"({100 * (up_sent - stub_rx) / max(1, up_sent):.2f} %)")
-        print(f"vehicles -> coordinator: {stub_tx} datagrams sent, {stub_tx - down_rx} dropped "
-              f"({100 * (stub_tx - down_rx) / max(1, stub_tx):.2f} %)")
+        print(
+            f"coordinator -> vehicles: {up_sent} datagrams sent, {up_sent - stub_rx} dropped "
+            f"({100 * (up_sent - stub_rx) / max(1, up_sent):.2f} %)"
+        )
+        print(
+            f"vehicles -> coordinator: {stub_tx} datagrams sent, {stub_tx - down_rx} dropped "
+            f"({100 * (stub_tx - down_rx) / max(1, stub_tx):.2f} %)"
+        )
     else:
-        print(f"coordinator sent {up_sent}, received {down_rx} datagrams (no stub counters: {sim_text[-300:]})")
-    print(f"stale: {probe.stale} vehicle-ticks with telemetry older than {mission.control.link_timeout:g} s "
-          f"(of {probe.ticks * n}); {probe.paused_ticks} ticks holding in {probe.hold_episodes} hold episode(s); "
-          f"{probe.link_lost} link-lost event(s); worst telemetry quality {probe.worst_quality:.2f}")
-    print(f"worst telemetry age at a tick: {probe.worst_age * 1e3:.1f} ms (p99 {probe.age_p99() * 1e3:.1f} ms); "
-          f"final ||xi|| {summary.formation_error if summary.formation_error is not None else float('nan'):.3f} m, "
-          f"t_end {summary.t_end:.1f} s")
+        print(
+            f"coordinator sent {up_sent}, received {down_rx} datagrams (no stub counters: {sim_text[-300:]})"
+        )
+    print(
+        f"stale: {probe.stale} vehicle-ticks with telemetry older than {mission.control.link_timeout:g} s "
+        f"(of {probe.ticks * n}); {probe.paused_ticks} ticks holding in {probe.hold_episodes} hold episode(s); "
+        f"{probe.link_lost} link-lost event(s); worst telemetry quality {probe.worst_quality:.2f}"
+    )
+    print(
+        f"worst telemetry age at a tick: {probe.worst_age * 1e3:.1f} ms (p99 {probe.age_p99() * 1e3:.1f} ms); "
+        f"final ||xi|| {summary.formation_error if summary.formation_error is not None else float('nan'):.3f} m, "
+        f"t_end {summary.t_end:.1f} s"
+    )
     return 0 if summary.exit_code == 0 else 1
 
 

@@ -47,15 +47,20 @@ def mission(n: int, faults: bool) -> dict[str, Any]:
         {"id": 1, "role": "leader", "target": [0.0, 0.0, 10.0]},
         {"id": 2, "role": "leader", "target": [50.0, 0.0, 10.0]},
     ]
-    side = int(n ** 0.5) + 1
+    side = int(n**0.5) + 1
     for k in range(n - 2):
         x, y = 2.0 + 3.0 * (k % side), 5.0 + 3.0 * (k // side)
-        agents.append({"id": k + 3, "role": "follower", "target": [x, y, 10.0], "initial": [x, y - 0.5, 10.0]})
+        agents.append(
+            {"id": k + 3, "role": "follower", "target": [x, y, 10.0], "initial": [x, y - 0.5, 10.0]}
+        )
     edges = [[1, a["id"]] for a in agents[2:]] + [[2, a["id"]] for a in agents[2:]]
     base, sim_base = free_port_block(range(1, n + 1))
     entries = [{"id": i, "sysid": (i - 1) % 255 + 1} for i in range(256, n + 1)]
     data: dict[str, Any] = {
-        "name": f"bench{n}", "dimension": 3, "agents": agents, "edges": edges,
+        "name": f"bench{n}",
+        "dimension": 3,
+        "agents": agents,
+        "edges": edges,
         "vehicles": {"base_port": base, "sim_base_port": sim_base, "entries": entries},
         "simulation": {},
     }
@@ -124,7 +129,9 @@ def run(n: int, seconds: float, warmup: float, faults: bool) -> dict[str, float]
         rx.start()
         try:
             ready.wait(30)
-            sim = SimProcess(path, "--verbose", ready_timeout=120)  # loading 300 agents takes a while
+            sim = SimProcess(
+                path, "--verbose", ready_timeout=120
+            )  # loading 300 agents takes a while
             with sim:
                 time.sleep(warmup)
                 go.set()
@@ -144,23 +151,36 @@ def run(n: int, seconds: float, warmup: float, faults: bool) -> dict[str, float]
         sent_rate = float(words[words.index("sent") + 1]) / float(words[words.index("t") + 1])
     except (ValueError, IndexError):
         sent_rate = float("nan")
-    return {"n": n, "cpu": (c1 - c0) / (w1 - w0), "lpn_hz": sum(rates) / len(rates),
-            "lpn_hz_min": min(rates), "datagrams_s": datagrams / span, "sent_s": sent_rate}
+    return {
+        "n": n,
+        "cpu": (c1 - c0) / (w1 - w0),
+        "lpn_hz": sum(rates) / len(rates),
+        "lpn_hz_min": min(rates),
+        "datagrams_s": datagrams / span,
+        "sent_s": sent_rate,
+    }
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     ap.add_argument("--sizes", type=int, nargs="+", default=[10, 100, 300])
     ap.add_argument("--seconds", type=float, default=10.0, help="measured wall time per size")
     ap.add_argument("--warmup", type=float, default=3.0)
     ap.add_argument("--no-faults", action="store_true", help="mission without drift and fault")
     args = ap.parse_args()
-    print(f"{'N':>5} {'cpu (1 core)':>13} {'LPN Hz/vehicle':>15} {'slowest':>8} {'received/s':>11} "
-          f"{'sent/s':>8}")
+    print(
+        f"{'N':>5} {'cpu (1 core)':>13} {'LPN Hz/vehicle':>15} {'slowest':>8} {'received/s':>11} "
+        f"{'sent/s':>8}"
+    )
     for n in args.sizes:
         r = run(n, args.seconds, args.warmup, not args.no_faults)
-        print(f"{n:>5} {r['cpu'] * 100:>12.1f}% {r['lpn_hz']:>15.1f} {r['lpn_hz_min']:>8.1f} "
-              f"{r['datagrams_s']:>11.0f} {r['sent_s']:>8.0f}", flush=True)
+        print(
+            f"{n:>5} {r['cpu'] * 100:>12.1f}% {r['lpn_hz']:>15.1f} {r['lpn_hz_min']:>8.1f} "
+            f"{r['datagrams_s']:>11.0f} {r['sent_s']:>8.0f}",
+            flush=True,
+        )
 
 
 if __name__ == "__main__":

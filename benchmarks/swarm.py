@@ -21,9 +21,17 @@ from typing import Any
 import yaml
 
 
-def swarm_mission(n: int, *, rate_hz: float = 50.0, base_port: int = 14540, sim_base_port: int = 24540,
-                  prefix: str | None = None, bus_listen: list[str] | None = None,
-                  faults: bool = True, epsilon: float = 0.1) -> dict[str, Any]:
+def swarm_mission(
+    n: int,
+    *,
+    rate_hz: float = 50.0,
+    base_port: int = 14540,
+    sim_base_port: int = 24540,
+    prefix: str | None = None,
+    bus_listen: list[str] | None = None,
+    faults: bool = True,
+    epsilon: float = 0.1,
+) -> dict[str, Any]:
     """The mission dict of an ``n``-agent strip (``n >= 3``)."""
     if n < 3:
         raise ValueError("a strip needs at least 3 agents")
@@ -36,8 +44,14 @@ def swarm_mission(n: int, *, rate_hz: float = 50.0, base_port: int = 14540, sim_
     for k in range(n - 2):
         target = [4.0 * (k % width), 4.0 * (1 + k // width)]
         angle = 0.7 * k
-        agents.append({"id": k + 3, "role": "follower", "target": target,
-                       "initial": [target[0] + 0.5 * math.cos(angle), target[1] + 0.5 * math.sin(angle)]})
+        agents.append(
+            {
+                "id": k + 3,
+                "role": "follower",
+                "target": target,
+                "initial": [target[0] + 0.5 * math.cos(angle), target[1] + 0.5 * math.sin(angle)],
+            }
+        )
     edges = [[i, 1] for i in range(3, n + 1)] + [[i, 2] for i in range(3, n + 1)]
     edges += [[i, i - 1] for i in range(4, n + 1)]
     entries = [{"id": i, "sysid": (i - 1) % 255 + 1} for i in range(256, n + 1)]
@@ -50,8 +64,10 @@ def swarm_mission(n: int, *, rate_hz: float = 50.0, base_port: int = 14540, sim_
         "protocol": {"law": "continuous", "gain": 10.0, "epsilon": epsilon, "bound": "1 + t/(t+1)"},
         "control": {"rate_hz": rate_hz, "max_speed": 5.0, "tolerance": 0.5},
         "vehicles": {"base_port": base_port, "sim_base_port": sim_base_port, "entries": entries},
-        "bus": {"prefix": prefix or f"gcs_bearing/swarm{n}",
-                "zenoh": {"mode": "peer", "listen": bus_listen or [], "connect": []}},
+        "bus": {
+            "prefix": prefix or f"gcs_bearing/swarm{n}",
+            "zenoh": {"mode": "peer", "listen": bus_listen or [], "connect": []},
+        },
     }
     if faults:
         mission["simulation"] = {

@@ -40,13 +40,19 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("n", type=int, nargs="?", default=300)
     ap.add_argument("--ticks", type=int, default=500)
-    ap.add_argument("--warmup", type=int, default=20, help="untimed first ticks (lazy imports, caches)")
+    ap.add_argument(
+        "--warmup", type=int, default=20, help="untimed first ticks (lazy imports, caches)"
+    )
     ap.add_argument("--profile", action="store_true")
-    ap.add_argument("--gap", type=float, default=0.0, help="ms idle before each tick (the live loop's gap)")
+    ap.add_argument(
+        "--gap", type=float, default=0.0, help="ms idle before each tick (the live loop's gap)"
+    )
     args = ap.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "m.yaml"
-        path.write_text(yaml.safe_dump(swarm_mission(args.n, prefix=f"bench/tick{time.monotonic_ns()}")))
+        path.write_text(
+            yaml.safe_dump(swarm_mission(args.n, prefix=f"bench/tick{time.monotonic_ns()}"))
+        )
         mission = load_mission(path)
     bus = BusControllers(mission)
     daemon = Daemon(mission, bus=bus, session=bus.session)
@@ -62,7 +68,9 @@ def main() -> None:
     for k, (agent, link) in enumerate(daemon.links.items()):
         link.connected = True
         link.status = VehicleStatus(6 << 16, "OFFBOARD", True, 4, 2)
-        link.position = LocalPosition(0, tuple(enu_to_ned(mission.to_enu(geo.p0[k]))), (0.0, 0.0, 0.0), now)
+        link.position = LocalPosition(
+            0, tuple(enu_to_ned(mission.to_enu(geo.p0[k]))), (0.0, 0.0, 0.0), now
+        )
     t_views = t_step = t_exec = t_after = 0.0
     prof = None
     if args.profile:
@@ -75,7 +83,9 @@ def main() -> None:
         now = 1.0 + (tick + args.warmup) * period
         for link in daemon.links.values():
             p = link.position
-            link.position = LocalPosition(p.time_boot_ms + 20, p.position_ned, p.velocity_ned, now - 0.004)
+            link.position = LocalPosition(
+                p.time_boot_ms + 20, p.position_ned, p.velocity_ned, now - 0.004
+            )
             link.last_heard = now
         if args.gap > 0:
             time.sleep(args.gap / 1e3)
@@ -99,15 +109,19 @@ def main() -> None:
         prof.disable()
         import pstats
 
-        pstats.Stats(prof).sort_stats(os.environ.get("TICK_SORT", "tottime")).print_stats(int(os.environ.get("TICK_TOP", "25")))
+        pstats.Stats(prof).sort_stats(os.environ.get("TICK_SORT", "tottime")).print_stats(
+            int(os.environ.get("TICK_TOP", "25"))
+        )
     bus.close()
     per = 1e6 / (args.ticks * args.n)
     wire = t_views + t_step + t_exec
     gap = f" after {args.gap:g} ms idle each" if args.gap > 0 else ""
-    print(f"N={args.n}{gap} phase={coord.phase.value}: CPU µs per vehicle·tick: views {t_views * per:.1f}, "
-          f"step {t_step * per:.1f}, execute+pack {t_exec * per:.1f}, total to the wire {wire * per:.1f}; "
-          f"after it (statistics) {t_after * per:.1f} -> {(wire + t_after) / (args.ticks * period):.2f} of a "
-          f"core at {mission.control.rate_hz:g} Hz (receive path not included)")
+    print(
+        f"N={args.n}{gap} phase={coord.phase.value}: CPU µs per vehicle·tick: views {t_views * per:.1f}, "
+        f"step {t_step * per:.1f}, execute+pack {t_exec * per:.1f}, total to the wire {wire * per:.1f}; "
+        f"after it (statistics) {t_after * per:.1f} -> {(wire + t_after) / (args.ticks * period):.2f} of a "
+        f"core at {mission.control.rate_hz:g} Hz (receive path not included)"
+    )
 
 
 if __name__ == "__main__":

@@ -50,17 +50,35 @@ def mission_or_exit(path: Path) -> Mission:
 
 @app.command()
 def agent(
-    mission_path: Path = typer.Argument(..., metavar="MISSION", help="mission YAML file (the coordinator's own)"),
-    agent_id: str = typer.Option(..., "--id", metavar="IDS",
-                                 help="the follower(s) whose controllers this process runs: 3, or 2-151,160 "
-                                      "(one process hosting many evaluates their laws together)"),
-    speed: float = typer.Option(1.0, "--speed", min=0.01,
-                                help="clock scale of a sped-up vehicle-sim run (bearing age limits shrink by it)"),
-    bus_listen: list[str] | None = typer.Option(None, "--bus-listen", metavar="ENDPOINT",
-                                                help="zenoh endpoint(s) to listen on (default: none)"),
-    bus_connect: list[str] | None = typer.Option(None, "--bus-connect", metavar="ENDPOINT",
-                                                 help="zenoh endpoint(s) to connect to (default: the mission's "
-                                                      "bus.zenoh.listen and connect, where the coordinator is)"),
+    mission_path: Path = typer.Argument(
+        ..., metavar="MISSION", help="mission YAML file (the coordinator's own)"
+    ),
+    agent_id: str = typer.Option(
+        ...,
+        "--id",
+        metavar="IDS",
+        help="the follower(s) whose controllers this process runs: 3, or 2-151,160 "
+        "(one process hosting many evaluates their laws together)",
+    ),
+    speed: float = typer.Option(
+        1.0,
+        "--speed",
+        min=0.01,
+        help="clock scale of a sped-up vehicle-sim run (bearing age limits shrink by it)",
+    ),
+    bus_listen: list[str] | None = typer.Option(
+        None,
+        "--bus-listen",
+        metavar="ENDPOINT",
+        help="zenoh endpoint(s) to listen on (default: none)",
+    ),
+    bus_connect: list[str] | None = typer.Option(
+        None,
+        "--bus-connect",
+        metavar="ENDPOINT",
+        help="zenoh endpoint(s) to connect to (default: the mission's "
+        "bus.zenoh.listen and connect, where the coordinator is)",
+    ),
     verbose: bool = typer.Option(False, "--verbose", "-v", help="log every state change on stderr"),
 ) -> None:
     """Followers' controllers on the zenoh bus (each takes <prefix>/bearings/I, publishes <prefix>/cmd/I).
@@ -75,8 +93,11 @@ def agent(
     from gcs_bearing.bus.session import BusError
     from gcs_bearing.fleet.peers import parse_owned
 
-    logging.basicConfig(level=logging.INFO if verbose else logging.WARNING, stream=sys.stderr,
-                        format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    logging.basicConfig(
+        level=logging.INFO if verbose else logging.WARNING,
+        stream=sys.stderr,
+        format="%(asctime)s %(name)s %(levelname)s %(message)s",
+    )
     mission = mission_or_exit(mission_path)
     z = mission.bus.zenoh
     listen = list(bus_listen or [])
@@ -105,8 +126,13 @@ def agent(
 METHODS = ("auto", "implicit", "euler", "lsoda", "radau")
 #: The law names a mission may use (protocol.law), from the schema itself.
 LAW_NAMES: tuple[str, ...] = typing.get_args(Protocol.model_fields["law"].annotation)
-_LAW_LABELS = {"fault_tolerant": "(9) regularised, delta", "fault_tolerant_literal": "(9) as written",
-               "collision_free": "(37)", "continuous": "(51)+(52)", "baseline": "baseline [47]"}
+_LAW_LABELS = {
+    "fault_tolerant": "(9) regularised, delta",
+    "fault_tolerant_literal": "(9) as written",
+    "collision_free": "(37)",
+    "continuous": "(51)+(52)",
+    "baseline": "baseline [47]",
+}
 
 
 def _echo_warning(text: str) -> None:
@@ -122,11 +148,18 @@ def _check_law(law: str | None) -> None:
 def check(
     mission_path: Path = typer.Argument(..., metavar="MISSION", help="mission YAML file"),
     json_out: bool = typer.Option(False, "--json", help="print one JSON object on stdout"),
-    force: bool = typer.Option(False, "--force",
-                               help="accept a start that breaks (39) or a negative bound (as warnings)"),
-    until: float = typer.Option(60.0, "--until", help="horizon over which the bound R(t)/Q(t) is checked, s"),
-    law: str | None = typer.Option(None, "--law", help="check for this law instead of protocol.law"),
-    gain: float | None = typer.Option(None, "--gain", help="check for this gain instead of protocol.gain"),
+    force: bool = typer.Option(
+        False, "--force", help="accept a start that breaks (39) or a negative bound (as warnings)"
+    ),
+    until: float = typer.Option(
+        60.0, "--until", help="horizon over which the bound R(t)/Q(t) is checked, s"
+    ),
+    law: str | None = typer.Option(
+        None, "--law", help="check for this law instead of protocol.law"
+    ),
+    gain: float | None = typer.Option(
+        None, "--gain", help="check for this gain instead of protocol.gain"
+    ),
 ) -> None:
     """Validate a mission; print N, N_f, M, λ_min(B_ff), κ, c, S_0, the gain bounds (23)/(40), (39), ψ(ε), Ω and the sampled-loop rule."""
     import json
@@ -171,24 +204,37 @@ def _check_lines(report: CheckReport) -> list[str]:
         f"  lambda_min(B_ff) = {b.lambda_min:.4f}   (> 0: the target formation is unique, Lemma 1)",
         f"  kappa = {b.kappa:.4g} m, c = {b.c:.4g} m, S_0 = {b.s0:.4g} m, ||xi(0)|| = {b.xi0:.4g} m, ||H_bar|| = {b.hbar_norm:.4g}",
         f"  bound on [0, {report.horizon:g}] s: min {report.bound_min:.4g} (t = {report.bound_min_at:.3g} s), max {report.bound_max:.4g}",
-        (f"  (23) k_f > 4 N N_f S_0/(lambda_min M c) = {b.kf_required:.4g}: "
-        f"{yes[report.kf_holds]} for {report.gain:g}{applies[report.kf_applies]}"),
-        (f"  (40) Gamma >= 2 sqrt(N_f/lambda_min) = {b.gamma_required:.4g}: "
-        f"{yes[report.gamma_holds]} for {report.gain:g}{applies[report.gamma_applies]}"),
-        (f"  (39) ||xi(0)|| <= (kappa - c)/sqrt(N_f) = {b.collision_free_limit:.4g}: "
-        f"{yes[report.collision_free_holds]} (||xi(0)|| = {b.xi0:.4g})"
-        f"{applies[report.law in COLLISION_FREE_LAWS]}"),
+        (
+            f"  (23) k_f > 4 N N_f S_0/(lambda_min M c) = {b.kf_required:.4g}: "
+            f"{yes[report.kf_holds]} for {report.gain:g}{applies[report.kf_applies]}"
+        ),
+        (
+            f"  (40) Gamma >= 2 sqrt(N_f/lambda_min) = {b.gamma_required:.4g}: "
+            f"{yes[report.gamma_holds]} for {report.gain:g}{applies[report.gamma_applies]}"
+        ),
+        (
+            f"  (39) ||xi(0)|| <= (kappa - c)/sqrt(N_f) = {b.collision_free_limit:.4g}: "
+            f"{yes[report.collision_free_holds]} (||xi(0)|| = {b.xi0:.4g})"
+            f"{applies[report.law in COLLISION_FREE_LAWS]}"
+        ),
         f"  Theorem 4: psi(epsilon) = {b.psi:.4g}, radius of Omega = "
         + (f"{b.omega_radius:.4g} m" if b.omega_radius != float("inf") else "unbounded (psi >= 1)"),
-        (f"  sampled loop at {loop.rate_hz:g} Hz (lag {loop.lag:g} s): g T = {loop.loop_gain * period:.3g}, "
-        f"accepted up to {loop.limit * period:.3g}: {'ok' if loop.ok else 'TOO STIFF'}"),
+        (
+            f"  sampled loop at {loop.rate_hz:g} Hz (lag {loop.lag:g} s): g T = {loop.loop_gain * period:.3g}, "
+            f"accepted up to {loop.limit * period:.3g}: {'ok' if loop.ok else 'TOO STIFF'}"
+        ),
     ]
     if loop.layer is not None and loop.layer_min is not None:
-        lines.append(f"    {loop.layer} = {loop.layer_value:g}; smallest accepted {loop.layer_min:.3g}, "
-                     f"linearly stable from {loop.layer_stable:.3g}")
+        lines.append(
+            f"    {loop.layer} = {loop.layer_value:g}; smallest accepted {loop.layer_min:.3g}, "
+            f"linearly stable from {loop.layer_stable:.3g}"
+        )
     lines += [f"  note: {n}" for n in report.notes]
-    lines.append(f"  warnings: {len(report.warnings) + len(report.refusals)}" if (report.warnings or report.refusals)
-                 else "  no warnings")
+    lines.append(
+        f"  warnings: {len(report.warnings) + len(report.refusals)}"
+        if (report.warnings or report.refusals)
+        else "  no warnings"
+    )
     return lines
 
 
@@ -196,26 +242,47 @@ def _check_lines(report: CheckReport) -> list[str]:
 def simulate(
     mission_path: Path = typer.Argument(..., metavar="MISSION", help="mission YAML file"),
     until: float = typer.Option(20.0, "--until", help="end time, s"),
-    dt: float | None = typer.Option(None, "--dt", help="fixed step, s (default: 0.01 for implicit, 1e-4 for euler)"),
+    dt: float | None = typer.Option(
+        None, "--dt", help="fixed step, s (default: 0.01 for implicit, 1e-4 for euler)"
+    ),
     method: str = typer.Option(
-        "auto", "--method",
+        "auto",
+        "--method",
         help="auto | implicit | euler | lsoda | radau (auto: the simulator's choice, the linearly "
-             "implicit fixed step; euler for the literal (9))"),
-    runs: int | None = typer.Option(None, "--runs", min=1, help="K runs from random follower starts in simulation.initial_box (Fig. 11)"),
+        "implicit fixed step; euler for the literal (9))",
+    ),
+    runs: int | None = typer.Option(
+        None,
+        "--runs",
+        min=1,
+        help="K runs from random follower starts in simulation.initial_box (Fig. 11)",
+    ),
     seed: int = typer.Option(0, "--seed", help="random seed of --runs"),
     delay: list[float] | None = typer.Option(
-        None, "--delay",
+        None,
+        "--delay",
         help="tau of phi_i(p(t - tau)), s (overrides simulation.delay); repeat it (--delay 0.5 --delay 1.5 ...) "
-             "for one run per tau from the mission's start (Fig. 6)"),
-    gain: float | None = typer.Option(None, "--gain", help="override protocol.gain (k_f, Gamma or k)"),
+        "for one run per tau from the mission's start (Fig. 6)",
+    ),
+    gain: float | None = typer.Option(
+        None, "--gain", help="override protocol.gain (k_f, Gamma or k)"
+    ),
     law: str | None = typer.Option(None, "--law", help="override protocol.law"),
-    compare: str | None = typer.Option(None, "--compare", help="also fly this law from the same starts (e.g. baseline, Fig. 11)"),
+    compare: str | None = typer.Option(
+        None, "--compare", help="also fly this law from the same starts (e.g. baseline, Fig. 11)"
+    ),
     compare_gain: float | None = typer.Option(
-        None, "--compare-gain",
+        None,
+        "--compare-gain",
         help="gain of the --compare law (default for baseline: the gain of the flown law's sum-of-zeta term, "
-             "1 for (37)/(51), k_f for (9); otherwise protocol.gain)"),
-    json_out: bool = typer.Option(False, "--json", help="print one JSON object on stdout, nothing else"),
-    plot_dir: Path | None = typer.Option(None, "--plot", help="write the paper-style figures (PNG) into this directory"),
+        "1 for (37)/(51), k_f for (9); otherwise protocol.gain)",
+    ),
+    json_out: bool = typer.Option(
+        False, "--json", help="print one JSON object on stdout, nothing else"
+    ),
+    plot_dir: Path | None = typer.Option(
+        None, "--plot", help="write the paper-style figures (PNG) into this directory"
+    ),
 ) -> None:
     """Fast offline run of the first-order model (6)/(29): no MAVLink, no bus."""
     import json
@@ -234,7 +301,9 @@ def simulate(
     mission = mission_or_exit(mission_path)
     flown = law or mission.protocol.law
     if compare is not None and compare_gain is None:
-        compare_gain = _compare_gain(flown, compare, gain if gain is not None else mission.protocol.gain)
+        compare_gain = _compare_gain(
+            flown, compare, gain if gain is not None else mission.protocol.gain
+        )
     warnings = [LITERAL_WARNING] if "fault_tolerant_literal" in (flown, compare) else []
     for w in warnings:
         _echo_warning(w)
@@ -249,21 +318,51 @@ def simulate(
             starts = np.repeat(mission.geometry().p0[None], len(delays), axis=0)
         else:
             starts = None
-        result = _integrate(integrate, mission, json_out, until=until, dt=dt, method=method,
-                            starts=starts, law=law, gain=gain, delay=tau, label=flown)
+        result = _integrate(
+            integrate,
+            mission,
+            json_out,
+            until=until,
+            dt=dt,
+            method=method,
+            starts=starts,
+            law=law,
+            gain=gain,
+            delay=tau,
+            label=flown,
+        )
         other = None
         if compare is not None:
-            other = _integrate(integrate, mission, json_out, until=until, dt=dt, method=method,
-                               starts=starts, law=compare, gain=compare_gain, delay=tau, label=compare)
+            other = _integrate(
+                integrate,
+                mission,
+                json_out,
+                until=until,
+                dt=dt,
+                method=method,
+                starts=starts,
+                law=compare,
+                gain=compare_gain,
+                delay=tau,
+                label=compare,
+            )
     except KeyboardInterrupt:
         raise fail("interrupted", EXIT_INTERRUPTED) from None
     except ValueError as exc:  # SimulationError, UnknownLawError: bad arguments
         raise fail(f"{mission_path}: {exc}") from None
     out = summary(mission, result, flown)
     if runs is not None and "runs" not in out:  # one requested run still reports its list
-        out.update(runs=[{"formation_error": out["formation_error"], "min_distance": out["min_distance"],
-                          "converged_at": out["converged_at"]}],
-                   formation_error_mean=out["formation_error"], formation_error_max=out["formation_error"])
+        out.update(
+            runs=[
+                {
+                    "formation_error": out["formation_error"],
+                    "min_distance": out["min_distance"],
+                    "converged_at": out["converged_at"],
+                }
+            ],
+            formation_error_mean=out["formation_error"],
+            formation_error_max=out["formation_error"],
+        )
     if len(delays) > 1:
         for entry, value in zip(out["runs"], delays):
             entry["delay"] = value
@@ -272,8 +371,13 @@ def simulate(
         out["compare"]["gain"] = compare_gain
     if warnings:
         out["warnings"] = warnings
-    figures = (_simulation_plots(mission, result, other, compare, plot_dir, delays if len(delays) > 1 else None)
-               if plot_dir is not None else [])
+    figures = (
+        _simulation_plots(
+            mission, result, other, compare, plot_dir, delays if len(delays) > 1 else None
+        )
+        if plot_dir is not None
+        else []
+    )
     if figures:
         out["figures"] = [str(f) for f in figures]
     if json_out:
@@ -298,19 +402,27 @@ def _compare_gain(flown: str, compare: str, flown_gain: float) -> float:
     return float(flown_gain)
 
 
-def _integrate(integrate: Any, mission: Mission, quiet: bool, *, label: str, until: float,
-               **kwargs: Any) -> Any:
+def _integrate(
+    integrate: Any, mission: Mission, quiet: bool, *, label: str, until: float, **kwargs: Any
+) -> Any:
     """Run the simulator, with a rich progress bar on stderr when stderr is a terminal."""
     if quiet or not sys.stderr.isatty():
         return integrate(mission, until=until, **kwargs)
     from rich.console import Console
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
-    with Progress(TextColumn(f"simulating {mission.name} ({label})"), BarColumn(),
-                  TextColumn("{task.completed:.1f}/{task.total:g} s"), TimeElapsedColumn(),
-                  console=Console(stderr=True), transient=True) as bar:
+    with Progress(
+        TextColumn(f"simulating {mission.name} ({label})"),
+        BarColumn(),
+        TextColumn("{task.completed:.1f}/{task.total:g} s"),
+        TimeElapsedColumn(),
+        console=Console(stderr=True),
+        transient=True,
+    ) as bar:
         task = bar.add_task("sim", total=until)
-        result = integrate(mission, until=until, progress=lambda t: bar.update(task, completed=t), **kwargs)
+        result = integrate(
+            mission, until=until, progress=lambda t: bar.update(task, completed=t), **kwargs
+        )
         bar.update(task, completed=until)
     return result
 
@@ -323,50 +435,91 @@ def _fmt(value: Any, unit: str = "", digits: int = 3) -> str:
 
 def _summary_lines(out: dict[str, Any]) -> list[str]:
     k = len(out["runs"]) if "runs" in out else 1
-    head = (f"{out['mission']}: law {out['law']} {_LAW_LABELS.get(out['law'], '')}, "
-            f"{k} run{'s' if k > 1 else ''} to t = {out['t_end']:g} s, method {out['method']}"
-            + (f" dt {out['dt']:g}" if out.get("dt") else "")
-            + (f", delay {out['delay']} s" if "delay" in out else ""))
+    head = (
+        f"{out['mission']}: law {out['law']} {_LAW_LABELS.get(out['law'], '')}, "
+        f"{k} run{'s' if k > 1 else ''} to t = {out['t_end']:g} s, method {out['method']}"
+        + (f" dt {out['dt']:g}" if out.get("dt") else "")
+        + (f", delay {out['delay']} s" if "delay" in out else "")
+    )
     lines = [head]
     worst = " (worst run)" if k > 1 else ""
     lines += [
-        (f"  formation error ||xi(T)||{worst}: {_fmt(out['formation_error'], ' m')}"
-        f"   (largest follower {_fmt(out['max_follower_error'], ' m')})"),
+        (
+            f"  formation error ||xi(T)||{worst}: {_fmt(out['formation_error'], ' m')}"
+            f"   (largest follower {_fmt(out['max_follower_error'], ' m')})"
+        ),
         f"  converged (stays below tolerance) at: {_fmt(out['converged_at'], ' s')}",
         f"  min distance between agents: {_fmt(out['min_distance'], ' m')}",
         f"  max command ||u_i||: {_fmt(out['max_command'], ' m/s')}",
     ]
     if k > 1 and isinstance(out.get("delay"), list):
         for entry in out["runs"]:
-            lines.append(f"    tau = {entry.get('delay', '?')} s: ||xi(T)|| {_fmt(entry['formation_error'], ' m')}, "
-                         f"converged at {_fmt(entry['converged_at'], ' s')}, "
-                         f"min distance {_fmt(entry['min_distance'], ' m')}")
+            lines.append(
+                f"    tau = {entry.get('delay', '?')} s: ||xi(T)|| {_fmt(entry['formation_error'], ' m')}, "
+                f"converged at {_fmt(entry['converged_at'], ' s')}, "
+                f"min distance {_fmt(entry['min_distance'], ' m')}"
+            )
     if k > 1:
-        lines.append(f"  over {k} runs: mean ||xi(T)|| {_fmt(out['formation_error_mean'], ' m')}, "
-                     f"max {_fmt(out['formation_error_max'], ' m')}"
-                     + (f", converged {out['converged_runs']}/{k}" if "converged_runs" in out else "")
-                     + (f", near collisions (< {out['collision_margin']:.3g} m) {out['near_collisions']}"
-                        if "near_collisions" in out else ""))
+        lines.append(
+            f"  over {k} runs: mean ||xi(T)|| {_fmt(out['formation_error_mean'], ' m')}, "
+            f"max {_fmt(out['formation_error_max'], ' m')}"
+            + (f", converged {out['converged_runs']}/{k}" if "converged_runs" in out else "")
+            + (
+                f", near collisions (< {out['collision_margin']:.3g} m) {out['near_collisions']}"
+                if "near_collisions" in out
+                else ""
+            )
+        )
     return lines
 
 
-def _simulation_plots(mission: Mission, result: Any, other: Any, compare: str | None,
-                      directory: Path, delays: list[float] | None = None) -> list[Path]:
+def _simulation_plots(
+    mission: Mission,
+    result: Any,
+    other: Any,
+    compare: str | None,
+    directory: Path,
+    delays: list[float] | None = None,
+) -> list[Path]:
     from gcs_bearing.records import plot
 
     geo = mission.geometry()
     ids = [int(i) for i in geo.ids]
-    figures = plot.simulation_figures(directory, result.t, result.p[0], result.u[0], result.xi_per[0],
-                                      geo.p_star, geo.edges, ids, geo.n_leaders, name=mission.name)
+    figures = plot.simulation_figures(
+        directory,
+        result.t,
+        result.p[0],
+        result.u[0],
+        result.xi_per[0],
+        geo.p_star,
+        geo.edges,
+        ids,
+        geo.n_leaders,
+        name=mission.name,
+    )
     if delays is not None:
-        figures.append(plot.error_panels(
-            directory / "errors_by_delay.png", result.t, result.xi_per, ids[geo.n_leaders:],
-            [f"tau = {v:g} s" for v in delays], title=f"{mission.name}: formation error per follower"))
+        figures.append(
+            plot.error_panels(
+                directory / "errors_by_delay.png",
+                result.t,
+                result.xi_per,
+                ids[geo.n_leaders :],
+                [f"tau = {v:g} s" for v in delays],
+                title=f"{mission.name}: formation error per follower",
+            )
+        )
     if (result.runs > 1 and delays is None) or other is not None:
-        figures.append(plot.monte_carlo(
-            directory / "montecarlo.png", result.t, result.xi, label=result.law or mission.protocol.law,
-            compare=None if other is None else other.xi, compare_label=compare or "",
-            title=f"{mission.name}: ||xi(t)|| over {result.runs} run{'s' if result.runs > 1 else ''}"))
+        figures.append(
+            plot.monte_carlo(
+                directory / "montecarlo.png",
+                result.t,
+                result.xi,
+                label=result.law or mission.protocol.law,
+                compare=None if other is None else other.xi,
+                compare_label=compare or "",
+                title=f"{mission.name}: ||xi(t)|| over {result.runs} run{'s' if result.runs > 1 else ''}",
+            )
+        )
     return figures
 
 
@@ -383,14 +536,29 @@ def _bus_override(mission: Mission, listen: list[str] | None, connect: list[str]
         raise fail(f"--bus-listen/--bus-connect: {exc}") from None
 
 
-def _fly(mission: Mission, *, until: float | None, speed: float, log_dir: Path | None, quiet: bool,
-         distributed: bool = False, owned: frozenset[int] | None = None) -> Any:
+def _fly(
+    mission: Mission,
+    *,
+    until: float | None,
+    speed: float,
+    log_dir: Path | None,
+    quiet: bool,
+    distributed: bool = False,
+    owned: frozenset[int] | None = None,
+) -> Any:
     """Run the coordinator daemon once; returns its Summary (exit code inside)."""
     from gcs_bearing.fleet.launch import FlightRefused, fly
 
     try:
-        return fly(mission, until=until, speed=speed, log_dir=log_dir, quiet=quiet, distributed=distributed,
-                   owned=owned)
+        return fly(
+            mission,
+            until=until,
+            speed=speed,
+            log_dir=log_dir,
+            quiet=quiet,
+            distributed=distributed,
+            owned=owned,
+        )
     except FlightRefused as exc:
         raise fail(str(exc), exc.code) from None
 
@@ -399,8 +567,10 @@ def _run_lines(summary: Any, tolerance: float) -> list[str]:
     s = summary
     return [
         f"{s.mission}: law {s.law}, flew to t = {s.t_end:.2f} s, exit {s.exit_code}: {s.reason}",
-        (f"  formation error ||xi||: {_fmt(s.formation_error, ' m')}   (largest follower "
-        f"{_fmt(s.max_follower_error, ' m')}, tolerance {tolerance:g} m)"),
+        (
+            f"  formation error ||xi||: {_fmt(s.formation_error, ' m')}   (largest follower "
+            f"{_fmt(s.max_follower_error, ' m')}, tolerance {tolerance:g} m)"
+        ),
         f"  converged (stays below tolerance) at: {_fmt(s.converged_at, ' s')}",
         f"  min distance between agents: {_fmt(s.min_distance, ' m')}",
         f"  max command ||u_i||: {_fmt(s.max_command, ' m/s')}",
@@ -419,8 +589,13 @@ def _refuse_unflyable(mission: Mission, mission_path: Path, force: bool) -> None
         _echo_warning(w)
 
 
-def _finish_run(summary: Any, mission: Mission, json_out: bool, log_dir: Path | None,
-                figures: list[Path] | None = None) -> None:
+def _finish_run(
+    summary: Any,
+    mission: Mission,
+    json_out: bool,
+    log_dir: Path | None,
+    figures: list[Path] | None = None,
+) -> None:
     import json
 
     out = summary.as_dict()
@@ -442,24 +617,50 @@ def _finish_run(summary: Any, mission: Mission, json_out: bool, log_dir: Path | 
 @app.command()
 def run(
     mission_path: Path = typer.Argument(..., metavar="MISSION", help="mission YAML file"),
-    until: float | None = typer.Option(None, "--until", min=0.0,
-                                       help="end the run at this mission time (s since forming began)"),
-    log_dir: Path | None = typer.Option(None, "--log", help="write mavlink.tlog, run.npz and summary.json here"),
-    json_out: bool = typer.Option(False, "--json", help="print the summary as one JSON object on stdout"),
-    speed: float = typer.Option(1.0, "--speed", min=0.01,
-                                help="clock scale, matching `vehicle-sim --speed` (every rate and timeout scales)"),
+    until: float | None = typer.Option(
+        None, "--until", min=0.0, help="end the run at this mission time (s since forming began)"
+    ),
+    log_dir: Path | None = typer.Option(
+        None, "--log", help="write mavlink.tlog, run.npz and summary.json here"
+    ),
+    json_out: bool = typer.Option(
+        False, "--json", help="print the summary as one JSON object on stdout"
+    ),
+    speed: float = typer.Option(
+        1.0,
+        "--speed",
+        min=0.01,
+        help="clock scale, matching `vehicle-sim --speed` (every rate and timeout scales)",
+    ),
     force: bool = typer.Option(False, "--force", help="fly a start that breaks (39) anyway"),
-    quiet: bool = typer.Option(False, "--quiet", help="log lines instead of the live table, even on a terminal"),
-    distributed: bool = typer.Option(False, "--distributed",
-                                     help="run no controllers here: each follower's `gcs-bearing agent` "
-                                          "computes its command from the bus"),
-    owns: str | None = typer.Option(None, "--owns", metavar="IDS",
-                                    help="fly only these agents' MAVLink links, e.g. 1-150 or 1,3,4; other "
-                                         "coordinators of the same mission own the rest (they share the bus)"),
-    bus_listen: list[str] | None = typer.Option(None, "--bus-listen", metavar="ENDPOINT",
-                                                help="zenoh listen endpoint(s) instead of the mission's bus.zenoh.listen"),
-    bus_connect: list[str] | None = typer.Option(None, "--bus-connect", metavar="ENDPOINT",
-                                                 help="zenoh endpoint(s) to connect to instead of bus.zenoh.connect"),
+    quiet: bool = typer.Option(
+        False, "--quiet", help="log lines instead of the live table, even on a terminal"
+    ),
+    distributed: bool = typer.Option(
+        False,
+        "--distributed",
+        help="run no controllers here: each follower's `gcs-bearing agent` "
+        "computes its command from the bus",
+    ),
+    owns: str | None = typer.Option(
+        None,
+        "--owns",
+        metavar="IDS",
+        help="fly only these agents' MAVLink links, e.g. 1-150 or 1,3,4; other "
+        "coordinators of the same mission own the rest (they share the bus)",
+    ),
+    bus_listen: list[str] | None = typer.Option(
+        None,
+        "--bus-listen",
+        metavar="ENDPOINT",
+        help="zenoh listen endpoint(s) instead of the mission's bus.zenoh.listen",
+    ),
+    bus_connect: list[str] | None = typer.Option(
+        None,
+        "--bus-connect",
+        metavar="ENDPOINT",
+        help="zenoh endpoint(s) to connect to instead of bus.zenoh.connect",
+    ),
 ) -> None:
     """The coordinator daemon: fly the mission's vehicles into formation over MAVLink.
 
@@ -478,8 +679,15 @@ def run(
             raise fail(f"{mission_path}: {exc}") from None
     if until is None and mission.control.settle_time is None:
         _echo_warning("neither --until nor control.settle_time is set: flying until interrupted")
-    summary = _fly(mission, until=until, speed=speed, log_dir=log_dir, quiet=quiet, distributed=distributed,
-                   owned=owned)
+    summary = _fly(
+        mission,
+        until=until,
+        speed=speed,
+        log_dir=log_dir,
+        quiet=quiet,
+        distributed=distributed,
+        owned=owned,
+    )
     _finish_run(summary, mission, json_out, log_dir)
     if summary.exit_code != EXIT_DONE:
         raise fail(summary.reason, summary.exit_code)
@@ -500,14 +708,26 @@ def _record_figures(log_dir: Path, out_dir: Path | None = None) -> list[Path]:
     for k in range(1, p.shape[0]):
         bad = ~np.isfinite(p[k])
         p[k][bad] = p[k - 1][bad]
-    return plot.simulation_figures(out_dir or log_dir, rec.t, p, rec.commands, rec.xi, rec.p_star,
-                                   rec.edges, ids, rec.n_leaders, name=rec.mission)
+    return plot.simulation_figures(
+        out_dir or log_dir,
+        rec.t,
+        p,
+        rec.commands,
+        rec.xi,
+        rec.p_star,
+        rec.edges,
+        ids,
+        rec.n_leaders,
+        name=rec.mission,
+    )
 
 
 @app.command("plot")
 def plot_command(
     log_dir: Path = typer.Argument(..., metavar="LOG_DIR", help="a `run --log` directory"),
-    out_dir: Path | None = typer.Option(None, "--out", help="write the PNGs here (default: LOG_DIR)"),
+    out_dir: Path | None = typer.Option(
+        None, "--out", help="write the PNGs here (default: LOG_DIR)"
+    ),
 ) -> None:
     """Paper-style figures (trajectories, ||xi_i(t)||, control inputs, snapshots) from a run's log."""
     from gcs_bearing.records.run import RecordError
@@ -524,12 +744,19 @@ DEMO_MISSION = Path("configs/case3-mavlink.yaml")
 
 @app.command()
 def demo(
-    mission_path: Path = typer.Argument(DEMO_MISSION, metavar="[MISSION]",
-                                        help="mission YAML file (default configs/case3-mavlink.yaml)"),
+    mission_path: Path = typer.Argument(
+        DEMO_MISSION,
+        metavar="[MISSION]",
+        help="mission YAML file (default configs/case3-mavlink.yaml)",
+    ),
     until: float = typer.Option(30.0, "--until", min=0.0, help="mission time to fly, s"),
     log_dir: Path = typer.Option(Path("runs/demo"), "--log", help="log and figures directory"),
-    json_out: bool = typer.Option(False, "--json", help="print the summary as one JSON object on stdout"),
-    speed: float = typer.Option(1.0, "--speed", min=0.01, help="run vehicle-sim and the coordinator this much faster"),
+    json_out: bool = typer.Option(
+        False, "--json", help="print the summary as one JSON object on stdout"
+    ),
+    speed: float = typer.Option(
+        1.0, "--speed", min=0.01, help="run vehicle-sim and the coordinator this much faster"
+    ),
     seed: int = typer.Option(0, "--seed", help="vehicle-sim's random seed"),
     quiet: bool = typer.Option(False, "--quiet", help="log lines instead of the live table"),
 ) -> None:
@@ -555,8 +782,11 @@ def demo(
     if summary.exit_code != EXIT_DONE:
         raise fail(summary.reason, summary.exit_code)
     if summary.converged_at is None:
-        raise fail(f"the formation was not reached: ||xi|| = {_fmt(summary.formation_error, ' m')} "
-                   f"at t = {summary.t_end:.2f} s, tolerance {mission.control.tolerance:g} m", EXIT_LOST)
+        raise fail(
+            f"the formation was not reached: ||xi|| = {_fmt(summary.formation_error, ' m')} "
+            f"at t = {summary.t_end:.2f} s, tolerance {mission.control.tolerance:g} m",
+            EXIT_LOST,
+        )
 
 
 def _start_vehicle_sim(mission_path: Path, speed: float, seed: int) -> Any:
@@ -568,8 +798,9 @@ def _start_vehicle_sim(mission_path: Path, speed: float, seed: int) -> Any:
     exe = Path(sys.executable).with_name("vehicle-sim")
     cmd = [str(exe)] if exe.exists() else [sys.executable, "-m", "vehicle_sim.server"]
     cmd += [str(mission_path), "--speed", repr(float(speed)), "--seed", str(seed)]
-    child = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
-                             stderr=subprocess.PIPE, text=True)
+    child = subprocess.Popen(
+        cmd, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True
+    )
     ready = threading.Event()
 
     def pump() -> None:  # forward the child's stderr, noting its ready line

@@ -24,8 +24,17 @@ from pathlib import Path
 import pytest
 
 FOLDERS = ("unit", "integration", "e2e")
-LIGHT_MODULES = frozenset({"test_vehicle_sim_udp", "test_foreign_traffic_e2e", "test_signing_e2e",
-                           "test_transport_e2e", "test_agent_e2e", "test_bad_missions_e2e", "test_cli_e2e"})
+LIGHT_MODULES = frozenset(
+    {
+        "test_vehicle_sim_udp",
+        "test_foreign_traffic_e2e",
+        "test_signing_e2e",
+        "test_transport_e2e",
+        "test_agent_e2e",
+        "test_bad_missions_e2e",
+        "test_cli_e2e",
+    }
+)
 _HERE = Path(__file__).resolve().parent
 
 
@@ -33,7 +42,9 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
     for item in items:
         folder = Path(item.path).resolve().relative_to(_HERE).parts[0]
         if folder not in FOLDERS:
-            raise pytest.UsageError(f"{item.nodeid}: tests live in tests/unit, tests/integration or tests/e2e")
+            raise pytest.UsageError(
+                f"{item.nodeid}: tests live in tests/unit, tests/integration or tests/e2e"
+            )
         item.add_marker(getattr(pytest.mark, folder))
         if folder == "e2e" and item.module.__name__ not in LIGHT_MODULES:
             item.add_marker(pytest.mark.xdist_group("e2e"))

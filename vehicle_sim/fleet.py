@@ -102,12 +102,17 @@ class SimFleet:
         p0[:, 2] = np.maximum(p0[:, 2], 0.0)
         followers = np.array([a.role == "follower" for a in mission.agents])
         self.params = DynamicsParams(
-            velocity_tau=sim.velocity_tau, attitude_tau=sim.attitude_tau,
-            max_speed=sim.vehicle_max_speed, max_rate=sim.max_rate,
-            physics_hz=sim.physics_hz, delay=sim.delay, dimension=mission.dimension,
+            velocity_tau=sim.velocity_tau,
+            attitude_tau=sim.attitude_tau,
+            max_speed=sim.vehicle_max_speed,
+            max_rate=sim.max_rate,
+            physics_hz=sim.physics_hz,
+            delay=sim.delay,
+            dimension=mission.dimension,
         )
-        self.dynamics = Dynamics(self.params, geo.ids, followers, p0,
-                                 drift=sim.drift(), fault=sim.actuator_fault())
+        self.dynamics = Dynamics(
+            self.params, geo.ids, followers, p0, drift=sim.drift(), fault=sim.actuator_fault()
+        )
         self.t = 0.0  # physics clock (time of the last completed step)
         self._steps = 0
         # The autopilots' demands, one row per vehicle (Px4Vehicle writes through views).
@@ -122,17 +127,39 @@ class SimFleet:
         dyn = self.dynamics
         self.vehicles: dict[int, Px4Vehicle] = {}
         for k, agent in enumerate(self.ids):
-            kin = Kinematics(dyn.position[k], dyn.velocity[k], dyn.acceleration[k], dyn.landed[k:k + 1])
-            dem = Demand(self.demand_velocity[k], self.demand_target[k], self.demand_mask[k],
-                         self.demand_limits[k], self.armed[k:k + 1])
+            kin = Kinematics(
+                dyn.position[k], dyn.velocity[k], dyn.acceleration[k], dyn.landed[k : k + 1]
+            )
+            dem = Demand(
+                self.demand_velocity[k],
+                self.demand_target[k],
+                self.demand_mask[k],
+                self.demand_limits[k],
+                self.armed[k : k + 1],
+            )
             self.vehicles[agent] = Px4Vehicle(
-                mission.sysid(agent), kin, dem, home=home, armed=spawn == "air", now=0.0,
-                geodetic=self._geodetic_for(k), signing=signing, max_yaw_rate=sim.max_rate,
-                stream_phase=stream_phase(k))
+                mission.sysid(agent),
+                kin,
+                dem,
+                home=home,
+                armed=spawn == "air",
+                now=0.0,
+                geodetic=self._geodetic_for(k),
+                signing=signing,
+                max_yaw_rate=sim.max_rate,
+                stream_phase=stream_phase(k),
+            )
         self._vehicle_list = [self.vehicles[a] for a in self.ids]
-        settings = impairments if impairments is not None else ImpairmentSettings(
-            loss=sim.impairments.loss, latency=sim.impairments.latency,
-            jitter=sim.impairments.jitter, duplicate=sim.impairments.duplicate)
+        settings = (
+            impairments
+            if impairments is not None
+            else ImpairmentSettings(
+                loss=sim.impairments.loss,
+                latency=sim.impairments.latency,
+                jitter=sim.impairments.jitter,
+                duplicate=sim.impairments.duplicate,
+            )
+        )
         self.impairments = settings
         self._up: dict[int, LinkImpairment] = {}
         self._down: dict[int, LinkImpairment] = {}
@@ -281,8 +308,14 @@ class SimFleet:
 
     def commands(self) -> np.ndarray:
         """Every autopilot's velocity demand now, ``(N, 3)`` ENU m/s (u, before faults)."""
-        return position_control(self.dynamics.position, self.demand_velocity.copy(),
-                                self.demand_target, self.demand_mask, self._gain, self.demand_limits)
+        return position_control(
+            self.dynamics.position,
+            self.demand_velocity.copy(),
+            self.demand_target,
+            self.demand_mask,
+            self._gain,
+            self.demand_limits,
+        )
 
     # ------------------------------------------------------------------ internals
 
@@ -298,7 +331,9 @@ class SimFleet:
         p = self.dynamics.position
         lat0, lon0, h0 = self.mission.simulation.home
         lat, lon, alt = pymap3d.enu2geodetic(p[:, 0], p[:, 1], p[:, 2], lat0, lon0, h0)
-        arr = np.stack([np.asarray(lat, float), np.asarray(lon, float), np.asarray(alt, float)], axis=-1)
+        arr = np.stack(
+            [np.asarray(lat, float), np.asarray(lon, float), np.asarray(alt, float)], axis=-1
+        )
         self._geo_cache = (self._steps, arr)
         return arr
 

@@ -81,5 +81,7 @@ class LinkImpairment:
         out = [(now + s.latency + (rng.uniform(0.0, s.jitter) if s.jitter else 0.0), datagram)]
         if s.duplicate and rng.random() < s.duplicate:
             self.duplicated += 1
-            out.append((now + s.latency + (rng.uniform(0.0, s.jitter) if s.jitter else 0.0), datagram))
+            out.append(
+                (now + s.latency + (rng.uniform(0.0, s.jitter) if s.jitter else 0.0), datagram)
+            )
         return out

@@ -54,7 +54,9 @@ class ServerOptions:
 class _VehicleSocket(asyncio.DatagramProtocol):
     """One vehicle's UDP socket: feeds the fleet, remembers the first client."""
 
-    def __init__(self, server: FleetServer, agent_id: int, default_dest: tuple[str, int] | None) -> None:
+    def __init__(
+        self, server: FleetServer, agent_id: int, default_dest: tuple[str, int] | None
+    ) -> None:
         self.server = server
         self.agent_id = agent_id
         self.dest = default_dest
@@ -106,13 +108,20 @@ class FleetServer:
         # MAVLink 2 signing when the mission names a key (gcs_bearing.mavlink.signing): every vehicle
         # signs and drops what is not signed with it; timestamps persist per vehicle.
         self.signing = mission_signing(mission)
-        self.fleet = SimFleet(mission, spawn=options.spawn, seed=options.seed,  # type: ignore[arg-type]
-                              impairments=options.impairments,
-                              signing=None if self.signing is None else Signing(self.signing.key.secret))
+        self.fleet = SimFleet(
+            mission,
+            spawn=options.spawn,
+            seed=options.seed,  # type: ignore[arg-type]
+            impairments=options.impairments,
+            signing=None if self.signing is None else Signing(self.signing.key.secret),
+        )
         self.clocks: ClockGroup | None = None
         if self.signing is not None:
-            self.clocks = ClockGroup(self.signing, {
-                vehicle_stream(a, v.sysid): v.mav for a, v in self.fleet.vehicles.items()}, wall_time=time.time())
+            self.clocks = ClockGroup(
+                self.signing,
+                {vehicle_stream(a, v.sysid): v.mav for a, v in self.fleet.vehicles.items()},
+                wall_time=time.time(),
+            )
         self.sockets: dict[int, _VehicleSocket] = {}
         self._loop: asyncio.AbstractEventLoop | None = None
         self._t0 = 0.0
@@ -137,8 +146,9 @@ class FleetServer:
             except OSError as exc:
                 sock.close()
                 self.close()
-                raise OSError(f"agent {agent}: cannot bind UDP {self.options.host}:{sim_port}: "
-                              f"{exc.strerror}") from None
+                raise OSError(
+                    f"agent {agent}: cannot bind UDP {self.options.host}:{sim_port}: {exc.strerror}"
+                ) from None
             sock.setblocking(False)
             proto = _VehicleSocket(self, agent, dest)
             await loop.create_datagram_endpoint(_factory(proto), sock=sock)
@@ -190,11 +200,18 @@ class FleetServer:
 
     def summary(self) -> str:
         s = [v.stats for v in self.fleet.vehicles.values()]
-        signing = "" if self.signing is None else (
-            f", {sum(x.unsigned for x in s)} unsigned and {sum(x.bad_signature for x in s)} wrongly signed "
-            "frames dropped")
-        return (f"vehicle-sim: t={self.fleet.t:.1f} s, received {sum(x.datagrams for x in s)} datagrams "
-                f"({sum(x.garbage for x in s)} garbage{signing}), sent {sum(x.sent_datagrams for x in s)} datagrams")
+        signing = (
+            ""
+            if self.signing is None
+            else (
+                f", {sum(x.unsigned for x in s)} unsigned and {sum(x.bad_signature for x in s)} wrongly signed "
+                "frames dropped"
+            )
+        )
+        return (
+            f"vehicle-sim: t={self.fleet.t:.1f} s, received {sum(x.datagrams for x in s)} datagrams "
+            f"({sum(x.garbage for x in s)} garbage{signing}), sent {sum(x.sent_datagrams for x in s)} datagrams"
+        )
 
 
 async def _serve(mission: Mission, options: ServerOptions) -> int:
@@ -210,10 +227,13 @@ async def _serve(mission: Mission, options: ServerOptions) -> int:
     loop.add_signal_handler(signal.SIGINT, stop, EXIT_INTERRUPTED)
     loop.add_signal_handler(signal.SIGTERM, stop, EXIT_OK)
     ports = [mission.sim_port(a) for a in server.fleet.ids]
-    print(f"vehicle-sim: {len(ports)} vehicles ready on {options.host}:{min(ports)}..{max(ports)} "
-          f"(spawn {options.spawn}, speed {options.speed:g}"
-          f"{'' if server.signing is None else ', signing key ' + server.signing.key.fingerprint})",
-          file=sys.stderr, flush=True)
+    print(
+        f"vehicle-sim: {len(ports)} vehicles ready on {options.host}:{min(ports)}..{max(ports)} "
+        f"(spawn {options.spawn}, speed {options.speed:g}"
+        f"{'' if server.signing is None else ', signing key ' + server.signing.key.fingerprint})",
+        file=sys.stderr,
+        flush=True,
+    )
     try:
         code = await stopped
     finally:
@@ -227,15 +247,24 @@ def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="vehicle-sim",
         description="A PX4-like MAVLink SITL stub flying every agent of MISSION (model (3) "
-                    "with the mission's faults, drift and delay).")
+        "with the mission's faults, drift and delay).",
+    )
     p.add_argument("mission", metavar="MISSION", help="mission YAML file")
-    p.add_argument("--speed", type=float, default=1.0, help="simulation time per real second (default 1)")
+    p.add_argument(
+        "--speed", type=float, default=1.0, help="simulation time per real second (default 1)"
+    )
     p.add_argument("--seed", type=int, default=None, help="seed of the impairment RNGs")
-    p.add_argument("--spawn", choices=("air", "ground"), default="air",
-                   help="air: hovering armed in Hold at the start (default); ground: disarmed below it")
+    p.add_argument(
+        "--spawn",
+        choices=("air", "ground"),
+        default="air",
+        help="air: hovering armed in Hold at the start (default); ground: disarmed below it",
+    )
     p.add_argument("--loss", type=float, default=None, help="drop probability per datagram, 0..1")
     p.add_argument("--latency", type=float, default=None, help="one-way delay, s")
-    p.add_argument("--jitter", type=float, default=None, help="extra uniform delay in [0, jitter], s")
+    p.add_argument(
+        "--jitter", type=float, default=None, help="extra uniform delay in [0, jitter], s"
+    )
     p.add_argument("--duplicate", type=float, default=None, help="duplication probability, 0..1")
     p.add_argument("-v", "--verbose", action="store_true", help="print link counters at exit")
     return p
@@ -243,20 +272,29 @@ def _parser() -> argparse.ArgumentParser:
 
 def _impairments(args: argparse.Namespace, mission: Mission) -> ImpairmentSettings:
     base = mission.simulation.impairments
+
     def pick(cli: float | None, default: float) -> float:
         return default if cli is None else cli
 
-    return ImpairmentSettings(loss=pick(args.loss, base.loss), latency=pick(args.latency, base.latency),
-                              jitter=pick(args.jitter, base.jitter),
-                              duplicate=pick(args.duplicate, base.duplicate))
+    return ImpairmentSettings(
+        loss=pick(args.loss, base.loss),
+        latency=pick(args.latency, base.latency),
+        jitter=pick(args.jitter, base.jitter),
+        duplicate=pick(args.duplicate, base.duplicate),
+    )
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     try:
         mission = load_mission(args.mission)
-        options = ServerOptions(speed=args.speed, seed=args.seed, spawn=args.spawn,
-                                impairments=_impairments(args, mission), verbose=args.verbose)
+        options = ServerOptions(
+            speed=args.speed,
+            seed=args.seed,
+            spawn=args.spawn,
+            impairments=_impairments(args, mission),
+            verbose=args.verbose,
+        )
         if not options.speed > 0:
             raise ValueError(f"--speed must be > 0, got {args.speed}")
         mission_signing(mission)  # a missing or malformed signing key is bad input (exit 2)

@@ -49,7 +49,9 @@ def udp_port_free(port: int, host: str = "127.0.0.1") -> bool:
         s.close()
 
 
-def free_port_block(ids: Iterable[int], attempts: int = 200, rng: random.Random | None = None) -> tuple[int, int]:
+def free_port_block(
+    ids: Iterable[int], attempts: int = 200, rng: random.Random | None = None
+) -> tuple[int, int]:
     """``(base_port, sim_base_port)`` with ``base + i`` and ``sim_base + i`` free for all ``ids``."""
     ids = list(ids)
     span = max(ids) + 1
@@ -96,8 +98,13 @@ class SimProcess:
         self.stop()
 
     def start(self) -> None:
-        self.proc = subprocess.Popen(self.cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
-                                     text=True, env={**os.environ, "PYTHONUNBUFFERED": "1"})
+        self.proc = subprocess.Popen(
+            self.cmd,
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.PIPE,
+            text=True,
+            env={**os.environ, "PYTHONUNBUFFERED": "1"},
+        )
         ready = threading.Event()
 
         def read() -> None:
@@ -157,8 +164,11 @@ def wait_until(predicate: Any, timeout: float, period: float = 0.02) -> bool:
     return bool(predicate())
 
 
-def mission_dict(positions: Sequence[tuple[str, Sequence[float], Sequence[float] | None]],
-                 edges: Sequence[tuple[int, int]], **extra: Any) -> dict[str, Any]:
+def mission_dict(
+    positions: Sequence[tuple[str, Sequence[float], Sequence[float] | None]],
+    edges: Sequence[tuple[int, int]],
+    **extra: Any,
+) -> dict[str, Any]:
     """A small mission dict: ``positions`` are ``(role, target, initial)`` for ids 1, 2, …"""
     agents = []
     for k, (role, target, initial) in enumerate(positions, start=1):
@@ -167,8 +177,12 @@ def mission_dict(positions: Sequence[tuple[str, Sequence[float], Sequence[float]
             a["initial"] = list(initial)
         agents.append(a)
     d = len(positions[0][1])
-    data: dict[str, Any] = {"name": "test", "dimension": d, "agents": agents,
-                            "edges": [list(e) for e in edges]}
+    data: dict[str, Any] = {
+        "name": "test",
+        "dimension": d,
+        "agents": agents,
+        "edges": [list(e) for e in edges],
+    }
     if d == 2:
         data["altitude"] = 5.0
     data.update(extra)
@@ -178,7 +192,9 @@ def mission_dict(positions: Sequence[tuple[str, Sequence[float], Sequence[float]
 class Gcs:
     """A sans-IO client of one :class:`Px4Vehicle`: packs requests, collects the answers."""
 
-    def __init__(self, vehicle: Px4Vehicle, sysid: int = 245, compid: int = 190) -> None:  # MAVSDK's ids
+    def __init__(
+        self, vehicle: Px4Vehicle, sysid: int = 245, compid: int = 190
+    ) -> None:  # MAVSDK's ids
         self.vehicle = vehicle
         self.mav = mavlink2.MAVLink(None, srcSystem=sysid, srcComponent=compid)
         self.received: list[mavlink2.MAVLink_message] = []
@@ -195,8 +211,9 @@ class Gcs:
         self.received.extend(out)
         return out
 
-    def command(self, command: int, *params: float, now: float,
-                target: int | None = None) -> mavlink2.MAVLink_message | None:
+    def command(
+        self, command: int, *params: float, now: float, target: int | None = None
+    ) -> mavlink2.MAVLink_message | None:
         p = list(params) + [0.0] * (7 - len(params))
         target = self.vehicle.sysid if target is None else target
         self.send(self.mav.command_long_encode(target, 1, command, 0, *p), now)
@@ -204,6 +221,24 @@ class Gcs:
         return acks[-1] if acks else None
 
     def setpoint_velocity(self, north: float, east: float, down: float, now: float) -> None:
-        self.send(self.mav.set_position_target_local_ned_encode(
-            int(now * 1000), self.vehicle.sysid, 1, mavlink2.MAV_FRAME_LOCAL_NED, 0x9C7,
-            0, 0, 0, north, east, down, 0, 0, 0, 0.0, 0.0), now)
+        self.send(
+            self.mav.set_position_target_local_ned_encode(
+                int(now * 1000),
+                self.vehicle.sysid,
+                1,
+                mavlink2.MAV_FRAME_LOCAL_NED,
+                0x9C7,
+                0,
+                0,
+                0,
+                north,
+                east,
+                down,
+                0,
+                0,
+                0,
+                0.0,
+                0.0,
+            ),
+            now,
+        )

@@ -48,8 +48,10 @@ class StaleBearing:
     limit: float
 
     def __str__(self) -> str:
-        return (f"agent {self.follower}: bearings are {self.age * 1e3:.0f} ms old (limit "
-                f"{self.limit * 1e3:.0f} ms, two control periods); not computing from them")
+        return (
+            f"agent {self.follower}: bearings are {self.age * 1e3:.0f} ms old (limit "
+            f"{self.limit * 1e3:.0f} ms, two control periods); not computing from them"
+        )
 
 
 class AgentHost:
@@ -93,8 +95,13 @@ class AgentHost:
             bearings = Bearings.decode(data)
         except BusPayloadError:
             bearings = None
-        if k is None or bearings is None or bearings.i != follower or bearings.neighbours != self._neighbours[k] \
-                or bearings.beta.shape[1] != self.batch.beta_star.shape[1]:
+        if (
+            k is None
+            or bearings is None
+            or bearings.i != follower
+            or bearings.neighbours != self._neighbours[k]
+            or bearings.beta.shape[1] != self.batch.beta_star.shape[1]
+        ):
             with self._lock:
                 self.bad_samples += 1
             return False
@@ -125,7 +132,11 @@ class AgentHost:
         for t, ks in by_t.items():
             ks.sort()
             beta = np.concatenate([held[k].beta for k in ks])
-            u = self.batch.rows(beta, t) if len(ks) == len(self.followers) else self.batch.subset(beta, ks, t)
+            u = (
+                self.batch.rows(beta, t)
+                if len(ks) == len(self.followers)
+                else self.batch.subset(beta, ks, t)
+            )
             full = np.zeros((len(self.followers), beta.shape[1]))
             full[ks] = u
             payloads = self._commands.encode(full, t, wall)
@@ -144,7 +155,9 @@ class AgentDispatch:
     :meth:`flush_stragglers`, which a second thread calls when :attr:`straggling` is set.
     """
 
-    def __init__(self, host: AgentHost, publish: Callable[[int, float, bytes], None], chunk: int = 64) -> None:
+    def __init__(
+        self, host: AgentHost, publish: Callable[[int, float, bytes], None], chunk: int = 64
+    ) -> None:
         self.host = host
         self.publish = publish
         self.chunk = max(1, min(int(chunk), len(host.followers)))
@@ -176,14 +189,21 @@ def _controllers_for(mission: Mission, agent_ids: Sequence[int]) -> list[Followe
     for agent_id in agent_ids:
         if agent_id not in controllers:
             roles = {a.id: a.role for a in mission.agents}
-            why = (f"agent {agent_id} is a {roles[agent_id]}" if agent_id in roles
-                   else f"no agent {agent_id} in the mission")
-            raise ValueError(f"{why}; `agent` runs followers' controllers "
-                             f"(followers: {', '.join(map(str, controllers))})")
+            why = (
+                f"agent {agent_id} is a {roles[agent_id]}"
+                if agent_id in roles
+                else f"no agent {agent_id} in the mission"
+            )
+            raise ValueError(
+                f"{why}; `agent` runs followers' controllers "
+                f"(followers: {', '.join(map(str, controllers))})"
+            )
     return [controllers[i] for i in agent_ids]
 
 
-async def _agent_main(mission: Mission, agent_ids: Sequence[int], speed: float, stop: asyncio.Event) -> int:
+async def _agent_main(
+    mission: Mission, agent_ids: Sequence[int], speed: float, stop: asyncio.Event
+) -> int:
     host = AgentHost(_controllers_for(mission, agent_ids), 2.0 / (mission.control.rate_hz * speed))
     keys = Keys(mission.bus.prefix)
     session = open_session(mission.bus)
@@ -237,7 +257,9 @@ async def _agent_main(mission: Mission, agent_ids: Sequence[int], speed: float, 
                     state[i] = "stale"
                 elif host.computed[i]:
                     state[i] = "ready"
-                session.put(keys.status(i), StatusSample(i, state[i], last_t[i], now, seq, note).encode())
+                session.put(
+                    keys.status(i), StatusSample(i, state[i], last_t[i], now, seq, note).encode()
+                )
             seq += 1
             try:
                 await asyncio.wait_for(stop.wait(), STATUS_PERIOD)
@@ -255,10 +277,18 @@ async def _agent_main(mission: Mission, agent_ids: Sequence[int], speed: float, 
             pub.undeclare()
         session.close()
     for i in agent_ids:
-        log.info("agent %d: stopped after %d commands (%d refusals)", i, host.computed[i], len(host.refused[i]))
+        log.info(
+            "agent %d: stopped after %d commands (%d refusals)",
+            i,
+            host.computed[i],
+            len(host.refused[i]),
+        )
     if host.bad_samples:
-        log.warning("agents %s: %d malformed or foreign bearings payloads dropped",
-                    ",".join(map(str, agent_ids)), host.bad_samples)
+        log.warning(
+            "agents %s: %d malformed or foreign bearings payloads dropped",
+            ",".join(map(str, agent_ids)),
+            host.bad_samples,
+        )
     return EXIT_DONE
 
 

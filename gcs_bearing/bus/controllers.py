@@ -42,7 +42,7 @@ from gcs_bearing.control.follower import (
 )
 from gcs_bearing.mission import Mission
 
-__all__ = ["AgentNotReady", "BusControllers", "STATUS_PERIOD"]
+__all__ = ["STATUS_PERIOD", "AgentNotReady", "BusControllers"]
 
 #: Seconds (wall) between status heartbeats of an agent.
 STATUS_PERIOD = 0.25
@@ -60,13 +60,16 @@ class _Observed:
     def __init__(self, publishers: list[object]) -> None:
         self._lock = threading.Lock()
         self._on = np.zeros(len(publishers), dtype=bool)
-        self._listeners = [pub.declare_matching_listener(self._callback(k))  # type: ignore[attr-defined]
-                           for k, pub in enumerate(publishers)]
+        self._listeners = [
+            pub.declare_matching_listener(self._callback(k))  # type: ignore[attr-defined]
+            for k, pub in enumerate(publishers)
+        ]
 
-    def _callback(self, k: int):  # noqa: ANN202 - a zenoh callback
+    def _callback(self, k: int):
         def on_status(status: object) -> None:
             with self._lock:
                 self._on[k] = bool(status.matching)  # type: ignore[attr-defined]
+
         return on_status
 
     def indices(self) -> list[int]:
@@ -77,7 +80,7 @@ class _Observed:
         for listener in self._listeners:
             try:
                 listener.undeclare()
-            except Exception:  # noqa: BLE001, S110 - the session may be closing already
+            except Exception:
                 pass
         self._listeners = []
 
@@ -85,8 +88,13 @@ class _Observed:
 class BusControllers:
     """The followers' controllers through zenoh, embedded or distributed (a ``ControllerBus``)."""
 
-    def __init__(self, mission: Mission, *, distributed: bool = False,
-                 followers: Collection[int] | None = None) -> None:
+    def __init__(
+        self,
+        mission: Mission,
+        *,
+        distributed: bool = False,
+        followers: Collection[int] | None = None,
+    ) -> None:
         """``followers``: the followers this coordinator flies (``run --owns``; default all)."""
         self.mission = mission
         self.keys = Keys(mission.bus.prefix)
@@ -95,20 +103,25 @@ class BusControllers:
         d = mission.dimension
         self.session = open_session(mission.bus)
         self._bearings = BearingsEncoder(self._layout, d)
-        self._bearing_pubs = [self.session.declare_publisher(self.keys.bearings(i))
-                              for i in self._layout.followers]
+        self._bearing_pubs = [
+            self.session.declare_publisher(self.keys.bearings(i)) for i in self._layout.followers
+        ]
         self._index = {f: k for k, f in enumerate(self._layout.followers)}
         n = len(self._layout.followers)
         self._lock = threading.Lock()
         self._u = np.zeros((n, d))
         self._stamp = np.full(n, -np.inf)
-        self._tick_stamps: dict[float, np.ndarray] = {}  # mission time t -> (F,) oldest bearing stamps
+        self._tick_stamps: dict[
+            float, np.ndarray
+        ] = {}  # mission time t -> (F,) oldest bearing stamps
         self._answered = np.zeros(n, dtype=bool)  # of the last tick published
         self._last_t = math.nan
         self._loop: asyncio.AbstractEventLoop | None = None
         self._all_in: asyncio.Event | None = None
         self._status_inbox = Inbox()
-        self._subs = [self.session.declare_subscriber(self.keys.all_status(), self._status_inbox.on_sample)]
+        self._subs = [
+            self.session.declare_subscriber(self.keys.all_status(), self._status_inbox.on_sample)
+        ]
         self.status: dict[int, StatusSample] = {}
         self.status_arrived: dict[int, float] = {}
         self.bad_payloads = 0
@@ -117,14 +130,18 @@ class BusControllers:
         self.last_arrivals: dict[int, float] = {}
         self.batch: BatchedControllers | None = None
         if distributed:
-            self._subs.append(self.session.declare_subscriber(self.keys.all_cmds(), self._on_command))
+            self._subs.append(
+                self.session.declare_subscriber(self.keys.all_cmds(), self._on_command)
+            )
             self._observed: _Observed | None = None
             self._cmd_pubs: list[object] = []
         else:
             mine = make_controllers(mission, followers=set(self._layout.followers))
             self.batch = BatchedControllers(mine) if mine else None
             self._commands = CommandEncoder(self._layout.followers, d)
-            self._cmd_pubs = [self.session.declare_publisher(self.keys.cmd(i)) for i in self._layout.followers]
+            self._cmd_pubs = [
+                self.session.declare_publisher(self.keys.cmd(i)) for i in self._layout.followers
+            ]
             self._observed = _Observed([*self._bearing_pubs, *self._cmd_pubs])
 
     # ------------------------------------------------------------------ ControllerBus
@@ -166,7 +183,9 @@ class BusControllers:
             self._answered[:] = False
             if self._all_in is not None:
                 self._all_in.clear()
-        for pub, payload in zip(self._bearing_pubs, self._bearings.encode(rows.beta, rows.t, wall), strict=True):
+        for pub, payload in zip(
+            self._bearing_pubs, self._bearings.encode(rows.beta, rows.t, wall), strict=True
+        ):
             pub.put(payload)
         self.published += n
 
@@ -234,19 +253,26 @@ class BusControllers:
             if status.agent == agent:
                 self.status[agent] = status
                 self.status_arrived[agent] = arrived
-        return {i: (now - self.status_arrived.get(i, -math.inf)) <= within for i in self._layout.followers}
+        return {
+            i: (now - self.status_arrived.get(i, -math.inf)) <= within
+            for i in self._layout.followers
+        }
 
     async def wait_for_agents(self, timeout: float) -> None:
         """Distributed mode: every follower's agent must be heard before anything moves."""
         deadline = time.monotonic() + timeout
         while True:
-            missing = [i for i, ok in self.agents_alive(within=4 * STATUS_PERIOD + 1.0).items() if not ok]
+            missing = [
+                i for i, ok in self.agents_alive(within=4 * STATUS_PERIOD + 1.0).items() if not ok
+            ]
             if not missing:
                 return
             if time.monotonic() > deadline:
                 raise AgentNotReady(
-                    "no controller agent on the bus for follower(s) " + ", ".join(str(i) for i in missing)
-                    + f" (prefix {self.keys.prefix!r}); start `gcs-bearing agent MISSION --id I` for each")
+                    "no controller agent on the bus for follower(s) "
+                    + ", ".join(str(i) for i in missing)
+                    + f" (prefix {self.keys.prefix!r}); start `gcs-bearing agent MISSION --id I` for each"
+                )
             await asyncio.sleep(0.05)
 
     def close(self) -> None:
@@ -255,7 +281,7 @@ class BusControllers:
         for entity in (*self._bearing_pubs, *self._cmd_pubs, *self._subs):
             try:
                 entity.undeclare()
-            except Exception:  # noqa: BLE001, S110 - closing anyway
+            except Exception:
                 pass
         self._bearing_pubs, self._subs = [], []
         self.session.close()

@@ -79,34 +79,48 @@ class Bearings:
     def encode(self) -> bytes:
         beta = np.asarray(self.beta, dtype="<f8")
         n, d = beta.shape
-        return (_BEARINGS_HEAD.pack(SCHEMA_VERSION, _KIND_BEARINGS, d, self.i, n, self.t, self.wall)
-                + beta.tobytes() + np.asarray(self.neighbours, dtype="<i4").tobytes())
+        return (
+            _BEARINGS_HEAD.pack(SCHEMA_VERSION, _KIND_BEARINGS, d, self.i, n, self.t, self.wall)
+            + beta.tobytes()
+            + np.asarray(self.neighbours, dtype="<i4").tobytes()
+        )
 
     @classmethod
     def decode(cls, data: bytes) -> Bearings:
         """Validate and decode; :class:`BusPayloadError` names what is wrong."""
         if len(data) < _BEARINGS_HEAD.size:
-            raise BusPayloadError(f"bearings payload of {len(data)} bytes is shorter than its "
-                                  f"{_BEARINGS_HEAD.size}-byte header")
+            raise BusPayloadError(
+                f"bearings payload of {len(data)} bytes is shorter than its "
+                f"{_BEARINGS_HEAD.size}-byte header"
+            )
         version, kind, d, i, n, t, wall = _BEARINGS_HEAD.unpack_from(data)
         if version != SCHEMA_VERSION:
             raise BusPayloadError(f"schema version {version}, this build speaks {SCHEMA_VERSION}")
         if kind != _KIND_BEARINGS:
             raise BusPayloadError(f"payload kind {kind}, expected bearings ({_KIND_BEARINGS})")
-        if not 1 <= d <= _MAX_DIM or not 1 <= n <= _MAX_NEIGHBOURS or len(data) != _bearings_size(n, d):
-            raise BusPayloadError(f"bearings of dimension {d} toward {n} neighbours do not fit "
-                                  f"{len(data)} bytes")
+        if (
+            not 1 <= d <= _MAX_DIM
+            or not 1 <= n <= _MAX_NEIGHBOURS
+            or len(data) != _bearings_size(n, d)
+        ):
+            raise BusPayloadError(
+                f"bearings of dimension {d} toward {n} neighbours do not fit {len(data)} bytes"
+            )
         if not (math.isfinite(t) and math.isfinite(wall)):
             raise BusPayloadError("non-finite time in bearings")
         start = _BEARINGS_HEAD.size
-        beta = np.frombuffer(data, dtype="<f8", count=n * d, offset=start).reshape(n, d).astype(float)
+        beta = (
+            np.frombuffer(data, dtype="<f8", count=n * d, offset=start).reshape(n, d).astype(float)
+        )
         ids = np.frombuffer(data, dtype="<i4", count=n, offset=start + 8 * n * d)
         with np.errstate(invalid="ignore", over="ignore"):
             norms = np.sqrt((beta * beta).sum(axis=1))
         bad = ~(np.abs(norms - 1.0) <= UNIT_TOLERANCE)
         if bad.any():
             k = int(np.flatnonzero(bad)[0])
-            raise BusPayloadError(f"bearing {i}->{int(ids[k])} is not a unit vector (norm {norms[k]:.6g})")
+            raise BusPayloadError(
+                f"bearing {i}->{int(ids[k])} is not a unit vector (norm {norms[k]:.6g})"
+            )
         return cls(i, tuple(int(j) for j in ids), beta, t, wall)
 
 
@@ -124,20 +138,33 @@ class BearingsEncoder:
         self.d = int(d)
         sizes = [_bearings_size(len(nb), d) for nb in layout.neighbours]
         padded = [8 * math.ceil(s / 8) for s in sizes]  # each payload starts on an 8-byte boundary
-        offsets = np.concatenate(([0], np.cumsum(padded)[:-1])).astype(np.intp) if sizes else np.zeros(0, np.intp)
+        offsets = (
+            np.concatenate(([0], np.cumsum(padded)[:-1])).astype(np.intp)
+            if sizes
+            else np.zeros(0, np.intp)
+        )
         self._buffer = bytearray(int(sum(padded)))
         self._spans = [(int(o), int(o) + s) for o, s in zip(offsets, sizes, strict=True)]
         for (start, _), i, nb in zip(self._spans, layout.followers, layout.neighbours, strict=True):
-            _BEARINGS_HEAD.pack_into(self._buffer, start, SCHEMA_VERSION, _KIND_BEARINGS, d, i, len(nb), 0.0, 0.0)
+            _BEARINGS_HEAD.pack_into(
+                self._buffer, start, SCHEMA_VERSION, _KIND_BEARINGS, d, i, len(nb), 0.0, 0.0
+            )
             ids = np.asarray(nb, dtype="<i4").tobytes()
             at = start + _BEARINGS_HEAD.size + 8 * len(nb) * d
-            self._buffer[at:at + len(ids)] = ids
+            self._buffer[at : at + len(ids)] = ids
         words = offsets // 8
         self._t = words + 2  # the header's t and wall are its third and fourth words
         self._wall = words + 3
-        self._beta = np.concatenate([np.arange(w + 4, w + 4 + len(nb) * d)
-                                     for w, nb in zip(words.tolist(), layout.neighbours, strict=True)]
-                                    ) if sizes else np.zeros(0, np.intp)
+        self._beta = (
+            np.concatenate(
+                [
+                    np.arange(w + 4, w + 4 + len(nb) * d)
+                    for w, nb in zip(words.tolist(), layout.neighbours, strict=True)
+                ]
+            )
+            if sizes
+            else np.zeros(0, np.intp)
+        )
         self._words = np.frombuffer(self._buffer, dtype="<f8")
 
     def encode(self, beta: np.ndarray, t: float, wall: float) -> list[bytes]:
@@ -162,14 +189,17 @@ class CommandSample:
 
     def encode(self) -> bytes:
         d = len(self.u)
-        return _COMMAND_HEAD.pack(SCHEMA_VERSION, _KIND_COMMAND, d, self.i, self.t, self.wall) + struct.pack(
-            f"<{d}d", *self.u)
+        return _COMMAND_HEAD.pack(
+            SCHEMA_VERSION, _KIND_COMMAND, d, self.i, self.t, self.wall
+        ) + struct.pack(f"<{d}d", *self.u)
 
     @classmethod
     def decode(cls, data: bytes) -> CommandSample:
         if len(data) < _COMMAND_HEAD.size:
-            raise BusPayloadError(f"command payload of {len(data)} bytes is shorter than its "
-                                  f"{_COMMAND_HEAD.size}-byte header")
+            raise BusPayloadError(
+                f"command payload of {len(data)} bytes is shorter than its "
+                f"{_COMMAND_HEAD.size}-byte header"
+            )
         version, kind, d, i, t, wall = _COMMAND_HEAD.unpack_from(data)
         if version != SCHEMA_VERSION:
             raise BusPayloadError(f"schema version {version}, this build speaks {SCHEMA_VERSION}")
@@ -188,9 +218,14 @@ class CommandEncoder:
 
     def __init__(self, followers: Sequence[int], d: int) -> None:
         self.d = int(d)
-        dtype = np.dtype({"names": ["version", "kind", "d", "pad", "i", "t", "wall", "u"],
-                          "formats": ["u1", "u1", "u1", "u1", "<i4", "<f8", "<f8", ("<f8", (d,))],
-                          "offsets": [0, 1, 2, 3, 4, 8, 16, 24], "itemsize": _COMMAND_HEAD.size + 8 * d})
+        dtype = np.dtype(
+            {
+                "names": ["version", "kind", "d", "pad", "i", "t", "wall", "u"],
+                "formats": ["u1", "u1", "u1", "u1", "<i4", "<f8", "<f8", ("<f8", (d,))],
+                "offsets": [0, 1, 2, 3, 4, 8, 16, 24],
+                "itemsize": _COMMAND_HEAD.size + 8 * d,
+            }
+        )
         self._rec = np.zeros(len(followers), dtype=dtype)
         self._rec["version"], self._rec["kind"], self._rec["d"] = SCHEMA_VERSION, _KIND_COMMAND, d
         self._rec["i"] = np.asarray(followers, dtype=np.int64)
@@ -201,7 +236,7 @@ class CommandEncoder:
         rec["t"], rec["wall"], rec["u"] = t, wall, u
         buf = rec.tobytes()
         s = rec.dtype.itemsize
-        return [buf[k:k + s] for k in range(0, len(buf), s)]
+        return [buf[k : k + s] for k in range(0, len(buf), s)]
 
 
 @dataclass(frozen=True, slots=True)
@@ -217,8 +252,15 @@ class StatusSample:
 
     def encode(self) -> bytes:
         return json.dumps(
-            {"v": SCHEMA_VERSION, "agent": self.agent, "state": self.state, "t": self.t,
-             "wall": self.wall, "seq": self.seq, "note": self.note},
+            {
+                "v": SCHEMA_VERSION,
+                "agent": self.agent,
+                "state": self.state,
+                "t": self.t,
+                "wall": self.wall,
+                "seq": self.seq,
+                "note": self.note,
+            },
             separators=(",", ":"),
         ).encode()
 
@@ -238,7 +280,13 @@ class StatusSample:
             note = obj.get("note", "")
         except (KeyError, TypeError, ValueError):
             raise BusPayloadError("status lacks agent/state/t/wall") from None
-        if not (isinstance(agent, int) and isinstance(state, str) and isinstance(seq, int)
-                and isinstance(note, str) and math.isfinite(t) and math.isfinite(wall)):
+        if not (
+            isinstance(agent, int)
+            and isinstance(state, str)
+            and isinstance(seq, int)
+            and isinstance(note, str)
+            and math.isfinite(t)
+            and math.isfinite(wall)
+        ):
             raise BusPayloadError("status fields have the wrong types")
         return cls(agent, state, t, wall, seq, note)

@@ -83,8 +83,10 @@ def open_session(bus: Bus) -> zenoh.Session:
         return zenoh.open(zenoh_config(bus))
     except zenoh.ZError as exc:
         z = bus.zenoh
-        raise BusError(f"cannot open zenoh session (mode {z.mode}, listen {z.listen}, "
-                       f"connect {z.connect}): {exc}") from None
+        raise BusError(
+            f"cannot open zenoh session (mode {z.mode}, listen {z.listen}, "
+            f"connect {z.connect}): {exc}"
+        ) from None
 
 
 class Inbox:
@@ -95,8 +97,11 @@ class Inbox:
     at most once per batch, when new data arrives.
     """
 
-    def __init__(self, loop: asyncio.AbstractEventLoop | None = None,
-                 wakeup: Callable[[], None] | None = None) -> None:
+    def __init__(
+        self,
+        loop: asyncio.AbstractEventLoop | None = None,
+        wakeup: Callable[[], None] | None = None,
+    ) -> None:
         self._lock = threading.Lock()
         self._latest: dict[str, tuple[bytes, float]] = {}
         self._loop = loop

@@ -68,7 +68,9 @@ class EmbeddedControllers:
 
     def publish(self, rows: BearingRows) -> None:
         if self.batch is not None:
-            self._latest = CommandRows(self.batch.rows(rows.beta, rows.t), self._layout.oldest(rows.stamp))
+            self._latest = CommandRows(
+                self.batch.rows(rows.beta, rows.t), self._layout.oldest(rows.stamp)
+            )
 
     def commands(self) -> CommandRows:
         return self._latest

@@ -51,13 +51,19 @@ class FollowerLayout:
     followers: tuple[int, ...]
     neighbours: tuple[tuple[int, ...], ...]
     starts: np.ndarray = field(init=False, repr=False, compare=False)  # (F,)
-    owner: np.ndarray = field(init=False, repr=False, compare=False)  # (E,) follower index of each row
+    owner: np.ndarray = field(
+        init=False, repr=False, compare=False
+    )  # (E,) follower index of each row
 
     def __post_init__(self) -> None:
         degree = [len(nb) for nb in self.neighbours]
         if len(degree) != len(self.followers):
             raise ValueError("a layout needs one neighbour tuple per follower")
-        starts = np.concatenate(([0], np.cumsum(degree)[:-1])).astype(np.intp) if degree else np.zeros(0, np.intp)
+        starts = (
+            np.concatenate(([0], np.cumsum(degree)[:-1])).astype(np.intp)
+            if degree
+            else np.zeros(0, np.intp)
+        )
         owner = np.repeat(np.arange(len(degree), dtype=np.intp), degree)
         for array in (starts, owner):
             array.setflags(write=False)
@@ -65,7 +71,9 @@ class FollowerLayout:
         object.__setattr__(self, "owner", owner)
 
     @classmethod
-    def of_mission(cls, mission: Mission, followers: Collection[int] | None = None) -> FollowerLayout:
+    def of_mission(
+        cls, mission: Mission, followers: Collection[int] | None = None
+    ) -> FollowerLayout:
         """The mission's follower edges (all followers, or only ``followers``), in row order."""
         geo = mission.geometry()
         pairs, _ = formation.follower_edges(geo.edges, geo.n_leaders)
@@ -88,8 +96,10 @@ class FollowerLayout:
     def split(self, rows: BearingRows) -> list[FollowerBearings]:
         """Each follower's own bearings of ``rows``, stamped with its oldest row's stamp."""
         stamp = self.oldest(rows.stamp)
-        return [FollowerBearings(f, nb, rows.beta[self.rows_of(k)], rows.t, float(stamp[k]))
-                for k, (f, nb) in enumerate(zip(self.followers, self.neighbours, strict=True))]
+        return [
+            FollowerBearings(f, nb, rows.beta[self.rows_of(k)], rows.t, float(stamp[k]))
+            for k, (f, nb) in enumerate(zip(self.followers, self.neighbours, strict=True))
+        ]
 
     def oldest(self, stamp: np.ndarray) -> np.ndarray:
         """Each follower's oldest row stamp ``(F,)`` from the row stamps ``(E,)`` (+inf: no rows)."""
@@ -154,7 +164,7 @@ class Command:
 class BoundMemo:
     """R(t)/Q(t) of a law, evaluated once per time value (the controllers of one process share it)."""
 
-    __slots__ = ("law", "_t", "_value")
+    __slots__ = ("_t", "_value", "law")
 
     def __init__(self, law: Law) -> None:
         self.law = law
@@ -175,10 +185,16 @@ class FollowerController:
     mission time ``bearings.t``. It never sees a position.
     """
 
-    __slots__ = ("follower", "neighbours", "beta_star", "law", "_sum", "_bound")
+    __slots__ = ("_bound", "_sum", "beta_star", "follower", "law", "neighbours")
 
-    def __init__(self, follower: int, neighbours: Sequence[int], beta_star: np.ndarray, law: Law,
-                 bound: BoundMemo | None = None) -> None:
+    def __init__(
+        self,
+        follower: int,
+        neighbours: Sequence[int],
+        beta_star: np.ndarray,
+        law: Law,
+        bound: BoundMemo | None = None,
+    ) -> None:
         self.follower = int(follower)
         self.neighbours = tuple(int(j) for j in neighbours)
         self.beta_star = np.array(beta_star, dtype=float)
@@ -189,15 +205,20 @@ class FollowerController:
 
     def command(self, bearings: FollowerBearings) -> Command:
         if bearings.follower != self.follower or bearings.neighbours != self.neighbours:
-            raise ValueError(f"controller of agent {self.follower} was handed the bearings of "
-                             f"agent {bearings.follower} / neighbours {bearings.neighbours}")
+            raise ValueError(
+                f"controller of agent {self.follower} was handed the bearings of "
+                f"agent {bearings.follower} / neighbours {bearings.neighbours}"
+            )
         # (9)/(37)/(51)/baseline summed over this follower's own edges only.
-        u = self.law.commands(bearings.beta, self.beta_star, self._sum, 1, self._bound(bearings.t))[0]
+        u = self.law.commands(bearings.beta, self.beta_star, self._sum, 1, self._bound(bearings.t))[
+            0
+        ]
         return Command(self.follower, u, bearings.stamp)
 
 
-def make_controllers(mission: Mission, law: Law | None = None,
-                     followers: Collection[int] | None = None) -> list[FollowerController]:
+def make_controllers(
+    mission: Mission, law: Law | None = None, followers: Collection[int] | None = None
+) -> list[FollowerController]:
     """One :class:`FollowerController` per follower (or per one of ``followers``), β*_ij from p*."""
     geo = mission.geometry()
     law = law or make_law(mission.protocol)
@@ -209,8 +230,15 @@ def make_controllers(mission: Mission, law: Law | None = None,
         if followers is not None and int(geo.ids[k]) not in followers:
             continue
         rows = np.flatnonzero(pairs[:, 0] == k)
-        out.append(FollowerController(int(geo.ids[k]), [int(geo.ids[j]) for j in pairs[rows, 1]],
-                                      beta_star[rows], law, bound))
+        out.append(
+            FollowerController(
+                int(geo.ids[k]),
+                [int(geo.ids[j]) for j in pairs[rows, 1]],
+                beta_star[rows],
+                law,
+                bound,
+            )
+        )
     return out
 
 
@@ -227,8 +255,10 @@ class BatchedControllers:
         if not controllers:
             raise ValueError("a batch needs at least one controller")
         self.controllers = list(controllers)
-        self.layout = FollowerLayout(tuple(c.follower for c in self.controllers),
-                                     tuple(c.neighbours for c in self.controllers))
+        self.layout = FollowerLayout(
+            tuple(c.follower for c in self.controllers),
+            tuple(c.neighbours for c in self.controllers),
+        )
         self.beta_star = np.concatenate([c.beta_star for c in self.controllers])
         self.beta_star.setflags(write=False)
         self.law = self.controllers[0].law
@@ -239,13 +269,23 @@ class BatchedControllers:
 
     def rows(self, beta: np.ndarray, t: float) -> np.ndarray:
         """u ``(F, d)`` for the stacked rows ``beta`` ``(E, d)`` of :attr:`layout` at mission time ``t``."""
-        return self.law.commands(beta, self.beta_star, self._sum, len(self.controllers), self._bound(t))
+        return self.law.commands(
+            beta, self.beta_star, self._sum, len(self.controllers), self._bound(t)
+        )
 
     def subset(self, beta: np.ndarray, followers: Sequence[int], t: float) -> np.ndarray:
         """u ``(len(followers), d)`` for some of the followers (indices into :attr:`layout`),
         ``beta`` their rows stacked in that order."""
-        rows = np.concatenate([np.arange(self.layout.rows_of(k).start, self.layout.rows_of(k).stop)
-                               for k in followers]) if len(followers) else np.zeros(0, np.intp)
+        rows = (
+            np.concatenate(
+                [
+                    np.arange(self.layout.rows_of(k).start, self.layout.rows_of(k).stop)
+                    for k in followers
+                ]
+            )
+            if len(followers)
+            else np.zeros(0, np.intp)
+        )
         degree = [len(self.layout.neighbours[k]) for k in followers]
         owner = np.repeat(np.arange(len(followers), dtype=np.intp), degree)
         return self.law.commands(beta, self.beta_star[rows], owner, len(followers), self._bound(t))

@@ -22,26 +22,26 @@ from dataclasses import dataclass
 import numpy as np
 
 __all__ = [
-    "follower_edges",
-    "incidence",
-    "edge_vectors",
-    "bearings",
-    "projections",
+    "Bounds",
     "bearing_laplacian",
     "bearing_laplacian_incidence",
-    "partition",
-    "lambda_min_ff",
-    "unpinned_followers",
-    "scale",
-    "kappa",
-    "formation_error",
-    "min_distance",
-    "kf_bound",
-    "gamma_bound",
+    "bearings",
     "collision_free",
-    "psi",
+    "edge_vectors",
+    "follower_edges",
+    "formation_error",
+    "gamma_bound",
+    "incidence",
+    "kappa",
+    "kf_bound",
+    "lambda_min_ff",
+    "min_distance",
     "omega_radius",
-    "Bounds",
+    "partition",
+    "projections",
+    "psi",
+    "scale",
+    "unpinned_followers",
 ]
 
 
@@ -54,7 +54,9 @@ def follower_edges(edges: np.ndarray, n_leaders: int) -> tuple[np.ndarray, np.nd
     rows with the same owner; this is the only structure a controller needs.
     """
     edges = np.asarray(edges, dtype=int).reshape(-1, 2)
-    rows = [(i, j) for i, j in edges if i >= n_leaders] + [(j, i) for i, j in edges if j >= n_leaders]
+    rows = [(i, j) for i, j in edges if i >= n_leaders] + [
+        (j, i) for i, j in edges if j >= n_leaders
+    ]
     rows.sort(key=lambda r: (r[0], r[1]))
     pairs = np.array(rows, dtype=int).reshape(-1, 2)
     return pairs, pairs[:, 0] - n_leaders
@@ -120,7 +122,7 @@ def bearing_laplacian_incidence(p_star: np.ndarray, edges: np.ndarray) -> np.nda
     m = edges.shape[0]
     D = np.zeros((m * d, m * d))
     for k in range(m):
-        D[k * d:(k + 1) * d, k * d:(k + 1) * d] = P[k]
+        D[k * d : (k + 1) * d, k * d : (k + 1) * d] = P[k]
     return Hbar.T @ D @ Hbar
 
 
@@ -137,8 +139,9 @@ def lambda_min_ff(p_star: np.ndarray, edges: np.ndarray, n_leaders: int) -> floa
     return float(np.linalg.eigvalsh(Bff)[0])
 
 
-def unpinned_followers(p_star: np.ndarray, edges: np.ndarray, n_leaders: int,
-                       tol: float = 1e-9) -> list[int]:
+def unpinned_followers(
+    p_star: np.ndarray, edges: np.ndarray, n_leaders: int, tol: float = 1e-9
+) -> list[int]:
     """Followers left free when B_ff is singular (Lemma 1 / Assumption 3).
 
     Returns the zero-based agent indices of the followers that move in some null
@@ -178,7 +181,7 @@ def kappa(p_star: np.ndarray) -> float:
 
 @functools.cache
 def _kdtree() -> type:
-    from scipy.spatial import cKDTree  # noqa: PLC0415 - scipy.spatial loads only for large fleets
+    from scipy.spatial import cKDTree
 
     return cKDTree
 
@@ -196,7 +199,9 @@ def min_distance(p: np.ndarray) -> np.ndarray:
     return dist.min(axis=(-2, -1))
 
 
-def formation_error(p: np.ndarray, p_star: np.ndarray, n_leaders: int) -> tuple[np.ndarray, np.ndarray]:
+def formation_error(
+    p: np.ndarray, p_star: np.ndarray, n_leaders: int
+) -> tuple[np.ndarray, np.ndarray]:
     """ξ = p − p* over the followers: ``(‖ξ‖ (...), ‖ξ_i‖ (..., N_f))``."""
     xi = np.asarray(p, dtype=float)[..., n_leaders:, :] - np.asarray(p_star)[n_leaders:, :]
     per = np.linalg.norm(xi, axis=-1)
@@ -250,8 +255,16 @@ class Bounds:
     omega_radius: float
 
     @classmethod
-    def evaluate(cls, p_star: np.ndarray, p0: np.ndarray, edges: np.ndarray, n_leaders: int,
-                 epsilon: float, q_max: float, c: float | None = None) -> Bounds:
+    def evaluate(
+        cls,
+        p_star: np.ndarray,
+        p0: np.ndarray,
+        edges: np.ndarray,
+        n_leaders: int,
+        epsilon: float,
+        q_max: float,
+        c: float | None = None,
+    ) -> Bounds:
         """Evaluate every bound.
 
         ``c`` (the collision margin of Assumption 4) defaults to the smallest
@@ -272,10 +285,18 @@ class Bounds:
         hbar = float(np.linalg.norm(np.kron(incidence(edges, n), np.eye(d)), 2))
         ps = psi(epsilon, q_max, m, nf, lam, hbar)
         return cls(
-            n=n, n_followers=nf, m=m, lambda_min=lam, kappa=kap, c=c, s0=s0, xi0=xi0,
+            n=n,
+            n_followers=nf,
+            m=m,
+            lambda_min=lam,
+            kappa=kap,
+            c=c,
+            s0=s0,
+            xi0=xi0,
             kf_required=kf_bound(n, nf, m, s0, lam, c),
             gamma_required=gamma_bound(nf, lam),
             collision_free_limit=(kap - c) / math.sqrt(nf),
-            hbar_norm=hbar, psi=ps,
+            hbar_norm=hbar,
+            psi=ps,
             omega_radius=omega_radius(ps, float(np.linalg.norm(p_star))),
         )

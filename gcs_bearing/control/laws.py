@@ -75,13 +75,14 @@ class EdgeSum:
     sums to zero.
     """
 
-    __slots__ = ("n_followers", "_order", "_present", "_starts")
+    __slots__ = ("_order", "_present", "_starts", "n_followers")
 
     def __init__(self, owner: np.ndarray, n_followers: int) -> None:
         owner = np.asarray(owner, dtype=np.intp)
         if owner.size and (owner.min() < 0 or owner.max() >= n_followers):
-            raise ValueError(f"owner indices must lie in 0..{n_followers - 1}, "
-                             f"got {owner.min()}..{owner.max()}")
+            raise ValueError(
+                f"owner indices must lie in 0..{n_followers - 1}, got {owner.min()}..{owner.max()}"
+            )
         self.n_followers = int(n_followers)
         order = np.argsort(owner, kind="stable")
         counts = np.bincount(owner, minlength=self.n_followers)
@@ -134,8 +135,9 @@ def _norm(z: np.ndarray) -> np.ndarray:
 # array broadcasting against ‖ζ‖) and the law's parameters, and returns g ``(..., E)``.
 
 
-def fault_tolerant_literal_weight(zeta_norm: np.ndarray, bound: float | np.ndarray, *,
-                                  gain: float, epsilon: float, delta: float) -> np.ndarray:
+def fault_tolerant_literal_weight(
+    zeta_norm: np.ndarray, bound: float | np.ndarray, *, gain: float, epsilon: float, delta: float
+) -> np.ndarray:
     """(9) **exactly as written**: g = k_f + R/‖ζ‖² (the R term is 0 at ζ = 0).
 
     Ill-posed: ‖R ζ/‖ζ‖²‖ = R/‖ζ‖ grows without bound as an edge's bearing error goes
@@ -149,8 +151,9 @@ def fault_tolerant_literal_weight(zeta_norm: np.ndarray, bound: float | np.ndarr
         return np.where(n > 0.0, gain + bound / np.where(n > 0.0, n, 1.0) ** 2, gain)
 
 
-def fault_tolerant_weight(zeta_norm: np.ndarray, bound: float | np.ndarray, *,
-                          gain: float, epsilon: float, delta: float) -> np.ndarray:
+def fault_tolerant_weight(
+    zeta_norm: np.ndarray, bound: float | np.ndarray, *, gain: float, epsilon: float, delta: float
+) -> np.ndarray:
     """(9) with a boundary layer (our addition): g = k_f + R/max(‖ζ‖, δ)².
 
     Outside the layer ‖ζ‖ > δ this is (9) unchanged; inside it the compensation is the
@@ -161,8 +164,9 @@ def fault_tolerant_weight(zeta_norm: np.ndarray, bound: float | np.ndarray, *,
     return np.asarray(gain + bound / np.maximum(n, delta) ** 2)
 
 
-def collision_free_weight(zeta_norm: np.ndarray, bound: float | np.ndarray, *,
-                          gain: float, epsilon: float, delta: float) -> np.ndarray:
+def collision_free_weight(
+    zeta_norm: np.ndarray, bound: float | np.ndarray, *, gain: float, epsilon: float, delta: float
+) -> np.ndarray:
     """(37): g = 1 + ΓQ/‖ζ‖ (the Q term is 0 at ζ = 0).
 
     The Q term is Γ Q ζ/‖ζ‖, a unit vector: discontinuous at ζ = 0, hence chattering;
@@ -173,8 +177,9 @@ def collision_free_weight(zeta_norm: np.ndarray, bound: float | np.ndarray, *,
         return np.where(n > 0.0, 1.0 + gain * bound / np.where(n > 0.0, n, 1.0), 1.0)
 
 
-def continuous_weight(zeta_norm: np.ndarray, bound: float | np.ndarray, *,
-                      gain: float, epsilon: float, delta: float) -> np.ndarray:
+def continuous_weight(
+    zeta_norm: np.ndarray, bound: float | np.ndarray, *, gain: float, epsilon: float, delta: float
+) -> np.ndarray:
     """(51) with the boundary layer (52): g = 1 + ΓQ/max(‖ζ‖, ε).
 
     (52)'s Φ̄_c(ζ) = Q ζ/‖ζ‖ outside the layer and Q ζ/ε inside it is Q ζ/max(‖ζ‖, ε),
@@ -185,15 +190,23 @@ def continuous_weight(zeta_norm: np.ndarray, bound: float | np.ndarray, *,
     return np.asarray(1.0 + gain * bound / np.maximum(n, epsilon))
 
 
-def baseline_weight(zeta_norm: np.ndarray, bound: float | np.ndarray, *,
-                    gain: float, epsilon: float, delta: float) -> np.ndarray:
+def baseline_weight(
+    zeta_norm: np.ndarray, bound: float | np.ndarray, *, gain: float, epsilon: float, delta: float
+) -> np.ndarray:
     """The traditional bearing-only law (section V-D): g = k."""
     return np.full(np.shape(zeta_norm), float(gain))
 
 
 class Weight(Protocol):
-    def __call__(self, zeta_norm: np.ndarray, bound: float | np.ndarray, *,
-                 gain: float, epsilon: float, delta: float) -> np.ndarray: ...
+    def __call__(
+        self,
+        zeta_norm: np.ndarray,
+        bound: float | np.ndarray,
+        *,
+        gain: float,
+        epsilon: float,
+        delta: float,
+    ) -> np.ndarray: ...
 
 
 #: Law name (``protocol.law``) -> its edge weight.
@@ -229,7 +242,9 @@ class Law:
         for field in ("gain", "epsilon", "delta"):
             value = getattr(self, field)
             if not (np.isfinite(value) and value > 0):
-                raise ValueError(f"law {self.name}: {field} must be a positive finite number, got {value}")
+                raise ValueError(
+                    f"law {self.name}: {field} must be a positive finite number, got {value}"
+                )
 
     def bound_at(self, t: float) -> float:
         """R(t) or Q(t)."""
@@ -237,17 +252,34 @@ class Law:
 
     def weights(self, zeta_norm: np.ndarray, bound: float | np.ndarray) -> np.ndarray:
         """The edge weights g(‖ζ_ij‖) ``(..., E)`` at the bound's value ``bound``."""
-        return WEIGHTS[self.name](np.asarray(zeta_norm, dtype=float), bound, gain=self.gain,
-                                  epsilon=self.epsilon, delta=self.delta)
+        return WEIGHTS[self.name](
+            np.asarray(zeta_norm, dtype=float),
+            bound,
+            gain=self.gain,
+            epsilon=self.epsilon,
+            delta=self.delta,
+        )
 
-    def commands(self, beta: np.ndarray, beta_star: np.ndarray, owner: np.ndarray | EdgeSum,
-                 n_followers: int, bound: float) -> np.ndarray:
+    def commands(
+        self,
+        beta: np.ndarray,
+        beta_star: np.ndarray,
+        owner: np.ndarray | EdgeSum,
+        n_followers: int,
+        bound: float,
+    ) -> np.ndarray:
         """u ``(..., N_f, d)`` with R/Q at the value ``bound`` (for callers that evaluate it once)."""
         z = bearing_error(beta, beta_star)
         return edge_sum(self.weights(_norm(z), bound)[..., None] * z, owner, n_followers)
 
-    def __call__(self, beta: np.ndarray, beta_star: np.ndarray, owner: np.ndarray | EdgeSum,
-                 n_followers: int, t: float) -> np.ndarray:
+    def __call__(
+        self,
+        beta: np.ndarray,
+        beta_star: np.ndarray,
+        owner: np.ndarray | EdgeSum,
+        n_followers: int,
+        t: float,
+    ) -> np.ndarray:
         """u ``(..., N_f, d)`` for bearings ``beta (..., E, d)`` at time ``t``."""
         return self.commands(beta, beta_star, owner, n_followers, self.bound_at(t))
 
@@ -255,36 +287,77 @@ class Law:
 # --------------------------------------------------------------------------- the laws, as functions
 
 
-def fault_tolerant_literal(beta: np.ndarray, beta_star: np.ndarray, owner: np.ndarray | EdgeSum,
-                           n_followers: int, t: float, *, gain: float, bound: Bound) -> np.ndarray:
+def fault_tolerant_literal(
+    beta: np.ndarray,
+    beta_star: np.ndarray,
+    owner: np.ndarray | EdgeSum,
+    n_followers: int,
+    t: float,
+    *,
+    gain: float,
+    bound: Bound,
+) -> np.ndarray:
     """(9) exactly as written, u_i = k_f Σ_j ζ_ij + R(t) Σ_j ζ_ij/‖ζ_ij‖² — ill-posed
     (:func:`fault_tolerant_literal_weight`). ``gain`` k_f; ``bound`` R(t) (10), m²/s²."""
     return Law("fault_tolerant_literal", gain, bound)(beta, beta_star, owner, n_followers, t)
 
 
-def fault_tolerant(beta: np.ndarray, beta_star: np.ndarray, owner: np.ndarray | EdgeSum,
-                   n_followers: int, t: float, *, gain: float, bound: Bound, delta: float) -> np.ndarray:
+def fault_tolerant(
+    beta: np.ndarray,
+    beta_star: np.ndarray,
+    owner: np.ndarray | EdgeSum,
+    n_followers: int,
+    t: float,
+    *,
+    gain: float,
+    bound: Bound,
+    delta: float,
+) -> np.ndarray:
     """Regularised (9), u_i = k_f Σ_j ζ_ij + R(t) Σ_j ζ_ij/max(‖ζ_ij‖, δ)²
     (:func:`fault_tolerant_weight`). ``gain`` k_f; ``bound`` R(t); ``delta`` δ."""
     return Law("fault_tolerant", gain, bound, delta=delta)(beta, beta_star, owner, n_followers, t)
 
 
-def collision_free(beta: np.ndarray, beta_star: np.ndarray, owner: np.ndarray | EdgeSum,
-                   n_followers: int, t: float, *, gain: float, bound: Bound) -> np.ndarray:
+def collision_free(
+    beta: np.ndarray,
+    beta_star: np.ndarray,
+    owner: np.ndarray | EdgeSum,
+    n_followers: int,
+    t: float,
+    *,
+    gain: float,
+    bound: Bound,
+) -> np.ndarray:
     """(37), u_i = Σ_j ζ_ij + Γ Q(t) Σ_j ζ_ij/‖ζ_ij‖ (:func:`collision_free_weight`).
     ``gain`` Γ; ``bound`` Q(t) (38), m/s."""
     return Law("collision_free", gain, bound)(beta, beta_star, owner, n_followers, t)
 
 
-def continuous(beta: np.ndarray, beta_star: np.ndarray, owner: np.ndarray | EdgeSum,
-               n_followers: int, t: float, *, gain: float, bound: Bound, epsilon: float) -> np.ndarray:
+def continuous(
+    beta: np.ndarray,
+    beta_star: np.ndarray,
+    owner: np.ndarray | EdgeSum,
+    n_followers: int,
+    t: float,
+    *,
+    gain: float,
+    bound: Bound,
+    epsilon: float,
+) -> np.ndarray:
     """(51)+(52), u_i = Σ_j ζ_ij + Γ Q(t) Σ_j ζ_ij/max(‖ζ_ij‖, ε) (:func:`continuous_weight`).
     ``gain`` Γ; ``bound`` Q(t), m/s; ``epsilon`` ε."""
     return Law("continuous", gain, bound, epsilon=epsilon)(beta, beta_star, owner, n_followers, t)
 
 
-def baseline(beta: np.ndarray, beta_star: np.ndarray, owner: np.ndarray | EdgeSum,
-             n_followers: int, t: float, *, gain: float) -> np.ndarray:
+def baseline(
+    beta: np.ndarray,
+    beta_star: np.ndarray,
+    owner: np.ndarray | EdgeSum,
+    n_followers: int,
+    t: float,
+    *,
+    gain: float,
+) -> np.ndarray:
     """The traditional law, u_i = k Σ_j ζ_ij (:func:`baseline_weight`); ``t`` unused."""
     return Law("baseline", gain)(beta, beta_star, owner, n_followers, t)
 
@@ -340,8 +413,14 @@ def saturate(u: np.ndarray, max_speed: float | None) -> np.ndarray:
 # --------------------------------------------------------------------------- from a mission
 
 
-def make_law(protocol: ProtocolSection, *, law: str | None = None, gain: float | None = None,
-             epsilon: float | None = None, delta: float | None = None) -> Law:
+def make_law(
+    protocol: ProtocolSection,
+    *,
+    law: str | None = None,
+    gain: float | None = None,
+    epsilon: float | None = None,
+    delta: float | None = None,
+) -> Law:
     """The :class:`Law` a mission's ``protocol`` section describes (overrides optional)."""
     return Law(
         name=law if law is not None else protocol.law,
@@ -352,7 +431,13 @@ def make_law(protocol: ProtocolSection, *, law: str | None = None, gain: float |
     )
 
 
-def velocity_command(protocol: ProtocolSection, beta: np.ndarray, beta_star: np.ndarray,
-                     owner: np.ndarray | EdgeSum, n_followers: int, t: float) -> np.ndarray:
+def velocity_command(
+    protocol: ProtocolSection,
+    beta: np.ndarray,
+    beta_star: np.ndarray,
+    owner: np.ndarray | EdgeSum,
+    n_followers: int,
+    t: float,
+) -> np.ndarray:
     """The unsaturated commands ``(..., N_f, d)`` of the mission's law."""
     return make_law(protocol)(beta, beta_star, owner, n_followers, t)

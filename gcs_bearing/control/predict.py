@@ -54,9 +54,18 @@ class CommandHistory:
         self.commands[:] = np.nan
 
 
-def predict(p: np.ndarray, v: np.ndarray, t_sample: np.ndarray, t_end: float | np.ndarray,
-            latency: np.ndarray, times: np.ndarray, commands: np.ndarray, *,
-            velocity_lag: float, step: float) -> tuple[np.ndarray, np.ndarray]:
+def predict(
+    p: np.ndarray,
+    v: np.ndarray,
+    t_sample: np.ndarray,
+    t_end: float | np.ndarray,
+    latency: np.ndarray,
+    times: np.ndarray,
+    commands: np.ndarray,
+    *,
+    velocity_lag: float,
+    step: float,
+) -> tuple[np.ndarray, np.ndarray]:
     """Positions and velocities ``(n, 3)`` at ``t_end``, from samples taken at ``t_sample``.
 
     Between the two, the command acting on vehicle i at time t is the latest one sent at

@@ -60,7 +60,9 @@ VEHICLE_LAG = 0.1
 LAYER_LAWS = {"continuous": "epsilon", "fault_tolerant": "delta"}
 
 
-def weighted_follower_laplacian(p_star: np.ndarray, edges: np.ndarray, n_leaders: int) -> np.ndarray:
+def weighted_follower_laplacian(
+    p_star: np.ndarray, edges: np.ndarray, n_leaders: int
+) -> np.ndarray:
     """B^w_ff ``(d N_f, d N_f)``: the follower block of Σ_k (1/‖η*_k‖) H̄_kᵀ P_{β*_k} H̄_k.
 
     It is the Jacobian of −Σ_j ζ_ij with respect to the followers' positions at
@@ -149,12 +151,21 @@ class SampledLoop:
             return None if x is None or not math.isfinite(x) else float(x)
 
         return {
-            "law": self.law, "rate_hz": self.rate_hz, "lag": self.lag, "margin": MARGIN,
-            "lambda_w": self.lambda_w, "edge_gain": num(self.edge_gain),
-            "loop_gain": num(self.loop_gain), "loop_gain_times_period": num(self.loop_gain / self.rate_hz),
-            "critical_gain": num(self.critical_gain), "limit": num(self.limit), "ok": self.ok,
-            "layer": self.layer, "layer_value": self.layer_value,
-            "layer_min": num(self.layer_min), "layer_stable": num(self.layer_stable),
+            "law": self.law,
+            "rate_hz": self.rate_hz,
+            "lag": self.lag,
+            "margin": MARGIN,
+            "lambda_w": self.lambda_w,
+            "edge_gain": num(self.edge_gain),
+            "loop_gain": num(self.loop_gain),
+            "loop_gain_times_period": num(self.loop_gain / self.rate_hz),
+            "critical_gain": num(self.critical_gain),
+            "limit": num(self.limit),
+            "ok": self.ok,
+            "layer": self.layer,
+            "layer_value": self.layer_value,
+            "layer_min": num(self.layer_min),
+            "layer_stable": num(self.layer_stable),
         }
 
 
@@ -167,9 +178,19 @@ def _layer_min(law: str, gain: float, bound_max: float, lam_w: float, allowed: f
     return math.sqrt(bound_max * lam_w / room) if room > 0 else math.inf
 
 
-def sampled_loop(p_star: np.ndarray, edges: np.ndarray, n_leaders: int, *, law: str, gain: float,
-                 bound_max: float, epsilon: float, delta: float, rate_hz: float,
-                 lag: float = VEHICLE_LAG) -> SampledLoop:
+def sampled_loop(
+    p_star: np.ndarray,
+    edges: np.ndarray,
+    n_leaders: int,
+    *,
+    law: str,
+    gain: float,
+    bound_max: float,
+    epsilon: float,
+    delta: float,
+    rate_hz: float,
+    lag: float = VEHICLE_LAG,
+) -> SampledLoop:
     """Evaluate the rule (module doc) for a formation, a law and a control rate."""
     lam_w = float(np.linalg.eigvalsh(weighted_follower_laplacian(p_star, edges, n_leaders))[-1])
     kappa_edge = peak_edge_gain(law, gain, bound_max, epsilon, delta)
@@ -181,6 +202,17 @@ def sampled_loop(p_star: np.ndarray, edges: np.ndarray, n_leaders: int, *, law: 
         value = epsilon if layer == "epsilon" else delta
         minimum = _layer_min(law, gain, bound_max, lam_w, limit)
         stable = _layer_min(law, gain, bound_max, lam_w, a_crit)
-    return SampledLoop(law=law, rate_hz=rate_hz, lag=lag, lambda_w=lam_w, edge_gain=kappa_edge,
-                       loop_gain=kappa_edge * lam_w, critical_gain=a_crit, limit=limit,
-                       layer=layer, layer_value=value, layer_min=minimum, layer_stable=stable)
+    return SampledLoop(
+        law=law,
+        rate_hz=rate_hz,
+        lag=lag,
+        lambda_w=lam_w,
+        edge_gain=kappa_edge,
+        loop_gain=kappa_edge * lam_w,
+        critical_gain=a_crit,
+        limit=limit,
+        layer=layer,
+        layer_value=value,
+        layer_min=minimum,
+        layer_stable=stable,
+    )

@@ -7,8 +7,17 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["Action", "Arm", "Finished", "RequestHold", "RequestOffboard", "SendPosition", "SendVelocities",
-           "SendVelocity", "each_action"]
+__all__ = [
+    "Action",
+    "Arm",
+    "Finished",
+    "RequestHold",
+    "RequestOffboard",
+    "SendPosition",
+    "SendVelocities",
+    "SendVelocity",
+    "each_action",
+]
 
 
 @dataclass(frozen=True, slots=True)
@@ -64,7 +73,9 @@ class Finished:
     reason: str
 
 
-Action = SendPosition | SendVelocity | SendVelocities | Arm | RequestOffboard | RequestHold | Finished
+Action = (
+    SendPosition | SendVelocity | SendVelocities | Arm | RequestOffboard | RequestHold | Finished
+)
 
 
 def each_action(actions: Iterable[Action]) -> list[Action]:

@@ -75,7 +75,9 @@ class DaemonStats:
     tick_parts: list[tuple[float, float, float]] = field(default_factory=list)
     # The same ticks' start after their due time (clock s): sleeping late, or a loop kept busy.
     tick_lateness: list[float] = field(default_factory=list)
-    telemetry_age: list[float] = field(default_factory=list)  # clock s, per vehicle, at compute time
+    telemetry_age: list[float] = field(
+        default_factory=list
+    )  # clock s, per vehicle, at compute time
     setpoints: int = 0
     started_wall: float = 0.0
     forming_wall: float | None = None
@@ -108,15 +110,29 @@ class Daemon:
     ``session``.
     """
 
-    def __init__(self, mission: Mission, *, until: float | None = None, speed: float = 1.0,
-                 bus: ControllerBus | None = None, config: SequenceConfig | None = None,
-                 view: View | None = None, tlog: TlogWriter | None = None,
-                 recorder: RunRecorder | None = None, keep_stats: bool = False,
-                 owned: Collection[int] | None = None, session: object | None = None) -> None:
+    def __init__(
+        self,
+        mission: Mission,
+        *,
+        until: float | None = None,
+        speed: float = 1.0,
+        bus: ControllerBus | None = None,
+        config: SequenceConfig | None = None,
+        view: View | None = None,
+        tlog: TlogWriter | None = None,
+        recorder: RunRecorder | None = None,
+        keep_stats: bool = False,
+        owned: Collection[int] | None = None,
+        session: object | None = None,
+    ) -> None:
         self.mission = mission
         self.speed = float(speed)
         followers = None if owned is None else {int(a) for a in owned}
-        self.bus = bus if bus is not None else EmbeddedControllers(make_controllers(mission, followers=followers))
+        self.bus = (
+            bus
+            if bus is not None
+            else EmbeddedControllers(make_controllers(mission, followers=followers))
+        )
         if config is None:
             # Waiting for vehicles is waiting for processes to start: give them 10 s of wall time.
             config = SequenceConfig(discovery_timeout=10.0 * max(1.0, self.speed))
@@ -125,10 +141,16 @@ class Daemon:
         self.peers: PeerBus | None = None
         if len(owned_ids) < len(mission.agents):
             if session is None:
-                raise ValueError("--owns needs the zenoh bus (its peers publish their vehicles there)")
+                raise ValueError(
+                    "--owns needs the zenoh bus (its peers publish their vehicles there)"
+                )
             remote = [int(a.id) for a in mission.agents if int(a.id) not in owned_ids]
-            self.peers = PeerBus(session, mission.bus.prefix, sorted(owned_ids),
-                                 PeerVehicles(remote, speed=self.speed, link_timeout=mission.control.link_timeout))
+            self.peers = PeerBus(
+                session,
+                mission.bus.prefix,
+                sorted(owned_ids),
+                PeerVehicles(remote, speed=self.speed, link_timeout=mission.control.link_timeout),
+            )
         self.view = view
         self.tlog = tlog
         self.recorder = recorder
@@ -145,10 +167,16 @@ class Daemon:
         # The links' heartbeats and timesync requests in PERIODIC_GROUPS groups spread over the
         # second (VehicleLink.phase): a fleet on one grid sends its datagrams in one burst.
         self.links = {
-            int(a.id): VehicleLink(int(a.id), mission.sysid(a.id), link_timeout=ctl.link_timeout,
-                                   position_rate_hz=rate, quiet_streams=UNREAD_STREAMS, position_events=False,
-                                   phase=(k % PERIODIC_GROUPS) / PERIODIC_GROUPS,
-                                   **link_signing(self.signing, int(a.id), wall_time=wall))
+            int(a.id): VehicleLink(
+                int(a.id),
+                mission.sysid(a.id),
+                link_timeout=ctl.link_timeout,
+                position_rate_hz=rate,
+                quiet_streams=UNREAD_STREAMS,
+                position_events=False,
+                phase=(k % PERIODIC_GROUPS) / PERIODIC_GROUPS,
+                **link_signing(self.signing, int(a.id), wall_time=wall),
+            )
             for k, a in enumerate(mine)
         }
         # What each tick reads, kept by the links as it arrives (telemetry.py), row k = link k.
@@ -157,13 +185,17 @@ class Daemon:
             link.attach(self.telemetry, k)
         self._setpoints = FleetSetpoints(list(self.links.values()))
         self._setpoint_rows = {a: k for k, a in enumerate(self.links)}
-        self._own_rows = np.array([k for k, a in enumerate(self.coord.agent_ids) if a in self.links],
-                                  dtype=np.intp)  # rows of our links in the whole fleet's views
+        self._own_rows = np.array(
+            [k for k, a in enumerate(self.coord.agent_ids) if a in self.links], dtype=np.intp
+        )  # rows of our links in the whole fleet's views
         self._wire: Wire | None = None  # the links' sockets in row order, once the transport runs
         self.transport = FleetTransport(
-            self.links, {a: mission.endpoint(a) for a in self.links},
-            on_event=self._on_event, on_datagram=self._on_datagram if tlog is not None else None,
-            speed=self.speed)
+            self.links,
+            {a: mission.endpoint(a) for a in self.links},
+            on_event=self._on_event,
+            on_datagram=self._on_datagram if tlog is not None else None,
+            speed=self.speed,
+        )
 
     # ------------------------------------------------------------------ callbacks (sync)
 
@@ -179,20 +211,30 @@ class Daemon:
         if isinstance(event, WrongSysid):
             self._pending += coord.wrong_sysid(agent, event.sysid, now)
         elif isinstance(event, CommandFailed):
-            self._pending += coord.command_failed(agent, event.name, event.result_name, event.message, now)
+            self._pending += coord.command_failed(
+                agent, event.name, event.result_name, event.message, now
+            )
         elif isinstance(event, LinkLost):
             coord.note(f"agent {agent}: link lost (silent for {event.silent_for:.2f} s)")
         elif isinstance(event, LinkRestored):
             coord.note(f"agent {agent}: link restored")
         elif isinstance(event, Rebooted):
-            coord.note(f"agent {agent}: vehicle rebooted (time_boot_ms {event.old_boot_ms} -> "
-                       f"{event.new_boot_ms}): position stream requested again; the fleet holds until it "
-                       "is back in OFFBOARD and armed, or the grace period ends the run")
+            coord.note(
+                f"agent {agent}: vehicle rebooted (time_boot_ms {event.old_boot_ms} -> "
+                f"{event.new_boot_ms}): position stream requested again; the fleet holds until it "
+                "is back in OFFBOARD and armed, or the grace period ends the run"
+            )
         elif isinstance(event, StatusText):
             coord.note(f"agent {agent} says: {event.text}")
-        elif isinstance(event, StatusChanged) and event.old is not None and event.old.mode != event.new.mode:
+        elif (
+            isinstance(event, StatusChanged)
+            and event.old is not None
+            and event.old.mode != event.new.mode
+        ):
             coord.note(f"agent {agent}: mode {event.old.mode} -> {event.new.mode}")
-        elif (notice := security_notice(agent, event)) is not None:  # address conflicts, signing drops
+        elif (
+            notice := security_notice(agent, event)
+        ) is not None:  # address conflicts, signing drops
             coord.note(notice)
 
     def interrupt(self, why: str) -> None:
@@ -206,20 +248,38 @@ class Daemon:
         table = self.telemetry
         state = table.state
         fleet = FleetViews(
-            table.agents, connected=table.connected.copy(), position=ned_to_enu(state[:, 0:3]),
-            velocity=ned_to_enu(state[:, 3:6]), received_at=state[:, 6].copy(), mode=table.mode,
-            armed=table.armed, landed=table.landed, link_quality=table.quality.copy(),
-            round_trip=table.round_trip.copy())
+            table.agents,
+            connected=table.connected.copy(),
+            position=ned_to_enu(state[:, 0:3]),
+            velocity=ned_to_enu(state[:, 3:6]),
+            received_at=state[:, 6].copy(),
+            mode=table.mode,
+            armed=table.armed,
+            landed=table.landed,
+            link_quality=table.quality.copy(),
+            round_trip=table.round_trip.copy(),
+        )
         if self.peers is None:
             return fleet
         # The whole fleet in the coordinator's order: our links' rows, then the peers' states.
         self.peers.drain()
         whole = FleetViews.unknown(self.coord.agent_ids)
         rows = self._own_rows
-        for name in ("connected", "position", "velocity", "received_at", "link_quality", "round_trip"):
+        for name in (
+            "connected",
+            "position",
+            "velocity",
+            "received_at",
+            "link_quality",
+            "round_trip",
+        ):
             getattr(whole, name)[rows] = getattr(fleet, name)
         for k, r in enumerate(rows.tolist()):
-            whole.mode[r], whole.armed[r], whole.landed[r] = fleet.mode[k], fleet.armed[k], fleet.landed[k]
+            whole.mode[r], whole.armed[r], whole.landed[r] = (
+                fleet.mode[k],
+                fleet.armed[k],
+                fleet.landed[k],
+            )
         self.peers.peers.fill(whole, self.transport.now(), time.time())
         return whole
 
@@ -326,8 +386,12 @@ class Daemon:
                         stats.forming_wall = t0
                         stats.forming_cpu = time.process_time()
                     stats.forming_ticks += 1
-                    stats.forming_setpoints += sum(len(a.agents) if type(a) is SendVelocities else
-                                                   isinstance(a, (SendPosition, SendVelocity)) for a in actions)
+                    stats.forming_setpoints += sum(
+                        len(a.agents)
+                        if type(a) is SendVelocities
+                        else isinstance(a, (SendPosition, SendVelocity))
+                        for a in actions
+                    )
                     if self.keep_stats:
                         stats.tick_to_wire.append(t3 - t0)
                         stats.tick_parts.append((t1 - t0, t2 - t1, t3 - t2))

@@ -48,8 +48,11 @@ class MeasurePoints:
         # control.latency: the commands sent, replayed by the predictor; 'auto' keeps a second
         # of them (the round trip is measured, not known in advance).
         horizon = 1.0 if ctl.latency == "auto" else 2.0 * float(ctl.latency) + 2.0 * self.period
-        self.history = (CommandHistory(n_followers, horizon_steps(horizon, self.period))
-                        if ctl.latency != 0 else None)
+        self.history = (
+            CommandHistory(n_followers, horizon_steps(horizon, self.period))
+            if ctl.latency != 0
+            else None
+        )
 
     def record(self, now: float, flown: np.ndarray | None) -> None:
         """The followers' velocity commands ``(N_f, 3)`` ENU sent at ``now`` (None: holding)."""
@@ -68,7 +71,9 @@ class MeasurePoints:
         age = np.where(known, now - received, np.inf)
         ahead_enu = enu_p
         if ctl.lead > 0:
-            ahead_enu = enu_p + enu_v * (np.minimum(age, max_age) + ctl.lead)[:, None] * has_v[:, None]
+            ahead_enu = (
+                enu_p + enu_v * (np.minimum(age, max_age) + ctl.lead)[:, None] * has_v[:, None]
+            )
         ahead = self.mission.from_enu(ahead_enu).copy()
         if self.history is not None:
             latency = self._latencies(fleet)
@@ -77,8 +82,17 @@ class MeasurePoints:
             # is extrapolated over at most two periods beyond that, as above.
             t_sample = np.maximum(received[f] - latency[f], now - 2.0 * latency[f] - max_age)
             times, commands = self.history.ordered()
-            pf, vf = predict(enu_p[f], enu_v[f], t_sample, now + latency[f], latency[f], times, commands,
-                             velocity_lag=ctl.velocity_lag, step=self.period)
+            pf, vf = predict(
+                enu_p[f],
+                enu_v[f],
+                t_sample,
+                now + latency[f],
+                latency[f],
+                times,
+                commands,
+                velocity_lag=ctl.velocity_lag,
+                step=self.period,
+            )
             ok = np.isfinite(pf).all(axis=1)
             ahead[f] = np.where(ok[:, None], self.mission.from_enu(pf + vf * ctl.lead), ahead[f])
         # Extrapolated to `now` over up to two periods of age: a bearing is stamped `now` minus

@@ -35,8 +35,9 @@ class FlightRefused(Exception):
         self.code = code
 
 
-def open_controllers(mission: Mission, *, distributed: bool = False,
-                     owned: Collection[int] | None = None) -> BusControllers:
+def open_controllers(
+    mission: Mission, *, distributed: bool = False, owned: Collection[int] | None = None
+) -> BusControllers:
     """The zenoh bus between the tick loop and the followers' controllers.
 
     Embedded (the default) evaluates every owned follower's controller in this process and
@@ -57,8 +58,16 @@ def open_controllers(mission: Mission, *, distributed: bool = False,
     return bus
 
 
-def fly(mission: Mission, *, until: float | None, speed: float = 1.0, log_dir: Path | None = None,
-        quiet: bool = True, distributed: bool = False, owned: Collection[int] | None = None) -> Summary:
+def fly(
+    mission: Mission,
+    *,
+    until: float | None,
+    speed: float = 1.0,
+    log_dir: Path | None = None,
+    quiet: bool = True,
+    distributed: bool = False,
+    owned: Collection[int] | None = None,
+) -> Summary:
     """Fly the mission's vehicles once; with ``log_dir`` the tlog, run record and summary go there."""
     bus = open_controllers(mission, distributed=distributed, owned=owned)
     tlog = recorder = None
@@ -68,8 +77,17 @@ def fly(mission: Mission, *, until: float | None, speed: float = 1.0, log_dir: P
             tlog = TlogWriter(log_dir / TLOG_NAME)
             recorder = RunRecorder(mission)
         try:  # a bad signing key or state directory (SigningError, LinkConfigError) is bad input
-            daemon = Daemon(mission, until=until, speed=speed, bus=bus, view=make_view(False if quiet else None),
-                            tlog=tlog, recorder=recorder, owned=owned, session=bus.session)
+            daemon = Daemon(
+                mission,
+                until=until,
+                speed=speed,
+                bus=bus,
+                view=make_view(False if quiet else None),
+                tlog=tlog,
+                recorder=recorder,
+                owned=owned,
+                session=bus.session,
+            )
         except ValueError as exc:
             raise FlightRefused(str(exc)) from None
         try:

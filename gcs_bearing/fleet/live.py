@@ -52,8 +52,11 @@ class LogView:
         _configure_logging()
 
     def event(self, text: str) -> None:
-        level = logging.WARNING if ("refused" in text or "lost" in text or "holds" in text
-                                    or "warning" in text) else logging.INFO
+        level = (
+            logging.WARNING
+            if ("refused" in text or "lost" in text or "holds" in text or "warning" in text)
+            else logging.INFO
+        )
         logger.log(level, text)
 
     def update(self, coord: Coordinator, views: Mapping[int, VehicleView], now: float) -> None:
@@ -62,8 +65,13 @@ class LogView:
             old = self._last.get(agent)
             if old != key:
                 self._last[agent] = key
-                logger.info("vehicle %d: mode=%s armed=%s link=%s", agent, w.mode, w.armed,
-                            "up" if w.connected else "down")
+                logger.info(
+                    "vehicle %d: mode=%s armed=%s link=%s",
+                    agent,
+                    w.mode,
+                    w.armed,
+                    "up" if w.connected else "down",
+                )
 
     def stop(self) -> None:
         pass
@@ -100,8 +108,10 @@ class LiveView:
 
         report = coord.last_report
         xi_norm = f"{report.xi_norm:.3f} m" if report is not None else "-"
-        title = (f"{coord.mission.name}  phase {coord.phase.value}  t = {coord.mission_time(now):6.2f} s  "
-                 f"‖ξ‖ = {xi_norm}")
+        title = (
+            f"{coord.mission.name}  phase {coord.phase.value}  t = {coord.mission_time(now):6.2f} s  "
+            f"‖ξ‖ = {xi_norm}"
+        )
         table = Table(title=title)
         for col in ("agent", "role", "mode", "armed", "link age", "‖ξ_i‖", "command"):
             table.add_column(col, justify="right" if col not in ("role", "mode") else "left")
@@ -114,8 +124,15 @@ class LiveView:
                 k = v.index - nl
                 xi = f"{report.xi[k]:.3f}"
                 cmd = f"{float(np.linalg.norm(report.commands[k])):.2f} m/s"
-            table.add_row(str(v.agent), v.role, str(w.mode or "-"), str(w.armed if w.armed is not None else "-"),
-                          age, xi, cmd)
+            table.add_row(
+                str(v.agent),
+                v.role,
+                str(w.mode or "-"),
+                str(w.armed if w.armed is not None else "-"),
+                age,
+                xi,
+                cmd,
+            )
         return table
 
     def stop(self) -> None:

@@ -36,15 +36,44 @@ _KIND_VEHICLE: Final = 4
 # version, kind, pad | agent, flags | received wall, sent wall | position 3, velocity 3 |
 # link quality, round trip (-1: unknown) | mode name (UTF-8, NUL padded)
 _STATE = struct.Struct("<BBxx iI dd 3d 3d dd 24s")
-_CONNECTED, _POSITION, _VELOCITY, _ARMED, _ARMED_KNOWN, _LANDED, _LANDED_KNOWN = (1 << k for k in range(7))
+_CONNECTED, _POSITION, _VELOCITY, _ARMED, _ARMED_KNOWN, _LANDED, _LANDED_KNOWN = (
+    1 << k for k in range(7)
+)
 
 
 # _STATE as a numpy record, to encode a whole fleet's states in one operation.
-_STATE_DTYPE = np.dtype({
-    "names": ["version", "kind", "agent", "flags", "received", "sent", "position", "velocity", "quality",
-              "rtt", "mode"],
-    "formats": ["u1", "u1", "<i4", "<u4", "<f8", "<f8", ("<f8", (3,)), ("<f8", (3,)), "<f8", "<f8", "S24"],
-    "offsets": [0, 1, 4, 8, 12, 20, 28, 52, 76, 84, 92], "itemsize": 116})
+_STATE_DTYPE = np.dtype(
+    {
+        "names": [
+            "version",
+            "kind",
+            "agent",
+            "flags",
+            "received",
+            "sent",
+            "position",
+            "velocity",
+            "quality",
+            "rtt",
+            "mode",
+        ],
+        "formats": [
+            "u1",
+            "u1",
+            "<i4",
+            "<u4",
+            "<f8",
+            "<f8",
+            ("<f8", (3,)),
+            ("<f8", (3,)),
+            "<f8",
+            "<f8",
+            "S24",
+        ],
+        "offsets": [0, 1, 4, 8, 12, 20, 28, 52, 76, 84, 92],
+        "itemsize": 116,
+    }
+)
 
 
 def parse_owned(spec: str, ids: Collection[int], option: str = "--owns") -> frozenset[int]:
@@ -58,7 +87,9 @@ def parse_owned(spec: str, ids: Collection[int], option: str = "--owns") -> froz
         try:
             first, last = int(lo), int(hi) if sep else int(lo)
         except ValueError:
-            raise ValueError(f"{option} {spec!r}: {part!r} is not an agent id or a range a-b") from None
+            raise ValueError(
+                f"{option} {spec!r}: {part!r} is not an agent id or a range a-b"
+            ) from None
         if last < first:
             raise ValueError(f"{option} {spec!r}: range {part!r} runs backwards")
         out.update(range(first, last + 1))
@@ -66,14 +97,18 @@ def parse_owned(spec: str, ids: Collection[int], option: str = "--owns") -> froz
         raise ValueError(f"{option} {spec!r} names no agent")
     unknown = sorted(out - set(ids))
     if unknown:
-        raise ValueError(f"{option} {spec!r}: agent(s) {', '.join(map(str, unknown[:10]))} are not in the mission")
+        raise ValueError(
+            f"{option} {spec!r}: agent(s) {', '.join(map(str, unknown[:10]))} are not in the mission"
+        )
     return frozenset(out)
 
 
 class PeerVehicles:
     """Vehicle states published by other coordinators, and ours encoded for them (sans-IO)."""
 
-    def __init__(self, remote: Iterable[int], *, speed: float = 1.0, link_timeout: float = 1.0) -> None:
+    def __init__(
+        self, remote: Iterable[int], *, speed: float = 1.0, link_timeout: float = 1.0
+    ) -> None:
         self.remote = frozenset(int(a) for a in remote)
         self.speed = float(speed)
         self.link_timeout = float(link_timeout)
@@ -103,8 +138,19 @@ class PeerVehicles:
         quality = -1.0 if view.link_quality is None else float(view.link_quality)
         rtt = -1.0 if view.round_trip is None else float(view.round_trip)
         mode = (view.mode or "").encode()[:24]
-        return _STATE.pack(SCHEMA_VERSION, _KIND_VEHICLE, int(agent), flags, received, wall,
-                           *pos, *vel, quality, rtt, mode)
+        return _STATE.pack(
+            SCHEMA_VERSION,
+            _KIND_VEHICLE,
+            int(agent),
+            flags,
+            received,
+            wall,
+            *pos,
+            *vel,
+            quality,
+            rtt,
+            mode,
+        )
 
     def encode_fleet(self, fleet: Any, agents: Collection[int], now: float, wall: float) -> bytes:
         """The states of ``agents`` from a :class:`~gcs_bearing.fleet.sequence.FleetViews`, as one payload:
@@ -118,13 +164,23 @@ class PeerVehicles:
         has_vel = has_pos & np.isfinite(vel).all(axis=1)
         armed = [fleet.armed[k] for k in rows]
         landed = [fleet.landed[k] for k in rows]
-        flags = (np.where(fleet.connected[rows], _CONNECTED, 0) | np.where(has_pos, _POSITION, 0)
-                 | np.where(has_vel, _VELOCITY, 0)
-                 | np.array([0 if a is None else _ARMED_KNOWN | (_ARMED if a else 0) for a in armed], dtype=np.int64)
-                 | np.array([0 if x is None else _LANDED_KNOWN | (_LANDED if x else 0) for x in landed],
-                            dtype=np.int64))
+        flags = (
+            np.where(fleet.connected[rows], _CONNECTED, 0)
+            | np.where(has_pos, _POSITION, 0)
+            | np.where(has_vel, _VELOCITY, 0)
+            | np.array(
+                [0 if a is None else _ARMED_KNOWN | (_ARMED if a else 0) for a in armed],
+                dtype=np.int64,
+            )
+            | np.array(
+                [0 if x is None else _LANDED_KNOWN | (_LANDED if x else 0) for x in landed],
+                dtype=np.int64,
+            )
+        )
         rec["flags"] = flags
-        rec["received"] = np.where(has_pos, wall - (now - np.where(has_pos, received, now)) / self.speed, 0.0)
+        rec["received"] = np.where(
+            has_pos, wall - (now - np.where(has_pos, received, now)) / self.speed, 0.0
+        )
         rec["sent"] = wall
         rec["position"] = np.where(has_pos[:, None], pos, 0.0)
         rec["velocity"] = np.where(has_vel[:, None], vel, 0.0)
@@ -143,7 +199,7 @@ class PeerVehicles:
             self.bad_payloads += 1
             return
         for k in range(0, len(data), size):
-            self.offer(data[k:k + size])
+            self.offer(data[k : k + size])
 
     def offer(self, data: bytes) -> None:
         """One payload from the bus: kept if valid and newer, otherwise counted and dropped."""
@@ -176,8 +232,17 @@ class PeerVehicles:
             mode = fields[14].rstrip(b"\0").decode()
         except UnicodeDecodeError:
             raise BusPayloadError("mode name is not UTF-8") from None
-        return (fields[2], fields[3], fields[4], fields[5], fields[6:9], fields[9:12], fields[12],
-                fields[13], mode)
+        return (
+            fields[2],
+            fields[3],
+            fields[4],
+            fields[5],
+            fields[6:9],
+            fields[9:12],
+            fields[12],
+            fields[13],
+            mode,
+        )
 
     def fill(self, fleet: Any, now: float, wall: float) -> None:
         """Write every remote vehicle heard from into its row of a
@@ -188,7 +253,9 @@ class PeerVehicles:
             if k is None:
                 continue
             _, flags, received, _, pos, vel, quality, rtt, mode = f
-            fleet.connected[k] = bool(flags & _CONNECTED) and (wall - sent) * self.speed <= self.link_timeout
+            fleet.connected[k] = (
+                bool(flags & _CONNECTED) and (wall - sent) * self.speed <= self.link_timeout
+            )
             if flags & _POSITION:
                 fleet.position[k] = pos
                 fleet.received_at[k] = now - (wall - received) * self.speed
@@ -224,7 +291,9 @@ class PeerVehicles:
 class PeerBus:
     """The zenoh side of :class:`PeerVehicles`: one publisher per owned vehicle, one subscription."""
 
-    def __init__(self, session: Any, prefix: str, owned: Iterable[int], peers: PeerVehicles) -> None:
+    def __init__(
+        self, session: Any, prefix: str, owned: Iterable[int], peers: PeerVehicles
+    ) -> None:
         self.peers = peers
         self.owned = sorted(int(a) for a in owned)
         self._inbox = Inbox()
@@ -245,5 +314,5 @@ class PeerBus:
         try:
             self._sub.undeclare()
             self._pub.undeclare()
-        except Exception:  # noqa: BLE001, S110 - the session may be closing already: nothing to undo
+        except Exception:
             pass

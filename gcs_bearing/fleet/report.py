@@ -66,7 +66,9 @@ class RunStats:
     _positions: np.ndarray | None = None  # the last tick's, until settle() takes its closest pair
     _sent: np.ndarray | None = None  # the last tick's commands, until settle() takes the largest
 
-    def add(self, t: float, xi_norm: float, xi: np.ndarray, positions: np.ndarray, sent: np.ndarray) -> None:
+    def add(
+        self, t: float, xi_norm: float, xi: np.ndarray, positions: np.ndarray, sent: np.ndarray
+    ) -> None:
         """A forming or paused tick: ‖ξ‖ now; the pair distance and command norm at :meth:`settle`."""
         self.t.append(t)
         self.xi_norm.append(xi_norm)
@@ -80,10 +82,14 @@ class RunStats:
         """Take the last tick's closest pair and largest command (the daemon calls this once the
         tick's setpoints are on the wire: nothing sent depends on them)."""
         if self._positions is not None:
-            self.min_distance = min(self.min_distance, float(formation.min_distance(self._positions)))
+            self.min_distance = min(
+                self.min_distance, float(formation.min_distance(self._positions))
+            )
             self._positions = None
         if self._sent is not None:
-            self.max_command = max(self.max_command, float(np.linalg.norm(self._sent, axis=1).max()))
+            self.max_command = max(
+                self.max_command, float(np.linalg.norm(self._sent, axis=1).max())
+            )
             self._sent = None
 
     def converged_at(self, tolerance: float) -> float | None:
@@ -97,7 +103,9 @@ class RunStats:
             return self.t[above[-1] + 1]
         return None
 
-    def summary(self, mission: str, law: str, tolerance: float, exit_code: int, reason: str) -> Summary:
+    def summary(
+        self, mission: str, law: str, tolerance: float, exit_code: int, reason: str
+    ) -> Summary:
         self.settle()
         final = self.xi_norm[-1] if self.xi_norm else None
         return Summary(
@@ -105,8 +113,9 @@ class RunStats:
             law=law,
             t_end=self.t[-1] if self.t else 0.0,
             formation_error=None if final is None or not math.isfinite(final) else final,
-            max_follower_error=(float(np.max(self.xi[-1])) if self.xi and np.isfinite(self.xi[-1]).all()
-                                else None),
+            max_follower_error=(
+                float(np.max(self.xi[-1])) if self.xi and np.isfinite(self.xi[-1]).all() else None
+            ),
             converged_at=self.converged_at(tolerance),
             min_distance=None if not math.isfinite(self.min_distance) else self.min_distance,
             max_command=self.max_command,

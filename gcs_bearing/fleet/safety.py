@@ -281,8 +281,14 @@ class SafetyMonitor:
 
     HYSTERESIS = 0.1
 
-    def __init__(self, ids: Sequence[int], *, min_separation: float | None, fence: Fence,
-                 min_link_quality: float = 0.0) -> None:
+    def __init__(
+        self,
+        ids: Sequence[int],
+        *,
+        min_separation: float | None,
+        fence: Fence,
+        min_link_quality: float = 0.0,
+    ) -> None:
         self.ids = [int(i) for i in ids]
         self.min_separation = min_separation
         self.fence = fence
@@ -293,37 +299,68 @@ class SafetyMonitor:
         self.clipped_setpoints = 0  # setpoints changed by the fence, all agents, whole run
         self.worst_separation: Breach | None = None
 
-    def problems(self, p: np.ndarray, qualities: Sequence[float | None] | np.ndarray) -> list[tuple[int, str]]:
+    def problems(
+        self, p: np.ndarray, qualities: Sequence[float | None] | np.ndarray
+    ) -> list[tuple[int, str]]:
         """``[(agent, why), ...]`` for positions ``p`` ``(N, d)`` and link qualities ``(N,)`` (None/NaN: unknown)."""
         out: list[tuple[int, str]] = []
         q_min = self.min_link_quality
         if q_min > 0:
-            q = np.array([np.nan if x is None else x for x in qualities] if not isinstance(qualities, np.ndarray)
-                         else qualities, dtype=float)
+            q = np.array(
+                [np.nan if x is None else x for x in qualities]
+                if not isinstance(qualities, np.ndarray)
+                else qualities,
+                dtype=float,
+            )
             degraded = self.degraded
-            limit = (np.where([a in degraded for a in self.ids], min(1.0, q_min + self.HYSTERESIS), q_min)
-                     if degraded else q_min)
+            limit = (
+                np.where(
+                    [a in degraded for a in self.ids], min(1.0, q_min + self.HYSTERESIS), q_min
+                )
+                if degraded
+                else q_min
+            )
             below = q < limit  # NaN (unknown) is never below
             for k in np.flatnonzero(below).tolist():
                 agent = int(self.ids[k])
                 degraded.add(agent)
-                out.append((agent, (f"telemetry degraded (link quality: {100 * q[k]:.0f} % of its MAVLink "
-                                    f"frames arrived over the last second; control.min_link_quality "
-                                    f"{q_min:g})")))
+                out.append(
+                    (
+                        agent,
+                        (
+                            f"telemetry degraded (link quality: {100 * q[k]:.0f} % of its MAVLink "
+                            f"frames arrived over the last second; control.min_link_quality "
+                            f"{q_min:g})"
+                        ),
+                    )
+                )
             if degraded:
-                degraded.difference_update(int(a) for a in np.asarray(self.ids)[np.isfinite(q) & ~below])
+                degraded.difference_update(
+                    int(a) for a in np.asarray(self.ids)[np.isfinite(q) & ~below]
+                )
         if self.min_separation is not None:
             breaches = separation_breaches(p, self.min_separation)
-            if breaches and (self.worst_separation is None
-                             or breaches[0].distance < self.worst_separation.distance):
+            if breaches and (
+                self.worst_separation is None
+                or breaches[0].distance < self.worst_separation.distance
+            ):
                 self.worst_separation = breaches[0]
             for b in breaches[:8]:  # the closest few name the problem; the rest add nothing
                 i, j = self.ids[b.i], self.ids[b.j]
-                out.append((i, (f"{b.distance:.2f} m from agent {j} (agents {i} and {j} closer than "
-                               f"safety.min_separation {self.min_separation:g} m)")))
+                out.append(
+                    (
+                        i,
+                        (
+                            f"{b.distance:.2f} m from agent {j} (agents {i} and {j} closer than "
+                            f"safety.min_separation {self.min_separation:g} m)"
+                        ),
+                    )
+                )
         return out
 
-    def fence_velocities(self, agents: Sequence[int], p: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, list[str]]:
+    def fence_velocities(
+        self, agents: Sequence[int], p: np.ndarray, u: np.ndarray
+    ) -> tuple[np.ndarray, list[str]]:
         """Clip velocity setpoints ``u`` ``(k, 3)`` of ``agents`` at positions ``p`` ``(k, 3)`` ENU."""
         if not self.fence.active:
             return u, []
@@ -337,8 +374,16 @@ class SafetyMonitor:
         clipped, mask = self.fence.clip_points(q)
         return clipped, self._report(self.point_clipping, agents, mask, clipped, q, "position", "m")
 
-    def _report(self, tracker: EpisodeTracker, agents: Sequence[int], mask: np.ndarray,
-                new: np.ndarray, old: np.ndarray, what: str, unit: str) -> list[str]:
+    def _report(
+        self,
+        tracker: EpisodeTracker,
+        agents: Sequence[int],
+        mask: np.ndarray,
+        new: np.ndarray,
+        old: np.ndarray,
+        what: str,
+        unit: str,
+    ) -> list[str]:
         hit = [int(agents[int(k)]) for k in np.flatnonzero(mask)]
         self.clipped_setpoints += len(hit)
         started, _ = tracker.update(hit)
@@ -346,9 +391,11 @@ class SafetyMonitor:
         rows = {int(a): k for k, a in enumerate(agents)}
         for a in started:
             k = rows[int(a)]
-            notes.append(f"agent {a}: {what} setpoint clipped at the geofence ({fence_text(self.fence)}): "
-                         f"{np.round(old[k], 2).tolist()} -> {np.round(new[k], 2).tolist()} {unit} ENU "
-                         "(reported once until it is back inside)")
+            notes.append(
+                f"agent {a}: {what} setpoint clipped at the geofence ({fence_text(self.fence)}): "
+                f"{np.round(old[k], 2).tolist()} -> {np.round(new[k], 2).tolist()} {unit} ENU "
+                "(reported once until it is back inside)"
+            )
         return notes
 
 
@@ -368,13 +415,27 @@ class SequenceLoss:
     been seen, then ``arrived / sent`` in ``[0, 1]`` over the last ``window`` seconds.
     """
 
-    __slots__ = ("_arrived", "_bucket", "_cur", "_exp", "_last", "_last_at", "_n", "_recv", "_sent",
-                 "_since", "min_frames", "window")
+    __slots__ = (
+        "_arrived",
+        "_bucket",
+        "_cur",
+        "_exp",
+        "_last",
+        "_last_at",
+        "_n",
+        "_recv",
+        "_sent",
+        "_since",
+        "min_frames",
+        "window",
+    )
 
     def __init__(self, window: float = 1.0, buckets: int = 10, min_frames: int = 20) -> None:
         if not (math.isfinite(window) and window > 0) or buckets < 1:
-            raise ValueError(f"window must be a positive number of seconds and buckets >= 1, got "
-                             f"{window}, {buckets}")
+            raise ValueError(
+                f"window must be a positive number of seconds and buckets >= 1, got "
+                f"{window}, {buckets}"
+            )
         self.window = float(window)
         self.min_frames = int(min_frames)
         self._n = int(buckets)

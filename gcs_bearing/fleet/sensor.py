@@ -90,7 +90,9 @@ class BearingSensor:
         p = np.asarray(positions, dtype=float)
         t = np.asarray(stamps, dtype=float)
         if p.shape != (g.n, g.d):
-            raise SensorError(f"positions: expected shape ({g.n}, {g.d}) for this mission, got {p.shape}")
+            raise SensorError(
+                f"positions: expected shape ({g.n}, {g.d}) for this mission, got {p.shape}"
+            )
         if t.shape != (g.n,):
             raise SensorError(f"stamps: expected shape ({g.n},), got {t.shape}")
         eta = p[self._j] - p[self._i]  # (E, d), η_ij = p_j − p_i
@@ -107,10 +109,13 @@ class BearingSensor:
             stamp = np.where(valid & ~np.isnan(stamp), stamp, -np.inf)
         for a in (beta, stamp, valid):
             a.setflags(write=False)  # a measurement is a value: frozen all the way down
-        return Bearings(pairs=self.pairs, beta=beta, stamp=stamp, follower_of=self.follower_of, valid=valid)
+        return Bearings(
+            pairs=self.pairs, beta=beta, stamp=stamp, follower_of=self.follower_of, valid=valid
+        )
 
-    def per_follower(self, bearings: Bearings, k: int
-                     ) -> tuple[NDArray[np.float64], NDArray[np.float64], float]:
+    def per_follower(
+        self, bearings: Bearings, k: int
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64], float]:
         """Follower k's own edges: ``(beta (n_k, d), beta_star (n_k, d), stamp)``.
 
         ``k`` is the follower's index among the followers (``follower_of``). ``stamp``

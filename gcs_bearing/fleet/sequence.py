@@ -114,9 +114,16 @@ class Coordinator:
     ``bus``, whose layout must be exactly theirs.
     """
 
-    def __init__(self, mission: Mission, bus: ControllerBus, *, until: float | None = None,
-                 config: SequenceConfig | None = None, sensor: BearingSensor | None = None,
-                 owned: Collection[int] | None = None) -> None:
+    def __init__(
+        self,
+        mission: Mission,
+        bus: ControllerBus,
+        *,
+        until: float | None = None,
+        config: SequenceConfig | None = None,
+        sensor: BearingSensor | None = None,
+        owned: Collection[int] | None = None,
+    ) -> None:
         self.mission = mission
         self.bus = bus
         self.until = until
@@ -127,26 +134,50 @@ class Coordinator:
         all_ids = frozenset(int(i) for i in geo.ids)
         self.owned = all_ids if owned is None else frozenset(int(a) for a in owned)
         if not self.owned <= all_ids:
-            raise ValueError(f"owned agent(s) {sorted(self.owned - all_ids)} are not in the mission")
+            raise ValueError(
+                f"owned agent(s) {sorted(self.owned - all_ids)} are not in the mission"
+            )
         self.layout = FollowerLayout.of_mission(mission, self.owned)
         if bus.layout != self.layout:
-            raise ValueError(f"the controllers bus serves followers {list(bus.layout.followers)}; this "
-                             f"coordinator flies {list(self.layout.followers)}")
+            raise ValueError(
+                f"the controllers bus serves followers {list(bus.layout.followers)}; this "
+                f"coordinator flies {list(self.layout.followers)}"
+            )
         # Rows of the owned followers among all follower edges and among the followers.
-        follower_ids = [int(a) for a in geo.ids[geo.n_leaders:]]
-        self._own_followers = np.array([follower_ids.index(f) for f in self.layout.followers], dtype=np.intp)
-        self._own_edges = np.flatnonzero(np.isin(self.pairs[:, 0] - geo.n_leaders, self._own_followers))
+        follower_ids = [int(a) for a in geo.ids[geo.n_leaders :]]
+        self._own_followers = np.array(
+            [follower_ids.index(f) for f in self.layout.followers], dtype=np.intp
+        )
+        self._own_edges = np.flatnonzero(
+            np.isin(self.pairs[:, 0] - geo.n_leaders, self._own_followers)
+        )
         #: A follower's command older than this (s) is replaced by zero velocity for that tick.
-        self.command_max_age = min(mission.control.link_timeout, 5.0 / float(mission.control.rate_hz))
+        self.command_max_age = min(
+            mission.control.link_timeout, 5.0 / float(mission.control.rate_hz)
+        )
         self.stale_commands = 0
         ctl = mission.control
-        self.integral = (IntegralTerm(len(self.layout.followers), geo.d, ctl.integral, 1.0 / float(ctl.rate_hz),
-                                      ctl.max_speed) if ctl.integral > 0 else None)
+        self.integral = (
+            IntegralTerm(
+                len(self.layout.followers),
+                geo.d,
+                ctl.integral,
+                1.0 / float(ctl.rate_hz),
+                ctl.max_speed,
+            )
+            if ctl.integral > 0
+            else None
+        )
         self.points = MeasurePoints(mission, geo.n_leaders)
         self.sensor = sensor if sensor is not None else BearingSensor(geo)
         self.vehicles = [
-            _Vehicle(agent=int(a.id), index=k, role=a.role,
-                     start=mission.to_enu(geo.p0[k]).copy(), target=mission.to_enu(geo.p_star[k]).copy())
+            _Vehicle(
+                agent=int(a.id),
+                index=k,
+                role=a.role,
+                start=mission.to_enu(geo.p0[k]).copy(),
+                target=mission.to_enu(geo.p_star[k]).copy(),
+            )
             for k, a in enumerate(mission.agents)
         ]
         self.by_id = {v.agent: v for v in self.vehicles}
@@ -170,9 +201,11 @@ class Coordinator:
         self._measured: _Measured | None = None
         sf = mission.safety
         self.safety = SafetyMonitor(
-            [int(i) for i in geo.ids], min_separation=sf.min_separation,
+            [int(i) for i in geo.ids],
+            min_separation=sf.min_separation,
             fence=Fence(sf.floor, sf.ceiling, sf.max_distance, sf.fence_horizon),
-            min_link_quality=mission.control.min_link_quality)
+            min_link_quality=mission.control.min_link_quality,
+        )
 
     # ------------------------------------------------------------------ notices and events
 
@@ -190,14 +223,18 @@ class Coordinator:
     def wrong_sysid(self, agent: int, sysid: int, now: float) -> list[Action]:
         """A datagram on ``agent``'s endpoint came from another system id."""
         scheme, host, port = self.mission.endpoint(agent)
-        reason = (f"agent {agent} at {scheme}://{host}:{port}: expected MAVLink sysid "
-                  f"{self.mission.sysid(agent)}, heard sysid {sysid}")
+        reason = (
+            f"agent {agent} at {scheme}://{host}:{port}: expected MAVLink sysid "
+            f"{self.mission.sysid(agent)}, heard sysid {sysid}"
+        )
         if self.phase is Phase.DISCOVERY:
             return self._finish(Trigger.FAILED, EXIT_LOST, reason + "; nothing was armed or moved")
         self.note(f"warning: {reason}")
         return []
 
-    def command_failed(self, agent: int, name: str, result: str, message: str, now: float) -> list[Action]:
+    def command_failed(
+        self, agent: int, name: str, result: str, message: str, now: float
+    ) -> list[Action]:
         """A command to ``agent`` was refused or timed out."""
         v = self.by_id[agent]
         text = f"agent {agent}: {name} refused: {result}" + (f" ({message})" if message else "")
@@ -214,7 +251,9 @@ class Coordinator:
         if self.phase in (Phase.ENDING, Phase.DONE):
             return []
         if self.phase is Phase.DISCOVERY:
-            return self._finish(Trigger.INTERRUPTED, EXIT_INTERRUPTED, why + " (before anything was commanded)")
+            return self._finish(
+                Trigger.INTERRUPTED, EXIT_INTERRUPTED, why + " (before anything was commanded)"
+            )
         return self._end(now, Trigger.INTERRUPTED, EXIT_INTERRUPTED, why)
 
     # ------------------------------------------------------------------ transitions
@@ -247,8 +286,12 @@ class Coordinator:
     # ------------------------------------------------------------------ helpers
 
     def _fresh(self, view: VehicleView, now: float) -> bool:
-        return (view.connected and view.position is not None and view.received_at is not None
-                and now - view.received_at <= self.mission.control.link_timeout)
+        return (
+            view.connected
+            and view.position is not None
+            and view.received_at is not None
+            and now - view.received_at <= self.mission.control.link_timeout
+        )
 
     def _last_or_start(self, v: _Vehicle) -> np.ndarray:
         """Where ``v`` was last seen (a copy: the row moves on), else its start point."""
@@ -258,7 +301,9 @@ class Coordinator:
     def _owned_only(self, actions: list[Action]) -> list[Action]:
         if len(self.owned) == len(self.vehicles):
             return actions
-        return [a for a in actions if isinstance(a, (Finished, SendVelocities)) or a.agent in self.owned]
+        return [
+            a for a in actions if isinstance(a, (Finished, SendVelocities)) or a.agent in self.owned
+        ]
 
     # ------------------------------------------------------------------ the tick
 
@@ -303,9 +348,16 @@ class Coordinator:
         return []
 
     def _step_discovery(self, now: float, views: Mapping[int, VehicleView]) -> list[Action]:
-        missing = [v.agent for v in self.vehicles
-                   if not ((w := views.get(v.agent)) and w.connected and w.position is not None
-                           and w.mode is not None)]
+        missing = [
+            v.agent
+            for v in self.vehicles
+            if not (
+                (w := views.get(v.agent))
+                and w.connected
+                and w.position is not None
+                and w.mode is not None
+            )
+        ]
         if not missing:
             self.note(f"every vehicle answered ({len(self.vehicles)})")
             self._go(Trigger.ANSWERED, now)
@@ -321,10 +373,16 @@ class Coordinator:
             scheme, host, port = self.mission.endpoint(agent)
             w = views.get(agent)
             heard = "nothing" if w is None or not w.connected else "no position/status"
-            parts.append(f"agent {agent} (sysid {self.mission.sysid(agent)}) at "
-                         f"{scheme}://{host}:{port}: {heard}")
-        return self._finish(Trigger.FAILED, EXIT_LOST, f"no answer within {self.config.discovery_timeout:g} s "
-                            "from " + "; ".join(parts) + "; nothing was armed or moved")
+            parts.append(
+                f"agent {agent} (sysid {self.mission.sysid(agent)}) at "
+                f"{scheme}://{host}:{port}: {heard}"
+            )
+        return self._finish(
+            Trigger.FAILED,
+            EXIT_LOST,
+            f"no answer within {self.config.discovery_timeout:g} s "
+            "from " + "; ".join(parts) + "; nothing was armed or moved",
+        )
 
     def _step_prepare(self, now: float, views: Mapping[int, VehicleView]) -> list[Action]:
         cfg = self.config
@@ -333,16 +391,21 @@ class Coordinator:
             view = views.get(v.agent, VehicleView())
             if not self._fresh(view, now):
                 if now - (self.started_at or now) > cfg.prepare_timeout:
-                    return self._end(now, Trigger.FAILED, EXIT_LOST,
-                                     f"agent {v.agent}: telemetry lost while preparing")
+                    return self._end(
+                        now,
+                        Trigger.FAILED,
+                        EXIT_LOST,
+                        f"agent {v.agent}: telemetry lost while preparing",
+                    )
                 continue
             # Position setpoints at the start point, every tick, from the first tick on.
             actions.append(SendPosition(v.agent, v.start))
             if v.stream_since is None:
                 v.stream_since = now
             if not view.armed:
-                if (v.arm_sent_at is None or now - v.arm_sent_at >= cfg.arm_retry) \
-                        and v.arm_attempts < cfg.max_attempts:
+                if (
+                    v.arm_sent_at is None or now - v.arm_sent_at >= cfg.arm_retry
+                ) and v.arm_attempts < cfg.max_attempts:
                     v.arm_sent_at = now
                     v.arm_attempts += 1
                     if v.agent in self.owned:  # another coordinator arms its own (and says so)
@@ -354,15 +417,20 @@ class Coordinator:
                     self.note(f"agent {v.agent}: OFFBOARD")
                 v.offboard_seen = True
             elif now - v.stream_since >= cfg.stream_before_offboard - 1e-9:
-                if (v.offboard_sent_at is None or now - v.offboard_sent_at >= cfg.offboard_retry) \
-                        and v.offboard_attempts < cfg.max_attempts:
+                if (
+                    v.offboard_sent_at is None or now - v.offboard_sent_at >= cfg.offboard_retry
+                ) and v.offboard_attempts < cfg.max_attempts:
                     v.offboard_sent_at = now
                     v.offboard_attempts += 1
                     if v.agent in self.owned:
-                        self.note(f"agent {v.agent}: requesting OFFBOARD after "
-                                  f"{now - v.stream_since:.2f} s of setpoints")
+                        self.note(
+                            f"agent {v.agent}: requesting OFFBOARD after "
+                            f"{now - v.stream_since:.2f} s of setpoints"
+                        )
                     actions.append(RequestOffboard(v.agent))
-            arrived = float(np.linalg.norm(np.asarray(view.position) - v.start)) <= cfg.climb_tolerance
+            arrived = (
+                float(np.linalg.norm(np.asarray(view.position) - v.start)) <= cfg.climb_tolerance
+            )
             if v.offboard_seen and view.mode == "OFFBOARD" and arrived and not v.ready:
                 v.ready = True
                 self.note(f"agent {v.agent}: at its start point")
@@ -375,11 +443,18 @@ class Coordinator:
             return self._step_forming(now)
         if now - (self.started_at or now) > cfg.prepare_timeout:
             late = [str(v.agent) for v in self.vehicles if not v.ready]
-            return self._end(now, Trigger.FAILED, EXIT_LOST, f"agent(s) {', '.join(late)} not armed, in "
-                             f"OFFBOARD and at their start point within {cfg.prepare_timeout:g} s")
+            return self._end(
+                now,
+                Trigger.FAILED,
+                EXIT_LOST,
+                f"agent(s) {', '.join(late)} not armed, in "
+                f"OFFBOARD and at their start point within {cfg.prepare_timeout:g} s",
+            )
         return actions
 
-    def _problems(self, now: float, fleet: FleetViews, command_stamp: np.ndarray) -> list[tuple[int, str]]:
+    def _problems(
+        self, now: float, fleet: FleetViews, command_stamp: np.ndarray
+    ) -> list[tuple[int, str]]:
         """``command_stamp`` ``(N_f,)``: the stamp of each follower's latest command (-inf: none;
         NaN: another coordinator's follower, watched by that coordinator)."""
         timeout = self.mission.control.link_timeout
@@ -426,7 +501,9 @@ class Coordinator:
         t = self.mission_time(now)
         fleet, p = measured.views, measured.positions.p
         u, command_stamp = self._commands()
-        problems = self._problems(now, fleet, command_stamp) + self.safety.problems(p, fleet.link_quality)
+        problems = self._problems(now, fleet, command_stamp) + self.safety.problems(
+            p, fleet.link_quality
+        )
         actions: list[Action] = []
         if problems:
             self.pause_reason = "; ".join(f"agent {a}: {why}" for a, why in problems)
@@ -435,22 +512,35 @@ class Coordinator:
                 self.pause_culprits = tuple(a for a, _ in problems)
                 self.note(f"fleet holds: {self.pause_reason}")
                 self._go(Trigger.PROBLEM, now)
-                for v in self.vehicles[geo.n_leaders:]:
+                for v in self.vehicles[geo.n_leaders :]:
                     v.hold_point = self._last_or_start(v)
                 self._fence_hold_points()
             assert self.paused_since is not None
             if now - self.paused_since > ctl.grace:
-                return self._end(now, Trigger.FAILED, EXIT_LOST, f"{self.pause_reason} (not back within "
-                                 f"the {ctl.grace:g} s grace period)")
+                return self._end(
+                    now,
+                    Trigger.FAILED,
+                    EXIT_LOST,
+                    f"{self.pause_reason} (not back within the {ctl.grace:g} s grace period)",
+                )
             # A vehicle back from a lost link may have failed over to Hold: re-enter OFFBOARD.
             for a, why in problems:
-                if why.startswith("left OFFBOARD") and a in self.pause_culprits and self._fresh(fleet[a], now):
+                if (
+                    why.startswith("left OFFBOARD")
+                    and a in self.pause_culprits
+                    and self._fresh(fleet[a], now)
+                ):
                     v = self.by_id[a]
-                    if v.offboard_sent_at is None or now - v.offboard_sent_at >= self.config.offboard_retry:
+                    if (
+                        v.offboard_sent_at is None
+                        or now - v.offboard_sent_at >= self.config.offboard_retry
+                    ):
                         v.offboard_sent_at = now
                         actions.append(RequestOffboard(a))
         elif self.phase is Phase.PAUSED:
-            self.note(f"resumed after {now - (self.paused_since or now):.2f} s ({self.pause_reason})")
+            self.note(
+                f"resumed after {now - (self.paused_since or now):.2f} s ({self.pause_reason})"
+            )
             self._go(Trigger.CLEARED, now)
             self.paused_since, self.pause_culprits = None, ()
             for v in self.vehicles:
@@ -474,13 +564,15 @@ class Coordinator:
             self.integral.reset()  # holding: nothing accumulates across a pause
         # A 2-D formation flies level: vz = 0 (the position loop keeps the altitude).
         flown = np.zeros((geo.n_followers, 3))
-        flown[:, :geo.d] = sent
+        flown[:, : geo.d] = sent
         paused = self.phase is Phase.PAUSED
-        for v in self.vehicles[:geo.n_leaders]:
+        for v in self.vehicles[: geo.n_leaders]:
             actions.append(SendPosition(v.agent, v.target))
         if paused:
-            for v in self.vehicles[geo.n_leaders:]:
-                actions.append(SendPosition(v.agent, v.hold_point if v.hold_point is not None else v.start))
+            for v in self.vehicles[geo.n_leaders :]:
+                actions.append(
+                    SendPosition(v.agent, v.hold_point if v.hold_point is not None else v.start)
+                )
         elif self._own_follower_agents:
             actions.append(SendVelocities(self._own_follower_agents, flown[self._own_followers]))
         self.points.record(now, None if paused else flown)
@@ -490,37 +582,52 @@ class Coordinator:
     def _fence_velocities(self, sent: np.ndarray) -> np.ndarray:
         """Followers' velocities ``(N_f, d)`` clipped so that each stays inside the geofence."""
         geo = self.geometry
-        followers = self.vehicles[geo.n_leaders:]
+        followers = self.vehicles[geo.n_leaders :]
         u = np.zeros((len(followers), 3))
-        u[:, :geo.d] = sent
-        u, notes = self.safety.fence_velocities([v.agent for v in followers],
-                                                self._last_position[geo.n_leaders:].copy(), u)
+        u[:, : geo.d] = sent
+        u, notes = self.safety.fence_velocities(
+            [v.agent for v in followers], self._last_position[geo.n_leaders :].copy(), u
+        )
         for text in notes:
             self.note(text)
-        return u[:, :geo.d]
+        return u[:, : geo.d]
 
     def _fence_hold_points(self) -> None:
         """Hold points (where a paused follower stops) moved inside the geofence."""
-        followers = [v for v in self.vehicles[self.geometry.n_leaders:] if v.hold_point is not None]
+        followers = [
+            v for v in self.vehicles[self.geometry.n_leaders :] if v.hold_point is not None
+        ]
         if not followers or not self.safety.fence.active:
             return
-        q, notes = self.safety.fence_points([v.agent for v in followers],
-                                            np.array([v.hold_point for v in followers]))
+        q, notes = self.safety.fence_points(
+            [v.agent for v in followers], np.array([v.hold_point for v in followers])
+        )
         for v, row in zip(followers, q, strict=True):
             v.hold_point = row
         for text in notes:
             self.note(text)
 
-    def _record(self, now: float, t: float, measured: _Measured, sent: np.ndarray,
-                command_age: np.ndarray) -> None:
+    def _record(
+        self, now: float, t: float, measured: _Measured, sent: np.ndarray, command_age: np.ndarray
+    ) -> None:
         self.stats.settle()
         geo = self.geometry
         p = measured.positions.p
         xi_norm, xi = formation.formation_error(p, geo.p_star, geo.n_leaders)
         xi_norm_f = float(xi_norm)
         self.stats.add(t, xi_norm_f, xi, p, sent)
-        self.last_report = TickReport(now, t, self.phase, p, measured.positions.age, measured.beta, sent, xi,
-                                      xi_norm_f, command_age)
+        self.last_report = TickReport(
+            now,
+            t,
+            self.phase,
+            p,
+            measured.positions.age,
+            measured.beta,
+            sent,
+            xi,
+            xi_norm_f,
+            command_age,
+        )
         if math.isfinite(xi_norm_f) and xi_norm_f < self.mission.control.tolerance:
             if self.below_since is None:
                 self.below_since = t
@@ -537,10 +644,17 @@ class Coordinator:
         ctl = self.mission.control
         if self.until is not None and t >= self.until - 1e-9:
             return self._end(now, Trigger.COMPLETED, EXIT_DONE, f"--until {self.until:g} s reached")
-        if (ctl.settle_time is not None and self.below_since is not None
-                and t - self.below_since >= ctl.settle_time):
-            return self._end(now, Trigger.COMPLETED, EXIT_DONE, f"formation held below {ctl.tolerance:g} m "
-                             f"for {ctl.settle_time:g} s")
+        if (
+            ctl.settle_time is not None
+            and self.below_since is not None
+            and t - self.below_since >= ctl.settle_time
+        ):
+            return self._end(
+                now,
+                Trigger.COMPLETED,
+                EXIT_DONE,
+                f"formation held below {ctl.tolerance:g} m for {ctl.settle_time:g} s",
+            )
         return []
 
     def _step_ending(self, now: float, views: Mapping[int, VehicleView]) -> list[Action]:
@@ -548,7 +662,9 @@ class Coordinator:
         waiting = []
         for v in self.vehicles:
             w = views.get(v.agent, VehicleView())
-            actions.append(SendPosition(v.agent, v.hold_point if v.hold_point is not None else v.start))
+            actions.append(
+                SendPosition(v.agent, v.hold_point if v.hold_point is not None else v.start)
+            )
             if self._fresh(w, now) and w.mode != "HOLD":
                 waiting.append(v.agent)
         assert self.ending_since is not None
@@ -561,16 +677,25 @@ class Coordinator:
                     actions.append(RequestHold(a))
             return actions
         if waiting:
-            self.note(f"agent(s) {', '.join(map(str, waiting))} did not report Hold within "
-                      f"{self.config.hold_timeout:g} s")
+            self.note(
+                f"agent(s) {', '.join(map(str, waiting))} did not report Hold within "
+                f"{self.config.hold_timeout:g} s"
+            )
         if self.stale_commands:
-            self.note(f"{self.stale_commands} follower command(s) were too old to fly "
-                      f"(> {self.command_max_age * 1e3:.0f} ms): zero velocity sent instead")
+            self.note(
+                f"{self.stale_commands} follower command(s) were too old to fly "
+                f"(> {self.command_max_age * 1e3:.0f} ms): zero velocity sent instead"
+            )
         code, reason = self.exit_code or 0, self.reason
         return actions + self._finish(Trigger.HELD, code, reason)
 
     # ------------------------------------------------------------------ results
 
     def summary(self) -> Summary:
-        return self.stats.summary(self.mission.name, self.law_name, self.mission.control.tolerance,
-                                  self.exit_code if self.exit_code is not None else 0, self.reason)
+        return self.stats.summary(
+            self.mission.name,
+            self.law_name,
+            self.mission.control.tolerance,
+            self.exit_code if self.exit_code is not None else 0,
+            self.reason,
+        )

@@ -12,8 +12,16 @@ from __future__ import annotations
 import enum
 from typing import Final
 
-__all__ = ["DIAGRAM_BEGIN", "DIAGRAM_END", "TRANSITIONS", "Phase", "Trigger", "TransitionError",
-           "mermaid", "next_phase"]
+__all__ = [
+    "DIAGRAM_BEGIN",
+    "DIAGRAM_END",
+    "TRANSITIONS",
+    "Phase",
+    "TransitionError",
+    "Trigger",
+    "mermaid",
+    "next_phase",
+]
 
 
 class Phase(enum.Enum):

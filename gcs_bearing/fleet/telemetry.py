@@ -32,8 +32,20 @@ _ROW = struct.Struct("<8d")
 class TelemetryTable:
     """The latest of each vehicle's position, velocity, link state and status, one row each."""
 
-    __slots__ = ("_buffer", "agents", "armed", "connected", "disarmed", "index", "landed", "mode", "offboard",
-                 "quality", "round_trip", "state")
+    __slots__ = (
+        "_buffer",
+        "agents",
+        "armed",
+        "connected",
+        "disarmed",
+        "index",
+        "landed",
+        "mode",
+        "offboard",
+        "quality",
+        "round_trip",
+        "state",
+    )
 
     def __init__(self, agents: Sequence[int]) -> None:
         self.agents = tuple(int(a) for a in agents)

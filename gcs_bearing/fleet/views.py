@@ -35,8 +35,12 @@ class VehicleView:
     armed: bool | None = None
     landed: bool | None = None
     velocity: np.ndarray | None = None  # (3,) ENU m/s, with the position
-    link_quality: float | None = None  # fraction of the position stream arriving (safety.TelemetryQuality)
-    round_trip: float | None = None  # the link's TIMESYNC round trip, s (link.VehicleLink.round_trip)
+    link_quality: float | None = (
+        None  # fraction of the position stream arriving (safety.TelemetryQuality)
+    )
+    round_trip: float | None = (
+        None  # the link's TIMESYNC round trip, s (link.VehicleLink.round_trip)
+    )
 
 
 class FleetViews(Mapping[int, VehicleView]):
@@ -48,14 +52,40 @@ class FleetViews(Mapping[int, VehicleView]):
     ``link_quality``, ``round_trip``) or None (``mode``, ``armed``, ``landed``).
     """
 
-    __slots__ = ("agents", "connected", "position", "velocity", "received_at", "mode", "armed", "landed",
-                 "link_quality", "round_trip", "_index", "_built", "_offboard", "_disarmed")
+    __slots__ = (
+        "_built",
+        "_disarmed",
+        "_index",
+        "_offboard",
+        "agents",
+        "armed",
+        "connected",
+        "landed",
+        "link_quality",
+        "mode",
+        "position",
+        "received_at",
+        "round_trip",
+        "velocity",
+    )
 
-    def __init__(self, agents: Sequence[int], *, connected: np.ndarray, position: np.ndarray,
-                 velocity: np.ndarray, received_at: np.ndarray, mode: Sequence[str | None],
-                 armed: Sequence[bool | None], landed: Sequence[bool | None], link_quality: np.ndarray,
-                 round_trip: np.ndarray, index: Mapping[int, int] | None = None,
-                 offboard: np.ndarray | None = None, disarmed: np.ndarray | None = None) -> None:
+    def __init__(
+        self,
+        agents: Sequence[int],
+        *,
+        connected: np.ndarray,
+        position: np.ndarray,
+        velocity: np.ndarray,
+        received_at: np.ndarray,
+        mode: Sequence[str | None],
+        armed: Sequence[bool | None],
+        landed: Sequence[bool | None],
+        link_quality: np.ndarray,
+        round_trip: np.ndarray,
+        index: Mapping[int, int] | None = None,
+        offboard: np.ndarray | None = None,
+        disarmed: np.ndarray | None = None,
+    ) -> None:
         """``index``: ``{agent: row}`` of ``agents`` when the caller keeps one (it is only read);
         ``offboard``/``disarmed``: :attr:`offboard` and :attr:`disarmed` when the caller has them."""
         self.agents = tuple(agents)
@@ -102,22 +132,35 @@ class FleetViews(Mapping[int, VehicleView]):
             return math.nan if x is None else x
 
         n = len(rows)
-        return cls(agents, connected=np.array([w.connected for w in rows], dtype=bool),
-                   position=np.array([vec(w.position) for w in rows], dtype=float).reshape(n, 3),
-                   velocity=np.array([vec(w.velocity) for w in rows], dtype=float).reshape(n, 3),
-                   received_at=np.array([num(w.received_at) for w in rows], dtype=float),
-                   mode=[w.mode for w in rows], armed=[w.armed for w in rows], landed=[w.landed for w in rows],
-                   link_quality=np.array([num(w.link_quality) for w in rows], dtype=float),
-                   round_trip=np.array([num(w.round_trip) for w in rows], dtype=float))
+        return cls(
+            agents,
+            connected=np.array([w.connected for w in rows], dtype=bool),
+            position=np.array([vec(w.position) for w in rows], dtype=float).reshape(n, 3),
+            velocity=np.array([vec(w.velocity) for w in rows], dtype=float).reshape(n, 3),
+            received_at=np.array([num(w.received_at) for w in rows], dtype=float),
+            mode=[w.mode for w in rows],
+            armed=[w.armed for w in rows],
+            landed=[w.landed for w in rows],
+            link_quality=np.array([num(w.link_quality) for w in rows], dtype=float),
+            round_trip=np.array([num(w.round_trip) for w in rows], dtype=float),
+        )
 
     @classmethod
     def unknown(cls, agents: Sequence[int]) -> FleetViews:
         """Nothing known of any of ``agents`` yet (every row as ``VehicleView()``)."""
         n = len(agents)
-        return cls(agents, connected=np.zeros(n, dtype=bool), position=np.full((n, 3), np.nan),
-                   velocity=np.full((n, 3), np.nan), received_at=np.full(n, np.nan), mode=[None] * n,
-                   armed=[None] * n, landed=[None] * n, link_quality=np.full(n, np.nan),
-                   round_trip=np.full(n, np.nan))
+        return cls(
+            agents,
+            connected=np.zeros(n, dtype=bool),
+            position=np.full((n, 3), np.nan),
+            velocity=np.full((n, 3), np.nan),
+            received_at=np.full(n, np.nan),
+            mode=[None] * n,
+            armed=[None] * n,
+            landed=[None] * n,
+            link_quality=np.full(n, np.nan),
+            round_trip=np.full(n, np.nan),
+        )
 
     def __getitem__(self, agent: int) -> VehicleView:
         view = self._built.get(agent)
@@ -130,7 +173,9 @@ class FleetViews(Mapping[int, VehicleView]):
                 connected=bool(self.connected[k]),
                 position=pos if has_pos else None,
                 received_at=float(self.received_at[k]) if has_pos else None,
-                mode=self.mode[k], armed=self.armed[k], landed=self.landed[k],
+                mode=self.mode[k],
+                armed=self.armed[k],
+                landed=self.landed[k],
                 velocity=vel if has_pos and np.isfinite(vel).all() else None,
                 link_quality=None if math.isnan(q) else q,
                 round_trip=None if math.isnan(rt) else rt,

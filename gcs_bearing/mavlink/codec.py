@@ -139,10 +139,9 @@ def split_frames(data: bytes) -> list[tuple[int, int, int]] | None:
     return out if out else None
 
 
-
-
 _CRC_EXTRAS: Final[dict[int, int]] = {
-    int(msgid): int(cls.crc_extra) for msgid, cls in mavlink2.mavlink_map.items()}
+    int(msgid): int(cls.crc_extra) for msgid, cls in mavlink2.mavlink_map.items()
+}
 
 #: ``crc_extra(msgid)``: the dialect's ``crc_extra`` of message ``msgid``, None for an id
 #: outside the dialect (a dict lookup: it runs for every frame a link only CRC-checks).
@@ -159,9 +158,9 @@ def check_frame(data: bytes, start: int, stop: int, extra: int) -> tuple[int, in
     got = data[end - 2] | (data[end - 1] << 8)
     crc = _mcrf4xx
     if crc is not None:
-        if got != crc(_EXTRA_BYTE[extra], crc(data[start + 1:end - 2], 0xFFFF)):
+        if got != crc(_EXTRA_BYTE[extra], crc(data[start + 1 : end - 2], 0xFFFF)):
             return None
-    elif got != _crc(data[start + 1:end - 2], extra):  # pragma: no cover - without fastcrc
+    elif got != _crc(data[start + 1 : end - 2], extra):  # pragma: no cover - without fastcrc
         return None
     if v2:
         return data[start + 5], data[start + 6], data[start + 4]
@@ -199,8 +198,20 @@ class FastPacker:
         while n > 1 and payload[n - 1] == 0:  # MAVLink 2 drops trailing zeros (one byte stays)
             n -= 1
         msg_id = self.msg_id
-        body = _HEAD.pack(_V2, n, 0, 0, mav.seq, mav.srcSystem, mav.srcComponent,
-                          msg_id & 0xFFFF, msg_id >> 16) + payload[:n]
+        body = (
+            _HEAD.pack(
+                _V2,
+                n,
+                0,
+                0,
+                mav.seq,
+                mav.srcSystem,
+                mav.srcComponent,
+                msg_id & 0xFFFF,
+                msg_id >> 16,
+            )
+            + payload[:n]
+        )
         if _mcrf4xx is not None:
             crc = _mcrf4xx(body[1:] + self._crc_extra, 0xFFFF)
         else:  # pragma: no cover - without fastcrc
@@ -219,26 +230,44 @@ class SetpointFrames:
 
     __slots__ = ("_extra", "_msgid", "_src", "_target")
 
-    def __init__(self, src_system: int, src_component: int, target_system: int,
-                 target_component: int, coordinate_frame: int) -> None:
+    def __init__(
+        self,
+        src_system: int,
+        src_component: int,
+        target_system: int,
+        target_component: int,
+        coordinate_frame: int,
+    ) -> None:
         self._src = (int(src_system), int(src_component))
         self._target = (int(target_system), int(target_component), int(coordinate_frame))
         self._extra = int(_SP.crc_extra)
         self._msgid = int(_SP.id)
 
-    def pack(self, seq: int, time_boot_ms: int, type_mask: int, x: float, y: float, z: float,
-             vx: float, vy: float, vz: float) -> bytes:
+    def pack(
+        self,
+        seq: int,
+        time_boot_ms: int,
+        type_mask: int,
+        x: float,
+        y: float,
+        z: float,
+        vx: float,
+        vy: float,
+        vz: float,
+    ) -> bytes:
         ts, tc, frame = self._target
-        body = _SP_BODY.pack(time_boot_ms, x, y, z, vx, vy, vz, 0.0, 0.0, 0.0, 0.0, 0.0,
-                             type_mask, ts, tc, frame)
+        body = _SP_BODY.pack(
+            time_boot_ms, x, y, z, vx, vy, vz, 0.0, 0.0, 0.0, 0.0, 0.0, type_mask, ts, tc, frame
+        )
         # MAVLink 2 drops trailing zero bytes of the payload (at least one byte stays).
         end = len(body)
         while end > 1 and body[end - 1] == 0:
             end -= 1
         body = body[:end]
         msgid = self._msgid
-        head = _HEAD.pack(_V2, end, 0, 0, seq, self._src[0], self._src[1], msgid & 0xFFFF,
-                          msgid >> 16)
+        head = _HEAD.pack(
+            _V2, end, 0, 0, seq, self._src[0], self._src[1], msgid & 0xFFFF, msgid >> 16
+        )
         frame_bytes = head + body
         return bytes(frame_bytes + _CRC.pack(_crc(frame_bytes[1:], self._extra)))
 
@@ -253,12 +282,27 @@ class SetpointBatch:
     byte to ``frames[k].pack(...)``.
     """
 
-    _LAYOUT = np.dtype([("magic", "u1"), ("len", "u1"), ("incompat", "u1"), ("compat", "u1"),
-                        ("seq", "u1"), ("sysid", "u1"), ("compid", "u1"), ("msgid", "u1", (3,)),
-                        ("time_boot_ms", "<u4"), ("position", "<f4", (3,)),
-                        ("velocity", "<f4", (3,)), ("rest", "<f4", (5,)), ("type_mask", "<u2"),
-                        ("target_system", "u1"), ("target_component", "u1"),
-                        ("coordinate_frame", "u1"), ("crc", "<u2")])
+    _LAYOUT = np.dtype(
+        [
+            ("magic", "u1"),
+            ("len", "u1"),
+            ("incompat", "u1"),
+            ("compat", "u1"),
+            ("seq", "u1"),
+            ("sysid", "u1"),
+            ("compid", "u1"),
+            ("msgid", "u1", (3,)),
+            ("time_boot_ms", "<u4"),
+            ("position", "<f4", (3,)),
+            ("velocity", "<f4", (3,)),
+            ("rest", "<f4", (5,)),
+            ("type_mask", "<u2"),
+            ("target_system", "u1"),
+            ("target_component", "u1"),
+            ("coordinate_frame", "u1"),
+            ("crc", "<u2"),
+        ]
+    )
 
     def __init__(self, frames: Sequence[SetpointFrames]) -> None:
         self.frames = list(frames)
@@ -280,8 +324,15 @@ class SetpointBatch:
         self._extra = int(_SP.crc_extra)
         assert self._LAYOUT.itemsize == _HEAD.size + _SP_BODY.size + _CRC.size
 
-    def pack(self, rows: NDArray[np.intp], seq: NDArray[Any], time_boot_ms: NDArray[Any],
-             type_mask: int, position: NDArray[Any], velocity: NDArray[Any]) -> list[bytes]:
+    def pack(
+        self,
+        rows: NDArray[np.intp],
+        seq: NDArray[Any],
+        time_boot_ms: NDArray[Any],
+        type_mask: int,
+        position: NDArray[Any],
+        velocity: NDArray[Any],
+    ) -> list[bytes]:
         """Frames for vehicles ``rows`` ``(n,)``, with their ``seq`` and ``time_boot_ms``
         ``(n,)`` and ``position``/``velocity`` ``(n, 3)`` (float32 on the wire, as pymavlink
         packs them)."""
@@ -298,25 +349,27 @@ class SetpointBatch:
         # put in the (little-endian) CRC field's first byte, that is one contiguous run.
         out["crc"] = self._extra
         data = out.tobytes()
-        out["crc"] = [crc(data[i + 1:i + size - 1], 0xFFFF) for i in range(0, len(data), size)]
+        out["crc"] = [crc(data[i + 1 : i + size - 1], 0xFFFF) for i in range(0, len(data), size)]
         data = out.tobytes()
-        frames = [data[i:i + size] for i in range(0, len(data), size)]
+        frames = [data[i : i + size] for i in range(0, len(data), size)]
         if self._all_untrimmed:
             return frames
         untrimmed = self._untrimmed[rows]
         if not untrimmed.all():
             for k in np.flatnonzero(~untrimmed).tolist():
                 p, v = position[k].tolist(), velocity[k].tolist()
-                frames[k] = self.frames[int(rows[k])].pack(int(seq[k]), int(time_boot_ms[k]),
-                                                           type_mask, *p, *v)
+                frames[k] = self.frames[int(rows[k])].pack(
+                    int(seq[k]), int(time_boot_ms[k]), type_mask, *p, *v
+                )
         return frames
 
 
 # --------------------------------------------------------------------------- decoding
 
 
-def decode_local_position(frame: bytes | bytearray | memoryview
-                          ) -> tuple[int, int, int, LocalPositionFields] | None:
+def decode_local_position(
+    frame: bytes | bytearray | memoryview,
+) -> tuple[int, int, int, LocalPositionFields] | None:
     """``(sysid, compid, seq, (time_boot_ms, x, y, z, vx, vy, vz))`` of one unsigned MAVLink 2
     LOCAL_POSITION_NED frame, or None when it is anything else or its CRC is wrong
     (the caller then hands it to pymavlink, which counts the reason)."""
@@ -324,8 +377,11 @@ def decode_local_position(frame: bytes | bytearray | memoryview
     if n < 12 or frame[0] != _V2 or frame[2] != 0:  # incompat flags: signed frames are not ours
         return None
     length = frame[1]
-    if (n != 12 + length or length > _LPN_BODY.size
-            or (frame[7] | (frame[8] << 8) | (frame[9] << 16)) != _LPN.id):
+    if (
+        n != 12 + length
+        or length > _LPN_BODY.size
+        or (frame[7] | (frame[8] << 8) | (frame[9] << 16)) != _LPN.id
+    ):
         return None
     stop = 10 + length
     got = frame[stop] | (frame[stop + 1] << 8)
@@ -353,10 +409,9 @@ def decode_setpoint(data: bytes) -> SetpointFields | None:
     n = data[1]
     if len(data) != 12 + n or n > _SP_BODY.size or data[7:10] != _SP_MSGID:
         return None
-    if _mcrf4xx(data[1:10 + n] + _SP_CRC_EXTRA, 0xFFFF) != data[10 + n] | (data[11 + n] << 8):
+    if _mcrf4xx(data[1 : 10 + n] + _SP_CRC_EXTRA, 0xFFFF) != data[10 + n] | (data[11 + n] << 8):
         return None
-    payload = data[10:10 + n]
+    payload = data[10 : 10 + n]
     if n < _SP_BODY.size:
         payload += bytes(_SP_BODY.size - n)
     return _make_setpoint(_SP_BODY.unpack(payload))
-

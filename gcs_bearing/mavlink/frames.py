@@ -21,8 +21,15 @@ from typing import Final
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-__all__ = ["AXIS_MAP", "AXIS_SIGN", "FrameError", "enu_to_ned", "enu_to_ned_tuple", "ned_to_enu",
-           "ned_to_enu_tuple"]
+__all__ = [
+    "AXIS_MAP",
+    "AXIS_SIGN",
+    "FrameError",
+    "enu_to_ned",
+    "enu_to_ned_tuple",
+    "ned_to_enu",
+    "ned_to_enu_tuple",
+]
 
 #: Axis k of one frame is axis ``AXIS_MAP[k]`` of the other: NED x (north) is ENU y, NED y
 #: (east) is ENU x, z is z. The map is its own inverse, so it reads both ways.

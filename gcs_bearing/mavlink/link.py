@@ -159,15 +159,22 @@ class LinkCounters:
     unknown_packets: int = 0  # valid framing but a message id outside the dialect
     unsigned_packets: int = 0  # signing on: a frame without a signature, dropped
     bad_signatures: int = 0  # signing on: wrong key, replayed or stale timestamp, dropped
-    invalid_values: int = 0  # genuine frames with values no vehicle means (NaN/inf position), dropped
+    invalid_values: int = (
+        0  # genuine frames with values no vehicle means (NaN/inf position), dropped
+    )
     setpoints_sent: int = 0
     commands_sent: int = 0  # COMMAND_LONG datagrams, retries included
 
     @property
     def refused(self) -> int:
         """Frames that changed nothing because they were not valid MAVLink from a key holder."""
-        return (self.bad_packets + self.unknown_packets + self.unsigned_packets + self.bad_signatures
-                + self.invalid_values)
+        return (
+            self.bad_packets
+            + self.unknown_packets
+            + self.unsigned_packets
+            + self.bad_signatures
+            + self.invalid_values
+        )
 
 
 class NonFiniteSetpoint(ValueError):
@@ -188,8 +195,11 @@ _MSG_IDS = {cls.msgname: msgid for msgid, cls in mavlink2.mavlink_map.items()}
 _LPN_ID = mavlink2.MAVLINK_MSG_ID_LOCAL_POSITION_NED
 #: PX4 streams at 10 Hz that the coordinator never reads (its handlers: HEARTBEAT,
 #: LOCAL_POSITION_NED, COMMAND_ACK, EXTENDED_SYS_STATE, STATUSTEXT); pass as ``quiet_streams``.
-UNREAD_STREAMS: Final = (mavlink2.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, mavlink2.MAVLINK_MSG_ID_ATTITUDE,
-                         mavlink2.MAVLINK_MSG_ID_ATTITUDE_QUATERNION)
+UNREAD_STREAMS: Final = (
+    mavlink2.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
+    mavlink2.MAVLINK_MSG_ID_ATTITUDE,
+    mavlink2.MAVLINK_MSG_ID_ATTITUDE_QUATERNION,
+)
 _F32_MAX: Final = float(np.finfo(np.float32).max)
 
 
@@ -295,21 +305,30 @@ class VehicleLink:
         for name, value in (("gcs_compid", gcs_compid), ("target_compid", target_compid)):
             if not 0 <= value <= 255:
                 raise LinkConfigError(f"vehicle {agent_id}: {name} {value} is outside 0..255")
-        for name, fvalue in (("link_timeout", link_timeout), ("position_rate_hz", position_rate_hz),
-                             ("heartbeat_period", heartbeat_period), ("command_timeout", command_timeout),
-                             ("timesync_period", timesync_period)):
+        for name, fvalue in (
+            ("link_timeout", link_timeout),
+            ("position_rate_hz", position_rate_hz),
+            ("heartbeat_period", heartbeat_period),
+            ("command_timeout", command_timeout),
+            ("timesync_period", timesync_period),
+        ):
             if not (math.isfinite(fvalue) and fvalue > 0):
-                raise LinkConfigError(f"vehicle {agent_id}: {name} must be a positive number, got {fvalue}")
+                raise LinkConfigError(
+                    f"vehicle {agent_id}: {name} must be a positive number, got {fvalue}"
+                )
         if command_attempts < 1:
             raise LinkConfigError(f"vehicle {agent_id}: command_attempts must be at least 1")
         if not 0.0 <= phase < 1.0:
             raise LinkConfigError(f"vehicle {agent_id}: phase must be in [0, 1), got {phase}")
         secret = signing_key.secret if isinstance(signing_key, SigningKey) else signing_key
         if secret is not None and len(secret) != 32:
-            raise LinkConfigError(f"vehicle {agent_id}: a MAVLink 2 signing key has 32 bytes, "
-                                  f"got {len(secret)}")
+            raise LinkConfigError(
+                f"vehicle {agent_id}: a MAVLink 2 signing key has 32 bytes, got {len(secret)}"
+            )
         if not 0 <= signing_link_id <= 255:
-            raise LinkConfigError(f"vehicle {agent_id}: signing_link_id {signing_link_id} is outside 0..255")
+            raise LinkConfigError(
+                f"vehicle {agent_id}: signing_link_id {signing_link_id} is outside 0..255"
+            )
 
         self.agent_id: Final = agent_id
         self.sysid: Final = sysid
@@ -341,7 +360,11 @@ class VehicleLink:
                 harden(mav, secret, link_id=signing_link_id, allow_unsigned=allow_unsigned)
                 # MAVLink 2 signing time: 10 µs units since 2015-01-01 (wall clock by definition),
                 # kept monotonic (and, with a store, across restarts) by the clock.
-                clock = signing_clock if signing_clock is not None else SignatureClock(None, wall_time=time.time())
+                clock = (
+                    signing_clock
+                    if signing_clock is not None
+                    else SignatureClock(None, wall_time=time.time())
+                )
                 clock.attach(mav)
             except SigningError as exc:
                 raise LinkConfigError(f"vehicle {agent_id}: {exc}") from None
@@ -388,20 +411,41 @@ class VehicleLink:
         self._skim_unhandled = signing_key is None
         # Prebuilt, reused message objects for the setpoint hot path.
         self._setpoint = mavlink2.MAVLink_set_position_target_local_ned_message(
-            0, sysid, target_compid, MAV_FRAME_LOCAL_NED, TYPE_MASK_VELOCITY,
-            0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+            0,
+            sysid,
+            target_compid,
+            MAV_FRAME_LOCAL_NED,
+            TYPE_MASK_VELOCITY,
+            0.0,
+            0.0,
+            0.0,
+            0.0,
+            0.0,
+            0.0,
+            0.0,
+            0.0,
+            0.0,
+            0.0,
+            0.0,
+        )
         # Unsigned: the two hot messages skip the generic codec (gcs_bearing.mavlink.codec, checked
         # byte for byte against pymavlink in tests/unit/test_codec.py); signed links use pymavlink.
         fast = self._skim_unhandled and not self.signed and fastpath.available()
-        self._fast_setpoint = (fastpath.SetpointFrames(gcs_sysid, gcs_compid, sysid, target_compid,
-                                                       MAV_FRAME_LOCAL_NED) if fast else None)
+        self._fast_setpoint = (
+            fastpath.SetpointFrames(
+                gcs_sysid, gcs_compid, sysid, target_compid, MAV_FRAME_LOCAL_NED
+            )
+            if fast
+            else None
+        )
         self._fast_position = fast
         self.quiet_streams: Final = tuple(int(m) for m in quiet_streams)
         # An owner that reads ``position`` each tick (the daemon) needs no event per sample.
         self.position_events = bool(position_events)
         self._quiet_queue: list[int] = []  # streams still to turn off, one request at a time
         self._heartbeat = mavlink2.MAVLink_heartbeat_message(
-            MAV_TYPE_GCS, MAV_AUTOPILOT_INVALID, 0, 0, MAV_STATE_ACTIVE, 3)
+            MAV_TYPE_GCS, MAV_AUTOPILOT_INVALID, 0, 0, MAV_STATE_ACTIVE, 3
+        )
         self._send(self._heartbeat)  # a GCS heartbeat from construction on
 
     # ------------------------------------------------------------------ state (and its table row)
@@ -453,7 +497,9 @@ class VehicleLink:
     def attach(self, table: TelemetryTable, row: int) -> None:
         """Keep row ``row`` of ``table`` equal to this link's state from now on (telemetry.py)."""
         if not 0 <= row < len(table):
-            raise IndexError(f"vehicle {self.agent_id}: row {row} is outside a table of {len(table)}")
+            raise IndexError(
+                f"vehicle {self.agent_id}: row {row} is outside a table of {len(table)}"
+            )
         self._table, self._row = table, int(row)
         self._row_write = table.row_writer(int(row))
         self._write_position()
@@ -487,8 +533,10 @@ class VehicleLink:
         table.quality[self._row] = math.nan if fraction is None else fraction
 
     def __repr__(self) -> str:
-        return (f"VehicleLink(agent_id={self.agent_id}, sysid={self.sysid}, connected={self.connected}, "
-                f"signed={self.signed})")
+        return (
+            f"VehicleLink(agent_id={self.agent_id}, sysid={self.sysid}, connected={self.connected}, "
+            f"signed={self.signed})"
+        )
 
     # ------------------------------------------------------------------ I/O side
 
@@ -532,7 +580,7 @@ class VehicleLink:
                 except mavlink2.MAVError as exc:  # CRC, signature, length: refused, counted
                     self._refuse(data[start:stop], exc.message)
                     continue
-                except Exception:  # noqa: BLE001 - a peer never makes the link raise
+                except Exception:
                     self.counters.bad_packets += 1
                     continue
                 self._accept(msg, now)
@@ -543,7 +591,7 @@ class VehicleLink:
         mav = self._mav
         try:
             msgs = mav.parse_buffer(data)
-        except Exception:  # noqa: BLE001 - robust_parsing should prevent it; a peer never raises here
+        except Exception:
             msgs = None
             self.counters.bad_packets += 1
         if mav.buf_index < len(mav.buf):
@@ -607,8 +655,9 @@ class VehicleLink:
         if handler is not None:
             handler(msg, now)
 
-    def _accept_position(self, fields: tuple[int, int, int, LocalPositionFields],
-                         now: float) -> None:
+    def _accept_position(
+        self, fields: tuple[int, int, int, LocalPositionFields], now: float
+    ) -> None:
         """:meth:`_accept` for a LOCAL_POSITION_NED the fast path decoded."""
         sysid, compid, seq, values = fields
         if sysid != self.sysid or compid != self.target_compid:
@@ -700,13 +749,16 @@ class VehicleLink:
         """
         self._clock(now)
         if len(params) > 7:
-            raise ValueError(f"vehicle {self.agent_id}: {command_name(command)} takes at most 7 params, "
-                             f"got {len(params)}")
+            raise ValueError(
+                f"vehicle {self.agent_id}: {command_name(command)} takes at most 7 params, "
+                f"got {len(params)}"
+            )
         values = tuple(float(p) for p in params) + (0.0,) * (7 - len(params))
         for k, p in enumerate(values):
             if math.isinf(p):  # NaN is MAVLink's "default/unchanged"; infinity means nothing
-                raise NonFiniteSetpoint(f"vehicle {self.agent_id}: {command_name(command)} "
-                                        f"param{k + 1} is {p}")
+                raise NonFiniteSetpoint(
+                    f"vehicle {self.agent_id}: {command_name(command)} param{k + 1} is {p}"
+                )
         pending = _Pending(command, values, attempts=0, deadline=now)
         self._pending[command] = pending
         self._transmit(pending, now)
@@ -716,13 +768,15 @@ class VehicleLink:
         return command in self._pending
 
     def arm(self, now: float) -> None:
-        self.send_command(mavlink2.MAV_CMD_COMPONENT_ARM_DISARM,
-                          self._autopilot.arm_command(True), now)
+        self.send_command(
+            mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, self._autopilot.arm_command(True), now
+        )
 
     def disarm(self, now: float, force: bool = False) -> None:
         """Disarm; ``force`` with the autopilot's magic (PX4: 21196), which lands no one."""
-        self.send_command(mavlink2.MAV_CMD_COMPONENT_ARM_DISARM,
-                          self._autopilot.arm_command(False, force), now)
+        self.send_command(
+            mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, self._autopilot.arm_command(False, force), now
+        )
 
     def set_mode_offboard(self, now: float) -> None:
         """DO_SET_MODE (129, 6, 0) on PX4, as MAVSDK's offboard start."""
@@ -740,7 +794,9 @@ class VehicleLink:
         name a place (0°, 0°), not "here".
         """
         nan = math.nan
-        self.send_command(mavlink2.MAV_CMD_NAV_TAKEOFF, (0.0, 0.0, 0.0, nan, nan, nan, altitude), now)
+        self.send_command(
+            mavlink2.MAV_CMD_NAV_TAKEOFF, (0.0, 0.0, 0.0, nan, nan, nan, altitude), now
+        )
 
     def land(self, now: float) -> None:
         """NAV_LAND where the vehicle is (yaw, latitude, longitude, altitude NaN)."""
@@ -756,8 +812,18 @@ class VehicleLink:
     def _transmit(self, pending: _Pending, now: float) -> None:
         p = pending.params
         msg = mavlink2.MAVLink_command_long_message(
-            self.sysid, self.target_compid, pending.command, pending.attempts & 0xFF,
-            p[0], p[1], p[2], p[3], p[4], p[5], p[6])
+            self.sysid,
+            self.target_compid,
+            pending.command,
+            pending.attempts & 0xFF,
+            p[0],
+            p[1],
+            p[2],
+            p[3],
+            p[4],
+            p[5],
+            p[6],
+        )
         self._send(msg)
         self.counters.commands_sent += 1
         pending.attempts += 1
@@ -768,8 +834,9 @@ class VehicleLink:
             self._transmit(pending, now)
             return
         del self._pending[pending.command]
-        self._fail(pending.command, RESULT_TIMEOUT,
-                   f"no COMMAND_ACK after {pending.attempts} attempt(s)")
+        self._fail(
+            pending.command, RESULT_TIMEOUT, f"no COMMAND_ACK after {pending.attempts} attempt(s)"
+        )
 
     def _fail(self, command: int, result: int, detail: str = "") -> None:
         cname = command_name(command)
@@ -812,14 +879,22 @@ class VehicleLink:
 
     def _finite3(self, v: Sequence[float], what: str) -> tuple[float, float, float]:
         if len(v) != 3:
-            raise ValueError(f"vehicle {self.agent_id}: a {what} setpoint has 3 NED components, got {len(v)}")
+            raise ValueError(
+                f"vehicle {self.agent_id}: a {what} setpoint has 3 NED components, got {len(v)}"
+            )
         a, b, c = float(v[0]), float(v[1]), float(v[2])
         if not (math.isfinite(a) and math.isfinite(b) and math.isfinite(c)):
-            raise NonFiniteSetpoint(f"vehicle {self.agent_id} (sysid {self.sysid}): refusing to send a "
-                                    f"non-finite {what} setpoint ({a}, {b}, {c}) NED")
-        if max(abs(a), abs(b), abs(c)) > _F32_MAX:  # MAVLink carries float32: it would arrive as inf
-            raise NonFiniteSetpoint(f"vehicle {self.agent_id} (sysid {self.sysid}): refusing to send a "
-                                    f"{what} setpoint ({a}, {b}, {c}) NED beyond float32's range")
+            raise NonFiniteSetpoint(
+                f"vehicle {self.agent_id} (sysid {self.sysid}): refusing to send a "
+                f"non-finite {what} setpoint ({a}, {b}, {c}) NED"
+            )
+        if (
+            max(abs(a), abs(b), abs(c)) > _F32_MAX
+        ):  # MAVLink carries float32: it would arrive as inf
+            raise NonFiniteSetpoint(
+                f"vehicle {self.agent_id} (sysid {self.sysid}): refusing to send a "
+                f"{what} setpoint ({a}, {b}, {c}) NED beyond float32's range"
+            )
         return a, b, c
 
     # ------------------------------------------------------------------ telemetry
@@ -841,17 +916,28 @@ class VehicleLink:
             self._request_position_stream(now)
             # Round trips from the first poll after connecting on (a phase later: see `phase`).
             self._timesync_due = now + self.timesync_period * self.phase
-        self._update_status(msg.custom_mode, bool(msg.base_mode & MAV_MODE_FLAG_SAFETY_ARMED),
-                            msg.system_status, self._landed_state)
+        self._update_status(
+            msg.custom_mode,
+            bool(msg.base_mode & MAV_MODE_FLAG_SAFETY_ARMED),
+            msg.system_status,
+            self._landed_state,
+        )
 
     def _handle_message_LOCAL_POSITION_NED(self, msg: Any, now: float) -> None:
         self._position(msg.time_boot_ms, msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz, now)
 
-    def _position(self, t_ms: int, x: float, y: float, z: float, vx: float, vy: float, vz: float,
-                  now: float) -> None:
+    def _position(
+        self, t_ms: int, x: float, y: float, z: float, vx: float, vy: float, vz: float, now: float
+    ) -> None:
         """A LOCAL_POSITION_NED from this vehicle (decoded by pymavlink or by the fast path)."""
-        if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(z)
-                and math.isfinite(vx) and math.isfinite(vy) and math.isfinite(vz)):
+        if not (
+            math.isfinite(x)
+            and math.isfinite(y)
+            and math.isfinite(z)
+            and math.isfinite(vx)
+            and math.isfinite(vy)
+            and math.isfinite(vz)
+        ):
             self.counters.invalid_values += 1  # a NaN must never become where a vehicle is
             if self._table is not None:
                 self._note_quality()
@@ -884,8 +970,10 @@ class VehicleLink:
             return  # duplicate ACK of a retried command, or not ours
         result = msg.result
         outcome = self._autopilot.ack_outcome(msg.command, result)
-        chained = (msg.command == mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL
-                   and outcome is not AckOutcome.IN_PROGRESS)
+        chained = (
+            msg.command == mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL
+            and outcome is not AckOutcome.IN_PROGRESS
+        )
         if outcome is AckOutcome.ACCEPTED:
             # PX4 acknowledges DO_SET_MODE twice (ACCEPTED, then the commander's result): the
             # second finds nothing pending. The HEARTBEAT's mode is the confirmation.
@@ -905,7 +993,9 @@ class VehicleLink:
         self._landed_state = msg.landed_state
         status = self.status
         if status is not None:
-            self._update_status(status.custom_mode, status.armed, status.system_status, msg.landed_state)
+            self._update_status(
+                status.custom_mode, status.armed, status.system_status, msg.landed_state
+            )
 
     def _handle_message_STATUSTEXT(self, msg: Any, now: float) -> None:
         text = msg.text if isinstance(msg.text, str) else bytes(msg.text).decode("utf-8", "replace")
@@ -961,8 +1051,11 @@ class VehicleLink:
         if self._table is not None:
             self._note_quality()
         interval_us = 1e6 / self.position_rate_hz
-        self.send_command(mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL,
-                          (float(MSG_ID_LOCAL_POSITION_NED), interval_us), now)
+        self.send_command(
+            mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL,
+            (float(MSG_ID_LOCAL_POSITION_NED), interval_us),
+            now,
+        )
 
     def _restore(self, now: float) -> None:
         self._lost = False
@@ -970,11 +1063,17 @@ class VehicleLink:
         self._events.append(LinkRestored())
         self._request_position_stream(now)  # the vehicle may have rebooted
 
-    def _update_status(self, custom_mode: int, armed: bool, system_status: int,
-                       landed_state: int | None) -> None:
+    def _update_status(
+        self, custom_mode: int, armed: bool, system_status: int, landed_state: int | None
+    ) -> None:
         old = self.status
-        if (old is not None and old.custom_mode == custom_mode and old.armed == armed
-                and old.system_status == system_status and old.landed_state == landed_state):
+        if (
+            old is not None
+            and old.custom_mode == custom_mode
+            and old.armed == armed
+            and old.system_status == system_status
+            and old.landed_state == landed_state
+        ):
             return
         mode = self._autopilot.decode_mode(custom_mode)
         new = VehicleStatus(custom_mode, mode, armed, system_status, landed_state)
@@ -1020,8 +1119,19 @@ class VehicleLink:
             self._send(msg)
             return
         seqs, at = self._seqs, self._seq_at
-        self._out.append(fast.pack(seqs[at], msg.time_boot_ms, msg.type_mask, msg.x, msg.y, msg.z,
-                                   msg.vx, msg.vy, msg.vz))
+        self._out.append(
+            fast.pack(
+                seqs[at],
+                msg.time_boot_ms,
+                msg.type_mask,
+                msg.x,
+                msg.y,
+                msg.z,
+                msg.vx,
+                msg.vy,
+                msg.vz,
+            )
+        )
         seqs[at] = (seqs[at] + 1) & 0xFF
         self.counters.sent += 1
 
@@ -1057,7 +1167,9 @@ class FleetSetpoints:
         frames = [f if f is not None else fastpath.SetpointFrames(0, 0, 0, 0, 0) for f in fast]
         self._batch = fastpath.SetpointBatch(frames) if self._fast.any() else None
         # Each link's time_boot_ms origin (its first `now`; it never moves): NaN until it is set.
-        self._epochs = np.array([math.nan if link._epoch is None else link._epoch for link in self.links])
+        self._epochs = np.array(
+            [math.nan if link._epoch is None else link._epoch for link in self.links]
+        )
         seqs = bytearray(len(self.links))
         for k, link in enumerate(self.links):
             seqs[k] = link._seqs[link._seq_at]
@@ -1067,7 +1179,9 @@ class FleetSetpoints:
         self._counters = [link.counters for link in self.links]
         self._unsettled: list[int] = []  # rows packed whose counters are not yet counted
 
-    def set_velocity_ned(self, rows: np.ndarray, v_ned: np.ndarray, now: float) -> list[NonFiniteSetpoint]:
+    def set_velocity_ned(
+        self, rows: np.ndarray, v_ned: np.ndarray, now: float
+    ) -> list[NonFiniteSetpoint]:
         """Queue ``v_ned[k]`` (m/s, NED, ``(n, 3)``) on ``links[rows[k]]``.
 
         A non-finite row queues nothing for its vehicle and comes back as a
@@ -1079,8 +1193,9 @@ class FleetSetpoints:
         self.settle()
         return refused
 
-    def pack_velocity_ned(self, rows: np.ndarray, v_ned: np.ndarray, now: float
-                          ) -> tuple[np.ndarray, list[bytes], list[NonFiniteSetpoint]]:
+    def pack_velocity_ned(
+        self, rows: np.ndarray, v_ned: np.ndarray, now: float
+    ) -> tuple[np.ndarray, list[bytes], list[NonFiniteSetpoint]]:
         """The frames of :meth:`set_velocity_ned`, not queued: ``(rows packed, frames,
         refusals)``. ``frames[k]`` is for ``links[packed[k]]``, whose sequence number it has
         already taken: send it before anything else that link queues. Signed links' frames
@@ -1113,8 +1228,9 @@ class FleetSetpoints:
         # link._boot_ms(now) for every row at once: same float ops, same truncation toward zero.
         boot = ((now - epochs) * 1000.0).astype(np.int64) & 0xFFFFFFFF
         seq = self._seq[rows]
-        frames = self._batch.pack(rows, seq, boot.astype(np.uint32), TYPE_MASK_VELOCITY,
-                                  np.zeros_like(v_ned), v_ned)
+        frames = self._batch.pack(
+            rows, seq, boot.astype(np.uint32), TYPE_MASK_VELOCITY, np.zeros_like(v_ned), v_ned
+        )
         self._seq[rows] = seq + 1  # uint8: wraps at 256, as each link's own does
         # A link's `_now` is left alone: only a signed link reads it, and one is never batched.
         self._unsettled = rows.tolist()

@@ -108,8 +108,10 @@ class SigningKey:
 
     def __post_init__(self) -> None:
         if len(self.secret) != _KEY_LEN:
-            raise SigningError(f"signing key from {self.source}: a MAVLink 2 key has {_KEY_LEN} bytes, "
-                               f"got {len(self.secret)}")
+            raise SigningError(
+                f"signing key from {self.source}: a MAVLink 2 key has {_KEY_LEN} bytes, "
+                f"got {len(self.secret)}"
+            )
 
     @property
     def fingerprint(self) -> str:
@@ -133,22 +135,27 @@ def parse_key(raw: bytes, where: str) -> bytes:
         text = text[2:]
     if text and _HEX.fullmatch(text):
         if len(text) != 2 * _KEY_LEN:
-            raise SigningError(f"{where}: a hex key needs {2 * _KEY_LEN} hex digits (32 bytes), "
-                               f"found {len(text)}")
+            raise SigningError(
+                f"{where}: a hex key needs {2 * _KEY_LEN} hex digits (32 bytes), found {len(text)}"
+            )
         secret = bytes.fromhex(text.decode("ascii"))
     elif len(raw) == _KEY_LEN:
         secret = bytes(raw)
     else:
-        raise SigningError(f"{where}: expected {2 * _KEY_LEN} hex digits or exactly {_KEY_LEN} raw bytes, "
-                           f"found {len(raw)} bytes that are neither")
+        raise SigningError(
+            f"{where}: expected {2 * _KEY_LEN} hex digits or exactly {_KEY_LEN} raw bytes, "
+            f"found {len(raw)} bytes that are neither"
+        )
     if secret == bytes(_KEY_LEN):
-        raise SigningError(f"{where}: the all-zero key means 'signing disabled' in MAVLink; "
-                           "use a random key")
+        raise SigningError(
+            f"{where}: the all-zero key means 'signing disabled' in MAVLink; use a random key"
+        )
     return secret
 
 
-def load_key(vehicles: Any, *, environ: Mapping[str, str] | None = None,
-             base_dir: Path | None = None) -> SigningKey | None:
+def load_key(
+    vehicles: Any, *, environ: Mapping[str, str] | None = None, base_dir: Path | None = None
+) -> SigningKey | None:
     """The mission's signing key, or None when the mission names none.
 
     ``vehicles`` is the mission's ``vehicles`` section (``signing_key_file``,
@@ -159,8 +166,9 @@ def load_key(vehicles: Any, *, environ: Mapping[str, str] | None = None,
     key_file: str | None = getattr(vehicles, "signing_key_file", None)
     key_env: str | None = getattr(vehicles, "signing_key_env", None)
     if key_file is not None and key_env is not None:
-        raise SigningError("vehicles.signing_key_file and vehicles.signing_key_env: name one key source, "
-                           "not both")
+        raise SigningError(
+            "vehicles.signing_key_file and vehicles.signing_key_env: name one key source, not both"
+        )
     if key_file is not None:
         path = Path(key_file).expanduser()
         if not path.is_absolute() and base_dir is not None:
@@ -218,7 +226,9 @@ class TimestampStore:
 
     def __init__(self, directory: Path, key: SigningKey, stream: str) -> None:
         if not _STREAM_NAME.fullmatch(stream):
-            raise SigningStateError(f"signing stream name {stream!r}: use 1-80 of A-Z a-z 0-9 _ . -")
+            raise SigningStateError(
+                f"signing stream name {stream!r}: use 1-80 of A-Z a-z 0-9 _ . -"
+            )
         self.directory = Path(directory)
         self.path = self.directory / f"{key.fingerprint}-{stream}.timestamp"
 
@@ -233,14 +243,18 @@ class TimestampStore:
             return None
         except (OSError, UnicodeDecodeError) as exc:
             why = exc.strerror if isinstance(exc, OSError) and exc.strerror else "not ASCII text"
-            raise SigningStateError(f"signing timestamp file {self.path} cannot be read: {why}") from None
+            raise SigningStateError(
+                f"signing timestamp file {self.path} cannot be read: {why}"
+            ) from None
         try:
             value = int(text.strip())
         except ValueError:
             value = -1
         if not 0 <= value <= _MAX_TIMESTAMP:
-            raise SigningStateError(f"signing timestamp file {self.path} does not hold a timestamp; "
-                                    "remove it only if the system clock is known to be right")
+            raise SigningStateError(
+                f"signing timestamp file {self.path} does not hold a timestamp; "
+                "remove it only if the system clock is known to be right"
+            )
         return value
 
     def save(self, value: int) -> None:
@@ -259,8 +273,9 @@ class TimestampStore:
                     os.unlink(tmp)
                 raise
         except OSError as exc:
-            raise SigningStateError(f"signing timestamp file {self.path} cannot be written: "
-                                    f"{exc.strerror or exc}") from None
+            raise SigningStateError(
+                f"signing timestamp file {self.path} cannot be written: {exc.strerror or exc}"
+            ) from None
 
 
 class SignatureClock:
@@ -286,10 +301,13 @@ class SignatureClock:
     flying link.
     """
 
-    def __init__(self, store: TimestampStore | None, *, wall_time: float,
-                 reserve: float = DEFAULT_RESERVE) -> None:
+    def __init__(
+        self, store: TimestampStore | None, *, wall_time: float, reserve: float = DEFAULT_RESERVE
+    ) -> None:
         if not (math.isfinite(reserve) and reserve > 0):
-            raise SigningError(f"signing timestamp reserve must be a positive number of seconds, got {reserve}")
+            raise SigningError(
+                f"signing timestamp reserve must be a positive number of seconds, got {reserve}"
+            )
         self.store = store
         stored = store.load() if store is not None else None
         wall = signing_timestamp(wall_time)
@@ -304,7 +322,9 @@ class SignatureClock:
         self.last_error: str | None = None
 
     def __repr__(self) -> str:
-        return f"SignatureClock(store={self.store!r}, start={self.start}, reserved={self._reserved})"
+        return (
+            f"SignatureClock(store={self.store!r}, start={self.start}, reserved={self._reserved})"
+        )
 
     @property
     def reserved(self) -> int:
@@ -414,12 +434,16 @@ def harden(mav: Any, secret: bytes, *, link_id: int = 0, allow_unsigned: bool = 
     signing.secret_key = bytes(secret)
     signing.link_id = link_id
     signing.sign_outgoing = True
-    accept: Callable[[Any, int], bool] | None = (lambda _mav, _msgid: True) if allow_unsigned else None
+    accept: Callable[[Any, int], bool] | None = (
+        (lambda _mav, _msgid: True) if allow_unsigned else None
+    )
     signing.allow_unsigned_callback = accept
     mav.check_signature = types.MethodType(_check_signature, mav)
 
 
-def codec(sysid: int, compid: int, key: bytes | None = None, *, wall_time: float | None = None) -> Any:
+def codec(
+    sysid: int, compid: int, key: bytes | None = None, *, wall_time: float | None = None
+) -> Any:
     """A pymavlink MAVLink 2 codec for (sysid, compid), hardened and signing with ``key`` if given.
 
     The signature timestamp starts at ``wall_time`` (default: now); long-lived links use
@@ -437,7 +461,9 @@ def codec(sysid: int, compid: int, key: bytes | None = None, *, wall_time: float
     return mav
 
 
-def rejection_kind(frame: bytes | bytearray, reason: str) -> Literal["unsigned", "bad_signature"] | None:
+def rejection_kind(
+    frame: bytes | bytearray, reason: str
+) -> Literal["unsigned", "bad_signature"] | None:
     """Why pymavlink refused ``frame``: ``"unsigned"``, ``"bad_signature"`` (wrong key, replay,
     stale timestamp) or None when ``reason`` is not a signature refusal (CRC, length, ...)."""
     if reason != "Invalid signature":
@@ -462,15 +488,18 @@ class MissionSigning:
         return SignatureClock(TimestampStore(self.state_dir, self.key, stream), wall_time=wall_time)
 
 
-def mission_signing(mission: Any, *, environ: Mapping[str, str] | None = None,
-                    base_dir: Path | None = None) -> MissionSigning | None:
+def mission_signing(
+    mission: Any, *, environ: Mapping[str, str] | None = None, base_dir: Path | None = None
+) -> MissionSigning | None:
     """The mission's signing setup, or None when it names no key (:class:`SigningError` if bad)."""
     vehicles = mission.vehicles
     key = load_key(vehicles, environ=environ, base_dir=base_dir)
     if key is None:
         if getattr(vehicles, "signing_state_dir", None) is not None:
-            raise SigningError("vehicles.signing_state_dir is set but no key is named "
-                               "(vehicles.signing_key_file or vehicles.signing_key_env)")
+            raise SigningError(
+                "vehicles.signing_state_dir is set but no key is named "
+                "(vehicles.signing_key_file or vehicles.signing_key_env)"
+            )
         return None
     state = getattr(vehicles, "signing_state_dir", None)
     directory = default_state_dir(environ) if state is None else Path(state).expanduser()
@@ -489,12 +518,16 @@ def vehicle_stream(agent_id: int, sysid: int) -> str:
     return f"vehicle{sysid}.1-agent{agent_id}"
 
 
-def link_signing(signing: MissionSigning | None, agent_id: int, *, wall_time: float) -> dict[str, Any]:
+def link_signing(
+    signing: MissionSigning | None, agent_id: int, *, wall_time: float
+) -> dict[str, Any]:
     """``VehicleLink`` keyword arguments for the coordinator's link to ``agent_id`` ({} unsigned)."""
     if signing is None:
         return {}
-    return {"signing_key": signing.key,
-            "signing_clock": signing.clock(coordinator_stream(agent_id), wall_time=wall_time)}
+    return {
+        "signing_key": signing.key,
+        "signing_clock": signing.clock(coordinator_stream(agent_id), wall_time=wall_time),
+    }
 
 
 class ClockGroup:
@@ -505,10 +538,18 @@ class ClockGroup:
     :data:`DEFAULT_RESERVE` that is far inside the margin a reservation leaves.
     """
 
-    def __init__(self, signing: MissionSigning, mavs: Mapping[str, Any], *, wall_time: float,
-                 period: float = 0.1) -> None:
+    def __init__(
+        self,
+        signing: MissionSigning,
+        mavs: Mapping[str, Any],
+        *,
+        wall_time: float,
+        period: float = 0.1,
+    ) -> None:
         self.period = period
-        self.clocks = [(signing.clock(stream, wall_time=wall_time), mav) for stream, mav in mavs.items()]
+        self.clocks = [
+            (signing.clock(stream, wall_time=wall_time), mav) for stream, mav in mavs.items()
+        ]
         for clock, mav in self.clocks:
             clock.attach(mav)
         self._due = -math.inf

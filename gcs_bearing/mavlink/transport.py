@@ -49,8 +49,17 @@ from typing import Any, Literal, TypeVar, cast
 from gcs_bearing.mavlink.events import Event, SignatureRejected
 from gcs_bearing.mavlink.link import VehicleLink
 
-__all__ = ["AddressConflict", "Endpoint", "FleetTransport", "SocketError", "TransportCounters",
-           "TransportError", "Wire", "run_event_loop", "security_notice"]
+__all__ = [
+    "AddressConflict",
+    "Endpoint",
+    "FleetTransport",
+    "SocketError",
+    "TransportCounters",
+    "TransportError",
+    "Wire",
+    "run_event_loop",
+    "security_notice",
+]
 
 T = TypeVar("T")
 Endpoint = tuple[Literal["udpin", "udpout"], str, int]
@@ -84,13 +93,21 @@ def _address(a: Address) -> str:
 def security_notice(agent_id: int, event: Event) -> str | None:
     """The operator's log line for an intrusion-like event, or None for other events."""
     if isinstance(event, AddressConflict):
-        return (f"agent {agent_id}: refused datagrams from {_address(event.second)}: this vehicle is "
-                f"connected from {_address(event.first)} and replies stay locked there (a second "
-                "source answering as this vehicle; further datagrams from it are dropped and counted)")
+        return (
+            f"agent {agent_id}: refused datagrams from {_address(event.second)}: this vehicle is "
+            f"connected from {_address(event.first)} and replies stay locked there (a second "
+            "source answering as this vehicle; further datagrams from it are dropped and counted)"
+        )
     if isinstance(event, SignatureRejected):
-        what = "unsigned" if event.kind == "unsigned" else "wrongly signed (wrong key, replay or stale timestamp)"
-        return (f"agent {agent_id}: dropped {event.total} {what} packet{'s' if event.total > 1 else ''}; "
-                "signing is on, only packets signed with the mission's key are accepted")
+        what = (
+            "unsigned"
+            if event.kind == "unsigned"
+            else "wrongly signed (wrong key, replay or stale timestamp)"
+        )
+        return (
+            f"agent {agent_id}: dropped {event.total} {what} packet{'s' if event.total > 1 else ''}; "
+            "signing is on, only packets signed with the mission's key are accepted"
+        )
     if isinstance(event, SocketError):
         return f"agent {agent_id}: {event.message}"
     return None
@@ -110,12 +127,29 @@ class TransportCounters:
 class _VehicleProtocol(asyncio.DatagramProtocol):
     """The socket of one vehicle; all logic is in the link."""
 
-    __slots__ = ("_conflicts", "_held", "_peer_task", "agent_id", "connected_socket", "counters", "direct",
-                 "endpoint", "fleet", "link", "peer", "peer_transport", "remote", "sock", "timer", "timer_at",
-                 "transport")
+    __slots__ = (
+        "_conflicts",
+        "_held",
+        "_peer_task",
+        "agent_id",
+        "connected_socket",
+        "counters",
+        "direct",
+        "endpoint",
+        "fleet",
+        "link",
+        "peer",
+        "peer_transport",
+        "remote",
+        "sock",
+        "timer",
+        "timer_at",
+        "transport",
+    )
 
-    def __init__(self, fleet: FleetTransport, agent_id: int, link: VehicleLink,
-                 endpoint: Endpoint) -> None:
+    def __init__(
+        self, fleet: FleetTransport, agent_id: int, link: VehicleLink, endpoint: Endpoint
+    ) -> None:
         self.fleet = fleet
         self.agent_id = agent_id
         self.link = link
@@ -161,7 +195,10 @@ class _VehicleProtocol(asyncio.DatagramProtocol):
                 before = link.counters.received
                 events = link.receive_datagram(data, now)
                 if link.counters.received > before:
-                    self.remote = (addr[0], addr[1])  # lock onto the first valid sender, as PX4 does
+                    self.remote = (
+                        addr[0],
+                        addr[1],
+                    )  # lock onto the first valid sender, as PX4 does
                     self._connect_peer()
                 self._deliver(data, events, now)
                 return
@@ -197,8 +234,9 @@ class _VehicleProtocol(asyncio.DatagramProtocol):
     def error_received(self, exc: Exception) -> None:
         self.counters.socket_errors += 1
         if self.counters.socket_errors == 1:
-            self.fleet.on_event(self.agent_id, SocketError(f"vehicle {self.agent_id} socket "
-                                                           f"{self.endpoint}: {exc}"))
+            self.fleet.on_event(
+                self.agent_id, SocketError(f"vehicle {self.agent_id} socket {self.endpoint}: {exc}")
+            )
 
     def connection_lost(self, exc: Exception | None) -> None:
         self.transport = None
@@ -458,9 +496,15 @@ class FleetTransport:
     by a link (for the tlog).
     """
 
-    def __init__(self, links: Mapping[int, VehicleLink], endpoints: Mapping[int, Endpoint],
-                 on_event: EventCallback, on_datagram: DatagramTap | None = None,
-                 *, speed: float = 1.0) -> None:
+    def __init__(
+        self,
+        links: Mapping[int, VehicleLink],
+        endpoints: Mapping[int, Endpoint],
+        on_event: EventCallback,
+        on_datagram: DatagramTap | None = None,
+        *,
+        speed: float = 1.0,
+    ) -> None:
         if not (math.isfinite(speed) and speed > 0):
             raise TransportError(f"speed must be a positive number, got {speed}")
         self.speed = float(speed)  # fleet clock = speed × loop.time() (vehicle-sim --speed)
@@ -514,7 +558,9 @@ class FleetTransport:
         protocol = _VehicleProtocol(self, agent_id, self.links[agent_id], (scheme, host, port))
         sock: socket.socket | None = None
         try:
-            infos = await loop.getaddrinfo(host, port, family=socket.AF_INET, type=socket.SOCK_DGRAM)
+            infos = await loop.getaddrinfo(
+                host, port, family=socket.AF_INET, type=socket.SOCK_DGRAM
+            )
             sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
             sock.setblocking(False)
             if scheme == "udpin":
@@ -533,8 +579,9 @@ class FleetTransport:
             protocol.sock = None
             if sock is not None:
                 sock.close()
-            raise TransportError(f"vehicle {agent_id}: cannot open {scheme}://{host}:{port}: "
-                                 f"{exc.strerror or exc}") from exc
+            raise TransportError(
+                f"vehicle {agent_id}: cannot open {scheme}://{host}:{port}: {exc.strerror or exc}"
+            ) from exc
         protocol._update_direct()
         self._protocols[agent_id] = protocol
 
@@ -567,8 +614,10 @@ class FleetTransport:
         """A sender over these vehicles' sockets, in this order (after :meth:`start`)."""
         missing = [a for a in agents if a not in self._protocols]
         if missing:
-            raise TransportError(f"vehicles {missing}: no open socket (not in this fleet, or start() "
-                                 "has not been awaited)")
+            raise TransportError(
+                f"vehicles {missing}: no open socket (not in this fleet, or start() "
+                "has not been awaited)"
+            )
         return Wire([self._protocols[a] for a in agents])
 
     def arm_all(self) -> None:

@@ -49,11 +49,17 @@ __all__ = [
 #: A refusal: (field path, e.g. ``"agents.2.initial"``, reason).
 Problem = tuple[str, str]
 
+
 def structure_problem(mission: Mission) -> Problem | None:
     """The first problem with the mission's formation (agents, edges, targets), or None."""
-    return (_dimension_problem(mission) or _agents_problem(mission) or _edges_problem(mission)
-            or _targets_problem(mission) or _vectors_problem(mission)
-            or _pinning_problem(mission))
+    return (
+        _dimension_problem(mission)
+        or _agents_problem(mission)
+        or _edges_problem(mission)
+        or _targets_problem(mission)
+        or _vectors_problem(mission)
+        or _pinning_problem(mission)
+    )
 
 
 def _dimension_problem(mission: Mission) -> Problem | None:
@@ -74,11 +80,15 @@ def _agents_problem(mission: Mission) -> Problem | None:
             return f"agents.{k}.id", f"duplicate agent id {a.id} (also agents.{seen[a.id]})"
         seen[a.id] = k
         if len(a.target) != d:
-            return (f"agents.{k}.target",
-                    f"agent {a.id}: expected {d} coordinates, got {len(a.target)}")
+            return (
+                f"agents.{k}.target",
+                f"agent {a.id}: expected {d} coordinates, got {len(a.target)}",
+            )
         if a.initial is not None and len(a.initial) != d:
-            return (f"agents.{k}.initial",
-                    f"agent {a.id}: expected {d} coordinates, got {len(a.initial)}")
+            return (
+                f"agents.{k}.initial",
+                f"agent {a.id}: expected {d} coordinates, got {len(a.initial)}",
+            )
         if a.role == "follower" and a.initial is None:
             return f"agents.{k}.initial", f"follower {a.id} needs an initial position"
     roles = [a.role for a in agents]
@@ -89,9 +99,13 @@ def _agents_problem(mission: Mission) -> Problem | None:
     first_follower = roles.index("follower")
     if "leader" in roles[first_follower:]:
         k = first_follower + roles[first_follower:].index("leader")
-        return (f"agents.{k}.role",
-                (f"leader {agents[k].id} is listed after follower {agents[first_follower].id}; "
-                 "list leaders first, as in the paper"))
+        return (
+            f"agents.{k}.role",
+            (
+                f"leader {agents[k].id} is listed after follower {agents[first_follower].id}; "
+                "list leaders first, as in the paper"
+            ),
+        )
     return None
 
 
@@ -120,9 +134,13 @@ def _targets_problem(mission: Mission) -> Problem | None:
     np.fill_diagonal(diff, np.inf)
     a_idx, b_idx = np.unravel_index(np.argmin(diff), diff.shape)
     if diff[a_idx, b_idx] < 1e-9:
-        return (f"agents.{max(a_idx, b_idx)}.target",
-                (f"agents {agents[a_idx].id} and {agents[b_idx].id} "
-                 "have coincident targets (bearing undefined)"))
+        return (
+            f"agents.{max(a_idx, b_idx)}.target",
+            (
+                f"agents {agents[a_idx].id} and {agents[b_idx].id} "
+                "have coincident targets (bearing undefined)"
+            ),
+        )
     return None
 
 
@@ -139,9 +157,13 @@ def _pinning_problem(mission: Mission) -> Problem | None:
     unpinned = formation.unpinned_followers(geo.p_star, geo.edges, geo.n_leaders)
     if unpinned:
         names = ", ".join(str(int(geo.ids[k])) for k in unpinned)
-        return ("edges",
-                ("target formation is not unique (B_ff singular, Lemma 1): "
-                 f"follower(s) {names} are not pinned by the leaders' bearings"))
+        return (
+            "edges",
+            (
+                "target formation is not unique (B_ff singular, Lemma 1): "
+                f"follower(s) {names} are not pinned by the leaders' bearings"
+            ),
+        )
     return None
 
 
@@ -159,30 +181,44 @@ def links_problem(mission: Mission) -> Problem | None:
     sim_ports: dict[int, int] = {}
     for a in mission.agents:
         if not 1 <= mission.sysid(a.id) <= 255:
-            return (f"agents.{mission.index_of(a.id)}.id",
-                    (f"agent {a.id}: the MAVLink sysid defaults to the agent id and must be "
-                     "1..255; set vehicles.entries[].sysid for ids above 255"))
+            return (
+                f"agents.{mission.index_of(a.id)}.id",
+                (
+                    f"agent {a.id}: the MAVLink sysid defaults to the agent id and must be "
+                    "1..255; set vehicles.entries[].sysid for ids above 255"
+                ),
+            )
         scheme, host, port = mission.endpoint(a.id)
         if not 1 <= port <= 65535:
-            return ("vehicles.base_port",
-                    f"agent {a.id}: port base_port + id = {port} is out of range 1..65535")
+            return (
+                "vehicles.base_port",
+                f"agent {a.id}: port base_port + id = {port} is out of range 1..65535",
+            )
         key = (scheme, host, port)
         if key in endpoints:
-            return ("vehicles",
-                    f"agents {endpoints[key]} and {a.id} share endpoint {scheme}://{host}:{port}")
+            return (
+                "vehicles",
+                f"agents {endpoints[key]} and {a.id} share endpoint {scheme}://{host}:{port}",
+            )
         endpoints[key] = a.id
         sp = mission.sim_port(a.id)
         if not 1 <= sp <= 65535:
-            return ("vehicles.sim_base_port",
-                    f"agent {a.id}: sim port sim_base_port + id = {sp} is out of range 1..65535")
+            return (
+                "vehicles.sim_base_port",
+                f"agent {a.id}: sim port sim_base_port + id = {sp} is out of range 1..65535",
+            )
         if sp in sim_ports:
             return "vehicles", f"agents {sim_ports[sp]} and {a.id} share vehicle-sim port {sp}"
         sim_ports[sp] = a.id
     clash = {p for (_, _, p) in endpoints} & set(sim_ports)
     if clash:
-        return ("vehicles.sim_base_port",
-                (f"port {min(clash)} is both a coordinator endpoint and a vehicle-sim port; "
-                 "move sim_base_port clear of base_port + ids"))
+        return (
+            "vehicles.sim_base_port",
+            (
+                f"port {min(clash)} is both a coordinator endpoint and a vehicle-sim port; "
+                "move sim_base_port clear of base_port + ids"
+            ),
+        )
     return None
 
 
@@ -236,9 +272,16 @@ def _inside(fence: FenceLimits, q: np.ndarray) -> np.ndarray:
     return ok
 
 
-def safety_problem(limits: SafetyLimits, *, dimension: int, altitude: float | None,
-                   ids: Sequence[int], targets: np.ndarray, initials: np.ndarray,
-                   initial_rows: Sequence[int]) -> Problem | None:
+def safety_problem(
+    limits: SafetyLimits,
+    *,
+    dimension: int,
+    altitude: float | None,
+    ids: Sequence[int],
+    targets: np.ndarray,
+    initials: np.ndarray,
+    initial_rows: Sequence[int],
+) -> Problem | None:
     """``(field path, reason)`` if the mission cannot be flown within ``limits``, else None.
 
     ``limits`` is the mission's ``safety`` section (m). ``targets`` ``(N, d)`` and
@@ -258,26 +301,37 @@ def safety_problem(limits: SafetyLimits, *, dimension: int, altitude: float | No
         if ceiling is not None and altitude > ceiling:
             return "altitude", f"altitude {altitude} m is above safety.ceiling {ceiling} m"
     if floor is not None or ceiling is not None or max_distance is not None:
+
         def enu(q: np.ndarray) -> np.ndarray:
             if dimension == 3:
                 return q
             return np.column_stack([q, np.full(q.shape[0], float(altitude or 0.0))])
 
-        for what, pts, rows in (("target", targets, range(len(ids))),
-                                ("initial", initials, initial_rows)):
+        for what, pts, rows in (
+            ("target", targets, range(len(ids))),
+            ("initial", initials, initial_rows),
+        ):
             inside = _inside(limits, enu(np.atleast_2d(np.asarray(pts, dtype=float))))
             for k in rows:
                 if not inside[k]:
-                    return (f"agents.{k}.{what}",
-                            (f"agent {ids[k]}: {what} {np.asarray(pts[k]).tolist()} is outside "
-                             f"the geofence ({fence_text(limits)})"))
+                    return (
+                        f"agents.{k}.{what}",
+                        (
+                            f"agent {ids[k]}: {what} {np.asarray(pts[k]).tolist()} is outside "
+                            f"the geofence ({fence_text(limits)})"
+                        ),
+                    )
     if min_separation is not None and min_separation > 0 and len(ids) >= 2:
         distances = pdist(np.asarray(targets, dtype=float))  # pairs (i < j) in row order
         closest = int(np.argmin(distances))  # the first of the closest pairs
         if distances[closest] < min_separation:
             rows_i, rows_j = np.triu_indices(len(ids), k=1)
             i, j = int(rows_i[closest]), int(rows_j[closest])
-            return ("safety.min_separation",
-                    (f"min_separation {min_separation:g} m can never hold: the target formation "
-                     f"puts agents {ids[i]} and {ids[j]} {distances[closest]:.3g} m apart"))
+            return (
+                "safety.min_separation",
+                (
+                    f"min_separation {min_separation:g} m can never hold: the target formation "
+                    f"puts agents {ids[i]} and {ids[j]} {distances[closest]:.3g} m apart"
+                ),
+            )
     return None

@@ -54,25 +54,27 @@ AGENT_NAMES: tuple[str, ...] = ("t", "i", "px", "py", "pz")
 _POSITION = ("px", "py", "pz")
 
 #: Functions a formula may call: numpy's, so that arrays broadcast.
-FUNCTIONS: Mapping[str, Callable[..., Any]] = MappingProxyType({
-    "sin": np.sin,
-    "cos": np.cos,
-    "tan": np.tan,
-    "asin": np.arcsin,
-    "acos": np.arccos,
-    "atan": np.arctan,
-    "atan2": np.arctan2,
-    "sinh": np.sinh,
-    "cosh": np.cosh,
-    "tanh": np.tanh,
-    "exp": np.exp,
-    "log": np.log,
-    "sqrt": np.sqrt,
-    "abs": np.abs,
-    "min": np.minimum,
-    "max": np.maximum,
-    "sign": np.sign,
-})
+FUNCTIONS: Mapping[str, Callable[..., Any]] = MappingProxyType(
+    {
+        "sin": np.sin,
+        "cos": np.cos,
+        "tan": np.tan,
+        "asin": np.arcsin,
+        "acos": np.arccos,
+        "atan": np.arctan,
+        "atan2": np.arctan2,
+        "sinh": np.sinh,
+        "cosh": np.cosh,
+        "tanh": np.tanh,
+        "exp": np.exp,
+        "log": np.log,
+        "sqrt": np.sqrt,
+        "abs": np.abs,
+        "min": np.minimum,
+        "max": np.maximum,
+        "sign": np.sign,
+    }
+)
 #: Named constants.
 CONSTANTS: Mapping[str, float] = MappingProxyType({"pi": math.pi, "e": math.e})
 
@@ -98,15 +100,24 @@ def _in_floats(ufunc: np.ufunc) -> Callable[[Any, Any], Any]:
 
 
 #: The operators as simpleeval applies them (ast operator type -> function).
-OPERATORS: Mapping[type, Callable[..., Any]] = MappingProxyType({
-    **{op: _in_floats(fn) for op, fn in _BINARY.items()},
-    **_UNARY,
-})
+OPERATORS: Mapping[type, Callable[..., Any]] = MappingProxyType(
+    {
+        **{op: _in_floats(fn) for op, fn in _BINARY.items()},
+        **_UNARY,
+    }
+)
 
 #: Nodes refused with a reason of their own (the others: simpleeval's "not available").
 _NOT_ARITHMETIC = (ast.Compare, ast.BoolOp, ast.IfExp)
-_NOT_ALLOWED = (ast.Subscript, ast.Lambda, ast.ListComp, ast.DictComp, ast.SetComp,
-                ast.GeneratorExp, ast.NamedExpr)
+_NOT_ALLOWED = (
+    ast.Subscript,
+    ast.Lambda,
+    ast.ListComp,
+    ast.DictComp,
+    ast.SetComp,
+    ast.GeneratorExp,
+    ast.NamedExpr,
+)
 
 
 class _Refused(ValueError):
@@ -127,8 +138,9 @@ class _Validator(SimpleEval):  # type: ignore[misc]
         trial: dict[str, Any] = {name: np.array([1.0, 2.0]) for name in allowed}
         if "t" in trial:
             trial["t"] = 0.5
-        super().__init__(operators=dict(OPERATORS), functions=dict(FUNCTIONS),
-                         names={**CONSTANTS, **trial})
+        super().__init__(
+            operators=dict(OPERATORS), functions=dict(FUNCTIONS), names={**CONSTANTS, **trial}
+        )
         self.allowed = allowed
         self.nodes = {
             ast.Name: self._eval_name,
@@ -163,7 +175,7 @@ class _Validator(SimpleEval):  # type: ignore[misc]
             raise _Refused(f"{type(node).__name__} is not allowed in an expression")
         try:
             return super()._eval(node)  # simpleeval's own refusal ("... is not available")
-        except Exception as exc:  # noqa: BLE001 - any refusal by simpleeval refuses the formula
+        except Exception as exc:
             return self._fails(exc)
 
     def _eval_name(self, node: ast.Name) -> Any:
@@ -171,8 +183,10 @@ class _Validator(SimpleEval):  # type: ignore[misc]
             return self.names[node.id]
         if node.id in self.functions:
             raise _Refused(f"function {node.id!r} is not called (write {node.id}(...))")
-        raise _Refused(f"unknown name {node.id!r}; allowed: "
-                       f"{', '.join(list(self.allowed) + sorted(CONSTANTS))}")
+        raise _Refused(
+            f"unknown name {node.id!r}; allowed: "
+            f"{', '.join(list(self.allowed) + sorted(CONSTANTS))}"
+        )
 
     @staticmethod
     def _eval_constant(node: ast.Constant) -> Any:
@@ -201,7 +215,7 @@ class _Validator(SimpleEval):  # type: ignore[misc]
         args = [self._eval(a) for a in node.args]
         try:
             return self.functions[func.id](*args)
-        except Exception as exc:  # noqa: BLE001 - e.g. the wrong number of arguments
+        except Exception as exc:
             return self._fails(exc)
 
 
@@ -291,8 +305,9 @@ class Expression:
 
     __slots__ = ("_fn", "names", "text", "variables")
 
-    def __init__(self, text: str, names: tuple[str, ...], variables: frozenset[str],
-                 fn: _Closure) -> None:
+    def __init__(
+        self, text: str, names: tuple[str, ...], variables: frozenset[str], fn: _Closure
+    ) -> None:
         self.text = text
         self.names = names
         self.variables = variables
@@ -302,8 +317,9 @@ class Expression:
         return f"Expression({self.text!r})"
 
     def __eq__(self, other: object) -> bool:
-        return (isinstance(other, Expression) and other.text == self.text
-                and other.names == self.names)
+        return (
+            isinstance(other, Expression) and other.text == self.text and other.names == self.names
+        )
 
     def __hash__(self) -> int:
         return hash((self.text, self.names))
@@ -316,7 +332,7 @@ class Expression:
         a refusal of the field.
         """
         if isinstance(text, bool):
-            raise ValueError("expected an expression or a number, got a boolean")  # noqa: TRY004
+            raise ValueError("expected an expression or a number, got a boolean")
         if isinstance(text, (int, float)):
             if not math.isfinite(float(text)):
                 raise ValueError(f"{text} is not a finite number")
@@ -334,7 +350,7 @@ class Expression:
             fn, _ = _build(tree.body)
         except _Refused as exc:
             raise ValueError(str(exc)) from None
-        except Exception as exc:  # noqa: BLE001 - any evaluator failure is a bad mission
+        except Exception as exc:
             raise ValueError(f"expression {text!r} cannot be evaluated: {exc}") from None
         used = {node.id for node in ast.walk(tree) if isinstance(node, ast.Name)}
         return cls(text, names, frozenset(used.intersection(names)), fn)

@@ -42,8 +42,9 @@ def parse_mission(data: Any, source: str = "<mission>") -> Mission:
     Of several problems the first is reported, with how many more there are.
     """
     if not isinstance(data, dict):
-        raise MissionError(source, "",
-                           f"expected a mapping at the top level, got {type(data).__name__}")
+        raise MissionError(
+            source, "", f"expected a mapping at the top level, got {type(data).__name__}"
+        )
     try:
         return Mission.model_validate(data)
     except FieldError as exc:

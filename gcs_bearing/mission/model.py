@@ -100,19 +100,22 @@ class Protocol(BaseModel):
     """Which law the followers fly, and its parameters."""
 
     model_config = _STRICT
-    law: Literal["fault_tolerant", "fault_tolerant_literal", "collision_free",
-                 "continuous", "baseline"] = Field(
+    law: Literal[
+        "fault_tolerant", "fault_tolerant_literal", "collision_free", "continuous", "baseline"
+    ] = Field(
         default="continuous",
         description="fault_tolerant: (9) with our boundary layer delta; "
         "fault_tolerant_literal: (9) exactly as written (ill-posed); "
         "collision_free: (37); continuous: (51)+(52); baseline: u = k sum zeta",
     )
-    gain: Positive = Field(default=10.0,
-                           description="k_f for (9); Gamma for (37)/(51); k for baseline")
+    gain: Positive = Field(
+        default=10.0, description="k_f for (9); Gamma for (37)/(51); k for baseline"
+    )
     epsilon: Positive = Field(default=1.0e-3, description="(52) boundary layer width")
     delta: Positive = Field(default=0.03, description="boundary layer of our regularised (9)")
     c: Positive | None = Field(
-        default=None, description="c of Assumption 4 and (39): distance kept between agents, m")
+        default=None, description="c of Assumption 4 and (39): distance kept between agents, m"
+    )
     bound: _Bound = None  # type: ignore[assignment]  # None: the default, 1 (_default_bound)
 
     @field_validator("bound", mode="before")
@@ -133,22 +136,27 @@ class Control(BaseModel):
 
     model_config = _STRICT
     rate_hz: Positive = Field(default=50.0, description="setpoint rate per vehicle, Hz")
-    max_speed: Positive = Field(default=5.0,
-                                description="norm limit on every velocity setpoint, m/s")
-    tolerance: Positive = Field(default=0.05,
-                                description="||xi|| below which the formation is reached, m")
+    max_speed: Positive = Field(
+        default=5.0, description="norm limit on every velocity setpoint, m/s"
+    )
+    tolerance: Positive = Field(
+        default=0.05, description="||xi|| below which the formation is reached, m"
+    )
     settle_time: NonNegative | None = Field(
         default=None,
         description="end the run once ||xi|| < tolerance for this long, s (None: run to --until)",
     )
-    link_timeout: Positive = Field(default=1.0,
-                                   description="no message for this long: link stale, s")
-    grace: Positive = Field(default=5.0,
-                            description="a lost vehicle or agent may return within this, s")
+    link_timeout: Positive = Field(
+        default=1.0, description="no message for this long: link stale, s"
+    )
+    grace: Positive = Field(
+        default=5.0, description="a lost vehicle or agent may return within this, s"
+    )
     min_link_quality: Annotated[float, Field(ge=0, le=1)] = Field(
         default=0.5,
         description="the fleet holds while less than this fraction of a vehicle's position "
-        "stream arrived over the last second of its clock (README Failsafes); 0 disables")
+        "stream arrived over the last second of its clock (README Failsafes); 0 disables",
+    )
     lead: NonNegative = Field(
         default=0.0,
         description="coordinator: bearings are measured at positions predicted this far ahead "
@@ -181,28 +189,34 @@ class Impairments(BaseModel):
     loss: Annotated[float, Field(ge=0, le=1)] = Field(default=0.0, description="drop probability")
     latency: NonNegative = Field(default=0.0, description="one-way delay, s")
     jitter: NonNegative = Field(default=0.0, description="uniform extra delay in [0, jitter], s")
-    duplicate: Annotated[float, Field(ge=0, le=1)] = Field(default=0.0,
-                                                           description="duplication probability")
+    duplicate: Annotated[float, Field(ge=0, le=1)] = Field(
+        default=0.0, description="duplication probability"
+    )
 
 
 class Simulation(BaseModel):
     """The simulator's truth (faults, drift, delay). The coordinator never reads it."""
 
     model_config = _STRICT
-    nonlinearity: list[Expression] | None = Field(default=None,
-                                                  description="phi_i(p, t), d components")
+    nonlinearity: list[Expression] | None = Field(
+        default=None, description="phi_i(p, t), d components"
+    )
     fault: list[Expression] | None = Field(default=None, description="f_i(t), d components")
     delay: NonNegative = Field(default=0.0, description="tau in phi_i(p_i(t - tau)), s")
-    initial_box: tuple[Finite, Finite] = Field(default=(-5.0, 5.0),
-                                               description="simulate --runs box, m")
-    velocity_tau: Positive = Field(default=0.1,
-                                   description="vehicle velocity tracking time constant, s")
-    attitude_tau: Positive = Field(default=0.02,
-                                   description="heading/pitch tracking time constant, s")
+    initial_box: tuple[Finite, Finite] = Field(
+        default=(-5.0, 5.0), description="simulate --runs box, m"
+    )
+    velocity_tau: Positive = Field(
+        default=0.1, description="vehicle velocity tracking time constant, s"
+    )
+    attitude_tau: Positive = Field(
+        default=0.02, description="heading/pitch tracking time constant, s"
+    )
     vehicle_max_speed: Positive = Field(default=15.0, description="airframe speed limit, m/s")
     max_rate: Positive = Field(default=6.0, description="limit on omega_chi, omega_gamma, rad/s")
     physics_hz: Annotated[float, Field(ge=250, allow_inf_nan=False)] = Field(
-        default=500.0, description="fixed physics step rate, Hz")
+        default=500.0, description="fixed physics step rate, Hz"
+    )
     home: tuple[Finite, Finite, Finite] = Field(
         default=(47.397742, 8.545594, 488.0),
         description="lat, lon (deg), alt (m AMSL) of the local origin",
@@ -215,7 +229,7 @@ class Simulation(BaseModel):
         if v is None:
             return None
         if not isinstance(v, (list, tuple)):  # ValueError: what pydantic reports as a refusal
-            raise ValueError("expected a list of expressions, one per dimension")  # noqa: TRY004
+            raise ValueError("expected a list of expressions, one per dimension")
         out = []
         for k, item in enumerate(v):
             try:
@@ -250,10 +264,12 @@ class VehicleEntry(BaseModel):
         description='"udpin://HOST:PORT" (coordinator listens) or '
         '"udpout://HOST:PORT" (coordinator sends first)',
     )
-    sysid: SysId | None = Field(default=None,
-                                description="MAVLink system id (default: the agent id)")
-    sim_port: Port | None = Field(default=None,
-                                  description="UDP port vehicle-sim binds for this vehicle")
+    sysid: SysId | None = Field(
+        default=None, description="MAVLink system id (default: the agent id)"
+    )
+    sim_port: Port | None = Field(
+        default=None, description="UDP port vehicle-sim binds for this vehicle"
+    )
 
     @field_validator("connection")
     @classmethod
@@ -286,16 +302,21 @@ class Vehicles(BaseModel):
     model_config = _STRICT
     host: str = Field(default="127.0.0.1", description="address the coordinator listens on")
     base_port: Port = Field(default=14540, description="agent i is reached at base_port + i")
-    sim_base_port: Port = Field(default=14580,
-                                description="vehicle-sim binds sim_base_port + i for agent i")
+    sim_base_port: Port = Field(
+        default=14580, description="vehicle-sim binds sim_base_port + i for agent i"
+    )
     entries: list[VehicleEntry] = Field(default_factory=list, description="per-agent overrides")
     signing_key_file: str | None = Field(
-        default=None, description="file with the 32-byte MAVLink 2 signing key (hex or raw)")
+        default=None, description="file with the 32-byte MAVLink 2 signing key (hex or raw)"
+    )
     signing_key_env: str | None = Field(
-        default=None, description="environment variable holding the signing key (hex)")
+        default=None, description="environment variable holding the signing key (hex)"
+    )
     signing_state_dir: str | None = Field(
-        default=None, description="directory of the signature timestamp state files (default "
-        "$XDG_STATE_HOME/gcs-bearing/signing or ~/.local/state/gcs-bearing/signing)")
+        default=None,
+        description="directory of the signature timestamp state files (default "
+        "$XDG_STATE_HOME/gcs-bearing/signing or ~/.local/state/gcs-bearing/signing)",
+    )
 
 
 class ZenohConfig(BaseModel):
@@ -303,11 +324,13 @@ class ZenohConfig(BaseModel):
 
     model_config = _STRICT
     mode: Literal["peer", "client"] = "peer"
-    listen: list[str] = Field(default_factory=list,
-                              description="zenoh endpoints, e.g. tcp/127.0.0.1:7447")
+    listen: list[str] = Field(
+        default_factory=list, description="zenoh endpoints, e.g. tcp/127.0.0.1:7447"
+    )
     connect: list[str] = Field(default_factory=list)
     multicast_scouting: bool = Field(
-        default=False, description="off: nothing leaves the machine unless listed")
+        default=False, description="off: nothing leaves the machine unless listed"
+    )
 
 
 class Bus(BaseModel):
@@ -320,10 +343,16 @@ class Bus(BaseModel):
     @field_validator("prefix")
     @classmethod
     def _check_prefix(cls, v: str) -> str:
-        if (not v or any(c in v for c in "*$?#") or v.startswith("/") or v.endswith("/")
-                or "//" in v):
-            raise ValueError(f"prefix {v!r} must be a plain zenoh key "
-                             "(no wildcards, no leading/trailing '/')")
+        if (
+            not v
+            or any(c in v for c in "*$?#")
+            or v.startswith("/")
+            or v.endswith("/")
+            or "//" in v
+        ):
+            raise ValueError(
+                f"prefix {v!r} must be a plain zenoh key (no wildcards, no leading/trailing '/')"
+            )
         return v
 
 
@@ -336,15 +365,18 @@ class Safety(BaseModel):
 
     model_config = _STRICT
     min_separation: Positive | None = Field(
-        default=None, description="hold the fleet below this pair distance, m")
+        default=None, description="hold the fleet below this pair distance, m"
+    )
     floor: Finite | None = Field(default=None, description="lowest altitude allowed, m up")
     ceiling: Finite | None = Field(default=None, description="highest altitude allowed, m up")
     max_distance: Positive | None = Field(
-        default=None, description="largest horizontal distance from the origin, m")
+        default=None, description="largest horizontal distance from the origin, m"
+    )
     fence_horizon: Positive = Field(
         default=1.0,
         description="velocity setpoints are clipped so that flying one this long stays inside "
-        "the fence (floor, ceiling, max_distance), s")
+        "the fence (floor, ceiling, max_distance), s",
+    )
 
 
 @dataclass(frozen=True, slots=True)
@@ -409,9 +441,14 @@ class Mission(BaseModel):
         if problem is None:
             geo = self.geometry()
             problem = safety_problem(
-                self.safety, dimension=self.dimension, altitude=self.altitude,
-                ids=[int(i) for i in geo.ids], targets=geo.p_star, initials=geo.p0,
-                initial_rows=[k for k, a in enumerate(self.agents) if a.initial is not None])
+                self.safety,
+                dimension=self.dimension,
+                altitude=self.altitude,
+                ids=[int(i) for i in geo.ids],
+                targets=geo.p_star,
+                initials=geo.p0,
+                initial_rows=[k for k, a in enumerate(self.agents) if a.initial is not None],
+            )
         if problem is not None:
             raise FieldError(*problem)
         return self
@@ -467,8 +504,13 @@ class Mission(BaseModel):
         """The formation as read-only arrays (:class:`Geometry`)."""
         index = {a.id: k for k, a in enumerate(self.agents)}
         p_star = np.array([a.target for a in self.agents], dtype=float)
-        p0 = np.array([a.initial if (a.initial is not None and a.role == "follower") else a.target
-                       for a in self.agents], dtype=float)
+        p0 = np.array(
+            [
+                a.initial if (a.initial is not None and a.role == "follower") else a.target
+                for a in self.agents
+            ],
+            dtype=float,
+        )
         edges = np.array([[index[i], index[j]] for i, j in self.edges], dtype=int).reshape(-1, 2)
         for arr in (p_star, p0, edges):
             arr.setflags(write=False)
@@ -491,8 +533,9 @@ class Mission(BaseModel):
         """3D ENU ``(..., 3)`` -> mission coordinates ``(..., d)``."""
         return np.asarray(p, dtype=float)[..., : self.dimension]
 
-    def with_endpoints(self, listen: Sequence[str] | None = None,
-                       connect: Sequence[str] | None = None) -> Mission:
+    def with_endpoints(
+        self, listen: Sequence[str] | None = None, connect: Sequence[str] | None = None
+    ) -> Mission:
         """This mission with its zenoh listen/connect endpoints replaced (each validated as in
         a file); None keeps the mission's. ``run --bus-listen/--bus-connect`` and several
         coordinators of one file."""

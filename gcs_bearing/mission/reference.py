@@ -71,8 +71,9 @@ _NOTES = {
 }
 
 
-def mission_fields(model: type[BaseModel] = Mission,
-                   prefix: str = "") -> Iterator[tuple[str, str, str]]:
+def mission_fields(
+    model: type[BaseModel] = Mission, prefix: str = ""
+) -> Iterator[tuple[str, str, str]]:
     """``(path, default, description)`` for every field, depth first, in declaration order."""
     for name, info in model.model_fields.items():
         inner, is_list = _submodel(info.annotation)

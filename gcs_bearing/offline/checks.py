@@ -118,18 +118,36 @@ class CheckReport:
             "s0": b.s0,
             "xi0": b.xi0,
             "hbar_norm": b.hbar_norm,
-            "bound": {"min": self.bound_min, "min_at": self.bound_min_at, "max": self.bound_max,
-                      "horizon": self.horizon},
+            "bound": {
+                "min": self.bound_min,
+                "min_at": self.bound_min_at,
+                "max": self.bound_max,
+                "horizon": self.horizon,
+            },
             "bounds": {
-                "kf_23": {"required": b.kf_required, "gain": self.gain, "applies": self.kf_applies,
-                          "holds": self.kf_holds},
-                "gamma_40": {"required": b.gamma_required, "gain": self.gain,
-                             "applies": self.gamma_applies, "holds": self.gamma_holds},
-                "collision_free_39": {"limit": b.collision_free_limit, "xi0": b.xi0,
-                                      "applies": self.law in COLLISION_FREE_LAWS,
-                                      "holds": self.collision_free_holds},
-                "theorem_4": {"psi": num(b.psi), "omega_radius": num(b.omega_radius),
-                              "q": self.bound_max},
+                "kf_23": {
+                    "required": b.kf_required,
+                    "gain": self.gain,
+                    "applies": self.kf_applies,
+                    "holds": self.kf_holds,
+                },
+                "gamma_40": {
+                    "required": b.gamma_required,
+                    "gain": self.gain,
+                    "applies": self.gamma_applies,
+                    "holds": self.gamma_holds,
+                },
+                "collision_free_39": {
+                    "limit": b.collision_free_limit,
+                    "xi0": b.xi0,
+                    "applies": self.law in COLLISION_FREE_LAWS,
+                    "holds": self.collision_free_holds,
+                },
+                "theorem_4": {
+                    "psi": num(b.psi),
+                    "omega_radius": num(b.omega_radius),
+                    "q": self.bound_max,
+                },
             },
             "sampled_loop": self.loop.to_dict(),
             "warnings": list(self.warnings),
@@ -138,7 +156,9 @@ class CheckReport:
         }
 
 
-def bound_range(mission: Mission, horizon: float, samples: int = 6001) -> tuple[float, float, float]:
+def bound_range(
+    mission: Mission, horizon: float, samples: int = 6001
+) -> tuple[float, float, float]:
     """``(min, t_at_min, max)`` of ``protocol.bound`` on a grid over [0, horizon]."""
     t = np.linspace(0.0, horizon, samples)
     values = np.asarray(mission.protocol.bound(t), dtype=float)
@@ -149,8 +169,13 @@ def bound_range(mission: Mission, horizon: float, samples: int = 6001) -> tuple[
     return float(values[k]), float(t[k]), float(values.max())
 
 
-def check_mission(mission: Mission, *, law: str | None = None, gain: float | None = None,
-                  horizon: float = DEFAULT_HORIZON) -> CheckReport:
+def check_mission(
+    mission: Mission,
+    *,
+    law: str | None = None,
+    gain: float | None = None,
+    horizon: float = DEFAULT_HORIZON,
+) -> CheckReport:
     """Evaluate the paper's conditions and our rules for ``mission``.
 
     ``law``/``gain`` override the mission's protocol (as ``simulate --law/--gain`` do).
@@ -165,24 +190,46 @@ def check_mission(mission: Mission, *, law: str | None = None, gain: float | Non
     what = "R(t)" if law in GAIN_23_LAWS else "Q(t)"
     q_min, q_min_at, q_max = bound_range(mission, horizon)
     if not math.isfinite(q_min):
-        refusals.append(Refusal("protocol.bound", f"{what} = {proto.bound.text!r} is not finite at "
-                                f"t = {q_min_at:g} s"))
+        refusals.append(
+            Refusal(
+                "protocol.bound",
+                f"{what} = {proto.bound.text!r} is not finite at t = {q_min_at:g} s",
+            )
+        )
         q_for_rules = 1.0
     else:
         if q_min < 0:
-            refusals.append(Refusal(
-                "protocol.bound",
-                f"{what} = {proto.bound.text!r} is negative ({q_min:.3g} at t = {q_min_at:.3g} s) "
-                f"on [0, {horizon:g}] s; it bounds a norm and must be non-negative "
-                "(for (67) use 1 + sin(t/10)**2, CASES.md)"))
+            refusals.append(
+                Refusal(
+                    "protocol.bound",
+                    f"{what} = {proto.bound.text!r} is negative ({q_min:.3g} at t = {q_min_at:.3g} s) "
+                    f"on [0, {horizon:g}] s; it bounds a norm and must be non-negative "
+                    "(for (67) use 1 + sin(t/10)**2, CASES.md)",
+                )
+            )
         q_for_rules = max(q_max, 0.0)
 
-    bounds = formation.Bounds.evaluate(geo.p_star, geo.p0, geo.edges, geo.n_leaders,
-                                       epsilon=proto.epsilon, q_max=q_for_rules, c=proto.c)
-    loop = sampled.sampled_loop(geo.p_star, geo.edges, geo.n_leaders, law=law, gain=gain,
-                                bound_max=q_for_rules, epsilon=proto.epsilon, delta=proto.delta,
-                                rate_hz=mission.control.rate_hz,
-                                lag=mission.simulation.velocity_tau)
+    bounds = formation.Bounds.evaluate(
+        geo.p_star,
+        geo.p0,
+        geo.edges,
+        geo.n_leaders,
+        epsilon=proto.epsilon,
+        q_max=q_for_rules,
+        c=proto.c,
+    )
+    loop = sampled.sampled_loop(
+        geo.p_star,
+        geo.edges,
+        geo.n_leaders,
+        law=law,
+        gain=gain,
+        bound_max=q_for_rules,
+        epsilon=proto.epsilon,
+        delta=proto.delta,
+        rate_hz=mission.control.rate_hz,
+        lag=mission.simulation.velocity_tau,
+    )
 
     if law == "fault_tolerant_literal":
         warnings.append(LITERAL_WARNING)
@@ -190,28 +237,43 @@ def check_mission(mission: Mission, *, law: str | None = None, gain: float | Non
     if law in COLLISION_FREE_LAWS and not xi_ok:
         per = formation.formation_error(geo.p0, geo.p_star, geo.n_leaders)[1]
         worst = geo.n_leaders + int(np.argmax(per))
-        refusals.append(Refusal(
-            f"agents.{worst}.initial",
-            f"the start breaks the collision-free condition (39): ||xi(0)|| = {bounds.xi0:.4g} > "
-            f"(kappa - c)/sqrt(N_f) = ({bounds.kappa:.4g} - {bounds.c:.4g})/sqrt({bounds.n_followers}) "
-            f"= {bounds.collision_free_limit:.4g}; follower {int(geo.ids[worst])} starts farthest "
-            f"off target ({float(per.max()):.3g} m); move the followers closer to their targets "
-            "(or set protocol.c smaller), or pass --force"))
+        refusals.append(
+            Refusal(
+                f"agents.{worst}.initial",
+                f"the start breaks the collision-free condition (39): ||xi(0)|| = {bounds.xi0:.4g} > "
+                f"(kappa - c)/sqrt(N_f) = ({bounds.kappa:.4g} - {bounds.c:.4g})/sqrt({bounds.n_followers}) "
+                f"= {bounds.collision_free_limit:.4g}; follower {int(geo.ids[worst])} starts farthest "
+                f"off target ({float(per.max()):.3g} m); move the followers closer to their targets "
+                "(or set protocol.c smaller), or pass --force",
+            )
+        )
     if law in GAIN_23_LAWS and not gain > bounds.kf_required:
         warnings.append(
             f"protocol.gain: k_f = {gain:g} does not meet (23), k_f > 4 N N_f S_0/(lambda_min M c) = "
             f"{bounds.kf_required:.4g} (with S_0 = {bounds.s0:.3g}, c = {bounds.c:.3g}); (23) is "
-            "sufficient, not necessary, and depends on the trajectory through S_0")
+            "sufficient, not necessary, and depends on the trajectory through S_0"
+        )
     if law in COLLISION_FREE_LAWS and not gain >= bounds.gamma_required:
         warnings.append(
             f"protocol.gain: Gamma = {gain:g} does not meet (40), Gamma >= 2 sqrt(N_f/lambda_min) = "
-            f"{bounds.gamma_required:.4g}; (40) is sufficient, not necessary")
+            f"{bounds.gamma_required:.4g}; (40) is sufficient, not necessary"
+        )
     warnings.extend(_loop_warnings(loop, law))
     notes = _lead_notes(loop, float(getattr(mission.control, "lead", 0.0)))
-    return CheckReport(mission=mission.name, law=law, gain=gain, horizon=horizon,
-                       bound_min=q_min, bound_min_at=q_min_at, bound_max=q_max, bounds=bounds,
-                       loop=loop, warnings=tuple(warnings), refusals=tuple(refusals),
-                       notes=tuple(notes))
+    return CheckReport(
+        mission=mission.name,
+        law=law,
+        gain=gain,
+        horizon=horizon,
+        bound_min=q_min,
+        bound_min_at=q_min_at,
+        bound_max=q_max,
+        bounds=bounds,
+        loop=loop,
+        warnings=tuple(warnings),
+        refusals=tuple(refusals),
+        notes=tuple(notes),
+    )
 
 
 #: Without control.lead a layer this many times ε_min was the thinnest that flew on vehicle-sim.
@@ -224,35 +286,52 @@ def _lead_notes(loop: sampled.SampledLoop, lead: float) -> list[str]:
         return []
     if loop.layer_value is None or loop.layer_value >= LEAD_FREE_FACTOR * loop.layer_min:
         return []
-    return [(f"protocol.{loop.layer}: the sampled-loop rule models a zero-order hold and a "
+    return [
+        (
+            f"protocol.{loop.layer}: the sampled-loop rule models a zero-order hold and a "
             f"{loop.lag:g} s velocity lag only. Against vehicle-sim (attitude loop, telemetry "
             "age) case 3 at 50 Hz limit-cycled for epsilon 0.1-0.2 (||xi|| ~ 0.4-0.7) with "
             "control.lead = 0 and flew from epsilon 0.25 (~2.6 epsilon_min); with control.lead = "
             "0.1 s, epsilon 0.1 flew at ||xi|| ~ 0.03-0.05 on an idle machine but limit-cycled "
             "under CPU load; 0.25 with control.integral 3 did not (configs/case3-mavlink.yaml). Set "
             f"control.lead to the vehicle's velocity lag, or widen {loop.layer} to "
-            f">= {LEAD_FREE_FACTOR * loop.layer_min:.3g}.")]
+            f">= {LEAD_FREE_FACTOR * loop.layer_min:.3g}."
+        )
+    ]
 
 
 def _loop_warnings(loop: sampled.SampledLoop, law: str) -> list[str]:
     rate = f"control.rate_hz = {loop.rate_hz:g}"
     if law in ("collision_free", "fault_tolerant_literal"):
         kind = "(37)" if law == "collision_free" else "the literal (9)"
-        return [(f"protocol.law: {kind} has an unbounded gain as zeta -> 0, so a sampled loop "
-                f"({rate}) chatters at any rate; fly continuous (51) or fault_tolerant")]
+        return [
+            (
+                f"protocol.law: {kind} has an unbounded gain as zeta -> 0, so a sampled loop "
+                f"({rate}) chatters at any rate; fly continuous (51) or fault_tolerant"
+            )
+        ]
     if loop.ok:
         return []
     period = 1.0 / loop.rate_hz
-    detail = (f"loop gain g = {loop.loop_gain:.4g}/s, g T = {loop.loop_gain * period:.3g} > "
-              f"{sampled.MARGIN} a_crit T = {loop.limit * period:.3g} (README: Choosing epsilon "
-              "for a sampled loop)")
+    detail = (
+        f"loop gain g = {loop.loop_gain:.4g}/s, g T = {loop.loop_gain * period:.3g} > "
+        f"{sampled.MARGIN} a_crit T = {loop.limit * period:.3g} (README: Choosing epsilon "
+        "for a sampled loop)"
+    )
     if loop.layer is None:
-        return [f"protocol.gain: {loop.law} gain {loop.edge_gain:g} is too high for {rate}: {detail}"]
+        return [
+            f"protocol.gain: {loop.law} gain {loop.edge_gain:g} is too high for {rate}: {detail}"
+        ]
     name = loop.layer
     if math.isfinite(loop.layer_min or math.inf):
-        need = (f"needs {name} >= {loop.layer_min:.3g} (linearly stable from "
-                f"{loop.layer_stable:.3g})")
+        need = (
+            f"needs {name} >= {loop.layer_min:.3g} (linearly stable from {loop.layer_stable:.3g})"
+        )
     else:
         need = f"cannot be fixed by {name}: lower the gain or raise the rate"
-    return [(f"protocol.{name}: {name} = {loop.layer_value:g} is too thin for {rate}: a sampled loop "
-            f"{need}; {detail}; the paper's value is for the continuous-time model only")]
+    return [
+        (
+            f"protocol.{name}: {name} = {loop.layer_value:g} is too thin for {rate}: a sampled loop "
+            f"{need}; {detail}; the paper's value is for the continuous-time model only"
+        )
+    ]

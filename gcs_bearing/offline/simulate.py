@@ -163,8 +163,9 @@ class _Plant:
         g = self.law.weights(zn, np.asarray(bounds, dtype=float)[:, None])
         return saturate(self.edge_to_owner @ (g[..., None] * zeta), self.max_speed)
 
-    def implicit_increment(self, x: np.ndarray, t: float, bound: float, forced: np.ndarray | float,
-                           dt: float) -> np.ndarray:
+    def implicit_increment(
+        self, x: np.ndarray, t: float, bound: float, forced: np.ndarray | float, dt: float
+    ) -> np.ndarray:
         """One linearly implicit (Rosenbrock–W, first order) step: Δx = dt (I − dt W)⁻¹ F(x).
 
         F(x) = sat(u) + forcing. W approximates ∂ sat(u)/∂x with the edge weights
@@ -201,7 +202,8 @@ class _Plant:
             u = np.where(ok[..., None], u, 0.0) * scale[..., None]
             # Capped so that dt·W stays representable where R/‖ζ‖² (literal (9)) explodes.
             A = (np.minimum(g, _GAIN_CAP) / r)[..., None, None] * (
-                np.eye(d) - beta[..., :, None] * beta[..., None, :])
+                np.eye(d) - beta[..., :, None] * beta[..., None, :]
+            )
             A = np.where(np.isfinite(A), A, 0.0)
         Jb = A.reshape(K, -1, d * d).transpose(0, 2, 1) @ self.pattern  # (K, d·d, N_f·N_f)
         J = Jb.reshape(K, d, d, nf, nf).transpose(0, 3, 1, 4, 2)  # (K, N_f, d, N_f, d)
@@ -210,9 +212,15 @@ class _Plant:
         F = (u + forced).reshape(K, nf * d, 1)
         return dt * np.linalg.solve(M, F).reshape(K, nf, d)
 
-    def forcing(self, t: float | np.ndarray, x_now: np.ndarray,
-                x_delayed: np.ndarray, *, drift: bool = True,
-                fault: bool = True) -> np.ndarray | float:
+    def forcing(
+        self,
+        t: float | np.ndarray,
+        x_now: np.ndarray,
+        x_delayed: np.ndarray,
+        *,
+        drift: bool = True,
+        fault: bool = True,
+    ) -> np.ndarray | float:
         """f_i(t, p_i(t)) + φ_i(p_i(t − τ)), ``(..., N_f, d)`` (0.0 when neither is set)."""
         out: np.ndarray | float = 0.0
         if fault and self.fault is not None:
@@ -222,8 +230,12 @@ class _Plant:
         return out
 
 
-def _plant(mission: Mission, law: str | None, gain: float | None,
-           max_speed: float | None | Literal["mission"]) -> _Plant:
+def _plant(
+    mission: Mission,
+    law: str | None,
+    gain: float | None,
+    max_speed: float | Literal["mission"] | None,
+) -> _Plant:
     geo = mission.geometry()
     pairs, owner = formation.follower_edges(geo.edges, geo.n_leaders)
     beta_star = formation.bearings(geo.p_star, pairs)
@@ -234,7 +246,9 @@ def _plant(mission: Mission, law: str | None, gain: float | None,
     else:
         limit = float(max_speed)
         if not (math.isfinite(limit) and limit > 0):
-            raise SimulationError(f"max_speed must be a positive number, None or 'mission', got {max_speed!r}")
+            raise SimulationError(
+                f"max_speed must be a positive number, None or 'mission', got {max_speed!r}"
+            )
     n_f = geo.n_followers
     owner = np.asarray(owner, dtype=np.intp)
     head_f = np.asarray(pairs[:, 1], dtype=np.intp) - geo.n_leaders
@@ -253,7 +267,7 @@ def _plant(mission: Mission, law: str | None, gain: float | None,
         owner=np.asarray(owner, dtype=np.intp),
         head=np.asarray(pairs[:, 1], dtype=np.intp),
         beta_star=beta_star,
-        ids=np.asarray(geo.ids[geo.n_leaders:], dtype=float),
+        ids=np.asarray(geo.ids[geo.n_leaders :], dtype=float),
         drift=mission.simulation.drift(),
         fault=mission.simulation.actuator_fault(),
         law=make_law(mission.protocol, law=law, gain=gain),
@@ -273,7 +287,7 @@ def random_starts(mission: Mission, runs: int, seed: int) -> np.ndarray:
     low, high = mission.simulation.initial_box
     rng = np.random.default_rng(seed)
     starts = np.broadcast_to(geo.p_star, (runs, geo.n, geo.d)).copy()
-    starts[:, geo.n_leaders:, :] = rng.uniform(low, high, size=(runs, geo.n_followers, geo.d))
+    starts[:, geo.n_leaders :, :] = rng.uniform(low, high, size=(runs, geo.n_followers, geo.d))
     return starts
 
 
@@ -293,7 +307,7 @@ def _min_distance(p: np.ndarray) -> np.ndarray:
     i, j = np.triu_indices(p.shape[-2], k=1)
     out = np.full(p.shape[:-2], np.inf)
     for start in range(0, i.shape[0], 64):  # bounded memory for large fleets
-        diff = p[..., i[start:start + 64], :] - p[..., j[start:start + 64], :]
+        diff = p[..., i[start : start + 64], :] - p[..., j[start : start + 64], :]
         out = np.minimum(out, np.sqrt((diff * diff).sum(axis=-1)).min(axis=-1))
     return out
 
@@ -310,9 +324,16 @@ class _Stalled(Exception):
         self.t = t
 
 
-def _adaptive(plant: _Plant, x0: np.ndarray, grid: np.ndarray, method: str,
-              rtol: float, atol: float, progress: Callable[[float], None] | None,
-              max_evaluations: int = 200_000) -> tuple[np.ndarray, int]:
+def _adaptive(
+    plant: _Plant,
+    x0: np.ndarray,
+    grid: np.ndarray,
+    method: str,
+    rtol: float,
+    atol: float,
+    progress: Callable[[float], None] | None,
+    max_evaluations: int = 200_000,
+) -> tuple[np.ndarray, int]:
     """Integrate the batch with LSODA or Radau; returns states ``(K, T, N_f, d)``."""
     shape = x0.shape
     block = shape[1] * shape[2]
@@ -341,22 +362,38 @@ def _adaptive(plant: _Plant, x0: np.ndarray, grid: np.ndarray, method: str,
         options = {"jac_sparsity": block_diag([np.ones((block, block))] * shape[0], format="csc")}
         solver = "Radau"
     try:
-        sol = solve_ivp(rhs, (float(grid[0]), float(grid[-1])), x0.reshape(-1), method=solver,
-                        t_eval=grid, rtol=rtol, atol=atol, **options)
+        sol = solve_ivp(
+            rhs,
+            (float(grid[0]), float(grid[-1])),
+            x0.reshape(-1),
+            method=solver,
+            t_eval=grid,
+            rtol=rtol,
+            atol=atol,
+            **options,
+        )
     except _Stalled as stall:
         raise SimulationError(
             f"{solver} stalled at t = {stall.t:.4g} s after {max_evaluations} evaluations (a near-"
             "collision or a discontinuous law makes the step collapse); use method='implicit'"
         ) from None
     if not sol.success or sol.y.shape[1] != grid.shape[0]:
-        raise SimulationError(f"{solver} failed at t = {sol.t[-1] if sol.t.size else 0.0:.4g} s: {sol.message}")
+        raise SimulationError(
+            f"{solver} failed at t = {sol.t[-1] if sol.t.size else 0.0:.4g} s: {sol.message}"
+        )
     states = sol.y.T.reshape((grid.shape[0],) + shape).transpose(1, 0, 2, 3)
     return np.ascontiguousarray(states), calls
 
 
-def _fixed_step(plant: _Plant, x0: np.ndarray, grid: np.ndarray, dt: float,
-                delay: np.ndarray | None, progress: Callable[[float], None] | None,
-                implicit: bool) -> tuple[np.ndarray, int]:
+def _fixed_step(
+    plant: _Plant,
+    x0: np.ndarray,
+    grid: np.ndarray,
+    dt: float,
+    delay: np.ndarray | None,
+    progress: Callable[[float], None] | None,
+    implicit: bool,
+) -> tuple[np.ndarray, int]:
     """Fixed-step integration with a per-run state delay; returns states ``(K, T, N_f, d)``.
 
     ``implicit=False``: forward Euler. ``implicit=True``: the linearly implicit
@@ -376,7 +413,9 @@ def _fixed_step(plant: _Plant, x0: np.ndarray, grid: np.ndarray, dt: float,
     if delay is not None:
         lags = np.rint(delay / dt).astype(np.int64)  # (K,) steps
         if np.any(lags < 1):
-            raise SimulationError(f"delay {float(delay.min())} s is shorter than the step dt = {dt} s")
+            raise SimulationError(
+                f"delay {float(delay.min())} s is shorter than the step dt = {dt} s"
+            )
         block = int(min(_BLOCK, lags.min(), max(1, round(1.0 / dt))))
         ring_size = int(lags.max()) + 1
         ring = np.empty((ring_size,) + x0.shape)
@@ -433,14 +472,23 @@ def _fixed_step(plant: _Plant, x0: np.ndarray, grid: np.ndarray, dt: float,
 # --------------------------------------------------------------------------- simulate
 
 
-def simulate(mission: Mission, *, until: float = 20.0, dt: float | None = None,
-             method: Method = "auto", starts: np.ndarray | None = None,
-             law: str | None = None, gain: float | None = None,
-             delay: float | Sequence[float] | np.ndarray | None = None,
-             max_speed: float | None | Literal["mission"] = None,
-             sample: float = DEFAULT_SAMPLE, rtol: float = 1.0e-7, atol: float = 1.0e-9,
-             max_evaluations: int = 200_000,
-             progress: Callable[[float], None] | None = None) -> SimResult:
+def simulate(
+    mission: Mission,
+    *,
+    until: float = 20.0,
+    dt: float | None = None,
+    method: Method = "auto",
+    starts: np.ndarray | None = None,
+    law: str | None = None,
+    gain: float | None = None,
+    delay: float | Sequence[float] | np.ndarray | None = None,
+    max_speed: float | Literal["mission"] | None = None,
+    sample: float = DEFAULT_SAMPLE,
+    rtol: float = 1.0e-7,
+    atol: float = 1.0e-9,
+    max_evaluations: int = 200_000,
+    progress: Callable[[float], None] | None = None,
+) -> SimResult:
     """Integrate model (6)/(29) for one mission (K runs at once).
 
     Parameters
@@ -477,7 +525,9 @@ def simulate(mission: Mission, *, until: float = 20.0, dt: float | None = None,
     if dt is not None and not (math.isfinite(dt) and 0 < dt <= until):
         raise SimulationError(f"dt must be positive and at most until = {until}, got {dt}")
     if method not in ("auto", "euler", "implicit", "lsoda", "radau"):
-        raise SimulationError(f"method must be auto, euler, implicit, lsoda or radau, got {method!r}")
+        raise SimulationError(
+            f"method must be auto, euler, implicit, lsoda or radau, got {method!r}"
+        )
     if law == "baseline" and gain is None and mission.protocol.law != "baseline":
         gain = 1.0
     plant = _plant(mission, law, gain, max_speed)
@@ -490,15 +540,18 @@ def simulate(mission: Mission, *, until: float = 20.0, dt: float | None = None,
     if not np.isfinite(starts).all():
         raise SimulationError("starts contain non-finite positions")
     K = starts.shape[0]
-    x0 = np.ascontiguousarray(starts[:, geo.n_leaders:, :])
+    x0 = np.ascontiguousarray(starts[:, geo.n_leaders :, :])
 
-    tau = np.broadcast_to(np.asarray(mission.simulation.delay if delay is None else delay,
-                                     dtype=float), (K,)).copy()
+    tau = np.broadcast_to(
+        np.asarray(mission.simulation.delay if delay is None else delay, dtype=float), (K,)
+    ).copy()
     if not np.isfinite(tau).all() or np.any(tau < 0):
         raise SimulationError(f"delay must be finite and non-negative, got {tau.tolist()}")
     delayed = bool(np.any(tau > 0)) and plant.drift is not None
     if delayed and np.any(tau == 0):
-        raise SimulationError("a batch must be all delayed or all delay-free (delay has zeros and non-zeros)")
+        raise SimulationError(
+            "a batch must be all delayed or all delay-free (delay has zeros and non-zeros)"
+        )
 
     if method == "auto":
         # The literal (9) is ill-posed: what a scheme makes of it depends on the scheme
@@ -506,8 +559,10 @@ def simulate(mission: Mission, *, until: float = 20.0, dt: float | None = None,
         # forward Euler that CASES.md measured it with.
         method = "euler" if plant.law.name == "fault_tolerant_literal" else "implicit"
     if method in ("lsoda", "radau") and delayed:
-        raise SimulationError(f"method {method!r} integrates delay-free runs only; use 'euler' "
-                              f"(or 'auto') for delay {tau.max()} s")
+        raise SimulationError(
+            f"method {method!r} integrates delay-free runs only; use 'euler' "
+            f"(or 'auto') for delay {tau.max()} s"
+        )
     if method == "euler":
         step: float | None = dt if dt is not None else DEFAULT_DT
     elif method == "implicit":
@@ -519,11 +574,13 @@ def simulate(mission: Mission, *, until: float = 20.0, dt: float | None = None,
     started = time.perf_counter()
     if method in ("euler", "implicit"):
         assert step is not None
-        states, evaluations = _fixed_step(plant, x0, grid, step, tau if delayed else None, progress,
-                                          implicit=method == "implicit")
+        states, evaluations = _fixed_step(
+            plant, x0, grid, step, tau if delayed else None, progress, implicit=method == "implicit"
+        )
     else:
-        states, evaluations = _adaptive(plant, x0, grid, method, rtol, atol, progress,
-                                        max_evaluations)
+        states, evaluations = _adaptive(
+            plant, x0, grid, method, rtol, atol, progress, max_evaluations
+        )
     wall = time.perf_counter() - started
 
     # Commands at the samples (what the law sent then), and the metrics.
@@ -531,9 +588,21 @@ def simulate(mission: Mission, *, until: float = 20.0, dt: float | None = None,
     p = plant.positions(states)
     xi, xi_per = formation.formation_error(p, geo.p_star, geo.n_leaders)
     dmin = _min_distance(p)
-    return SimResult(t=grid, p=p, u=u, xi=xi, xi_per=xi_per, min_distance=dmin, method=method,
-                     dt=step, law=plant.law.name, delay=tau if delayed else None,
-                     max_speed=plant.max_speed, wall_time=wall, evaluations=evaluations)
+    return SimResult(
+        t=grid,
+        p=p,
+        u=u,
+        xi=xi,
+        xi_per=xi_per,
+        min_distance=dmin,
+        method=method,
+        dt=step,
+        law=plant.law.name,
+        delay=tau if delayed else None,
+        max_speed=plant.max_speed,
+        wall_time=wall,
+        evaluations=evaluations,
+    )
 
 
 # --------------------------------------------------------------------------- summary
@@ -581,10 +650,17 @@ def summary(mission: Mission, result: SimResult, law: str | None = None) -> dict
         "max_speed": result.max_speed,
     }
     if result.delay is not None:
-        out["delay"] = [float(v) for v in result.delay] if result.runs > 1 else float(result.delay[0])
+        out["delay"] = (
+            [float(v) for v in result.delay] if result.runs > 1 else float(result.delay[0])
+        )
     if result.runs == 1:
-        out.update(formation_error=float(final[0]), max_follower_error=float(per_final[0]),
-                   converged_at=conv[0], min_distance=float(dmin[0]), max_command=float(speeds[0]))
+        out.update(
+            formation_error=float(final[0]),
+            max_follower_error=float(per_final[0]),
+            converged_at=conv[0],
+            min_distance=float(dmin[0]),
+            max_command=float(speeds[0]),
+        )
         return out
     margin = mission.protocol.c
     if margin is None:
@@ -592,11 +668,19 @@ def summary(mission: Mission, result: SimResult, law: str | None = None) -> dict
     out.update(
         formation_error=float(final.max()),
         max_follower_error=float(per_final.max()),
-        converged_at=None if any(c is None for c in conv) else float(max(c for c in conv if c is not None)),
+        converged_at=None
+        if any(c is None for c in conv)
+        else float(max(c for c in conv if c is not None)),
         min_distance=float(dmin.min()),
         max_command=float(speeds.max()),
-        runs=[{"formation_error": float(final[k]), "min_distance": float(dmin[k]),
-               "converged_at": conv[k]} for k in range(result.runs)],
+        runs=[
+            {
+                "formation_error": float(final[k]),
+                "min_distance": float(dmin[k]),
+                "converged_at": conv[k],
+            }
+            for k in range(result.runs)
+        ],
         formation_error_mean=float(final.mean()),
         formation_error_max=float(final.max()),
         converged_runs=int(sum(c is not None for c in conv)),

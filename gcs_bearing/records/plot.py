@@ -63,23 +63,31 @@ def _axes(d: int) -> tuple[Figure, Any]:
     return fig, ax
 
 
-def _draw_formation(ax: Any, q: np.ndarray, edges: np.ndarray, n_leaders: int,
-                    style: dict[str, object]) -> None:
+def _draw_formation(
+    ax: Any, q: np.ndarray, edges: np.ndarray, n_leaders: int, style: dict[str, object]
+) -> None:
     """Edges of the sensing graph at positions ``q (N, d)``, leaders as red stars."""
     for i, j in np.asarray(edges, dtype=int).reshape(-1, 2):
         ax.plot(*(q[[i, j]].T), **style)
     ax.scatter(*(q[:n_leaders].T), **_LEADER)
 
 
-def trajectories(path: Path, p: np.ndarray, p_star: np.ndarray, edges: np.ndarray,
-                 ids: Sequence[int], n_leaders: int, title: str = "") -> Path:
+def trajectories(
+    path: Path,
+    p: np.ndarray,
+    p_star: np.ndarray,
+    edges: np.ndarray,
+    ids: Sequence[int],
+    n_leaders: int,
+    title: str = "",
+) -> Path:
     """Fig. 4: every follower's path (dashed), its start (circle), the target formation."""
     p = np.asarray(p, dtype=float)
     d = p.shape[-1]
     fig, ax = _axes(d)
     _draw_formation(ax, np.asarray(p_star), edges, n_leaders, {"color": "0.6", "lw": 1.0})
     for k in range(n_leaders, p.shape[1]):
-        line, = ax.plot(*(p[:, k].T), "--", lw=1.2, label=f"agent {ids[k]}")
+        (line,) = ax.plot(*(p[:, k].T), "--", lw=1.2, label=f"agent {ids[k]}")
         ax.scatter(*(p[0, k][:, None]), color=line.get_color(), marker="o", s=25)
         ax.scatter(*(np.asarray(p_star)[k][:, None]), color=line.get_color(), marker="x", s=40)
     ax.set_title(title or "Follower trajectories (o start, x target, * leaders)")
@@ -87,8 +95,14 @@ def trajectories(path: Path, p: np.ndarray, p_star: np.ndarray, edges: np.ndarra
     return _save(fig, path)
 
 
-def follower_errors(path: Path, t: np.ndarray, xi_per: np.ndarray, follower_ids: Sequence[int],
-                    title: str = "", log: bool = True) -> Path:
+def follower_errors(
+    path: Path,
+    t: np.ndarray,
+    xi_per: np.ndarray,
+    follower_ids: Sequence[int],
+    title: str = "",
+    log: bool = True,
+) -> Path:
     """Figs. 5, 6, 9: ‖ξ_i(t)‖ of each follower against time."""
     xi_per = np.asarray(xi_per, dtype=float)
     fig, ax = plt.subplots(figsize=(6.4, 4.0))
@@ -104,8 +118,9 @@ def follower_errors(path: Path, t: np.ndarray, xi_per: np.ndarray, follower_ids:
     return _save(fig, path)
 
 
-def control_inputs(path: Path, t: np.ndarray, u: np.ndarray, follower_ids: Sequence[int],
-                   title: str = "") -> Path:
+def control_inputs(
+    path: Path, t: np.ndarray, u: np.ndarray, follower_ids: Sequence[int], title: str = ""
+) -> Path:
     """Fig. 8: each follower's command u_i along each axis (one panel per axis)."""
     u = np.asarray(u, dtype=float)
     d = u.shape[-1]
@@ -122,9 +137,17 @@ def control_inputs(path: Path, t: np.ndarray, u: np.ndarray, follower_ids: Seque
     return _save(fig, path)
 
 
-def snapshots(path: Path, t: np.ndarray, p: np.ndarray, p_star: np.ndarray, edges: np.ndarray,
-              ids: Sequence[int], n_leaders: int, times: Sequence[float] = (0.0, 2.0, 5.0, 10.0),
-              title: str = "") -> Path:
+def snapshots(
+    path: Path,
+    t: np.ndarray,
+    p: np.ndarray,
+    p_star: np.ndarray,
+    edges: np.ndarray,
+    ids: Sequence[int],
+    n_leaders: int,
+    times: Sequence[float] = (0.0, 2.0, 5.0, 10.0),
+    title: str = "",
+) -> Path:
     """Fig. 7: the formation (agents and sensing edges) at a few instants."""
     t = np.asarray(t, dtype=float)
     p = np.asarray(p, dtype=float)
@@ -134,7 +157,9 @@ def snapshots(path: Path, t: np.ndarray, p: np.ndarray, p_star: np.ndarray, edge
     for n, when in enumerate(shown):
         k = int(np.argmin(np.abs(t - when)))
         ax: Any = fig.add_subplot(1, len(shown), n + 1, **({"projection": "3d"} if d == 3 else {}))
-        _draw_formation(ax, np.asarray(p_star), edges, n_leaders, {"color": "0.8", "lw": 0.8, "ls": ":"})
+        _draw_formation(
+            ax, np.asarray(p_star), edges, n_leaders, {"color": "0.8", "lw": 0.8, "ls": ":"}
+        )
         _draw_formation(ax, p[k], edges, n_leaders, {"color": "tab:blue", "lw": 1.0})
         ax.scatter(*(p[k, n_leaders:].T), color="tab:green", s=30, zorder=4)
         for a in range(n_leaders, p.shape[1]):
@@ -146,15 +171,22 @@ def snapshots(path: Path, t: np.ndarray, p: np.ndarray, p_star: np.ndarray, edge
     return _save(fig, path)
 
 
-def error_panels(path: Path, t: np.ndarray, xi_per: np.ndarray, follower_ids: Sequence[int],
-                 labels: Sequence[str], title: str = "") -> Path:
+def error_panels(
+    path: Path,
+    t: np.ndarray,
+    xi_per: np.ndarray,
+    follower_ids: Sequence[int],
+    labels: Sequence[str],
+    title: str = "",
+) -> Path:
     """Fig. 6: ‖ξ_i(t)‖ per follower, one panel per run ``xi_per (K, T, N_f)`` (e.g. per delay τ)."""
     xi_per = np.asarray(xi_per, dtype=float)
     k = xi_per.shape[0]
     cols = 2 if k > 1 else 1
     rows = (k + cols - 1) // cols
-    fig, axes = plt.subplots(rows, cols, figsize=(5.2 * cols, 3.2 * rows), sharex=True,
-                             squeeze=False)
+    fig, axes = plt.subplots(
+        rows, cols, figsize=(5.2 * cols, 3.2 * rows), sharex=True, squeeze=False
+    )
     for n in range(rows * cols):
         ax = axes[n // cols, n % cols]
         if n >= k:
@@ -175,17 +207,29 @@ def error_panels(path: Path, t: np.ndarray, xi_per: np.ndarray, follower_ids: Se
     return _save(fig, path)
 
 
-def monte_carlo(path: Path, t: np.ndarray, xi: np.ndarray, label: str = "proposed",
-                compare: np.ndarray | None = None, compare_label: str = "baseline",
-                title: str = "") -> Path:
+def monte_carlo(
+    path: Path,
+    t: np.ndarray,
+    xi: np.ndarray,
+    label: str = "proposed",
+    compare: np.ndarray | None = None,
+    compare_label: str = "baseline",
+    title: str = "",
+) -> Path:
     """Fig. 11: mean ‖ξ(t)‖ over K runs with the min–max band, optionally against a second law."""
     fig, ax = plt.subplots(figsize=(6.4, 4.0))
     series = [(np.asarray(xi, dtype=float), label, "tab:red")]
     if compare is not None:
         series.append((np.asarray(compare, dtype=float), compare_label, "tab:blue"))
     for runs, name, color in series:
-        ax.fill_between(t, runs.min(axis=0), runs.max(axis=0), color=color, alpha=0.25,
-                        label=f"{name}: min-max of {runs.shape[0]} runs")
+        ax.fill_between(
+            t,
+            runs.min(axis=0),
+            runs.max(axis=0),
+            color=color,
+            alpha=0.25,
+            label=f"{name}: min-max of {runs.shape[0]} runs",
+        )
         ax.plot(t, runs.mean(axis=0), color=color, lw=1.6, label=f"{name}: mean")
     ax.set_xlabel("t (s)")
     ax.set_ylabel(r"$\|\xi(t)\|$ (m)")
@@ -195,10 +239,19 @@ def monte_carlo(path: Path, t: np.ndarray, xi: np.ndarray, label: str = "propose
     return _save(fig, path)
 
 
-def simulation_figures(directory: Path, t: np.ndarray, p: np.ndarray, u: np.ndarray,
-                       xi_per: np.ndarray, p_star: np.ndarray, edges: np.ndarray,
-                       ids: Sequence[int], n_leaders: int, name: str = "",
-                       snapshot_times: Sequence[float] = (0.0, 2.0, 5.0, 10.0)) -> list[Path]:
+def simulation_figures(
+    directory: Path,
+    t: np.ndarray,
+    p: np.ndarray,
+    u: np.ndarray,
+    xi_per: np.ndarray,
+    p_star: np.ndarray,
+    edges: np.ndarray,
+    ids: Sequence[int],
+    n_leaders: int,
+    name: str = "",
+    snapshot_times: Sequence[float] = (0.0, 2.0, 5.0, 10.0),
+) -> list[Path]:
     """One run's figures into ``directory``: trajectories, errors, inputs, snapshots.
 
     Returns the paths written: ``trajectories.png`` (Fig. 4), ``errors.png``
@@ -208,11 +261,28 @@ def simulation_figures(directory: Path, t: np.ndarray, p: np.ndarray, u: np.ndar
     followers = [int(i) for i in ids[n_leaders:]]
     prefix = f"{name}: " if name else ""
     return [
-        trajectories(directory / "trajectories.png", p, p_star, edges, ids, n_leaders,
-                     f"{prefix}follower trajectories"),
-        follower_errors(directory / "errors.png", t, xi_per, followers,
-                        f"{prefix}formation error per follower"),
+        trajectories(
+            directory / "trajectories.png",
+            p,
+            p_star,
+            edges,
+            ids,
+            n_leaders,
+            f"{prefix}follower trajectories",
+        ),
+        follower_errors(
+            directory / "errors.png", t, xi_per, followers, f"{prefix}formation error per follower"
+        ),
         control_inputs(directory / "inputs.png", t, u, followers, f"{prefix}control inputs"),
-        snapshots(directory / "snapshots.png", t, p, p_star, edges, ids, n_leaders,
-                  snapshot_times, f"{prefix}formation snapshots"),
+        snapshots(
+            directory / "snapshots.png",
+            t,
+            p,
+            p_star,
+            edges,
+            ids,
+            n_leaders,
+            snapshot_times,
+            f"{prefix}formation snapshots",
+        ),
     ]

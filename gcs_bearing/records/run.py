@@ -87,7 +87,7 @@ def split_frames(data: bytes) -> list[bytes]:
             continue
         if k + size > n:
             break
-        out.append(data[k:k + size])
+        out.append(data[k : k + size])
         k += size
     return out
 
@@ -159,8 +159,11 @@ class RunRecorder:
             command_age=stack("command_age", (nf,)),
             xi=stack("xi", (nf,)),
             xi_norm=np.array([x.xi_norm for x in r], dtype=float),
-            ids=np.asarray(geo.ids), n_leaders=np.asarray(geo.n_leaders),
-            p_star=np.asarray(geo.p_star), edges=np.asarray(geo.edges), pairs=pairs,
+            ids=np.asarray(geo.ids),
+            n_leaders=np.asarray(geo.n_leaders),
+            p_star=np.asarray(geo.p_star),
+            edges=np.asarray(geo.edges),
+            pairs=pairs,
             mission=np.asarray(self.mission.name),
         )
         (directory / SUMMARY_NAME).write_text(json.dumps(summary.as_dict(), indent=2) + "\n")
@@ -196,7 +199,9 @@ def load_run(directory: Path) -> RunRecord:
     if not directory.is_dir():
         raise RecordError(f"{directory}: not a directory (expected a `run --log` directory)")
     if not path.is_file():
-        raise RecordError(f"{path}: missing (expected the run record `run --log {directory}` writes)")
+        raise RecordError(
+            f"{path}: missing (expected the run record `run --log {directory}` writes)"
+        )
     try:
         z = np.load(path, allow_pickle=False)
     except (OSError, ValueError) as exc:
@@ -205,13 +210,25 @@ def load_run(directory: Path) -> RunRecord:
         summary_path = directory / SUMMARY_NAME
         summary = json.loads(summary_path.read_text()) if summary_path.is_file() else {}
         return RunRecord(
-            mission=str(z["mission"]), t=z["t"], paused=z["paused"], positions=z["positions"],
-            link_age=z["link_age"], bearings=z["bearings"], commands=z["commands"],
+            mission=str(z["mission"]),
+            t=z["t"],
+            paused=z["paused"],
+            positions=z["positions"],
+            link_age=z["link_age"],
+            bearings=z["bearings"],
+            commands=z["commands"],
             # Records from before command_age existed read as unknown (NaN).
-            command_age=(z["command_age"] if "command_age" in z.files
-                         else np.full(z["xi"].shape, np.nan)), xi=z["xi"],
-            xi_norm=z["xi_norm"], ids=z["ids"], n_leaders=int(z["n_leaders"]), p_star=z["p_star"],
-            edges=z["edges"], pairs=z["pairs"], summary=summary,
+            command_age=(
+                z["command_age"] if "command_age" in z.files else np.full(z["xi"].shape, np.nan)
+            ),
+            xi=z["xi"],
+            xi_norm=z["xi_norm"],
+            ids=z["ids"],
+            n_leaders=int(z["n_leaders"]),
+            p_star=z["p_star"],
+            edges=z["edges"],
+            pairs=z["pairs"],
+            summary=summary,
         )
     except KeyError as exc:
         raise RecordError(f"{path}: run record lacks array {exc}") from None

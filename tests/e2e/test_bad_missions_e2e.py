@@ -16,21 +16,29 @@ import yaml
 from support.bad_missions import BAD, CASE3
 
 
-@pytest.mark.parametrize("case", ["malformed-yaml", "sysid-256", "expression-dunder-import", "not-unique-formation"])
+@pytest.mark.parametrize(
+    "case", ["malformed-yaml", "sysid-256", "expression-dunder-import", "not-unique-formation"]
+)
 def test_check_command_exits_2_with_the_message(tmp_path, case):
     build, field = {b[0]: (b[1], b[2]) for b in BAD}[case]
     path = tmp_path / f"{case}.yaml"
     path.write_text(build())
-    proc = subprocess.run([sys.executable, "-m", "gcs_bearing.cli", "check", str(path)],
-                          capture_output=True, text=True, timeout=60)
+    proc = subprocess.run(
+        [sys.executable, "-m", "gcs_bearing.cli", "check", str(path)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert proc.returncode == 2, proc.stderr
     assert str(path) in proc.stderr and field in proc.stderr
     assert proc.stdout == ""
 
 
-@pytest.mark.parametrize("case", ["expression-dunder-import", "not-unique-formation", "fence-target-outside"])
+@pytest.mark.parametrize(
+    "case", ["expression-dunder-import", "not-unique-formation", "fence-target-outside"]
+)
 def test_run_on_a_bad_mission_exits_2_before_any_packet_is_sent(tmp_path, case):
-    import time  # noqa: PLC0415
+    import time
 
     build = {b[0]: b[1] for b in BAD}[case]
     socks = _listeners(2 * len(CASE3["agents"]))
@@ -38,8 +46,12 @@ def test_run_on_a_bad_mission_exits_2_before_any_packet_is_sent(tmp_path, case):
         # The bad mission's vehicles are our listening sockets (udpout: the GCS sends first).
         path = tmp_path / f"{case}.yaml"
         path.write_text(yaml.safe_dump(_udpout_to(yaml.safe_load(build()), socks)))
-        proc = subprocess.run([sys.executable, "-m", "gcs_bearing.cli", "run", str(path), "--until", "1"],
-                              capture_output=True, text=True, timeout=60)
+        proc = subprocess.run(
+            [sys.executable, "-m", "gcs_bearing.cli", "run", str(path), "--until", "1"],
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
         time.sleep(0.2)
         assert proc.returncode == 2, proc.stderr
         assert str(path) in proc.stderr
@@ -48,8 +60,11 @@ def test_run_on_a_bad_mission_exits_2_before_any_packet_is_sent(tmp_path, case):
         # The same sockets do hear a run of a good mission (the check above can fail).
         good = tmp_path / "good.yaml"
         good.write_text(yaml.safe_dump(_udpout_to(CASE3, socks)))
-        child = subprocess.Popen([sys.executable, "-m", "gcs_bearing.cli", "run", str(good), "--until", "1",
-                                  "--quiet"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        child = subprocess.Popen(
+            [sys.executable, "-m", "gcs_bearing.cli", "run", str(good), "--until", "1", "--quiet"],
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+        )
         try:
             deadline = time.monotonic() + 30
             heard = 0
@@ -66,7 +81,7 @@ def test_run_on_a_bad_mission_exits_2_before_any_packet_is_sent(tmp_path, case):
 
 
 def _listeners(n: int) -> list:
-    import socket  # noqa: PLC0415
+    import socket
 
     socks = []
     for _ in range(n):
@@ -81,10 +96,16 @@ def _udpout_to(data: dict, socks: list) -> dict:
     """Every agent's vehicle at one of ``socks`` (udpout: the GCS sends first); sim ports unused."""
     data = copy.deepcopy(data)
     n = len(data["agents"])
-    data["vehicles"] = {"entries": [
-        {"id": a["id"], "connection": f"udpout://127.0.0.1:{s.getsockname()[1]}",
-         "sim_port": socks[n + k].getsockname()[1]}
-        for k, (a, s) in enumerate(zip(data["agents"], socks))]}
+    data["vehicles"] = {
+        "entries": [
+            {
+                "id": a["id"],
+                "connection": f"udpout://127.0.0.1:{s.getsockname()[1]}",
+                "sim_port": socks[n + k].getsockname()[1],
+            }
+            for k, (a, s) in enumerate(zip(data["agents"], socks))
+        ]
+    }
     return data
 
 
@@ -98,5 +119,3 @@ def _received(socks: list) -> int:
                 break
             n += 1
     return n
-
-

@@ -41,6 +41,8 @@ def held_error(log: Path, seconds: float = 5.0) -> float:
     rec = np.load(log / "run.npz")
     t, xi = rec["t"], rec["xi_norm"]
     return float(np.median(xi[t > t[-1] - seconds]))
+
+
 GCS = [sys.executable, "-m", "gcs_bearing.cli"]
 
 
@@ -50,11 +52,20 @@ def free_tcp_port(host: str = "127.0.0.1") -> int:
         return s.getsockname()[1]
 
 
-def case3_mission(tmp_path: Path, name: str, *, listen: list[str], connect: list[str] | None = None,
-                  prefix: str | None = None, control: dict | None = None) -> Path:
+def case3_mission(
+    tmp_path: Path,
+    name: str,
+    *,
+    listen: list[str],
+    connect: list[str] | None = None,
+    prefix: str | None = None,
+    control: dict | None = None,
+) -> Path:
     data = yaml.safe_load((CONFIGS / "case3-mavlink.yaml").read_text())
-    data["bus"] = {"prefix": prefix or f"test/{name}{os.getpid()}",
-                   "zenoh": {"mode": "peer", "listen": listen, "connect": connect or []}}
+    data["bus"] = {
+        "prefix": prefix or f"test/{name}{os.getpid()}",
+        "zenoh": {"mode": "peer", "listen": listen, "connect": connect or []},
+    }
     data["control"].update(control or {})
     return write_mission(tmp_path / f"{name}.yaml", data)
 
@@ -66,8 +77,14 @@ class Children:
         self.procs: list[subprocess.Popen] = []
 
     def start(self, argv: list[str], **kw) -> subprocess.Popen:
-        proc = subprocess.Popen(argv, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
-                                stderr=subprocess.PIPE, text=True, **kw)
+        proc = subprocess.Popen(
+            argv,
+            stdin=subprocess.DEVNULL,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+            **kw,
+        )
         self.procs.append(proc)
         return proc
 
@@ -92,17 +109,50 @@ def children():
         c.stop_all()
 
 
-def agents(children: Children, mission: Path, ids, prefix_argv: list[str] | None = None,
-           speed: float = REAL_TIME, extra: list[str] | None = None) -> dict[int, subprocess.Popen]:
+def agents(
+    children: Children,
+    mission: Path,
+    ids,
+    prefix_argv: list[str] | None = None,
+    speed: float = REAL_TIME,
+    extra: list[str] | None = None,
+) -> dict[int, subprocess.Popen]:
     """``gcs-bearing agent`` processes started with the coordinator's own mission file."""
-    return {i: children.start([*(prefix_argv or []), *GCS, "agent", str(mission), "--id", str(i),
-                               "--speed", str(speed), *(extra or [])]) for i in ids}
+    return {
+        i: children.start(
+            [
+                *(prefix_argv or []),
+                *GCS,
+                "agent",
+                str(mission),
+                "--id",
+                str(i),
+                "--speed",
+                str(speed),
+                *(extra or []),
+            ]
+        )
+        for i in ids
+    }
 
 
-def coordinator(children: Children, mission: Path, until: float, *extra: str,
-                speed: float = SPEED) -> subprocess.Popen:
-    return children.start([*GCS, "run", str(mission), "--until", str(until), "--speed", str(speed),
-                           "--json", "--quiet", *extra])
+def coordinator(
+    children: Children, mission: Path, until: float, *extra: str, speed: float = SPEED
+) -> subprocess.Popen:
+    return children.start(
+        [
+            *GCS,
+            "run",
+            str(mission),
+            "--until",
+            str(until),
+            "--speed",
+            str(speed),
+            "--json",
+            "--quiet",
+            *extra,
+        ]
+    )
 
 
 def finish(proc: subprocess.Popen, timeout: float) -> tuple[int, dict | None, str]:
@@ -128,7 +178,9 @@ def test_embedded_run_publishes_every_bearing_on_the_bus(tmp_path, children):
         deadline = time.monotonic() + 30
         while watcher is None and time.monotonic() < deadline:
             try:  # the coordinator's listener appears once it has started
-                watcher = open_session(Bus(prefix=prefix, zenoh=ZenohConfig(connect=[f"tcp/127.0.0.1:{port}"])))
+                watcher = open_session(
+                    Bus(prefix=prefix, zenoh=ZenohConfig(connect=[f"tcp/127.0.0.1:{port}"]))
+                )
             except BusError:
                 time.sleep(0.2)
         assert watcher is not None
@@ -145,14 +197,23 @@ def test_embedded_run_publishes_every_bearing_on_the_bus(tmp_path, children):
         np.testing.assert_allclose(np.linalg.norm(b.beta, axis=1), 1.0, atol=1e-9)
 
 
-@pytest.mark.parametrize("hosts", [(3, 4, 5, 6), ("3-6",)], ids=["a-process-per-follower", "one-agents-host"])
+@pytest.mark.parametrize(
+    "hosts", [(3, 4, 5, 6), ("3-6",)], ids=["a-process-per-follower", "one-agents-host"]
+)
 def test_distributed_run_with_agent_processes_forms(tmp_path, children, hosts):
     port = free_tcp_port()
     mission = case3_mission(tmp_path, "distributed", listen=[f"tcp/127.0.0.1:{port}"])
     with SimProcess(mission):
         # 30 s: under a loaded CI machine (the other worker's suite beside it) 20 s was once short.
-        run = coordinator(children, mission, 30.0, "--distributed", "--log", str(tmp_path / "log"),
-                          speed=REAL_TIME)
+        run = coordinator(
+            children,
+            mission,
+            30.0,
+            "--distributed",
+            "--log",
+            str(tmp_path / "log"),
+            speed=REAL_TIME,
+        )
         procs = agents(children, mission, hosts)
         code, summary, err = finish(run, 90)
     assert code == 0, err
@@ -177,10 +238,19 @@ def test_distributed_run_without_its_agents_names_them_before_anything_moves(tmp
 @pytest.mark.parametrize("restart", [False, True], ids=["stays-dead", "restarted-within-grace"])
 def test_an_agent_killed_mid_run(tmp_path, children, restart):
     port = free_tcp_port()
-    mission = case3_mission(tmp_path, "killed", listen=[f"tcp/127.0.0.1:{port}"], control={"grace": 6.0})
+    mission = case3_mission(
+        tmp_path, "killed", listen=[f"tcp/127.0.0.1:{port}"], control={"grace": 6.0}
+    )
     with SimProcess(mission):
-        run = coordinator(children, mission, 25.0, "--distributed", "--log", str(tmp_path / "log"),
-                          speed=REAL_TIME)
+        run = coordinator(
+            children,
+            mission,
+            25.0,
+            "--distributed",
+            "--log",
+            str(tmp_path / "log"),
+            speed=REAL_TIME,
+        )
         procs = agents(children, mission, (3, 4, 5, 6))
         time.sleep(10.0)  # discovery, climb, offboard, some forming
         assert run.poll() is None
@@ -201,9 +271,16 @@ def test_an_agent_killed_mid_run(tmp_path, children, restart):
 
 def test_two_missions_with_different_prefixes_fly_independently_on_one_bus(tmp_path, children):
     port = free_tcp_port()
-    a = case3_mission(tmp_path, "alpha", listen=[f"tcp/127.0.0.1:{port}"], prefix=f"test/alpha{os.getpid()}")
-    b = case3_mission(tmp_path, "beta", listen=[], connect=[f"tcp/127.0.0.1:{port}"],
-                      prefix=f"test/beta{os.getpid()}")
+    a = case3_mission(
+        tmp_path, "alpha", listen=[f"tcp/127.0.0.1:{port}"], prefix=f"test/alpha{os.getpid()}"
+    )
+    b = case3_mission(
+        tmp_path,
+        "beta",
+        listen=[],
+        connect=[f"tcp/127.0.0.1:{port}"],
+        prefix=f"test/beta{os.getpid()}",
+    )
     # Four flight processes share two cores here: real time, not sped up.
     with SimProcess(a), SimProcess(b):
         run_a = coordinator(children, a, 12.0, "--log", str(tmp_path / "log-a"), speed=REAL_TIME)
@@ -212,7 +289,10 @@ def test_two_missions_with_different_prefixes_fly_independently_on_one_bus(tmp_p
         code_a, sum_a, err_a = finish(run_a, 90)
         code_b, sum_b, err_b = finish(run_b, 90)
     assert code_a == 0 and code_b == 0, (err_a, err_b)
-    assert held_error(tmp_path / "log-a") < 0.15 and held_error(tmp_path / "log-b") < 0.15, (sum_a, sum_b)
+    assert held_error(tmp_path / "log-a") < 0.15 and held_error(tmp_path / "log-b") < 0.15, (
+        sum_a,
+        sum_b,
+    )
 
 
 def test_an_agent_in_its_own_network_namespace_reaches_the_coordinator_over_tcp(tmp_path, children):
@@ -225,17 +305,32 @@ def test_an_agent_in_its_own_network_namespace_reaches_the_coordinator_over_tcp(
         pytest.fail(f"cannot make a network namespace for the remote agent: {exc}")
     try:
         local_port, link_port = free_tcp_port(), free_tcp_port(host.host_ip)
-        mission = case3_mission(tmp_path, "netns",
-                                listen=[f"tcp/127.0.0.1:{local_port}", f"tcp/{host.host_ip}:{link_port}"])
+        mission = case3_mission(
+            tmp_path,
+            "netns",
+            listen=[f"tcp/127.0.0.1:{local_port}", f"tcp/{host.host_ip}:{link_port}"],
+        )
         with SimProcess(mission):
-            run = coordinator(children, mission, 20.0, "--distributed", "--log", str(tmp_path / "log"),
-                              speed=REAL_TIME)
+            run = coordinator(
+                children,
+                mission,
+                20.0,
+                "--distributed",
+                "--log",
+                str(tmp_path / "log"),
+                speed=REAL_TIME,
+            )
             # One mission file for every process: the local agents connect where it says the
             # coordinator listens; agent 6 runs inside the namespace, whose only route to the
             # coordinator is the veth link, and is pointed there on its command line.
             agents(children, mission, (3, 4, 5))
-            agents(children, mission, (6,), prefix_argv=host.command(),
-                   extra=["--bus-connect", f"tcp/{host.host_ip}:{link_port}"])
+            agents(
+                children,
+                mission,
+                (6,),
+                prefix_argv=host.command(),
+                extra=["--bus-connect", f"tcp/{host.host_ip}:{link_port}"],
+            )
             code, summary, err = finish(run, 90)
         assert code == 0, err
         assert held_error(tmp_path / "log") < 0.15, summary

@@ -35,11 +35,15 @@ from support.processes import (
 # --------------------------------------------------------------------------- the formation
 
 
-def test_case3_at_50hz_forms_below_015_with_saturated_commands_and_a_readable_tlog(tmp_path, children):
+def test_case3_at_50hz_forms_below_015_with_saturated_commands_and_a_readable_tlog(
+    tmp_path, children
+):
     mission, data = mission_copy(tmp_path, "case3-mavlink.yaml")
     logdir = tmp_path / "log"
     children.sim(mission, SPEED, log=tmp_path / "sim.err")
-    run = children.run(mission, SPEED, "--until", "30", "--json", "--log", logdir, log=tmp_path / "run.err")
+    run = children.run(
+        mission, SPEED, "--until", "30", "--json", "--log", logdir, log=tmp_path / "run.err"
+    )
     code, out = finish(run, 120)
     assert code == 0, (tmp_path / "run.err").read_text()[-3000:]
     s = json.loads(out)
@@ -67,13 +71,31 @@ def test_case3_at_50hz_forms_below_015_with_saturated_commands_and_a_readable_tl
     assert np.abs(np.linalg.norm(sent, axis=1).max() - speeds.max()) < 1e-3
     assert {m.get_type() for m in msgs} >= {"HEARTBEAT", "LOCAL_POSITION_NED", "COMMAND_ACK"}
     # mavlogdump.py, pymavlink's own tool, reads it too.
-    dump = subprocess.run([sys.executable, BIN / "mavlogdump.py", "--types", "SET_POSITION_TARGET_LOCAL_NED",
-                           logdir / "mavlink.tlog"], capture_output=True, text=True, timeout=120, check=False)
-    assert dump.returncode == 0 and dump.stdout.count("SET_POSITION_TARGET_LOCAL_NED") == len(setpoints)
+    dump = subprocess.run(
+        [
+            sys.executable,
+            BIN / "mavlogdump.py",
+            "--types",
+            "SET_POSITION_TARGET_LOCAL_NED",
+            logdir / "mavlink.tlog",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=False,
+    )
+    assert dump.returncode == 0 and dump.stdout.count("SET_POSITION_TARGET_LOCAL_NED") == len(
+        setpoints
+    )
 
     # `plot` turns the run record into the paper-style figures.
-    plot = subprocess.run([BIN / "gcs-bearing", "plot", logdir, "--out", tmp_path / "fig"],
-                          capture_output=True, text=True, timeout=120, check=False)
+    plot = subprocess.run(
+        [BIN / "gcs-bearing", "plot", logdir, "--out", tmp_path / "fig"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=False,
+    )
     assert plot.returncode == 0, plot.stderr
     pngs = {p.name for p in (tmp_path / "fig").glob("*.png")}
     assert {"trajectories.png", "errors.png", "inputs.png"} <= pngs, pngs
@@ -82,18 +104,29 @@ def test_case3_at_50hz_forms_below_015_with_saturated_commands_and_a_readable_tl
 def test_case3_at_200hz_forms_below_005(tmp_path, children):
     # The thin layer a 200 Hz loop allows (README "MAVLink-ready missions"), without the 50 Hz
     # file's integral term: with it (k_I 2-3) this layer held 0.056-0.093 m, not below 0.05.
-    mission, _ = mission_copy(tmp_path, "case3-mavlink.yaml", control={"rate_hz": 200, "integral": 0.0},
-                              protocol={"epsilon": 0.05})
+    mission, _ = mission_copy(
+        tmp_path,
+        "case3-mavlink.yaml",
+        control={"rate_hz": 200, "integral": 0.0},
+        protocol={"epsilon": 0.05},
+    )
     logdir = tmp_path / "log"
     speed = min(SPEED, 1.0)  # 200 ticks/s of sim time: keep the wall rate within a loaded core
     children.sim(mission, speed, log=tmp_path / "sim.err")
-    run = children.run(mission, speed, "--until", "15", "--json", "--log", logdir, log=tmp_path / "run.err")
+    run = children.run(
+        mission, speed, "--until", "15", "--json", "--log", logdir, log=tmp_path / "run.err"
+    )
     code, out = finish(run, 120)
     assert code == 0, (tmp_path / "run.err").read_text()[-3000:]
     rec = record(logdir)
-    assert np.median(np.diff(rec["t"])) == pytest.approx(1 / 200, rel=0.05)  # it really ticks at 200 Hz
+    assert np.median(np.diff(rec["t"])) == pytest.approx(
+        1 / 200, rel=0.05
+    )  # it really ticks at 200 Hz
     s = json.loads(out)
-    assert rec["xi_norm"].min() < 0.05 and late_median(rec, 5.0) < 0.05, (s["formation_error"], late_median(rec, 5.0))
+    assert rec["xi_norm"].min() < 0.05 and late_median(rec, 5.0) < 0.05, (
+        s["formation_error"],
+        late_median(rec, 5.0),
+    )
     assert s["max_command"] <= 5.0 + 1e-9
 
 
@@ -101,9 +134,13 @@ def test_case1_at_100hz_forms_below_05_within_60s(tmp_path, children):
     mission, data = mission_copy(tmp_path, "case1-mavlink.yaml")
     assert data["control"]["rate_hz"] == 100
     logdir = tmp_path / "log"
-    speed = min(SPEED, 1.0)  # 1000 vehicle-ticks/s of sim time: keep the wall rate within a loaded core
+    speed = min(
+        SPEED, 1.0
+    )  # 1000 vehicle-ticks/s of sim time: keep the wall rate within a loaded core
     children.sim(mission, speed, log=tmp_path / "sim.err")
-    run = children.run(mission, speed, "--until", "60", "--json", "--log", logdir, log=tmp_path / "run.err")
+    run = children.run(
+        mission, speed, "--until", "60", "--json", "--log", logdir, log=tmp_path / "run.err"
+    )
     code, out = finish(run, 180)
     assert code == 0, (tmp_path / "run.err").read_text()[-3000:]
     rec = record(logdir)
@@ -116,8 +153,10 @@ def test_case1_at_100hz_forms_below_05_within_60s(tmp_path, children):
     # the 60 s (from 10.4 m), and stays near (not drifting off).
     x, t = rec["xi_norm"], rec["t"]
     assert np.median(np.diff(t)) == pytest.approx(1 / 100, rel=0.05)  # it really ticks at 100 Hz
-    print(f"\ncase 1 at 100 Hz: ||xi|| {x[-1]:.3f} at t = {t[-1]:.1f} s, last 10 s mean "
-          f"{late_mean(rec, 10.0):.3f} max {x[t > t[-1] - 10.0].max():.3f}")
+    print(
+        f"\ncase 1 at 100 Hz: ||xi|| {x[-1]:.3f} at t = {t[-1]:.1f} s, last 10 s mean "
+        f"{late_mean(rec, 10.0):.3f} max {x[t > t[-1] - 10.0].max():.3f}"
+    )
     assert x[(t > 20.0) & (t <= 60.0)].min() < 0.5, x[(t > 20.0) & (t <= 60.0)].min()
     assert late_mean(rec, 20.0) < 1.5 and x[t > 30.0].max() < 3.0, late_mean(rec, 20.0)
     assert json.loads(out)["max_command"] <= data["control"]["max_speed"] + 1e-9
@@ -129,7 +168,9 @@ def test_spawned_on_the_ground_the_fleet_is_armed_climbs_and_forms(tmp_path, chi
     # Real time: at --speed 1.5 on a loaded machine (the other worker's suite beside it) the
     # late ticks once left 0.2 m where a quiet run holds 0.045 m; the climb is what is tested here.
     children.sim(mission, 1.0, "--spawn", "ground", log=tmp_path / "sim.err")
-    run = children.run(mission, 1.0, "--until", "15", "--json", "--log", logdir, log=tmp_path / "run.err")
+    run = children.run(
+        mission, 1.0, "--until", "15", "--json", "--log", logdir, log=tmp_path / "run.err"
+    )
     code, out = finish(run, 90)
     err = (tmp_path / "run.err").read_text()
     assert code == 0, err[-3000:]
@@ -137,8 +178,11 @@ def test_spawned_on_the_ground_the_fleet_is_armed_climbs_and_forms(tmp_path, chi
     assert late_median(rec, 5.0) < 0.15, late_median(rec, 5.0)
     assert json.loads(out)["min_distance"] > 1.2
     msgs = tlog_messages(logdir / "mavlink.tlog")
-    arms = {m.target_system for m in msgs if m.get_type() == "COMMAND_LONG" and m.command == 400
-            and m.param1 == 1}
+    arms = {
+        m.target_system
+        for m in msgs
+        if m.get_type() == "COMMAND_LONG" and m.command == 400 and m.param1 == 1
+    }
     assert arms == {1, 2, 3, 4, 5, 6}
     # Every vehicle started on the ground (z ~ 0) and climbed to the 10 m altitude.
     z = {}
@@ -174,11 +218,9 @@ def test_a_mission_naming_a_sysid_nobody_answers_fails_before_anything_is_armed(
     assert not [m for m in ours if m.get_type() == "COMMAND_LONG" and m.command in (400, 176, 22)]
 
 
-
-
-
-
-def test_a_vehicle_killed_mid_run_makes_the_others_hold_and_ends_with_exit_3_naming_it(tmp_path, children):
+def test_a_vehicle_killed_mid_run_makes_the_others_hold_and_ends_with_exit_3_naming_it(
+    tmp_path, children
+):
     mission, sim_a, sim_b = two_sims_missions(tmp_path, lone=6)
     children.sim(sim_a, SPEED, log=tmp_path / "sima.err")
     lone = children.sim(sim_b, SPEED, log=tmp_path / "simb.err")
@@ -219,8 +261,26 @@ def test_demo_exits_0_with_a_summary_and_figures(tmp_path):
     logdir = tmp_path / "demo"
     # Real time: at --speed > 1 the loop's latency counts that many times over in simulated
     # seconds, and case 3's margins against its faults (72) are set for real time.
-    proc = subprocess.run([BIN / "gcs-bearing", "demo", mission, "--until", "15", "--speed", "1", "--quiet",
-                           "--log", logdir, "--json"], capture_output=True, text=True, timeout=120, cwd=ROOT, check=False)
+    proc = subprocess.run(
+        [
+            BIN / "gcs-bearing",
+            "demo",
+            mission,
+            "--until",
+            "15",
+            "--speed",
+            "1",
+            "--quiet",
+            "--log",
+            logdir,
+            "--json",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        cwd=ROOT,
+        check=False,
+    )
     assert proc.returncode == 0, proc.stderr[-3000:]
     s = json.loads(proc.stdout)
     assert s["converged_at"] is not None and s["formation_error"] < 0.15

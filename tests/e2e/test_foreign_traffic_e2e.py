@@ -51,7 +51,9 @@ class _Udp:
 
 
 @pytest.mark.timeout(60)
-def test_vehicle_sim_replies_stay_with_the_first_client_whatever_a_second_endpoint_sends(tmp_path: Path) -> None:
+def test_vehicle_sim_replies_stay_with_the_first_client_whatever_a_second_endpoint_sends(
+    tmp_path: Path,
+) -> None:
     path = write_mission(tmp_path / "m.yaml", mission_dict(THREE, EDGES))
     mission = load_mission(path)
     _, _, port = mission.endpoint(3)
@@ -59,14 +61,26 @@ def test_vehicle_sim_replies_stay_with_the_first_client_whatever_a_second_endpoi
     with SimProcess(path):
         first, second = _Udp(port), _Udp()
         try:
-            first.sock.sendto(pack(first.mav, first.mav.heartbeat_encode(6, 8, 0, 0, 4, 3)), vehicle_addr)
+            first.sock.sendto(
+                pack(first.mav, first.mav.heartbeat_encode(6, 8, 0, 0, 4, 3)), vehicle_addr
+            )
             msgs, _ = first.collect(0.3)
             assert any(m.get_type() == "LOCAL_POSITION_NED" for m in msgs)
             junk = [b"\x00" * 40, bytes(range(256)), b"\xfd\x09" + b"\xff" * 30]
-            foreign = [pack(second.mav, second.mav.command_long_encode(
-                9, 1, mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 0, 0, 21196, 0, 0, 0, 0, 0)),
-                pack(second.mav, second.mav.command_long_encode(
-                    3, 7, mavlink2.MAV_CMD_DO_SET_MODE, 0, 129, 6, 0, 0, 0, 0, 0))]
+            foreign = [
+                pack(
+                    second.mav,
+                    second.mav.command_long_encode(
+                        9, 1, mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 0, 0, 21196, 0, 0, 0, 0, 0
+                    ),
+                ),
+                pack(
+                    second.mav,
+                    second.mav.command_long_encode(
+                        3, 7, mavlink2.MAV_CMD_DO_SET_MODE, 0, 129, 6, 0, 0, 0, 0, 0
+                    ),
+                ),
+            ]
             for _ in range(20):
                 for d in junk + foreign:
                     second.sock.sendto(d, vehicle_addr)
@@ -82,13 +96,21 @@ def test_vehicle_sim_replies_stay_with_the_first_client_whatever_a_second_endpoi
 
 
 @pytest.mark.timeout(60)
-def test_signed_vehicle_sim_is_not_captured_by_an_intruder_that_speaks_first(tmp_path: Path) -> None:
+def test_signed_vehicle_sim_is_not_captured_by_an_intruder_that_speaks_first(
+    tmp_path: Path,
+) -> None:
     from gcs_bearing.mavlink.signing import harden, signing_timestamp
 
     key = bytes(range(1, 33))
     (tmp_path / "k").write_text(key.hex())
-    path = write_mission(tmp_path / "m.yaml", mission_dict(
-        THREE, EDGES, vehicles={"signing_key_file": str(tmp_path / "k"), "signing_state_dir": str(tmp_path)}))
+    path = write_mission(
+        tmp_path / "m.yaml",
+        mission_dict(
+            THREE,
+            EDGES,
+            vehicles={"signing_key_file": str(tmp_path / "k"), "signing_state_dir": str(tmp_path)},
+        ),
+    )
     mission = load_mission(path)
     _, _, port = mission.endpoint(3)
     vehicle_addr = ("127.0.0.1", mission.sim_port(3))
@@ -100,13 +122,17 @@ def test_signed_vehicle_sim_is_not_captured_by_an_intruder_that_speaks_first(tmp
         try:
             for _ in range(5):  # garbage and an unsigned heartbeat, before anyone else
                 intruder.sock.sendto(b"\xfe\x05garbage-garbage", vehicle_addr)
-                intruder.sock.sendto(pack(intruder.mav, intruder.mav.heartbeat_encode(6, 8, 0, 0, 4, 3)),
-                                     vehicle_addr)
+                intruder.sock.sendto(
+                    pack(intruder.mav, intruder.mav.heartbeat_encode(6, 8, 0, 0, 4, 3)),
+                    vehicle_addr,
+                )
             time.sleep(0.2)
             gcs.sock.sendto(pack(gcs.mav, gcs.mav.heartbeat_encode(6, 8, 0, 0, 4, 3)), vehicle_addr)
             got, senders = gcs.collect(1.0)
             stolen, _ = intruder.collect(0.3)
-            assert sum(m.get_type() == "LOCAL_POSITION_NED" for m in got) > 10 and senders == {vehicle_addr}
+            assert sum(m.get_type() == "LOCAL_POSITION_NED" for m in got) > 10 and senders == {
+                vehicle_addr
+            }
             assert stolen == []
         finally:
             intruder.close()
@@ -133,7 +159,9 @@ class _Recorder:
 
 
 @pytest.mark.timeout(30)
-def test_daemon_refuses_and_reports_a_second_address_answering_as_a_connected_vehicle(tmp_path: Path) -> None:
+def test_daemon_refuses_and_reports_a_second_address_answering_as_a_connected_vehicle(
+    tmp_path: Path,
+) -> None:
     path = write_mission(tmp_path / "m.yaml", mission_dict(THREE, EDGES))
     mission = load_mission(path)
     view = _Recorder()
@@ -164,10 +192,12 @@ def test_daemon_refuses_and_reports_a_second_address_answering_as_a_connected_ve
     summary, addr_a, addr_b = asyncio.run(scenario())
     assert summary.exit_code == 3  # vehicles 1 and 2 never showed up: the run ends, no flight
     link = daemon.links[3]
-    assert link.position is not None and link.position.position_ned == (1.0, 1.0, -1.0)  # A's, never B's
+    assert link.position is not None and link.position.position_ned == (
+        1.0,
+        1.0,
+        -1.0,
+    )  # A's, never B's
     conflicts = [line for line in view.lines if "refused datagrams from" in line]
     assert len(conflicts) == 1, view.lines
     assert f"{addr_b[0]}:{addr_b[1]}" in conflicts[0] and f"{addr_a[0]}:{addr_a[1]}" in conflicts[0]
     assert conflicts[0].startswith("agent 3:")
-
-

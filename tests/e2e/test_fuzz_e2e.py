@@ -64,12 +64,26 @@ FLOOD_RATE = 40_000.0  # datagrams/s, several times what either side can parse
 
 
 def _flood(port: int, seconds: float, cap: int = 200_000) -> subprocess.Popen[str]:
-    return subprocess.Popen([sys.executable, "-c", _FLOODER, "127.0.0.1", str(port), str(seconds), str(cap),
-                             str(FLOOD_RATE)], stdout=subprocess.PIPE, text=True)
+    return subprocess.Popen(
+        [
+            sys.executable,
+            "-c",
+            _FLOODER,
+            "127.0.0.1",
+            str(port),
+            str(seconds),
+            str(cap),
+            str(FLOOD_RATE),
+        ],
+        stdout=subprocess.PIPE,
+        text=True,
+    )
 
 
 @pytest.mark.timeout(60)
-def test_a_flooded_vehicle_and_a_flooded_transport_keep_their_telemetry_rate(tmp_path: Path) -> None:
+def test_a_flooded_vehicle_and_a_flooded_transport_keep_their_telemetry_rate(
+    tmp_path: Path,
+) -> None:
     # The smallest valid mission has three agents; one of them (agent 3) is measured and flooded.
     path = write_mission(tmp_path / "m.yaml", mission_dict(THREE, [(1, 3), (2, 3)]))
     mission = load_mission(path)
@@ -89,6 +103,7 @@ def test_a_flooded_vehicle_and_a_flooded_transport_keep_their_telemetry_rate(tmp
 
     async def scenario() -> None:
         link = VehicleLink(SYSID, SYSID, position_rate_hz=50.0)
+
         def on_event(agent: int, event: Any) -> None:
             if isinstance(event, PositionReceived):
                 positions.append(time.monotonic())
@@ -123,7 +138,9 @@ def test_a_flooded_vehicle_and_a_flooded_transport_keep_their_telemetry_rate(tmp
         asyncio.run(scenario())
     sim.stop()
     summary = next(line for line in sim.stderr_lines if line.startswith("vehicle-sim: t="))
-    received, garbage = map(int, re.search(r"received (\d+) datagrams \((\d+) garbage", summary).groups())  # type: ignore[union-attr]
+    received, garbage = map(
+        int, re.search(r"received (\d+) datagrams \((\d+) garbage", summary).groups()
+    )  # type: ignore[union-attr]
     figures["vehicle_received"], figures["vehicle_garbage_frames"] = received, garbage
     print("flood figures:", figures)
     nominal = figures["rate_before"]
@@ -139,5 +156,3 @@ def test_a_flooded_vehicle_and_a_flooded_transport_keep_their_telemetry_rate(tmp
     assert lost == []
     assert 0 < figures["transport_conflicts"] <= figures["transport_flood_sent"]
     assert figures["link_refused"] == 0
-
-

@@ -36,17 +36,36 @@ HOLD = 50593792  # PX4 custom_mode AUTO.LOITER
 OFFBOARD = 6 << 16
 
 
-def test_case3_over_20pc_loss_50ms_latency_20ms_jitter_reaches_the_tolerance(tmp_path, children):  # noqa: F811
+def test_case3_over_20pc_loss_50ms_latency_20ms_jitter_reaches_the_tolerance(tmp_path, children):
     """configs/case3-lossy-link.yaml: case 3 with the latency predictor (latency: auto, from
     TIMESYNC), a wider layer and the integral term. 20 % loss leaves ~80 % of the stream:
     not stale, so the fleet never holds; it reaches control.tolerance (0.15 m) and stays."""
-    mission, data = mission_copy(tmp_path, "case3-lossy-link.yaml", control={"min_link_quality": 0.5})
+    mission, data = mission_copy(
+        tmp_path, "case3-lossy-link.yaml", control={"min_link_quality": 0.5}
+    )
     assert data["control"]["latency"] == "auto"
     logdir = tmp_path / "log"
-    children.sim(mission, IMPAIRED_SPEED, "--loss", "0.2", "--latency", "0.05", "--jitter", "0.02",
-                 log=tmp_path / "sim.err")
-    run = children.run(mission, IMPAIRED_SPEED, "--until", "20", "--json", "--log", logdir,
-                       log=tmp_path / "run.err")
+    children.sim(
+        mission,
+        IMPAIRED_SPEED,
+        "--loss",
+        "0.2",
+        "--latency",
+        "0.05",
+        "--jitter",
+        "0.02",
+        log=tmp_path / "sim.err",
+    )
+    run = children.run(
+        mission,
+        IMPAIRED_SPEED,
+        "--until",
+        "20",
+        "--json",
+        "--log",
+        logdir,
+        log=tmp_path / "run.err",
+    )
     code, out = finish(run, 90)
     err = (tmp_path / "run.err").read_text()
     assert code == 0, err[-3000:]
@@ -55,10 +74,12 @@ def test_case3_over_20pc_loss_50ms_latency_20ms_jitter_reaches_the_tolerance(tmp
     tol = data["control"]["tolerance"]
     reached = rec["t"][rec["xi_norm"] < tol]
     late = rec["xi_norm"][rec["t"] > 10.0]
-    print(f"\n20% loss, 50 ms latency, 20 ms jitter: first below {tol} m at "
-          f"{'never' if reached.size == 0 else f't = {reached[0]:.2f} s'}, converged_at = {s['converged_at']}, "
-          f"||xi|| over the last 10 s mean {late.mean():.3f} median {np.median(late):.3f} max {late.max():.3f}, "
-          f"min distance {s['min_distance']:.2f} m")
+    print(
+        f"\n20% loss, 50 ms latency, 20 ms jitter: first below {tol} m at "
+        f"{'never' if reached.size == 0 else f't = {reached[0]:.2f} s'}, converged_at = {s['converged_at']}, "
+        f"||xi|| over the last 10 s mean {late.mean():.3f} median {np.median(late):.3f} max {late.max():.3f}, "
+        f"min distance {s['min_distance']:.2f} m"
+    )
     # 80 % of the frames arriving is not stale: the link-quality rule never fires. (A hold
     # for another reason is a real failsafe: on a loaded machine a stalled process can miss
     # COM_OF_LOSS_T, and then the fleet rightly holds.)
@@ -71,7 +92,9 @@ def test_case3_over_20pc_loss_50ms_latency_20ms_jitter_reaches_the_tolerance(tmp
     assert s["min_distance"] > data["protocol"]["c"]
 
 
-def test_at_60pc_loss_the_fleet_holds_on_degraded_telemetry_and_ends_with_exit_3(tmp_path, children):  # noqa: F811
+def test_at_60pc_loss_the_fleet_holds_on_degraded_telemetry_and_ends_with_exit_3(
+    tmp_path, children
+):
     # What is tested starts once the fleet forms. Getting there means every vehicle's
     # OFFBOARD request acknowledged through 60 % loss each way (0.16 per try), which fails
     # now and then; such a start (refused, named, exit 3 before any velocity) is flown again
@@ -84,8 +107,16 @@ def test_at_60pc_loss_the_fleet_holds_on_degraded_telemetry_and_ends_with_exit_3
         mission, _ = mission_copy(work, "case3-mavlink.yaml", control={"min_link_quality": 0.5})
         logdir = work / "log"
         sim = children.sim(mission, IMPAIRED_SPEED, "--loss", "0.6", log=work / "sim.err")
-        run = children.run(mission, IMPAIRED_SPEED, "--until", "40", "--json", "--log", logdir,
-                           log=work / "run.err")
+        run = children.run(
+            mission,
+            IMPAIRED_SPEED,
+            "--until",
+            "40",
+            "--json",
+            "--log",
+            logdir,
+            log=work / "run.err",
+        )
         code, out = finish(run, 90)
         err = (work / "run.err").read_text()
         formed = "forming" in err
@@ -107,9 +138,14 @@ def test_at_60pc_loss_the_fleet_holds_on_degraded_telemetry_and_ends_with_exit_3
             per.setdefault(m.target_system, []).append(m.type_mask)
     for follower in (3, 4, 5, 6):
         masks = per[follower]
-        last_velocity = max((k for k, mask in enumerate(masks) if mask == TYPE_MASK_VELOCITY), default=-1)
-        holds = masks[last_velocity + 1:]
-        assert len(holds) >= 5 * 50 * 0.9 and set(holds) == {TYPE_MASK_POSITION}, (follower, len(holds))
+        last_velocity = max(
+            (k for k, mask in enumerate(masks) if mask == TYPE_MASK_VELOCITY), default=-1
+        )
+        holds = masks[last_velocity + 1 :]
+        assert len(holds) >= 5 * 50 * 0.9 and set(holds) == {TYPE_MASK_POSITION}, (
+            follower,
+            len(holds),
+        )
 
 
 def _listen(ports: list[int]) -> list[socket.socket]:
@@ -122,7 +158,9 @@ def _listen(ports: list[int]) -> list[socket.socket]:
     return out
 
 
-def test_a_killed_coordinator_leaves_every_vehicle_in_hold_and_a_new_one_takes_the_fleet_over(tmp_path, children):  # noqa: F811
+def test_a_killed_coordinator_leaves_every_vehicle_in_hold_and_a_new_one_takes_the_fleet_over(
+    tmp_path, children
+):
     mission, data = mission_copy(tmp_path, "case3-mavlink.yaml")
     ids = [a["id"] for a in data["agents"]]
     children.sim(mission, SPEED, log=tmp_path / "sim.err")
@@ -166,8 +204,10 @@ def test_a_killed_coordinator_leaves_every_vehicle_in_hold_and_a_new_one_takes_t
     # scheduling slack; the 1 Hz HEARTBEAT shows Hold up to one period later.
     switched = max(failsafe_at.values()) * SPEED
     reported = max(hold_at.values()) * SPEED
-    print(f"\ncoordinator SIGKILL: every vehicle switched to Hold within {switched:.2f} s (sim; "
-          f"STATUSTEXT) and reported it in its HEARTBEAT within {reported:.2f} s (sim)")
+    print(
+        f"\ncoordinator SIGKILL: every vehicle switched to Hold within {switched:.2f} s (sim; "
+        f"STATUSTEXT) and reported it in its HEARTBEAT within {reported:.2f} s (sim)"
+    )
     assert switched <= 1.0 + 0.3 * SPEED
     assert reported <= switched + 1.0 + 0.2 * SPEED
 
@@ -180,7 +220,9 @@ def test_a_killed_coordinator_leaves_every_vehicle_in_hold_and_a_new_one_takes_t
     assert "forming" in err2.read_text() and json.loads(out)["t_end"] >= 5.0 - 0.05
 
 
-def test_a_vehicle_rebooting_mid_run_is_detected_re_handshaken_and_the_fleet_resumes(tmp_path, children):  # noqa: F811
+def test_a_vehicle_rebooting_mid_run_is_detected_re_handshaken_and_the_fleet_resumes(
+    tmp_path, children
+):
     mission, sim_a, sim_b = two_sims_missions(tmp_path, lone=6)
     for path in (mission, sim_a, sim_b):  # a restart takes a couple of wall seconds: room for it
         d = yaml.safe_load(path.read_text())
@@ -210,7 +252,9 @@ def test_a_vehicle_rebooting_mid_run_is_detected_re_handshaken_and_the_fleet_res
     assert s["t_end"] >= 30.0 - 0.05 and s["formation_error"] < 1.0
 
 
-def test_a_pair_closer_than_min_separation_over_udp_holds_the_fleet_naming_the_pair(tmp_path, children):  # noqa: F811
+def test_a_pair_closer_than_min_separation_over_udp_holds_the_fleet_naming_the_pair(
+    tmp_path, children
+):
     def safety(d):
         d["safety"] = {"min_separation": 5.0}  # agents 5 and 6 start 4.12 m apart
 
@@ -222,6 +266,8 @@ def test_a_pair_closer_than_min_separation_over_udp_holds_the_fleet_naming_the_p
     text = err.read_text()
     assert code == 3, text[-3000:]
     s = json.loads(out)
-    assert "agent 5" in s["reason"] and "agent 6" in s["reason"] and "min_separation 5" in s["reason"]
+    assert (
+        "agent 5" in s["reason"] and "agent 6" in s["reason"] and "min_separation 5" in s["reason"]
+    )
     assert "fleet holds" in text
     assert s["t_end"] < 10.0  # held from the first forming tick, ended after the 5 s grace

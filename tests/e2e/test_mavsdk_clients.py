@@ -19,8 +19,13 @@ SPEED = 2.0  # simulation seconds per real second
 def _mission(tmp_path: Path) -> Path:
     # No nonlinearity/fault: the vehicle flies exactly what it is told (after the lag).
     data = mission_dict(
-        [("leader", (0.0, 0.0, 3.0), None), ("leader", (6.0, 0.0, 3.0), None),
-         ("follower", (3.0, 4.0, 3.0), (3.0, 3.0, 3.0))], [(1, 3), (2, 3)])
+        [
+            ("leader", (0.0, 0.0, 3.0), None),
+            ("leader", (6.0, 0.0, 3.0), None),
+            ("follower", (3.0, 4.0, 3.0), (3.0, 3.0, 3.0)),
+        ],
+        [(1, 3), (2, 3)],
+    )
     return write_mission(tmp_path / "mission.yaml", data)
 
 
@@ -52,12 +57,18 @@ def test_mavsdk_connects_flies_offboard_velocity_climbs_holds_and_lands(tmp_path
             system = await mavsdk.first_autopilot(timeout_s=10.0)
             assert system is not None
             assert await system.get_system_id() == 3
-            telemetry, action, offboard = TelemetryAsync(system), ActionAsync(system), OffboardAsync(system)
+            telemetry, action, offboard = (
+                TelemetryAsync(system),
+                ActionAsync(system),
+                OffboardAsync(system),
+            )
 
             async def have_position() -> bool:
                 pv = await telemetry.position_velocity_ned()
                 pos = await telemetry.position()
-                return not math.isnan(pv.position.down_m) and not math.isnan(pos.relative_altitude_m)
+                return not math.isnan(pv.position.down_m) and not math.isnan(
+                    pos.relative_altitude_m
+                )
 
             assert await _until(have_position, 5.0)
             pv = await telemetry.position_velocity_ned()
@@ -114,8 +125,10 @@ def test_mavsdk_connects_flies_offboard_velocity_climbs_holds_and_lands(tmp_path
             h1 = await telemetry.position_velocity_ned()
             await asyncio.sleep(1.0 / SPEED)
             h2 = await telemetry.position_velocity_ned()
-            moved = math.dist((h1.position.north_m, h1.position.east_m, h1.position.down_m),
-                              (h2.position.north_m, h2.position.east_m, h2.position.down_m))
+            moved = math.dist(
+                (h1.position.north_m, h1.position.east_m, h1.position.down_m),
+                (h2.position.north_m, h2.position.east_m, h2.position.down_m),
+            )
             assert moved < 0.1, moved
 
             await action.land()

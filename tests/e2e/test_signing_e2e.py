@@ -56,10 +56,18 @@ from vehicle_sim.testing import SimProcess, mission_dict, write_mission
 def _signed_mission(tmp_path: Path, **vehicles: Any) -> Path:
     (tmp_path / "fleet.key").write_text(KEY_HEX + "\n")
     data = mission_dict(
-        [("leader", (0.0, 0.0, 3.0), None), ("leader", (6.0, 0.0, 3.0), None),
-         ("follower", (3.0, 4.0, 3.0), (3.0, 3.0, 3.0))], [(1, 3), (2, 3)],
-        vehicles={"signing_key_file": str(tmp_path / "fleet.key"),
-                  "signing_state_dir": str(tmp_path / "state"), **vehicles})
+        [
+            ("leader", (0.0, 0.0, 3.0), None),
+            ("leader", (6.0, 0.0, 3.0), None),
+            ("follower", (3.0, 4.0, 3.0), (3.0, 3.0, 3.0)),
+        ],
+        [(1, 3), (2, 3)],
+        vehicles={
+            "signing_key_file": str(tmp_path / "fleet.key"),
+            "signing_state_dir": str(tmp_path / "state"),
+            **vehicles,
+        },
+    )
     return write_mission(tmp_path / "mission.yaml", data)
 
 
@@ -129,7 +137,9 @@ _ROGUE = textwrap.dedent("""
 
 
 @pytest.mark.timeout(60)
-def test_rogue_process_cannot_arm_mode_or_steer_a_signed_vehicle_sim_vehicle(tmp_path: Path) -> None:
+def test_rogue_process_cannot_arm_mode_or_steer_a_signed_vehicle_sim_vehicle(
+    tmp_path: Path,
+) -> None:
     path = _signed_mission(tmp_path)
     mission = load_mission(path)
     _, _, port = mission.endpoint(3)
@@ -140,11 +150,18 @@ def test_rogue_process_cannot_arm_mode_or_steer_a_signed_vehicle_sim_vehicle(tmp
         try:
             hb = client.wait_for("HEARTBEAT", 5.0)
             assert hb is not None and hb._signed and client.vehicle is not None
-            client.send(client.mav.command_long_encode(SYSID, 1, 512, 0, 148, 0, 0, 0, 0, 0, 0))  # lock us in
+            client.send(
+                client.mav.command_long_encode(SYSID, 1, 512, 0, 148, 0, 0, 0, 0, 0, 0)
+            )  # lock us in
             assert client.wait_for("COMMAND_ACK", 3.0) is not None
             before = client.wait_for("LOCAL_POSITION_NED", 3.0)
-            rogue = subprocess.run([sys.executable, "-c", _ROGUE, str(client.vehicle[1]), WRONG.hex(), str(SYSID)],
-                                   capture_output=True, text=True, timeout=20, check=False)
+            rogue = subprocess.run(
+                [sys.executable, "-c", _ROGUE, str(client.vehicle[1]), WRONG.hex(), str(SYSID)],
+                capture_output=True,
+                text=True,
+                timeout=20,
+                check=False,
+            )
             assert rogue.returncode == 0, rogue.stderr
             tried = int(rogue.stdout)
             assert tried == 80
@@ -153,7 +170,9 @@ def test_rogue_process_cannot_arm_mode_or_steer_a_signed_vehicle_sim_vehicle(tmp
             assert beats and all(m.custom_mode == MODE_HOLD and m.base_mode & 128 for m in beats)
             after = [m for m in seen if m.get_type() == "LOCAL_POSITION_NED"][-1]
             assert abs(after.z - before.z) < 0.05 and abs(after.vx) < 0.05 and abs(after.vz) < 0.05
-            assert not [m for m in seen if m.get_type() == "COMMAND_ACK"]  # the rogue got no answers
+            assert not [
+                m for m in seen if m.get_type() == "COMMAND_ACK"
+            ]  # the rogue got no answers
             assert all(m._signed for m in seen)
         finally:
             client.close()
@@ -195,7 +214,9 @@ def test_rogue_vehicle_over_udp_is_ignored_and_the_genuine_one_locks_the_link() 
     async def scenario() -> tuple[VehicleLink, FleetTransport, list[Any], int]:
         link = VehicleLink(3, SYSID, signing_key=KEY)
         events: list[Any] = []
-        fleet = FleetTransport({3: link}, {3: ("udpin", "127.0.0.1", 0)}, lambda a, e: events.append(e))
+        fleet = FleetTransport(
+            {3: link}, {3: ("udpin", "127.0.0.1", 0)}, lambda a, e: events.append(e)
+        )
         await fleet.start()
         addr = fleet.local_address(3)
         loop = asyncio.get_running_loop()
@@ -208,20 +229,31 @@ def test_rogue_vehicle_over_udp_is_ignored_and_the_genuine_one_locks_the_link() 
             sent = 0
             for mav in (unsigned_mav(SYSID, 1), signed_mav(WRONG, SYSID, 1)):
                 for k in range(20):
-                    rogue.sendto(pack(mav, mavlink2.MAVLink_heartbeat_message(2, 12, 129, MODE_OFFBOARD, 4, 3))
-                                 + pack(mav, mavlink2.MAVLink_local_position_ned_message(k, 9, 9, -9, 0, 0, 0)),
-                                 addr)
+                    rogue.sendto(
+                        pack(
+                            mav, mavlink2.MAVLink_heartbeat_message(2, 12, 129, MODE_OFFBOARD, 4, 3)
+                        )
+                        + pack(
+                            mav, mavlink2.MAVLink_local_position_ned_message(k, 9, 9, -9, 0, 0, 0)
+                        ),
+                        addr,
+                    )
                     sent += 2
                     await asyncio.sleep(0.005)
             await asyncio.sleep(0.1)
             assert not link.connected and link.position is None and fleet.remote_address(3) is None
             vehicle = signed_mav(KEY, SYSID, 1)
             for k in range(5):
-                genuine.sendto(pack(vehicle, mavlink2.MAVLink_heartbeat_message(2, 12, 1, MODE_HOLD, 3, 3)), addr)
+                genuine.sendto(
+                    pack(vehicle, mavlink2.MAVLink_heartbeat_message(2, 12, 1, MODE_HOLD, 3, 3)),
+                    addr,
+                )
                 await asyncio.sleep(0.02)
             await asyncio.sleep(0.1)
             assert fleet.remote_address(3) == genuine.getsockname()
-            data = await asyncio.wait_for(loop.sock_recv(genuine, 4096), 3.0)  # our signed heartbeat
+            data = await asyncio.wait_for(
+                loop.sock_recv(genuine, 4096), 3.0
+            )  # our signed heartbeat
             assert data[0] == 0xFD and data[2] & 1
         finally:
             rogue.close()
@@ -232,18 +264,41 @@ def test_rogue_vehicle_over_udp_is_ignored_and_the_genuine_one_locks_the_link() 
     link, _fleet, events, sent = asyncio.run(scenario())
     assert link.connected and link.status is not None and link.status.mode == "HOLD"
     assert link.counters.unsigned_packets + link.counters.bad_signatures == sent == 80
-    assert SignatureRejected("unsigned", 10) in events and SignatureRejected("bad_signature", 10) in events
+    assert (
+        SignatureRejected("unsigned", 10) in events
+        and SignatureRejected("bad_signature", 10) in events
+    )
 
 
 @pytest.mark.timeout(90)
-def test_coordinator_flies_a_signed_vehicle_sim_and_the_key_is_nowhere_in_logs_or_tlog(tmp_path: Path) -> None:
+def test_coordinator_flies_a_signed_vehicle_sim_and_the_key_is_nowhere_in_logs_or_tlog(
+    tmp_path: Path,
+) -> None:
     """`gcs-bearing run` and `vehicle-sim` with the same key file: the whole loop, signed."""
     path = _signed_mission(tmp_path)
     log = tmp_path / "log"
     with SimProcess(path, "--speed", "2", "-v") as sim:
-        run = subprocess.run([sys.executable, "-m", "gcs_bearing.cli", "run", str(path), "--until", "1.5",
-                              "--speed", "2", "--log", str(log), "--quiet", "--json"],
-                             capture_output=True, text=True, timeout=60, check=False)
+        run = subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "gcs_bearing.cli",
+                "run",
+                str(path),
+                "--until",
+                "1.5",
+                "--speed",
+                "2",
+                "--log",
+                str(log),
+                "--quiet",
+                "--json",
+            ],
+            capture_output=True,
+            text=True,
+            timeout=60,
+            check=False,
+        )
     assert run.returncode == 0, run.stderr[-2000:]
     summary = next(line for line in sim.stderr_lines if line.startswith("vehicle-sim: t="))
     assert "0 unsigned and 0 wrongly signed frames dropped" in summary, summary
@@ -251,19 +306,31 @@ def test_coordinator_flies_a_signed_vehicle_sim_and_the_key_is_nowhere_in_logs_o
     frames, k = [], 0
     while k < len(tlog):  # records: 8-byte time stamp, one frame
         k += 8
-        size = 12 + tlog[k + 1] + (13 if tlog[k + 2] & 1 else 0) if tlog[k] == 0xFD else 8 + tlog[k + 1]
-        frames.append(tlog[k:k + size])
+        size = (
+            12 + tlog[k + 1] + (13 if tlog[k + 2] & 1 else 0)
+            if tlog[k] == 0xFD
+            else 8 + tlog[k + 1]
+        )
+        frames.append(tlog[k : k + size])
         k += size
-    assert len(frames) > 200 and all(f[0] == 0xFD and f[2] & 1 for f in frames)  # both directions, all signed
+    assert len(frames) > 200 and all(
+        f[0] == 0xFD and f[2] & 1 for f in frames
+    )  # both directions, all signed
     assert {f[5] for f in frames} == {1, 2, 3, 255}
-    texts = {"stdout": run.stdout, "stderr": run.stderr, "vehicle-sim": "\n".join(sim.stderr_lines),
-             "summary.json": (log / "summary.json").read_text()}
+    texts = {
+        "stdout": run.stdout,
+        "stderr": run.stderr,
+        "vehicle-sim": "\n".join(sim.stderr_lines),
+        "summary.json": (log / "summary.json").read_text(),
+    }
     for name, text in texts.items():
         assert KEY_HEX not in text.lower() and KEY_HEX[:16] not in text.lower(), name
     for blob in (tlog, (log / "run.npz").read_bytes()):
         assert KEY not in blob and KEY_HEX.encode() not in blob
     state = sorted(p.name for p in (tmp_path / "state").iterdir())
-    assert len(state) == 6 and all(KEY_HEX[:16] not in n for n in state)  # 3 coordinator + 3 vehicle streams
+    assert len(state) == 6 and all(
+        KEY_HEX[:16] not in n for n in state
+    )  # 3 coordinator + 3 vehicle streams
 
 
 @pytest.mark.timeout(60)
@@ -281,13 +348,17 @@ def test_mavsdk_sees_a_signed_vehicle_but_cannot_command_it(tmp_path: Path) -> N
         async with Mavsdk(config) as mavsdk:
             await mavsdk.add_any_connection(f"udpin://{host}:{port}")
             system = await mavsdk.first_autopilot(timeout_s=10.0)
-            assert system is not None and await system.get_system_id() == SYSID  # it reads signed frames
+            assert (
+                system is not None and await system.get_system_id() == SYSID
+            )  # it reads signed frames
             action, telemetry = ActionAsync(system), TelemetryAsync(system)
             refused = False
             try:
                 await action.land()
             except ActionError:
-                refused = True  # no COMMAND_ACK ever comes: the vehicle dropped the unsigned command
+                refused = (
+                    True  # no COMMAND_ACK ever comes: the vehicle dropped the unsigned command
+                )
             await asyncio.sleep(0.5)
             return refused, await telemetry.armed()
 
@@ -304,11 +375,20 @@ def test_the_daemon_refuses_a_bad_key_before_opening_a_socket(tmp_path: Path) ->
 
     path = _signed_mission(tmp_path)
     (tmp_path / "fleet.key").write_text("00" * 31)
-    with pytest.raises(SigningError, match="vehicles.signing_key_file: key file .*fleet.key: a hex key"):
+    with pytest.raises(
+        SigningError, match="vehicles.signing_key_file: key file .*fleet.key: a hex key"
+    ):
         Daemon(load_mission(path))
     os.remove(tmp_path / "fleet.key")
-    proc = subprocess.run([sys.executable, "-m", "vehicle_sim.server", str(path)], capture_output=True,
-                          text=True, timeout=30, check=False)
-    assert proc.returncode == 2 and "vehicles.signing_key_file" in proc.stderr and "not found" in proc.stderr
-
-
+    proc = subprocess.run(
+        [sys.executable, "-m", "vehicle_sim.server", str(path)],
+        capture_output=True,
+        text=True,
+        timeout=30,
+        check=False,
+    )
+    assert (
+        proc.returncode == 2
+        and "vehicles.signing_key_file" in proc.stderr
+        and "not found" in proc.stderr
+    )

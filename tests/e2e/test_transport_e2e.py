@@ -46,7 +46,9 @@ def test_a_vehicle_sim_vehicle_commanded_up_over_udp_climbs() -> None:
     from gcs_bearing.mission import parse_mission
     from vehicle_sim.server import FleetServer, ServerOptions
 
-    data = yaml.safe_load((Path(__file__).resolve().parents[2] / "configs" / "case3.yaml").read_text())
+    data = yaml.safe_load(
+        (Path(__file__).resolve().parents[2] / "configs" / "case3.yaml").read_text()
+    )
     gcs_base, sim_base = _free_port_block(6), _free_port_block(6)
     data["vehicles"] = {"base_port": gcs_base, "sim_base_port": sim_base}
     mission = parse_mission(data, "case3 (test copy)")
@@ -56,9 +58,12 @@ def test_a_vehicle_sim_vehicle_commanded_up_over_udp_climbs() -> None:
         server = FleetServer(mission, ServerOptions(speed=speed, seed=1))
         await server.start()
         events = Recorder()
-        links = {a.id: VehicleLink(a.id, mission.sysid(a.id), link_timeout=3.0) for a in mission.agents}
-        fleet = FleetTransport(links, {a.id: mission.endpoint(a.id) for a in mission.agents}, events,
-                               speed=speed)
+        links = {
+            a.id: VehicleLink(a.id, mission.sysid(a.id), link_timeout=3.0) for a in mission.agents
+        }
+        fleet = FleetTransport(
+            links, {a.id: mission.endpoint(a.id) for a in mission.agents}, events, speed=speed
+        )
         await fleet.start()
         try:
             link = links[3]
@@ -77,7 +82,9 @@ def test_a_vehicle_sim_vehicle_commanded_up_over_udp_climbs() -> None:
             link.set_mode_offboard(fleet.now())
             fleet.flush(3)
             await stream(up * 0.0, 0.6)
-            assert ("MAV_CMD_DO_SET_MODE" in [e.name for e in events.of(CommandAccepted)]), events.events
+            assert "MAV_CMD_DO_SET_MODE" in [e.name for e in events.of(CommandAccepted)], (
+                events.events
+            )
             z0 = server.fleet.position_enu(3)[2]
             await stream(up, 2.0)
             assert link.status is not None and link.status.mode == "OFFBOARD"
@@ -89,5 +96,3 @@ def test_a_vehicle_sim_vehicle_commanded_up_over_udp_climbs() -> None:
             server.close()
 
     run(scenario, timeout=8.0)
-
-

@@ -24,16 +24,30 @@ pytestmark = pytest.mark.timeout(90)
 
 def _three(tmp_path: Path, **extra: object) -> Path:
     data = mission_dict(
-        [("leader", (0.0, 0.0, 3.0), None), ("leader", (6.0, 0.0, 3.0), None),
-         ("follower", (3.0, 4.0, 3.0), (3.0, 3.0, 3.0))], [(1, 3), (2, 3)], **extra)
+        [
+            ("leader", (0.0, 0.0, 3.0), None),
+            ("leader", (6.0, 0.0, 3.0), None),
+            ("follower", (3.0, 4.0, 3.0), (3.0, 3.0, 3.0)),
+        ],
+        [(1, 3), (2, 3)],
+        **extra,
+    )
     return write_mission(tmp_path / "mission.yaml", data)
 
 
 def _ten(tmp_path: Path) -> Path:
-    followers = [("follower", (1.0 + k, 4.0 + (k % 3), 3.0 + 0.5 * k), (1.0 + k, 3.5 + (k % 3), 3.0 + 0.5 * k))
-                 for k in range(8)]
-    data = mission_dict([("leader", (0.0, 0.0, 3.0), None), ("leader", (10.0, 0.0, 3.0), None), *followers],
-                        [(1, j) for j in range(3, 11)] + [(2, j) for j in range(3, 11)])
+    followers = [
+        (
+            "follower",
+            (1.0 + k, 4.0 + (k % 3), 3.0 + 0.5 * k),
+            (1.0 + k, 3.5 + (k % 3), 3.0 + 0.5 * k),
+        )
+        for k in range(8)
+    ]
+    data = mission_dict(
+        [("leader", (0.0, 0.0, 3.0), None), ("leader", (10.0, 0.0, 3.0), None), *followers],
+        [(1, j) for j in range(3, 11)] + [(2, j) for j in range(3, 11)],
+    )
     return write_mission(tmp_path / "ten.yaml", data)
 
 
@@ -63,7 +77,9 @@ class Client:
             out.extend(m for m in (self.mav.parse_buffer(data) or []) if m.get_type() != "BAD_DATA")
         return out
 
-    def wait_for(self, name: str, timeout: float, pred=lambda m: True) -> mavlink2.MAVLink_message | None:
+    def wait_for(
+        self, name: str, timeout: float, pred=lambda m: True
+    ) -> mavlink2.MAVLink_message | None:
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
             for m in self.recv(0.05):
@@ -86,7 +102,9 @@ def test_pymavlink_gcs_arms_streams_enters_offboard_loses_it_and_lands(tmp_path:
     _, host, port = mission.endpoint(3)
     speed = 2.0
     with SimProcess(path, "--speed", str(speed), "--spawn", "ground"):
-        conn = mavutil.mavlink_connection(f"udpin:{host}:{port}", source_system=245, source_component=190)
+        conn = mavutil.mavlink_connection(
+            f"udpin:{host}:{port}", source_system=245, source_component=190
+        )
         try:
             hb = conn.wait_heartbeat(timeout=5)
             assert hb is not None and conn.target_system == 3
@@ -95,8 +113,12 @@ def test_pymavlink_gcs_arms_streams_enters_offboard_loses_it_and_lands(tmp_path:
             def command(cmd: int, *params: float) -> int:
                 p = list(params) + [0.0] * (7 - len(params))
                 conn.mav.command_long_send(3, 1, cmd, 0, *p)
-                ack = conn.recv_match(type="COMMAND_ACK", blocking=True, timeout=3,
-                                      condition=f"COMMAND_ACK.command=={cmd}")
+                ack = conn.recv_match(
+                    type="COMMAND_ACK",
+                    blocking=True,
+                    timeout=3,
+                    condition=f"COMMAND_ACK.command=={cmd}",
+                )
                 assert ack is not None, cmd
                 return int(ack.result)
 
@@ -117,20 +139,41 @@ def test_pymavlink_gcs_arms_streams_enters_offboard_loses_it_and_lands(tmp_path:
                 return msg
 
             assert command(mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mavlink2.MAV_RESULT_ACCEPTED
-            assert command(mavlink2.MAV_CMD_DO_SET_MODE, 1, 6, 0) == mavlink2.MAV_RESULT_TEMPORARILY_REJECTED
+            assert (
+                command(mavlink2.MAV_CMD_DO_SET_MODE, 1, 6, 0)
+                == mavlink2.MAV_RESULT_TEMPORARILY_REJECTED
+            )
             stop = threading.Event()
 
             def stream() -> None:  # climb at 1 m/s, 10 Hz real
                 while not stop.is_set():
                     conn.mav.set_position_target_local_ned_send(
-                        0, 3, 1, mavlink2.MAV_FRAME_LOCAL_NED, 0x9C7, 0, 0, 0, 0.0, 0.0, -1.0, 0, 0, 0, 0, 0)
+                        0,
+                        3,
+                        1,
+                        mavlink2.MAV_FRAME_LOCAL_NED,
+                        0x9C7,
+                        0,
+                        0,
+                        0,
+                        0.0,
+                        0.0,
+                        -1.0,
+                        0,
+                        0,
+                        0,
+                        0,
+                        0,
+                    )
                     stop.wait(0.1)
 
             streamer = threading.Thread(target=stream, daemon=True)
             streamer.start()
             try:
                 time.sleep(1.0 / speed + 0.3)
-                assert command(mavlink2.MAV_CMD_DO_SET_MODE, 1, 6, 0) == mavlink2.MAV_RESULT_ACCEPTED
+                assert (
+                    command(mavlink2.MAV_CMD_DO_SET_MODE, 1, 6, 0) == mavlink2.MAV_RESULT_ACCEPTED
+                )
                 deadline = time.monotonic() + 3
                 while heartbeat().custom_mode != MODE_OFFBOARD and time.monotonic() < deadline:
                     pass
@@ -172,23 +215,39 @@ def test_mavproxy_arms_and_switches_mode(tmp_path: Path) -> None:
     mavproxy = Path(sys.executable).with_name("mavproxy.py")
     with SimProcess(path, "--spawn", "ground", "--speed", "2"):
         proxy = subprocess.Popen(
-            [sys.executable, str(mavproxy), f"--master=udpout:127.0.0.1:{mission.sim_port(3)}",
-             f"--out=udpout:127.0.0.1:{out_port}", "--daemon", "--nowait", "--source-system=230",
-             "--cmd=arm throttle; long DO_SET_MODE 1 4 2"],
-            cwd=tmp_path, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+            [
+                sys.executable,
+                str(mavproxy),
+                f"--master=udpout:127.0.0.1:{mission.sim_port(3)}",
+                f"--out=udpout:127.0.0.1:{out_port}",
+                "--daemon",
+                "--nowait",
+                "--source-system=230",
+                "--cmd=arm throttle; long DO_SET_MODE 1 4 2",
+            ],
+            cwd=tmp_path,
+            stdin=subprocess.DEVNULL,
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+        )
         try:
             mav = mavlink2.MAVLink(None)
             mav.robust_parsing = True
             seen: set[tuple[bool, int]] = set()
             deadline = time.monotonic() + 25
-            while time.monotonic() < deadline and not {(True, MODE_TAKEOFF), (True, MODE_HOLD)} <= seen:
+            while (
+                time.monotonic() < deadline
+                and not {(True, MODE_TAKEOFF), (True, MODE_HOLD)} <= seen
+            ):
                 try:
                     data, _ = listener.recvfrom(65536)
                 except TimeoutError:
                     continue
                 for m in mav.parse_buffer(data) or []:
                     if m.get_type() == "HEARTBEAT" and m.get_srcSystem() == 3:
-                        seen.add((bool(m.base_mode & mavlink2.MAV_MODE_FLAG_SAFETY_ARMED), m.custom_mode))
+                        seen.add(
+                            (bool(m.base_mode & mavlink2.MAV_MODE_FLAG_SAFETY_ARMED), m.custom_mode)
+                        )
             # Disarmed on the ground first; MAVProxy armed it and switched it to Takeoff,
             # which climbs to MIS_TAKEOFF_ALT and then holds.
             assert (True, MODE_TAKEOFF) in seen and (True, MODE_HOLD) in seen, seen
@@ -216,20 +275,26 @@ def test_ten_vehicles_each_answer_only_for_their_own_sysid(tmp_path: Path) -> No
                 assert c.vehicle[1] == mission.sim_port(i)
             for i, c in clients.items():
                 other = ids[(ids.index(i) + 1) % len(ids)]
-                c.send(c.mav.command_long_encode(other, 1, mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 0,
-                                                 0, 21196, 0, 0, 0, 0, 0))
+                c.send(
+                    c.mav.command_long_encode(
+                        other, 1, mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 0, 0, 21196, 0, 0, 0, 0, 0
+                    )
+                )
                 c.send(c.mav.command_long_encode(i, 1, 31000, 0, 0, 0, 0, 0, 0, 0, 0))
             for i, c in clients.items():
                 got: list[mavlink2.MAVLink_message] = []
                 deadline = time.monotonic() + 5.0
                 while time.monotonic() < deadline and not (
-                        any(m.get_type() == "COMMAND_ACK" for m in got)
-                        and sum(m.get_type() == "HEARTBEAT" for m in got) >= 2):
+                    any(m.get_type() == "COMMAND_ACK" for m in got)
+                    and sum(m.get_type() == "HEARTBEAT" for m in got) >= 2
+                ):
                     got.extend(c.recv(0.05))
                 acks = [m for m in got if m.get_type() == "COMMAND_ACK"]
                 assert [(a.command, a.get_srcSystem()) for a in acks] == [(31000, i)], (i, acks)
                 beats = [m for m in got if m.get_type() == "HEARTBEAT"]
-                assert beats and beats[-1].base_mode & mavlink2.MAV_MODE_FLAG_SAFETY_ARMED  # not disarmed
+                assert (
+                    beats and beats[-1].base_mode & mavlink2.MAV_MODE_FLAG_SAFETY_ARMED
+                )  # not disarmed
                 assert all(m.get_srcSystem() == i for m in got)
     finally:
         for c in clients.values():
@@ -251,8 +316,12 @@ def test_replies_stay_locked_on_the_first_client(tmp_path: Path) -> None:
             intruder_mav = mavlink2.MAVLink(None, srcSystem=99, srcComponent=1)
             vehicle = ("127.0.0.1", mission.sim_port(3))
             intruder.sendto(b"\x00garbage\xfd\xfd", vehicle)
-            intruder.sendto(intruder_mav.command_long_encode(3, 1, 31000, 0, 0, 0, 0, 0, 0, 0, 0).pack(intruder_mav),
-                            vehicle)
+            intruder.sendto(
+                intruder_mav.command_long_encode(3, 1, 31000, 0, 0, 0, 0, 0, 0, 0, 0).pack(
+                    intruder_mav
+                ),
+                vehicle,
+            )
             # The intruder's command is parsed (its ACK goes to the first client), nothing goes to it.
             ack = first.wait_for("COMMAND_ACK", 2.0, lambda m: m.command == 31000)
             assert ack is not None and ack.target_system == 99
@@ -298,8 +367,21 @@ def test_twenty_percent_loss_loses_twenty_percent_of_a_counted_stream(tmp_path: 
             assert c.wait_for("HEARTBEAT", 5.0) is not None
             ack = None
             for _ in range(20):  # the request and its ACK cross the lossy link: retry, like MAVSDK
-                c.send(c.mav.command_long_encode(3, 1, mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
-                                                 mavlink2.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 2000, 0, 0, 0, 0, 0))
+                c.send(
+                    c.mav.command_long_encode(
+                        3,
+                        1,
+                        mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL,
+                        0,
+                        mavlink2.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
+                        2000,
+                        0,
+                        0,
+                        0,
+                        0,
+                        0,
+                    )
+                )
                 ack = c.wait_for("COMMAND_ACK", 0.25)
                 if ack is not None:
                     break
@@ -367,7 +449,12 @@ def test_stops_cleanly_on_signals(tmp_path: Path, sig: int, code: int) -> None:
 def test_bad_mission_is_refused_with_exit_2(tmp_path: Path) -> None:
     bad = tmp_path / "bad.yaml"
     bad.write_text("name: x\ndimension: 4\n")
-    proc = subprocess.run([sys.executable, "-m", "vehicle_sim.server", str(bad)],
-                          capture_output=True, text=True, timeout=30, check=False)
+    proc = subprocess.run(
+        [sys.executable, "-m", "vehicle_sim.server", str(bad)],
+        capture_output=True,
+        text=True,
+        timeout=30,
+        check=False,
+    )
     assert proc.returncode == 2
     assert "bad.yaml" in proc.stderr and "Traceback" not in proc.stderr

@@ -41,7 +41,9 @@ def test_a_hosted_follower_computes_the_law_on_its_own_bearings_as_they_arrive()
     ((follower, t, payload),), refusals = host.compute(now)
     cmd = CommandSample.decode(payload)
     assert refusals == [] and follower == cmd.i == 5 and t == cmd.t == 2.0
-    expected = make_law(load_mission(CASE3).protocol)(beta, controller.beta_star, np.zeros(4, int), 1, 2.0)[0]
+    expected = make_law(load_mission(CASE3).protocol)(
+        beta, controller.beta_star, np.zeros(4, int), 1, 2.0
+    )[0]
     np.testing.assert_allclose(cmd.u, expected)
 
 
@@ -58,8 +60,12 @@ def test_a_follower_refuses_bearings_older_than_two_control_periods():
 def test_a_follower_ignores_bearings_of_other_followers_and_other_neighbours():
     host = host_for(3)
     beta = np.array([[1.0, 0.0], [0.0, 1.0]])
-    assert not host.offer(3, Bearings(4, (1, 2), beta, 1.0, 0.0).encode())  # follower 4's, on 3's key
-    assert not host.offer(3, Bearings(3, (1, 6), beta, 1.0, 0.0).encode())  # 6 is not a neighbour of 3
+    assert not host.offer(
+        3, Bearings(4, (1, 2), beta, 1.0, 0.0).encode()
+    )  # follower 4's, on 3's key
+    assert not host.offer(
+        3, Bearings(3, (1, 6), beta, 1.0, 0.0).encode()
+    )  # 6 is not a neighbour of 3
     assert not host.offer(4, Bearings(3, (1, 2), beta, 1.0, 0.0).encode())  # 4 is not hosted here
     assert host.bad_samples == 3 and host.pending == 0
 
@@ -67,9 +73,13 @@ def test_a_follower_ignores_bearings_of_other_followers_and_other_neighbours():
 def _host_and_payloads(t: float, wall: float, seed: int = 0):
     m = load_mission(CASE3)
     controllers = make_controllers(m)
-    layout = FollowerLayout(tuple(c.follower for c in controllers), tuple(c.neighbours for c in controllers))
+    layout = FollowerLayout(
+        tuple(c.follower for c in controllers), tuple(c.neighbours for c in controllers)
+    )
     rng = np.random.default_rng(seed)
-    beta = np.concatenate([c.beta_star for c in controllers]) + rng.normal(scale=0.3, size=(layout.n_rows, 2))
+    beta = np.concatenate([c.beta_star for c in controllers]) + rng.normal(
+        scale=0.3, size=(layout.n_rows, 2)
+    )
     beta /= np.linalg.norm(beta, axis=1, keepdims=True)
     return controllers, layout, beta, BearingsEncoder(layout, 2).encode(beta, t, wall)
 
@@ -78,7 +88,9 @@ def _expected(controllers, beta, t):
     out, row = {}, 0
     for c in controllers:
         k = len(c.neighbours)
-        out[c.follower] = c.command(FollowerBearings(c.follower, c.neighbours, beta[row:row + k], t, t)).velocity
+        out[c.follower] = c.command(
+            FollowerBearings(c.follower, c.neighbours, beta[row : row + k], t, t)
+        ).velocity
         row += k
     return out
 
@@ -142,7 +154,9 @@ def test_a_host_counts_and_drops_bad_payloads_and_a_bad_bearing_costs_only_its_f
     for f, data in zip(layout.followers, payloads, strict=True):
         host.offer(f, data)
     commands, _ = host.compute(now)
-    assert sorted(f for f, _, _ in commands) == [f for f in layout.followers if f != layout.followers[2]]
+    assert sorted(f for f, _, _ in commands) == [
+        f for f in layout.followers if f != layout.followers[2]
+    ]
     assert host.bad_samples == 3
 
 
@@ -198,10 +212,13 @@ def test_a_distributed_bus_waits_for_every_agents_answer_without_blocking_the_lo
     keys = Keys(m.bus.prefix)
     host = AgentHost(make_controllers(m), stale_after=1.0)
     pubs = {f: session.declare_publisher(keys.cmd(f)) for f in host.followers}
-    dispatch = AgentDispatch(host, lambda f, _t, payload: pubs[f].put(payload), chunk=len(host.followers))
-    sub = session.declare_subscriber(keys.all_bearings(),
-                                     lambda s: dispatch.on_bearings(keys.last_id(str(s.key_expr)),
-                                                                    s.payload.to_bytes()))
+    dispatch = AgentDispatch(
+        host, lambda f, _t, payload: pubs[f].put(payload), chunk=len(host.followers)
+    )
+    sub = session.declare_subscriber(
+        keys.all_bearings(),
+        lambda s: dispatch.on_bearings(keys.last_id(str(s.key_expr)), s.payload.to_bytes()),
+    )
 
     async def scenario() -> tuple[int, float, BearingRows]:
         ticks = 0

@@ -37,7 +37,9 @@ def test_a_followers_bearings_round_trip_and_each_is_checked_for_unit_norm():
     assert (got.i, got.neighbours, got.t, got.wall) == (3, (1, 2), 1.5, 100.0)
     np.testing.assert_array_equal(got.beta, b.beta)
     with pytest.raises(BusPayloadError, match="bearing 3->2 is not a unit vector"):
-        Bearings.decode(Bearings(3, (1, 2), np.array([[0.6, 0.8], [0.0, -0.9]]), 1.5, 100.0).encode())
+        Bearings.decode(
+            Bearings(3, (1, 2), np.array([[0.6, 0.8], [0.0, -0.9]]), 1.5, 100.0).encode()
+        )
 
 
 def test_one_tick_of_bearings_encodes_at_once_exactly_as_each_payload_alone():
@@ -50,13 +52,17 @@ def test_one_tick_of_bearings_encodes_at_once_exactly_as_each_payload_alone():
             beta /= np.linalg.norm(beta, axis=1, keepdims=True)
             payloads = encoder.encode(beta, t, 1.7e9 + t)
             for k, (f, nb) in enumerate(zip(layout.followers, layout.neighbours, strict=True)):
-                assert payloads[k] == Bearings(f, nb, beta[layout.rows_of(k)], t, 1.7e9 + t).encode()
+                assert (
+                    payloads[k] == Bearings(f, nb, beta[layout.rows_of(k)], t, 1.7e9 + t).encode()
+                )
 
 
 def test_a_command_round_trips_and_names_the_tick_it_answers():
     c = CommandSample(4, (1.0, -2.0, 0.5), t=2.0, wall=5.0)
     assert CommandSample.decode(c.encode()) == c
-    encoded = CommandEncoder([4, 7], 3).encode(np.array([[1.0, -2.0, 0.5], [0.0, 0.0, 1.0]]), 2.0, 5.0)
+    encoded = CommandEncoder([4, 7], 3).encode(
+        np.array([[1.0, -2.0, 0.5], [0.0, 0.0, 1.0]]), 2.0, 5.0
+    )
     assert encoded == [c.encode(), CommandSample(7, (0.0, 0.0, 1.0), 2.0, 5.0).encode()]
 
 
@@ -120,8 +126,14 @@ def test_inbox_delivers_zenoh_samples_to_the_loop_latest_wins():
             while time.monotonic() < deadline and keys.bearings(3) not in got:
                 k += 1
                 a.put(keys.cmd(3), CommandSample(3, (1.0, 0.0), k, time.time()).encode())
-                a.put(keys.bearings(3), Bearings(3, (1,), np.array([[0.0, 1.0]]), k, time.time()).encode())
-                a.put(keys.bearings(4), Bearings(4, (1,), np.array([[1.0, 0.0]]), k, time.time()).encode())
+                a.put(
+                    keys.bearings(3),
+                    Bearings(3, (1,), np.array([[0.0, 1.0]]), k, time.time()).encode(),
+                )
+                a.put(
+                    keys.bearings(4),
+                    Bearings(4, (1,), np.array([[1.0, 0.0]]), k, time.time()).encode(),
+                )
                 try:
                     await asyncio.wait_for(woke.wait(), 0.2)
                 except TimeoutError:

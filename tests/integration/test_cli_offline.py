@@ -38,7 +38,9 @@ def check_json(path: Path, *extra: str) -> dict:
 
 def test_check_json_reports_case3_conditions():
     data = check_json(CASE3)
-    assert {"n", "n_followers", "m", "lambda_min", "kappa", "c", "s0", "bounds", "warnings"} <= set(data)
+    assert {"n", "n_followers", "m", "lambda_min", "kappa", "c", "s0", "bounds", "warnings"} <= set(
+        data
+    )
     assert (data["n"], data["n_followers"], data["m"]) == (6, 4, 10)
     assert data["lambda_min"] == pytest.approx(0.1972, abs=1e-4)
     assert data["kappa"] == pytest.approx(6.0)
@@ -47,12 +49,21 @@ def test_check_json_reports_case3_conditions():
     assert gamma["required"] == pytest.approx(9.007, abs=1e-3)
     assert gamma["gain"] == 10.0 and gamma["applies"] and gamma["holds"]
     assert data["bounds"]["collision_free_39"]["holds"]
-    assert data["bounds"]["theorem_4"]["omega_radius"] > 100  # CASES.md: about 146 m, too loose to use
+    assert (
+        data["bounds"]["theorem_4"]["omega_radius"] > 100
+    )  # CASES.md: about 146 m, too loose to use
 
 
-@pytest.mark.parametrize("case, n, m, lam", [("case1", 10, 18, 0.0563), ("case2", 10, 18, 0.0563),
-                                           ("case3", 6, 10, 0.1972), ("case3-sweep", 6, 10, 0.1972),
-                                           ("case4", 6, 10, 0.1972)])
+@pytest.mark.parametrize(
+    "case, n, m, lam",
+    [
+        ("case1", 10, 18, 0.0563),
+        ("case2", 10, 18, 0.0563),
+        ("case3", 6, 10, 0.1972),
+        ("case3-sweep", 6, 10, 0.1972),
+        ("case4", 6, 10, 0.1972),
+    ],
+)
 def test_every_shipped_config_passes_check(case, n, m, lam):
     data = check_json(ROOT / "configs" / f"{case}.yaml")
     assert (data["n"], data["m"]) == (n, m)
@@ -64,10 +75,20 @@ def test_check_prints_every_quantity_for_a_person():
     result = run("check", CASE3)
     assert result.exit_code == 0
     out = result.stdout
-    for text in ("N = 6, N_f = 4, M = 10", "lambda_min(B_ff) = 0.1972", "kappa = 6 m", "c = 1.2 m",
-                 "S_0 = 5.477 m", "(23) k_f >", "(40) Gamma >= 2 sqrt(N_f/lambda_min) = 9.007: holds for 10",
-                 "(39) ||xi(0)|| <= (kappa - c)/sqrt(N_f) = 2.4: holds", "psi(epsilon) =",
-                 "radius of Omega =", "sampled loop at 50 Hz", "TOO STIFF"):
+    for text in (
+        "N = 6, N_f = 4, M = 10",
+        "lambda_min(B_ff) = 0.1972",
+        "kappa = 6 m",
+        "c = 1.2 m",
+        "S_0 = 5.477 m",
+        "(23) k_f >",
+        "(40) Gamma >= 2 sqrt(N_f/lambda_min) = 9.007: holds for 10",
+        "(39) ||xi(0)|| <= (kappa - c)/sqrt(N_f) = 2.4: holds",
+        "psi(epsilon) =",
+        "radius of Omega =",
+        "sampled loop at 50 Hz",
+        "TOO STIFF",
+    ):
         assert text in out, text
     assert "too thin" in result.stderr  # the warning goes to stderr
 
@@ -94,8 +115,11 @@ def test_check_accepts_epsilon_0_1_at_50_hz(tmp_path):
     assert data["warnings"] == []
     # ...but the rule's model lacks vehicle-sim's attitude loop and telemetry age: a note.
     assert any("control.lead" in n for n in data["notes"])
-    with_lead = variant(tmp_path, lambda d: (d["protocol"].update(epsilon=0.1),
-                                             d["control"].update(lead=0.1)), "lead.yaml")
+    with_lead = variant(
+        tmp_path,
+        lambda d: (d["protocol"].update(epsilon=0.1), d["control"].update(lead=0.1)),
+        "lead.yaml",
+    )
     assert check_json(with_lead)["notes"] == []
 
 
@@ -119,7 +143,9 @@ def test_check_39_does_not_apply_to_law_9(tmp_path):
 
 
 def test_check_refuses_the_papers_negative_bound_for_67(tmp_path):
-    path = variant(tmp_path, lambda d: d["protocol"].update(bound="1 + sin(t/10)"))  # sin(t/10) < -1? no
+    path = variant(
+        tmp_path, lambda d: d["protocol"].update(bound="1 + sin(t/10)")
+    )  # sin(t/10) < -1? no
     assert run("check", path).exit_code == 0  # 1 + sin(t/10) >= 0: fine
     path = variant(tmp_path, lambda d: d["protocol"].update(bound="sin(t/10)"), "neg.yaml")
     result = run("check", path, "--until", "60")
@@ -144,8 +170,6 @@ def test_check_unknown_law_exits_2():
 # --------------------------------------------------------------------------- simulate
 
 
-
-
 def test_simulate_plot_writes_the_paper_figures(tmp_path):
     result = run("simulate", CASE3, "--until", "2", "--plot", tmp_path / "figs")
     assert result.exit_code == 0, result.stderr
@@ -158,8 +182,21 @@ def test_simulate_plot_writes_the_paper_figures(tmp_path):
 
 
 def test_simulate_runs_report_each_run_and_the_statistics(tmp_path):
-    result = run("simulate", ROOT / "configs" / "case4.yaml", "--until", "2", "--runs", "3", "--seed", "1",
-                 "--json", "--compare", "baseline", "--plot", tmp_path)
+    result = run(
+        "simulate",
+        ROOT / "configs" / "case4.yaml",
+        "--until",
+        "2",
+        "--runs",
+        "3",
+        "--seed",
+        "1",
+        "--json",
+        "--compare",
+        "baseline",
+        "--plot",
+        tmp_path,
+    )
     assert result.exit_code == 0, result.stderr
     data = json.loads(result.stdout)
     assert len(data["runs"]) == 3
@@ -193,8 +230,19 @@ def test_simulate_bad_method_exits_2():
 
 
 def test_simulate_literal_law_warns_on_stderr_only_with_json():
-    result = run("simulate", CASE3, "--until", "0.05", "--method", "euler", "--dt", "1e-3",
-                 "--law", "fault_tolerant_literal", "--json")
+    result = run(
+        "simulate",
+        CASE3,
+        "--until",
+        "0.05",
+        "--method",
+        "euler",
+        "--dt",
+        "1e-3",
+        "--law",
+        "fault_tolerant_literal",
+        "--json",
+    )
     assert "ILL-POSED" in result.stderr
     assert "ILL-POSED" not in result.stdout.split('"warnings"')[0]
     json.loads(result.stdout)
@@ -202,8 +250,19 @@ def test_simulate_literal_law_warns_on_stderr_only_with_json():
 
 def test_simulate_several_delays_fly_one_run_each_from_the_same_start(tmp_path):
     case2 = ROOT / "configs" / "case2.yaml"
-    result = run("simulate", case2, "--until", "0.4", "--delay", "0.1", "--delay", "0.3",
-                 "--json", "--plot", tmp_path)
+    result = run(
+        "simulate",
+        case2,
+        "--until",
+        "0.4",
+        "--delay",
+        "0.1",
+        "--delay",
+        "0.3",
+        "--json",
+        "--plot",
+        tmp_path,
+    )
     assert result.exit_code == 0, result.stderr
     data = json.loads(result.stdout)
     assert [r["delay"] for r in data["runs"]] == [0.1, 0.3]

@@ -46,14 +46,18 @@ def test_batched_controllers_give_each_followers_own_command(case):
     batch = BatchedControllers(controllers)
     rows = _rows(mission, 5, t=2.5)
     got = batch.rows(rows.beta, rows.t)
-    want = np.array([c.command(b).velocity for c, b in zip(controllers, batch.layout.split(rows), strict=True)])
+    want = np.array(
+        [c.command(b).velocity for c, b in zip(controllers, batch.layout.split(rows), strict=True)]
+    )
     np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-12)
     assert all(math.isfinite(x) for x in got.ravel())
     assert batch.layout == FollowerLayout.of_mission(mission)
 
 
 def test_the_embedded_bus_answers_each_follower_with_its_command_stamped_by_its_oldest_bearing():
-    mission = load_mission(CASES / "case3.yaml").model_copy(update={"bus": Bus(prefix=f"test/rows{time.monotonic_ns()}")})
+    mission = load_mission(CASES / "case3.yaml").model_copy(
+        update={"bus": Bus(prefix=f"test/rows{time.monotonic_ns()}")}
+    )
     rows = _rows(mission, 8)
     bus = BusControllers(mission)
     try:
@@ -66,8 +70,10 @@ def test_the_embedded_bus_answers_each_follower_with_its_command_stamped_by_its_
     want = direct.commands()
     np.testing.assert_array_equal(got.u, want.u)
     np.testing.assert_array_equal(got.stamp, want.stamp)
-    np.testing.assert_array_equal(got.stamp, [min(rows.stamp[bus.layout.rows_of(k)])
-                                              for k in range(len(bus.layout.followers))])
+    np.testing.assert_array_equal(
+        got.stamp,
+        [min(rows.stamp[bus.layout.rows_of(k)]) for k in range(len(bus.layout.followers))],
+    )
 
 
 @pytest.mark.parametrize("remote", [False, True], ids=["same-session", "over-tcp"])
@@ -78,9 +84,14 @@ def test_the_embedded_bus_puts_every_followers_bearings_and_command_once_someone
     prefix = f"test/embedded{time.monotonic_ns()}"
     listen = [f"tcp/127.0.0.1:{port}"] if remote else []
     mission = load_mission(CASES / "case3.yaml").model_copy(
-        update={"bus": Bus(prefix=prefix, zenoh=ZenohConfig(listen=listen))})
+        update={"bus": Bus(prefix=prefix, zenoh=ZenohConfig(listen=listen))}
+    )
     bus = BusControllers(mission)
-    watcher = open_session(Bus(prefix=prefix, zenoh=ZenohConfig(connect=listen))) if remote else bus.session
+    watcher = (
+        open_session(Bus(prefix=prefix, zenoh=ZenohConfig(connect=listen)))
+        if remote
+        else bus.session
+    )
     keys = Keys(prefix)
     bearings: dict[str, Bearings] = {}
     commands: dict[str, CommandSample] = {}
@@ -95,13 +106,25 @@ def test_the_embedded_bus_puts_every_followers_bearings_and_command_once_someone
 
         publish()  # nobody listens yet: nothing is encoded or put
         assert bus.published == 0
-        subs = [watcher.declare_subscriber(keys.all_bearings(), lambda s: bearings.__setitem__(
-                    str(s.key_expr), Bearings.decode(s.payload.to_bytes()))),
-                watcher.declare_subscriber(keys.all_cmds(), lambda s: commands.__setitem__(
-                    str(s.key_expr), CommandSample.decode(s.payload.to_bytes())))]
+        subs = [
+            watcher.declare_subscriber(
+                keys.all_bearings(),
+                lambda s: bearings.__setitem__(
+                    str(s.key_expr), Bearings.decode(s.payload.to_bytes())
+                ),
+            ),
+            watcher.declare_subscriber(
+                keys.all_cmds(),
+                lambda s: commands.__setitem__(
+                    str(s.key_expr), CommandSample.decode(s.payload.to_bytes())
+                ),
+            ),
+        ]
         deadline = time.monotonic() + 5.0
         followers = bus.layout.followers
-        while time.monotonic() < deadline and (len(bearings) < len(followers) or len(commands) < len(followers)):
+        while time.monotonic() < deadline and (
+            len(bearings) < len(followers) or len(commands) < len(followers)
+        ):
             publish()
             time.sleep(0.02)
         for sub in subs:
@@ -131,9 +154,13 @@ def _forming(mission, bus, owned=None) -> tuple[Coordinator, dict[int, VehicleVi
     coord = Coordinator(mission, bus, owned=owned)
     coord.phase, coord.forming_since = Phase.FORMING, 0.0
     geo = mission.geometry()
-    p = mission.to_enu(geo.p_star + np.random.default_rng(3).normal(scale=0.3, size=geo.p_star.shape))
-    views = {int(a): VehicleView(True, p[k], 1.0, "OFFBOARD", True, False, np.zeros(3))
-             for k, a in enumerate(geo.ids)}
+    p = mission.to_enu(
+        geo.p_star + np.random.default_rng(3).normal(scale=0.3, size=geo.p_star.shape)
+    )
+    views = {
+        int(a): VehicleView(True, p[k], 1.0, "OFFBOARD", True, False, np.zeros(3))
+        for k, a in enumerate(geo.ids)
+    }
     return coord, views
 
 
@@ -169,7 +196,9 @@ def test_a_daemon_puts_the_same_bytes_on_every_link_for_a_velocity_batch_as_for_
         batched._execute([leader, SendVelocities((3, 4, 5), v[:3]), SendVelocity(6, v[3])], now)
         single._execute([leader, *(SendVelocity(a, v[k]) for k, a in enumerate((3, 4, 5, 6)))], now)
         for agent in (1, 3, 4, 5, 6):
-            assert batched.links[agent].datagrams_to_send() == single.links[agent].datagrams_to_send(), agent
+            assert (
+                batched.links[agent].datagrams_to_send() == single.links[agent].datagrams_to_send()
+            ), agent
     assert batched.stats.setpoints == single.stats.setpoints == 3 * 5
     each = each_action([SendVelocities((3, 4), v[:2]), leader])
     assert [type(a) for a in each] == [SendVelocity, SendVelocity, SendPosition]

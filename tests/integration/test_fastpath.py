@@ -25,14 +25,19 @@ from gcs_bearing.mavlink.link import (
 CASES = Path(__file__).resolve().parents[2] / "configs"
 
 
-@pytest.mark.parametrize(("kept", "packed"), [(True, False), (False, False), (True, True)],
-                         ids=["one-batch-for-the-run", "a-batch-per-tick", "packed-then-sent-by-the-caller"])
+@pytest.mark.parametrize(
+    ("kept", "packed"),
+    [(True, False), (False, False), (True, True)],
+    ids=["one-batch-for-the-run", "a-batch-per-tick", "packed-then-sent-by-the-caller"],
+)
 def test_fleet_setpoints_queue_what_each_links_own_setpoint_would_queue(kept, packed):
     key = bytes(range(32))
 
     def fleet() -> list[VehicleLink]:  # two unsigned links, one signed, sysids reused
         links = [VehicleLink(1, 1), VehicleLink(2, 1), VehicleLink(3, 3, signing_key=key)]
-        links[1].poll(0.7311)  # its time_boot_ms origin is set before the batch exists; the others' by it
+        links[1].poll(
+            0.7311
+        )  # its time_boot_ms origin is set before the batch exists; the others' by it
         for link in links:
             link.datagrams_to_send()  # the first heartbeats
         return links
@@ -56,7 +61,9 @@ def test_fleet_setpoints_queue_what_each_links_own_setpoint_would_queue(kept, pa
         for link, row in zip(single, v, strict=True):
             link.set_velocity_ned(row.tolist(), now)
         if tick % 100 == 0 or tick > 250:
-            batched[0].poll(now + 1.0)  # a heartbeat of the link's own in between takes the next seq
+            batched[0].poll(
+                now + 1.0
+            )  # a heartbeat of the link's own in between takes the next seq
             single[0].poll(now + 1.0)
     batch.settle()
     for a, b in zip(batched, single, strict=True):
@@ -87,7 +94,13 @@ def test_link_setpoints_decode_with_pymavlink_to_what_was_asked():
     frames = link.datagrams_to_send()
     parser = mavlink2.MAVLink(None, 7, 1)
     v, p = (parser.decode(bytearray(f)) for f in frames)
-    assert (v.target_system, v.type_mask, v.vx, v.vy, v.vz) == (7, TYPE_MASK_VELOCITY, 1.5, -2.0, 0.25)
+    assert (v.target_system, v.type_mask, v.vx, v.vy, v.vz) == (
+        7,
+        TYPE_MASK_VELOCITY,
+        1.5,
+        -2.0,
+        0.25,
+    )
     assert (p.type_mask, p.x, p.y, p.z, p.vx) == (TYPE_MASK_POSITION, 4.0, 5.0, -10.0, 0.0)
     assert p.time_boot_ms - v.time_boot_ms == 500
     assert (v._header.seq + 1) & 0xFF == p._header.seq  # the codec's sequence kept in step
@@ -95,15 +108,22 @@ def test_link_setpoints_decode_with_pymavlink_to_what_was_asked():
 
 def test_link_takes_the_same_position_from_the_fast_path_and_from_pymavlink():
     vehicle = mavlink2.MAVLink(None, 5, 1)
-    frame = bytes(mavlink2.MAVLink_local_position_ned_message(1234, 1.0, -2.0, -10.0, 0.5, 0.0, -0.1).pack(vehicle))
+    frame = bytes(
+        mavlink2.MAVLink_local_position_ned_message(1234, 1.0, -2.0, -10.0, 0.5, 0.0, -0.1).pack(
+            vehicle
+        )
+    )
     fast, slow = VehicleLink(5, 5), VehicleLink(5, 5)
     slow._fast_position = False
     for link in (fast, slow):
         link.receive_datagram(frame, now=1.0)
     assert fast.position == slow.position and fast.position is not None
     assert fast.counters.received == slow.counters.received == 1
-    foreign = bytes(mavlink2.MAVLink_local_position_ned_message(1, 9.0, 9.0, 9.0, 0, 0, 0).pack(
-        mavlink2.MAVLink(None, 6, 1)))
+    foreign = bytes(
+        mavlink2.MAVLink_local_position_ned_message(1, 9.0, 9.0, 9.0, 0, 0, 0).pack(
+            mavlink2.MAVLink(None, 6, 1)
+        )
+    )
     fast.receive_datagram(foreign, now=1.1)
     assert fast.counters.foreign_packets == 1 and fast.position.position_ned == (1.0, -2.0, -10.0)
 
@@ -112,9 +132,17 @@ _value = st.one_of(st.sampled_from([0.0, -0.0, math.nan, math.inf]), st.floats(-
 
 
 @settings(max_examples=60, deadline=None)
-@given(st.lists(st.tuples(st.integers(0, 2_000), st.lists(_value, min_size=6, max_size=6),
-                          st.sampled_from(["ok", "ok", "crc", "foreign", "signed-flag", "short"])),
-                min_size=1, max_size=25))
+@given(
+    st.lists(
+        st.tuples(
+            st.integers(0, 2_000),
+            st.lists(_value, min_size=6, max_size=6),
+            st.sampled_from(["ok", "ok", "crc", "foreign", "signed-flag", "short"]),
+        ),
+        min_size=1,
+        max_size=25,
+    )
+)
 def test_a_position_stream_leaves_the_fast_path_and_pymavlink_in_the_same_state(stream):
     """Reordered, trimmed (zero tail), NaN, corrupted, foreign and truncated positions: the
     single-frame fast path must end in the state pymavlink's decode leaves, counter for counter."""
@@ -142,8 +170,12 @@ def test_a_link_without_position_events_still_takes_every_position():
     quiet, loud = VehicleLink(5, 5, position_events=False), VehicleLink(5, 5)
     quiet.datagrams_to_send()  # the first heartbeat
     for k in range(3):
-        frame = bytes(mavlink2.MAVLink_local_position_ned_message(100 + k, k, 0, -10, 0, 0, 0).pack(vehicle))
-        assert quiet.receive_datagram(frame, now=1.0 + k) == []  # nothing to hand the owner, nothing to send
+        frame = bytes(
+            mavlink2.MAVLink_local_position_ned_message(100 + k, k, 0, -10, 0, 0, 0).pack(vehicle)
+        )
+        assert (
+            quiet.receive_datagram(frame, now=1.0 + k) == []
+        )  # nothing to hand the owner, nothing to send
         assert len(loud.receive_datagram(frame, now=1.0 + k)) == 1
         assert not quiet.has_output
         assert quiet.position == loud.position and quiet.last_heard == 1.0 + k

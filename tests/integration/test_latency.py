@@ -33,6 +33,7 @@ def mission(name: str, impairments: dict | None = None, **control):
 
 # --------------------------------------------------------------------------- the predictor
 
+
 def test_predict_replays_a_sent_command_through_the_velocity_lag_exactly():
     lag, latency, u = 0.1, 0.05, np.array([2.0, -1.0, 0.5])
     hist = CommandHistory(1, 50)
@@ -40,8 +41,17 @@ def test_predict_replays_a_sent_command_through_the_velocity_lag_exactly():
         hist.record(0.02 * k, u[None, :])
     times, commands = hist.ordered()
     # A sample taken at t = 0 at rest; the command starts acting at t = latency.
-    p, v = predict(np.zeros((1, 3)), np.zeros((1, 3)), np.array([0.0]), 0.25, np.array([latency]),
-                   times, commands, velocity_lag=lag, step=0.02)
+    p, v = predict(
+        np.zeros((1, 3)),
+        np.zeros((1, 3)),
+        np.array([0.0]),
+        0.25,
+        np.array([latency]),
+        times,
+        commands,
+        velocity_lag=lag,
+        step=0.02,
+    )
     s = 0.25 - latency
     assert np.allclose(v[0], u * (1 - math.exp(-s / lag)), atol=1e-12)
     assert np.allclose(p[0], u * (s - lag * (1 - math.exp(-s / lag))), atol=1e-12)
@@ -52,8 +62,17 @@ def test_predict_keeps_the_velocity_where_no_command_was_flown():
     hist.record(0.0, None)  # holding (a position setpoint): nothing to replay
     times, commands = hist.ordered()
     v0 = np.array([[1.0, 0.0, 0.0], [0.0, -2.0, 0.0]])
-    p, v = predict(np.zeros((2, 3)), v0, np.zeros(2), 0.3, np.zeros(2), times, commands,
-                   velocity_lag=0.1, step=0.02)
+    p, v = predict(
+        np.zeros((2, 3)),
+        v0,
+        np.zeros(2),
+        0.3,
+        np.zeros(2),
+        times,
+        commands,
+        velocity_lag=0.1,
+        step=0.02,
+    )
     assert np.allclose(v, v0) and np.allclose(p, v0 * 0.3)
 
 
@@ -68,6 +87,7 @@ def test_command_history_is_a_ring_of_the_latest_ticks_in_time_order():
 
 
 # --------------------------------------------------------------------------- TIMESYNC
+
 
 def _exchange(flight: MemoryFlight, until: float, dt: float = 0.002) -> None:
     now = 0.0
@@ -113,7 +133,7 @@ def test_case3_lossy_link_reaches_the_tolerance_over_20pc_loss_and_120ms_of_roun
     done = flight.fly(60.0)
     assert done.code == 0, done.reason
     xi = flight.xi_series()
-    late = xi[-5 * int(m.control.rate_hz):]
+    late = xi[-5 * int(m.control.rate_hz) :]
     assert xi[0] > 2.0 and late.max() < m.control.tolerance, (late.mean(), late.max())
 
 
@@ -122,7 +142,7 @@ def test_without_prediction_the_same_link_leaves_the_fleet_far_off():
     m = mission("case3-lossy-link.yaml", LOSSY, latency=0.0)
     flight = MemoryFlight(m, until=20.0)
     flight.fly(60.0)
-    late = flight.xi_series()[-5 * int(m.control.rate_hz):]
+    late = flight.xi_series()[-5 * int(m.control.rate_hz) :]
     assert late.mean() > 2 * m.control.tolerance, late.mean()
 
 

@@ -78,9 +78,12 @@ def test_links_on_two_transports_talk(loop_kind: str) -> None:
     async def scenario() -> None:
         gcs_events, veh_events = Recorder(), Recorder()
         taps: list[tuple[str, int]] = []
-        gcs = FleetTransport({3: VehicleLink(3, 3, heartbeat_period=0.2)}, {3: ("udpin", "127.0.0.1", 0)},
-                             gcs_events,
-                             on_datagram=lambda d, a, data, now: taps.append((d, a)))
+        gcs = FleetTransport(
+            {3: VehicleLink(3, 3, heartbeat_period=0.2)},
+            {3: ("udpin", "127.0.0.1", 0)},
+            gcs_events,
+            on_datagram=lambda d, a, data, now: taps.append((d, a)),
+        )
         await gcs.start()
         port = gcs.local_address(3)[1]
         # The far side is another VehicleLink speaking as vehicle sysid 3, component 1.
@@ -104,8 +107,9 @@ def test_links_on_two_transports_talk(loop_kind: str) -> None:
 def test_gcs_arms_a_vehicle_and_gets_telemetry_over_udp(loop_kind: str) -> None:
     async def scenario() -> None:
         loop = asyncio.get_running_loop()
-        _, server = await loop.create_datagram_endpoint(lambda: VehicleServer(MiniPx4(sysid=3)),
-                                                        local_addr=("127.0.0.1", 0))
+        _, server = await loop.create_datagram_endpoint(
+            lambda: VehicleServer(MiniPx4(sysid=3)), local_addr=("127.0.0.1", 0)
+        )
         port = server.transport.get_extra_info("sockname")[1]  # type: ignore[union-attr]
         events = Recorder()
         link = VehicleLink(3, 3, position_rate_hz=50.0)
@@ -131,7 +135,9 @@ def test_gcs_arms_a_vehicle_and_gets_telemetry_over_udp(loop_kind: str) -> None:
 
 
 @pytest.mark.parametrize("loop_kind", LOOPS)
-def test_udpin_locks_onto_the_first_valid_sender_and_a_second_cannot_divert_replies(loop_kind: str) -> None:
+def test_udpin_locks_onto_the_first_valid_sender_and_a_second_cannot_divert_replies(
+    loop_kind: str,
+) -> None:
     async def scenario() -> None:
         loop = asyncio.get_running_loop()
         events = Recorder()
@@ -181,7 +187,9 @@ async def link_hears(link: VehicleLink, received: int, timeout: float = 1.0) -> 
 
 
 @pytest.mark.parametrize("loop_kind", LOOPS)
-def test_udpin_answers_from_its_own_port_after_the_lock_and_no_other_socket_can_share_it(loop_kind: str) -> None:
+def test_udpin_answers_from_its_own_port_after_the_lock_and_no_other_socket_can_share_it(
+    loop_kind: str,
+) -> None:
     async def scenario() -> None:
         events = Recorder()
         link = VehicleLink(3, 3, heartbeat_period=0.05)
@@ -195,8 +203,10 @@ def test_udpin_answers_from_its_own_port_after_the_lock_and_no_other_socket_can_
                 heard_from.put_nowait((data, addr))
 
         vehicle, _ = await asyncio.get_running_loop().create_datagram_endpoint(
-            Vehicle, local_addr=("127.0.0.1", 0))
+            Vehicle, local_addr=("127.0.0.1", 0)
+        )
         try:
+
             def nobody_else_can_bind() -> None:
                 for reuse in (0, 1):  # another process, with SO_REUSEADDR or without
                     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as other:
@@ -226,7 +236,9 @@ def test_udpin_answers_from_its_own_port_after_the_lock_and_no_other_socket_can_
 
 
 @pytest.mark.parametrize("loop_kind", LOOPS)
-def test_a_locked_vehicle_whose_port_closes_is_reported_and_heard_again_when_it_comes_back(loop_kind: str) -> None:
+def test_a_locked_vehicle_whose_port_closes_is_reported_and_heard_again_when_it_comes_back(
+    loop_kind: str,
+) -> None:
     async def scenario() -> None:
         events = Recorder()
         link = VehicleLink(3, 3, heartbeat_period=0.05)
@@ -276,8 +288,12 @@ def test_a_busy_port_is_a_clear_error_naming_the_vehicle() -> None:
         with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
             s.bind(("127.0.0.1", 0))
             port = s.getsockname()[1]
-            gcs = FleetTransport({7: VehicleLink(7, 7)}, {7: ("udpin", "127.0.0.1", port)}, Recorder())
-            with pytest.raises(TransportError, match=f"vehicle 7: cannot open udpin://127.0.0.1:{port}"):
+            gcs = FleetTransport(
+                {7: VehicleLink(7, 7)}, {7: ("udpin", "127.0.0.1", port)}, Recorder()
+            )
+            with pytest.raises(
+                TransportError, match=f"vehicle 7: cannot open udpin://127.0.0.1:{port}"
+            ):
                 await gcs.start()
 
     run(scenario)
@@ -340,14 +356,16 @@ class HoldingTransport:
 
 @pytest.mark.parametrize("loop_kind", LOOPS)
 def test_a_send_the_kernel_would_block_goes_to_the_transport_and_later_ones_queue_behind_it(
-        loop_kind: str) -> None:
+    loop_kind: str,
+) -> None:
     async def scenario() -> None:
         loop = asyncio.get_running_loop()
         collector = Collector()
         far, _ = await loop.create_datagram_endpoint(lambda: collector, local_addr=("127.0.0.1", 0))
         link = VehicleLink(4, 4, heartbeat_period=60.0)
-        gcs = FleetTransport({4: link}, {4: ("udpout", "127.0.0.1", far.get_extra_info("sockname")[1])},
-                             Recorder())
+        gcs = FleetTransport(
+            {4: link}, {4: ("udpout", "127.0.0.1", far.get_extra_info("sockname")[1])}, Recorder()
+        )
         await gcs.start()
         try:
             await asyncio.wait_for(collector.queue.get(), 1.0)  # the first heartbeat, sent directly
@@ -366,7 +384,9 @@ def test_a_send_the_kernel_would_block_goes_to_the_transport_and_later_ones_queu
             link.set_velocity_ned((4.0, 0.0, 0.0), now)
             gcs.flush(4)
             assert (transport.queued, sock.direct) == (3, 1)
-            got = [messages(await asyncio.wait_for(collector.queue.get(), 1.0))[0] for _ in range(4)]
+            got = [
+                messages(await asyncio.wait_for(collector.queue.get(), 1.0))[0] for _ in range(4)
+            ]
             assert [m.vx for m in got] == [1.0, 2.0, 3.0, 4.0]
             assert [m.get_seq() for m in got] == [(got[0].get_seq() + k) & 0xFF for k in range(4)]
         finally:
@@ -377,7 +397,9 @@ def test_a_send_the_kernel_would_block_goes_to_the_transport_and_later_ones_queu
 
 
 @pytest.mark.parametrize("loop_kind", LOOPS)
-def test_vehicles_already_streaming_when_their_ports_open_get_the_connected_socket(loop_kind: str) -> None:
+def test_vehicles_already_streaming_when_their_ports_open_get_the_connected_socket(
+    loop_kind: str,
+) -> None:
     async def scenario() -> None:
         agents = range(1, 21)
         vehicles = {a: socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for a in agents}
@@ -390,7 +412,9 @@ def test_vehicles_already_streaming_when_their_ports_open_get_the_connected_sock
             h.bind(("127.0.0.1", 0))
         ports = {a: h.getsockname()[1] for a, h in held.items()}
 
-        async def stream() -> None:  # PX4 SITL is up before the GCS: its datagrams wait for the bind
+        async def stream() -> (
+            None
+        ):  # PX4 SITL is up before the GCS: its datagrams wait for the bind
             while True:
                 for a, v in vehicles.items():
                     v.sendto(beats[a], ("127.0.0.1", ports[a]))
@@ -400,8 +424,11 @@ def test_vehicles_already_streaming_when_their_ports_open_get_the_connected_sock
             h.close()
         streaming = asyncio.get_running_loop().create_task(stream())
         await asyncio.sleep(0.02)
-        gcs = FleetTransport({a: VehicleLink(a, a) for a in agents},
-                             {a: ("udpin", "127.0.0.1", ports[a]) for a in agents}, Recorder())
+        gcs = FleetTransport(
+            {a: VehicleLink(a, a) for a in agents},
+            {a: ("udpin", "127.0.0.1", ports[a]) for a in agents},
+            Recorder(),
+        )
         try:
             await gcs.start()
             protocols = [gcs._protocols[a] for a in agents]
@@ -423,15 +450,25 @@ def test_vehicles_already_streaming_when_their_ports_open_get_the_connected_sock
 
 
 @pytest.mark.parametrize("loop_kind", LOOPS)
-def test_a_wire_sends_a_ticks_frames_at_once_and_never_ahead_of_what_is_queued_or_held(loop_kind: str) -> None:
+def test_a_wire_sends_a_ticks_frames_at_once_and_never_ahead_of_what_is_queued_or_held(
+    loop_kind: str,
+) -> None:
     async def scenario() -> None:
         loop = asyncio.get_running_loop()
         collectors = [Collector(), Collector(), Collector()]
-        fars = [(await loop.create_datagram_endpoint(lambda c=c: c, local_addr=("127.0.0.1", 0)))[0]
-                for c in collectors]
+        fars = [
+            (await loop.create_datagram_endpoint(lambda c=c: c, local_addr=("127.0.0.1", 0)))[0]
+            for c in collectors
+        ]
         links = {a: VehicleLink(a, a, heartbeat_period=60.0) for a in (1, 2, 3)}
-        gcs = FleetTransport(links, {a: ("udpout", "127.0.0.1", f.get_extra_info("sockname")[1])
-                                     for a, f in zip(links, fars, strict=True)}, Recorder())
+        gcs = FleetTransport(
+            links,
+            {
+                a: ("udpout", "127.0.0.1", f.get_extra_info("sockname")[1])
+                for a, f in zip(links, fars, strict=True)
+            },
+            Recorder(),
+        )
         await gcs.start()
         try:
             for c in collectors:
@@ -444,9 +481,13 @@ def test_a_wire_sends_a_ticks_frames_at_once_and_never_ahead_of_what_is_queued_o
             sock, transport = BlockingSocket(protocol.sock), HoldingTransport(protocol.transport)
             protocol.sock, protocol.transport = sock, transport  # type: ignore[assignment]
             protocol._update_direct()
-            sock.block = 1  # vehicle 3's first setpoint: EAGAIN, held; the next one queues behind it
+            sock.block = (
+                1  # vehicle 3's first setpoint: EAGAIN, held; the next one queues behind it
+            )
             for tick in range(2):
-                v = np.array([[1.0 + tick, 0.0, 0.0], [2.0 + tick, 0.0, 0.0], [3.0 + tick, 0.0, 0.0]])
+                v = np.array(
+                    [[1.0 + tick, 0.0, 0.0], [2.0 + tick, 0.0, 0.0], [3.0 + tick, 0.0, 0.0]]
+                )
                 rows, frames, refused = batch.pack_velocity_ned(np.arange(3), v, now)
                 assert refused == [] and rows.tolist() == [0, 1, 2]
                 wire.send(rows.tolist(), frames)
@@ -455,14 +496,21 @@ def test_a_wire_sends_a_ticks_frames_at_once_and_never_ahead_of_what_is_queued_o
                     transport.held = 53
                 gcs.send_all()
             batch.settle()
-            got = {a: [messages(await asyncio.wait_for(c.queue.get(), 1.0))[0] for _ in range(n)]
-                   for a, c, n in zip(links, collectors, (2, 3, 2), strict=True)}
+            got = {
+                a: [messages(await asyncio.wait_for(c.queue.get(), 1.0))[0] for _ in range(n)]
+                for a, c, n in zip(links, collectors, (2, 3, 2), strict=True)
+            }
             assert [m.vx for m in got[1]] == [1.0, 2.0]
-            assert [m.get_type() for m in got[2]] == ["COMMAND_LONG", "SET_POSITION_TARGET_LOCAL_NED",
-                                                     "SET_POSITION_TARGET_LOCAL_NED"]
+            assert [m.get_type() for m in got[2]] == [
+                "COMMAND_LONG",
+                "SET_POSITION_TARGET_LOCAL_NED",
+                "SET_POSITION_TARGET_LOCAL_NED",
+            ]
             assert [m.vx for m in got[3]] == [3.0, 4.0] and transport.queued == 2
             for msgs in got.values():  # the sequence numbers run on, one per frame, on every link
-                assert [m.get_seq() for m in msgs] == [(msgs[0].get_seq() + k) & 0xFF for k in range(len(msgs))]
+                assert [m.get_seq() for m in msgs] == [
+                    (msgs[0].get_seq() + k) & 0xFF for k in range(len(msgs))
+                ]
             assert [link.counters.setpoints_sent for link in links.values()] == [2, 2, 2]
         finally:
             gcs.close()
@@ -474,8 +522,9 @@ def test_a_wire_sends_a_ticks_frames_at_once_and_never_ahead_of_what_is_queued_o
 
 def test_every_link_needs_an_endpoint() -> None:
     with pytest.raises(TransportError, match="vehicles \\[5\\]"):
-        FleetTransport({4: VehicleLink(4, 4), 5: VehicleLink(5, 5)}, {4: ("udpin", "127.0.0.1", 0)},
-                       Recorder())
+        FleetTransport(
+            {4: VehicleLink(4, 4), 5: VehicleLink(5, 5)}, {4: ("udpin", "127.0.0.1", 0)}, Recorder()
+        )
 
 
 def test_speed_scales_the_fleet_clock_and_the_timers() -> None:
@@ -505,17 +554,14 @@ def test_speed_scales_the_fleet_clock_and_the_timers() -> None:
 # --------------------------------------------------------------------------- against vehicle_sim over UDP
 
 
-
-
-
-
 def test_a_failing_event_callback_does_not_stall_the_link() -> None:
     async def scenario() -> None:
         loop = asyncio.get_running_loop()
         errors: list[dict[str, Any]] = []
         loop.set_exception_handler(lambda _loop, ctx: errors.append(ctx))
-        _, server = await loop.create_datagram_endpoint(lambda: VehicleServer(MiniPx4(sysid=3)),
-                                                        local_addr=("127.0.0.1", 0))
+        _, server = await loop.create_datagram_endpoint(
+            lambda: VehicleServer(MiniPx4(sysid=3)), local_addr=("127.0.0.1", 0)
+        )
         port = server.transport.get_extra_info("sockname")[1]  # type: ignore[union-attr]
 
         def broken(agent_id: int, event: Event) -> None:
@@ -528,7 +574,9 @@ def test_a_failing_event_callback_does_not_stall_the_link() -> None:
                 if server.peer.interval is not None:
                     break
                 await asyncio.sleep(0.01)
-            assert server.peer.interval == pytest.approx(0.02)  # SET_MESSAGE_INTERVAL still went out
+            assert server.peer.interval == pytest.approx(
+                0.02
+            )  # SET_MESSAGE_INTERVAL still went out
             assert errors and "coordinator bug" in str(errors[0].get("exception"))
         finally:
             gcs.close()
@@ -568,7 +616,7 @@ def test_a_stalled_event_loop_does_not_fake_a_lost_link(loop_kind: str) -> None:
         try:
             await events.wait_for(Connected)
             await asyncio.sleep(0.1)
-            time.sleep(0.5)  # noqa: ASYNC251 - the coordinator hogs the loop for 2.5 x link_timeout
+            time.sleep(0.5)
             await asyncio.sleep(0.1)
             assert events.of(LinkLost) == [], events.events
         finally:

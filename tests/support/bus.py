@@ -20,7 +20,8 @@ def free_tcp_port() -> int:
 
 def mission_on_port(port: int, prefix: str):
     data = yaml.safe_load(CASE3.read_text())
-    data["bus"] = {"prefix": prefix, "zenoh": {"mode": "peer", "listen": [f"tcp/127.0.0.1:{port}"], "connect": []}}
+    data["bus"] = {
+        "prefix": prefix,
+        "zenoh": {"mode": "peer", "listen": [f"tcp/127.0.0.1:{port}"], "connect": []},
+    }
     return parse_mission(data, "case3-test")
-
-

@@ -64,7 +64,9 @@ class FakeVehicle:
         elif isinstance(action, Arm):
             self.armed = True
         elif isinstance(action, RequestOffboard):
-            self.offboard_requested_after = now - (now if self.first_setpoint is None else self.first_setpoint)
+            self.offboard_requested_after = now - (
+                now if self.first_setpoint is None else self.first_setpoint
+            )
             if self.armed and self.first_setpoint is not None and now - self.first_setpoint >= 0.5:
                 self.mode = "OFFBOARD"
         elif isinstance(action, RequestHold):
@@ -86,7 +88,9 @@ class FakeVehicle:
 
 
 class FakeFleet:
-    def __init__(self, mission, *, on_ground: bool = False, answering: set[int] | None = None) -> None:
+    def __init__(
+        self, mission, *, on_ground: bool = False, answering: set[int] | None = None
+    ) -> None:
         geo = mission.geometry()
         self.mission = mission
         self.vehicles = {}
@@ -118,8 +122,15 @@ class FakeFleet:
         return done
 
 
-def fly(mission, fleet: FakeFleet, *, until: float | None = None, t_max: float = 120.0,
-        bus=None, on_tick=None) -> tuple[Coordinator, Finished]:
+def fly(
+    mission,
+    fleet: FakeFleet,
+    *,
+    until: float | None = None,
+    t_max: float = 120.0,
+    bus=None,
+    on_tick=None,
+) -> tuple[Coordinator, Finished]:
     bus = bus or EmbeddedControllers(make_controllers(mission))
     coord = Coordinator(mission, bus, until=until)
     dt = 1.0 / mission.control.rate_hz
@@ -139,6 +150,6 @@ def fly(mission, fleet: FakeFleet, *, until: float | None = None, t_max: float =
 
 
 def kinds(fleet: FakeFleet, agent: int | None = None) -> set[type]:
-    return {type(a) for _, a in fleet.actions if agent is None or getattr(a, "agent", None) == agent}
-
-
+    return {
+        type(a) for _, a in fleet.actions if agent is None or getattr(a, "agent", None) == agent
+    }

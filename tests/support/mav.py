@@ -19,8 +19,11 @@ WRONG = bytes(range(101, 133))
 KEY_HEX = KEY.hex()
 SYSID = 3
 #: A three-agent mission: two leaders, one follower (kind, target, initial).
-THREE = [("leader", (0.0, 0.0, 3.0), None), ("leader", (6.0, 0.0, 3.0), None),
-         ("follower", (3.0, 4.0, 3.0), (3.0, 3.0, 3.0))]
+THREE = [
+    ("leader", (0.0, 0.0, 3.0), None),
+    ("leader", (6.0, 0.0, 3.0), None),
+    ("follower", (3.0, 4.0, 3.0), (3.0, 3.0, 3.0)),
+]
 EDGES = [(1, 3), (2, 3)]
 
 
@@ -31,8 +34,9 @@ def unsigned_mav(sysid: int, compid: int) -> mavlink2.MAVLink:
     return mav
 
 
-def signed_mav(key: bytes, sysid: int, compid: int, *, timestamp: int | None = None,
-               link_id: int = 0) -> mavlink2.MAVLink:
+def signed_mav(
+    key: bytes, sysid: int, compid: int, *, timestamp: int | None = None, link_id: int = 0
+) -> mavlink2.MAVLink:
     """:func:`unsigned_mav` signing with ``key`` (timestamp: now, unless given)."""
     mav = unsigned_mav(sysid, compid)
     harden(mav, key, link_id=link_id)
@@ -52,7 +56,7 @@ def frames(datagram: bytes) -> list[bytes]:
     out, off = [], 0
     while off < len(datagram):
         n = datagram[off + 1] + 12 + (13 if datagram[off + 2] & 1 else 0)
-        out.append(datagram[off:off + n])
+        out.append(datagram[off : off + n])
         off += n
     return out
 
@@ -66,15 +70,21 @@ def frame_timestamp(frame: bytes) -> int:
 
 def vehicle_burst(mav: mavlink2.MAVLink, x: float, t_ms: int) -> bytes:
     """What a vehicle says: HEARTBEAT (armed, OFFBOARD), position, ACK of an arm, EXTENDED_SYS_STATE."""
-    return (pack(mav, mavlink2.MAVLink_heartbeat_message(2, 12, 129, 6 << 16, 4, 3))
-            + pack(mav, mavlink2.MAVLink_local_position_ned_message(t_ms, x, x, -x, 1.0, 1.0, 1.0))
-            + pack(mav, mavlink2.MAVLink_command_ack_message(400, 0, 0, 0, 255, 190))
-            + pack(mav, mavlink2.MAVLink_extended_sys_state_message(0, 2)))
+    return (
+        pack(mav, mavlink2.MAVLink_heartbeat_message(2, 12, 129, 6 << 16, 4, 3))
+        + pack(mav, mavlink2.MAVLink_local_position_ned_message(t_ms, x, x, -x, 1.0, 1.0, 1.0))
+        + pack(mav, mavlink2.MAVLink_command_ack_message(400, 0, 0, 0, 255, 190))
+        + pack(mav, mavlink2.MAVLink_extended_sys_state_message(0, 2))
+    )
 
 
-def setpoint_frame(mav: mavlink2.MAVLink, target: int, frame: int, mask: int,
-                   values: tuple[float, ...]) -> bytes:
+def setpoint_frame(
+    mav: mavlink2.MAVLink, target: int, frame: int, mask: int, values: tuple[float, ...]
+) -> bytes:
     """A SET_POSITION_TARGET_LOCAL_NED to ``target`` (component 1): ``values`` are x..vz,
     the yaw is 0.25 rad, the rest zero."""
-    return bytes(mavlink2.MAVLink_set_position_target_local_ned_message(
-        1234, target, 1, frame, mask, *values, 0.0, 0.0, 0.0, 0.25, 0.0).pack(mav))
+    return bytes(
+        mavlink2.MAVLink_set_position_target_local_ned_message(
+            1234, target, 1, frame, mask, *values, 0.0, 0.0, 0.0, 0.25, 0.0
+        ).pack(mav)
+    )

@@ -30,17 +30,31 @@ from vehicle_sim.fleet import SimFleet
 
 
 class MemoryFlight:
-    def __init__(self, mission, *, spawn: str = "air", until: float | None = None, seed: int = 0,
-                 fleet_mission=None, bus=None, config=None) -> None:
+    def __init__(
+        self,
+        mission,
+        *,
+        spawn: str = "air",
+        until: float | None = None,
+        seed: int = 0,
+        fleet_mission=None,
+        bus=None,
+        config=None,
+    ) -> None:
         self.mission = mission
         self.fleet = SimFleet(fleet_mission or mission, spawn=spawn, seed=seed)
         self.bus = bus or EmbeddedControllers(make_controllers(mission))
         self.coord = Coordinator(mission, self.bus, until=until, config=config)
         ctl = mission.control
-        self.links = {int(a.id): VehicleLink(int(a.id), mission.sysid(a.id),
-                                             link_timeout=ctl.link_timeout,
-                                             position_rate_hz=telemetry_rate(ctl.rate_hz, len(mission.agents)))
-                      for a in mission.agents}
+        self.links = {
+            int(a.id): VehicleLink(
+                int(a.id),
+                mission.sysid(a.id),
+                link_timeout=ctl.link_timeout,
+                position_rate_hz=telemetry_rate(ctl.rate_hz, len(mission.agents)),
+            )
+            for a in mission.agents
+        }
         self.dead: set[int] = set()  # agents whose datagrams are dropped both ways
         self.sent: list[tuple[float, Action]] = []
         self.pending: list[Action] = []
@@ -50,12 +64,16 @@ class MemoryFlight:
         out = {}
         for a, link in self.links.items():
             pos, st = link.position, link.status
-            out[a] = VehicleView(link.connected, None if pos is None else ned_to_enu(pos.position_ned),
-                                    None if pos is None else pos.received_at,
-                                    None if st is None else st.mode, None if st is None else st.armed,
-                                    None if st is None or st.landed_state is None else st.landed_state == 1,
-                                    None if pos is None else ned_to_enu(pos.velocity_ned),
-                                    round_trip=link.round_trip)
+            out[a] = VehicleView(
+                link.connected,
+                None if pos is None else ned_to_enu(pos.position_ned),
+                None if pos is None else pos.received_at,
+                None if st is None else st.mode,
+                None if st is None else st.armed,
+                None if st is None or st.landed_state is None else st.landed_state == 1,
+                None if pos is None else ned_to_enu(pos.velocity_ned),
+                round_trip=link.round_trip,
+            )
         return out
 
     def _events(self, agent: int, events, now: float) -> None:
@@ -63,7 +81,9 @@ class MemoryFlight:
             if isinstance(e, WrongSysid):
                 self.pending += self.coord.wrong_sysid(agent, e.sysid, now)
             elif isinstance(e, CommandFailed):
-                self.pending += self.coord.command_failed(agent, e.name, e.result_name, e.message, now)
+                self.pending += self.coord.command_failed(
+                    agent, e.name, e.result_name, e.message, now
+                )
 
     def _exchange(self, now: float) -> None:
         for a, link in self.links.items():

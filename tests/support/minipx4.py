@@ -49,7 +49,9 @@ class MiniPx4:
 
     def heartbeat(self) -> bytes:
         base = 1 | (128 if self.armed else 0)
-        msg = mavlink2.MAVLink_heartbeat_message(2, 12, base, self.custom_mode, 4 if self.armed else 3, 3)
+        msg = mavlink2.MAVLink_heartbeat_message(
+            2, 12, base, self.custom_mode, 4 if self.armed else 3, 3
+        )
         return msg.pack(self.mav)
 
     def receive(self, data: bytes, now: float) -> None:
@@ -67,7 +69,9 @@ class MiniPx4:
         if self.interval is not None and now >= self.next_position - 1e-9:
             x, y, z = self.position
             vx, vy, vz = self.velocity
-            self.send(mavlink2.MAVLink_local_position_ned_message(int(now * 1000), x, y, z, vx, vy, vz))
+            self.send(
+                mavlink2.MAVLink_local_position_ned_message(int(now * 1000), x, y, z, vx, vy, vz)
+            )
             self.next_position = now + self.interval
 
     def _on_SET_POSITION_TARGET_LOCAL_NED(self, msg: object, now: float) -> None:
@@ -103,5 +107,3 @@ class MiniPx4:
 
     def advance(self, dt: float) -> None:
         self.position = self.position + dt * self.velocity
-
-

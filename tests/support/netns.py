@@ -37,8 +37,10 @@ def _run(*argv: str) -> None:
     except FileNotFoundError as exc:
         raise NetnsUnavailable(f"`{' '.join(argv)}`: {exc}") from None
     if proc.returncode != 0:
-        raise NetnsUnavailable(f"`{' '.join(argv)}` failed ({proc.returncode}): {proc.stderr.strip()}"
-                               + ("" if os.geteuid() == 0 else " (not running as root)"))
+        raise NetnsUnavailable(
+            f"`{' '.join(argv)}` failed ({proc.returncode}): {proc.stderr.strip()}"
+            + ("" if os.geteuid() == 0 else " (not running as root)")
+        )
 
 
 @contextmanager

@@ -31,8 +31,16 @@ BIN = Path(sys.executable).parent
 
 #: Clock scale of vehicle-sim and the coordinator (both: every rate and timeout in simulated s).
 #: The keys every `--json` summary carries (simulate, run, demo).
-SUMMARY_KEYS = {"mission", "law", "t_end", "formation_error", "max_follower_error", "converged_at",
-                "min_distance", "max_command"}
+SUMMARY_KEYS = {
+    "mission",
+    "law",
+    "t_end",
+    "formation_error",
+    "max_follower_error",
+    "converged_at",
+    "min_distance",
+    "max_command",
+}
 SPEED = float(os.environ.get("GCS_E2E_SPEED", "1.5"))
 
 
@@ -75,8 +83,15 @@ def port_block(ids: list[int], extra: int = 0) -> tuple[int, int]:
     raise RuntimeError("no free port block found")
 
 
-def mission_copy(tmp_path: Path, name: str, *, control: dict | None = None, protocol: dict | None = None,
-                 mutate=None, filename: str = "mission.yaml") -> tuple[Path, dict]:
+def mission_copy(
+    tmp_path: Path,
+    name: str,
+    *,
+    control: dict | None = None,
+    protocol: dict | None = None,
+    mutate=None,
+    filename: str = "mission.yaml",
+) -> tuple[Path, dict]:
     data = yaml.safe_load((CONFIGS / name).read_text())
     ids = [a["id"] for a in data["agents"]]
     base, sim = port_block(ids)
@@ -85,8 +100,10 @@ def mission_copy(tmp_path: Path, name: str, *, control: dict | None = None, prot
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
         s.bind(("127.0.0.1", 0))
         zport = s.getsockname()[1]
-    data["bus"] = {"prefix": f"gcs_bearing/e2e{base}",
-                   "zenoh": {"mode": "peer", "listen": [f"tcp/127.0.0.1:{zport}"], "connect": []}}
+    data["bus"] = {
+        "prefix": f"gcs_bearing/e2e{base}",
+        "zenoh": {"mode": "peer", "listen": [f"tcp/127.0.0.1:{zport}"], "connect": []},
+    }
     # Sped up on a shared 2-core machine, vehicle-sim delivers fewer position samples when it
     # runs late; the link-quality failsafe (default 0.5) is for real links, not for that.
     data["control"]["min_link_quality"] = 0.2
@@ -107,21 +124,45 @@ class Children:
 
     def start(self, *args: str, stderr_path: Path | None = None) -> subprocess.Popen:
         err = open(stderr_path, "w") if stderr_path else subprocess.DEVNULL  # noqa: SIM115
-        proc = subprocess.Popen([str(a) for a in args], stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
-                                stderr=err, text=True, cwd=ROOT)
+        proc = subprocess.Popen(
+            [str(a) for a in args],
+            stdin=subprocess.DEVNULL,
+            stdout=subprocess.PIPE,
+            stderr=err,
+            text=True,
+            cwd=ROOT,
+        )
         self.procs.append(proc)
         return proc
 
     def sim(self, mission: Path, speed: float, *extra: str, log: Path) -> subprocess.Popen:
         """vehicle-sim as a child; returns once it printed its ready line."""
-        proc = self.start(BIN / "vehicle-sim", mission, "--speed", str(speed), "--seed", "1", *extra,
-                          stderr_path=log)
+        proc = self.start(
+            BIN / "vehicle-sim",
+            mission,
+            "--speed",
+            str(speed),
+            "--seed",
+            "1",
+            *extra,
+            stderr_path=log,
+        )
         wait_for(log, "ready", 30, proc)
         return proc
 
-    def run(self, mission: Path, speed: float, *extra: str, log: Path | None = None) -> subprocess.Popen:
-        return self.start(BIN / "gcs-bearing", "run", mission, "--speed", str(speed), "--quiet", *extra,
-                          stderr_path=log)
+    def run(
+        self, mission: Path, speed: float, *extra: str, log: Path | None = None
+    ) -> subprocess.Popen:
+        return self.start(
+            BIN / "gcs-bearing",
+            "run",
+            mission,
+            "--speed",
+            str(speed),
+            "--quiet",
+            *extra,
+            stderr_path=log,
+        )
 
     def kill_all(self) -> None:
         for p in self.procs:
@@ -184,11 +225,11 @@ def two_sims_missions(tmp_path: Path, lone: int) -> tuple[Path, Path, Path]:
         for i in ids:
             sim_port = (d["vehicles"]["sim_base_port"] if k == 0 else alt_sim) + i
             port = d["vehicles"]["base_port"] + i if i in serves else dead_base + i
-            entries.append({"id": i, "connection": f"udpin://127.0.0.1:{port}", "sim_port": sim_port})
+            entries.append(
+                {"id": i, "connection": f"udpin://127.0.0.1:{port}", "sim_port": sim_port}
+            )
         d["vehicles"]["entries"] = entries
         path = tmp_path / f"sim{k}.yaml"
         path.write_text(yaml.safe_dump(d, sort_keys=False))
         sims.append(path)
     return mission, sims[0], sims[1]
-
-

@@ -13,7 +13,9 @@ from gcs_bearing.mavlink.events import Event
 LOOPS = ["asyncio", "uvloop"]
 
 
-def run(coro_fn: Callable[[], Awaitable[None]], loop_kind: str = "asyncio", timeout: float = 5.0) -> None:
+def run(
+    coro_fn: Callable[[], Awaitable[None]], loop_kind: str = "asyncio", timeout: float = 5.0
+) -> None:
     async def bounded() -> None:
         await asyncio.wait_for(coro_fn(), timeout)
 
@@ -46,5 +48,3 @@ class Recorder:
 
     def of(self, kind: type) -> list[Any]:
         return [e for _, e in self.events if isinstance(e, kind)]
-
-

@@ -31,32 +31,65 @@ def test_the_mode_numbers_are_those_of_px4_custom_mode_h() -> None:
     # Checked against PX4-Autopilot's src/modules/commander/px4_custom_mode.h (main branch,
     # early 2026): enum PX4_CUSTOM_MAIN_MODE, PX4_CUSTOM_SUB_MODE_AUTO, PX4_CUSTOM_SUB_MODE_POSCTL.
     assert {m.name: int(m) for m in MainMode} == {
-        "MANUAL": 1, "ALTCTL": 2, "POSCTL": 3, "AUTO": 4, "ACRO": 5, "OFFBOARD": 6,
-        "STABILIZED": 7, "RATTITUDE_LEGACY": 8, "SIMPLE": 9, "TERMINATION": 10,
-        "ALTITUDE_CRUISE": 11}
+        "MANUAL": 1,
+        "ALTCTL": 2,
+        "POSCTL": 3,
+        "AUTO": 4,
+        "ACRO": 5,
+        "OFFBOARD": 6,
+        "STABILIZED": 7,
+        "RATTITUDE_LEGACY": 8,
+        "SIMPLE": 9,
+        "TERMINATION": 10,
+        "ALTITUDE_CRUISE": 11,
+    }
     assert {m.name: int(m) for m in AutoSubMode} == {
-        "READY": 1, "TAKEOFF": 2, "LOITER": 3, "MISSION": 4, "RTL": 5, "LAND": 6,
-        "RESERVED_DO_NOT_USE": 7, "FOLLOW_TARGET": 8, "PRECLAND": 9, "VTOL_TAKEOFF": 10,
-        **{f"EXTERNAL{k}": 10 + k for k in range(1, 9)}}
+        "READY": 1,
+        "TAKEOFF": 2,
+        "LOITER": 3,
+        "MISSION": 4,
+        "RTL": 5,
+        "LAND": 6,
+        "RESERVED_DO_NOT_USE": 7,
+        "FOLLOW_TARGET": 8,
+        "PRECLAND": 9,
+        "VTOL_TAKEOFF": 10,
+        **{f"EXTERNAL{k}": 10 + k for k in range(1, 9)},
+    }
     assert {m.name: int(m) for m in PosctlSubMode} == {"POSCTL": 0, "ORBIT": 1, "SLOW": 2}
     # union px4_custom_mode: uint16 reserved, uint8 main_mode, uint8 sub_mode (little-endian).
     assert custom_mode(6) == 393216 == int.from_bytes(bytes((0, 0, 6, 0)), "little")
     assert custom_mode(4, 3) == 50593792 == int.from_bytes(bytes((0, 0, 4, 3)), "little")
     assert (MODE_HOLD, MODE_OFFBOARD) == (50593792, 393216)
-    assert (MODE_TAKEOFF, MODE_MISSION, MODE_RTL, MODE_LAND) == (
-        custom_mode(4, 2), custom_mode(4, 4), custom_mode(4, 5), custom_mode(4, 6))
+    assert (
+        custom_mode(4, 2),
+        custom_mode(4, 4),
+        custom_mode(4, 5),
+        custom_mode(4, 6),
+    ) == (MODE_TAKEOFF, MODE_MISSION, MODE_RTL, MODE_LAND)
     assert (main_mode(MODE_RTL), sub_mode(MODE_RTL)) == (4, 5)
     assert MainMode.AUTO == 4 and AutoSubMode.LOITER == 3  # Hold is AUTO_LOITER
     assert autopilots.AUTOPILOTS[12] is PX4 and PX4.mav_autopilot == mavlink2.MAV_AUTOPILOT_PX4
 
 
-@pytest.mark.parametrize("custom, name", [
-    (393216, "OFFBOARD"), (50593792, "HOLD"), (custom_mode(4, 2), "TAKEOFF"),
-    (custom_mode(4, 6), "LAND"), (custom_mode(4, 5), "RTL"), (custom_mode(4, 4), "MISSION"),
-    (custom_mode(3), "POSCTL"), (custom_mode(2), "ALTCTL"), (custom_mode(1), "MANUAL"),
-    (custom_mode(7), "STABILIZED"), (custom_mode(4, 9), f"UNKNOWN({custom_mode(4, 9)})"),
-    (0, "UNKNOWN(0)"), (custom_mode(9), f"UNKNOWN({custom_mode(9)})"),
-])
+@pytest.mark.parametrize(
+    "custom, name",
+    [
+        (393216, "OFFBOARD"),
+        (50593792, "HOLD"),
+        (custom_mode(4, 2), "TAKEOFF"),
+        (custom_mode(4, 6), "LAND"),
+        (custom_mode(4, 5), "RTL"),
+        (custom_mode(4, 4), "MISSION"),
+        (custom_mode(3), "POSCTL"),
+        (custom_mode(2), "ALTCTL"),
+        (custom_mode(1), "MANUAL"),
+        (custom_mode(7), "STABILIZED"),
+        (custom_mode(4, 9), f"UNKNOWN({custom_mode(4, 9)})"),
+        (0, "UNKNOWN(0)"),
+        (custom_mode(9), f"UNKNOWN({custom_mode(9)})"),
+    ],
+)
 def test_px4_custom_mode_is_decoded(custom: int, name: str) -> None:
     assert PX4.decode_mode(custom) == name
 
@@ -81,8 +114,12 @@ def test_do_set_mode_params_carry_the_custom_bit_and_the_armed_bit_only_when_arm
 
 
 def test_heartbeat_base_mode_follows_the_mode_and_the_armed_state() -> None:
-    auto = (mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | mavlink2.MAV_MODE_FLAG_AUTO_ENABLED
-            | mavlink2.MAV_MODE_FLAG_GUIDED_ENABLED | mavlink2.MAV_MODE_FLAG_STABILIZE_ENABLED)
+    auto = (
+        mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+        | mavlink2.MAV_MODE_FLAG_AUTO_ENABLED
+        | mavlink2.MAV_MODE_FLAG_GUIDED_ENABLED
+        | mavlink2.MAV_MODE_FLAG_STABILIZE_ENABLED
+    )
     assert PX4.base_mode(MODE_HOLD, armed=False) == auto
     assert PX4.base_mode(MODE_OFFBOARD, armed=True) == auto | mavlink2.MAV_MODE_FLAG_SAFETY_ARMED
     manual = PX4.base_mode(custom_mode(MainMode.POSCTL), armed=False)
@@ -101,8 +138,13 @@ def test_ack_results_are_accepted_in_progress_or_refused() -> None:
     cmd = mavlink2.MAV_CMD_COMPONENT_ARM_DISARM
     assert PX4.ack_outcome(cmd, mavlink2.MAV_RESULT_ACCEPTED) is AckOutcome.ACCEPTED
     assert PX4.ack_outcome(cmd, mavlink2.MAV_RESULT_IN_PROGRESS) is AckOutcome.IN_PROGRESS
-    for result in (mavlink2.MAV_RESULT_TEMPORARILY_REJECTED, mavlink2.MAV_RESULT_DENIED,
-                   mavlink2.MAV_RESULT_UNSUPPORTED, mavlink2.MAV_RESULT_FAILED, 200):
+    for result in (
+        mavlink2.MAV_RESULT_TEMPORARILY_REJECTED,
+        mavlink2.MAV_RESULT_DENIED,
+        mavlink2.MAV_RESULT_UNSUPPORTED,
+        mavlink2.MAV_RESULT_FAILED,
+        200,
+    ):
         assert PX4.ack_outcome(cmd, result) is AckOutcome.REFUSED
     assert mavlink2.MAV_CMD_DO_SET_MODE in PX4.acked_twice
 
@@ -112,8 +154,9 @@ def test_the_registry_is_keyed_by_heartbeat_autopilot_and_falls_back_to_px4() ->
     assert autopilots.for_heartbeat(mavlink2.MAV_AUTOPILOT_PX4) is px4
     assert autopilots.for_heartbeat(mavlink2.MAV_AUTOPILOT_INVALID) is autopilots.DEFAULT is PX4
     sentinel = object()
-    assert autopilots.for_heartbeat(mavlink2.MAV_AUTOPILOT_ARDUPILOTMEGA,
-                                    default=sentinel) is sentinel  # type: ignore[arg-type]
+    assert (
+        autopilots.for_heartbeat(mavlink2.MAV_AUTOPILOT_ARDUPILOTMEGA, default=sentinel) is sentinel
+    )  # type: ignore[arg-type]
 
 
 def test_vehicle_sim_models_exactly_the_commands_the_personality_names() -> None:
@@ -129,13 +172,19 @@ def test_every_command_the_link_sends_is_one_px4_answers() -> None:
 
     link = VehicleLink(3, 3)
     vehicle = mavlink2.MAVLink(None, 3, 1)
-    link.receive_datagram(bytes(mavlink2.MAVLink_heartbeat_message(
-        2, 12, 0, MODE_HOLD, 3, 3).pack(vehicle)), 0.0)  # connected: the stream request
-    for k, ask in enumerate((link.arm, link.disarm, link.set_mode_offboard, link.set_mode_hold,
-                             link.land)):
+    link.receive_datagram(
+        bytes(mavlink2.MAVLink_heartbeat_message(2, 12, 0, MODE_HOLD, 3, 3).pack(vehicle)), 0.0
+    )  # connected: the stream request
+    for k, ask in enumerate(
+        (link.arm, link.disarm, link.set_mode_offboard, link.set_mode_hold, link.land)
+    ):
         ask(0.1 * k)
     link.takeoff(float("nan"), 1.0)
     parser = mavlink2.MAVLink(None, 255, 190)
-    sent = {m.command for d in link.datagrams_to_send() for m in parser.parse_buffer(d) or []
-            if m.get_type() == "COMMAND_LONG"}
+    sent = {
+        m.command
+        for d in link.datagrams_to_send()
+        for m in parser.parse_buffer(d) or []
+        if m.get_type() == "COMMAND_LONG"
+    }
     assert len(sent) == 5 and sent <= COMMANDS

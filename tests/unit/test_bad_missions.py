@@ -26,13 +26,3 @@ def test_bad_mission_is_refused_naming_the_field(tmp_path, case, build, field, w
 
 def test_table_has_at_least_twenty_distinct_cases():
     assert len({b[0] for b in BAD}) >= 20
-
-
-
-
-
-
-
-
-
-

@@ -108,8 +108,11 @@ def test_stale_telemetry_holds_every_follower_and_the_run_resumes_within_grace()
     # While paused, every follower got position setpoints (hold), never velocity.
     t0 = paused_at[0] + 1e-6
     hi = max(paused_at)
-    paused_actions = [a for now, a in fleet.actions
-                      if coord.forming_since is not None and t0 < now - coord.forming_since < hi]
+    paused_actions = [
+        a
+        for now, a in fleet.actions
+        if coord.forming_since is not None and t0 < now - coord.forming_since < hi
+    ]
     assert paused_actions
     assert not any(isinstance(a, SendVelocity) for a in paused_actions)
     assert {a.agent for a in paused_actions if isinstance(a, SendPosition)} >= {3, 5, 6}
@@ -124,7 +127,9 @@ def test_a_paused_follower_holds_where_it_was_last_seen_while_it_drifts(as_array
         agents = tuple(int(a.id) for a in m.agents)
         mapping = fleet.views
         fleet.views = lambda now: FleetViews.of(mapping(now), agents)
-    seen: dict[int, np.ndarray] = {}  # each follower's position in the views of the tick that paused
+    seen: dict[
+        int, np.ndarray
+    ] = {}  # each follower's position in the views of the tick that paused
     holds: dict[int, list[np.ndarray]] = {}
 
     def kill_then_watch(coord, fleet, now):
@@ -178,8 +183,10 @@ def test_a_vehicle_leaving_offboard_by_itself_is_reported_and_the_fleet_holds():
         return []
 
     coord, done = fly(m, fleet, until=30.0, on_tick=operator_takes_over)
-    assert any("agent 3: left OFFBOARD (mode POSCTL)" in e for e in coord.events) or \
-        "agent 3: left OFFBOARD" in done.reason
+    assert (
+        any("agent 3: left OFFBOARD (mode POSCTL)" in e for e in coord.events)
+        or "agent 3: left OFFBOARD" in done.reason
+    )
     assert done.code == EXIT_LOST and "agent 3" in done.reason
 
 
@@ -210,9 +217,15 @@ class PoisonBus:
 
     def commands(self):
         self.k += 1
-        bad = [np.array([np.nan, 1.0]), np.array([np.inf, 0.0]), np.array([1e300, -1e300]),
-               np.array([3.0, 4.0])]
-        return CommandRows(np.array([bad[(self.k + n) % 4] for n in range(len(self.layout.followers))]), self.stamp)
+        bad = [
+            np.array([np.nan, 1.0]),
+            np.array([np.inf, 0.0]),
+            np.array([1e300, -1e300]),
+            np.array([3.0, 4.0]),
+        ]
+        return CommandRows(
+            np.array([bad[(self.k + n) % 4] for n in range(len(self.layout.followers))]), self.stamp
+        )
 
     async def wait(self, timeout):
         return None
@@ -274,11 +287,17 @@ def test_bearings_are_measured_at_positions_predicted_by_velocity_age_and_lead()
     p = m.to_enu(geo.p_star)
     v = np.zeros((6, 3))
     v[2] = [1.0, 0.0, 0.0]  # agent 3 flies east at 1 m/s; its position is 0.05 s old
-    views = {int(a): VehicleView(True, p[k], 1.0 - (0.05 if a == 3 else 0.0), "OFFBOARD", True, False, v[k])
-             for k, a in enumerate(geo.ids)}
+    views = {
+        int(a): VehicleView(
+            True, p[k], 1.0 - (0.05 if a == 3 else 0.0), "OFFBOARD", True, False, v[k]
+        )
+        for k, a in enumerate(geo.ids)
+    }
     coord.step(1.0, views)
     b3 = next(b for b in seen[-1] if b.follower == 3)
-    ahead = p[2, :2] + np.array([0.14, 0.0])  # (0.05 s age, capped at 2 periods = 0.04 s, + 0.1 s lead) x 1 m/s
+    ahead = p[2, :2] + np.array(
+        [0.14, 0.0]
+    )  # (0.05 s age, capped at 2 periods = 0.04 s, + 0.1 s lead) x 1 m/s
     for j, beta in zip(b3.neighbours, b3.beta, strict=True):
         target = p[int(np.flatnonzero(geo.ids == j)[0]), :2]
         want = (target - ahead) / np.linalg.norm(target - ahead)
@@ -318,15 +337,20 @@ class LaggingBus(EmbeddedControllers):
 
 
 @pytest.mark.parametrize("integral", [0.0, 2.0], ids=["paper-law", "with-integral-term"])
-def test_a_stale_command_is_never_flown_the_follower_gets_zero_velocity_then_the_fleet_holds(integral):
+def test_a_stale_command_is_never_flown_the_follower_gets_zero_velocity_then_the_fleet_holds(
+    integral,
+):
     # With control.integral the integral term is not flown either (it was, once).
     m = case3(link_timeout=0.5, grace=1.0, integral=integral)
     fleet = FakeFleet(m)
     coord, done = fly(m, fleet, until=30.0, bus=LaggingBus(make_controllers(m)))
     assert done.code == EXIT_LOST and "controller command stale" in done.reason
     last_fresh = coord.bus.commands().stamp.max()
-    late = [(now, a) for now, a in fleet.actions
-            if isinstance(a, SendVelocity) and now - last_fresh > coord.command_max_age + 1e-9]
+    late = [
+        (now, a)
+        for now, a in fleet.actions
+        if isinstance(a, SendVelocity) and now - last_fresh > coord.command_max_age + 1e-9
+    ]
     assert late and all(np.all(a.velocity == 0.0) for _, a in late)
     assert coord.stale_commands > 0
 
@@ -335,8 +359,17 @@ def test_fleet_views_are_the_vehicle_views_they_were_built_from_as_arrays_and_as
     from gcs_bearing.fleet.views import FleetViews, VehicleView
 
     views = {
-        1: VehicleView(True, np.array([1.0, 2.0, 3.0]), 5.0, "OFFBOARD", True, False,
-                       np.array([0.1, 0.2, 0.3]), 0.97, 0.012),
+        1: VehicleView(
+            True,
+            np.array([1.0, 2.0, 3.0]),
+            5.0,
+            "OFFBOARD",
+            True,
+            False,
+            np.array([0.1, 0.2, 0.3]),
+            0.97,
+            0.012,
+        ),
         2: VehicleView(False),  # nothing heard yet
         3: VehicleView(True, np.array([4.0, 5.0, 6.0]), 5.5, "HOLD", False, True, None, None, None),
     }
@@ -346,12 +379,31 @@ def test_fleet_views_are_the_vehicle_views_they_were_built_from_as_arrays_and_as
     np.testing.assert_array_equal(fleet.position[0], [1.0, 2.0, 3.0])
     assert np.isnan(fleet.position[1]).all() and np.isnan(fleet.velocity[2]).all()
     np.testing.assert_array_equal(np.isnan(fleet.received_at), [False, True, False, True])
-    assert fleet.mode == ["OFFBOARD", None, "HOLD", None] and fleet.armed == [True, None, False, None]
+    assert fleet.mode == ["OFFBOARD", None, "HOLD", None] and fleet.armed == [
+        True,
+        None,
+        False,
+        None,
+    ]
     for agent in (1, 2, 3):
         got, want = fleet[agent], views[agent]
-        assert (got.connected, got.received_at, got.mode, got.armed, got.landed, got.link_quality,
-                got.round_trip) == (want.connected, want.received_at, want.mode, want.armed, want.landed,
-                                    want.link_quality, want.round_trip)
+        assert (
+            got.connected,
+            got.received_at,
+            got.mode,
+            got.armed,
+            got.landed,
+            got.link_quality,
+            got.round_trip,
+        ) == (
+            want.connected,
+            want.received_at,
+            want.mode,
+            want.armed,
+            want.landed,
+            want.link_quality,
+            want.round_trip,
+        )
         for a, b in ((got.position, want.position), (got.velocity, want.velocity)):
             assert (a is None) == (b is None) and (a is None or np.array_equal(a, b))
     assert fleet[4] == VehicleView() and fleet.get(9) is None
@@ -359,8 +411,12 @@ def test_fleet_views_are_the_vehicle_views_they_were_built_from_as_arrays_and_as
     assert FleetViews.of(fleet, (3, 1)).agents == (3, 1)
 
 
-@pytest.mark.parametrize("settle_each_tick", [False, True], ids=["never-settled", "settled-like-the-daemon"])
-def test_the_summary_min_distance_is_over_every_tick_however_often_settle_is_called(settle_each_tick):
+@pytest.mark.parametrize(
+    "settle_each_tick", [False, True], ids=["never-settled", "settled-like-the-daemon"]
+)
+def test_the_summary_min_distance_is_over_every_tick_however_often_settle_is_called(
+    settle_each_tick,
+):
     # The closest pair is taken off the tick's critical path (settle()); whoever drives the
     # coordinator, the summary still sees every forming tick's positions.
     m = case3()

@@ -42,8 +42,13 @@ def test_batches_keep_their_shape_and_input_is_untouched() -> None:
     np.testing.assert_array_equal(p, before)
 
 
-@given(arrays(float, st.tuples(st.integers(0, 5), st.just(3)),
-              elements=st.floats(-1e6, 1e6, allow_nan=False)))
+@given(
+    arrays(
+        float,
+        st.tuples(st.integers(0, 5), st.just(3)),
+        elements=st.floats(-1e6, 1e6, allow_nan=False),
+    )
+)
 def test_round_trip_is_identity(p: np.ndarray) -> None:
     np.testing.assert_array_equal(ned_to_enu(enu_to_ned(p)), p)
     np.testing.assert_array_equal(enu_to_ned(ned_to_enu(p)), p)

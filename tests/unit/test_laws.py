@@ -42,7 +42,7 @@ def case3():
 
 def measured(g, pairs, rng, runs: tuple[int, ...] = (), spread: float = 0.5) -> np.ndarray:
     p = np.broadcast_to(g.p_star, runs + g.p_star.shape).copy()
-    p[..., g.n_leaders:, :] += rng.normal(scale=spread, size=runs + (g.n_followers, g.d))
+    p[..., g.n_leaders :, :] += rng.normal(scale=spread, size=runs + (g.n_followers, g.d))
     return formation.bearings(p, pairs)
 
 
@@ -59,25 +59,49 @@ def test_every_law_maps_edge_bearings_to_one_command_per_follower_with_batch_dim
 @pytest.mark.parametrize("name", LAW_NAMES)
 def test_zero_bearing_error_gives_exactly_the_zero_command(case3, name):
     _, g, _, owner, beta_star = case3
-    u = protocols.LAWS[name](beta_star.copy(), beta_star, owner, g.n_followers, 3.0, **law_kwargs(name))
+    u = protocols.LAWS[name](
+        beta_star.copy(), beta_star, owner, g.n_followers, 3.0, **law_kwargs(name)
+    )
     assert np.all(u == 0.0)
 
 
 @pytest.mark.parametrize("name", LAW_NAMES)
 def test_laws_see_bearings_only_never_a_position(name):
     params = set(inspect.signature(protocols.LAWS[name]).parameters)
-    assert params <= {"beta", "beta_star", "owner", "n_followers", "t", "gain", "bound", "epsilon", "delta"}
+    assert params <= {
+        "beta",
+        "beta_star",
+        "owner",
+        "n_followers",
+        "t",
+        "gain",
+        "bound",
+        "epsilon",
+        "delta",
+    }
     assert {"beta", "beta_star", "owner", "n_followers", "t"} <= params
 
 
 @settings(max_examples=80, deadline=None)
-@given(data=st.data(), n_followers=st.integers(1, 12), edges=st.integers(0, 40), batch=st.integers(0, 2))
+@given(
+    data=st.data(),
+    n_followers=st.integers(1, 12),
+    edges=st.integers(0, 40),
+    batch=st.integers(0, 2),
+)
 def test_an_edge_sum_is_the_one_hot_matrix_product_for_any_owners(data, n_followers, edges, batch):
-    owner = np.array(data.draw(st.lists(st.integers(0, n_followers - 1), min_size=edges, max_size=edges)),
-                     dtype=np.intp)  # unsorted, repeated, some followers without an edge
+    owner = np.array(
+        data.draw(st.lists(st.integers(0, n_followers - 1), min_size=edges, max_size=edges)),
+        dtype=np.intp,
+    )  # unsorted, repeated, some followers without an edge
     shape = (3,) * batch + (edges, 2)
-    terms = np.array(data.draw(st.lists(st.floats(-1e6, 1e6), min_size=int(np.prod(shape)),
-                                        max_size=int(np.prod(shape))))).reshape(shape)
+    terms = np.array(
+        data.draw(
+            st.lists(
+                st.floats(-1e6, 1e6), min_size=int(np.prod(shape)), max_size=int(np.prod(shape))
+            )
+        )
+    ).reshape(shape)
     one_hot = np.zeros((n_followers, edges))
     one_hot[owner, np.arange(edges)] = 1.0
     got = protocols.edge_sum(terms, owner, n_followers)
@@ -86,15 +110,23 @@ def test_an_edge_sum_is_the_one_hot_matrix_product_for_any_owners(data, n_follow
 
 
 def test_an_edge_sum_built_once_gives_each_owners_grouping_every_time():
-    first, second = np.array([0, 0, 1, 2, 2, 2], dtype=np.intp), np.array([2, 1, 1, 0, 0, 1], dtype=np.intp)
+    first, second = (
+        np.array([0, 0, 1, 2, 2, 2], dtype=np.intp),
+        np.array([2, 1, 1, 0, 0, 1], dtype=np.intp),
+    )
     terms = np.arange(12, dtype=float).reshape(6, 2)
     plans = {0: protocols.EdgeSum(first, 3), 1: protocols.EdgeSum(second, 3)}
-    want = {k: np.stack([terms[a == i].sum(axis=0) for i in range(3)]) for k, a in enumerate((first, second))}
+    want = {
+        k: np.stack([terms[a == i].sum(axis=0) for i in range(3)])
+        for k, a in enumerate((first, second))
+    }
     for k in (0, 1, 1, 0, 0, 1):
         np.testing.assert_array_equal(plans[k](terms), want[k])
         np.testing.assert_array_equal(protocols.edge_sum(terms, plans[k], 3), want[k])
         np.testing.assert_array_equal(protocols.edge_sum(terms, (first, second)[k], 3), want[k])
-    np.testing.assert_array_equal(protocols.edge_sum(terms, first, 4)[3], [0.0, 0.0])  # another N_f: its own
+    np.testing.assert_array_equal(
+        protocols.edge_sum(terms, first, 4)[3], [0.0, 0.0]
+    )  # another N_f: its own
 
 
 def test_a_sum_per_follower_collects_exactly_its_own_edges(case3):
@@ -121,9 +153,9 @@ def test_the_sign_makes_every_law_pull_the_formation_error_down(case3):
     rng = np.random.default_rng(3)
     for _ in range(20):
         p = g.p_star.copy()
-        p[g.n_leaders:] += rng.normal(scale=0.4, size=(g.n_followers, g.d))
+        p[g.n_leaders :] += rng.normal(scale=0.4, size=(g.n_followers, g.d))
         beta = formation.bearings(p, pairs)
-        xi = p[g.n_leaders:] - g.p_star[g.n_leaders:]
+        xi = p[g.n_leaders :] - g.p_star[g.n_leaders :]
         for name in LAW_NAMES:
             u = protocols.LAWS[name](beta, beta_star, owner, g.n_followers, 1.0, **law_kwargs(name))
             assert float(np.sum(u * -xi)) > 0.0, name
@@ -135,12 +167,17 @@ def test_continuous_law_is_the_two_branch_boundary_layer_of_52(case3):
     eps, gamma, q = 1e-3, 10.0, 1.5
     for scale in (3e-4, 1e-3, 5e-3, 0.3):
         zeta = rng.normal(size=beta_star.shape)
-        zeta *= scale / np.linalg.norm(zeta, axis=-1, keepdims=True) * rng.uniform(0.5, 1.5, (len(zeta), 1))
+        zeta *= (
+            scale
+            / np.linalg.norm(zeta, axis=-1, keepdims=True)
+            * rng.uniform(0.5, 1.5, (len(zeta), 1))
+        )
         n = np.linalg.norm(zeta, axis=-1, keepdims=True)
         phi_c = np.where(n > eps, q * zeta / n, q * zeta / eps)  # (52), branch by branch
         expected = protocols.edge_sum(zeta + gamma * phi_c, owner, g.n_followers)
-        u = protocols.continuous(beta_star + zeta, beta_star, owner, g.n_followers, 0.0,
-                                 gain=gamma, bound=q, epsilon=eps)
+        u = protocols.continuous(
+            beta_star + zeta, beta_star, owner, g.n_followers, 0.0, gain=gamma, bound=q, epsilon=eps
+        )
         np.testing.assert_allclose(u, expected, rtol=1e-10, atol=1e-12)
 
 
@@ -151,8 +188,16 @@ def test_the_52_boundary_layer_is_continuous_at_its_edge():
     eps = 1e-3
 
     def u(norm: float) -> np.ndarray:
-        return protocols.continuous(beta_star + norm * direction, beta_star, owner, 1, 0.0,
-                                    gain=10.0, bound=2.0, epsilon=eps)
+        return protocols.continuous(
+            beta_star + norm * direction,
+            beta_star,
+            owner,
+            1,
+            0.0,
+            gain=10.0,
+            bound=2.0,
+            epsilon=eps,
+        )
 
     inside, at, outside = u(eps * (1 - 1e-9)), u(eps), u(eps * (1 + 1e-9))
     np.testing.assert_allclose(inside, at, rtol=1e-6)
@@ -180,7 +225,9 @@ def test_regularised_9_equals_the_literal_9_outside_its_layer_and_stays_bounded_
 def test_collision_free_37_adds_a_unit_vector_per_edge(case3):
     beta_star = np.array([[1.0, 0.0]])
     zeta = np.array([[0.0, 1e-7]])
-    u = protocols.collision_free(beta_star + zeta, beta_star, np.array([0]), 1, 0.0, gain=10.0, bound=2.0)
+    u = protocols.collision_free(
+        beta_star + zeta, beta_star, np.array([0]), 1, 0.0, gain=10.0, bound=2.0
+    )
     np.testing.assert_allclose(u, [[0.0, 1e-7 + 20.0]], rtol=1e-9)
 
 
@@ -192,8 +239,12 @@ def test_the_edge_weights_reproduce_each_law(case3, name):
     law = Law(name=name, gain=7.0, bound=1.7, epsilon=0.02, delta=0.03)
     zeta = beta - beta_star
     weights = law.weights(np.linalg.norm(zeta, axis=-1), 1.7)
-    np.testing.assert_allclose(protocols.edge_sum(weights[..., None] * zeta, owner, g.n_followers),
-                               law(beta, beta_star, owner, g.n_followers, 0.0), rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(
+        protocols.edge_sum(weights[..., None] * zeta, owner, g.n_followers),
+        law(beta, beta_star, owner, g.n_followers, 0.0),
+        rtol=1e-10,
+        atol=1e-12,
+    )
 
 
 def test_make_law_takes_the_missions_protocol_and_its_bound_expression(case3):
@@ -202,10 +253,12 @@ def test_make_law_takes_the_missions_protocol_and_its_bound_expression(case3):
     assert (law.name, law.gain, law.epsilon) == ("continuous", 10.0, 1e-3)
     assert law.bound_at(1.0) == pytest.approx(1.5)
     beta = measured(g, pairs, np.random.default_rng(6))
-    expected = protocols.continuous(beta, beta_star, owner, g.n_followers, 1.0, gain=10.0,
-                                    bound=1.5, epsilon=1e-3)
-    np.testing.assert_allclose(velocity_command(m.protocol, beta, beta_star, owner, g.n_followers, 1.0),
-                               expected)
+    expected = protocols.continuous(
+        beta, beta_star, owner, g.n_followers, 1.0, gain=10.0, bound=1.5, epsilon=1e-3
+    )
+    np.testing.assert_allclose(
+        velocity_command(m.protocol, beta, beta_star, owner, g.n_followers, 1.0), expected
+    )
     assert make_law(m.protocol, law="baseline", gain=1.0).name == "baseline"
 
 
@@ -225,7 +278,9 @@ def test_saturation_limits_the_norm_and_keeps_the_direction():
     np.testing.assert_allclose(saturate(u, None), u)
     # Near float's limit too, where ‖u‖ itself would overflow: the direction is kept.
     with np.errstate(over="raise", invalid="raise"):
-        np.testing.assert_allclose(saturate(np.array([[1.7e308, -1.7e308]]), 5.0), [[5 / 2**0.5, -5 / 2**0.5]])
+        np.testing.assert_allclose(
+            saturate(np.array([[1.7e308, -1.7e308]]), 5.0), [[5 / 2**0.5, -5 / 2**0.5]]
+        )
 
 
 def test_saturation_turns_a_non_finite_command_into_hover():
@@ -239,22 +294,33 @@ def test_saturation_turns_a_non_finite_command_into_hover():
 
 
 @settings(max_examples=300, deadline=None)
-@given(arrays(np.float64, st.tuples(st.integers(1, 6), st.integers(1, 3)),
-              elements=st.floats(-1e150, 1e150, allow_nan=False) | st.sampled_from([0.0, 1.0, -2.5])),
-       st.floats(min_value=1e-3, max_value=1e3))
+@given(
+    arrays(
+        np.float64,
+        st.tuples(st.integers(1, 6), st.integers(1, 3)),
+        elements=st.floats(-1e150, 1e150, allow_nan=False) | st.sampled_from([0.0, 1.0, -2.5]),
+    ),
+    st.floats(min_value=1e-3, max_value=1e3),
+)
 def test_saturation_of_finite_commands_keeps_the_direction_and_scales_to_the_limit(u, limit):
     out = saturate(u, limit)
     norm = np.linalg.norm(u, axis=-1, keepdims=True)
-    plain = (norm[:, 0] > 1e-100) & (norm[:, 0] < 1e100)  # where the textbook formula itself is exact
+    plain = (norm[:, 0] > 1e-100) & (
+        norm[:, 0] < 1e100
+    )  # where the textbook formula itself is exact
     expected = u * np.minimum(1.0, limit / np.where(norm > 0, norm, 1.0))
     np.testing.assert_allclose(out[plain], expected[plain], rtol=1e-12, atol=0.0)
     inside = norm[:, 0] <= limit
-    np.testing.assert_array_equal(out[inside], u[inside])  # a command within the limit is flown as is
+    np.testing.assert_array_equal(
+        out[inside], u[inside]
+    )  # a command within the limit is flown as is
 
 
 @settings(max_examples=200, deadline=None)
-@given(arrays(np.float64, (4, 3), elements=st.floats(allow_nan=True, allow_infinity=True, width=64)),
-       st.floats(min_value=1e-3, max_value=1e3))
+@given(
+    arrays(np.float64, (4, 3), elements=st.floats(allow_nan=True, allow_infinity=True, width=64)),
+    st.floats(min_value=1e-3, max_value=1e3),
+)
 def test_saturation_never_returns_nan_or_inf_and_never_exceeds_the_limit(u, limit):
     out = saturate(u, limit)
     assert np.isfinite(out).all()

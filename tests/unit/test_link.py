@@ -72,7 +72,9 @@ class Pair:
         self.events += new
         return new
 
-    def run(self, t0: float, t1: float, dt: float = 0.02, stream: Iterable[float] | None = None) -> None:
+    def run(
+        self, t0: float, t1: float, dt: float = 0.02, stream: Iterable[float] | None = None
+    ) -> None:
         for k in range(round((t1 - t0) / dt)):
             now = t0 + k * dt
             if stream is not None:
@@ -140,7 +142,9 @@ def test_links_spread_over_the_second_send_their_heartbeats_and_timesyncs_apart(
     # 300 links on one grid would send 600 datagrams in one burst every second.
     phases = (0.0, 0.25, 0.5, 0.75)
     pairs = [Pair(VehicleLink(3, 3, phase=phase)) for phase in phases]
-    sent: dict[float, dict[str, list[float]]] = {phase: {"HEARTBEAT": [], "TIMESYNC": []} for phase in phases}
+    sent: dict[float, dict[str, list[float]]] = {
+        phase: {"HEARTBEAT": [], "TIMESYNC": []} for phase in phases
+    }
     for k in range(401):  # 0 .. 4 s, the vehicle answering
         now = round(k * 0.01, 2)
         for phase, pair in zip(phases, pairs, strict=True):
@@ -155,7 +159,9 @@ def test_links_spread_over_the_second_send_their_heartbeats_and_timesyncs_apart(
         assert np.allclose(np.diff(beats), 1.0, atol=0.011)  # still 1 Hz
         assert beats[0] == pytest.approx(phase or 1.0, abs=0.011)  # a phase into the second
         syncs = sent[phase]["TIMESYNC"]
-        assert syncs[0] == pytest.approx(phase, abs=0.011) and np.allclose(np.diff(syncs), 1.0, atol=0.011)
+        assert syncs[0] == pytest.approx(phase, abs=0.011) and np.allclose(
+            np.diff(syncs), 1.0, atol=0.011
+        )
     with pytest.raises(LinkConfigError, match="vehicle 3: phase must be in"):
         VehicleLink(3, 3, phase=1.0)
 
@@ -169,7 +175,9 @@ def test_handshake_connects_and_requests_local_position_at_the_rate() -> None:
     (req,) = pair.sent_messages("COMMAND_LONG")
     assert req.command == 511 and req.param1 == 32 and req.param2 == pytest.approx(20_000.0)
     assert (req.target_system, req.target_component) == (3, 1)
-    assert of_type(pair.events, CommandAccepted) == [CommandAccepted(511, "MAV_CMD_SET_MESSAGE_INTERVAL")]
+    assert of_type(pair.events, CommandAccepted) == [
+        CommandAccepted(511, "MAV_CMD_SET_MESSAGE_INTERVAL")
+    ]
     assert not pair.link.pending(511)
     status = pair.link.status
     assert status is not None and status.mode == "HOLD" and not status.armed
@@ -210,7 +218,9 @@ def test_offboard_rejected_without_setpoint_stream() -> None:
     (failed,) = of_type(pair.events, CommandFailed)
     assert failed.command == 176 and failed.name == "MAV_CMD_DO_SET_MODE"
     assert failed.result == 1 and failed.result_name == "TEMPORARILY_REJECTED"
-    assert failed.message == "vehicle 3 (sysid 3): MAV_CMD_DO_SET_MODE refused: TEMPORARILY_REJECTED"
+    assert (
+        failed.message == "vehicle 3 (sysid 3): MAV_CMD_DO_SET_MODE refused: TEMPORARILY_REJECTED"
+    )
     assert any("setpoint" in e.text for e in of_type(pair.events, StatusText))
     assert not pair.link.pending(176)
     assert pair.link.status is not None and pair.link.status.mode == "HOLD"
@@ -264,7 +274,9 @@ def test_retries_stop_at_the_ack() -> None:
     pair.run(1.0, 3.0)
     arms = [m for m in pair.sent_messages("COMMAND_LONG") if m.command == 400]
     assert [m.confirmation for m in arms] == [0, 1]
-    assert of_type(pair.events, CommandAccepted)[-1] == CommandAccepted(400, "MAV_CMD_COMPONENT_ARM_DISARM")
+    assert of_type(pair.events, CommandAccepted)[-1] == CommandAccepted(
+        400, "MAV_CMD_COMPONENT_ARM_DISARM"
+    )
     assert not of_type(pair.events, CommandFailed)
 
 
@@ -282,7 +294,9 @@ def test_ack_for_another_gcs_is_ignored() -> None:
     pair.peer.mute_acks = 100
     pair.link.land(0.5)
     pair.link.datagrams_to_send()
-    other = mavlink2.MAVLink_command_ack_message(21, 0, 0, 0, 245, 190).pack(pair.peer.mav)  # MAVSDK's
+    other = mavlink2.MAVLink_command_ack_message(21, 0, 0, 0, 245, 190).pack(
+        pair.peer.mav
+    )  # MAVSDK's
     assert not of_type(pair.link.receive_datagram(other, 0.6), CommandAccepted)
     assert pair.link.pending(21)
 
@@ -335,7 +349,9 @@ def test_foreign_sysid_packets_are_counted_and_ignored() -> None:
     events = []
     for now in (0.1, 0.2):
         events += pair.link.receive_datagram(impostor.heartbeat(), now)
-        pos = mavlink2.MAVLink_local_position_ned_message(1, 99.0, 99.0, 99.0, 0, 0, 0).pack(impostor.mav)
+        pos = mavlink2.MAVLink_local_position_ned_message(1, 99.0, 99.0, 99.0, 0, 0, 0).pack(
+            impostor.mav
+        )
         events += pair.link.receive_datagram(pos, now)
     assert events == [WrongSysid(7)]  # once
     assert pair.link.counters.foreign_packets == 4
@@ -363,12 +379,24 @@ def test_heartbeat_of_another_gcs_is_not_a_wrong_sysid() -> None:
 def test_garbage_is_counted_and_the_next_datagram_still_parses() -> None:
     pair = Pair()
     pair.step(0.0)
-    good = mavlink2.MAVLink_local_position_ned_message(5, 1.0, 2.0, 3.0, 0, 0, 0).pack(pair.peer.mav)
+    good = mavlink2.MAVLink_local_position_ned_message(5, 1.0, 2.0, 3.0, 0, 0, 0).pack(
+        pair.peer.mav
+    )
     bad_crc = bytearray(good)
     bad_crc[-1] ^= 0xFF
     link = pair.link
-    for n, junk in enumerate([b"", b"\x00" * 40, b"hello world", bytes(bad_crc), good[:-3],
-                              good[:5], b"\xfd\xff" + bytes(300)], start=1):
+    for n, junk in enumerate(
+        [
+            b"",
+            b"\x00" * 40,
+            b"hello world",
+            bytes(bad_crc),
+            good[:-3],
+            good[:5],
+            b"\xfd\xff" + bytes(300),
+        ],
+        start=1,
+    ):
         assert link.receive_datagram(junk, 0.1 * n) == []
     assert link.counters.bad_packets >= 6
     (event,) = link.receive_datagram(good, 1.0)
@@ -402,8 +430,9 @@ def test_older_position_sample_does_not_overwrite_a_newer_one() -> None:
     assert link.receive_datagram(old, 0.01) == []
     assert link.position is not None and link.position.position_ned[0] == 2.0
     link2 = VehicleLink(3, 3)
-    link2.receive_datagram(mavlink2.MAVLink_local_position_ned_message(60_000, 2.0, 0, 0, 0, 0, 0)
-                           .pack(peer.mav), 0.0)
+    link2.receive_datagram(
+        mavlink2.MAVLink_local_position_ned_message(60_000, 2.0, 0, 0, 0, 0, 0).pack(peer.mav), 0.0
+    )
     link2.receive_datagram(reboot, 0.1)
     assert link2.position is not None and link2.position.position_ned[0] == 9.0
 
@@ -464,12 +493,21 @@ def test_commanded_up_in_enu_climbs() -> None:
 # --------------------------------------------------------------------------- config
 
 
-@pytest.mark.parametrize("kwargs, field", [
-    ({"sysid": 0}, "sysid"), ({"sysid": 256}, "sysid"), ({"gcs_sysid": 0}, "gcs_sysid"),
-    ({"link_timeout": 0.0}, "link_timeout"), ({"position_rate_hz": math.nan}, "position_rate_hz"),
-    ({"command_attempts": 0}, "command_attempts"), ({"signing_key": b"short"}, "32 bytes"),
-])
-def test_bad_configuration_is_refused_naming_the_vehicle_and_field(kwargs: dict, field: str) -> None:  # type: ignore[type-arg]
+@pytest.mark.parametrize(
+    "kwargs, field",
+    [
+        ({"sysid": 0}, "sysid"),
+        ({"sysid": 256}, "sysid"),
+        ({"gcs_sysid": 0}, "gcs_sysid"),
+        ({"link_timeout": 0.0}, "link_timeout"),
+        ({"position_rate_hz": math.nan}, "position_rate_hz"),
+        ({"command_attempts": 0}, "command_attempts"),
+        ({"signing_key": b"short"}, "32 bytes"),
+    ],
+)
+def test_bad_configuration_is_refused_naming_the_vehicle_and_field(
+    kwargs: dict, field: str
+) -> None:  # type: ignore[type-arg]
     args = {"sysid": 3, **kwargs}
     sysid = args.pop("sysid")
     with pytest.raises(LinkConfigError, match=f"vehicle 9: .*{field}|vehicle 9: {field}"):
@@ -534,7 +572,9 @@ def test_unhandled_message_from_another_sysid_is_foreign() -> None:
 
 def test_mavlink1_frames_are_read() -> None:
     peer = MiniPx4()
-    hb = mavlink2.MAVLink_heartbeat_message(2, 12, 1, HOLD, 3, 3).pack(peer.mav, force_mavlink1=True)
+    hb = mavlink2.MAVLink_heartbeat_message(2, 12, 1, HOLD, 3, 3).pack(
+        peer.mav, force_mavlink1=True
+    )
     assert hb[0] == 0xFE
     events = VehicleLink(3, 3).receive_datagram(hb, 0.0)
     assert of_type(events, Connected) == [Connected(3, 1)]
@@ -553,9 +593,12 @@ def test_handled_and_unhandled_frames_in_one_datagram() -> None:
 @given(st.integers(0, 200), st.integers(0, 255), st.booleans())
 def test_a_flipped_byte_anywhere_never_raises(where: int, value: int, signed: bool) -> None:
     peer = MiniPx4(key=KEY if signed else None)
-    frames = [peer.heartbeat(), _attitude(peer),
-              mavlink2.MAVLink_local_position_ned_message(7, 1.0, 2.0, 3.0, 0, 0, 0).pack(peer.mav),
-              mavlink2.MAVLink_command_ack_message(400, 0, 0, 0, 255, 190).pack(peer.mav)]
+    frames = [
+        peer.heartbeat(),
+        _attitude(peer),
+        mavlink2.MAVLink_local_position_ned_message(7, 1.0, 2.0, 3.0, 0, 0, 0).pack(peer.mav),
+        mavlink2.MAVLink_command_ack_message(400, 0, 0, 0, 255, 190).pack(peer.mav),
+    ]
     data = bytearray(b"".join(frames))
     data[where % len(data)] = value
     link = VehicleLink(3, 3, signing_key=KEY if signed else None)
@@ -577,7 +620,9 @@ class FleetPair:
 
         self.mission = load_mission(CASE3)
         self.fleet = SimFleet(self.mission, spawn=spawn, seed=1)  # type: ignore[arg-type]
-        self.links = {a.id: VehicleLink(a.id, self.mission.sysid(a.id)) for a in self.mission.agents}
+        self.links = {
+            a.id: VehicleLink(a.id, self.mission.sysid(a.id)) for a in self.mission.agents
+        }
         self.events: dict[int, list[Event]] = {a: [] for a in self.links}
         self.silent: set[int] = set()  # vehicles whose datagrams are dropped (link cut)
         self.sent: dict[int, list[bytes]] = {a: [] for a in self.links}
@@ -609,7 +654,11 @@ def test_sim_vehicles_connect_and_stream_local_position_at_the_asked_rate() -> N
     for agent, link in pair.links.items():
         assert Connected(link.sysid, 1) in pair.events[agent]
         assert CommandAccepted(511, "MAV_CMD_SET_MESSAGE_INTERVAL") in pair.events[agent]
-        late = [e for e in of_type(pair.events[agent], PositionReceived) if e.position.received_at >= 1.0]
+        late = [
+            e
+            for e in of_type(pair.events[agent], PositionReceived)
+            if e.position.received_at >= 1.0
+        ]
         assert 45 <= len(late) <= 55  # 50 Hz over the last second
         assert link.status is not None and link.status.armed and link.status.mode == "HOLD"
 
@@ -619,7 +668,9 @@ def test_sim_vehicle_position_arrives_in_ned() -> None:
     pair.run(0.0, 0.5)
     link = pair.links[3]
     assert link.position is not None
-    np.testing.assert_allclose(ned_to_enu(link.position.position_ned), pair.fleet.position_enu(3), atol=0.05)
+    np.testing.assert_allclose(
+        ned_to_enu(link.position.position_ned), pair.fleet.position_enu(3), atol=0.05
+    )
     assert link.position.position_ned[2] == pytest.approx(-10.0, abs=0.05)  # 10 m up is z = -10 NED
 
 
@@ -629,7 +680,9 @@ def test_sim_refuses_offboard_without_setpoint_stream_naming_vehicle_command_res
     pair.links[4].set_mode_offboard(0.5)
     pair.run(0.5, 1.0)
     (failed,) = of_type(pair.events[4], CommandFailed)
-    assert failed.message == "vehicle 4 (sysid 4): MAV_CMD_DO_SET_MODE refused: TEMPORARILY_REJECTED"
+    assert (
+        failed.message == "vehicle 4 (sysid 4): MAV_CMD_DO_SET_MODE refused: TEMPORARILY_REJECTED"
+    )
     assert of_type(pair.events[4], StatusText)  # PX4 says why
 
 
@@ -646,7 +699,9 @@ def test_sim_accepts_offboard_with_a_stream_and_commanded_up_climbs() -> None:
     pair.run(2.6, 5.6, each=lambda now: link.set_velocity_ned(up, now))
     climbed = pair.fleet.position_enu(3)[2] - z0
     assert 2.0 < climbed < 3.2  # ~1 m/s for 3 s, less the velocity lag
-    assert link.position is not None and -link.position.position_ned[2] == pytest.approx(z0 + climbed, abs=0.1)
+    assert link.position is not None and -link.position.position_ned[2] == pytest.approx(
+        z0 + climbed, abs=0.1
+    )
 
 
 def test_sim_ground_vehicle_arms_and_takes_off() -> None:

@@ -224,14 +224,20 @@ def test_the_missions_expressions_agree_with_the_reference_evaluator(vec):
     ids = np.array([3.0, 4.0, 7.0])
     for t in (0.0, 0.37, 12.5):
         p = rng.uniform(-5, 5, size=(2, 3, vec.dimension))  # a batch of two runs
-        np.testing.assert_allclose(vec(t, ids, p), simpleeval_vector(vec, t, ids, p), rtol=1e-13, atol=1e-13)
+        np.testing.assert_allclose(
+            vec(t, ids, p), simpleeval_vector(vec, t, ids, p), rtol=1e-13, atol=1e-13
+        )
         np.testing.assert_array_equal(vec(t, ids, p), simpleeval_vector(vec, t, ids, p))
 
 
 def test_expressions_cover_every_operator_and_function():
-    texts = ["-px + 2*py - pz/3 % 2", "sqrt(abs(px*py)) + max(px, 1) - min(py, 0)", "atan2(py, px) + exp(-t**2)",
-             "sin(i)*cos(t) + tan(0.1) + asin(0.5) + acos(0.5) + atan(px) + sinh(0.1) + cosh(0.2) + tanh(py)",
-             "log(1 + abs(px)) + sign(py) + e + pi + (+t)"]
+    texts = [
+        "-px + 2*py - pz/3 % 2",
+        "sqrt(abs(px*py)) + max(px, 1) - min(py, 0)",
+        "atan2(py, px) + exp(-t**2)",
+        "sin(i)*cos(t) + tan(0.1) + asin(0.5) + acos(0.5) + atan(px) + sinh(0.1) + cosh(0.2) + tanh(py)",
+        "log(1 + abs(px)) + sign(py) + e + pi + (+t)",
+    ]
     vec = VectorExpression(tuple(Expression.parse(c, AGENT_NAMES) for c in texts))
     ids = np.arange(4.0)
     for d in (3, 2):  # in 2D, pz is zero
@@ -270,19 +276,44 @@ def test_a_bound_at_one_time_is_a_number_and_over_times_an_array():
 
 # --------------------------------------------------------------------------- the evaluator against simpleeval
 
-_LEAVES = st.one_of(st.sampled_from(["t", "i", "px", "py", "pz", "pi", "e"]),
-                    st.integers(0, 12).map(str), st.floats(-20, 20, allow_nan=False).map(repr))
-_UNARY = ["sin", "cos", "tan", "asin", "acos", "atan", "sinh", "cosh", "tanh", "exp", "log", "sqrt", "abs",
-          "sign"]
+_LEAVES = st.one_of(
+    st.sampled_from(["t", "i", "px", "py", "pz", "pi", "e"]),
+    st.integers(0, 12).map(str),
+    st.floats(-20, 20, allow_nan=False).map(repr),
+)
+_UNARY = [
+    "sin",
+    "cos",
+    "tan",
+    "asin",
+    "acos",
+    "atan",
+    "sinh",
+    "cosh",
+    "tanh",
+    "exp",
+    "log",
+    "sqrt",
+    "abs",
+    "sign",
+]
 
 
 def _expressions() -> st.SearchStrategy[str]:
-    return st.recursive(_LEAVES, lambda inner: st.one_of(
-        st.tuples(inner, st.sampled_from(["+", "-", "*", "/", "**", "%"]), inner).map(lambda x: f"({x[0]} {x[1]} {x[2]})"),
-        st.tuples(st.sampled_from(["-", "+"]), inner).map(lambda x: f"{x[0]}{x[1]}"),
-        st.tuples(st.sampled_from(_UNARY), inner).map(lambda x: f"{x[0]}({x[1]})"),
-        st.tuples(st.sampled_from(["atan2", "min", "max"]), inner, inner).map(lambda x: f"{x[0]}({x[1]}, {x[2]})"),
-    ), max_leaves=8)
+    return st.recursive(
+        _LEAVES,
+        lambda inner: st.one_of(
+            st.tuples(inner, st.sampled_from(["+", "-", "*", "/", "**", "%"]), inner).map(
+                lambda x: f"({x[0]} {x[1]} {x[2]})"
+            ),
+            st.tuples(st.sampled_from(["-", "+"]), inner).map(lambda x: f"{x[0]}{x[1]}"),
+            st.tuples(st.sampled_from(_UNARY), inner).map(lambda x: f"{x[0]}({x[1]})"),
+            st.tuples(st.sampled_from(["atan2", "min", "max"]), inner, inner).map(
+                lambda x: f"{x[0]}({x[1]}, {x[2]})"
+            ),
+        ),
+        max_leaves=8,
+    )
 
 
 @settings(max_examples=200, deadline=None)
@@ -292,14 +323,21 @@ def test_an_expression_computes_exactly_what_simpleeval_does(text, t):
         expr = Expression.parse(text, AGENT_NAMES)
     except ValueError:
         return  # refused (e.g. it cannot be evaluated): nothing is built then either
-    agents = {"i": np.array([1.0, 2.0, 7.0]), "px": np.array([0.5, -3.0, 40.0]),
-              "py": np.array([1.0, 0.0, -1.0]), "pz": np.array([10.0, 10.0, 0.0])}
-    with mock.patch.object(SimpleEval, "_eval", side_effect=AssertionError("simpleeval walked the tree")):
+    agents = {
+        "i": np.array([1.0, 2.0, 7.0]),
+        "px": np.array([0.5, -3.0, 40.0]),
+        "py": np.array([1.0, 0.0, -1.0]),
+        "pz": np.array([10.0, 10.0, 0.0]),
+    }
+    with mock.patch.object(
+        SimpleEval, "_eval", side_effect=AssertionError("simpleeval walked the tree")
+    ):
         value = expr(t, **agents)  # the closures alone: simpleeval only validated it
     walked = simpleeval_value(expr, t, **agents)
     np.testing.assert_array_equal(value, walked)  # NaN where NaN, equal elsewhere...
-    np.testing.assert_array_equal(np.ascontiguousarray(value).view(np.uint64),
-                                  np.ascontiguousarray(walked).view(np.uint64))  # ...bit for bit
+    np.testing.assert_array_equal(
+        np.ascontiguousarray(value).view(np.uint64), np.ascontiguousarray(walked).view(np.uint64)
+    )  # ...bit for bit
 
 
 def test_calls_with_keywords_or_unpacking_and_attributes_are_refused():
@@ -314,14 +352,23 @@ def test_calls_with_keywords_or_unpacking_and_attributes_are_refused():
     assert float(Expression.parse("1 + t/(t+1)")(1.0)) == 1.5
 
 
-@pytest.mark.parametrize(("text", "reason"), [
-    ("sin", "function 'sin' is not called"),  # a function is not a value
-    ("sin + 1", "function 'sin' is not called"),
-    ("f'{t}'", "cannot be evaluated: Sorry, JoinedStr is not available"),  # no strings, even formatted
-    ("atan2(t)", "cannot be evaluated: arctan2() takes from 2 to 3 positional arguments"),
-    ("atan2(t) * q", "unknown name 'q'"),  # a refusal naming the culprit wins over "cannot be evaluated"
-    ("-" * 900 + "t", "cannot be evaluated: maximum recursion depth"),
-])
+@pytest.mark.parametrize(
+    ("text", "reason"),
+    [
+        ("sin", "function 'sin' is not called"),  # a function is not a value
+        ("sin + 1", "function 'sin' is not called"),
+        (
+            "f'{t}'",
+            "cannot be evaluated: Sorry, JoinedStr is not available",
+        ),  # no strings, even formatted
+        ("atan2(t)", "cannot be evaluated: arctan2() takes from 2 to 3 positional arguments"),
+        (
+            "atan2(t) * q",
+            "unknown name 'q'",
+        ),  # a refusal naming the culprit wins over "cannot be evaluated"
+        ("-" * 900 + "t", "cannot be evaluated: maximum recursion depth"),
+    ],
+)
 def test_what_simpleeval_refuses_is_refused_with_a_reason(text, reason):
     with pytest.raises(ValueError) as exc:
         Expression.parse(text)
@@ -335,38 +382,79 @@ def test_the_closest_pair_of_targets_is_named_first_in_row_order_when_pairs_tie(
     from gcs_bearing.mission import Safety
     from gcs_bearing.mission.checks import safety_problem
 
-    targets = np.array([[0.0, 0.0], [5.0, 0.0], [5.0, 1.0], [0.0, 1.0]])  # (1, 4) and (2, 3) tie at 1 m
-    problem = safety_problem(Safety(min_separation=2.0), dimension=2, altitude=10.0, ids=[1, 2, 3, 4],
-                             targets=targets, initials=targets, initial_rows=[2, 3])
-    assert problem == ("safety.min_separation",
-                       "min_separation 2 m can never hold: the target formation puts agents 1 and 4 1 m apart")
-    assert safety_problem(Safety(min_separation=0.9), dimension=2, altitude=10.0, ids=[1, 2, 3, 4],
-                          targets=targets, initials=targets, initial_rows=[2, 3]) is None
+    targets = np.array(
+        [[0.0, 0.0], [5.0, 0.0], [5.0, 1.0], [0.0, 1.0]]
+    )  # (1, 4) and (2, 3) tie at 1 m
+    problem = safety_problem(
+        Safety(min_separation=2.0),
+        dimension=2,
+        altitude=10.0,
+        ids=[1, 2, 3, 4],
+        targets=targets,
+        initials=targets,
+        initial_rows=[2, 3],
+    )
+    assert problem == (
+        "safety.min_separation",
+        "min_separation 2 m can never hold: the target formation puts agents 1 and 4 1 m apart",
+    )
+    assert (
+        safety_problem(
+            Safety(min_separation=0.9),
+            dimension=2,
+            altitude=10.0,
+            ids=[1, 2, 3, 4],
+            targets=targets,
+            initials=targets,
+            initial_rows=[2, 3],
+        )
+        is None
+    )
 
 
 def test_the_geofence_is_worded_alike_for_the_mission_and_the_fleet():
     from gcs_bearing.fleet.safety import Fence
     from gcs_bearing.mission import Safety, fence_text
 
-    assert fence_text(Safety(floor=2.0, max_distance=10.0)) == "floor 2 m, max_distance 10 m from the origin"
-    assert fence_text(Fence(2.0, 20.0, 10.0)) == fence_text(Safety(floor=2.0, ceiling=20.0, max_distance=10.0))
+    assert (
+        fence_text(Safety(floor=2.0, max_distance=10.0))
+        == "floor 2 m, max_distance 10 m from the origin"
+    )
+    assert fence_text(Fence(2.0, 20.0, 10.0)) == fence_text(
+        Safety(floor=2.0, ceiling=20.0, max_distance=10.0)
+    )
 
 
 def test_the_mission_imports_nothing_from_the_fleet():
     import subprocess
     import sys
 
-    code = ("import sys, gcs_bearing.mission; "
-            "print(sorted(m for m in sys.modules if m.startswith(('gcs_bearing.fleet', 'gcs_bearing.bus', "
-            "'gcs_bearing.mavlink', 'vehicle_sim'))))")
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
-                         cwd=CONFIGS.parent)  # this checkout's package first
+    code = (
+        "import sys, gcs_bearing.mission; "
+        "print(sorted(m for m in sys.modules if m.startswith(('gcs_bearing.fleet', 'gcs_bearing.bus', "
+        "'gcs_bearing.mavlink', 'vehicle_sim'))))"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, check=True, cwd=CONFIGS.parent
+    )  # this checkout's package first
     assert out.stdout.strip() == "[]"
 
 
-@pytest.mark.parametrize("text", ["atan2(t, -0)", "1/-0 + t", "atan2(-0, t - 1)", "-0.0 * 0 + t",
-                                  "min(-0, t) - t", "2**70 + t", "abs(-3)**-1 * t", "sign(-0) / 0 + t",
-                                  "10000000000000000000000 * t", "-(9223372036854775808) + t"])
+@pytest.mark.parametrize(
+    "text",
+    [
+        "atan2(t, -0)",
+        "1/-0 + t",
+        "atan2(-0, t - 1)",
+        "-0.0 * 0 + t",
+        "min(-0, t) - t",
+        "2**70 + t",
+        "abs(-3)**-1 * t",
+        "sign(-0) / 0 + t",
+        "10000000000000000000000 * t",
+        "-(9223372036854775808) + t",
+    ],
+)
 def test_constants_keep_simpleevals_values_to_the_bit(text):
     # A constant sub-formula is folded as simpleeval computes it: -0 is the integer 0 (so
     # atan2(t, -0) is 0 at t = 0, not pi) and only the operators take it as a float.

@@ -23,9 +23,15 @@ A, B = frozenset({1, 3, 4}), frozenset({2, 5, 6})
 
 
 def fly_two(mission, fleet: FakeFleet, *, until: float, t_max: float = 60.0):
-    coords = [Coordinator(mission, EmbeddedControllers(
-        [c for c in make_controllers(mission) if c.follower in owned]), until=until, owned=owned)
-        for owned in (A, B)]
+    coords = [
+        Coordinator(
+            mission,
+            EmbeddedControllers([c for c in make_controllers(mission) if c.follower in owned]),
+            until=until,
+            owned=owned,
+        )
+        for owned in (A, B)
+    ]
     done: dict[int, Finished] = {}
     dt = 1.0 / mission.control.rate_hz
     now = 0.0
@@ -34,7 +40,9 @@ def fly_two(mission, fleet: FakeFleet, *, until: float, t_max: float = 60.0):
         for k, c in enumerate(coords):
             if k not in done:
                 actions = c.step(now, views)
-                assert all(isinstance(a, Finished) or a.agent in c.owned for a in each_action(actions))
+                assert all(
+                    isinstance(a, Finished) or a.agent in c.owned for a in each_action(actions)
+                )
                 finished = fleet.apply(actions, now)
                 if finished is not None:
                     done[k] = finished
@@ -73,9 +81,17 @@ def test_parse_owned_reads_ids_and_ranges_and_names_what_is_wrong():
 
 
 def _view(**kw):
-    base = {"connected": True, "position": np.array([1.0, 2.0, 10.0]), "received_at": 9.95, "mode": "OFFBOARD",
-            "armed": True, "landed": False, "velocity": np.array([0.5, -0.25, 0.0]), "link_quality": 0.9,
-            "round_trip": 0.004}
+    base = {
+        "connected": True,
+        "position": np.array([1.0, 2.0, 10.0]),
+        "received_at": 9.95,
+        "mode": "OFFBOARD",
+        "armed": True,
+        "landed": False,
+        "velocity": np.array([0.5, -0.25, 0.0]),
+        "link_quality": 0.9,
+        "round_trip": 0.004,
+    }
     base.update(kw)
     return VehicleView(**base)
 
@@ -87,7 +103,9 @@ def test_a_vehicle_state_crosses_as_bytes_onto_the_peers_clock():
     theirs.offer(ours.encode(5, _view(), now=10.0, wall=1000.0))
     (view,) = theirs.views(now=50.0, wall=1000.01, make_view=VehicleView).values()
     assert view.connected and view.mode == "OFFBOARD" and view.armed and view.landed is False
-    assert np.allclose(view.position, [1.0, 2.0, 10.0]) and np.allclose(view.velocity, [0.5, -0.25, 0.0])
+    assert np.allclose(view.position, [1.0, 2.0, 10.0]) and np.allclose(
+        view.velocity, [0.5, -0.25, 0.0]
+    )
     # 0.05 clock-s old when sent, then 0.01 wall-s (0.02 clock-s at speed 2) on the way.
     assert view.received_at == pytest.approx(50.0 - 0.07)
     assert view.link_quality == pytest.approx(0.9) and view.round_trip == pytest.approx(0.004)
@@ -95,10 +113,28 @@ def test_a_vehicle_state_crosses_as_bytes_onto_the_peers_clock():
 
 def test_unknowns_stay_unknown_and_a_silent_peer_makes_its_vehicles_disconnected():
     p = PeerVehicles([5], link_timeout=1.0)
-    p.offer(PeerVehicles([]).encode(5, _view(position=None, received_at=None, armed=None, mode=None,
-                                             link_quality=None, round_trip=None), now=1.0, wall=100.0))
+    p.offer(
+        PeerVehicles([]).encode(
+            5,
+            _view(
+                position=None,
+                received_at=None,
+                armed=None,
+                mode=None,
+                link_quality=None,
+                round_trip=None,
+            ),
+            now=1.0,
+            wall=100.0,
+        )
+    )
     view = p.views(now=1.0, wall=100.5, make_view=VehicleView)[5]
-    assert view.position is None and view.received_at is None and view.armed is None and view.mode is None
+    assert (
+        view.position is None
+        and view.received_at is None
+        and view.armed is None
+        and view.mode is None
+    )
     assert view.connected and view.link_quality is None and view.round_trip is None
     assert not p.views(now=3.0, wall=101.5, make_view=VehicleView)[5].connected
 
@@ -119,16 +155,30 @@ def test_bad_foreign_and_older_states_are_counted_and_dropped():
 
 def test_with_endpoints_replaces_the_zenoh_endpoints_and_validates_them():
     m = case3().with_endpoints(["tcp/127.0.0.1:7450"], ["tcp/127.0.0.1:7447"])
-    assert m.bus.zenoh.listen == ["tcp/127.0.0.1:7450"] and m.bus.zenoh.connect == ["tcp/127.0.0.1:7447"]
-    assert case3().with_endpoints(connect=["tcp/127.0.0.1:7447"]).bus.zenoh.listen == case3().bus.zenoh.listen
+    assert m.bus.zenoh.listen == ["tcp/127.0.0.1:7450"] and m.bus.zenoh.connect == [
+        "tcp/127.0.0.1:7447"
+    ]
+    assert (
+        case3().with_endpoints(connect=["tcp/127.0.0.1:7447"]).bus.zenoh.listen
+        == case3().bus.zenoh.listen
+    )
     with pytest.raises(ValueError, match="listen"):  # the same model as a mission file's bus.zenoh
         case3().with_endpoints([7450])
 
 
 def test_a_fleets_states_encode_at_once_byte_for_byte_as_one_record_each_and_cross_as_one_sample():
     views = {
-        1: VehicleView(True, np.array([1.0, -2.0, 10.0]), 99.5, "OFFBOARD", True, False,
-                          np.array([0.5, 0.25, -0.1]), 0.96, 0.031),
+        1: VehicleView(
+            True,
+            np.array([1.0, -2.0, 10.0]),
+            99.5,
+            "OFFBOARD",
+            True,
+            False,
+            np.array([0.5, 0.25, -0.1]),
+            0.96,
+            0.031,
+        ),
         3: VehicleView(False, None, None, None, None, None, None, None, None),
         4: VehicleView(True, np.array([4.0, 5.0, 6.0]), 99.9, "HOLD", False, True, None, None, 0.2),
     }
@@ -147,8 +197,17 @@ def test_a_fleets_states_encode_at_once_byte_for_byte_as_one_record_each_and_cro
 
 
 def test_peer_states_fill_the_fleet_views_as_their_vehicle_views_read():
-    state = VehicleView(True, np.array([1.0, 2.0, 3.0]), 9.0, "OFFBOARD", True, False,
-                           np.array([0.1, 0.0, 0.0]), 0.9, 0.02)
+    state = VehicleView(
+        True,
+        np.array([1.0, 2.0, 3.0]),
+        9.0,
+        "OFFBOARD",
+        True,
+        False,
+        np.array([0.1, 0.0, 0.0]),
+        0.9,
+        0.02,
+    )
     ours = PeerVehicles({2, 5, 6})
     theirs = PeerVehicles({1, 3, 4})
     theirs.offer(ours.encode(1, state, 10.0, 5000.0))
@@ -158,9 +217,23 @@ def test_peer_states_fill_the_fleet_views_as_their_vehicle_views_read():
     want = theirs.views(20.0, 5000.5, VehicleView)
     for agent in (1, 3):
         got, exp = fleet[agent], want[agent]
-        assert (got.connected, got.received_at, got.mode, got.armed, got.landed, got.link_quality,
-                got.round_trip) == (exp.connected, exp.received_at, exp.mode, exp.armed, exp.landed,
-                                    exp.link_quality, exp.round_trip)
+        assert (
+            got.connected,
+            got.received_at,
+            got.mode,
+            got.armed,
+            got.landed,
+            got.link_quality,
+            got.round_trip,
+        ) == (
+            exp.connected,
+            exp.received_at,
+            exp.mode,
+            exp.armed,
+            exp.landed,
+            exp.link_quality,
+            exp.round_trip,
+        )
         assert (got.position is None) == (exp.position is None)
     np.testing.assert_array_equal(fleet[1].velocity, want[1].velocity)
     assert fleet[4] == VehicleView()  # never heard from

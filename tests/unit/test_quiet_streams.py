@@ -11,8 +11,9 @@ from vehicle_sim.px4 import Demand, Kinematics, Px4Vehicle
 SYSID = 7
 
 
-def _fly(link: VehicleLink, vehicle: Px4Vehicle, until: float, dt: float = 0.005, start: float = 0.0
-         ) -> dict[str, int]:
+def _fly(
+    link: VehicleLink, vehicle: Px4Vehicle, until: float, dt: float = 0.005, start: float = 0.0
+) -> dict[str, int]:
     """Exchange datagrams in memory until ``until``; count the vehicle's messages in the last second."""
     parser = mavlink2.MAVLink(None, 255, 190)
     counts: dict[str, int] = {}
@@ -31,7 +32,9 @@ def _fly(link: VehicleLink, vehicle: Px4Vehicle, until: float, dt: float = 0.005
 
 
 def _vehicle() -> Px4Vehicle:
-    return Px4Vehicle(SYSID, Kinematics.standalone((0.0, 0.0, 5.0)), Demand.standalone(), armed=True)
+    return Px4Vehicle(
+        SYSID, Kinematics.standalone((0.0, 0.0, 5.0)), Demand.standalone(), armed=True
+    )
 
 
 def test_unread_streams_are_turned_off_and_the_position_stream_stays() -> None:
@@ -51,8 +54,11 @@ def test_without_quiet_streams_the_vehicle_keeps_streaming_them() -> None:
 
 def test_a_refused_stream_request_is_reported_and_the_rest_still_go_out() -> None:
     # AUTOPILOT_VERSION cannot be streamed (vehicle-sim denies it, as PX4 does): the next one still goes.
-    link = VehicleLink(SYSID, SYSID, quiet_streams=(mavlink2.MAVLINK_MSG_ID_AUTOPILOT_VERSION,
-                                                    mavlink2.MAVLINK_MSG_ID_ATTITUDE))
+    link = VehicleLink(
+        SYSID,
+        SYSID,
+        quiet_streams=(mavlink2.MAVLINK_MSG_ID_AUTOPILOT_VERSION, mavlink2.MAVLINK_MSG_ID_ATTITUDE),
+    )
     vehicle = _vehicle()
     failed: list[CommandFailed] = []
     t = 0.0

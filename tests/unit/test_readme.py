@@ -15,7 +15,9 @@ MISSIONS = ROOT / "docs" / "missions.md"
 README_MAX_LINES = 300
 
 #: ``[text](target)`` and ``![alt](target)``, with an optional "title" after the target.
-_INLINE_LINK = re.compile(r"!?\[(?:[^\[\]]|\[[^\[\]]*\])*\]\(\s*<?([^)\s>]+)>?(?:\s+\"[^\"]*\")?\s*\)")
+_INLINE_LINK = re.compile(
+    r"!?\[(?:[^\[\]]|\[[^\[\]]*\])*\]\(\s*<?([^)\s>]+)>?(?:\s+\"[^\"]*\")?\s*\)"
+)
 #: ``[label]: target`` reference definitions.
 _REFERENCE_LINK = re.compile(r"^\s{0,3}\[[^\]]+\]:\s*<?(\S+?)>?(?:\s+.*)?$", re.MULTILINE)
 _FENCE = re.compile(r"^(```|~~~).*?^\1[ \t]*$", re.MULTILINE | re.DOTALL)
@@ -33,17 +35,21 @@ def _link_targets(text: str) -> list[str]:
 
 
 def _is_relative(target: str) -> bool:
-    return not (target.startswith("#") or re.match(r"^[a-zA-Z][a-zA-Z0-9+.-]*:", target)
-                or target.startswith("//"))
+    return not (
+        target.startswith("#")
+        or re.match(r"^[a-zA-Z][a-zA-Z0-9+.-]*:", target)
+        or target.startswith("//")
+    )
 
 
 def test_missions_page_carries_the_generated_reference():
     text = MISSIONS.read_text(encoding="utf-8")
     assert BEGIN in text and END in text, "docs/missions.md lacks the generated mission reference"
-    block = text[text.index(BEGIN): text.index(END) + len(END)]
+    block = text[text.index(BEGIN) : text.index(END) + len(END)]
     assert block == mission_reference(), (
         "docs/missions.md's mission reference is stale: paste the output of "
-        "`.venv/bin/python -m gcs_bearing.mission.reference` between the markers")
+        "`.venv/bin/python -m gcs_bearing.mission.reference` between the markers"
+    )
 
 
 def test_every_mission_field_is_described():
@@ -54,7 +60,8 @@ def test_every_mission_field_is_described():
 def test_readme_is_short():
     lines = README.read_text(encoding="utf-8").splitlines()
     assert len(lines) <= README_MAX_LINES, (
-        f"README.md has {len(lines)} lines (at most {README_MAX_LINES}): move the detail into docs/")
+        f"README.md has {len(lines)} lines (at most {README_MAX_LINES}): move the detail into docs/"
+    )
 
 
 def test_every_relative_link_points_to_a_file_in_the_repository():
@@ -71,8 +78,14 @@ def test_every_relative_link_points_to_a_file_in_the_repository():
 
 
 def test_the_link_scanner_finds_links_and_skips_code():
-    text = ("See [the page](docs/a.md#part), ![fig](img.png \"title\") and [ref].\n\n"
-            "[ref]: ../b.md\n\n```yaml\nedges: [[1, 2]](not/a/link.md)\n```\n"
-            "`[x](not-a-link.md)` and [web](https://example.com).\n")
+    text = (
+        'See [the page](docs/a.md#part), ![fig](img.png "title") and [ref].\n\n'
+        "[ref]: ../b.md\n\n```yaml\nedges: [[1, 2]](not/a/link.md)\n```\n"
+        "`[x](not-a-link.md)` and [web](https://example.com).\n"
+    )
     assert _link_targets(text) == ["docs/a.md#part", "img.png", "https://example.com", "../b.md"]
-    assert [t for t in _link_targets(text) if _is_relative(t)] == ["docs/a.md#part", "img.png", "../b.md"]
+    assert [t for t in _link_targets(text) if _is_relative(t)] == [
+        "docs/a.md#part",
+        "img.png",
+        "../b.md",
+    ]

@@ -48,8 +48,13 @@ def test_separation_breaches_are_every_pair_below_the_minimum_closest_first(n):
     p = rng.uniform(0, 30 if n < 100 else 120, size=(n, 3))
     p[3] = np.nan  # an unknown position is never in a breach
     got = separation_breaches(p, 4.0)
-    want = sorted(((float(np.linalg.norm(p[i] - p[j])), i, j) for i, j in itertools.combinations(range(n), 2)
-                   if i != 3 and j != 3 and np.linalg.norm(p[i] - p[j]) < 4.0))
+    want = sorted(
+        (
+            (float(np.linalg.norm(p[i] - p[j])), i, j)
+            for i, j in itertools.combinations(range(n), 2)
+            if i != 3 and j != 3 and np.linalg.norm(p[i] - p[j]) < 4.0
+        )
+    )
     assert [(b.i, b.j) for b in got] == [(i, j) for _, i, j in want]
     assert [b.distance for b in got] == pytest.approx([d for d, _, _ in want])
     assert len(got) > 0
@@ -68,8 +73,9 @@ FENCE = Fence(floor=2.0, ceiling=20.0, max_distance=10.0, horizon=1.0)
 
 
 def test_points_inside_are_untouched_and_points_outside_are_projected_onto_the_fence():
-    q = np.array([[1.0, 2.0, 5.0], [30.0, 40.0, 5.0], [0.0, 0.0, 50.0], [3.0, 0.0, -1.0],
-                  [np.nan, 0.0, 5.0]])
+    q = np.array(
+        [[1.0, 2.0, 5.0], [30.0, 40.0, 5.0], [0.0, 0.0, 50.0], [3.0, 0.0, -1.0], [np.nan, 0.0, 5.0]]
+    )
     out, moved = FENCE.clip_points(q)
     assert moved.tolist() == [False, True, True, True, False]
     np.testing.assert_allclose(out[0], q[0])
@@ -86,13 +92,17 @@ def test_velocity_setpoints_never_carry_a_vehicle_out_within_the_horizon_and_nev
     out, clipped = FENCE.clip_velocities(p, u)
     assert FENCE.contains(p + out * FENCE.horizon, slack=1e-6).all()
     assert (np.linalg.norm(out, axis=1) <= np.linalg.norm(u, axis=1) + 1e-9).all()
-    np.testing.assert_allclose(out[~clipped], u[~clipped])  # setpoints that stay inside are untouched
+    np.testing.assert_allclose(
+        out[~clipped], u[~clipped]
+    )  # setpoints that stay inside are untouched
     assert 0 < clipped.sum() < 500
 
 
 def test_outward_speed_falls_to_zero_at_the_boundary_and_a_vehicle_outside_is_sent_back():
-    out, clipped = FENCE.clip_velocities(np.array([[9.0, 0.0, 10.0], [9.99, 0.0, 10.0], [12.0, 0.0, 10.0]]),
-                                         np.array([[5.0, 0.0, 0.0]] * 3))
+    out, clipped = FENCE.clip_velocities(
+        np.array([[9.0, 0.0, 10.0], [9.99, 0.0, 10.0], [12.0, 0.0, 10.0]]),
+        np.array([[5.0, 0.0, 0.0]] * 3),
+    )
     assert clipped.all()
     assert out[0, 0] == pytest.approx(1.0) and out[1, 0] == pytest.approx(0.01)
     assert out[2, 0] < 0  # outside: back toward the fence
@@ -111,8 +121,14 @@ def test_an_episode_is_reported_once_when_it_starts():
 # --------------------------------------------------------------------------- telemetry quality
 
 
-def _stream(rate_hz: float, seconds: float, loss: float, jitter_ms: float = 0.0, dup: float = 0.0,
-            seed: int = 0) -> list[int]:
+def _stream(
+    rate_hz: float,
+    seconds: float,
+    loss: float,
+    jitter_ms: float = 0.0,
+    dup: float = 0.0,
+    seed: int = 0,
+) -> list[int]:
     rng = random.Random(seed)
     out = []
     for k in range(int(rate_hz * seconds)):
@@ -126,13 +142,18 @@ def _stream(rate_hz: float, seconds: float, loss: float, jitter_ms: float = 0.0,
     return [t for _, t in sorted(out)]
 
 
-@pytest.mark.parametrize("rate,loss,jitter,dup,low,high", [
-    (100, 0.0, 0.0, 0.0, 0.97, 1.0),
-    (50, 0.2, 20.0, 0.1, 0.65, 0.92),  # reordered and duplicated samples count once
-    (100, 0.6, 20.0, 0.0, 0.28, 0.52),
-    (250, 0.6, 0.0, 0.0, 0.32, 0.48),
-])
-def test_telemetry_quality_is_the_fraction_of_the_stream_that_arrives(rate, loss, jitter, dup, low, high):
+@pytest.mark.parametrize(
+    "rate,loss,jitter,dup,low,high",
+    [
+        (100, 0.0, 0.0, 0.0, 0.97, 1.0),
+        (50, 0.2, 20.0, 0.1, 0.65, 0.92),  # reordered and duplicated samples count once
+        (100, 0.6, 20.0, 0.0, 0.28, 0.52),
+        (250, 0.6, 0.0, 0.0, 0.32, 0.48),
+    ],
+)
+def test_telemetry_quality_is_the_fraction_of_the_stream_that_arrives(
+    rate, loss, jitter, dup, low, high
+):
     q = TelemetryQuality(window=1.0)
     seen = []
     for t in _stream(rate, 6.0, loss, jitter, dup):
@@ -154,10 +175,12 @@ def test_with_the_requested_rate_a_jittery_sender_is_measured_by_what_arrives():
         q.sample(k * 10 + int(rng.uniform(0, 8)))
         if k > 110:
             seen.append(q.fraction())
-    assert 0.7 <= min(seen) and max(seen) <= 0.9, (min(seen), max(seen))
+    assert min(seen) >= 0.7 and max(seen) <= 0.9, (min(seen), max(seen))
 
 
-@pytest.mark.parametrize("loss,jitter,dup", [(0.0, 0.0, 0.0), (0.2, 0.02, 0.1), (0.6, 0.02, 0.0), (0.05, 0.0, 0.0)])
+@pytest.mark.parametrize(
+    "loss,jitter,dup", [(0.0, 0.0, 0.0), (0.2, 0.02, 0.1), (0.6, 0.02, 0.0), (0.05, 0.0, 0.0)]
+)
 def test_sequence_numbers_give_the_fraction_of_frames_that_arrive(loss, jitter, dup):
     # 150 frames/s whose seq wraps every 256, some datagrams of three frames, reordered by jitter.
     rng = random.Random(7)
@@ -181,7 +204,10 @@ def test_sequence_numbers_give_the_fraction_of_frames_that_arrive(loss, jitter, 
         if at > 1.2:
             seen.append(q.fraction())
     assert None not in seen
-    assert 1 - loss - 0.15 <= min(seen) and max(seen) <= min(1.0, 1 - loss + 0.15), (min(seen), max(seen))
+    assert 1 - loss - 0.15 <= min(seen) and max(seen) <= min(1.0, 1 - loss + 0.15), (
+        min(seen),
+        max(seen),
+    )
 
 
 def test_a_sender_that_falls_behind_is_not_a_lossy_link_and_silence_restarts_the_count():
@@ -197,7 +223,9 @@ def test_a_sender_that_falls_behind_is_not_a_lossy_link_and_silence_restarts_the
 
 
 @settings(max_examples=200, deadline=None)
-@given(steps=st.lists(st.tuples(st.integers(0, 255), st.floats(0.0, 0.4)), min_size=1, max_size=300))
+@given(
+    steps=st.lists(st.tuples(st.integers(0, 255), st.floats(0.0, 0.4)), min_size=1, max_size=300)
+)
 def test_sequence_loss_keeps_its_totals_equal_to_its_buckets(steps):
     # fraction() reads running totals (once a tick per vehicle); they must never drift from the buckets.
     q = SequenceLoss(window=1.0, buckets=10, min_frames=1)
@@ -224,8 +252,11 @@ def test_telemetry_quality_waits_for_a_full_window_and_restarts_on_a_reboot():
 
 
 def _after(fleet: FakeFleet, t0: float, kind: type, agent: int | None = None) -> list:
-    return [a for t, a in fleet.actions if t >= t0 and isinstance(a, kind)
-            and (agent is None or getattr(a, "agent", None) == agent)]
+    return [
+        a
+        for t, a in fleet.actions
+        if t >= t0 and isinstance(a, kind) and (agent is None or getattr(a, "agent", None) == agent)
+    ]
 
 
 def test_a_pair_closer_than_min_separation_holds_the_fleet_and_ends_with_exit_3_naming_pair_and_distance():
@@ -242,7 +273,9 @@ def test_a_pair_closer_than_min_separation_holds_the_fleet_and_ends_with_exit_3_
     assert _after(fleet, held, SendVelocity) == []
     assert {a.agent for a in _after(fleet, held, SendPosition)} == {1, 2, 3, 4, 5, 6}
     assert {a.agent for a in _after(fleet, held, RequestHold)} == {1, 2, 3, 4, 5, 6}
-    assert coord.safety.worst_separation is not None and coord.safety.worst_separation.distance < 5.0
+    assert (
+        coord.safety.worst_separation is not None and coord.safety.worst_separation.distance < 5.0
+    )
 
 
 def test_a_separation_breach_mid_flight_holds_at_once():
@@ -258,7 +291,9 @@ def test_a_separation_breach_mid_flight_holds_at_once():
 
     coord, done = fly(m, fleet, until=30.0, on_tick=push_together)
     assert moved and done.code == EXIT_LOST
-    assert coord.paused_since is not None and coord.paused_since - moved[0] <= 0.021  # the next tick
+    assert (
+        coord.paused_since is not None and coord.paused_since - moved[0] <= 0.021
+    )  # the next tick
     assert "agent 5: 3.50 m from agent 6" in done.reason
 
 
@@ -277,7 +312,10 @@ def test_setpoints_that_would_leave_the_fence_are_clipped_and_reported_once_per_
     assert max(radii) < 15.5 + 0.05
     notes = [e for e in coord.events if "clipped at the geofence" in e]
     assert coord.safety.clipped_setpoints > len(notes) >= 1
-    assert notes[0].startswith("agent 3: velocity setpoint clipped") and "max_distance 15.5 m" in notes[0]
+    assert (
+        notes[0].startswith("agent 3: velocity setpoint clipped")
+        and "max_distance 15.5 m" in notes[0]
+    )
     assert len(notes) == coord.safety.clipping.episodes
     speeds = [np.linalg.norm(a.velocity) for _, a in fleet.actions if isinstance(a, SendVelocity)]
     assert max(speeds) <= m.control.max_speed + 1e-9
@@ -291,8 +329,16 @@ def test_degraded_telemetry_holds_the_fleet_and_names_the_vehicle():
     def lossy(now):
         out = views(now)
         v = out[4]
-        out[4] = VehicleView(v.connected, v.position, v.received_at, v.mode, v.armed, v.landed,
-                                v.velocity, link_quality=0.4 if now > 8.0 else 0.9)
+        out[4] = VehicleView(
+            v.connected,
+            v.position,
+            v.received_at,
+            v.mode,
+            v.armed,
+            v.landed,
+            v.velocity,
+            link_quality=0.4 if now > 8.0 else 0.9,
+        )
         return out
 
     fleet.views = lossy  # type: ignore[method-assign]
@@ -337,7 +383,9 @@ def test_a_floor_in_3d_clips_the_vertical_speed_of_followers_that_would_dip_belo
     # Clipped: the two that start on the floor, and only ever followers whose 1 s prediction
     # (fence_horizon) at up to max_speed could reach it: which of those marginal ones is
     # clipped (agent 3 at 1 m, agent 8 at 3 m) turns on rounding in a saturated law.
-    clipped = {int(e.split(":")[0].split()[1]) for e in coord.events if "clipped at the geofence" in e}
+    clipped = {
+        int(e.split(":")[0].split()[1]) for e in coord.events if "clipped at the geofence" in e
+    }
     reach = m.safety.fence_horizon * m.control.max_speed
     assert {4, 9} <= clipped, clipped
     assert all(lowest[a] < reach and a not in (1, 2) for a in clipped), (clipped, lowest)

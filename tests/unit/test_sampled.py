@@ -25,7 +25,9 @@ def spectral_radius(a: float, period: float, lag: float) -> float:
     return float(np.abs(np.linalg.eigvals(Ad - Bd @ np.array([[a, 0.0]]))).max())
 
 
-@pytest.mark.parametrize("period, lag", [(0.02, 0.1), (0.01, 0.1), (0.004, 0.1), (0.02, 0.01), (0.1, 0.05)])
+@pytest.mark.parametrize(
+    "period, lag", [(0.02, 0.1), (0.01, 0.1), (0.004, 0.1), (0.02, 0.01), (0.1, 0.05)]
+)
 def test_critical_gain_is_where_the_sampled_loop_loses_stability(period, lag):
     a = S.zoh_lag_critical_gain(period, lag)
     assert spectral_radius(0.98 * a, period, lag) < 1.0 < spectral_radius(1.02 * a, period, lag)
@@ -59,8 +61,17 @@ def test_weighted_laplacian_is_the_jacobian_of_the_bearing_sum():
 
 def case3_loop(rate_hz: float, epsilon: float, law: str = "continuous") -> S.SampledLoop:
     g = load_mission(CONFIGS / "case3.yaml").geometry()
-    return S.sampled_loop(g.p_star, g.edges, g.n_leaders, law=law, gain=10.0, bound_max=2.0,
-                          epsilon=epsilon, delta=epsilon, rate_hz=rate_hz)
+    return S.sampled_loop(
+        g.p_star,
+        g.edges,
+        g.n_leaders,
+        law=law,
+        gain=10.0,
+        bound_max=2.0,
+        epsilon=epsilon,
+        delta=epsilon,
+        rate_hz=rate_hz,
+    )
 
 
 @pytest.mark.parametrize("rate_hz, epsilon", [(50, 0.1), (100, 0.05), (250, 0.02)])
@@ -85,12 +96,30 @@ def test_smallest_accepted_epsilon_sits_on_the_limit_and_grows_with_the_period()
 
 def test_delta_rule_for_regularised_9_uses_gain_r_over_delta_squared():
     g = load_mission(CONFIGS / "case1.yaml").geometry()
-    loop = S.sampled_loop(g.p_star, g.edges, g.n_leaders, law="fault_tolerant", gain=20.0,
-                          bound_max=2.0, epsilon=1.0, delta=0.03, rate_hz=50)
+    loop = S.sampled_loop(
+        g.p_star,
+        g.edges,
+        g.n_leaders,
+        law="fault_tolerant",
+        gain=20.0,
+        bound_max=2.0,
+        epsilon=1.0,
+        delta=0.03,
+        rate_hz=50,
+    )
     assert loop.edge_gain == pytest.approx(20.0 + 2.0 / 0.03**2)
     assert not loop.ok and loop.layer == "delta"
-    fixed = S.sampled_loop(g.p_star, g.edges, g.n_leaders, law="fault_tolerant", gain=20.0,
-                           bound_max=2.0, epsilon=1.0, delta=loop.layer_min * 1.01, rate_hz=50)
+    fixed = S.sampled_loop(
+        g.p_star,
+        g.edges,
+        g.n_leaders,
+        law="fault_tolerant",
+        gain=20.0,
+        bound_max=2.0,
+        epsilon=1.0,
+        delta=loop.layer_min * 1.01,
+        rate_hz=50,
+    )
     assert fixed.ok
 
 

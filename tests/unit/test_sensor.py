@@ -87,7 +87,9 @@ def test_coincident_ends_are_flagged_not_nan(case3) -> None:  # type: ignore[no-
     p[follower] = p[neighbour]
     b = sensor.measure(p, np.ones(case3.n))
     assert np.isfinite(b.beta).all()
-    bad = (b.pairs == [follower, neighbour]).all(axis=1) | (b.pairs == [neighbour, follower]).all(axis=1)
+    bad = (b.pairs == [follower, neighbour]).all(axis=1) | (b.pairs == [neighbour, follower]).all(
+        axis=1
+    )
     assert bad.any()
     assert not b.valid[bad].any() and b.valid[~bad].all()
     assert np.isneginf(b.stamp[bad]).all()
@@ -148,8 +150,9 @@ def test_bearings_are_unit_and_follow_the_geometry_for_random_fleets(seed: int) 
 
 @settings(max_examples=100, deadline=None)
 @given(st.integers(0, 2**32 - 1), st.floats(0.0, 1.0))
-def test_a_missing_stamp_makes_only_its_agents_edges_stale_and_keeps_their_bearings(seed: int, p_nan: float
-                                                                                    ) -> None:
+def test_a_missing_stamp_makes_only_its_agents_edges_stale_and_keeps_their_bearings(
+    seed: int, p_nan: float
+) -> None:
     geo = load_mission(CONFIGS / "case1.yaml").geometry()
     sensor = BearingSensor(geo)
     rng = np.random.default_rng(seed)

@@ -50,14 +50,43 @@ from vehicle_sim.px4 import MODE_HOLD, MODE_OFFBOARD, Signing
 def _attack_messages(mav: mavlink2.MAVLink, target: int) -> list[bytes]:
     """Arm (forced), DO_SET_MODE OFFBOARD, a velocity setpoint and a takeoff, from ``mav``."""
     return [
-        pack(mav, mav.command_long_encode(target, 1, mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 0,
-                                           0, 21196, 0, 0, 0, 0, 0)),  # force disarm: would drop it
-        pack(mav, mav.command_long_encode(target, 1, mavlink2.MAV_CMD_DO_SET_MODE, 0,
-                                           129, 6, 0, 0, 0, 0, 0)),
-        pack(mav, mav.set_position_target_local_ned_encode(
-            0, target, 1, mavlink2.MAV_FRAME_LOCAL_NED, 0x9C7, 0, 0, 0, 4.0, 4.0, -4.0, 0, 0, 0, 0, 0)),
-        pack(mav, mav.command_long_encode(target, 1, mavlink2.MAV_CMD_NAV_LAND, 0,
-                                           0, 0, 0, 0, 0, 0, 0)),
+        pack(
+            mav,
+            mav.command_long_encode(
+                target, 1, mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 0, 0, 21196, 0, 0, 0, 0, 0
+            ),
+        ),  # force disarm: would drop it
+        pack(
+            mav,
+            mav.command_long_encode(
+                target, 1, mavlink2.MAV_CMD_DO_SET_MODE, 0, 129, 6, 0, 0, 0, 0, 0
+            ),
+        ),
+        pack(
+            mav,
+            mav.set_position_target_local_ned_encode(
+                0,
+                target,
+                1,
+                mavlink2.MAV_FRAME_LOCAL_NED,
+                0x9C7,
+                0,
+                0,
+                0,
+                4.0,
+                4.0,
+                -4.0,
+                0,
+                0,
+                0,
+                0,
+                0,
+            ),
+        ),
+        pack(
+            mav,
+            mav.command_long_encode(target, 1, mavlink2.MAV_CMD_NAV_LAND, 0, 0, 0, 0, 0, 0, 0, 0),
+        ),
     ]
 
 
@@ -71,8 +100,16 @@ class _Vehicles:
         self.signing_state_dir = kw.get("signing_state_dir")
 
 
-@pytest.mark.parametrize("content", [KEY_HEX.encode() + b"\n", KEY_HEX.upper().encode(), b"0x" + KEY_HEX.encode(),
-                                     KEY, b"  " + KEY_HEX[:32].encode() + b"\n" + KEY_HEX[32:].encode() + b"\n"])
+@pytest.mark.parametrize(
+    "content",
+    [
+        KEY_HEX.encode() + b"\n",
+        KEY_HEX.upper().encode(),
+        b"0x" + KEY_HEX.encode(),
+        KEY,
+        b"  " + KEY_HEX[:32].encode() + b"\n" + KEY_HEX[32:].encode() + b"\n",
+    ],
+)
 def test_key_file_holds_hex_text_or_32_raw_bytes(tmp_path: Path, content: bytes) -> None:
     path = tmp_path / "fleet.key"
     path.write_bytes(content)
@@ -92,20 +129,35 @@ def test_key_from_environment_variable_and_relative_file(tmp_path: Path) -> None
 _SECRET_HEX = "ab" * 16 + "cd" * 15  # 62 digits: one byte short, content that must not leak
 
 
-@pytest.mark.parametrize("setup, field, detail", [
-    ({"signing_key_file": "{tmp}/missing.key"}, "vehicles.signing_key_file", "missing.key not found"),
-    ({"signing_key_file": "{tmp}"}, "vehicles.signing_key_file", "is a directory"),
-    ({"signing_key_file": "{tmp}/short.key"}, "vehicles.signing_key_file", "found 62"),
-    ({"signing_key_file": "{tmp}/raw31.key"}, "vehicles.signing_key_file", "neither"),
-    ({"signing_key_file": "{tmp}/zero.key"}, "vehicles.signing_key_file", "all-zero"),
-    ({"signing_key_env": "NO_SUCH_VAR"}, "vehicles.signing_key_env", "NO_SUCH_VAR is not set"),
-    ({"signing_key_env": "BAD_VAR"}, "vehicles.signing_key_env", "BAD_VAR: expected 64 hex digits"),
-    ({"signing_key_env": "SHORT_VAR"}, "vehicles.signing_key_env", "found 62"),
-    ({"signing_key_env": "SHORT_VAR", "signing_key_file": "{tmp}/short.key"},
-     "vehicles.signing_key_file and vehicles.signing_key_env", "not both"),
-])
+@pytest.mark.parametrize(
+    "setup, field, detail",
+    [
+        (
+            {"signing_key_file": "{tmp}/missing.key"},
+            "vehicles.signing_key_file",
+            "missing.key not found",
+        ),
+        ({"signing_key_file": "{tmp}"}, "vehicles.signing_key_file", "is a directory"),
+        ({"signing_key_file": "{tmp}/short.key"}, "vehicles.signing_key_file", "found 62"),
+        ({"signing_key_file": "{tmp}/raw31.key"}, "vehicles.signing_key_file", "neither"),
+        ({"signing_key_file": "{tmp}/zero.key"}, "vehicles.signing_key_file", "all-zero"),
+        ({"signing_key_env": "NO_SUCH_VAR"}, "vehicles.signing_key_env", "NO_SUCH_VAR is not set"),
+        (
+            {"signing_key_env": "BAD_VAR"},
+            "vehicles.signing_key_env",
+            "BAD_VAR: expected 64 hex digits",
+        ),
+        ({"signing_key_env": "SHORT_VAR"}, "vehicles.signing_key_env", "found 62"),
+        (
+            {"signing_key_env": "SHORT_VAR", "signing_key_file": "{tmp}/short.key"},
+            "vehicles.signing_key_file and vehicles.signing_key_env",
+            "not both",
+        ),
+    ],
+)
 def test_bad_key_is_refused_naming_field_and_source_never_the_key(
-        tmp_path: Path, setup: dict[str, str], field: str, detail: str) -> None:
+    tmp_path: Path, setup: dict[str, str], field: str, detail: str
+) -> None:
     (tmp_path / "short.key").write_text(_SECRET_HEX)
     (tmp_path / "raw31.key").write_bytes(bytes(range(200, 231)))
     (tmp_path / "zero.key").write_text("00" * 32)
@@ -133,7 +185,9 @@ def test_key_repr_shows_a_fingerprint_never_the_secret() -> None:
         parse_key(b"", "x")
 
 
-def test_mission_signing_defaults_the_state_dir_and_refuses_a_dir_without_key(tmp_path: Path) -> None:
+def test_mission_signing_defaults_the_state_dir_and_refuses_a_dir_without_key(
+    tmp_path: Path,
+) -> None:
     class M:
         vehicles = _Vehicles(signing_key_env="K")
 
@@ -155,7 +209,9 @@ def test_timestamp_store_is_atomic_and_refuses_a_corrupt_file(tmp_path: Path) ->
     assert store.load() is None
     store.save(123456789)
     assert store.load() == 123456789
-    assert [p.name for p in (tmp_path / "state").iterdir()] == [store.path.name]  # no temp file left
+    assert [p.name for p in (tmp_path / "state").iterdir()] == [
+        store.path.name
+    ]  # no temp file left
     assert KEY_HEX not in store.path.name and SigningKey(KEY, "t").fingerprint in store.path.name
     store.path.write_text("garbage")
     with pytest.raises(SigningStateError, match=str(store.path)):
@@ -177,11 +233,15 @@ def _link_frames(link: VehicleLink, t0: float, t1: float, dt: float) -> list[byt
 
 
 @pytest.mark.parametrize("crash", [True, False])
-def test_link_signature_timestamps_never_go_backwards_across_restarts(tmp_path: Path, crash: bool) -> None:
+def test_link_signature_timestamps_never_go_backwards_across_restarts(
+    tmp_path: Path, crash: bool
+) -> None:
     key = SigningKey(KEY, "t")
     wall = 1.8e9
     store = TimestampStore(tmp_path, key, "gcs255.190-agent3")
-    first = VehicleLink(3, SYSID, signing_key=key, signing_clock=SignatureClock(store, wall_time=wall))
+    first = VehicleLink(
+        3, SYSID, signing_key=key, signing_clock=SignatureClock(store, wall_time=wall)
+    )
     sent = _link_frames(first, 0.0, 30.0, 0.02)  # 30 s at 50 Hz plus heartbeats
     stamps = [frame_timestamp(f) for f in sent]
     assert all(b > a for a, b in itertools.pairwise(stamps))  # strictly increasing within a run
@@ -216,7 +276,11 @@ def test_an_unusable_state_dir_fails_before_anything_is_signed(tmp_path: Path) -
     good.directory = blocker / "sub"
     good.path = good.directory / "x.timestamp"
     _link_frames(link, 0.0, 12.0, 0.5)
-    assert clock.failed_writes >= 1 and clock.last_error is not None and KEY_HEX not in clock.last_error
+    assert (
+        clock.failed_writes >= 1
+        and clock.last_error is not None
+        and KEY_HEX not in clock.last_error
+    )
 
 
 # --------------------------------------------------------------------------- sans-IO intruders
@@ -240,13 +304,21 @@ def test_rogue_vehicle_with_the_mission_sysid_but_no_valid_signature_is_ignored(
     for k, mav in enumerate(rogues):
         for t in range(20):
             now = 0.05 * t + k
-            data = (pack(mav, mavlink2.MAVLink_heartbeat_message(2, 12, 129, MODE_OFFBOARD, 4, 3))
-                    + pack(mav, mavlink2.MAVLink_local_position_ned_message(int(now * 1e3), 5, 5, -5, 1, 1, 1)))
+            data = pack(
+                mav, mavlink2.MAVLink_heartbeat_message(2, 12, 129, MODE_OFFBOARD, 4, 3)
+            ) + pack(
+                mav, mavlink2.MAVLink_local_position_ned_message(int(now * 1e3), 5, 5, -5, 1, 1, 1)
+            )
             events = link.receive_datagram(data, now)
             fed += 2
             assert all(isinstance(e, SignatureRejected) for e in events)
     link.poll(3.0)
-    assert not link.connected and link.position is None and link.status is None and link.last_heard is None
+    assert (
+        not link.connected
+        and link.position is None
+        and link.status is None
+        and link.last_heard is None
+    )
     c = link.counters
     assert (c.unsigned_packets, c.bad_signatures, c.received) == (40, 40, 0) and c.refused == fed
     # A replay of a genuine signed frame is refused too.
@@ -260,8 +332,13 @@ def test_rogue_vehicle_with_the_mission_sysid_but_no_valid_signature_is_ignored(
 def _signed_vehicle() -> Any:
     from vehicle_sim.px4 import Demand, Kinematics, Px4Vehicle
 
-    v = Px4Vehicle(SYSID, Kinematics.standalone((0.0, 0.0, 5.0)), Demand.standalone(), armed=True,
-                   signing=Signing(KEY, initial_timestamp=signing_timestamp(time.time())))
+    v = Px4Vehicle(
+        SYSID,
+        Kinematics.standalone((0.0, 0.0, 5.0)),
+        Demand.standalone(),
+        armed=True,
+        signing=Signing(KEY, initial_timestamp=signing_timestamp(time.time())),
+    )
     v.datagrams_to_send(0.0)
     return v
 
@@ -274,15 +351,18 @@ def test_signed_vehicle_ignores_unsigned_wrong_key_and_replayed_commands() -> No
             v.receive_datagram(frame, 0.1 + k)
     assert v.armed and v.mode == MODE_HOLD and v.stats.setpoints == 0 and v.stats.commands == 0
     assert (v.stats.unsigned, v.stats.bad_signature, v.stats.garbage) == (4, 4, 0)
-    assert not [m for d in v.datagrams_to_send(2.0) for m in unsigned_mav(255, 190).parse_buffer(d) or []
-                if m.get_type() == "COMMAND_ACK"]  # no answer to an intruder
+    assert not [
+        m
+        for d in v.datagrams_to_send(2.0)
+        for m in unsigned_mav(255, 190).parse_buffer(d) or []
+        if m.get_type() == "COMMAND_ACK"
+    ]  # no answer to an intruder
     gcs = signed_mav(KEY, 255, 190)
     land = _attack_messages(gcs, SYSID)[3]
     v.receive_datagram(land, 2.1)
     assert v.stats.commands == 1 and v.mode != MODE_HOLD  # the key holder is obeyed
     v.receive_datagram(land, 2.2)  # the same frame again: a replay
     assert v.stats.commands == 1 and v.stats.bad_signature == 5
-
 
 
 def test_the_same_attack_packets_do_take_over_an_unsigned_vehicle() -> None:
@@ -304,22 +384,3 @@ def test_security_notices_name_both_addresses_and_never_a_key() -> None:
 
 
 # --------------------------------------------------------------------------- real UDP
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-

@@ -17,9 +17,22 @@ from gcs_bearing.offline.simulate import SimulationError, random_starts, simulat
 CONFIGS = Path(__file__).resolve().parents[2] / "configs"
 
 #: The --json keys DESIGN.md promises for every run, and in addition for --runs.
-SINGLE_KEYS = {"mission", "law", "t_end", "formation_error", "max_follower_error", "converged_at",
-               "min_distance", "max_command"}
-BATCH_KEYS = SINGLE_KEYS | {"runs", "formation_error_mean", "formation_error_max", "near_collisions"}
+SINGLE_KEYS = {
+    "mission",
+    "law",
+    "t_end",
+    "formation_error",
+    "max_follower_error",
+    "converged_at",
+    "min_distance",
+    "max_command",
+}
+BATCH_KEYS = SINGLE_KEYS | {
+    "runs",
+    "formation_error_mean",
+    "formation_error_max",
+    "near_collisions",
+}
 
 
 def mission(name: str):
@@ -93,12 +106,14 @@ def test_case4_summary_counts_near_collisions_instead_of_hiding_them(case4_batch
     m, _, proposed, baseline = case4_batch
     for result, law in ((proposed, "continuous"), (baseline, "baseline")):
         s = summary(m, result, law)
-        assert BATCH_KEYS <= set(s)
+        assert set(s) >= BATCH_KEYS
         assert s["law"] == law and len(s["runs"]) == 50
         counted = int(np.sum(result.min_distance.min(axis=1) < m.protocol.c))
         assert s["near_collisions"] == counted
         assert s["min_distance"] == pytest.approx(min(run["min_distance"] for run in s["runs"]))
-        assert s["formation_error_max"] == pytest.approx(max(run["formation_error"] for run in s["runs"]))
+        assert s["formation_error_max"] == pytest.approx(
+            max(run["formation_error"] for run in s["runs"])
+        )
         json.dumps(s)  # plain JSON
     # random starts break (39): some runs do pass closer than c
     assert summary(m, proposed)["near_collisions"] > 0
@@ -132,8 +147,9 @@ def test_literal_9_does_not_converge_its_error_stalls():
     # (9) as written is ill-posed (R ζ/‖ζ‖²): with forward Euler and the mission's
     # 5 m/s limit the error stalls far above the tolerance (CASES.md: near 4).
     m = mission("case1")
-    r = simulate(m, until=5.0, law="fault_tolerant_literal", method="euler", dt=1e-3,
-                 max_speed="mission")
+    r = simulate(
+        m, until=5.0, law="fault_tolerant_literal", method="euler", dt=1e-3, max_speed="mission"
+    )
     assert np.isfinite(r.p).all()
     assert r.xi[0, -1] > 1.0
     assert summary(m, r)["converged_at"] is None
@@ -149,19 +165,23 @@ def direct_euler(m, starts: np.ndarray, delays: list[float], dt: float, steps: i
     beta_star = formation.bearings(g.p_star, pairs)
     law = protocols.make_law(m.protocol)
     drift, fault = m.simulation.drift(), m.simulation.actuator_fault()
-    ids = g.ids[g.n_leaders:]
+    ids = g.ids[g.n_leaders :]
     out = []
     for run, tau in enumerate(delays):
         p = starts[run].copy()
         p[: g.n_leaders] = g.p_star[: g.n_leaders]
-        history = [p[g.n_leaders:].copy()]
+        history = [p[g.n_leaders :].copy()]
         lag = round(tau / dt)
         for n in range(steps):
             t = n * dt
-            past = history[max(n - lag, 0)] if tau > 0 else p[g.n_leaders:]
-            u = protocols.saturate(law(formation.bearings(p, pairs), beta_star, owner, len(ids), t), None)
-            p[g.n_leaders:] = p[g.n_leaders:] + dt * (u + fault(t, ids, p[g.n_leaders:]) + drift(t, ids, past))
-            history.append(p[g.n_leaders:].copy())
+            past = history[max(n - lag, 0)] if tau > 0 else p[g.n_leaders :]
+            u = protocols.saturate(
+                law(formation.bearings(p, pairs), beta_star, owner, len(ids), t), None
+            )
+            p[g.n_leaders :] = p[g.n_leaders :] + dt * (
+                u + fault(t, ids, p[g.n_leaders :]) + drift(t, ids, past)
+            )
+            history.append(p[g.n_leaders :].copy())
         out.append(p)
     return np.stack(out)
 
@@ -181,17 +201,23 @@ def test_delay_free_euler_matches_a_step_by_step_integration_of_6():
     m = mission("case3")
     starts = np.stack([m.geometry().p0, m.geometry().p0 + 0.1])
     r = simulate(m, until=0.1, dt=1e-4, method="euler", starts=starts)
-    np.testing.assert_allclose(r.p[:, -1], direct_euler(m, starts, [0.0, 0.0], 1e-4, 1000), atol=1e-10)
+    np.testing.assert_allclose(
+        r.p[:, -1], direct_euler(m, starts, [0.0, 0.0], 1e-4, 1000), atol=1e-10
+    )
 
 
 def test_a_delay_stalls_the_drift_at_its_start_value_until_tau():
     # Followers at their targets, no fault, a drift that reads px: until τ the drift
     # sees p(0), so every follower moves on a straight line at constant speed φ(p(0)).
     data = {
-        "name": "drift", "dimension": 2, "altitude": 10.0,
-        "agents": [{"id": 1, "role": "leader", "target": [0.0, 0.0]},
-                   {"id": 2, "role": "leader", "target": [4.0, 0.0]},
-                   {"id": 3, "role": "follower", "target": [2.0, 3.0], "initial": [2.0, 3.0]}],
+        "name": "drift",
+        "dimension": 2,
+        "altitude": 10.0,
+        "agents": [
+            {"id": 1, "role": "leader", "target": [0.0, 0.0]},
+            {"id": 2, "role": "leader", "target": [4.0, 0.0]},
+            {"id": 3, "role": "follower", "target": [2.0, 3.0], "initial": [2.0, 3.0]},
+        ],
         "edges": [[1, 3], [2, 3]],
         "protocol": {"law": "baseline", "gain": 1e-9},
         "simulation": {"nonlinearity": ["px/10", "0"], "delay": 0.5},
@@ -233,7 +259,7 @@ def test_one_run_summary_has_every_design_key_and_is_json():
     m = mission("case3")
     r = simulate(m, until=2.0, sample=0.05)
     s = summary(m, r)
-    assert SINGLE_KEYS <= set(s)
+    assert set(s) >= SINGLE_KEYS
     assert "runs" not in s
     assert r.t[1] == pytest.approx(0.05) and r.t[-1] == pytest.approx(2.0)
     assert s["t_end"] == pytest.approx(2.0)

@@ -22,10 +22,14 @@ DOCS = Path(__file__).resolve().parents[2] / "docs" / "architecture.md"
 
 def test_the_architecture_page_draws_exactly_the_transition_table():
     text = DOCS.read_text(encoding="utf-8")
-    assert DIAGRAM_BEGIN in text and DIAGRAM_END in text, "docs/architecture.md lacks the state diagram"
-    block = text[text.index(DIAGRAM_BEGIN): text.index(DIAGRAM_END) + len(DIAGRAM_END)]
-    assert block == mermaid(), ("the state diagram is stale: paste the output of "
-                                "`python -m gcs_bearing.fleet.states` between the markers")
+    assert DIAGRAM_BEGIN in text and DIAGRAM_END in text, (
+        "docs/architecture.md lacks the state diagram"
+    )
+    block = text[text.index(DIAGRAM_BEGIN) : text.index(DIAGRAM_END) + len(DIAGRAM_END)]
+    assert block == mermaid(), (
+        "the state diagram is stale: paste the output of "
+        "`python -m gcs_bearing.fleet.states` between the markers"
+    )
 
 
 def test_every_phase_is_reachable_from_discovery_and_only_done_is_final():

@@ -21,11 +21,15 @@ def row_from_link(link: VehicleLink) -> dict[str, object]:
     pos, status = link.position, link.status
     quality = link.quality.fraction()
     return {
-        "state": [math.nan] * 7 if pos is None else [*pos.position_ned, *pos.velocity_ned, pos.received_at],
+        "state": [math.nan] * 7
+        if pos is None
+        else [*pos.position_ned, *pos.velocity_ned, pos.received_at],
         "connected": link.connected,
         "mode": None if status is None else status.mode,
         "armed": None if status is None else status.armed,
-        "landed": None if status is None or status.landed_state is None else status.landed_state == 1,
+        "landed": None
+        if status is None or status.landed_state is None
+        else status.landed_state == 1,
         "quality": math.nan if quality is None else quality,
         "round_trip": math.nan if link.round_trip is None else link.round_trip,
         "offboard": status is not None and status.mode == "OFFBOARD",
@@ -34,10 +38,17 @@ def row_from_link(link: VehicleLink) -> dict[str, object]:
 
 
 def row_of(table: TelemetryTable, k: int) -> dict[str, object]:
-    return {"state": table.state[k, :7].tolist(), "connected": bool(table.connected[k]), "mode": table.mode[k],
-            "armed": table.armed[k], "landed": table.landed[k], "quality": float(table.quality[k]),
-            "round_trip": float(table.round_trip[k]), "offboard": bool(table.offboard[k]),
-            "disarmed": bool(table.disarmed[k])}
+    return {
+        "state": table.state[k, :7].tolist(),
+        "connected": bool(table.connected[k]),
+        "mode": table.mode[k],
+        "armed": table.armed[k],
+        "landed": table.landed[k],
+        "quality": float(table.quality[k]),
+        "round_trip": float(table.round_trip[k]),
+        "offboard": bool(table.offboard[k]),
+        "disarmed": bool(table.disarmed[k]),
+    }
 
 
 def same(a: dict[str, object], b: dict[str, object]) -> bool:
@@ -59,22 +70,28 @@ class SyncingPx4(MiniPx4):
             self.send(mavlink2.MAVLink_timesync_message(int(now * 1e9) + 1, msg.ts1))  # type: ignore[attr-defined]
 
 
-STEPS = st.lists(st.one_of(
-    st.tuples(st.just("tick"), st.floats(0.005, 0.5)),  # the vehicle streams, time passes
-    st.tuples(st.just("stream"), st.integers(10, 60)),  # that many exchanges 20 ms apart
-    st.tuples(st.just("lose"), st.integers(1, 5)),  # frames lost on the way (a seq gap)
-    st.tuples(st.just("reboot"), st.none()),
-    st.tuples(st.just("stale"), st.integers(1, 5000)),  # a reordered, older position: dropped
-    st.tuples(st.just("nan"), st.none()),  # a position no vehicle means: dropped
-    st.tuples(st.just("silence"), st.floats(1.0, 4.0)),  # long enough to lose the link
-    st.tuples(st.just("mode"), st.sampled_from([HOLD, OFFBOARD])),
-    st.tuples(st.just("arm"), st.booleans()),
-    st.tuples(st.just("landed"), st.sampled_from([1, 2])),
-    st.tuples(st.just("move"), st.floats(-50, 50)),
-    st.tuples(st.just("timesync"), st.floats(0.001, 0.2)),
-    st.tuples(st.just("garbage"), st.binary(min_size=1, max_size=40)),
-    st.tuples(st.just("assign"), st.sampled_from(["position", "status", "connected", "round_trip"])),
-), min_size=1, max_size=40)
+STEPS = st.lists(
+    st.one_of(
+        st.tuples(st.just("tick"), st.floats(0.005, 0.5)),  # the vehicle streams, time passes
+        st.tuples(st.just("stream"), st.integers(10, 60)),  # that many exchanges 20 ms apart
+        st.tuples(st.just("lose"), st.integers(1, 5)),  # frames lost on the way (a seq gap)
+        st.tuples(st.just("reboot"), st.none()),
+        st.tuples(st.just("stale"), st.integers(1, 5000)),  # a reordered, older position: dropped
+        st.tuples(st.just("nan"), st.none()),  # a position no vehicle means: dropped
+        st.tuples(st.just("silence"), st.floats(1.0, 4.0)),  # long enough to lose the link
+        st.tuples(st.just("mode"), st.sampled_from([HOLD, OFFBOARD])),
+        st.tuples(st.just("arm"), st.booleans()),
+        st.tuples(st.just("landed"), st.sampled_from([1, 2])),
+        st.tuples(st.just("move"), st.floats(-50, 50)),
+        st.tuples(st.just("timesync"), st.floats(0.001, 0.2)),
+        st.tuples(st.just("garbage"), st.binary(min_size=1, max_size=40)),
+        st.tuples(
+            st.just("assign"), st.sampled_from(["position", "status", "connected", "round_trip"])
+        ),
+    ),
+    min_size=1,
+    max_size=40,
+)
 
 
 @settings(max_examples=60, deadline=None)
@@ -82,7 +99,10 @@ STEPS = st.lists(st.one_of(
 # Dropped positions after a loss (the fraction is below 1 and moves with every frame):
 @example(steps=[("stream", 60), ("lose", 3), ("stream", 5), ("nan", None)], attach_after=0)
 @example(steps=[("stream", 60), ("lose", 3), ("stream", 5), ("stale", 100)], attach_after=0)
-@example(steps=[("stream", 60), ("lose", 3), ("stream", 5), ("reboot", None), ("stream", 5)], attach_after=1)
+@example(
+    steps=[("stream", 60), ("lose", 3), ("stream", 5), ("reboot", None), ("stream", 5)],
+    attach_after=1,
+)
 def test_a_table_row_is_what_its_link_knows_after_any_stream(steps, attach_after):
     link = VehicleLink(3, 3, link_timeout=1.0)
     peer = SyncingPx4()
@@ -92,7 +112,10 @@ def test_a_table_row_is_what_its_link_knows_after_any_stream(steps, attach_after
 
     def check() -> None:
         if attached:
-            assert same(row_of(table, 1), row_from_link(link)), (row_of(table, 1), row_from_link(link))
+            assert same(row_of(table, 1), row_from_link(link)), (
+                row_of(table, 1),
+                row_from_link(link),
+            )
 
     def exchange() -> None:
         peer.tick(now)
@@ -117,16 +140,19 @@ def test_a_table_row_is_what_its_link_knows_after_any_stream(steps, attach_after
                 exchange()
         elif kind == "reboot":  # a position from a vehicle that just came back up (time_boot_ms 5)
             x, y, z = peer.position
-            link.receive_datagram(mavlink2.MAVLink_local_position_ned_message(5, x, y, z, 0, 0, 0).pack(peer.mav),
-                                  now)
+            link.receive_datagram(
+                mavlink2.MAVLink_local_position_ned_message(5, x, y, z, 0, 0, 0).pack(peer.mav), now
+            )
             peer.mav.seq = (peer.mav.seq + 1) % 256
         elif kind in ("stale", "nan"):
             x, y, z = peer.position
             t_ms = max(0, int(now * 1000) - value) if kind == "stale" else int(now * 1000)
             if kind == "nan":
                 x = math.nan
-            link.receive_datagram(mavlink2.MAVLink_local_position_ned_message(t_ms, x, y, z, 0, 0, 0).pack(peer.mav),
-                                  now)
+            link.receive_datagram(
+                mavlink2.MAVLink_local_position_ned_message(t_ms, x, y, z, 0, 0, 0).pack(peer.mav),
+                now,
+            )
             peer.mav.seq = (peer.mav.seq + 1) % 256
         elif kind == "lose":
             peer.mav.seq = (peer.mav.seq + value) % 256
@@ -151,9 +177,15 @@ def test_a_table_row_is_what_its_link_knows_after_any_stream(steps, attach_after
             link.receive_datagram(value, now)
         elif kind == "assign":  # what tests and tools do to a link directly
             if value == "position":
-                link.position = None if link.position else LocalPosition(5, (1.0, 2.0, 3.0), (0.1, 0.2, 0.3), now)
+                link.position = (
+                    None
+                    if link.position
+                    else LocalPosition(5, (1.0, 2.0, 3.0), (0.1, 0.2, 0.3), now)
+                )
             elif value == "status":
-                link.status = None if link.status else VehicleStatus(OFFBOARD, "OFFBOARD", True, 4, 2)
+                link.status = (
+                    None if link.status else VehicleStatus(OFFBOARD, "OFFBOARD", True, 4, 2)
+                )
             elif value == "connected":
                 link.connected = not link.connected
             else:

@@ -23,9 +23,17 @@ def _mission(delay: float, faults: bool = True):
     sim: dict = {"delay": delay, "velocity_tau": 0.05, "attitude_tau": 0.01, "physics_hz": 500}
     if faults:
         sim.update(nonlinearity=DRIFT, fault=FAULT)
-    return parse_mission(mission_dict(
-        [("leader", (0.0, 0.0, 10.0), None), ("leader", (6.0, 0.0, 10.0), None),
-         ("follower", (3.0, 4.0, 10.0), (3.0, 3.0, 10.0))], [(1, 3), (2, 3)], simulation=sim))
+    return parse_mission(
+        mission_dict(
+            [
+                ("leader", (0.0, 0.0, 10.0), None),
+                ("leader", (6.0, 0.0, 10.0), None),
+                ("follower", (3.0, 4.0, 10.0), (3.0, 3.0, 10.0)),
+            ],
+            [(1, 3), (2, 3)],
+            simulation=sim,
+        )
+    )
 
 
 def _into_offboard(fleet: SimFleet, gcs: Gcs, ned: tuple[float, float, float]) -> float:
@@ -70,18 +78,26 @@ def test_velocity_matches_command_plus_fault_plus_delayed_drift(delay: float) ->
         s = step_start - delay
         delayed = history[0][1] if s < history[0][0] else _interp(history, s)
         ids = np.array([3.0])
-        expected = (u_enu + fault(step_start, ids, delayed[None, :])[0]
-                    + drift(step_start, ids, delayed[None, :])[0])
+        expected = (
+            u_enu
+            + fault(step_start, ids, delayed[None, :])[0]
+            + drift(step_start, ids, delayed[None, :])[0]
+        )
         measured = fleet.velocity_enu(3)
         errors.append(np.abs(measured - expected).max())
         now_p = history[-1][1]
-        undelayed = u_enu + fault(step_start, ids, now_p[None])[0] + drift(step_start, ids, now_p[None])[0]
+        undelayed = (
+            u_enu + fault(step_start, ids, now_p[None])[0] + drift(step_start, ids, now_p[None])[0]
+        )
         undelayed_errors.append(np.abs(measured - undelayed).max())
     # The residual is the inner loop's lag on a fault that changes in time (tau_v * |f'|).
     assert max(errors) < 0.02, max(errors)
     assert fleet.vehicle(3).mode_name == "Offboard"
-    np.testing.assert_allclose(fleet.dynamics.fault_applied[k], fault(t, np.array([3.0]), fleet.position_enu(3)[None])[0],
-                               atol=0.01)
+    np.testing.assert_allclose(
+        fleet.dynamics.fault_applied[k],
+        fault(t, np.array([3.0]), fleet.position_enu(3)[None])[0],
+        atol=0.01,
+    )
     if delay:
         # The delay is really there: the delay-free formula does not fit.
         assert max(undelayed_errors) > 0.05
@@ -107,7 +123,9 @@ def test_without_faults_and_drift_the_vehicle_flies_the_command() -> None:
     # Leaders are never perturbed, even in a mission with faults.
     faulty = SimFleet(_mission(0.0), spawn="air")
     faulty.advance(2.0)
-    assert np.all(faulty.dynamics.fault_applied[:2] == 0.0) and np.all(faulty.dynamics.drift_applied[:2] == 0.0)
+    assert np.all(faulty.dynamics.fault_applied[:2] == 0.0) and np.all(
+        faulty.dynamics.drift_applied[:2] == 0.0
+    )
     assert np.any(faulty.dynamics.fault_applied[2] != 0.0)
 
 
@@ -159,7 +177,10 @@ def test_speed_and_rate_limits_hold() -> None:
         dyn.step(t, np.array([[0.0, 30.0, 30.0]]), armed)
         t += dyn.params.dt
         assert np.linalg.norm(dyn.velocity[0]) <= 4.0 + 1e-9
-        rate = max(abs(dyn.chi[0] - previous[0][0]), abs(math.remainder(dyn.gamma[0] - previous[1][0], 2 * math.pi)))
+        rate = max(
+            abs(dyn.chi[0] - previous[0][0]),
+            abs(math.remainder(dyn.gamma[0] - previous[1][0], 2 * math.pi)),
+        )
         assert rate <= 1.0 * dyn.params.dt + 1e-12
         previous = (dyn.chi.copy(), dyn.gamma.copy())
     np.testing.assert_allclose(np.linalg.norm(dyn.velocity[0]), 4.0, rtol=1e-6)
@@ -198,13 +219,23 @@ def test_delay_history_starts_at_the_initial_position() -> None:
 
 
 def test_two_dimensional_mission_flies_level_at_its_altitude_with_planar_faults() -> None:
-    mission = parse_mission(mission_dict(
-        [("leader", (0.0, 0.0), None), ("leader", (6.0, 0.0), None), ("follower", (3.0, 4.0), (3.0, 3.0))],
-        [(1, 3), (2, 3)], simulation={"nonlinearity": DRIFT[:2], "fault": FAULT[:2]}))
+    mission = parse_mission(
+        mission_dict(
+            [
+                ("leader", (0.0, 0.0), None),
+                ("leader", (6.0, 0.0), None),
+                ("follower", (3.0, 4.0), (3.0, 3.0)),
+            ],
+            [(1, 3), (2, 3)],
+            simulation={"nonlinearity": DRIFT[:2], "fault": FAULT[:2]},
+        )
+    )
     fleet = SimFleet(mission, spawn="air")
     fleet.advance(3.0)
     k = fleet.index[3]
-    assert fleet.dynamics.fault_applied[k, 2] == 0.0 and np.any(fleet.dynamics.fault_applied[k, :2] != 0.0)
+    assert fleet.dynamics.fault_applied[k, 2] == 0.0 and np.any(
+        fleet.dynamics.fault_applied[k, :2] != 0.0
+    )
     assert abs(fleet.position_enu(3)[2] - 5.0) < 1e-9  # mission altitude, untouched by 2D faults
     # Hold is a P-controller: the follower sits off its point by about (f + φ) / gain.
     offset = np.linalg.norm(fleet.position_enu(3)[:2] - [3.0, 3.0])

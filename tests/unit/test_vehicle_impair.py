@@ -41,9 +41,16 @@ def test_bad_settings_are_refused() -> None:
 
 
 def test_fleet_delays_commands_and_telemetry_by_the_latency() -> None:
-    mission = parse_mission(mission_dict(
-        [("leader", (0.0, 0.0, 3.0), None), ("leader", (6.0, 0.0, 3.0), None),
-         ("follower", (3.0, 4.0, 3.0), (3.0, 3.0, 3.0))], [(1, 3), (2, 3)]))
+    mission = parse_mission(
+        mission_dict(
+            [
+                ("leader", (0.0, 0.0, 3.0), None),
+                ("leader", (6.0, 0.0, 3.0), None),
+                ("follower", (3.0, 4.0, 3.0), (3.0, 3.0, 3.0)),
+            ],
+            [(1, 3), (2, 3)],
+        )
+    )
     fleet = SimFleet(mission, impairments=ImpairmentSettings(latency=0.25))
     gcs = mavlink2.MAVLink(None, srcSystem=245, srcComponent=190)
     fleet.receive(3, gcs.ping_encode(42, 1, 0, 0).pack(gcs), 1.0)
@@ -52,6 +59,10 @@ def test_fleet_delays_commands_and_telemetry_by_the_latency() -> None:
     while t < 2.0 and not pongs:
         t = round(t + 0.01, 6)
         for agent, data in fleet.datagrams_to_send(t):
-            pongs += [(t, m) for m in gcs.parse_buffer(data) or [] if m.get_type() == "PING" and agent == 3]
+            pongs += [
+                (t, m)
+                for m in gcs.parse_buffer(data) or []
+                if m.get_type() == "PING" and agent == 3
+            ]
     assert pongs and abs(pongs[0][0] - 1.5) <= 0.011  # 0.25 s each way
     assert fleet.next_timer() < float("inf")

@@ -55,15 +55,33 @@ def test_every_command_gets_an_ack_and_unknown_ones_unsupported() -> None:
     # COMMAND_INT is answered the same way.
     gcs.send(gcs.mav.command_int_encode(SYSID, 1, 0, 31001, 0, 0, 0, 0, 0, 0, 0, 0, 0), 1.1)
     acks = [m for m in gcs.drain(1.1) if m.get_type() == "COMMAND_ACK"]
-    assert [a.command for a in acks] == [31001] and acks[0].result == mavlink2.MAV_RESULT_UNSUPPORTED
+    assert [a.command for a in acks] == [31001] and acks[
+        0
+    ].result == mavlink2.MAV_RESULT_UNSUPPORTED
     assert vehicle.stats.commands == len(known) + 4
 
 
 def test_requested_messages_follow_their_ack() -> None:
     _, gcs = hovering()
-    gcs.send(gcs.mav.command_long_encode(SYSID, 1, mavlink2.MAV_CMD_REQUEST_MESSAGE, 0,
-                                         mavlink2.MAVLINK_MSG_ID_AUTOPILOT_VERSION, 0, 0, 0, 0, 0, 0), 0.5)
-    names = [m.get_type() for m in gcs.drain(0.5) if m.get_type() in ("COMMAND_ACK", "AUTOPILOT_VERSION")]
+    gcs.send(
+        gcs.mav.command_long_encode(
+            SYSID,
+            1,
+            mavlink2.MAV_CMD_REQUEST_MESSAGE,
+            0,
+            mavlink2.MAVLINK_MSG_ID_AUTOPILOT_VERSION,
+            0,
+            0,
+            0,
+            0,
+            0,
+            0,
+        ),
+        0.5,
+    )
+    names = [
+        m.get_type() for m in gcs.drain(0.5) if m.get_type() in ("COMMAND_ACK", "AUTOPILOT_VERSION")
+    ]
     assert names == ["COMMAND_ACK", "AUTOPILOT_VERSION"]
     version = next(m for m in gcs.received if m.get_type() == "AUTOPILOT_VERSION")
     assert version.capabilities & mavlink2.MAV_PROTOCOL_CAPABILITY_MAVLINK2
@@ -114,14 +132,23 @@ def test_int32_params_are_bytewise_and_floats_are_floats() -> None:
     assert act is not None and act.param_type == mavlink2.MAV_PARAM_TYPE_INT32
     assert struct.unpack("<i", struct.pack("<f", act.param_value))[0] == 5
     sysid = _param(gcs, "MAV_SYS_ID", 0.2)
-    assert sysid is not None and struct.unpack("<i", struct.pack("<f", sysid.param_value))[0] == SYSID
+    assert (
+        sysid is not None and struct.unpack("<i", struct.pack("<f", sysid.param_value))[0] == SYSID
+    )
     loss = _param(gcs, "COM_OF_LOSS_T", 0.3)
-    assert loss is not None and loss.param_type == mavlink2.MAV_PARAM_TYPE_REAL32 and loss.param_value == 1.0
+    assert (
+        loss is not None
+        and loss.param_type == mavlink2.MAV_PARAM_TYPE_REAL32
+        and loss.param_value == 1.0
+    )
     takeoff = _param(gcs, "MIS_TAKEOFF_ALT", 0.4)
     assert takeoff is not None and takeoff.param_value == 2.5
     # Set an INT32 byte-wise: 4 (Land) in the float field's bits.
     bits = struct.unpack("<f", struct.pack("<i", 4))[0]
-    gcs.send(gcs.mav.param_set_encode(SYSID, 1, b"COM_OBL_RC_ACT", bits, mavlink2.MAV_PARAM_TYPE_INT32), 0.5)
+    gcs.send(
+        gcs.mav.param_set_encode(SYSID, 1, b"COM_OBL_RC_ACT", bits, mavlink2.MAV_PARAM_TYPE_INT32),
+        0.5,
+    )
     echo = [m for m in gcs.drain(0.5) if m.get_type() == "PARAM_VALUE"]
     assert len(echo) == 1 and struct.unpack("<i", struct.pack("<f", echo[0].param_value))[0] == 4
     assert vehicle.param("COM_OBL_RC_ACT") == 4
@@ -141,8 +168,16 @@ def test_unknown_params_get_no_answer_and_the_list_has_every_param() -> None:
 def test_garbage_is_counted_and_never_raises() -> None:
     vehicle, gcs = hovering()
     good = gcs.mav.ping_encode(1, 1, 0, 0).pack(gcs.mav)
-    junk = [b"", b"\x00" * 10, b"\xfd", b"\xfd\x09\x00\x00\x00\xff\x01\x00\x00\x00", good[:-3],
-            good[:-1] + bytes([good[-1] ^ 0xFF]), bytes(range(256)), b"\xfe" * 300]
+    junk = [
+        b"",
+        b"\x00" * 10,
+        b"\xfd",
+        b"\xfd\x09\x00\x00\x00\xff\x01\x00\x00\x00",
+        good[:-3],
+        good[:-1] + bytes([good[-1] ^ 0xFF]),
+        bytes(range(256)),
+        b"\xfe" * 300,
+    ]
     for k, data in enumerate(junk):
         vehicle.receive_datagram(data, 0.1 * k)
     assert vehicle.stats.garbage >= 6
@@ -215,7 +250,10 @@ def test_offboard_accepted_with_a_stream_then_lost_after_com_of_loss_t_into_hold
 def test_offboard_loss_action_follows_com_obl_rc_act() -> None:
     vehicle, gcs = hovering()
     bits = struct.unpack("<f", struct.pack("<i", 4))[0]  # 4 = Land
-    gcs.send(gcs.mav.param_set_encode(SYSID, 1, b"COM_OBL_RC_ACT", bits, mavlink2.MAV_PARAM_TYPE_INT32), 0.0)
+    gcs.send(
+        gcs.mav.param_set_encode(SYSID, 1, b"COM_OBL_RC_ACT", bits, mavlink2.MAV_PARAM_TYPE_INT32),
+        0.0,
+    )
     last = _stream(gcs, 0.0, 1.5, 20.0, (0.0, 0.0, 0.0))
     assert gcs.command(mavlink2.MAV_CMD_DO_SET_MODE, 129, 6, 0, now=last).result == 0  # type: ignore[union-attr]
     gcs.drain(last + 1.05)
@@ -226,9 +264,27 @@ def test_position_setpoint_flies_to_and_holds_the_point() -> None:
     vehicle, gcs = hovering()
     t = 0.0
     while t < 1.2:
-        gcs.send(gcs.mav.set_position_target_local_ned_encode(
-            int(t * 1000), SYSID, 1, mavlink2.MAV_FRAME_LOCAL_NED, 0xDF8, 10.0, 20.0, -5.0,
-            0, 0, 0, 0, 0, 0, 0, 0), t)
+        gcs.send(
+            gcs.mav.set_position_target_local_ned_encode(
+                int(t * 1000),
+                SYSID,
+                1,
+                mavlink2.MAV_FRAME_LOCAL_NED,
+                0xDF8,
+                10.0,
+                20.0,
+                -5.0,
+                0,
+                0,
+                0,
+                0,
+                0,
+                0,
+                0,
+                0,
+            ),
+            t,
+        )
         t += 0.1
     assert gcs.command(mavlink2.MAV_CMD_DO_SET_MODE, 129, 6, 0, now=t).result == 0  # type: ignore[union-attr]
     demand = vehicle.velocity_demand_enu()
@@ -277,9 +333,16 @@ def test_telemetry_timestamps_are_simulation_time_and_ned() -> None:
 
 
 def test_takeoff_from_the_ground_then_land_and_disarm_in_a_fleet() -> None:
-    mission = parse_mission(mission_dict(
-        [("leader", (0.0, 0.0, 4.0), None), ("leader", (4.0, 0.0, 4.0), None),
-         ("follower", (2.0, 3.0, 4.0), (2.0, 2.0, 4.0))], [(1, 3), (2, 3)]))
+    mission = parse_mission(
+        mission_dict(
+            [
+                ("leader", (0.0, 0.0, 4.0), None),
+                ("leader", (4.0, 0.0, 4.0), None),
+                ("follower", (2.0, 3.0, 4.0), (2.0, 2.0, 4.0)),
+            ],
+            [(1, 3), (2, 3)],
+        )
+    )
     fleet = SimFleet(mission, spawn="ground")
     vehicle = fleet.vehicle(3)
     gcs = Gcs(vehicle)
@@ -309,9 +372,16 @@ def test_takeoff_from_the_ground_then_land_and_disarm_in_a_fleet() -> None:
 
 
 def test_after_offboard_loss_the_fleet_vehicle_holds_its_position() -> None:
-    mission = parse_mission(mission_dict(
-        [("leader", (0.0, 0.0, 4.0), None), ("leader", (4.0, 0.0, 4.0), None),
-         ("follower", (2.0, 3.0, 4.0), (2.0, 2.0, 4.0))], [(1, 3), (2, 3)]))
+    mission = parse_mission(
+        mission_dict(
+            [
+                ("leader", (0.0, 0.0, 4.0), None),
+                ("leader", (4.0, 0.0, 4.0), None),
+                ("follower", (2.0, 3.0, 4.0), (2.0, 2.0, 4.0)),
+            ],
+            [(1, 3), (2, 3)],
+        )
+    )
     fleet = SimFleet(mission, spawn="air")
     vehicle = fleet.vehicle(3)
     gcs = Gcs(vehicle)
@@ -348,24 +418,39 @@ def test_signing_hook_signs_replies_and_rejects_unsigned_commands() -> None:
     signer.signing.link_id = 2
     signer.signing.timestamp = 2000
     signer.signing.sign_outgoing = True
-    vehicle.receive_datagram(signer.command_long_encode(
-        SYSID, 1, mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 0, 0, 21196, 0, 0, 0, 0, 0).pack(signer), 0.2)
+    vehicle.receive_datagram(
+        signer.command_long_encode(
+            SYSID, 1, mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 0, 0, 21196, 0, 0, 0, 0, 0
+        ).pack(signer),
+        0.2,
+    )
     assert not vehicle.armed
     frames = vehicle.datagrams_to_send(0.2)
-    assert frames and all(f[2] & mavlink2.MAVLINK_IFLAG_SIGNED for f in frames)  # first frame's flags
+    assert frames and all(
+        f[2] & mavlink2.MAVLINK_IFLAG_SIGNED for f in frames
+    )  # first frame's flags
     msgs = [m for f in frames for m in signer.parse_buffer(f) or []]
     assert {m.get_type() for m in msgs} >= {"COMMAND_ACK", "LOCAL_POSITION_NED", "ATTITUDE"}
     assert all(m._signed for m in msgs)
 
 
 def test_return_to_launch_climbs_flies_home_lands_and_disarms() -> None:
-    mission = parse_mission(mission_dict(
-        [("leader", (0.0, 0.0, 4.0), None), ("leader", (4.0, 0.0, 4.0), None),
-         ("follower", (2.0, 3.0, 4.0), (3.0, 2.0, 4.0))], [(1, 3), (2, 3)]))
+    mission = parse_mission(
+        mission_dict(
+            [
+                ("leader", (0.0, 0.0, 4.0), None),
+                ("leader", (4.0, 0.0, 4.0), None),
+                ("follower", (2.0, 3.0, 4.0), (3.0, 2.0, 4.0)),
+            ],
+            [(1, 3), (2, 3)],
+        )
+    )
     fleet = SimFleet(mission, spawn="air")
     vehicle = fleet.vehicle(3)
     gcs = Gcs(vehicle)
-    gcs.send(gcs.mav.param_set_encode(3, 1, b"RTL_RETURN_ALT", 6.0, mavlink2.MAV_PARAM_TYPE_REAL32), 0.0)
+    gcs.send(
+        gcs.mav.param_set_encode(3, 1, b"RTL_RETURN_ALT", 6.0, mavlink2.MAV_PARAM_TYPE_REAL32), 0.0
+    )
     assert gcs.command(mavlink2.MAV_CMD_NAV_RETURN_TO_LAUNCH, now=0.0).result == 0  # type: ignore[union-attr]
     top = 0.0
     t = 0.0
@@ -375,7 +460,9 @@ def test_return_to_launch_climbs_flies_home_lands_and_disarms() -> None:
         top = max(top, fleet.position_enu(3)[2])
     assert not vehicle.armed and vehicle.landed
     assert abs(top - 6.0) < 0.3  # climbed to RTL_RETURN_ALT first
-    np.testing.assert_allclose(fleet.position_enu(3), [0.0, 0.0, 0.0], atol=0.35)  # home, on the ground
+    np.testing.assert_allclose(
+        fleet.position_enu(3), [0.0, 0.0, 0.0], atol=0.35
+    )  # home, on the ground
 
 
 def test_a_vehicle_flies_the_same_setpoints_through_either_decoder() -> None:
@@ -384,10 +471,12 @@ def test_a_vehicle_flies_the_same_setpoints_through_either_decoder() -> None:
     slow.fast_setpoints = False
     mav = mavlink2.MAVLink(None, 245, 190)
     local, body = mavlink2.MAV_FRAME_LOCAL_NED, mavlink2.MAV_FRAME_BODY_NED
-    datagrams = [setpoint_frame(mav, SYSID, local, 0xDC7, (0.0, 0.0, 0.0, 1.0, 0.5, -0.2)),
-                 setpoint_frame(mav, SYSID + 1, local, 0xDC7, (0.0,) * 6),  # another vehicle's
-                 setpoint_frame(mav, SYSID, body, 0xDC7, (0.0,) * 6),  # a frame PX4 ignores here
-                 setpoint_frame(mav, SYSID, local, 0xDF8, (3.0, 4.0, -12.0, 0.0, 0.0, 0.0))]
+    datagrams = [
+        setpoint_frame(mav, SYSID, local, 0xDC7, (0.0, 0.0, 0.0, 1.0, 0.5, -0.2)),
+        setpoint_frame(mav, SYSID + 1, local, 0xDC7, (0.0,) * 6),  # another vehicle's
+        setpoint_frame(mav, SYSID, body, 0xDC7, (0.0,) * 6),  # a frame PX4 ignores here
+        setpoint_frame(mav, SYSID, local, 0xDF8, (3.0, 4.0, -12.0, 0.0, 0.0, 0.0)),
+    ]
     for k, data in enumerate(datagrams):
         for vehicle in (fast, slow):
             vehicle.receive_datagram(data, 1.0 + 0.02 * k)
@@ -399,28 +488,71 @@ def test_a_vehicle_flies_the_same_setpoints_through_either_decoder() -> None:
 def test_a_fleet_on_staggered_stream_phases_keeps_every_rate_and_answers_at_once() -> None:
     # SET_MESSAGE_INTERVAL at a different moment per vehicle puts each stream on its own phase,
     # as the coordinator's requests do; the fleet then wakes for whichever vehicle is due.
-    mission = parse_mission(mission_dict(
-        [("leader", (0.0, 0.0, 4.0), None), ("leader", (4.0, 0.0, 4.0), None),
-         ("follower", (2.0, 3.0, 4.0), (2.0, 2.0, 4.0)), ("follower", (2.0, -3.0, 4.0), (2.0, -2.0, 4.0))],
-        [(1, 3), (2, 3), (1, 4), (2, 4)]))
+    mission = parse_mission(
+        mission_dict(
+            [
+                ("leader", (0.0, 0.0, 4.0), None),
+                ("leader", (4.0, 0.0, 4.0), None),
+                ("follower", (2.0, 3.0, 4.0), (2.0, 2.0, 4.0)),
+                ("follower", (2.0, -3.0, 4.0), (2.0, -2.0, 4.0)),
+            ],
+            [(1, 3), (2, 3), (1, 4), (2, 4)],
+        )
+    )
     fleet = SimFleet(mission, spawn="air")
     gcs = mavlink2.MAVLink(None, srcSystem=245, srcComponent=190)
     lpn = mavlink2.MAVLINK_MSG_ID_LOCAL_POSITION_NED
     for k, agent in enumerate(fleet.ids):
-        ask = gcs.command_long_encode(mission.sysid(agent), 1, mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
-                                      lpn, 20_000, 0, 0, 0, 0, 0).pack(gcs)
+        ask = gcs.command_long_encode(
+            mission.sysid(agent),
+            1,
+            mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL,
+            0,
+            lpn,
+            20_000,
+            0,
+            0,
+            0,
+            0,
+            0,
+        ).pack(gcs)
         assert fleet.receive(agent, bytes(ask), 0.0013 + 0.0071 * k)  # an ACK is waiting: flush now
-        acks = [m for a, d in fleet.datagrams_to_send(0.0013 + 0.0071 * k) if a == agent
-                for m in mavlink2.MAVLink(None).parse_buffer(d) or [] if m.get_type() == "COMMAND_ACK"]
+        acks = [
+            m
+            for a, d in fleet.datagrams_to_send(0.0013 + 0.0071 * k)
+            if a == agent
+            for m in mavlink2.MAVLink(None).parse_buffer(d) or []
+            if m.get_type() == "COMMAND_ACK"
+        ]
         assert [m.result for m in acks] == [mavlink2.MAV_RESULT_ACCEPTED]
-    setpoint = bytes(gcs.set_position_target_local_ned_encode(
-        0, mission.sysid(3), 1, mavlink2.MAV_FRAME_LOCAL_NED, 0xDC7, 0, 0, 0, 0.1, 0, 0, 0, 0, 0, 0, 0).pack(gcs))
+    setpoint = bytes(
+        gcs.set_position_target_local_ned_encode(
+            0,
+            mission.sysid(3),
+            1,
+            mavlink2.MAV_FRAME_LOCAL_NED,
+            0xDC7,
+            0,
+            0,
+            0,
+            0.1,
+            0,
+            0,
+            0,
+            0,
+            0,
+            0,
+            0,
+        ).pack(gcs)
+    )
     assert not fleet.receive(3, setpoint, 0.04)  # nothing to answer: it waits for the next tick
     counts = {a: 0 for a in fleet.ids}
     t, end, wakes = 0.05, 2.05, 0
     while t < end:
         for agent, data in fleet.datagrams_to_send(t):
-            counts[agent] += sum(m.get_msgId() == lpn for m in mavlink2.MAVLink(None).parse_buffer(data) or [])
+            counts[agent] += sum(
+                m.get_msgId() == lpn for m in mavlink2.MAVLink(None).parse_buffer(data) or []
+            )
         wakes += 1
         t = max(fleet.next_timer(), t + 1e-4)
     assert all(95 <= n <= 101 for n in counts.values()), counts  # 50 Hz each for 2 s
@@ -431,15 +563,20 @@ def test_a_fleets_vehicles_send_their_first_heartbeat_at_once_then_each_on_its_o
     # Real vehicles booted at different moments: their 1 Hz streams are not in step. In one
     # sim process they would be, and 300 vehicles would send their HEARTBEAT, SYS_STATUS... in
     # one millisecond.
-    agents = [("leader", (4.0 * k, 0.0, 4.0), None) for k in range(2)] + \
-        [("follower", (4.0 * k, 4.0, 4.0), (4.0 * k, 3.0, 4.0)) for k in range(8)]
-    mission = parse_mission(mission_dict(agents, [(1, k) for k in range(3, 11)] + [(2, k) for k in range(3, 11)]))
+    agents = [("leader", (4.0 * k, 0.0, 4.0), None) for k in range(2)] + [
+        ("follower", (4.0 * k, 4.0, 4.0), (4.0 * k, 3.0, 4.0)) for k in range(8)
+    ]
+    mission = parse_mission(
+        mission_dict(agents, [(1, k) for k in range(3, 11)] + [(2, k) for k in range(3, 11)])
+    )
     fleet = SimFleet(mission, spawn="air")
     beats: dict[int, list[float]] = {a: [] for a in fleet.ids}
     t = 0.0
     while t < 3.0:
         for agent, data in fleet.datagrams_to_send(t):
-            beats[agent] += [t] * sum(m.get_type() == "HEARTBEAT" for m in mavlink2.MAVLink(None).parse_buffer(data) or [])
+            beats[agent] += [t] * sum(
+                m.get_type() == "HEARTBEAT" for m in mavlink2.MAVLink(None).parse_buffer(data) or []
+            )
         t = max(fleet.next_timer(), t + 1e-4)
     assert all(b[0] == 0.0 for b in beats.values())  # PX4 streams from boot
     for k, agent in enumerate(fleet.ids):

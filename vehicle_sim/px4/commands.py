@@ -26,8 +26,14 @@ _ACCEPTED: int = mavlink2.MAV_RESULT_ACCEPTED
 _TEMP_REJECTED: int = mavlink2.MAV_RESULT_TEMPORARILY_REJECTED
 _DENIED: int = mavlink2.MAV_RESULT_DENIED
 _UNSUPPORTED: int = mavlink2.MAV_RESULT_UNSUPPORTED
-_MANUAL_MODES = (MainMode.MANUAL, MainMode.ALTCTL, MainMode.POSCTL, MainMode.ACRO,
-                 MainMode.STABILIZED, MainMode.RATTITUDE_LEGACY)
+_MANUAL_MODES = (
+    MainMode.MANUAL,
+    MainMode.ALTCTL,
+    MainMode.POSCTL,
+    MainMode.ACRO,
+    MainMode.STABILIZED,
+    MainMode.RATTITUDE_LEGACY,
+)
 
 
 @dataclass(frozen=True, slots=True)
@@ -55,20 +61,25 @@ class Px4Commands(Px4Streams):
             mavlink2.MAV_CMD_NAV_RETURN_TO_LAUNCH: self._command_nav_return_to_launch,
             mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL: self._command_set_message_interval,
             mavlink2.MAV_CMD_REQUEST_MESSAGE: self._command_request_message,
-            mavlink2.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
-                self._command_request_autopilot_capabilities,
+            mavlink2.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: self._command_request_autopilot_capabilities,
         }
 
     def _handle_message_command_long(self, msg: Any, now: float) -> None:
-        cmd = Command(int(msg.command), (msg.param1, msg.param2, msg.param3, msg.param4,
-                                          msg.param5, msg.param6, msg.param7),
-                       msg.get_srcSystem(), msg.get_srcComponent())
+        cmd = Command(
+            int(msg.command),
+            (msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6, msg.param7),
+            msg.get_srcSystem(),
+            msg.get_srcComponent(),
+        )
         self._run_command(cmd, now)
 
     def _handle_message_command_int(self, msg: Any, now: float) -> None:
-        cmd = Command(int(msg.command), (msg.param1, msg.param2, msg.param3, msg.param4,
-                                          float(msg.x), float(msg.y), msg.z),
-                       msg.get_srcSystem(), msg.get_srcComponent())
+        cmd = Command(
+            int(msg.command),
+            (msg.param1, msg.param2, msg.param3, msg.param4, float(msg.x), float(msg.y), msg.z),
+            msg.get_srcSystem(),
+            msg.get_srcComponent(),
+        )
         self._run_command(cmd, now)
 
     def _run_command(self, cmd: Command, now: float) -> None:
@@ -82,8 +93,11 @@ class Px4Commands(Px4Streams):
                 result = handler(cmd, now)
             except (ValueError, OverflowError):
                 result = _DENIED
-        self._queue(self.mav.command_ack_encode(cmd.command, result, 0, 0,
-                                                cmd.source_system, cmd.source_component))
+        self._queue(
+            self.mav.command_ack_encode(
+                cmd.command, result, 0, 0, cmd.source_system, cmd.source_component
+            )
+        )
         for mid in self._after_ack:
             self._send_message(mid, now)
         self._after_ack.clear()
@@ -113,8 +127,10 @@ class Px4Commands(Px4Streams):
         main, sub = requested
         if main == MainMode.OFFBOARD:
             if not self.setpoint_stream_live(now):
-                self._statustext(mavlink2.MAV_SEVERITY_CRITICAL, "Switching to Offboard is "
-                                 "currently not available: no setpoint stream")
+                self._statustext(
+                    mavlink2.MAV_SEVERITY_CRITICAL,
+                    "Switching to Offboard is currently not available: no setpoint stream",
+                )
                 return _TEMP_REJECTED
             self._enter_offboard(now)
             return _ACCEPTED
@@ -131,13 +147,15 @@ class Px4Commands(Px4Streams):
             if sub == AutoSubMode.TAKEOFF:
                 return self._takeoff(now, math.nan)
             if sub in (AutoSubMode.MISSION, AutoSubMode.READY):
-                self._statustext(mavlink2.MAV_SEVERITY_CRITICAL,
-                                 "Mission mode not available: no mission")
+                self._statustext(
+                    mavlink2.MAV_SEVERITY_CRITICAL, "Mission mode not available: no mission"
+                )
                 return _TEMP_REJECTED
             return _DENIED
         if main in _MANUAL_MODES:
-            self._statustext(mavlink2.MAV_SEVERITY_CRITICAL,
-                             "Manual control lost: mode not available")
+            self._statustext(
+                mavlink2.MAV_SEVERITY_CRITICAL, "Manual control lost: mode not available"
+            )
             return _TEMP_REJECTED
         return _DENIED
 

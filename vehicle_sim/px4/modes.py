@@ -32,8 +32,14 @@ from gcs_bearing.mavlink.autopilots.px4 import (
 from gcs_bearing.mavlink.frames import AXIS_MAP, AXIS_SIGN
 from vehicle_sim.px4.state import Setpoint, VehicleCore
 
-__all__ = ["LAND_ALT2", "STATE_PERIOD", "STREAM_MAX_GAP", "STREAM_MIN_DURATION", "YAW_RATE_AUTO",
-           "Px4Modes"]
+__all__ = [
+    "LAND_ALT2",
+    "STATE_PERIOD",
+    "STREAM_MAX_GAP",
+    "STREAM_MIN_DURATION",
+    "YAW_RATE_AUTO",
+    "Px4Modes",
+]
 
 #: A setpoint stream is live when no gap exceeds this (2 Hz, PX4 docs), s.
 STREAM_MAX_GAP = 0.5
@@ -56,8 +62,10 @@ class Px4Modes(VehicleCore):
         """Have setpoints streamed at > 2 Hz for about a second (PX4's offboard entry rule)?"""
         if self._last_setpoint is None or self._stream_start is None:
             return False
-        return (now - self._last_setpoint <= STREAM_MAX_GAP
-                and now - self._stream_start >= STREAM_MIN_DURATION)
+        return (
+            now - self._last_setpoint <= STREAM_MAX_GAP
+            and now - self._stream_start >= STREAM_MIN_DURATION
+        )
 
     # ------------------------------------------------------------------ offboard setpoints
 
@@ -77,7 +85,8 @@ class Px4Modes(VehicleCore):
             return
         values = [*ned_pos, *ned_vel]
         if not all(math.isfinite(values[k]) for k in range(3) if pos_used[k]) or not all(
-                math.isfinite(values[3 + k]) for k in range(3) if vel_used[k]):
+            math.isfinite(values[3 + k]) for k in range(3) if vel_used[k]
+        ):
             self.stats.garbage += 1
             return
         target = np.zeros(3)
@@ -95,8 +104,11 @@ class Px4Modes(VehicleCore):
                 target[j] = self.kin.position[j]
                 pmask[j] = 1.0
         yaw = None if mask & mavlink2.POSITION_TARGET_TYPEMASK_YAW_IGNORE else float(msg.yaw)
-        yaw_rate = (None if mask & mavlink2.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE
-                    else float(msg.yaw_rate))
+        yaw_rate = (
+            None
+            if mask & mavlink2.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE
+            else float(msg.yaw_rate)
+        )
         self.stats.setpoints += 1
         if self._last_setpoint is None or now - self._last_setpoint > STREAM_MAX_GAP:
             self._stream_start = now
@@ -129,8 +141,11 @@ class Px4Modes(VehicleCore):
         landed = self.landed
         if self.armed and not landed:
             self._airborne_since_arm = True
-        if (self.mode == MODE_OFFBOARD and self._last_setpoint is not None
-                and now - self._last_setpoint >= self.param("COM_OF_LOSS_T")):
+        if (
+            self.mode == MODE_OFFBOARD
+            and self._last_setpoint is not None
+            and now - self._last_setpoint >= self.param("COM_OF_LOSS_T")
+        ):
             self._offboard_lost(now)
         if not self.armed:
             return
@@ -151,9 +166,13 @@ class Px4Modes(VehicleCore):
                 self._disarm(now)
         elif not landed:
             self._touchdown_at = None
-        if (self.armed and landed and not self._airborne_since_arm
-                and now - self._armed_at >= self.param("COM_DISARM_PRFLT")
-                and self.mode != MODE_TAKEOFF):
+        if (
+            self.armed
+            and landed
+            and not self._airborne_since_arm
+            and now - self._armed_at >= self.param("COM_DISARM_PRFLT")
+            and self.mode != MODE_TAKEOFF
+        ):
             self._statustext(mavlink2.MAV_SEVERITY_INFO, "Disarmed: no takeoff after arming")
             self._disarm(now)
 
@@ -170,8 +189,13 @@ class Px4Modes(VehicleCore):
         else:  # 0..2 (Position/Altitude/Stabilized) fall back to Hold without RC; 5 is Hold
             self._enter_hold(now)
 
-    def _set_demand(self, target: np.ndarray, mask: Sequence[float] | np.ndarray,
-                    velocity: Sequence[float] | np.ndarray, limits: Sequence[float]) -> None:
+    def _set_demand(
+        self,
+        target: np.ndarray,
+        mask: Sequence[float] | np.ndarray,
+        velocity: Sequence[float] | np.ndarray,
+        limits: Sequence[float],
+    ) -> None:
         d = self.demand
         d.target[:] = target
         d.mask[:] = mask
@@ -179,22 +203,27 @@ class Px4Modes(VehicleCore):
         d.limits[:] = limits
 
     def _position_limits(self) -> tuple[float, float, float]:
-        return (self.param("MPC_XY_CRUISE"), self.param("MPC_Z_VEL_MAX_UP"),
-                self.param("MPC_Z_VEL_MAX_DN"))
+        return (
+            self.param("MPC_XY_CRUISE"),
+            self.param("MPC_Z_VEL_MAX_UP"),
+            self.param("MPC_Z_VEL_MAX_DN"),
+        )
 
     def _enter_hold(self, now: float) -> None:
         """Hold (AUTO_LOITER): position hold at the current point."""
         self.mode = MODE_HOLD
         self._rtl_phase = ""
-        self._set_demand(self.kin.position.copy(), (1.0, 1.0, 1.0), (0.0, 0.0, 0.0),
-                         self._position_limits())
+        self._set_demand(
+            self.kin.position.copy(), (1.0, 1.0, 1.0), (0.0, 0.0, 0.0), self._position_limits()
+        )
 
     def _enter_land(self, now: float) -> None:
         self.mode = MODE_LAND
         self._rtl_phase = ""
         self._touchdown_at = None
-        self._set_demand(self.kin.position.copy(), (1.0, 1.0, 0.0), (0.0, 0.0, 0.0),
-                         self._position_limits())
+        self._set_demand(
+            self.kin.position.copy(), (1.0, 1.0, 0.0), (0.0, 0.0, 0.0), self._position_limits()
+        )
         self._set_land_speed(float(self.kin.position[2]))
 
     def _set_land_speed(self, z: float) -> None:
@@ -215,12 +244,17 @@ class Px4Modes(VehicleCore):
         target = self.demand.target
         if self._rtl_phase == "climb" and abs(p[2] - target[2]) < 0.2:
             self._rtl_phase = "return"
-            self._set_demand(np.array([0.0, 0.0, target[2]]), (1.0, 1.0, 1.0), (0.0, 0.0, 0.0),
-                             self._position_limits())
+            self._set_demand(
+                np.array([0.0, 0.0, target[2]]),
+                (1.0, 1.0, 1.0),
+                (0.0, 0.0, 0.0),
+                self._position_limits(),
+            )
         elif self._rtl_phase == "return" and math.hypot(p[0], p[1]) < 0.3:
             self._rtl_phase = "land"
-            self._set_demand(np.array([0.0, 0.0, 0.0]), (1.0, 1.0, 0.0), (0.0, 0.0, 0.0),
-                             self._position_limits())
+            self._set_demand(
+                np.array([0.0, 0.0, 0.0]), (1.0, 1.0, 0.0), (0.0, 0.0, 0.0), self._position_limits()
+            )
             self._set_land_speed(float(p[2]))
 
     def _enter_takeoff(self, now: float, altitude: float) -> None:
@@ -229,8 +263,7 @@ class Px4Modes(VehicleCore):
         p = self.kin.position.copy()
         p[2] = altitude
         h, _up, dn = self._position_limits()
-        self._set_demand(p, (1.0, 1.0, 1.0), (0.0, 0.0, 0.0),
-                         (h, self.param("MPC_TKO_SPEED"), dn))
+        self._set_demand(p, (1.0, 1.0, 1.0), (0.0, 0.0, 0.0), (h, self.param("MPC_TKO_SPEED"), dn))
 
     def _enter_offboard(self, now: float) -> None:
         self.mode = MODE_OFFBOARD

@@ -15,8 +15,15 @@ from typing import Any
 
 from pymavlink.dialects.v20 import common as mavlink2
 
-__all__ = ["PARAM_INT32", "PARAM_REAL32", "Param", "default_params", "float_bits_to_int",
-           "int_to_float_bits", "param_name"]
+__all__ = [
+    "PARAM_INT32",
+    "PARAM_REAL32",
+    "Param",
+    "default_params",
+    "float_bits_to_int",
+    "int_to_float_bits",
+    "param_name",
+]
 
 PARAM_REAL32: int = mavlink2.MAV_PARAM_TYPE_REAL32
 PARAM_INT32: int = mavlink2.MAV_PARAM_TYPE_INT32

@@ -21,8 +21,16 @@ if TYPE_CHECKING:
     from vehicle_sim.px4.params import Param
     from vehicle_sim.px4.streams import Stream
 
-__all__ = ["GROUND_EPS", "Demand", "Home", "Kinematics", "Setpoint", "Signing", "VehicleCore",
-           "VehicleStats"]
+__all__ = [
+    "GROUND_EPS",
+    "Demand",
+    "Home",
+    "Kinematics",
+    "Setpoint",
+    "Signing",
+    "VehicleCore",
+    "VehicleStats",
+]
 
 #: Below this altitude (m up), with no upward demand, a vehicle counts as on the ground.
 GROUND_EPS = 0.02
@@ -42,8 +50,9 @@ class Kinematics:
     landed: np.ndarray
 
     @classmethod
-    def standalone(cls, position: Sequence[float] = (0.0, 0.0, 0.0),
-                   landed: bool | None = None) -> Kinematics:
+    def standalone(
+        cls, position: Sequence[float] = (0.0, 0.0, 0.0), landed: bool | None = None
+    ) -> Kinematics:
         """A vehicle of its own, not in a fleet: at ``position`` (ENU), at rest, landed if
         ``landed`` (by default: if it is on the ground)."""
         p = np.array(position, dtype=float)
@@ -69,8 +78,9 @@ class Demand:
     @classmethod
     def standalone(cls) -> Demand:
         """A demand of its own, not a view of a fleet's arrays: nothing wanted, disarmed."""
-        return cls(np.zeros(3), np.zeros(3), np.zeros(3), np.full(3, np.inf),
-                   np.zeros(1, dtype=bool))
+        return cls(
+            np.zeros(3), np.zeros(3), np.zeros(3), np.full(3, np.inf), np.zeros(1, dtype=bool)
+        )
 
 
 @dataclass(slots=True)
@@ -135,12 +145,41 @@ class VehicleCore:
 
     # Slots: 33 attributes are past CPython's shared-key instance dicts (30), and the
     # fleet visits every vehicle at 50 Hz.
-    __slots__ = ("_after_ack", "_airborne_since_arm", "_armed_at", "_commands", "_geodetic",
-                 "_handlers", "_last_setpoint", "_max_yaw_rate", "_next_state", "_next_stream",
-                 "_outbox", "_param_index", "_params", "_rtl_phase", "_setpoint", "_stream_heap",
-                 "_stream_start", "_streams", "_touchdown_at", "_yaw", "_yaw_rate", "_yaw_time",
-                 "armed", "demand", "fast_setpoints", "home", "kin", "mav", "mode", "signing",
-                 "stats", "statustexts", "sysid")
+    __slots__ = (
+        "_after_ack",
+        "_airborne_since_arm",
+        "_armed_at",
+        "_commands",
+        "_geodetic",
+        "_handlers",
+        "_last_setpoint",
+        "_max_yaw_rate",
+        "_next_state",
+        "_next_stream",
+        "_outbox",
+        "_param_index",
+        "_params",
+        "_rtl_phase",
+        "_setpoint",
+        "_stream_heap",
+        "_stream_start",
+        "_streams",
+        "_touchdown_at",
+        "_yaw",
+        "_yaw_rate",
+        "_yaw_time",
+        "armed",
+        "demand",
+        "fast_setpoints",
+        "home",
+        "kin",
+        "mav",
+        "mode",
+        "signing",
+        "stats",
+        "statustexts",
+        "sysid",
+    )
 
     sysid: int
     kin: Kinematics

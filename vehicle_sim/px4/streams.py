@@ -126,18 +126,23 @@ class Px4Streams(Px4Modes):
     def _emit_heartbeat(self, now: float) -> None:
         base = PX4.base_mode(self.mode, self.armed)
         status = mavlink2.MAV_STATE_ACTIVE if self.armed else mavlink2.MAV_STATE_STANDBY
-        self._queue(self.mav.heartbeat_encode(
-            mavlink2.MAV_TYPE_QUADROTOR, PX4.mav_autopilot, base, self.mode, status, 3))
+        self._queue(
+            self.mav.heartbeat_encode(
+                mavlink2.MAV_TYPE_QUADROTOR, PX4.mav_autopilot, base, self.mode, status, 3
+            )
+        )
 
     def _emit_local_position_ned(self, now: float) -> None:
         x, y, z = enu_to_ned_tuple(self.kin.position)
         vx, vy, vz = enu_to_ned_tuple(self.kin.velocity)
         if self.mav.signing.sign_outgoing:
-            self._queue(self.mav.local_position_ned_encode(
-                self._time_boot_ms(now), x, y, z, vx, vy, vz))
+            self._queue(
+                self.mav.local_position_ned_encode(self._time_boot_ms(now), x, y, z, vx, vy, vz)
+            )
             return
-        self._outbox.append(_LPN_PACKER.pack(
-            self.mav, self._time_boot_ms(now), x, y, z, vx, vy, vz))
+        self._outbox.append(
+            _LPN_PACKER.pack(self.mav, self._time_boot_ms(now), x, y, z, vx, vy, vz)
+        )
 
     def _attitude(self, now: float) -> tuple[float, float, float]:
         """(roll, pitch, yaw) NED/FRD: tilt from the commanded acceleration, yaw from setpoints."""
@@ -161,23 +166,50 @@ class Px4Streams(Px4Modes):
         cr, sr = math.cos(roll / 2), math.sin(roll / 2)
         cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
         cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
-        q = (cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy,
-             cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy)
+        q = (
+            cr * cp * cy + sr * sp * sy,
+            sr * cp * cy - cr * sp * sy,
+            cr * sp * cy + sr * cp * sy,
+            cr * cp * sy - sr * sp * cy,
+        )
         if self.mav.signing.sign_outgoing:
-            self._queue(self.mav.attitude_quaternion_encode(
-                self._time_boot_ms(now), *q, 0.0, 0.0, self._yaw_rate, [0.0, 0.0, 0.0, 0.0]))
+            self._queue(
+                self.mav.attitude_quaternion_encode(
+                    self._time_boot_ms(now), *q, 0.0, 0.0, self._yaw_rate, [0.0, 0.0, 0.0, 0.0]
+                )
+            )
         else:  # repr_offset_q (float[4]) flattened, zero
-            self._outbox.append(_ATQ_PACKER.pack(self.mav, self._time_boot_ms(now), *q, 0.0, 0.0,
-                                                 self._yaw_rate, 0.0, 0.0, 0.0, 0.0))
+            self._outbox.append(
+                _ATQ_PACKER.pack(
+                    self.mav,
+                    self._time_boot_ms(now),
+                    *q,
+                    0.0,
+                    0.0,
+                    self._yaw_rate,
+                    0.0,
+                    0.0,
+                    0.0,
+                    0.0,
+                )
+            )
 
     def _emit_global_position_int(self, now: float) -> None:
         lat, lon, alt = self._geodetic()
         up = float(self.kin.position[2])
         vx, vy, vz = enu_to_ned_tuple(self.kin.velocity)
         hdg = round(math.degrees(self._yaw) * 100.0) % 36000
-        values = (self._time_boot_ms(now), round(lat * 1e7), round(lon * 1e7),
-                  round(alt * 1000.0), round(up * 1000.0),
-                  _i16(vx * 100.0), _i16(vy * 100.0), _i16(vz * 100.0), hdg)
+        values = (
+            self._time_boot_ms(now),
+            round(lat * 1e7),
+            round(lon * 1e7),
+            round(alt * 1000.0),
+            round(up * 1000.0),
+            _i16(vx * 100.0),
+            _i16(vy * 100.0),
+            _i16(vz * 100.0),
+            hdg,
+        )
         if self.mav.signing.sign_outgoing:
             self._queue(self.mav.global_position_int_encode(*values))
         else:
@@ -195,37 +227,91 @@ class Px4Streams(Px4Modes):
         self._queue(self.mav.extended_sys_state_encode(mavlink2.MAV_VTOL_STATE_UNDEFINED, state))
 
     def _emit_sys_status(self, now: float) -> None:
-        self._queue(self.mav.sys_status_encode(
-            _SENSORS, _SENSORS, _SENSORS, 200, 16200, -1, 100, 0, 0, 0, 0, 0, 0))
+        self._queue(
+            self.mav.sys_status_encode(
+                _SENSORS, _SENSORS, _SENSORS, 200, 16200, -1, 100, 0, 0, 0, 0, 0, 0
+            )
+        )
 
     def _emit_battery_status(self, now: float) -> None:
-        self._queue(self.mav.battery_status_encode(
-            0, mavlink2.MAV_BATTERY_FUNCTION_ALL, mavlink2.MAV_BATTERY_TYPE_LIPO, 32767,
-            [4050, 4050, 4050, 4050] + [65535] * 6, -1, -1, -1, 100, 0,
-            mavlink2.MAV_BATTERY_CHARGE_STATE_OK))
+        self._queue(
+            self.mav.battery_status_encode(
+                0,
+                mavlink2.MAV_BATTERY_FUNCTION_ALL,
+                mavlink2.MAV_BATTERY_TYPE_LIPO,
+                32767,
+                [4050, 4050, 4050, 4050] + [65535] * 6,
+                -1,
+                -1,
+                -1,
+                100,
+                0,
+                mavlink2.MAV_BATTERY_CHARGE_STATE_OK,
+            )
+        )
 
     def _emit_gps_raw_int(self, now: float) -> None:
         lat, lon, alt = self._geodetic()
         north, east, _down = enu_to_ned_tuple(self.kin.velocity)
         ground = math.hypot(east, north)
-        cog = (round(math.degrees(math.atan2(east, north)) * 100.0) % 36000
-               if ground > 0.1 else 65535)  # course over ground, cdeg from north
-        self._queue(self.mav.gps_raw_int_encode(
-            int(now * 1e6), mavlink2.GPS_FIX_TYPE_3D_FIX, round(lat * 1e7),
-            round(lon * 1e7), round(alt * 1000.0), 80, 120,
-            min(int(ground * 100.0), 65534), cog, 12, round(alt * 1000.0), 500, 800, 200,
-            0, 0))
+        cog = (
+            round(math.degrees(math.atan2(east, north)) * 100.0) % 36000 if ground > 0.1 else 65535
+        )  # course over ground, cdeg from north
+        self._queue(
+            self.mav.gps_raw_int_encode(
+                int(now * 1e6),
+                mavlink2.GPS_FIX_TYPE_3D_FIX,
+                round(lat * 1e7),
+                round(lon * 1e7),
+                round(alt * 1000.0),
+                80,
+                120,
+                min(int(ground * 100.0), 65534),
+                cog,
+                12,
+                round(alt * 1000.0),
+                500,
+                800,
+                200,
+                0,
+                0,
+            )
+        )
 
     def _emit_home_position(self, now: float) -> None:
         h = self.home
-        self._queue(self.mav.home_position_encode(
-            round(h.lat * 1e7), round(h.lon * 1e7), round(h.alt * 1000.0),
-            0.0, 0.0, 0.0, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, int(now * 1e6)))
+        self._queue(
+            self.mav.home_position_encode(
+                round(h.lat * 1e7),
+                round(h.lon * 1e7),
+                round(h.alt * 1000.0),
+                0.0,
+                0.0,
+                0.0,
+                [1.0, 0.0, 0.0, 0.0],
+                0.0,
+                0.0,
+                0.0,
+                int(now * 1e6),
+            )
+        )
 
     def _emit_autopilot_version(self, now: float) -> None:
-        self._queue(self.mav.autopilot_version_encode(
-            _CAPABILITIES, _FLIGHT_SW_VERSION, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8,
-            0, 0, 0x5158_0000 + self.sysid))
+        self._queue(
+            self.mav.autopilot_version_encode(
+                _CAPABILITIES,
+                _FLIGHT_SW_VERSION,
+                0,
+                0,
+                0,
+                [0] * 8,
+                [0] * 8,
+                [0] * 8,
+                0,
+                0,
+                0x5158_0000 + self.sysid,
+            )
+        )
 
     _emitters: ClassVar[dict[int, Callable[[Px4Streams, float], None]]] = {
         mavlink2.MAVLINK_MSG_ID_HEARTBEAT: _emit_heartbeat,

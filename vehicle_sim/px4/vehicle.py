@@ -130,7 +130,9 @@ class Px4Vehicle(Px4Commands):
         # (a grid point one period back, which _emit_streams sends at `now`).
         self._stream_heap = [
             (now - (1.0 - stream_phase) * s.interval if stream_phase else now, mid, 0)
-            for mid, s in self._streams.items() if s.interval > 0]
+            for mid, s in self._streams.items()
+            if s.interval > 0
+        ]
         heapq.heapify(self._stream_heap)
         self._next_stream = now
         self._next_state = now
@@ -171,8 +173,12 @@ class Px4Vehicle(Px4Commands):
         if len(signing.secret_key) != 32:
             raise ValueError("MAVLink 2 signing needs a 32-byte secret key")
         # pymavlink's signing, with a check that verifies before it trusts a timestamp.
-        harden(self.mav, signing.secret_key, link_id=signing.link_id,
-               allow_unsigned=signing.allow_unsigned)
+        harden(
+            self.mav,
+            signing.secret_key,
+            link_id=signing.link_id,
+            allow_unsigned=signing.allow_unsigned,
+        )
         self.mav.signing.timestamp = signing.initial_timestamp
         self.signing = signing
 
@@ -186,13 +192,15 @@ class Px4Vehicle(Px4Commands):
             setpoint = decode_setpoint(data)
             if setpoint is not None:  # the hot message, checked and counted as below
                 self.stats.messages += 1
-                if (setpoint.target_system not in (0, self.sysid)
-                        or setpoint.target_component not in (0, 1)):
+                if setpoint.target_system not in (
+                    0,
+                    self.sysid,
+                ) or setpoint.target_component not in (0, 1):
                     self.stats.other_system += 1
                     return
                 try:
                     self._handle_message_set_position_target_local_ned(setpoint, now)
-                except Exception:  # noqa: BLE001 - a malformed field must not kill the fleet
+                except Exception:
                     self.stats.garbage += 1
                 return
         mav = self.mav
@@ -202,7 +210,7 @@ class Px4Vehicle(Px4Commands):
         mav.expected_length = mavlink2.HEADER_LEN_V1 + 2
         try:
             msgs = mav.parse_buffer(data) or []
-        except Exception:  # noqa: BLE001 - pymavlink raises assorted errors on garbage
+        except Exception:
             self.stats.garbage += 1
             return
         if mav.buf_len() > 0:
@@ -212,8 +220,9 @@ class Px4Vehicle(Px4Commands):
             # UNKNOWN_<msgid>: outside the dialect, no CRC check possible
             if name == "BAD_DATA" or name.startswith("UNKNOWN"):
                 if name == "BAD_DATA":
-                    kind = (rejection_kind(msg.data, msg.reason) if self.signing is not None
-                            else None)
+                    kind = (
+                        rejection_kind(msg.data, msg.reason) if self.signing is not None else None
+                    )
                     if kind == "unsigned":
                         self.stats.unsigned += 1
                     elif kind == "bad_signature":
@@ -237,7 +246,7 @@ class Px4Vehicle(Px4Commands):
                 continue
             try:
                 handler(msg, now)
-            except Exception:  # noqa: BLE001 - a malformed field must not kill the fleet
+            except Exception:
                 self.stats.garbage += 1
 
     def datagrams_to_send(self, now: float) -> list[bytes]:
@@ -277,8 +286,9 @@ class Px4Vehicle(Px4Commands):
     def velocity_demand_enu(self) -> np.ndarray:
         """The velocity (ENU, m/s) this vehicle's controllers want now, before any fault."""
         d = self.demand
-        return position_control(self.kin.position, d.velocity.copy(), d.target, d.mask,
-                                _LIMITS.gain, d.limits)
+        return position_control(
+            self.kin.position, d.velocity.copy(), d.target, d.mask, _LIMITS.gain, d.limits
+        )
 
     @property
     def mode_name(self) -> str:
@@ -299,8 +309,9 @@ class Px4Vehicle(Px4Commands):
 
     def _param_value(self, index: int) -> mavlink2.MAVLink_message:
         p = self._params[index]
-        return self.mav.param_value_encode(p.name.encode(), p.wire_value(), p.type,
-                                           len(self._params), index)
+        return self.mav.param_value_encode(
+            p.name.encode(), p.wire_value(), p.type, len(self._params), index
+        )
 
     def _handle_message_param_request_read(self, msg: Any, now: float) -> None:
         index = int(msg.param_index)
@@ -330,8 +341,11 @@ class Px4Vehicle(Px4Commands):
 
     def _handle_message_ping(self, msg: Any, now: float) -> None:
         if msg.target_system == 0 and msg.target_component == 0:  # a request, not a reply
-            self._queue(self.mav.ping_encode(msg.time_usec, msg.seq, msg.get_srcSystem(),
-                                             msg.get_srcComponent()))
+            self._queue(
+                self.mav.ping_encode(
+                    msg.time_usec, msg.seq, msg.get_srcSystem(), msg.get_srcComponent()
+                )
+            )
 
     def _handle_message_timesync(self, msg: Any, now: float) -> None:
         # PX4 answers a request (tc1 == 0) with its own clock in tc1 and the request's ts1
@@ -341,5 +355,8 @@ class Px4Vehicle(Px4Commands):
             self._queue(self.mav.timesync_encode(int(now * 1e9), msg.ts1))
 
     def _handle_message_mission_request_list(self, msg: Any, now: float) -> None:
-        self._queue(self.mav.mission_count_encode(msg.get_srcSystem(), msg.get_srcComponent(), 0,
-                                                  getattr(msg, "mission_type", 0)))
+        self._queue(
+            self.mav.mission_count_encode(
+                msg.get_srcSystem(), msg.get_srcComponent(), 0, getattr(msg, "mission_type", 0)
+            )
+        )

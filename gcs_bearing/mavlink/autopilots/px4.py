@@ -173,35 +173,41 @@ FORCE_DISARM: Final[int] = 21196
 #: home), NAV_LAND, NAV_RETURN_TO_LAUNCH, SET_MESSAGE_INTERVAL (param 1 the message id, param
 #: 2 µs, -1 off, 0 default; per link), REQUEST_MESSAGE (param 1 the message id, sent after
 #: the ACK) and REQUEST_AUTOPILOT_CAPABILITIES. Any other gets UNSUPPORTED.
-COMMANDS: Final[frozenset[int]] = frozenset({
-    mavlink2.MAV_CMD_COMPONENT_ARM_DISARM,
-    mavlink2.MAV_CMD_DO_SET_MODE,
-    mavlink2.MAV_CMD_NAV_TAKEOFF,
-    mavlink2.MAV_CMD_NAV_LAND,
-    mavlink2.MAV_CMD_NAV_RETURN_TO_LAUNCH,
-    mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL,
-    mavlink2.MAV_CMD_REQUEST_MESSAGE,
-    mavlink2.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES,
-})
+COMMANDS: Final[frozenset[int]] = frozenset(
+    {
+        mavlink2.MAV_CMD_COMPONENT_ARM_DISARM,
+        mavlink2.MAV_CMD_DO_SET_MODE,
+        mavlink2.MAV_CMD_NAV_TAKEOFF,
+        mavlink2.MAV_CMD_NAV_LAND,
+        mavlink2.MAV_CMD_NAV_RETURN_TO_LAUNCH,
+        mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL,
+        mavlink2.MAV_CMD_REQUEST_MESSAGE,
+        mavlink2.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES,
+    }
+)
 
 _CUSTOM: Final[int] = mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
 _ARMED: Final[int] = mavlink2.MAV_MODE_FLAG_SAFETY_ARMED
-_AUTO_FLAGS: Final[int] = (mavlink2.MAV_MODE_FLAG_AUTO_ENABLED
-                           | mavlink2.MAV_MODE_FLAG_GUIDED_ENABLED
-                           | mavlink2.MAV_MODE_FLAG_STABILIZE_ENABLED)
+_AUTO_FLAGS: Final[int] = (
+    mavlink2.MAV_MODE_FLAG_AUTO_ENABLED
+    | mavlink2.MAV_MODE_FLAG_GUIDED_ENABLED
+    | mavlink2.MAV_MODE_FLAG_STABILIZE_ENABLED
+)
 _MANUAL: Final[int] = mavlink2.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
 _STABILIZE: Final[int] = mavlink2.MAV_MODE_FLAG_STABILIZE_ENABLED
 _GUIDED: Final[int] = mavlink2.MAV_MODE_FLAG_GUIDED_ENABLED
 # HEARTBEAT base_mode flags by main mode, for a multicopter (beside the custom and armed bits).
-_BASE_FLAGS: Final[Mapping[int, int]] = MappingProxyType({
-    MainMode.MANUAL: _MANUAL | _STABILIZE,
-    MainMode.ALTCTL: _MANUAL | _STABILIZE,
-    MainMode.POSCTL: _MANUAL | _STABILIZE | _GUIDED,
-    MainMode.AUTO: _AUTO_FLAGS,
-    MainMode.ACRO: _MANUAL,
-    MainMode.OFFBOARD: _AUTO_FLAGS,
-    MainMode.STABILIZED: _MANUAL | _STABILIZE,
-})
+_BASE_FLAGS: Final[Mapping[int, int]] = MappingProxyType(
+    {
+        MainMode.MANUAL: _MANUAL | _STABILIZE,
+        MainMode.ALTCTL: _MANUAL | _STABILIZE,
+        MainMode.POSCTL: _MANUAL | _STABILIZE | _GUIDED,
+        MainMode.AUTO: _AUTO_FLAGS,
+        MainMode.ACRO: _MANUAL,
+        MainMode.OFFBOARD: _AUTO_FLAGS,
+        MainMode.STABILIZED: _MANUAL | _STABILIZE,
+    }
+)
 _ACCEPTED: Final[int] = mavlink2.MAV_RESULT_ACCEPTED
 _IN_PROGRESS: Final[int] = mavlink2.MAV_RESULT_IN_PROGRESS
 
