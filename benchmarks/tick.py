@@ -4,10 +4,12 @@
     .venv/bin/python benchmarks/tick.py 300 --gap 17 # ... with 17 ms idle before each tick, as live
 
 Builds `gcs-bearing run`'s Daemon (embedded bus controllers on a private zenoh session) for
-benchmarks/swarm.py's N-vehicle strip without opening sockets, gives every link a fresh
-position and an OFFBOARD heartbeat, puts the fleet in the forming phase and times (thread
-CPU, so a busy machine does not inflate it) views(), Coordinator.step() and _execute()
-(packing every setpoint) per tick, after ``--warmup`` untimed ticks. ``--profile`` prints cProfile's top functions.
+benchmarks/swarm.py's N-vehicle strip without opening sockets, feeds every link an OFFBOARD
+HEARTBEAT and then one LOCAL_POSITION_NED frame per tick (packed by pymavlink, taken by the
+link, its events written to the daemon's telemetry table as the daemon does), puts the
+fleet in the forming phase and times (thread CPU, so a busy machine does not inflate it)
+the receive path, views(), Coordinator.step() and _execute() (packing every setpoint) per
+tick, after ``--warmup`` untimed ticks. ``--profile`` prints cProfile's top functions.
 
 Back to back, a tick runs on warm caches; the live loop idles ~17 ms between ticks at
 300 vehicles and 50 Hz, and on this VM the same work then costs 2-3x more CPU.
@@ -26,12 +28,12 @@ from pathlib import Path
 import yaml
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+from pymavlink.dialects.v20 import common as mavlink2
 from swarm import swarm_mission
 
 from gcs_bearing.bus.controllers import BusControllers
 from gcs_bearing.fleet.daemon import Daemon
 from gcs_bearing.fleet.states import Phase
-from gcs_bearing.mavlink.events import LocalPosition, VehicleStatus
 from gcs_bearing.mavlink.frames import enu_to_ned
 from gcs_bearing.mission import load_mission
 
@@ -65,13 +67,22 @@ def main() -> None:
     coord.phase = Phase.FORMING
     coord.started_at = coord.forming_since = 0.0
     now = 1.0
-    for k, (agent, link) in enumerate(daemon.links.items()):
-        link.connected = True
-        link.status = VehicleStatus(6 << 16, "OFFBOARD", True, 4, 2)
-        link.position = LocalPosition(
-            0, tuple(enu_to_ned(mission.to_enu(geo.p0[k]))), (0.0, 0.0, 0.0), now
-        )
-    t_views = t_step = t_exec = t_after = 0.0
+    table = daemon.telemetry
+    vehicles = {a: mavlink2.MAVLink(None, mission.sysid(a), 1) for a in daemon.links}
+    start = {a: enu_to_ned(mission.to_enu(geo.p0[k])).tolist() for k, a in enumerate(daemon.links)}
+
+    def receive(agent: int, frame: bytes, now: float) -> None:
+        """What the transport does with a datagram: the link takes it, its events go to the
+        daemon's table."""
+        for event in daemon.links[agent].receive_datagram(frame, now):
+            table.apply(table.index[agent], event)
+
+    offboard = 6 << 16  # PX4 main mode OFFBOARD in custom_mode
+    for agent, mav in vehicles.items():
+        beat = mavlink2.MAVLink_heartbeat_message(2, 12, 129, offboard, 4, 3).pack(mav)
+        receive(agent, beat, now)
+        daemon.links[agent].datagrams_to_send()
+    t_receive = t_views = t_step = t_exec = t_after = 0.0
     prof = None
     if args.profile:
         import cProfile
@@ -81,14 +92,16 @@ def main() -> None:
         if tick == 0 and prof is not None:
             prof.enable()
         now = 1.0 + (tick + args.warmup) * period
-        for link in daemon.links.values():
-            p = link.position
-            link.position = LocalPosition(
-                p.time_boot_ms + 20, p.position_ned, p.velocity_ned, now - 0.004
-            )
-            link.last_heard = now
+        t_ms = int(now * 1000)
+        frames = {
+            a: mavlink2.MAVLink_local_position_ned_message(t_ms, *start[a], 0, 0, 0).pack(mav)
+            for a, mav in vehicles.items()
+        }
         if args.gap > 0:
             time.sleep(args.gap / 1e3)
+        r0 = time.thread_time()
+        for agent, frame in frames.items():
+            receive(agent, frame, now - 0.004)
         c0 = time.thread_time()
         views = daemon.views()
         c1 = time.thread_time()
@@ -101,6 +114,7 @@ def main() -> None:
         coord.settle()  # as the daemon does once the setpoints are on the wire
         c4 = time.thread_time()
         if tick >= 0:
+            t_receive += c0 - r0
             t_views += c1 - c0
             t_step += c2 - c1
             t_exec += c3 - c2
@@ -116,11 +130,13 @@ def main() -> None:
     per = 1e6 / (args.ticks * args.n)
     wire = t_views + t_step + t_exec
     gap = f" after {args.gap:g} ms idle each" if args.gap > 0 else ""
+    whole = t_receive + wire + t_after
     print(
-        f"N={args.n}{gap} phase={coord.phase.value}: CPU µs per vehicle·tick: views {t_views * per:.1f}, "
-        f"step {t_step * per:.1f}, execute+pack {t_exec * per:.1f}, total to the wire {wire * per:.1f}; "
-        f"after it (statistics) {t_after * per:.1f} -> {(wire + t_after) / (args.ticks * period):.2f} of a "
-        f"core at {mission.control.rate_hz:g} Hz (receive path not included)"
+        f"N={args.n}{gap} phase={coord.phase.value}: CPU µs per vehicle·tick: "
+        f"receive one position {t_receive * per:.1f}, views {t_views * per:.1f}, "
+        f"step {t_step * per:.1f}, execute+pack {t_exec * per:.1f}, "
+        f"tick to the wire {wire * per:.1f}; after it (statistics) {t_after * per:.1f} "
+        f"-> {whole / (args.ticks * period):.2f} of a core at {mission.control.rate_hz:g} Hz"
     )
 
 

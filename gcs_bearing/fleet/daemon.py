@@ -40,25 +40,32 @@ from gcs_bearing.fleet.report import Summary
 from gcs_bearing.fleet.sequence import Coordinator, SequenceConfig
 from gcs_bearing.fleet.telemetry import TelemetryTable
 from gcs_bearing.fleet.views import FleetViews
+from gcs_bearing.mavlink.commands import NonFiniteSetpoint
 from gcs_bearing.mavlink.events import (
     CommandFailed,
+    Connected,
     Event,
     LinkLost,
     LinkRestored,
     PositionReceived,
     Rebooted,
+    RoundTripMeasured,
     StatusChanged,
     StatusText,
     WrongSysid,
 )
 from gcs_bearing.mavlink.frames import enu_to_ned, ned_to_enu
-from gcs_bearing.mavlink.link import UNREAD_STREAMS, FleetSetpoints, NonFiniteSetpoint, VehicleLink
+from gcs_bearing.mavlink.link import UNREAD_STREAMS, VehicleLink
+from gcs_bearing.mavlink.setpoints import FleetSetpoints
 from gcs_bearing.mavlink.signing import link_signing, mission_signing
-from gcs_bearing.mavlink.transport import FleetTransport, Wire, security_notice
+from gcs_bearing.mavlink.transport import FleetTransport, security_notice
 from gcs_bearing.mission import Mission
 from gcs_bearing.records.run import RunRecorder, TlogWriter
 
 __all__ = ["PERIODIC_GROUPS", "Daemon", "DaemonStats", "telemetry_rate"]
+
+#: Events the telemetry table keeps and nobody else needs to hear of.
+_TABLE_ONLY: Final = frozenset({PositionReceived, RoundTripMeasured, Connected})
 
 #: How many phases of the second the daemon's links' periodic traffic is spread over.
 PERIODIC_GROUPS: Final = 10
@@ -173,22 +180,18 @@ class Daemon:
                 link_timeout=ctl.link_timeout,
                 position_rate_hz=rate,
                 quiet_streams=UNREAD_STREAMS,
-                position_events=False,
                 phase=(k % PERIODIC_GROUPS) / PERIODIC_GROUPS,
                 **link_signing(self.signing, int(a.id), wall_time=wall),
             )
             for k, a in enumerate(mine)
         }
-        # What each tick reads, kept by the links as it arrives (telemetry.py), row k = link k.
+        # What each tick reads, written from the links' events (_on_event); row k = link k.
         self.telemetry = TelemetryTable(tuple(self.links))
-        for k, link in enumerate(self.links.values()):
-            link.attach(self.telemetry, k)
         self._setpoints = FleetSetpoints(list(self.links.values()))
-        self._setpoint_rows = {a: k for k, a in enumerate(self.links)}
+        self._setpoint_rows = self.telemetry.index
         self._own_rows = np.array(
             [k for k, a in enumerate(self.coord.agent_ids) if a in self.links], dtype=np.intp
         )  # rows of our links in the whole fleet's views
-        self._wire: Wire | None = None  # the links' sockets in row order, once the transport runs
         self.transport = FleetTransport(
             self.links,
             {a: mission.endpoint(a) for a in self.links},
@@ -204,7 +207,8 @@ class Daemon:
         self.tlog.write(data)
 
     def _on_event(self, agent: int, event: Event) -> None:
-        if type(event) is PositionReceived:  # the views read the telemetry table
+        table = self.telemetry
+        if table.apply(table.index[agent], event) and type(event) in _TABLE_ONLY:
             return
         now = self.transport.now()
         coord = self.coord
@@ -299,11 +303,7 @@ class Daemon:
         if rows:
             row_array = np.array(rows, dtype=np.intp)
             ned = enu_to_ned(enu[0] if len(enu) == 1 else np.concatenate(enu))
-            if self._wire is None:  # no sockets (not running): queued on the links
-                refused = self._setpoints.set_velocity_ned(row_array, ned, now)
-            else:  # straight onto the sockets; the links' counters after the wire (run)
-                packed, frames, refused = self._setpoints.pack_velocity_ned(row_array, ned, now)
-                self._wire.send(packed.tolist(), frames)
+            refused = self._setpoints.set_velocity_ned(row_array, ned, now)
             self.stats.setpoints += len(rows) - len(refused)
             for exc in refused:  # the coordinator never builds one; belt and braces
                 self.coord.note(f"warning: {exc}")
@@ -348,7 +348,6 @@ class Daemon:
     async def run(self) -> Summary:
         loop = asyncio.get_running_loop()
         await self.transport.start()
-        self._wire = self.transport.wire(list(self.links))
         installed = []
         for sig in (signal.SIGINT, signal.SIGTERM):
             try:
@@ -377,7 +376,6 @@ class Daemon:
                 self.transport.send_all()
                 t3 = time.perf_counter()
                 self.transport.arm_all()  # the tick's commands' retry timers, after the wire
-                self._setpoints.settle()  # and the links' counters
                 report = coord.last_report
                 if report is not None and report.now == now:
                     if self.recorder is not None:
@@ -426,8 +424,6 @@ class Daemon:
             self._drain_events()
             if view is not None:
                 view.stop()
-            self._setpoints.settle()
-            self._wire = None
             self.transport.close()
             if self.peers is not None:
                 self.peers.close()

@@ -24,6 +24,7 @@ __all__ = [
     "LocalPosition",
     "PositionReceived",
     "Rebooted",
+    "RoundTripMeasured",
     "SignatureRejected",
     "StatusChanged",
     "StatusText",
@@ -80,9 +81,19 @@ class Connected(Event):
 
 @dataclass(frozen=True, slots=True)
 class PositionReceived(Event):
-    """A LOCAL_POSITION_NED, the newest so far."""
+    """A LOCAL_POSITION_NED, the newest so far, and the link's quality after it."""
 
     position: LocalPosition
+    #: The fraction of the vehicle's frames that arrived over the link's window, from their
+    #: MAVLink sequence numbers (None until enough frames were seen to tell).
+    link_quality: float | None = None
+
+
+@dataclass(frozen=True, slots=True)
+class RoundTripMeasured(Event):
+    """A TIMESYNC answer came back: the median of the latest round trips changed."""
+
+    round_trip: float  # s
 
 
 @dataclass(frozen=True, slots=True)

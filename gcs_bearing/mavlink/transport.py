@@ -14,25 +14,17 @@ Endpoints are ``(scheme, host, port)`` as ``mission.parse_connection`` returns:
   (``set_client_source_initialized``) the reply address is locked then and never
   re-learnt; datagrams from any other address are counted, dropped and reported
   once per address as :class:`AddressConflict`. Until the lock, what the link
-  queues has nowhere to go and is dropped (``counters.unsent``). Once locked, a
-  second socket on the same port, connected to the vehicle, carries its traffic
-  both ways (cheaper to send on; an ICMP error for it becomes a :class:`SocketError`),
-  while the bound one still catches everyone else's. No other socket can bind the
-  port, with SO_REUSEADDR or without.
+  queues has nowhere to go and is dropped (``counters.unsent``). No other socket can
+  bind the port, with SO_REUSEADDR or without.
 - ``("udpout", host, port)``: a socket connected to host:port from an ephemeral
   local port; the kernel delivers only that peer's datagrams.
 
 Sending: the socket is ours (opened here and handed to the loop with ``sock=``), and a
-datagram goes straight to its ``sendto``/``send``, which is cheaper than the transport's
-own (about 1 µs less per datagram here, uvloop or not). The transport still owns
-the socket's life and its write buffer: when the kernel would block, the datagram goes
-to ``transport.sendto``, and so does every later one while that buffer holds anything,
-so the order on the wire is kept. Any other socket error goes to ``error_received``, as
-the transport's own send would report it.
-
-A tick's velocity setpoints skip the links' queues: :meth:`FleetTransport.wire` gives a
-:class:`Wire` that puts the packed frames straight on the sockets in one pass, where a
-flush would have sent them at once, and queues the others on their links.
+datagram goes straight to its ``sendto``/``send``. The transport still owns the socket's
+life and its write buffer: when the kernel would block, the datagram goes to
+``transport.sendto``, and so does every later one while that buffer holds anything, so
+the order on the wire is kept. Any other socket error goes to ``error_received``, as the
+transport's own send would report it.
 
 Works under the default loop and uvloop alike.
 """
@@ -42,7 +34,7 @@ from __future__ import annotations
 import asyncio
 import math
 import socket
-from collections.abc import Callable, Coroutine, Mapping, Sequence
+from collections.abc import Callable, Coroutine, Mapping
 from dataclasses import dataclass
 from typing import Any, Literal, TypeVar, cast
 
@@ -56,7 +48,6 @@ __all__ = [
     "SocketError",
     "TransportCounters",
     "TransportError",
-    "Wire",
     "run_event_loop",
     "security_notice",
 ]
@@ -130,16 +121,12 @@ class _VehicleProtocol(asyncio.DatagramProtocol):
     __slots__ = (
         "_conflicts",
         "_held",
-        "_peer_task",
         "agent_id",
         "connected_socket",
         "counters",
-        "direct",
         "endpoint",
         "fleet",
         "link",
-        "peer",
-        "peer_transport",
         "remote",
         "sock",
         "timer",
@@ -160,21 +147,9 @@ class _VehicleProtocol(asyncio.DatagramProtocol):
         self._held: asyncio.DatagramTransport | None = None  # holds datagrams the kernel refused
         self.connected_socket = endpoint[0] == "udpout"
         self.remote: Address | None = None  # udpin: locked reply address
-        # udpin, once locked: a second socket on our port, connected to ``remote`` (_connect_peer)
-        self.peer: socket.socket | None = None
-        self.peer_transport: asyncio.DatagramTransport | None = None
-        self._peer_task: asyncio.Task[None] | None = None
         self.timer: asyncio.TimerHandle | None = None
         self.timer_at = math.inf
         self._conflicts: set[Address] = set()
-        # A connected socket's ``send`` while a datagram may go straight to it (nothing held,
-        # no tap), else None: what FleetTransport.wire sends a tick's setpoints on.
-        self.direct: Callable[[bytes], int] | None = None
-
-    def _update_direct(self) -> None:
-        sock = self.peer if self.peer is not None else self.sock if self.connected_socket else None
-        ok = sock is not None and self.transport is not None and self._held is None
-        self.direct = sock.send if ok and self.fleet.on_datagram is None else None  # type: ignore[union-attr]
 
     # asyncio callbacks -------------------------------------------------------
 
@@ -183,7 +158,6 @@ class _VehicleProtocol(asyncio.DatagramProtocol):
         if self.connected_socket:
             peer = self.transport.get_extra_info("peername")
             self.remote = (peer[0], peer[1]) if peer else None
-        self._update_direct()
 
     def datagram_received(self, data: bytes, addr: tuple[str, int]) -> None:
         fleet = self.fleet
@@ -195,11 +169,8 @@ class _VehicleProtocol(asyncio.DatagramProtocol):
                 before = link.counters.received
                 events = link.receive_datagram(data, now)
                 if link.counters.received > before:
-                    self.remote = (
-                        addr[0],
-                        addr[1],
-                    )  # lock onto the first valid sender, as PX4 does
-                    self._connect_peer()
+                    # Lock onto the first valid sender, as PX4 does.
+                    self.remote = (addr[0], addr[1])
                 self._deliver(data, events, now)
                 return
             if addr != remote:
@@ -241,80 +212,6 @@ class _VehicleProtocol(asyncio.DatagramProtocol):
     def connection_lost(self, exc: Exception | None) -> None:
         self.transport = None
         self.sock = None
-        self._close_peer()
-        self._update_direct()
-
-    # the locked sender's own socket (udpin) ------------------------------------
-
-    def _connect_peer(self) -> None:
-        """Open a second socket on our port, connected to the locked sender.
-
-        A connected UDP socket sends without a route lookup or an address to parse per
-        datagram (0.5-0.7 µs less here, of 12-14 µs on a slowed host), and Linux hands it that
-        sender's datagrams, while everyone else's still reach the bound socket and are
-        counted as conflicts. Sharing the port takes SO_REUSEADDR on both sockets for the
-        bind, cleared again at once, so no later bind can join them. Where any of that
-        fails, the bound socket serves alone, as before.
-
-        The loop adopts the socket in a task (a datagram transport, which keeps reading
-        through ICMP errors); until then the bound socket still sends, and what the
-        vehicle sends waits in the new socket's buffer.
-        """
-        bound = self.sock
-        if bound is None or self.remote is None or self._peer_task is not None:
-            return
-        peer = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        try:
-            peer.setblocking(False)
-            bound.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-            try:
-                peer.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-                peer.bind(bound.getsockname())
-            finally:
-                bound.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 0)
-            peer.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 0)
-            peer.connect(self.remote)
-        except OSError:
-            peer.close()
-            return
-        task = self.fleet.loop.create_task(self._adopt_peer(peer))
-        self._peer_task = task
-
-        def adopted(_: asyncio.Task[None]) -> None:
-            if self.peer is not peer:  # cancelled (the fleet closed first) or failed: ours to close
-                peer.close()
-            if task is self._peer_task and self.peer is not peer:
-                self._peer_task = None  # and the bound socket goes on serving alone
-            if not task.cancelled() and task.exception() is not None:
-                self.counters.socket_errors += 1
-
-        task.add_done_callback(adopted)
-
-    async def _adopt_peer(self, peer: socket.socket) -> None:
-        await self.fleet.loop.create_datagram_endpoint(lambda: _PeerProtocol(self, peer), sock=peer)
-        peer.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 0)  # libuv sets it on adoption
-
-    def _peer_made(self, transport: asyncio.DatagramTransport, sock: socket.socket) -> None:
-        if self.transport is None:  # closed meanwhile
-            transport.close()
-            return
-        self.peer_transport = transport
-        self.peer = sock
-        self._update_direct()
-
-    def _peer_lost(self) -> None:
-        self.peer = None
-        self.peer_transport = None
-        self._update_direct()
-
-    def _close_peer(self) -> None:
-        task, self._peer_task = self._peer_task, None
-        if task is not None and not task.done():
-            task.cancel()
-        transport, self.peer_transport, self.peer = self.peer_transport, None, None
-        if transport is not None:
-            transport.close()
-        self._update_direct()
 
     # ours ----------------------------------------------------------------------
 
@@ -332,12 +229,8 @@ class _VehicleProtocol(asyncio.DatagramProtocol):
         held = self._held
         if held is not None and not held.get_write_buffer_size():
             held = self._held = None  # drained: straight to the socket again
-            self._update_direct()
-        # The locked vehicle's connected socket (udpin), else ours; nothing else is touched
-        # per datagram unless a transport holds some (the tick reaches 300 of these, cold).
-        peer = self.peer
-        sock = peer if peer is not None else self.sock
-        connected = peer is not None or self.connected_socket
+        sock = self.sock
+        connected = self.connected_socket
         for data in datagrams:
             if held is None and sock is not None:
                 try:
@@ -360,14 +253,13 @@ class _VehicleProtocol(asyncio.DatagramProtocol):
 
     def _hold(self, data: bytes) -> asyncio.DatagramTransport:
         """The kernel refused ``data``: the transport keeps it, and what follows, until it drains."""
-        held = self._held = self.peer_transport if self.peer is not None else self.transport
+        held = self._held = self.transport
         assert held is not None
-        self._update_direct()
         self._queue(held, data)
         return held
 
     def _queue(self, transport: asyncio.DatagramTransport, data: bytes) -> None:
-        if transport is self.peer_transport or self.connected_socket:
+        if self.connected_socket:
             transport.sendto(data)
         else:
             transport.sendto(data, self.remote)
@@ -421,70 +313,8 @@ class _VehicleProtocol(asyncio.DatagramProtocol):
             self.timer = None
         self.timer_at = math.inf
         self.sock = None  # the transport closes it
-        self._close_peer()
         if self.transport is not None:
             self.transport.close()
-        self._update_direct()
-
-
-class _PeerProtocol(asyncio.DatagramProtocol):
-    """udpin: the socket connected to the locked sender; it feeds the same link."""
-
-    __slots__ = ("owner", "sock")
-
-    def __init__(self, owner: _VehicleProtocol, sock: socket.socket) -> None:
-        self.owner = owner
-        self.sock = sock
-
-    def connection_made(self, transport: asyncio.BaseTransport) -> None:
-        self.owner._peer_made(cast(asyncio.DatagramTransport, transport), self.sock)
-
-    def datagram_received(self, data: bytes, addr: tuple[str, int]) -> None:
-        owner = self.owner
-        fleet = owner.fleet
-        link = owner.link
-        now = fleet.now()
-        events = link.receive_datagram(data, now)
-        if events or link.has_output or fleet.on_datagram is not None:
-            owner._deliver(data, events, now)
-
-    def error_received(self, exc: Exception) -> None:
-        self.owner.error_received(exc)
-
-    def connection_lost(self, exc: Exception | None) -> None:
-        if self.owner.peer_transport is not None:
-            self.owner._peer_lost()
-
-
-class Wire:
-    """A tick's frames straight onto the sockets: ``send(rows, frames)`` puts ``frames[k]`` on
-    vehicle ``rows[k]``'s socket now (``FleetTransport.wire``'s order).
-
-    It is :meth:`FleetTransport.send_all` for frames a link has not queued, without touching
-    the link: a frame goes to the socket where ``flush`` would send it at once. Where it
-    would not (no lock yet, a transport holding earlier datagrams, the tlog tap on, something
-    already queued on that link), the frame is queued on the link instead, behind what is
-    there, and the next flush sends it. Send errors end as flush's do."""
-
-    __slots__ = ("_protocols",)
-
-    def __init__(self, protocols: list[_VehicleProtocol]) -> None:
-        self._protocols = protocols
-
-    def send(self, rows: Sequence[int], frames: Sequence[bytes]) -> None:
-        protocols = self._protocols
-        for r, data in zip(rows, frames, strict=True):
-            p = protocols[r]
-            send = p.direct
-            if send is None or p.link.has_output:
-                p.link.queue_frame(data)
-                continue
-            try:
-                send(data)
-            except (BlockingIOError, InterruptedError):
-                p._hold(data)
-            except OSError as exc:  # ECONNREFUSED: an ICMP error for an earlier datagram
-                p.error_received(exc)
 
 
 class FleetTransport:
@@ -568,7 +398,7 @@ class FleetTransport:
             else:
                 sock.connect(infos[0][4])
             # Ours before the loop has it: a vehicle already streaming is heard (and locked
-            # onto, which opens the connected second socket) as soon as the loop adopts it.
+            # onto) as soon as the loop adopts it.
             protocol.sock = sock
             await loop.create_datagram_endpoint(lambda: protocol, sock=sock)
             if scheme == "udpin":
@@ -582,7 +412,6 @@ class FleetTransport:
             raise TransportError(
                 f"vehicle {agent_id}: cannot open {scheme}://{host}:{port}: {exc.strerror or exc}"
             ) from exc
-        protocol._update_direct()
         self._protocols[agent_id] = protocol
 
     def flush(self, agent_id: int) -> None:
@@ -609,16 +438,6 @@ class FleetTransport:
         now = self.now()
         for protocol in self._protocols.values():
             protocol.flush(now)
-
-    def wire(self, agents: Sequence[int]) -> Wire:
-        """A sender over these vehicles' sockets, in this order (after :meth:`start`)."""
-        missing = [a for a in agents if a not in self._protocols]
-        if missing:
-            raise TransportError(
-                f"vehicles {missing}: no open socket (not in this fleet, or start() "
-                "has not been awaited)"
-            )
-        return Wire([self._protocols[a] for a in agents])
 
     def arm_all(self) -> None:
         """Move every link's timer to its ``next_timer()`` (commands queued since the last arm)."""

@@ -26,7 +26,7 @@ from support.processes import (
     wait_for,
 )
 
-from gcs_bearing.mavlink.link import TYPE_MASK_POSITION, TYPE_MASK_VELOCITY
+from gcs_bearing.mavlink.setpoints import TYPE_MASK_POSITION, TYPE_MASK_VELOCITY
 
 SPEED = 2.0  # both clocks: every rate, timeout and impairment is in simulated seconds
 #: Impaired links run at real time: on a loaded 2-core machine a process stalled for half a

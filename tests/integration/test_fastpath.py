@@ -14,30 +14,21 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from pymavlink.dialects.v20 import common as mavlink2
 
-from gcs_bearing.mavlink.link import (
-    TYPE_MASK_POSITION,
-    TYPE_MASK_VELOCITY,
-    FleetSetpoints,
-    NonFiniteSetpoint,
-    VehicleLink,
-)
+from gcs_bearing.mavlink.commands import NonFiniteSetpoint
+from gcs_bearing.mavlink.events import PositionReceived
+from gcs_bearing.mavlink.link import VehicleLink
+from gcs_bearing.mavlink.setpoints import TYPE_MASK_POSITION, TYPE_MASK_VELOCITY, FleetSetpoints
 
 CASES = Path(__file__).resolve().parents[2] / "configs"
 
 
-@pytest.mark.parametrize(
-    ("kept", "packed"),
-    [(True, False), (False, False), (True, True)],
-    ids=["one-batch-for-the-run", "a-batch-per-tick", "packed-then-sent-by-the-caller"],
-)
-def test_fleet_setpoints_queue_what_each_links_own_setpoint_would_queue(kept, packed):
+@pytest.mark.parametrize("kept", [True, False], ids=["one-batch-for-the-run", "a-batch-per-tick"])
+def test_fleet_setpoints_queue_what_each_links_own_setpoint_would_queue(kept):
     key = bytes(range(32))
 
     def fleet() -> list[VehicleLink]:  # two unsigned links, one signed, sysids reused
         links = [VehicleLink(1, 1), VehicleLink(2, 1), VehicleLink(3, 3, signing_key=key)]
-        links[1].poll(
-            0.7311
-        )  # its time_boot_ms origin is set before the batch exists; the others' by it
+        links[1].poll(0.7311)  # its time_boot_ms origin is set before the batch exists
         for link in links:
             link.datagrams_to_send()  # the first heartbeats
         return links
@@ -49,23 +40,13 @@ def test_fleet_setpoints_queue_what_each_links_own_setpoint_would_queue(kept, pa
         now = 2.0 + 0.0213 * tick
         if not kept:
             batch = FleetSetpoints(batched)
-        if packed:  # the daemon's way: the frames handed back, the counts after the wire
-            rows, frames, refused = batch.pack_velocity_ned(np.array([2, 0, 1]), v[[2, 0, 1]], now)
-            assert refused == [] and rows.tolist() == [0, 1]  # the signed link queued its own
-            for r, frame in zip(rows.tolist(), frames, strict=True):
-                batched[r].queue_frame(frame)
-            if tick % 2:
-                batch.settle()  # else the next pack settles first
-        else:
-            assert batch.set_velocity_ned(np.array([2, 0, 1]), v[[2, 0, 1]], now) == []
+        assert batch.set_velocity_ned(np.array([2, 0, 1]), v[[2, 0, 1]], now) == []
         for link, row in zip(single, v, strict=True):
             link.set_velocity_ned(row.tolist(), now)
         if tick % 100 == 0 or tick > 250:
-            batched[0].poll(
-                now + 1.0
-            )  # a heartbeat of the link's own in between takes the next seq
+            # A heartbeat of the link's own in between takes the next seq.
+            batched[0].poll(now + 1.0)
             single[0].poll(now + 1.0)
-    batch.settle()
     for a, b in zip(batched, single, strict=True):
         if a.signed:  # signatures carry a timestamp of their own: compare what the vehicle decodes
             assert len(a.datagrams_to_send()) == len(b.datagrams_to_send()) >= 260
@@ -165,18 +146,15 @@ def test_a_position_stream_leaves_the_fast_path_and_pymavlink_in_the_same_state(
     assert fast.last_heard == slow.last_heard and fast.quality.fraction() == slow.quality.fraction()
 
 
-def test_a_link_without_position_events_still_takes_every_position():
+def test_every_position_is_one_event_carrying_the_quality_after_it():
     vehicle = mavlink2.MAVLink(None, 5, 1)
-    quiet, loud = VehicleLink(5, 5, position_events=False), VehicleLink(5, 5)
-    quiet.datagrams_to_send()  # the first heartbeat
+    link = VehicleLink(5, 5)
+    link.datagrams_to_send()  # the first heartbeat
     for k in range(3):
         frame = bytes(
             mavlink2.MAVLink_local_position_ned_message(100 + k, k, 0, -10, 0, 0, 0).pack(vehicle)
         )
-        assert (
-            quiet.receive_datagram(frame, now=1.0 + k) == []
-        )  # nothing to hand the owner, nothing to send
-        assert len(loud.receive_datagram(frame, now=1.0 + k)) == 1
-        assert not quiet.has_output
-        assert quiet.position == loud.position and quiet.last_heard == 1.0 + k
-    assert quiet.counters == loud.counters
+        (event,) = link.receive_datagram(frame, now=1.0 + k)
+        assert isinstance(event, PositionReceived) and event.position == link.position
+        assert event.link_quality == link.quality.fraction()
+        assert not link.has_output and link.last_heard == 1.0 + k

@@ -7,14 +7,13 @@ import socket
 import time
 from typing import Any
 
-import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mavlink2
 from support.minipx4 import MiniPx4
 from support.udp import LOOPS, Recorder, run
 
 from gcs_bearing.mavlink.events import CommandAccepted, Connected, Event, LinkLost, PositionReceived
-from gcs_bearing.mavlink.link import FleetSetpoints, VehicleLink
+from gcs_bearing.mavlink.link import VehicleLink
 from gcs_bearing.mavlink.transport import (
     AddressConflict,
     FleetTransport,
@@ -236,7 +235,7 @@ def test_udpin_answers_from_its_own_port_after_the_lock_and_no_other_socket_can_
 
 
 @pytest.mark.parametrize("loop_kind", LOOPS)
-def test_a_locked_vehicle_whose_port_closes_is_reported_and_heard_again_when_it_comes_back(
+def test_a_locked_vehicle_whose_port_closes_is_heard_again_when_it_comes_back(
     loop_kind: str,
 ) -> None:
     async def scenario() -> None:
@@ -250,10 +249,8 @@ def test_a_locked_vehicle_whose_port_closes_is_reported_and_heard_again_when_it_
         try:
             vehicle.sendto(MiniPx4(sysid=3).heartbeat(), gcs.local_address(3))
             await events.wait_for(Connected)
-            vehicle.close()  # the vehicle process is gone: the next heartbeat draws an ICMP error
-            err = await events.wait_for(SocketError)
-            assert "vehicle 3" in err.message and "refused" in err.message
-            await asyncio.sleep(0.2)  # a few more refused heartbeats
+            vehicle.close()  # the vehicle process is gone: our heartbeats go nowhere
+            await asyncio.sleep(0.2)
             # It reboots on the same port (PX4 SITL does): the link hears it again.
             vehicle = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
             vehicle.bind(address)
@@ -397,7 +394,7 @@ def test_a_send_the_kernel_would_block_goes_to_the_transport_and_later_ones_queu
 
 
 @pytest.mark.parametrize("loop_kind", LOOPS)
-def test_vehicles_already_streaming_when_their_ports_open_get_the_connected_socket(
+def test_vehicles_already_streaming_when_their_ports_open_are_locked_onto_at_once(
     loop_kind: str,
 ) -> None:
     async def scenario() -> None:
@@ -412,9 +409,8 @@ def test_vehicles_already_streaming_when_their_ports_open_get_the_connected_sock
             h.bind(("127.0.0.1", 0))
         ports = {a: h.getsockname()[1] for a, h in held.items()}
 
-        async def stream() -> (
-            None
-        ):  # PX4 SITL is up before the GCS: its datagrams wait for the bind
+        async def stream() -> None:  # PX4 SITL is up before the GCS: its datagrams wait
+
             while True:
                 for a, v in vehicles.items():
                     v.sendto(beats[a], ("127.0.0.1", ports[a]))
@@ -431,91 +427,17 @@ def test_vehicles_already_streaming_when_their_ports_open_get_the_connected_sock
         )
         try:
             await gcs.start()
-            protocols = [gcs._protocols[a] for a in agents]
-            for _ in range(200):  # locked, and the second sockets adopted by their tasks (bounded)
-                if all(p.peer is not None for p in protocols):
+            for _ in range(200):  # every one heard and locked onto (bounded)
+                if all(gcs.remote_address(a) is not None for a in agents):
                     break
                 await asyncio.sleep(0.01)
-            assert [a for a, p in zip(agents, protocols) if p.peer is None] == []
-            for a, p in zip(agents, protocols):
-                assert p.peer is not None and p.peer.getpeername() == vehicles[a].getsockname()
-                assert p.direct is not None  # a tick's setpoints go straight to it
+            for a in agents:
+                assert gcs.remote_address(a) == vehicles[a].getsockname()
         finally:
             streaming.cancel()
             gcs.close()
             for v in vehicles.values():
                 v.close()
-
-    run(scenario, loop_kind)
-
-
-@pytest.mark.parametrize("loop_kind", LOOPS)
-def test_a_wire_sends_a_ticks_frames_at_once_and_never_ahead_of_what_is_queued_or_held(
-    loop_kind: str,
-) -> None:
-    async def scenario() -> None:
-        loop = asyncio.get_running_loop()
-        collectors = [Collector(), Collector(), Collector()]
-        fars = [
-            (await loop.create_datagram_endpoint(lambda c=c: c, local_addr=("127.0.0.1", 0)))[0]
-            for c in collectors
-        ]
-        links = {a: VehicleLink(a, a, heartbeat_period=60.0) for a in (1, 2, 3)}
-        gcs = FleetTransport(
-            links,
-            {
-                a: ("udpout", "127.0.0.1", f.get_extra_info("sockname")[1])
-                for a, f in zip(links, fars, strict=True)
-            },
-            Recorder(),
-        )
-        await gcs.start()
-        try:
-            for c in collectors:
-                await asyncio.wait_for(c.queue.get(), 1.0)  # the first heartbeats
-            batch = FleetSetpoints(list(links.values()))
-            wire = gcs.wire(list(links))
-            now = gcs.now()
-            links[2].arm(now)  # vehicle 2 has a command queued: its setpoint must go behind it
-            protocol = gcs._protocols[3]
-            sock, transport = BlockingSocket(protocol.sock), HoldingTransport(protocol.transport)
-            protocol.sock, protocol.transport = sock, transport  # type: ignore[assignment]
-            protocol._update_direct()
-            sock.block = (
-                1  # vehicle 3's first setpoint: EAGAIN, held; the next one queues behind it
-            )
-            for tick in range(2):
-                v = np.array(
-                    [[1.0 + tick, 0.0, 0.0], [2.0 + tick, 0.0, 0.0], [3.0 + tick, 0.0, 0.0]]
-                )
-                rows, frames, refused = batch.pack_velocity_ned(np.arange(3), v, now)
-                assert refused == [] and rows.tolist() == [0, 1, 2]
-                wire.send(rows.tolist(), frames)
-                if tick == 0:
-                    assert not links[1].has_output and sock.direct == 0  # 1 went out; 3 is held
-                    transport.held = 53
-                gcs.send_all()
-            batch.settle()
-            got = {
-                a: [messages(await asyncio.wait_for(c.queue.get(), 1.0))[0] for _ in range(n)]
-                for a, c, n in zip(links, collectors, (2, 3, 2), strict=True)
-            }
-            assert [m.vx for m in got[1]] == [1.0, 2.0]
-            assert [m.get_type() for m in got[2]] == [
-                "COMMAND_LONG",
-                "SET_POSITION_TARGET_LOCAL_NED",
-                "SET_POSITION_TARGET_LOCAL_NED",
-            ]
-            assert [m.vx for m in got[3]] == [3.0, 4.0] and transport.queued == 2
-            for msgs in got.values():  # the sequence numbers run on, one per frame, on every link
-                assert [m.get_seq() for m in msgs] == [
-                    (msgs[0].get_seq() + k) & 0xFF for k in range(len(msgs))
-                ]
-            assert [link.counters.setpoints_sent for link in links.values()] == [2, 2, 2]
-        finally:
-            gcs.close()
-            for f in fars:
-                f.close()
 
     run(scenario, loop_kind)
 

@@ -12,7 +12,7 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
 from gcs_bearing.mavlink.autopilots.px4 import custom_mode
-from gcs_bearing.mavlink.link import TYPE_MASK_VELOCITY
+from gcs_bearing.mavlink.setpoints import TYPE_MASK_VELOCITY
 
 OFFBOARD = custom_mode(6)
 

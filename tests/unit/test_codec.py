@@ -20,7 +20,7 @@ from gcs_bearing.mavlink.codec import (
     decode_setpoint,
     split_frames,
 )
-from gcs_bearing.mavlink.link import TYPE_MASK_POSITION, TYPE_MASK_VELOCITY
+from gcs_bearing.mavlink.setpoints import TYPE_MASK_POSITION, TYPE_MASK_VELOCITY
 
 SYSID = 7
 f32 = st.floats(width=32, allow_nan=False, allow_infinity=False)

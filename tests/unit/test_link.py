@@ -20,6 +20,7 @@ from hypothesis import strategies as st
 from pymavlink.dialects.v20 import common as mavlink2
 from support.minipx4 import HOLD, OFFBOARD, MiniPx4
 
+from gcs_bearing.mavlink.commands import NonFiniteSetpoint
 from gcs_bearing.mavlink.events import (
     RESULT_TIMEOUT,
     CommandAccepted,
@@ -34,14 +35,9 @@ from gcs_bearing.mavlink.events import (
     WrongSysid,
 )
 from gcs_bearing.mavlink.frames import enu_to_ned, ned_to_enu
-from gcs_bearing.mavlink.link import (
-    FAST_CRC,
-    TYPE_MASK_POSITION,
-    TYPE_MASK_VELOCITY,
-    LinkConfigError,
-    NonFiniteSetpoint,
-    VehicleLink,
-)
+from gcs_bearing.mavlink.link import FAST_CRC, VehicleLink
+from gcs_bearing.mavlink.setpoints import TYPE_MASK_POSITION, TYPE_MASK_VELOCITY
+from gcs_bearing.mavlink.settings import LinkConfigError
 from gcs_bearing.mission import load_mission
 
 

@@ -1,25 +1,32 @@
-"""The telemetry table: each row is what its link knows, however the link came to know it."""
+"""The telemetry table: each row, kept from its link's events, is what the link knows."""
 
 from __future__ import annotations
 
 import math
 
 import numpy as np
-import pytest
 from hypothesis import example, given, settings
 from hypothesis import strategies as st
 from pymavlink.dialects.v20 import common as mavlink2
 from support.minipx4 import HOLD, OFFBOARD, MiniPx4
 
 from gcs_bearing.fleet.telemetry import TelemetryTable
-from gcs_bearing.mavlink.events import LocalPosition, VehicleStatus
+from gcs_bearing.mavlink.events import (
+    Connected,
+    Event,
+    LinkLost,
+    LocalPosition,
+    PositionReceived,
+    RoundTripMeasured,
+    StatusChanged,
+    VehicleStatus,
+)
 from gcs_bearing.mavlink.link import VehicleLink
 
 
 def row_from_link(link: VehicleLink) -> dict[str, object]:
-    """The row as the daemon used to gather it from the link's attributes, one by one."""
+    """The row as read from the link's own state, attribute by attribute."""
     pos, status = link.position, link.status
-    quality = link.quality.fraction()
     return {
         "state": [math.nan] * 7
         if pos is None
@@ -30,10 +37,7 @@ def row_from_link(link: VehicleLink) -> dict[str, object]:
         "landed": None
         if status is None or status.landed_state is None
         else status.landed_state == 1,
-        "quality": math.nan if quality is None else quality,
         "round_trip": math.nan if link.round_trip is None else link.round_trip,
-        "offboard": status is not None and status.mode == "OFFBOARD",
-        "disarmed": status is not None and status.armed is False,
     }
 
 
@@ -44,10 +48,7 @@ def row_of(table: TelemetryTable, k: int) -> dict[str, object]:
         "mode": table.mode[k],
         "armed": table.armed[k],
         "landed": table.landed[k],
-        "quality": float(table.quality[k]),
         "round_trip": float(table.round_trip[k]),
-        "offboard": bool(table.offboard[k]),
-        "disarmed": bool(table.disarmed[k]),
     }
 
 
@@ -85,9 +86,6 @@ STEPS = st.lists(
         st.tuples(st.just("move"), st.floats(-50, 50)),
         st.tuples(st.just("timesync"), st.floats(0.001, 0.2)),
         st.tuples(st.just("garbage"), st.binary(min_size=1, max_size=40)),
-        st.tuples(
-            st.just("assign"), st.sampled_from(["position", "status", "connected", "round_trip"])
-        ),
     ),
     min_size=1,
     max_size=40,
@@ -95,42 +93,45 @@ STEPS = st.lists(
 
 
 @settings(max_examples=60, deadline=None)
-@given(steps=STEPS, attach_after=st.integers(0, 5))
+@given(steps=STEPS)
 # Dropped positions after a loss (the fraction is below 1 and moves with every frame):
-@example(steps=[("stream", 60), ("lose", 3), ("stream", 5), ("nan", None)], attach_after=0)
-@example(steps=[("stream", 60), ("lose", 3), ("stream", 5), ("stale", 100)], attach_after=0)
+@example(steps=[("stream", 60), ("lose", 3), ("stream", 5), ("nan", None)])
+@example(steps=[("stream", 60), ("lose", 3), ("stream", 5), ("stale", 100)])
 @example(
     steps=[("stream", 60), ("lose", 3), ("stream", 5), ("reboot", None), ("stream", 5)],
-    attach_after=1,
 )
-def test_a_table_row_is_what_its_link_knows_after_any_stream(steps, attach_after):
+def test_a_table_row_is_what_its_link_knows_after_any_stream(steps):
     link = VehicleLink(3, 3, link_timeout=1.0)
     peer = SyncingPx4()
     table = TelemetryTable([7, 3, 9])  # the link is row 1 of three
     now = 20.0  # the vehicle's time_boot_ms starts past 10 s: a "reboot" step can go back in it
-    attached = False
+
+    def feed(events: list) -> None:
+        for event in events:
+            table.apply(1, event)
+            if isinstance(event, PositionReceived):  # the quality goes with each position
+                fraction = link.quality.fraction()
+                assert table.quality[1] == fraction or (
+                    fraction is None and math.isnan(table.quality[1])
+                )
 
     def check() -> None:
-        if attached:
-            assert same(row_of(table, 1), row_from_link(link)), (
-                row_of(table, 1),
-                row_from_link(link),
-            )
+        assert same(row_of(table, 1), row_from_link(link)), (row_of(table, 1), row_from_link(link))
+
+    def receive(data: bytes) -> None:
+        feed(link.receive_datagram(data, now))
+        check()  # after every datagram, whichever message it was
 
     def exchange() -> None:
         peer.tick(now)
         for data in peer.out:
-            link.receive_datagram(data, now)
-            check()  # after every datagram, whichever message it was
+            receive(data)
         peer.out.clear()
-        link.poll(now)
+        feed(link.poll(now))
         for data in link.datagrams_to_send():
             peer.receive(data, now)
 
-    for k, (kind, value) in enumerate(steps):
-        if k == attach_after:  # attached mid-stream: the row starts from what the link knew then
-            link.attach(table, 1)
-            attached = True
+    for kind, value in steps:
         if kind == "tick":
             now += value
             exchange()
@@ -140,25 +141,22 @@ def test_a_table_row_is_what_its_link_knows_after_any_stream(steps, attach_after
                 exchange()
         elif kind == "reboot":  # a position from a vehicle that just came back up (time_boot_ms 5)
             x, y, z = peer.position
-            link.receive_datagram(
-                mavlink2.MAVLink_local_position_ned_message(5, x, y, z, 0, 0, 0).pack(peer.mav), now
-            )
+            receive(mavlink2.MAVLink_local_position_ned_message(5, x, y, z, 0, 0, 0).pack(peer.mav))
             peer.mav.seq = (peer.mav.seq + 1) % 256
         elif kind in ("stale", "nan"):
             x, y, z = peer.position
             t_ms = max(0, int(now * 1000) - value) if kind == "stale" else int(now * 1000)
             if kind == "nan":
                 x = math.nan
-            link.receive_datagram(
-                mavlink2.MAVLink_local_position_ned_message(t_ms, x, y, z, 0, 0, 0).pack(peer.mav),
-                now,
+            receive(
+                mavlink2.MAVLink_local_position_ned_message(t_ms, x, y, z, 0, 0, 0).pack(peer.mav)
             )
             peer.mav.seq = (peer.mav.seq + 1) % 256
         elif kind == "lose":
             peer.mav.seq = (peer.mav.seq + value) % 256
         elif kind == "silence":
             now += value
-            link.poll(now)
+            feed(link.poll(now))
         elif kind == "mode":
             peer.custom_mode = value
             peer.next_heartbeat = now
@@ -174,32 +172,12 @@ def test_a_table_row_is_what_its_link_knows_after_any_stream(steps, attach_after
             now += value
             exchange()
         elif kind == "garbage":
-            link.receive_datagram(value, now)
-        elif kind == "assign":  # what tests and tools do to a link directly
-            if value == "position":
-                link.position = (
-                    None
-                    if link.position
-                    else LocalPosition(5, (1.0, 2.0, 3.0), (0.1, 0.2, 0.3), now)
-                )
-            elif value == "status":
-                link.status = (
-                    None if link.status else VehicleStatus(OFFBOARD, "OFFBOARD", True, 4, 2)
-                )
-            elif value == "connected":
-                link.connected = not link.connected
-            else:
-                link.round_trip = None if link.round_trip is not None else 0.042
+            receive(value)
         check()
     # The other rows are nobody's: still unknown.
     for other in (0, 2):
         assert np.isnan(table.state[other]).all() and not table.connected[other]
         assert table.mode[other] is None and math.isnan(table.quality[other])
-
-
-def test_a_row_outside_the_table_is_refused_naming_the_vehicle():
-    with pytest.raises(IndexError, match="vehicle 3: row 2 is outside a table of 2"):
-        VehicleLink(3, 3).attach(TelemetryTable([1, 3]), 2)
 
 
 def test_the_daemons_views_are_its_links_state_in_enu():
@@ -212,11 +190,16 @@ def test_the_daemons_views_are_its_links_state_in_enu():
 
     mission = parse_mission(yaml.safe_load((CONFIGS / "case3-mavlink.yaml").read_text()), "case3")
     daemon = Daemon(mission)
-    links = list(daemon.links.values())
-    links[2].position = LocalPosition(10, (1.0, 2.0, -3.0), (0.5, -0.5, 0.25), 4.0)
-    links[2].connected = True
-    links[4].status = VehicleStatus(OFFBOARD, "OFFBOARD", True, 4, 1)
-    links[5].round_trip = 0.01
+    agents = list(daemon.links)
+    table = daemon.telemetry
+
+    def tell(k: int, event: Event) -> None:  # as the transport hands the daemon a link's event
+        table.apply(table.index[agents[k]], event)
+
+    tell(2, PositionReceived(LocalPosition(10, (1.0, 2.0, -3.0), (0.5, -0.5, 0.25), 4.0), 0.9))
+    tell(2, Connected(3, 1))
+    tell(4, StatusChanged(None, VehicleStatus(OFFBOARD, "OFFBOARD", True, 4, 1)))
+    tell(5, RoundTripMeasured(0.01))
     views = daemon.views()
     assert views.agents == tuple(daemon.links)
     np.testing.assert_array_equal(views.position[2], [2.0, 1.0, 3.0])  # NED -> ENU
@@ -225,12 +208,15 @@ def test_the_daemons_views_are_its_links_state_in_enu():
     assert views.connected.tolist() == [False, False, True, False, False, False]
     assert views.mode[4] == "OFFBOARD" and views.armed[4] is True and views.landed[4] is True
     assert views.offboard.tolist() == [False] * 4 + [True, False] and not views.disarmed.any()
-    links[3].status = VehicleStatus(0, "HOLD", False, 4, 1)
+    tell(3, StatusChanged(None, VehicleStatus(0, "HOLD", False, 4, 1)))
     assert daemon.views().disarmed.tolist() == [False] * 3 + [True, False, False]
     built = FleetViews.of({a: views[a] for a in views}, views.agents)  # from VehicleViews: the same
     assert built.offboard.tolist() == views.offboard.tolist() and not built.disarmed.any()
     assert views.round_trip[5] == 0.01
     before = views.position.copy()
-    links[2].position = LocalPosition(11, (9.0, 9.0, 9.0), (0.0, 0.0, 0.0), 5.0)
+    tell(2, PositionReceived(LocalPosition(11, (9.0, 9.0, 9.0), (0.0, 0.0, 0.0), 5.0), 0.9))
     np.testing.assert_array_equal(views.position, before)  # a tick's views do not move under it
     assert daemon.views().position[2].tolist() == [9.0, 9.0, -9.0]
+    assert daemon.views().link_quality[2] == 0.9
+    tell(2, LinkLost(1.5))
+    assert not daemon.views().connected.any()

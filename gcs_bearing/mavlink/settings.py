@@ -1,0 +1,66 @@
+"""How a vehicle link talks to its vehicle: identities, rates, timeouts, retries.
+
+:class:`LinkSettings` is frozen and checked when it is made: every value must be one MAVLink
+can carry and the link can act on, else :class:`LinkConfigError` names the vehicle, the
+setting and the value.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+__all__ = ["LinkConfigError", "LinkSettings"]
+
+
+class LinkConfigError(ValueError):
+    """A vehicle link configured with values MAVLink cannot carry."""
+
+
+@dataclass(frozen=True, slots=True)
+class LinkSettings:
+    """One link's settings (seconds, Hz); ``agent_id`` and ``sysid`` name the vehicle."""
+
+    agent_id: int
+    sysid: int  # the vehicle's MAVLink system id
+    gcs_sysid: int = 255  # ours
+    gcs_compid: int = 190  # ours (MAV_COMP_ID_MISSIONPLANNER)
+    target_compid: int = 1  # the autopilot's component
+    link_timeout: float = 1.0  # silence before LinkLost
+    position_rate_hz: float = 50.0  # LOCAL_POSITION_NED rate asked for
+    heartbeat_period: float = 1.0
+    command_timeout: float = 0.5  # a COMMAND_LONG is re-sent after this
+    command_attempts: int = 4  # sends before a command counts as timed out
+    #: Streams turned off once connected (SET_MESSAGE_INTERVAL -1), one request at a time.
+    quiet_streams: tuple[int, ...] = ()
+    timesync_period: float = 1.0
+    #: Where in each period this link's periodic traffic (heartbeats, timesync requests)
+    #: falls, in [0, 1). A fleet spreads its links over the period: 300 links on one grid
+    #: would send 600 datagrams in one burst every second.
+    phase: float = 0.0
+
+    def __post_init__(self) -> None:
+        who = f"vehicle {self.agent_id}"
+        for name in ("sysid", "gcs_sysid"):
+            value = getattr(self, name)
+            if not 1 <= value <= 255:
+                raise LinkConfigError(f"{who}: {name} {value} is outside 1..255")
+        for name in ("gcs_compid", "target_compid"):
+            value = getattr(self, name)
+            if not 0 <= value <= 255:
+                raise LinkConfigError(f"{who}: {name} {value} is outside 0..255")
+        for name in (
+            "link_timeout",
+            "position_rate_hz",
+            "heartbeat_period",
+            "command_timeout",
+            "timesync_period",
+        ):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise LinkConfigError(f"{who}: {name} must be a positive number, got {value}")
+        if self.command_attempts < 1:
+            raise LinkConfigError(f"{who}: command_attempts must be at least 1")
+        if not 0.0 <= self.phase < 1.0:
+            raise LinkConfigError(f"{who}: phase must be in [0, 1), got {self.phase}")
+        object.__setattr__(self, "quiet_streams", tuple(int(m) for m in self.quiet_streams))
