@@ -9,14 +9,20 @@ $(STAMP): pyproject.toml
 	$(PY) -m pip install -q -e '.[test]'
 	touch $(STAMP)
 
-.PHONY: setup demo test bench
+.PHONY: setup demo lint test bench
 setup: $(STAMP)
 
 # vehicle-sim + the coordinator + the zenoh bus, case 3 over MAVLink; figures in runs/demo
 demo: $(STAMP)
 	$(VENV)/bin/gcs-bearing demo
 
-test: $(STAMP)
+# ruff (lint and format) over everything, mypy over the package (strict on control/ and mavlink/)
+lint: $(STAMP)
+	$(VENV)/bin/ruff check .
+	$(VENV)/bin/ruff format --check .
+	$(VENV)/bin/mypy gcs_bearing vehicle_sim
+
+test: lint
 	$(PY) -m pytest -n 2 --dist loadgroup -q
 
 bench: $(STAMP)

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import contextlib
 import socket
 import subprocess
 import sys
@@ -28,7 +29,7 @@ from collections.abc import Callable
 
 from pymavlink.dialects.v20 import common as mavlink2
 
-from gcs_bearing.mavlink import link as link_module
+from gcs_bearing.mavlink import inbound
 from gcs_bearing.mavlink.events import PositionReceived
 from gcs_bearing.mavlink.link import FAST_CRC, VehicleLink
 from gcs_bearing.mavlink.transport import FleetTransport
@@ -39,7 +40,9 @@ from pymavlink.dialects.v20 import common as m
 ports = [int(p) for p in sys.argv[1].split(",")]; per = int(sys.argv[2])
 socks = []
 for port in ports:
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM); s.connect(("127.0.0.1", port)); socks.append(s)
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.connect(("127.0.0.1", port))
+    socks.append(s)
 macs = [m.MAVLink(None, k % 250 + 1, 1) for k in range(len(ports))]  # sysids reused past 250
 for s, mac in zip(socks, macs):
     s.send(m.MAVLink_heartbeat_message(2, 12, 129, 393216, 4, 3).pack(mac))
@@ -81,12 +84,12 @@ def codec() -> None:
     for name, dgs, frames in (("1 frame/datagram", single, 1), ("4 frames/datagram", multi, 4)):
         link = VehicleLink(3, 3)
         fast = best(lambda: [link.receive_datagram(d, 0.0) for d in dgs])  # noqa: B023
-        walker = link_module.split_frames
-        link_module.split_frames = lambda data: None  # force pymavlink's byte parser
+        walker = inbound.split_frames
+        inbound.split_frames = lambda data: None  # force pymavlink's byte parser
         try:
             slow = best(lambda: [link.receive_datagram(d, 0.0) for d in dgs])  # noqa: B023
         finally:
-            link_module.split_frames = walker
+            inbound.split_frames = walker
         mav = mavlink2.MAVLink(None)
         mav.robust_parsing = True
         bare = best(lambda: [mav.parse_buffer(d) for d in dgs])  # noqa: B023
@@ -132,10 +135,8 @@ async def udp(n_vehicles: int, per: int, loop_name: str) -> None:
     ports = ",".join(str(fleet.local_address(a)[1]) for a in links)
     c0, w0 = time.process_time(), time.perf_counter()
     child = subprocess.Popen([sys.executable, "-c", SENDER, ports, str(per)])
-    try:
+    with contextlib.suppress(TimeoutError):
         await asyncio.wait_for(done, 60.0)
-    except TimeoutError:
-        pass
     c1, w1 = time.process_time(), time.perf_counter()
     try:
         child.wait(10)

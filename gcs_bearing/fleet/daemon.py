@@ -308,7 +308,7 @@ class Daemon:
             for exc in refused:  # the coordinator never builds one; belt and braces
                 self.coord.note(f"warning: {exc}")
         for a in actions:
-            if type(a) is SendVelocity or type(a) is SendVelocities:
+            if isinstance(a, (SendVelocity, SendVelocities)):
                 continue
             if isinstance(a, Finished):
                 self._finished = a
@@ -316,7 +316,7 @@ class Daemon:
             link = links[a.agent]
             try:
                 if isinstance(a, SendPosition):
-                    link.set_position_ned(enu_to_ned(a.position), now)
+                    link.set_position_ned(enu_to_ned(a.position).tolist(), now)
                     self.stats.setpoints += 1
                 elif isinstance(a, Arm):
                     link.arm(now)
@@ -334,7 +334,8 @@ class Daemon:
                 view.event(text)
 
     async def _tick(self, now: float, deadline: float) -> tuple[FleetViews, list[Action]]:
-        """One tick's views and actions; awaits the controllers' answers (never past ``deadline``, wall)."""
+        """One tick's views and actions; awaits the controllers' answers (never past
+        ``deadline``, wall)."""
         views = self.views()
         coord = self.coord
         if coord.begin_tick(now, views):

@@ -28,7 +28,8 @@ AGENTS_TIMEOUT = 10.0
 
 
 class FlightRefused(Exception):
-    """The run could not start; ``code`` is the exit code (2 bad input, 3 a vehicle or agent missing)."""
+    """The run could not start; ``code`` is the exit code (2 bad input, 3 a vehicle or agent
+    missing)."""
 
     def __init__(self, message: str, code: int = EXIT_BAD_INPUT) -> None:
         super().__init__(message)
@@ -68,7 +69,8 @@ def fly(
     distributed: bool = False,
     owned: Collection[int] | None = None,
 ) -> Summary:
-    """Fly the mission's vehicles once; with ``log_dir`` the tlog, run record and summary go there."""
+    """Fly the mission's vehicles once; with ``log_dir`` the tlog, run record and summary go
+    there."""
     bus = open_controllers(mission, distributed=distributed, owned=owned)
     tlog = recorder = None
     try:

@@ -95,8 +95,9 @@ def security_notice(agent_id: int, event: Event) -> str | None:
             if event.kind == "unsigned"
             else "wrongly signed (wrong key, replay or stale timestamp)"
         )
+        plural = "s" if event.total > 1 else ""
         return (
-            f"agent {agent_id}: dropped {event.total} {what} packet{'s' if event.total > 1 else ''}; "
+            f"agent {agent_id}: dropped {event.total} {what} packet{plural}; "
             "signing is on, only packets signed with the mission's key are accepted"
         )
     if isinstance(event, SocketError):
@@ -227,7 +228,7 @@ class _VehicleProtocol(asyncio.DatagramProtocol):
         tap = self.fleet.on_datagram
         agent_id = self.agent_id
         held = self._held
-        if held is not None and not held.get_write_buffer_size():
+        if held is not None and not held.get_write_buffer_size():  # type: ignore[attr-defined]
             held = self._held = None  # drained: straight to the socket again
         sock = self.sock
         connected = self.connected_socket
@@ -252,7 +253,8 @@ class _VehicleProtocol(asyncio.DatagramProtocol):
                 tap("out", agent_id, data, now)
 
     def _hold(self, data: bytes) -> asyncio.DatagramTransport:
-        """The kernel refused ``data``: the transport keeps it, and what follows, until it drains."""
+        """The kernel refused ``data``: the transport keeps it, and what follows, until it
+        drains."""
         held = self._held = self.transport
         assert held is not None
         self._queue(held, data)
