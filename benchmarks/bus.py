@@ -222,7 +222,7 @@ def floor(n_followers: int, rate: float, seconds: float, mode: str) -> dict:
     pubs = [session.declare_publisher(f"{prefix}/bearings/{i}") for i in followers]
     # A bearings payload's size for the mean degree: 32-byte header, d floats and an id per neighbour.
     degree = len(pairs) / len(followers)
-    payload = bytes(32 + int(round(degree * (8 * geo.d + 4))))
+    payload = bytes(32 + round(degree * (8 * geo.d + 4)))
     child = subprocess.Popen(
         [
             sys.executable,

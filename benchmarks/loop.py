@@ -57,9 +57,9 @@ HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
 sys.path.insert(0, str(HERE.parent))
 
-from swarm import swarm_mission
+from swarm import swarm_mission  # noqa: E402
 
-from vehicle_sim.testing import SimProcess, cpu_seconds, free_port_block
+from vehicle_sim.testing import SimProcess, cpu_seconds, free_port_block  # noqa: E402
 
 CURVE_SIZES = (10, 50, 100, 200, 300, 500)
 
@@ -122,7 +122,7 @@ def percentile(values: list[float], q: float) -> float:
     if not values:
         return math.nan
     s = sorted(values)
-    k = min(len(s) - 1, max(0, int(math.ceil(q / 100.0 * len(s))) - 1))
+    k = min(len(s) - 1, max(0, math.ceil(q / 100.0 * len(s)) - 1))
     return s[k]
 
 
@@ -505,12 +505,10 @@ def _child_once(
                 "--",
                 *cmd,
             ]
-        proc = subprocess.Popen(
-            cmd,
-            stdin=subprocess.DEVNULL,
-            stdout=subprocess.DEVNULL,
-            stderr=open(tmp / f"{kind}.err", "w"),
-        )
+        with open(tmp / f"{kind}.err", "w") as err:  # the child holds its own copy
+            proc = subprocess.Popen(
+                cmd, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=err
+            )
         if nice:
             os.setpriority(os.PRIO_PROCESS, proc.pid, nice)  # before its threads start
         if cpus is not None:
@@ -624,17 +622,11 @@ def measure_split(n: int, k: int, rate: float, seconds: float, warmup: float) ->
                     f"tcp/127.0.0.1:{ports[c]}",
                     connect,
                 ]
-                procs.append(
-                    (
-                        out,
-                        subprocess.Popen(
-                            cmd,
-                            stdin=subprocess.DEVNULL,
-                            stdout=subprocess.DEVNULL,
-                            stderr=open(tmp / f"coordinator{c}.err", "w"),
-                        ),
+                with open(tmp / f"coordinator{c}.err", "w") as err:  # the child holds a copy
+                    proc = subprocess.Popen(
+                        cmd, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=err
                     )
-                )
+                procs.append((out, proc))
             parts = []
             for c, (out, proc) in enumerate(procs):
                 try:

@@ -113,7 +113,7 @@ class SoakView:
             self._chunks.append(age.astype(np.float32))
         q = [w.link_quality for w in views.values() if w.link_quality is not None]
         if q:
-            self.worst_quality = min(self.worst_quality, min(q))
+            self.worst_quality = min(self.worst_quality, *q)
         paused = coord.phase is Phase.PAUSED
         if paused:
             self.paused_ticks += 1

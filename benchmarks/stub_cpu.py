@@ -35,7 +35,7 @@ from typing import Any
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from vehicle_sim.testing import SimProcess, cpu_seconds, free_port_block
+from vehicle_sim.testing import SimProcess, cpu_seconds, free_port_block  # noqa: E402
 
 DRIFT = ["t*sin(i*px*pi/8)/(3*(t+1))", "t*cos(i*py*pi/8)/(3*(t+1))", "0"]
 FAULT = ["(t+2)*cos(t+(i-1)*pi/15)/(6*(t+1))", "(t+2)*sin(t+(i-1)*pi/15)/(6*(t+1))", "0"]

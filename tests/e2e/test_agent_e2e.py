@@ -64,7 +64,7 @@ def test_agent_process_publishes_status_and_commands_and_stops_on_sigterm(tmp_pa
             time.sleep(0.02)
         assert {c.i for c in cmds} == set(hosted) and all(len(c.u) == 2 for c in cmds)
         os.kill(proc.pid, signal.SIGTERM)
-        out, err = proc.communicate(timeout=10)
+        _, err = proc.communicate(timeout=10)
         assert proc.returncode == 0, err
         assert "Traceback" not in err
     finally:
@@ -82,6 +82,7 @@ def test_agent_for_a_leader_is_refused_with_exit_2(tmp_path):
         capture_output=True,
         text=True,
         timeout=30,
+        check=False,
     )
     assert proc.returncode == 2
     assert "agent 1 is a leader" in proc.stderr
@@ -101,6 +102,7 @@ def test_agent_ids_that_name_no_follower_are_refused_with_exit_2(ids, why):
         capture_output=True,
         text=True,
         timeout=30,
+        check=False,
     )
     assert proc.returncode == 2
     assert why in proc.stderr and "Traceback" not in proc.stderr

@@ -28,6 +28,7 @@ def test_check_command_exits_2_with_the_message(tmp_path, case):
         capture_output=True,
         text=True,
         timeout=60,
+        check=False,
     )
     assert proc.returncode == 2, proc.stderr
     assert str(path) in proc.stderr and field in proc.stderr
@@ -51,6 +52,7 @@ def test_run_on_a_bad_mission_exits_2_before_any_packet_is_sent(tmp_path, case):
             capture_output=True,
             text=True,
             timeout=60,
+            check=False,
         )
         time.sleep(0.2)
         assert proc.returncode == 2, proc.stderr
@@ -103,7 +105,7 @@ def _udpout_to(data: dict, socks: list) -> dict:
                 "connection": f"udpout://127.0.0.1:{s.getsockname()[1]}",
                 "sim_port": socks[n + k].getsockname()[1],
             }
-            for k, (a, s) in enumerate(zip(data["agents"], socks))
+            for k, (a, s) in enumerate(zip(data["agents"], socks, strict=False))
         ]
     }
     return data

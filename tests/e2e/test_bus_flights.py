@@ -185,7 +185,7 @@ def test_embedded_run_publishes_every_bearing_on_the_bus(tmp_path, children):
                 time.sleep(0.2)
         assert watcher is not None
         sub = watcher.declare_subscriber(Keys(prefix).all_bearings(), on_sample)
-        code, summary, err = finish(run, 60)
+        code, _, err = finish(run, 60)
         sub.undeclare()
         watcher.close()
     assert code == 0, err
@@ -229,7 +229,7 @@ def test_distributed_run_without_its_agents_names_them_before_anything_moves(tmp
     mission = case3_mission(tmp_path, "noagents", listen=[f"tcp/127.0.0.1:{free_tcp_port()}"])
     with SimProcess(mission, "--speed", str(SPEED)) as sim:
         run = coordinator(children, mission, 5.0, "--distributed", speed=SPEED)
-        code, summary, err = finish(run, 60)
+        code, _, err = finish(run, 60)
         assert sim.proc.poll() is None
     assert code == 3
     assert "follower(s) 3, 4, 5, 6" in err and "nothing was armed or moved" in err

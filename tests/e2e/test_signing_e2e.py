@@ -243,7 +243,7 @@ def test_rogue_vehicle_over_udp_is_ignored_and_the_genuine_one_locks_the_link() 
             await asyncio.sleep(0.1)
             assert not link.connected and link.position is None and fleet.remote_address(3) is None
             vehicle = signed_mav(KEY, SYSID, 1)
-            for k in range(5):
+            for _ in range(5):
                 genuine.sendto(
                     pack(vehicle, mavlink2.MAVLink_heartbeat_message(2, 12, 1, MODE_HOLD, 3, 3)),
                     addr,
@@ -376,7 +376,7 @@ def test_the_daemon_refuses_a_bad_key_before_opening_a_socket(tmp_path: Path) ->
     path = _signed_mission(tmp_path)
     (tmp_path / "fleet.key").write_text("00" * 31)
     with pytest.raises(
-        SigningError, match="vehicles.signing_key_file: key file .*fleet.key: a hex key"
+        SigningError, match=r"vehicles\.signing_key_file: key file .*fleet\.key: a hex key"
     ):
         Daemon(load_mission(path))
     os.remove(tmp_path / "fleet.key")

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import itertools
 import os
 import signal
@@ -330,10 +331,8 @@ def test_replies_stay_locked_on_the_first_client(tmp_path: Path) -> None:
             senders = set()
             deadline = time.monotonic() + 0.3
             while time.monotonic() < deadline:
-                try:
+                with contextlib.suppress(TimeoutError):
                     senders.add(intruder.recvfrom(65536)[1])
-                except TimeoutError:
-                    pass
             assert vehicle not in senders, senders
             assert first.wait_for("LOCAL_POSITION_NED", 1.0) is not None
     finally:

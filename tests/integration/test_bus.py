@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import socket
 import time
 
@@ -97,10 +98,8 @@ def test_nan_in_a_bearing_or_a_command_is_refused():
 @given(st.binary(max_size=200))
 def test_random_bytes_only_ever_raise_payload_errors(data):
     for decode in (Bearings.decode, CommandSample.decode, StatusSample.decode):
-        try:
+        with contextlib.suppress(BusPayloadError):
             decode(data)
-        except BusPayloadError:
-            pass
 
 
 def bus(prefix: str, listen: list[str], connect: list[str]) -> Bus:

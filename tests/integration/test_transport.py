@@ -436,8 +436,8 @@ def test_vehicles_already_streaming_when_their_ports_open_get_the_connected_sock
                 if all(p.peer is not None for p in protocols):
                     break
                 await asyncio.sleep(0.01)
-            assert [a for a, p in zip(agents, protocols) if p.peer is None] == []
-            for a, p in zip(agents, protocols):
+            assert [a for a, p in zip(agents, protocols, strict=True) if p.peer is None] == []
+            for a, p in zip(agents, protocols, strict=True):
                 assert p.peer is not None and p.peer.getpeername() == vehicles[a].getsockname()
                 assert p.direct is not None  # a tick's setpoints go straight to it
         finally:

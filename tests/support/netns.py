@@ -33,7 +33,7 @@ class TestHost:
 
 def _run(*argv: str) -> None:
     try:
-        proc = subprocess.run(argv, capture_output=True, text=True, timeout=20)
+        proc = subprocess.run(argv, capture_output=True, text=True, timeout=20, check=False)
     except FileNotFoundError as exc:
         raise NetnsUnavailable(f"`{' '.join(argv)}`: {exc}") from None
     if proc.returncode != 0:
@@ -68,4 +68,4 @@ def test_host(tag: int | None = None) -> Iterator[TestHost]:
         yield TestHost(name, host_ip, ns_ip)
     finally:
         for argv in reversed(made):
-            subprocess.run(argv, capture_output=True, timeout=20)
+            subprocess.run(argv, capture_output=True, timeout=20, check=False)

@@ -9,6 +9,7 @@ and kills its children by pid.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import random
 import socket
@@ -168,10 +169,8 @@ class Children:
         for p in self.procs:
             if p.poll() is None:
                 p.kill()
-            try:
+            with contextlib.suppress(subprocess.TimeoutExpired):  # pragma: no cover
                 p.wait(timeout=5)
-            except subprocess.TimeoutExpired:  # pragma: no cover
-                pass
 
 
 def wait_for(path: Path, text: str, timeout: float, proc: subprocess.Popen | None = None) -> None:

@@ -110,7 +110,7 @@ def test_a_setpoint_batch_equals_each_vehicles_own_frames_byte_for_byte(targets,
     )
     want = [
         frames[r].pack(int(s), t_ms, TYPE_MASK_VELOCITY, *v)
-        for r, s, v in zip(rows, seqs, values.tolist())
+        for r, s, v in zip(rows, seqs, values.tolist(), strict=True)
     ]
     assert got == want  # rows with a zero coordinate frame are trimmed as pymavlink trims them
 

@@ -146,7 +146,7 @@ def test_a_paused_follower_holds_where_it_was_last_seen_while_it_drifts(as_array
         return FakeFleet.apply(fleet, actions, now)
 
     fleet.apply = record
-    coord, done = fly(m, fleet, until=5.0, on_tick=kill_then_watch)
+    fly(m, fleet, until=5.0, on_tick=kill_then_watch)
     assert seen, "the fleet never paused"
     for a in (3, 5, 6):
         # Climb-out setpoints come first; from the pause on, every one is the same point.

@@ -40,7 +40,7 @@ def test_a_silent_controller_holds_the_fleet_and_ends_with_exit_3_naming_it():
     m = case3(grace=2.0)
     fleet = FakeFleet(m)
     bus = SilencingBus(m, silent=4, since=2.0, until=1e9)
-    coord, done = fly(m, fleet, until=30.0, bus=bus)
+    _, done = fly(m, fleet, until=30.0, bus=bus)
     assert done.code == EXIT_LOST
     assert "agent 4" in done.reason and "controller" in done.reason and "grace" in done.reason
     assert {a.agent for _, a in fleet.actions if isinstance(a, RequestHold)} == {1, 2, 3, 4, 5, 6}

@@ -35,7 +35,7 @@ def formations(draw: st.DrawFn) -> tuple[np.ndarray, np.ndarray]:
     extra = draw(st.lists(st.tuples(st.integers(0, n - 1), st.integers(0, n - 1)), max_size=2 * n))
     edges |= {(min(a, b), max(a, b)) for a, b in extra if a != b}
     flips = draw(st.lists(st.booleans(), min_size=len(edges), max_size=len(edges)))
-    oriented = [(j, i) if f else (i, j) for (i, j), f in zip(sorted(edges), flips)]
+    oriented = [(j, i) if f else (i, j) for (i, j), f in zip(sorted(edges), flips, strict=True)]
     return p, np.array(oriented, dtype=int)
 
 

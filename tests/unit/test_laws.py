@@ -42,7 +42,7 @@ def case3():
 
 def measured(g, pairs, rng, runs: tuple[int, ...] = (), spread: float = 0.5) -> np.ndarray:
     p = np.broadcast_to(g.p_star, runs + g.p_star.shape).copy()
-    p[..., g.n_leaders :, :] += rng.normal(scale=spread, size=runs + (g.n_followers, g.d))
+    p[..., g.n_leaders :, :] += rng.normal(scale=spread, size=(*runs, g.n_followers, g.d))
     return formation.bearings(p, pairs)
 
 

@@ -345,9 +345,9 @@ def test_calls_with_keywords_or_unpacking_and_attributes_are_refused():
         Expression.parse("sin(px, out=px)", AGENT_NAMES)
     with pytest.raises(ValueError, match="keyword arguments are not allowed"):
         Expression.parse("sin(t, out=t)")
-    with pytest.raises(ValueError, match="cannot be evaluated: .*Starred"):
+    with pytest.raises(ValueError, match=r"cannot be evaluated: .*Starred"):
         Expression.parse("sin(*t)")
-    with pytest.raises(ValueError, match="attribute access 't.real' is not allowed"):
+    with pytest.raises(ValueError, match=r"attribute access 't\.real' is not allowed"):
         Expression.parse("t.real")
     assert float(Expression.parse("1 + t/(t+1)")(1.0)) == 1.5
 

@@ -72,7 +72,7 @@ def test_a_coordinator_refuses_to_own_an_agent_outside_the_mission():
 
 def test_parse_owned_reads_ids_and_ranges_and_names_what_is_wrong():
     assert parse_owned("1-3,5", range(1, 7)) == {1, 2, 3, 5}
-    with pytest.raises(ValueError, match="9.*not in the mission"):
+    with pytest.raises(ValueError, match=r"9.*not in the mission"):
         parse_owned("1,9", range(1, 7))
     with pytest.raises(ValueError, match="backwards"):
         parse_owned("4-2", range(1, 7))

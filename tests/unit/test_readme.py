@@ -35,11 +35,7 @@ def _link_targets(text: str) -> list[str]:
 
 
 def _is_relative(target: str) -> bool:
-    return not (
-        target.startswith("#")
-        or re.match(r"^[a-zA-Z][a-zA-Z0-9+.-]*:", target)
-        or target.startswith("//")
-    )
+    return not (target.startswith(("#", "//")) or re.match(r"^[a-zA-Z][a-zA-Z0-9+.-]*:", target))
 
 
 def test_missions_page_carries_the_generated_reference():

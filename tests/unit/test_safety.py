@@ -286,7 +286,7 @@ def test_a_separation_breach_mid_flight_holds_at_once():
     def push_together(coord, fleet, now):
         if coord.phase is Phase.FORMING and coord.mission_time(now) > 3.0 and not moved:
             moved.append(now)  # a gust: agent 6 pushed 0.5 m next to agent 5
-            fleet.vehicles[6].p[:2] = fleet.vehicles[5].p[:2] + [0.0, -3.5]
+            fleet.vehicles[6].p[:2] = fleet.vehicles[5].p[:2] + np.array([0.0, -3.5])
         return []
 
     coord, done = fly(m, fleet, until=30.0, on_tick=push_together)
