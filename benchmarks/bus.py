@@ -15,7 +15,7 @@ Latency is one way, bearing published -> command received by the coordinator
 (both ends on this machine's clock), so it includes the law and both hops.
 CPU is each process's user+system time over the run, as a share of one core.
 
-    .venv/bin/python benchmarks/bus.py --floor             # what zenoh alone costs, same keys and rate
+    .venv/bin/python benchmarks/bus.py --floor   # what zenoh alone costs, same keys and rate
 
 ``--floor`` measures the bus without any of our code: this process puts the same
 ``<prefix>/bearings/<i>`` keys with payloads of a bearings payload's size at the same
@@ -68,7 +68,8 @@ def cpu_seconds(pid: int) -> float:
 def agents_hosts(
     mission_dict: dict, port: int, hosts: int, workdir: Path
 ) -> list[subprocess.Popen]:
-    """``hosts`` ``gcs-bearing agent MISSION --id a-b`` processes sharing the followers, as users run them."""
+    """``hosts`` ``gcs-bearing agent MISSION --id a-b`` processes sharing the followers,
+    as users run them."""
     dialled = {
         **mission_dict,
         "bus": {
@@ -220,7 +221,8 @@ def floor(n_followers: int, rate: float, seconds: float, mode: str) -> dict:
     ack_sub = session.declare_subscriber(f"{prefix}/ack", on_ack)
     followers = [int(i) for i in geo.ids[geo.n_leaders :]]
     pubs = [session.declare_publisher(f"{prefix}/bearings/{i}") for i in followers]
-    # A bearings payload's size for the mean degree: 32-byte header, d floats and an id per neighbour.
+    # A bearings payload's size for the mean degree: a 32-byte header, then d floats and an id
+    # per neighbour.
     degree = len(pairs) / len(followers)
     payload = bytes(32 + round(degree * (8 * geo.d + 4)))
     child = subprocess.Popen(
@@ -305,15 +307,16 @@ def main() -> None:
             print(json.dumps(found))
             return
         print(
-            f"{'N_f':>5} {'samples':>7} {'subscriber':>10} {'p50 ms':>8} {'p99 ms':>8} {'answered':>9} "
-            f"{'sub cpu':>8} {'µs/sample':>9}"
+            f"{'N_f':>5} {'samples':>7} {'subscriber':>10} {'p50 ms':>8} {'p99 ms':>8} "
+            f"{'answered':>9} {'sub cpu':>8} {'µs/sample':>9}"
         )
         for r in found:
             p50 = "-" if r["p50_ms"] is None else f"{r['p50_ms']:.2f}"
             p99 = "-" if r["p99_ms"] is None else f"{r['p99_ms']:.2f}"
             answered = f"{r['ticks_answered']}/{r['ticks']}" if r["mode"] == "python" else "-"
             print(
-                f"{r['followers']:>5} {r['bearing_samples_per_tick']:>6} {r['mode']:>10} {p50:>8} {p99:>8} {answered:>9} "
+                f"{r['followers']:>5} {r['bearing_samples_per_tick']:>6} {r['mode']:>10} "
+                f"{p50:>8} {p99:>8} {answered:>9} "
                 f"{r['subscriber_cpu']:>8.1%} {r['subscriber_us_per_sample']:>9.2f}"
             )
         return
@@ -322,11 +325,13 @@ def main() -> None:
         print(json.dumps(rows))
         return
     print(
-        f"{'N_f':>5} {'samples':>7} {'p50 ms':>8} {'p99 ms':>8} {'max ms':>8} {'loss':>7} {'coord cpu':>10} {'agents cpu':>10}"
+        f"{'N_f':>5} {'samples':>7} {'p50 ms':>8} {'p99 ms':>8} {'max ms':>8} {'loss':>7} "
+        f"{'coord cpu':>10} {'agents cpu':>10}"
     )
     for r in rows:
         print(
-            f"{r['followers']:>5} {r['bearing_samples_per_tick']:>6} {r['p50_ms']:>8.2f} {r['p99_ms']:>8.2f} {r['max_ms']:>8.2f} "
+            f"{r['followers']:>5} {r['bearing_samples_per_tick']:>6} "
+            f"{r['p50_ms']:>8.2f} {r['p99_ms']:>8.2f} {r['max_ms']:>8.2f} "
             f"{r['loss']:>7.2%} {r['coordinator_bus_cpu']:>10.1%} {r['agents_cpu']:>10.1%}"
         )
 

@@ -138,7 +138,8 @@ def main() -> None:
     for n in args.sizes:
         r = measure(n, args.until, args.rate)
         print(
-            f"{r['N']:>5} {r['rate']:>9.1f} {r['cpu']:>6.2f} {r['age50']:>6.1f}ms {r['age99']:>6.1f}ms "
+            f"{r['N']:>5} {r['rate']:>9.1f} {r['cpu']:>6.2f} "
+            f"{r['age50']:>6.1f}ms {r['age99']:>6.1f}ms "
             f"{r['ttw50']:>6.2f}ms {r['ttw99']:>6.2f}ms {r['step']:>6.3f} {r['pack']:>6.3f} "
             f"{r['send']:>6.3f} {r['xi']:>7.3f} {r['exit']:>4}",
             flush=True,

@@ -30,8 +30,8 @@ tick uses it), ``setpoint_loss`` / ``telemetry_loss`` (fractions dropped by the 
 next one was due), ``p50/p99_step_ms``, ``p50/p99_pack_ms``, ``p50/p99_send_ms`` (the same
 ticks split into views + step, packing, and the sends: which part makes the tail),
 ``runqueue_wait_ms`` / ``steal_ms`` (the main thread's wait for a CPU, the machine's steal
-time: a host stall shows here), ``load_avg`` (1-min load average at the end), and with ``--mavsdk`` a
-``mavsdk`` object: the same fleet, a fresh vehicle-sim, driven by MAVSDK 4.1
+time: a host stall shows here), ``load_avg`` (1-min load average at the end), and with
+``--mavsdk`` a ``mavsdk`` object: the same fleet, a fresh vehicle-sim, driven by MAVSDK 4.1
 (``mavsdk.asyncio``, one System per vehicle, a position+velocity telemetry subscription
 and one ``offboard.set_velocity_ned`` per vehicle per tick) with its own figures and
 ``cpu_ratio`` = MAVSDK CPU / gcs-bearing CPU per vehicle·second.
@@ -677,17 +677,21 @@ def _fmt(x: Any, spec: str) -> str:
 
 def table(rows: list[dict[str, Any]]) -> str:
     head = (
-        "| N | achieved Hz | p50 ttw ms | p99 ttw ms | p99 age ms | sp loss | tel loss | coord CPU | "
-        "CPU-µs/veh·s | stub CPU | MAVSDK Hz | MAVSDK tel Hz | MAVSDK CPU | MAVSDK CPU-µs/veh·s | ratio | load |"
+        "| N | achieved Hz | p50 ttw ms | p99 ttw ms | p99 age ms | sp loss | tel loss "
+        "| coord CPU | CPU-µs/veh·s | stub CPU | MAVSDK Hz | MAVSDK tel Hz | MAVSDK CPU "
+        "| MAVSDK CPU-µs/veh·s | ratio | load |"
     )
     lines = [head, "|" + "---|" * (head.count("|") - 1)]
     for r in rows:
         m = r.get("mavsdk", {})
         lines.append(
-            f"| {r['vehicles']} | {_fmt(r.get('achieved_rate_hz'), '.2f')} | {_fmt(r.get('p50_tick_to_wire_ms'), '.2f')} | "
-            f"{_fmt(r.get('p99_tick_to_wire_ms'), '.2f')} | {_fmt(r.get('p99_telemetry_age_ms'), '.1f')} | "
+            f"| {r['vehicles']} | {_fmt(r.get('achieved_rate_hz'), '.2f')} | "
+            f"{_fmt(r.get('p50_tick_to_wire_ms'), '.2f')} | "
+            f"{_fmt(r.get('p99_tick_to_wire_ms'), '.2f')} | "
+            f"{_fmt(r.get('p99_telemetry_age_ms'), '.1f')} | "
             f"{_fmt(r.get('setpoint_loss'), '.4f')} | {_fmt(r.get('telemetry_loss'), '.4f')} | "
-            f"{_fmt(r.get('coordinator_cpu'), '.2f')} | {_fmt(r.get('cpu_us_per_vehicle_s'), '.0f')} | "
+            f"{_fmt(r.get('coordinator_cpu'), '.2f')} | "
+            f"{_fmt(r.get('cpu_us_per_vehicle_s'), '.0f')} | "
             f"{_fmt(r.get('stub_cpu'), '.2f')} | {_fmt(m.get('achieved_rate_hz'), '.1f')} | "
             f"{_fmt(m.get('telemetry_rate_hz'), '.1f')} | {_fmt(m.get('cpu'), '.2f')} | "
             f"{_fmt(m.get('cpu_us_per_vehicle_s'), '.0f')} | {_fmt(m.get('cpu_ratio'), '.1f')} | "
@@ -757,7 +761,10 @@ def main() -> None:
     ap.add_argument(
         "--pin",
         action="store_true",
-        help="pin the coordinator to one CPU and the stub to another (the first two this process may use)",
+        help=(
+            "pin the coordinator to one CPU and the stub to another "
+            "(the first two this process may use)"
+        ),
     )
     ap.add_argument(
         "--nice",

@@ -1,6 +1,7 @@
 """Case 4's Monte Carlo (Fig. 11): how fast the offline simulator runs it, and how accurately.
 
-    .venv/bin/python benchmarks/montecarlo.py                    # 50 runs x 20 s, both laws, + Euler 1e-4 reference (~2 min)
+    .venv/bin/python benchmarks/montecarlo.py                    # 50 runs x 20 s, both laws,
+                                                                 # + Euler 1e-4 reference (~2 min)
     .venv/bin/python benchmarks/montecarlo.py --skip-reference   # timing only, a few seconds
     .venv/bin/python benchmarks/montecarlo.py --runs 10 --json
 
@@ -134,7 +135,8 @@ def main(argv: list[str] | None = None) -> int:
             print(
                 f"{law:11s} Euler dt={args.reference_dt:g}: wall {wall:.1f} s, "
                 f"{args.runs * steps / wall:.3g} run·steps/s, final ||xi|| mean {e.mean():.4g} m; "
-                f"fast vs Euler per run: max {100 * rel.max():.3f} %, mean {100 * rel.mean():.3f} %, "
+                f"fast vs Euler per run: max {100 * rel.max():.3f} %, "
+                f"mean {100 * rel.mean():.3f} %, "
                 f"{within}/{args.runs} within 10 %",
                 file=log,
             )

@@ -177,7 +177,8 @@ def main() -> None:
     p.add_argument("--seed", type=int, default=1)
     args = p.parse_args()
     print(
-        f"{'side':<28}{'kind':<15}{'datagrams':>10}{'refused':>10}{'accepted':>10}{'raised':>8}  invariants"
+        f"{'side':<28}{'kind':<15}{'datagrams':>10}{'refused':>10}{'accepted':>10}{'raised':>8}"
+        "  invariants"
     )
     totals = [0, 0, 0, 0]
     for side_name, side, to_vehicle in (

@@ -127,7 +127,8 @@ class SoakView:
             s = self.samples[-1]
             print(
                 f"  t={s[0]:7.1f} s  RSS coordinator {s[1]:7.1f} MiB  stub {s[2]:7.1f} MiB  "
-                f"worst age {self.worst_age * 1e3:7.1f} ms  stale {self.stale}  holds {self.hold_episodes}",
+                f"worst age {self.worst_age * 1e3:7.1f} ms  stale {self.stale}  "
+                f"holds {self.hold_episodes}",
                 flush=True,
             )
 
@@ -182,8 +183,8 @@ def main() -> int:
                 time.sleep(0.1)
             mission = load_mission(path)
             print(
-                f"soak: {n} vehicles, {args.rate:g} Hz, {args.minutes:g} min of forming, loss {args.loss:g} "
-                f"each way (vehicle-sim pid {child.pid})",
+                f"soak: {n} vehicles, {args.rate:g} Hz, {args.minutes:g} min of forming, "
+                f"loss {args.loss:g} each way (vehicle-sim pid {child.pid})",
                 flush=True,
             )
             start = (rss_mib(), rss_mib(child.pid))
@@ -239,16 +240,20 @@ def main() -> int:
         )
     else:
         print(
-            f"coordinator sent {up_sent}, received {down_rx} datagrams (no stub counters: {sim_text[-300:]})"
+            f"coordinator sent {up_sent}, received {down_rx} datagrams "
+            f"(no stub counters: {sim_text[-300:]})"
         )
     print(
-        f"stale: {probe.stale} vehicle-ticks with telemetry older than {mission.control.link_timeout:g} s "
-        f"(of {probe.ticks * n}); {probe.paused_ticks} ticks holding in {probe.hold_episodes} hold episode(s); "
+        f"stale: {probe.stale} vehicle-ticks with telemetry older than "
+        f"{mission.control.link_timeout:g} s (of {probe.ticks * n}); "
+        f"{probe.paused_ticks} ticks holding in {probe.hold_episodes} hold episode(s); "
         f"{probe.link_lost} link-lost event(s); worst telemetry quality {probe.worst_quality:.2f}"
     )
+    xi = summary.formation_error if summary.formation_error is not None else float("nan")
     print(
-        f"worst telemetry age at a tick: {probe.worst_age * 1e3:.1f} ms (p99 {probe.age_p99() * 1e3:.1f} ms); "
-        f"final ||xi|| {summary.formation_error if summary.formation_error is not None else float('nan'):.3f} m, "
+        f"worst telemetry age at a tick: {probe.worst_age * 1e3:.1f} ms "
+        f"(p99 {probe.age_p99() * 1e3:.1f} ms); "
+        f"final ||xi|| {xi:.3f} m, "
         f"t_end {summary.t_end:.1f} s"
     )
     return 0 if summary.exit_code == 0 else 1

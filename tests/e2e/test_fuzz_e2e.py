@@ -42,10 +42,12 @@ _FLOODER = textwrap.dedent("""
     rng = random.Random(1)
     mav = m.MAVLink(None, srcSystem=255, srcComponent=190)
     good = bytearray(mav.command_long_encode(3, 1, 400, 0, 0, 21196, 0, 0, 0, 0, 0).pack(mav))
-    pool = [os.urandom(n) for n in (8, 40, 200, 1400)] + [bytes(rng.getrandbits(8) for _ in range(60000))]
+    pool = [os.urandom(n) for n in (8, 40, 200, 1400)]
+    pool.append(bytes(rng.getrandbits(8) for _ in range(60000)))
     for k in range(64):  # bit-flipped copies of a force-disarm
         f = bytearray(good); f[3 + k % (len(f) - 3)] ^= 1 << (k % 8); pool.append(bytes(f))
-    pool.append(b"\\xfd\\x20\\x00\\x00\\x00\\x03\\x01\\xff\\xff\\xff" + bytes(34))  # unknown msgid, plausible frame
+    # An unknown msgid in a plausible frame:
+    pool.append(b"\\xfd\\x20\\x00\\x00\\x00\\x03\\x01\\xff\\xff\\xff" + bytes(34))
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     sent = 0
     start = time.monotonic()

@@ -74,10 +74,11 @@ def test_case3_over_20pc_loss_50ms_latency_20ms_jitter_reaches_the_tolerance(tmp
     tol = data["control"]["tolerance"]
     reached = rec["t"][rec["xi_norm"] < tol]
     late = rec["xi_norm"][rec["t"] > 10.0]
+    first = "never" if reached.size == 0 else f"t = {reached[0]:.2f} s"
     print(
-        f"\n20% loss, 50 ms latency, 20 ms jitter: first below {tol} m at "
-        f"{'never' if reached.size == 0 else f't = {reached[0]:.2f} s'}, converged_at = {s['converged_at']}, "
-        f"||xi|| over the last 10 s mean {late.mean():.3f} median {np.median(late):.3f} max {late.max():.3f}, "
+        f"\n20% loss, 50 ms latency, 20 ms jitter: first below {tol} m at {first}, "
+        f"converged_at = {s['converged_at']}, ||xi|| over the last 10 s mean {late.mean():.3f} "
+        f"median {np.median(late):.3f} max {late.max():.3f}, "
         f"min distance {s['min_distance']:.2f} m"
     )
     # 80 % of the frames arriving is not stale: the link-quality rule never fires. (A hold

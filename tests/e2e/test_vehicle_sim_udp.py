@@ -323,7 +323,8 @@ def test_replies_stay_locked_on_the_first_client(tmp_path: Path) -> None:
                 ),
                 vehicle,
             )
-            # The intruder's command is parsed (its ACK goes to the first client), nothing goes to it.
+            # The intruder's command is parsed (its ACK goes to the first client); nothing goes
+            # to the intruder.
             ack = first.wait_for("COMMAND_ACK", 2.0, lambda m: m.command == 31000)
             assert ack is not None and ack.target_system == 99
             # The intruder's ephemeral port may be another running sim's unbound GCS port (tests

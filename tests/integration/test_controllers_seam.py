@@ -184,7 +184,7 @@ def test_a_coordinator_owning_some_followers_hands_the_bus_only_their_rows_and_f
         Coordinator(mission, full, owned={1, 4, 6})
 
 
-def test_a_daemon_puts_the_same_bytes_on_every_link_for_a_velocity_batch_as_for_one_action_per_vehicle():
+def test_a_velocity_batch_puts_the_same_bytes_on_every_link_as_one_action_per_vehicle():
     mission = load_mission(CASES / "case3-mavlink.yaml")
     batched, single = Daemon(mission), Daemon(mission)  # embedded controllers, no sockets
     rng = np.random.default_rng(7)

@@ -1,8 +1,9 @@
-"""Flying across link latency: TIMESYNC round trips, the command-replay predictor, the integral term.
+"""Flying across link latency: TIMESYNC round trips, the command-replay predictor and the
+integral term.
 
-The predictor (gcs_bearing/predict.py) is pure; the link's TIMESYNC and the coordinator's use
-of both are exercised against vehicle_sim's SimFleet in memory (tests/_memfly.py), with the
-stub's own impairments delaying every datagram.
+The predictor (gcs_bearing/control/predict.py) is pure; the link's TIMESYNC and the
+coordinator's use of both are exercised against vehicle_sim's SimFleet in memory
+(tests/support/memfly.py), with the stub's own impairments delaying every datagram.
 """
 
 from __future__ import annotations

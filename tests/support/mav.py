@@ -69,7 +69,8 @@ def frame_timestamp(frame: bytes) -> int:
 
 
 def vehicle_burst(mav: mavlink2.MAVLink, x: float, t_ms: int) -> bytes:
-    """What a vehicle says: HEARTBEAT (armed, OFFBOARD), position, ACK of an arm, EXTENDED_SYS_STATE."""
+    """What a vehicle says: HEARTBEAT (armed, OFFBOARD), position, ACK of an arm and
+    EXTENDED_SYS_STATE."""
     return (
         pack(mav, mavlink2.MAVLink_heartbeat_message(2, 12, 129, 6 << 16, 4, 3))
         + pack(mav, mavlink2.MAVLink_local_position_ned_message(t_ms, x, x, -x, 1.0, 1.0, 1.0))

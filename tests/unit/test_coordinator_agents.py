@@ -12,7 +12,8 @@ from gcs_bearing.fleet.actions import RequestHold
 
 
 class SilencingBus(EmbeddedControllers):
-    """Embedded controllers, except that the ``silent`` follower stops answering between two times."""
+    """Embedded controllers, except that the ``silent`` follower stops answering
+    between two times."""
 
     def __init__(self, mission, silent: int, since: float, until: float) -> None:
         super().__init__(make_controllers(mission))

@@ -141,4 +141,4 @@ def test_stub_ignores_commands_and_setpoints_addressed_to_other_systems_or_compo
     assert all(np.allclose(b[5], a[5], atol=0.02) for b, a in zip(before, after, strict=True))
 
 
-# --------------------------------------------------------------------------- the daemon, over real UDP
+# ------------------------------------------------------------------------ the daemon, over real UDP

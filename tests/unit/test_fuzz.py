@@ -205,7 +205,7 @@ def test_an_oversized_datagram_of_genuine_frames_is_read_whole() -> None:
     assert link.position.position_ned == (float(n - 1), 1.5, -2.5)  # type: ignore[union-attr]
 
 
-# --------------------------------------------------------------------------- bit flips and truncation
+# ------------------------------------------------------------------------- bit flips and truncation
 
 
 @FUZZ
@@ -220,7 +220,8 @@ def test_an_oversized_datagram_of_genuine_frames_is_read_whole() -> None:
 def test_link_counts_every_bit_flipped_frame_exactly_once(
     picks: list[tuple[int, int, int]], signed: bool
 ) -> None:
-    """A flip past the framing bytes (magic, length, flags) spoils CRC, msgid or signature: one count each."""
+    """A flip past the framing bytes (magic, length, flags) spoils CRC, msgid or
+    signature: one count each."""
     link, vehicle = _connected_link(signed)
     frames = _vehicle_frames(vehicle)
     spoilt = []
@@ -318,7 +319,7 @@ def test_vehicle_ignores_a_truncated_command(cut: int) -> None:
     _vehicle_invariants(v, fleet, 0.2)
 
 
-# --------------------------------------------------------------------------- genuine packets, absurd values
+# ------------------------------------------------------------------- genuine packets, absurd values
 
 ABSURD = st.one_of(
     st.just(math.nan),
@@ -485,4 +486,4 @@ def test_link_state_stays_finite_under_genuine_packets_with_absurd_values(
     assert link.status is not None and isinstance(link.status.mode, str)
 
 
-# --------------------------------------------------------------------------- a live loop under a flood
+# ------------------------------------------------------------------------ a live loop under a flood

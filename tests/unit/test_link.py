@@ -607,7 +607,7 @@ def test_a_flipped_byte_anywhere_never_raises(where: int, value: int, signed: bo
     link.poll(5.0)
 
 
-# --------------------------------------------------------------------------- against vehicle_sim's PX4 personality
+# ------------------------------------------------------------ against vehicle_sim's PX4 personality
 
 CASE3 = Path(__file__).resolve().parents[2] / "configs" / "case3.yaml"
 

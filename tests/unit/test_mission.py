@@ -235,7 +235,8 @@ def test_expressions_cover_every_operator_and_function():
         "-px + 2*py - pz/3 % 2",
         "sqrt(abs(px*py)) + max(px, 1) - min(py, 0)",
         "atan2(py, px) + exp(-t**2)",
-        "sin(i)*cos(t) + tan(0.1) + asin(0.5) + acos(0.5) + atan(px) + sinh(0.1) + cosh(0.2) + tanh(py)",
+        "sin(i)*cos(t) + tan(0.1) + asin(0.5) + acos(0.5) + atan(px)"
+        " + sinh(0.1) + cosh(0.2) + tanh(py)",
         "log(1 + abs(px)) + sign(py) + e + pi + (+t)",
     ]
     vec = VectorExpression(tuple(Expression.parse(c, AGENT_NAMES) for c in texts))
@@ -274,7 +275,7 @@ def test_a_bound_at_one_time_is_a_number_and_over_times_an_array():
     np.testing.assert_array_equal(constant(times), np.full(4, 2.0))
 
 
-# --------------------------------------------------------------------------- the evaluator against simpleeval
+# ----------------------------------------------------------------- the evaluator against simpleeval
 
 _LEAVES = st.one_of(
     st.sampled_from(["t", "i", "px", "py", "pz", "pi", "e"]),
@@ -375,7 +376,7 @@ def test_what_simpleeval_refuses_is_refused_with_a_reason(text, reason):
     assert reason in str(exc.value)
 
 
-# --------------------------------------------------------------------------- the mission's own limits
+# ------------------------------------------------------------------------- the mission's own limits
 
 
 def test_the_closest_pair_of_targets_is_named_first_in_row_order_when_pairs_tie():
@@ -431,8 +432,8 @@ def test_the_mission_imports_nothing_from_the_fleet():
 
     code = (
         "import sys, gcs_bearing.mission; "
-        "print(sorted(m for m in sys.modules if m.startswith(('gcs_bearing.fleet', 'gcs_bearing.bus', "
-        "'gcs_bearing.mavlink', 'vehicle_sim'))))"
+        "print(sorted(m for m in sys.modules if m.startswith(("
+        "'gcs_bearing.fleet', 'gcs_bearing.bus', 'gcs_bearing.mavlink', 'vehicle_sim'))))"
     )
     out = subprocess.run(
         [sys.executable, "-c", code], capture_output=True, text=True, check=True, cwd=CONFIGS.parent

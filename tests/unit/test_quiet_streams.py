@@ -14,7 +14,8 @@ SYSID = 7
 def _fly(
     link: VehicleLink, vehicle: Px4Vehicle, until: float, dt: float = 0.005, start: float = 0.0
 ) -> dict[str, int]:
-    """Exchange datagrams in memory until ``until``; count the vehicle's messages in the last second."""
+    """Exchange datagrams in memory until ``until``; count the vehicle's messages in
+    the last second."""
     parser = mavlink2.MAVLink(None, 255, 190)
     counts: dict[str, int] = {}
     t = start
@@ -53,7 +54,8 @@ def test_without_quiet_streams_the_vehicle_keeps_streaming_them() -> None:
 
 
 def test_a_refused_stream_request_is_reported_and_the_rest_still_go_out() -> None:
-    # AUTOPILOT_VERSION cannot be streamed (vehicle-sim denies it, as PX4 does): the next one still goes.
+    # AUTOPILOT_VERSION cannot be streamed (vehicle-sim denies it, as PX4 does): the
+    # next one still goes.
     link = VehicleLink(
         SYSID,
         SYSID,

@@ -227,7 +227,8 @@ def test_a_sender_that_falls_behind_is_not_a_lossy_link_and_silence_restarts_the
     steps=st.lists(st.tuples(st.integers(0, 255), st.floats(0.0, 0.4)), min_size=1, max_size=300)
 )
 def test_sequence_loss_keeps_its_totals_equal_to_its_buckets(steps):
-    # fraction() reads running totals (once a tick per vehicle); they must never drift from the buckets.
+    # fraction() reads running totals (once a tick per vehicle); they must never drift
+    # from the buckets.
     q = SequenceLoss(window=1.0, buckets=10, min_frames=1)
     seq, t = 0, 0.0
     for step, dt in steps:
@@ -259,7 +260,7 @@ def _after(fleet: FakeFleet, t0: float, kind: type, agent: int | None = None) ->
     ]
 
 
-def test_a_pair_closer_than_min_separation_holds_the_fleet_and_ends_with_exit_3_naming_pair_and_distance():
+def test_a_pair_closer_than_min_separation_holds_the_fleet_and_exits_3_naming_pair_and_distance():
     # Case 3's agents 5 and 6 start 4.12 m apart; the targets are 6 m apart (a valid mission).
     m = case3({"min_separation": 5.0})
     fleet = FakeFleet(m)
