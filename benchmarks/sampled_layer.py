@@ -1,9 +1,9 @@
 """How thin a boundary layer can a sampled loop fly? The measurements behind `check`'s ε rule.
 
-A model of the MAVLink loop (CASES.md): the law (51)+(52) is evaluated every
-T = 1/rate and held (zero-order hold), the vehicle's velocity follows the held
-command with a first-order lag τ = 0.1 s, commands are limited to 5 m/s, and
-the drift/fault of the mission act on the followers. Physics: semi-implicit
+A model of the MAVLink loop (docs/theory.md, Choosing ε for a sampled loop): the law
+(51)+(52) is evaluated every T = 1/rate and held (zero-order hold), the vehicle's velocity
+follows the held command with a first-order lag τ = 0.1 s, commands are limited to 5 m/s,
+and the drift/fault of the mission act on the followers. Physics: semi-implicit
 Euler at 1 kHz.
 
 For each (rate, ε) it prints

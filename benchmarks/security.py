@@ -1,4 +1,4 @@
-"""Issue 6 figures: bad input tried on both sides, what was refused, what got through.
+"""Hostile input tried on both sides of the link: what was refused, what got through.
 
     .venv/bin/python benchmarks/security.py [--n 20000] [--seed 1]
 

@@ -7,7 +7,8 @@ follower senses both leaders and the follower before it: three bearings each
 the leaders, the two leader bearings alone pin it, so B_ff is non-singular
 (Lemma 1) with λ_min bounded away from zero however large N is. Followers
 start 0.5 m off target. Agents beyond id 255 reuse MAVLink sysids
-((id − 1) mod 255 + 1) on their own endpoints, as DESIGN.md allows.
+((id − 1) mod 255 + 1), each on its own endpoint: a mission tells agents that share a
+sysid apart by endpoint (docs/missions.md, Numbering and endpoints).
 
     python benchmarks/swarm.py 300 > /tmp/swarm-300.yaml
 """

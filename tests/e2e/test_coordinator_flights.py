@@ -102,8 +102,9 @@ def test_case3_at_50hz_forms_below_015_with_saturated_commands_and_a_readable_tl
 
 
 def test_case3_at_200hz_forms_below_005(tmp_path, children):
-    # The thin layer a 200 Hz loop allows (README "MAVLink-ready missions"), without the 50 Hz
-    # file's integral term: with it (k_I 2-3) this layer held 0.056-0.093 m, not below 0.05.
+    # The thin layer a 200 Hz loop allows (docs/operations.md, Tuning a mission for MAVLink),
+    # without the 50 Hz file's integral term: with it (k_I 2-3) this layer held
+    # 0.056-0.093 m, not below 0.05.
     mission, _ = mission_copy(
         tmp_path,
         "case3-mavlink.yaml",

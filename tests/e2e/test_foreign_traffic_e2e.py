@@ -1,4 +1,4 @@
-"""Foreign traffic never changes the fleet's state (issue 6, item 2).
+"""Foreign traffic never changes the fleet's state.
 
 Packets from unknown sysids, other components, or another endpoint reach the
 coordinator's links and the stub's vehicles; they are counted and change nothing.

@@ -3,8 +3,8 @@
 Impaired links (vehicle-sim's --loss/--latency/--jitter, both directions), a vehicle
 rebooting mid-run (its vehicle-sim process restarted), a coordinator SIGKILLed mid-run
 and taken over by a second one, and a separation breach. Every wait is bounded; every
-child is killed by pid (the `children` fixture of test_e2e_coordinator.py). README
-"Failsafes" is the policy these check.
+child is killed by pid (the `children` fixture of tests/e2e/conftest.py). The policy these
+check is in docs/operations.md, Failsafes.
 """
 
 from __future__ import annotations

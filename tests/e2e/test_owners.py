@@ -1,9 +1,9 @@
 """Two coordinators fly one fleet (`run --owns`): each owns half the MAVLink links, and the
-vehicles' states cross between them on the zenoh bus (gcs_bearing/peers.py).
+vehicles' states cross between them on the zenoh bus (gcs_bearing/fleet/peers.py).
 
 Real processes over real UDP and zenoh TCP on 127.0.0.1: one vehicle-sim, two
 `gcs-bearing run` children. Every child is killed by pid at the end (the `children`
-fixture of test_e2e_coordinator.py).
+fixture of tests/e2e/conftest.py).
 """
 
 from __future__ import annotations

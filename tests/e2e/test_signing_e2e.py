@@ -335,7 +335,8 @@ def test_coordinator_flies_a_signed_vehicle_sim_and_the_key_is_nowhere_in_logs_o
 
 @pytest.mark.timeout(60)
 def test_mavsdk_sees_a_signed_vehicle_but_cannot_command_it(tmp_path: Path) -> None:
-    """README's claim, measured: MAVSDK 4.1 parses signed packets but sends unsigned ones."""
+    """Measured: MAVSDK 4.1 parses signed packets but sends unsigned ones (docs/operations.md,
+    MAVLink 2 signing)."""
     from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
     from mavsdk.asyncio.plugins.action import ActionAsync, ActionError
     from mavsdk.asyncio.plugins.telemetry import TelemetryAsync

@@ -49,9 +49,8 @@ def test_check_json_reports_case3_conditions():
     assert gamma["required"] == pytest.approx(9.007, abs=1e-3)
     assert gamma["gain"] == 10.0 and gamma["applies"] and gamma["holds"]
     assert data["bounds"]["collision_free_39"]["holds"]
-    assert (
-        data["bounds"]["theorem_4"]["omega_radius"] > 100
-    )  # CASES.md: about 146 m, too loose to use
+    # Ω's radius is about 142 m for case 3 at ε = 1e-3: true, and far too loose to use.
+    assert data["bounds"]["theorem_4"]["omega_radius"] > 100
 
 
 @pytest.mark.parametrize(

@@ -113,7 +113,7 @@ def test_paper_cases_are_unique_with_the_lambda_min_of_cases_md(case, lam):
 
 
 def test_case1_hexagon_with_long_diagonals_only_is_flexible():
-    """CASES.md: a hexagon braced by its three long diagonals alone is not bearing rigid."""
+    """A hexagon braced by its three long diagonals alone is not bearing rigid."""
     g = load_mission(CONFIGS / "case1.yaml").geometry()
     ring = [0, 1, 9, 5, 4, 6]  # the z = 6 hexagon: agents 1, 2, 10, 6, 5, 7
     perimeter = [(ring[k], ring[(k + 1) % 6]) for k in range(6)]

@@ -1,4 +1,4 @@
-"""Fuzzing the packet handling of both sides (issue 6, item 3), bounded in time.
+"""Fuzzing the packet handling of both sides, bounded in time.
 
 hypothesis feeds :meth:`VehicleLink.receive_datagram` (the coordinator) and
 :meth:`Px4Vehicle.receive_datagram` (the stub) random, truncated, bit-flipped and

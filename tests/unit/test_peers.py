@@ -1,8 +1,8 @@
 """Several coordinators, one fleet: `Coordinator(owned=...)` and the vehicle states they share.
 
-The coordinators are driven in memory over one fake fleet (tests/test_coordinator.py's
-FakeFleet); the state payloads of gcs_bearing/peers.py are checked as bytes. The real
-processes over UDP and zenoh are in test_e2e_owners.py.
+The coordinators are driven in memory over one fake fleet (tests/support/fakefleet.py's
+FakeFleet); the state payloads of gcs_bearing/fleet/peers.py are checked as bytes. The real
+processes over UDP and zenoh are in tests/e2e/test_owners.py.
 """
 
 from __future__ import annotations

@@ -1,8 +1,8 @@
 """Separation, geofence and telemetry quality: the pure functions, then the coordinator using them.
 
-The coordinator half flies case 3 against the kinematic FakeFleet of test_coordinator.py
-with explicit times (no sockets); tests/test_e2e_faults.py repeats the separation case
-over real UDP.
+The coordinator half flies case 3 against the kinematic FakeFleet of
+tests/support/fakefleet.py with explicit times (no sockets); tests/e2e/test_link_faults.py
+repeats the separation case over real UDP.
 """
 
 from __future__ import annotations

@@ -76,12 +76,15 @@ def case3_loop(rate_hz: float, epsilon: float, law: str = "continuous") -> S.Sam
 
 @pytest.mark.parametrize("rate_hz, epsilon", [(50, 0.1), (100, 0.05), (250, 0.02)])
 def test_rule_accepts_the_layers_that_fly_in_the_sampled_data_model(rate_hz, epsilon):
-    assert case3_loop(rate_hz, epsilon).ok  # CASES.md sampled-data table
+    # Each rate's working point (docs/theory.md, Choosing ε for a sampled loop).
+    assert case3_loop(rate_hz, epsilon).ok
 
 
 @pytest.mark.parametrize("rate_hz, epsilon", [(50, 1e-3), (50, 0.095), (100, 0.045), (250, 0.016)])
 def test_rule_refuses_the_layers_that_chatter(rate_hz, epsilon):
-    assert not case3_loop(rate_hz, epsilon).ok  # 1e-3: CASES.md; the others: measured limit cycles
+    # 1e-3 at 50 Hz chatters (g T ≈ 240); the others are just thinner than each rate's
+    # smallest accepted layer, where the measured limit cycles grow.
+    assert not case3_loop(rate_hz, epsilon).ok
 
 
 def test_smallest_accepted_epsilon_sits_on_the_limit_and_grows_with_the_period():

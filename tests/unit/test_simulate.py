@@ -16,7 +16,7 @@ from gcs_bearing.offline.simulate import SimulationError, random_starts, simulat
 
 CONFIGS = Path(__file__).resolve().parents[2] / "configs"
 
-#: The --json keys DESIGN.md promises for every run, and in addition for --runs.
+#: The --json keys of every run, and in addition those of --runs (docs/getting-started.md).
 SINGLE_KEYS = {
     "mission",
     "law",
@@ -99,7 +99,7 @@ def test_case4_every_continuous_run_converges_and_no_baseline_run_does(case4_bat
     assert np.all((starts[:, 2:] >= -5) & (starts[:, 2:] <= 5))
     assert np.all(proposed.xi[:, -1] < 0.05)
     assert np.all(baseline.xi[:, -1] >= 0.05)
-    assert baseline.xi[:, -1].mean() > 1.0  # the baseline stalls (mean ≈ 4.8 in CASES.md)
+    assert baseline.xi[:, -1].mean() > 1.0  # the baseline stalls (mean ≈ 4.8 m from these starts)
 
 
 def test_case4_summary_counts_near_collisions_instead_of_hiding_them(case4_batch):
@@ -145,7 +145,7 @@ def test_case2_regularised_9_reaches_the_formation_for_every_delay():
 
 def test_literal_9_does_not_converge_its_error_stalls():
     # (9) as written is ill-posed (R ζ/‖ζ‖²): with forward Euler and the mission's
-    # 5 m/s limit the error stalls far above the tolerance (CASES.md: near 4).
+    # 5 m/s limit the error stalls far above the tolerance (near 4 m at t = 5 s).
     m = mission("case1")
     r = simulate(
         m, until=5.0, law="fault_tolerant_literal", method="euler", dt=1e-3, max_speed="mission"

@@ -17,7 +17,8 @@ from gcs_bearing.mavlink.link import VehicleLink
 
 
 def row_from_link(link: VehicleLink) -> dict[str, object]:
-    """The row as the daemon used to gather it from the link's attributes, one by one."""
+    """The row read straight from the link's attributes, one by one: the reference the table
+    must match."""
     pos, status = link.position, link.status
     quality = link.quality.fraction()
     return {
