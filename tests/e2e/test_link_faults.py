@@ -99,7 +99,7 @@ def test_at_60pc_loss_the_fleet_holds_on_degraded_telemetry_and_ends_with_exit_3
     # What is tested starts once the fleet forms. Getting there means every vehicle's
     # OFFBOARD request acknowledged through 60 % loss each way (0.16 per try), which fails
     # now and then; such a start (refused, named, exit 3 before any velocity) is flown again
-    # on fresh ports (up to twice: one CI run lost two starts in a row), and the assertions
+    # on fresh ports (up to twice: two lost starts in a row do happen), and the assertions
     # below apply to the attempt that formed.
     for attempt in range(3):
         work = tmp_path / f"attempt{attempt}"
