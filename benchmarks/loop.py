@@ -30,8 +30,8 @@ tick uses it), ``setpoint_loss`` / ``telemetry_loss`` (fractions dropped by the 
 next one was due), ``p50/p99_step_ms``, ``p50/p99_pack_ms``, ``p50/p99_send_ms`` (the same
 ticks split into views + step, packing, and the sends: which part makes the tail),
 ``runqueue_wait_ms`` / ``steal_ms`` (the main thread's wait for a CPU, the machine's steal
-time: a host stall shows here), ``load_avg`` (1-min load average at the end), and with ``--mavsdk`` a
-``mavsdk`` object: the same fleet, a fresh vehicle-sim, driven by MAVSDK 4.1
+time: a host stall shows here), ``load_avg`` (1-min load average at the end), and with
+``--mavsdk`` a ``mavsdk`` object: the same fleet, a fresh vehicle-sim, driven by MAVSDK 4.1
 (``mavsdk.asyncio``, one System per vehicle, a position+velocity telemetry subscription
 and one ``offboard.set_velocity_ned`` per vehicle per tick) with its own figures and
 ``cpu_ratio`` = MAVSDK CPU / gcs-bearing CPU per vehicle·second.
@@ -57,9 +57,9 @@ HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
 sys.path.insert(0, str(HERE.parent))
 
-from swarm import swarm_mission
+from swarm import swarm_mission  # noqa: E402
 
-from vehicle_sim.testing import SimProcess, cpu_seconds, free_port_block
+from vehicle_sim.testing import SimProcess, cpu_seconds, free_port_block  # noqa: E402
 
 CURVE_SIZES = (10, 50, 100, 200, 300, 500)
 
@@ -122,7 +122,7 @@ def percentile(values: list[float], q: float) -> float:
     if not values:
         return math.nan
     s = sorted(values)
-    k = min(len(s) - 1, max(0, int(math.ceil(q / 100.0 * len(s))) - 1))
+    k = min(len(s) - 1, max(0, math.ceil(q / 100.0 * len(s)) - 1))
     return s[k]
 
 
@@ -505,12 +505,10 @@ def _child_once(
                 "--",
                 *cmd,
             ]
-        proc = subprocess.Popen(
-            cmd,
-            stdin=subprocess.DEVNULL,
-            stdout=subprocess.DEVNULL,
-            stderr=open(tmp / f"{kind}.err", "w"),
-        )
+        with open(tmp / f"{kind}.err", "w") as err:  # the child holds its own copy
+            proc = subprocess.Popen(
+                cmd, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=err
+            )
         if nice:
             os.setpriority(os.PRIO_PROCESS, proc.pid, nice)  # before its threads start
         if cpus is not None:
@@ -624,17 +622,11 @@ def measure_split(n: int, k: int, rate: float, seconds: float, warmup: float) ->
                     f"tcp/127.0.0.1:{ports[c]}",
                     connect,
                 ]
-                procs.append(
-                    (
-                        out,
-                        subprocess.Popen(
-                            cmd,
-                            stdin=subprocess.DEVNULL,
-                            stdout=subprocess.DEVNULL,
-                            stderr=open(tmp / f"coordinator{c}.err", "w"),
-                        ),
+                with open(tmp / f"coordinator{c}.err", "w") as err:  # the child holds a copy
+                    proc = subprocess.Popen(
+                        cmd, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=err
                     )
-                )
+                procs.append((out, proc))
             parts = []
             for c, (out, proc) in enumerate(procs):
                 try:
@@ -685,17 +677,21 @@ def _fmt(x: Any, spec: str) -> str:
 
 def table(rows: list[dict[str, Any]]) -> str:
     head = (
-        "| N | achieved Hz | p50 ttw ms | p99 ttw ms | p99 age ms | sp loss | tel loss | coord CPU | "
-        "CPU-µs/veh·s | stub CPU | MAVSDK Hz | MAVSDK tel Hz | MAVSDK CPU | MAVSDK CPU-µs/veh·s | ratio | load |"
+        "| N | achieved Hz | p50 ttw ms | p99 ttw ms | p99 age ms | sp loss | tel loss "
+        "| coord CPU | CPU-µs/veh·s | stub CPU | MAVSDK Hz | MAVSDK tel Hz | MAVSDK CPU "
+        "| MAVSDK CPU-µs/veh·s | ratio | load |"
     )
     lines = [head, "|" + "---|" * (head.count("|") - 1)]
     for r in rows:
         m = r.get("mavsdk", {})
         lines.append(
-            f"| {r['vehicles']} | {_fmt(r.get('achieved_rate_hz'), '.2f')} | {_fmt(r.get('p50_tick_to_wire_ms'), '.2f')} | "
-            f"{_fmt(r.get('p99_tick_to_wire_ms'), '.2f')} | {_fmt(r.get('p99_telemetry_age_ms'), '.1f')} | "
+            f"| {r['vehicles']} | {_fmt(r.get('achieved_rate_hz'), '.2f')} | "
+            f"{_fmt(r.get('p50_tick_to_wire_ms'), '.2f')} | "
+            f"{_fmt(r.get('p99_tick_to_wire_ms'), '.2f')} | "
+            f"{_fmt(r.get('p99_telemetry_age_ms'), '.1f')} | "
             f"{_fmt(r.get('setpoint_loss'), '.4f')} | {_fmt(r.get('telemetry_loss'), '.4f')} | "
-            f"{_fmt(r.get('coordinator_cpu'), '.2f')} | {_fmt(r.get('cpu_us_per_vehicle_s'), '.0f')} | "
+            f"{_fmt(r.get('coordinator_cpu'), '.2f')} | "
+            f"{_fmt(r.get('cpu_us_per_vehicle_s'), '.0f')} | "
             f"{_fmt(r.get('stub_cpu'), '.2f')} | {_fmt(m.get('achieved_rate_hz'), '.1f')} | "
             f"{_fmt(m.get('telemetry_rate_hz'), '.1f')} | {_fmt(m.get('cpu'), '.2f')} | "
             f"{_fmt(m.get('cpu_us_per_vehicle_s'), '.0f')} | {_fmt(m.get('cpu_ratio'), '.1f')} | "
@@ -765,7 +761,10 @@ def main() -> None:
     ap.add_argument(
         "--pin",
         action="store_true",
-        help="pin the coordinator to one CPU and the stub to another (the first two this process may use)",
+        help=(
+            "pin the coordinator to one CPU and the stub to another "
+            "(the first two this process may use)"
+        ),
     )
     ap.add_argument(
         "--nice",

@@ -3,8 +3,8 @@
 Impaired links (vehicle-sim's --loss/--latency/--jitter, both directions), a vehicle
 rebooting mid-run (its vehicle-sim process restarted), a coordinator SIGKILLed mid-run
 and taken over by a second one, and a separation breach. Every wait is bounded; every
-child is killed by pid (the `children` fixture of test_e2e_coordinator.py). README
-"Failsafes" is the policy these check.
+child is killed by pid (the `children` fixture of tests/e2e/conftest.py). The policy these
+check is in docs/operations.md, Failsafes.
 """
 
 from __future__ import annotations
@@ -74,10 +74,11 @@ def test_case3_over_20pc_loss_50ms_latency_20ms_jitter_reaches_the_tolerance(tmp
     tol = data["control"]["tolerance"]
     reached = rec["t"][rec["xi_norm"] < tol]
     late = rec["xi_norm"][rec["t"] > 10.0]
+    first = "never" if reached.size == 0 else f"t = {reached[0]:.2f} s"
     print(
-        f"\n20% loss, 50 ms latency, 20 ms jitter: first below {tol} m at "
-        f"{'never' if reached.size == 0 else f't = {reached[0]:.2f} s'}, converged_at = {s['converged_at']}, "
-        f"||xi|| over the last 10 s mean {late.mean():.3f} median {np.median(late):.3f} max {late.max():.3f}, "
+        f"\n20% loss, 50 ms latency, 20 ms jitter: first below {tol} m at {first}, "
+        f"converged_at = {s['converged_at']}, ||xi|| over the last 10 s mean {late.mean():.3f} "
+        f"median {np.median(late):.3f} max {late.max():.3f}, "
         f"min distance {s['min_distance']:.2f} m"
     )
     # 80 % of the frames arriving is not stale: the link-quality rule never fires. (A hold
@@ -98,7 +99,7 @@ def test_at_60pc_loss_the_fleet_holds_on_degraded_telemetry_and_ends_with_exit_3
     # What is tested starts once the fleet forms. Getting there means every vehicle's
     # OFFBOARD request acknowledged through 60 % loss each way (0.16 per try), which fails
     # now and then; such a start (refused, named, exit 3 before any velocity) is flown again
-    # on fresh ports (up to twice: one CI run lost two starts in a row), and the assertions
+    # on fresh ports (up to twice: two lost starts in a row do happen), and the assertions
     # below apply to the attempt that formed.
     for attempt in range(3):
         work = tmp_path / f"attempt{attempt}"

@@ -243,7 +243,7 @@ def test_rogue_vehicle_over_udp_is_ignored_and_the_genuine_one_locks_the_link() 
             await asyncio.sleep(0.1)
             assert not link.connected and link.position is None and fleet.remote_address(3) is None
             vehicle = signed_mav(KEY, SYSID, 1)
-            for k in range(5):
+            for _ in range(5):
                 genuine.sendto(
                     pack(vehicle, mavlink2.MAVLink_heartbeat_message(2, 12, 1, MODE_HOLD, 3, 3)),
                     addr,
@@ -335,7 +335,8 @@ def test_coordinator_flies_a_signed_vehicle_sim_and_the_key_is_nowhere_in_logs_o
 
 @pytest.mark.timeout(60)
 def test_mavsdk_sees_a_signed_vehicle_but_cannot_command_it(tmp_path: Path) -> None:
-    """README's claim, measured: MAVSDK 4.1 parses signed packets but sends unsigned ones."""
+    """Measured: MAVSDK 4.1 parses signed packets but sends unsigned ones (docs/operations.md,
+    MAVLink 2 signing)."""
     from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
     from mavsdk.asyncio.plugins.action import ActionAsync, ActionError
     from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
@@ -376,7 +377,7 @@ def test_the_daemon_refuses_a_bad_key_before_opening_a_socket(tmp_path: Path) ->
     path = _signed_mission(tmp_path)
     (tmp_path / "fleet.key").write_text("00" * 31)
     with pytest.raises(
-        SigningError, match="vehicles.signing_key_file: key file .*fleet.key: a hex key"
+        SigningError, match=r"vehicles\.signing_key_file: key file .*fleet\.key: a hex key"
     ):
         Daemon(load_mission(path))
     os.remove(tmp_path / "fleet.key")

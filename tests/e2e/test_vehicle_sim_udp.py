@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import itertools
 import os
 import signal
@@ -322,7 +323,8 @@ def test_replies_stay_locked_on_the_first_client(tmp_path: Path) -> None:
                 ),
                 vehicle,
             )
-            # The intruder's command is parsed (its ACK goes to the first client), nothing goes to it.
+            # The intruder's command is parsed (its ACK goes to the first client); nothing goes
+            # to the intruder.
             ack = first.wait_for("COMMAND_ACK", 2.0, lambda m: m.command == 31000)
             assert ack is not None and ack.target_system == 99
             # The intruder's ephemeral port may be another running sim's unbound GCS port (tests
@@ -330,10 +332,8 @@ def test_replies_stay_locked_on_the_first_client(tmp_path: Path) -> None:
             senders = set()
             deadline = time.monotonic() + 0.3
             while time.monotonic() < deadline:
-                try:
+                with contextlib.suppress(TimeoutError):
                     senders.add(intruder.recvfrom(65536)[1])
-                except TimeoutError:
-                    pass
             assert vehicle not in senders, senders
             assert first.wait_for("LOCAL_POSITION_NED", 1.0) is not None
     finally:

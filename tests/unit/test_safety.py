@@ -1,8 +1,8 @@
 """Separation, geofence and telemetry quality: the pure functions, then the coordinator using them.
 
-The coordinator half flies case 3 against the kinematic FakeFleet of test_coordinator.py
-with explicit times (no sockets); tests/test_e2e_faults.py repeats the separation case
-over real UDP.
+The coordinator half flies case 3 against the kinematic FakeFleet of
+tests/support/fakefleet.py with explicit times (no sockets); tests/e2e/test_link_faults.py
+repeats the separation case over real UDP.
 """
 
 from __future__ import annotations
@@ -227,7 +227,8 @@ def test_a_sender_that_falls_behind_is_not_a_lossy_link_and_silence_restarts_the
     steps=st.lists(st.tuples(st.integers(0, 255), st.floats(0.0, 0.4)), min_size=1, max_size=300)
 )
 def test_sequence_loss_keeps_its_totals_equal_to_its_buckets(steps):
-    # fraction() reads running totals (once a tick per vehicle); they must never drift from the buckets.
+    # fraction() reads running totals (once a tick per vehicle); they must never drift
+    # from the buckets.
     q = SequenceLoss(window=1.0, buckets=10, min_frames=1)
     seq, t = 0, 0.0
     for step, dt in steps:
@@ -259,7 +260,7 @@ def _after(fleet: FakeFleet, t0: float, kind: type, agent: int | None = None) ->
     ]
 
 
-def test_a_pair_closer_than_min_separation_holds_the_fleet_and_ends_with_exit_3_naming_pair_and_distance():
+def test_a_pair_closer_than_min_separation_holds_the_fleet_and_exits_3_naming_pair_and_distance():
     # Case 3's agents 5 and 6 start 4.12 m apart; the targets are 6 m apart (a valid mission).
     m = case3({"min_separation": 5.0})
     fleet = FakeFleet(m)
@@ -286,7 +287,7 @@ def test_a_separation_breach_mid_flight_holds_at_once():
     def push_together(coord, fleet, now):
         if coord.phase is Phase.FORMING and coord.mission_time(now) > 3.0 and not moved:
             moved.append(now)  # a gust: agent 6 pushed 0.5 m next to agent 5
-            fleet.vehicles[6].p[:2] = fleet.vehicles[5].p[:2] + [0.0, -3.5]
+            fleet.vehicles[6].p[:2] = fleet.vehicles[5].p[:2] + np.array([0.0, -3.5])
         return []
 
     coord, done = fly(m, fleet, until=30.0, on_tick=push_together)
