@@ -473,7 +473,7 @@ def test_speed_scales_the_fleet_clock_and_the_timers() -> None:
         FleetTransport({}, {}, Recorder(), speed=0.0)
 
 
-# --------------------------------------------------------------------------- against vehicle_sim over UDP
+# ------------------------------------------------------------------ against vehicle_sim over UDP
 
 
 def test_a_failing_event_callback_does_not_stall_the_link() -> None:

@@ -55,7 +55,7 @@ def row_of(table: TelemetryTable, k: int) -> dict[str, object]:
 def same(a: dict[str, object], b: dict[str, object]) -> bool:
     def eq(x: object, y: object) -> bool:
         if isinstance(x, list):
-            return len(x) == len(y) and all(eq(p, q) for p, q in zip(x, y))  # type: ignore[arg-type]
+            return len(x) == len(y) and all(eq(p, q) for p, q in zip(x, y, strict=True))  # type: ignore[arg-type]
         if isinstance(x, float) and isinstance(y, float):
             return (math.isnan(x) and math.isnan(y)) or x == y
         return x == y and type(x) is type(y)
