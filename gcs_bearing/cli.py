@@ -81,7 +81,9 @@ def agent(
     ),
     verbose: bool = typer.Option(False, "--verbose", "-v", help="log every state change on stderr"),
 ) -> None:
-    """Followers' controllers on the zenoh bus (each takes <prefix>/bearings/I, publishes <prefix>/cmd/I).
+    """Followers' controllers on the zenoh bus.
+
+    Each takes <prefix>/bearings/I and publishes <prefix>/cmd/I.
 
     With the coordinator's own mission file the agent connects to the coordinator's endpoints
     instead of listening on them, so one file serves every process; --bus-connect points it
@@ -161,7 +163,11 @@ def check(
         None, "--gain", help="check for this gain instead of protocol.gain"
     ),
 ) -> None:
-    """Validate a mission; print N, N_f, M, λ_min(B_ff), κ, c, S_0, the gain bounds (23)/(40), (39), ψ(ε), Ω and the sampled-loop rule."""
+    """Validate a mission; print the paper's quantities and bounds for it.
+
+    N, N_f, M, λ_min(B_ff), κ, c, S_0, the gain bounds (23)/(40), (39), ψ(ε), Ω and the
+    sampled-loop rule.
+    """
     import json
 
     from gcs_bearing.offline.checks import check_mission
@@ -199,11 +205,20 @@ def _check_lines(report: CheckReport) -> list[str]:
     applies = {True: "", False: " (not this law's condition)"}
     period = 1.0 / loop.rate_hz
     lines = [
-        f"mission {report.mission}: law {report.law} {_LAW_LABELS.get(report.law, '')}, gain {report.gain:g}",
+        (
+            f"mission {report.mission}: law {report.law} {_LAW_LABELS.get(report.law, '')}, "
+            f"gain {report.gain:g}"
+        ),
         f"  N = {b.n}, N_f = {b.n_followers}, M = {b.m}",
         f"  lambda_min(B_ff) = {b.lambda_min:.4f}   (> 0: the target formation is unique, Lemma 1)",
-        f"  kappa = {b.kappa:.4g} m, c = {b.c:.4g} m, S_0 = {b.s0:.4g} m, ||xi(0)|| = {b.xi0:.4g} m, ||H_bar|| = {b.hbar_norm:.4g}",
-        f"  bound on [0, {report.horizon:g}] s: min {report.bound_min:.4g} (t = {report.bound_min_at:.3g} s), max {report.bound_max:.4g}",
+        (
+            f"  kappa = {b.kappa:.4g} m, c = {b.c:.4g} m, S_0 = {b.s0:.4g} m, "
+            f"||xi(0)|| = {b.xi0:.4g} m, ||H_bar|| = {b.hbar_norm:.4g}"
+        ),
+        (
+            f"  bound on [0, {report.horizon:g}] s: min {report.bound_min:.4g} "
+            f"(t = {report.bound_min_at:.3g} s), max {report.bound_max:.4g}"
+        ),
         (
             f"  (23) k_f > 4 N N_f S_0/(lambda_min M c) = {b.kf_required:.4g}: "
             f"{yes[report.kf_holds]} for {report.gain:g}{applies[report.kf_applies]}"
@@ -220,7 +235,8 @@ def _check_lines(report: CheckReport) -> list[str]:
         f"  Theorem 4: psi(epsilon) = {b.psi:.4g}, radius of Omega = "
         + (f"{b.omega_radius:.4g} m" if b.omega_radius != float("inf") else "unbounded (psi >= 1)"),
         (
-            f"  sampled loop at {loop.rate_hz:g} Hz (lag {loop.lag:g} s): g T = {loop.loop_gain * period:.3g}, "
+            f"  sampled loop at {loop.rate_hz:g} Hz (lag {loop.lag:g} s): "
+            f"g T = {loop.loop_gain * period:.3g}, "
             f"accepted up to {loop.limit * period:.3g}: {'ok' if loop.ok else 'TOO STIFF'}"
         ),
     ]
@@ -261,7 +277,8 @@ def simulate(
     delay: list[float] | None = typer.Option(
         None,
         "--delay",
-        help="tau of phi_i(p(t - tau)), s (overrides simulation.delay); repeat it (--delay 0.5 --delay 1.5 ...) "
+        help="tau of phi_i(p(t - tau)), s (overrides simulation.delay); "
+        "repeat it (--delay 0.5 --delay 1.5 ...) "
         "for one run per tau from the mission's start (Fig. 6)",
     ),
     gain: float | None = typer.Option(
@@ -274,8 +291,8 @@ def simulate(
     compare_gain: float | None = typer.Option(
         None,
         "--compare-gain",
-        help="gain of the --compare law (default for baseline: the gain of the flown law's sum-of-zeta term, "
-        "1 for (37)/(51), k_f for (9); otherwise protocol.gain)",
+        help="gain of the --compare law (default for baseline: the gain of the flown law's "
+        "sum-of-zeta term, 1 for (37)/(51), k_f for (9); otherwise protocol.gain)",
     ),
     json_out: bool = typer.Option(
         False, "--json", help="print one JSON object on stdout, nothing else"
@@ -364,7 +381,7 @@ def simulate(
             formation_error_max=out["formation_error"],
         )
     if len(delays) > 1:
-        for entry, value in zip(out["runs"], delays):
+        for entry, value in zip(out["runs"], delays, strict=True):
             entry["delay"] = value
     if other is not None:
         out["compare"] = summary(mission, other, compare)
@@ -455,7 +472,8 @@ def _summary_lines(out: dict[str, Any]) -> list[str]:
     if k > 1 and isinstance(out.get("delay"), list):
         for entry in out["runs"]:
             lines.append(
-                f"    tau = {entry.get('delay', '?')} s: ||xi(T)|| {_fmt(entry['formation_error'], ' m')}, "
+                f"    tau = {entry.get('delay', '?')} s: "
+                f"||xi(T)|| {_fmt(entry['formation_error'], ' m')}, "
                 f"converged at {_fmt(entry['converged_at'], ' s')}, "
                 f"min distance {_fmt(entry['min_distance'], ' m')}"
             )
@@ -517,7 +535,10 @@ def _simulation_plots(
                 label=result.law or mission.protocol.law,
                 compare=None if other is None else other.xi,
                 compare_label=compare or "",
-                title=f"{mission.name}: ||xi(t)|| over {result.runs} run{'s' if result.runs > 1 else ''}",
+                title=(
+                    f"{mission.name}: ||xi(t)|| over "
+                    f"{result.runs} run{'s' if result.runs > 1 else ''}"
+                ),
             )
         )
     return figures
@@ -729,7 +750,10 @@ def plot_command(
         None, "--out", help="write the PNGs here (default: LOG_DIR)"
     ),
 ) -> None:
-    """Paper-style figures (trajectories, ||xi_i(t)||, control inputs, snapshots) from a run's log."""
+    """Paper-style figures from a run's log.
+
+    Trajectories, ||xi_i(t)||, control inputs and snapshots.
+    """
     from gcs_bearing.records.run import RecordError
 
     try:

@@ -230,7 +230,7 @@ class Dynamics:
         self._alpha_a = 1.0 - math.exp(-dt / params.attitude_tau)
         # Delay line for p(t − τ) at physics rate, linearly interpolated between steps.
         steps = params.delay / dt
-        self._k = int(math.floor(steps))
+        self._k = math.floor(steps)
         self._frac = steps - self._k
         size = self._k + 2
         if size * n * 3 > 50_000_000:

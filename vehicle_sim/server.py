@@ -105,8 +105,8 @@ class FleetServer:
             raise ValueError(f"--speed must be > 0, got {options.speed}")
         self.mission = mission
         self.options = options
-        # MAVLink 2 signing when the mission names a key (gcs_bearing.mavlink.signing): every vehicle
-        # signs and drops what is not signed with it; timestamps persist per vehicle.
+        # MAVLink 2 signing when the mission names a key (gcs_bearing.mavlink.signing): every
+        # vehicle signs and drops what is not signed with it; timestamps persist per vehicle.
         self.signing = mission_signing(mission)
         self.fleet = SimFleet(
             mission,
@@ -204,13 +204,15 @@ class FleetServer:
             ""
             if self.signing is None
             else (
-                f", {sum(x.unsigned for x in s)} unsigned and {sum(x.bad_signature for x in s)} wrongly signed "
-                "frames dropped"
+                f", {sum(x.unsigned for x in s)} unsigned and "
+                f"{sum(x.bad_signature for x in s)} wrongly signed frames dropped"
             )
         )
         return (
-            f"vehicle-sim: t={self.fleet.t:.1f} s, received {sum(x.datagrams for x in s)} datagrams "
-            f"({sum(x.garbage for x in s)} garbage{signing}), sent {sum(x.sent_datagrams for x in s)} datagrams"
+            f"vehicle-sim: t={self.fleet.t:.1f} s, "
+            f"received {sum(x.datagrams for x in s)} datagrams "
+            f"({sum(x.garbage for x in s)} garbage{signing}), "
+            f"sent {sum(x.sent_datagrams for x in s)} datagrams"
         )
 
 

@@ -52,7 +52,8 @@ def udp_port_free(port: int, host: str = "127.0.0.1") -> bool:
 def free_port_block(
     ids: Iterable[int], attempts: int = 200, rng: random.Random | None = None
 ) -> tuple[int, int]:
-    """``(base_port, sim_base_port)`` with ``base + i`` and ``sim_base + i`` free for all ``ids``."""
+    """``(base_port, sim_base_port)`` with ``base + i`` and ``sim_base + i`` free for all
+    ``ids``."""
     ids = list(ids)
     span = max(ids) + 1
     rng = rng or random.Random()

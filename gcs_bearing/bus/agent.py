@@ -15,6 +15,7 @@ followers' bearings, a publisher per command key and a status heartbeat 4 times 
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import logging
 import signal
 import threading
@@ -35,7 +36,8 @@ __all__ = ["AgentDispatch", "AgentHost", "StaleBearing", "run_agent"]
 
 log = logging.getLogger("gcs_bearing.bus.agent")
 
-#: Seconds (wall) a host of many followers waits for more to come due before computing fewer than a chunk.
+#: Seconds (wall) a host of many followers waits for more to come due before computing
+#: fewer than a chunk.
 STRAGGLER_WAIT = 0.0005
 
 
@@ -113,7 +115,8 @@ class AgentHost:
             return True
 
     def compute(self, now_wall: float) -> tuple[list[tuple[int, float, bytes]], list[StaleBearing]]:
-        """``(follower, t, command payload)`` of every follower due since the last call, and the refusals."""
+        """``(follower, t, command payload)`` of every follower due since the last call, and
+        the refusals."""
         with self._lock:
             held, self._held = self._held, {}
         refusals: list[StaleBearing] = []
@@ -261,10 +264,8 @@ async def _agent_main(
                     keys.status(i), StatusSample(i, state[i], last_t[i], now, seq, note).encode()
                 )
             seq += 1
-            try:
+            with contextlib.suppress(TimeoutError):
                 await asyncio.wait_for(stop.wait(), STATUS_PERIOD)
-            except TimeoutError:
-                pass
         now = time.time()
         for i in agent_ids:
             session.put(keys.status(i), StatusSample(i, "stopping", last_t[i], now, seq).encode())

@@ -1,10 +1,11 @@
-"""The coordinator's side of the bus: a :class:`~gcs_bearing.control.controllers.ControllerBus` over zenoh.
+"""The coordinator's side of the bus.
 
-:class:`BusControllers` publishes each tick's bearings, one :class:`~gcs_bearing.bus.payloads.Bearings`
-payload per follower on ``<prefix>/bearings/<i>``, and answers :meth:`BusControllers.commands`
-with the latest ``<prefix>/cmd/<i>`` of each follower, stamped with the coordinator-clock
-time of the bearings it was computed from (so a command computed from old bearings looks
-old to the tick loop).
+A :class:`~gcs_bearing.control.controllers.ControllerBus` over zenoh: :class:`BusControllers`
+publishes each tick's bearings, one :class:`~gcs_bearing.bus.payloads.Bearings` payload per
+follower on ``<prefix>/bearings/<i>``, and answers :meth:`BusControllers.commands` with the
+latest ``<prefix>/cmd/<i>`` of each follower, stamped with the coordinator-clock time of the
+bearings it was computed from (so a command computed from old bearings looks old to the tick
+loop).
 
 - **Embedded** (``run``'s default): the followers' controllers run in this process, all
   evaluated in one vectorised call at publish; every bearings payload and every command is
@@ -18,6 +19,7 @@ old to the tick loop).
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import math
 import threading
 import time
@@ -78,10 +80,8 @@ class _Observed:
 
     def close(self) -> None:
         for listener in self._listeners:
-            try:
+            with contextlib.suppress(Exception):
                 listener.undeclare()
-            except Exception:
-                pass
         self._listeners = []
 
 
@@ -203,10 +203,8 @@ class BusControllers:
                 if self._answered.all():
                     self._all_in.set()
             event = self._all_in
-        try:
+        with contextlib.suppress(TimeoutError):
             await asyncio.wait_for(event.wait(), timeout)
-        except TimeoutError:
-            pass
 
     # ------------------------------------------------------------------ commands (zenoh's thread)
 
@@ -233,10 +231,9 @@ class BusControllers:
             if cmd.t == self._last_t:
                 self._answered[k] = True
                 if self._answered.all() and self._all_in is not None and self._loop is not None:
-                    try:
+                    # The loop may have closed while zenoh was still delivering.
+                    with contextlib.suppress(RuntimeError):
                         self._loop.call_soon_threadsafe(self._all_in.set)
-                    except RuntimeError:  # the loop closed while zenoh was still delivering
-                        pass
 
     # ------------------------------------------------------------------ agents (distributed)
 
@@ -271,7 +268,8 @@ class BusControllers:
                 raise AgentNotReady(
                     "no controller agent on the bus for follower(s) "
                     + ", ".join(str(i) for i in missing)
-                    + f" (prefix {self.keys.prefix!r}); start `gcs-bearing agent MISSION --id I` for each"
+                    + f" (prefix {self.keys.prefix!r}); "
+                    "start `gcs-bearing agent MISSION --id I` for each"
                 )
             await asyncio.sleep(0.05)
 
@@ -279,9 +277,7 @@ class BusControllers:
         if self._observed is not None:
             self._observed.close()
         for entity in (*self._bearing_pubs, *self._cmd_pubs, *self._subs):
-            try:
+            with contextlib.suppress(Exception):
                 entity.undeclare()
-            except Exception:
-                pass
         self._bearing_pubs, self._subs = [], []
         self.session.close()

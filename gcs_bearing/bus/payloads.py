@@ -2,9 +2,12 @@
 
 Under the mission's ``bus.prefix`` (keys in :mod:`gcs_bearing.bus.session`):
 
-- ``<prefix>/bearings/<i>``  all of follower i's β_ij (j ∈ N_i) of one tick: :class:`Bearings`
-- ``<prefix>/cmd/<i>``       follower i's velocity command (mission frame, m/s): :class:`CommandSample`
-- ``<prefix>/status/<i>``    heartbeats of the agent hosting follower i (JSON): :class:`StatusSample`
+- ``<prefix>/bearings/<i>``  all of follower i's β_ij (j ∈ N_i) of one tick:
+  :class:`Bearings`
+- ``<prefix>/cmd/<i>``  follower i's velocity command (mission frame, m/s):
+  :class:`CommandSample`
+- ``<prefix>/status/<i>``  heartbeats of the agent hosting follower i (JSON):
+  :class:`StatusSample`
 
 One bearings payload per follower per tick (not one per edge): zenoh's cost is per
 sample. Every payload carries two times:
@@ -17,9 +20,11 @@ sample. Every payload carries two times:
 
 Layouts (little-endian)::
 
-    bearings  <BBBx i I 4x d d>  version, kind 1, d, follower i, n neighbours, t, wall   (32 bytes)
+    bearings  <BBBx i I 4x d d>  (32 bytes)
+              version, kind 1, d, follower i, n neighbours, t, wall,
               then n·d float64 β (row k toward neighbour k), then n int32 neighbour ids
-    command   <BBBx i d d>       version, kind 2, d, follower i, t (of its bearings), wall (24 bytes)
+    command   <BBBx i d d>       (24 bytes)
+              version, kind 2, d, follower i, t (of its bearings), wall,
               then d float64 u
 """
 
@@ -214,7 +219,8 @@ class CommandSample:
 
 
 class CommandEncoder:
-    """Many followers' command payloads of one tick at once, byte for byte as :class:`CommandSample`."""
+    """Many followers' command payloads of one tick at once, byte for byte as
+    :class:`CommandSample`."""
 
     def __init__(self, followers: Sequence[int], d: int) -> None:
         self.d = int(d)

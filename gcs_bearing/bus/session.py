@@ -15,6 +15,7 @@ names an endpoint elsewhere.
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import json
 import threading
 import time
@@ -120,10 +121,9 @@ class Inbox:
             self._pending = self._pending or notify
         if notify:
             assert self._loop is not None and self._wakeup is not None
-            try:
+            # The loop may have closed while zenoh was still delivering.
+            with contextlib.suppress(RuntimeError):
                 self._loop.call_soon_threadsafe(self._wakeup)
-            except RuntimeError:  # the loop closed while zenoh was still delivering
-                pass
 
     def drain(self) -> dict[str, tuple[bytes, float]]:
         """Everything new since the last drain: ``{key: (payload, arrival wall time)}``."""

@@ -102,7 +102,8 @@ class FollowerLayout:
         ]
 
     def oldest(self, stamp: np.ndarray) -> np.ndarray:
-        """Each follower's oldest row stamp ``(F,)`` from the row stamps ``(E,)`` (+inf: no rows)."""
+        """Each follower's oldest row stamp ``(F,)`` from the row stamps ``(E,)`` (+inf: no
+        rows)."""
         if not self.n_rows:
             return np.full(len(self.followers), math.inf)
         return np.asarray(np.minimum.reduceat(stamp, self.starts))
@@ -154,7 +155,8 @@ class FollowerBearings:
 
 @dataclass(frozen=True, slots=True)
 class Command:
-    """A follower's velocity command ``(d,)`` m/s (mission axes), from bearings stamped ``stamp``."""
+    """A follower's velocity command ``(d,)`` m/s (mission axes), from bearings stamped
+    ``stamp``."""
 
     follower: int
     velocity: np.ndarray
@@ -162,7 +164,8 @@ class Command:
 
 
 class BoundMemo:
-    """R(t)/Q(t) of a law, evaluated once per time value (the controllers of one process share it)."""
+    """R(t)/Q(t) of a law, evaluated once per time value (the controllers of one process
+    share it)."""
 
     __slots__ = ("_t", "_value", "law")
 
@@ -268,7 +271,8 @@ class BatchedControllers:
         self._bound = BoundMemo(self.law)
 
     def rows(self, beta: np.ndarray, t: float) -> np.ndarray:
-        """u ``(F, d)`` for the stacked rows ``beta`` ``(E, d)`` of :attr:`layout` at mission time ``t``."""
+        """u ``(F, d)`` for the stacked rows ``beta`` ``(E, d)`` of :attr:`layout` at mission
+        time ``t``."""
         return self.law.commands(
             beta, self.beta_star, self._sum, len(self.controllers), self._bound(t)
         )

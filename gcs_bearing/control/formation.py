@@ -98,12 +98,13 @@ def projections(beta: np.ndarray) -> np.ndarray:
 
 
 def bearing_laplacian(p_star: np.ndarray, edges: np.ndarray) -> np.ndarray:
-    """B from its block definition (section II-A): −P_{β*_ij} off the diagonal, Σ_k P_{β*_ik} on it."""
+    """B from its block definition (section II-A): −P_{β*_ij} off the diagonal, Σ_k P_{β*_ik}
+    on it."""
     p_star = np.asarray(p_star, dtype=float)
     n, d = p_star.shape
     P = projections(bearings(p_star, edges))
     B = np.zeros((n * d, n * d))
-    for (i, j), Pk in zip(np.asarray(edges, dtype=int).reshape(-1, 2), P):
+    for (i, j), Pk in zip(np.asarray(edges, dtype=int).reshape(-1, 2), P, strict=True):
         si, sj = slice(i * d, (i + 1) * d), slice(j * d, (j + 1) * d)
         B[si, sj] -= Pk
         B[sj, si] -= Pk  # P_{β_ji} = P_{β_ij}: the graph is undirected

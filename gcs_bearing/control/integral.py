@@ -31,7 +31,8 @@ class IntegralTerm:
         self.value = np.zeros((n, d))  # (n, d) ∫ u dt, m
 
     def apply(self, sent: np.ndarray) -> np.ndarray:
-        """Commands ``(n, d)`` m/s flown this period: the integral advances; returns them plus k_I ∫."""
+        """Commands ``(n, d)`` m/s flown this period: the integral advances; returns them plus
+        k_I ∫."""
         self.value += sent * self.period
         self.value = saturate(self.value, 0.5 * self.max_speed / self.k_i)
         return saturate(sent + self.k_i * self.value, self.max_speed)

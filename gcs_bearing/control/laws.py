@@ -67,7 +67,9 @@ class UnknownLawError(ValueError):
 
 
 class EdgeSum:
-    """Σ_{j ∈ N_i} of per-edge terms for one fixed ``owner`` ``(E,)``: ``(..., E, d)`` -> ``(..., N_f, d)``.
+    """Σ_{j ∈ N_i} of per-edge terms for one fixed ``owner`` ``(E,)``.
+
+    ``(..., E, d)`` -> ``(..., N_f, d)``.
 
     Built once for a set of edges (a controller, a batch, a simulated plant) and applied
     every tick. Each follower's edges are added in edge order, contiguously
@@ -95,7 +97,7 @@ class EdgeSum:
         terms = np.asarray(terms, dtype=float)
         if self._order is not None:
             terms = terms[..., self._order, :]
-        shape = terms.shape[:-2] + (self.n_followers, terms.shape[-1])
+        shape = (*terms.shape[:-2], self.n_followers, terms.shape[-1])
         if self._present.size == 0:
             return np.zeros(shape)
         sums = np.add.reduceat(terms, self._starts, axis=-2)
@@ -268,7 +270,8 @@ class Law:
         n_followers: int,
         bound: float,
     ) -> np.ndarray:
-        """u ``(..., N_f, d)`` with R/Q at the value ``bound`` (for callers that evaluate it once)."""
+        """u ``(..., N_f, d)`` with R/Q at the value ``bound`` (for callers that evaluate it
+        once)."""
         z = bearing_error(beta, beta_star)
         return edge_sum(self.weights(_norm(z), bound)[..., None] * z, owner, n_followers)
 

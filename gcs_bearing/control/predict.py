@@ -70,8 +70,9 @@ def predict(
 
     Between the two, the command acting on vehicle i at time t is the latest one sent at
     or before ``t - latency[i]``; the velocity follows it with the lag ``velocity_lag``,
-    integrated exactly (sub-steps of at most ``step`` s that end where a command starts). Rows with no command known
-    for a sub-step keep their velocity (constant-velocity extrapolation).
+    integrated exactly (sub-steps of at most ``step`` s that end where a command starts).
+    Rows with no command known for a sub-step keep their velocity (constant-velocity
+    extrapolation).
     """
     p = np.array(p, dtype=float)
     v = np.array(v, dtype=float)

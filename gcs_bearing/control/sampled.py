@@ -75,7 +75,7 @@ def weighted_follower_laplacian(
     length = np.linalg.norm(eta, axis=-1)
     P = formation.projections(eta / length[:, None]) / length[:, None, None]
     B = np.zeros((n * d, n * d))
-    for (i, j), Pk in zip(edges, P):
+    for (i, j), Pk in zip(edges, P, strict=True):
         si, sj = slice(i * d, (i + 1) * d), slice(j * d, (j + 1) * d)
         B[si, si] += Pk
         B[sj, sj] += Pk
@@ -86,7 +86,8 @@ def weighted_follower_laplacian(
 
 
 def zoh_lag_critical_gain(period: float, lag: float) -> float:
-    """a_crit: the loop ẋ = v, lag·v̇ = u − v, u = −a x(kT) (ZOH, period T) is stable iff 0 < a < a_crit.
+    """a_crit: the loop ẋ = v, lag·v̇ = u − v, u = −a x(kT) (ZOH, period T) is stable iff
+    0 < a < a_crit.
 
     Exact discretisation with e = exp(−T/τ), b1 = T − τ(1 − e), b2 = 1 − e gives the
     characteristic polynomial z² − (1 + e − a b1) z + e + a (τ(1 − e)² − b1 e). Jury's

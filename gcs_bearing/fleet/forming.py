@@ -101,7 +101,8 @@ class MeasurePoints:
         return Positions(self.mission.from_enu(enu_p), age, ahead, stamp)
 
     def _latencies(self, fleet: FleetViews) -> np.ndarray:
-        """One-way latency (s) assumed for each vehicle's link ``(N,)``: the mission's, or half its round trip."""
+        """One-way latency (s) assumed for each vehicle's link ``(N,)``: the mission's, or half
+        its round trip."""
         lat = self.mission.control.latency
         if lat == "auto":
             rt = fleet.round_trip

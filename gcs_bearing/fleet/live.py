@@ -109,7 +109,8 @@ class LiveView:
         report = coord.last_report
         xi_norm = f"{report.xi_norm:.3f} m" if report is not None else "-"
         title = (
-            f"{coord.mission.name}  phase {coord.phase.value}  t = {coord.mission_time(now):6.2f} s  "
+            f"{coord.mission.name}  phase {coord.phase.value}  "
+            f"t = {coord.mission_time(now):6.2f} s  "
             f"‖ξ‖ = {xi_norm}"
         )
         table = Table(title=title)

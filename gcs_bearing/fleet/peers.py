@@ -6,8 +6,9 @@ the state of the vehicles it owns each tick (position and velocity in ENU, when 
 position arrived, link and mode flags, link quality, round trip), all of them in one
 sample on ``<prefix>/vehicles/<k>`` (k: the smallest id it owns; one record per vehicle,
 so a tick costs one put and one delivery per peer however many vehicles it owns), and
-turns the states its peers publish into the same :class:`VehicleView` its own links give. The sans-IO part is :class:`PeerVehicles` (bytes and times in, views out);
-:class:`PeerBus` is the thin zenoh adapter.
+turns the states its peers publish into the same :class:`VehicleView` its own links give.
+The sans-IO part is :class:`PeerVehicles` (bytes and times in, views out); :class:`PeerBus`
+is the thin zenoh adapter.
 
 Times cross processes as wall-clock stamps (both ends on one machine, or NTP-synced
 hosts); a view's ``received_at`` is converted to the local coordinator clock, which runs
@@ -77,10 +78,11 @@ _STATE_DTYPE = np.dtype(
 
 
 def parse_owned(spec: str, ids: Collection[int], option: str = "--owns") -> frozenset[int]:
-    """``"1-150,301"`` -> those agent ids; every one must be in the mission (ValueError naming ``option``)."""
+    """``"1-150,301"`` -> those agent ids; every one must be in the mission (ValueError
+    naming ``option``)."""
     out: set[int] = set()
-    for part in spec.split(","):
-        part = part.strip()
+    for raw in spec.split(","):
+        part = raw.strip()
         if not part:
             continue
         lo, sep, hi = part.partition("-")
@@ -98,7 +100,8 @@ def parse_owned(spec: str, ids: Collection[int], option: str = "--owns") -> froz
     unknown = sorted(out - set(ids))
     if unknown:
         raise ValueError(
-            f"{option} {spec!r}: agent(s) {', '.join(map(str, unknown[:10]))} are not in the mission"
+            f"{option} {spec!r}: agent(s) {', '.join(map(str, unknown[:10]))} "
+            "are not in the mission"
         )
     return frozenset(out)
 
@@ -153,8 +156,9 @@ class PeerVehicles:
         )
 
     def encode_fleet(self, fleet: Any, agents: Collection[int], now: float, wall: float) -> bytes:
-        """The states of ``agents`` from a :class:`~gcs_bearing.fleet.sequence.FleetViews`, as one payload:
-        the records :meth:`encode` gives, one after the other (the tests check it byte for byte)."""
+        """The states of ``agents`` from a :class:`~gcs_bearing.fleet.sequence.FleetViews`, as
+        one payload: the records :meth:`encode` gives, one after the other (the tests check it
+        byte for byte)."""
         index = {a: k for k, a in enumerate(fleet.agents)}
         rows = np.array([index[a] for a in agents], dtype=np.intp)
         rec = np.zeros(len(rows), dtype=_STATE_DTYPE)
@@ -193,7 +197,8 @@ class PeerVehicles:
     # ------------------------------------------------------------------ theirs, in
 
     def offer_many(self, data: bytes) -> None:
-        """One coordinator's sample: its vehicles' records, each offered (a torn payload is counted once)."""
+        """One coordinator's sample: its vehicles' records, each offered (a torn payload is
+        counted once)."""
         size = _STATE.size
         if not data or len(data) % size:
             self.bad_payloads += 1
@@ -289,7 +294,8 @@ class PeerVehicles:
 
 
 class PeerBus:
-    """The zenoh side of :class:`PeerVehicles`: one publisher per owned vehicle, one subscription."""
+    """The zenoh side of :class:`PeerVehicles`: one publisher per owned vehicle, one
+    subscription."""
 
     def __init__(
         self, session: Any, prefix: str, owned: Iterable[int], peers: PeerVehicles

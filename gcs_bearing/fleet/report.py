@@ -69,7 +69,8 @@ class RunStats:
     def add(
         self, t: float, xi_norm: float, xi: np.ndarray, positions: np.ndarray, sent: np.ndarray
     ) -> None:
-        """A forming or paused tick: ‖ξ‖ now; the pair distance and command norm at :meth:`settle`."""
+        """A forming or paused tick: ‖ξ‖ now; the pair distance and command norm at
+        :meth:`settle`."""
         self.t.append(t)
         self.xi_norm.append(xi_norm)
         self.xi.append(xi)

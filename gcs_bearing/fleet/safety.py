@@ -302,7 +302,8 @@ class SafetyMonitor:
     def problems(
         self, p: np.ndarray, qualities: Sequence[float | None] | np.ndarray
     ) -> list[tuple[int, str]]:
-        """``[(agent, why), ...]`` for positions ``p`` ``(N, d)`` and link qualities ``(N,)`` (None/NaN: unknown)."""
+        """``[(agent, why), ...]`` for positions ``p`` ``(N, d)`` and link qualities ``(N,)``
+        (None/NaN: unknown)."""
         out: list[tuple[int, str]] = []
         q_min = self.min_link_quality
         if q_min > 0:
@@ -361,7 +362,8 @@ class SafetyMonitor:
     def fence_velocities(
         self, agents: Sequence[int], p: np.ndarray, u: np.ndarray
     ) -> tuple[np.ndarray, list[str]]:
-        """Clip velocity setpoints ``u`` ``(k, 3)`` of ``agents`` at positions ``p`` ``(k, 3)`` ENU."""
+        """Clip velocity setpoints ``u`` ``(k, 3)`` of ``agents`` at positions ``p`` ``(k, 3)``
+        ENU."""
         if not self.fence.active:
             return u, []
         clipped, mask = self.fence.clip_velocities(p, u)
@@ -482,8 +484,8 @@ class SequenceLoss:
                 self._recv = [0] * self._n
                 self._sent = self._arrived = 0
             else:
-                for k in range(cur + 1, b + 1):
-                    k %= self._n
+                for step in range(cur + 1, b + 1):
+                    k = step % self._n
                     self._sent -= self._exp[k]
                     self._arrived -= self._recv[k]
                     self._exp[k] = 0

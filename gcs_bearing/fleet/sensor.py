@@ -71,7 +71,7 @@ class BearingSensor:
         n_f = geometry.n_followers
         starts = np.searchsorted(owner, np.arange(n_f), side="left")
         stops = np.searchsorted(owner, np.arange(n_f), side="right")
-        self._slices = [slice(int(a), int(b)) for a, b in zip(starts, stops)]
+        self._slices = [slice(int(a), int(b)) for a, b in zip(starts, stops, strict=True)]
         self._i = pairs[:, 0]
         self._j = pairs[:, 1]
 

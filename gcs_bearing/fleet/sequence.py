@@ -90,7 +90,8 @@ class _Vehicle:
 
 @dataclass(frozen=True, slots=True)
 class _Measured:
-    """What :meth:`Coordinator.begin_tick` measured and published, for :meth:`Coordinator.end_tick`."""
+    """What :meth:`Coordinator.begin_tick` measured and published, for
+    :meth:`Coordinator.end_tick`."""
 
     now: float
     views: FleetViews
@@ -308,7 +309,8 @@ class Coordinator:
     # ------------------------------------------------------------------ the tick
 
     def step(self, now: float, views: Mapping[int, VehicleView]) -> list[Action]:
-        """One whole control tick at coordinator time ``now`` (:meth:`begin_tick`, :meth:`end_tick`)."""
+        """One whole control tick at coordinator time ``now`` (:meth:`begin_tick`,
+        :meth:`end_tick`)."""
         self.begin_tick(now, views)
         return self.end_tick(now, views)
 
@@ -416,18 +418,19 @@ class Coordinator:
                 if not v.offboard_seen:
                     self.note(f"agent {v.agent}: OFFBOARD")
                 v.offboard_seen = True
-            elif now - v.stream_since >= cfg.stream_before_offboard - 1e-9:
-                if (
-                    v.offboard_sent_at is None or now - v.offboard_sent_at >= cfg.offboard_retry
-                ) and v.offboard_attempts < cfg.max_attempts:
-                    v.offboard_sent_at = now
-                    v.offboard_attempts += 1
-                    if v.agent in self.owned:
-                        self.note(
-                            f"agent {v.agent}: requesting OFFBOARD after "
-                            f"{now - v.stream_since:.2f} s of setpoints"
-                        )
-                    actions.append(RequestOffboard(v.agent))
+            elif (
+                now - v.stream_since >= cfg.stream_before_offboard - 1e-9
+                and (v.offboard_sent_at is None or now - v.offboard_sent_at >= cfg.offboard_retry)
+                and v.offboard_attempts < cfg.max_attempts
+            ):
+                v.offboard_sent_at = now
+                v.offboard_attempts += 1
+                if v.agent in self.owned:
+                    self.note(
+                        f"agent {v.agent}: requesting OFFBOARD after "
+                        f"{now - v.stream_since:.2f} s of setpoints"
+                    )
+                actions.append(RequestOffboard(v.agent))
             arrived = (
                 float(np.linalg.norm(np.asarray(view.position) - v.start)) <= cfg.climb_tolerance
             )

@@ -86,8 +86,9 @@ class FleetViews(Mapping[int, VehicleView]):
         offboard: np.ndarray | None = None,
         disarmed: np.ndarray | None = None,
     ) -> None:
-        """``index``: ``{agent: row}`` of ``agents`` when the caller keeps one (it is only read);
-        ``offboard``/``disarmed``: :attr:`offboard` and :attr:`disarmed` when the caller has them."""
+        """``index``: ``{agent: row}`` of ``agents`` when the caller keeps one (it is only
+        read); ``offboard``/``disarmed``: :attr:`offboard` and :attr:`disarmed` when the caller
+        has them."""
         self.agents = tuple(agents)
         self.connected = connected  # (N,) bool
         self.position = position  # (N, 3) ENU m
@@ -119,7 +120,8 @@ class FleetViews(Mapping[int, VehicleView]):
 
     @classmethod
     def of(cls, views: Mapping[int, VehicleView], agents: Sequence[int]) -> FleetViews:
-        """``views`` as arrays in ``agents`` order (itself when it already is; a missing agent is ``VehicleView()``)."""
+        """``views`` as arrays in ``agents`` order (itself when it already is; a missing agent
+        is ``VehicleView()``)."""
         if isinstance(views, FleetViews) and views.agents == tuple(agents):
             return views
         rows = [views.get(a) or VehicleView() for a in agents]

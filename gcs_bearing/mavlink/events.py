@@ -126,7 +126,8 @@ class LinkRestored(Event):
 
 @dataclass(frozen=True, slots=True)
 class Rebooted(Event):
-    """The vehicle's clock went back by more than 10 s: it restarted (its OFFBOARD state is gone)."""
+    """The vehicle's clock went back by more than 10 s: it restarted (its OFFBOARD state is
+    gone)."""
 
     old_boot_ms: int
     new_boot_ms: int

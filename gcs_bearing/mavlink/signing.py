@@ -312,7 +312,8 @@ class SignatureClock:
         stored = store.load() if store is not None else None
         wall = signing_timestamp(wall_time)
         self.start: int = wall if stored is None else max(wall, stored)
-        #: The stored reservation was ahead of the wall clock (a quick restart, or a clock step back).
+        #: The stored reservation was ahead of the wall clock (a quick restart, or a clock
+        #: step back).
         self.resumed_from_store = stored is not None and stored > wall
         self._now0: float | None = None
         self._reserve_units = int(reserve * UNITS_PER_SECOND)
@@ -521,7 +522,8 @@ def vehicle_stream(agent_id: int, sysid: int) -> str:
 def link_signing(
     signing: MissionSigning | None, agent_id: int, *, wall_time: float
 ) -> dict[str, Any]:
-    """``VehicleLink`` keyword arguments for the coordinator's link to ``agent_id`` ({} unsigned)."""
+    """``VehicleLink`` keyword arguments for the coordinator's link to ``agent_id`` ({}
+    unsigned)."""
     if signing is None:
         return {}
     return {

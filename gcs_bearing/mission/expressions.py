@@ -248,23 +248,43 @@ def _build(node: ast.AST) -> tuple[_Closure, bool]:
     if isinstance(node, ast.UnaryOp):
         unary = _UNARY[type(node.op)]
         arg, const = _build(node.operand)
-        out = lambda env: unary(arg(env))
+
+        def unary_op(env: dict[str, Any]) -> Any:
+            return unary(arg(env))
+
+        out = unary_op
     elif isinstance(node, ast.BinOp):
         (left, left_const), (right, right_const) = _build(node.left), _build(node.right)
         const = left_const and right_const
         if const:
             reference = OPERATORS[type(node.op)]
-            out = lambda env: reference(left(env), right(env))
+
+            def reference_op(env: dict[str, Any]) -> Any:
+                return reference(left(env), right(env))
+
+            out = reference_op
         else:
             binary = _BINARY[type(node.op)]
             if left_const:
                 a = np.asarray(_fold(left), dtype=float)[()]
-                out = lambda env: binary(a, right(env))
+
+                def constant_left(env: dict[str, Any]) -> Any:
+                    return binary(a, right(env))
+
+                out = constant_left
             elif right_const:
                 b = np.asarray(_fold(right), dtype=float)[()]
-                out = lambda env: binary(left(env), b)
+
+                def constant_right(env: dict[str, Any]) -> Any:
+                    return binary(left(env), b)
+
+                out = constant_right
             else:
-                out = lambda env: binary(left(env), right(env))
+
+                def binary_op(env: dict[str, Any]) -> Any:
+                    return binary(left(env), right(env))
+
+                out = binary_op
     elif isinstance(node, ast.Call) and isinstance(node.func, ast.Name):
         fn = FUNCTIONS[node.func.id]
         parts = [_build(a) for a in node.args]
@@ -272,12 +292,24 @@ def _build(node: ast.AST) -> tuple[_Closure, bool]:
         const = all(c for _, c in parts)
         if len(args) == 1:
             (a0,) = args
-            out = lambda env: fn(a0(env))
+
+            def call1(env: dict[str, Any]) -> Any:
+                return fn(a0(env))
+
+            out = call1
         elif len(args) == 2:
             a0, a1 = args
-            out = lambda env: fn(a0(env), a1(env))
+
+            def call2(env: dict[str, Any]) -> Any:
+                return fn(a0(env), a1(env))
+
+            out = call2
         else:
-            out = lambda env: fn(*(a(env) for a in args))
+
+            def call_n(env: dict[str, Any]) -> Any:
+                return fn(*(a(env) for a in args))
+
+            out = call_n
     else:  # pragma: no cover - the validator admits nothing else
         raise TypeError(f"cannot build formula node {type(node).__name__}")
     if const:
@@ -408,7 +440,7 @@ class VectorExpression:
             shape = p.shape[:-1]
         else:
             shape = np.broadcast_shapes(np.shape(t), ids.shape, p.shape[:-1])
-        out = np.empty(shape + (len(self._parts),))
+        out = np.empty((*shape, len(self._parts)))
         with np.errstate(all="ignore"):
             for k, part in enumerate(self._parts):
                 out[..., k] = part(env)

@@ -526,7 +526,7 @@ class Mission(BaseModel):
         p = np.asarray(p, dtype=float)
         if self.dimension == 3:
             return p
-        z = np.full(p.shape[:-1] + (1,), float(self.altitude or 0.0))
+        z = np.full((*p.shape[:-1], 1), float(self.altitude or 0.0))
         return np.concatenate([p, z], axis=-1)
 
     def from_enu(self, p: np.ndarray) -> np.ndarray:

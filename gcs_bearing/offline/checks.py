@@ -202,7 +202,8 @@ def check_mission(
             refusals.append(
                 Refusal(
                     "protocol.bound",
-                    f"{what} = {proto.bound.text!r} is negative ({q_min:.3g} at t = {q_min_at:.3g} s) "
+                    f"{what} = {proto.bound.text!r} is negative "
+                    f"({q_min:.3g} at t = {q_min_at:.3g} s) "
                     f"on [0, {horizon:g}] s; it bounds a norm and must be non-negative "
                     "(for (67) use 1 + sin(t/10)**2, CASES.md)",
                 )
@@ -240,22 +241,27 @@ def check_mission(
         refusals.append(
             Refusal(
                 f"agents.{worst}.initial",
-                f"the start breaks the collision-free condition (39): ||xi(0)|| = {bounds.xi0:.4g} > "
-                f"(kappa - c)/sqrt(N_f) = ({bounds.kappa:.4g} - {bounds.c:.4g})/sqrt({bounds.n_followers}) "
-                f"= {bounds.collision_free_limit:.4g}; follower {int(geo.ids[worst])} starts farthest "
-                f"off target ({float(per.max()):.3g} m); move the followers closer to their targets "
+                "the start breaks the collision-free condition (39): "
+                f"||xi(0)|| = {bounds.xi0:.4g} > (kappa - c)/sqrt(N_f) = "
+                f"({bounds.kappa:.4g} - {bounds.c:.4g})/sqrt({bounds.n_followers}) "
+                f"= {bounds.collision_free_limit:.4g}; "
+                f"follower {int(geo.ids[worst])} starts farthest "
+                f"off target ({float(per.max()):.3g} m); "
+                "move the followers closer to their targets "
                 "(or set protocol.c smaller), or pass --force",
             )
         )
     if law in GAIN_23_LAWS and not gain > bounds.kf_required:
         warnings.append(
-            f"protocol.gain: k_f = {gain:g} does not meet (23), k_f > 4 N N_f S_0/(lambda_min M c) = "
+            f"protocol.gain: k_f = {gain:g} does not meet (23), "
+            "k_f > 4 N N_f S_0/(lambda_min M c) = "
             f"{bounds.kf_required:.4g} (with S_0 = {bounds.s0:.3g}, c = {bounds.c:.3g}); (23) is "
             "sufficient, not necessary, and depends on the trajectory through S_0"
         )
     if law in COLLISION_FREE_LAWS and not gain >= bounds.gamma_required:
         warnings.append(
-            f"protocol.gain: Gamma = {gain:g} does not meet (40), Gamma >= 2 sqrt(N_f/lambda_min) = "
+            f"protocol.gain: Gamma = {gain:g} does not meet (40), "
+            "Gamma >= 2 sqrt(N_f/lambda_min) = "
             f"{bounds.gamma_required:.4g}; (40) is sufficient, not necessary"
         )
     warnings.extend(_loop_warnings(loop, law))
@@ -293,8 +299,8 @@ def _lead_notes(loop: sampled.SampledLoop, lead: float) -> list[str]:
             "age) case 3 at 50 Hz limit-cycled for epsilon 0.1-0.2 (||xi|| ~ 0.4-0.7) with "
             "control.lead = 0 and flew from epsilon 0.25 (~2.6 epsilon_min); with control.lead = "
             "0.1 s, epsilon 0.1 flew at ||xi|| ~ 0.03-0.05 on an idle machine but limit-cycled "
-            "under CPU load; 0.25 with control.integral 3 did not (configs/case3-mavlink.yaml). Set "
-            f"control.lead to the vehicle's velocity lag, or widen {loop.layer} to "
+            "under CPU load; 0.25 with control.integral 3 did not (configs/case3-mavlink.yaml). "
+            f"Set control.lead to the vehicle's velocity lag, or widen {loop.layer} to "
             f">= {LEAD_FREE_FACTOR * loop.layer_min:.3g}."
         )
     ]
@@ -331,7 +337,8 @@ def _loop_warnings(loop: sampled.SampledLoop, law: str) -> list[str]:
         need = f"cannot be fixed by {name}: lower the gain or raise the rate"
     return [
         (
-            f"protocol.{name}: {name} = {loop.layer_value:g} is too thin for {rate}: a sampled loop "
+            f"protocol.{name}: {name} = {loop.layer_value:g} is too thin for {rate}: "
+            "a sampled loop "
             f"{need}; {detail}; the paper's value is for the continuous-time model only"
         )
     ]

@@ -152,7 +152,9 @@ class _Plant:
         return saturate(u, self.max_speed)
 
     def commands(self, x: np.ndarray, bounds: np.ndarray) -> np.ndarray:
-        """sat(u) for many states at once: ``x (..., T, N_f, d)``, ``bounds (T,)`` -> ``(..., T, N_f, d)``.
+        """sat(u) for many states at once.
+
+        ``x (..., T, N_f, d)``, ``bounds (T,)`` -> ``(..., T, N_f, d)``.
 
         Uses the edge weights of :meth:`Law.weights` (u_i = Σ_j g_ij ζ_ij, the
         same commands as the law functions, checked by the tests) so that the
@@ -381,7 +383,7 @@ def _adaptive(
         raise SimulationError(
             f"{solver} failed at t = {sol.t[-1] if sol.t.size else 0.0:.4g} s: {sol.message}"
         )
-    states = sol.y.T.reshape((grid.shape[0],) + shape).transpose(1, 0, 2, 3)
+    states = sol.y.T.reshape((grid.shape[0], *shape)).transpose(1, 0, 2, 3)
     return np.ascontiguousarray(states), calls
 
 
@@ -403,7 +405,7 @@ def _fixed_step(
     until = float(grid[-1])
     n_steps = round(until / dt)
     sample_steps = np.rint(grid / dt).astype(np.int64)
-    out = np.empty((K, grid.shape[0]) + x0.shape[1:])
+    out = np.empty((K, grid.shape[0], *x0.shape[1:]))
     out[:, 0] = x0
     next_sample = 1
 
@@ -418,7 +420,7 @@ def _fixed_step(
             )
         block = int(min(_BLOCK, lags.min(), max(1, round(1.0 / dt))))
         ring_size = int(lags.max()) + 1
-        ring = np.empty((ring_size,) + x0.shape)
+        ring = np.empty((ring_size, *x0.shape))
         ring[0] = x0
     else:
         lags = None
@@ -432,17 +434,17 @@ def _fixed_step(
         steps = n + np.arange(c)
         times = steps * dt
         bounds = _bound_values(plant.law, times)
-        forced = np.zeros((c,) + x0.shape)
+        forced = np.zeros((c, *x0.shape))
         if fault_free_of_state:
             assert plant.fault is not None
-            forced += plant.fault(times[:, None, None], plant.ids, np.zeros((c,) + x0.shape))
+            forced += plant.fault(times[:, None, None], plant.ids, np.zeros((c, *x0.shape)))
         if delay is not None and plant.drift is not None:
             assert lags is not None
             back = steps[:, None] - lags[None, :]  # (c, K) step index of p(t − τ)
             past = ring[np.maximum(back, 0) % ring_size, runs[None, :]]
             past = np.where((back < 0)[:, :, None, None], x0[None], past)
             forced += plant.drift(times[:, None, None], plant.ids, past)
-        chunk = np.empty((c,) + x0.shape) if delay is not None else None
+        chunk = np.empty((c, *x0.shape)) if delay is not None else None
         for k in range(c):
             t = float(times[k])
             extra = forced[k]

@@ -179,7 +179,8 @@ def error_panels(
     labels: Sequence[str],
     title: str = "",
 ) -> Path:
-    """Fig. 6: ‖ξ_i(t)‖ per follower, one panel per run ``xi_per (K, T, N_f)`` (e.g. per delay τ)."""
+    """Fig. 6: ‖ξ_i(t)‖ per follower, one panel per run ``xi_per (K, T, N_f)`` (e.g. per
+    delay τ)."""
     xi_per = np.asarray(xi_per, dtype=float)
     k = xi_per.shape[0]
     cols = 2 if k > 1 else 1

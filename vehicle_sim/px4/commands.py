@@ -61,7 +61,9 @@ class Px4Commands(Px4Streams):
             mavlink2.MAV_CMD_NAV_RETURN_TO_LAUNCH: self._command_nav_return_to_launch,
             mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL: self._command_set_message_interval,
             mavlink2.MAV_CMD_REQUEST_MESSAGE: self._command_request_message,
-            mavlink2.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: self._command_request_autopilot_capabilities,
+            mavlink2.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: (
+                self._command_request_autopilot_capabilities
+            ),
         }
 
     def _handle_message_command_long(self, msg: Any, now: float) -> None:
