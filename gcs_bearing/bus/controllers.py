@@ -24,6 +24,7 @@ import math
 import threading
 import time
 from collections.abc import Collection
+from typing import Any
 
 import numpy as np
 
@@ -134,7 +135,7 @@ class BusControllers:
                 self.session.declare_subscriber(self.keys.all_cmds(), self._on_command)
             )
             self._observed: _Observed | None = None
-            self._cmd_pubs: list[object] = []
+            self._cmd_pubs: list[Any] = []  # zenoh publishers (zenoh ships no types)
         else:
             mine = make_controllers(mission, followers=set(self._layout.followers))
             self.batch = BatchedControllers(mine) if mine else None
@@ -169,7 +170,7 @@ class BusControllers:
             u = self.batch.rows(rows.beta, rows.t)
             self._u, self._stamp = u, oldest
             if observed and observed[-1] >= n:
-                finite = np.isfinite(u).all(axis=1).tolist()
+                finite: list[bool] = np.all(np.isfinite(u), axis=1).tolist()
                 payloads = self._commands.encode(u, rows.t, wall)
                 for k in observed:  # a command from an undefined bearing is never put
                     if k >= n and finite[k - n]:

@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
 import numpy as np
+from numpy.typing import NDArray
 
 from gcs_bearing.control import formation
 from gcs_bearing.control.laws import EdgeSum, Law, make_law
@@ -50,8 +51,8 @@ class FollowerLayout:
 
     followers: tuple[int, ...]
     neighbours: tuple[tuple[int, ...], ...]
-    starts: np.ndarray = field(init=False, repr=False, compare=False)  # (F,)
-    owner: np.ndarray = field(
+    starts: NDArray[np.intp] = field(init=False, repr=False, compare=False)  # (F,)
+    owner: NDArray[np.intp] = field(
         init=False, repr=False, compare=False
     )  # (E,) follower index of each row
 
@@ -101,7 +102,7 @@ class FollowerLayout:
             for k, (f, nb) in enumerate(zip(self.followers, self.neighbours, strict=True))
         ]
 
-    def oldest(self, stamp: np.ndarray) -> np.ndarray:
+    def oldest(self, stamp: NDArray[np.float64]) -> NDArray[np.float64]:
         """Each follower's oldest row stamp ``(F,)`` from the row stamps ``(E,)`` (+inf: no
         rows)."""
         if not self.n_rows:
@@ -119,8 +120,8 @@ class BearingRows:
     the coordinator-clock time they were handed over.
     """
 
-    beta: np.ndarray
-    stamp: np.ndarray
+    beta: NDArray[np.float64]
+    stamp: NDArray[np.float64]
     t: float
     now: float
 
@@ -134,8 +135,8 @@ class CommandRows:
     computed from old bearings looks old to the tick loop.
     """
 
-    u: np.ndarray
-    stamp: np.ndarray
+    u: NDArray[np.float64]
+    stamp: NDArray[np.float64]
 
 
 @dataclass(frozen=True, slots=True)
@@ -148,7 +149,7 @@ class FollowerBearings:
 
     follower: int
     neighbours: tuple[int, ...]
-    beta: np.ndarray
+    beta: NDArray[np.float64]
     t: float
     stamp: float
 
@@ -159,7 +160,7 @@ class Command:
     ``stamp``."""
 
     follower: int
-    velocity: np.ndarray
+    velocity: NDArray[np.float64]
     stamp: float
 
 
@@ -194,7 +195,7 @@ class FollowerController:
         self,
         follower: int,
         neighbours: Sequence[int],
-        beta_star: np.ndarray,
+        beta_star: NDArray[np.float64],
         law: Law,
         bound: BoundMemo | None = None,
     ) -> None:
@@ -270,14 +271,16 @@ class BatchedControllers:
         self._sum = EdgeSum(self.layout.owner, len(self.controllers))
         self._bound = BoundMemo(self.law)
 
-    def rows(self, beta: np.ndarray, t: float) -> np.ndarray:
+    def rows(self, beta: NDArray[np.float64], t: float) -> NDArray[np.float64]:
         """u ``(F, d)`` for the stacked rows ``beta`` ``(E, d)`` of :attr:`layout` at mission
         time ``t``."""
         return self.law.commands(
             beta, self.beta_star, self._sum, len(self.controllers), self._bound(t)
         )
 
-    def subset(self, beta: np.ndarray, followers: Sequence[int], t: float) -> np.ndarray:
+    def subset(
+        self, beta: NDArray[np.float64], followers: Sequence[int], t: float
+    ) -> NDArray[np.float64]:
         """u ``(len(followers), d)`` for some of the followers (indices into :attr:`layout`),
         ``beta`` their rows stacked in that order."""
         rows = (

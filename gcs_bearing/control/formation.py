@@ -17,9 +17,12 @@ from __future__ import annotations
 
 import functools
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 
 __all__ = [
     "Bounds",
@@ -45,7 +48,9 @@ __all__ = [
 ]
 
 
-def follower_edges(edges: np.ndarray, n_leaders: int) -> tuple[np.ndarray, np.ndarray]:
+def follower_edges(
+    edges: NDArray[np.intp], n_leaders: int
+) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
     """The directed edges each follower senses: ``(pairs (E, 2), owner (E,))``.
 
     For every undirected edge and each follower end i, one row ``(i, j)`` (j ∈ N_i),
@@ -62,7 +67,7 @@ def follower_edges(edges: np.ndarray, n_leaders: int) -> tuple[np.ndarray, np.nd
     return pairs, pairs[:, 0] - n_leaders
 
 
-def incidence(edges: np.ndarray, n: int) -> np.ndarray:
+def incidence(edges: NDArray[np.intp], n: int) -> NDArray[np.float64]:
     """Incidence matrix H ``(M, N)`` of the oriented graph: −1 at the tail i, +1 at the head j.
 
     With this orientation η = H̄ p, H̄ = H ⊗ I_d, and H 1_N = 0.
@@ -76,28 +81,29 @@ def incidence(edges: np.ndarray, n: int) -> np.ndarray:
     return H
 
 
-def edge_vectors(p: np.ndarray, edges: np.ndarray) -> np.ndarray:
+def edge_vectors(p: NDArray[np.float64], edges: NDArray[np.intp]) -> NDArray[np.float64]:
     """η_k = p_j − p_i, ``(..., N, d)`` -> ``(..., M, d)``."""
     p = np.asarray(p, dtype=float)
     edges = np.asarray(edges, dtype=int).reshape(-1, 2)
     return p[..., edges[:, 1], :] - p[..., edges[:, 0], :]
 
 
-def bearings(p: np.ndarray, edges: np.ndarray) -> np.ndarray:
+def bearings(p: NDArray[np.float64], edges: NDArray[np.intp]) -> NDArray[np.float64]:
     """β_k = η_k / ‖η_k‖, ``(..., N, d)`` -> ``(..., M, d)``. Coincident ends give NaN."""
     eta = edge_vectors(p, edges)
     with np.errstate(invalid="ignore", divide="ignore"):
-        return eta / np.linalg.norm(eta, axis=-1, keepdims=True)
+        beta: NDArray[np.float64] = eta / np.linalg.norm(eta, axis=-1, keepdims=True)
+    return beta
 
 
-def projections(beta: np.ndarray) -> np.ndarray:
+def projections(beta: NDArray[np.float64]) -> NDArray[np.float64]:
     """P_β = I_d − β βᵀ for each bearing, ``(..., M, d)`` -> ``(..., M, d, d)``."""
     beta = np.asarray(beta, dtype=float)
     d = beta.shape[-1]
     return np.eye(d) - beta[..., :, None] * beta[..., None, :]
 
 
-def bearing_laplacian(p_star: np.ndarray, edges: np.ndarray) -> np.ndarray:
+def bearing_laplacian(p_star: NDArray[np.float64], edges: NDArray[np.intp]) -> NDArray[np.float64]:
     """B from its block definition (section II-A): −P_{β*_ij} off the diagonal, Σ_k P_{β*_ik}
     on it."""
     p_star = np.asarray(p_star, dtype=float)
@@ -113,7 +119,9 @@ def bearing_laplacian(p_star: np.ndarray, edges: np.ndarray) -> np.ndarray:
     return B
 
 
-def bearing_laplacian_incidence(p_star: np.ndarray, edges: np.ndarray) -> np.ndarray:
+def bearing_laplacian_incidence(
+    p_star: NDArray[np.float64], edges: NDArray[np.intp]
+) -> NDArray[np.float64]:
     """B = H̄ᵀ diag(P_{β*_k}) H̄, eq. (1)."""
     p_star = np.asarray(p_star, dtype=float)
     n, d = p_star.shape
@@ -124,16 +132,19 @@ def bearing_laplacian_incidence(p_star: np.ndarray, edges: np.ndarray) -> np.nda
     D = np.zeros((m * d, m * d))
     for k in range(m):
         D[k * d : (k + 1) * d, k * d : (k + 1) * d] = P[k]
-    return Hbar.T @ D @ Hbar
+    B: NDArray[np.float64] = Hbar.T @ D @ Hbar
+    return B
 
 
-def partition(B: np.ndarray, n_leaders: int, d: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def partition(
+    B: NDArray[np.float64], n_leaders: int, d: int
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
     """The partition of eq. (2): ``(B_ll, B_lf, B_ff)``."""
     s = n_leaders * d
     return B[:s, :s], B[:s, s:], B[s:, s:]
 
 
-def lambda_min_ff(p_star: np.ndarray, edges: np.ndarray, n_leaders: int) -> float:
+def lambda_min_ff(p_star: NDArray[np.float64], edges: NDArray[np.intp], n_leaders: int) -> float:
     """λ_min(B_ff); positive iff the target formation is unique (Lemma 1)."""
     d = np.asarray(p_star).shape[1]
     _, _, Bff = partition(bearing_laplacian(p_star, edges), n_leaders, d)
@@ -141,7 +152,7 @@ def lambda_min_ff(p_star: np.ndarray, edges: np.ndarray, n_leaders: int) -> floa
 
 
 def unpinned_followers(
-    p_star: np.ndarray, edges: np.ndarray, n_leaders: int, tol: float = 1e-9
+    p_star: NDArray[np.float64], edges: NDArray[np.intp], n_leaders: int, tol: float = 1e-9
 ) -> list[int]:
     """Followers left free when B_ff is singular (Lemma 1 / Assumption 3).
 
@@ -165,29 +176,32 @@ def unpinned_followers(
     if null.shape[1] == 0:
         return []
     motion = np.linalg.norm(null.reshape(n - n_leaders, d, -1), axis=(1, 2))
-    return [n_leaders + k for k in np.flatnonzero(motion > 1e-6)]
+    return [n_leaders + int(k) for k in np.flatnonzero(motion > 1e-6)]
 
 
-def scale(p: np.ndarray) -> np.ndarray:
+def scale(p: NDArray[np.float64]) -> NDArray[np.float64]:
     """S = ‖p − 1⊗p̄‖ / √N, section II-A; ``(..., N, d)`` -> ``(...)``."""
     p = np.asarray(p, dtype=float)
     centred = p - p.mean(axis=-2, keepdims=True)
-    return np.sqrt((centred**2).sum(axis=(-2, -1)) / p.shape[-2])
+    s: NDArray[np.float64] = np.sqrt((centred**2).sum(axis=(-2, -1)) / p.shape[-2])
+    return s
 
 
-def kappa(p_star: np.ndarray) -> float:
+def kappa(p_star: NDArray[np.float64]) -> float:
     """κ = min_{i≠j} ‖p*_i − p*_j‖ (Theorem 3)."""
     return float(min_distance(p_star))
 
 
 @functools.cache
-def _kdtree() -> type:
+def _kdtree() -> Callable[[NDArray[np.float64]], Any]:
+    """scipy's k-d tree class (imported on first use; scipy ships no type information)."""
     from scipy.spatial import cKDTree
 
-    return cKDTree
+    tree: Callable[[NDArray[np.float64]], Any] = cKDTree
+    return tree
 
 
-def min_distance(p: np.ndarray) -> np.ndarray:
+def min_distance(p: NDArray[np.float64]) -> NDArray[np.float64]:
     """Smallest distance between any two agents, ``(..., N, d)`` -> ``(...)``."""
     p = np.asarray(p, dtype=float)
     if p.ndim == 2 and p.shape[0] > 64 and np.isfinite(p).all():
@@ -197,12 +211,13 @@ def min_distance(p: np.ndarray) -> np.ndarray:
     dist = np.linalg.norm(diff, axis=-1)
     n = p.shape[-2]
     dist[..., np.arange(n), np.arange(n)] = np.inf
-    return dist.min(axis=(-2, -1))
+    smallest: NDArray[np.float64] = dist.min(axis=(-2, -1))
+    return smallest
 
 
 def formation_error(
-    p: np.ndarray, p_star: np.ndarray, n_leaders: int
-) -> tuple[np.ndarray, np.ndarray]:
+    p: NDArray[np.float64], p_star: NDArray[np.float64], n_leaders: int
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """ξ = p − p* over the followers: ``(‖ξ‖ (...), ‖ξ_i‖ (..., N_f))``."""
     xi = np.asarray(p, dtype=float)[..., n_leaders:, :] - np.asarray(p_star)[n_leaders:, :]
     per = np.linalg.norm(xi, axis=-1)
@@ -226,7 +241,8 @@ def collision_free(xi0_norm: float, kappa_value: float, c: float, n_followers: i
 
 def psi(epsilon: float, q: float, m: int, n_followers: int, lam: float, hbar_norm: float) -> float:
     """ψ(ε) of Theorem 4: (ε² Q² M² N_f ‖H̄‖ / λ_min³)^(1/4)."""
-    return (epsilon**2 * q**2 * m**2 * n_followers * hbar_norm / lam**3) ** 0.25
+    value: float = (epsilon**2 * q**2 * m**2 * n_followers * hbar_norm / lam**3) ** 0.25
+    return value
 
 
 def omega_radius(psi_value: float, p_star_norm: float) -> float:
@@ -258,9 +274,9 @@ class Bounds:
     @classmethod
     def evaluate(
         cls,
-        p_star: np.ndarray,
-        p0: np.ndarray,
-        edges: np.ndarray,
+        p_star: NDArray[np.float64],
+        p0: NDArray[np.float64],
+        edges: NDArray[np.intp],
         n_leaders: int,
         epsilon: float,
         q_max: float,
@@ -280,7 +296,7 @@ class Bounds:
         lam = lambda_min_ff(p_star, edges, n_leaders)
         kap = kappa(p_star)
         if c is None:
-            c = float(min(min_distance(p0), kap / 2))
+            c = min(float(min_distance(p0)), kap / 2)
         s0 = float(max(scale(p_star), scale(p0)))
         xi0 = float(formation_error(p0, p_star, n_leaders)[0])
         hbar = float(np.linalg.norm(np.kron(incidence(edges, n), np.eye(d)), 2))

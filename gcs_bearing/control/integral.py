@@ -8,6 +8,7 @@ bearing-only, and it takes out the steady error a wide boundary layer leaves.
 from __future__ import annotations
 
 import numpy as np
+from numpy.typing import NDArray
 
 from gcs_bearing.control.laws import saturate
 
@@ -30,7 +31,7 @@ class IntegralTerm:
         self.max_speed = float(max_speed)
         self.value = np.zeros((n, d))  # (n, d) ∫ u dt, m
 
-    def apply(self, sent: np.ndarray) -> np.ndarray:
+    def apply(self, sent: NDArray[np.float64]) -> NDArray[np.float64]:
         """Commands ``(n, d)`` m/s flown this period: the integral advances; returns them plus
         k_I ∫."""
         self.value += sent * self.period

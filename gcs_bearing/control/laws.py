@@ -33,6 +33,7 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, Final, Protocol
 
 import numpy as np
+from numpy.typing import NDArray
 
 if TYPE_CHECKING:  # mission imports pydantic; this module stays importable without it
     from gcs_bearing.mission import Protocol as ProtocolSection
@@ -56,7 +57,7 @@ __all__ = [
 ]
 
 #: A bound R(t) / Q(t): a number or a callable of the time returning a scalar (array).
-Bound = float | Callable[[float], "float | np.ndarray"]
+Bound = float | Callable[[float], "float | NDArray[np.float64]"]
 
 
 class UnknownLawError(ValueError):
@@ -79,7 +80,7 @@ class EdgeSum:
 
     __slots__ = ("_order", "_present", "_starts", "n_followers")
 
-    def __init__(self, owner: np.ndarray, n_followers: int) -> None:
+    def __init__(self, owner: NDArray[np.intp], n_followers: int) -> None:
         owner = np.asarray(owner, dtype=np.intp)
         if owner.size and (owner.min() < 0 or owner.max() >= n_followers):
             raise ValueError(
@@ -93,7 +94,7 @@ class EdgeSum:
         grouped = bool((order == np.arange(owner.size)).all())
         self._order = None if grouped else order
 
-    def __call__(self, terms: np.ndarray) -> np.ndarray:
+    def __call__(self, terms: NDArray[np.float64]) -> NDArray[np.float64]:
         terms = np.asarray(terms, dtype=float)
         if self._order is not None:
             terms = terms[..., self._order, :]
@@ -108,15 +109,17 @@ class EdgeSum:
         return out
 
 
-def edge_sum(terms: np.ndarray, owner: np.ndarray | EdgeSum, n_followers: int) -> np.ndarray:
+def edge_sum(
+    terms: NDArray[np.float64], owner: NDArray[np.intp] | EdgeSum, n_followers: int
+) -> NDArray[np.float64]:
     """Σ_{j ∈ N_i} of per-edge terms ``(..., E, d)`` -> ``(..., N_f, d)`` (see :class:`EdgeSum`)."""
     plan = owner if isinstance(owner, EdgeSum) else EdgeSum(owner, n_followers)
     return plan(terms)
 
 
-def bearing_error(beta: np.ndarray, beta_star: np.ndarray) -> np.ndarray:
+def bearing_error(beta: NDArray[np.float64], beta_star: NDArray[np.float64]) -> NDArray[np.float64]:
     """ζ_ij = β_ij − β*_ij, ``(..., E, d)``."""
-    out: np.ndarray = np.asarray(beta, dtype=float) - np.asarray(beta_star, dtype=float)
+    out: NDArray[np.float64] = np.asarray(beta, dtype=float) - np.asarray(beta_star, dtype=float)
     return out
 
 
@@ -125,9 +128,9 @@ def _value(bound: Bound, t: float) -> float:
     return float(np.asarray(bound(t) if callable(bound) else bound, dtype=float))
 
 
-def _norm(z: np.ndarray) -> np.ndarray:
+def _norm(z: NDArray[np.float64]) -> NDArray[np.float64]:
     """‖ζ_ij‖, ``(..., E)``."""
-    out: np.ndarray = np.sqrt(np.einsum("...k,...k->...", z, z))
+    out: NDArray[np.float64] = np.sqrt(np.einsum("...k,...k->...", z, z))
     return out
 
 
@@ -138,8 +141,13 @@ def _norm(z: np.ndarray) -> np.ndarray:
 
 
 def fault_tolerant_literal_weight(
-    zeta_norm: np.ndarray, bound: float | np.ndarray, *, gain: float, epsilon: float, delta: float
-) -> np.ndarray:
+    zeta_norm: NDArray[np.float64],
+    bound: float | NDArray[np.float64],
+    *,
+    gain: float,
+    epsilon: float,
+    delta: float,
+) -> NDArray[np.float64]:
     """(9) **exactly as written**: g = k_f + R/‖ζ‖² (the R term is 0 at ζ = 0).
 
     Ill-posed: ‖R ζ/‖ζ‖²‖ = R/‖ζ‖ grows without bound as an edge's bearing error goes
@@ -154,8 +162,13 @@ def fault_tolerant_literal_weight(
 
 
 def fault_tolerant_weight(
-    zeta_norm: np.ndarray, bound: float | np.ndarray, *, gain: float, epsilon: float, delta: float
-) -> np.ndarray:
+    zeta_norm: NDArray[np.float64],
+    bound: float | NDArray[np.float64],
+    *,
+    gain: float,
+    epsilon: float,
+    delta: float,
+) -> NDArray[np.float64]:
     """(9) with a boundary layer (our addition): g = k_f + R/max(‖ζ‖, δ)².
 
     Outside the layer ‖ζ‖ > δ this is (9) unchanged; inside it the compensation is the
@@ -167,8 +180,13 @@ def fault_tolerant_weight(
 
 
 def collision_free_weight(
-    zeta_norm: np.ndarray, bound: float | np.ndarray, *, gain: float, epsilon: float, delta: float
-) -> np.ndarray:
+    zeta_norm: NDArray[np.float64],
+    bound: float | NDArray[np.float64],
+    *,
+    gain: float,
+    epsilon: float,
+    delta: float,
+) -> NDArray[np.float64]:
     """(37): g = 1 + ΓQ/‖ζ‖ (the Q term is 0 at ζ = 0).
 
     The Q term is Γ Q ζ/‖ζ‖, a unit vector: discontinuous at ζ = 0, hence chattering;
@@ -180,8 +198,13 @@ def collision_free_weight(
 
 
 def continuous_weight(
-    zeta_norm: np.ndarray, bound: float | np.ndarray, *, gain: float, epsilon: float, delta: float
-) -> np.ndarray:
+    zeta_norm: NDArray[np.float64],
+    bound: float | NDArray[np.float64],
+    *,
+    gain: float,
+    epsilon: float,
+    delta: float,
+) -> NDArray[np.float64]:
     """(51) with the boundary layer (52): g = 1 + ΓQ/max(‖ζ‖, ε).
 
     (52)'s Φ̄_c(ζ) = Q ζ/‖ζ‖ outside the layer and Q ζ/ε inside it is Q ζ/max(‖ζ‖, ε),
@@ -193,8 +216,13 @@ def continuous_weight(
 
 
 def baseline_weight(
-    zeta_norm: np.ndarray, bound: float | np.ndarray, *, gain: float, epsilon: float, delta: float
-) -> np.ndarray:
+    zeta_norm: NDArray[np.float64],
+    bound: float | NDArray[np.float64],
+    *,
+    gain: float,
+    epsilon: float,
+    delta: float,
+) -> NDArray[np.float64]:
     """The traditional bearing-only law (section V-D): g = k."""
     return np.full(np.shape(zeta_norm), float(gain))
 
@@ -202,13 +230,13 @@ def baseline_weight(
 class Weight(Protocol):
     def __call__(
         self,
-        zeta_norm: np.ndarray,
-        bound: float | np.ndarray,
+        zeta_norm: NDArray[np.float64],
+        bound: float | NDArray[np.float64],
         *,
         gain: float,
         epsilon: float,
         delta: float,
-    ) -> np.ndarray: ...
+    ) -> NDArray[np.float64]: ...
 
 
 #: Law name (``protocol.law``) -> its edge weight.
@@ -252,7 +280,9 @@ class Law:
         """R(t) or Q(t)."""
         return _value(self.bound, t)
 
-    def weights(self, zeta_norm: np.ndarray, bound: float | np.ndarray) -> np.ndarray:
+    def weights(
+        self, zeta_norm: NDArray[np.float64], bound: float | NDArray[np.float64]
+    ) -> NDArray[np.float64]:
         """The edge weights g(‖ζ_ij‖) ``(..., E)`` at the bound's value ``bound``."""
         return WEIGHTS[self.name](
             np.asarray(zeta_norm, dtype=float),
@@ -264,12 +294,12 @@ class Law:
 
     def commands(
         self,
-        beta: np.ndarray,
-        beta_star: np.ndarray,
-        owner: np.ndarray | EdgeSum,
+        beta: NDArray[np.float64],
+        beta_star: NDArray[np.float64],
+        owner: NDArray[np.intp] | EdgeSum,
         n_followers: int,
         bound: float,
-    ) -> np.ndarray:
+    ) -> NDArray[np.float64]:
         """u ``(..., N_f, d)`` with R/Q at the value ``bound`` (for callers that evaluate it
         once)."""
         z = bearing_error(beta, beta_star)
@@ -277,12 +307,12 @@ class Law:
 
     def __call__(
         self,
-        beta: np.ndarray,
-        beta_star: np.ndarray,
-        owner: np.ndarray | EdgeSum,
+        beta: NDArray[np.float64],
+        beta_star: NDArray[np.float64],
+        owner: NDArray[np.intp] | EdgeSum,
         n_followers: int,
         t: float,
-    ) -> np.ndarray:
+    ) -> NDArray[np.float64]:
         """u ``(..., N_f, d)`` for bearings ``beta (..., E, d)`` at time ``t``."""
         return self.commands(beta, beta_star, owner, n_followers, self.bound_at(t))
 
@@ -291,82 +321,82 @@ class Law:
 
 
 def fault_tolerant_literal(
-    beta: np.ndarray,
-    beta_star: np.ndarray,
-    owner: np.ndarray | EdgeSum,
+    beta: NDArray[np.float64],
+    beta_star: NDArray[np.float64],
+    owner: NDArray[np.intp] | EdgeSum,
     n_followers: int,
     t: float,
     *,
     gain: float,
     bound: Bound,
-) -> np.ndarray:
+) -> NDArray[np.float64]:
     """(9) exactly as written, u_i = k_f Σ_j ζ_ij + R(t) Σ_j ζ_ij/‖ζ_ij‖² — ill-posed
     (:func:`fault_tolerant_literal_weight`). ``gain`` k_f; ``bound`` R(t) (10), m²/s²."""
     return Law("fault_tolerant_literal", gain, bound)(beta, beta_star, owner, n_followers, t)
 
 
 def fault_tolerant(
-    beta: np.ndarray,
-    beta_star: np.ndarray,
-    owner: np.ndarray | EdgeSum,
+    beta: NDArray[np.float64],
+    beta_star: NDArray[np.float64],
+    owner: NDArray[np.intp] | EdgeSum,
     n_followers: int,
     t: float,
     *,
     gain: float,
     bound: Bound,
     delta: float,
-) -> np.ndarray:
+) -> NDArray[np.float64]:
     """Regularised (9), u_i = k_f Σ_j ζ_ij + R(t) Σ_j ζ_ij/max(‖ζ_ij‖, δ)²
     (:func:`fault_tolerant_weight`). ``gain`` k_f; ``bound`` R(t); ``delta`` δ."""
     return Law("fault_tolerant", gain, bound, delta=delta)(beta, beta_star, owner, n_followers, t)
 
 
 def collision_free(
-    beta: np.ndarray,
-    beta_star: np.ndarray,
-    owner: np.ndarray | EdgeSum,
+    beta: NDArray[np.float64],
+    beta_star: NDArray[np.float64],
+    owner: NDArray[np.intp] | EdgeSum,
     n_followers: int,
     t: float,
     *,
     gain: float,
     bound: Bound,
-) -> np.ndarray:
+) -> NDArray[np.float64]:
     """(37), u_i = Σ_j ζ_ij + Γ Q(t) Σ_j ζ_ij/‖ζ_ij‖ (:func:`collision_free_weight`).
     ``gain`` Γ; ``bound`` Q(t) (38), m/s."""
     return Law("collision_free", gain, bound)(beta, beta_star, owner, n_followers, t)
 
 
 def continuous(
-    beta: np.ndarray,
-    beta_star: np.ndarray,
-    owner: np.ndarray | EdgeSum,
+    beta: NDArray[np.float64],
+    beta_star: NDArray[np.float64],
+    owner: NDArray[np.intp] | EdgeSum,
     n_followers: int,
     t: float,
     *,
     gain: float,
     bound: Bound,
     epsilon: float,
-) -> np.ndarray:
+) -> NDArray[np.float64]:
     """(51)+(52), u_i = Σ_j ζ_ij + Γ Q(t) Σ_j ζ_ij/max(‖ζ_ij‖, ε) (:func:`continuous_weight`).
     ``gain`` Γ; ``bound`` Q(t), m/s; ``epsilon`` ε."""
     return Law("continuous", gain, bound, epsilon=epsilon)(beta, beta_star, owner, n_followers, t)
 
 
 def baseline(
-    beta: np.ndarray,
-    beta_star: np.ndarray,
-    owner: np.ndarray | EdgeSum,
+    beta: NDArray[np.float64],
+    beta_star: NDArray[np.float64],
+    owner: NDArray[np.intp] | EdgeSum,
     n_followers: int,
     t: float,
     *,
     gain: float,
-) -> np.ndarray:
+) -> NDArray[np.float64]:
     """The traditional law, u_i = k Σ_j ζ_ij (:func:`baseline_weight`); ``t`` unused."""
     return Law("baseline", gain)(beta, beta_star, owner, n_followers, t)
 
 
 #: Law name (``protocol.law``) -> its function.
-LAWS: Final[dict[str, Callable[..., np.ndarray]]] = {
+LAWS: Final[dict[str, Callable[..., NDArray[np.float64]]]] = {
     "fault_tolerant_literal": fault_tolerant_literal,
     "fault_tolerant": fault_tolerant,
     "collision_free": collision_free,
@@ -378,7 +408,7 @@ LAWS: Final[dict[str, Callable[..., np.ndarray]]] = {
 # --------------------------------------------------------------------------- saturation
 
 
-def saturate(u: np.ndarray, max_speed: float | None) -> np.ndarray:
+def saturate(u: NDArray[np.float64], max_speed: float | None) -> NDArray[np.float64]:
     """Limit each command to ``‖u_i‖ ≤ max_speed`` (direction kept).
 
     NaN-safe: a command with any non-finite component becomes zero (hover), so no NaN
@@ -436,11 +466,11 @@ def make_law(
 
 def velocity_command(
     protocol: ProtocolSection,
-    beta: np.ndarray,
-    beta_star: np.ndarray,
-    owner: np.ndarray | EdgeSum,
+    beta: NDArray[np.float64],
+    beta_star: NDArray[np.float64],
+    owner: NDArray[np.intp] | EdgeSum,
     n_followers: int,
     t: float,
-) -> np.ndarray:
+) -> NDArray[np.float64]:
     """The unsaturated commands ``(..., N_f, d)`` of the mission's law."""
     return make_law(protocol)(beta, beta_star, owner, n_followers, t)

@@ -20,6 +20,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from numpy.typing import NDArray
 
 __all__ = ["CommandHistory", "predict"]
 
@@ -37,14 +38,14 @@ class CommandHistory:
         self.commands = np.full((size, n, 3), np.nan)
         self._next = 0
 
-    def record(self, now: float, commands: np.ndarray | None) -> None:
+    def record(self, now: float, commands: NDArray[np.float64] | None) -> None:
         """The commands ``(n, 3)`` sent at ``now`` (None: none was a velocity command)."""
         k = self._next
         self.times[k] = now
         self.commands[k] = np.nan if commands is None else commands
         self._next = (k + 1) % len(self.times)
 
-    def ordered(self) -> tuple[np.ndarray, np.ndarray]:
+    def ordered(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """Times ``(K,)`` ascending and their commands ``(K, n, 3)``."""
         order = np.roll(np.arange(len(self.times)), -self._next)
         return self.times[order], self.commands[order]
@@ -55,17 +56,17 @@ class CommandHistory:
 
 
 def predict(
-    p: np.ndarray,
-    v: np.ndarray,
-    t_sample: np.ndarray,
-    t_end: float | np.ndarray,
-    latency: np.ndarray,
-    times: np.ndarray,
-    commands: np.ndarray,
+    p: NDArray[np.float64],
+    v: NDArray[np.float64],
+    t_sample: NDArray[np.float64],
+    t_end: float | NDArray[np.float64],
+    latency: NDArray[np.float64],
+    times: NDArray[np.float64],
+    commands: NDArray[np.float64],
     *,
     velocity_lag: float,
     step: float,
-) -> tuple[np.ndarray, np.ndarray]:
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Positions and velocities ``(n, 3)`` at ``t_end``, from samples taken at ``t_sample``.
 
     Between the two, the command acting on vehicle i at time t is the latest one sent at

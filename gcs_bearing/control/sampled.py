@@ -38,6 +38,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import NDArray
 
 from gcs_bearing.control import formation
 
@@ -61,8 +62,8 @@ LAYER_LAWS = {"continuous": "epsilon", "fault_tolerant": "delta"}
 
 
 def weighted_follower_laplacian(
-    p_star: np.ndarray, edges: np.ndarray, n_leaders: int
-) -> np.ndarray:
+    p_star: NDArray[np.float64], edges: NDArray[np.intp], n_leaders: int
+) -> NDArray[np.float64]:
     """B^w_ff ``(d N_f, d N_f)``: the follower block of Σ_k (1/‖η*_k‖) H̄_kᵀ P_{β*_k} H̄_k.
 
     It is the Jacobian of −Σ_j ζ_ij with respect to the followers' positions at
@@ -180,8 +181,8 @@ def _layer_min(law: str, gain: float, bound_max: float, lam_w: float, allowed: f
 
 
 def sampled_loop(
-    p_star: np.ndarray,
-    edges: np.ndarray,
+    p_star: NDArray[np.float64],
+    edges: NDArray[np.intp],
     n_leaders: int,
     *,
     law: str,

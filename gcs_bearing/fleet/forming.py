@@ -15,6 +15,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import NDArray
 
 from gcs_bearing.control.predict import CommandHistory, horizon_steps, predict
 from gcs_bearing.fleet.views import FleetViews
@@ -93,7 +94,7 @@ class MeasurePoints:
                 velocity_lag=ctl.velocity_lag,
                 step=self.period,
             )
-            ok = np.isfinite(pf).all(axis=1)
+            ok: NDArray[np.bool_] = np.all(np.isfinite(pf), axis=1)
             ahead[f] = np.where(ok[:, None], self.mission.from_enu(pf + vf * ctl.lead), ahead[f])
         # Extrapolated to `now` over up to two periods of age: a bearing is stamped `now` minus
         # only the age left uncompensated.
