@@ -259,12 +259,12 @@ class SimFleet:
         if self._down:
             ready: list[tuple[int, bytes]] = []
             for agent, data in out:
-                for due, copy in self._down[agent].process(data, now):
-                    if due <= now:
+                for at, copy in self._down[agent].process(data, now):
+                    if at <= now:
                         ready.append((agent, copy))
                     else:
                         self._seq += 1
-                        heapq.heappush(self._outbound, (due, self._seq, agent, copy))
+                        heapq.heappush(self._outbound, (at, self._seq, agent, copy))
             while self._outbound and self._outbound[0][0] <= now:
                 _, _, agent, data = heapq.heappop(self._outbound)
                 ready.append((agent, data))

@@ -29,7 +29,7 @@ from typing import Any
 
 from gcs_bearing.mavlink.signing import ClockGroup, mission_signing, vehicle_stream
 from gcs_bearing.mission import Mission, MissionError, load_mission
-from vehicle_sim.fleet import SimFleet
+from vehicle_sim.fleet import SimFleet, Spawn
 from vehicle_sim.impair import ImpairmentSettings
 from vehicle_sim.px4 import Signing
 
@@ -45,7 +45,7 @@ EXIT_OK, EXIT_BAD_INPUT, EXIT_INTERRUPTED = 0, 2, 130
 class ServerOptions:
     speed: float = 1.0
     seed: int | None = None
-    spawn: str = "air"
+    spawn: Spawn = "air"
     impairments: ImpairmentSettings | None = None
     host: str = "127.0.0.1"
     verbose: bool = False
@@ -111,7 +111,7 @@ class FleetServer:
         self.fleet = SimFleet(
             mission,
             spawn=options.spawn,
-            seed=options.seed,  # type: ignore[arg-type]
+            seed=options.seed,
             impairments=options.impairments,
             signing=None if self.signing is None else Signing(self.signing.key.secret),
         )

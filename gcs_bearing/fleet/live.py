@@ -14,12 +14,17 @@ import logging
 import math
 import sys
 from collections.abc import Mapping
+from typing import TYPE_CHECKING
 from typing import Protocol as TypingProtocol
 
 import numpy as np
 
 from gcs_bearing.fleet.sequence import Coordinator
 from gcs_bearing.fleet.views import VehicleView
+
+if TYPE_CHECKING:
+    from rich.live import Live
+    from rich.table import Table
 
 __all__ = ["LiveView", "LogView", "View", "logger", "make_view"]
 
@@ -85,7 +90,7 @@ class LiveView:
 
         self.console = Console(stderr=True)
         self.refresh_hz = refresh_hz
-        self._live = None
+        self._live: Live | None = None
         self._last_draw = -math.inf
 
     def start(self) -> None:
@@ -103,7 +108,7 @@ class LiveView:
         self._last_draw = now
         self._live.update(self.table(coord, views, now))
 
-    def table(self, coord: Coordinator, views: Mapping[int, VehicleView], now: float) -> object:
+    def table(self, coord: Coordinator, views: Mapping[int, VehicleView], now: float) -> Table:
         from rich.table import Table
 
         report = coord.last_report

@@ -125,7 +125,8 @@ class PeerVehicles:
     def encode(self, agent: int, view: Any, now: float, wall: float) -> bytes:
         """One owned vehicle's :class:`~gcs_bearing.fleet.sequence.VehicleView` as a payload."""
         flags = _CONNECTED if view.connected else 0
-        pos = vel = (0.0, 0.0, 0.0)
+        pos: tuple[float, ...] = (0.0, 0.0, 0.0)
+        vel: tuple[float, ...] = (0.0, 0.0, 0.0)
         received = 0.0
         if view.position is not None and view.received_at is not None:
             flags |= _POSITION
