@@ -3,11 +3,13 @@
 Over a link with one-way latency L, a LOCAL_POSITION_NED that arrives now describes the
 vehicle L ago, and the setpoint sent now acts L from now. Bearings measured from the
 telemetry as it is steer a loop with 2L of dead time on top of the vehicle's velocity lag,
-and at 50 Hz with L = 50 ms that leaves case 3 near 1 m instead of 0.1 m (README,
-"Link latency"). This module removes the dead time the way a Smith predictor does: it
-replays the commands already sent, each delayed by L, through a model of the vehicle's
-velocity response (a first-order lag ``velocity_lag``, the model the sampled-loop rule
-assumes, CASES.md) from the telemetry sample to the instant the next command arrives.
+and at 50 Hz with L = 50 ms that leaves case 3 near 1 m instead of 0.1 m
+(docs/operations.md, "Link latency: prediction and the integral term"). This module
+removes the dead time the way a Smith predictor does: it replays the commands already
+sent, each delayed by L, through a model of the vehicle's velocity response (a
+first-order lag ``velocity_lag``, the model the sampled-loop rule of
+:mod:`gcs_bearing.control.sampled` assumes) from the telemetry sample to the instant the
+next command arrives.
 
 Arrays, for n vehicles and K remembered ticks: positions and velocities ``(n, 3)`` ENU
 (m, m/s), times ``(n,)`` and ``(K,)`` on the coordinator's clock (s), commands

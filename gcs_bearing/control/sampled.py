@@ -4,7 +4,7 @@ The paper's laws are continuous-time. The coordinator runs them as a sampled loo
 the command u_i(kT) is held for one period T = 1/rate_hz (zero-order hold) and
 the vehicle's velocity follows it with a first-order lag τ. Inside a boundary
 layer the laws are linear in ζ with a large gain, and a large gain sampled too
-slowly chatters. This module gives the rule ``check`` applies; the README
+slowly chatters. This module gives the rule ``check`` applies; docs/theory.md
 ("Choosing ε for a sampled loop") derives it.
 
 The rule, in three steps:
@@ -23,8 +23,8 @@ The rule, in three steps:
    a < a_crit(T, τ) (:func:`zoh_lag_critical_gain`; a_crit = 2/T without lag,
    the forward-Euler limit). The rule accepts g ≤ ``MARGIN`` · a_crit.
 
-``MARGIN`` = 1.22 is measured, not derived: in the sampled-data model of CASES.md
-(ZOH, 0.1 s lag, 5 m/s limit) case 3 (Γ = 10, Q_max = 2) just past the linear
+``MARGIN`` = 1.22 is measured, not derived: in a sampled-data model of the MAVLink
+loop (ZOH, 0.1 s lag, 5 m/s limit) case 3 (Γ = 10, Q_max = 2) just past the linear
 limit settles into a small limit cycle: g/a_crit ≈ 1.17 (ε = 0.1 at 50 Hz), 1.19
 (ε = 0.05 at 100 Hz), 1.20 (ε = 0.02 at 250 Hz) and 1.34 (ε = 0.018 at 250 Hz)
 all work, while g/a_crit ≈ 1.24 (ε = 0.095 at 50 Hz), 1.32 (ε = 0.045 at 100 Hz)

@@ -1,7 +1,7 @@
 """Safety limits as pure functions: pair separation, the geofence, telemetry quality.
 
 Everything here is sans-IO and vectorised over the fleet; the coordinator decides what
-to do with the answers (README "Failsafes"):
+to do with the answers (docs/operations.md, "Failsafes"):
 
 - :func:`separation_breaches` — every pair of agents closer than
   ``safety.min_separation``, from the telemetry positions ``(N, d)``;

@@ -14,8 +14,8 @@ everything downstream receives the frozen :class:`Mission`.
 - :mod:`~gcs_bearing.mission.checks`: what refuses a mission beyond its field types, the
   checks across its sections (the formation, the links, the safety limits against the
   formation), and the geofence in words (:func:`fence_text`);
-- :mod:`~gcs_bearing.mission.reference`: the field reference in the README, generated
-  from the models.
+- :mod:`~gcs_bearing.mission.reference`: the field reference in docs/missions.md,
+  generated from the models.
 """
 
 from gcs_bearing.mission.checks import fence_text

@@ -155,7 +155,8 @@ class Control(BaseModel):
     min_link_quality: Annotated[float, Field(ge=0, le=1)] = Field(
         default=0.5,
         description="the fleet holds while less than this fraction of a vehicle's position "
-        "stream arrived over the last second of its clock (README Failsafes); 0 disables",
+        "stream arrived over the last second of its clock (docs/operations.md, Failsafes); "
+        "0 disables",
     )
     lead: NonNegative = Field(
         default=0.0,
@@ -165,9 +166,8 @@ class Control(BaseModel):
     latency: NonNegative | Literal["auto"] = Field(
         default=0.0,
         description="coordinator: one-way link latency the followers' positions are predicted "
-        "across by replaying the commands sent (README Link latency), s; 'auto': half of each "
-        "link's "
-        "TIMESYNC round trip; 0: no prediction",
+        "across by replaying the commands sent (docs/operations.md, Link latency), s; "
+        "'auto': half of each link's TIMESYNC round trip; 0: no prediction",
     )
     velocity_lag: Positive = Field(
         default=0.1,

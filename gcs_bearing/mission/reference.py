@@ -1,7 +1,7 @@
 """The mission file reference of ``docs/missions.md``, generated from the pydantic models.
 
 ``python -m gcs_bearing.mission.reference`` prints the Markdown table, between the
-:data:`BEGIN` and :data:`END` markers; ``tests/test_readme.py`` checks that
+:data:`BEGIN` and :data:`END` markers; ``tests/unit/test_readme.py`` checks that
 ``docs/missions.md`` carries exactly this table, so the schema and its documentation
 cannot drift apart: every field's description, default and unit live in the models.
 """

@@ -45,7 +45,7 @@ DEFAULT_HORIZON = 60.0
 LITERAL_WARNING = (
     "protocol.law: fault_tolerant_literal is (9) EXACTLY AS WRITTEN and it is ILL-POSED: "
     "R zeta/||zeta||^2 has size R/||zeta||, so whenever one edge's bearing error passes near "
-    "zero a single step throws the agent tens of metres (no step size converges, CASES.md). "
+    "zero a single step throws the agent tens of metres (no step size converges). "
     "Use law fault_tolerant (the delta-regularised (9)) for anything but a demonstration."
 )
 
@@ -205,7 +205,7 @@ def check_mission(
                     f"{what} = {proto.bound.text!r} is negative "
                     f"({q_min:.3g} at t = {q_min_at:.3g} s) "
                     f"on [0, {horizon:g}] s; it bounds a norm and must be non-negative "
-                    "(for (67) use 1 + sin(t/10)**2, CASES.md)",
+                    "(for (67) use 1 + sin(t/10)**2, as configs/case1.yaml does)",
                 )
             )
         q_for_rules = max(q_max, 0.0)
@@ -321,8 +321,8 @@ def _loop_warnings(loop: sampled.SampledLoop, law: str) -> list[str]:
     period = 1.0 / loop.rate_hz
     detail = (
         f"loop gain g = {loop.loop_gain:.4g}/s, g T = {loop.loop_gain * period:.3g} > "
-        f"{sampled.MARGIN} a_crit T = {loop.limit * period:.3g} (README: Choosing epsilon "
-        "for a sampled loop)"
+        f"{sampled.MARGIN} a_crit T = {loop.limit * period:.3g} (docs/theory.md: Choosing "
+        "epsilon for a sampled loop)"
     )
     if loop.layer is None:
         return [

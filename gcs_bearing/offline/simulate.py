@@ -17,11 +17,11 @@ Integrators (``method``):
   (Rosenbrock–W, first-order) scheme, Δx = dt (I − dt W)⁻¹ F(x), with W the
   analytic Jacobian of the law's bearing terms (block-diagonal per run, N_f·d
   blocks, solved batched). Model (6) with the (51) boundary layer is stiff
-  (gain ΓQ/ε ≈ 2e4 inside the layer, CASES.md); this step damps the layer
-  instead of chattering, so dt = 0.01 s (the default) reproduces forward Euler
-  at dt = 1e-4 to about 0.2 % on cases 1–4 (benchmarks/montecarlo.py) and it
-  steps through near-collisions of random starts, where the adaptive solvers
-  stall. Delays are handled as for Euler.
+  (gain ΓQ/ε ≈ 2e4 inside the layer in case 3: Γ = 10, Q up to 2, ε = 1e-3);
+  this step damps the layer instead of chattering, so dt = 0.01 s (the default)
+  reproduces forward Euler at dt = 1e-4 to about 0.2 % on cases 1–4
+  (benchmarks/montecarlo.py) and it steps through near-collisions of random
+  starts, where the adaptive solvers stall. Delays are handled as for Euler.
 - ``"euler"``: forward Euler with a fixed step ``dt`` (default 1e-4): the
   reference, and the honest way to show what the discontinuous (37) and the
   literal (9) do.
@@ -42,9 +42,10 @@ Outputs are sampled on a fixed grid (``sample`` s, default 0.01), not every step
 ``min_distance`` is the smallest pair distance *at the samples*.
 
 Saturation: ``max_speed=None`` (the default) integrates the paper's model with
-no limit, which is what the paper's figures and CASES.md's offline numbers use;
-``max_speed="mission"`` applies ``control.max_speed`` (what the coordinator
-sends); a number applies that limit. Non-finite commands become zero either way.
+no limit, which is what the paper's figures and the offline numbers of
+docs/theory.md (Numerical facts) use; ``max_speed="mission"`` applies
+``control.max_speed`` (what the coordinator sends); a number applies that limit.
+Non-finite commands become zero either way.
 """
 
 from __future__ import annotations
@@ -66,7 +67,8 @@ __all__ = ["SimResult", "SimulationError", "random_starts", "simulate", "summary
 
 Method = Literal["auto", "euler", "implicit", "lsoda", "radau"]
 
-#: Default fixed step for Euler (CASES.md: forward Euler needs dt ≲ 1e-4 for (51), ε = 1e-3).
+#: Default fixed step for Euler, s: forward Euler needs dt ≲ 1e-4 for (51) at ε = 1e-3
+#: (docs/theory.md, Numerical facts).
 DEFAULT_DT = 1.0e-4
 #: Default step of the linearly implicit scheme, s.
 DEFAULT_IMPLICIT_DT = 1.0e-2
@@ -557,8 +559,8 @@ def simulate(
 
     if method == "auto":
         # The literal (9) is ill-posed: what a scheme makes of it depends on the scheme
-        # (the implicit step at dt = 0.01 happens to damp it), so "auto" shows it with the
-        # forward Euler that CASES.md measured it with.
+        # (the implicit step at dt = 0.01 happens to damp it), so "auto" shows it with
+        # forward Euler, the reference scheme.
         method = "euler" if plant.law.name == "fault_tolerant_literal" else "implicit"
     if method in ("lsoda", "radau") and delayed:
         raise SimulationError(
@@ -620,7 +622,7 @@ def _converged_at(t: np.ndarray, xi: np.ndarray, tolerance: float) -> float | No
 
 
 def summary(mission: Mission, result: SimResult, law: str | None = None) -> dict[str, Any]:
-    """The ``--json`` object of DESIGN.md for a simulation result.
+    """The ``--json`` object of ``simulate`` for a simulation result.
 
     One run: ``mission, law, t_end, formation_error`` (final ‖ξ‖),
     ``max_follower_error`` (final max_i ‖ξ_i‖), ``converged_at`` (first time

@@ -31,7 +31,8 @@
     ==================  ==============  ==========================================
 
 ``DIR/summary.json``
-    the ``--json`` summary (DESIGN.md) plus ``exit_code`` and ``reason``.
+    the ``--json`` summary (docs/operations.md, The flight sequence) plus ``exit_code``
+    and ``reason``.
 """
 
 from __future__ import annotations
