@@ -29,7 +29,7 @@ from typing import Any
 
 from gcs_bearing.mavlink.signing import ClockGroup, mission_signing, vehicle_stream
 from gcs_bearing.mission import Mission, MissionError, load_mission
-from vehicle_sim.fleet import SimFleet
+from vehicle_sim.fleet import SimFleet, Spawn
 from vehicle_sim.impair import ImpairmentSettings
 from vehicle_sim.px4 import Signing
 
@@ -45,7 +45,7 @@ EXIT_OK, EXIT_BAD_INPUT, EXIT_INTERRUPTED = 0, 2, 130
 class ServerOptions:
     speed: float = 1.0
     seed: int | None = None
-    spawn: str = "air"
+    spawn: Spawn = "air"
     impairments: ImpairmentSettings | None = None
     host: str = "127.0.0.1"
     verbose: bool = False
@@ -105,13 +105,13 @@ class FleetServer:
             raise ValueError(f"--speed must be > 0, got {options.speed}")
         self.mission = mission
         self.options = options
-        # MAVLink 2 signing when the mission names a key (gcs_bearing.mavlink.signing): every vehicle
-        # signs and drops what is not signed with it; timestamps persist per vehicle.
+        # MAVLink 2 signing when the mission names a key (gcs_bearing.mavlink.signing): every
+        # vehicle signs and drops what is not signed with it; timestamps persist per vehicle.
         self.signing = mission_signing(mission)
         self.fleet = SimFleet(
             mission,
             spawn=options.spawn,
-            seed=options.seed,  # type: ignore[arg-type]
+            seed=options.seed,
             impairments=options.impairments,
             signing=None if self.signing is None else Signing(self.signing.key.secret),
         )
@@ -204,13 +204,15 @@ class FleetServer:
             ""
             if self.signing is None
             else (
-                f", {sum(x.unsigned for x in s)} unsigned and {sum(x.bad_signature for x in s)} wrongly signed "
-                "frames dropped"
+                f", {sum(x.unsigned for x in s)} unsigned and "
+                f"{sum(x.bad_signature for x in s)} wrongly signed frames dropped"
             )
         )
         return (
-            f"vehicle-sim: t={self.fleet.t:.1f} s, received {sum(x.datagrams for x in s)} datagrams "
-            f"({sum(x.garbage for x in s)} garbage{signing}), sent {sum(x.sent_datagrams for x in s)} datagrams"
+            f"vehicle-sim: t={self.fleet.t:.1f} s, "
+            f"received {sum(x.datagrams for x in s)} datagrams "
+            f"({sum(x.garbage for x in s)} garbage{signing}), "
+            f"sent {sum(x.sent_datagrams for x in s)} datagrams"
         )
 
 

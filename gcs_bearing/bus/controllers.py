@@ -1,10 +1,11 @@
-"""The coordinator's side of the bus: a :class:`~gcs_bearing.control.controllers.ControllerBus` over zenoh.
+"""The coordinator's side of the bus.
 
-:class:`BusControllers` publishes each tick's bearings, one :class:`~gcs_bearing.bus.payloads.Bearings`
-payload per follower on ``<prefix>/bearings/<i>``, and answers :meth:`BusControllers.commands`
-with the latest ``<prefix>/cmd/<i>`` of each follower, stamped with the coordinator-clock
-time of the bearings it was computed from (so a command computed from old bearings looks
-old to the tick loop).
+A :class:`~gcs_bearing.control.controllers.ControllerBus` over zenoh: :class:`BusControllers`
+publishes each tick's bearings, one :class:`~gcs_bearing.bus.payloads.Bearings` payload per
+follower on ``<prefix>/bearings/<i>``, and answers :meth:`BusControllers.commands` with the
+latest ``<prefix>/cmd/<i>`` of each follower, stamped with the coordinator-clock time of the
+bearings it was computed from (so a command computed from old bearings looks old to the tick
+loop).
 
 - **Embedded** (``run``'s default): the followers' controllers run in this process, all
   evaluated in one vectorised call at publish; every bearings payload and every command is
@@ -18,10 +19,12 @@ old to the tick loop).
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import math
 import threading
 import time
 from collections.abc import Collection
+from typing import Any
 
 import numpy as np
 
@@ -78,10 +81,8 @@ class _Observed:
 
     def close(self) -> None:
         for listener in self._listeners:
-            try:
+            with contextlib.suppress(Exception):
                 listener.undeclare()
-            except Exception:
-                pass
         self._listeners = []
 
 
@@ -134,7 +135,7 @@ class BusControllers:
                 self.session.declare_subscriber(self.keys.all_cmds(), self._on_command)
             )
             self._observed: _Observed | None = None
-            self._cmd_pubs: list[object] = []
+            self._cmd_pubs: list[Any] = []  # zenoh publishers (zenoh ships no types)
         else:
             mine = make_controllers(mission, followers=set(self._layout.followers))
             self.batch = BatchedControllers(mine) if mine else None
@@ -169,7 +170,7 @@ class BusControllers:
             u = self.batch.rows(rows.beta, rows.t)
             self._u, self._stamp = u, oldest
             if observed and observed[-1] >= n:
-                finite = np.isfinite(u).all(axis=1).tolist()
+                finite: list[bool] = np.all(np.isfinite(u), axis=1).tolist()
                 payloads = self._commands.encode(u, rows.t, wall)
                 for k in observed:  # a command from an undefined bearing is never put
                     if k >= n and finite[k - n]:
@@ -203,10 +204,8 @@ class BusControllers:
                 if self._answered.all():
                     self._all_in.set()
             event = self._all_in
-        try:
+        with contextlib.suppress(TimeoutError):
             await asyncio.wait_for(event.wait(), timeout)
-        except TimeoutError:
-            pass
 
     # ------------------------------------------------------------------ commands (zenoh's thread)
 
@@ -233,10 +232,9 @@ class BusControllers:
             if cmd.t == self._last_t:
                 self._answered[k] = True
                 if self._answered.all() and self._all_in is not None and self._loop is not None:
-                    try:
+                    # The loop may have closed while zenoh was still delivering.
+                    with contextlib.suppress(RuntimeError):
                         self._loop.call_soon_threadsafe(self._all_in.set)
-                    except RuntimeError:  # the loop closed while zenoh was still delivering
-                        pass
 
     # ------------------------------------------------------------------ agents (distributed)
 
@@ -271,7 +269,8 @@ class BusControllers:
                 raise AgentNotReady(
                     "no controller agent on the bus for follower(s) "
                     + ", ".join(str(i) for i in missing)
-                    + f" (prefix {self.keys.prefix!r}); start `gcs-bearing agent MISSION --id I` for each"
+                    + f" (prefix {self.keys.prefix!r}); "
+                    "start `gcs-bearing agent MISSION --id I` for each"
                 )
             await asyncio.sleep(0.05)
 
@@ -279,9 +278,7 @@ class BusControllers:
         if self._observed is not None:
             self._observed.close()
         for entity in (*self._bearing_pubs, *self._cmd_pubs, *self._subs):
-            try:
+            with contextlib.suppress(Exception):
                 entity.undeclare()
-            except Exception:
-                pass
         self._bearing_pubs, self._subs = [], []
         self.session.close()

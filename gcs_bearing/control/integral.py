@@ -8,6 +8,7 @@ bearing-only, and it takes out the steady error a wide boundary layer leaves.
 from __future__ import annotations
 
 import numpy as np
+from numpy.typing import NDArray
 
 from gcs_bearing.control.laws import saturate
 
@@ -30,8 +31,9 @@ class IntegralTerm:
         self.max_speed = float(max_speed)
         self.value = np.zeros((n, d))  # (n, d) ∫ u dt, m
 
-    def apply(self, sent: np.ndarray) -> np.ndarray:
-        """Commands ``(n, d)`` m/s flown this period: the integral advances; returns them plus k_I ∫."""
+    def apply(self, sent: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Commands ``(n, d)`` m/s flown this period: the integral advances; returns them plus
+        k_I ∫."""
         self.value += sent * self.period
         self.value = saturate(self.value, 0.5 * self.max_speed / self.k_i)
         return saturate(sent + self.k_i * self.value, self.max_speed)

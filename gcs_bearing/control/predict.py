@@ -3,11 +3,13 @@
 Over a link with one-way latency L, a LOCAL_POSITION_NED that arrives now describes the
 vehicle L ago, and the setpoint sent now acts L from now. Bearings measured from the
 telemetry as it is steer a loop with 2L of dead time on top of the vehicle's velocity lag,
-and at 50 Hz with L = 50 ms that leaves case 3 near 1 m instead of 0.1 m (README,
-"Link latency"). This module removes the dead time the way a Smith predictor does: it
-replays the commands already sent, each delayed by L, through a model of the vehicle's
-velocity response (a first-order lag ``velocity_lag``, the model the sampled-loop rule
-assumes, CASES.md) from the telemetry sample to the instant the next command arrives.
+and at 50 Hz with L = 50 ms that leaves case 3 near 1 m instead of 0.1 m
+(docs/operations.md, "Link latency: prediction and the integral term"). This module
+removes the dead time the way a Smith predictor does: it replays the commands already
+sent, each delayed by L, through a model of the vehicle's velocity response (a
+first-order lag ``velocity_lag``, the model the sampled-loop rule of
+:mod:`gcs_bearing.control.sampled` assumes) from the telemetry sample to the instant the
+next command arrives.
 
 Arrays, for n vehicles and K remembered ticks: positions and velocities ``(n, 3)`` ENU
 (m, m/s), times ``(n,)`` and ``(K,)`` on the coordinator's clock (s), commands
@@ -20,6 +22,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from numpy.typing import NDArray
 
 __all__ = ["CommandHistory", "predict"]
 
@@ -37,14 +40,14 @@ class CommandHistory:
         self.commands = np.full((size, n, 3), np.nan)
         self._next = 0
 
-    def record(self, now: float, commands: np.ndarray | None) -> None:
+    def record(self, now: float, commands: NDArray[np.float64] | None) -> None:
         """The commands ``(n, 3)`` sent at ``now`` (None: none was a velocity command)."""
         k = self._next
         self.times[k] = now
         self.commands[k] = np.nan if commands is None else commands
         self._next = (k + 1) % len(self.times)
 
-    def ordered(self) -> tuple[np.ndarray, np.ndarray]:
+    def ordered(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """Times ``(K,)`` ascending and their commands ``(K, n, 3)``."""
         order = np.roll(np.arange(len(self.times)), -self._next)
         return self.times[order], self.commands[order]
@@ -55,23 +58,24 @@ class CommandHistory:
 
 
 def predict(
-    p: np.ndarray,
-    v: np.ndarray,
-    t_sample: np.ndarray,
-    t_end: float | np.ndarray,
-    latency: np.ndarray,
-    times: np.ndarray,
-    commands: np.ndarray,
+    p: NDArray[np.float64],
+    v: NDArray[np.float64],
+    t_sample: NDArray[np.float64],
+    t_end: float | NDArray[np.float64],
+    latency: NDArray[np.float64],
+    times: NDArray[np.float64],
+    commands: NDArray[np.float64],
     *,
     velocity_lag: float,
     step: float,
-) -> tuple[np.ndarray, np.ndarray]:
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Positions and velocities ``(n, 3)`` at ``t_end``, from samples taken at ``t_sample``.
 
     Between the two, the command acting on vehicle i at time t is the latest one sent at
     or before ``t - latency[i]``; the velocity follows it with the lag ``velocity_lag``,
-    integrated exactly (sub-steps of at most ``step`` s that end where a command starts). Rows with no command known
-    for a sub-step keep their velocity (constant-velocity extrapolation).
+    integrated exactly (sub-steps of at most ``step`` s that end where a command starts).
+    Rows with no command known for a sub-step keep their velocity (constant-velocity
+    extrapolation).
     """
     p = np.array(p, dtype=float)
     v = np.array(v, dtype=float)

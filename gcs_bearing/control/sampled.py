@@ -4,7 +4,7 @@ The paper's laws are continuous-time. The coordinator runs them as a sampled loo
 the command u_i(kT) is held for one period T = 1/rate_hz (zero-order hold) and
 the vehicle's velocity follows it with a first-order lag τ. Inside a boundary
 layer the laws are linear in ζ with a large gain, and a large gain sampled too
-slowly chatters. This module gives the rule ``check`` applies; the README
+slowly chatters. This module gives the rule ``check`` applies; docs/theory.md
 ("Choosing ε for a sampled loop") derives it.
 
 The rule, in three steps:
@@ -23,8 +23,8 @@ The rule, in three steps:
    a < a_crit(T, τ) (:func:`zoh_lag_critical_gain`; a_crit = 2/T without lag,
    the forward-Euler limit). The rule accepts g ≤ ``MARGIN`` · a_crit.
 
-``MARGIN`` = 1.22 is measured, not derived: in the sampled-data model of CASES.md
-(ZOH, 0.1 s lag, 5 m/s limit) case 3 (Γ = 10, Q_max = 2) just past the linear
+``MARGIN`` = 1.22 is measured, not derived: in a sampled-data model of the MAVLink
+loop (ZOH, 0.1 s lag, 5 m/s limit) case 3 (Γ = 10, Q_max = 2) just past the linear
 limit settles into a small limit cycle: g/a_crit ≈ 1.17 (ε = 0.1 at 50 Hz), 1.19
 (ε = 0.05 at 100 Hz), 1.20 (ε = 0.02 at 250 Hz) and 1.34 (ε = 0.018 at 250 Hz)
 all work, while g/a_crit ≈ 1.24 (ε = 0.095 at 50 Hz), 1.32 (ε = 0.045 at 100 Hz)
@@ -38,6 +38,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import NDArray
 
 from gcs_bearing.control import formation
 
@@ -61,8 +62,8 @@ LAYER_LAWS = {"continuous": "epsilon", "fault_tolerant": "delta"}
 
 
 def weighted_follower_laplacian(
-    p_star: np.ndarray, edges: np.ndarray, n_leaders: int
-) -> np.ndarray:
+    p_star: NDArray[np.float64], edges: NDArray[np.intp], n_leaders: int
+) -> NDArray[np.float64]:
     """B^w_ff ``(d N_f, d N_f)``: the follower block of Σ_k (1/‖η*_k‖) H̄_kᵀ P_{β*_k} H̄_k.
 
     It is the Jacobian of −Σ_j ζ_ij with respect to the followers' positions at
@@ -75,7 +76,7 @@ def weighted_follower_laplacian(
     length = np.linalg.norm(eta, axis=-1)
     P = formation.projections(eta / length[:, None]) / length[:, None, None]
     B = np.zeros((n * d, n * d))
-    for (i, j), Pk in zip(edges, P):
+    for (i, j), Pk in zip(edges, P, strict=True):
         si, sj = slice(i * d, (i + 1) * d), slice(j * d, (j + 1) * d)
         B[si, si] += Pk
         B[sj, sj] += Pk
@@ -86,7 +87,8 @@ def weighted_follower_laplacian(
 
 
 def zoh_lag_critical_gain(period: float, lag: float) -> float:
-    """a_crit: the loop ẋ = v, lag·v̇ = u − v, u = −a x(kT) (ZOH, period T) is stable iff 0 < a < a_crit.
+    """a_crit: the loop ẋ = v, lag·v̇ = u − v, u = −a x(kT) (ZOH, period T) is stable iff
+    0 < a < a_crit.
 
     Exact discretisation with e = exp(−T/τ), b1 = T − τ(1 − e), b2 = 1 − e gives the
     characteristic polynomial z² − (1 + e − a b1) z + e + a (τ(1 − e)² − b1 e). Jury's
@@ -179,8 +181,8 @@ def _layer_min(law: str, gain: float, bound_max: float, lam_w: float, allowed: f
 
 
 def sampled_loop(
-    p_star: np.ndarray,
-    edges: np.ndarray,
+    p_star: NDArray[np.float64],
+    edges: NDArray[np.intp],
     n_leaders: int,
     *,
     law: str,
