@@ -242,7 +242,7 @@ class SimFleet:
         out: list[tuple[int, bytes]] = []
         vehicles = self._vehicle_list
         wake, wake_at = self._wake, self._wake_at
-        due = {k for k, v in enumerate(vehicles) if v._outbox}  # replies (cheap: no timers asked)
+        due = {k for k, v in enumerate(vehicles) if v.has_output()}  # replies: no timer asked
         while wake and wake[0][0] <= now:
             t, k = heapq.heappop(wake)
             if t == wake_at[k]:
@@ -251,7 +251,7 @@ class SimFleet:
         ids = self.ids
         for k in sorted(due):
             vehicle = vehicles[k]
-            if vehicle._outbox or now >= vehicle.next_timer():
+            if vehicle.has_output() or now >= vehicle.next_timer():
                 agent = ids[k]
                 for data in vehicle.datagrams_to_send(now):
                     out.append((agent, data))
@@ -285,7 +285,7 @@ class SimFleet:
         while wake and wake[0][0] != wake_at[wake[0][1]]:
             heapq.heappop(wake)  # superseded by an earlier entry
         t = wake[0][0] if wake else math.inf
-        if any(v._outbox for v in self._vehicle_list):
+        if any(v.has_output() for v in self._vehicle_list):
             t = -math.inf  # replies wait
         if self._inbound:
             t = min(t, self._inbound[0][0])

@@ -44,7 +44,7 @@ class FrameError(ValueError):
 
 def _swap(v: ArrayLike, name: str) -> NDArray[np.float64]:
     # One vector, the hot path of every tick (the link's tuples, a setpoint row): no temporaries.
-    if isinstance(v, tuple) and len(v) == 3:
+    if isinstance(v, tuple) and len(v) == 3 and not isinstance(v[0], (tuple, list, np.ndarray)):
         return np.array((float(v[1]), float(v[0]), -float(v[2])))
     if type(v) is np.ndarray and v.shape == (3,):
         x, y, z = v.tolist()

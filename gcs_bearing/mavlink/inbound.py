@@ -11,7 +11,7 @@ It splits a UDP datagram into MAVLink frames and sorts each one:
   ``counters.bad_signatures``, reported at the 1st, 10th, 100th, ... drop as
   :class:`~gcs_bearing.mavlink.events.SignatureRejected` in :attr:`Inbound.events`;
 - a genuine frame from the vehicle: ``counters.received``, its sequence number into the
-  link's :class:`~gcs_bearing.fleet.safety.SequenceLoss`, and it counts for liveness.
+  link's :class:`~gcs_bearing.mavlink.quality.SequenceLoss`, and it counts for liveness.
 
 Of the vehicle's genuine frames, those the link handles come back decoded. Unsigned, the
 hot ones skip pymavlink: a LOCAL_POSITION_NED is decoded by the codec
@@ -33,8 +33,8 @@ from gcs_bearing.mavlink.events import Event, SignatureRejected
 from gcs_bearing.mavlink.signing import rejection_kind
 
 if TYPE_CHECKING:
-    from gcs_bearing.fleet.safety import SequenceLoss
     from gcs_bearing.mavlink.counters import LinkCounters
+    from gcs_bearing.mavlink.quality import SequenceLoss
 
 __all__ = ["Inbound"]
 

@@ -40,7 +40,6 @@ from typing import Any, Final, cast
 
 from pymavlink.dialects.v20 import common as mavlink2
 
-from gcs_bearing.fleet.safety import SequenceLoss
 from gcs_bearing.mavlink import autopilots
 from gcs_bearing.mavlink import codec as fastpath
 from gcs_bearing.mavlink.autopilots import AckOutcome, Autopilot
@@ -62,6 +61,7 @@ from gcs_bearing.mavlink.events import (
     WrongSysid,
 )
 from gcs_bearing.mavlink.inbound import Inbound
+from gcs_bearing.mavlink.quality import SequenceLoss
 from gcs_bearing.mavlink.setpoints import (
     MAV_FRAME_LOCAL_NED,
     TYPE_MASK_POSITION,

@@ -77,3 +77,9 @@ def test_one_vector_as_floats_is_what_the_array_functions_give(v: list[float]) -
     ned = enu_to_ned(v)
     assert [AXIS_SIGN[k] * v[AXIS_MAP[k]] for k in range(3)] == ned.tolist()
     assert [AXIS_SIGN[k] * ned[AXIS_MAP[k]] for k in range(3)] == ned_to_enu(ned).tolist()
+
+
+def test_a_tuple_of_three_rows_is_a_batch_not_one_vector() -> None:
+    rows = ((1.0, 2.0, 3.0), (4.0, 5.0, 6.0), (7.0, 8.0, 9.0))
+    np.testing.assert_array_equal(enu_to_ned(rows), enu_to_ned(np.array(rows)))
+    np.testing.assert_array_equal(ned_to_enu(rows)[1], [5.0, 4.0, -6.0])

@@ -22,12 +22,12 @@ from gcs_bearing.fleet.actions import Arm, RequestHold, SendPosition, SendVeloci
 from gcs_bearing.fleet.safety import (
     EpisodeTracker,
     Fence,
-    SequenceLoss,
     TelemetryQuality,
     separation_breaches,
 )
 from gcs_bearing.fleet.states import Phase
 from gcs_bearing.fleet.views import VehicleView
+from gcs_bearing.mavlink.quality import SequenceLoss
 from gcs_bearing.mission import parse_mission
 
 
