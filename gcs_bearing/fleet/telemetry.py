@@ -13,7 +13,9 @@ position (NaN: not yet known); ``round_trip`` the link's TIMESYNC median (s, NaN
 from __future__ import annotations
 
 import math
+import struct
 from collections.abc import Sequence
+from typing import cast
 
 import numpy as np
 from numpy.typing import NDArray
@@ -32,6 +34,8 @@ from gcs_bearing.mavlink.events import (
 
 __all__ = ["TelemetryTable"]
 
+_ROW = struct.Struct("<8d")
+
 
 class TelemetryTable:
     """The latest of each vehicle's position, velocity, link state and status, one row each."""
@@ -40,8 +44,13 @@ class TelemetryTable:
         self.agents = tuple(int(a) for a in agents)
         self.index = {a: k for k, a in enumerate(self.agents)}  # agent -> row; never changes
         n = len(self.agents)
-        self.state: NDArray[np.float64] = np.full((n, 7), np.nan)
-        self.quality: NDArray[np.float64] = np.full(n, np.nan)
+        # A row is x, y, z, vx, vy, vz, the arrival time and the quality: one struct write per
+        # position into the bytes under ``state`` (a position arrives 50 times a second).
+        self._buffer = bytearray(_ROW.size * n)
+        rows: NDArray[np.float64] = np.frombuffer(self._buffer, dtype="<f8").reshape(n, 8)
+        rows[:] = np.nan
+        self.state = rows[:, :7]
+        self.quality = rows[:, 7]
         self.connected = np.zeros(n, dtype=bool)
         self.round_trip: NDArray[np.float64] = np.full(n, np.nan)
         self.mode: list[str | None] = [None] * n
@@ -55,8 +64,21 @@ class TelemetryTable:
         """Write what ``event`` of row ``row``'s link says; False if it says nothing kept here."""
         kind = type(event)
         if kind is PositionReceived:  # the common case: 50 times a second per vehicle
-            assert isinstance(event, PositionReceived)
-            self.position(row, event.position, event.link_quality)
+            pos = cast(PositionReceived, event).position
+            q = cast(PositionReceived, event).link_quality
+            (x, y, z), (vx, vy, vz) = pos.position_ned, pos.velocity_ned
+            _ROW.pack_into(
+                self._buffer,
+                row * _ROW.size,
+                x,
+                y,
+                z,
+                vx,
+                vy,
+                vz,
+                pos.received_at,
+                math.nan if q is None else q,
+            )
         elif kind is StatusChanged:
             assert isinstance(event, StatusChanged)
             self.status(row, event.new)
@@ -74,8 +96,8 @@ class TelemetryTable:
     def position(self, row: int, pos: LocalPosition, quality: float | None) -> None:
         """A new LOCAL_POSITION_NED for ``row``, and the link's quality after it."""
         (x, y, z), (vx, vy, vz) = pos.position_ned, pos.velocity_ned
-        self.state[row] = (x, y, z, vx, vy, vz, pos.received_at)
-        self.quality[row] = math.nan if quality is None else quality
+        q = math.nan if quality is None else quality
+        _ROW.pack_into(self._buffer, row * _ROW.size, x, y, z, vx, vy, vz, pos.received_at, q)
 
     def status(self, row: int, status: VehicleStatus) -> None:
         """What the vehicle of ``row`` last said of its mode, arming and landed state."""

@@ -495,14 +495,9 @@ class VehicleLink:
         self, t_ms: int, x: float, y: float, z: float, vx: float, vy: float, vz: float, now: float
     ) -> None:
         """A LOCAL_POSITION_NED from this vehicle (decoded by pymavlink or by the fast path)."""
-        if not (
-            math.isfinite(x)
-            and math.isfinite(y)
-            and math.isfinite(z)
-            and math.isfinite(vx)
-            and math.isfinite(vy)
-            and math.isfinite(vz)
-        ):
+        # One test for six: a NaN or an infinity anywhere makes the sum non-finite (float32
+        # values cannot overflow a float64 sum).
+        if not math.isfinite(x + y + z + vx + vy + vz):
             self.counters.invalid_values += 1  # a NaN must never become where a vehicle is
             return
         current = self._pos

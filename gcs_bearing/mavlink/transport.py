@@ -38,7 +38,7 @@ from collections.abc import Callable, Coroutine, Mapping
 from dataclasses import dataclass
 from typing import Any, Literal, TypeVar, cast
 
-from gcs_bearing.mavlink.events import Event, SignatureRejected
+from gcs_bearing.mavlink.events import Event, PositionReceived, SignatureRejected
 from gcs_bearing.mavlink.link import VehicleLink
 
 __all__ = [
@@ -178,9 +178,19 @@ class _VehicleProtocol(asyncio.DatagramProtocol):
                 self._conflict((addr[0], addr[1]))
                 return
         events = link.receive_datagram(data, now)
+        if (
+            len(events) == 1
+            and type(events[0]) is PositionReceived
+            and not link.has_output
+            and fleet.on_datagram is None
+        ):
+            # The common case, a position: its event is all there is. It only pushes the
+            # liveness deadline later, and the armed timer firing early is harmless (arm()),
+            # so there is nothing to send or move.
+            fleet.on_event(self.agent_id, events[0])
+            return
         if events or link.has_output or fleet.on_datagram is not None:
             self._deliver(data, events, now)
-        # else the common case, a position: nothing to tap, send or move (see _deliver)
 
     def _deliver(self, data: bytes, events: list[Event], now: float) -> None:
         """What follows a datagram the link took: the tap, its events, what it queued, the timer."""
