@@ -189,6 +189,7 @@ class Daemon:
         self.telemetry = TelemetryTable(tuple(self.links))
         self._setpoints = FleetSetpoints(list(self.links.values()))
         self._setpoint_rows = self.telemetry.index
+        self._running = False  # the transport's sockets are open (run)
         self._own_rows = np.array(
             [k for k, a in enumerate(self.coord.agent_ids) if a in self.links], dtype=np.intp
         )  # rows of our links in the whole fleet's views
@@ -303,7 +304,12 @@ class Daemon:
         if rows:
             row_array = np.array(rows, dtype=np.intp)
             ned = enu_to_ned(enu[0] if len(enu) == 1 else np.concatenate(enu))
-            refused = self._setpoints.set_velocity_ned(row_array, ned, now)
+            if self._running:  # straight onto the sockets, in one pass
+                packed, frames, refused = self._setpoints.pack_velocity_ned(row_array, ned, now)
+                agents = self.telemetry.agents
+                self.transport.send_frames([agents[r] for r in packed.tolist()], frames)
+            else:  # no sockets: queued on the links
+                refused = self._setpoints.set_velocity_ned(row_array, ned, now)
             self.stats.setpoints += len(rows) - len(refused)
             for exc in refused:  # the coordinator never builds one; belt and braces
                 self.coord.note(f"warning: {exc}")
@@ -349,6 +355,7 @@ class Daemon:
     async def run(self) -> Summary:
         loop = asyncio.get_running_loop()
         await self.transport.start()
+        self._running = True
         installed = []
         for sig in (signal.SIGINT, signal.SIGTERM):
             try:
@@ -425,6 +432,7 @@ class Daemon:
             self._drain_events()
             if view is not None:
                 view.stop()
+            self._running = False
             self.transport.close()
             if self.peers is not None:
                 self.peers.close()

@@ -97,6 +97,18 @@ class FleetSetpoints:
         A non-finite row queues nothing for its vehicle and comes back as a
         :class:`NonFiniteSetpoint` naming it; the other vehicles' setpoints are queued.
         """
+        packed, frames, refused = self.pack_velocity_ned(rows, v_ned, now)
+        links = self.links
+        for r, frame in zip(packed.tolist(), frames, strict=True):
+            links[r].queue_frame(frame)
+        return refused
+
+    def pack_velocity_ned(
+        self, rows: NDArray[np.intp], v_ned: NDArray[np.float64], now: float
+    ) -> tuple[NDArray[np.intp], list[bytes], list[NonFiniteSetpoint]]:
+        """:meth:`set_velocity_ned`'s frames, not queued: ``(rows packed, frames, refusals)``.
+        ``frames[k]`` is for ``links[packed[k]]``, whose sequence number it already took: send
+        it before anything else that link queues. Signed links queue their own."""
         rows = np.asarray(rows, dtype=np.intp)
         v_ned = np.asarray(v_ned, dtype=float).reshape(len(rows), 3)
         links = self.links
@@ -110,7 +122,7 @@ class FleetSetpoints:
             except NonFiniteSetpoint as exc:
                 refused.append(exc)
         if self._batch is None or not fast.any():
-            return refused
+            return rows[:0], [], refused
         if not fast.all():
             rows, v_ned = rows[fast], v_ned[fast]
         picked = [links[r] for r in rows.tolist()]
@@ -123,6 +135,4 @@ class FleetSetpoints:
             np.zeros_like(v_ned),
             v_ned,
         )
-        for link, frame in zip(picked, frames, strict=True):
-            link.queue_frame(frame)
-        return refused
+        return rows, frames, refused

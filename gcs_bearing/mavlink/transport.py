@@ -34,7 +34,7 @@ from __future__ import annotations
 import asyncio
 import math
 import socket
-from collections.abc import Callable, Coroutine, Mapping
+from collections.abc import Callable, Coroutine, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any, Literal, TypeVar, cast
 
@@ -262,6 +262,32 @@ class _VehicleProtocol(asyncio.DatagramProtocol):
             if tap is not None:
                 tap("out", agent_id, data, now)
 
+    def send_one(self, data: bytes, now: float) -> None:
+        """A frame packed outside the link (with a sequence number it gave): straight to the
+        socket when nothing could be ahead of it, else queued on the link, behind the rest."""
+        sock = self.sock
+        remote = self.remote
+        link = self.link
+        if (
+            link.has_output
+            or self._held is not None
+            or sock is None
+            or remote is None
+            or self.fleet.on_datagram is not None
+        ):
+            link.queue_frame(data)
+            self.flush(now)
+            return
+        try:
+            if self.connected_socket:
+                sock.send(data)
+            else:
+                sock.sendto(data, remote)
+        except (BlockingIOError, InterruptedError):
+            self._hold(data)
+        except OSError as exc:  # ECONNREFUSED: an ICMP error for an earlier datagram
+            self.error_received(exc)
+
     def _hold(self, data: bytes) -> asyncio.DatagramTransport:
         """The kernel refused ``data``: the transport keeps it, and what follows, until it
         drains."""
@@ -450,6 +476,20 @@ class FleetTransport:
         now = self.now()
         for protocol in self._protocols.values():
             protocol.flush(now)
+
+    def send_frames(self, agents: Sequence[int], frames: Sequence[bytes]) -> None:
+        """Put ``frames[k]`` on vehicle ``agents[k]``'s socket now: a tick's setpoints, packed
+        for many links at once and numbered by them
+        (:class:`~gcs_bearing.mavlink.setpoints.FleetSetpoints`). A frame never overtakes
+        what its link has queued: then it is queued behind it and flushed with it."""
+        now = self.now()
+        protocols = self._protocols
+        for agent, data in zip(agents, frames, strict=True):
+            protocol = protocols.get(agent)
+            if protocol is None:
+                self.links[agent].queue_frame(data)  # not open: what is queued stays queued
+            else:
+                protocol.send_one(data, now)
 
     def arm_all(self) -> None:
         """Move every link's timer to its ``next_timer()`` (commands queued since the last arm)."""

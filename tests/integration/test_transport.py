@@ -7,6 +7,7 @@ import socket
 import time
 from typing import Any
 
+import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mavlink2
 from support.minipx4 import MiniPx4
@@ -14,6 +15,7 @@ from support.udp import LOOPS, Recorder, run
 
 from gcs_bearing.mavlink.events import CommandAccepted, Connected, Event, LinkLost, PositionReceived
 from gcs_bearing.mavlink.link import VehicleLink
+from gcs_bearing.mavlink.setpoints import FleetSetpoints
 from gcs_bearing.mavlink.transport import (
     AddressConflict,
     FleetTransport,
@@ -545,5 +547,53 @@ def test_a_stalled_event_loop_does_not_fake_a_lost_link(loop_kind: str) -> None:
             stop.set()
             thread.join(2.0)
             gcs.close()
+
+    run(scenario, loop_kind)
+
+
+@pytest.mark.parametrize("loop_kind", LOOPS)
+def test_a_ticks_frames_go_out_at_once_and_never_ahead_of_what_a_link_queued(
+    loop_kind: str,
+) -> None:
+    async def scenario() -> None:
+        loop = asyncio.get_running_loop()
+        collectors = [Collector(), Collector()]
+        fars = [
+            (await loop.create_datagram_endpoint(lambda c=c: c, local_addr=("127.0.0.1", 0)))[0]
+            for c in collectors
+        ]
+        links = {a: VehicleLink(a, a, heartbeat_period=60.0) for a in (1, 2)}
+        gcs = FleetTransport(
+            links,
+            {
+                a: ("udpout", "127.0.0.1", f.get_extra_info("sockname")[1])
+                for a, f in zip(links, fars, strict=True)
+            },
+            Recorder(),
+        )
+        await gcs.start()
+        try:
+            for c in collectors:
+                await asyncio.wait_for(c.queue.get(), 1.0)  # the first heartbeats
+            batch = FleetSetpoints(list(links.values()))
+            links[2].arm(gcs.now())  # queued on link 2, not yet flushed
+            rows, frames, refused = batch.pack_velocity_ned(
+                np.array([0, 1]), np.array([[1.0, 0.0, 0.0], [2.0, 0.0, 0.0]]), gcs.now()
+            )
+            assert refused == [] and rows.tolist() == [0, 1]
+            gcs.send_frames([1, 2], frames)
+            first = messages(await asyncio.wait_for(collectors[0].queue.get(), 1.0))
+            assert first[0].get_type() == "SET_POSITION_TARGET_LOCAL_NED" and first[0].vx == 1.0
+            got = [
+                messages(await asyncio.wait_for(collectors[1].queue.get(), 1.0))[0]
+                for _ in range(2)
+            ]  # the command link 2 had queued goes first, then the tick's setpoint
+            assert [m.get_type() for m in got] == ["COMMAND_LONG", "SET_POSITION_TARGET_LOCAL_NED"]
+            assert got[1].get_seq() == (got[0].get_seq() + 1) & 0xFF
+            assert links[1].counters.setpoints_sent == links[2].counters.setpoints_sent == 1
+        finally:
+            gcs.close()
+            for f in fars:
+                f.close()
 
     run(scenario, loop_kind)
