@@ -35,6 +35,7 @@ import pymap3d
 from gcs_bearing.mission import Mission
 from vehicle_sim.dynamics import Dynamics, DynamicsParams, PositionLimits, position_control
 from vehicle_sim.impair import ImpairmentSettings, LinkImpairment
+from vehicle_sim.numbering import px4_sysid
 from vehicle_sim.px4 import Demand, Kinematics, Px4Vehicle, Signing
 
 __all__ = ["SimFleet", "Spawn", "stream_phase"]
@@ -123,7 +124,8 @@ class SimFleet:
         self.armed = np.full(n, spawn == "air")
         self._gain = PositionLimits().gain
         self._geo_cache: tuple[int, np.ndarray] | None = None
-        home = sim.home
+        o = mission.origin
+        home = (o.lat, o.lon, o.alt)
         dyn = self.dynamics
         self.vehicles: dict[int, Px4Vehicle] = {}
         for k, agent in enumerate(self.ids):
@@ -138,7 +140,7 @@ class SimFleet:
                 self.armed[k : k + 1],
             )
             self.vehicles[agent] = Px4Vehicle(
-                mission.sysid(agent),
+                px4_sysid(mission, agent),
                 kin,
                 dem,
                 home=home,
@@ -329,7 +331,8 @@ class SimFleet:
         if cache is not None and cache[0] == self._steps:
             return cache[1]
         p = self.dynamics.position
-        lat0, lon0, h0 = self.mission.simulation.home
+        o = self.mission.origin
+        lat0, lon0, h0 = o.lat, o.lon, o.alt
         lat, lon, alt = pymap3d.enu2geodetic(p[:, 0], p[:, 1], p[:, 2], lat0, lon0, h0)
         arr = np.stack(
             [np.asarray(lat, float), np.asarray(lon, float), np.asarray(alt, float)], axis=-1

@@ -4,12 +4,11 @@ This is the thin I/O adapter around :class:`vehicle_sim.fleet.SimFleet` (the aio
 ``asyncio/protocol.py`` shape): datagrams in, ``datagrams_to_send(now)`` out, one timer
 re-armed from ``next_timer()``. Nothing here knows MAVLink.
 
-Per vehicle (agent ``i``): a UDP socket bound to ``127.0.0.1:mission.sim_port(i)``. Until a
-client talks to it, it sends to the coordinator's endpoint ``mission.endpoint(i)`` (when
-that is a ``udpin`` endpoint: the coordinator listens there, as PX4 sends toward 14540+i).
-The first datagram's sender becomes the reply address for good: PX4 locks onto its first
-client (``mavlink_receiver.cpp``), so garbage or a second sender cannot divert replies,
-though their packets are still parsed.
+Per vehicle: a UDP socket bound and an initial destination as PX4 SITL numbers them
+(:mod:`vehicle_sim.numbering`: instance i binds 14580+i and sends to 14540+i, or 14549 for
+i > 9). The first datagram's sender becomes the reply address for good: PX4 locks onto its
+first client (``mavlink_receiver.cpp``), so garbage or a second sender cannot divert
+replies, though their packets are still parsed.
 
 Time: simulation seconds since start, ``speed`` times real time. Physics steps at the
 mission's ``physics_hz`` on that clock.
@@ -31,6 +30,7 @@ from gcs_bearing.mavlink.signing import ClockGroup, mission_signing, vehicle_str
 from gcs_bearing.mission import Mission, MissionError, load_mission
 from vehicle_sim.fleet import SimFleet, Spawn
 from vehicle_sim.impair import ImpairmentSettings
+from vehicle_sim.numbering import px4_ports
 from vehicle_sim.px4 import Signing
 
 __all__ = ["FleetServer", "ServerOptions", "main"]
@@ -137,9 +137,9 @@ class FleetServer:
         loop = asyncio.get_running_loop()
         self._loop = loop
         for agent in self.fleet.ids:
-            scheme, host, port = self.mission.endpoint(agent)
-            dest = (host, port) if scheme == "udpin" else None
-            sim_port = self.mission.sim_port(agent)
+            ports = px4_ports(self.mission, agent)
+            dest = ports.send_to
+            sim_port = ports.bind
             sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
             try:
                 sock.bind((self.options.host, sim_port))
@@ -228,7 +228,7 @@ async def _serve(mission: Mission, options: ServerOptions) -> int:
 
     loop.add_signal_handler(signal.SIGINT, stop, EXIT_INTERRUPTED)
     loop.add_signal_handler(signal.SIGTERM, stop, EXIT_OK)
-    ports = [mission.sim_port(a) for a in server.fleet.ids]
+    ports = [px4_ports(mission, a).bind for a in server.fleet.ids]
     print(
         f"vehicle-sim: {len(ports)} vehicles ready on {options.host}:{min(ports)}..{max(ports)} "
         f"(spawn {options.spawn}, speed {options.speed:g}"

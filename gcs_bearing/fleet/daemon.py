@@ -177,6 +177,8 @@ class Daemon:
             int(a.id): VehicleLink(
                 int(a.id),
                 mission.sysid(a.id),
+                gcs_sysid=mission.vehicles.gcs_sysid,
+                gcs_compid=mission.vehicles.gcs_compid,
                 link_timeout=ctl.link_timeout,
                 position_rate_hz=rate,
                 quiet_streams=UNREAD_STREAMS,

@@ -223,7 +223,7 @@ class Coordinator:
 
     def wrong_sysid(self, agent: int, sysid: int, now: float) -> list[Action]:
         """A datagram on ``agent``'s endpoint came from another system id."""
-        scheme, host, port = self.mission.endpoint(agent)
+        scheme, host, port, _ = self.mission.endpoint(agent)
         reason = (
             f"agent {agent} at {scheme}://{host}:{port}: expected MAVLink sysid "
             f"{self.mission.sysid(agent)}, heard sysid {sysid}"
@@ -372,7 +372,7 @@ class Coordinator:
             if agent not in self.owned:
                 parts.append(f"agent {agent} (another coordinator's): no state from it on the bus")
                 continue
-            scheme, host, port = self.mission.endpoint(agent)
+            scheme, host, port, _ = self.mission.endpoint(agent)
             w = views.get(agent)
             heard = "nothing" if w is None or not w.connected else "no position/status"
             parts.append(

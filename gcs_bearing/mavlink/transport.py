@@ -7,7 +7,7 @@ is fed to the vehicle's link with ``now`` = the fleet clock (``speed × loop.tim
 ``on_event(agent_id, event)``, what the link queued is sent at once, and one
 timer per link is re-armed from ``next_timer()``.
 
-Endpoints are ``(scheme, host, port)`` as ``mission.parse_connection`` returns:
+Endpoints are ``(scheme, host, port[, local_port])`` as ``Mission.endpoint`` returns:
 
 - ``("udpin", host, port)``: bind host:port and answer whoever first sent a
   datagram holding a valid message from this vehicle. Like PX4
@@ -16,8 +16,10 @@ Endpoints are ``(scheme, host, port)`` as ``mission.parse_connection`` returns:
   once per address as :class:`AddressConflict`. Until the lock, what the link
   queues has nowhere to go and is dropped (``counters.unsent``). No other socket can
   bind the port, with SO_REUSEADDR or without.
-- ``("udpout", host, port)``: a socket connected to host:port from an ephemeral
-  local port; the kernel delivers only that peer's datagrams.
+- ``("udpout", host, port, local_port)``: a socket connected to host:port from
+  ``local_port`` (an ephemeral one when it is None); the kernel delivers only that peer's
+  datagrams. PX4 answers the first address it heard from until it reboots, so a fixed
+  local port is what lets a restarted coordinator be answered again.
 
 Sending: the socket is ours (opened here and handed to the loop with ``sock=``), and a
 datagram goes straight to its ``sendto``/``send``. The transport still owns the socket's
@@ -53,7 +55,12 @@ __all__ = [
 ]
 
 T = TypeVar("T")
-Endpoint = tuple[Literal["udpin", "udpout"], str, int]
+#: ``(scheme, host, port)`` or ``(scheme, host, port, local_port)``; a udpout endpoint with a
+#: local port sends from that port (fixed, so a vehicle that locked onto it answers again).
+Endpoint = (
+    tuple[Literal["udpin", "udpout"], str, int]
+    | tuple[Literal["udpin", "udpout"], str, int, int | None]
+)
 Address = tuple[str, int]
 EventCallback = Callable[[int, Event], None]
 DatagramTap = Callable[[Literal["in", "out"], int, bytes, float], None]
@@ -343,7 +350,8 @@ class FleetTransport:
         missing = sorted(set(links) ^ set(endpoints))
         if missing:
             raise TransportError(f"vehicles {missing}: every link needs exactly one endpoint")
-        for agent_id, (scheme, _host, port) in endpoints.items():
+        for agent_id, endpoint in endpoints.items():
+            scheme, port = endpoint[0], endpoint[2]
             if scheme not in ("udpin", "udpout"):
                 raise TransportError(f"vehicle {agent_id}: unknown endpoint scheme {scheme!r}")
             if not 0 <= port <= 65535:
@@ -385,7 +393,9 @@ class FleetTransport:
             protocol.arm()
 
     async def _open(self, agent_id: int) -> None:
-        scheme, host, port = self.endpoints[agent_id]
+        endpoint = self.endpoints[agent_id]
+        scheme, host, port = endpoint[:3]
+        local = endpoint[3] if len(endpoint) > 3 else None
         loop = self.loop
         protocol = _VehicleProtocol(self, agent_id, self.links[agent_id], (scheme, host, port))
         sock: socket.socket | None = None
@@ -398,12 +408,14 @@ class FleetTransport:
             if scheme == "udpin":
                 sock.bind(infos[0][4])
             else:
+                if local is not None:  # PX4 answers the address it first heard, for good
+                    sock.bind(("0.0.0.0", local))
                 sock.connect(infos[0][4])
             # Ours before the loop has it: a vehicle already streaming is heard (and locked
             # onto) as soon as the loop adopts it.
             protocol.sock = sock
             await loop.create_datagram_endpoint(lambda: protocol, sock=sock)
-            if scheme == "udpin":
+            if scheme == "udpin" or local is not None:
                 # libuv (uvloop) sets SO_REUSEADDR on a socket it adopts: then another process
                 # that sets it too could bind our port and take the vehicle's datagrams.
                 sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 0)

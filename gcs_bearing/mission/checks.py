@@ -26,7 +26,7 @@ reports of setpoints clipped at the fence, so that both say the same.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import TYPE_CHECKING, Protocol
+from typing import TYPE_CHECKING, Final, Protocol
 
 import numpy as np
 from scipy.spatial.distance import pdist  # type: ignore[import-untyped]
@@ -167,6 +167,10 @@ def _pinning_problem(mission: Mission) -> Problem | None:
     return None
 
 
+#: The ground station's UDP port: PX4 sends its GCS link there and QGroundControl listens on it.
+GCS_PORT: Final = 14550
+
+
 def links_problem(mission: Mission) -> Problem | None:
     """The first problem with how the vehicles are reached (``vehicles``), or None."""
     ids = {a.id for a in mission.agents}
@@ -177,48 +181,54 @@ def links_problem(mission: Mission) -> Problem | None:
         if e.id in seen:
             return f"vehicles.entries.{k}.id", f"agent {e.id} has two vehicle entries"
         seen.add(e.id)
-    endpoints: dict[tuple[str, str, int], int] = {}
-    sim_ports: dict[int, int] = {}
+    instances: dict[int, int] = {}
+    ours: dict[int, str] = {}  # a port the coordinator binds -> who binds it
+    targets: dict[tuple[str, int], int] = {}  # a vehicle address the coordinator sends to
+    v = mission.vehicles
     for a in mission.agents:
+        where = f"agents.{mission.index_of(a.id)}.id"
+        i = mission.instance(a.id)
+        if i in instances:
+            return "vehicles.entries", f"agents {instances[i]} and {a.id} are both PX4 instance {i}"
+        instances[i] = a.id
         if not 1 <= mission.sysid(a.id) <= 255:
-            return (
-                f"agents.{mission.index_of(a.id)}.id",
-                (
-                    f"agent {a.id}: the MAVLink sysid defaults to the agent id and must be "
-                    "1..255; set vehicles.entries[].sysid for ids above 255"
-                ),
+            return where, f"agent {a.id}: sysid instance + 1 = {mission.sysid(a.id)} is not 1..255"
+        if not 1 <= v.px4_base_port + i <= 65535:
+            return "vehicles.px4_base_port", (
+                f"agent {a.id}: PX4's port px4_base_port + {i} = {v.px4_base_port + i} is "
+                "out of range 1..65535"
             )
-        scheme, host, port = mission.endpoint(a.id)
-        if not 1 <= port <= 65535:
-            return (
-                "vehicles.base_port",
-                f"agent {a.id}: port base_port + id = {port} is out of range 1..65535",
+        try:
+            scheme, host, port, local = mission.endpoint(a.id)
+        except ValueError as exc:
+            return "vehicles.entries", f"agent {a.id}: {exc}"
+        for what, number in (("port", port), ("local port", local)):
+            if number is not None and not 1 <= number <= 65535:
+                return "vehicles", f"agent {a.id}: {what} {number} is out of range 1..65535"
+        mine = port if scheme == "udpin" else local
+        label = f"agent {a.id}'s {scheme} {'listen' if scheme == 'udpin' else 'local'} port"
+        if GCS_PORT in (mine, port):
+            return "vehicles", (
+                f"agent {a.id}: port {GCS_PORT} is the ground station's (PX4 sends its GCS "
+                "link there, QGroundControl listens on it); move base_port or the entry's "
+                "connection"
             )
-        key = (scheme, host, port)
-        if key in endpoints:
-            return (
-                "vehicles",
-                f"agents {endpoints[key]} and {a.id} share endpoint {scheme}://{host}:{port}",
+        if mine is not None:
+            if mine in ours:
+                return "vehicles", f"{ours[mine]} and {label} are both {mine}"
+            ours[mine] = label
+        if scheme == "udpout":
+            key = (host, port)
+            if key in targets:
+                return "vehicles", f"agents {targets[key]} and {a.id} both send to {host}:{port}"
+            targets[key] = a.id
+    for i, agent in instances.items():
+        px4 = v.px4_base_port + i
+        if px4 in ours:
+            return "vehicles.px4_base_port", (
+                f"port {px4} is PX4 instance {i}'s (agent {agent}) and {ours[px4]}: move "
+                "px4_base_port clear of the coordinator's ports"
             )
-        endpoints[key] = a.id
-        sp = mission.sim_port(a.id)
-        if not 1 <= sp <= 65535:
-            return (
-                "vehicles.sim_base_port",
-                f"agent {a.id}: sim port sim_base_port + id = {sp} is out of range 1..65535",
-            )
-        if sp in sim_ports:
-            return "vehicles", f"agents {sim_ports[sp]} and {a.id} share vehicle-sim port {sp}"
-        sim_ports[sp] = a.id
-    clash = {p for (_, _, p) in endpoints} & set(sim_ports)
-    if clash:
-        return (
-            "vehicles.sim_base_port",
-            (
-                f"port {min(clash)} is both a coordinator endpoint and a vehicle-sim port; "
-                "move sim_base_port clear of base_port + ids"
-            ),
-        )
     return None
 
 

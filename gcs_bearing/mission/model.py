@@ -22,7 +22,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Annotated, Any, Literal
+from typing import Annotated, Any, Literal, NamedTuple
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
@@ -217,10 +217,13 @@ class Simulation(BaseModel):
     physics_hz: Annotated[float, Field(ge=250, allow_inf_nan=False)] = Field(
         default=500.0, description="fixed physics step rate, Hz"
     )
-    home: tuple[Finite, Finite, Finite] = Field(
-        default=(47.397742, 8.545594, 488.0),
-        description="lat, lon (deg), alt (m AMSL) of the local origin",
+    spawn_layout: Literal["start", "row"] = Field(
+        default="start",
+        description="vehicle-sim's ground spawn points: under each agent's start point, or a "
+        "row along east spawn_spacing apart (as a multi-vehicle Gazebo world); each vehicle's "
+        "local origin is its spawn point",
     )
+    spawn_spacing: Positive = Field(default=3.0, description="spawn_layout row: spacing, m")
     impairments: Impairments = Field(default_factory=Impairments)
 
     @field_validator("nonlinearity", "fault", mode="before")
@@ -255,20 +258,25 @@ class Simulation(BaseModel):
 
 
 class VehicleEntry(BaseModel):
-    """Per-agent link overrides."""
+    """Per-agent overrides of the PX4 SITL numbering."""
 
     model_config = _STRICT
     id: Annotated[int, Field(ge=1)]
+    instance: Annotated[int, Field(ge=0, le=254)] | None = Field(
+        default=None, description="the PX4 instance flying this agent (default: id - 1)"
+    )
+    sysid: SysId | None = Field(
+        default=None, description="MAVLink system id (default: instance + 1, as PX4 SITL)"
+    )
     connection: str | None = Field(
         default=None,
         description='"udpin://HOST:PORT" (coordinator listens) or '
         '"udpout://HOST:PORT" (coordinator sends first)',
     )
-    sysid: SysId | None = Field(
-        default=None, description="MAVLink system id (default: the agent id)"
-    )
-    sim_port: Port | None = Field(
-        default=None, description="UDP port vehicle-sim binds for this vehicle"
+    local_port: Port | None = Field(
+        default=None,
+        description="udpout: the local port the coordinator sends from (default: "
+        "local_base_port + instance), fixed so a restarted coordinator is answered again",
     )
 
     @field_validator("connection")
@@ -297,13 +305,43 @@ def parse_connection(text: str) -> tuple[Literal["udpin", "udpout"], str, int]:
 
 
 class Vehicles(BaseModel):
-    """Where each vehicle is reached (PX4 multi-vehicle SITL defaults)."""
+    """Where each vehicle is reached and how, numbered as PX4 multi-vehicle SITL numbers them.
+
+    Agent a is PX4 instance a - 1 (``entries`` may say otherwise), with sysid instance + 1.
+    PX4 SITL instance i binds ``px4_base_port + i`` and sends to ``base_port + i`` for
+    i <= 9 (to ``base_port + 9`` for every larger i); so the coordinator listens on
+    ``base_port + i`` for instances 0-9 and reaches larger ones at ``px4_base_port + i``
+    (udpout) from ``local_base_port + i``.
+    """
 
     model_config = _STRICT
     host: str = Field(default="127.0.0.1", description="address the coordinator listens on")
-    base_port: Port = Field(default=14540, description="agent i is reached at base_port + i")
-    sim_base_port: Port = Field(
-        default=14580, description="vehicle-sim binds sim_base_port + i for agent i"
+    base_port: Port = Field(
+        default=14540, description="instance i <= 9 is heard on base_port + i (udpin)"
+    )
+    px4_base_port: Port = Field(default=14580, description="PX4 instance i binds px4_base_port + i")
+    px4_host: str = Field(
+        default="127.0.0.1", description="where instances 10 and above are reached (udpout)"
+    )
+    local_base_port: Port = Field(
+        default=15540,
+        description="instances 10 and above: the coordinator sends from local_base_port + i",
+    )
+    frame: Literal["own_origin", "shared"] = Field(
+        default="own_origin",
+        description="own_origin: each vehicle's local positions are about its own "
+        "GPS_GLOBAL_ORIGIN (PX4's EKF origin, its spawn point); shared: every vehicle's local "
+        "frame is the mission frame (motion capture, one simulated home)",
+    )
+    gcs_sysid: SysId = Field(
+        default=240, description="the coordinator's MAVLink system id (QGroundControl is 255)"
+    )
+    gcs_compid: Annotated[int, Field(ge=0, le=255)] = Field(
+        default=190, description="the coordinator's MAVLink component id"
+    )
+    health_timeout: Positive = Field(
+        default=30.0,
+        description="how long a vehicle may refuse arming while its estimator gets ready, s",
     )
     entries: list[VehicleEntry] = Field(default_factory=list, description="per-agent overrides")
     signing_key_file: str | None = Field(
@@ -372,6 +410,11 @@ class Safety(BaseModel):
     max_distance: Positive | None = Field(
         default=None, description="largest horizontal distance from the origin, m"
     )
+    offboard_loss_action: Literal["hold", "land"] = Field(
+        default="hold",
+        description="what PX4 does when the setpoint stream stops (COM_OBL_RC_ACT, set before "
+        "arming): Hold or Land; never PX4's default, which without RC is Return",
+    )
     fence_horizon: Positive = Field(
         default=1.0,
         description="velocity setpoints are clipped so that flying one this long stays inside "
@@ -413,6 +456,24 @@ class Geometry:
         return int(self.edges.shape[0])
 
 
+class Origin(BaseModel):
+    """The geodetic point the mission frame (ENU, metres) is about (WGS-84)."""
+
+    model_config = _STRICT
+    lat: Annotated[float, Field(ge=-90, le=90)] = Field(default=47.397742, description="deg")
+    lon: Annotated[float, Field(ge=-180, le=180)] = Field(default=8.545594, description="deg")
+    alt: Finite = Field(default=488.0, description="m AMSL")
+
+
+class Endpoint(NamedTuple):
+    """How the coordinator reaches one vehicle."""
+
+    scheme: Literal["udpin", "udpout"]
+    host: str
+    port: int
+    local_port: int | None = None  # udpout: the port it sends from (None: any)
+
+
 class Mission(BaseModel):
     """A whole mission file, validated: the formation and every section.
 
@@ -425,6 +486,7 @@ class Mission(BaseModel):
     name: str
     dimension: Literal[2, 3]
     altitude: Finite | None = Field(default=None, description="dimension 2: flight altitude, m up")
+    origin: Origin = Field(default_factory=Origin, description="where the mission frame is")
     agents: list[Agent]
     edges: list[tuple[int, int]] = Field(description="undirected sensing graph, pairs of agent ids")
     protocol: Protocol = Field(default_factory=Protocol)
@@ -469,26 +531,29 @@ class Mission(BaseModel):
                 return e
         return None
 
+    def instance(self, agent_id: int) -> int:
+        """The PX4 instance flying agent ``agent_id`` (``id - 1`` unless overridden)."""
+        e = self.vehicle_entry(agent_id)
+        return e.instance if e and e.instance is not None else agent_id - 1
+
     def sysid(self, agent_id: int) -> int:
-        """The MAVLink system id of agent ``agent_id`` (its id unless overridden)."""
+        """The MAVLink system id of agent ``agent_id`` (instance + 1 unless overridden)."""
         e = self.vehicle_entry(agent_id)
-        return e.sysid if e and e.sysid is not None else agent_id
+        return e.sysid if e and e.sysid is not None else self.instance(agent_id) + 1
 
-    def endpoint(self, agent_id: int) -> tuple[Literal["udpin", "udpout"], str, int]:
-        """How the coordinator reaches agent ``agent_id``: (scheme, host, port)."""
+    def endpoint(self, agent_id: int) -> Endpoint:
+        """How the coordinator reaches agent ``agent_id`` (PX4 SITL's numbering, see
+        :class:`Vehicles`)."""
         e = self.vehicle_entry(agent_id)
+        v = self.vehicles
+        i = self.instance(agent_id)
+        local = e.local_port if e and e.local_port is not None else v.local_base_port + i
         if e and e.connection:
-            return parse_connection(e.connection)
-        return "udpin", self.vehicles.host, self.vehicles.base_port + agent_id
-
-    def sim_port(self, agent_id: int) -> int:
-        """The UDP port vehicle-sim binds for agent ``agent_id``."""
-        e = self.vehicle_entry(agent_id)
-        if e and e.sim_port is not None:
-            return e.sim_port
-        if e and e.connection and parse_connection(e.connection)[0] == "udpout":
-            return parse_connection(e.connection)[2]
-        return self.vehicles.sim_base_port + agent_id
+            scheme, host, port = parse_connection(e.connection)
+            return Endpoint(scheme, host, port, local if scheme == "udpout" else None)
+        if i <= 9:
+            return Endpoint("udpin", v.host, v.base_port + i)
+        return Endpoint("udpout", v.px4_host, v.px4_base_port + i, local)
 
     @property
     def leaders(self) -> list[Agent]:
