@@ -20,10 +20,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
-import os
-import random
 import signal
-import socket
 import subprocess
 import sys
 import tempfile
@@ -40,31 +37,13 @@ from swarm import swarm_mission
 from gcs_bearing.fleet.daemon import Daemon
 from gcs_bearing.fleet.sequence import SequenceConfig
 from gcs_bearing.mission import load_mission
+from vehicle_sim.testing import free_port_block
 
 BIN = Path(sys.executable).parent
 
 
-def free_block(n: int) -> tuple[int, int]:
-    rng = random.Random(os.getpid() ^ time.monotonic_ns())
-    for _ in range(200):
-        base = rng.randrange(20000, 60000 - 2 * n - 20)
-        sim = base + n + 5
-        ok = True
-        for port in [base + i for i in range(1, n + 1)] + [sim + i for i in range(1, n + 1)]:
-            with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-                try:
-                    s.bind(("127.0.0.1", port))
-                except OSError:
-                    ok = False
-                    break
-        if ok:
-            return base, sim
-    raise RuntimeError("no free port block")
-
-
 def measure(n: int, until: float, rate_hz: float) -> dict[str, float]:
-    base, sim = free_block(n)
-    data = swarm_mission(n, rate_hz=rate_hz, base_port=base, sim_base_port=sim)
+    data = swarm_mission(n, rate_hz=rate_hz, ports=free_port_block(range(1, n + 1)))
     data["control"]["grace"] = 30.0
     data["control"]["link_timeout"] = 2.0
     with tempfile.TemporaryDirectory() as tmp:

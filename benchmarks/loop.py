@@ -59,6 +59,7 @@ sys.path.insert(0, str(HERE.parent))
 
 from swarm import swarm_mission  # noqa: E402
 
+from vehicle_sim.numbering import px4_ports  # noqa: E402
 from vehicle_sim.testing import SimProcess, cpu_seconds, free_port_block  # noqa: E402
 
 CURVE_SIZES = (10, 50, 100, 200, 300, 500)
@@ -167,7 +168,7 @@ def coordinator_child(
     owned = parse_owned(owns, [a.id for a in mission.agents]) if owns else None
     mine = [a for a in mission.agents if owned is None or a.id in owned]
     ports = {mission.endpoint(a.id)[2] for a in mine}
-    sim_ports = {mission.sim_port(a.id) for a in mine}
+    sim_ports = {px4_ports(mission, a.id).bind for a in mine}
     # `run`'s default: the zenoh bus with the controllers embedded (one vectorised evaluation).
     bus = BusControllers(mission, followers=owned)
     config = SequenceConfig(discovery_timeout=60.0, prepare_timeout=180.0, max_attempts=30)
@@ -311,7 +312,7 @@ def mavsdk_child(mission_path: str, out: str, warmup: float, seconds: float, sim
     geo = mission.geometry()
     targets = {int(i): mission.to_enu(geo.p_star[k]) for k, i in enumerate(geo.ids)}
     ports = {mission.endpoint(a)[2] for a in agents}
-    sim_ports = {mission.sim_port(a) for a in agents}
+    sim_ports = {px4_ports(mission, a).bind for a in agents}
     latest: dict[int, Any] = {}
     updates = dict.fromkeys(agents, 0)
     setpoints = dict.fromkeys(agents, 0)
@@ -527,12 +528,10 @@ def _child_once(
 
 def _swarm_file(tmp: Path, n: int, rate: float, tag: str) -> Path:
     """benchmarks/swarm.py's N-vehicle strip on free ports, written to ``tmp``."""
-    base, sim_base = free_port_block(range(1, n + 1))
     data = swarm_mission(
         n,
         rate_hz=rate,
-        base_port=base,
-        sim_base_port=sim_base,
+        ports=free_port_block(range(1, n + 1)),
         prefix=f"bench/{tag}{os.getpid()}_{n}",
     )
     data["control"]["grace"] = 30.0

@@ -152,8 +152,7 @@ def main() -> int:
     args = ap.parse_args()
 
     n = args.vehicles
-    base, sim = free_port_block(range(1, n + 1))
-    data = swarm_mission(n, rate_hz=args.rate, base_port=base, sim_base_port=sim)
+    data = swarm_mission(n, rate_hz=args.rate, ports=free_port_block(range(1, n + 1)))
     data["control"]["grace"] = args.grace
     until = args.minutes * 60.0
     with tempfile.TemporaryDirectory() as tmp:

@@ -54,14 +54,21 @@ def mission(n: int, faults: bool) -> dict[str, Any]:
             {"id": k + 3, "role": "follower", "target": [x, y, 10.0], "initial": [x, y - 0.5, 10.0]}
         )
     edges = [[1, a["id"]] for a in agents[2:]] + [[2, a["id"]] for a in agents[2:]]
-    base, sim_base = free_port_block(range(1, n + 1))
-    entries = [{"id": i, "sysid": (i - 1) % 255 + 1} for i in range(256, n + 1)]
+    ports = free_port_block(range(1, n + 1))
+    # Every vehicle streams to a passive receiver from boot: an explicit udpin endpoint each
+    # (PX4 SITL's own instances above 9 would all send to base_port + 9).
+    base = ports["base_port"]
+    entries = [
+        {"id": i, "connection": f"udpin://127.0.0.1:{base + i - 1}"}
+        | ({"sysid": (i - 1) % 255 + 1} if i >= 256 else {})
+        for i in range(1, n + 1)
+    ]
     data: dict[str, Any] = {
         "name": f"bench{n}",
         "dimension": 3,
         "agents": agents,
         "edges": edges,
-        "vehicles": {"base_port": base, "sim_base_port": sim_base, "entries": entries},
+        "vehicles": {**ports, "entries": entries},
         "simulation": {},
     }
     if faults:
@@ -122,7 +129,7 @@ def run(n: int, seconds: float, warmup: float, faults: bool) -> dict[str, float]
         path = Path(tmp) / f"bench{n}.yaml"
         path.write_text(yaml.safe_dump(data, sort_keys=False))
         base = data["vehicles"]["base_port"]
-        ports = [base + i for i in range(1, n + 1)]
+        ports = [base + i - 1 for i in range(1, n + 1)]
         ctx = mp.get_context("spawn")
         ready, go, result = ctx.Event(), ctx.Event(), ctx.Queue()
         rx = ctx.Process(target=receiver, args=(ports, seconds, ready, go, result))

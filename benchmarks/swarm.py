@@ -26,8 +26,7 @@ def swarm_mission(
     n: int,
     *,
     rate_hz: float = 50.0,
-    base_port: int = 14540,
-    sim_base_port: int = 24540,
+    ports: dict[str, int] | None = None,
     prefix: str | None = None,
     bus_listen: list[str] | None = None,
     faults: bool = True,
@@ -64,7 +63,8 @@ def swarm_mission(
         "edges": edges,
         "protocol": {"law": "continuous", "gain": 10.0, "epsilon": epsilon, "bound": "1 + t/(t+1)"},
         "control": {"rate_hz": rate_hz, "max_speed": 5.0, "tolerance": 0.5},
-        "vehicles": {"base_port": base_port, "sim_base_port": sim_base_port, "entries": entries},
+        # ``ports``: the vehicles' port fields (vehicle_sim.testing.free_port_block).
+        "vehicles": {**(ports or {}), "entries": entries},
         "bus": {
             "prefix": prefix or f"gcs_bearing/swarm{n}",
             "zenoh": {"mode": "peer", "listen": bus_listen or [], "connect": []},

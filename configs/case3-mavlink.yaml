@@ -35,7 +35,7 @@ simulation:
   delay: 0.0
 vehicles:
   base_port: 14540
-  sim_base_port: 14580
+  px4_base_port: 14580
 bus:
   prefix: gcs_bearing/case3-mavlink
   zenoh: {mode: peer, listen: ["tcp/127.0.0.1:7447"], connect: []}

@@ -1,7 +1,7 @@
 """Helpers for tests and benchmarks that run ``vehicle-sim`` for real.
 
-- :func:`free_port_block` picks a random ``base_port``/``sim_base_port`` pair whose ports
-  (``base + id`` for every id) are free for UDP on 127.0.0.1 right now;
+- :func:`free_port_block` picks random ``base_port``/``px4_base_port``/``local_base_port``
+  whose ports (``base + instance`` for every agent) are free for UDP on 127.0.0.1 right now;
 - :func:`write_mission` writes a mission YAML with those ports;
 - :class:`SimProcess` starts ``vehicle-sim`` as a child, waits for its ready line, and
   always kills it by pid.
@@ -51,28 +51,28 @@ def udp_port_free(port: int, host: str = "127.0.0.1") -> bool:
 
 def free_port_block(
     ids: Iterable[int], attempts: int = 200, rng: random.Random | None = None
-) -> tuple[int, int]:
-    """``(base_port, sim_base_port)`` with ``base + i`` and ``sim_base + i`` free for all
-    ``ids``."""
+) -> dict[str, int]:
+    """The ``vehicles`` port fields (``base_port``, ``px4_base_port``, ``local_base_port``)
+    of a random block where every ``base + instance`` is free for agents ``ids`` (instance
+    ``id - 1``, PX4 SITL's numbering)."""
     ids = list(ids)
-    span = max(ids) + 1
+    span = max(ids)
     rng = rng or random.Random()
     for _ in range(attempts):
-        base = rng.randrange(20000, 60000 - 2 * span)
-        sim_base = base + span
-        ports = [base + i for i in ids] + [sim_base + i for i in ids]
+        base = rng.randrange(20000, 60000 - 3 * span - 4)
+        px4, local = base + span + 1, base + 2 * span + 2
+        ports = [b + i - 1 for i in ids for b in (base, px4, local)]
         if all(udp_port_free(p) for p in ports):
-            return base, sim_base
-    raise RuntimeError(f"no free block of {2 * span} UDP ports found in {attempts} attempts")
+            return {"base_port": base, "px4_base_port": px4, "local_base_port": local}
+    raise RuntimeError(f"no free block of {3 * span} UDP ports found in {attempts} attempts")
 
 
 def write_mission(path: Path, data: dict[str, Any]) -> Path:
     """Write a mission (dict as in the YAML) to ``path``, with a fresh free port block."""
     data = dict(data)
     ids = [int(a["id"]) for a in data["agents"]]
-    base, sim_base = free_port_block(ids)
     vehicles = dict(data.get("vehicles") or {})
-    vehicles.update(base_port=base, sim_base_port=sim_base)
+    vehicles.update(free_port_block(ids))
     data["vehicles"] = vehicles
     path.write_text(yaml.safe_dump(data, sort_keys=False), encoding="utf-8")
     return path

@@ -12,6 +12,7 @@ __all__ = [
     "Arm",
     "Finished",
     "RequestHold",
+    "RequestLand",
     "RequestOffboard",
     "SendPosition",
     "SendVelocities",
@@ -66,6 +67,13 @@ class RequestHold:
 
 
 @dataclass(frozen=True, slots=True)
+class RequestLand:
+    """Land where it is: a vehicle that would not take Hold at the end of a run."""
+
+    agent: int
+
+
+@dataclass(frozen=True, slots=True)
 class Finished:
     """The run is over: exit ``code`` (0 done, 3 lost/failed, 130 interrupted) and why."""
 
@@ -74,7 +82,14 @@ class Finished:
 
 
 Action = (
-    SendPosition | SendVelocity | SendVelocities | Arm | RequestOffboard | RequestHold | Finished
+    SendPosition
+    | SendVelocity
+    | SendVelocities
+    | Arm
+    | RequestOffboard
+    | RequestHold
+    | RequestLand
+    | Finished
 )
 
 

@@ -21,6 +21,7 @@ from dataclasses import dataclass, field
 from typing import Final
 
 import numpy as np
+from pymavlink.dialects.v20 import common as mavlink2
 
 from gcs_bearing.control.controllers import ControllerBus, EmbeddedControllers
 from gcs_bearing.control.follower import make_controllers
@@ -29,12 +30,14 @@ from gcs_bearing.fleet.actions import (
     Arm,
     Finished,
     RequestHold,
+    RequestLand,
     RequestOffboard,
     SendPosition,
     SendVelocities,
     SendVelocity,
 )
 from gcs_bearing.fleet.live import View
+from gcs_bearing.fleet.origins import FleetFrames, Geodetic
 from gcs_bearing.fleet.peers import PeerBus, PeerVehicles
 from gcs_bearing.fleet.report import Summary
 from gcs_bearing.fleet.sequence import Coordinator, SequenceConfig
@@ -47,6 +50,9 @@ from gcs_bearing.mavlink.events import (
     Event,
     LinkLost,
     LinkRestored,
+    OriginReceived,
+    ParamConfirmed,
+    ParamRefused,
     PositionReceived,
     Rebooted,
     RoundTripMeasured,
@@ -96,6 +102,19 @@ class DaemonStats:
     step_s: float = 0.0  # wall s inside the sequence (sensor, controllers, law) while forming
     execute_s: float = 0.0  # wall s packing setpoints while forming
     flush_s: float = 0.0  # wall s in sendto while forming
+
+
+#: PX4's COM_OBL_RC_ACT: what it does when the offboard setpoints stop (without RC, its
+#: default 0, Position, ends in Return: a climb to RTL_RETURN_ALT and a flight home).
+COM_OBL_RC_ACT: Final = "COM_OBL_RC_ACT"
+_OFFBOARD_LOSS: Final = {"hold": 5, "land": 4}
+_PARAM_MEANING: Final = "what PX4 does when the setpoints stop: 5 Hold, 4 Land"
+
+
+def offboard_loss_param(mission: Mission) -> tuple[str, float, int]:
+    """The PARAM_SET that makes an offboard loss end in the mission's ``offboard_loss_action``."""
+    value = _OFFBOARD_LOSS[mission.safety.offboard_loss_action]
+    return COM_OBL_RC_ACT, float(value), mavlink2.MAV_PARAM_TYPE_INT32
 
 
 def telemetry_rate(rate_hz: float, n_vehicles: int, budget: float = 600.0) -> float:
@@ -182,6 +201,8 @@ class Daemon:
                 link_timeout=ctl.link_timeout,
                 position_rate_hz=rate,
                 quiet_streams=UNREAD_STREAMS,
+                origin_retry=0.0 if mission.vehicles.frame == "shared" else 1.0,
+                params=(offboard_loss_param(mission),),
                 phase=(k % PERIODIC_GROUPS) / PERIODIC_GROUPS,
                 **link_signing(self.signing, int(a.id), wall_time=wall),
             )
@@ -190,6 +211,15 @@ class Daemon:
         # What each tick reads, written from the links' events (_on_event); row k = link k.
         self.telemetry = TelemetryTable(tuple(self.links))
         self._setpoints = FleetSetpoints(list(self.links.values()))
+        # Where each vehicle's local frame is in the mission frame (its GPS_GLOBAL_ORIGIN).
+        o = mission.origin
+        self.frames = FleetFrames(
+            len(self.links),
+            Geodetic(o.lat, o.lon, o.alt),
+            shared=mission.vehicles.frame == "shared",
+        )
+        self.coord.frames_unknown = {a for a in self.links if mission.vehicles.frame != "shared"}
+        self.coord.params_unset = set(self.links)
         self._setpoint_rows = self.telemetry.index
         self._own_rows = np.array(
             [k for k, a in enumerate(self.coord.agent_ids) if a in self.links], dtype=np.intp
@@ -214,6 +244,18 @@ class Daemon:
             return
         now = self.transport.now()
         coord = self.coord
+        if isinstance(event, ParamConfirmed):
+            coord.params_unset.discard(agent)
+            coord.note(f"agent {agent}: {event.name} = {event.value:g} ({_PARAM_MEANING})")
+            return
+        if isinstance(event, ParamRefused):
+            self._pending += coord.vehicle_refused(agent, event.message, now)
+            return
+        if isinstance(event, OriginReceived):
+            self._origin(
+                agent, Geodetic.from_mavlink(event.latitude, event.longitude, event.altitude)
+            )
+            return
         if isinstance(event, WrongSysid):
             self._pending += coord.wrong_sysid(agent, event.sysid, now)
         elif isinstance(event, CommandFailed):
@@ -232,6 +274,7 @@ class Daemon:
             )
         elif isinstance(event, StatusText):
             coord.note(f"agent {agent} says: {event.text}")
+            coord.vehicle_said(agent, event.text)
         elif (
             isinstance(event, StatusChanged)
             and event.old is not None
@@ -242,6 +285,22 @@ class Daemon:
             notice := security_notice(agent, event)
         ) is not None:  # address conflicts, signing drops
             coord.note(notice)
+
+    def _origin(self, agent: int, origin: Geodetic) -> None:
+        """A vehicle's GPS_GLOBAL_ORIGIN: its positions are in the mission frame from now on."""
+        frame = self.frames.set(self.telemetry.index[agent], origin)
+        self.coord.frames_unknown.discard(agent)
+        east, north, up = frame.b.tolist()
+        where = (
+            "its local frame is the mission frame (vehicles.frame: shared)"
+            if self.frames.shared
+            else f"its local origin is {east:.2f} m east, {north:.2f} m north, {up:.2f} m up "
+            "of the mission origin"
+        )
+        self.coord.note(
+            f"agent {agent}: GPS_GLOBAL_ORIGIN {origin.lat:.7f}, {origin.lon:.7f}, "
+            f"{origin.alt:.2f} m: {where}"
+        )
 
     def interrupt(self, why: str) -> None:
         """SIGINT/SIGTERM (from the signal handler): every vehicle to Hold, exit 130."""
@@ -256,8 +315,9 @@ class Daemon:
         fleet = FleetViews(
             table.agents,
             connected=table.connected.copy(),
-            position=ned_to_enu(state[:, 0:3]),
-            velocity=ned_to_enu(state[:, 3:6]),
+            # Each vehicle's local NED -> its local ENU -> the mission frame (its own origin).
+            position=self.frames.to_mission(ned_to_enu(state[:, 0:3])),
+            velocity=self.frames.velocity_to_mission(ned_to_enu(state[:, 3:6])),
             received_at=state[:, 6].copy(),
             mode=table.mode,
             armed=table.armed,
@@ -304,7 +364,8 @@ class Daemon:
                 enu.append(np.asarray(a.velocity, dtype=float).reshape(-1, 3))
         if rows:
             row_array = np.array(rows, dtype=np.intp)
-            ned = enu_to_ned(enu[0] if len(enu) == 1 else np.concatenate(enu))
+            mission_v = enu[0] if len(enu) == 1 else np.concatenate(enu)
+            ned = enu_to_ned(self.frames.velocity_to_local(row_array, mission_v))
             refused = self._setpoints.set_velocity_ned(row_array, ned, now)
             self.stats.setpoints += len(rows) - len(refused)
             for exc in refused:  # the coordinator never builds one; belt and braces
@@ -318,12 +379,16 @@ class Daemon:
             link = links[a.agent]
             try:
                 if isinstance(a, SendPosition):
-                    link.set_position_ned(enu_to_ned(a.position).tolist(), now)
+                    row = np.array([self._setpoint_rows[a.agent]])
+                    local = self.frames.to_local(row, np.asarray(a.position, dtype=float)[None])
+                    link.set_position_ned(enu_to_ned(local[0]).tolist(), now)
                     self.stats.setpoints += 1
                 elif isinstance(a, Arm):
                     link.arm(now)
                 elif isinstance(a, RequestOffboard):
                     link.set_mode_offboard(now)
+                elif isinstance(a, RequestLand):
+                    link.land(now)
                 elif isinstance(a, RequestHold):
                     link.set_mode_hold(now)
             except NonFiniteSetpoint as exc:  # the coordinator never builds one; belt and braces

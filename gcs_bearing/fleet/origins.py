@@ -24,7 +24,7 @@ import numpy as np
 import pymap3d
 from numpy.typing import ArrayLike, NDArray
 
-__all__ = ["Geodetic", "LocalFrame"]
+__all__ = ["FleetFrames", "Geodetic", "LocalFrame"]
 
 
 @dataclass(frozen=True, slots=True)
@@ -88,3 +88,53 @@ class LocalFrame:
     def velocity_to_local(self, v: ArrayLike) -> NDArray[np.float64]:
         """Mission ENU vectors ``(..., 3)`` -> this vehicle's local ENU."""
         return np.asarray(v, dtype=float) @ self.A
+
+
+class FleetFrames:
+    """Every vehicle's local frame in the mission frame, one row per vehicle.
+
+    ``shared``: every local frame is the mission frame from the start. Otherwise a row is
+    unknown until its vehicle's origin is :meth:`set`; an unknown row's points map to NaN, so
+    nothing downstream can take that vehicle's position for a place in the mission frame.
+    """
+
+    def __init__(self, n: int, mission: Geodetic, *, shared: bool) -> None:
+        self.mission = mission
+        self.shared = shared
+        self.A: NDArray[np.float64] = np.broadcast_to(np.eye(3), (n, 3, 3)).copy()  # (N, 3, 3)
+        self.b: NDArray[np.float64] = np.zeros((n, 3))  # (N, 3)
+        self.known = np.full(n, shared, dtype=bool)  # (N,)
+        self.origins: list[Geodetic | None] = [None] * n
+
+    def set(self, row: int, origin: Geodetic) -> LocalFrame:
+        """Row ``row``'s vehicle reports its origin; its frame from now on."""
+        self.origins[row] = origin
+        if self.shared:
+            return LocalFrame.identity()
+        frame = LocalFrame.between(origin, self.mission)
+        self.A[row], self.b[row] = frame.A, frame.b
+        self.known[row] = True
+        return frame
+
+    def to_mission(self, p: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Local ENU points ``(N, 3)``, row k in vehicle k's frame -> mission ENU (NaN rows
+        where the frame is unknown)."""
+        out = np.einsum("nij,nj->ni", self.A, p) + self.b
+        out[~self.known] = np.nan
+        return out
+
+    def velocity_to_mission(self, v: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Local ENU vectors ``(N, 3)`` -> mission ENU (NaN rows where unknown)."""
+        out = np.einsum("nij,nj->ni", self.A, v)
+        out[~self.known] = np.nan
+        return out
+
+    def to_local(self, rows: NDArray[np.intp], p: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Mission ENU points ``(k, 3)`` for vehicles ``rows`` -> each one's local ENU."""
+        return np.einsum("nji,nj->ni", self.A[rows], p - self.b[rows])
+
+    def velocity_to_local(
+        self, rows: NDArray[np.intp], v: NDArray[np.float64]
+    ) -> NDArray[np.float64]:
+        """Mission ENU vectors ``(k, 3)`` for vehicles ``rows`` -> each one's local ENU."""
+        return np.einsum("nji,nj->ni", self.A[rows], v)

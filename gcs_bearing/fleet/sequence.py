@@ -41,6 +41,7 @@ from gcs_bearing.fleet.actions import (
     Arm,
     Finished,
     RequestHold,
+    RequestLand,
     RequestOffboard,
     SendPosition,
     SendVelocities,
@@ -67,6 +68,7 @@ class SequenceConfig:
     prepare_timeout: float = 60.0  # every vehicle armed, in OFFBOARD and at its start point
     climb_tolerance: float = 0.3  # m from the start point counts as arrived
     hold_timeout: float = 3.0  # ending: wait this long for every vehicle to report Hold
+    land_timeout: float = 10.0  # ending: then this long for the others to report Land
     max_attempts: int = 5  # arm / OFFBOARD requests before the vehicle counts as failed
 
 
@@ -80,12 +82,15 @@ class _Vehicle:
     stream_since: float | None = None
     arm_sent_at: float | None = None
     arm_attempts: int = 0
+    arm_first_at: float | None = None  # the first arming request (health_timeout runs from it)
+    refusal: str = ""  # the vehicle's latest word on why it refuses (a STATUSTEXT)
     offboard_sent_at: float | None = None
     offboard_attempts: int = 0
     offboard_seen: bool = False
     ready: bool = False
     hold_point: np.ndarray | None = None
     hold_sent_at: float | None = None
+    land_sent: bool = False
 
 
 @dataclass(frozen=True, slots=True)
@@ -199,6 +204,11 @@ class Coordinator:
         self.stats = RunStats()
         self.last_report: TickReport | None = None
         self.events: list[str] = []  # human-readable state changes, drained by the shell
+        #: Vehicles whose local frame is not yet known in the mission frame (no
+        #: GPS_GLOBAL_ORIGIN yet); their positions are unknown until it is. The shell keeps it.
+        self.frames_unknown: set[int] = set()
+        #: Vehicles whose offboard-loss parameters are not yet confirmed (the shell keeps it).
+        self.params_unset: set[int] = set()
         self._measured: _Measured | None = None
         sf = mission.safety
         self.safety = SafetyMonitor(
@@ -241,11 +251,41 @@ class Coordinator:
         text = f"agent {agent}: {name} refused: {result}" + (f" ({message})" if message else "")
         self.note(text)
         if self.phase is Phase.PREPARE:
-            if name.endswith("ARM_DISARM") and v.arm_attempts >= self.config.max_attempts:
-                return self._end(now, Trigger.FAILED, EXIT_LOST, text)
+            if name.endswith("ARM_DISARM"):
+                # Refused while the vehicle gets ready: asked again until health_timeout.
+                first = v.arm_first_at if v.arm_first_at is not None else now
+                limit = self.mission.vehicles.health_timeout
+                if now - first >= limit:
+                    why = f" (it says: {v.refusal})" if v.refusal else ""
+                    return self._end(
+                        now,
+                        Trigger.FAILED,
+                        EXIT_LOST,
+                        f"agent {agent}: arming refused for {limit:g} s{why}: {text}",
+                    )
+                return []
             if name.endswith("SET_MODE") and v.offboard_attempts >= self.config.max_attempts:
                 return self._end(now, Trigger.FAILED, EXIT_LOST, text)
         return []
+
+    def vehicle_said(self, agent: int, text: str) -> None:
+        """A STATUSTEXT from ``agent``: kept as its reason if it refuses what is asked."""
+        v = self.by_id.get(agent)
+        if v is not None and ("denied" in text.lower() or "not available" in text.lower()):
+            v.refusal = text
+
+    def vehicle_refused(self, agent: int, reason: str, now: float) -> list[Action]:
+        """``agent`` will not take a setting the mission needs (a parameter): it must not fly.
+
+        Before anything moved, the run ends at once (exit 3, nothing armed); later, every
+        vehicle goes to Hold."""
+        text = f"agent {agent}: {reason}"
+        if self.phase is Phase.DISCOVERY:
+            return self._finish(Trigger.FAILED, EXIT_LOST, text + "; nothing was armed or moved")
+        if self.phase in (Phase.ENDING, Phase.DONE):
+            self.note(f"warning: {text}")
+            return []
+        return self._end(now, Trigger.FAILED, EXIT_LOST, text)
 
     def interrupt(self, now: float, why: str = "interrupted") -> list[Action]:
         """SIGINT/SIGTERM: every vehicle to Hold, exit 130."""
@@ -359,13 +399,20 @@ class Coordinator:
                 and w.position is not None
                 and w.mode is not None
             )
+            or v.agent in self.params_unset
         ]
         if not missing:
             self.note(f"every vehicle answered ({len(self.vehicles)})")
             self._go(Trigger.ANSWERED, now)
             return self._owned_only(self._step_prepare(now, views))
         assert self.started_at is not None
-        if now - self.started_at <= self.config.discovery_timeout:
+        # A vehicle that answers but has no origin yet is still getting its estimator ready:
+        # it has health_timeout, not discovery_timeout.
+        warming = [a for a in missing if a in self.frames_unknown and self._answers(views, a)]
+        limit = self.config.discovery_timeout
+        if warming and len(warming) == len(missing):
+            limit = max(limit, self.mission.vehicles.health_timeout)
+        if now - self.started_at <= limit:
             return []
         parts = []
         for agent in missing:
@@ -374,7 +421,17 @@ class Coordinator:
                 continue
             scheme, host, port, _ = self.mission.endpoint(agent)
             w = views.get(agent)
-            heard = "nothing" if w is None or not w.connected else "no position/status"
+            if w is None or not w.connected:
+                heard = "nothing"
+            elif agent in self.params_unset and self._answers(views, agent):
+                heard = "its offboard-loss parameter (COM_OBL_RC_ACT) not confirmed"
+            elif agent in self.frames_unknown and self._answers(views, agent):
+                heard = (
+                    "no GPS_GLOBAL_ORIGIN (its local frame is unknown: its estimator has no "
+                    "global position yet)"
+                )
+            else:
+                heard = "no position/status"
             parts.append(
                 f"agent {agent} (sysid {self.mission.sysid(agent)}) at "
                 f"{scheme}://{host}:{port}: {heard}"
@@ -382,9 +439,15 @@ class Coordinator:
         return self._finish(
             Trigger.FAILED,
             EXIT_LOST,
-            f"no answer within {self.config.discovery_timeout:g} s "
+            f"no answer within {limit:g} s "
             "from " + "; ".join(parts) + "; nothing was armed or moved",
         )
+
+    @staticmethod
+    def _answers(views: Mapping[int, VehicleView], agent: int) -> bool:
+        """Connected and reporting its status (its position may still be unknown)."""
+        w = views.get(agent)
+        return w is not None and w.connected and w.mode is not None
 
     def _step_prepare(self, now: float, views: Mapping[int, VehicleView]) -> list[Action]:
         cfg = self.config
@@ -404,33 +467,39 @@ class Coordinator:
             actions.append(SendPosition(v.agent, v.start))
             if v.stream_since is None:
                 v.stream_since = now
-            if not view.armed:
+            # OFFBOARD first (PX4 takes any mode while disarmed, OFFBOARD once a setpoint is
+            # fresh), then arm: armed in OFFBOARD with a setpoint above it, it takes off.
+            if view.mode == "OFFBOARD":
+                if not v.offboard_seen:
+                    self.note(f"agent {v.agent}: OFFBOARD")
+                v.offboard_seen = True
+            else:
                 if (
-                    v.arm_sent_at is None or now - v.arm_sent_at >= cfg.arm_retry
-                ) and v.arm_attempts < cfg.max_attempts:
+                    now - v.stream_since >= cfg.stream_before_offboard - 1e-9
+                    and (
+                        v.offboard_sent_at is None or now - v.offboard_sent_at >= cfg.offboard_retry
+                    )
+                    and v.offboard_attempts < cfg.max_attempts
+                ):
+                    v.offboard_sent_at = now
+                    v.offboard_attempts += 1
+                    if v.agent in self.owned:
+                        self.note(
+                            f"agent {v.agent}: requesting OFFBOARD after "
+                            f"{now - v.stream_since:.2f} s of setpoints"
+                        )
+                    actions.append(RequestOffboard(v.agent))
+                continue
+            if not view.armed:
+                if v.arm_sent_at is None or now - v.arm_sent_at >= cfg.arm_retry:
+                    if v.arm_first_at is None:
+                        v.arm_first_at = now
                     v.arm_sent_at = now
                     v.arm_attempts += 1
                     if v.agent in self.owned:  # another coordinator arms its own (and says so)
                         self.note(f"agent {v.agent}: arming (on the ground: {bool(view.landed)})")
                     actions.append(Arm(v.agent))
                 continue
-            if view.mode == "OFFBOARD":
-                if not v.offboard_seen:
-                    self.note(f"agent {v.agent}: OFFBOARD")
-                v.offboard_seen = True
-            elif (
-                now - v.stream_since >= cfg.stream_before_offboard - 1e-9
-                and (v.offboard_sent_at is None or now - v.offboard_sent_at >= cfg.offboard_retry)
-                and v.offboard_attempts < cfg.max_attempts
-            ):
-                v.offboard_sent_at = now
-                v.offboard_attempts += 1
-                if v.agent in self.owned:
-                    self.note(
-                        f"agent {v.agent}: requesting OFFBOARD after "
-                        f"{now - v.stream_since:.2f} s of setpoints"
-                    )
-                actions.append(RequestOffboard(v.agent))
             arrived = (
                 float(np.linalg.norm(np.asarray(view.position) - v.start)) <= cfg.climb_tolerance
             )
@@ -671,18 +740,35 @@ class Coordinator:
             if self._fresh(w, now) and w.mode != "HOLD":
                 waiting.append(v.agent)
         assert self.ending_since is not None
-        if waiting and now - self.ending_since <= self.config.hold_timeout:
-            # Re-send Hold to those not there yet, once a second.
+        cfg = self.config
+        elapsed = now - self.ending_since
+        if waiting and elapsed <= cfg.hold_timeout:
+            # Setpoints keep streaming (so no vehicle falls into its offboard-loss failsafe)
+            # and Hold is asked again, once a second, of those not there yet.
             for a in waiting:
                 v = self.by_id[a]
                 if v.hold_sent_at is None or now - v.hold_sent_at >= 1.0:
                     v.hold_sent_at = now
                     actions.append(RequestHold(a))
             return actions
-        if waiting:
+        # Past the hold timeout: whoever is still not in Hold lands where it is.
+        landing = [
+            a for a in waiting if (w := views.get(a, VehicleView())).mode != "LAND" and not w.landed
+        ]
+        if landing and elapsed <= cfg.hold_timeout + cfg.land_timeout:
+            for a in landing:
+                v = self.by_id[a]
+                if not v.land_sent:
+                    v.land_sent = True
+                    self.note(
+                        f"agent {a}: did not report Hold within {cfg.hold_timeout:g} s: landing"
+                    )
+                    actions.append(RequestLand(a))
+            return self._owned_only(actions)
+        if landing:
             self.note(
-                f"agent(s) {', '.join(map(str, waiting))} did not report Hold within "
-                f"{self.config.hold_timeout:g} s"
+                f"agent(s) {', '.join(map(str, landing))} reported neither Hold nor Land within "
+                f"{cfg.hold_timeout + cfg.land_timeout:g} s"
             )
         if self.stale_commands:
             self.note(

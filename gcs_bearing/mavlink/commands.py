@@ -57,7 +57,15 @@ class _Pending:
 class CommandTracker:
     """The commands sent to one vehicle that still wait for their COMMAND_ACK."""
 
-    __slots__ = ("_pending", "agent_id", "attempts", "sysid", "target_compid", "timeout")
+    __slots__ = (
+        "_pending",
+        "_settling",
+        "agent_id",
+        "attempts",
+        "sysid",
+        "target_compid",
+        "timeout",
+    )
 
     def __init__(
         self, agent_id: int, sysid: int, target_compid: int, timeout: float, attempts: int
@@ -68,6 +76,9 @@ class CommandTracker:
         self.timeout = timeout
         self.attempts = attempts
         self._pending: dict[int, _Pending] = {}
+        # Commands accepted by a first ACK whose second, final ACK may still refuse them:
+        # command -> until when a refusal still counts.
+        self._settling: dict[int, float] = {}
 
     def start(self, command: int, params: Sequence[float], now: float) -> Any:
         """The first COMMAND_LONG of ``command`` (up to 7 params); a pending one is replaced.
@@ -94,6 +105,14 @@ class CommandTracker:
         """Is ``command`` still waiting for its COMMAND_ACK?"""
         return command in self._pending
 
+    def cancel(self, command: int) -> None:
+        """Stop re-sending ``command``: what it asked for came by other means."""
+        self._pending.pop(command, None)
+
+    def expects(self, command: int) -> bool:
+        """Is an ACK of ``command`` still meaningful (pending, or its second ACK due)?"""
+        return command in self._pending or command in self._settling
+
     def next_deadline(self) -> float:
         """When :meth:`due` next has work (``inf``: nothing pending)."""
         return min((p.deadline for p in self._pending.values()), default=math.inf)
@@ -119,15 +138,20 @@ class CommandTracker:
         return resend, failed
 
     def acknowledge(
-        self, command: int, outcome: AckOutcome, result: int, now: float
+        self, command: int, outcome: AckOutcome, result: int, now: float, *, twice: bool = False
     ) -> Event | None:
-        """A COMMAND_ACK for ``command`` addressed to us; None when nothing was pending.
+        """A COMMAND_ACK for ``command`` addressed to us; None when it changes nothing.
 
-        PX4 acknowledges DO_SET_MODE twice (ACCEPTED at once, then the commander's answer):
-        the first ends the command here, the second finds nothing pending.
+        ``twice``: the autopilot acknowledges this command twice (PX4 main's DO_SET_MODE:
+        ACCEPTED at once, then the commander's answer). The first ACCEPTED reports the
+        command accepted; a refusal in the second, within the command's retry budget, is
+        reported as a :class:`CommandFailed` all the same.
         """
         pending = self._pending.get(command)
         if pending is None:
+            until = self._settling.pop(command, None)
+            if until is not None and now <= until and outcome is AckOutcome.REFUSED:
+                return self.failure(command, result, "refused in its second acknowledgement")
             return None  # a duplicate ACK of a retried command, or not ours
         if outcome is AckOutcome.IN_PROGRESS:
             pending.in_progress = True
@@ -135,6 +159,8 @@ class CommandTracker:
             return None
         del self._pending[command]
         if outcome is AckOutcome.ACCEPTED:
+            if twice:
+                self._settling[command] = now + self.timeout * self.attempts
             return CommandAccepted(command, command_name(command))
         return self.failure(command, result)
 

@@ -22,6 +22,9 @@ __all__ = [
     "LinkLost",
     "LinkRestored",
     "LocalPosition",
+    "OriginReceived",
+    "ParamConfirmed",
+    "ParamRefused",
     "PositionReceived",
     "Rebooted",
     "RoundTripMeasured",
@@ -87,6 +90,33 @@ class PositionReceived(Event):
     #: The fraction of the vehicle's frames that arrived over the link's window, from their
     #: MAVLink sequence numbers (None until enough frames were seen to tell).
     link_quality: float | None = None
+
+
+@dataclass(frozen=True, slots=True)
+class OriginReceived(Event):
+    """GPS_GLOBAL_ORIGIN: where the vehicle's local frame is (its estimator's origin)."""
+
+    latitude: int  # deg × 1e7
+    longitude: int  # deg × 1e7
+    altitude: int  # mm AMSL
+
+
+@dataclass(frozen=True, slots=True)
+class ParamConfirmed(Event):
+    """The vehicle reports the parameter at the value that was set."""
+
+    name: str
+    value: float
+
+
+@dataclass(frozen=True, slots=True)
+class ParamRefused(Event):
+    """The vehicle kept another value, or never answered the PARAM_SET."""
+
+    name: str
+    wanted: float
+    got: float | None  # None: no PARAM_VALUE of it after every attempt
+    message: str  # names the vehicle, the parameter and both values
 
 
 @dataclass(frozen=True, slots=True)

@@ -47,11 +47,13 @@ from gcs_bearing.mavlink.codec import LocalPositionFields
 from gcs_bearing.mavlink.commands import CommandTracker
 from gcs_bearing.mavlink.counters import LinkCounters
 from gcs_bearing.mavlink.events import (
+    CommandFailed,
     Connected,
     Event,
     LinkLost,
     LinkRestored,
     LocalPosition,
+    OriginReceived,
     PositionReceived,
     Rebooted,
     RoundTripMeasured,
@@ -61,6 +63,7 @@ from gcs_bearing.mavlink.events import (
     WrongSysid,
 )
 from gcs_bearing.mavlink.inbound import Inbound
+from gcs_bearing.mavlink.params import ParamWriter
 from gcs_bearing.mavlink.quality import SequenceLoss
 from gcs_bearing.mavlink.setpoints import (
     MAV_FRAME_LOCAL_NED,
@@ -178,6 +181,16 @@ class VehicleLink:
         self._heartbeat_due: float | None = None
         self._timesync_due: float | None = None
         self._round_trip = RoundTrip()
+        self._origin: tuple[int, int, int] | None = None  # the latest GPS_GLOBAL_ORIGIN
+        self._params = ParamWriter(
+            agent_id,
+            sysid,
+            cfg.target_compid,
+            cfg.params,
+            timeout=cfg.command_timeout,
+            attempts=cfg.command_attempts,
+        )
+        self._origin_due = math.inf  # when to ask for it (origin_retry)
         self._ever_connected = False
         self._lost = False
         # Until the vehicle's HEARTBEAT names its flight stack, a PX4 is assumed.
@@ -195,6 +208,8 @@ class VehicleLink:
             "EXTENDED_SYS_STATE": self._handle_message_EXTENDED_SYS_STATE,
             "STATUSTEXT": self._handle_message_STATUSTEXT,
             "TIMESYNC": self._handle_message_TIMESYNC,
+            "GPS_GLOBAL_ORIGIN": self._handle_message_GPS_GLOBAL_ORIGIN,
+            "PARAM_VALUE": self._handle_message_PARAM_VALUE,
         }
         self._inbound = Inbound(
             mav,
@@ -312,7 +327,15 @@ class VehicleLink:
             resend, failed = commands.due(now)
             for msg in resend:
                 self._send_command_message(msg)
-            self._events += failed
+            self._events += [e for e in failed if not self._origin_request(e)]
+        params = self._params
+        if params.next_deadline() <= now:
+            resend, refused = params.due(now)
+            for msg in resend:
+                self._send(msg)
+            self._events += refused
+        if self._origin is None and self._connected and now >= self._origin_due:
+            self._ask_origin(now)
         if self._connected and self.last_heard is not None:
             silent = now - self.last_heard
             if silent >= self.settings.link_timeout:
@@ -366,7 +389,9 @@ class VehicleLink:
         t = self._heartbeat_due
         if self._timesync_due is not None:
             t = min(t, self._timesync_due)
-        t = min(t, self._commands.next_deadline())
+        t = min(t, self._commands.next_deadline(), self._params.next_deadline())
+        if self._origin is None and self._connected:
+            t = min(t, self._origin_due)
         if self._connected and self.last_heard is not None:
             t = min(t, self.last_heard + self.settings.link_timeout)
         return t
@@ -518,14 +543,20 @@ class VehicleLink:
         self._events.append(PositionReceived(pos, self.quality.fraction()))
 
     def _handle_message_COMMAND_ACK(self, msg: Any, now: float) -> None:
-        if msg.target_system not in (0, self.settings.gcs_sysid):
-            return  # an ACK for another GCS
+        cfg = self.settings
+        # PX4 sends its ACKs on every link: only those addressed to us count (0: anyone).
+        if msg.target_system not in (0, cfg.gcs_sysid):
+            return
+        if msg.target_component not in (0, cfg.gcs_compid):
+            return
         commands = self._commands
-        if not commands.pending(msg.command):
+        if not commands.expects(msg.command):
             return  # a duplicate ACK of a retried command, or not ours
-        outcome = self._autopilot.ack_outcome(msg.command, msg.result)
-        event = commands.acknowledge(msg.command, outcome, msg.result, now)
-        if event is not None:
+        autopilot = self._autopilot
+        outcome = autopilot.ack_outcome(msg.command, msg.result)
+        twice = msg.command in autopilot.acked_twice
+        event = commands.acknowledge(msg.command, outcome, msg.result, now, twice=twice)
+        if event is not None and not self._origin_request(event):
             self._events.append(event)
         if (
             msg.command == mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL
@@ -547,6 +578,36 @@ class VehicleLink:
             self._events.append(StatusText(msg.severity, text))
 
     # ------------------------------------------------------------------ internals
+
+    def _handle_message_PARAM_VALUE(self, msg: Any, now: float) -> None:
+        event = self._params.value(msg)
+        if event is not None:
+            self._events.append(event)
+
+    def _handle_message_GPS_GLOBAL_ORIGIN(self, msg: Any, now: float) -> None:
+        origin = (msg.latitude, msg.longitude, msg.altitude)
+        self._commands.cancel(mavlink2.MAV_CMD_REQUEST_MESSAGE)  # the answer came
+        if origin != self._origin:  # PX4 sends it on change and on request: report changes
+            self._origin = origin
+            self._events.append(OriginReceived(*origin))
+
+    @staticmethod
+    def _origin_request(event: Event) -> bool:
+        """A refused or unanswered GPS_GLOBAL_ORIGIN request: asked again, never reported (a
+        vehicle whose estimator has no origin yet refuses it)."""
+        return (
+            isinstance(event, CommandFailed) and event.command == mavlink2.MAV_CMD_REQUEST_MESSAGE
+        )
+
+    def _ask_origin(self, now: float) -> None:
+        """REQUEST_MESSAGE GPS_GLOBAL_ORIGIN, unless one is on its way."""
+        self._origin_due = now + self.settings.origin_retry
+        if not self._commands.pending(mavlink2.MAV_CMD_REQUEST_MESSAGE):
+            self.send_command(
+                mavlink2.MAV_CMD_REQUEST_MESSAGE,
+                (float(mavlink2.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN),),
+                now,
+            )
 
     def _handle_message_TIMESYNC(self, msg: Any, now: float) -> None:
         if msg.tc1 == 0:  # the vehicle asks (PX4 does): answer with our clock, its ts1 echoed
@@ -571,6 +632,11 @@ class VehicleLink:
             self.send_command(mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL, (float(msgid), -1.0), now)
 
     def _request_position_stream(self, now: float) -> None:
+        for msg in self._params.start(now):  # connected, back, or rebooted: set them (again)
+            self._send(msg)
+        if self.settings.origin_retry > 0:  # connected, back, or rebooted: where is it now?
+            self._origin = None
+            self._origin_due = now
         self._quiet_queue = list(self.settings.quiet_streams)
         self.quality.reset()  # after a silence or a reboot the count starts again
         interval_us = 1e6 / self.settings.position_rate_hz

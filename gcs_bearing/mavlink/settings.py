@@ -34,6 +34,12 @@ class LinkSettings:
     #: Streams turned off once connected (SET_MESSAGE_INTERVAL -1), one request at a time.
     quiet_streams: tuple[int, ...] = ()
     timesync_period: float = 1.0
+    #: Ask the vehicle for its GPS_GLOBAL_ORIGIN (REQUEST_MESSAGE 49) every this many seconds
+    #: until one arrives, and again after a silence or a reboot; 0: never ask.
+    origin_retry: float = 0.0
+    #: Parameters to set once connected (and again after a silence or a reboot), read back:
+    #: ``(name, value, MAV_PARAM_TYPE)``.
+    params: tuple[tuple[str, float, int], ...] = ()
     #: Where in each period this link's periodic traffic (heartbeats, timesync requests)
     #: falls, in [0, 1). A fleet spreads its links over the period: 300 links on one grid
     #: would send 600 datagrams in one burst every second.
@@ -59,6 +65,8 @@ class LinkSettings:
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise LinkConfigError(f"{who}: {name} must be a positive number, got {value}")
+        if not (math.isfinite(self.origin_retry) and self.origin_retry >= 0):
+            raise LinkConfigError(f"{who}: origin_retry must be 0 or more, got {self.origin_retry}")
         if self.command_attempts < 1:
             raise LinkConfigError(f"{who}: command_attempts must be at least 1")
         if not 0.0 <= self.phase < 1.0:

@@ -202,9 +202,19 @@ def links_problem(mission: Mission) -> Problem | None:
             scheme, host, port, local = mission.endpoint(a.id)
         except ValueError as exc:
             return "vehicles.entries", f"agent {a.id}: {exc}"
-        for what, number in (("port", port), ("local port", local)):
+        explicit = any(e.id == a.id and e.connection for e in v.entries)
+        fields = (
+            ("vehicles.entries", "vehicles.entries")
+            if explicit
+            else ("vehicles.base_port", "vehicles.base_port")
+            if scheme == "udpin"
+            else ("vehicles.px4_base_port", "vehicles.local_base_port")
+        )
+        for field, what, number in zip(fields, ("port", "local port"), (port, local), strict=True):
             if number is not None and not 1 <= number <= 65535:
-                return "vehicles", f"agent {a.id}: {what} {number} is out of range 1..65535"
+                return field, (
+                    f"agent {a.id} (instance {i}): {what} {number} is out of range 1..65535"
+                )
         mine = port if scheme == "udpin" else local
         label = f"agent {a.id}'s {scheme} {'listen' if scheme == 'udpin' else 'local'} port"
         if GCS_PORT in (mine, port):
@@ -215,7 +225,7 @@ def links_problem(mission: Mission) -> Problem | None:
             )
         if mine is not None:
             if mine in ours:
-                return "vehicles", f"{ours[mine]} and {label} are both {mine}"
+                return "vehicles", f"{ours[mine]} and {label} share port {mine}"
             ours[mine] = label
         if scheme == "udpout":
             key = (host, port)

@@ -15,6 +15,8 @@ import pytest
 import yaml
 from support.bad_missions import BAD, CASE3
 
+from vehicle_sim.testing import free_port_block
+
 
 @pytest.mark.parametrize(
     "case", ["malformed-yaml", "sysid-256", "expression-dunder-import", "not-unique-formation"]
@@ -95,18 +97,16 @@ def _listeners(n: int) -> list:
 
 
 def _udpout_to(data: dict, socks: list) -> dict:
-    """Every agent's vehicle at one of ``socks`` (udpout: the GCS sends first); sim ports unused."""
+    """Every agent's vehicle at one of ``socks`` (udpout: the GCS sends first, from a free
+    local port of its own)."""
     data = copy.deepcopy(data)
-    n = len(data["agents"])
+    ids = [a["id"] for a in data["agents"]]
     data["vehicles"] = {
+        **free_port_block(ids),
         "entries": [
-            {
-                "id": a["id"],
-                "connection": f"udpout://127.0.0.1:{s.getsockname()[1]}",
-                "sim_port": socks[n + k].getsockname()[1],
-            }
-            for k, (a, s) in enumerate(zip(data["agents"], socks, strict=False))
-        ]
+            {"id": a["id"], "connection": f"udpout://127.0.0.1:{s.getsockname()[1]}"}
+            for a, s in zip(data["agents"], socks, strict=False)
+        ],
     }
     return data
 

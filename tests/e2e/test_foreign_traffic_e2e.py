@@ -22,6 +22,7 @@ from support.mav import EDGES, THREE, pack, unsigned_mav, vehicle_burst
 from gcs_bearing.fleet.daemon import Daemon
 from gcs_bearing.fleet.sequence import SequenceConfig
 from gcs_bearing.mission import load_mission
+from vehicle_sim.numbering import px4_ports
 from vehicle_sim.px4 import MODE_HOLD
 from vehicle_sim.testing import SimProcess, mission_dict, write_mission
 
@@ -57,7 +58,7 @@ def test_vehicle_sim_replies_stay_with_the_first_client_whatever_a_second_endpoi
     path = write_mission(tmp_path / "m.yaml", mission_dict(THREE, EDGES))
     mission = load_mission(path)
     _, _, port = mission.endpoint(3)
-    vehicle_addr = ("127.0.0.1", mission.sim_port(3))
+    vehicle_addr = ("127.0.0.1", px4_ports(mission, 3).bind)
     with SimProcess(path):
         first, second = _Udp(port), _Udp()
         try:
@@ -113,7 +114,7 @@ def test_signed_vehicle_sim_is_not_captured_by_an_intruder_that_speaks_first(
     )
     mission = load_mission(path)
     _, _, port = mission.endpoint(3)
-    vehicle_addr = ("127.0.0.1", mission.sim_port(3))
+    vehicle_addr = ("127.0.0.1", px4_ports(mission, 3).bind)
     with SimProcess(path):
         intruder = _Udp()
         gcs = _Udp(port)

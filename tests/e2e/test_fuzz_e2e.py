@@ -32,6 +32,7 @@ from gcs_bearing.mavlink.events import LinkLost, PositionReceived
 from gcs_bearing.mavlink.link import VehicleLink
 from gcs_bearing.mavlink.transport import FleetTransport
 from gcs_bearing.mission import load_mission
+from vehicle_sim.numbering import px4_ports
 from vehicle_sim.testing import SimProcess, mission_dict, write_mission
 
 _FLOODER = textwrap.dedent("""
@@ -121,7 +122,7 @@ def test_a_flooded_vehicle_and_a_flooded_transport_keep_their_telemetry_rate(
             assert link.position is not None
             await asyncio.sleep(0.5)  # the SET_MESSAGE_INTERVAL took effect
             figures["rate_before"] = await measure(link, 2.0)
-            flooder = _flood(mission.sim_port(SYSID), 3.0)
+            flooder = _flood(px4_ports(mission, SYSID).bind, 3.0)
             await asyncio.sleep(0.3)
             figures["rate_vehicle_flooded"] = await measure(link, 2.4)
             out, _ = await asyncio.get_running_loop().run_in_executor(None, flooder.communicate)

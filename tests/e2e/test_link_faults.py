@@ -174,7 +174,7 @@ def test_a_killed_coordinator_leaves_every_vehicle_in_hold_and_a_new_one_takes_t
     killed = time.monotonic()
     # vehicle-sim keeps answering the address it locked onto (the coordinator's udpin port):
     # an independent listener on those ports sees every vehicle's own HEARTBEAT and STATUSTEXT.
-    socks = _listen([data["vehicles"]["base_port"] + i for i in ids])
+    socks = _listen([data["vehicles"]["base_port"] + i - 1 for i in ids])
     mav = mavlink2.MAVLink(None, 255, 190)
     mav.robust_parsing = True
     hold_at: dict[int, float] = {}

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import asyncio
-import socket
 from typing import Any
 
 from support.udp import Recorder, run
@@ -15,28 +14,6 @@ from gcs_bearing.mavlink.transport import (
 )
 
 
-def _free_port_block(count: int) -> int:
-    """A base port such that base+1 .. base+count are all free on 127.0.0.1 (UDP)."""
-    import random
-
-    rng = random.Random()
-    for _ in range(50):
-        base = rng.randrange(20000, 60000 - count)
-        socks = []
-        try:
-            for k in range(1, count + 1):
-                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-                socks.append(s)
-                s.bind(("127.0.0.1", base + k))
-            return base
-        except OSError:
-            continue
-        finally:
-            for s in socks:
-                s.close()
-    raise RuntimeError("no free UDP port block found")
-
-
 def test_a_vehicle_sim_vehicle_commanded_up_over_udp_climbs() -> None:
     from pathlib import Path
 
@@ -45,12 +22,12 @@ def test_a_vehicle_sim_vehicle_commanded_up_over_udp_climbs() -> None:
     from gcs_bearing.mavlink.frames import enu_to_ned
     from gcs_bearing.mission import parse_mission
     from vehicle_sim.server import FleetServer, ServerOptions
+    from vehicle_sim.testing import free_port_block
 
     data = yaml.safe_load(
         (Path(__file__).resolve().parents[2] / "configs" / "case3.yaml").read_text()
     )
-    gcs_base, sim_base = _free_port_block(6), _free_port_block(6)
-    data["vehicles"] = {"base_port": gcs_base, "sim_base_port": sim_base}
+    data["vehicles"] = free_port_block(range(1, 7))
     mission = parse_mission(data, "case3 (test copy)")
     speed = 2.0
 

@@ -17,6 +17,7 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink2
 
 from gcs_bearing.mission import load_mission
+from vehicle_sim.numbering import px4_ports
 from vehicle_sim.px4 import MODE_HOLD, MODE_OFFBOARD, MODE_TAKEOFF
 from vehicle_sim.testing import SimProcess, mission_dict, write_mission
 
@@ -219,7 +220,7 @@ def test_mavproxy_arms_and_switches_mode(tmp_path: Path) -> None:
             [
                 sys.executable,
                 str(mavproxy),
-                f"--master=udpout:127.0.0.1:{mission.sim_port(3)}",
+                f"--master=udpout:127.0.0.1:{px4_ports(mission, 3).bind}",
                 f"--out=udpout:127.0.0.1:{out_port}",
                 "--daemon",
                 "--nowait",
@@ -273,7 +274,7 @@ def test_ten_vehicles_each_answer_only_for_their_own_sysid(tmp_path: Path) -> No
             for i, c in clients.items():
                 hb = c.wait_for("HEARTBEAT", 5.0)
                 assert hb is not None and hb.get_srcSystem() == i and c.vehicle is not None
-                assert c.vehicle[1] == mission.sim_port(i)
+                assert c.vehicle[1] == px4_ports(mission, i).bind
             for i, c in clients.items():
                 other = ids[(ids.index(i) + 1) % len(ids)]
                 c.send(
@@ -315,7 +316,7 @@ def test_replies_stay_locked_on_the_first_client(tmp_path: Path) -> None:
             first.send(first.mav.ping_encode(1, 1, 0, 0))
             assert first.wait_for("PING", 2.0) is not None
             intruder_mav = mavlink2.MAVLink(None, srcSystem=99, srcComponent=1)
-            vehicle = ("127.0.0.1", mission.sim_port(3))
+            vehicle = ("127.0.0.1", px4_ports(mission, 3).bind)
             intruder.sendto(b"\x00garbage\xfd\xfd", vehicle)
             intruder.sendto(
                 intruder_mav.command_long_encode(3, 1, 31000, 0, 0, 0, 0, 0, 0, 0, 0).pack(
@@ -353,7 +354,7 @@ def test_no_other_socket_can_bind_a_running_vehicles_port(tmp_path: Path) -> Non
                     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as other:
                         other.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, reuse)
                         with pytest.raises(OSError, match="in use"):
-                            other.bind(("127.0.0.1", mission.sim_port(agent)))
+                            other.bind(("127.0.0.1", px4_ports(mission, agent).bind))
     finally:
         c.close()
 

@@ -183,7 +183,7 @@ BAD = [
         "shared-endpoint",
         _set(("vehicles", "entries"), [{"id": 3, "connection": "udpin://127.0.0.1:14544"}]),
         "vehicles",
-        "share endpoint",
+        "share port 14544",
     ),
     ("wildcard-prefix", _set(("bus", "prefix"), "a/*/b"), "bus.prefix", "wildcards"),
     ("altitude-missing-2d", _del(("altitude",)), "altitude", "altitude"),

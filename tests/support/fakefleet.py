@@ -1,8 +1,9 @@
 """The flight sequence as a specification, driven with explicit times (no sockets).
 
 A tiny kinematic stand-in for the vehicles (a unit of logic, not the simulator:
-PX4's rules that matter here — arm, OFFBOARD only after a setpoint stream, a
-velocity lag — are modelled in a few lines) lets each rule be checked alone.
+PX4's rules that matter here — boot disarmed in Hold, OFFBOARD while a setpoint is younger
+than COM_OF_LOSS_T (armed or not), motion only when armed, a velocity lag — are modelled in
+a few lines) lets each rule be checked alone.
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ from gcs_bearing.fleet.actions import (
     Arm,
     Finished,
     RequestHold,
+    RequestLand,
     RequestOffboard,
     SendPosition,
     SendVelocity,
@@ -38,14 +40,14 @@ def case3(**control) -> object:
 
 
 class FakeVehicle:
-    """Just enough PX4: arm, OFFBOARD after >= 0.5 s of setpoints, 0.1 s velocity lag, Hold."""
+    """Just enough PX4: arm, OFFBOARD with a fresh setpoint, 0.1 s velocity lag, Hold, Land."""
 
     def __init__(self, p: np.ndarray, *, on_ground: bool = False) -> None:
         self.p = np.array(p, dtype=float)
         self.v = np.zeros(3)
         self.armed = not on_ground
         self.landed = on_ground
-        self.mode = "HOLD" if not on_ground else "POSCTL"
+        self.mode = "HOLD"  # PX4 boots in Hold (AUTO_LOITER)
         self.first_setpoint: float | None = None
         self.last_setpoint_at: float | None = None
         self.setpoint: tuple[str, np.ndarray] | None = None
@@ -67,14 +69,21 @@ class FakeVehicle:
             self.offboard_requested_after = now - (
                 now if self.first_setpoint is None else self.first_setpoint
             )
-            if self.armed and self.first_setpoint is not None and now - self.first_setpoint >= 0.5:
+            # offboardCheck.cpp: a setpoint younger than COM_OF_LOSS_T (1 s), armed or not.
+            if self.last_setpoint_at is not None and now - self.last_setpoint_at < 1.0:
                 self.mode = "OFFBOARD"
+        elif isinstance(action, RequestLand):
+            self.mode = "LAND"
         elif isinstance(action, RequestHold):
             self.mode = "HOLD"
             self.hold_point = self.p.copy()
 
     def advance(self, dt: float) -> None:
-        if self.mode == "OFFBOARD" and self.setpoint is not None:
+        if not self.armed:
+            want = np.zeros(3)
+        elif self.mode == "LAND":
+            want = np.array([0.0, 0.0, -1.0 if self.p[2] > 0.0 else 0.0])
+        elif self.mode == "OFFBOARD" and self.setpoint is not None:
             kind, value = self.setpoint
             want = value if kind == "v" else np.clip(2.0 * (value - self.p), -5, 5)
         elif self.mode == "HOLD" and self.armed and not self.landed:

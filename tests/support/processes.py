@@ -71,17 +71,24 @@ def port_free(port: int) -> bool:
     return True
 
 
-def port_block(ids: list[int], extra: int = 0) -> tuple[int, int]:
-    """(base_port, sim_base_port) with every base+id and sim_base+id free right now."""
+def port_block(ids: list[int], extra: int = 0) -> tuple[int, int, int]:
+    """``(base_port, px4_base_port, local_base_port)`` with every base + instance free right
+    now, for PX4 SITL's numbering (agent a is instance a - 1)."""
     rng = random.Random(os.getpid() * 1000 + time.monotonic_ns() % 1000)
-    top = max(ids) + 1 + extra
+    top = max(ids) + extra
     for _ in range(200):
-        base = rng.randrange(20000, 60000 - 2 * top - 10, 2)
-        sim = base + top + 1
-        ports = [base + i for i in ids] + [sim + i for i in ids]
+        base = rng.randrange(20000, 60000 - 3 * top - 10, 2)
+        px4, local = base + top + 1, base + 2 * top + 2
+        ports = [b + i - 1 for i in ids for b in (base, px4, local)]
         if all(port_free(p) for p in ports):
-            return base, sim
+            return base, px4, local
     raise RuntimeError("no free port block found")
+
+
+def port_fields(ids: list[int], extra: int = 0) -> dict[str, int]:
+    """The ``vehicles`` fields of a free :func:`port_block`."""
+    base, px4, local = port_block(ids, extra)
+    return {"base_port": base, "px4_base_port": px4, "local_base_port": local}
 
 
 def mission_copy(
@@ -95,8 +102,8 @@ def mission_copy(
 ) -> tuple[Path, dict]:
     data = yaml.safe_load((CONFIGS / name).read_text())
     ids = [a["id"] for a in data["agents"]]
-    base, sim = port_block(ids)
-    data["vehicles"] = {"base_port": base, "sim_base_port": sim}
+    data["vehicles"] = port_fields(ids)
+    base = data["vehicles"]["base_port"]
     # run/demo go through the zenoh bus: a private prefix and a free TCP port per test.
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
         s.bind(("127.0.0.1", 0))
@@ -216,17 +223,16 @@ def two_sims_missions(tmp_path: Path, lone: int) -> tuple[Path, Path, Path]:
     """
     mission, data = mission_copy(tmp_path, "case3-mavlink.yaml")
     ids = [a["id"] for a in data["agents"]]
-    dead_base, alt_sim = port_block(ids)
+    dead_base, alt_px4, _ = port_block(ids)
     sims = []
     for k, serves in enumerate(([i for i in ids if i != lone], [lone])):
         d = yaml.safe_load(mission.read_text())
+        if k == 1:  # a second set of simulated PX4s: their own ports
+            d["vehicles"]["px4_base_port"] = alt_px4
         entries = []
-        for i in ids:
-            sim_port = (d["vehicles"]["sim_base_port"] if k == 0 else alt_sim) + i
-            port = d["vehicles"]["base_port"] + i if i in serves else dead_base + i
-            entries.append(
-                {"id": i, "connection": f"udpin://127.0.0.1:{port}", "sim_port": sim_port}
-            )
+        for i in ids:  # instance i - 1: the coordinator listens on base_port + i - 1
+            port = (d["vehicles"]["base_port"] if i in serves else dead_base) + i - 1
+            entries.append({"id": i, "connection": f"udpin://127.0.0.1:{port}"})
         d["vehicles"]["entries"] = entries
         path = tmp_path / f"sim{k}.yaml"
         path.write_text(yaml.safe_dump(d, sort_keys=False))

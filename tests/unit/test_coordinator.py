@@ -19,6 +19,7 @@ from gcs_bearing.fleet.actions import (
     Arm,
     Finished,
     RequestHold,
+    RequestOffboard,
     SendPosition,
     SendVelocity,
     each_action,
@@ -34,7 +35,7 @@ def test_nothing_is_commanded_until_every_vehicle_answers_and_a_missing_one_is_n
     fleet = FakeFleet(m, answering={1, 2, 3, 5, 6})
     coord, done = fly(m, fleet)
     assert done.code == EXIT_LOST
-    assert "agent 4" in done.reason and "sysid 4" in done.reason and ":14544" in done.reason
+    assert "agent 4" in done.reason and "sysid 4" in done.reason and ":14543" in done.reason
     assert kinds(fleet) == {Finished}, "nothing may be armed or moved"
     assert coord.phase is Phase.DONE
 
@@ -50,7 +51,7 @@ def test_wrong_sysid_is_an_error_before_anything_moves():
     assert "heard sysid 44" in actions[0].reason
 
 
-def test_grounded_vehicles_are_armed_stream_a_second_then_offboard_and_climb():
+def test_grounded_vehicles_stream_a_second_go_offboard_then_arm_and_climb():
     m = case3()
     fleet = FakeFleet(m, on_ground=True)
     _, done = fly(m, fleet, until=1.0)
@@ -58,6 +59,9 @@ def test_grounded_vehicles_are_armed_stream_a_second_then_offboard_and_climb():
     for a, v in fleet.vehicles.items():
         assert Arm in kinds(fleet, a)
         assert v.offboard_requested_after is not None and v.offboard_requested_after >= 1.0
+        order = [type(x) for _, x in fleet.actions if getattr(x, "agent", None) == a]
+        # OFFBOARD is asked (PX4 takes it while disarmed) before the vehicle is armed.
+        assert order.index(RequestOffboard) < order.index(Arm)
         assert v.p[2] > 9.0, f"agent {a} did not climb to the 10 m altitude"
     # The first command to any vehicle is a position setpoint, never a velocity.
     first = {}

@@ -33,7 +33,8 @@ def test_case3_loads_with_its_geometry():
     m = load_mission(CONFIGS / "case3.yaml")
     g = m.geometry()
     assert (g.n, g.n_leaders, g.m, g.d) == (6, 2, 10, 2)
-    assert m.endpoint(3) == ("udpin", "127.0.0.1", 14543)
+    # PX4 SITL's numbering: agent 3 is instance 2, heard on 14540 + 2, sysid 3.
+    assert m.endpoint(3)[:3] == ("udpin", "127.0.0.1", 14542) and m.sysid(3) == 3
     assert m.sysid(3) == 3
 
 

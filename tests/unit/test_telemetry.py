@@ -188,7 +188,9 @@ def test_the_daemons_views_are_its_links_state_in_enu():
     from gcs_bearing.fleet.views import FleetViews
     from gcs_bearing.mission import parse_mission
 
-    mission = parse_mission(yaml.safe_load((CONFIGS / "case3-mavlink.yaml").read_text()), "case3")
+    data = yaml.safe_load((CONFIGS / "case3-mavlink.yaml").read_text())
+    data["vehicles"]["frame"] = "shared"  # each local frame is the mission frame
+    mission = parse_mission(data, "case3")
     daemon = Daemon(mission)
     agents = list(daemon.links)
     table = daemon.telemetry
@@ -220,3 +222,27 @@ def test_the_daemons_views_are_its_links_state_in_enu():
     assert daemon.views().link_quality[2] == 0.9
     tell(2, LinkLost(1.5))
     assert not daemon.views().connected.any()
+
+
+def test_a_vehicles_position_is_unknown_until_its_origin_then_in_the_mission_frame():
+    import yaml
+    from support.fakefleet import CONFIGS
+
+    from gcs_bearing.fleet.daemon import Daemon
+    from gcs_bearing.fleet.origins import Geodetic, LocalFrame
+    from gcs_bearing.mission import parse_mission
+
+    mission = parse_mission(yaml.safe_load((CONFIGS / "case3-mavlink.yaml").read_text()), "c3")
+    daemon = Daemon(mission)
+    table = daemon.telemetry
+    row = table.index[3]
+    pos = LocalPosition(10, (1.0, 2.0, -3.0), (0.5, -0.5, 0.25), 4.0)  # NED, its own frame
+    table.apply(row, PositionReceived(pos, 1.0))
+    assert np.isnan(daemon.views().position[row]).all()  # where is its origin?
+    o = mission.origin
+    spawn = Geodetic(o.lat + 0.0001, o.lon - 0.0002, o.alt + 1.0)
+    daemon.frames.set(row, spawn)
+    frame = LocalFrame.between(spawn, Geodetic(o.lat, o.lon, o.alt))
+    views = daemon.views()
+    np.testing.assert_allclose(views.position[row], frame.to_mission([2.0, 1.0, 3.0]))
+    np.testing.assert_allclose(views.velocity[row], frame.velocity_to_mission([-0.5, 0.5, -0.25]))

@@ -57,6 +57,11 @@ class Autopilot(Protocol):
         the checks (a disarm in the air)."""
         ...
 
+    @property
+    def acked_twice(self) -> frozenset[int]:
+        """Commands this autopilot acknowledges twice (an immediate ACK, then the final one)."""
+        ...
+
     def ack_outcome(self, command: int, result: int) -> AckOutcome:
         """What a COMMAND_ACK of ``command`` with MAV_RESULT ``result`` means."""
         ...
