@@ -366,7 +366,9 @@ class Daemon:
             row_array = np.array(rows, dtype=np.intp)
             mission_v = enu[0] if len(enu) == 1 else np.concatenate(enu)
             ned = enu_to_ned(self.frames.velocity_to_local(row_array, mission_v))
-            refused = self._setpoints.set_velocity_ned(row_array, ned, now)
+            refused = self._setpoints.set_velocity_ned(
+                row_array, ned, now, hold_z=self._hold_z(row_array)
+            )
             self.stats.setpoints += len(rows) - len(refused)
             for exc in refused:  # the coordinator never builds one; belt and braces
                 self.coord.note(f"warning: {exc}")
@@ -393,6 +395,21 @@ class Daemon:
                     link.set_mode_hold(now)
             except NonFiniteSetpoint as exc:  # the coordinator never builds one; belt and braces
                 self.coord.note(f"warning: {exc}")
+
+    def _hold_z(self, rows: np.ndarray) -> np.ndarray | None:
+        """A 2-D mission's altitude as each vehicle's own local z (m, NED down), for setpoints
+        that fly vx, vy and hold z (None in 3-D: all three velocities are flown)."""
+        if self.mission.dimension != 2:
+            return None
+        frames = self.frames
+        here = ned_to_enu(self.telemetry.state[rows, 0:3])  # each in its own frame
+        a, b = frames.A[rows], frames.b[rows]
+        mission = np.einsum("nij,nj->ni", a, here) + b
+        mission[:, 2] = float(self.mission.altitude or 0.0)
+        local = np.einsum("nji,nj->ni", a, mission - b)
+        z = -local[:, 2]
+        z[~np.isfinite(z)] = -float(self.mission.altitude or 0.0)  # no position yet
+        return z
 
     def _drain_events(self) -> None:
         view = self.view

@@ -69,6 +69,7 @@ from gcs_bearing.mavlink.setpoints import (
     MAV_FRAME_LOCAL_NED,
     TYPE_MASK_POSITION,
     TYPE_MASK_VELOCITY,
+    TYPE_MASK_VELOCITY_XY_Z,
     finite_ned,
 )
 from gcs_bearing.mavlink.settings import LinkConfigError, LinkSettings
@@ -102,12 +103,19 @@ MSG_ID_LOCAL_POSITION_NED: Final = 32
 
 
 _MSG_IDS = {cls.msgname: msgid for msgid, cls in mavlink2.mavlink_map.items()}
-#: PX4 streams at 10 Hz that the coordinator never reads (its handlers: HEARTBEAT,
-#: LOCAL_POSITION_NED, COMMAND_ACK, EXTENDED_SYS_STATE, STATUSTEXT); pass as ``quiet_streams``.
+#: What PX4 streams on its onboard/API link that the coordinator never reads (its handlers:
+#: HEARTBEAT, LOCAL_POSITION_NED, COMMAND_ACK, EXTENDED_SYS_STATE, STATUSTEXT, TIMESYNC,
+#: GPS_GLOBAL_ORIGIN, PARAM_VALUE), by PX4's default rate there (Hz: ATTITUDE 100,
+#: HIGHRES_IMU, ATTITUDE_QUATERNION and GLOBAL_POSITION_INT 50, ODOMETRY 30, ALTITUDE 10,
+#: SYS_STATUS 5); pass as ``quiet_streams``. Each costs both ends a datagram per message.
 UNREAD_STREAMS: Final = (
-    mavlink2.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
     mavlink2.MAVLINK_MSG_ID_ATTITUDE,
+    mavlink2.MAVLINK_MSG_ID_HIGHRES_IMU,
     mavlink2.MAVLINK_MSG_ID_ATTITUDE_QUATERNION,
+    mavlink2.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
+    mavlink2.MAVLINK_MSG_ID_ODOMETRY,
+    mavlink2.MAVLINK_MSG_ID_ALTITUDE,
+    mavlink2.MAVLINK_MSG_ID_SYS_STATUS,
 )
 
 
@@ -459,16 +467,25 @@ class VehicleLink:
 
     # ------------------------------------------------------------------ setpoints
 
-    def set_velocity_ned(self, v_ned: Sequence[float], now: float) -> None:
-        """Queue a velocity-only SET_POSITION_TARGET_LOCAL_NED (m/s, NED).
+    def set_velocity_ned(
+        self, v_ned: Sequence[float], now: float, *, hold_z: float | None = None
+    ) -> None:
+        """Queue a velocity SET_POSITION_TARGET_LOCAL_NED (m/s, NED): all three velocity
+        axes, or with ``hold_z`` (m, NED down) vx and vy with z as a position (0xDE3), which
+        PX4 holds against drift where a zero vz would not.
 
         Raises :class:`NonFiniteSetpoint` (and queues nothing) if a component is NaN or infinite.
         """
         vx, vy, vz = finite_ned(v_ned, "velocity", self.agent_id, self.sysid)
         msg = self._setpoint
         msg.time_boot_ms = self._boot_ms(now)
-        msg.type_mask = TYPE_MASK_VELOCITY
         msg.x = msg.y = msg.z = 0.0
+        if hold_z is None:
+            msg.type_mask = TYPE_MASK_VELOCITY
+        else:
+            msg.type_mask = TYPE_MASK_VELOCITY_XY_Z
+            msg.z = finite_ned((0.0, 0.0, hold_z), "altitude", self.agent_id, self.sysid)[2]
+            vz = 0.0
         msg.vx, msg.vy, msg.vz = vx, vy, vz
         self._send_setpoint(msg)
         self.counters.setpoints_sent += 1

@@ -30,6 +30,7 @@ __all__ = [
     "MAV_FRAME_LOCAL_NED",
     "TYPE_MASK_POSITION",
     "TYPE_MASK_VELOCITY",
+    "TYPE_MASK_VELOCITY_XY_Z",
     "FleetSetpoints",
     "finite_ned",
 ]
@@ -45,6 +46,9 @@ _IGNORE_YAW: Final = 0x400
 _IGNORE_YAW_RATE: Final = 0x800
 #: Velocity-only setpoint: position, acceleration, yaw and yaw rate ignored (0xDC7).
 TYPE_MASK_VELOCITY: Final = _IGNORE_POS | _IGNORE_ACC | _IGNORE_YAW | _IGNORE_YAW_RATE
+#: vx and vy with z as a position: x, y, vz, acceleration, yaw and yaw rate ignored (0xDE3);
+#: PX4 then holds the altitude while the horizontal velocity is flown.
+TYPE_MASK_VELOCITY_XY_Z: Final = 0x003 | 0x020 | _IGNORE_ACC | _IGNORE_YAW | _IGNORE_YAW_RATE
 #: Position-only setpoint: velocity, acceleration, yaw and yaw rate ignored (0xDF8).
 TYPE_MASK_POSITION: Final = _IGNORE_VEL | _IGNORE_ACC | _IGNORE_YAW | _IGNORE_YAW_RATE
 
@@ -90,37 +94,56 @@ class FleetSetpoints:
         )
 
     def set_velocity_ned(
-        self, rows: NDArray[np.intp], v_ned: NDArray[np.float64], now: float
+        self,
+        rows: NDArray[np.intp],
+        v_ned: NDArray[np.float64],
+        now: float,
+        *,
+        hold_z: NDArray[np.float64] | None = None,
     ) -> list[NonFiniteSetpoint]:
-        """Queue ``v_ned[k]`` (m/s, NED, ``(n, 3)``) on ``links[rows[k]]``.
+        """Queue ``v_ned[k]`` (m/s, NED, ``(n, 3)``) on ``links[rows[k]]``; with ``hold_z``
+        (``(n,)`` m, NED down) vx, vy and z as a position, as the link's own
+        ``set_velocity_ned(..., hold_z=)``.
 
         A non-finite row queues nothing for its vehicle and comes back as a
         :class:`NonFiniteSetpoint` naming it; the other vehicles' setpoints are queued.
         """
         rows = np.asarray(rows, dtype=np.intp)
         v_ned = np.asarray(v_ned, dtype=float).reshape(len(rows), 3)
+        z = None if hold_z is None else np.asarray(hold_z, dtype=float).reshape(len(rows))
         links = self.links
         refused: list[NonFiniteSetpoint] = []
         # What float32 cannot hold goes to the per-link path, which refuses it by name.
         finite = (np.abs(v_ned) <= F32_MAX).all(axis=1)
+        if z is not None:
+            finite &= np.abs(z) <= F32_MAX
         fast = self._fast[rows] & finite
         for k in np.flatnonzero(~fast).tolist():
             try:
-                links[int(rows[k])].set_velocity_ned(v_ned[k].tolist(), now)
+                held = None if z is None else float(z[k])
+                links[int(rows[k])].set_velocity_ned(v_ned[k].tolist(), now, hold_z=held)
             except NonFiniteSetpoint as exc:
                 refused.append(exc)
         if self._batch is None or not fast.any():
             return refused
         if not fast.all():
             rows, v_ned = rows[fast], v_ned[fast]
+            z = None if z is None else z[fast]
+        position = np.zeros_like(v_ned)
+        mask = TYPE_MASK_VELOCITY
+        if z is not None:
+            position[:, 2] = z
+            v_ned = v_ned.copy()
+            v_ned[:, 2] = 0.0
+            mask = TYPE_MASK_VELOCITY_XY_Z
         picked = [links[r] for r in rows.tolist()]
         claims = np.array([link.claim_setpoint(now) for link in picked], dtype=np.int64)
         frames = self._batch.pack(
             rows,
             claims[:, 0].astype(np.uint8),
             claims[:, 1].astype(np.uint32),
-            TYPE_MASK_VELOCITY,
-            np.zeros_like(v_ned),
+            mask,
+            position,
             v_ned,
         )
         for link, frame in zip(picked, frames, strict=True):

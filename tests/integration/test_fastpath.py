@@ -158,3 +158,26 @@ def test_every_position_is_one_event_carrying_the_quality_after_it():
         assert isinstance(event, PositionReceived) and event.position == link.position
         assert event.link_quality == link.quality.fraction()
         assert not link.has_output and link.last_heard == 1.0 + k
+
+
+def test_a_batch_holding_z_queues_what_each_links_own_setpoint_would_queue():
+    def fleet() -> list[VehicleLink]:
+        links = [VehicleLink(1, 1), VehicleLink(2, 2), VehicleLink(3, 3, signing_key=bytes(32))]
+        for link in links:
+            link.datagrams_to_send()
+        return links
+
+    batched, single = fleet(), fleet()
+    v = np.array([[1.5, -2.0, 0.7], [0.0, 3.0, -0.2], [3.0, 1.0, -1.0]])
+    z = np.array([-10.0, -10.5, -9.5])
+    assert FleetSetpoints(batched).set_velocity_ned(np.arange(3), v, 2.0, hold_z=z) == []
+    for link, row, zk in zip(single, v, z, strict=True):
+        link.set_velocity_ned(row.tolist(), 2.0, hold_z=float(zk))
+    parser = mavlink2.MAVLink(None, 1, 1)
+    for k, (a, b) in enumerate(zip(batched, single, strict=True)):
+        sent_a, sent_b = a.datagrams_to_send(), b.datagrams_to_send()
+        if not a.signed:
+            assert sent_a == sent_b
+        msg = parser.decode(bytearray(sent_b[0])) if not b.signed else None
+        if msg is not None:  # vx, vy flown, z held: 0xDE3
+            assert msg.type_mask == 0xDE3 and (msg.vx, msg.vy, msg.z) == (v[k, 0], v[k, 1], z[k])
