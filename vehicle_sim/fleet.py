@@ -3,7 +3,7 @@
 :class:`SimFleet` is what ``vehicle-sim`` runs behind its sockets, and what in-memory tests
 pair with a link session (h11 ``ConnectionPair`` style)::
 
-    fleet = SimFleet(mission, spawn="air", seed=1)
+    fleet = SimFleet(mission, spawn="ground", seed=1)
     fleet.receive(agent_id, datagram, now)        # a datagram from the coordinator
     fleet.advance(now)                             # physics in fixed steps up to now
     for agent_id, data in fleet.datagrams_to_send(now):
@@ -14,9 +14,20 @@ Time is simulation time in seconds from 0 (boot). Physics runs at ``physics_hz``
 step; the autopilots' position controllers are evaluated for all vehicles at once, every
 step, from the demands each :class:`~vehicle_sim.px4.vehicle.Px4Vehicle` writes.
 
-Spawn: ``"air"`` (default) hovers each vehicle armed in Hold at its start (followers at
-``initial``, leaders at ``target``, at the mission altitude in 2D); ``"ground"`` puts it
-disarmed on the ground (z = 0) below that point.
+Spawn: ``"ground"`` (default) boots each vehicle as PX4 SITL does (``init.d-posix/rcS``,
+``Commander.cpp``): on the ground (z = 0), disarmed, in Hold, at its point of the mission's
+``simulation.spawn_layout`` ("start": below its agent's start point; "row": along east from
+the origin, ``spawn_spacing`` apart, in PX4 instance order). Its estimator's local origin is
+that spawn point (``EKF2.cpp``: the first global position), so LOCAL_POSITION_NED is about it,
+unless ``vehicles.frame`` is "shared" (one SIH home, motion capture): then every vehicle's
+origin is the mission ``origin``. ``warmup`` seconds pass before the estimator has its origin
+(arming refused until then). ``"air"`` is the fast option kept from before: each vehicle
+hovers armed in Hold at its start (followers at ``initial``, leaders at ``target``, at the
+mission altitude in 2D), estimator ready, its local frame the mission frame.
+
+``warmup`` defaults to 0 here (in-memory runs drive explicit times); ``vehicle-sim``'s own
+default is PX4's few seconds (``--warmup``). The physics' frame is always the mission
+frame (ENU about ``origin``); GLOBAL_POSITION_INT is the true geodetic position.
 
 Impairments (loss/latency/jitter/duplication) apply to both directions of every link when
 given; delayed datagrams wait inside the fleet until they are due.
@@ -27,20 +38,48 @@ from __future__ import annotations
 import heapq
 import math
 from collections.abc import Callable
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 import pymap3d
 
+from gcs_bearing.control.formation import formation_error
 from gcs_bearing.mission import Mission
 from vehicle_sim.dynamics import Dynamics, DynamicsParams, PositionLimits, position_control
 from vehicle_sim.impair import ImpairmentSettings, LinkImpairment
 from vehicle_sim.numbering import px4_sysid
 from vehicle_sim.px4 import Demand, Kinematics, Px4Vehicle, Signing
+from vehicle_sim.px4.streams import DEFAULT_INTERVALS, MINIMAL_INTERVALS
 
-__all__ = ["SimFleet", "Spawn", "stream_phase"]
+__all__ = ["SimFleet", "Spawn", "StreamSet", "spawn_points", "stream_phase"]
 
 Spawn = Literal["air", "ground"]
+#: "px4": PX4's ONBOARD stream set; "minimal": the cheaper set vehicle-sim had before.
+StreamSet = Literal["px4", "minimal"]
+_INTERVALS = {"px4": DEFAULT_INTERVALS, "minimal": MINIMAL_INTERVALS}
+
+
+def _instance(mission: Mission, agent: int) -> int:
+    """PX4 SITL instance of ``agent``'s vehicle (``px4 -i``): its vehicles entry, else id - 1."""
+    e = mission.vehicle_entry(agent)
+    return e.instance if e is not None and e.instance is not None else agent - 1
+
+
+def spawn_points(mission: Mission, spawn: Spawn = "ground") -> np.ndarray:
+    """``(N, 3)`` ENU spawn points of the mission's agents (geometry order), m."""
+    geo = mission.geometry()
+    ids = [int(i) for i in geo.ids]
+    p0 = np.array(mission.to_enu(geo.p0), dtype=float).reshape(len(ids), 3)
+    if spawn == "ground":
+        sim = mission.simulation
+        if sim.spawn_layout == "row":  # a multi-vehicle Gazebo world: a row along east
+            order = sorted(range(len(ids)), key=lambda k: (_instance(mission, ids[k]), ids[k]))
+            for rank, k in enumerate(order):
+                p0[k] = (rank * sim.spawn_spacing, 0.0, 0.0)
+        p0[:, 2] = 0.0
+    p0[:, 2] = np.maximum(p0[:, 2], 0.0)
+    return p0
+
 
 #: At most this much simulation time is integrated per advance() call; beyond it the
 #: clock jumps (a suspended process must not spin through hours of steps), s.
@@ -79,28 +118,40 @@ class SimFleet:
         Per-link impairments; default: the mission's ``simulation.impairments``.
     signing : Signing, optional
         MAVLink 2 signing for every vehicle's link (hook for a later issue).
+    warmup : float
+        Ground spawn: seconds before each estimator has its origin (0: at once).
+    streams : "px4" or "minimal"
+        The default stream set.
+    signing_timestamp : callable, optional
+        ``agent -> initial signing timestamp`` (10 µs since 2015) of each vehicle's link.
     """
 
     def __init__(
         self,
         mission: Mission,
-        spawn: Spawn = "air",
+        spawn: Spawn = "ground",
         seed: int | None = None,
         impairments: ImpairmentSettings | None = None,
         signing: Signing | None = None,
+        *,
+        warmup: float = 0.0,
+        streams: StreamSet = "px4",
+        signing_timestamp: Callable[[int], int] | None = None,
     ) -> None:
         if spawn not in ("air", "ground"):
             raise ValueError(f"spawn must be 'air' or 'ground', not {spawn!r}")
+        if streams not in _INTERVALS:
+            raise ValueError(f"streams must be 'px4' or 'minimal', not {streams!r}")
+        if not warmup >= 0.0:
+            raise ValueError(f"warmup must be >= 0, got {warmup}")
         self.mission = mission
         sim = mission.simulation
         geo = mission.geometry()
         self.ids: list[int] = [int(i) for i in geo.ids]
         self.index = {a: k for k, a in enumerate(self.ids)}
         n = len(self.ids)
-        p0 = np.array(mission.to_enu(geo.p0), dtype=float).reshape(n, 3)
-        if spawn == "ground":
-            p0[:, 2] = 0.0
-        p0[:, 2] = np.maximum(p0[:, 2], 0.0)
+        self.spawn = spawn
+        p0 = spawn_points(mission, spawn)
         followers = np.array([a.role == "follower" for a in mission.agents])
         self.params = DynamicsParams(
             velocity_tau=sim.velocity_tau,
@@ -125,7 +176,19 @@ class SimFleet:
         self._gain = PositionLimits().gain
         self._geo_cache: tuple[int, np.ndarray] | None = None
         o = mission.origin
-        home = (o.lat, o.lon, o.alt)
+        world = (o.lat, o.lon, o.alt)
+        own = spawn == "ground" and mission.vehicles.frame == "own_origin"
+        if own:  # each estimator's origin is its spawn point (EKF2.cpp)
+            lat, lon, alt = pymap3d.enu2geodetic(p0[:, 0], p0[:, 1], p0[:, 2], *world)
+            origins = [
+                (float(a), float(b), float(c))
+                for a, b, c in zip(
+                    np.atleast_1d(lat), np.atleast_1d(lon), np.atleast_1d(alt), strict=True
+                )
+            ]
+        else:
+            origins = [world] * n
+        intervals = _INTERVALS[streams]
         dyn = self.dynamics
         self.vehicles: dict[int, Px4Vehicle] = {}
         for k, agent in enumerate(self.ids):
@@ -139,17 +202,28 @@ class SimFleet:
                 self.demand_limits[k],
                 self.armed[k : k + 1],
             )
+            vehicle_signing = signing
+            if signing is not None and signing_timestamp is not None:
+                vehicle_signing = Signing(
+                    signing.secret_key,
+                    signing.link_id,
+                    signing_timestamp(agent),
+                    signing.allow_unsigned,
+                )
             self.vehicles[agent] = Px4Vehicle(
                 px4_sysid(mission, agent),
                 kin,
                 dem,
-                home=home,
+                home=origins[k],
+                world_origin=world,
                 armed=spawn == "air",
                 now=0.0,
                 geodetic=self._geodetic_for(k),
-                signing=signing,
+                signing=vehicle_signing,
                 max_yaw_rate=sim.max_rate,
                 stream_phase=stream_phase(k),
+                warmup=warmup if spawn == "ground" else 0.0,
+                intervals=intervals,
             )
         self._vehicle_list = [self.vehicles[a] for a in self.ids]
         settings = (
@@ -307,6 +381,29 @@ class SimFleet:
     def velocity_enu(self, agent_id: int) -> np.ndarray:
         """Current ENU velocity p' of ``agent_id`` (a copy), m/s."""
         return self.dynamics.velocity[self.index[agent_id]].copy()
+
+    def formation_error(self) -> tuple[float, np.ndarray]:
+        """``(‖ξ‖, ‖ξ_i‖ per follower)`` from the true positions in the mission (world) frame,
+        against the mission's targets: :func:`gcs_bearing.control.formation.formation_error`."""
+        geo = self.mission.geometry()
+        p = self.mission.from_enu(self.dynamics.position)
+        norm, per = formation_error(p, geo.p_star, geo.n_leaders)
+        return float(norm), np.asarray(per, dtype=float)
+
+    def report(self) -> dict[str, Any]:
+        """What ``vehicle-sim --report`` writes: time, world-frame formation error, positions."""
+        norm, per = self.formation_error()
+        geo = self.mission.geometry()
+        followers = [int(a) for a in geo.ids[geo.n_leaders :]]
+        return {
+            "t": self.t,
+            "formation_error": norm,
+            "follower_errors": {str(a): float(e) for a, e in zip(followers, per, strict=True)},
+            "positions": {
+                str(a): [float(v) for v in self.dynamics.position[k]]
+                for k, a in enumerate(self.ids)
+            },
+        }
 
     def commands(self) -> np.ndarray:
         """Every autopilot's velocity demand now, ``(N, 3)`` ENU m/s (u, before faults)."""

@@ -130,7 +130,7 @@ def test_int32_params_are_bytewise_and_floats_are_floats() -> None:
     vehicle, gcs = hovering()
     act = _param(gcs, "COM_OBL_RC_ACT", 0.1)
     assert act is not None and act.param_type == mavlink2.MAV_PARAM_TYPE_INT32
-    assert struct.unpack("<i", struct.pack("<f", act.param_value))[0] == 5
+    assert struct.unpack("<i", struct.pack("<f", act.param_value))[0] == 0  # Position (PX4)
     sysid = _param(gcs, "MAV_SYS_ID", 0.2)
     assert (
         sysid is not None and struct.unpack("<i", struct.pack("<f", sysid.param_value))[0] == SYSID
@@ -210,10 +210,11 @@ def test_offboard_rejected_without_setpoint_stream() -> None:
     assert ack is not None and ack.result == mavlink2.MAV_RESULT_TEMPORARILY_REJECTED
     assert any(m.get_type() == "STATUSTEXT" and "Offboard" in m.text for m in gcs.received)
     assert vehicle.mode == MODE_HOLD
-    # One setpoint is not a stream either.
+    # offboardCheck.cpp: one setpoint younger than COM_OF_LOSS_T is enough (MAVSDK's flow).
     gcs.setpoint_velocity(1.0, 0.0, 0.0, 0.2)
     ack = gcs.command(mavlink2.MAV_CMD_DO_SET_MODE, 129, 6, 0, now=0.25)
-    assert ack is not None and ack.result == mavlink2.MAV_RESULT_TEMPORARILY_REJECTED
+    assert ack is not None and ack.result == mavlink2.MAV_RESULT_ACCEPTED
+    assert vehicle.mode == MODE_OFFBOARD
 
 
 def _stream(gcs: Gcs, t0: float, t1: float, rate: float, vel: tuple[float, float, float]) -> float:
@@ -225,8 +226,19 @@ def _stream(gcs: Gcs, t0: float, t1: float, rate: float, vel: tuple[float, float
     return t - 1.0 / rate
 
 
+def _set_int(gcs: Gcs, name: str, value: int, now: float) -> None:
+    bits = struct.unpack("<f", struct.pack("<i", value))[0]
+    gcs.send(
+        gcs.mav.param_set_encode(
+            gcs.vehicle.sysid, 1, name.encode(), bits, mavlink2.MAV_PARAM_TYPE_INT32
+        ),
+        now,
+    )
+
+
 def test_offboard_accepted_with_a_stream_then_lost_after_com_of_loss_t_into_hold() -> None:
     vehicle, gcs = hovering()
+    _set_int(gcs, "COM_OBL_RC_ACT", 5, 0.0)  # Hold (PX4's default is Position -> Return)
     last = _stream(gcs, 0.0, 1.2, 10.0, (1.0, 2.0, -0.5))
     ack = gcs.command(mavlink2.MAV_CMD_DO_SET_MODE, 129, 6, 0, now=last + 0.01)
     assert ack is not None and ack.result == mavlink2.MAV_RESULT_ACCEPTED
@@ -288,9 +300,11 @@ def test_position_setpoint_flies_to_and_holds_the_point() -> None:
         t += 0.1
     assert gcs.command(mavlink2.MAV_CMD_DO_SET_MODE, 129, 6, 0, now=t).result == 0  # type: ignore[union-attr]
     demand = vehicle.velocity_demand_enu()
-    # Toward ENU (20, 10, 5) from (1, 2, 10): east, north and down; horizontal limit 5 m/s.
+    # Toward ENU (20, 10, 5) from (1, 2, 10): east, north and down; horizontal limit
+    # MPC_XY_VEL_MAX (12 m/s), down MPC_Z_VEL_MAX_DN (1.5 m/s).
     assert demand[0] > 0 and demand[1] > 0 and demand[2] < 0
-    assert math.hypot(demand[0], demand[1]) <= 5.0 + 1e-9
+    assert math.hypot(demand[0], demand[1]) <= 12.0 + 1e-9
+    assert demand[2] >= -1.5 - 1e-9
     vehicle.kin.position[:] = (20.0, 10.0, 5.0)
     np.testing.assert_allclose(vehicle.velocity_demand_enu(), 0.0, atol=1e-9)
 
@@ -306,13 +320,16 @@ def test_set_message_interval_changes_and_disables_a_stream() -> None:
             t += 0.001
         return n
 
-    assert 49 <= count(0.0, 1.0) <= 51
+    assert 29 <= count(0.0, 1.0) <= 31  # PX4's ONBOARD default, 30 Hz
     assert gcs.command(mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL, lpn, 100_000, now=1.0).result == 0  # type: ignore[union-attr]
     assert 9 <= count(1.0, 2.0) <= 11
     assert gcs.command(mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL, lpn, -1, now=2.0).result == 0  # type: ignore[union-attr]
     assert count(2.0, 3.0) == 0
     assert gcs.command(mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL, lpn, 0, now=3.0).result == 0  # type: ignore[union-attr]
-    assert 49 <= count(3.0, 4.0) <= 51
+    assert 29 <= count(3.0, 4.0) <= 31
+    # Asked for 1 kHz, it streams no faster than the estimator publishes (~100 Hz).
+    assert gcs.command(mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL, lpn, 1000, now=4.0).result == 0  # type: ignore[union-attr]
+    assert 99 <= count(4.0, 5.0) <= 101
 
 
 def test_telemetry_timestamps_are_simulation_time_and_ned() -> None:
@@ -385,6 +402,7 @@ def test_after_offboard_loss_the_fleet_vehicle_holds_its_position() -> None:
     fleet = SimFleet(mission, spawn="air")
     vehicle = fleet.vehicle(3)
     gcs = Gcs(vehicle)
+    _set_int(gcs, "COM_OBL_RC_ACT", 5, 0.0)  # Hold
     t = 0.0
     while t < 3.0:  # 1 s of stream, then offboard at 1 m/s east for 2 s
         t = round(t + 0.05, 6)
@@ -461,8 +479,8 @@ def test_return_to_launch_climbs_flies_home_lands_and_disarms() -> None:
     assert not vehicle.armed and vehicle.landed
     assert abs(top - 6.0) < 0.3  # climbed to RTL_RETURN_ALT first
     np.testing.assert_allclose(
-        fleet.position_enu(3), [0.0, 0.0, 0.0], atol=0.35
-    )  # home, on the ground
+        fleet.position_enu(3), [3.0, 2.0, 0.0], atol=0.35
+    )  # home (below where it spawned in the air), on the ground
 
 
 def test_a_vehicle_flies_the_same_setpoints_through_either_decoder() -> None:
@@ -499,7 +517,7 @@ def test_a_fleet_on_staggered_stream_phases_keeps_every_rate_and_answers_at_once
             [(1, 3), (2, 3), (1, 4), (2, 4)],
         )
     )
-    fleet = SimFleet(mission, spawn="air")
+    fleet = SimFleet(mission, spawn="air", streams="minimal")
     gcs = mavlink2.MAVLink(None, srcSystem=245, srcComponent=190)
     lpn = mavlink2.MAVLINK_MSG_ID_LOCAL_POSITION_NED
     for k, agent in enumerate(fleet.ids):

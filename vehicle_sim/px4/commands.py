@@ -1,7 +1,12 @@
 """How a simulated PX4 vehicle answers COMMAND_LONG and COMMAND_INT.
 
-Every command gets exactly one COMMAND_ACK, to the sender's system and component; a
-command with no handler here is UNSUPPORTED, one whose params do not convert is DENIED.
+Every command gets a COMMAND_ACK, to the sender's system and component; a command with no
+handler here is UNSUPPORTED, one whose params do not convert is DENIED. DO_SET_MODE gets two,
+as on PX4 main: ACCEPTED at once from the MAVLink module, then the commander's own result
+(ACCEPTED, or TEMPORARILY_REJECTED after a STATUSTEXT saying why). Arming is DENIED, after
+a CRITICAL STATUSTEXT in PX4's words, until the estimator has its origin (the warm-up after
+boot, ``HealthAndArmingChecks``). Any mode may be chosen while disarmed
+(``UserModeIntention.cpp``), Offboard when its rule holds.
 Handled: arming and disarming (a disarm in the air only with PX4's force magic),
 DO_SET_MODE (PX4's main and sub modes, see :mod:`gcs_bearing.mavlink.autopilots.px4`),
 takeoff, land, return, and the stream commands of :class:`~vehicle_sim.px4.streams.
@@ -26,6 +31,15 @@ _ACCEPTED: int = mavlink2.MAV_RESULT_ACCEPTED
 _TEMP_REJECTED: int = mavlink2.MAV_RESULT_TEMPORARILY_REJECTED
 _DENIED: int = mavlink2.MAV_RESULT_DENIED
 _UNSUPPORTED: int = mavlink2.MAV_RESULT_UNSUPPORTED
+#: Commands that are a user's mode choice (``UserModeIntention.cpp``).
+_MODE_COMMANDS = frozenset(
+    {
+        mavlink2.MAV_CMD_DO_SET_MODE,
+        mavlink2.MAV_CMD_NAV_TAKEOFF,
+        mavlink2.MAV_CMD_NAV_LAND,
+        mavlink2.MAV_CMD_NAV_RETURN_TO_LAUNCH,
+    }
+)
 _MANUAL_MODES = (
     MainMode.MANUAL,
     MainMode.ALTCTL,
@@ -88,6 +102,12 @@ class Px4Commands(Px4Streams):
         self.stats.commands += 1
         handler = self._commands.get(cmd.command)
         self._after_ack.clear()
+        if cmd.command == mavlink2.MAV_CMD_DO_SET_MODE:  # the MAVLink module's own ACK first
+            self._queue(
+                self.mav.command_ack_encode(
+                    cmd.command, _ACCEPTED, 0, 0, cmd.source_system, cmd.source_component
+                )
+            )
         if handler is None:
             result = _UNSUPPORTED
         else:
@@ -95,6 +115,9 @@ class Px4Commands(Px4Streams):
                 result = handler(cmd, now)
             except (ValueError, OverflowError):
                 result = _DENIED
+        if result == _ACCEPTED and cmd.command in _MODE_COMMANDS:
+            self._intention = self.mode  # the user's mode intention; a failsafe ends here
+            self._failsafe = False
         self._queue(
             self.mav.command_ack_encode(
                 cmd.command, result, 0, 0, cmd.source_system, cmd.source_component
@@ -110,8 +133,16 @@ class Px4Commands(Px4Streams):
     def _command_arm_disarm(self, cmd: Command, now: float) -> int:
         arm = cmd.params[0] > 0.5
         if arm:
-            if not self.armed:
-                self._arm(now)
+            if self.armed:
+                return _ACCEPTED
+            if now < self._origin_at and round(cmd.params[1]) != FORCE_DISARM:
+                # No global position yet: the estimator's checks fail (HealthAndArmingChecks).
+                self._statustext(
+                    mavlink2.MAV_SEVERITY_CRITICAL,
+                    "Arming denied: Resolve system health failures first",
+                )
+                return _DENIED
+            self._arm(now)
             return _ACCEPTED
         if not self.armed:
             return _ACCEPTED
@@ -128,10 +159,10 @@ class Px4Commands(Px4Streams):
             return _DENIED
         main, sub = requested
         if main == MainMode.OFFBOARD:
-            if not self.setpoint_stream_live(now):
+            if not self.offboard_available(now):
                 self._statustext(
                     mavlink2.MAV_SEVERITY_CRITICAL,
-                    "Switching to Offboard is currently not available: no setpoint stream",
+                    "Switching to Offboard is currently not available",
                 )
                 return _TEMP_REJECTED
             self._enter_offboard(now)
@@ -166,9 +197,9 @@ class Px4Commands(Px4Streams):
             self._statustext(mavlink2.MAV_SEVERITY_CRITICAL, "Takeoff denied: disarmed")
             return _TEMP_REJECTED
         if math.isfinite(altitude_amsl):
-            altitude = altitude_amsl - self.home.alt
-        else:
-            altitude = self.param("MIS_TAKEOFF_ALT")  # above home (the ground, z = 0)
+            altitude = altitude_amsl - self._world_origin.alt
+        else:  # above home (where it armed)
+            altitude = float(self._home_enu[2]) + self.param("MIS_TAKEOFF_ALT")
         altitude = max(altitude, float(self.kin.position[2]))
         self._enter_takeoff(now, altitude)
         return _ACCEPTED

@@ -2,15 +2,33 @@
 
 Hold holds the point where it was entered; Takeoff climbs to its altitude at MPC_TKO_SPEED
 and then holds; Land descends (MPC_Z_VEL_MAX_DN above :data:`LAND_ALT2`, MPC_LAND_SPEED
-below) and disarms COM_DISARM_LAND after touchdown; Return climbs to RTL_RETURN_ALT, flies
-home and lands; Offboard follows the latest SET_POSITION_TARGET_LOCAL_NED, and when none has
-come for COM_OF_LOSS_T it takes the action COM_OBL_RC_ACT names. A vehicle armed on the
-ground that has not taken off after COM_DISARM_PRFLT disarms. Every mode writes its
-:class:`~vehicle_sim.px4.state.Demand`: a position target on the axes it holds, a velocity
-feed-forward, speed limits.
+below) and disarms COM_DISARM_LAND after touchdown; Return climbs to RTL_RETURN_ALT above
+home (or stays higher), flies home (where it armed) and lands; Offboard follows the latest
+SET_POSITION_TARGET_LOCAL_NED. A vehicle armed on the ground that has not taken off after
+COM_DISARM_PRFLT disarms. Every mode writes its :class:`~vehicle_sim.px4.state.Demand`: a
+position target on the axes it holds, a velocity feed-forward, speed limits.
+
+PX4's rules modelled here (main, early 2026):
+
+- Offboard is available iff the latest offboard_control_mode is younger than COM_OF_LOSS_T
+  (``HealthAndArmingChecks/checks/offboardCheck.cpp``); every SET_POSITION_TARGET_LOCAL_NED
+  publishes one (``mavlink_receiver.cpp``), in any mode. No rate or duration rule.
+- The user's mode intention (``UserModeIntention.cpp``) is kept apart from the mode flown: a
+  failsafe overrides it, and when the failsafe's cause is gone the vehicle goes back to it.
+- Offboard loss (``commander_params.c``, ``failsafe/failsafe.cpp``): COM_OBL_RC_ACT, default
+  0 (Position). 0 Position, 1 Altitude and 2 Manual need RC; without RC (the simulator has
+  none) they fall back to Return. 3 Return, 4 Land, 5 Hold, 6 Terminate, 7 Disarm. When
+  setpoints come again the failsafe clears and the vehicle is back in Offboard by itself.
+- Offboard velocities are clipped per axis by MPC_XY_VEL_MAX (horizontal norm),
+  MPC_Z_VEL_MAX_UP and MPC_Z_VEL_MAX_DN (``PositionControl.cpp``,
+  ``multicopter_position_control_limits_params.c``), read when a setpoint is applied.
+- Type masks (``mavlink_receiver.cpp``): each ignore bit makes that axis NaN, so per-axis
+  mixes work: 0xDE3 is vx, vy and a z position (altitude held), 0xDC7 velocity only (a vz
+  of 0 does not hold altitude against drift), 0xDF8 position only.
 
 The mode numbers are PX4's (:mod:`gcs_bearing.mavlink.autopilots.px4`); setpoints arrive in
-NED and are converted to the vehicle's ENU through :mod:`gcs_bearing.mavlink.frames`.
+the vehicle's own local NED frame and are converted to the fleet's ENU (see
+:meth:`Px4Modes._local_to_world`).
 """
 
 from __future__ import annotations
@@ -34,23 +52,29 @@ from vehicle_sim.px4.state import Setpoint, VehicleCore
 
 __all__ = [
     "LAND_ALT2",
+    "OBL_ACTIONS",
     "STATE_PERIOD",
-    "STREAM_MAX_GAP",
-    "STREAM_MIN_DURATION",
     "YAW_RATE_AUTO",
     "Px4Modes",
 ]
 
-#: A setpoint stream is live when no gap exceeds this (2 Hz, PX4 docs), s.
-STREAM_MAX_GAP = 0.5
-#: ... and it has lasted this long ("about 1 s" of stream before the switch), s.
-STREAM_MIN_DURATION = 0.9
 #: How often the mode state machine is looked at (takeoff reached, touchdown, …), s.
 STATE_PERIOD = 0.02
 #: Land: PX4 descends faster above MPC_LAND_ALT2 (m) and at MPC_LAND_SPEED below it.
 LAND_ALT2 = 5.0
 #: Auto yaw rate toward a yaw setpoint, rad/s (MPC_YAWRAUTO_MAX ~ 45 deg/s).
 YAW_RATE_AUTO = math.radians(45.0)
+#: COM_OBL_RC_ACT's values (``commander_params.c``) -> the action flown without RC.
+OBL_ACTIONS: dict[int, str] = {
+    0: "return",  # Position: needs RC
+    1: "return",  # Altitude: needs RC
+    2: "return",  # Manual: needs RC
+    3: "return",
+    4: "land",
+    5: "hold",
+    6: "terminate",
+    7: "disarm",
+}
 
 
 class Px4Modes(VehicleCore):
@@ -58,20 +82,42 @@ class Px4Modes(VehicleCore):
 
     __slots__ = ()
 
-    def setpoint_stream_live(self, now: float) -> bool:
-        """Have setpoints streamed at > 2 Hz for about a second (PX4's offboard entry rule)?"""
-        if self._last_setpoint is None or self._stream_start is None:
-            return False
-        return (
-            now - self._last_setpoint <= STREAM_MAX_GAP
-            and now - self._stream_start >= STREAM_MIN_DURATION
-        )
+    def offboard_available(self, now: float) -> bool:
+        """``offboardCheck.cpp``: is the latest setpoint younger than COM_OF_LOSS_T?"""
+        last = self._last_setpoint
+        return last is not None and now - last < self.param("COM_OF_LOSS_T")
+
+    # ------------------------------------------------------------------ frames
+
+    def _local_to_world(self, p: np.ndarray) -> np.ndarray:
+        """A point of the vehicle's local ENU frame (its EKF origin) in the fleet's ENU."""
+        if self._frame is None:
+            return p
+        a, c = self._frame
+        return np.asarray(a.T @ (p - c))
+
+    def _local_vector_to_world(self, v: np.ndarray) -> np.ndarray:
+        if self._frame is None:
+            return v
+        return np.asarray(self._frame[0].T @ v)
+
+    def _world_to_local(self, p: np.ndarray) -> np.ndarray:
+        if self._frame is None:
+            return p
+        a, c = self._frame
+        return np.asarray(a @ p + c)
+
+    def _world_vector_to_local(self, v: np.ndarray) -> np.ndarray:
+        if self._frame is None:
+            return v
+        return np.asarray(self._frame[0] @ v)
 
     # ------------------------------------------------------------------ offboard setpoints
 
     def _handle_message_set_position_target_local_ned(self, msg: Any, now: float) -> None:
-        """Keep a LOCAL_NED setpoint in ENU; in Offboard, fly it. An axis the type mask
-        leaves with neither position nor velocity holds where it is."""
+        """Keep a LOCAL_NED setpoint (the vehicle's own frame) in the fleet's ENU; in
+        Offboard, fly it. An axis the type mask leaves with neither position nor velocity
+        holds where it is. Any mode: every setpoint refreshes offboard's availability."""
         if msg.coordinate_frame != mavlink2.MAV_FRAME_LOCAL_NED:
             self.stats.unhandled += 1
             return
@@ -89,7 +135,9 @@ class Px4Modes(VehicleCore):
         ):
             self.stats.garbage += 1
             return
-        target = np.zeros(3)
+        # Axes without a position target start at where the vehicle is (local frame), so
+        # the conversion to the fleet's frame leaves them where they are.
+        target = self._world_to_local(self.kin.position).copy()
         pmask = np.zeros(3)
         vel = np.zeros(3)
         for k in range(3):  # NED axis k is ENU axis AXIS_MAP[k], times AXIS_SIGN[k]
@@ -101,8 +149,9 @@ class Px4Modes(VehicleCore):
                 vel[j] = AXIS_SIGN[k] * ned_vel[k]
         for j in range(3):  # an axis with neither holds where it is
             if not pmask[j] and vel[j] == 0.0 and not vel_used[AXIS_MAP[j]]:
-                target[j] = self.kin.position[j]
                 pmask[j] = 1.0
+        target = self._local_to_world(target)
+        vel = self._local_vector_to_world(vel)
         yaw = None if mask & mavlink2.POSITION_TARGET_TYPEMASK_YAW_IGNORE else float(msg.yaw)
         yaw_rate = (
             None
@@ -110,8 +159,6 @@ class Px4Modes(VehicleCore):
             else float(msg.yaw_rate)
         )
         self.stats.setpoints += 1
-        if self._last_setpoint is None or now - self._last_setpoint > STREAM_MAX_GAP:
-            self._stream_start = now
         self._last_setpoint = now
         self._update_yaw(now)
         self._setpoint = Setpoint(target, pmask, vel, bool(any(pos_used)), yaw, yaw_rate)
@@ -141,12 +188,14 @@ class Px4Modes(VehicleCore):
         landed = self.landed
         if self.armed and not landed:
             self._airborne_since_arm = True
-        if (
-            self.mode == MODE_OFFBOARD
-            and self._last_setpoint is not None
-            and now - self._last_setpoint >= self.param("COM_OF_LOSS_T")
-        ):
+        if self.mode == MODE_OFFBOARD and not self.offboard_available(now):
             self._offboard_lost(now)
+        elif (
+            self._failsafe and self._intention == MODE_OFFBOARD and self.offboard_available(now)
+        ):  # the failsafe's cause is gone: back to what the user asked for
+            self._failsafe = False
+            self._statustext(mavlink2.MAV_SEVERITY_INFO, "Failsafe cleared, back to Offboard")
+            self._enter_offboard(now)
         if not self.armed:
             return
         z = float(self.kin.position[2])
@@ -154,6 +203,7 @@ class Px4Modes(VehicleCore):
             if abs(z - float(self.demand.target[2])) < 0.1:
                 self._statustext(mavlink2.MAV_SEVERITY_INFO, "Takeoff complete, holding")
                 self._enter_hold(now)
+                self._intention = MODE_HOLD
         elif self.mode == MODE_LAND or (self.mode == MODE_RTL and self._rtl_phase == "land"):
             self._set_land_speed(z)
         elif self.mode == MODE_RTL:
@@ -177,16 +227,23 @@ class Px4Modes(VehicleCore):
             self._disarm(now)
 
     def _offboard_lost(self, now: float) -> None:
-        action = int(self.param("COM_OBL_RC_ACT"))
-        self._statustext(mavlink2.MAV_SEVERITY_WARNING, "Failsafe: offboard control lost")
-        if action == 3:
-            self._enter_rtl(now)
-        elif action == 4:
-            self._enter_land(now)
-        elif action in (6, 7):
-            self._disarm(now)
+        """COM_OBL_RC_ACT's action, as a failsafe over the user's intention (Offboard)."""
+        self._failsafe = True
+        if not self.armed:  # no failsafe action on the ground: the mode falls back to Hold
             self._enter_hold(now)
-        else:  # 0..2 (Position/Altitude/Stabilized) fall back to Hold without RC; 5 is Hold
+            return
+        action = OBL_ACTIONS.get(int(self.param("COM_OBL_RC_ACT")), "hold")
+        self._statustext(mavlink2.MAV_SEVERITY_WARNING, "Failsafe: offboard control lost")
+        if action == "return":
+            self._enter_rtl(now)
+        elif action == "land":
+            self._enter_land(now)
+        elif action in ("terminate", "disarm"):
+            self._disarm(now)
+            self._failsafe = False
+            self._intention = MODE_HOLD
+            self._enter_hold(now)
+        else:
             self._enter_hold(now)
 
     def _set_demand(
@@ -232,28 +289,33 @@ class Px4Modes(VehicleCore):
         self.demand.limits[2] = speed
 
     def _enter_rtl(self, now: float) -> None:
+        """Return: climb to RTL_RETURN_ALT above home (stay if higher), fly home, land."""
         self.mode = MODE_RTL
         self._rtl_phase = "climb"
         self._touchdown_at = None
         p = self.kin.position.copy()
-        p[2] = max(p[2], self.param("RTL_RETURN_ALT"))
+        p[2] = max(p[2], float(self._home_enu[2]) + self.param("RTL_RETURN_ALT"))
         self._set_demand(p, (1.0, 1.0, 1.0), (0.0, 0.0, 0.0), self._position_limits())
 
     def _rtl_progress(self, now: float) -> None:
         p = self.kin.position
         target = self.demand.target
+        home = self._home_enu
         if self._rtl_phase == "climb" and abs(p[2] - target[2]) < 0.2:
             self._rtl_phase = "return"
             self._set_demand(
-                np.array([0.0, 0.0, target[2]]),
+                np.array([home[0], home[1], target[2]]),
                 (1.0, 1.0, 1.0),
                 (0.0, 0.0, 0.0),
                 self._position_limits(),
             )
-        elif self._rtl_phase == "return" and math.hypot(p[0], p[1]) < 0.3:
+        elif self._rtl_phase == "return" and math.hypot(p[0] - home[0], p[1] - home[1]) < 0.3:
             self._rtl_phase = "land"
             self._set_demand(
-                np.array([0.0, 0.0, 0.0]), (1.0, 1.0, 0.0), (0.0, 0.0, 0.0), self._position_limits()
+                np.array([home[0], home[1], 0.0]),
+                (1.0, 1.0, 0.0),
+                (0.0, 0.0, 0.0),
+                self._position_limits(),
             )
             self._set_land_speed(float(p[2]))
 
@@ -274,14 +336,24 @@ class Px4Modes(VehicleCore):
         sp = self._setpoint
         if sp is None:
             return
-        limits = self._position_limits() if sp.uses_position else (math.inf, math.inf, math.inf)
-        self._set_demand(sp.target, sp.mask, sp.velocity, limits)
+        self._set_demand(sp.target, sp.mask, sp.velocity, self._offboard_limits())
+
+    def _offboard_limits(self) -> tuple[float, float, float]:
+        """PositionControl.cpp's limits in Offboard: MPC_XY_VEL_MAX (horizontal norm),
+        MPC_Z_VEL_MAX_UP, MPC_Z_VEL_MAX_DN."""
+        return (
+            self.param("MPC_XY_VEL_MAX"),
+            self.param("MPC_Z_VEL_MAX_UP"),
+            self.param("MPC_Z_VEL_MAX_DN"),
+        )
 
     def _arm(self, now: float) -> None:
         self.armed = True
         self.demand.armed[0] = True
         self._armed_at = now
         self._airborne_since_arm = not self.landed
+        if self.landed:  # home is where it armed (Commander.cpp sets it at arming)
+            self._home_enu = self.kin.position.copy()
         if self.mode == MODE_HOLD:
             self._enter_hold(now)
 

@@ -1,7 +1,9 @@
 """A simulated PX4 vehicle's parameters and how they travel in PARAM_VALUE and PARAM_SET.
 
-The parameters the simulator's modes and failsafes read, with PX4's defaults (except
-COM_OBL_RC_ACT, see :func:`default_params`). PX4 encodes parameters byte-wise
+The parameters the simulator's modes and failsafes read, with PX4's defaults (main, early
+2026: ``commander_params.c``, ``rtl_params.c``, ``multicopter_position_control_limits_params.c``,
+``mc_pos_control_params.c``). An unknown name on PARAM_SET or PARAM_REQUEST_READ gets no
+answer, as PX4's ``mavlink_parameters.cpp``. PX4 encodes parameters byte-wise
 (MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE): an INT32 value travels as its four bytes in
 the message's float field, a REAL32 as itself.
 """
@@ -58,15 +60,17 @@ def default_params(sysid: int) -> list[Param]:
     return [
         Param("MAV_SYS_ID", PARAM_INT32, sysid),
         Param("COM_OF_LOSS_T", PARAM_REAL32, 1.0),
-        # PX4's default is 0 (Position); without RC a companion-computer setup uses 5.
-        Param("COM_OBL_RC_ACT", PARAM_INT32, 5),
+        # 0 Position (Return without RC), 1 Altitude (Return without RC), 2 Manual (Return),
+        # 3 Return, 4 Land, 5 Hold, 6 Terminate, 7 Disarm: commander_params.c, default 0.
+        Param("COM_OBL_RC_ACT", PARAM_INT32, 0),
         Param("MIS_TAKEOFF_ALT", PARAM_REAL32, 2.5),
         Param("MPC_TKO_SPEED", PARAM_REAL32, 1.5),
         Param("MPC_LAND_SPEED", PARAM_REAL32, 0.7),
         Param("MPC_XY_CRUISE", PARAM_REAL32, 5.0),
+        Param("MPC_XY_VEL_MAX", PARAM_REAL32, 12.0),
         Param("MPC_Z_VEL_MAX_UP", PARAM_REAL32, 3.0),
         Param("MPC_Z_VEL_MAX_DN", PARAM_REAL32, 1.5),
-        Param("RTL_RETURN_ALT", PARAM_REAL32, 30.0),
+        Param("RTL_RETURN_ALT", PARAM_REAL32, 60.0),
         Param("COM_DISARM_LAND", PARAM_REAL32, 2.0),
         Param("COM_DISARM_PRFLT", PARAM_REAL32, 10.0),
     ]

@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
+import pymap3d
 from pymavlink.dialects.v20 import common as mavlink2
 
 if TYPE_CHECKING:
@@ -30,6 +31,7 @@ __all__ = [
     "Signing",
     "VehicleCore",
     "VehicleStats",
+    "local_frame",
 ]
 
 #: Below this altitude (m up), with no upward demand, a vehicle counts as on the ground.
@@ -94,6 +96,7 @@ class VehicleStats:
     unhandled: int = 0  # valid messages we do not act on
     unsigned: int = 0  # signing on: frames without a signature, dropped
     bad_signature: int = 0  # signing on: wrong key, replayed or stale timestamp, dropped
+    timesync_answers: int = 0  # TIMESYNC replies (tc1 > 0) to the vehicle's own requests
     commands: int = 0
     setpoints: int = 0
     sent_datagrams: int = 0
@@ -136,6 +139,22 @@ class Home:
     alt: float
 
 
+def _ecef_axes(o: Home) -> np.ndarray:
+    """Rows: the east, north and up unit vectors at ``o``, in ECEF."""
+    return np.array([pymap3d.enu2uvw(*unit, o.lat, o.lon) for unit in np.eye(3)], dtype=float)
+
+
+def local_frame(origin: Home, world: Home) -> tuple[np.ndarray, np.ndarray] | None:
+    """``(A, c)`` with ``local = A @ p + c`` for a point ``p`` of ``world``'s ENU frame seen
+    in ``origin``'s; None when the two origins are the same point."""
+    if (origin.lat, origin.lon, origin.alt) == (world.lat, world.lon, world.alt):
+        return None
+    r_v, r_m = _ecef_axes(origin), _ecef_axes(world)
+    x_v = np.array(pymap3d.geodetic2ecef(origin.lat, origin.lon, origin.alt), dtype=float)
+    x_m = np.array(pymap3d.geodetic2ecef(world.lat, world.lon, world.alt), dtype=float)
+    return r_v @ r_m.T, r_v @ (x_m - x_v)
+
+
 class VehicleCore:
     """The state of one simulated vehicle and the output every part of it uses.
 
@@ -150,21 +169,28 @@ class VehicleCore:
         "_airborne_since_arm",
         "_armed_at",
         "_commands",
+        "_default_intervals",
+        "_failsafe",
+        "_frame",
         "_geodetic",
         "_handlers",
+        "_home_enu",
+        "_intention",
         "_last_setpoint",
         "_max_yaw_rate",
         "_next_state",
         "_next_stream",
+        "_origin_at",
+        "_origin_sent",
         "_outbox",
         "_param_index",
         "_params",
         "_rtl_phase",
         "_setpoint",
         "_stream_heap",
-        "_stream_start",
         "_streams",
         "_touchdown_at",
+        "_world_origin",
         "_yaw",
         "_yaw_rate",
         "_yaw_time",
@@ -196,6 +222,7 @@ class VehicleCore:
     _params: list[Param]
     _param_index: dict[str, int]
     _streams: dict[int, Stream]
+    _default_intervals: dict[int, float]  # what SET_MESSAGE_INTERVAL 0 goes back to
     _stream_heap: list[tuple[float, int, int]]  # (due, msg id, generation)
     _next_stream: float
     _next_state: float
@@ -204,12 +231,19 @@ class VehicleCore:
     _touchdown_at: float | None
     _rtl_phase: str  # RTL's leg: "climb", "return", "land"; "" in any other mode
     _setpoint: Setpoint | None
-    _stream_start: float | None
     _last_setpoint: float | None
     _yaw: float  # NED yaw, rad
     _yaw_rate: float
     _yaw_time: float
     _max_yaw_rate: float
+    _intention: int  # the mode the user asked for (UserModeIntention.cpp); a failsafe overrides
+    _failsafe: bool  # a failsafe's action is flying instead of the intention
+    _home_enu: np.ndarray  # (3,) where it armed (the fleet's ENU): Return's destination
+    # The vehicle's local ENU frame from the fleet's: local = A @ world + c; None: the same.
+    _frame: tuple[np.ndarray, np.ndarray] | None
+    _world_origin: Home  # geodetic point of the fleet's ENU frame (Kinematics)
+    _origin_at: float  # when the estimator gets its origin (boot + warm-up), s
+    _origin_sent: bool  # GPS_GLOBAL_ORIGIN sent for the current origin
     _after_ack: list[int]  # message ids to send after the current ACK
     _geodetic: Callable[[], tuple[float, float, float]]
     _commands: dict[int, Callable[[Command, float], int]]

@@ -1,13 +1,24 @@
 """A simulated PX4 vehicle's telemetry: which messages it streams, how often, and what they say.
 
-Like PX4, the vehicle streams from boot (:data:`DEFAULT_INTERVALS`) and changes a stream's
-rate on SET_MESSAGE_INTERVAL (param 2 in µs; -1 off, 0 back to the default); REQUEST_MESSAGE
-sends one message right after its COMMAND_ACK. Every stream keeps its phase: a fleet's
-vehicles were "booted" at different moments (``stream_phase``), so their 1 Hz messages do
-not go out in one burst. The hot streams (LOCAL_POSITION_NED, ATTITUDE,
-ATTITUDE_QUATERNION, GLOBAL_POSITION_INT) are framed by :class:`gcs_bearing.mavlink.codec.
-FastPacker` on an unsigned link; a signed link packs through pymavlink, which signs.
-Positions and velocities leave ENU for NED through :mod:`gcs_bearing.mavlink.frames`.
+Like PX4, the vehicle streams from boot and changes a stream's rate on SET_MESSAGE_INTERVAL
+(param 2 in µs; -1 off, 0 back to the default), per link (here: per vehicle); REQUEST_MESSAGE
+sends one message right after its COMMAND_ACK. The default set, :data:`DEFAULT_INTERVALS`, is
+PX4's for a link in ONBOARD mode (``mavlink_main.cpp``, ``configure_streams``: what SITL's
+offboard/companion port gets); :data:`MINIMAL_INTERVALS` is a cheaper set (vehicle-sim
+``--streams minimal``). A stream is never faster than the data behind it: the estimator's
+outputs (LOCAL_POSITION_NED, GLOBAL_POSITION_INT) at most :data:`ESTIMATOR_MAX_RATE`.
+GPS_GLOBAL_ORIGIN is no stream (``streams/GPS_GLOBAL_ORIGIN.hpp``): sent once when the
+estimator gets its origin, again whenever it changes, and on REQUEST_MESSAGE. Until the
+estimator has a global position (the warm-up), GLOBAL_POSITION_INT and HOME_POSITION are not
+sent and GPS_GLOBAL_ORIGIN is not available; LOCAL_POSITION_NED streams all along (PX4 sends
+it valid or not). TIMESYNC is PX4's request (tc1 = 0) at 10 Hz.
+
+Every stream keeps its phase: a fleet's vehicles were "booted" at different moments
+(``stream_phase``), so their 1 Hz messages do not go out in one burst. The hot streams
+(LOCAL_POSITION_NED, ATTITUDE, ATTITUDE_QUATERNION, GLOBAL_POSITION_INT) are framed by
+:class:`gcs_bearing.mavlink.codec.FastPacker` on an unsigned link; a signed link packs
+through pymavlink, which signs. Positions and velocities leave ENU for NED through
+:mod:`gcs_bearing.mavlink.frames`.
 """
 
 from __future__ import annotations
@@ -18,6 +29,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, ClassVar
 
+import pymap3d
 from pymavlink.dialects.v20 import common as mavlink2
 
 from gcs_bearing.mavlink.autopilots.px4 import MODE_LAND, MODE_RTL, MODE_TAKEOFF, PX4
@@ -28,23 +40,63 @@ from vehicle_sim.px4.modes import Px4Modes
 if TYPE_CHECKING:
     from vehicle_sim.px4.commands import Command
 
-__all__ = ["DEFAULT_INTERVALS", "GRAVITY", "Px4Streams", "Stream"]
+__all__ = [
+    "DEFAULT_INTERVALS",
+    "ESTIMATOR_MAX_RATE",
+    "GRAVITY",
+    "MINIMAL_INTERVALS",
+    "Px4Streams",
+    "Stream",
+]
 
 GRAVITY = 9.80665
 
-#: Streams PX4 sends unasked, with their default intervals (s). 0 interval: off.
+_ID = mavlink2
+#: PX4's streams on a link in ONBOARD mode, with their default intervals (s)
+#: (``mavlink_main.cpp``, ``configure_streams``). 0 interval: off.
 DEFAULT_INTERVALS: dict[int, float] = {
-    mavlink2.MAVLINK_MSG_ID_HEARTBEAT: 1.0,
-    mavlink2.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 1.0 / 50.0,
-    mavlink2.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 1.0 / 10.0,
-    mavlink2.MAVLINK_MSG_ID_ATTITUDE: 1.0 / 10.0,
-    mavlink2.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: 1.0 / 10.0,
-    mavlink2.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 1.0,
-    mavlink2.MAVLINK_MSG_ID_SYS_STATUS: 1.0,
-    mavlink2.MAVLINK_MSG_ID_BATTERY_STATUS: 1.0,
-    mavlink2.MAVLINK_MSG_ID_GPS_RAW_INT: 1.0,
-    mavlink2.MAVLINK_MSG_ID_HOME_POSITION: 0.0,  # on request (SET_MESSAGE_INTERVAL may enable)
+    _ID.MAVLINK_MSG_ID_HEARTBEAT: 1.0,
+    _ID.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 1.0 / 30.0,
+    _ID.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 1.0 / 50.0,
+    _ID.MAVLINK_MSG_ID_ATTITUDE: 1.0 / 100.0,
+    _ID.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: 1.0 / 50.0,
+    _ID.MAVLINK_MSG_ID_HIGHRES_IMU: 1.0 / 50.0,
+    _ID.MAVLINK_MSG_ID_ALTITUDE: 1.0 / 10.0,
+    _ID.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 1.0 / 5.0,
+    _ID.MAVLINK_MSG_ID_SYS_STATUS: 1.0 / 5.0,
+    _ID.MAVLINK_MSG_ID_BATTERY_STATUS: 1.0 / 0.5,
+    _ID.MAVLINK_MSG_ID_GPS_RAW_INT: 1.0,
+    _ID.MAVLINK_MSG_ID_TIMESYNC: 1.0 / 10.0,
+    _ID.MAVLINK_MSG_ID_HOME_POSITION: 1.0 / 0.5,
 }
+
+#: The cheaper set vehicle-sim streamed before (``--streams minimal``).
+MINIMAL_INTERVALS: dict[int, float] = {
+    _ID.MAVLINK_MSG_ID_HEARTBEAT: 1.0,
+    _ID.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 1.0 / 50.0,
+    _ID.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 1.0 / 10.0,
+    _ID.MAVLINK_MSG_ID_ATTITUDE: 1.0 / 10.0,
+    _ID.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: 1.0 / 10.0,
+    _ID.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 1.0,
+    _ID.MAVLINK_MSG_ID_SYS_STATUS: 1.0,
+    _ID.MAVLINK_MSG_ID_BATTERY_STATUS: 1.0,
+    _ID.MAVLINK_MSG_ID_GPS_RAW_INT: 1.0,
+    _ID.MAVLINK_MSG_ID_HOME_POSITION: 0.0,  # on request (SET_MESSAGE_INTERVAL may enable)
+}
+
+#: The estimator's outputs are published at about 100 Hz: no faster stream of them, Hz.
+ESTIMATOR_MAX_RATE = 100.0
+_ESTIMATOR_STREAMS = frozenset(
+    {_ID.MAVLINK_MSG_ID_LOCAL_POSITION_NED, _ID.MAVLINK_MSG_ID_GLOBAL_POSITION_INT}
+)
+#: Sent only once the estimator has a global position.
+_NEEDS_GLOBAL = frozenset(
+    {
+        _ID.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
+        _ID.MAVLINK_MSG_ID_HOME_POSITION,
+        _ID.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN,
+    }
+)
 
 _CAPABILITIES = (
     mavlink2.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT
@@ -72,10 +124,16 @@ _SENSORS = (
 )
 _ACCEPTED: int = mavlink2.MAV_RESULT_ACCEPTED
 _DENIED: int = mavlink2.MAV_RESULT_DENIED
+_TEMP_REJECTED: int = mavlink2.MAV_RESULT_TEMPORARILY_REJECTED
 _LANDED_ON_GROUND: int = mavlink2.MAV_LANDED_STATE_ON_GROUND
 _LANDED_IN_AIR: int = mavlink2.MAV_LANDED_STATE_IN_AIR
 _LANDED_TAKEOFF: int = mavlink2.MAV_LANDED_STATE_TAKEOFF
 _LANDED_LANDING: int = mavlink2.MAV_LANDED_STATE_LANDING
+
+#: Messages that are no stream (SET_MESSAGE_INTERVAL is DENIED for them).
+_NOT_STREAMS = frozenset(
+    {_ID.MAVLINK_MSG_ID_AUTOPILOT_VERSION, _ID.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN}
+)
 
 _LPN_PACKER = FastPacker(mavlink2.MAVLink_local_position_ned_message)
 _ATT_PACKER = FastPacker(mavlink2.MAVLink_attitude_message)
@@ -118,6 +176,8 @@ class Px4Streams(Px4Modes):
         emit = self._emitters.get(mid)
         if emit is None:
             return False
+        if mid in _NEEDS_GLOBAL and now < self._origin_at:
+            return False  # no global position yet
         emit(self, now)
         return True
 
@@ -133,8 +193,12 @@ class Px4Streams(Px4Modes):
         )
 
     def _emit_local_position_ned(self, now: float) -> None:
-        x, y, z = enu_to_ned_tuple(self.kin.position)
-        vx, vy, vz = enu_to_ned_tuple(self.kin.velocity)
+        if self._frame is None:
+            x, y, z = enu_to_ned_tuple(self.kin.position)
+            vx, vy, vz = enu_to_ned_tuple(self.kin.velocity)
+        else:  # about the vehicle's own origin
+            x, y, z = enu_to_ned_tuple(self._world_to_local(self.kin.position))
+            vx, vy, vz = enu_to_ned_tuple(self._world_vector_to_local(self.kin.velocity))
         if self.mav.signing.sign_outgoing:
             self._queue(
                 self.mav.local_position_ned_encode(self._time_boot_ms(now), x, y, z, vx, vy, vz)
@@ -196,7 +260,7 @@ class Px4Streams(Px4Modes):
 
     def _emit_global_position_int(self, now: float) -> None:
         lat, lon, alt = self._geodetic()
-        up = float(self.kin.position[2])
+        up = float(self.kin.position[2] - self._home_enu[2])  # above home
         vx, vy, vz = enu_to_ned_tuple(self.kin.velocity)
         hdg = round(math.degrees(self._yaw) * 100.0) % 36000
         values = (
@@ -279,20 +343,71 @@ class Px4Streams(Px4Modes):
         )
 
     def _emit_home_position(self, now: float) -> None:
-        h = self.home
+        w = self._world_origin
+        he, hn, hu = (float(v) for v in self._home_enu)
+        lat, lon, alt = pymap3d.enu2geodetic(he, hn, hu, w.lat, w.lon, w.alt)
+        x, y, z = enu_to_ned_tuple(self._world_to_local(self._home_enu))
         self._queue(
             self.mav.home_position_encode(
-                round(h.lat * 1e7),
-                round(h.lon * 1e7),
-                round(h.alt * 1000.0),
-                0.0,
-                0.0,
-                0.0,
+                round(float(lat) * 1e7),
+                round(float(lon) * 1e7),
+                round(float(alt) * 1000.0),
+                x,
+                y,
+                z,
                 [1.0, 0.0, 0.0, 0.0],
                 0.0,
                 0.0,
                 0.0,
                 int(now * 1e6),
+            )
+        )
+
+    def _emit_gps_global_origin(self, now: float) -> None:
+        h = self.home
+        self._queue(
+            self.mav.gps_global_origin_encode(
+                round(h.lat * 1e7), round(h.lon * 1e7), round(h.alt * 1000.0), int(now * 1e6)
+            )
+        )
+
+    def _emit_timesync(self, now: float) -> None:
+        self._queue(self.mav.timesync_encode(0, int(now * 1e9)))  # a request: tc1 = 0
+
+    def _emit_highres_imu(self, now: float) -> None:
+        roll, pitch, _yaw = self._attitude(now)
+        # specific force in FRD: the thrust that tilts the vehicle and holds it up
+        down = enu_to_ned_tuple(self.kin.acceleration)[2]
+        alt = float(self._geodetic()[2]) if now >= self._origin_at else self.home.alt
+        pressure = 1013.25 * (1.0 - 2.25577e-5 * alt) ** 5.25588
+        self._queue(
+            self.mav.highres_imu_encode(
+                int(now * 1e6),
+                -GRAVITY * math.sin(pitch),
+                GRAVITY * math.sin(roll) * math.cos(pitch),
+                -GRAVITY * math.cos(roll) * math.cos(pitch) + down,
+                0.0,
+                0.0,
+                self._yaw_rate,
+                0.21,
+                0.0,
+                0.43,
+                pressure,
+                0.0,
+                alt,
+                25.0,
+                0x1FFF,
+                0,
+            )
+        )
+
+    def _emit_altitude(self, now: float) -> None:
+        alt_amsl = self._world_origin.alt + float(self.kin.position[2])
+        local = -enu_to_ned_tuple(self._world_to_local(self.kin.position))[2]
+        relative = float(self.kin.position[2] - self._home_enu[2])
+        self._queue(
+            self.mav.altitude_encode(
+                int(now * 1e6), alt_amsl, alt_amsl, local, relative, math.nan, math.nan
             )
         )
 
@@ -324,6 +439,10 @@ class Px4Streams(Px4Modes):
         mavlink2.MAVLINK_MSG_ID_BATTERY_STATUS: _emit_battery_status,
         mavlink2.MAVLINK_MSG_ID_GPS_RAW_INT: _emit_gps_raw_int,
         mavlink2.MAVLINK_MSG_ID_HOME_POSITION: _emit_home_position,
+        mavlink2.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN: _emit_gps_global_origin,
+        mavlink2.MAVLINK_MSG_ID_TIMESYNC: _emit_timesync,
+        mavlink2.MAVLINK_MSG_ID_HIGHRES_IMU: _emit_highres_imu,
+        mavlink2.MAVLINK_MSG_ID_ALTITUDE: _emit_altitude,
         mavlink2.MAVLINK_MSG_ID_AUTOPILOT_VERSION: _emit_autopilot_version,
     }
 
@@ -333,15 +452,17 @@ class Px4Streams(Px4Modes):
     def _command_set_message_interval(self, cmd: Command, now: float) -> int:
         mid = int(cmd.params[0])
         interval_us = float(cmd.params[1])
-        if mid not in self._emitters or mid == mavlink2.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
+        if mid not in self._emitters or mid in _NOT_STREAMS:
             return _DENIED
         stream = self._streams.setdefault(mid, Stream(0.0, now))
         if interval_us < 0:
             stream.interval = 0.0
         elif interval_us == 0:
-            stream.interval = DEFAULT_INTERVALS.get(mid, 0.0)
+            stream.interval = self._default_intervals.get(mid, 0.0)
         else:
             stream.interval = interval_us * 1e-6
+        if mid in _ESTIMATOR_STREAMS and stream.interval > 0.0:
+            stream.interval = max(stream.interval, 1.0 / ESTIMATOR_MAX_RATE)
         stream.generation += 1
         stream.next_due = now
         if stream.interval > 0.0:
@@ -353,6 +474,8 @@ class Px4Streams(Px4Modes):
         mid = int(cmd.params[0])
         if mid not in self._emitters:
             return _DENIED
+        if mid in _NEEDS_GLOBAL and now < self._origin_at:
+            return _TEMP_REJECTED  # nothing to send yet (no origin, no global position)
         self._deferred(mid, now)
         return _ACCEPTED
 

@@ -45,7 +45,15 @@ from gcs_bearing.mavlink.signing import harden, rejection_kind
 from vehicle_sim.dynamics import PositionLimits, position_control
 from vehicle_sim.px4.commands import Px4Commands
 from vehicle_sim.px4.params import default_params, param_name
-from vehicle_sim.px4.state import Demand, Home, Kinematics, Signing, VehicleStats
+from vehicle_sim.px4.state import (
+    GROUND_EPS,
+    Demand,
+    Home,
+    Kinematics,
+    Signing,
+    VehicleStats,
+    local_frame,
+)
 from vehicle_sim.px4.streams import DEFAULT_INTERVALS, Stream
 
 __all__ = ["MAX_DATAGRAM", "RECV_BUFFER", "Px4Vehicle"]
@@ -72,7 +80,18 @@ class Px4Vehicle(Px4Commands):
     demand : Demand
         Live views this vehicle writes its controllers' demand into.
     home : (lat, lon, alt)
-        Geodetic position (deg, deg, m AMSL) of the local ENU origin.
+        Geodetic position (deg, deg, m AMSL) of the estimator's local origin (PX4's EKF
+        origin, ``EKF2.cpp``: where the vehicle first had a global position, its spawn
+        point). LOCAL_POSITION_NED and setpoints are about it; GPS_GLOBAL_ORIGIN reports it.
+    world_origin : (lat, lon, alt), optional
+        Geodetic point of the ENU frame ``kinematics`` is in (the fleet's, the mission
+        frame); default: ``home``. When they differ, local positions are the world's seen
+        from ``home``'s tangent plane (exact between the two planes; PX4's own projection
+        agrees to millimetres within a few hundred metres).
+    warmup : float
+        Seconds after ``now`` before the estimator has its origin and a global position
+        (GPS_GLOBAL_ORIGIN first sent, GLOBAL_POSITION_INT and HOME_POSITION streamed,
+        arming allowed). 0: at once.
     armed : bool
         Spawn armed (hovering in Hold) or disarmed.
     now : float
@@ -104,15 +123,24 @@ class Px4Vehicle(Px4Commands):
         signing: Signing | None = None,
         max_yaw_rate: float = 6.0,
         stream_phase: float = 0.0,
+        world_origin: tuple[float, float, float] | None = None,
+        warmup: float = 0.0,
+        intervals: dict[int, float] | None = None,
     ) -> None:
         if not 1 <= sysid <= 255:
             raise ValueError(f"sysid {sysid} out of range 1..255")
         if not 0.0 <= stream_phase < 1.0:
             raise ValueError(f"stream_phase must be in [0, 1), got {stream_phase}")
+        if not warmup >= 0.0:
+            raise ValueError(f"warmup must be >= 0, got {warmup}")
         self.sysid = sysid
         self.kin = kinematics
         self.demand = demand
         self.home = Home(*home)
+        self._world_origin = Home(*(home if world_origin is None else world_origin))
+        self._frame = local_frame(self.home, self._world_origin)
+        self._origin_at = now + warmup
+        self._origin_sent = False
         self._geodetic = geodetic or self._geodetic_from_pymap3d
         self.mav = mavlink2.MAVLink(None, srcSystem=sysid, srcComponent=1)
         self.mav.robust_parsing = True
@@ -124,7 +152,8 @@ class Px4Vehicle(Px4Commands):
         self._outbox = []
         self._params = default_params(sysid)
         self._param_index = {p.name: k for k, p in enumerate(self._params)}
-        self._streams = {mid: Stream(iv, now) for mid, iv in DEFAULT_INTERVALS.items()}
+        self._default_intervals = dict(DEFAULT_INTERVALS if intervals is None else intervals)
+        self._streams = {mid: Stream(iv, now) for mid, iv in self._default_intervals.items()}
         # (due, msg id, generation): a heap, so a tick looks only at what is due.
         # The first of each at once; the next one period later, or stream_phase of one
         # (a grid point one period back, which _emit_streams sends at `now`).
@@ -142,8 +171,11 @@ class Px4Vehicle(Px4Commands):
         self._airborne_since_arm = not bool(self.kin.landed[0])
         self._touchdown_at = None
         self._rtl_phase = ""
+        self._intention = MODE_HOLD  # PX4 boots in Hold (Commander.cpp, UserModeIntention)
+        self._failsafe = False
+        p = self.kin.position
+        self._home_enu = np.array([p[0], p[1], 0.0 if p[2] > GROUND_EPS else p[2]])
         self._setpoint = None
-        self._stream_start = None
         self._last_setpoint = None
         self._yaw = 0.0  # NED yaw, rad
         self._yaw_rate = 0.0
@@ -162,6 +194,7 @@ class Px4Vehicle(Px4Commands):
             "PING": self._handle_message_ping,
             "TIMESYNC": self._handle_message_timesync,
             "MISSION_REQUEST_LIST": self._handle_message_mission_request_list,
+            "SET_GPS_GLOBAL_ORIGIN": self._handle_message_set_gps_global_origin,
         }
         self._commands = self._command_handlers()
         self._enter_hold(now)
@@ -251,6 +284,9 @@ class Px4Vehicle(Px4Commands):
 
     def datagrams_to_send(self, now: float) -> list[bytes]:
         """Replies queued so far plus every telemetry message due by ``now``, bundled."""
+        if not self._origin_sent and now >= self._origin_at:
+            self._origin_sent = True  # EKF2 has its origin: GPS_GLOBAL_ORIGIN, once
+            self._send_message(mavlink2.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN, now)
         if now >= self._state_due():
             self._update_state(now)
         if now >= self._next_stream:
@@ -272,7 +308,8 @@ class Px4Vehicle(Px4Commands):
 
     def next_timer(self) -> float:
         """The simulation time at which :meth:`datagrams_to_send` has something new."""
-        return min(self._next_stream, self._state_due())
+        t = min(self._next_stream, self._state_due())
+        return t if self._origin_sent else min(t, self._origin_at)
 
     def _state_due(self) -> float:
         if self.mode == MODE_OFFBOARD and self._last_setpoint is not None:
@@ -298,7 +335,8 @@ class Px4Vehicle(Px4Commands):
 
     def _geodetic_from_pymap3d(self) -> tuple[float, float, float]:
         e, n, u = self.kin.position
-        lat, lon, alt = pymap3d.enu2geodetic(e, n, u, self.home.lat, self.home.lon, self.home.alt)
+        o = self._world_origin
+        lat, lon, alt = pymap3d.enu2geodetic(e, n, u, o.lat, o.lon, o.alt)
         return float(lat), float(lon), float(alt)
 
     # ------------------------------------------------------------------ message handlers
@@ -338,6 +376,8 @@ class Px4Vehicle(Px4Commands):
         self._queue(self._param_value(index))
         if self.mode == MODE_HOLD:
             self.demand.limits[:] = self._position_limits()
+        elif self.mode == MODE_OFFBOARD:  # the velocity limits are read from the parameters
+            self.demand.limits[:] = self._offboard_limits()
 
     def _handle_message_ping(self, msg: Any, now: float) -> None:
         if msg.target_system == 0 and msg.target_component == 0:  # a request, not a reply
@@ -349,10 +389,19 @@ class Px4Vehicle(Px4Commands):
 
     def _handle_message_timesync(self, msg: Any, now: float) -> None:
         # PX4 answers a request (tc1 == 0) with its own clock in tc1 and the request's ts1
-        # echoed, so the asker measures the round trip; replies to our requests never come
-        # (the stub does not ask), so a tc1 != 0 is ignored.
+        # echoed, so the asker measures the round trip. It asks too (the TIMESYNC stream,
+        # tc1 = 0); an answer (tc1 > 0) is only counted here.
         if msg.tc1 == 0:
             self._queue(self.mav.timesync_encode(int(now * 1e9), msg.ts1))
+        elif msg.tc1 > 0:
+            self.stats.timesync_answers += 1
+
+    def _handle_message_set_gps_global_origin(self, msg: Any, now: float) -> None:
+        # EKF2.cpp: the origin moves; local positions are about the new one from now on.
+        self.home = Home(msg.latitude * 1e-7, msg.longitude * 1e-7, msg.altitude * 1e-3)
+        self._frame = local_frame(self.home, self._world_origin)
+        if self._origin_sent:
+            self._origin_sent = False  # a new GPS_GLOBAL_ORIGIN at the next send
 
     def _handle_message_mission_request_list(self, msg: Any, now: float) -> None:
         self._queue(
