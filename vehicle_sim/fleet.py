@@ -35,9 +35,13 @@ given; delayed datagrams wait inside the fleet until they are due.
 
 from __future__ import annotations
 
+import atexit
 import heapq
+import json
 import math
+import sys
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
@@ -122,8 +126,11 @@ class SimFleet:
         Ground spawn: seconds before each estimator has its origin (0: at once).
     streams : "px4" or "minimal"
         The default stream set.
-    signing_timestamp : callable, optional
-        ``agent -> initial signing timestamp`` (10 µs since 2015) of each vehicle's link.
+    report : str, optional
+        At interpreter exit, write :meth:`report` as JSON to this path.
+    exit_summary : bool
+        At interpreter exit, print the world-frame formation error to stderr
+        (``vehicle-sim`` does).
     """
 
     def __init__(
@@ -136,7 +143,8 @@ class SimFleet:
         *,
         warmup: float = 0.0,
         streams: StreamSet = "px4",
-        signing_timestamp: Callable[[int], int] | None = None,
+        report: str | None = None,
+        exit_summary: bool = False,
     ) -> None:
         if spawn not in ("air", "ground"):
             raise ValueError(f"spawn must be 'air' or 'ground', not {spawn!r}")
@@ -202,14 +210,6 @@ class SimFleet:
                 self.demand_limits[k],
                 self.armed[k : k + 1],
             )
-            vehicle_signing = signing
-            if signing is not None and signing_timestamp is not None:
-                vehicle_signing = Signing(
-                    signing.secret_key,
-                    signing.link_id,
-                    signing_timestamp(agent),
-                    signing.allow_unsigned,
-                )
             self.vehicles[agent] = Px4Vehicle(
                 px4_sysid(mission, agent),
                 kin,
@@ -219,7 +219,7 @@ class SimFleet:
                 armed=spawn == "air",
                 now=0.0,
                 geodetic=self._geodetic_for(k),
-                signing=vehicle_signing,
+                signing=signing,
                 max_yaw_rate=sim.max_rate,
                 stream_phase=stream_phase(k),
                 warmup=warmup if spawn == "ground" else 0.0,
@@ -256,6 +256,8 @@ class SimFleet:
         self._wake_at = [math.inf] * len(self.ids)
         for k in range(len(self.ids)):
             self._schedule(k)
+        if report is not None or exit_summary:
+            atexit.register(self._at_exit, report, exit_summary)
 
     # ------------------------------------------------------------------ sans-IO interface
 
@@ -404,6 +406,21 @@ class SimFleet:
                 for k, a in enumerate(self.ids)
             },
         }
+
+    def _at_exit(self, path: str | None, summary: bool) -> None:
+        out = self.report()
+        if summary:
+            per = ", ".join(f"{a}: {e:.3f}" for a, e in out["follower_errors"].items())
+            print(
+                f"vehicle-sim: formation error (mission frame, true positions) at "
+                f"t={out['t']:.1f} s: {out['formation_error']:.3f} m ({per})",
+                file=sys.stderr,
+            )
+        if path is not None:
+            try:
+                Path(path).write_text(json.dumps(out, indent=1) + "\n", encoding="utf-8")
+            except OSError as exc:
+                print(f"vehicle-sim: cannot write --report {path}: {exc}", file=sys.stderr)
 
     def commands(self) -> np.ndarray:
         """Every autopilot's velocity demand now, ``(N, 3)`` ENU m/s (u, before faults)."""

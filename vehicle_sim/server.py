@@ -6,9 +6,10 @@ re-armed from ``next_timer()``. Nothing here knows MAVLink.
 
 Per vehicle: a UDP socket bound and an initial destination as PX4 SITL numbers them
 (:mod:`vehicle_sim.numbering`: instance i binds 14580+i and sends to 14540+i, or 14549 for
-i > 9). The first datagram's sender becomes the reply address for good: PX4 locks onto its
-first client (``mavlink_receiver.cpp``), so garbage or a second sender cannot divert
-replies, though their packets are still parsed.
+i > 9). The first datagram's sender becomes the reply address for good, whatever it held
+(garbage, unsigned or wrongly signed frames included): PX4 locks onto its first client
+(``mavlink_receiver.cpp``, ``set_client_source_initialized``), so a second sender cannot
+divert replies, though its packets are still parsed.
 
 Time: simulation seconds since start, ``speed`` times real time. Physics steps at the
 mission's ``physics_hz`` on that clock.
@@ -28,7 +29,7 @@ from typing import Any
 
 from gcs_bearing.mavlink.signing import ClockGroup, mission_signing, vehicle_stream
 from gcs_bearing.mission import Mission, MissionError, load_mission
-from vehicle_sim.fleet import SimFleet, Spawn
+from vehicle_sim.fleet import SimFleet, Spawn, StreamSet
 from vehicle_sim.impair import ImpairmentSettings
 from vehicle_sim.numbering import px4_ports
 from vehicle_sim.px4 import Signing
@@ -45,10 +46,14 @@ EXIT_OK, EXIT_BAD_INPUT, EXIT_INTERRUPTED = 0, 2, 130
 class ServerOptions:
     speed: float = 1.0
     seed: int | None = None
-    spawn: Spawn = "air"
+    spawn: Spawn = "ground"
     impairments: ImpairmentSettings | None = None
     host: str = "127.0.0.1"
     verbose: bool = False
+    warmup: float = 5.0
+    streams: StreamSet = "px4"
+    signing_timestamp_behind: float = 0.0
+    report: str | None = None
 
 
 class _VehicleSocket(asyncio.DatagramProtocol):
@@ -69,20 +74,10 @@ class _VehicleSocket(asyncio.DatagramProtocol):
 
     def datagram_received(self, data: bytes, addr: tuple[str, int]) -> None:
         if self.client is None:
-            if self.server.signing is None:
-                self.client = (addr[0], addr[1])  # PX4: lock onto the first sender, for good
-                self.dest = self.client
-            else:
-                # Signed: lock onto the first sender of a message signed with the key, so an
-                # intruder's datagram sent first cannot divert the telemetry (a delayed,
-                # impaired datagram locks when it is delivered by a later one of that sender).
-                stats = self.server.fleet.vehicles[self.agent_id].stats
-                before = stats.messages
-                self.server.on_datagram(self.agent_id, data)
-                if stats.messages > before:
-                    self.client = (addr[0], addr[1])
-                    self.dest = self.client
-                return
+            # PX4: the first datagram of any content, from anyone, sets the reply address for
+            # good (signed or not: mavlink_receiver.cpp locks before it parses).
+            self.client = (addr[0], addr[1])
+            self.dest = self.client
         self.server.on_datagram(self.agent_id, data)
 
     def error_received(self, exc: Exception) -> None:
@@ -114,13 +109,19 @@ class FleetServer:
             seed=options.seed,
             impairments=options.impairments,
             signing=None if self.signing is None else Signing(self.signing.key.secret),
+            warmup=options.warmup,
+            streams=options.streams,
+            report=options.report,
+            exit_summary=True,
         )
         self.clocks: ClockGroup | None = None
         if self.signing is not None:
             self.clocks = ClockGroup(
                 self.signing,
                 {vehicle_stream(a, v.sysid): v.mav for a, v in self.fleet.vehicles.items()},
-                wall_time=time.time(),
+                # A PX4 power-cycled since its key was provisioned restarts its signing
+                # clock at the stored value, behind the wall clock.
+                wall_time=time.time() - options.signing_timestamp_behind,
             )
         self.sockets: dict[int, _VehicleSocket] = {}
         self._loop: asyncio.AbstractEventLoop | None = None
@@ -259,8 +260,40 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--spawn",
         choices=("air", "ground"),
-        default="air",
-        help="air: hovering armed in Hold at the start (default); ground: disarmed below it",
+        default="ground",
+        help="ground (default, as PX4 boots): disarmed in Hold at the mission's spawn_layout "
+        "point, each vehicle's local origin its spawn point; air: hovering armed in Hold at "
+        "the start, local frame the mission frame (the fast option)",
+    )
+    p.add_argument(
+        "--warmup",
+        type=float,
+        default=5.0,
+        metavar="SECONDS",
+        help="ground spawn: simulated seconds before each estimator has its origin and global "
+        "position (no GPS_GLOBAL_ORIGIN, arming denied until then; default 5, 0 allowed)",
+    )
+    p.add_argument(
+        "--streams",
+        choices=("px4", "minimal"),
+        default="px4",
+        help="default telemetry: px4 (PX4's ONBOARD set, default) or minimal (fewer, slower "
+        "streams: cheaper for large fleets)",
+    )
+    p.add_argument(
+        "--signing-timestamp-behind",
+        type=float,
+        default=0.0,
+        metavar="SECONDS",
+        help="signed missions: the vehicles' first signed frames carry a timestamp this far "
+        "behind the wall clock (a PX4 power-cycled since its key was provisioned)",
+    )
+    p.add_argument(
+        "--report",
+        default=None,
+        metavar="PATH",
+        help="at exit, write JSON: t, the world-frame formation error from true positions, "
+        "every agent's world position",
     )
     p.add_argument("--loss", type=float, default=None, help="drop probability per datagram, 0..1")
     p.add_argument("--latency", type=float, default=None, help="one-way delay, s")
@@ -296,9 +329,19 @@ def main(argv: Sequence[str] | None = None) -> int:
             spawn=args.spawn,
             impairments=_impairments(args, mission),
             verbose=args.verbose,
+            warmup=args.warmup,
+            streams=args.streams,
+            signing_timestamp_behind=args.signing_timestamp_behind,
+            report=args.report,
         )
         if not options.speed > 0:
             raise ValueError(f"--speed must be > 0, got {args.speed}")
+        if not options.warmup >= 0:
+            raise ValueError(f"--warmup must be >= 0, got {args.warmup}")
+        if not options.signing_timestamp_behind >= 0:
+            raise ValueError(
+                f"--signing-timestamp-behind must be >= 0, got {args.signing_timestamp_behind}"
+            )
         mission_signing(mission)  # a missing or malformed signing key is bad input (exit 2)
     except (MissionError, ValueError) as exc:
         print(f"vehicle-sim: {exc}", file=sys.stderr)

@@ -264,8 +264,16 @@ class VehicleCore:
         self._outbox.append(frame)
 
     def _statustext(self, severity: int, text: str) -> None:
+        """STATUSTEXT; a text over 50 bytes goes in chunks of one id (PX4's stream does)."""
         self.statustexts.append(text)
-        self._queue(self.mav.statustext_encode(severity, text.encode()[:50]))
+        data = text.encode()[:127]
+        if len(data) <= 50:
+            self._queue(self.mav.statustext_encode(severity, data))
+            return
+        ident = len(self.statustexts) & 0xFFFF or 1
+        chunks = [data[k : k + 50] for k in range(0, len(data), 50)]
+        for seq, chunk in enumerate(chunks):
+            self._queue(self.mav.statustext_encode(severity, chunk, ident, seq))
 
     def _time_boot_ms(self, now: float) -> int:
         return int(now * 1000.0) & 0xFFFFFFFF
