@@ -410,7 +410,12 @@ class SimFleet:
     def _at_exit(self, path: str | None, summary: bool) -> None:
         out = self.report()
         if summary:
-            per = ", ".join(f"{a}: {e:.3f}" for a, e in out["follower_errors"].items())
+            errors = out["follower_errors"]
+            if len(errors) <= 10:
+                per = ", ".join(f"{a}: {e:.3f}" for a, e in errors.items())
+            else:
+                worst = max(errors, key=errors.get)
+                per = f"largest: agent {worst} {errors[worst]:.3f} m of {len(errors)} followers"
             print(
                 f"vehicle-sim: formation error (mission frame, true positions) at "
                 f"t={out['t']:.1f} s: {out['formation_error']:.3f} m ({per})",
