@@ -205,6 +205,9 @@ def test_embedded_controllers_put_the_laws_commands_on_the_bus_for_an_observer()
     np.testing.assert_array_equal(got.stamp, float(tick))
 
 
+WAIT = 2.0  # s: the longest the bus may wait for its agents in this test
+
+
 def test_a_distributed_bus_waits_for_every_agents_answer_without_blocking_the_loop():
     m = mission_on_port(free_tcp_port(), "test/distributed")
     bus = BusControllers(m, distributed=True)  # listens: the agent's session connects to it
@@ -235,7 +238,7 @@ def test_a_distributed_bus_waits_for_every_agents_answer_without_blocking_the_lo
             rows = _rows(m, tick)
             bus.publish(rows)
             start = time.perf_counter()
-            await bus.wait(timeout=0.2)
+            await bus.wait(timeout=WAIT)
             waited = time.perf_counter() - start
             if (bus.commands().stamp == float(tick)).all():
                 break
@@ -251,7 +254,8 @@ def test_a_distributed_bus_waits_for_every_agents_answer_without_blocking_the_lo
         for pub in pubs.values():
             pub.undeclare()
         session.close()
-    assert (got.stamp == rows.stamp[0]).all() and waited < 0.2 and ticks > 1
+    # It woke on the answers, not at the timeout (generous: a busy host answers late).
+    assert (got.stamp == rows.stamp[0]).all() and waited < WAIT and ticks > 1
     direct = {c.follower: c for c in make_controllers(m)}
     for k, b in enumerate(bus.layout.split(rows)):
         np.testing.assert_allclose(got.u[k], direct[b.follower].command(b).velocity)

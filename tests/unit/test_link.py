@@ -676,8 +676,9 @@ def test_sim_refuses_offboard_without_setpoint_stream_naming_vehicle_command_res
     pair.links[4].set_mode_offboard(0.5)
     pair.run(0.5, 1.0)
     (failed,) = of_type(pair.events[4], CommandFailed)
-    assert (
-        failed.message == "vehicle 4 (sysid 4): MAV_CMD_DO_SET_MODE refused: TEMPORARILY_REJECTED"
+    # PX4 main accepts DO_SET_MODE at once and refuses in its second ACK: still a failure.
+    assert failed.message.startswith(
+        "vehicle 4 (sysid 4): MAV_CMD_DO_SET_MODE refused: TEMPORARILY_REJECTED"
     )
     assert of_type(pair.events[4], StatusText)  # PX4 says why
 
