@@ -42,7 +42,7 @@ import math
 import sys
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, Final, Literal
 
 import numpy as np
 import pymap3d
@@ -105,6 +105,11 @@ def stream_phase(k: int) -> float:
     stub's samples (py-spy) in that conversion.
     """
     return (k % STREAM_PHASE_GROUPS) / STREAM_PHASE_GROUPS
+
+
+#: PX4's OFFBOARD custom_mode (main mode 6), and how often the fleet checks it is in it.
+OFFBOARD_MODE: Final = 6 << 16
+OFFBOARD_SAMPLE: Final = 0.1  # s
 
 
 class SimFleet:
@@ -182,6 +187,9 @@ class SimFleet:
         self.demand_limits = np.full((n, 3), np.inf)
         self.armed = np.full(n, spawn == "air")
         self._gain = PositionLimits().gain
+        #: ``(t, ‖ξ‖)`` in the world frame the last time every vehicle was in OFFBOARD.
+        self.offboard_error: tuple[float, float] | None = None
+        self._offboard_sampled_at = -math.inf
         self._geo_cache: tuple[int, np.ndarray] | None = None
         o = mission.origin
         world = (o.lat, o.lon, o.alt)
@@ -313,6 +321,10 @@ class SimFleet:
             self.vehicles[agent].receive_datagram(data, due)
             if delivered is not None:
                 delivered.append(agent)
+        if self.t - self._offboard_sampled_at >= OFFBOARD_SAMPLE:
+            self._offboard_sampled_at = self.t
+            if all(v.mode == OFFBOARD_MODE for v in self._vehicle_list):
+                self.offboard_error = (self.t, self.formation_error()[0])
 
     def datagrams_to_send(self, now: float) -> list[tuple[int, bytes]]:
         """Datagrams due by ``now``, as ``(agent_id, bytes)`` toward that agent's endpoint."""
@@ -393,13 +405,18 @@ class SimFleet:
         return float(norm), np.asarray(per, dtype=float)
 
     def report(self) -> dict[str, Any]:
-        """What ``vehicle-sim --report`` writes: time, world-frame formation error, positions."""
+        """What ``vehicle-sim --report`` writes: time, world-frame formation error, positions,
+        and the error the last time every vehicle was in OFFBOARD (the end of the forming, as
+        the vehicles saw it: ``offboard_t``, ``offboard_formation_error``; None if never)."""
         norm, per = self.formation_error()
+        last = self.offboard_error
         geo = self.mission.geometry()
         followers = [int(a) for a in geo.ids[geo.n_leaders :]]
         return {
             "t": self.t,
             "formation_error": norm,
+            "offboard_t": None if last is None else last[0],
+            "offboard_formation_error": None if last is None else last[1],
             "follower_errors": {str(a): float(e) for a, e in zip(followers, per, strict=True)},
             "positions": {
                 str(a): [float(v) for v in self.dynamics.position[k]]

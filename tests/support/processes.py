@@ -102,7 +102,7 @@ def mission_copy(
 ) -> tuple[Path, dict]:
     data = yaml.safe_load((CONFIGS / name).read_text())
     ids = [a["id"] for a in data["agents"]]
-    data["vehicles"] = port_fields(ids)
+    data["vehicles"] = {**(data.get("vehicles") or {}), **port_fields(ids)}
     base = data["vehicles"]["base_port"]
     # run/demo go through the zenoh bus: a private prefix and a free TCP port per test.
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
