@@ -221,6 +221,7 @@ class Daemon:
         self.coord.frames_unknown = {a for a in self.links if mission.vehicles.frame != "shared"}
         self.coord.params_unset = set(self.links)
         self._setpoint_rows = self.telemetry.index
+        self._running = False  # the transport's sockets are open (run)
         self._own_rows = np.array(
             [k for k, a in enumerate(self.coord.agent_ids) if a in self.links], dtype=np.intp
         )  # rows of our links in the whole fleet's views
@@ -366,9 +367,15 @@ class Daemon:
             row_array = np.array(rows, dtype=np.intp)
             mission_v = enu[0] if len(enu) == 1 else np.concatenate(enu)
             ned = enu_to_ned(self.frames.velocity_to_local(row_array, mission_v))
-            refused = self._setpoints.set_velocity_ned(
-                row_array, ned, now, hold_z=self._hold_z(row_array)
-            )
+            hold_z = self._hold_z(row_array)
+            if self._running:  # straight onto the sockets, in one pass
+                packed, frames, refused = self._setpoints.pack_velocity_ned(
+                    row_array, ned, now, hold_z=hold_z
+                )
+                agents = self.telemetry.agents
+                self.transport.send_frames([agents[r] for r in packed.tolist()], frames)
+            else:  # no sockets: queued on the links
+                refused = self._setpoints.set_velocity_ned(row_array, ned, now, hold_z=hold_z)
             self.stats.setpoints += len(rows) - len(refused)
             for exc in refused:  # the coordinator never builds one; belt and braces
                 self.coord.note(f"warning: {exc}")
@@ -433,6 +440,7 @@ class Daemon:
     async def run(self) -> Summary:
         loop = asyncio.get_running_loop()
         await self.transport.start()
+        self._running = True
         installed = []
         for sig in (signal.SIGINT, signal.SIGTERM):
             try:
@@ -509,6 +517,7 @@ class Daemon:
             self._drain_events()
             if view is not None:
                 view.stop()
+            self._running = False
             self.transport.close()
             if self.peers is not None:
                 self.peers.close()

@@ -108,6 +108,23 @@ class FleetSetpoints:
         A non-finite row queues nothing for its vehicle and comes back as a
         :class:`NonFiniteSetpoint` naming it; the other vehicles' setpoints are queued.
         """
+        packed, frames, refused = self.pack_velocity_ned(rows, v_ned, now, hold_z=hold_z)
+        links = self.links
+        for r, frame in zip(packed.tolist(), frames, strict=True):
+            links[r].queue_frame(frame)
+        return refused
+
+    def pack_velocity_ned(
+        self,
+        rows: NDArray[np.intp],
+        v_ned: NDArray[np.float64],
+        now: float,
+        *,
+        hold_z: NDArray[np.float64] | None = None,
+    ) -> tuple[NDArray[np.intp], list[bytes], list[NonFiniteSetpoint]]:
+        """:meth:`set_velocity_ned`'s frames, not queued: ``(rows packed, frames, refusals)``.
+        ``frames[k]`` is for ``links[packed[k]]``, whose sequence number it already took: send
+        it before anything else that link queues. Signed links queue their own."""
         rows = np.asarray(rows, dtype=np.intp)
         v_ned = np.asarray(v_ned, dtype=float).reshape(len(rows), 3)
         z = None if hold_z is None else np.asarray(hold_z, dtype=float).reshape(len(rows))
@@ -125,7 +142,7 @@ class FleetSetpoints:
             except NonFiniteSetpoint as exc:
                 refused.append(exc)
         if self._batch is None or not fast.any():
-            return refused
+            return rows[:0], [], refused
         if not fast.all():
             rows, v_ned = rows[fast], v_ned[fast]
             z = None if z is None else z[fast]
@@ -146,6 +163,4 @@ class FleetSetpoints:
             position,
             v_ned,
         )
-        for link, frame in zip(picked, frames, strict=True):
-            link.queue_frame(frame)
-        return refused
+        return rows, frames, refused

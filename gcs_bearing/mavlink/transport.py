@@ -36,11 +36,11 @@ from __future__ import annotations
 import asyncio
 import math
 import socket
-from collections.abc import Callable, Coroutine, Mapping
+from collections.abc import Callable, Coroutine, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any, Literal, TypeVar, cast
 
-from gcs_bearing.mavlink.events import Event, SignatureRejected
+from gcs_bearing.mavlink.events import Event, PositionReceived, SignatureRejected
 from gcs_bearing.mavlink.link import VehicleLink
 
 __all__ = [
@@ -185,9 +185,19 @@ class _VehicleProtocol(asyncio.DatagramProtocol):
                 self._conflict((addr[0], addr[1]))
                 return
         events = link.receive_datagram(data, now)
+        if (
+            len(events) == 1
+            and type(events[0]) is PositionReceived
+            and not link.has_output
+            and fleet.on_datagram is None
+        ):
+            # The common case, a position: its event is all there is. It only pushes the
+            # liveness deadline later, and the armed timer firing early is harmless (arm()),
+            # so there is nothing to send or move.
+            fleet.on_event(self.agent_id, events[0])
+            return
         if events or link.has_output or fleet.on_datagram is not None:
             self._deliver(data, events, now)
-        # else the common case, a position: nothing to tap, send or move (see _deliver)
 
     def _deliver(self, data: bytes, events: list[Event], now: float) -> None:
         """What follows a datagram the link took: the tap, its events, what it queued, the timer."""
@@ -258,6 +268,32 @@ class _VehicleProtocol(asyncio.DatagramProtocol):
                 self._queue(held, data)
             if tap is not None:
                 tap("out", agent_id, data, now)
+
+    def send_one(self, data: bytes, now: float) -> None:
+        """A frame packed outside the link (with a sequence number it gave): straight to the
+        socket when nothing could be ahead of it, else queued on the link, behind the rest."""
+        sock = self.sock
+        remote = self.remote
+        link = self.link
+        if (
+            link.has_output
+            or self._held is not None
+            or sock is None
+            or remote is None
+            or self.fleet.on_datagram is not None
+        ):
+            link.queue_frame(data)
+            self.flush(now)
+            return
+        try:
+            if self.connected_socket:
+                sock.send(data)
+            else:
+                sock.sendto(data, remote)
+        except (BlockingIOError, InterruptedError):
+            self._hold(data)
+        except OSError as exc:  # ECONNREFUSED: an ICMP error for an earlier datagram
+            self.error_received(exc)
 
     def _hold(self, data: bytes) -> asyncio.DatagramTransport:
         """The kernel refused ``data``: the transport keeps it, and what follows, until it
@@ -452,6 +488,20 @@ class FleetTransport:
         now = self.now()
         for protocol in self._protocols.values():
             protocol.flush(now)
+
+    def send_frames(self, agents: Sequence[int], frames: Sequence[bytes]) -> None:
+        """Put ``frames[k]`` on vehicle ``agents[k]``'s socket now: a tick's setpoints, packed
+        for many links at once and numbered by them
+        (:class:`~gcs_bearing.mavlink.setpoints.FleetSetpoints`). A frame never overtakes
+        what its link has queued: then it is queued behind it and flushed with it."""
+        now = self.now()
+        protocols = self._protocols
+        for agent, data in zip(agents, frames, strict=True):
+            protocol = protocols.get(agent)
+            if protocol is None:
+                self.links[agent].queue_frame(data)  # not open: what is queued stays queued
+            else:
+                protocol.send_one(data, now)
 
     def arm_all(self) -> None:
         """Move every link's timer to its ``next_timer()`` (commands queued since the last arm)."""
