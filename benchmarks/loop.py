@@ -334,7 +334,7 @@ def mavsdk_child(mission_path: str, out: str, warmup: float, seconds: float, sim
         try:
             for inst, g in zip(instances, groups, strict=True):
                 for a in g:
-                    _, host, port = mission.endpoint(a)
+                    _, host, port, _ = mission.endpoint(a)
                     await inst.add_any_connection(f"udpin://{host}:{port}")
             deadline = time.monotonic() + 60.0
             while len(systems) < len(agents):

@@ -2,9 +2,11 @@
 
 Packets from unknown sysids, other components, or another endpoint reach the
 coordinator's links and the stub's vehicles; they are counted and change nothing.
-A second source address that starts answering as a vehicle already connected from
-another address is refused, and the coordinator daemon says so naming both
-addresses (real UDP).
+As with PX4, the first sender of any datagram gets a vehicle's replies for good, so an
+intruder that speaks first captures them: signing keeps it from commanding the vehicle,
+and a GCS that speaks first keeps the replies. A second source address that starts
+answering as a vehicle already connected from another address is refused, and the
+coordinator daemon says so naming both addresses (real UDP).
 """
 
 from __future__ import annotations
@@ -57,9 +59,10 @@ def test_vehicle_sim_replies_stay_with_the_first_client_whatever_a_second_endpoi
 ) -> None:
     path = write_mission(tmp_path / "m.yaml", mission_dict(THREE, EDGES))
     mission = load_mission(path)
-    _, _, port = mission.endpoint(3)
+    port = mission.endpoint(3).port
     vehicle_addr = ("127.0.0.1", px4_ports(mission, 3).bind)
-    with SimProcess(path):
+    # Spawned in the air, armed in Hold: the second endpoint's disarm or mode change would show.
+    with SimProcess(path, "--spawn", "air"):
         first, second = _Udp(port), _Udp()
         try:
             first.sock.sendto(
@@ -97,9 +100,12 @@ def test_vehicle_sim_replies_stay_with_the_first_client_whatever_a_second_endpoi
 
 
 @pytest.mark.timeout(60)
-def test_signed_vehicle_sim_is_not_captured_by_an_intruder_that_speaks_first(
+def test_an_intruder_that_speaks_first_gets_a_signed_vehicles_replies_but_cannot_command_it(
     tmp_path: Path,
 ) -> None:
+    """PX4's rule: the first datagram of any content, from anyone, sets a vehicle's reply
+    address for good, signed link or not (mavlink_receiver.cpp locks before it parses). The
+    defences: signing keeps the captured vehicle's state, speaking first keeps the replies."""
     from gcs_bearing.mavlink.signing import harden, signing_timestamp
 
     key = bytes(range(1, 33))
@@ -113,31 +119,58 @@ def test_signed_vehicle_sim_is_not_captured_by_an_intruder_that_speaks_first(
         ),
     )
     mission = load_mission(path)
-    _, _, port = mission.endpoint(3)
-    vehicle_addr = ("127.0.0.1", px4_ports(mission, 3).bind)
-    with SimProcess(path):
+    captured = ("127.0.0.1", px4_ports(mission, 3).bind)
+    kept = ("127.0.0.1", px4_ports(mission, 2).bind)
+    # Spawned in the air, armed in Hold: the intruder's disarm or mode change would show.
+    with SimProcess(path, "--spawn", "air"):
         intruder = _Udp()
-        gcs = _Udp(port)
-        harden(gcs.mav, key)
-        gcs.mav.signing.timestamp = signing_timestamp(time.time())
+        late, first = _Udp(mission.endpoint(3).port), _Udp(mission.endpoint(2).port)
+        for gcs in (late, first):
+            harden(gcs.mav, key)
+            gcs.mav.signing.timestamp = signing_timestamp(time.time())
         try:
-            for _ in range(5):  # garbage and an unsigned heartbeat, before anyone else
-                intruder.sock.sendto(b"\xfe\x05garbage-garbage", vehicle_addr)
-                intruder.sock.sendto(
-                    pack(intruder.mav, intruder.mav.heartbeat_encode(6, 8, 0, 0, 4, 3)),
-                    vehicle_addr,
-                )
+            # Vehicle 2: the signed GCS speaks first.
+            first.sock.sendto(pack(first.mav, first.mav.heartbeat_encode(6, 8, 0, 0, 4, 3)), kept)
             time.sleep(0.2)
-            gcs.sock.sendto(pack(gcs.mav, gcs.mav.heartbeat_encode(6, 8, 0, 0, 4, 3)), vehicle_addr)
-            got, senders = gcs.collect(1.0)
-            stolen, _ = intruder.collect(0.3)
-            assert sum(m.get_type() == "LOCAL_POSITION_NED" for m in got) > 10 and senders == {
-                vehicle_addr
-            }
-            assert stolen == []
+            unsigned = [
+                b"\xfe\x05garbage-garbage",
+                pack(intruder.mav, intruder.mav.heartbeat_encode(6, 8, 0, 0, 4, 3)),
+                pack(
+                    intruder.mav,
+                    intruder.mav.command_long_encode(
+                        3, 1, mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 0, 0, 21196, 0, 0, 0, 0, 0
+                    ),
+                ),
+                pack(
+                    intruder.mav,
+                    intruder.mav.command_long_encode(
+                        3, 1, mavlink2.MAV_CMD_DO_SET_MODE, 0, 129, 6, 0, 0, 0, 0, 0
+                    ),
+                ),
+            ]
+            for _ in range(5):  # vehicle 3: the intruder speaks first; vehicle 2: after the GCS
+                for d in unsigned:
+                    intruder.sock.sendto(d, captured)
+                    intruder.sock.sendto(d, kept)
+            time.sleep(0.2)
+            late.sock.sendto(pack(late.mav, late.mav.heartbeat_encode(6, 8, 0, 0, 4, 3)), captured)
+            late.collect(0.3)  # what vehicle 3 sent before the intruder spoke
+            stolen, stolen_from = intruder.collect(1.3)  # heartbeats come at 1 Hz
+            lost, _ = late.collect(0.5)
+            got, senders = first.collect(1.0)
+            # Vehicle 3 answers the intruder only, for good, and did none of what it asked.
+            assert sum(m.get_type() == "LOCAL_POSITION_NED" for m in stolen) > 10
+            assert stolen_from == {captured} and lost == []
+            beats = [m for m in stolen if m.get_type() == "HEARTBEAT"]
+            assert beats and all(m.custom_mode == MODE_HOLD and m.base_mode & 128 for m in beats)
+            assert not [m for m in stolen if m.get_type() == "COMMAND_ACK"]
+            # Vehicle 2 stays with the GCS that spoke first.
+            assert sum(m.get_type() == "LOCAL_POSITION_NED" for m in got) > 10
+            assert senders == {kept}
         finally:
             intruder.close()
-            gcs.close()
+            late.close()
+            first.close()
 
 
 class _Recorder:
@@ -167,7 +200,7 @@ def test_daemon_refuses_and_reports_a_second_address_answering_as_a_connected_ve
     mission = load_mission(path)
     view = _Recorder()
     daemon = Daemon(mission, view=view, config=SequenceConfig(discovery_timeout=1.5))
-    _, host, port = mission.endpoint(3)
+    _, host, port, _ = mission.endpoint(3)
 
     async def scenario() -> tuple[Any, tuple[str, int], tuple[str, int]]:
         run = asyncio.ensure_future(daemon.run())

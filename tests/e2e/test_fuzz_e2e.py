@@ -90,7 +90,7 @@ def test_a_flooded_vehicle_and_a_flooded_transport_keep_their_telemetry_rate(
     # The smallest valid mission has three agents; one of them (agent 3) is measured and flooded.
     path = write_mission(tmp_path / "m.yaml", mission_dict(THREE, [(1, 3), (2, 3)]))
     mission = load_mission(path)
-    _, _, port = mission.endpoint(SYSID)
+    port = mission.endpoint(SYSID).port
     sim = SimProcess(path, "-v")
     figures: dict[str, float] = {}
 

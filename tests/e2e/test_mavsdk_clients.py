@@ -48,7 +48,7 @@ def test_mavsdk_connects_flies_offboard_velocity_climbs_holds_and_lands(tmp_path
 
     path = _mission(tmp_path)
     mission = load_mission(path)
-    _, host, port = mission.endpoint(3)
+    _, host, port, _ = mission.endpoint(3)
 
     async def scenario() -> None:
         config = Configuration.create_with_component_type(ComponentType.GROUND_STATION)

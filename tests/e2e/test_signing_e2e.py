@@ -142,8 +142,10 @@ def test_rogue_process_cannot_arm_mode_or_steer_a_signed_vehicle_sim_vehicle(
 ) -> None:
     path = _signed_mission(tmp_path)
     mission = load_mission(path)
-    _, _, port = mission.endpoint(3)
-    sim = SimProcess(path, "-v")
+    port = mission.endpoint(3).port
+    # Spawned in the air, armed in Hold: a disarm, a mode change or a setpoint from the rogue
+    # would show in the heartbeats and the position.
+    sim = SimProcess(path, "-v", "--spawn", "air")
     with sim:
         assert any("signing key" in line for line in sim.stderr_lines)
         client = SignedClient(port)
@@ -186,7 +188,7 @@ def test_rogue_process_cannot_arm_mode_or_steer_a_signed_vehicle_sim_vehicle(
 def test_vehicle_sim_signature_timestamps_survive_a_kill_and_a_clock_behind(tmp_path: Path) -> None:
     path = _signed_mission(tmp_path)
     mission = load_mission(path)
-    _, _, port = mission.endpoint(3)
+    port = mission.endpoint(3).port
     signing = mission_signing(mission)
     assert signing is not None
     # Last run's reservation is an hour ahead of this machine's clock (the clock was set back).
@@ -316,7 +318,8 @@ def test_coordinator_flies_a_signed_vehicle_sim_and_the_key_is_nowhere_in_logs_o
     assert len(frames) > 200 and all(
         f[0] == 0xFD and f[2] & 1 for f in frames
     )  # both directions, all signed
-    assert {f[5] for f in frames} == {1, 2, 3, 255}
+    gcs = load_mission(path).vehicles.gcs_sysid
+    assert {f[5] for f in frames} == {1, 2, 3, gcs}
     texts = {
         "stdout": run.stdout,
         "stderr": run.stderr,
@@ -342,7 +345,7 @@ def test_mavsdk_sees_a_signed_vehicle_but_cannot_command_it(tmp_path: Path) -> N
     from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 
     path = _signed_mission(tmp_path)
-    _, host, port = load_mission(path).endpoint(3)
+    _, host, port, _ = load_mission(path).endpoint(3)
 
     async def scenario() -> tuple[bool, bool]:
         config = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
@@ -363,7 +366,8 @@ def test_mavsdk_sees_a_signed_vehicle_but_cannot_command_it(tmp_path: Path) -> N
             await asyncio.sleep(0.5)
             return refused, await telemetry.armed()
 
-    with SimProcess(path, "-v") as sim:
+    # Spawned in the air, armed: a NAV_LAND the vehicle took would land and disarm it.
+    with SimProcess(path, "-v", "--spawn", "air") as sim:
         refused, armed = asyncio.run(scenario())
     assert refused and armed
     summary = next(line for line in sim.stderr_lines if line.startswith("vehicle-sim: t="))

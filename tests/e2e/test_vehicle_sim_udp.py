@@ -101,7 +101,7 @@ def test_pymavlink_gcs_arms_streams_enters_offboard_loses_it_and_lands(tmp_path:
 
     path = _three(tmp_path)
     mission = load_mission(path)
-    _, host, port = mission.endpoint(3)
+    _, host, port, _ = mission.endpoint(3)
     speed = 2.0
     with SimProcess(path, "--speed", str(speed), "--spawn", "ground"):
         conn = mavutil.mavlink_connection(
