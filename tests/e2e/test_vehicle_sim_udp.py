@@ -19,6 +19,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 from gcs_bearing.mission import load_mission
 from vehicle_sim.numbering import px4_ports
 from vehicle_sim.px4 import MODE_HOLD, MODE_OFFBOARD, MODE_TAKEOFF
+from vehicle_sim.px4.params import float_bits_to_int, int_to_float_bits
 from vehicle_sim.testing import SimProcess, mission_dict, write_mission
 
 pytestmark = pytest.mark.timeout(90)
@@ -103,7 +104,10 @@ def test_pymavlink_gcs_arms_streams_enters_offboard_loses_it_and_lands(tmp_path:
     mission = load_mission(path)
     _, host, port, _ = mission.endpoint(3)
     speed = 2.0
-    with SimProcess(path, "--speed", str(speed), "--spawn", "ground"):
+    # pymavlink's mavutil parses one message per call in pure Python: with PX4's whole
+    # onboard set at twice real time, a busy machine leaves it seconds behind its socket
+    # and the ACKs it waits for; the minimal set keeps it current.
+    with SimProcess(path, "--speed", str(speed), "--spawn", "ground", "--streams", "minimal"):
         conn = mavutil.mavlink_connection(
             f"udpin:{host}:{port}", source_system=245, source_component=190
         )
@@ -113,16 +117,22 @@ def test_pymavlink_gcs_arms_streams_enters_offboard_loses_it_and_lands(tmp_path:
             assert not hb.base_mode & mavlink2.MAV_MODE_FLAG_SAFETY_ARMED
 
             def command(cmd: int, *params: float) -> int:
+                """The command's result: for DO_SET_MODE, the commander's (second) ACK after
+                the MAVLink module's ACCEPTED, as PX4 answers it."""
                 p = list(params) + [0.0] * (7 - len(params))
                 conn.mav.command_long_send(3, 1, cmd, 0, *p)
-                ack = conn.recv_match(
-                    type="COMMAND_ACK",
-                    blocking=True,
-                    timeout=3,
-                    condition=f"COMMAND_ACK.command=={cmd}",
-                )
-                assert ack is not None, cmd
-                return int(ack.result)
+                results = []
+                for _ in range(2 if cmd == mavlink2.MAV_CMD_DO_SET_MODE else 1):
+                    ack = conn.recv_match(
+                        type="COMMAND_ACK",
+                        blocking=True,
+                        timeout=3,
+                        condition=f"COMMAND_ACK.command=={cmd}",
+                    )
+                    assert ack is not None, (cmd, results)
+                    results.append(int(ack.result))
+                assert results[0] == mavlink2.MAV_RESULT_ACCEPTED or len(results) == 1, results
+                return results[-1]
 
             def latest(name: str) -> mavlink2.MAVLink_message:
                 last = None
@@ -140,7 +150,25 @@ def test_pymavlink_gcs_arms_streams_enters_offboard_loses_it_and_lands(tmp_path:
                 assert msg is not None
                 return msg
 
-            assert command(mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mavlink2.MAV_RESULT_ACCEPTED
+            # As a PX4 user does: offboard loss ends in Hold (PX4's default is Return), set
+            # before anything moves and read back.
+            conn.mav.param_set_send(
+                3, 1, b"COM_OBL_RC_ACT", int_to_float_bits(5), mavlink2.MAV_PARAM_TYPE_INT32
+            )
+            value = conn.recv_match(
+                type="PARAM_VALUE",
+                blocking=True,
+                timeout=3,
+                condition='PARAM_VALUE.param_id=="COM_OBL_RC_ACT"',
+            )
+            assert value is not None and float_bits_to_int(value.param_value) == 5
+            # Arming is denied until the estimator has its origin (the warm-up after boot).
+            deadline = time.monotonic() + 15
+            result = command(mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+            while result == mavlink2.MAV_RESULT_DENIED and time.monotonic() < deadline:
+                time.sleep(0.2)
+                result = command(mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+            assert result == mavlink2.MAV_RESULT_ACCEPTED
             assert (
                 command(mavlink2.MAV_CMD_DO_SET_MODE, 1, 6, 0)
                 == mavlink2.MAV_RESULT_TEMPORARILY_REJECTED
@@ -215,7 +243,9 @@ def test_mavproxy_arms_and_switches_mode(tmp_path: Path) -> None:
     listener.settimeout(0.1)
     out_port = listener.getsockname()[1]
     mavproxy = Path(sys.executable).with_name("mavproxy.py")
-    with SimProcess(path, "--spawn", "ground", "--speed", "2"):
+    # MAVProxy runs its --cmd once at start, before PX4's estimator would let it arm: no
+    # warm-up, as for a vehicle whose estimator is ready when the client connects.
+    with SimProcess(path, "--spawn", "ground", "--warmup", "0", "--speed", "2"):
         proxy = subprocess.Popen(
             [
                 sys.executable,
@@ -270,7 +300,8 @@ def test_ten_vehicles_each_answer_only_for_their_own_sysid(tmp_path: Path) -> No
     ids = [a.id for a in mission.agents]
     clients = {i: Client(mission.endpoint(i)[2]) for i in ids}
     try:
-        with SimProcess(path, "--speed", "2"):
+        # Spawned in the air, armed: a disarm another vehicle obeyed would show.
+        with SimProcess(path, "--speed", "2", "--spawn", "air"):
             for i, c in clients.items():
                 hb = c.wait_for("HEARTBEAT", 5.0)
                 assert hb is not None and hb.get_srcSystem() == i and c.vehicle is not None
