@@ -32,7 +32,9 @@ def test_a_vehicle_sim_vehicle_commanded_up_over_udp_climbs() -> None:
     speed = 2.0
 
     async def scenario() -> None:
-        server = FleetServer(mission, ServerOptions(speed=speed, seed=1))
+        # Spawned in the air (armed, Hold, the mission frame as its local frame): the
+        # transport's setpoints alone make it climb, from case3's 10 m.
+        server = FleetServer(mission, ServerOptions(speed=speed, seed=1, spawn="air"))
         await server.start()
         events = Recorder()
         links = {
@@ -55,7 +57,7 @@ def test_a_vehicle_sim_vehicle_commanded_up_over_udp_climbs() -> None:
                     fleet.flush(3)
                     await asyncio.sleep(0.05 / speed)  # 20 Hz of fleet time
 
-            await stream(up * 0.0, 1.2)  # the proof of life PX4 wants before OFFBOARD
+            await stream(up * 0.0, 1.2)  # setpoints flowing before OFFBOARD is asked for
             link.set_mode_offboard(fleet.now())
             fleet.flush(3)
             await stream(up * 0.0, 0.6)
