@@ -82,11 +82,12 @@ def test_mavsdk_connects_flies_offboard_velocity_climbs_holds_and_lands(tmp_path
             await action.arm()
             assert await _until(telemetry.armed, 3.0)
 
-            # Without a stream the switch is refused; MAVSDK reports COMMAND_DENIED.
-            await offboard.set_velocity_ned(VelocityNedYaw(1.5, -1.0, 0.0, 0.0))
+            # MAVSDK refuses to start before a setpoint is set; set_velocity_ned sends one at
+            # once and then streams it at 20 Hz, and PX4 takes OFFBOARD with a setpoint
+            # younger than COM_OF_LOSS_T.
             with pytest.raises(OffboardError):
                 await offboard.start()
-            await asyncio.sleep(1.2 / SPEED + 0.3)  # MAVSDK streams at 20 Hz by itself
+            await offboard.set_velocity_ned(VelocityNedYaw(1.5, -1.0, 0.0, 0.0))
             await offboard.start()
 
             async def in_offboard() -> bool:
@@ -140,6 +141,8 @@ def test_mavsdk_connects_flies_offboard_velocity_climbs_holds_and_lands(tmp_path
             assert not await telemetry.in_air()
             assert abs((await telemetry.position()).relative_altitude_m) < 0.05
 
-    with SimProcess(path, "--speed", str(SPEED)) as sim:
+    # Spawned in the air at its initial point, hovering armed in Hold, its local frame the
+    # mission frame (vehicle-sim's fast option; PX4 boots on the ground, see test_px4_sitl).
+    with SimProcess(path, "--speed", str(SPEED), "--spawn", "air") as sim:
         asyncio.run(asyncio.wait_for(scenario(), 70.0))
         assert sim.proc is not None and sim.proc.poll() is None
