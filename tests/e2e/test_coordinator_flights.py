@@ -32,6 +32,9 @@ from support.processes import (
     wait_for,
 )
 
+from gcs_bearing.mavlink.setpoints import TYPE_MASK_VELOCITY_XY_Z
+from gcs_bearing.mission import load_mission
+
 # --------------------------------------------------------------------------- the formation
 
 
@@ -62,7 +65,8 @@ def test_case3_at_50hz_forms_below_015_with_saturated_commands_and_a_readable_tl
     # The tlog parses with pymavlink and holds the velocity setpoints that were sent.
     msgs = tlog_messages(logdir / "mavlink.tlog")
     setpoints = [m for m in msgs if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED"]
-    velocity = [m for m in setpoints if m.type_mask == 0xDC7]
+    # A 2-D mission flies vx, vy with z as a position at the mission altitude (0xDE3).
+    velocity = [m for m in setpoints if m.type_mask == TYPE_MASK_VELOCITY_XY_Z]
     assert {m.target_system for m in velocity} == {3, 4, 5, 6}
     assert len(velocity) > 4 * 50 * 25  # ~50 Hz per follower over 30 s
     speeds = np.hypot([m.vx for m in velocity], [m.vy for m in velocity])
@@ -250,9 +254,10 @@ def test_sigint_mid_run_puts_every_vehicle_in_hold_and_exits_130(tmp_path, child
     run.send_signal(signal.SIGINT)
     code, _ = finish(run, 30)
     assert code == 130, err.read_text()[-3000:]
+    gcs = load_mission(mission).vehicles.gcs_sysid  # the coordinator's own heartbeats
     last_mode = {}
     for m in tlog_messages(logdir / "mavlink.tlog"):
-        if m.get_type() == "HEARTBEAT" and m.get_srcSystem() != 255:
+        if m.get_type() == "HEARTBEAT" and m.get_srcSystem() != gcs:
             last_mode[m.get_srcSystem()] = m.custom_mode
     assert last_mode == {i: 50593792 for i in range(1, 7)}, last_mode  # AUTO.LOITER = Hold
 
