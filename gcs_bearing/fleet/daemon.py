@@ -63,6 +63,7 @@ from gcs_bearing.mavlink.events import (
 from gcs_bearing.mavlink.frames import enu_to_ned, ned_to_enu
 from gcs_bearing.mavlink.link import UNREAD_STREAMS, VehicleLink
 from gcs_bearing.mavlink.setpoints import FleetSetpoints
+from gcs_bearing.mavlink.settings import LinkSettings
 from gcs_bearing.mavlink.signing import link_signing, mission_signing
 from gcs_bearing.mavlink.transport import FleetTransport, security_notice
 from gcs_bearing.mission import Mission
@@ -115,6 +116,14 @@ def offboard_loss_param(mission: Mission) -> tuple[str, float, int]:
     """The PARAM_SET that makes an offboard loss end in the mission's ``offboard_loss_action``."""
     value = _OFFBOARD_LOSS[mission.safety.offboard_loss_action]
     return COM_OBL_RC_ACT, float(value), mavlink2.MAV_PARAM_TYPE_INT32
+
+
+def param_attempts(mission: Mission) -> int:
+    """PARAM_SETs (one per command timeout) that span the mission's health_timeout."""
+    link = LinkSettings(1, 1)  # the links' own command timeout and attempts
+    return max(
+        link.command_attempts, math.ceil(mission.vehicles.health_timeout / link.command_timeout)
+    )
 
 
 def telemetry_rate(rate_hz: float, n_vehicles: int, budget: float = 600.0) -> float:
@@ -203,6 +212,9 @@ class Daemon:
                 quiet_streams=UNREAD_STREAMS,
                 origin_retry=0.0 if mission.vehicles.frame == "shared" else 1.0,
                 params=(offboard_loss_param(mission),),
+                # Re-sent until echoed for health_timeout: through a lossy link the read-back
+                # takes several tries, and only a vehicle silent that long refuses it.
+                param_attempts=param_attempts(mission),
                 phase=(k % PERIODIC_GROUPS) / PERIODIC_GROUPS,
                 **link_signing(self.signing, int(a.id), wall_time=wall),
             )

@@ -265,6 +265,8 @@ class Coordinator:
                     )
                 return []
             if name.endswith("SET_MODE") and v.offboard_attempts >= self.config.max_attempts:
+                if result == "TIMEOUT" and v.offboard_seen:
+                    return []  # its heartbeat shows OFFBOARD: only the ACKs were lost
                 return self._end(now, Trigger.FAILED, EXIT_LOST, text)
         return []
 
@@ -406,9 +408,14 @@ class Coordinator:
             self._go(Trigger.ANSWERED, now)
             return self._owned_only(self._step_prepare(now, views))
         assert self.started_at is not None
-        # A vehicle that answers but has no origin yet is still getting its estimator ready:
-        # it has health_timeout, not discovery_timeout.
-        warming = [a for a in missing if a in self.frames_unknown and self._answers(views, a)]
+        # A vehicle that answers but has no origin yet is still getting its estimator ready,
+        # one whose parameter read-back has not come through yet is still being set up:
+        # either has health_timeout, not discovery_timeout.
+        warming = [
+            a
+            for a in missing
+            if (a in self.frames_unknown or a in self.params_unset) and self._answers(views, a)
+        ]
         limit = self.config.discovery_timeout
         if warming and len(warming) == len(missing):
             limit = max(limit, self.mission.vehicles.health_timeout)

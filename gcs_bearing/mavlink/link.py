@@ -196,7 +196,7 @@ class VehicleLink:
             cfg.target_compid,
             cfg.params,
             timeout=cfg.command_timeout,
-            attempts=cfg.command_attempts,
+            attempts=cfg.param_attempts or cfg.command_attempts,
         )
         self._origin_due = math.inf  # when to ask for it (origin_retry)
         self._ever_connected = False

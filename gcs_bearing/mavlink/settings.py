@@ -40,6 +40,9 @@ class LinkSettings:
     #: Parameters to set once connected (and again after a silence or a reboot), read back:
     #: ``(name, value, MAV_PARAM_TYPE)``.
     params: tuple[tuple[str, float, int], ...] = ()
+    #: PARAM_SETs of one parameter (every ``command_timeout``) before a vehicle that never
+    #: echoes it counts as refusing it; 0: ``command_attempts``.
+    param_attempts: int = 0
     #: Where in each period this link's periodic traffic (heartbeats, timesync requests)
     #: falls, in [0, 1). A fleet spreads its links over the period: 300 links on one grid
     #: would send 600 datagrams in one burst every second.
@@ -69,6 +72,8 @@ class LinkSettings:
             raise LinkConfigError(f"{who}: origin_retry must be 0 or more, got {self.origin_retry}")
         if self.command_attempts < 1:
             raise LinkConfigError(f"{who}: command_attempts must be at least 1")
+        if self.param_attempts < 0:
+            raise LinkConfigError(f"{who}: param_attempts must be 0 or more")
         if not 0.0 <= self.phase < 1.0:
             raise LinkConfigError(f"{who}: phase must be in [0, 1), got {self.phase}")
         object.__setattr__(self, "quiet_streams", tuple(int(m) for m in self.quiet_streams))
