@@ -240,7 +240,11 @@ def test_a_vehicle_rebooting_mid_run_is_detected_re_handshaken_and_the_fleet_res
     time.sleep(max(1.0, 6.0 - (time.monotonic() - started)))
     lone.send_signal(signal.SIGKILL)
     lone.wait(5)
-    children.sim(sim_b, SPEED, log=tmp_path / "simb2.err")  # the same ports: a rebooted vehicle
+    # The same ports: a rebooted vehicle, back armed in the air (the autopilot restarted, the
+    # vehicle still flying), which the coordinator hands hold setpoints and OFFBOARD again. One
+    # back disarmed on the ground, as PX4 boots, is never re-armed mid-mission (the test
+    # below).
+    children.sim(sim_b, SPEED, "--spawn", "air", log=tmp_path / "simb2.err")
     code, out = finish(run, 90)
     text = err.read_text()
     assert code == 0, text[-3000:]
@@ -251,6 +255,33 @@ def test_a_vehicle_rebooting_mid_run_is_detected_re_handshaken_and_the_fleet_res
     assert "resumed after" in text
     s = json.loads(out)
     assert s["t_end"] >= 30.0 - 0.05 and s["formation_error"] < 1.0
+
+
+def test_a_vehicle_rebooting_mid_run_back_on_the_ground_is_never_re_armed_and_the_run_ends_3(
+    tmp_path, children
+):
+    mission, sim_a, sim_b = two_sims_missions(tmp_path, lone=6)
+    for path in (mission, sim_a, sim_b):
+        d = yaml.safe_load(path.read_text())
+        d["control"]["grace"] = 10.0
+        path.write_text(yaml.safe_dump(d, sort_keys=False))
+    children.sim(sim_a, SPEED, log=tmp_path / "sima.err")
+    lone = children.sim(sim_b, SPEED, log=tmp_path / "simb.err")
+    started = time.monotonic()
+    err = tmp_path / "run.err"
+    run = children.run(mission, SPEED, "--until", "60", "--json", log=err)
+    wait_for(err, "forming", 60)
+    time.sleep(max(1.0, 6.0 - (time.monotonic() - started)))  # past 10 s of vehicle clock
+    lone.send_signal(signal.SIGKILL)
+    lone.wait(5)
+    children.sim(sim_b, SPEED, log=tmp_path / "simb2.err")  # PX4's boot: disarmed, on the ground
+    code, out = finish(run, 90)
+    text = err.read_text()
+    assert code == 3, text[-3000:]
+    assert "agent 6: vehicle rebooted (time_boot_ms" in text and "fleet holds: agent 6" in text
+    s = json.loads(out)
+    assert "agent 6: disarmed" in s["reason"], s["reason"]
+    assert "agent 6: arming" not in text.split("vehicle rebooted", 1)[1]
 
 
 def test_a_pair_closer_than_min_separation_over_udp_holds_the_fleet_naming_the_pair(
