@@ -4,7 +4,10 @@
 # estimator origin; the coordinator maps each into the mission frame from its
 # GPS_GLOBAL_ORIGIN. Two leaders and ten followers on a 2 x 5 grid 4 m apart (each sees
 # both leaders and its grid neighbours) are flown with case3-mavlink's tuning for a 50 Hz
-# loop (epsilon 0.25, lead 0.1 s, integral 3).
+# loop (lead 0.1 s, integral 3) but a boundary layer twice as thick (epsilon 0.5): a
+# follower here sums up to five bearings, not two or three, and at 0.25 the sampled loop
+# chatters at about 0.2 m per follower (||xi|| near 0.65 over vehicle-sim, never under the
+# 0.5 tolerance); at 0.5 it settles under 0.1.
 name: px4-sitl-12
 dimension: 2
 altitude: 10.0
@@ -63,7 +66,7 @@ edges:
 protocol:
   law: continuous
   gain: 10.0
-  epsilon: 0.25
+  epsilon: 0.5                        # five bearings per follower: see the header
   bound: "1 + t/(t+1)"
   c: 1.2
 control:
