@@ -438,3 +438,29 @@ def test_the_summary_min_distance_is_over_every_tick_however_often_settle_is_cal
     coord, done = fly(m, fleet, until=5.0, on_tick=watch)
     assert done.code == 0 and len(seen) > 100
     assert coord.summary().min_distance == pytest.approx(min(seen), rel=0, abs=0)
+
+
+def test_a_mode_command_timing_out_after_offboard_was_seen_is_lost_acks_not_a_refusal():
+    # Through a lossy link every ACK of the last OFFBOARD request may be lost while the
+    # vehicle's heartbeat already shows OFFBOARD: the run goes on. Unseen, it ends (exit 3).
+    m = case3()
+    for seen in (True, False):
+        coord = Coordinator(m, EmbeddedControllers(make_controllers(m)))
+        coord.phase = Phase.PREPARE
+        v = coord.by_id[4]
+        v.offboard_attempts, v.offboard_seen = coord.config.max_attempts, seen
+        actions = coord.command_failed(4, "MAV_CMD_DO_SET_MODE", "TIMEOUT", "no ACK", 1.0)
+        if seen:
+            assert actions == [] and coord.phase is Phase.PREPARE
+        else:
+            assert RequestHold in {type(a) for a in actions} and coord.exit_code == EXIT_LOST
+
+
+def test_the_offboard_loss_parameter_is_re_sent_for_the_whole_health_timeout():
+    from gcs_bearing.fleet.daemon import param_attempts
+    from gcs_bearing.mavlink.settings import LinkSettings
+
+    m = case3()
+    link = LinkSettings(1, 1)
+    assert param_attempts(m) * link.command_timeout >= m.vehicles.health_timeout
+    assert param_attempts(m) >= link.command_attempts
