@@ -3,7 +3,7 @@
 :class:`SimFleet` is what ``vehicle-sim`` runs behind its sockets, and what in-memory tests
 pair with a link session (h11 ``ConnectionPair`` style)::
 
-    fleet = SimFleet(mission, spawn="air", seed=1)
+    fleet = SimFleet(mission, spawn="ground", seed=1)
     fleet.receive(agent_id, datagram, now)        # a datagram from the coordinator
     fleet.advance(now)                             # physics in fixed steps up to now
     for agent_id, data in fleet.datagrams_to_send(now):
@@ -14,9 +14,20 @@ Time is simulation time in seconds from 0 (boot). Physics runs at ``physics_hz``
 step; the autopilots' position controllers are evaluated for all vehicles at once, every
 step, from the demands each :class:`~vehicle_sim.px4.vehicle.Px4Vehicle` writes.
 
-Spawn: ``"air"`` (default) hovers each vehicle armed in Hold at its start (followers at
-``initial``, leaders at ``target``, at the mission altitude in 2D); ``"ground"`` puts it
-disarmed on the ground (z = 0) below that point.
+Spawn: ``"ground"`` (default) boots each vehicle as PX4 SITL does (``init.d-posix/rcS``,
+``Commander.cpp``): on the ground (z = 0), disarmed, in Hold, at its point of the mission's
+``simulation.spawn_layout`` ("start": below its agent's start point; "row": along east from
+the origin, ``spawn_spacing`` apart, in PX4 instance order). Its estimator's local origin is
+that spawn point (``EKF2.cpp``: the first global position), so LOCAL_POSITION_NED is about it,
+unless ``vehicles.frame`` is "shared" (one SIH home, motion capture): then every vehicle's
+origin is the mission ``origin``. ``warmup`` seconds pass before the estimator has its origin
+(arming refused until then). ``"air"`` is the fast option kept from before: each vehicle
+hovers armed in Hold at its start (followers at ``initial``, leaders at ``target``, at the
+mission altitude in 2D), estimator ready, its local frame the mission frame.
+
+``warmup`` defaults to 0 here (in-memory runs drive explicit times); ``vehicle-sim``'s own
+default is PX4's few seconds (``--warmup``). The physics' frame is always the mission
+frame (ENU about ``origin``); GLOBAL_POSITION_INT is the true geodetic position.
 
 Impairments (loss/latency/jitter/duplication) apply to both directions of every link when
 given; delayed datagrams wait inside the fleet until they are due.
@@ -24,22 +35,55 @@ given; delayed datagrams wait inside the fleet until they are due.
 
 from __future__ import annotations
 
+import atexit
 import heapq
+import json
 import math
+import sys
 from collections.abc import Callable
-from typing import Literal
+from pathlib import Path
+from typing import Any, Final, Literal
 
 import numpy as np
 import pymap3d
 
+from gcs_bearing.control.formation import formation_error
 from gcs_bearing.mission import Mission
 from vehicle_sim.dynamics import Dynamics, DynamicsParams, PositionLimits, position_control
 from vehicle_sim.impair import ImpairmentSettings, LinkImpairment
+from vehicle_sim.numbering import px4_sysid
 from vehicle_sim.px4 import Demand, Kinematics, Px4Vehicle, Signing
+from vehicle_sim.px4.streams import DEFAULT_INTERVALS, MINIMAL_INTERVALS
 
-__all__ = ["SimFleet", "Spawn", "stream_phase"]
+__all__ = ["SimFleet", "Spawn", "StreamSet", "spawn_points", "stream_phase"]
 
 Spawn = Literal["air", "ground"]
+#: "px4": PX4's ONBOARD stream set; "minimal": the cheaper set vehicle-sim had before.
+StreamSet = Literal["px4", "minimal"]
+_INTERVALS = {"px4": DEFAULT_INTERVALS, "minimal": MINIMAL_INTERVALS}
+
+
+def _instance(mission: Mission, agent: int) -> int:
+    """PX4 SITL instance of ``agent``'s vehicle (``px4 -i``): its vehicles entry, else id - 1."""
+    e = mission.vehicle_entry(agent)
+    return e.instance if e is not None and e.instance is not None else agent - 1
+
+
+def spawn_points(mission: Mission, spawn: Spawn = "ground") -> np.ndarray:
+    """``(N, 3)`` ENU spawn points of the mission's agents (geometry order), m."""
+    geo = mission.geometry()
+    ids = [int(i) for i in geo.ids]
+    p0 = np.array(mission.to_enu(geo.p0), dtype=float).reshape(len(ids), 3)
+    if spawn == "ground":
+        sim = mission.simulation
+        if sim.spawn_layout == "row":  # a multi-vehicle Gazebo world: a row along east
+            order = sorted(range(len(ids)), key=lambda k: (_instance(mission, ids[k]), ids[k]))
+            for rank, k in enumerate(order):
+                p0[k] = (rank * sim.spawn_spacing, 0.0, 0.0)
+        p0[:, 2] = 0.0
+    p0[:, 2] = np.maximum(p0[:, 2], 0.0)
+    return p0
+
 
 #: At most this much simulation time is integrated per advance() call; beyond it the
 #: clock jumps (a suspended process must not spin through hours of steps), s.
@@ -63,6 +107,11 @@ def stream_phase(k: int) -> float:
     return (k % STREAM_PHASE_GROUPS) / STREAM_PHASE_GROUPS
 
 
+#: PX4's OFFBOARD custom_mode (main mode 6), and how often the fleet checks it is in it.
+OFFBOARD_MODE: Final = 6 << 16
+OFFBOARD_SAMPLE: Final = 0.1  # s
+
+
 class SimFleet:
     """Physics and autopilots of every agent of ``mission``.
 
@@ -78,28 +127,44 @@ class SimFleet:
         Per-link impairments; default: the mission's ``simulation.impairments``.
     signing : Signing, optional
         MAVLink 2 signing for every vehicle's link (hook for a later issue).
+    warmup : float
+        Ground spawn: seconds before each estimator has its origin (0: at once).
+    streams : "px4" or "minimal"
+        The default stream set.
+    report : str, optional
+        At interpreter exit, write :meth:`report` as JSON to this path.
+    exit_summary : bool
+        At interpreter exit, print the world-frame formation error to stderr
+        (``vehicle-sim`` does).
     """
 
     def __init__(
         self,
         mission: Mission,
-        spawn: Spawn = "air",
+        spawn: Spawn = "ground",
         seed: int | None = None,
         impairments: ImpairmentSettings | None = None,
         signing: Signing | None = None,
+        *,
+        warmup: float = 0.0,
+        streams: StreamSet = "px4",
+        report: str | None = None,
+        exit_summary: bool = False,
     ) -> None:
         if spawn not in ("air", "ground"):
             raise ValueError(f"spawn must be 'air' or 'ground', not {spawn!r}")
+        if streams not in _INTERVALS:
+            raise ValueError(f"streams must be 'px4' or 'minimal', not {streams!r}")
+        if not warmup >= 0.0:
+            raise ValueError(f"warmup must be >= 0, got {warmup}")
         self.mission = mission
         sim = mission.simulation
         geo = mission.geometry()
         self.ids: list[int] = [int(i) for i in geo.ids]
         self.index = {a: k for k, a in enumerate(self.ids)}
         n = len(self.ids)
-        p0 = np.array(mission.to_enu(geo.p0), dtype=float).reshape(n, 3)
-        if spawn == "ground":
-            p0[:, 2] = 0.0
-        p0[:, 2] = np.maximum(p0[:, 2], 0.0)
+        self.spawn = spawn
+        p0 = spawn_points(mission, spawn)
         followers = np.array([a.role == "follower" for a in mission.agents])
         self.params = DynamicsParams(
             velocity_tau=sim.velocity_tau,
@@ -122,8 +187,24 @@ class SimFleet:
         self.demand_limits = np.full((n, 3), np.inf)
         self.armed = np.full(n, spawn == "air")
         self._gain = PositionLimits().gain
+        #: ``(t, ‖ξ‖)`` in the world frame the last time every vehicle was in OFFBOARD.
+        self.offboard_error: tuple[float, float] | None = None
+        self._offboard_sampled_at = -math.inf
         self._geo_cache: tuple[int, np.ndarray] | None = None
-        home = sim.home
+        o = mission.origin
+        world = (o.lat, o.lon, o.alt)
+        own = spawn == "ground" and mission.vehicles.frame == "own_origin"
+        if own:  # each estimator's origin is its spawn point (EKF2.cpp)
+            lat, lon, alt = pymap3d.enu2geodetic(p0[:, 0], p0[:, 1], p0[:, 2], *world)
+            origins = [
+                (float(a), float(b), float(c))
+                for a, b, c in zip(
+                    np.atleast_1d(lat), np.atleast_1d(lon), np.atleast_1d(alt), strict=True
+                )
+            ]
+        else:
+            origins = [world] * n
+        intervals = _INTERVALS[streams]
         dyn = self.dynamics
         self.vehicles: dict[int, Px4Vehicle] = {}
         for k, agent in enumerate(self.ids):
@@ -138,16 +219,19 @@ class SimFleet:
                 self.armed[k : k + 1],
             )
             self.vehicles[agent] = Px4Vehicle(
-                mission.sysid(agent),
+                px4_sysid(mission, agent),
                 kin,
                 dem,
-                home=home,
+                home=origins[k],
+                world_origin=world,
                 armed=spawn == "air",
                 now=0.0,
                 geodetic=self._geodetic_for(k),
                 signing=signing,
                 max_yaw_rate=sim.max_rate,
                 stream_phase=stream_phase(k),
+                warmup=warmup if spawn == "ground" else 0.0,
+                intervals=intervals,
             )
         self._vehicle_list = [self.vehicles[a] for a in self.ids]
         settings = (
@@ -180,6 +264,8 @@ class SimFleet:
         self._wake_at = [math.inf] * len(self.ids)
         for k in range(len(self.ids)):
             self._schedule(k)
+        if report is not None or exit_summary:
+            atexit.register(self._at_exit, report, exit_summary)
 
     # ------------------------------------------------------------------ sans-IO interface
 
@@ -235,6 +321,10 @@ class SimFleet:
             self.vehicles[agent].receive_datagram(data, due)
             if delivered is not None:
                 delivered.append(agent)
+        if self.t - self._offboard_sampled_at >= OFFBOARD_SAMPLE:
+            self._offboard_sampled_at = self.t
+            if all(v.mode == OFFBOARD_MODE for v in self._vehicle_list):
+                self.offboard_error = (self.t, self.formation_error()[0])
 
     def datagrams_to_send(self, now: float) -> list[tuple[int, bytes]]:
         """Datagrams due by ``now``, as ``(agent_id, bytes)`` toward that agent's endpoint."""
@@ -306,6 +396,54 @@ class SimFleet:
         """Current ENU velocity p' of ``agent_id`` (a copy), m/s."""
         return self.dynamics.velocity[self.index[agent_id]].copy()
 
+    def formation_error(self) -> tuple[float, np.ndarray]:
+        """``(‖ξ‖, ‖ξ_i‖ per follower)`` from the true positions in the mission (world) frame,
+        against the mission's targets: :func:`gcs_bearing.control.formation.formation_error`."""
+        geo = self.mission.geometry()
+        p = self.mission.from_enu(self.dynamics.position)
+        norm, per = formation_error(p, geo.p_star, geo.n_leaders)
+        return float(norm), np.asarray(per, dtype=float)
+
+    def report(self) -> dict[str, Any]:
+        """What ``vehicle-sim --report`` writes: time, world-frame formation error, positions,
+        and the error the last time every vehicle was in OFFBOARD (the end of the forming, as
+        the vehicles saw it: ``offboard_t``, ``offboard_formation_error``; None if never)."""
+        norm, per = self.formation_error()
+        last = self.offboard_error
+        geo = self.mission.geometry()
+        followers = [int(a) for a in geo.ids[geo.n_leaders :]]
+        return {
+            "t": self.t,
+            "formation_error": norm,
+            "offboard_t": None if last is None else last[0],
+            "offboard_formation_error": None if last is None else last[1],
+            "follower_errors": {str(a): float(e) for a, e in zip(followers, per, strict=True)},
+            "positions": {
+                str(a): [float(v) for v in self.dynamics.position[k]]
+                for k, a in enumerate(self.ids)
+            },
+        }
+
+    def _at_exit(self, path: str | None, summary: bool) -> None:
+        out = self.report()
+        if summary:
+            errors = out["follower_errors"]
+            if len(errors) <= 10:
+                per = ", ".join(f"{a}: {e:.3f}" for a, e in errors.items())
+            else:
+                worst = max(errors, key=errors.get)
+                per = f"largest: agent {worst} {errors[worst]:.3f} m of {len(errors)} followers"
+            print(
+                f"vehicle-sim: formation error (mission frame, true positions) at "
+                f"t={out['t']:.1f} s: {out['formation_error']:.3f} m ({per})",
+                file=sys.stderr,
+            )
+        if path is not None:
+            try:
+                Path(path).write_text(json.dumps(out, indent=1) + "\n", encoding="utf-8")
+            except OSError as exc:
+                print(f"vehicle-sim: cannot write --report {path}: {exc}", file=sys.stderr)
+
     def commands(self) -> np.ndarray:
         """Every autopilot's velocity demand now, ``(N, 3)`` ENU m/s (u, before faults)."""
         return position_control(
@@ -329,7 +467,8 @@ class SimFleet:
         if cache is not None and cache[0] == self._steps:
             return cache[1]
         p = self.dynamics.position
-        lat0, lon0, h0 = self.mission.simulation.home
+        o = self.mission.origin
+        lat0, lon0, h0 = o.lat, o.lon, o.alt
         lat, lon, alt = pymap3d.enu2geodetic(p[:, 0], p[:, 1], p[:, 2], lat0, lon0, h0)
         arr = np.stack(
             [np.asarray(lat, float), np.asarray(lon, float), np.asarray(alt, float)], axis=-1

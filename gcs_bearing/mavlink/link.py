@@ -47,11 +47,13 @@ from gcs_bearing.mavlink.codec import LocalPositionFields
 from gcs_bearing.mavlink.commands import CommandTracker
 from gcs_bearing.mavlink.counters import LinkCounters
 from gcs_bearing.mavlink.events import (
+    CommandFailed,
     Connected,
     Event,
     LinkLost,
     LinkRestored,
     LocalPosition,
+    OriginReceived,
     PositionReceived,
     Rebooted,
     RoundTripMeasured,
@@ -61,11 +63,13 @@ from gcs_bearing.mavlink.events import (
     WrongSysid,
 )
 from gcs_bearing.mavlink.inbound import Inbound
+from gcs_bearing.mavlink.params import ParamWriter
 from gcs_bearing.mavlink.quality import SequenceLoss
 from gcs_bearing.mavlink.setpoints import (
     MAV_FRAME_LOCAL_NED,
     TYPE_MASK_POSITION,
     TYPE_MASK_VELOCITY,
+    TYPE_MASK_VELOCITY_XY_Z,
     finite_ned,
 )
 from gcs_bearing.mavlink.settings import LinkConfigError, LinkSettings
@@ -99,12 +103,19 @@ MSG_ID_LOCAL_POSITION_NED: Final = 32
 
 
 _MSG_IDS = {cls.msgname: msgid for msgid, cls in mavlink2.mavlink_map.items()}
-#: PX4 streams at 10 Hz that the coordinator never reads (its handlers: HEARTBEAT,
-#: LOCAL_POSITION_NED, COMMAND_ACK, EXTENDED_SYS_STATE, STATUSTEXT); pass as ``quiet_streams``.
+#: What PX4 streams on its onboard/API link that the coordinator never reads (its handlers:
+#: HEARTBEAT, LOCAL_POSITION_NED, COMMAND_ACK, EXTENDED_SYS_STATE, STATUSTEXT, TIMESYNC,
+#: GPS_GLOBAL_ORIGIN, PARAM_VALUE), by PX4's default rate there (Hz: ATTITUDE 100,
+#: HIGHRES_IMU, ATTITUDE_QUATERNION and GLOBAL_POSITION_INT 50, ODOMETRY 30, ALTITUDE 10,
+#: SYS_STATUS 5); pass as ``quiet_streams``. Each costs both ends a datagram per message.
 UNREAD_STREAMS: Final = (
-    mavlink2.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
     mavlink2.MAVLINK_MSG_ID_ATTITUDE,
+    mavlink2.MAVLINK_MSG_ID_HIGHRES_IMU,
     mavlink2.MAVLINK_MSG_ID_ATTITUDE_QUATERNION,
+    mavlink2.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
+    mavlink2.MAVLINK_MSG_ID_ODOMETRY,
+    mavlink2.MAVLINK_MSG_ID_ALTITUDE,
+    mavlink2.MAVLINK_MSG_ID_SYS_STATUS,
 )
 
 
@@ -178,6 +189,16 @@ class VehicleLink:
         self._heartbeat_due: float | None = None
         self._timesync_due: float | None = None
         self._round_trip = RoundTrip()
+        self._origin: tuple[int, int, int] | None = None  # the latest GPS_GLOBAL_ORIGIN
+        self._params = ParamWriter(
+            agent_id,
+            sysid,
+            cfg.target_compid,
+            cfg.params,
+            timeout=cfg.command_timeout,
+            attempts=cfg.param_attempts or cfg.command_attempts,
+        )
+        self._origin_due = math.inf  # when to ask for it (origin_retry)
         self._ever_connected = False
         self._lost = False
         # Until the vehicle's HEARTBEAT names its flight stack, a PX4 is assumed.
@@ -195,6 +216,8 @@ class VehicleLink:
             "EXTENDED_SYS_STATE": self._handle_message_EXTENDED_SYS_STATE,
             "STATUSTEXT": self._handle_message_STATUSTEXT,
             "TIMESYNC": self._handle_message_TIMESYNC,
+            "GPS_GLOBAL_ORIGIN": self._handle_message_GPS_GLOBAL_ORIGIN,
+            "PARAM_VALUE": self._handle_message_PARAM_VALUE,
         }
         self._inbound = Inbound(
             mav,
@@ -312,7 +335,15 @@ class VehicleLink:
             resend, failed = commands.due(now)
             for msg in resend:
                 self._send_command_message(msg)
-            self._events += failed
+            self._events += [e for e in failed if not self._origin_request(e)]
+        params = self._params
+        if params.next_deadline() <= now:
+            resend, refused = params.due(now)
+            for msg in resend:
+                self._send(msg)
+            self._events += refused
+        if self._origin is None and self._connected and now >= self._origin_due:
+            self._ask_origin(now)
         if self._connected and self.last_heard is not None:
             silent = now - self.last_heard
             if silent >= self.settings.link_timeout:
@@ -366,7 +397,9 @@ class VehicleLink:
         t = self._heartbeat_due
         if self._timesync_due is not None:
             t = min(t, self._timesync_due)
-        t = min(t, self._commands.next_deadline())
+        t = min(t, self._commands.next_deadline(), self._params.next_deadline())
+        if self._origin is None and self._connected:
+            t = min(t, self._origin_due)
         if self._connected and self.last_heard is not None:
             t = min(t, self.last_heard + self.settings.link_timeout)
         return t
@@ -434,16 +467,25 @@ class VehicleLink:
 
     # ------------------------------------------------------------------ setpoints
 
-    def set_velocity_ned(self, v_ned: Sequence[float], now: float) -> None:
-        """Queue a velocity-only SET_POSITION_TARGET_LOCAL_NED (m/s, NED).
+    def set_velocity_ned(
+        self, v_ned: Sequence[float], now: float, *, hold_z: float | None = None
+    ) -> None:
+        """Queue a velocity SET_POSITION_TARGET_LOCAL_NED (m/s, NED): all three velocity
+        axes, or with ``hold_z`` (m, NED down) vx and vy with z as a position (0xDE3), which
+        PX4 holds against drift where a zero vz would not.
 
         Raises :class:`NonFiniteSetpoint` (and queues nothing) if a component is NaN or infinite.
         """
         vx, vy, vz = finite_ned(v_ned, "velocity", self.agent_id, self.sysid)
         msg = self._setpoint
         msg.time_boot_ms = self._boot_ms(now)
-        msg.type_mask = TYPE_MASK_VELOCITY
         msg.x = msg.y = msg.z = 0.0
+        if hold_z is None:
+            msg.type_mask = TYPE_MASK_VELOCITY
+        else:
+            msg.type_mask = TYPE_MASK_VELOCITY_XY_Z
+            msg.z = finite_ned((0.0, 0.0, hold_z), "altitude", self.agent_id, self.sysid)[2]
+            vz = 0.0
         msg.vx, msg.vy, msg.vz = vx, vy, vz
         self._send_setpoint(msg)
         self.counters.setpoints_sent += 1
@@ -513,14 +555,20 @@ class VehicleLink:
         self._events.append(PositionReceived(pos, self.quality.fraction()))
 
     def _handle_message_COMMAND_ACK(self, msg: Any, now: float) -> None:
-        if msg.target_system not in (0, self.settings.gcs_sysid):
-            return  # an ACK for another GCS
+        cfg = self.settings
+        # PX4 sends its ACKs on every link: only those addressed to us count (0: anyone).
+        if msg.target_system not in (0, cfg.gcs_sysid):
+            return
+        if msg.target_component not in (0, cfg.gcs_compid):
+            return
         commands = self._commands
-        if not commands.pending(msg.command):
+        if not commands.expects(msg.command):
             return  # a duplicate ACK of a retried command, or not ours
-        outcome = self._autopilot.ack_outcome(msg.command, msg.result)
-        event = commands.acknowledge(msg.command, outcome, msg.result, now)
-        if event is not None:
+        autopilot = self._autopilot
+        outcome = autopilot.ack_outcome(msg.command, msg.result)
+        twice = msg.command in autopilot.acked_twice
+        event = commands.acknowledge(msg.command, outcome, msg.result, now, twice=twice)
+        if event is not None and not self._origin_request(event):
             self._events.append(event)
         if (
             msg.command == mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL
@@ -542,6 +590,36 @@ class VehicleLink:
             self._events.append(StatusText(msg.severity, text))
 
     # ------------------------------------------------------------------ internals
+
+    def _handle_message_PARAM_VALUE(self, msg: Any, now: float) -> None:
+        event = self._params.value(msg)
+        if event is not None:
+            self._events.append(event)
+
+    def _handle_message_GPS_GLOBAL_ORIGIN(self, msg: Any, now: float) -> None:
+        origin = (msg.latitude, msg.longitude, msg.altitude)
+        self._commands.cancel(mavlink2.MAV_CMD_REQUEST_MESSAGE)  # the answer came
+        if origin != self._origin:  # PX4 sends it on change and on request: report changes
+            self._origin = origin
+            self._events.append(OriginReceived(*origin))
+
+    @staticmethod
+    def _origin_request(event: Event) -> bool:
+        """A refused or unanswered GPS_GLOBAL_ORIGIN request: asked again, never reported (a
+        vehicle whose estimator has no origin yet refuses it)."""
+        return (
+            isinstance(event, CommandFailed) and event.command == mavlink2.MAV_CMD_REQUEST_MESSAGE
+        )
+
+    def _ask_origin(self, now: float) -> None:
+        """REQUEST_MESSAGE GPS_GLOBAL_ORIGIN, unless one is on its way."""
+        self._origin_due = now + self.settings.origin_retry
+        if not self._commands.pending(mavlink2.MAV_CMD_REQUEST_MESSAGE):
+            self.send_command(
+                mavlink2.MAV_CMD_REQUEST_MESSAGE,
+                (float(mavlink2.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN),),
+                now,
+            )
 
     def _handle_message_TIMESYNC(self, msg: Any, now: float) -> None:
         if msg.tc1 == 0:  # the vehicle asks (PX4 does): answer with our clock, its ts1 echoed
@@ -566,6 +644,11 @@ class VehicleLink:
             self.send_command(mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL, (float(msgid), -1.0), now)
 
     def _request_position_stream(self, now: float) -> None:
+        for msg in self._params.start(now):  # connected, back, or rebooted: set them (again)
+            self._send(msg)
+        if self.settings.origin_retry > 0:  # connected, back, or rebooted: where is it now?
+            self._origin = None
+            self._origin_due = now
         self._quiet_queue = list(self.settings.quiet_streams)
         self.quality.reset()  # after a silence or a reboot the count starts again
         interval_us = 1e6 / self.settings.position_rate_hz

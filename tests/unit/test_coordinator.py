@@ -19,6 +19,7 @@ from gcs_bearing.fleet.actions import (
     Arm,
     Finished,
     RequestHold,
+    RequestOffboard,
     SendPosition,
     SendVelocity,
     each_action,
@@ -34,7 +35,7 @@ def test_nothing_is_commanded_until_every_vehicle_answers_and_a_missing_one_is_n
     fleet = FakeFleet(m, answering={1, 2, 3, 5, 6})
     coord, done = fly(m, fleet)
     assert done.code == EXIT_LOST
-    assert "agent 4" in done.reason and "sysid 4" in done.reason and ":14544" in done.reason
+    assert "agent 4" in done.reason and "sysid 4" in done.reason and ":14543" in done.reason
     assert kinds(fleet) == {Finished}, "nothing may be armed or moved"
     assert coord.phase is Phase.DONE
 
@@ -50,7 +51,7 @@ def test_wrong_sysid_is_an_error_before_anything_moves():
     assert "heard sysid 44" in actions[0].reason
 
 
-def test_grounded_vehicles_are_armed_stream_a_second_then_offboard_and_climb():
+def test_grounded_vehicles_stream_a_second_go_offboard_then_arm_and_climb():
     m = case3()
     fleet = FakeFleet(m, on_ground=True)
     _, done = fly(m, fleet, until=1.0)
@@ -58,6 +59,9 @@ def test_grounded_vehicles_are_armed_stream_a_second_then_offboard_and_climb():
     for a, v in fleet.vehicles.items():
         assert Arm in kinds(fleet, a)
         assert v.offboard_requested_after is not None and v.offboard_requested_after >= 1.0
+        order = [type(x) for _, x in fleet.actions if getattr(x, "agent", None) == a]
+        # OFFBOARD is asked (PX4 takes it while disarmed) before the vehicle is armed.
+        assert order.index(RequestOffboard) < order.index(Arm)
         assert v.p[2] > 9.0, f"agent {a} did not climb to the 10 m altitude"
     # The first command to any vehicle is a position setpoint, never a velocity.
     first = {}
@@ -434,3 +438,29 @@ def test_the_summary_min_distance_is_over_every_tick_however_often_settle_is_cal
     coord, done = fly(m, fleet, until=5.0, on_tick=watch)
     assert done.code == 0 and len(seen) > 100
     assert coord.summary().min_distance == pytest.approx(min(seen), rel=0, abs=0)
+
+
+def test_a_mode_command_timing_out_after_offboard_was_seen_is_lost_acks_not_a_refusal():
+    # Through a lossy link every ACK of the last OFFBOARD request may be lost while the
+    # vehicle's heartbeat already shows OFFBOARD: the run goes on. Unseen, it ends (exit 3).
+    m = case3()
+    for seen in (True, False):
+        coord = Coordinator(m, EmbeddedControllers(make_controllers(m)))
+        coord.phase = Phase.PREPARE
+        v = coord.by_id[4]
+        v.offboard_attempts, v.offboard_seen = coord.config.max_attempts, seen
+        actions = coord.command_failed(4, "MAV_CMD_DO_SET_MODE", "TIMEOUT", "no ACK", 1.0)
+        if seen:
+            assert actions == [] and coord.phase is Phase.PREPARE
+        else:
+            assert RequestHold in {type(a) for a in actions} and coord.exit_code == EXIT_LOST
+
+
+def test_the_offboard_loss_parameter_is_re_sent_for_the_whole_health_timeout():
+    from gcs_bearing.fleet.daemon import param_attempts
+    from gcs_bearing.mavlink.settings import LinkSettings
+
+    m = case3()
+    link = LinkSettings(1, 1)
+    assert param_attempts(m) * link.command_timeout >= m.vehicles.health_timeout
+    assert param_attempts(m) >= link.command_attempts
