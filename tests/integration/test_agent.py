@@ -240,7 +240,9 @@ def test_a_distributed_bus_waits_for_every_agents_answer_without_blocking_the_lo
             start = time.perf_counter()
             await bus.wait(timeout=WAIT)
             waited = time.perf_counter() - start
-            if (bus.commands().stamp == float(tick)).all():
+            # Done once a tick's answers all came in before the timeout (the first ticks may
+            # go unanswered while the agent's subscription is matched).
+            if (bus.commands().stamp == float(tick)).all() and waited < WAIT:
                 break
         task.cancel()
         return ticks, waited, rows
