@@ -859,8 +859,5 @@ def _stop_child(child: Any) -> None:
 
 
 def main() -> None:
+    """The ``gcs-bearing`` console command."""
     app(prog_name="gcs-bearing")
-
-
-if __name__ == "__main__":  # pragma: no cover
-    main()
