@@ -15,8 +15,10 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import typer
 
-from gcs_bearing.exit_codes import EXIT_BAD_INPUT, EXIT_DONE, EXIT_INTERRUPTED, EXIT_LOST
-from gcs_bearing.mission import Mission, MissionError, Protocol, load_mission
+from gcs_bearing.cli import demo, plot, run
+from gcs_bearing.cli.console import echo_warning, fail, fmt, mission_or_exit
+from gcs_bearing.exit_codes import EXIT_INTERRUPTED
+from gcs_bearing.mission import Mission, Protocol
 
 if TYPE_CHECKING:
     from gcs_bearing.offline.checks import CheckReport
@@ -32,20 +34,6 @@ app = typer.Typer(
 @app.callback()
 def _root() -> None:
     """Bearing-only formation coordination for PX4/MAVLink drone teams."""
-
-
-def fail(message: str, code: int = EXIT_BAD_INPUT) -> typer.Exit:
-    """Print ``message`` on stderr and return the Exit to raise."""
-    typer.echo(f"gcs-bearing: error: {message}", err=True)
-    return typer.Exit(code)
-
-
-def mission_or_exit(path: Path) -> Mission:
-    """Load a mission; a refusal prints the file, field and reason and exits 2."""
-    try:
-        return load_mission(path)
-    except MissionError as exc:
-        raise fail(str(exc)) from None
 
 
 @app.command()
@@ -137,10 +125,6 @@ _LAW_LABELS = {
 }
 
 
-def _echo_warning(text: str) -> None:
-    typer.echo(f"gcs-bearing: WARNING: {text}", err=True)
-
-
 def _check_law(law: str | None) -> None:
     if law is not None and law not in LAW_NAMES:
         raise fail(f"--law: unknown law {law!r}; known: {', '.join(LAW_NAMES)}")
@@ -185,7 +169,7 @@ def check(
         raise fail(f"{mission_path}: {report.refusals[0]}")
     warnings = [f"(--force) {r}" for r in report.refusals] + list(report.warnings)
     for w in warnings:
-        _echo_warning(w)
+        echo_warning(w)
     if json_out:
         data = report.to_dict()
         data["warnings"] = warnings
@@ -323,7 +307,7 @@ def simulate(
         )
     warnings = [LITERAL_WARNING] if "fault_tolerant_literal" in (flown, compare) else []
     for w in warnings:
-        _echo_warning(w)
+        echo_warning(w)
     delays = list(delay or [])
     if len(delays) > 1 and runs is not None:
         raise fail("--runs and several --delay values: give one or the other")
@@ -444,12 +428,6 @@ def _integrate(
     return result
 
 
-def _fmt(value: Any, unit: str = "", digits: int = 3) -> str:
-    if value is None:
-        return "never"
-    return f"{value:.{digits}g}{unit}"
-
-
 def _summary_lines(out: dict[str, Any]) -> list[str]:
     k = len(out["runs"]) if "runs" in out else 1
     head = (
@@ -462,25 +440,25 @@ def _summary_lines(out: dict[str, Any]) -> list[str]:
     worst = " (worst run)" if k > 1 else ""
     lines += [
         (
-            f"  formation error ||xi(T)||{worst}: {_fmt(out['formation_error'], ' m')}"
-            f"   (largest follower {_fmt(out['max_follower_error'], ' m')})"
+            f"  formation error ||xi(T)||{worst}: {fmt(out['formation_error'], ' m')}"
+            f"   (largest follower {fmt(out['max_follower_error'], ' m')})"
         ),
-        f"  converged (stays below tolerance) at: {_fmt(out['converged_at'], ' s')}",
-        f"  min distance between agents: {_fmt(out['min_distance'], ' m')}",
-        f"  max command ||u_i||: {_fmt(out['max_command'], ' m/s')}",
+        f"  converged (stays below tolerance) at: {fmt(out['converged_at'], ' s')}",
+        f"  min distance between agents: {fmt(out['min_distance'], ' m')}",
+        f"  max command ||u_i||: {fmt(out['max_command'], ' m/s')}",
     ]
     if k > 1 and isinstance(out.get("delay"), list):
         for entry in out["runs"]:
             lines.append(
                 f"    tau = {entry.get('delay', '?')} s: "
-                f"||xi(T)|| {_fmt(entry['formation_error'], ' m')}, "
-                f"converged at {_fmt(entry['converged_at'], ' s')}, "
-                f"min distance {_fmt(entry['min_distance'], ' m')}"
+                f"||xi(T)|| {fmt(entry['formation_error'], ' m')}, "
+                f"converged at {fmt(entry['converged_at'], ' s')}, "
+                f"min distance {fmt(entry['min_distance'], ' m')}"
             )
     if k > 1:
         lines.append(
-            f"  over {k} runs: mean ||xi(T)|| {_fmt(out['formation_error_mean'], ' m')}, "
-            f"max {_fmt(out['formation_error_max'], ' m')}"
+            f"  over {k} runs: mean ||xi(T)|| {fmt(out['formation_error_mean'], ' m')}, "
+            f"max {fmt(out['formation_error_max'], ' m')}"
             + (f", converged {out['converged_runs']}/{k}" if "converged_runs" in out else "")
             + (
                 f", near collisions (< {out['collision_margin']:.3g} m) {out['near_collisions']}"
@@ -544,318 +522,9 @@ def _simulation_plots(
     return figures
 
 
-# --------------------------------------------------------------------------- run, demo, plot
-
-
-def _bus_override(mission: Mission, listen: list[str] | None, connect: list[str] | None) -> Mission:
-    """The mission with its zenoh endpoints replaced from the command line (validated again)."""
-    if not listen and not connect:
-        return mission
-    try:
-        return mission.with_endpoints(listen or None, connect or None)
-    except ValueError as exc:
-        raise fail(f"--bus-listen/--bus-connect: {exc}") from None
-
-
-def _fly(
-    mission: Mission,
-    *,
-    until: float | None,
-    speed: float,
-    log_dir: Path | None,
-    quiet: bool,
-    distributed: bool = False,
-    owned: frozenset[int] | None = None,
-) -> Any:
-    """Run the coordinator daemon once; returns its Summary (exit code inside)."""
-    from gcs_bearing.fleet.launch import FlightRefused, fly
-
-    try:
-        return fly(
-            mission,
-            until=until,
-            speed=speed,
-            log_dir=log_dir,
-            quiet=quiet,
-            distributed=distributed,
-            owned=owned,
-        )
-    except FlightRefused as exc:
-        raise fail(str(exc), exc.code) from None
-
-
-def _run_lines(summary: Any, tolerance: float) -> list[str]:
-    s = summary
-    return [
-        f"{s.mission}: law {s.law}, flew to t = {s.t_end:.2f} s, exit {s.exit_code}: {s.reason}",
-        (
-            f"  formation error ||xi||: {_fmt(s.formation_error, ' m')}   (largest follower "
-            f"{_fmt(s.max_follower_error, ' m')}, tolerance {tolerance:g} m)"
-        ),
-        f"  converged (stays below tolerance) at: {_fmt(s.converged_at, ' s')}",
-        f"  min distance between agents: {_fmt(s.min_distance, ' m')}",
-        f"  max command ||u_i||: {_fmt(s.max_command, ' m/s')}",
-    ]
-
-
-def _refuse_unflyable(mission: Mission, mission_path: Path, force: bool) -> None:
-    from gcs_bearing.offline.checks import check_mission
-
-    report = check_mission(mission)
-    if report.refusals and not force:
-        raise fail(f"{mission_path}: {report.refusals[0]}")
-    for r in report.refusals:
-        _echo_warning(f"(--force) {r}")
-    for w in report.warnings:
-        _echo_warning(w)
-
-
-def _finish_run(
-    summary: Any,
-    mission: Mission,
-    json_out: bool,
-    log_dir: Path | None,
-    figures: list[Path] | None = None,
-) -> None:
-    import json
-
-    out = summary.as_dict()
-    if log_dir is not None:
-        out["log"] = str(log_dir)
-    if figures:
-        out["figures"] = [str(f) for f in figures]
-    if json_out:
-        typer.echo(json.dumps(out))
-    else:
-        for line in _run_lines(summary, mission.control.tolerance):
-            typer.echo(line)
-        if log_dir is not None:
-            typer.echo(f"  log: {log_dir} (mavlink.tlog, run.npz, summary.json)")
-        if figures:
-            typer.echo(f"  figures: {', '.join(str(f) for f in figures)}")
-
-
-@app.command()
-def run(
-    mission_path: Path = typer.Argument(..., metavar="MISSION", help="mission YAML file"),
-    until: float | None = typer.Option(
-        None, "--until", min=0.0, help="end the run at this mission time (s since forming began)"
-    ),
-    log_dir: Path | None = typer.Option(
-        None, "--log", help="write mavlink.tlog, run.npz and summary.json here"
-    ),
-    json_out: bool = typer.Option(
-        False, "--json", help="print the summary as one JSON object on stdout"
-    ),
-    speed: float = typer.Option(
-        1.0,
-        "--speed",
-        min=0.01,
-        help="clock scale, matching `vehicle-sim --speed` (every rate and timeout scales)",
-    ),
-    force: bool = typer.Option(False, "--force", help="fly a start that breaks (39) anyway"),
-    quiet: bool = typer.Option(
-        False, "--quiet", help="log lines instead of the live table, even on a terminal"
-    ),
-    distributed: bool = typer.Option(
-        False,
-        "--distributed",
-        help="run no controllers here: each follower's `gcs-bearing agent` "
-        "computes its command from the bus",
-    ),
-    owns: str | None = typer.Option(
-        None,
-        "--owns",
-        metavar="IDS",
-        help="fly only these agents' MAVLink links, e.g. 1-150 or 1,3,4; other "
-        "coordinators of the same mission own the rest (they share the bus)",
-    ),
-    bus_listen: list[str] | None = typer.Option(
-        None,
-        "--bus-listen",
-        metavar="ENDPOINT",
-        help="zenoh listen endpoint(s) instead of the mission's bus.zenoh.listen",
-    ),
-    bus_connect: list[str] | None = typer.Option(
-        None,
-        "--bus-connect",
-        metavar="ENDPOINT",
-        help="zenoh endpoint(s) to connect to instead of bus.zenoh.connect",
-    ),
-) -> None:
-    """The coordinator daemon: fly the mission's vehicles into formation over MAVLink.
-
-    Exit 0 done, 2 bad input, 3 a vehicle was missing, lost or failed (named on stderr),
-    130 interrupted (every vehicle switched to Hold first).
-    """
-    mission = _bus_override(mission_or_exit(mission_path), bus_listen, bus_connect)
-    _refuse_unflyable(mission, mission_path, force)
-    owned = None
-    if owns is not None:
-        from gcs_bearing.fleet.peers import parse_owned
-
-        try:
-            owned = parse_owned(owns, [int(a.id) for a in mission.agents])
-        except ValueError as exc:
-            raise fail(f"{mission_path}: {exc}") from None
-    if until is None and mission.control.settle_time is None:
-        _echo_warning("neither --until nor control.settle_time is set: flying until interrupted")
-    summary = _fly(
-        mission,
-        until=until,
-        speed=speed,
-        log_dir=log_dir,
-        quiet=quiet,
-        distributed=distributed,
-        owned=owned,
-    )
-    _finish_run(summary, mission, json_out, log_dir)
-    if summary.exit_code != EXIT_DONE:
-        raise fail(summary.reason, summary.exit_code)
-
-
-def _record_figures(log_dir: Path, out_dir: Path | None = None) -> list[Path]:
-    import numpy as np
-
-    from gcs_bearing.records import plot
-    from gcs_bearing.records.run import load_run
-
-    rec = load_run(log_dir)
-    if rec.t.size < 2:
-        raise ValueError(f"{log_dir}: the run record holds {rec.t.size} tick(s); nothing to plot")
-    ids = [int(i) for i in rec.ids]
-    # Ticks where a position was unknown are carried forward so lines stay unbroken.
-    p = rec.positions.copy()
-    for k in range(1, p.shape[0]):
-        bad = ~np.isfinite(p[k])
-        p[k][bad] = p[k - 1][bad]
-    return plot.simulation_figures(
-        out_dir or log_dir,
-        rec.t,
-        p,
-        rec.commands,
-        rec.xi,
-        rec.p_star,
-        rec.edges,
-        ids,
-        rec.n_leaders,
-        name=rec.mission,
-    )
-
-
-@app.command("plot")
-def plot_command(
-    log_dir: Path = typer.Argument(..., metavar="LOG_DIR", help="a `run --log` directory"),
-    out_dir: Path | None = typer.Option(
-        None, "--out", help="write the PNGs here (default: LOG_DIR)"
-    ),
-) -> None:
-    """Paper-style figures from a run's log.
-
-    Trajectories, ||xi_i(t)||, control inputs and snapshots.
-    """
-    from gcs_bearing.records.run import RecordError
-
-    try:
-        figures = _record_figures(log_dir, out_dir)
-    except (RecordError, ValueError) as exc:
-        raise fail(str(exc)) from None
-    typer.echo(f"figures in {out_dir or log_dir}: " + ", ".join(f.name for f in figures))
-
-
-DEMO_MISSION = Path("configs/case3-mavlink.yaml")
-
-
-@app.command()
-def demo(
-    mission_path: Path = typer.Argument(
-        DEMO_MISSION,
-        metavar="[MISSION]",
-        help="mission YAML file (default configs/case3-mavlink.yaml)",
-    ),
-    until: float = typer.Option(30.0, "--until", min=0.0, help="mission time to fly, s"),
-    log_dir: Path = typer.Option(Path("runs/demo"), "--log", help="log and figures directory"),
-    json_out: bool = typer.Option(
-        False, "--json", help="print the summary as one JSON object on stdout"
-    ),
-    speed: float = typer.Option(
-        1.0, "--speed", min=0.01, help="run vehicle-sim and the coordinator this much faster"
-    ),
-    seed: int = typer.Option(0, "--seed", help="vehicle-sim's random seed"),
-    quiet: bool = typer.Option(False, "--quiet", help="log lines instead of the live table"),
-) -> None:
-    """The whole loop on one machine: vehicle-sim as a child process + the coordinator.
-
-    Exits 0 only if the formation was reached (||xi|| below control.tolerance and staying there).
-    """
-    from gcs_bearing.records.run import RecordError
-
-    mission = mission_or_exit(mission_path)
-    _refuse_unflyable(mission, mission_path, False)
-    child = _start_vehicle_sim(mission_path, speed, seed)
-    try:
-        summary = _fly(mission, until=until, speed=speed, log_dir=log_dir, quiet=quiet)
-    finally:
-        _stop_child(child)
-    try:
-        figures = _record_figures(log_dir)
-    except (RecordError, ValueError) as exc:
-        _echo_warning(f"no figures: {exc}")
-        figures = []
-    _finish_run(summary, mission, json_out, log_dir, figures)
-    if summary.exit_code != EXIT_DONE:
-        raise fail(summary.reason, summary.exit_code)
-    if summary.converged_at is None:
-        raise fail(
-            f"the formation was not reached: ||xi|| = {_fmt(summary.formation_error, ' m')} "
-            f"at t = {summary.t_end:.2f} s, tolerance {mission.control.tolerance:g} m",
-            EXIT_LOST,
-        )
-
-
-def _start_vehicle_sim(mission_path: Path, speed: float, seed: int) -> Any:
-    """``vehicle-sim MISSION --speed X --seed S`` as a child; returns once it says it is ready."""
-    import subprocess
-    import threading
-    import time
-
-    exe = Path(sys.executable).with_name("vehicle-sim")
-    cmd = [str(exe)] if exe.exists() else [sys.executable, "-m", "vehicle_sim.server"]
-    cmd += [str(mission_path), "--speed", repr(float(speed)), "--seed", str(seed)]
-    child = subprocess.Popen(
-        cmd, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True
-    )
-    ready = threading.Event()
-
-    def pump() -> None:  # forward the child's stderr, noting its ready line
-        assert child.stderr is not None
-        for line in child.stderr:
-            if "ready" in line.lower():
-                ready.set()
-            sys.stderr.write(f"[vehicle-sim] {line}")
-        ready.set()
-
-    threading.Thread(target=pump, daemon=True).start()
-    deadline = time.monotonic() + 20.0
-    while not ready.wait(0.1):
-        if child.poll() is not None or time.monotonic() > deadline:
-            break
-    if child.poll() is not None:
-        raise fail(f"vehicle-sim exited with code {child.returncode} before it was ready")
-    return child
-
-
-def _stop_child(child: Any) -> None:
-    """Stop the child by its pid: SIGTERM, then SIGKILL after 5 s."""
-    import subprocess
-
-    if child.poll() is None:
-        child.terminate()
-        try:
-            child.wait(timeout=5.0)
-        except subprocess.TimeoutExpired:
-            child.kill()
-            child.wait(timeout=5.0)
+app.command()(run.run)
+app.command("plot")(plot.plot_command)
+app.command()(demo.demo)
 
 
 def main() -> None:
