@@ -10,7 +10,7 @@ import typer
 
 from gcs_bearing.cli.console import echo_warning, fail, fmt, mission_or_exit
 from gcs_bearing.cli.plot import record_figures
-from gcs_bearing.cli.run import finish_run, fly, refuse_unflyable
+from gcs_bearing.cli.run import finish_run, refusals_exit, refuse_unflyable
 from gcs_bearing.exit_codes import EXIT_DONE, EXIT_LOST
 
 DEMO_MISSION = Path("configs/case3-mavlink.yaml")
@@ -37,13 +37,15 @@ def demo(
 
     Exits 0 only if the formation was reached (||xi|| below control.tolerance and staying there).
     """
+    from gcs_bearing.fleet.launch import fly
     from gcs_bearing.records.run import RecordError
 
     mission = mission_or_exit(mission_path)
     refuse_unflyable(mission, mission_path, False)
     child = _start_vehicle_sim(mission_path, speed, seed)
     try:
-        summary = fly(mission, until=until, speed=speed, log_dir=log_dir, quiet=quiet)
+        with refusals_exit():
+            summary = fly(mission, until=until, speed=speed, log_dir=log_dir, quiet=quiet)
     finally:
         _stop_child(child)
     try:

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -79,15 +81,18 @@ def run(
             raise fail(f"{mission_path}: {exc}") from None
     if until is None and mission.control.settle_time is None:
         echo_warning("neither --until nor control.settle_time is set: flying until interrupted")
-    summary = fly(
-        mission,
-        until=until,
-        speed=speed,
-        log_dir=log_dir,
-        quiet=quiet,
-        distributed=distributed,
-        owned=owned,
-    )
+    from gcs_bearing.fleet.launch import fly
+
+    with refusals_exit():
+        summary = fly(
+            mission,
+            until=until,
+            speed=speed,
+            log_dir=log_dir,
+            quiet=quiet,
+            distributed=distributed,
+            owned=owned,
+        )
     finish_run(summary, mission, json_out, log_dir)
     if summary.exit_code != EXIT_DONE:
         raise fail(summary.reason, summary.exit_code)
@@ -116,30 +121,13 @@ def refuse_unflyable(mission: Mission, mission_path: Path, force: bool) -> None:
         echo_warning(w)
 
 
-def fly(
-    mission: Mission,
-    *,
-    until: float | None,
-    speed: float,
-    log_dir: Path | None,
-    quiet: bool,
-    distributed: bool = False,
-    owned: frozenset[int] | None = None,
-) -> Summary:
-    """Run the coordinator daemon once; returns its Summary (exit code inside)."""
+@contextmanager
+def refusals_exit() -> Iterator[None]:
+    """A flight the daemon refuses before anything moves exits with the refusal's code."""
     from gcs_bearing.fleet.launch import FlightRefused
-    from gcs_bearing.fleet.launch import fly as launch
 
     try:
-        return launch(
-            mission,
-            until=until,
-            speed=speed,
-            log_dir=log_dir,
-            quiet=quiet,
-            distributed=distributed,
-            owned=owned,
-        )
+        yield
     except FlightRefused as exc:
         raise fail(str(exc), exc.code) from None
 
