@@ -1,0 +1,122 @@
+"""``gcs-bearing check``: a mission's paper quantities, bounds and conditions, offline."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import typer
+
+from gcs_bearing.cli.console import echo_warning, fail, mission_or_exit
+from gcs_bearing.cli.laws import LAW_LABELS, check_law
+
+if TYPE_CHECKING:
+    from gcs_bearing.offline.checks import CheckReport
+
+
+def check(
+    mission_path: Path = typer.Argument(..., metavar="MISSION", help="mission YAML file"),
+    json_out: bool = typer.Option(False, "--json", help="print one JSON object on stdout"),
+    force: bool = typer.Option(
+        False, "--force", help="accept a start that breaks (39) or a negative bound (as warnings)"
+    ),
+    until: float = typer.Option(
+        60.0, "--until", help="horizon over which the bound R(t)/Q(t) is checked, s"
+    ),
+    law: str | None = typer.Option(
+        None, "--law", help="check for this law instead of protocol.law"
+    ),
+    gain: float | None = typer.Option(
+        None, "--gain", help="check for this gain instead of protocol.gain"
+    ),
+) -> None:
+    """Validate a mission; print the paper's quantities and bounds for it.
+
+    N, N_f, M, λ_min(B_ff), κ, c, S_0, the gain bounds (23)/(40), (39), ψ(ε), Ω and the
+    sampled-loop rule.
+    """
+    import json
+
+    from gcs_bearing.offline.checks import check_mission
+
+    check_law(law)
+    if gain is not None and not gain > 0:
+        raise fail(f"--gain must be positive, got {gain}")
+    if not 0 < until < float("inf"):
+        raise fail(f"--until must be a positive number of seconds, got {until}")
+    mission = mission_or_exit(mission_path)
+    report = check_mission(mission, law=law, gain=gain, horizon=until)
+    if report.refusals and not force:
+        for r in report.refusals[1:]:
+            typer.echo(f"gcs-bearing: error: {mission_path}: {r}", err=True)
+        raise fail(f"{mission_path}: {report.refusals[0]}")
+    warnings = [f"(--force) {r}" for r in report.refusals] + list(report.warnings)
+    for w in warnings:
+        echo_warning(w)
+    if json_out:
+        data = report.to_dict()
+        data["warnings"] = warnings
+        data["forced"] = bool(report.refusals)
+        typer.echo(json.dumps(data))
+        return
+    for line in _report_lines(report):
+        typer.echo(line)
+
+
+def _report_lines(report: CheckReport) -> list[str]:
+    """The text form of ``check``'s report, one line a quantity or condition."""
+    from gcs_bearing.offline.checks import COLLISION_FREE_LAWS
+
+    b = report.bounds
+    loop = report.loop
+    yes = {True: "holds", False: "does NOT hold"}
+    applies = {True: "", False: " (not this law's condition)"}
+    period = 1.0 / loop.rate_hz
+    lines = [
+        (
+            f"mission {report.mission}: law {report.law} {LAW_LABELS.get(report.law, '')}, "
+            f"gain {report.gain:g}"
+        ),
+        f"  N = {b.n}, N_f = {b.n_followers}, M = {b.m}",
+        f"  lambda_min(B_ff) = {b.lambda_min:.4f}   (> 0: the target formation is unique, Lemma 1)",
+        (
+            f"  kappa = {b.kappa:.4g} m, c = {b.c:.4g} m, S_0 = {b.s0:.4g} m, "
+            f"||xi(0)|| = {b.xi0:.4g} m, ||H_bar|| = {b.hbar_norm:.4g}"
+        ),
+        (
+            f"  bound on [0, {report.horizon:g}] s: min {report.bound_min:.4g} "
+            f"(t = {report.bound_min_at:.3g} s), max {report.bound_max:.4g}"
+        ),
+        (
+            f"  (23) k_f > 4 N N_f S_0/(lambda_min M c) = {b.kf_required:.4g}: "
+            f"{yes[report.kf_holds]} for {report.gain:g}{applies[report.kf_applies]}"
+        ),
+        (
+            f"  (40) Gamma >= 2 sqrt(N_f/lambda_min) = {b.gamma_required:.4g}: "
+            f"{yes[report.gamma_holds]} for {report.gain:g}{applies[report.gamma_applies]}"
+        ),
+        (
+            f"  (39) ||xi(0)|| <= (kappa - c)/sqrt(N_f) = {b.collision_free_limit:.4g}: "
+            f"{yes[report.collision_free_holds]} (||xi(0)|| = {b.xi0:.4g})"
+            f"{applies[report.law in COLLISION_FREE_LAWS]}"
+        ),
+        f"  Theorem 4: psi(epsilon) = {b.psi:.4g}, radius of Omega = "
+        + (f"{b.omega_radius:.4g} m" if b.omega_radius != float("inf") else "unbounded (psi >= 1)"),
+        (
+            f"  sampled loop at {loop.rate_hz:g} Hz (lag {loop.lag:g} s): "
+            f"g T = {loop.loop_gain * period:.3g}, "
+            f"accepted up to {loop.limit * period:.3g}: {'ok' if loop.ok else 'TOO STIFF'}"
+        ),
+    ]
+    if loop.layer is not None and loop.layer_min is not None:
+        lines.append(
+            f"    {loop.layer} = {loop.layer_value:g}; smallest accepted {loop.layer_min:.3g}, "
+            f"linearly stable from {loop.layer_stable:.3g}"
+        )
+    lines += [f"  note: {n}" for n in report.notes]
+    lines.append(
+        f"  warnings: {len(report.warnings) + len(report.refusals)}"
+        if (report.warnings or report.refusals)
+        else "  no warnings"
+    )
+    return lines
