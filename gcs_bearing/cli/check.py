@@ -9,13 +9,14 @@ import typer
 
 from gcs_bearing.cli.console import echo_warning, fail, mission_or_exit
 from gcs_bearing.cli.laws import LAW_LABELS, check_law
+from gcs_bearing.cli.options import mission_argument
 
 if TYPE_CHECKING:
     from gcs_bearing.offline.checks import CheckReport
 
 
 def check(
-    mission_path: Path = typer.Argument(..., metavar="MISSION", help="mission YAML file"),
+    mission_path: Path = mission_argument(),
     json_out: bool = typer.Option(False, "--json", help="print one JSON object on stdout"),
     force: bool = typer.Option(
         False, "--force", help="accept a start that breaks (39) or a negative bound (as warnings)"

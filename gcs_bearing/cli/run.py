@@ -10,6 +10,7 @@ from typing import TYPE_CHECKING
 import typer
 
 from gcs_bearing.cli.console import echo_warning, fail, fmt, mission_or_exit
+from gcs_bearing.cli.options import endpoints_option, mission_argument
 from gcs_bearing.exit_codes import EXIT_DONE
 from gcs_bearing.mission import Mission
 
@@ -18,7 +19,7 @@ if TYPE_CHECKING:
 
 
 def run(
-    mission_path: Path = typer.Argument(..., metavar="MISSION", help="mission YAML file"),
+    mission_path: Path = mission_argument(),
     until: float | None = typer.Option(
         None, "--until", min=0.0, help="end the run at this mission time (s since forming began)"
     ),
@@ -51,17 +52,11 @@ def run(
         help="fly only these agents' MAVLink links, e.g. 1-150 or 1,3,4; other "
         "coordinators of the same mission own the rest (they share the bus)",
     ),
-    bus_listen: list[str] | None = typer.Option(
-        None,
-        "--bus-listen",
-        metavar="ENDPOINT",
-        help="zenoh listen endpoint(s) instead of the mission's bus.zenoh.listen",
+    bus_listen: list[str] | None = endpoints_option(
+        "--bus-listen", "zenoh listen endpoint(s) instead of the mission's bus.zenoh.listen"
     ),
-    bus_connect: list[str] | None = typer.Option(
-        None,
-        "--bus-connect",
-        metavar="ENDPOINT",
-        help="zenoh endpoint(s) to connect to instead of bus.zenoh.connect",
+    bus_connect: list[str] | None = endpoints_option(
+        "--bus-connect", "zenoh endpoint(s) to connect to instead of bus.zenoh.connect"
     ),
 ) -> None:
     """The coordinator daemon: fly the mission's vehicles into formation over MAVLink.

@@ -12,6 +12,7 @@ import typer
 
 from gcs_bearing.cli.console import echo_warning, fail, fmt, mission_or_exit
 from gcs_bearing.cli.laws import LAW_LABELS, check_law
+from gcs_bearing.cli.options import mission_argument
 from gcs_bearing.exit_codes import EXIT_INTERRUPTED
 from gcs_bearing.mission import Mission
 
@@ -20,7 +21,7 @@ METHODS = ("auto", "implicit", "euler", "lsoda", "radau")
 
 
 def simulate(
-    mission_path: Path = typer.Argument(..., metavar="MISSION", help="mission YAML file"),
+    mission_path: Path = mission_argument(),
     until: float = typer.Option(20.0, "--until", help="end time, s"),
     dt: float | None = typer.Option(
         None, "--dt", help="fixed step, s (default: 0.01 for implicit, 1e-4 for euler)"
