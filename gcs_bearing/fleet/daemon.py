@@ -39,8 +39,9 @@ from gcs_bearing.fleet.actions import (
 from gcs_bearing.fleet.live import View
 from gcs_bearing.fleet.origins import FleetFrames, Geodetic
 from gcs_bearing.fleet.peers import PeerBus, PeerVehicles
+from gcs_bearing.fleet.progress import SequenceConfig
 from gcs_bearing.fleet.report import Summary
-from gcs_bearing.fleet.sequence import Coordinator, SequenceConfig
+from gcs_bearing.fleet.sequence import Coordinator
 from gcs_bearing.fleet.telemetry import TelemetryTable
 from gcs_bearing.fleet.views import FleetViews
 from gcs_bearing.mavlink.commands import NonFiniteSetpoint

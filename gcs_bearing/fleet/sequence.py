@@ -38,15 +38,22 @@ from gcs_bearing.control.laws import saturate
 from gcs_bearing.exit_codes import EXIT_DONE, EXIT_INTERRUPTED, EXIT_LOST
 from gcs_bearing.fleet.actions import (
     Action,
-    Arm,
     Finished,
     RequestHold,
-    RequestLand,
     RequestOffboard,
     SendPosition,
     SendVelocities,
 )
+from gcs_bearing.fleet.ending import ending_tick
+from gcs_bearing.fleet.fitness import unfit
 from gcs_bearing.fleet.forming import MeasurePoints, Positions
+from gcs_bearing.fleet.preflight import (
+    discovery_failure,
+    discovery_limit,
+    prepare_vehicle,
+    unanswered,
+)
+from gcs_bearing.fleet.progress import SequenceConfig, VehicleProgress, fresh
 from gcs_bearing.fleet.report import RunStats, Summary, TickReport
 from gcs_bearing.fleet.safety import Fence, SafetyMonitor
 from gcs_bearing.fleet.sensor import BearingSensor
@@ -54,43 +61,7 @@ from gcs_bearing.fleet.states import Phase, Trigger, next_phase
 from gcs_bearing.fleet.views import FleetViews, VehicleView
 from gcs_bearing.mission import Mission
 
-__all__ = ["Coordinator", "SequenceConfig"]
-
-
-@dataclass(frozen=True, slots=True)
-class SequenceConfig:
-    """Timings of the flight sequence (coordinator-clock seconds)."""
-
-    discovery_timeout: float = 10.0  # every vehicle must be heard (position + status) within this
-    stream_before_offboard: float = 1.0  # setpoints stream this long before OFFBOARD is asked
-    offboard_retry: float = 1.0  # re-request OFFBOARD this often until the vehicle reports it
-    arm_retry: float = 2.0
-    prepare_timeout: float = 60.0  # every vehicle armed, in OFFBOARD and at its start point
-    climb_tolerance: float = 0.3  # m from the start point counts as arrived
-    hold_timeout: float = 3.0  # ending: wait this long for every vehicle to report Hold
-    land_timeout: float = 10.0  # ending: then this long for the others to report Land
-    max_attempts: int = 5  # arm / OFFBOARD requests before the vehicle counts as failed
-
-
-@dataclass(slots=True)
-class _Vehicle:
-    agent: int
-    index: int
-    role: str
-    start: np.ndarray  # (3,) ENU: where it climbs to (p0)
-    target: np.ndarray  # (3,) ENU: p*
-    stream_since: float | None = None
-    arm_sent_at: float | None = None
-    arm_attempts: int = 0
-    arm_first_at: float | None = None  # the first arming request (health_timeout runs from it)
-    refusal: str = ""  # the vehicle's latest word on why it refuses (a STATUSTEXT)
-    offboard_sent_at: float | None = None
-    offboard_attempts: int = 0
-    offboard_seen: bool = False
-    ready: bool = False
-    hold_point: np.ndarray | None = None
-    hold_sent_at: float | None = None
-    land_sent: bool = False
+__all__ = ["Coordinator"]
 
 
 @dataclass(frozen=True, slots=True)
@@ -177,7 +148,7 @@ class Coordinator:
         self.points = MeasurePoints(mission, geo.n_leaders)
         self.sensor = sensor if sensor is not None else BearingSensor(geo)
         self.vehicles = [
-            _Vehicle(
+            VehicleProgress(
                 agent=int(a.id),
                 index=k,
                 role=a.role,
@@ -188,6 +159,7 @@ class Coordinator:
         ]
         self.by_id = {v.agent: v for v in self.vehicles}
         self.agent_ids = tuple(v.agent for v in self.vehicles)
+        self._follower_agents = self.agent_ids[geo.n_leaders :]
         # Each agent's latest known position (N, 3) ENU, NaN until one arrives.
         self._last_position = np.full((len(self.vehicles), 3), np.nan)
         self._own_follower_agents = tuple(self.layout.followers)
@@ -329,14 +301,9 @@ class Coordinator:
     # ------------------------------------------------------------------ helpers
 
     def _fresh(self, view: VehicleView, now: float) -> bool:
-        return (
-            view.connected
-            and view.position is not None
-            and view.received_at is not None
-            and now - view.received_at <= self.mission.control.link_timeout
-        )
+        return fresh(view, now, self.mission.control.link_timeout)
 
-    def _last_or_start(self, v: _Vehicle) -> np.ndarray:
+    def _last_or_start(self, v: VehicleProgress) -> np.ndarray:
         """Where ``v`` was last seen (a copy: the row moves on), else its start point."""
         row = self._last_position[v.index]
         return row.copy() if np.isfinite(row).all() else v.start
@@ -392,69 +359,31 @@ class Coordinator:
         return []
 
     def _step_discovery(self, now: float, views: Mapping[int, VehicleView]) -> list[Action]:
-        missing = [
-            v.agent
-            for v in self.vehicles
-            if not (
-                (w := views.get(v.agent))
-                and w.connected
-                and w.position is not None
-                and w.mode is not None
-            )
-            or v.agent in self.params_unset
-        ]
+        missing = unanswered(self.vehicles, views, self.params_unset)
         if not missing:
             self.note(f"every vehicle answered ({len(self.vehicles)})")
             self._go(Trigger.ANSWERED, now)
             return self._owned_only(self._step_prepare(now, views))
         assert self.started_at is not None
-        # A vehicle that answers but has no origin yet is still getting its estimator ready,
-        # one whose parameter read-back has not come through yet is still being set up:
-        # either has health_timeout, not discovery_timeout.
-        warming = [
-            a
-            for a in missing
-            if (a in self.frames_unknown or a in self.params_unset) and self._answers(views, a)
-        ]
-        limit = self.config.discovery_timeout
-        if warming and len(warming) == len(missing):
-            limit = max(limit, self.mission.vehicles.health_timeout)
+        limit = discovery_limit(
+            missing,
+            views,
+            self.frames_unknown | self.params_unset,
+            self.config,
+            self.mission.vehicles.health_timeout,
+        )
         if now - self.started_at <= limit:
             return []
-        parts = []
-        for agent in missing:
-            if agent not in self.owned:
-                parts.append(f"agent {agent} (another coordinator's): no state from it on the bus")
-                continue
-            scheme, host, port, _ = self.mission.endpoint(agent)
-            w = views.get(agent)
-            if w is None or not w.connected:
-                heard = "nothing"
-            elif agent in self.params_unset and self._answers(views, agent):
-                heard = "its offboard-loss parameter (COM_OBL_RC_ACT) not confirmed"
-            elif agent in self.frames_unknown and self._answers(views, agent):
-                heard = (
-                    "no GPS_GLOBAL_ORIGIN (its local frame is unknown: its estimator has no "
-                    "global position yet)"
-                )
-            else:
-                heard = "no position/status"
-            parts.append(
-                f"agent {agent} (sysid {self.mission.sysid(agent)}) at "
-                f"{scheme}://{host}:{port}: {heard}"
-            )
-        return self._finish(
-            Trigger.FAILED,
-            EXIT_LOST,
-            f"no answer within {limit:g} s "
-            "from " + "; ".join(parts) + "; nothing was armed or moved",
+        reason = discovery_failure(
+            self.mission,
+            missing,
+            views,
+            owned=self.owned,
+            frames_unknown=self.frames_unknown,
+            params_unset=self.params_unset,
+            limit=limit,
         )
-
-    @staticmethod
-    def _answers(views: Mapping[int, VehicleView], agent: int) -> bool:
-        """Connected and reporting its status (its position may still be unknown)."""
-        w = views.get(agent)
-        return w is not None and w.connected and w.mode is not None
+        return self._finish(Trigger.FAILED, EXIT_LOST, reason)
 
     def _step_prepare(self, now: float, views: Mapping[int, VehicleView]) -> list[Action]:
         cfg = self.config
@@ -470,49 +399,9 @@ class Coordinator:
                         f"agent {v.agent}: telemetry lost while preparing",
                     )
                 continue
-            # Position setpoints at the start point, every tick, from the first tick on.
-            actions.append(SendPosition(v.agent, v.start))
-            if v.stream_since is None:
-                v.stream_since = now
-            # OFFBOARD first (PX4 takes any mode while disarmed, OFFBOARD once a setpoint is
-            # fresh), then arm: armed in OFFBOARD with a setpoint above it, it takes off.
-            if view.mode == "OFFBOARD":
-                if not v.offboard_seen:
-                    self.note(f"agent {v.agent}: OFFBOARD")
-                v.offboard_seen = True
-            else:
-                if (
-                    now - v.stream_since >= cfg.stream_before_offboard - 1e-9
-                    and (
-                        v.offboard_sent_at is None or now - v.offboard_sent_at >= cfg.offboard_retry
-                    )
-                    and v.offboard_attempts < cfg.max_attempts
-                ):
-                    v.offboard_sent_at = now
-                    v.offboard_attempts += 1
-                    if v.agent in self.owned:
-                        self.note(
-                            f"agent {v.agent}: requesting OFFBOARD after "
-                            f"{now - v.stream_since:.2f} s of setpoints"
-                        )
-                    actions.append(RequestOffboard(v.agent))
-                continue
-            if not view.armed:
-                if v.arm_sent_at is None or now - v.arm_sent_at >= cfg.arm_retry:
-                    if v.arm_first_at is None:
-                        v.arm_first_at = now
-                    v.arm_sent_at = now
-                    v.arm_attempts += 1
-                    if v.agent in self.owned:  # another coordinator arms its own (and says so)
-                        self.note(f"agent {v.agent}: arming (on the ground: {bool(view.landed)})")
-                    actions.append(Arm(v.agent))
-                continue
-            arrived = (
-                float(np.linalg.norm(np.asarray(view.position) - v.start)) <= cfg.climb_tolerance
+            actions += prepare_vehicle(
+                v, view, now, cfg, owned=v.agent in self.owned, note=self.note
             )
-            if v.offboard_seen and view.mode == "OFFBOARD" and arrived and not v.ready:
-                v.ready = True
-                self.note(f"agent {v.agent}: at its start point")
         if all(v.ready for v in self.vehicles):
             self.forming_since = now
             self.note("every vehicle in OFFBOARD at its start point: forming")
@@ -530,34 +419,6 @@ class Coordinator:
                 f"OFFBOARD and at their start point within {cfg.prepare_timeout:g} s",
             )
         return actions
-
-    def _problems(
-        self, now: float, fleet: FleetViews, command_stamp: np.ndarray
-    ) -> list[tuple[int, str]]:
-        """``command_stamp`` ``(N_f,)``: the stamp of each follower's latest command (-inf: none;
-        NaN: another coordinator's follower, watched by that coordinator)."""
-        timeout = self.mission.control.link_timeout
-        out: list[tuple[int, str]] = []
-        age = now - fleet.received_at  # NaN: never received
-        flagged = ~fleet.connected | ~(age <= timeout) | ~fleet.offboard | fleet.disarmed
-        for k in np.flatnonzero(flagged).tolist():  # the first reason of each, in agent order
-            agent = fleet.agents[k]
-            if not fleet.connected[k]:
-                out.append((agent, "link lost"))
-            elif not age[k] <= timeout:
-                shown = math.inf if math.isnan(age[k]) else age[k]
-                out.append((agent, f"telemetry stale ({shown:.2f} s old)"))
-            elif not fleet.offboard[k]:
-                out.append((agent, f"left OFFBOARD (mode {fleet.mode[k]})"))
-            else:  # e.g. rebooted on the ground: never re-armed mid-mission
-                out.append((agent, "disarmed"))
-        if not out:
-            # Checked while paused too: a silent controller must keep the fleet holding (and
-            # run out the grace period), not flap between pause and resume.
-            nl = self.geometry.n_leaders
-            for k in np.flatnonzero(now - command_stamp > timeout).tolist():
-                out.append((self.vehicles[nl + k].agent, "controller command stale"))
-        return out
 
     def _commands(self) -> tuple[np.ndarray, np.ndarray]:
         """Every follower's latest command ``(N_f, d)`` and its stamp ``(N_f,)`` (NaN: not ours)."""
@@ -580,9 +441,9 @@ class Coordinator:
         t = self.mission_time(now)
         fleet, p = measured.views, measured.positions.p
         u, command_stamp = self._commands()
-        problems = self._problems(now, fleet, command_stamp) + self.safety.problems(
-            p, fleet.link_quality
-        )
+        problems = unfit(
+            now, fleet, command_stamp, timeout=ctl.link_timeout, followers=self._follower_agents
+        ) + self.safety.problems(p, fleet.link_quality)
         actions: list[Action] = []
         if problems:
             self.pause_reason = "; ".join(f"agent {a}: {why}" for a, why in problems)
@@ -628,7 +489,7 @@ class Coordinator:
         if self.phase is Phase.FORMING:
             # A command computed from bearings more than a few periods old is not flown (it
             # would steer from where the fleet was): that follower gets zero velocity this tick.
-            # Only staleness beyond control.link_timeout holds the fleet (see _problems).
+            # Only staleness beyond control.link_timeout holds the fleet (see fleet.fitness).
             fresh = now - command_stamp <= self.command_max_age
             sent = u if fresh.all() else np.where(fresh[:, None], u, 0.0)
             self.stale_commands += int((np.isfinite(command_stamp) & ~fresh).sum())
@@ -737,53 +598,25 @@ class Coordinator:
         return []
 
     def _step_ending(self, now: float, views: Mapping[int, VehicleView]) -> list[Action]:
-        actions: list[Action] = []
-        waiting = []
-        for v in self.vehicles:
-            w = views.get(v.agent, VehicleView())
-            actions.append(
-                SendPosition(v.agent, v.hold_point if v.hold_point is not None else v.start)
-            )
-            if self._fresh(w, now) and w.mode != "HOLD":
-                waiting.append(v.agent)
         assert self.ending_since is not None
-        cfg = self.config
-        elapsed = now - self.ending_since
-        if waiting and elapsed <= cfg.hold_timeout:
-            # Setpoints keep streaming (so no vehicle falls into its offboard-loss failsafe)
-            # and Hold is asked again, once a second, of those not there yet.
-            for a in waiting:
-                v = self.by_id[a]
-                if v.hold_sent_at is None or now - v.hold_sent_at >= 1.0:
-                    v.hold_sent_at = now
-                    actions.append(RequestHold(a))
-            return actions
-        # Past the hold timeout: whoever is still not in Hold lands where it is.
-        landing = [
-            a for a in waiting if (w := views.get(a, VehicleView())).mode != "LAND" and not w.landed
-        ]
-        if landing and elapsed <= cfg.hold_timeout + cfg.land_timeout:
-            for a in landing:
-                v = self.by_id[a]
-                if not v.land_sent:
-                    v.land_sent = True
-                    self.note(
-                        f"agent {a}: did not report Hold within {cfg.hold_timeout:g} s: landing"
-                    )
-                    actions.append(RequestLand(a))
-            return self._owned_only(actions)
-        if landing:
-            self.note(
-                f"agent(s) {', '.join(map(str, landing))} reported neither Hold nor Land within "
-                f"{cfg.hold_timeout + cfg.land_timeout:g} s"
-            )
+        tick = ending_tick(
+            self.vehicles,
+            views,
+            now,
+            self.ending_since,
+            self.config,
+            link_timeout=self.mission.control.link_timeout,
+            note=self.note,
+        )
+        if not tick.over:
+            return tick.actions
         if self.stale_commands:
             self.note(
                 f"{self.stale_commands} follower command(s) were too old to fly "
                 f"(> {self.command_max_age * 1e3:.0f} ms): zero velocity sent instead"
             )
         code, reason = self.exit_code or 0, self.reason
-        return actions + self._finish(Trigger.HELD, code, reason)
+        return tick.actions + self._finish(Trigger.HELD, code, reason)
 
     # ------------------------------------------------------------------ results
 

@@ -22,7 +22,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 from support.mav import EDGES, THREE, pack, unsigned_mav, vehicle_burst
 
 from gcs_bearing.fleet.daemon import Daemon
-from gcs_bearing.fleet.sequence import SequenceConfig
+from gcs_bearing.fleet.progress import SequenceConfig
 from gcs_bearing.mission import load_mission
 from vehicle_sim.numbering import px4_ports
 from vehicle_sim.px4 import MODE_HOLD
