@@ -33,7 +33,9 @@ from swarm import swarm_mission
 
 from gcs_bearing.bus.controllers import BusControllers
 from gcs_bearing.fleet.daemon import Daemon
+from gcs_bearing.fleet.origins import Geodetic
 from gcs_bearing.fleet.states import Phase
+from gcs_bearing.mavlink.events import OriginReceived
 from gcs_bearing.mavlink.frames import enu_to_ned
 from gcs_bearing.mission import load_mission
 
@@ -73,14 +75,24 @@ def main() -> None:
 
     def receive(agent: int, frame: bytes, now: float) -> None:
         """What the transport does with a datagram: the link takes it, its events go to the
-        daemon's table."""
+        daemon (its table, and the rest such as a vehicle's origin)."""
         for event in daemon.links[agent].receive_datagram(frame, now):
-            table.apply(table.index[agent], event)
+            if isinstance(event, OriginReceived):
+                daemon._origin(
+                    agent, Geodetic.from_mavlink(event.latitude, event.longitude, event.altitude)
+                )
+            else:
+                table.apply(table.index[agent], event)
 
     offboard = 6 << 16  # PX4 main mode OFFBOARD in custom_mode
+    o = mission.origin
+    origin = mavlink2.MAVLink_gps_global_origin_message(
+        round(o.lat * 1e7), round(o.lon * 1e7), round(o.alt * 1e3), 0
+    )
     for agent, mav in vehicles.items():
         beat = mavlink2.MAVLink_heartbeat_message(2, 12, 129, offboard, 4, 3).pack(mav)
         receive(agent, beat, now)
+        receive(agent, origin.pack(mav), now)  # each vehicle's EKF origin: the mission's own
         daemon.links[agent].datagrams_to_send()
     t_receive = t_views = t_step = t_exec = t_after = 0.0
     prof = None
