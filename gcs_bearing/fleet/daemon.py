@@ -62,10 +62,11 @@ from gcs_bearing.mavlink.events import (
     WrongSysid,
 )
 from gcs_bearing.mavlink.frames import enu_to_ned, ned_to_enu
-from gcs_bearing.mavlink.link import UNREAD_STREAMS, VehicleLink
+from gcs_bearing.mavlink.link import VehicleLink
 from gcs_bearing.mavlink.setpoints import FleetSetpoints
 from gcs_bearing.mavlink.settings import LinkSettings
 from gcs_bearing.mavlink.signing import link_signing, mission_signing
+from gcs_bearing.mavlink.streams import UNREAD_STREAMS
 from gcs_bearing.mavlink.transport import FleetTransport, security_notice
 from gcs_bearing.mission import Mission
 from gcs_bearing.records.run import RunRecorder, TlogWriter

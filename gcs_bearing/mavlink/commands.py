@@ -51,6 +51,7 @@ class _Pending:
     params: tuple[float, ...]
     attempts: int  # sends so far
     deadline: float  # resend (or fail) at this time
+    quiet: bool = False  # its failure is not reported (asked again by whoever sent it)
     in_progress: bool = False
 
 
@@ -80,8 +81,12 @@ class CommandTracker:
         # command -> until when a refusal still counts.
         self._settling: dict[int, float] = {}
 
-    def start(self, command: int, params: Sequence[float], now: float) -> Any:
+    def start(
+        self, command: int, params: Sequence[float], now: float, *, quiet: bool = False
+    ) -> Any:
         """The first COMMAND_LONG of ``command`` (up to 7 params); a pending one is replaced.
+        ``quiet``: a refusal or a timeout of this one is not reported (a request its sender
+        repeats on its own schedule, such as one a vehicle refuses until it is ready).
 
         Raises ValueError for more than 7 params, :class:`NonFiniteSetpoint` for an infinite
         one (NaN is MAVLink's "default/unchanged" and goes out as it is).
@@ -97,7 +102,7 @@ class CommandTracker:
                 raise NonFiniteSetpoint(
                     f"vehicle {self.agent_id}: {command_name(command)} param{k + 1} is {p}"
                 )
-        pending = _Pending(command, values, attempts=0, deadline=now)
+        pending = _Pending(command, values, attempts=0, deadline=now, quiet=quiet)
         self._pending[command] = pending
         return self._message(pending, now)
 
@@ -128,6 +133,8 @@ class CommandTracker:
                 resend.append(self._message(pending, now))
                 continue
             del self._pending[pending.command]
+            if pending.quiet:
+                continue
             failed.append(
                 self.failure(
                     pending.command,
@@ -162,7 +169,7 @@ class CommandTracker:
             if twice:
                 self._settling[command] = now + self.timeout * self.attempts
             return CommandAccepted(command, command_name(command))
-        return self.failure(command, result)
+        return None if pending.quiet else self.failure(command, result)
 
     def failure(self, command: int, result: int, detail: str = "") -> CommandFailed:
         """The :class:`CommandFailed` naming this vehicle, the command and the result."""

@@ -12,9 +12,9 @@ What the session does:
 
 - sends a GCS HEARTBEAT (type GCS, autopilot INVALID) every ``heartbeat_period``;
 - on the vehicle's first HEARTBEAT emits :class:`Connected`, asks for LOCAL_POSITION_NED
-  at ``position_rate_hz`` (SET_MESSAGE_INTERVAL, asked again after every
-  :class:`LinkRestored` and reboot), then turns off each of ``quiet_streams``, one request
-  at a time (telemetry nobody reads costs both ends a datagram each);
+  at ``position_rate_hz`` and turns off ``quiet_streams`` (:mod:`~gcs_bearing.mavlink.streams`),
+  and asks for its GPS_GLOBAL_ORIGIN (:mod:`~gcs_bearing.mavlink.origin`), all again after
+  every :class:`LinkRestored` and reboot;
 - reads the vehicle's modes and command answers through its autopilot personality
   (:mod:`gcs_bearing.mavlink.autopilots`, chosen by its HEARTBEAT; PX4 until one is heard);
 - every ``timesync_period`` asks TIMESYNC and reports the median round trip
@@ -47,13 +47,11 @@ from gcs_bearing.mavlink.codec import LocalPositionFields
 from gcs_bearing.mavlink.commands import CommandTracker
 from gcs_bearing.mavlink.counters import LinkCounters
 from gcs_bearing.mavlink.events import (
-    CommandFailed,
     Connected,
     Event,
     LinkLost,
     LinkRestored,
     LocalPosition,
-    OriginReceived,
     PositionReceived,
     Rebooted,
     RoundTripMeasured,
@@ -63,6 +61,7 @@ from gcs_bearing.mavlink.events import (
     WrongSysid,
 )
 from gcs_bearing.mavlink.inbound import Inbound
+from gcs_bearing.mavlink.origin import ORIGIN_REQUEST, OriginWatch
 from gcs_bearing.mavlink.params import ParamWriter
 from gcs_bearing.mavlink.quality import SequenceLoss
 from gcs_bearing.mavlink.setpoints import (
@@ -79,12 +78,12 @@ from gcs_bearing.mavlink.signing import (
     SigningKey,
     harden,
 )
+from gcs_bearing.mavlink.streams import StreamRequests
 from gcs_bearing.mavlink.texts import TextChunks
 from gcs_bearing.mavlink.timesync import RoundTrip
 
 __all__ = [
     "FAST_CRC",
-    "UNREAD_STREAMS",
     "LinkConfigError",
     "LinkCounters",
     "VehicleLink",
@@ -97,26 +96,8 @@ MAV_TYPE_GCS: Final = 6
 MAV_AUTOPILOT_INVALID: Final = 8
 MAV_STATE_ACTIVE: Final = 4
 MAV_MODE_FLAG_SAFETY_ARMED: Final = 128
-MSG_ID_LOCAL_POSITION_NED: Final = 32
-
-# --------------------------------------------------------------------------- session
-
 
 _MSG_IDS = {cls.msgname: msgid for msgid, cls in mavlink2.mavlink_map.items()}
-#: What PX4 streams on its onboard/API link that the coordinator never reads (its handlers:
-#: HEARTBEAT, LOCAL_POSITION_NED, COMMAND_ACK, EXTENDED_SYS_STATE, STATUSTEXT, TIMESYNC,
-#: GPS_GLOBAL_ORIGIN, PARAM_VALUE), by PX4's default rate there (Hz: ATTITUDE 100,
-#: HIGHRES_IMU, ATTITUDE_QUATERNION and GLOBAL_POSITION_INT 50, ODOMETRY 30, ALTITUDE 10,
-#: SYS_STATUS 5); pass as ``quiet_streams``. Each costs both ends a datagram per message.
-UNREAD_STREAMS: Final = (
-    mavlink2.MAVLINK_MSG_ID_ATTITUDE,
-    mavlink2.MAVLINK_MSG_ID_HIGHRES_IMU,
-    mavlink2.MAVLINK_MSG_ID_ATTITUDE_QUATERNION,
-    mavlink2.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
-    mavlink2.MAVLINK_MSG_ID_ODOMETRY,
-    mavlink2.MAVLINK_MSG_ID_ALTITUDE,
-    mavlink2.MAVLINK_MSG_ID_SYS_STATUS,
-)
 
 
 class VehicleLink:
@@ -189,7 +170,8 @@ class VehicleLink:
         self._heartbeat_due: float | None = None
         self._timesync_due: float | None = None
         self._round_trip = RoundTrip()
-        self._origin: tuple[int, int, int] | None = None  # the latest GPS_GLOBAL_ORIGIN
+        self._origin = OriginWatch(cfg.origin_retry)
+        self._streams = StreamRequests(cfg.position_rate_hz, cfg.quiet_streams)
         self._params = ParamWriter(
             agent_id,
             sysid,
@@ -198,7 +180,6 @@ class VehicleLink:
             timeout=cfg.command_timeout,
             attempts=cfg.param_attempts or cfg.command_attempts,
         )
-        self._origin_due = math.inf  # when to ask for it (origin_retry)
         self._ever_connected = False
         self._lost = False
         # Until the vehicle's HEARTBEAT names its flight stack, a PX4 is assumed.
@@ -230,22 +211,7 @@ class VehicleLink:
         )
         # Prebuilt, reused message objects for the setpoint hot path.
         self._setpoint = mavlink2.MAVLink_set_position_target_local_ned_message(
-            0,
-            sysid,
-            cfg.target_compid,
-            MAV_FRAME_LOCAL_NED,
-            TYPE_MASK_VELOCITY,
-            0.0,
-            0.0,
-            0.0,
-            0.0,
-            0.0,
-            0.0,
-            0.0,
-            0.0,
-            0.0,
-            0.0,
-            0.0,
+            0, sysid, cfg.target_compid, MAV_FRAME_LOCAL_NED, TYPE_MASK_VELOCITY, *[0.0] * 11
         )
         # Unsigned: the two hot messages skip the generic codec (gcs_bearing.mavlink.codec, checked
         # byte for byte against pymavlink in tests/unit/test_codec.py); signed links use pymavlink.
@@ -257,7 +223,6 @@ class VehicleLink:
             if fast
             else None
         )
-        self._quiet_queue: list[int] = []  # streams still to turn off, one request at a time
         self._heartbeat = mavlink2.MAVLink_heartbeat_message(
             MAV_TYPE_GCS, MAV_AUTOPILOT_INVALID, 0, 0, MAV_STATE_ACTIVE, 3
         )
@@ -335,14 +300,14 @@ class VehicleLink:
             resend, failed = commands.due(now)
             for msg in resend:
                 self._send_command_message(msg)
-            self._events += [e for e in failed if not self._origin_request(e)]
+            self._events += failed
         params = self._params
         if params.next_deadline() <= now:
             resend, refused = params.due(now)
             for msg in resend:
                 self._send(msg)
             self._events += refused
-        if self._origin is None and self._connected and now >= self._origin_due:
+        if self._connected and self._origin.ask(now):
             self._ask_origin(now)
         if self._connected and self.last_heard is not None:
             silent = now - self.last_heard
@@ -398,22 +363,25 @@ class VehicleLink:
         if self._timesync_due is not None:
             t = min(t, self._timesync_due)
         t = min(t, self._commands.next_deadline(), self._params.next_deadline())
-        if self._origin is None and self._connected:
-            t = min(t, self._origin_due)
+        if self._connected:
+            t = min(t, self._origin.next_deadline())
         if self._connected and self.last_heard is not None:
             t = min(t, self.last_heard + self.settings.link_timeout)
         return t
 
     # ------------------------------------------------------------------ commands
 
-    def send_command(self, command: int, params: Sequence[float], now: float) -> None:
+    def send_command(
+        self, command: int, params: Sequence[float], now: float, *, quiet: bool = False
+    ) -> None:
         """Send COMMAND_LONG ``command`` with up to 7 ``params`` and retry it until acknowledged.
 
         A second call for a command still pending replaces it (fresh attempts).
-        The outcome arrives as :class:`CommandAccepted` or :class:`CommandFailed`.
+        The outcome arrives as :class:`CommandAccepted` or :class:`CommandFailed` (for a
+        ``quiet`` one, only an acceptance).
         """
         self._clock(now)
-        self._send_command_message(self._commands.start(command, params, now))
+        self._send_command_message(self._commands.start(command, params, now, quiet=quiet))
 
     def pending(self, command: int) -> bool:
         """Is ``command`` still waiting for its COMMAND_ACK?"""
@@ -568,13 +536,14 @@ class VehicleLink:
         outcome = autopilot.ack_outcome(msg.command, msg.result)
         twice = msg.command in autopilot.acked_twice
         event = commands.acknowledge(msg.command, outcome, msg.result, now, twice=twice)
-        if event is not None and not self._origin_request(event):
+        if event is not None:
             self._events.append(event)
         if (
             msg.command == mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL
             and outcome is not AckOutcome.IN_PROGRESS
-        ):  # answered: the next unwanted stream, if any, is turned off
-            self._next_quiet_stream(now)
+            and (request := self._streams.answered()) is not None
+        ):  # answered: the next unwanted stream is turned off
+            self.send_command(*request, now)
 
     def _handle_message_EXTENDED_SYS_STATE(self, msg: Any, now: float) -> None:
         self._landed_state = msg.landed_state
@@ -597,29 +566,16 @@ class VehicleLink:
             self._events.append(event)
 
     def _handle_message_GPS_GLOBAL_ORIGIN(self, msg: Any, now: float) -> None:
-        origin = (msg.latitude, msg.longitude, msg.altitude)
         self._commands.cancel(mavlink2.MAV_CMD_REQUEST_MESSAGE)  # the answer came
-        if origin != self._origin:  # PX4 sends it on change and on request: report changes
-            self._origin = origin
-            self._events.append(OriginReceived(*origin))
-
-    @staticmethod
-    def _origin_request(event: Event) -> bool:
-        """A refused or unanswered GPS_GLOBAL_ORIGIN request: asked again, never reported (a
-        vehicle whose estimator has no origin yet refuses it)."""
-        return (
-            isinstance(event, CommandFailed) and event.command == mavlink2.MAV_CMD_REQUEST_MESSAGE
-        )
+        event = self._origin.received(msg.latitude, msg.longitude, msg.altitude)
+        if event is not None:  # PX4 sends it on change and on request: changes are reported
+            self._events.append(event)
 
     def _ask_origin(self, now: float) -> None:
-        """REQUEST_MESSAGE GPS_GLOBAL_ORIGIN, unless one is on its way."""
-        self._origin_due = now + self.settings.origin_retry
+        """REQUEST_MESSAGE GPS_GLOBAL_ORIGIN, unless one is on its way. Quiet: a vehicle
+        whose estimator has no origin yet refuses it, and is asked again."""
         if not self._commands.pending(mavlink2.MAV_CMD_REQUEST_MESSAGE):
-            self.send_command(
-                mavlink2.MAV_CMD_REQUEST_MESSAGE,
-                (float(mavlink2.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN),),
-                now,
-            )
+            self.send_command(*ORIGIN_REQUEST, now, quiet=True)
 
     def _handle_message_TIMESYNC(self, msg: Any, now: float) -> None:
         if msg.tc1 == 0:  # the vehicle asks (PX4 does): answer with our clock, its ts1 echoed
@@ -637,26 +593,12 @@ class VehicleLink:
             self._wrong_sysids.add(sysid)
             self._events.append(WrongSysid(sysid))
 
-    def _next_quiet_stream(self, now: float) -> None:
-        """The previous SET_MESSAGE_INTERVAL was answered: turn off the next unwanted stream."""
-        if self._quiet_queue:
-            msgid = self._quiet_queue.pop(0)
-            self.send_command(mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL, (float(msgid), -1.0), now)
-
     def _request_position_stream(self, now: float) -> None:
         for msg in self._params.start(now):  # connected, back, or rebooted: set them (again)
             self._send(msg)
-        if self.settings.origin_retry > 0:  # connected, back, or rebooted: where is it now?
-            self._origin = None
-            self._origin_due = now
-        self._quiet_queue = list(self.settings.quiet_streams)
+        self._origin.restart(now)  # connected, back, or rebooted: where is it now?
         self.quality.reset()  # after a silence or a reboot the count starts again
-        interval_us = 1e6 / self.settings.position_rate_hz
-        self.send_command(
-            mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL,
-            (float(MSG_ID_LOCAL_POSITION_NED), interval_us),
-            now,
-        )
+        self.send_command(*self._streams.start(), now)
 
     def _restore(self, now: float) -> None:
         self._lost = False

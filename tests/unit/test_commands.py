@@ -98,3 +98,25 @@ def test_without_origin_retry_the_link_never_asks_for_the_origin():
     link.poll(1.0)
     link.poll(5.0)
     assert _requests(link) == []
+
+
+def test_a_quiet_command_reports_its_acceptance_but_neither_a_refusal_nor_a_timeout():
+    from gcs_bearing.mavlink.autopilots import AckOutcome
+    from gcs_bearing.mavlink.commands import CommandTracker
+
+    tracker = CommandTracker(3, 3, 1, timeout=0.5, attempts=2)
+    tracker.start(REQUEST, (49.0,), 0.0, quiet=True)
+    assert tracker.acknowledge(REQUEST, AckOutcome.REFUSED, 4, 0.1) is None
+    assert not tracker.pending(REQUEST)
+    tracker.start(REQUEST, (49.0,), 1.0, quiet=True)
+    resend, failed = tracker.due(1.5)
+    assert len(resend) == 1 and failed == []
+    resend, failed = tracker.due(2.0)
+    assert resend == [] and failed == [] and not tracker.pending(REQUEST)
+    tracker.start(REQUEST, (49.0,), 3.0, quiet=True)
+    accepted = tracker.acknowledge(REQUEST, AckOutcome.ACCEPTED, 0, 3.1)
+    assert isinstance(accepted, CommandAccepted)
+    # The same command, not quiet, reports its refusal.
+    tracker.start(REQUEST, (49.0,), 4.0)
+    refused = tracker.acknowledge(REQUEST, AckOutcome.REFUSED, 4, 4.1)
+    assert isinstance(refused, CommandFailed) and "vehicle 3" in refused.message

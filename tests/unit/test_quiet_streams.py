@@ -5,7 +5,8 @@ from __future__ import annotations
 from pymavlink.dialects.v20 import common as mavlink2
 
 from gcs_bearing.mavlink.events import CommandFailed
-from gcs_bearing.mavlink.link import UNREAD_STREAMS, VehicleLink
+from gcs_bearing.mavlink.link import VehicleLink
+from gcs_bearing.mavlink.streams import UNREAD_STREAMS
 from vehicle_sim.px4 import Demand, Kinematics, Px4Vehicle
 
 SYSID = 7
