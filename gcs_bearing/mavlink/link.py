@@ -34,7 +34,6 @@ converted by :mod:`gcs_bearing.mavlink.frames` before it reaches this module.
 from __future__ import annotations
 
 import math
-import time
 from collections.abc import Callable, Sequence
 from typing import Any, Final, cast
 
@@ -76,7 +75,7 @@ from gcs_bearing.mavlink.signing import (
     SignatureClock,
     SigningError,
     SigningKey,
-    harden,
+    sign_session,
 )
 from gcs_bearing.mavlink.streams import StreamRequests
 from gcs_bearing.mavlink.texts import TextChunks
@@ -122,15 +121,6 @@ class VehicleLink:
             raise LinkConfigError(f"vehicle {agent_id}: {exc}") from None
         cfg = self.settings
         secret = signing_key.secret if isinstance(signing_key, SigningKey) else signing_key
-        if secret is not None and len(secret) != 32:
-            raise LinkConfigError(
-                f"vehicle {agent_id}: a MAVLink 2 signing key has 32 bytes, got {len(secret)}"
-            )
-        if not 0 <= signing_link_id <= 255:
-            raise LinkConfigError(
-                f"vehicle {agent_id}: signing_link_id {signing_link_id} is outside 0..255"
-            )
-
         self.agent_id: Final = agent_id
         self.sysid: Final = sysid
 
@@ -143,18 +133,17 @@ class VehicleLink:
         self.signed: Final = secret is not None
         if secret is not None:
             try:
-                harden(mav, secret, link_id=signing_link_id, allow_unsigned=allow_unsigned)
                 # MAVLink 2 signing time: 10 µs units since 2015-01-01 (wall clock by definition),
                 # kept monotonic (and, with a store, across restarts) by the clock.
-                clock = (
-                    signing_clock
-                    if signing_clock is not None
-                    else SignatureClock(None, wall_time=time.time())
+                self.signing_clock = sign_session(
+                    mav,
+                    secret,
+                    link_id=signing_link_id,
+                    allow_unsigned=allow_unsigned,
+                    clock=signing_clock,
                 )
-                clock.attach(mav)
             except SigningError as exc:
                 raise LinkConfigError(f"vehicle {agent_id}: {exc}") from None
-            self.signing_clock = clock
 
         self._pos: LocalPosition | None = None
         self._status: VehicleStatus | None = None

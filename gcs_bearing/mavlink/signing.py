@@ -442,6 +442,25 @@ def harden(mav: Any, secret: bytes, *, link_id: int = 0, allow_unsigned: bool = 
     mav.check_signature = types.MethodType(_check_signature, mav)
 
 
+def sign_session(
+    mav: Any,
+    secret: bytes,
+    *,
+    link_id: int = 0,
+    allow_unsigned: bool = False,
+    clock: SignatureClock | None = None,
+) -> SignatureClock:
+    """Make ``mav`` a signed session (:func:`harden`) whose signature timestamps come from
+    ``clock``: kept monotonic, and with a store across restarts; without one, a clock
+    starting at the wall time. Returns the clock attached."""
+    import time
+
+    harden(mav, secret, link_id=link_id, allow_unsigned=allow_unsigned)
+    attached = clock if clock is not None else SignatureClock(None, wall_time=time.time())
+    attached.attach(mav)
+    return attached
+
+
 def codec(
     sysid: int, compid: int, key: bytes | None = None, *, wall_time: float | None = None
 ) -> Any:
