@@ -39,21 +39,14 @@ if TYPE_CHECKING:  # mission imports pydantic; this module stays importable with
     from gcs_bearing.mission import Protocol as ProtocolSection
 
 __all__ = [
-    "LAWS",
     "Bound",
     "EdgeSum",
     "Law",
     "UnknownLawError",
-    "baseline",
     "bearing_error",
-    "collision_free",
-    "continuous",
     "edge_sum",
-    "fault_tolerant",
-    "fault_tolerant_literal",
     "make_law",
     "saturate",
-    "velocity_command",
 ]
 
 #: A bound R(t) / Q(t): a number or a callable of the time returning a scalar (array).
@@ -137,16 +130,12 @@ def _norm(z: NDArray[np.float64]) -> NDArray[np.float64]:
 # --------------------------------------------------------------------------- the laws, by weight
 #
 # Each weight takes ‖ζ_ij‖ ``(..., E)``, the bound's value (R(t) or Q(t); a number, or an
-# array broadcasting against ‖ζ‖) and the law's parameters, and returns g ``(..., E)``.
+# array broadcasting against ‖ζ‖) and the :class:`Law` whose parameters (gain, epsilon,
+# delta) it reads, and returns g ``(..., E)``.
 
 
 def fault_tolerant_literal_weight(
-    zeta_norm: NDArray[np.float64],
-    bound: float | NDArray[np.float64],
-    *,
-    gain: float,
-    epsilon: float,
-    delta: float,
+    zeta_norm: NDArray[np.float64], bound: float | NDArray[np.float64], law: Law
 ) -> NDArray[np.float64]:
     """(9) **exactly as written**: g = k_f + R/‖ζ‖² (the R term is 0 at ζ = 0).
 
@@ -158,16 +147,11 @@ def fault_tolerant_literal_weight(
     """
     n = np.asarray(zeta_norm, dtype=float)
     with np.errstate(divide="ignore", invalid="ignore"):
-        return np.where(n > 0.0, gain + bound / np.where(n > 0.0, n, 1.0) ** 2, gain)
+        return np.where(n > 0.0, law.gain + bound / np.where(n > 0.0, n, 1.0) ** 2, law.gain)
 
 
 def fault_tolerant_weight(
-    zeta_norm: NDArray[np.float64],
-    bound: float | NDArray[np.float64],
-    *,
-    gain: float,
-    epsilon: float,
-    delta: float,
+    zeta_norm: NDArray[np.float64], bound: float | NDArray[np.float64], law: Law
 ) -> NDArray[np.float64]:
     """(9) with a boundary layer (our addition): g = k_f + R/max(‖ζ‖, δ)².
 
@@ -176,16 +160,11 @@ def fault_tolerant_weight(
     the command is continuous.
     """
     n = np.asarray(zeta_norm, dtype=float)
-    return np.asarray(gain + bound / np.maximum(n, delta) ** 2)
+    return np.asarray(law.gain + bound / np.maximum(n, law.delta) ** 2)
 
 
 def collision_free_weight(
-    zeta_norm: NDArray[np.float64],
-    bound: float | NDArray[np.float64],
-    *,
-    gain: float,
-    epsilon: float,
-    delta: float,
+    zeta_norm: NDArray[np.float64], bound: float | NDArray[np.float64], law: Law
 ) -> NDArray[np.float64]:
     """(37): g = 1 + ΓQ/‖ζ‖ (the Q term is 0 at ζ = 0).
 
@@ -194,16 +173,11 @@ def collision_free_weight(
     """
     n = np.asarray(zeta_norm, dtype=float)
     with np.errstate(divide="ignore", invalid="ignore"):
-        return np.where(n > 0.0, 1.0 + gain * bound / np.where(n > 0.0, n, 1.0), 1.0)
+        return np.where(n > 0.0, 1.0 + law.gain * bound / np.where(n > 0.0, n, 1.0), 1.0)
 
 
 def continuous_weight(
-    zeta_norm: NDArray[np.float64],
-    bound: float | NDArray[np.float64],
-    *,
-    gain: float,
-    epsilon: float,
-    delta: float,
+    zeta_norm: NDArray[np.float64], bound: float | NDArray[np.float64], law: Law
 ) -> NDArray[np.float64]:
     """(51) with the boundary layer (52): g = 1 + ΓQ/max(‖ζ‖, ε).
 
@@ -212,30 +186,21 @@ def continuous_weight(
     makes the closed loop stiff and a sampled loop chatter unless ε is wide enough.
     """
     n = np.asarray(zeta_norm, dtype=float)
-    return np.asarray(1.0 + gain * bound / np.maximum(n, epsilon))
+    return np.asarray(1.0 + law.gain * bound / np.maximum(n, law.epsilon))
 
 
 def baseline_weight(
-    zeta_norm: NDArray[np.float64],
-    bound: float | NDArray[np.float64],
-    *,
-    gain: float,
-    epsilon: float,
-    delta: float,
+    zeta_norm: NDArray[np.float64], bound: float | NDArray[np.float64], law: Law
 ) -> NDArray[np.float64]:
     """The traditional bearing-only law (section V-D): g = k."""
-    return np.full(np.shape(zeta_norm), float(gain))
+    return np.full(np.shape(zeta_norm), float(law.gain))
 
 
 class Weight(Protocol):
+    """A law's edge weight g(‖ζ_ij‖) (see above)."""
+
     def __call__(
-        self,
-        zeta_norm: NDArray[np.float64],
-        bound: float | NDArray[np.float64],
-        *,
-        gain: float,
-        epsilon: float,
-        delta: float,
+        self, zeta_norm: NDArray[np.float64], bound: float | NDArray[np.float64], law: Law, /
     ) -> NDArray[np.float64]: ...
 
 
@@ -284,13 +249,7 @@ class Law:
         self, zeta_norm: NDArray[np.float64], bound: float | NDArray[np.float64]
     ) -> NDArray[np.float64]:
         """The edge weights g(‖ζ_ij‖) ``(..., E)`` at the bound's value ``bound``."""
-        return WEIGHTS[self.name](
-            np.asarray(zeta_norm, dtype=float),
-            bound,
-            gain=self.gain,
-            epsilon=self.epsilon,
-            delta=self.delta,
-        )
+        return WEIGHTS[self.name](np.asarray(zeta_norm, dtype=float), bound, self)
 
     def commands(
         self,
@@ -315,94 +274,6 @@ class Law:
     ) -> NDArray[np.float64]:
         """u ``(..., N_f, d)`` for bearings ``beta (..., E, d)`` at time ``t``."""
         return self.commands(beta, beta_star, owner, n_followers, self.bound_at(t))
-
-
-# --------------------------------------------------------------------------- the laws, as functions
-
-
-def fault_tolerant_literal(
-    beta: NDArray[np.float64],
-    beta_star: NDArray[np.float64],
-    owner: NDArray[np.intp] | EdgeSum,
-    n_followers: int,
-    t: float,
-    *,
-    gain: float,
-    bound: Bound,
-) -> NDArray[np.float64]:
-    """(9) exactly as written, u_i = k_f Σ_j ζ_ij + R(t) Σ_j ζ_ij/‖ζ_ij‖² — ill-posed
-    (:func:`fault_tolerant_literal_weight`). ``gain`` k_f; ``bound`` R(t) (10), m²/s²."""
-    return Law("fault_tolerant_literal", gain, bound)(beta, beta_star, owner, n_followers, t)
-
-
-def fault_tolerant(
-    beta: NDArray[np.float64],
-    beta_star: NDArray[np.float64],
-    owner: NDArray[np.intp] | EdgeSum,
-    n_followers: int,
-    t: float,
-    *,
-    gain: float,
-    bound: Bound,
-    delta: float,
-) -> NDArray[np.float64]:
-    """Regularised (9), u_i = k_f Σ_j ζ_ij + R(t) Σ_j ζ_ij/max(‖ζ_ij‖, δ)²
-    (:func:`fault_tolerant_weight`). ``gain`` k_f; ``bound`` R(t); ``delta`` δ."""
-    return Law("fault_tolerant", gain, bound, delta=delta)(beta, beta_star, owner, n_followers, t)
-
-
-def collision_free(
-    beta: NDArray[np.float64],
-    beta_star: NDArray[np.float64],
-    owner: NDArray[np.intp] | EdgeSum,
-    n_followers: int,
-    t: float,
-    *,
-    gain: float,
-    bound: Bound,
-) -> NDArray[np.float64]:
-    """(37), u_i = Σ_j ζ_ij + Γ Q(t) Σ_j ζ_ij/‖ζ_ij‖ (:func:`collision_free_weight`).
-    ``gain`` Γ; ``bound`` Q(t) (38), m/s."""
-    return Law("collision_free", gain, bound)(beta, beta_star, owner, n_followers, t)
-
-
-def continuous(
-    beta: NDArray[np.float64],
-    beta_star: NDArray[np.float64],
-    owner: NDArray[np.intp] | EdgeSum,
-    n_followers: int,
-    t: float,
-    *,
-    gain: float,
-    bound: Bound,
-    epsilon: float,
-) -> NDArray[np.float64]:
-    """(51)+(52), u_i = Σ_j ζ_ij + Γ Q(t) Σ_j ζ_ij/max(‖ζ_ij‖, ε) (:func:`continuous_weight`).
-    ``gain`` Γ; ``bound`` Q(t), m/s; ``epsilon`` ε."""
-    return Law("continuous", gain, bound, epsilon=epsilon)(beta, beta_star, owner, n_followers, t)
-
-
-def baseline(
-    beta: NDArray[np.float64],
-    beta_star: NDArray[np.float64],
-    owner: NDArray[np.intp] | EdgeSum,
-    n_followers: int,
-    t: float,
-    *,
-    gain: float,
-) -> NDArray[np.float64]:
-    """The traditional law, u_i = k Σ_j ζ_ij (:func:`baseline_weight`); ``t`` unused."""
-    return Law("baseline", gain)(beta, beta_star, owner, n_followers, t)
-
-
-#: Law name (``protocol.law``) -> its function.
-LAWS: Final[dict[str, Callable[..., NDArray[np.float64]]]] = {
-    "fault_tolerant_literal": fault_tolerant_literal,
-    "fault_tolerant": fault_tolerant,
-    "collision_free": collision_free,
-    "continuous": continuous,
-    "baseline": baseline,
-}
 
 
 # --------------------------------------------------------------------------- saturation
@@ -462,15 +333,3 @@ def make_law(
         epsilon=float(epsilon if epsilon is not None else protocol.epsilon),
         delta=float(delta if delta is not None else protocol.delta),
     )
-
-
-def velocity_command(
-    protocol: ProtocolSection,
-    beta: NDArray[np.float64],
-    beta_star: NDArray[np.float64],
-    owner: NDArray[np.intp] | EdgeSum,
-    n_followers: int,
-    t: float,
-) -> NDArray[np.float64]:
-    """The unsaturated commands ``(..., N_f, d)`` of the mission's law."""
-    return make_law(protocol)(beta, beta_star, owner, n_followers, t)

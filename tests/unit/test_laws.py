@@ -13,23 +13,17 @@ from hypothesis.extra.numpy import arrays
 
 from gcs_bearing.control import formation
 from gcs_bearing.control import laws as protocols
-from gcs_bearing.control.laws import Law, make_law, saturate, velocity_command
+from gcs_bearing.control.laws import Law, make_law, saturate
 from gcs_bearing.mission import load_mission
 
 CONFIGS = Path(__file__).resolve().parents[2] / "configs"
-LAW_NAMES = list(protocols.LAWS)
+LAW_NAMES = list(protocols.WEIGHTS)
 PARAMS = {"gain": 10.0, "bound": lambda t: 1.0 + t / (t + 1.0), "epsilon": 1e-3, "delta": 0.03}
 
 
-def law_kwargs(name: str) -> dict:
-    kw = {"gain": PARAMS["gain"]}
-    if name != "baseline":
-        kw["bound"] = PARAMS["bound"]
-    if name == "continuous":
-        kw["epsilon"] = PARAMS["epsilon"]
-    if name == "fault_tolerant":
-        kw["delta"] = PARAMS["delta"]
-    return kw
+def law(name: str) -> Law:
+    """``name`` with the test parameters bound (its own, where another law ignores them)."""
+    return Law(name, **PARAMS)
 
 
 @pytest.fixture(scope="module")
@@ -50,36 +44,26 @@ def measured(g, pairs, rng, runs: tuple[int, ...] = (), spread: float = 0.5) -> 
 def test_every_law_maps_edge_bearings_to_one_command_per_follower_with_batch_dims(case3, name):
     _, g, pairs, owner, beta_star = case3
     beta = measured(g, pairs, np.random.default_rng(1), runs=(3, 5))
-    u = protocols.LAWS[name](beta, beta_star, owner, g.n_followers, 2.0, **law_kwargs(name))
+    u = law(name)(beta, beta_star, owner, g.n_followers, 2.0)
     assert u.shape == (3, 5, g.n_followers, g.d)
-    one = protocols.LAWS[name](beta[1, 2], beta_star, owner, g.n_followers, 2.0, **law_kwargs(name))
+    one = law(name)(beta[1, 2], beta_star, owner, g.n_followers, 2.0)
     np.testing.assert_allclose(u[1, 2], one, rtol=1e-12, atol=1e-12)
 
 
 @pytest.mark.parametrize("name", LAW_NAMES)
 def test_zero_bearing_error_gives_exactly_the_zero_command(case3, name):
     _, g, _, owner, beta_star = case3
-    u = protocols.LAWS[name](
-        beta_star.copy(), beta_star, owner, g.n_followers, 3.0, **law_kwargs(name)
-    )
+    u = law(name)(beta_star.copy(), beta_star, owner, g.n_followers, 3.0)
     assert np.all(u == 0.0)
 
 
 @pytest.mark.parametrize("name", LAW_NAMES)
 def test_laws_see_bearings_only_never_a_position(name):
-    params = set(inspect.signature(protocols.LAWS[name]).parameters)
-    assert params <= {
-        "beta",
-        "beta_star",
-        "owner",
-        "n_followers",
-        "t",
-        "gain",
-        "bound",
-        "epsilon",
-        "delta",
-    }
-    assert {"beta", "beta_star", "owner", "n_followers", "t"} <= params
+    # A law is called with bearings and time; its edge weight sees ‖ζ_ij‖ and parameters.
+    called = set(inspect.signature(Law.__call__).parameters)
+    assert called == {"self", "beta", "beta_star", "owner", "n_followers", "t"}
+    weighed = set(inspect.signature(protocols.WEIGHTS[name]).parameters)
+    assert weighed == {"zeta_norm", "bound", "law"}
 
 
 @settings(max_examples=80, deadline=None)
@@ -141,7 +125,7 @@ def test_a_sum_per_follower_collects_exactly_its_own_edges(case3):
 def test_baseline_is_k_times_the_sum_of_bearing_errors(case3):
     _, g, pairs, owner, beta_star = case3
     beta = measured(g, pairs, np.random.default_rng(2))
-    u = protocols.baseline(beta, beta_star, owner, g.n_followers, 0.0, gain=3.0)
+    u = Law("baseline", gain=3.0)(beta, beta_star, owner, g.n_followers, 0.0)
     zeta = beta - beta_star
     expected = np.stack([3.0 * zeta[owner == i].sum(axis=0) for i in range(g.n_followers)])
     np.testing.assert_allclose(u, expected, atol=1e-12)
@@ -157,7 +141,7 @@ def test_the_sign_makes_every_law_pull_the_formation_error_down(case3):
         beta = formation.bearings(p, pairs)
         xi = p[g.n_leaders :] - g.p_star[g.n_leaders :]
         for name in LAW_NAMES:
-            u = protocols.LAWS[name](beta, beta_star, owner, g.n_followers, 1.0, **law_kwargs(name))
+            u = law(name)(beta, beta_star, owner, g.n_followers, 1.0)
             assert float(np.sum(u * -xi)) > 0.0, name
 
 
@@ -175,8 +159,8 @@ def test_continuous_law_is_the_two_branch_boundary_layer_of_52(case3):
         n = np.linalg.norm(zeta, axis=-1, keepdims=True)
         phi_c = np.where(n > eps, q * zeta / n, q * zeta / eps)  # (52), branch by branch
         expected = protocols.edge_sum(zeta + gamma * phi_c, owner, g.n_followers)
-        u = protocols.continuous(
-            beta_star + zeta, beta_star, owner, g.n_followers, 0.0, gain=gamma, bound=q, epsilon=eps
+        u = Law("continuous", gain=gamma, bound=q, epsilon=eps)(
+            beta_star + zeta, beta_star, owner, g.n_followers, 0.0
         )
         np.testing.assert_allclose(u, expected, rtol=1e-10, atol=1e-12)
 
@@ -188,16 +172,8 @@ def test_the_52_boundary_layer_is_continuous_at_its_edge():
     eps = 1e-3
 
     def u(norm: float) -> np.ndarray:
-        return protocols.continuous(
-            beta_star + norm * direction,
-            beta_star,
-            owner,
-            1,
-            0.0,
-            gain=10.0,
-            bound=2.0,
-            epsilon=eps,
-        )
+        law = Law("continuous", gain=10.0, bound=2.0, epsilon=eps)
+        return law(beta_star + norm * direction, beta_star, owner, 1, 0.0)
 
     inside, at, outside = u(eps * (1 - 1e-9)), u(eps), u(eps * (1 + 1e-9))
     np.testing.assert_allclose(inside, at, rtol=1e-6)
@@ -210,14 +186,15 @@ def test_regularised_9_equals_the_literal_9_outside_its_layer_and_stays_bounded_
     beta_star = np.array([[0.0, 1.0], [1.0, 0.0]])
     owner = np.array([0, 0])
     far = beta_star + np.array([[0.2, 0.0], [0.0, -0.1]])
-    args = {"gain": 20.0, "bound": 2.0}
-    lit = protocols.fault_tolerant_literal(far, beta_star, owner, 1, 0.0, **args)
-    reg = protocols.fault_tolerant(far, beta_star, owner, 1, 0.0, delta=0.03, **args)
+    literal = Law("fault_tolerant_literal", gain=20.0, bound=2.0)
+    regularised = Law("fault_tolerant", gain=20.0, bound=2.0, delta=0.03)
+    lit = literal(far, beta_star, owner, 1, 0.0)
+    reg = regularised(far, beta_star, owner, 1, 0.0)
     np.testing.assert_allclose(reg, lit, rtol=1e-12)
     for tiny in (1e-3, 1e-6, 1e-9):
         near = beta_star + np.array([[tiny, 0.0], [0.0, 0.0]])
-        reg = protocols.fault_tolerant(near, beta_star, owner, 1, 0.0, delta=0.03, **args)
-        lit = protocols.fault_tolerant_literal(near, beta_star, owner, 1, 0.0, **args)
+        reg = regularised(near, beta_star, owner, 1, 0.0)
+        lit = literal(near, beta_star, owner, 1, 0.0)
         assert np.linalg.norm(reg) <= 2.0 / 0.03 + 1e-9  # R/δ
         assert np.linalg.norm(lit) == pytest.approx(20.0 * tiny + 2.0 / tiny, rel=1e-9)  # R/‖ζ‖
 
@@ -225,8 +202,8 @@ def test_regularised_9_equals_the_literal_9_outside_its_layer_and_stays_bounded_
 def test_collision_free_37_adds_a_unit_vector_per_edge(case3):
     beta_star = np.array([[1.0, 0.0]])
     zeta = np.array([[0.0, 1e-7]])
-    u = protocols.collision_free(
-        beta_star + zeta, beta_star, np.array([0]), 1, 0.0, gain=10.0, bound=2.0
+    u = Law("collision_free", gain=10.0, bound=2.0)(
+        beta_star + zeta, beta_star, np.array([0]), 1, 0.0
     )
     np.testing.assert_allclose(u, [[0.0, 1e-7 + 20.0]], rtol=1e-9)
 
@@ -253,11 +230,11 @@ def test_make_law_takes_the_missions_protocol_and_its_bound_expression(case3):
     assert (law.name, law.gain, law.epsilon) == ("continuous", 10.0, 1e-3)
     assert law.bound_at(1.0) == pytest.approx(1.5)
     beta = measured(g, pairs, np.random.default_rng(6))
-    expected = protocols.continuous(
-        beta, beta_star, owner, g.n_followers, 1.0, gain=10.0, bound=1.5, epsilon=1e-3
+    expected = Law("continuous", gain=10.0, bound=1.5, epsilon=1e-3)(
+        beta, beta_star, owner, g.n_followers, 1.0
     )
     np.testing.assert_allclose(
-        velocity_command(m.protocol, beta, beta_star, owner, g.n_followers, 1.0), expected
+        make_law(m.protocol)(beta, beta_star, owner, g.n_followers, 1.0), expected
     )
     assert make_law(m.protocol, law="baseline", gain=1.0).name == "baseline"
 
