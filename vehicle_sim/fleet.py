@@ -40,7 +40,7 @@ import heapq
 import json
 import math
 import sys
-from collections.abc import Callable
+from collections.abc import Callable, Collection, Mapping
 from pathlib import Path
 from typing import Any, Final, Literal
 
@@ -52,7 +52,7 @@ from gcs_bearing.mission import Mission
 from vehicle_sim.dynamics import Dynamics, DynamicsParams, PositionLimits, position_control
 from vehicle_sim.impair import ImpairmentSettings, LinkImpairment
 from vehicle_sim.numbering import px4_sysid
-from vehicle_sim.px4 import Demand, Kinematics, Px4Vehicle, Signing
+from vehicle_sim.px4 import Demand, Kinematics, Px4Vehicle, Refusals, Signing
 from vehicle_sim.px4.streams import DEFAULT_INTERVALS, MINIMAL_INTERVALS
 
 __all__ = ["SimFleet", "Spawn", "StreamSet", "spawn_points", "stream_phase"]
@@ -133,6 +133,11 @@ class SimFleet:
         The default stream set.
     report : str, optional
         At interpreter exit, write :meth:`report` as JSON to this path.
+    no_origin : collection of int
+        Agents whose estimator never gets an origin, whatever the spawn: no
+        GPS_GLOBAL_ORIGIN, no global position, arming denied.
+    refusals : mapping of agent to Refusals, optional
+        What each of these agents will not do (arming, OFFBOARD, some parameters).
     exit_summary : bool
         At interpreter exit, print the world-frame formation error to stderr
         (``vehicle-sim`` does).
@@ -149,6 +154,8 @@ class SimFleet:
         warmup: float = 0.0,
         streams: StreamSet = "px4",
         report: str | None = None,
+        no_origin: Collection[int] = (),
+        refusals: Mapping[int, Refusals] | None = None,
         exit_summary: bool = False,
     ) -> None:
         if spawn not in ("air", "ground"):
@@ -165,6 +172,10 @@ class SimFleet:
         n = len(self.ids)
         self.spawn = spawn
         p0 = spawn_points(mission, spawn)
+        unknown = sorted((set(no_origin) | set(refusals or {})) - set(self.ids))
+        if unknown:
+            raise ValueError(f"agent(s) {', '.join(map(str, unknown))} are not in the mission")
+        self._spawned_at = p0.copy()
         followers = np.array([a.role == "follower" for a in mission.agents])
         self.params = DynamicsParams(
             velocity_tau=sim.velocity_tau,
@@ -230,8 +241,9 @@ class SimFleet:
                 signing=signing,
                 max_yaw_rate=sim.max_rate,
                 stream_phase=stream_phase(k),
-                warmup=warmup if spawn == "ground" else 0.0,
+                warmup=(math.inf if agent in no_origin else warmup if spawn == "ground" else 0.0),
                 intervals=intervals,
+                refusals=None if refusals is None else refusals.get(agent),
             )
         self._vehicle_list = [self.vehicles[a] for a in self.ids]
         settings = (
@@ -407,7 +419,9 @@ class SimFleet:
     def report(self) -> dict[str, Any]:
         """What ``vehicle-sim --report`` writes: time, world-frame formation error, positions,
         and the error the last time every vehicle was in OFFBOARD (the end of the forming, as
-        the vehicles saw it: ``offboard_t``, ``offboard_formation_error``; None if never)."""
+        the vehicles saw it: ``offboard_t``, ``offboard_formation_error``; None if never),
+        how many times each vehicle was armed (``arms``) and how far each is from where it
+        spawned (``displacement``, m)."""
         norm, per = self.formation_error()
         last = self.offboard_error
         geo = self.mission.geometry()
@@ -420,6 +434,11 @@ class SimFleet:
             "follower_errors": {str(a): float(e) for a, e in zip(followers, per, strict=True)},
             "positions": {
                 str(a): [float(v) for v in self.dynamics.position[k]]
+                for k, a in enumerate(self.ids)
+            },
+            "arms": {str(a): v.stats.arms for a, v in self.vehicles.items()},
+            "displacement": {
+                str(a): float(np.linalg.norm(self.dynamics.position[k] - self._spawned_at[k]))
                 for k, a in enumerate(self.ids)
             },
         }

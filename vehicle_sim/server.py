@@ -23,8 +23,8 @@ import signal
 import socket
 import sys
 import time
-from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
 from typing import Any
 
 from gcs_bearing.mavlink.signing import ClockGroup, mission_signing, vehicle_stream
@@ -32,7 +32,7 @@ from gcs_bearing.mission import Mission, MissionError, load_mission
 from vehicle_sim.fleet import SimFleet, Spawn, StreamSet
 from vehicle_sim.impair import ImpairmentSettings
 from vehicle_sim.numbering import px4_ports
-from vehicle_sim.px4 import Signing
+from vehicle_sim.px4 import Refusals, Signing
 
 __all__ = ["FleetServer", "ServerOptions", "main"]
 
@@ -54,6 +54,8 @@ class ServerOptions:
     streams: StreamSet = "px4"
     signing_timestamp_behind: float = 0.0
     report: str | None = None
+    no_origin: frozenset[int] = frozenset()
+    refusals: Mapping[int, Refusals] = field(default_factory=dict)
 
 
 class _VehicleSocket(asyncio.DatagramProtocol):
@@ -112,6 +114,8 @@ class FleetServer:
             warmup=options.warmup,
             streams=options.streams,
             report=options.report,
+            no_origin=options.no_origin,
+            refusals=options.refusals,
             exit_summary=True,
         )
         self.clocks: ClockGroup | None = None
@@ -293,7 +297,34 @@ def _parser() -> argparse.ArgumentParser:
         default=None,
         metavar="PATH",
         help="at exit, write JSON: t, the world-frame formation error from true positions, "
-        "every agent's world position",
+        "every agent's world position, how often it was armed and how far it moved",
+    )
+    p.add_argument(
+        "--no-origin",
+        default=None,
+        metavar="IDS",
+        help="these agents' estimators never get an origin (e.g. 3 or 1,4-6): no "
+        "GPS_GLOBAL_ORIGIN, no global position, arming denied",
+    )
+    p.add_argument(
+        "--deny-arming",
+        default=None,
+        metavar="IDS",
+        help="these agents' preflight checks never pass: every arming request DENIED",
+    )
+    p.add_argument(
+        "--refuse-offboard",
+        default=None,
+        metavar="IDS",
+        help="these agents never allow OFFBOARD: DO_SET_MODE's second ACK TEMPORARILY_REJECTED",
+    )
+    p.add_argument(
+        "--refuse-param",
+        action="append",
+        default=[],
+        metavar="IDS:NAME",
+        help="these agents do not take a PARAM_SET of NAME: they answer with the value they "
+        "keep, as a locked parameter (repeatable)",
     )
     p.add_argument("--loss", type=float, default=None, help="drop probability per datagram, 0..1")
     p.add_argument("--latency", type=float, default=None, help="one-way delay, s")
@@ -319,6 +350,35 @@ def _impairments(args: argparse.Namespace, mission: Mission) -> ImpairmentSettin
     )
 
 
+def _agents(spec: str | None, mission: Mission, option: str) -> frozenset[int]:
+    """An IDS option (``3``, ``1,4-6``): those agents, each in the mission (ValueError)."""
+    if spec is None:
+        return frozenset()
+    # The coordinator's own --owns syntax; imported here, so a vehicle-sim that is not told
+    # to misbehave does not load the bus.
+    from gcs_bearing.fleet.peers import parse_owned
+
+    return parse_owned(spec, [int(a.id) for a in mission.agents], option)
+
+
+def _refusals(args: argparse.Namespace, mission: Mission) -> dict[int, Refusals]:
+    """``--deny-arming``, ``--refuse-offboard`` and ``--refuse-param``, per agent."""
+    arming = _agents(args.deny_arming, mission, "--deny-arming")
+    offboard = _agents(args.refuse_offboard, mission, "--refuse-offboard")
+
+    params: dict[int, set[str]] = {}
+    for spec in args.refuse_param:
+        who, sep, name = str(spec).rpartition(":")
+        if not sep or not who or not name.strip():
+            raise ValueError(f"--refuse-param {spec!r}: expected IDS:NAME, e.g. 3:COM_OBL_RC_ACT")
+        for agent in _agents(who, mission, "--refuse-param"):
+            params.setdefault(agent, set()).add(name.strip())
+    return {
+        a: Refusals(arming=a in arming, offboard=a in offboard, params=frozenset(params.get(a, ())))
+        for a in sorted(arming | offboard | set(params))
+    }
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     try:
@@ -333,6 +393,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             streams=args.streams,
             signing_timestamp_behind=args.signing_timestamp_behind,
             report=args.report,
+            no_origin=_agents(args.no_origin, mission, "--no-origin"),
+            refusals=_refusals(args, mission),
         )
         if not options.speed > 0:
             raise ValueError(f"--speed must be > 0, got {args.speed}")

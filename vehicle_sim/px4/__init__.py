@@ -2,6 +2,7 @@
 
 :class:`Px4Vehicle` is the vehicle; :class:`Kinematics` and :class:`Demand` are what it
 shares with the fleet that flies it; :class:`Signing` configures MAVLink 2 signing;
+:class:`Refusals` is what a misbehaving vehicle will not do;
 :class:`VehicleStats` counts its traffic. The ``MODE_*`` values are PX4's HEARTBEAT
 ``custom_mode`` of the modes the simulator flies.
 """
@@ -14,7 +15,7 @@ from gcs_bearing.mavlink.autopilots.px4 import (
     MODE_RTL,
     MODE_TAKEOFF,
 )
-from vehicle_sim.px4.state import Demand, Kinematics, Signing, VehicleStats
+from vehicle_sim.px4.state import Demand, Kinematics, Refusals, Signing, VehicleStats
 from vehicle_sim.px4.vehicle import MAX_DATAGRAM, RECV_BUFFER, Px4Vehicle
 
 __all__ = [
@@ -29,6 +30,7 @@ __all__ = [
     "Demand",
     "Kinematics",
     "Px4Vehicle",
+    "Refusals",
     "Signing",
     "VehicleStats",
 ]

@@ -5,8 +5,9 @@ handler here is UNSUPPORTED, one whose params do not convert is DENIED. DO_SET_M
 as on PX4 main: ACCEPTED at once from the MAVLink module, then the commander's own result
 (ACCEPTED, or TEMPORARILY_REJECTED after a STATUSTEXT saying why). Arming is DENIED, after
 a CRITICAL STATUSTEXT in PX4's words, until the estimator has its origin (the warm-up after
-boot, ``HealthAndArmingChecks``). Any mode may be chosen while disarmed
-(``UserModeIntention.cpp``), Offboard when its rule holds.
+boot, ``HealthAndArmingChecks``), and for good on a vehicle that refuses it
+(:class:`~vehicle_sim.px4.state.Refusals`, as it may refuse OFFBOARD). Any mode may be
+chosen while disarmed (``UserModeIntention.cpp``), Offboard when its rule holds.
 Handled: arming and disarming (a disarm in the air only with PX4's force magic),
 DO_SET_MODE (PX4's main and sub modes, see :mod:`gcs_bearing.mavlink.autopilots.px4`),
 takeoff, land, return, and the stream commands of :class:`~vehicle_sim.px4.streams.
@@ -135,8 +136,9 @@ class Px4Commands(Px4Streams):
         if arm:
             if self.armed:
                 return _ACCEPTED
-            if now < self._origin_at and round(cmd.params[1]) != FORCE_DISARM:
-                # No global position yet: the estimator's checks fail (HealthAndArmingChecks).
+            unhealthy = now < self._origin_at or self._refusals.arming
+            if unhealthy and round(cmd.params[1]) != FORCE_DISARM:
+                # No global position yet, or a check that never passes (HealthAndArmingChecks).
                 self._statustext(
                     mavlink2.MAV_SEVERITY_CRITICAL,
                     "Arming denied: Resolve system health failures first",
@@ -159,7 +161,7 @@ class Px4Commands(Px4Streams):
             return _DENIED
         main, sub = requested
         if main == MainMode.OFFBOARD:
-            if not self.offboard_available(now):
+            if self._refusals.offboard or not self.offboard_available(now):
                 self._statustext(
                     mavlink2.MAV_SEVERITY_CRITICAL,
                     "Switching to Offboard is currently not available",

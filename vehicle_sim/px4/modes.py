@@ -350,6 +350,7 @@ class Px4Modes(VehicleCore):
     def _arm(self, now: float) -> None:
         self.armed = True
         self.demand.armed[0] = True
+        self.stats.arms += 1
         self._armed_at = now
         self._airborne_since_arm = not self.landed
         if self.landed:  # home is where it armed (Commander.cpp sets it at arming)

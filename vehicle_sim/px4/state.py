@@ -27,6 +27,7 @@ __all__ = [
     "Demand",
     "Home",
     "Kinematics",
+    "Refusals",
     "Setpoint",
     "Signing",
     "VehicleCore",
@@ -98,9 +99,29 @@ class VehicleStats:
     bad_signature: int = 0  # signing on: wrong key, replayed or stale timestamp, dropped
     timesync_answers: int = 0  # TIMESYNC replies (tc1 > 0) to the vehicle's own requests
     commands: int = 0
+    arms: int = 0  # arming commands taken
     setpoints: int = 0
     sent_datagrams: int = 0
     sent_messages: int = 0
+
+
+@dataclass(frozen=True, slots=True)
+class Refusals:
+    """What one vehicle will not do, as a real PX4 may refuse it.
+
+    ``arming``: its preflight checks never pass (every arming request DENIED after PX4's
+    "Arming denied" STATUSTEXT); ``offboard``: the commander never allows OFFBOARD (the
+    second ACK of each DO_SET_MODE to it TEMPORARILY_REJECTED); ``params``: names whose
+    PARAM_SET is not taken (answered with the value it keeps, as a locked parameter).
+    """
+
+    arming: bool = False
+    offboard: bool = False
+    params: frozenset[str] = frozenset()
+
+    @property
+    def any(self) -> bool:
+        return self.arming or self.offboard or bool(self.params)
 
 
 @dataclass(frozen=True, slots=True)
@@ -185,6 +206,7 @@ class VehicleCore:
         "_outbox",
         "_param_index",
         "_params",
+        "_refusals",
         "_rtl_phase",
         "_setpoint",
         "_stream_heap",
@@ -221,6 +243,7 @@ class VehicleCore:
     _outbox: list[bytes]  # frames packed, not yet bundled into datagrams
     _params: list[Param]
     _param_index: dict[str, int]
+    _refusals: Refusals  # what it will not do (a misbehaving PX4)
     _streams: dict[int, Stream]
     _default_intervals: dict[int, float]  # what SET_MESSAGE_INTERVAL 0 goes back to
     _stream_heap: list[tuple[float, int, int]]  # (due, msg id, generation)

@@ -50,6 +50,7 @@ from vehicle_sim.px4.state import (
     Demand,
     Home,
     Kinematics,
+    Refusals,
     Signing,
     VehicleStats,
     local_frame,
@@ -106,6 +107,8 @@ class Px4Vehicle(Px4Commands):
         which goes at ``now`` (PX4 streams from boot). A fleet of real vehicles booted at
         different moments, so their 1 Hz streams are not in step; 0 keeps them on ``now``'s
         grid.
+    refusals : Refusals, optional
+        What this vehicle will not do (arming, OFFBOARD, some parameters); default: nothing.
     """
 
     __slots__ = ()  # every attribute is in VehicleCore's slots
@@ -126,6 +129,7 @@ class Px4Vehicle(Px4Commands):
         world_origin: tuple[float, float, float] | None = None,
         warmup: float = 0.0,
         intervals: dict[int, float] | None = None,
+        refusals: Refusals | None = None,
     ) -> None:
         if not 1 <= sysid <= 255:
             raise ValueError(f"sysid {sysid} out of range 1..255")
@@ -152,6 +156,7 @@ class Px4Vehicle(Px4Commands):
         self._outbox = []
         self._params = default_params(sysid)
         self._param_index = {p.name: k for k, p in enumerate(self._params)}
+        self._refusals = Refusals() if refusals is None else refusals
         self._default_intervals = dict(DEFAULT_INTERVALS if intervals is None else intervals)
         self._streams = {mid: Stream(iv, now) for mid, iv in self._default_intervals.items()}
         # (due, msg id, generation): a heap, so a tick looks only at what is due.
@@ -371,6 +376,9 @@ class Px4Vehicle(Px4Commands):
         if name not in self._param_index:
             return
         index = self._param_index[name]
+        if name in self._refusals.params:  # not taken: the answer carries the value it keeps
+            self._queue(self._param_value(index))
+            return
         if not self._params[index].set_from_wire(int(msg.param_type), msg.param_value):
             self._statustext(mavlink2.MAV_SEVERITY_ERROR, f"param {name}: type mismatch")
         self._queue(self._param_value(index))
