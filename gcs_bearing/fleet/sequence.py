@@ -88,6 +88,7 @@ class _Vehicle:
     offboard_attempts: int = 0
     offboard_seen: bool = False
     ready: bool = False
+    ground_point: np.ndarray | None = None  # where it stands until the whole fleet is armed
     hold_point: np.ndarray | None = None
     hold_sent_at: float | None = None
     land_sent: bool = False
@@ -201,6 +202,8 @@ class Coordinator:
         self.exit_code: int | None = None
         self.reason: str = ""
         self.below_since: float | None = None
+        #: Every vehicle has been armed: those on the ground may climb to their start points.
+        self.climbing = False
         self.stats = RunStats()
         self.last_report: TickReport | None = None
         self.events: list[str] = []  # human-readable state changes, drained by the shell
@@ -459,6 +462,15 @@ class Coordinator:
     def _step_prepare(self, now: float, views: Mapping[int, VehicleView]) -> list[Action]:
         cfg = self.config
         actions: list[Action] = []
+        # Nothing moves before every vehicle can: none is armed until every one has been in
+        # OFFBOARD, and one armed on the ground is held there until every one is armed, so a
+        # vehicle that refuses either ends the run with the fleet still on the ground.
+        every_offboard = all(
+            v.offboard_seen or views.get(v.agent, VehicleView()).mode == "OFFBOARD"
+            for v in self.vehicles
+        )
+        if not self.climbing:
+            self.climbing = all(views.get(v.agent, VehicleView()).armed for v in self.vehicles)
         for v in self.vehicles:
             view = views.get(v.agent, VehicleView())
             if not self._fresh(view, now):
@@ -470,12 +482,19 @@ class Coordinator:
                         f"agent {v.agent}: telemetry lost while preparing",
                     )
                 continue
-            # Position setpoints at the start point, every tick, from the first tick on.
-            actions.append(SendPosition(v.agent, v.start))
+            # Position setpoints at the start point, every tick, from the first tick on (where
+            # it stands while it waits on the ground for the others).
+            if not self.climbing and v.ground_point is None and view.landed:
+                v.ground_point = np.array(view.position, dtype=float)
+            point = v.start
+            if not self.climbing and v.ground_point is not None:
+                point = v.ground_point
+            actions.append(SendPosition(v.agent, point))
             if v.stream_since is None:
                 v.stream_since = now
             # OFFBOARD first (PX4 takes any mode while disarmed, OFFBOARD once a setpoint is
-            # fresh), then arm: armed in OFFBOARD with a setpoint above it, it takes off.
+            # fresh), then arm: armed in OFFBOARD with a setpoint above it, it takes off
+            # (once the whole fleet is armed).
             if view.mode == "OFFBOARD":
                 if not v.offboard_seen:
                     self.note(f"agent {v.agent}: OFFBOARD")
@@ -498,6 +517,8 @@ class Coordinator:
                     actions.append(RequestOffboard(v.agent))
                 continue
             if not view.armed:
+                if not every_offboard:
+                    continue
                 if v.arm_sent_at is None or now - v.arm_sent_at >= cfg.arm_retry:
                     if v.arm_first_at is None:
                         v.arm_first_at = now
