@@ -179,6 +179,8 @@ class VehicleLink:
         self._status: VehicleStatus | None = None
         self._connected = False
         self.last_heard: float | None = None
+        self._behind_seen = 0  # authentic frames refused as behind, when last looked at
+        self._catch_up_at: float | None = None  # when catch_up may send again
         self.counters = LinkCounters()
         # The fraction of this vehicle's frames arriving, from their MAVLink sequence numbers.
         self.quality = SequenceLoss()
@@ -362,6 +364,25 @@ class VehicleLink:
         """End of the session: store the exact next signature timestamp (if signing)."""
         if self.signing_clock is not None:
             self.signing_clock.close(self._mav)
+
+    def catch_up(self, now: float) -> bytes | None:
+        """A signed HEARTBEAT for whoever sent the datagram just received, if it held only
+        authentic frames more than a minute behind our signing clock, as a vehicle power-cycled
+        since its key was provisioned sends: MAVLink 2 signing keeps the largest timestamp it
+        accepted, so hearing ours moves its own up and its next frames are taken. At most one
+        per heartbeat period; None otherwise (and always once the vehicle was heard)."""
+        if not self.signed or self.last_heard is not None:
+            return None
+        behind = int(self._mav.signed_behind)
+        if behind == self._behind_seen:
+            return None
+        self._behind_seen = behind
+        due = self._catch_up_at
+        if due is not None and now < due:
+            return None
+        self._catch_up_at = now + self.settings.heartbeat_period
+        self._now = now
+        return self._pack(self._heartbeat)
 
     def queue_frame(self, frame: bytes) -> None:
         """Queue a frame packed elsewhere with a sequence number :meth:`claim_setpoint` gave."""
@@ -701,14 +722,18 @@ class VehicleLink:
         return int((now - self._epoch) * 1000.0) & 0xFFFFFFFF
 
     def _send(self, msg: Any) -> None:
+        self._out.append(self._pack(msg))
+
+    def _pack(self, msg: Any) -> bytes:
         mav = self._mav
         clock = self.signing_clock
         if clock is not None:
             clock.advance(mav, self._now)
         mav.seq = self._seq
-        self._out.append(msg.pack(mav))
+        frame: bytes = msg.pack(mav)
         self._seq = (self._seq + 1) & 0xFF
         self.counters.sent += 1
+        return frame
 
     def _send_setpoint(self, msg: Any) -> None:
         fast = self._fast_setpoint

@@ -395,7 +395,8 @@ def _check_signature(self: Any, msgbuf: bytearray, srcSystem: int, srcComponent:
 
     Same rules (per-stream increasing timestamps, a new stream at most a minute
     behind our timestamp), but only an authenticated frame updates the stream's
-    timestamp or ours, so a forged frame cannot lock a stream out.
+    timestamp or ours, so a forged frame cannot lock a stream out. Authenticated frames
+    of a new stream refused for being behind are counted in ``signed_behind``.
     """
     signing = self.signing
     if len(msgbuf) < 10 + 2 + 13:  # header, CRC, signature block
@@ -412,7 +413,11 @@ def _check_signature(self: Any, msgbuf: bytearray, srcSystem: int, srcComponent:
         if timestamp <= last:
             return False  # a replay, or a reordered duplicate
     elif timestamp + _NEW_STREAM_WINDOW < signing.timestamp:
-        return False  # a new stream more than a minute in the past: a replay
+        # A new stream more than a minute in the past: a replay, or a sender whose clock is
+        # behind ours (power-cycled since its key was provisioned), which moves its own
+        # timestamp up once it hears one of ours. Counted, so a receiver can tell it ours.
+        self.signed_behind += 1
+        return False
     signing.stream_timestamps[stream] = timestamp
     signing.timestamp = max(signing.timestamp, timestamp)
     return True
@@ -425,7 +430,9 @@ def harden(mav: Any, secret: bytes, *, link_id: int = 0, allow_unsigned: bool = 
     ``allow_unsigned_callback``: it applies to unsigned and to wrongly signed frames).
     Without it, such frames make pymavlink's decode raise ``MAVError("Invalid
     signature")`` (``BAD_DATA`` with that reason under ``robust_parsing``); see
-    :func:`rejection_kind` to count them.
+    :func:`rejection_kind` to count them. ``mav.signed_behind`` counts the authenticated
+    frames refused because their new stream was more than a minute behind ``mav``'s
+    timestamp.
     """
     if len(secret) != _KEY_LEN:
         raise SigningError(f"a MAVLink 2 signing key has {_KEY_LEN} bytes, got {len(secret)}")
@@ -439,6 +446,7 @@ def harden(mav: Any, secret: bytes, *, link_id: int = 0, allow_unsigned: bool = 
         (lambda _mav, _msgid: True) if allow_unsigned else None
     )
     signing.allow_unsigned_callback = accept
+    mav.signed_behind = 0
     mav.check_signature = types.MethodType(_check_signature, mav)
 
 

@@ -179,6 +179,8 @@ class _VehicleProtocol(asyncio.DatagramProtocol):
                 if link.counters.received > before:
                     # Lock onto the first valid sender, as PX4 does.
                     self.remote = (addr[0], addr[1])
+                elif (frame := link.catch_up(now)) is not None:
+                    self._tell_time(frame, addr, now)
                 self._deliver(data, events, now)
                 return
             if addr != remote:
@@ -294,6 +296,23 @@ class _VehicleProtocol(asyncio.DatagramProtocol):
             self._hold(data)
         except OSError as exc:  # ECONNREFUSED: an ICMP error for an earlier datagram
             self.error_received(exc)
+
+    def _tell_time(self, frame: bytes, addr: tuple[str, int], now: float) -> None:
+        """Send ``frame`` to ``addr`` and lock nothing: a signer behind our clock learns it
+        (:meth:`VehicleLink.catch_up`); replies still wait for a valid message."""
+        sock = self.sock
+        if sock is None:
+            return
+        try:
+            sock.sendto(frame, addr)
+        except (BlockingIOError, InterruptedError):
+            return  # the kernel's buffer is full: the next one, a period later, may pass
+        except OSError as exc:  # ECONNREFUSED: an ICMP error for an earlier datagram
+            self.error_received(exc)
+            return
+        tap = self.fleet.on_datagram
+        if tap is not None:
+            tap("out", self.agent_id, frame, now)
 
     def _hold(self, data: bytes) -> asyncio.DatagramTransport:
         """The kernel refused ``data``: the transport keeps it, and what follows, until it

@@ -297,6 +297,41 @@ def test_a_forged_frame_cannot_lock_a_genuine_stream_out() -> None:
     assert Connected(SYSID, 1) in events and link.counters.bad_signatures == 1
 
 
+def test_a_vehicle_an_hour_behind_is_refused_until_it_hears_our_time_then_taken() -> None:
+    """A vehicle power-cycled since its key was provisioned: its first frames are authentic
+    but an hour behind, a new stream outside the minute MAVLink allows. They are refused,
+    and the link hands back one signed HEARTBEAT per period for its sender; signing keeps
+    the largest timestamp it accepted, so the vehicle's next frames are current and taken."""
+    link = VehicleLink(3, SYSID, signing_key=KEY)
+    hour_ago = signing_timestamp(time.time() - 3600.0)
+    vehicle = signed_mav(KEY, SYSID, 1, timestamp=hour_ago)
+    hb = mavlink2.MAVLink_heartbeat_message(2, 12, 1, MODE_HOLD, 3, 3)
+    assert link.receive_datagram(pack(vehicle, hb), 0.0) == [SignatureRejected("bad_signature", 1)]
+    assert link.catch_up(0.0) is not None
+    assert link.catch_up(0.0) is None  # nothing more behind since
+    link.receive_datagram(pack(vehicle, hb), 0.1)
+    assert link.catch_up(0.1) is None  # within the heartbeat period of the first
+    assert link.last_heard is None and link.counters.bad_signatures == 2
+    link.receive_datagram(pack(vehicle, hb), 1.1)
+    told = link.catch_up(1.1)
+    assert told is not None and frame_timestamp(told) > hour_ago + 3000 * UNITS_PER_SECOND
+    heard = [m.get_type() for m in vehicle.parse_buffer(told) or []]
+    assert heard == ["HEARTBEAT"]  # authentic and ahead of the vehicle: taken
+    assert vehicle.signing.timestamp >= frame_timestamp(told)
+    assert Connected(SYSID, 1) in link.receive_datagram(pack(vehicle, hb), 1.2)
+    assert link.catch_up(1.3) is None  # heard: nothing more to tell
+
+
+def test_only_authentic_frames_behind_are_told_our_time() -> None:
+    link = VehicleLink(3, SYSID, signing_key=KEY)
+    hour_ago = signing_timestamp(time.time() - 3600.0)
+    hb = mavlink2.MAVLink_heartbeat_message(2, 12, 1, MODE_HOLD, 3, 3)
+    for mav in (signed_mav(WRONG, SYSID, 1, timestamp=hour_ago), unsigned_mav(SYSID, 1)):
+        link.receive_datagram(pack(mav, hb), 0.0)
+        assert link.catch_up(0.0) is None
+    assert VehicleLink(3, SYSID).catch_up(0.0) is None  # unsigned link
+
+
 def test_rogue_vehicle_with_the_mission_sysid_but_no_valid_signature_is_ignored() -> None:
     link = VehicleLink(3, SYSID, signing_key=KEY)
     rogues = [unsigned_mav(SYSID, 1), signed_mav(WRONG, SYSID, 1)]
