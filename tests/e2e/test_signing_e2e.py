@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import asyncio
 import itertools
+import json
 import os
 import re
 import signal
@@ -36,6 +37,7 @@ from support.mav import (
     signed_mav,
     unsigned_mav,
 )
+from support.processes import finish, mission_copy
 
 from gcs_bearing.mavlink.events import SignatureRejected
 from gcs_bearing.mavlink.link import VehicleLink
@@ -397,3 +399,39 @@ def test_the_daemon_refuses_a_bad_key_before_opening_a_socket(tmp_path: Path) ->
         and "vehicles.signing_key_file" in proc.stderr
         and "not found" in proc.stderr
     )
+
+
+@pytest.mark.timeout(150)
+def test_a_fleet_whose_first_signed_frames_are_an_hour_old_still_forms(
+    tmp_path: Path, children: Any
+) -> None:
+    """Vehicles power-cycled since their key was provisioned: their first signed frames are an
+    hour behind the coordinator's clock, far outside the minute a new stream may lag. The link
+    must not deadlock on it: the fleet forms, signed both ways."""
+    key = tmp_path / "fleet.key"
+    key.write_text(KEY_HEX + "\n")
+
+    def signed(data: dict[str, Any]) -> None:
+        data["vehicles"]["signing_key_file"] = str(key)
+        data["vehicles"]["signing_state_dir"] = str(tmp_path / "state")
+
+    mission, data = mission_copy(tmp_path, "case3-mavlink.yaml", mutate=signed)
+    sim_log = tmp_path / "sim.err"
+    sim = children.sim(
+        mission, 1.0, "--spawn", "air", "--signing-timestamp-behind", "3600", "-v", log=sim_log
+    )
+    err = tmp_path / "run.err"
+    run = children.run(mission, 1.0, "--until", "10", "--json", "--log", tmp_path / "log", log=err)
+    code, out = finish(run, 90)
+    text = err.read_text()
+    assert code == 0, text[-3000:]
+    assert "every vehicle in OFFBOARD at its start point: forming" in text
+    summary = json.loads(out)
+    assert summary["formation_error"] < 2.0 * data["control"]["tolerance"], summary
+    sim.send_signal(signal.SIGINT)
+    sim.wait(20)
+    counters = next(
+        line for line in sim_log.read_text().splitlines() if line.startswith("vehicle-sim: t=")
+    )
+    # The vehicles dropped nothing of the coordinator's: it signed everything, in time.
+    assert "0 unsigned and 0 wrongly signed frames dropped" in counters, counters
