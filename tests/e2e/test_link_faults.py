@@ -224,28 +224,38 @@ def test_a_killed_coordinator_leaves_every_vehicle_in_hold_and_a_new_one_takes_t
 def test_a_vehicle_rebooting_mid_run_is_detected_re_handshaken_and_the_fleet_resumes(
     tmp_path, children
 ):
+    # Real time: at speed 2 a busy host's stalls are link losses and spikes of the error
+    # every few seconds (median 0.4-0.9 m with two busy loops beside it), which is not what
+    # this test is about.
+    speed = IMPAIRED_SPEED
     mission, sim_a, sim_b = two_sims_missions(tmp_path, lone=6)
-    for path in (mission, sim_a, sim_b):  # a restart takes a couple of wall seconds: room for it
+    for path in (mission, sim_a, sim_b):
         d = yaml.safe_load(path.read_text())
-        d["control"]["grace"] = 20.0
+        d["control"]["grace"] = 20.0  # a restart takes a couple of wall seconds: room for it
+        # The run ends once the fleet has formed again and held it, not at a fixed time that
+        # a slow host's re-forming can outlast. Held for longer than the reboot comes after
+        # forming (ground spawn: forming starts some 10 s in, the kill 1-2 s later), so the
+        # first formation cannot end the run.
+        d["control"]["settle_time"] = 10.0
         path.write_text(yaml.safe_dump(d, sort_keys=False))
-    children.sim(sim_a, SPEED, log=tmp_path / "sima.err")
-    lone = children.sim(sim_b, SPEED, log=tmp_path / "simb.err")
+    tolerance = d["control"]["tolerance"]
+    children.sim(sim_a, speed, log=tmp_path / "sima.err")
+    lone = children.sim(sim_b, speed, log=tmp_path / "simb.err")
     started = time.monotonic()
     err = tmp_path / "run.err"
     logdir = tmp_path / "log"
-    run = children.run(mission, SPEED, "--until", "30", "--json", "--log", logdir, log=err)
+    run = children.run(mission, speed, "--until", "90", "--json", "--log", logdir, log=err)
     wait_for(err, "forming", 60)
     # The vehicle's clock must be past 10 s for the reboot to be told from reordering.
-    time.sleep(max(1.0, 6.0 - (time.monotonic() - started)))
+    time.sleep(max(1.0, 12.0 / speed - (time.monotonic() - started)))
     lone.send_signal(signal.SIGKILL)
     lone.wait(5)
     # The same ports: a rebooted vehicle, back armed in the air (the autopilot restarted, the
     # vehicle still flying), which the coordinator hands hold setpoints and OFFBOARD again. One
     # back disarmed on the ground, as PX4 boots, is never re-armed mid-mission (the test
     # below).
-    children.sim(sim_b, SPEED, "--spawn", "air", log=tmp_path / "simb2.err")
-    code, out = finish(run, 90)
+    children.sim(sim_b, speed, "--spawn", "air", log=tmp_path / "simb2.err")
+    code, out = finish(run, 150)
     text = err.read_text()
     assert code == 0, text[-3000:]
     # Whether the link is first lost depends on how fast the new process comes up (under
@@ -254,7 +264,14 @@ def test_a_vehicle_rebooting_mid_run_is_detected_re_handshaken_and_the_fleet_res
     assert "agent 6: vehicle rebooted (time_boot_ms" in text
     assert "resumed after" in text
     s = json.loads(out)
-    assert s["t_end"] >= 30.0 - 0.05 and s["formation_error"] < 1.0
+    assert "formation held below" in s["reason"], (s["reason"], text[-3000:])
+    # Back at its start point, the rebooted follower put the formation error up again; once
+    # the fleet resumed, it came back down below the tolerance and stayed there.
+    rec = record(logdir)
+    t, xi = rec["t"], rec["xi_norm"]
+    held, resumed = t[rec["paused"]].min(), t[rec["paused"]].max()
+    assert xi[t >= held].max() > 2.0 * tolerance, xi[t >= held].max()
+    assert xi[t > resumed].min() < tolerance and s["formation_error"] < tolerance, s
 
 
 def test_a_vehicle_rebooting_mid_run_back_on_the_ground_is_never_re_armed_and_the_run_ends_3(
