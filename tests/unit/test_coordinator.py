@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from support.fakefleet import CONFIGS, FakeFleet, case3, fly, kinds
+from support.fakefleet import CONFIGS, FakeFleet, FakeVehicle, case3, fly, kinds
 
 from gcs_bearing.control import formation
 from gcs_bearing.control.controllers import EmbeddedControllers
@@ -69,6 +69,53 @@ def test_grounded_vehicles_stream_a_second_go_offboard_then_arm_and_climb():
         if isinstance(a, (SendPosition, SendVelocity)):
             first.setdefault(a.agent, a)
     assert all(isinstance(a, SendPosition) for a in first.values())
+
+
+class _Refusing(FakeVehicle):
+    """A grounded vehicle that takes no ``refused`` action (OFFBOARD or arming)."""
+
+    def __init__(self, p: np.ndarray, refused: type) -> None:
+        super().__init__(p, on_ground=True)
+        self.refused = refused
+        self.asked = 0
+
+    def apply(self, action, now: float) -> None:
+        if isinstance(action, self.refused):
+            self.asked += 1
+        else:
+            super().apply(action, now)
+
+
+@pytest.mark.parametrize(
+    ("refused", "command", "result"),
+    [
+        (RequestOffboard, "MAV_CMD_DO_SET_MODE", "TEMPORARILY_REJECTED"),
+        (Arm, "MAV_CMD_COMPONENT_ARM_DISARM", "DENIED"),
+    ],
+)
+def test_a_vehicle_refusing_offboard_or_arming_leaves_the_whole_fleet_on_the_ground(
+    refused, command, result
+):
+    m = case3()
+    fleet = FakeFleet(m, on_ground=True)
+    vehicle = fleet.vehicles[4] = _Refusing(fleet.vehicles[4].p, refused)
+    answered = 0
+
+    def refuse(coord, fleet, now):  # each request refused in its ACK, as PX4 does
+        nonlocal answered
+        out = []
+        while answered < vehicle.asked:
+            answered += 1
+            out += coord.command_failed(4, command, result, "", now)
+        return out
+
+    _, done = fly(m, fleet, on_tick=refuse)
+    assert done.code == EXIT_LOST and f"agent 4: {command} refused" in done.reason, done.reason
+    if refused is RequestOffboard:  # nobody is armed before everybody is in OFFBOARD
+        assert Arm not in kinds(fleet)
+    else:  # the others are armed, and held where they stand
+        assert {a.agent for _, a in fleet.actions if isinstance(a, Arm)} >= {1, 2, 3, 5, 6}
+    assert max(float(v.p[2]) for v in fleet.vehicles.values()) < 0.01
 
 
 def test_case3_forms_with_saturated_finite_commands_and_leaders_held_on_target():
