@@ -8,7 +8,7 @@ import struct
 import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mavlink2
-from support.mav import setpoint_frame
+from support.mav import EDGES, THREE, setpoint_frame
 
 from gcs_bearing.mission import parse_mission
 from vehicle_sim.fleet import SimFleet, stream_phase
@@ -20,6 +20,7 @@ from vehicle_sim.px4 import (
     Demand,
     Kinematics,
     Px4Vehicle,
+    Refusals,
 )
 from vehicle_sim.testing import Gcs, mission_dict
 
@@ -607,3 +608,67 @@ def test_a_fleets_vehicles_send_their_first_heartbeat_at_once_then_each_on_its_o
     assert np.diff(seconds).min() > 0.05  # ten vehicles, ten places in the second
     with pytest.raises(ValueError, match="stream_phase must be in"):
         Px4Vehicle(SYSID, Kinematics.standalone(), Demand.standalone(), stream_phase=1.0)
+
+
+def _refusing(refusals: Refusals) -> tuple[Px4Vehicle, Gcs]:
+    kin = Kinematics.standalone((1.0, 2.0, 0.0))
+    vehicle = Px4Vehicle(SYSID, kin, Demand.standalone(), refusals=refusals)
+    return vehicle, Gcs(vehicle)
+
+
+def test_a_vehicle_that_refuses_arming_denies_it_in_px4s_words_unless_forced() -> None:
+    vehicle, gcs = _refusing(Refusals(arming=True))
+    ack = gcs.command(mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 1, now=10.0)
+    assert ack is not None and ack.result == mavlink2.MAV_RESULT_DENIED and not vehicle.armed
+    assert "Arming denied: Resolve system health failures first" in vehicle.statustexts
+    assert vehicle.stats.arms == 0
+    ack = gcs.command(mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 1, 21196, now=10.1)
+    assert ack is not None and ack.result == mavlink2.MAV_RESULT_ACCEPTED and vehicle.armed
+    assert vehicle.stats.arms == 1
+
+
+def test_a_vehicle_that_refuses_offboard_rejects_it_in_the_second_ack_with_setpoints_fresh() -> (
+    None
+):
+    vehicle, gcs = _refusing(Refusals(offboard=True))
+    gcs.setpoint_velocity(0.0, 0.0, 0.0, 0.1)
+    gcs.send(
+        gcs.mav.command_long_encode(
+            SYSID, 1, mavlink2.MAV_CMD_DO_SET_MODE, 0, 129, 6, 0, 0, 0, 0, 0
+        ),
+        0.2,
+    )
+    acks = [m.result for m in gcs.drain(0.2) if m.get_type() == "COMMAND_ACK"]
+    assert acks == [mavlink2.MAV_RESULT_ACCEPTED, mavlink2.MAV_RESULT_TEMPORARILY_REJECTED]
+    assert vehicle.mode == MODE_HOLD
+    assert "Switching to Offboard is currently not available" in vehicle.statustexts
+
+
+def test_a_parameter_the_vehicle_refuses_is_answered_with_the_value_it_keeps() -> None:
+    vehicle, gcs = _refusing(Refusals(params=frozenset({"COM_OBL_RC_ACT"})))
+    _set_int(gcs, "COM_OBL_RC_ACT", 5, 0.1)
+    values = [m for m in gcs.drain(0.1) if m.get_type() == "PARAM_VALUE"]
+    assert (
+        len(values) == 1 and struct.unpack("<i", struct.pack("<f", values[0].param_value))[0] == 0
+    )
+    assert vehicle.param("COM_OBL_RC_ACT") == 0
+    _set_int(gcs, "MAV_SYS_ID", 9, 0.2)  # another one is taken
+    assert vehicle.param("MAV_SYS_ID") == 9
+
+
+def test_a_fleet_vehicle_without_an_origin_never_sends_one_and_the_report_counts_arms() -> None:
+    mission = parse_mission(mission_dict(THREE, EDGES))
+    fleet = SimFleet(mission, spawn="ground", no_origin=(3,), refusals={2: Refusals(arming=True)})
+    codecs = {a: mavlink2.MAVLink(None) for a in (1, 2, 3)}
+    sent: dict[int, set[str]] = {a: set() for a in codecs}
+    for now in np.arange(0.0, 3.0, 0.02):
+        fleet.advance(float(now))
+        for agent, data in fleet.datagrams_to_send(float(now)):
+            sent[agent] |= {m.get_type() for m in codecs[agent].parse_buffer(data) or []}
+    assert "GPS_GLOBAL_ORIGIN" in sent[1] and "GPS_GLOBAL_ORIGIN" in sent[2]
+    assert "GPS_GLOBAL_ORIGIN" not in sent[3] and "GLOBAL_POSITION_INT" not in sent[3]
+    report = fleet.report()
+    assert report["arms"] == {"1": 0, "2": 0, "3": 0}
+    assert max(report["displacement"].values()) == 0.0
+    with pytest.raises(ValueError, match="agent"):
+        SimFleet(mission, no_origin=(9,))
