@@ -102,16 +102,25 @@ def prepare_vehicle(
     now: float,
     config: SequenceConfig,
     *,
+    may_arm: bool,
+    may_climb: bool,
     owned: bool,
     note: Callable[[str], None],
 ) -> list[Action]:
     """One prepare tick of a vehicle whose telemetry is fresh: its actions, in order.
 
-    Position setpoints at the start point every tick from the first on; OFFBOARD first (PX4
-    takes any mode while disarmed, and OFFBOARD once a setpoint is fresh), then arming:
-    armed in OFFBOARD with a setpoint above it, it takes off. ``owned``: this coordinator
-    drives the vehicle (it says what it asks of it)."""
-    actions: list[Action] = [SendPosition(v.agent, v.start)]
+    Position setpoints every tick from the first on; OFFBOARD first (PX4 takes any mode
+    while disarmed, and OFFBOARD once a setpoint is fresh), then arming: armed in OFFBOARD
+    with a setpoint above it, it takes off. Nothing moves before every vehicle can: it is
+    armed only once ``may_arm`` (every vehicle has been in OFFBOARD), and one on the ground
+    gets its setpoint where it stands until ``may_climb`` (every vehicle is armed), then at
+    its start point; so a vehicle that refuses either ends the run with the fleet still on
+    the ground. ``owned``: this coordinator drives the vehicle (it says what it asks of it).
+    """
+    if not may_climb and v.ground_point is None and view.landed:
+        v.ground_point = np.array(view.position, dtype=float)
+    point = v.start if may_climb or v.ground_point is None else v.ground_point
+    actions: list[Action] = [SendPosition(v.agent, point)]
     if v.stream_since is None:
         v.stream_since = now
     if view.mode == "OFFBOARD":
@@ -134,6 +143,8 @@ def prepare_vehicle(
             actions.append(RequestOffboard(v.agent))
         return actions
     if not view.armed:
+        if not may_arm:
+            return actions
         if v.arm_sent_at is None or now - v.arm_sent_at >= config.arm_retry:
             if v.arm_first_at is None:
                 v.arm_first_at = now

@@ -51,6 +51,7 @@ class VehicleProgress:
     offboard_attempts: int = 0
     offboard_seen: bool = False
     ready: bool = False
+    ground_point: np.ndarray | None = None  # where it stands until the whole fleet is armed
     hold_point: np.ndarray | None = None
     hold_sent_at: float | None = None
     land_sent: bool = False

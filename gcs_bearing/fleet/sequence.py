@@ -173,6 +173,8 @@ class Coordinator:
         self.exit_code: int | None = None
         self.reason: str = ""
         self.below_since: float | None = None
+        #: Every vehicle has been armed: those on the ground may climb to their start points.
+        self.climbing = False
         self.stats = RunStats()
         self.last_report: TickReport | None = None
         self.events: list[str] = []  # human-readable state changes, drained by the shell
@@ -388,6 +390,15 @@ class Coordinator:
     def _step_prepare(self, now: float, views: Mapping[int, VehicleView]) -> list[Action]:
         cfg = self.config
         actions: list[Action] = []
+        # Nothing moves before every vehicle can: none is armed until every one has been in
+        # OFFBOARD, and one armed on the ground is held there until every one is armed, so a
+        # vehicle that refuses either ends the run with the fleet still on the ground.
+        every_offboard = all(
+            v.offboard_seen or views.get(v.agent, VehicleView()).mode == "OFFBOARD"
+            for v in self.vehicles
+        )
+        if not self.climbing:
+            self.climbing = all(views.get(v.agent, VehicleView()).armed for v in self.vehicles)
         for v in self.vehicles:
             view = views.get(v.agent, VehicleView())
             if not self._fresh(view, now):
@@ -400,7 +411,14 @@ class Coordinator:
                     )
                 continue
             actions += prepare_vehicle(
-                v, view, now, cfg, owned=v.agent in self.owned, note=self.note
+                v,
+                view,
+                now,
+                cfg,
+                may_arm=every_offboard,
+                may_climb=self.climbing,
+                owned=v.agent in self.owned,
+                note=self.note,
             )
         if all(v.ready for v in self.vehicles):
             self.forming_since = now
