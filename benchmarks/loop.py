@@ -158,7 +158,7 @@ def coordinator_child(
     from gcs_bearing.bus.controllers import BusControllers
     from gcs_bearing.fleet.daemon import Daemon
     from gcs_bearing.fleet.peers import parse_owned
-    from gcs_bearing.fleet.sequence import SequenceConfig
+    from gcs_bearing.fleet.progress import SequenceConfig
     from gcs_bearing.mission import load_mission
 
     loop_kind = _use_uvloop()

@@ -66,7 +66,7 @@ from gcs_bearing.mavlink.link import VehicleLink
 from gcs_bearing.mavlink.setpoints import FleetSetpoints
 from gcs_bearing.mavlink.settings import LinkSettings
 from gcs_bearing.mavlink.signing import link_signing, mission_signing
-from gcs_bearing.mavlink.streams import UNREAD_STREAMS
+from gcs_bearing.mavlink.streams import SLOWED_STREAMS, UNREAD_STREAMS
 from gcs_bearing.mavlink.transport import FleetTransport, security_notice
 from gcs_bearing.mission import Mission
 from gcs_bearing.records.run import RunRecorder, TlogWriter
@@ -212,6 +212,7 @@ class Daemon:
                 link_timeout=ctl.link_timeout,
                 position_rate_hz=rate,
                 quiet_streams=UNREAD_STREAMS,
+                stream_rates=SLOWED_STREAMS,
                 origin_retry=0.0 if mission.vehicles.frame == "shared" else 1.0,
                 params=(offboard_loss_param(mission),),
                 # Re-sent until echoed for health_timeout: through a lossy link the read-back

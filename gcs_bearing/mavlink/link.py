@@ -162,7 +162,7 @@ class VehicleLink:
         self._timesync_due: float | None = None
         self._round_trip = RoundTrip()
         self._origin = OriginWatch(cfg.origin_retry)
-        self._streams = StreamRequests(cfg.position_rate_hz, cfg.quiet_streams)
+        self._streams = StreamRequests(cfg.position_rate_hz, cfg.quiet_streams, cfg.stream_rates)
         self._params = ParamWriter(
             agent_id,
             sysid,

@@ -33,6 +33,8 @@ class LinkSettings:
     command_attempts: int = 4  # sends before a command counts as timed out
     #: Streams turned off once connected (SET_MESSAGE_INTERVAL -1), one request at a time.
     quiet_streams: tuple[int, ...] = ()
+    #: Streams set to a rate once connected, after the quiet ones: ``(message id, Hz)``.
+    stream_rates: tuple[tuple[int, float], ...] = ()
     timesync_period: float = 1.0
     #: Ask the vehicle for its GPS_GLOBAL_ORIGIN (REQUEST_MESSAGE 49) every this many seconds
     #: until one arrives, and again after a silence or a reboot; 0: never ask.
@@ -77,3 +79,8 @@ class LinkSettings:
         if not 0.0 <= self.phase < 1.0:
             raise LinkConfigError(f"{who}: phase must be in [0, 1), got {self.phase}")
         object.__setattr__(self, "quiet_streams", tuple(int(m) for m in self.quiet_streams))
+        rates = tuple((int(m), float(hz)) for m, hz in self.stream_rates)
+        for msgid, hz in rates:
+            if not (math.isfinite(hz) and hz > 0):
+                raise LinkConfigError(f"{who}: stream {msgid}'s rate must be positive, got {hz}")
+        object.__setattr__(self, "stream_rates", rates)

@@ -74,3 +74,22 @@ def test_a_refused_stream_request_is_reported_and_the_rest_still_go_out() -> Non
         t += 0.005
     assert [f.name for f in failed] == ["MAV_CMD_SET_MESSAGE_INTERVAL"]
     assert _fly(link, vehicle, until=3.5, start=t).get("ATTITUDE", 0) == 0
+
+
+def test_px4s_timesync_requests_are_slowed_to_the_rate_asked_and_still_answered() -> None:
+    from gcs_bearing.mavlink.streams import SLOWED_STREAMS
+
+    ((timesync, hz),) = SLOWED_STREAMS
+    assert timesync == mavlink2.MAVLINK_MSG_ID_TIMESYNC
+    link = VehicleLink(
+        SYSID,
+        SYSID,
+        position_rate_hz=50.0,
+        quiet_streams=UNREAD_STREAMS,
+        stream_rates=SLOWED_STREAMS,
+    )
+    slowed = _fly(link, _vehicle(), until=3.0)  # the last second's messages
+    assert 1 <= slowed.get("TIMESYNC", 0) <= round(hz) + 1, slowed
+    assert slowed["LOCAL_POSITION_NED"] >= 45, slowed
+    default = VehicleLink(SYSID, SYSID, position_rate_hz=50.0, quiet_streams=UNREAD_STREAMS)
+    assert _fly(default, _vehicle(), until=3.0).get("TIMESYNC", 0) >= 8  # PX4's 10 Hz
