@@ -194,6 +194,7 @@ class Daemon:
         self.keep_stats = keep_stats
         self.stats = DaemonStats()
         self._pending: list[Action] = []
+        self._commanded: list[int] = []  # agents given a command by the latest _execute
         self._finished: Finished | None = None
         ctl = mission.control
         rate = telemetry_rate(float(ctl.rate_hz), len(mission.agents))
@@ -367,6 +368,12 @@ class Daemon:
 
     def _execute(self, actions: list[Action], now: float) -> None:
         links = self.links
+        # The links given a command: their retry timers may move (run() re-arms just those).
+        self._commanded = [
+            a.agent
+            for a in actions
+            if isinstance(a, (Arm, RequestOffboard, RequestLand, RequestHold))
+        ]
         # The tick's velocity setpoints (one per follower while forming) ENU -> NED and packed at
         # once; each vehicle's setpoint is queued before any command of the same tick.
         rows: list[int] = []
@@ -483,7 +490,7 @@ class Daemon:
                 t2 = time.perf_counter()
                 self.transport.send_all()
                 t3 = time.perf_counter()
-                self.transport.arm_all()  # the tick's commands' retry timers, after the wire
+                self.transport.arm(self._commanded)  # their retry timers, after the wire
                 report = coord.last_report
                 if report is not None and report.now == now:
                     if self.recorder is not None:

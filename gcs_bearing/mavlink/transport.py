@@ -36,7 +36,7 @@ from __future__ import annotations
 import asyncio
 import math
 import socket
-from collections.abc import Callable, Coroutine, Mapping, Sequence
+from collections.abc import Callable, Coroutine, Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any, Literal, TypeVar, cast
 
@@ -502,8 +502,8 @@ class FleetTransport:
         self.arm_all()
 
     def send_all(self) -> None:
-        """Send what every link has queued. A tick calls this, then :meth:`arm_all` once its
-        setpoints are on the wire: re-arming 300 timers is ~0.3 ms that need not delay them."""
+        """Send what every link has queued. A tick calls this, then :meth:`arm` for the links
+        it gave commands, once its setpoints are on the wire."""
         now = self.now()
         for protocol in self._protocols.values():
             protocol.flush(now)
@@ -526,6 +526,15 @@ class FleetTransport:
         """Move every link's timer to its ``next_timer()`` (commands queued since the last arm)."""
         for protocol in self._protocols.values():
             protocol.arm()
+
+    def arm(self, agents: Iterable[int]) -> None:
+        """:meth:`arm_all` for ``agents`` only: the links given commands since the last arm
+        (a setpoint moves no timer, so a tick of setpoints re-arms none)."""
+        protocols = self._protocols
+        for agent in agents:
+            protocol = protocols.get(agent)
+            if protocol is not None:
+                protocol.arm()
 
     def local_address(self, agent_id: int) -> Address:
         """The address ``agent_id``'s socket is bound to (read back after binding port 0)."""
