@@ -39,9 +39,8 @@ from typing import Any, Final, cast
 
 from pymavlink.dialects.v20 import common as mavlink2
 
-from gcs_bearing.mavlink import autopilots
 from gcs_bearing.mavlink import codec as fastpath
-from gcs_bearing.mavlink.autopilots import AckOutcome, Autopilot
+from gcs_bearing.mavlink.autopilots import AckOutcome
 from gcs_bearing.mavlink.codec import LocalPositionFields
 from gcs_bearing.mavlink.commands import CommandTracker
 from gcs_bearing.mavlink.counters import LinkCounters
@@ -54,7 +53,6 @@ from gcs_bearing.mavlink.events import (
     PositionReceived,
     Rebooted,
     RoundTripMeasured,
-    StatusChanged,
     StatusText,
     VehicleStatus,
     WrongSysid,
@@ -77,6 +75,7 @@ from gcs_bearing.mavlink.signing import (
     SigningKey,
     sign_session,
 )
+from gcs_bearing.mavlink.status import StatusTracker
 from gcs_bearing.mavlink.streams import StreamRequests
 from gcs_bearing.mavlink.texts import TextChunks
 from gcs_bearing.mavlink.timesync import RoundTrip
@@ -94,7 +93,6 @@ FAST_CRC: Final[bool] = mavlink2.x25crc is mavlink2._x25crc_fast
 MAV_TYPE_GCS: Final = 6
 MAV_AUTOPILOT_INVALID: Final = 8
 MAV_STATE_ACTIVE: Final = 4
-MAV_MODE_FLAG_SAFETY_ARMED: Final = 128
 
 _MSG_IDS = {cls.msgname: msgid for msgid, cls in mavlink2.mavlink_map.items()}
 
@@ -146,7 +144,6 @@ class VehicleLink:
                 raise LinkConfigError(f"vehicle {agent_id}: {exc}") from None
 
         self._pos: LocalPosition | None = None
-        self._status: VehicleStatus | None = None
         self._connected = False
         self.last_heard: float | None = None
         self._behind_seen = 0  # authentic frames refused as behind, when last looked at
@@ -173,9 +170,7 @@ class VehicleLink:
         )
         self._ever_connected = False
         self._lost = False
-        # Until the vehicle's HEARTBEAT names its flight stack, a PX4 is assumed.
-        self._autopilot: Autopilot = autopilots.DEFAULT
-        self._landed_state: int | None = None
+        self._vehicle = StatusTracker()  # its flight stack, mode, arming, landed state
         self._commands = CommandTracker(
             agent_id, sysid, cfg.target_compid, cfg.command_timeout, cfg.command_attempts
         )
@@ -229,7 +224,7 @@ class VehicleLink:
     @property
     def status(self) -> VehicleStatus | None:
         """What the latest HEARTBEAT (and EXTENDED_SYS_STATE) said."""
-        return self._status
+        return self._vehicle.status
 
     @property
     def connected(self) -> bool:
@@ -399,13 +394,15 @@ class VehicleLink:
 
     def arm(self, now: float) -> None:
         self.send_command(
-            mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, self._autopilot.arm_command(True), now
+            mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, self._vehicle.autopilot.arm_command(True), now
         )
 
     def disarm(self, now: float, force: bool = False) -> None:
         """Disarm; ``force`` with the autopilot's magic (PX4: 21196), which lands no one."""
         self.send_command(
-            mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, self._autopilot.arm_command(False, force), now
+            mavlink2.MAV_CMD_COMPONENT_ARM_DISARM,
+            self._vehicle.autopilot.arm_command(False, force),
+            now,
         )
 
     def set_mode_offboard(self, now: float) -> None:
@@ -436,7 +433,7 @@ class VehicleLink:
     def _set_mode(self, mode: str, now: float) -> None:
         # The armed bit is always set (129): PX4 ignores it in DO_SET_MODE, arming is
         # COMPONENT_ARM_DISARM's.
-        params = self._autopilot.mode_command(mode, armed=True)
+        params = self._vehicle.autopilot.mode_command(mode, armed=True)
         self.send_command(mavlink2.MAV_CMD_DO_SET_MODE, params, now)
 
     def _send_command_message(self, msg: Any) -> None:
@@ -455,18 +452,12 @@ class VehicleLink:
         Raises :class:`NonFiniteSetpoint` (and queues nothing) if a component is NaN or infinite.
         """
         vx, vy, vz = finite_ned(v_ned, "velocity", self.agent_id, self.sysid)
-        msg = self._setpoint
-        msg.time_boot_ms = self._boot_ms(now)
-        msg.x = msg.y = msg.z = 0.0
-        if hold_z is None:
-            msg.type_mask = TYPE_MASK_VELOCITY
-        else:
-            msg.type_mask = TYPE_MASK_VELOCITY_XY_Z
-            msg.z = finite_ned((0.0, 0.0, hold_z), "altitude", self.agent_id, self.sysid)[2]
+        mask, z = TYPE_MASK_VELOCITY, 0.0
+        if hold_z is not None:
+            mask = TYPE_MASK_VELOCITY_XY_Z
+            z = finite_ned((0.0, 0.0, hold_z), "altitude", self.agent_id, self.sysid)[2]
             vz = 0.0
-        msg.vx, msg.vy, msg.vz = vx, vy, vz
-        self._send_setpoint(msg)
-        self.counters.setpoints_sent += 1
+        self._queue_setpoint(now, mask, 0.0, 0.0, z, vx, vy, vz)
 
     def set_position_ned(self, p_ned: Sequence[float], now: float) -> None:
         """Queue a position-only SET_POSITION_TARGET_LOCAL_NED (m, NED).
@@ -474,13 +465,7 @@ class VehicleLink:
         Raises :class:`NonFiniteSetpoint` (and queues nothing) if a component is NaN or infinite.
         """
         x, y, z = finite_ned(p_ned, "position", self.agent_id, self.sysid)
-        msg = self._setpoint
-        msg.time_boot_ms = self._boot_ms(now)
-        msg.type_mask = TYPE_MASK_POSITION
-        msg.x, msg.y, msg.z = x, y, z
-        msg.vx = msg.vy = msg.vz = 0.0
-        self._send_setpoint(msg)
-        self.counters.setpoints_sent += 1
+        self._queue_setpoint(now, TYPE_MASK_POSITION, x, y, z, 0.0, 0.0, 0.0)
 
     # ------------------------------------------------------------------ telemetry
 
@@ -493,7 +478,9 @@ class VehicleLink:
     # ------------------------------------------------------------------ message handlers
 
     def _handle_message_HEARTBEAT(self, msg: Any, now: float) -> None:
-        self._autopilot = autopilots.for_heartbeat(msg.autopilot, self._autopilot)
+        change = self._vehicle.heartbeat(
+            msg.autopilot, msg.custom_mode, msg.base_mode, msg.system_status
+        )
         if not self._ever_connected:
             self._ever_connected = True
             self._connected = True
@@ -501,12 +488,8 @@ class VehicleLink:
             self._request_position_stream(now)
             # Round trips from the first poll after connecting on (a phase later: see `phase`).
             self._timesync_due = now + self.settings.timesync_period * self.settings.phase
-        self._update_status(
-            msg.custom_mode,
-            bool(msg.base_mode & MAV_MODE_FLAG_SAFETY_ARMED),
-            msg.system_status,
-            self._landed_state,
-        )
+        if change is not None:
+            self._events.append(change)
 
     def _handle_message_LOCAL_POSITION_NED(self, msg: Any, now: float) -> None:
         self._position(msg.time_boot_ms, msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz, now)
@@ -542,7 +525,7 @@ class VehicleLink:
         commands = self._commands
         if not commands.expects(msg.command):
             return  # a duplicate ACK of a retried command, or not ours
-        autopilot = self._autopilot
+        autopilot = self._vehicle.autopilot
         outcome = autopilot.ack_outcome(msg.command, msg.result)
         twice = msg.command in autopilot.acked_twice
         event = commands.acknowledge(msg.command, outcome, msg.result, now, twice=twice)
@@ -556,12 +539,9 @@ class VehicleLink:
             self.send_command(*request, now)
 
     def _handle_message_EXTENDED_SYS_STATE(self, msg: Any, now: float) -> None:
-        self._landed_state = msg.landed_state
-        status = self.status
-        if status is not None:
-            self._update_status(
-                status.custom_mode, status.armed, status.system_status, msg.landed_state
-            )
+        change = self._vehicle.extended(msg.landed_state)
+        if change is not None:
+            self._events.append(change)
 
     def _handle_message_STATUSTEXT(self, msg: Any, now: float) -> None:
         text = self._texts.add(msg)
@@ -616,23 +596,6 @@ class VehicleLink:
         self._events.append(LinkRestored())
         self._request_position_stream(now)  # the vehicle may have rebooted
 
-    def _update_status(
-        self, custom_mode: int, armed: bool, system_status: int, landed_state: int | None
-    ) -> None:
-        old = self.status
-        if (
-            old is not None
-            and old.custom_mode == custom_mode
-            and old.armed == armed
-            and old.system_status == system_status
-            and old.landed_state == landed_state
-        ):
-            return
-        mode = self._autopilot.decode_mode(custom_mode)
-        new = VehicleStatus(custom_mode, mode, armed, system_status, landed_state)
-        self._status = new
-        self._events.append(StatusChanged(old, new))
-
     def _clock(self, now: float) -> None:
         self._now = now
         if self._epoch is None:
@@ -666,26 +629,23 @@ class VehicleLink:
         self.counters.sent += 1
         return frame
 
-    def _send_setpoint(self, msg: Any) -> None:
+    def _queue_setpoint(
+        self, now: float, mask: int, x: float, y: float, z: float, vx: float, vy: float, vz: float
+    ) -> None:
+        """One SET_POSITION_TARGET_LOCAL_NED queued: packed by the fast codec, or by pymavlink
+        (which signs it) on a signed link."""
+        boot = self._boot_ms(now)
         fast = self._fast_setpoint
         if fast is None:
+            msg = self._setpoint
+            msg.time_boot_ms, msg.type_mask = boot, mask
+            msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz = x, y, z, vx, vy, vz
             self._send(msg)
-            return
-        self._out.append(
-            fast.pack(
-                self._seq,
-                msg.time_boot_ms,
-                msg.type_mask,
-                msg.x,
-                msg.y,
-                msg.z,
-                msg.vx,
-                msg.vy,
-                msg.vz,
-            )
-        )
-        self._seq = (self._seq + 1) & 0xFF
-        self.counters.sent += 1
+        else:
+            self._out.append(fast.pack(self._seq, boot, mask, x, y, z, vx, vy, vz))
+            self._seq = (self._seq + 1) & 0xFF
+            self.counters.sent += 1
+        self.counters.setpoints_sent += 1
 
     def _take_events(self) -> list[Event]:
         if not self._events:
