@@ -156,6 +156,7 @@ class SimFleet:
         report: str | None = None,
         no_origin: Collection[int] = (),
         refusals: Mapping[int, Refusals] | None = None,
+        params: Mapping[str, float] | None = None,
         exit_summary: bool = False,
     ) -> None:
         if spawn not in ("air", "ground"):
@@ -244,6 +245,7 @@ class SimFleet:
                 warmup=(math.inf if agent in no_origin else warmup if spawn == "ground" else 0.0),
                 intervals=intervals,
                 refusals=None if refusals is None else refusals.get(agent),
+                params=params,
             )
         self._vehicle_list = [self.vehicles[a] for a in self.ids]
         settings = (

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import math
 import signal
 import socket
 import sys
@@ -33,6 +34,7 @@ from vehicle_sim.fleet import SimFleet, Spawn, StreamSet
 from vehicle_sim.impair import ImpairmentSettings
 from vehicle_sim.numbering import px4_ports
 from vehicle_sim.px4 import Refusals, Signing
+from vehicle_sim.px4.params import default_params
 
 __all__ = ["FleetServer", "ServerOptions", "main"]
 
@@ -56,6 +58,7 @@ class ServerOptions:
     report: str | None = None
     no_origin: frozenset[int] = frozenset()
     refusals: Mapping[int, Refusals] = field(default_factory=dict)
+    params: Mapping[str, float] = field(default_factory=dict)  # every vehicle's, at boot
 
 
 class _VehicleSocket(asyncio.DatagramProtocol):
@@ -116,6 +119,7 @@ class FleetServer:
             report=options.report,
             no_origin=options.no_origin,
             refusals=options.refusals,
+            params=options.params,
             exit_summary=True,
         )
         self.clocks: ClockGroup | None = None
@@ -326,6 +330,14 @@ def _parser() -> argparse.ArgumentParser:
         help="these agents do not take a PARAM_SET of NAME: they answer with the value they "
         "keep, as a locked parameter (repeatable)",
     )
+    p.add_argument(
+        "--param",
+        action="append",
+        default=[],
+        metavar="NAME=VALUE",
+        help="boot every vehicle with this PX4 parameter value, as a `param set` in PX4's "
+        "startup, e.g. MPC_XY_VEL_MAX=3 (repeatable)",
+    )
     p.add_argument("--loss", type=float, default=None, help="drop probability per datagram, 0..1")
     p.add_argument("--latency", type=float, default=None, help="one-way delay, s")
     p.add_argument(
@@ -379,6 +391,28 @@ def _refusals(args: argparse.Namespace, mission: Mission) -> dict[int, Refusals]
     }
 
 
+def _params(specs: Sequence[str]) -> dict[str, float]:
+    """``--param NAME=VALUE`` options as a mapping; a malformed one, or a name the vehicles
+    do not have, is a ValueError naming it."""
+    out: dict[str, float] = {}
+    for spec in specs:
+        name, sep, value = str(spec).partition("=")
+        try:
+            number = float(value)
+        except ValueError:
+            number = math.nan
+        if not sep or not name.strip() or not math.isfinite(number):
+            raise ValueError(f"--param {spec!r}: expected NAME=VALUE, e.g. MPC_XY_VEL_MAX=3")
+        known = [p.name for p in default_params(1)]
+        if name.strip() not in known:
+            raise ValueError(
+                f"--param {spec!r}: vehicle-sim has no parameter {name.strip()!r} "
+                f"(it has {', '.join(known)})"
+            )
+        out[name.strip()] = number
+    return out
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     try:
@@ -395,6 +429,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             report=args.report,
             no_origin=_agents(args.no_origin, mission, "--no-origin"),
             refusals=_refusals(args, mission),
+            params=_params(args.param),
         )
         if not options.speed > 0:
             raise ValueError(f"--speed must be > 0, got {args.speed}")

@@ -36,6 +36,7 @@ from gcs_bearing.fleet.actions import (
     SendVelocities,
     SendVelocity,
 )
+from gcs_bearing.fleet.limits import VELOCITY_LIMIT_PARAMS, VelocityLimits
 from gcs_bearing.fleet.live import View
 from gcs_bearing.fleet.origins import FleetFrames, Geodetic
 from gcs_bearing.fleet.peers import PeerBus, PeerVehicles
@@ -53,6 +54,7 @@ from gcs_bearing.mavlink.events import (
     LinkRestored,
     OriginReceived,
     ParamConfirmed,
+    ParamRead,
     ParamRefused,
     PositionReceived,
     Rebooted,
@@ -216,6 +218,7 @@ class Daemon:
                 stream_rates=SLOWED_STREAMS,
                 origin_retry=0.0 if mission.vehicles.frame == "shared" else 1.0,
                 params=(offboard_loss_param(mission),),
+                read_params=VELOCITY_LIMIT_PARAMS,
                 # Re-sent until echoed for health_timeout: through a lossy link the read-back
                 # takes several tries, and only a vehicle silent that long refuses it.
                 param_attempts=param_attempts(mission),
@@ -227,6 +230,8 @@ class Daemon:
         # What each tick reads, written from the links' events (_on_event); row k = link k.
         self.telemetry = TelemetryTable(tuple(self.links))
         self._setpoints = FleetSetpoints(list(self.links.values()))
+        # What each vehicle's autopilot clips an offboard velocity to (read from it).
+        self.limits = VelocityLimits(len(self.links))
         # Where each vehicle's local frame is in the mission frame (its GPS_GLOBAL_ORIGIN).
         o = mission.origin
         self.frames = FleetFrames(
@@ -261,6 +266,15 @@ class Daemon:
             return
         now = self.transport.now()
         coord = self.coord
+        if isinstance(event, ParamRead):
+            row = table.index[agent]
+            if self.limits.set(row, event.name, event.value) and self.limits.complete(row):
+                xy, up, down = self.limits.values[row].tolist()
+                coord.note(
+                    f"agent {agent}: velocity limits {xy:g} m/s horizontal, {up:g} up, "
+                    f"{down:g} down (MPC_XY_VEL_MAX, MPC_Z_VEL_MAX_UP, MPC_Z_VEL_MAX_DN)"
+                )
+            return
         if isinstance(event, ParamConfirmed):
             coord.params_unset.discard(agent)
             coord.note(f"agent {agent}: {event.name} = {event.value:g} ({_PARAM_MEANING})")
@@ -388,7 +402,9 @@ class Daemon:
         if rows:
             row_array = np.array(rows, dtype=np.intp)
             mission_v = enu[0] if len(enu) == 1 else np.concatenate(enu)
-            ned = enu_to_ned(self.frames.velocity_to_local(row_array, mission_v))
+            ned = self.limits.clip(
+                row_array, enu_to_ned(self.frames.velocity_to_local(row_array, mission_v))
+            )
             hold_z = self._hold_z(row_array)
             if self._running:  # straight onto the sockets, in one pass
                 packed, frames, refused = self._setpoints.pack_velocity_ned(

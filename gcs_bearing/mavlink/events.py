@@ -24,6 +24,7 @@ __all__ = [
     "LocalPosition",
     "OriginReceived",
     "ParamConfirmed",
+    "ParamRead",
     "ParamRefused",
     "PositionReceived",
     "Rebooted",
@@ -104,6 +105,14 @@ class OriginReceived(Event):
 @dataclass(frozen=True, slots=True)
 class ParamConfirmed(Event):
     """The vehicle reports the parameter at the value that was set."""
+
+    name: str
+    value: float
+
+
+@dataclass(frozen=True, slots=True)
+class ParamRead(Event):
+    """The value of a parameter the link was asked to read (PARAM_REQUEST_READ)."""
 
     name: str
     value: float

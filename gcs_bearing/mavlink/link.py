@@ -59,7 +59,7 @@ from gcs_bearing.mavlink.events import (
 )
 from gcs_bearing.mavlink.inbound import Inbound
 from gcs_bearing.mavlink.origin import ORIGIN_REQUEST, OriginWatch
-from gcs_bearing.mavlink.params import ParamWriter
+from gcs_bearing.mavlink.params import ParamReader, ParamWriter
 from gcs_bearing.mavlink.quality import SequenceLoss
 from gcs_bearing.mavlink.setpoints import (
     MAV_FRAME_LOCAL_NED,
@@ -159,6 +159,13 @@ class VehicleLink:
         self._timesync_due: float | None = None
         self._round_trip = RoundTrip()
         self._origin = OriginWatch(cfg.origin_retry)
+        self._reads = ParamReader(
+            sysid,
+            cfg.target_compid,
+            cfg.read_params,
+            timeout=cfg.command_timeout,
+            attempts=cfg.command_attempts,
+        )
         self._streams = StreamRequests(cfg.position_rate_hz, cfg.quiet_streams, cfg.stream_rates)
         self._params = ParamWriter(
             agent_id,
@@ -293,6 +300,9 @@ class VehicleLink:
             for msg in resend:
                 self._send(msg)
             self._events += refused
+        if self._reads.next_deadline() <= now:
+            for msg in self._reads.due(now):
+                self._send(msg)
         if self._connected and self._origin.ask(now):
             self._ask_origin(now)
         if self._connected and self.last_heard is not None:
@@ -367,7 +377,12 @@ class VehicleLink:
         t = self._heartbeat_due
         if self._timesync_due is not None:
             t = min(t, self._timesync_due)
-        t = min(t, self._commands.next_deadline(), self._params.next_deadline())
+        t = min(
+            t,
+            self._commands.next_deadline(),
+            self._params.next_deadline(),
+            self._reads.next_deadline(),
+        )
         if self._connected:
             t = min(t, self._origin.next_deadline())
         if self._connected and self.last_heard is not None:
@@ -551,9 +566,9 @@ class VehicleLink:
     # ------------------------------------------------------------------ internals
 
     def _handle_message_PARAM_VALUE(self, msg: Any, now: float) -> None:
-        event = self._params.value(msg)
-        if event is not None:
-            self._events.append(event)
+        for event in (self._params.value(msg), self._reads.value(msg)):
+            if event is not None:
+                self._events.append(event)
 
     def _handle_message_GPS_GLOBAL_ORIGIN(self, msg: Any, now: float) -> None:
         self._commands.cancel(mavlink2.MAV_CMD_REQUEST_MESSAGE)  # the answer came
@@ -584,7 +599,8 @@ class VehicleLink:
             self._events.append(WrongSysid(sysid))
 
     def _request_position_stream(self, now: float) -> None:
-        for msg in self._params.start(now):  # connected, back, or rebooted: set them (again)
+        # Connected, back, or rebooted: set and read them (again).
+        for msg in self._params.start(now) + self._reads.start(now):
             self._send(msg)
         self._origin.restart(now)  # connected, back, or rebooted: where is it now?
         self.quality.reset()  # after a silence or a reboot the count starts again

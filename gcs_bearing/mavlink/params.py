@@ -6,7 +6,10 @@ answers every PARAM_SET with a PARAM_VALUE holding the value it now has. A
 :class:`ParamWriter` sends each wanted value, re-sends it every ``timeout`` until a
 PARAM_VALUE of that name echoes it, and reports :class:`ParamConfirmed`, or
 :class:`ParamRefused` when the vehicle answered another value or never answered
-(``attempts`` sends: an unknown parameter draws no answer from PX4).
+(``attempts`` sends: an unknown parameter draws no answer from PX4). A
+:class:`ParamReader` asks for parameters' values (PARAM_REQUEST_READ) until each is heard
+and reports :class:`ParamRead`; one never answered is not reported (its reader keeps its
+default).
 """
 
 from __future__ import annotations
@@ -19,9 +22,10 @@ from typing import Any
 
 from pymavlink.dialects.v20 import common as mavlink2
 
-from gcs_bearing.mavlink.events import Event, ParamConfirmed, ParamRefused
+from gcs_bearing.mavlink.events import Event, ParamConfirmed, ParamRead, ParamRefused
 
 __all__ = [
+    "ParamReader",
     "ParamWriter",
     "decode_value",
     "encode_value",
@@ -136,4 +140,67 @@ class ParamWriter:
             name.encode("ascii"),
             encode_value(w.value, w.param_type),
             w.param_type,
+        )
+
+
+@dataclass(slots=True)
+class _Asked:
+    attempts: int = 0
+    deadline: float = math.inf
+    done: bool = False
+
+
+class ParamReader:
+    """The REAL32 parameters one link reads from its vehicle, and how far each one is."""
+
+    def __init__(
+        self,
+        sysid: int,
+        compid: int,
+        names: Sequence[str],
+        *,
+        timeout: float,
+        attempts: int,
+    ) -> None:
+        self.sysid, self.compid = sysid, compid
+        self.timeout, self.attempts = timeout, attempts
+        self._asked = {name: _Asked() for name in names}
+
+    def start(self, now: float) -> list[Any]:
+        """PARAM_REQUEST_READ of every name (again: after a reconnection or a reboot)."""
+        out = []
+        for name, a in self._asked.items():
+            a.attempts, a.done = 0, False
+            out.append(self._message(name, a, now))
+        return out
+
+    def next_deadline(self) -> float:
+        return min((a.deadline for a in self._asked.values() if not a.done), default=math.inf)
+
+    def due(self, now: float) -> list[Any]:
+        """Re-sends due at ``now`` (a name unanswered after every attempt is given up)."""
+        resend: list[Any] = []
+        for name, a in self._asked.items():
+            if a.done or now < a.deadline:
+                continue
+            if a.attempts < self.attempts:
+                resend.append(self._message(name, a, now))
+            else:
+                a.done = True
+        return resend
+
+    def value(self, msg: Any) -> ParamRead | None:
+        """A PARAM_VALUE from the vehicle: the value of a name asked for, if it is one."""
+        name = param_name(msg.param_id)
+        a = self._asked.get(name)
+        if a is None or a.done or a.attempts == 0:
+            return None
+        a.done = True
+        return ParamRead(name, decode_value(msg.param_value, msg.param_type))
+
+    def _message(self, name: str, a: _Asked, now: float) -> Any:
+        a.attempts += 1
+        a.deadline = now + self.timeout
+        return mavlink2.MAVLink_param_request_read_message(
+            self.sysid, self.compid, name.encode("ascii"), -1
         )

@@ -42,6 +42,8 @@ class LinkSettings:
     #: Parameters to set once connected (and again after a silence or a reboot), read back:
     #: ``(name, value, MAV_PARAM_TYPE)``.
     params: tuple[tuple[str, float, int], ...] = ()
+    #: REAL32 parameters to read once connected (and again after a silence or a reboot).
+    read_params: tuple[str, ...] = ()
     #: PARAM_SETs of one parameter (every ``command_timeout``) before a vehicle that never
     #: echoes it counts as refusing it; 0: ``command_attempts``.
     param_attempts: int = 0

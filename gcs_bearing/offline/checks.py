@@ -23,6 +23,7 @@ from typing import Any
 import numpy as np
 
 from gcs_bearing.control import formation, sampled
+from gcs_bearing.mavlink.autopilots.px4 import VELOCITY_LIMIT_PARAMS, VELOCITY_LIMITS
 from gcs_bearing.mission import Mission
 
 __all__ = [
@@ -265,6 +266,7 @@ def check_mission(
             f"{bounds.gamma_required:.4g}; (40) is sufficient, not necessary"
         )
     warnings.extend(_loop_warnings(loop, law))
+    warnings.extend(velocity_limit_warnings(mission))
     notes = _lead_notes(loop, float(getattr(mission.control, "lead", 0.0)))
     return CheckReport(
         mission=mission.name,
@@ -284,6 +286,31 @@ def check_mission(
 
 #: Without control.lead a layer this many times ε_min was the thinnest that flew on vehicle-sim.
 LEAD_FREE_FACTOR = 2.6
+
+
+def velocity_limit_warnings(mission: Mission) -> list[str]:
+    """Where ``control.max_speed`` exceeds what PX4 flies by default: the vehicle clips an
+    offboard velocity per axis (and the coordinator, which reads each vehicle's values, clips
+    the same way), so commands above a limit are not flown as the law computed them."""
+    speed = float(mission.control.max_speed)
+    xy, up, down = VELOCITY_LIMITS
+    names = dict(zip(("xy", "up", "down"), VELOCITY_LIMIT_PARAMS, strict=True))
+    out = []
+    if speed > xy:
+        out.append(
+            f"control.max_speed: {speed:g} m/s is above PX4's default {names['xy']} "
+            f"({xy:g} m/s): horizontal commands above it are clipped"
+        )
+    if mission.dimension == 3 and speed > down:
+        over = [f"{names['down']} ({down:g} m/s)"] + (
+            [f"{names['up']} ({up:g} m/s)"] if speed > up else []
+        )
+        out.append(
+            f"control.max_speed: {speed:g} m/s is above PX4's default "
+            f"{' and '.join(over)}: vertical commands above them are clipped; set the "
+            "vehicles' limits higher or max_speed lower if the formation needs them"
+        )
+    return out
 
 
 def _lead_notes(loop: sampled.SampledLoop, lead: float) -> list[str]:

@@ -32,7 +32,7 @@ MTU allows; clients parse several MAVLink frames per datagram.
 from __future__ import annotations
 
 import heapq
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from typing import Any
 
 import numpy as np
@@ -44,7 +44,7 @@ from gcs_bearing.mavlink.codec import decode_setpoint
 from gcs_bearing.mavlink.signing import harden, rejection_kind
 from vehicle_sim.dynamics import PositionLimits, position_control
 from vehicle_sim.px4.commands import Px4Commands
-from vehicle_sim.px4.params import default_params, param_name
+from vehicle_sim.px4.params import PARAM_INT32, default_params, param_name
 from vehicle_sim.px4.state import (
     GROUND_EPS,
     Demand,
@@ -109,6 +109,9 @@ class Px4Vehicle(Px4Commands):
         grid.
     refusals : Refusals, optional
         What this vehicle will not do (arming, OFFBOARD, some parameters); default: nothing.
+    params : mapping of name to value, optional
+        Parameters to boot with instead of PX4's defaults (a name it does not have raises
+        ValueError).
     """
 
     __slots__ = ()  # every attribute is in VehicleCore's slots
@@ -130,6 +133,7 @@ class Px4Vehicle(Px4Commands):
         warmup: float = 0.0,
         intervals: dict[int, float] | None = None,
         refusals: Refusals | None = None,
+        params: Mapping[str, float] | None = None,
     ) -> None:
         if not 1 <= sysid <= 255:
             raise ValueError(f"sysid {sysid} out of range 1..255")
@@ -156,6 +160,12 @@ class Px4Vehicle(Px4Commands):
         self._outbox = []
         self._params = default_params(sysid)
         self._param_index = {p.name: k for k, p in enumerate(self._params)}
+        for name, value in (params or {}).items():  # a `param set` in the startup script
+            if name not in self._param_index:
+                known = ", ".join(p.name for p in self._params)
+                raise ValueError(f"vehicle-sim has no parameter {name!r} (it has {known})")
+            param = self._params[self._param_index[name]]
+            param.value = int(value) if param.type == PARAM_INT32 else float(value)
         self._refusals = Refusals() if refusals is None else refusals
         self._default_intervals = dict(DEFAULT_INTERVALS if intervals is None else intervals)
         self._streams = {mid: Stream(iv, now) for mid, iv in self._default_intervals.items()}

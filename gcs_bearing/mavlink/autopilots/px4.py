@@ -48,6 +48,8 @@ __all__ = [
     "MODE_RTL",
     "MODE_TAKEOFF",
     "PX4",
+    "VELOCITY_LIMITS",
+    "VELOCITY_LIMIT_PARAMS",
     "AutoSubMode",
     "MainMode",
     "Mode",
@@ -167,6 +169,12 @@ MODE_OFFBOARD: Final[int] = custom_mode(MainMode.OFFBOARD)  # 393216
 
 #: COMPONENT_ARM_DISARM param 2 that forces an arm or disarm.
 FORCE_DISARM: Final[int] = 21196
+
+#: The parameters PX4's position controller clips an offboard velocity with
+#: (``PositionControl.cpp``): the horizontal norm, the climb and the descent, m/s ...
+VELOCITY_LIMIT_PARAMS: Final = ("MPC_XY_VEL_MAX", "MPC_Z_VEL_MAX_UP", "MPC_Z_VEL_MAX_DN")
+#: ... and their defaults (``mc_pos_control_params.c``).
+VELOCITY_LIMITS: Final = (12.0, 3.0, 1.5)
 
 #: The commands (MAVLink's ids) PX4 answers that the link sends and vehicle-sim models:
 #: arming, DO_SET_MODE, NAV_TAKEOFF (param 7 the altitude AMSL; NaN: MIS_TAKEOFF_ALT above
