@@ -49,6 +49,7 @@ __all__ = [
     "SetpointBatch",
     "SetpointFields",
     "SetpointFrames",
+    "TimesyncFrames",
     "available",
     "check_frame",
     "crc_extra",
@@ -270,6 +271,37 @@ class SetpointFrames:
         )
         frame_bytes = head + body
         return bytes(frame_bytes + _CRC.pack(_crc(frame_bytes[1:], self._extra)))
+
+
+class TimesyncFrames:
+    """TIMESYNC frames from one sender with MAVLink 2's extension fields ``target_system`` and
+    ``target_component`` set (pymavlink's generated dialect predates them, so its packer
+    cannot). The first 16 payload bytes are pymavlink's (``tc1``, ``ts1``); the two target
+    bytes follow, and a receiver that does not know them ignores them.
+    """
+
+    __slots__ = ("_src",)
+
+    _BODY: Final = struct.Struct("<qqBB")
+    _EXTRA: Final = int(mavlink2.MAVLink_timesync_message.crc_extra)
+    _ID: Final = int(mavlink2.MAVLink_timesync_message.id)
+
+    def __init__(self, src_system: int, src_component: int) -> None:
+        self._src = (int(src_system), int(src_component))
+
+    def pack(
+        self, seq: int, tc1: int, ts1: int, target_system: int, target_component: int
+    ) -> bytes:
+        body = self._BODY.pack(tc1, ts1, target_system, target_component)
+        end = len(body)
+        while end > 1 and body[end - 1] == 0:  # trailing zeros dropped, as MAVLink 2 does
+            end -= 1
+        msgid = self._ID
+        head = _HEAD.pack(
+            _V2, end, 0, 0, seq, self._src[0], self._src[1], msgid & 0xFFFF, msgid >> 16
+        )
+        frame = head + body[:end]
+        return bytes(frame + _CRC.pack(_crc(frame[1:], self._EXTRA)))
 
 
 class SetpointBatch:

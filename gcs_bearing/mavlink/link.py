@@ -216,6 +216,9 @@ class VehicleLink:
             if fast
             else None
         )
+        self._fast_timesync = (
+            fastpath.TimesyncFrames(cfg.gcs_sysid, cfg.gcs_compid) if fast else None
+        )
         self._heartbeat = mavlink2.MAVLink_heartbeat_message(
             MAV_TYPE_GCS, MAV_AUTOPILOT_INVALID, 0, 0, MAV_STATE_ACTIVE, 3
         )
@@ -584,7 +587,8 @@ class VehicleLink:
 
     def _handle_message_TIMESYNC(self, msg: Any, now: float) -> None:
         if msg.tc1 == 0:  # the vehicle asks (PX4 does): answer with our clock, its ts1 echoed
-            self._send(mavlink2.MAVLink_timesync_message(int(now * 1e9), msg.ts1))
+            target = (msg.get_srcSystem(), msg.get_srcComponent())
+            self._send_timesync(int(now * 1e9), msg.ts1, *target)
             return
         median = self._round_trip.answer(msg.ts1, now)
         if median is not None:
@@ -622,9 +626,21 @@ class VehicleLink:
             self._heartbeat_due = now + cfg.heartbeat_period * (cfg.phase or 1.0)
 
     def _ask_timesync(self, now: float) -> None:
-        self._send(mavlink2.MAVLink_timesync_message(0, self._round_trip.ask(now)))
+        target = (self.sysid, self.settings.target_compid)
+        self._send_timesync(0, self._round_trip.ask(now), *target)
         assert self._timesync_due is not None
         self._timesync_due = max(self._timesync_due + self.settings.timesync_period, now)
+
+    def _send_timesync(self, tc1: int, ts1: int, target_system: int, target_component: int) -> None:
+        """A TIMESYNC addressed to its target (MAVLink 2's extension fields, by the fast
+        codec); a signed link sends it through pymavlink, whose dialect has no target fields."""
+        fast = self._fast_timesync
+        if fast is None:
+            self._send(mavlink2.MAVLink_timesync_message(tc1, ts1))
+            return
+        self._out.append(fast.pack(self._seq, tc1, ts1, target_system, target_component))
+        self._seq = (self._seq + 1) & 0xFF
+        self.counters.sent += 1
 
     def _boot_ms(self, now: float) -> int:
         self._clock(now)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import asyncio
 import threading
 import time
+from typing import Any
 
 import numpy as np
 import pytest
@@ -206,6 +207,7 @@ def test_embedded_controllers_put_the_laws_commands_on_the_bus_for_an_observer()
 
 
 WAIT = 2.0  # s: the longest the bus may wait for its agents in this test
+ANSWER_DELAY = 0.05  # s: how long the agent takes to answer
 
 
 def test_a_distributed_bus_waits_for_every_agents_answer_without_blocking_the_loop():
@@ -218,10 +220,14 @@ def test_a_distributed_bus_waits_for_every_agents_answer_without_blocking_the_lo
     dispatch = AgentDispatch(
         host, lambda f, _t, payload: pubs[f].put(payload), chunk=len(host.followers)
     )
-    sub = session.declare_subscriber(
-        keys.all_bearings(),
-        lambda s: dispatch.on_bearings(keys.last_id(str(s.key_expr)), s.payload.to_bytes()),
-    )
+
+    def answer_later(sample: Any) -> None:
+        # The agent answers ANSWER_DELAY s after the bearings: a wait that lasts, during which
+        # the loop must keep running.
+        args = (keys.last_id(str(sample.key_expr)), sample.payload.to_bytes())
+        threading.Timer(ANSWER_DELAY, dispatch.on_bearings, args=args).start()
+
+    sub = session.declare_subscriber(keys.all_bearings(), answer_later)
 
     async def scenario() -> tuple[int, float, BearingRows]:
         ticks = 0
@@ -256,8 +262,10 @@ def test_a_distributed_bus_waits_for_every_agents_answer_without_blocking_the_lo
         for pub in pubs.values():
             pub.undeclare()
         session.close()
-    # It woke on the answers, not at the timeout (generous: a busy host answers late).
-    assert (got.stamp == rows.stamp[0]).all() and waited < WAIT and ticks > 1
+    # It woke on the answers, not at the timeout (generous: a busy host answers late), and the
+    # loop ran on while it waited (a 1 ms ticker through at least ANSWER_DELAY of waiting).
+    assert (got.stamp == rows.stamp[0]).all() and ANSWER_DELAY <= waited < WAIT
+    assert ticks > 10, ticks
     direct = {c.follower: c for c in make_controllers(m)}
     for k, b in enumerate(bus.layout.split(rows)):
         np.testing.assert_allclose(got.u[k], direct[b.follower].command(b).velocity)

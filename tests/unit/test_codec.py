@@ -364,3 +364,27 @@ def test_crc_extra_is_the_dialects_and_unknown_ids_have_none() -> None:
     for msgid, cls in list(mavlink2.mavlink_map.items())[:50]:
         assert crc_extra(msgid) == cls.crc_extra
     assert crc_extra(0xFFFFFF) is None
+
+
+@settings(max_examples=100, deadline=None)
+@given(
+    st.integers(0, 255),
+    st.integers(-(2**63), 2**63 - 1),
+    st.integers(-(2**63), 2**63 - 1),
+    st.integers(0, 255),
+    st.integers(0, 255),
+)
+def test_a_targeted_timesync_decodes_as_pymavlink_and_is_its_frame_when_untargeted(
+    seq, tc1, ts1, target_system, target_component
+):
+    frames = fastpath.TimesyncFrames(240, 190)
+    frame = frames.pack(seq, tc1, ts1, target_system, target_component)
+    (msg,) = unsigned_mav(1, 1).parse_buffer(frame)
+    assert (msg.tc1, msg.ts1, msg.get_seq(), msg.get_srcSystem()) == (tc1, ts1, seq, 240)
+    payload = frame[10:-2]
+    if target_system or target_component:  # the extension bytes follow pymavlink's 16
+        assert payload[16:] == bytes([target_system, target_component]).rstrip(b"\0")
+    else:
+        sender = unsigned_mav(240, 190)
+        sender.seq = seq
+        assert frame == bytes(mavlink2.MAVLink_timesync_message(tc1, ts1).pack(sender))
