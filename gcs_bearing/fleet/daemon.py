@@ -13,6 +13,7 @@ simulated seconds.
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import math
 import signal
 import time
@@ -481,11 +482,11 @@ class Daemon:
         self._running = True
         installed = []
         for sig in (signal.SIGINT, signal.SIGTERM):
-            try:
+            # Off the main thread (a daemon run inside a test or a host application) signals
+            # stay with whoever owns them: the run is then ended by interrupt() or --until.
+            with contextlib.suppress(NotImplementedError, RuntimeError):
                 loop.add_signal_handler(sig, self.interrupt, sig.name)
                 installed.append(sig)
-            except (NotImplementedError, RuntimeError):  # not the main thread
-                pass
         view = self.view
         if view is not None:
             view.start()
