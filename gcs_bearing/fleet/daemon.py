@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import dataclasses
 import math
 import signal
 import time
@@ -42,8 +43,10 @@ from gcs_bearing.fleet.live import View
 from gcs_bearing.fleet.origins import FleetFrames, Geodetic
 from gcs_bearing.fleet.peers import PeerBus, PeerVehicles
 from gcs_bearing.fleet.progress import SequenceConfig
+from gcs_bearing.fleet.rates import DeliveredRates
 from gcs_bearing.fleet.report import Summary
 from gcs_bearing.fleet.sequence import Coordinator
+from gcs_bearing.fleet.states import Phase
 from gcs_bearing.fleet.telemetry import TelemetryTable
 from gcs_bearing.fleet.views import FleetViews
 from gcs_bearing.mavlink.commands import NonFiniteSetpoint
@@ -231,6 +234,9 @@ class Daemon:
         # What each tick reads, written from the links' events (_on_event); row k = link k.
         self.telemetry = TelemetryTable(tuple(self.links))
         self._setpoints = FleetSetpoints(list(self.links.values()))
+        # How often each vehicle's position really arrives (measured once a second).
+        self.rates = DeliveredRates(tuple(self.links), float(ctl.rate_hz))
+        self._rates_due = -math.inf
         # What each vehicle's autopilot clips an offboard velocity to (read from it).
         self.limits = VelocityLimits(len(self.links))
         # Where each vehicle's local frame is in the mission frame (its GPS_GLOBAL_ORIGIN).
@@ -535,6 +541,12 @@ class Daemon:
                     view.update(coord, views, now)
                 self._drain_events()
                 coord.settle()  # the tick's setpoints are on the wire: its statistics now
+                if now >= self._rates_due:
+                    self._rates_due = now + 1.0
+                    counts = [link.counters.positions for link in self.links.values()]
+                    flying = coord.phase in (Phase.FORMING, Phase.PAUSED)
+                    for text in self.rates.sample(counts, now, judge=flying):
+                        coord.note(text)
                 stats.ticks += 1
                 next_tick += period
                 late = clock() - next_tick
@@ -560,4 +572,4 @@ class Daemon:
             self.transport.close()
             if self.peers is not None:
                 self.peers.close()
-        return coord.summary()
+        return dataclasses.replace(coord.summary(), position_rate_hz=self.rates.as_dict())

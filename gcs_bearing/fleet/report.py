@@ -49,6 +49,8 @@ class Summary:
     max_command: float  # largest ‖u_i‖ sent, m/s
     exit_code: int
     reason: str
+    #: Each vehicle's delivered LOCAL_POSITION_NED rate at the end, Hz (over MAVLink only).
+    position_rate_hz: dict[int, float | None] | None = None
 
     def as_dict(self) -> dict[str, object]:
         return {k: getattr(self, k) for k in self.__slots__}  # type: ignore[attr-defined]

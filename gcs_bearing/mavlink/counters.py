@@ -21,6 +21,7 @@ class LinkCounters:
     #: Genuine frames with values no vehicle means (a NaN or infinite position), dropped.
     invalid_values: int = 0
     setpoints_sent: int = 0
+    positions: int = 0  # LOCAL_POSITION_NED taken (finite, not older than the latest)
     commands_sent: int = 0  # COMMAND_LONG datagrams, retries included
 
     @property

@@ -531,6 +531,7 @@ class VehicleLink:
             self._request_position_stream(now)  # a rebooted vehicle streams at its default rate
         pos = LocalPosition(t_ms, (x, y, z), (vx, vy, vz), now)
         self._pos = pos
+        self.counters.positions += 1
         self._events.append(PositionReceived(pos, self.quality.fraction()))
 
     def _handle_message_COMMAND_ACK(self, msg: Any, now: float) -> None:

@@ -145,6 +145,13 @@ def test_case3_at_200hz_forms_below_005(tmp_path, children):
         late_median(rec, 5.0),
     )
     assert s["max_command"] <= 5.0 + 1e-9
+    # The link asks for 250 Hz; PX4 streams its estimate no faster than ~100 Hz: the
+    # coordinator measures what it gets, and names each vehicle below the control rate.
+    rates = s["position_rate_hz"]
+    assert set(rates) == {str(a) for a in range(1, 7)}, rates
+    assert all(0.0 < hz <= 105.0 for hz in rates.values()), rates
+    text = (tmp_path / "run.err").read_text()
+    assert "LOCAL_POSITION_NED arrives at" in text and "below the control rate (200 Hz)" in text
 
 
 def test_case1_at_100hz_forms_below_05_within_60s(tmp_path, children):
