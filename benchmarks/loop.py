@@ -334,8 +334,10 @@ def mavsdk_child(mission_path: str, out: str, warmup: float, seconds: float, sim
         try:
             for inst, g in zip(instances, groups, strict=True):
                 for a in g:
-                    _, host, port, _ = mission.endpoint(a)
-                    await inst.add_any_connection(f"udpin://{host}:{port}")
+                    # The coordinator's endpoint, as MAVSDK names it: it listens for instances
+                    # 0-9 and sends first to the others (PX4 SITL's numbering).
+                    scheme, host, port, _ = mission.endpoint(a)
+                    await inst.add_any_connection(f"{scheme}://{host}:{port}")
             deadline = time.monotonic() + 60.0
             while len(systems) < len(agents):
                 if time.monotonic() > deadline:
