@@ -43,11 +43,14 @@ def test_case3_at_50hz_forms_below_015_with_saturated_commands_and_a_readable_tl
 ):
     mission, data = mission_copy(tmp_path, "case3-mavlink.yaml")
     logdir = tmp_path / "log"
-    children.sim(mission, SPEED, log=tmp_path / "sim.err")
+    # Real time, as a user flies it: how well a 50 Hz loop holds is a property of the loop at
+    # its rate, and a sped-up run on a busy host is a slower loop than the mission's.
+    speed = 1.0
+    children.sim(mission, speed, log=tmp_path / "sim.err")
     run = children.run(
-        mission, SPEED, "--until", "30", "--json", "--log", logdir, log=tmp_path / "run.err"
+        mission, speed, "--until", "30", "--json", "--log", logdir, log=tmp_path / "run.err"
     )
-    code, out = finish(run, 120)
+    code, out = finish(run, 150)
     assert code == 0, (tmp_path / "run.err").read_text()[-3000:]
     s = json.loads(out)
     rec = record(logdir)
