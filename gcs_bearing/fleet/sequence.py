@@ -184,6 +184,7 @@ class Coordinator:
         #: Vehicles whose offboard-loss parameters are not yet confirmed (the shell keeps it).
         self.params_unset: set[int] = set()
         self._measured: _Measured | None = None
+        self._sysid_owner = {self.mission.sysid(int(a)): int(a) for a in geo.ids}
         sf = mission.safety
         self.safety = SafetyMonitor(
             [int(i) for i in geo.ids],
@@ -206,12 +207,21 @@ class Coordinator:
         return 0.0 if self.forming_since is None else now - self.forming_since
 
     def wrong_sysid(self, agent: int, sysid: int, now: float) -> list[Action]:
-        """A datagram on ``agent``'s endpoint came from another system id."""
+        """A vehicle's heartbeat on ``agent``'s endpoint came from another system id.
+
+        A sysid of another vehicle of this mission is dropped and noted, never a failure:
+        PX4 SITL instances above 9 all send to 14549 (instance 9's port) until their own
+        ground station is heard, so that port hears them too. Any other sysid before
+        anything moved means the numbering is wrong: the run ends (exit 3)."""
         scheme, host, port, _ = self.mission.endpoint(agent)
         reason = (
             f"agent {agent} at {scheme}://{host}:{port}: expected MAVLink sysid "
             f"{self.mission.sysid(agent)}, heard sysid {sysid}"
         )
+        owner = self._sysid_owner.get(sysid)
+        if owner is not None and owner != agent:
+            self.note(f"{reason} (agent {owner}'s, which has its own endpoint): dropped")
+            return []
         if self.phase is Phase.DISCOVERY:
             return self._finish(Trigger.FAILED, EXIT_LOST, reason + "; nothing was armed or moved")
         self.note(f"warning: {reason}")

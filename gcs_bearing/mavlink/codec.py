@@ -168,6 +168,16 @@ def check_frame(data: bytes, start: int, stop: int, extra: int) -> tuple[int, in
     return data[start + 3], data[start + 4], data[start + 2]
 
 
+def claims_sysid(data: bytes, sysid: int) -> bool:
+    """True unless ``data`` is whole MAVLink frames none of which names ``sysid`` as its
+    sender. Only the header is read (no CRC): a datagram that cannot be tiled counts as a
+    claim, so a stranger's garbage is treated like an impostor, not waved through."""
+    frames = split_frames(data)
+    if frames is None:
+        return True
+    return any(data[start + (5 if data[start] == _V2 else 3)] == sysid for start, _, _ in frames)
+
+
 # --------------------------------------------------------------------------- packing
 
 

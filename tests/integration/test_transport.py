@@ -13,7 +13,14 @@ from pymavlink.dialects.v20 import common as mavlink2
 from support.minipx4 import MiniPx4
 from support.udp import LOOPS, Recorder, run
 
-from gcs_bearing.mavlink.events import CommandAccepted, Connected, Event, LinkLost, PositionReceived
+from gcs_bearing.mavlink.events import (
+    CommandAccepted,
+    Connected,
+    Event,
+    LinkLost,
+    PositionReceived,
+    WrongSysid,
+)
 from gcs_bearing.mavlink.link import VehicleLink
 from gcs_bearing.mavlink.setpoints import FleetSetpoints
 from gcs_bearing.mavlink.transport import (
@@ -171,6 +178,40 @@ def test_udpin_locks_onto_the_first_valid_sender_and_a_second_cannot_divert_repl
             while not any(m.get_type() == "COMMAND_LONG" and m.command == 400 for m in got):
                 got += messages(await asyncio.wait_for(a.queue.get(), 2.0))
             assert b.queue.empty()  # the second sender never hears a reply
+        finally:
+            gcs.close()
+            a_t.close()
+            b_t.close()
+
+    run(scenario, loop_kind)
+
+
+@pytest.mark.parametrize("loop_kind", LOOPS)
+def test_another_vehicle_on_a_shared_port_is_foreign_traffic_not_an_impostor(
+    loop_kind: str,
+) -> None:
+    # PX4 SITL instance 11 sends to instance 9's port (14549) until its own GCS is heard.
+    async def scenario() -> None:
+        loop = asyncio.get_running_loop()
+        events = Recorder()
+        link = VehicleLink(10, 10)
+        gcs = FleetTransport({10: link}, {10: ("udpin", "127.0.0.1", 0)}, events)
+        await gcs.start()
+        target = gcs.local_address(10)
+        a_t, _ = await loop.create_datagram_endpoint(Collector, local_addr=("127.0.0.1", 0))
+        b_t, b = await loop.create_datagram_endpoint(Collector, local_addr=("127.0.0.1", 0))
+        try:
+            a_t.sendto(MiniPx4(sysid=10).heartbeat(), target)
+            await events.wait_for(Connected)
+            other = MiniPx4(sysid=12)
+            for _ in range(3):
+                b_t.sendto(other.heartbeat(), target)
+            assert await events.wait_for(WrongSysid) == WrongSysid(12)
+            await asyncio.sleep(0.05)
+            assert gcs.counters(10).conflicts == 0 and not events.of(AddressConflict)
+            assert link.counters.foreign_packets == 3
+            assert gcs.remote_address(10) == a_t.get_extra_info("sockname")[:2]
+            assert b.queue.empty()  # nothing is answered to the other vehicle
         finally:
             gcs.close()
             a_t.close()

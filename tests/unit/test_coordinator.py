@@ -51,6 +51,17 @@ def test_wrong_sysid_is_an_error_before_anything_moves():
     assert "heard sysid 44" in actions[0].reason
 
 
+def test_a_sysid_of_another_vehicle_of_the_mission_is_dropped_not_a_failure():
+    # PX4 SITL instances above 9 send to instance 9's port until their own GCS is heard.
+    m = case3()
+    coord = Coordinator(m, EmbeddedControllers(make_controllers(m)))
+    assert coord.step(0.0, {}) == []
+    assert coord.wrong_sysid(4, 6, 0.1) == []
+    assert coord.phase is Phase.DISCOVERY
+    notes = coord.drain_events()
+    assert any("heard sysid 6 (agent 6's" in n and "dropped" in n for n in notes), notes
+
+
 def test_grounded_vehicles_stream_a_second_go_offboard_then_arm_and_climb():
     m = case3()
     fleet = FakeFleet(m, on_ground=True)
