@@ -547,6 +547,9 @@ class Daemon:
                     flying = coord.phase in (Phase.FORMING, Phase.PAUSED)
                     for text in self.rates.sample(counts, now, judge=flying):
                         coord.note(text)
+                    # A vehicle delivering slower than the loop: its samples are extrapolated
+                    # over its own delivery period (fleet/forming.py).
+                    coord.points.plan_delivery(self.rates.measured())
                 stats.ticks += 1
                 next_tick += period
                 late = clock() - next_tick

@@ -2,16 +2,22 @@
 
 Telemetry arrives at different moments, each sample a little old by the tick. The
 coordinator advances each agent's position by its telemetry velocity over the
-sample's age (at most two control periods: an old sample is not extrapolated far) plus
+sample's age (at most two periods: an old sample is not extrapolated far) plus
 ``control.lead`` (phase lead for the sampled loop: the vehicle's velocity follows a
 command after a lag). With ``control.latency`` the followers are instead predicted
 across the link's latency by replaying the commands sent
 (:mod:`gcs_bearing.control.predict`), then led by ``control.lead``. The controllers
 still see bearings only: this decides where the bearing sensor looks.
+
+The period that bounds the extrapolation is each vehicle's own: the control period, or
+the vehicle's measured delivery period when its positions arrive less often than the loop
+ticks (:meth:`MeasurePoints.plan_delivery`; a tick then reuses a sample up to one delivery
+period old, and that age is compensated, not left as a delay in the loop).
 """
 
 from __future__ import annotations
 
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -40,11 +46,15 @@ class Positions:
 class MeasurePoints:
     """The positions each forming tick measures its bearings at (see the module's docstring)."""
 
-    def __init__(self, mission: Mission, n_leaders: int) -> None:
+    def __init__(self, mission: Mission, ids: Sequence[int], n_leaders: int) -> None:
         ctl = mission.control
         self.mission = mission
         self.n_leaders = n_leaders
         self.period = 1.0 / float(ctl.rate_hz)
+        self._index = {int(a): k for k, a in enumerate(ids)}
+        #: ``(N,)`` s: how old a sample may be and still be extrapolated to the tick, two of
+        #: each vehicle's periods (control, or delivery when slower).
+        self.max_age: NDArray[np.float64] = np.full(len(self._index), 2.0 * self.period)
         n_followers = len(mission.agents) - n_leaders
         # control.latency: the commands sent, replayed by the predictor; 'auto' keeps a second
         # of them (the round trip is measured, not known in advance).
@@ -55,6 +65,16 @@ class MeasurePoints:
             else None
         )
 
+    def plan_delivery(self, hz: Mapping[int, float]) -> None:
+        """Each vehicle's measured position delivery rate (Hz; NaN or 0: not known, kept as
+        the control rate): a vehicle delivering slower than the loop has its samples
+        extrapolated over up to two of its own delivery periods."""
+        for agent, rate in hz.items():
+            k = self._index.get(int(agent))
+            if k is not None:
+                period = 1.0 / rate if rate > 0.0 and np.isfinite(rate) else 0.0
+                self.max_age[k] = 2.0 * max(self.period, period)
+
     def record(self, now: float, flown: np.ndarray | None) -> None:
         """The followers' velocity commands ``(N_f, 3)`` ENU sent at ``now`` (None: holding)."""
         if self.history is not None:
@@ -62,7 +82,7 @@ class MeasurePoints:
 
     def __call__(self, fleet: FleetViews, now: float) -> Positions:
         ctl = self.mission.control
-        max_age = 2.0 * self.period
+        max_age = self.max_age
         received = fleet.received_at
         known = np.isfinite(received) & np.isfinite(fleet.position).all(axis=1)
         has_v = known & np.isfinite(fleet.velocity).all(axis=1)
@@ -81,7 +101,7 @@ class MeasurePoints:
             f = slice(self.n_leaders, len(fleet))
             # The sample describes the vehicle one latency before it arrived; a stalled stream
             # is extrapolated over at most two periods beyond that, as above.
-            t_sample = np.maximum(received[f] - latency[f], now - 2.0 * latency[f] - max_age)
+            t_sample = np.maximum(received[f] - latency[f], now - 2.0 * latency[f] - max_age[f])
             times, commands = self.history.ordered()
             pf, vf = predict(
                 enu_p[f],
@@ -96,8 +116,8 @@ class MeasurePoints:
             )
             ok: NDArray[np.bool_] = np.all(np.isfinite(pf), axis=1)
             ahead[f] = np.where(ok[:, None], self.mission.from_enu(pf + vf * ctl.lead), ahead[f])
-        # Extrapolated to `now` over up to two periods of age: a bearing is stamped `now` minus
-        # only the age left uncompensated.
+        # Extrapolated to `now` over up to two of its periods of age: a bearing is stamped
+        # `now` minus only the age left uncompensated.
         stamp = now - np.maximum(age - max_age, 0.0)
         return Positions(self.mission.from_enu(enu_p), age, ahead, stamp)
 

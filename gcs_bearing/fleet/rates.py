@@ -6,8 +6,9 @@ radio link drops or throttles, a busy companion computer falls behind. A tick th
 new position uses the last one, older by up to one delivery period; below the control rate
 that age is a delay inside the loop the sampled-loop check did not plan for. The daemon
 measures each vehicle's delivered rate once a second from its link's position counter,
-reports it in the run summary, and names a vehicle the first time it falls below the
-control rate.
+reports it in the run summary, names a vehicle the first time it falls below the
+control rate, and hands the rates to the forming tick, which extrapolates a slow vehicle's
+samples over its own delivery period (`MeasurePoints.plan_delivery` in `fleet/forming.py`).
 """
 
 from __future__ import annotations
@@ -54,10 +55,14 @@ class DeliveredRates:
                         f"warning: agent {agent}: LOCAL_POSITION_NED arrives at "
                         f"{self.hz[k]:.1f} Hz, below the control rate "
                         f"({self.control_rate_hz:g} Hz): ticks reuse its position, up to "
-                        f"{1e3 / self.hz[k]:.0f} ms old"
+                        f"{1e3 / self.hz[k]:.0f} ms old, advanced by its velocity over that age"
                     )
         self._count, self._at = count, now
         return notes
+
+    def measured(self) -> dict[int, float]:
+        """``{agent: Hz}`` of the vehicles measured so far."""
+        return {a: float(v) for a, v in zip(self.agents, self.hz.tolist(), strict=True) if v == v}
 
     def as_dict(self) -> dict[int, float | None]:
         """``{agent: Hz}`` (None: not measured yet)."""

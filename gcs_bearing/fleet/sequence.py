@@ -145,7 +145,7 @@ class Coordinator:
             if ctl.integral > 0
             else None
         )
-        self.points = MeasurePoints(mission, geo.n_leaders)
+        self.points = MeasurePoints(mission, [int(a) for a in geo.ids], geo.n_leaders)
         self.sensor = sensor if sensor is not None else BearingSensor(geo)
         self.vehicles = [
             VehicleProgress(
