@@ -28,6 +28,11 @@ system of (4) with a lag ``velocity_tau``. Then the unknown drift is added to th
 translational rate: ``p' = v e + phi_i(t, p_i(t - tau))`` (eq. (4)/(6) with the delay of
 section III-B). With the lag removed this is exactly (6): ``p' = u + f + phi``.
 
+With ``model = "px4"`` steps 1-3 are replaced by PX4's multicopter velocity controller and
+airframe (:mod:`vehicle_sim.multicopter`): a PID on the velocity error, tilt and thrust
+limits, an attitude lag. It feeds back the velocity over the ground, drift included, as
+PX4's estimator measures it; faults, drift and delay act as below.
+
 The v = 0 singularity. Exact feedback linearisation of (3) solves
 ``omega = a_perp / v`` and blows up at v = 0. A multirotor has no such problem: it can fly
 backwards. So ``v`` is signed, and the attitude always steers toward whichever of
@@ -50,9 +55,12 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from typing import Literal
 
 import numpy as np
+
+from vehicle_sim.multicopter import MulticopterGains, MulticopterVelocityLoop
 
 __all__ = [
     "Dynamics",
@@ -96,6 +104,10 @@ class DynamicsParams:
         τ of φ_i(p_i(t − τ)), s.
     dimension : int
         The mission's dimension d (2 or 3): φ and f have d components, z is 0 in 2D.
+    model : "paper" or "px4"
+        The inner loop: the paper's first-order lag under model (3), or PX4's multicopter
+        velocity controller and airframe (:mod:`vehicle_sim.multicopter`, ``multicopter``
+        its gains).
     """
 
     velocity_tau: float = 0.1
@@ -105,6 +117,8 @@ class DynamicsParams:
     physics_hz: float = 500.0
     delay: float = 0.0
     dimension: int = 3
+    model: Literal["paper", "px4"] = "paper"
+    multicopter: MulticopterGains = field(default_factory=MulticopterGains)
 
     @property
     def dt(self) -> float:
@@ -241,6 +255,9 @@ class Dynamics:
         self._history = np.broadcast_to(self.position, (size, n, 3)).copy()
         self._head = 0  # slot holding p(t)
         self.t = 0.0
+        self.multicopter = (
+            MulticopterVelocityLoop(n, params.multicopter, dt) if params.model == "px4" else None
+        )
 
     # ------------------------------------------------------------------ delay line
 
@@ -291,35 +308,17 @@ class Dynamics:
         vmax = prm.max_speed
         if (norm2 > vmax * vmax).any():
             w *= np.minimum(1.0, vmax / np.sqrt(np.maximum(norm2, 1e-300)))[:, None]
-        # 1. reference velocity: first-order lag (exact discretisation).
         ref = self.reference
         r_old = ref.copy()
-        ref += self._alpha_v * (w - ref)
-        rx, ry, rz = ref[:, 0], ref[:, 1], ref[:, 2]
-        # 2. attitude toward +r or -r, whichever is within 90 degrees of e(chi, gamma).
-        chi, gamma = self.chi, self.gamma
-        cc, sc, cg, sg = np.cos(chi), np.sin(chi), np.cos(gamma), np.sin(gamma)
-        sign = np.where(rx * cc * cg + ry * cc * sg + rz * sc < 0.0, -1.0, 1.0)
-        rh = np.hypot(rx, ry)
-        rn = np.hypot(rh, rz)
-        steer = rn > _MIN_DIRECTION
-        chi_d = np.arctan2(sign * rz, rh)  # = asin of the unit direction's z, in [-pi/2, pi/2]
-        gamma_d = np.where(rh > _MIN_HORIZONTAL * rn, np.arctan2(sign * ry, sign * rx), gamma)
-        gain = self._alpha_a / dt
-        rate = prm.max_rate
-        omega_chi = np.clip(gain * (chi_d - chi), -rate, rate) * steer
-        omega_gamma = np.clip(gain * _wrap(gamma_d - gamma), -rate, rate) * steer
-        chi += omega_chi * dt
-        gamma += omega_gamma * dt
-        self.gamma = gamma = _wrap(gamma)
-        # 3. speed along the new heading; model (3).
-        cc, sc, cg, sg = np.cos(chi), np.sin(chi), np.cos(gamma), np.sin(gamma)
-        ex, ey, ez = cc * cg, cc * sg, sc
-        speed = np.clip(rx * ex + ry * ey + rz * ez, -vmax, vmax)
         pdot = self.velocity
-        pdot[:, 0] = speed * ex
-        pdot[:, 1] = speed * ey
-        pdot[:, 2] = speed * ez
+        mc = self.multicopter
+        if mc is not None:
+            # PX4's velocity loop, fed back the ground velocity its estimator measures.
+            pdot[:] = mc.step(w, pdot)
+            ref[:] = w
+            speed = np.linalg.norm(pdot, axis=1)
+        else:
+            speed = self._model3(w, vmax, pdot)
         # Eq. (4)/(6): the unknown drift, at the delayed position.
         if self.drift is not None and any_perturbed:
             delayed = self.delayed_position()
@@ -334,6 +333,8 @@ class Dynamics:
             pdot[landed] = 0.0
             ref[landed] = 0.0
             speed[landed] = 0.0
+            if mc is not None:
+                mc.rest(landed)
         self.speed = speed
         p += pdot * dt
         below = p[:, 2] < 0.0
@@ -341,11 +342,50 @@ class Dynamics:
             p[below, 2] = 0.0
             pdot[below, 2] = np.maximum(pdot[below, 2], 0.0)
             ref[below, 2] = np.maximum(ref[below, 2], 0.0)
+            if mc is not None:
+                mc.floor(below)
             landed = landed | below
-        np.subtract(ref, r_old, out=self.acceleration)
-        self.acceleration *= 1.0 / dt
+        if mc is not None:
+            self.acceleration[:] = mc.acceleration
+        else:
+            np.subtract(ref, r_old, out=self.acceleration)
+            self.acceleration *= 1.0 / dt
         self.landed[:] = landed
         self.t = t + dt
         size = self._history.shape[0]
         self._head = (self._head + 1) % size
         self._history[self._head] = p
+
+    def _model3(self, w: np.ndarray, vmax: float, pdot: np.ndarray) -> np.ndarray:
+        """Steps 1-3 of the module's docstring: the reference velocity lags ``w`` ``(N, 3)``,
+        the attitude turns toward it, and ``pdot`` ``(N, 3)`` is set to the speed along the
+        new heading (model (3)); returns the signed speeds ``(N,)``."""
+        dt = self.params.dt
+        # 1. reference velocity: first-order lag (exact discretisation).
+        ref = self.reference
+        ref += self._alpha_v * (w - ref)
+        rx, ry, rz = ref[:, 0], ref[:, 1], ref[:, 2]
+        # 2. attitude toward +r or -r, whichever is within 90 degrees of e(chi, gamma).
+        chi, gamma = self.chi, self.gamma
+        cc, sc, cg, sg = np.cos(chi), np.sin(chi), np.cos(gamma), np.sin(gamma)
+        sign = np.where(rx * cc * cg + ry * cc * sg + rz * sc < 0.0, -1.0, 1.0)
+        rh = np.hypot(rx, ry)
+        rn = np.hypot(rh, rz)
+        steer = rn > _MIN_DIRECTION
+        chi_d = np.arctan2(sign * rz, rh)  # = asin of the unit direction's z, in [-pi/2, pi/2]
+        gamma_d = np.where(rh > _MIN_HORIZONTAL * rn, np.arctan2(sign * ry, sign * rx), gamma)
+        gain = self._alpha_a / dt
+        rate = self.params.max_rate
+        omega_chi = np.clip(gain * (chi_d - chi), -rate, rate) * steer
+        omega_gamma = np.clip(gain * _wrap(gamma_d - gamma), -rate, rate) * steer
+        chi += omega_chi * dt
+        gamma += omega_gamma * dt
+        self.gamma = gamma = _wrap(gamma)
+        # 3. speed along the new heading; model (3).
+        cc, sc, cg, sg = np.cos(chi), np.sin(chi), np.cos(gamma), np.sin(gamma)
+        ex, ey, ez = cc * cg, cc * sg, sc
+        speed = np.clip(rx * ex + ry * ey + rz * ez, -vmax, vmax)
+        pdot[:, 0] = speed * ex
+        pdot[:, 1] = speed * ey
+        pdot[:, 2] = speed * ez
+        return speed

@@ -158,6 +158,7 @@ class SimFleet:
         refusals: Mapping[int, Refusals] | None = None,
         params: Mapping[str, float] | None = None,
         exit_summary: bool = False,
+        vehicle_model: Literal["paper", "px4"] | None = None,
     ) -> None:
         if spawn not in ("air", "ground"):
             raise ValueError(f"spawn must be 'air' or 'ground', not {spawn!r}")
@@ -186,6 +187,7 @@ class SimFleet:
             physics_hz=sim.physics_hz,
             delay=sim.delay,
             dimension=mission.dimension,
+            model=vehicle_model or sim.vehicle_model,
         )
         self.dynamics = Dynamics(
             self.params, geo.ids, followers, p0, drift=sim.drift(), fault=sim.actuator_fault()

@@ -26,7 +26,7 @@ import sys
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Literal
 
 from gcs_bearing.mavlink.signing import ClockGroup, mission_signing, vehicle_stream
 from gcs_bearing.mission import Mission, MissionError, load_mission
@@ -59,6 +59,7 @@ class ServerOptions:
     no_origin: frozenset[int] = frozenset()
     refusals: Mapping[int, Refusals] = field(default_factory=dict)
     params: Mapping[str, float] = field(default_factory=dict)  # every vehicle's, at boot
+    vehicle_model: Literal["paper", "px4"] | None = None  # None: the mission's
 
 
 class _VehicleSocket(asyncio.DatagramProtocol):
@@ -121,6 +122,7 @@ class FleetServer:
             refusals=options.refusals,
             params=options.params,
             exit_summary=True,
+            vehicle_model=options.vehicle_model,
         )
         self.clocks: ClockGroup | None = None
         if self.signing is not None:
@@ -338,6 +340,14 @@ def _parser() -> argparse.ArgumentParser:
         help="boot every vehicle with this PX4 parameter value, as a `param set` in PX4's "
         "startup, e.g. MPC_XY_VEL_MAX=3 (repeatable)",
     )
+    p.add_argument(
+        "--vehicle-model",
+        choices=("paper", "px4"),
+        default=None,
+        help="the vehicles' response to a velocity setpoint (default: the mission's "
+        "simulation.vehicle_model): 'paper', model (3) under a first-order lag; 'px4', PX4's "
+        "multicopter velocity controller with its default gains",
+    )
     p.add_argument("--loss", type=float, default=None, help="drop probability per datagram, 0..1")
     p.add_argument("--latency", type=float, default=None, help="one-way delay, s")
     p.add_argument(
@@ -430,6 +440,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             no_origin=_agents(args.no_origin, mission, "--no-origin"),
             refusals=_refusals(args, mission),
             params=_params(args.param),
+            vehicle_model=args.vehicle_model,
         )
         if not options.speed > 0:
             raise ValueError(f"--speed must be > 0, got {args.speed}")

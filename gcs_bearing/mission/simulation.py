@@ -43,6 +43,12 @@ class Simulation(BaseModel):
     attitude_tau: Positive = Field(
         default=0.02, description="heading/pitch tracking time constant, s"
     )
+    vehicle_model: Literal["paper", "px4"] = Field(
+        default="paper",
+        description="vehicle-sim's response to a velocity setpoint: 'paper', model (3) "
+        "under a first-order lag velocity_tau; 'px4', PX4's multicopter velocity controller "
+        "(PID with PX4's default MPC_*_VEL_*_ACC gains, tilt and thrust limits, attitude lag)",
+    )
     vehicle_max_speed: Positive = Field(default=15.0, description="airframe speed limit, m/s")
     max_rate: Positive = Field(default=6.0, description="limit on omega_chi, omega_gamma, rad/s")
     physics_hz: Annotated[float, Field(ge=250, allow_inf_nan=False)] = Field(

@@ -19,8 +19,9 @@ DRIFT = ["t*sin(i*px*pi/8)/(3*(t+1))", "t*cos(i*py*pi/8)/(3*(t+1))", "0.1*sin(t)
 FAULT = ["(t+2)*cos(t+(i-1)*pi/15)/(6*(t+1))", "(t+2)*sin(t+(i-1)*pi/15)/(6*(t+1))", "0.05"]
 
 
-def _mission(delay: float, faults: bool = True):
+def _mission(delay: float, faults: bool = True, **simulation: object):
     sim: dict = {"delay": delay, "velocity_tau": 0.05, "attitude_tau": 0.01, "physics_hz": 500}
+    sim.update(simulation)
     if faults:
         sim.update(nonlinearity=DRIFT, fault=FAULT)
     return parse_mission(
@@ -240,3 +241,30 @@ def test_two_dimensional_mission_flies_level_at_its_altitude_with_planar_faults(
     # Hold is a P-controller: the follower sits off its point by about (f + φ) / gain.
     offset = np.linalg.norm(fleet.position_enu(3)[:2] - [3.0, 3.0])
     assert 0.05 < offset < 1.0
+
+
+def test_a_mission_asking_for_the_px4_model_flies_its_setpoints_with_px4s_response():
+    # Through the PX4 personality's bytes: SET_POSITION_TARGET_LOCAL_NED in, LOCAL_POSITION_NED
+    # out; the velocity reaches 63 % of a 1 m/s step after about 0.65 s, not model (3)'s 0.1 s.
+    reached = {}
+    for model in ("paper", "px4"):
+        fleet = SimFleet(_mission(0.0, faults=False, vehicle_model=model), spawn="air")
+        gcs = Gcs(fleet.vehicle(3))
+        t = 0.0
+        while t < 1.0:  # stream zero velocity, then OFFBOARD
+            fleet.advance(t)
+            gcs.setpoint_velocity(0.0, 0.0, 0.0, t)
+            t = round(t + 0.02, 6)
+        fleet.advance(t)
+        ack = gcs.command(mavlink2.MAV_CMD_DO_SET_MODE, 129, 6, 0, now=t)
+        assert ack is not None and ack.result == mavlink2.MAV_RESULT_ACCEPTED
+        start = t
+        while t < start + 3.0 and model not in reached:
+            t = round(t + 0.02, 6)
+            gcs.setpoint_velocity(1.0, 0.0, 0.0, t)  # north 1 m/s
+            fleet.advance(t)
+            north = [m.vx for m in gcs.drain(t) if m.get_type() == "LOCAL_POSITION_NED"]
+            if north and north[-1] >= 1.0 - math.exp(-1.0):
+                reached[model] = t - start
+    assert reached["paper"] < 0.25, reached
+    assert 0.45 < reached["px4"] < 0.95, reached
