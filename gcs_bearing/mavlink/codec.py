@@ -168,14 +168,21 @@ def check_frame(data: bytes, start: int, stop: int, extra: int) -> tuple[int, in
     return data[start + 3], data[start + 4], data[start + 2]
 
 
-def claims_sysid(data: bytes, sysid: int) -> bool:
-    """True unless ``data`` is whole MAVLink frames none of which names ``sysid`` as its
-    sender. Only the header is read (no CRC): a datagram that cannot be tiled counts as a
-    claim, so a stranger's garbage is treated like an impostor, not waved through."""
+def from_others_only(data: bytes, sysid: int) -> bool:
+    """True when ``data`` is whole MAVLink frames of known messages, each with the right CRC,
+    none of them sent by ``sysid``: another system's genuine traffic. Anything else (garbage,
+    a damaged frame, a frame naming ``sysid``) is False."""
     frames = split_frames(data)
     if frames is None:
-        return True
-    return any(data[start + (5 if data[start] == _V2 else 3)] == sysid for start, _, _ in frames)
+        return False
+    for start, stop, msgid in frames:
+        extra = crc_extra(msgid)
+        if extra is None:
+            return False
+        got = check_frame(data, start, stop, extra)
+        if got is None or got[0] == sysid:
+            return False
+    return True
 
 
 # --------------------------------------------------------------------------- packing

@@ -12,11 +12,12 @@ Endpoints are ``(scheme, host, port[, local_port])`` as ``Mission.endpoint`` ret
 - ``("udpin", host, port)``: bind host:port and answer whoever first sent a
   datagram holding a valid message from this vehicle. Like PX4
   (``set_client_source_initialized``) the reply address is locked then and never
-  re-learnt; datagrams from any other address that claim this vehicle's sysid are
-  counted, dropped and reported once per address as :class:`AddressConflict`, and
-  another vehicle's go to the link, which counts them as foreign (PX4 SITL instances
-  above 9 all send to instance 9's port until they are spoken to). Until the lock, what the link
-  queues has nowhere to go and is dropped (``counters.unsent``). No other socket can
+  re-learnt; datagrams from any other address are counted, dropped and reported once
+  per address as :class:`AddressConflict`, except another vehicle's genuine traffic
+  (whole frames with good CRCs, none from this vehicle's sysid), which goes to the link
+  to be counted as foreign (PX4 SITL instances above 9 all send to instance 9's port
+  until they are spoken to). Until the lock, what the link queues has nowhere to go and
+  is dropped (``counters.unsent``). No other socket can
   bind the port, with SO_REUSEADDR or without.
 - ``("udpout", host, port, local_port)``: a socket connected to host:port from
   ``local_port`` (an ephemeral one when it is None); the kernel delivers only that peer's
@@ -42,7 +43,7 @@ from collections.abc import Callable, Coroutine, Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any, Literal, TypeVar, cast
 
-from gcs_bearing.mavlink.codec import claims_sysid
+from gcs_bearing.mavlink.codec import from_others_only
 from gcs_bearing.mavlink.events import Event, PositionReceived, SignatureRejected
 from gcs_bearing.mavlink.link import VehicleLink
 
@@ -187,7 +188,7 @@ class _VehicleProtocol(asyncio.DatagramProtocol):
                 self._deliver(data, events, now)
                 return
             if addr != remote:
-                if claims_sysid(data, link.sysid):
+                if not from_others_only(data, link.sysid):
                     self._conflict((addr[0], addr[1]))
                     return
                 # Another vehicle's traffic (PX4 SITL instances above 9 send to instance

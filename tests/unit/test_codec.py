@@ -388,3 +388,17 @@ def test_a_targeted_timesync_decodes_as_pymavlink_and_is_its_frame_when_untarget
         sender = unsigned_mav(240, 190)
         sender.seq = seq
         assert frame == bytes(mavlink2.MAVLink_timesync_message(tc1, ts1).pack(sender))
+
+
+def test_only_whole_good_frames_of_other_systems_are_another_vehicles_traffic():
+    other = unsigned_mav(12, 1)
+    hb = pack(other, other.heartbeat_encode(2, 12, 0, 0, 3))
+    assert fastpath.from_others_only(hb + hb, 10)
+    assert not fastpath.from_others_only(hb, 12)  # it names the vehicle itself
+    damaged = bytearray(hb)
+    damaged[12] ^= 0x01
+    assert not fastpath.from_others_only(bytes(damaged), 10)  # a bad CRC
+    assert not fastpath.from_others_only(hb[:-1], 10)  # not whole frames
+    assert not fastpath.from_others_only(
+        b"\xfd\x20\x00\x00\x00\x03\x01\xff\xff\xff" + bytes(34), 10
+    )
