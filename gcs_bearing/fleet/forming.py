@@ -55,6 +55,9 @@ class MeasurePoints:
         #: ``(N,)`` s: how old a sample may be and still be extrapolated to the tick, two of
         #: each vehicle's periods (control, or delivery when slower).
         self.max_age: NDArray[np.float64] = np.full(len(self._index), 2.0 * self.period)
+        #: ``(N,)`` s: each agent's lead (``control.lead``, or chosen by
+        #: :class:`gcs_bearing.control.tuning.LoopTuning`, which keeps this array current).
+        self.lead: NDArray[np.float64] = np.full(len(self._index), float(ctl.lead or 0.0))
         n_followers = len(mission.agents) - n_leaders
         # control.latency: the commands sent, replayed by the predictor; 'auto' keeps a second
         # of them (the round trip is measured, not known in advance).
@@ -90,11 +93,10 @@ class MeasurePoints:
         enu_v = np.where(has_v[:, None], fleet.velocity, 0.0)
         received = np.where(known, received, now)
         age = np.where(known, now - received, np.inf)
+        lead = self.lead
         ahead_enu = enu_p
-        if ctl.lead > 0:
-            ahead_enu = (
-                enu_p + enu_v * (np.minimum(age, max_age) + ctl.lead)[:, None] * has_v[:, None]
-            )
+        if (lead > 0).any():
+            ahead_enu = enu_p + enu_v * (np.minimum(age, max_age) + lead)[:, None] * has_v[:, None]
         ahead = self.mission.from_enu(ahead_enu).copy()
         if self.history is not None:
             latency = self._latencies(fleet)
@@ -115,7 +117,8 @@ class MeasurePoints:
                 step=self.period,
             )
             ok: NDArray[np.bool_] = np.all(np.isfinite(pf), axis=1)
-            ahead[f] = np.where(ok[:, None], self.mission.from_enu(pf + vf * ctl.lead), ahead[f])
+            led = pf + vf * lead[f, None]
+            ahead[f] = np.where(ok[:, None], self.mission.from_enu(led), ahead[f])
         # Extrapolated to `now` over up to two of its periods of age: a bearing is stamped
         # `now` minus only the age left uncompensated.
         stamp = now - np.maximum(age - max_age, 0.0)

@@ -77,10 +77,19 @@ class Control(BaseModel):
         "stream arrived over the last second of its clock (docs/operations.md, Failsafes); "
         "0 disables",
     )
-    lead: NonNegative = Field(
-        default=0.0,
+    tuning: Literal["auto", "off"] = Field(
+        default="auto",
+        description="auto: the coordinator identifies each follower's velocity response "
+        "while the formation flies and chooses lead and integral from it (docs/theory.md, "
+        "How the loop tunes itself); explicit lead/integral values win; off: lead 0 and "
+        "integral 0 unless set, the paper's law as printed",
+    )
+    lead: NonNegative | None = Field(
+        default=None,
         description="coordinator: bearings are measured at positions predicted this far ahead "
-        "(p + v (age + lead)), compensating the vehicle's velocity lag in the sampled loop, s",
+        "(p + v (age + lead)), compensating the vehicle's velocity lag in the sampled loop, s; "
+        "unset: half each follower's identified response time, at most 0.5 (tuning auto), or 0 "
+        "(tuning off)",
     )
     latency: NonNegative | Literal["auto"] = Field(
         default=0.0,
@@ -93,9 +102,10 @@ class Control(BaseModel):
         description="the vehicles' velocity response time constant the latency predictor "
         "assumes, s",
     )
-    integral: NonNegative = Field(
-        default=0.0,
+    integral: NonNegative | None = Field(
+        default=None,
         description="k_I: each follower flies its controller's command plus k_I times its running "
         "integral (held to max_speed/2; reset whenever the fleet holds); our addition, "
-        "0 = the paper's law, 1/s",
+        "0 = the paper's law, 1/s; unset: 0.03/tau^2 of each follower's identified response, "
+        "at most 3 (tuning auto), or 0 (tuning off)",
     )

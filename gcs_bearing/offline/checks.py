@@ -23,6 +23,7 @@ from typing import Any
 import numpy as np
 
 from gcs_bearing.control import formation, sampled
+from gcs_bearing.control.tuning import PRIOR_LEAD
 from gcs_bearing.mavlink.autopilots.px4 import VELOCITY_LIMIT_PARAMS, VELOCITY_LIMITS
 from gcs_bearing.mission import Mission
 
@@ -267,7 +268,9 @@ def check_mission(
         )
     warnings.extend(_loop_warnings(loop, law))
     warnings.extend(velocity_limit_warnings(mission))
-    notes = _lead_notes(loop, float(getattr(mission.control, "lead", 0.0)))
+    ctl = mission.control
+    lead = ctl.lead if ctl.lead is not None else (PRIOR_LEAD if ctl.tuning == "auto" else 0.0)
+    notes = _lead_notes(loop, lead)
     return CheckReport(
         mission=mission.name,
         law=law,

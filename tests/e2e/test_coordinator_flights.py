@@ -10,6 +10,7 @@ and kills its children by pid.
 from __future__ import annotations
 
 import json
+import re
 import signal
 import subprocess
 import sys
@@ -155,6 +156,41 @@ def test_case3_at_200hz_forms_below_005(tmp_path, children):
     assert all(0.0 < hz <= 105.0 for hz in rates.values()), rates
     text = (tmp_path / "run.err").read_text()
     assert "LOCAL_POSITION_NED arrives at" in text and "below the control rate (200 Hz)" in text
+
+
+@pytest.mark.parametrize("model", ["paper", "px4"])
+def test_case3_tunes_itself_to_the_vehicle_it_meets_and_holds_without_a_limit_cycle(
+    tmp_path, children, model
+):
+    # No lead or integral in the mission: the coordinator identifies each follower's
+    # velocity response while forming and chooses them. With case 3's hand tuning for a
+    # 0.1 s lag, PX4's multicopter response (about 0.85 s) limit-cycles at full speed.
+    mission, _ = mission_copy(
+        tmp_path, "case3-mavlink.yaml", control={"lead": None, "integral": None}
+    )
+    logdir = tmp_path / "log"
+    children.sim(mission, 1.0, "--vehicle-model", model, log=tmp_path / "sim.err")
+    run = children.run(
+        mission, 1.0, "--until", "40", "--json", "--log", logdir, log=tmp_path / "run.err"
+    )
+    code, _ = finish(run, 180)
+    text = (tmp_path / "run.err").read_text()
+    assert code == 0, text[-3000:]
+    chosen = re.findall(r"agent (\d): velocity response identified as a ([\d.]+) s lag", text)
+    assert {a for a, _ in chosen} == {"3", "4", "5", "6"}, text[-3000:]
+    last = {a: float(t) for a, t in chosen}
+    if model == "px4":
+        assert all(0.4 < t < 2.0 for t in last.values()), last
+    else:
+        assert all(t < 0.6 for t in last.values()), last
+    rec = record(logdir)
+    held = late_median(rec, 10.0)
+    late = rec["t"] > rec["t"][-1] - 10.0
+    speeds = np.linalg.norm(rec["commands"][late], axis=-1)
+    saturated = float((speeds >= 0.95 * 5.0).mean())
+    print(f"\ncase 3, {model} response, auto tuning: held {held:.3f} m, saturated {saturated:.3f}")
+    assert held < 0.3, held
+    assert saturated < 0.05, saturated
 
 
 def test_case1_at_100hz_forms_below_05_within_60s(tmp_path, children):

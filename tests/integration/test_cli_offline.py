@@ -107,13 +107,19 @@ def test_check_warns_that_the_papers_epsilon_is_too_thin_for_50_hz():
 
 
 def test_check_accepts_epsilon_0_1_at_50_hz(tmp_path):
-    path = variant(tmp_path, lambda d: d["protocol"].update(epsilon=0.1))
+    path = variant(
+        tmp_path,
+        lambda d: (d["protocol"].update(epsilon=0.1), d["control"].update(tuning="off")),
+    )
     data = check_json(path)
     assert data["sampled_loop"]["ok"]
     assert not any("protocol.epsilon" in w for w in data["warnings"])
     assert data["warnings"] == []
-    # ...but the rule's model lacks vehicle-sim's attitude loop and telemetry age: a note.
+    # ...but the rule's model lacks vehicle-sim's attitude loop and telemetry age, and with
+    # the tuning off nothing leads the loop: a note.
     assert any("control.lead" in n for n in data["notes"])
+    auto = variant(tmp_path, lambda d: d["protocol"].update(epsilon=0.1), "auto.yaml")
+    assert check_json(auto)["notes"] == []  # tuning auto chooses a lead
     with_lead = variant(
         tmp_path,
         lambda d: (d["protocol"].update(epsilon=0.1), d["control"].update(lead=0.1)),
