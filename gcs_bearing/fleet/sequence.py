@@ -35,7 +35,6 @@ from gcs_bearing.control.controllers import ControllerBus
 from gcs_bearing.control.follower import BearingRows, FollowerLayout
 from gcs_bearing.control.integral import IntegralTerm
 from gcs_bearing.control.laws import saturate
-from gcs_bearing.control.tuning import LoopTuning
 from gcs_bearing.exit_codes import EXIT_DONE, EXIT_INTERRUPTED, EXIT_LOST
 from gcs_bearing.fleet.actions import (
     Action,
@@ -45,6 +44,7 @@ from gcs_bearing.fleet.actions import (
     SendPosition,
     SendVelocities,
 )
+from gcs_bearing.fleet.adapt import LoopAdaptation
 from gcs_bearing.fleet.ending import ending_tick
 from gcs_bearing.fleet.fitness import unfit
 from gcs_bearing.fleet.forming import MeasurePoints, Positions
@@ -56,7 +56,6 @@ from gcs_bearing.fleet.preflight import (
 )
 from gcs_bearing.fleet.progress import SequenceConfig, VehicleProgress, fresh
 from gcs_bearing.fleet.report import RunStats, Summary, TickReport
-from gcs_bearing.fleet.response import ResponseFit
 from gcs_bearing.fleet.safety import Fence, SafetyMonitor
 from gcs_bearing.fleet.sensor import BearingSensor
 from gcs_bearing.fleet.states import Phase, Trigger, next_phase
@@ -136,27 +135,20 @@ class Coordinator:
         )
         self.stale_commands = 0
         ctl = mission.control
-        self.tuning = LoopTuning(mission, [int(a) for a in geo.ids], geo.n_leaders)
-        self.response = (
-            ResponseFit(geo.n_followers, geo.d, 1.0 / float(ctl.rate_hz))
-            if self.tuning.identifies
-            else None
-        )
-        self._fit_every = max(1, round(float(ctl.rate_hz)))  # ticks: fitted once a second
-        self._forming_ticks = 0
+        self.adapt = LoopAdaptation(mission, [int(a) for a in geo.ids], geo.n_leaders, geo.d)
         self.integral = (
             IntegralTerm(
                 len(self.layout.followers),
                 geo.d,
-                self.tuning.k_i[self._own_followers],
+                self.adapt.integral_gains()[self._own_followers],
                 1.0 / float(ctl.rate_hz),
                 ctl.max_speed,
             )
-            if self.tuning.has_integral
+            if self.adapt.tuning.has_integral
             else None
         )
         self.points = MeasurePoints(mission, [int(a) for a in geo.ids], geo.n_leaders)
-        self.points.lead = self.tuning.lead  # one array: the tuning keeps it current
+        self.points.lead = self.adapt.lead  # one array: the tuning keeps it current
         self.sensor = sensor if sensor is not None else BearingSensor(geo)
         self.vehicles = [
             VehicleProgress(
@@ -532,6 +524,7 @@ class Coordinator:
             fresh = now - command_stamp <= self.command_max_age
             sent = u if fresh.all() else np.where(fresh[:, None], u, 0.0)
             self.stale_commands += int((np.isfinite(command_stamp) & ~fresh).sum())
+            sent = self.adapt.scale(sent)  # a follower that chattered flies a lower gain
             sent = saturate(sent, ctl.max_speed)  # ‖u_i‖ ≤ max_speed; non-finite rows become 0
             if self.integral is not None:
                 own = self._own_followers
@@ -539,12 +532,11 @@ class Coordinator:
                 sent[own] = np.where(fresh[own, None], self.integral.apply(sent[own]), 0.0)
             if self.safety.fence.active:
                 sent = self._fence_velocities(sent)
-            self._identify(sent, fleet.velocity[geo.n_leaders :, : geo.d])
+            self._learn(sent, fleet.velocity[geo.n_leaders :, : geo.d])
         else:
             if self.integral is not None:
                 self.integral.reset()  # holding: nothing accumulates across a pause
-            if self.response is not None:
-                self.response.reset()  # nor does the response's series
+            self.adapt.pause()  # nor do the identification's and the chatter guard's series
         # A 2-D formation flies level: vz = 0 (the position loop keeps the altitude).
         flown = np.zeros((geo.n_followers, 3))
         flown[:, : geo.d] = sent
@@ -562,19 +554,15 @@ class Coordinator:
         self._record(now, t, measured, sent, now - command_stamp)
         return actions + self._check_end(now, t)
 
-    def _identify(self, sent: np.ndarray, velocity: np.ndarray) -> None:
+    def _learn(self, sent: np.ndarray, velocity: np.ndarray) -> None:
         """The followers' flown commands and measured velocities ``(N_f, d)`` of a forming
-        tick: once a second the response is fitted and the loop's choices follow it."""
-        if self.response is None:
-            return
-        self.response.record(sent, velocity)
-        self._forming_ticks += 1
-        if self._forming_ticks % self._fit_every:
-            return
-        for text in self.tuning.choose(self.response.tau, self.response.fit()):
+        tick go to the adaptation (:mod:`gcs_bearing.fleet.adapt`); what it decides is
+        logged, and the integral term takes its gains."""
+        last = self.last_report
+        for text in self.adapt.learn(sent, velocity, last.xi_norm if last else math.nan):
             self.note(text)
-        if self.integral is not None and self.tuning.auto_integral:
-            self.integral.k_i[:] = self.tuning.k_i[self._own_followers]
+        if self.integral is not None:
+            self.integral.k_i[:] = self.adapt.integral_gains()[self._own_followers]
 
     def _fence_velocities(self, sent: np.ndarray) -> np.ndarray:
         """Followers' velocities ``(N_f, d)`` clipped so that each stays inside the geofence."""

@@ -193,6 +193,34 @@ def test_case3_tunes_itself_to_the_vehicle_it_meets_and_holds_without_a_limit_cy
     assert saturated < 0.05, saturated
 
 
+def test_a_mission_tuned_for_a_faster_vehicle_notices_its_limit_cycle_and_flies_softer(
+    tmp_path, children
+):
+    # case3-mavlink's explicit lead 0.1 s and integral 3 suit a 0.1 s response; on PX4's
+    # (about 0.8 s) they limit-cycle with every command at 5 m/s (||xi|| ~ 1.5 m). The
+    # coordinator must notice and lower the loop gain of each follower that chatters.
+    mission, _ = mission_copy(tmp_path, "case3-mavlink.yaml")
+    logdir = tmp_path / "log"
+    children.sim(mission, 1.0, "--vehicle-model", "px4", log=tmp_path / "sim.err")
+    run = children.run(
+        mission, 1.0, "--until", "40", "--json", "--log", logdir, log=tmp_path / "run.err"
+    )
+    code, _ = finish(run, 180)
+    text = (tmp_path / "run.err").read_text()
+    assert code == 0, text[-3000:]
+    assert re.search(r"agent \d: chatter: its commands were at the 5 m/s limit", text), text[-3000:]
+    assert "its loop gain is lowered to" in text
+    rec = record(logdir)
+    late = rec["t"] > rec["t"][-1] - 10.0
+    speeds = np.linalg.norm(rec["commands"][late], axis=-1)
+    saturated = float((speeds >= 0.95 * 5.0).mean())
+    print(
+        f"\nhand-tuned case 3 on PX4's response: held {late_median(rec, 10.0):.3f} m, "
+        f"saturated {saturated:.3f}"
+    )
+    assert saturated < 0.05, saturated
+
+
 def test_case1_at_100hz_forms_below_05_within_60s(tmp_path, children):
     mission, data = mission_copy(tmp_path, "case1-mavlink.yaml")
     assert data["control"]["rate_hz"] == 100
@@ -230,7 +258,10 @@ def test_spawned_on_the_ground_the_fleet_is_armed_climbs_and_forms(tmp_path, chi
     logdir = tmp_path / "log"
     # Real time: at --speed 1.5 on a loaded machine (the other worker's suite beside it) the
     # late ticks once left 0.2 m where a quiet run holds 0.045 m; the climb is what is tested here.
-    children.sim(mission, 1.0, "--spawn", "ground", log=tmp_path / "sim.err")
+    report = tmp_path / "report.json"
+    sim = children.sim(
+        mission, 1.0, "--spawn", "ground", "--report", str(report), log=tmp_path / "sim.err"
+    )
     run = children.run(
         mission, 1.0, "--until", "15", "--json", "--log", logdir, log=tmp_path / "run.err"
     )
@@ -239,7 +270,16 @@ def test_spawned_on_the_ground_the_fleet_is_armed_climbs_and_forms(tmp_path, chi
     assert code == 0, err[-3000:]
     rec = record(logdir)
     assert late_median(rec, 5.0) < 0.15, late_median(rec, 5.0)
-    assert json.loads(out)["min_distance"] > 1.2
+    summary = json.loads(out)
+    assert summary["min_distance"] > 1.2
+    # vehicle-sim's own measure, from true positions in the world frame (each vehicle has its
+    # own origin at its spawn point): formed, and what the coordinator believed.
+    sim.send_signal(signal.SIGINT)
+    sim.wait(20)
+    truth = json.loads(report.read_text())
+    assert truth["offboard_formation_error"] is not None, truth
+    assert truth["offboard_formation_error"] < 0.15, truth
+    assert abs(truth["offboard_formation_error"] - summary["formation_error"]) < 0.1
     msgs = tlog_messages(logdir / "mavlink.tlog")
     arms = {
         m.target_system
