@@ -165,11 +165,15 @@ def test_case3_tunes_itself_to_the_vehicle_it_meets_and_holds_without_a_limit_cy
     # No lead or integral in the mission: the coordinator identifies each follower's
     # velocity response while forming and chooses them. With case 3's hand tuning for a
     # 0.1 s lag, PX4's multicopter response (about 0.85 s) limit-cycles at full speed.
-    mission, _ = mission_copy(
-        tmp_path, "case3-mavlink.yaml", control={"lead": None, "integral": None}
-    )
+    # PX4's: the shipped configs/case3-px4.yaml, whose simulation.vehicle_model says so.
+    if model == "px4":
+        mission, _ = mission_copy(tmp_path, "case3-px4.yaml")
+    else:
+        mission, _ = mission_copy(
+            tmp_path, "case3-mavlink.yaml", control={"lead": None, "integral": None}
+        )
     logdir = tmp_path / "log"
-    children.sim(mission, 1.0, "--vehicle-model", model, log=tmp_path / "sim.err")
+    children.sim(mission, 1.0, log=tmp_path / "sim.err")
     run = children.run(
         mission, 1.0, "--until", "40", "--json", "--log", logdir, log=tmp_path / "run.err"
     )
