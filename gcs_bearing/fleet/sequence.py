@@ -33,8 +33,6 @@ import numpy as np
 from gcs_bearing.control import formation
 from gcs_bearing.control.controllers import ControllerBus
 from gcs_bearing.control.follower import BearingRows, FollowerLayout
-from gcs_bearing.control.integral import IntegralTerm
-from gcs_bearing.control.laws import saturate
 from gcs_bearing.exit_codes import EXIT_DONE, EXIT_INTERRUPTED, EXIT_LOST
 from gcs_bearing.fleet.actions import (
     Action,
@@ -44,7 +42,6 @@ from gcs_bearing.fleet.actions import (
     SendPosition,
     SendVelocities,
 )
-from gcs_bearing.fleet.adapt import LoopAdaptation
 from gcs_bearing.fleet.ending import ending_tick
 from gcs_bearing.fleet.fitness import unfit
 from gcs_bearing.fleet.forming import MeasurePoints, Positions
@@ -58,6 +55,7 @@ from gcs_bearing.fleet.progress import SequenceConfig, VehicleProgress, fresh
 from gcs_bearing.fleet.report import RunStats, Summary, TickReport
 from gcs_bearing.fleet.safety import Fence, SafetyMonitor
 from gcs_bearing.fleet.sensor import BearingSensor
+from gcs_bearing.fleet.shaping import CommandShaping
 from gcs_bearing.fleet.states import Phase, Trigger, next_phase
 from gcs_bearing.fleet.views import FleetViews, VehicleView
 from gcs_bearing.mission import Mission
@@ -129,26 +127,11 @@ class Coordinator:
         self._own_edges = np.flatnonzero(
             np.isin(self.pairs[:, 0] - geo.n_leaders, self._own_followers)
         )
-        #: A follower's command older than this (s) is replaced by zero velocity for that tick.
-        self.command_max_age = min(
-            mission.control.link_timeout, 5.0 / float(mission.control.rate_hz)
-        )
-        self.stale_commands = 0
-        ctl = mission.control
-        self.adapt = LoopAdaptation(mission, [int(a) for a in geo.ids], geo.n_leaders, geo.d)
-        self.integral = (
-            IntegralTerm(
-                len(self.layout.followers),
-                geo.d,
-                self.adapt.integral_gains()[self._own_followers],
-                1.0 / float(ctl.rate_hz),
-                ctl.max_speed,
-            )
-            if self.adapt.tuning.has_integral
-            else None
+        self.shaping = CommandShaping(
+            mission, [int(a) for a in geo.ids], geo.n_leaders, geo.d, self._own_followers
         )
         self.points = MeasurePoints(mission, [int(a) for a in geo.ids], geo.n_leaders)
-        self.points.lead = self.adapt.lead  # one array: the tuning keeps it current
+        self.points.lead = self.shaping.adapt.lead  # one array: the tuning keeps it current
         self.sensor = sensor if sensor is not None else BearingSensor(geo)
         self.vehicles = [
             VehicleProgress(
@@ -518,25 +501,16 @@ class Coordinator:
                 v.hold_point = None
         sent = np.zeros((geo.n_followers, geo.d))
         if self.phase is Phase.FORMING:
-            # A command computed from bearings more than a few periods old is not flown (it
-            # would steer from where the fleet was): that follower gets zero velocity this tick.
-            # Only staleness beyond control.link_timeout holds the fleet (see fleet.fitness).
-            fresh = now - command_stamp <= self.command_max_age
-            sent = u if fresh.all() else np.where(fresh[:, None], u, 0.0)
-            self.stale_commands += int((np.isfinite(command_stamp) & ~fresh).sum())
-            sent = self.adapt.scale(sent)  # a follower that chattered flies a lower gain
-            sent = saturate(sent, ctl.max_speed)  # ‖u_i‖ ≤ max_speed; non-finite rows become 0
-            if self.integral is not None:
-                own = self._own_followers
-                # A stale follower flies nothing, its integral term included (which it keeps).
-                sent[own] = np.where(fresh[own, None], self.integral.apply(sent[own]), 0.0)
+            sent = self.shaping.fly(u, command_stamp, now)
             if self.safety.fence.active:
                 sent = self._fence_velocities(sent)
-            self._learn(sent, fleet.velocity[geo.n_leaders :, : geo.d])
+            last = self.last_report
+            velocity = fleet.velocity[geo.n_leaders :, : geo.d]
+            xi_norm = last.xi_norm if last is not None else math.nan
+            for text in self.shaping.learn(sent, velocity, xi_norm):
+                self.note(text)
         else:
-            if self.integral is not None:
-                self.integral.reset()  # holding: nothing accumulates across a pause
-            self.adapt.pause()  # nor do the identification's and the chatter guard's series
+            self.shaping.pause()  # holding: nothing accumulates across a pause
         # A 2-D formation flies level: vz = 0 (the position loop keeps the altitude).
         flown = np.zeros((geo.n_followers, 3))
         flown[:, : geo.d] = sent
@@ -553,16 +527,6 @@ class Coordinator:
         self.points.record(now, None if paused else flown)
         self._record(now, t, measured, sent, now - command_stamp)
         return actions + self._check_end(now, t)
-
-    def _learn(self, sent: np.ndarray, velocity: np.ndarray) -> None:
-        """The followers' flown commands and measured velocities ``(N_f, d)`` of a forming
-        tick go to the adaptation (:mod:`gcs_bearing.fleet.adapt`); what it decides is
-        logged, and the integral term takes its gains."""
-        last = self.last_report
-        for text in self.adapt.learn(sent, velocity, last.xi_norm if last else math.nan):
-            self.note(text)
-        if self.integral is not None:
-            self.integral.k_i[:] = self.adapt.integral_gains()[self._own_followers]
 
     def _fence_velocities(self, sent: np.ndarray) -> np.ndarray:
         """Followers' velocities ``(N_f, d)`` clipped so that each stays inside the geofence."""
@@ -655,10 +619,11 @@ class Coordinator:
         )
         if not tick.over:
             return tick.actions
-        if self.stale_commands:
+        shaping = self.shaping
+        if shaping.stale_commands:
             self.note(
-                f"{self.stale_commands} follower command(s) were too old to fly "
-                f"(> {self.command_max_age * 1e3:.0f} ms): zero velocity sent instead"
+                f"{shaping.stale_commands} follower command(s) were too old to fly "
+                f"(> {shaping.command_max_age * 1e3:.0f} ms): zero velocity sent instead"
             )
         code, reason = self.exit_code or 0, self.reason
         return tick.actions + self._finish(Trigger.HELD, code, reason)

@@ -159,7 +159,7 @@ def test_the_integral_term_is_emptied_while_the_fleet_holds():
                 f.dead.add(5)  # silent for 1.5 s: its telemetry goes stale, the fleet holds
             else:
                 f.dead.discard(5)
-            seen.append((f.coord.phase.value, float(np.abs(f.coord.integral.value).max())))
+            seen.append((f.coord.phase.value, float(np.abs(f.coord.shaping.integral.value).max())))
         return []
 
     done = flight.fly(60.0, on_tick=tick)

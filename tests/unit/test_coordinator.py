@@ -411,10 +411,10 @@ def test_a_stale_command_is_never_flown_the_follower_gets_zero_velocity_then_the
     late = [
         (now, a)
         for now, a in fleet.actions
-        if isinstance(a, SendVelocity) and now - last_fresh > coord.command_max_age + 1e-9
+        if isinstance(a, SendVelocity) and now - last_fresh > coord.shaping.command_max_age + 1e-9
     ]
     assert late and all(np.all(a.velocity == 0.0) for _, a in late)
-    assert coord.stale_commands > 0
+    assert coord.shaping.stale_commands > 0
 
 
 def test_fleet_views_are_the_vehicle_views_they_were_built_from_as_arrays_and_as_a_mapping():
