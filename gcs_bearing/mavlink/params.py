@@ -56,15 +56,65 @@ def param_name(raw: Any) -> str:
 
 
 @dataclass(slots=True)
-class _Wanted:
-    value: float
-    param_type: int
+class _Pending:
     attempts: int = 0
     deadline: float = math.inf
     done: bool = False
 
 
-class ParamWriter:
+class _Retried:
+    """Named parameter requests to one vehicle, each re-sent every ``timeout`` s until it is
+    answered or ``attempts`` were sent; subclasses say what a request is and what an answer
+    means."""
+
+    def __init__(self, names: Sequence[str], *, timeout: float, attempts: int) -> None:
+        self.timeout, self.attempts = timeout, attempts
+        self._pending = {name: _Pending() for name in names}
+
+    def start(self, now: float) -> list[Any]:
+        """Every request (again: after a reconnection or a reboot)."""
+        out = []
+        for name, p in self._pending.items():
+            p.attempts, p.done = 0, False
+            out.append(self._send(name, p, now))
+        return out
+
+    def next_deadline(self) -> float:
+        return min((p.deadline for p in self._pending.values() if not p.done), default=math.inf)
+
+    def _expired(self, now: float) -> tuple[list[Any], list[str]]:
+        """Re-sends due at ``now``, and the names that ran out of attempts (given up)."""
+        resend: list[Any] = []
+        given_up: list[str] = []
+        for name, p in self._pending.items():
+            if p.done or now < p.deadline:
+                continue
+            if p.attempts < self.attempts:
+                resend.append(self._send(name, p, now))
+            else:
+                p.done = True
+                given_up.append(name)
+        return resend, given_up
+
+    def _answered(self, msg: Any) -> str | None:
+        """The name a PARAM_VALUE answers, if it answers a request still open."""
+        name = param_name(msg.param_id)
+        p = self._pending.get(name)
+        if p is None or p.done or p.attempts == 0:
+            return None
+        p.done = True
+        return name
+
+    def _send(self, name: str, p: _Pending, now: float) -> Any:
+        p.attempts += 1
+        p.deadline = now + self.timeout
+        return self._message(name)
+
+    def _message(self, name: str) -> Any:
+        raise NotImplementedError
+
+
+class ParamWriter(_Retried):
     """The parameters one vehicle must hold, and how far each one is."""
 
     def __init__(
@@ -77,80 +127,52 @@ class ParamWriter:
         timeout: float,
         attempts: int,
     ) -> None:
+        super().__init__([name for name, _, _ in wanted], timeout=timeout, attempts=attempts)
         self.agent_id, self.sysid, self.compid = agent_id, sysid, compid
-        self.timeout, self.attempts = timeout, attempts
-        self._wanted = {name: _Wanted(float(v), t) for name, v, t in wanted}
+        self._wanted = {name: (float(v), t) for name, v, t in wanted}
 
     @property
     def settled(self) -> bool:
         """Every wanted value confirmed (or refused)."""
-        return all(w.done for w in self._wanted.values())
-
-    def start(self, now: float) -> list[Any]:
-        """PARAM_SET of every wanted value (again: after a reconnection or a reboot)."""
-        out = []
-        for name, w in self._wanted.items():
-            w.attempts, w.done = 0, False
-            out.append(self._message(name, w, now))
-        return out
-
-    def next_deadline(self) -> float:
-        return min((w.deadline for w in self._wanted.values() if not w.done), default=math.inf)
+        return all(p.done for p in self._pending.values())
 
     def due(self, now: float) -> tuple[list[Any], list[Event]]:
         """Re-sends due at ``now``, and the parameters that ran out of attempts."""
-        resend: list[Any] = []
-        failed: list[Event] = []
-        for name, w in self._wanted.items():
-            if w.done or now < w.deadline:
-                continue
-            if w.attempts < self.attempts:
-                resend.append(self._message(name, w, now))
-                continue
-            w.done = True
-            failed.append(self._refused(name, w, None))
-        return resend, failed
+        resend, given_up = self._expired(now)
+        return resend, [self._refused(name, None) for name in given_up]
 
     def value(self, msg: Any) -> Event | None:
         """A PARAM_VALUE from the vehicle: the outcome of a wanted value, if it is one."""
-        name = param_name(msg.param_id)
-        w = self._wanted.get(name)
-        if w is None or w.done or w.attempts == 0:
+        name = self._answered(msg)
+        if name is None:
             return None
-        got = decode_value(msg.param_value, w.param_type)
-        w.done = True
-        if got == w.value:
+        wanted, param_type = self._wanted[name]
+        got = decode_value(msg.param_value, param_type)
+        if got == wanted:
             return ParamConfirmed(name, got)
-        return self._refused(name, w, got)
+        return self._refused(name, got)
 
-    def _refused(self, name: str, w: _Wanted, got: float | None) -> ParamRefused:
+    def _refused(self, name: str, got: float | None) -> ParamRefused:
+        wanted = self._wanted[name][0]
         said = "no PARAM_VALUE" if got is None else f"it reports {got:g}"
         message = (
-            f"vehicle {self.agent_id} (sysid {self.sysid}): {name} was set to {w.value:g} but "
-            f"{said} after {w.attempts} attempt(s)"
+            f"vehicle {self.agent_id} (sysid {self.sysid}): {name} was set to {wanted:g} but "
+            f"{said} after {self._pending[name].attempts} attempt(s)"
         )
-        return ParamRefused(name, w.value, got, message)
+        return ParamRefused(name, wanted, got, message)
 
-    def _message(self, name: str, w: _Wanted, now: float) -> Any:
-        w.attempts += 1
-        w.deadline = now + self.timeout
+    def _message(self, name: str) -> Any:
+        value, param_type = self._wanted[name]
         return mavlink2.MAVLink_param_set_message(
             self.sysid,
             self.compid,
             name.encode("ascii"),
-            encode_value(w.value, w.param_type),
-            w.param_type,
+            encode_value(value, param_type),
+            param_type,
         )
 
 
-@dataclass(slots=True)
-class _Asked:
-    attempts: int = 0
-    deadline: float = math.inf
-    done: bool = False
-
-
-class ParamReader:
+class ParamReader(_Retried):
     """The REAL32 parameters one link reads from its vehicle, and how far each one is."""
 
     def __init__(
@@ -162,45 +184,21 @@ class ParamReader:
         timeout: float,
         attempts: int,
     ) -> None:
+        super().__init__(names, timeout=timeout, attempts=attempts)
         self.sysid, self.compid = sysid, compid
-        self.timeout, self.attempts = timeout, attempts
-        self._asked = {name: _Asked() for name in names}
-
-    def start(self, now: float) -> list[Any]:
-        """PARAM_REQUEST_READ of every name (again: after a reconnection or a reboot)."""
-        out = []
-        for name, a in self._asked.items():
-            a.attempts, a.done = 0, False
-            out.append(self._message(name, a, now))
-        return out
-
-    def next_deadline(self) -> float:
-        return min((a.deadline for a in self._asked.values() if not a.done), default=math.inf)
 
     def due(self, now: float) -> list[Any]:
         """Re-sends due at ``now`` (a name unanswered after every attempt is given up)."""
-        resend: list[Any] = []
-        for name, a in self._asked.items():
-            if a.done or now < a.deadline:
-                continue
-            if a.attempts < self.attempts:
-                resend.append(self._message(name, a, now))
-            else:
-                a.done = True
-        return resend
+        return self._expired(now)[0]
 
     def value(self, msg: Any) -> ParamRead | None:
         """A PARAM_VALUE from the vehicle: the value of a name asked for, if it is one."""
-        name = param_name(msg.param_id)
-        a = self._asked.get(name)
-        if a is None or a.done or a.attempts == 0:
+        name = self._answered(msg)
+        if name is None:
             return None
-        a.done = True
         return ParamRead(name, decode_value(msg.param_value, msg.param_type))
 
-    def _message(self, name: str, a: _Asked, now: float) -> Any:
-        a.attempts += 1
-        a.deadline = now + self.timeout
+    def _message(self, name: str) -> Any:
         return mavlink2.MAVLink_param_request_read_message(
             self.sysid, self.compid, name.encode("ascii"), -1
         )
