@@ -40,7 +40,7 @@ from typing import Any, Final, cast
 from pymavlink.dialects.v20 import common as mavlink2
 
 from gcs_bearing.mavlink import codec as fastpath
-from gcs_bearing.mavlink.autopilots import AckOutcome
+from gcs_bearing.mavlink.autopilots import AckOutcome, Autopilot
 from gcs_bearing.mavlink.codec import LocalPositionFields
 from gcs_bearing.mavlink.commands import CommandTracker
 from gcs_bearing.mavlink.counters import LinkCounters
@@ -79,6 +79,7 @@ from gcs_bearing.mavlink.status import StatusTracker
 from gcs_bearing.mavlink.streams import StreamRequests
 from gcs_bearing.mavlink.texts import TextChunks
 from gcs_bearing.mavlink.timesync import RoundTrip
+from gcs_bearing.mavlink.vocabulary import CommandVocabulary
 
 __all__ = [
     "FAST_CRC",
@@ -97,7 +98,7 @@ MAV_STATE_ACTIVE: Final = 4
 _MSG_IDS = {cls.msgname: msgid for msgid, cls in mavlink2.mavlink_map.items()}
 
 
-class VehicleLink:
+class VehicleLink(CommandVocabulary):
     """The MAVLink session between this GCS and one vehicle (sans-IO)."""
 
     def __init__(
@@ -410,49 +411,10 @@ class VehicleLink:
         """Is ``command`` still waiting for its COMMAND_ACK?"""
         return self._commands.pending(command)
 
-    def arm(self, now: float) -> None:
-        self.send_command(
-            mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, self._vehicle.autopilot.arm_command(True), now
-        )
-
-    def disarm(self, now: float, force: bool = False) -> None:
-        """Disarm; ``force`` with the autopilot's magic (PX4: 21196), which lands no one."""
-        self.send_command(
-            mavlink2.MAV_CMD_COMPONENT_ARM_DISARM,
-            self._vehicle.autopilot.arm_command(False, force),
-            now,
-        )
-
-    def set_mode_offboard(self, now: float) -> None:
-        """DO_SET_MODE (129, 6, 0) on PX4, as MAVSDK's offboard start."""
-        self._set_mode("OFFBOARD", now)
-
-    def set_mode_hold(self, now: float) -> None:
-        """DO_SET_MODE (129, 4, 3) on PX4: AUTO.LOITER, its Hold."""
-        self._set_mode("HOLD", now)
-
-    def takeoff(self, altitude: float, now: float) -> None:
-        """NAV_TAKEOFF; ``altitude`` is param 7, metres **AMSL** as MAVLink defines it.
-
-        ``math.nan`` lets the vehicle use its default (PX4: MIS_TAKEOFF_ALT above home).
-        Yaw, latitude and longitude are NaN, MAVLink's "current value": zeros would
-        name a place (0°, 0°), not "here".
-        """
-        nan = math.nan
-        self.send_command(
-            mavlink2.MAV_CMD_NAV_TAKEOFF, (0.0, 0.0, 0.0, nan, nan, nan, altitude), now
-        )
-
-    def land(self, now: float) -> None:
-        """NAV_LAND where the vehicle is (yaw, latitude, longitude, altitude NaN)."""
-        nan = math.nan
-        self.send_command(mavlink2.MAV_CMD_NAV_LAND, (0.0, 0.0, 0.0, nan, nan, nan, nan), now)
-
-    def _set_mode(self, mode: str, now: float) -> None:
-        # The armed bit is always set (129): PX4 ignores it in DO_SET_MODE, arming is
-        # COMPONENT_ARM_DISARM's.
-        params = self._vehicle.autopilot.mode_command(mode, armed=True)
-        self.send_command(mavlink2.MAV_CMD_DO_SET_MODE, params, now)
+    @property
+    def autopilot(self) -> Autopilot:
+        """The vehicle's autopilot personality (PX4 until its HEARTBEAT names another)."""
+        return self._vehicle.autopilot
 
     def _send_command_message(self, msg: Any) -> None:
         self._send(msg)
