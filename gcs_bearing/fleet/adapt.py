@@ -10,8 +10,8 @@ One object per flight sequence holds the three parts and their order:
   at full speed and lowers its loop gain; under ``tuning: auto`` only a window after that
   follower was identified, so the tuning's choice gets its chance first.
 
-Everything runs on forming ticks; decisions are taken once a second, and each is a line
-for the run's log.
+Everything is recorded on forming ticks; decisions are taken once a second of them, after
+a tick's setpoints are on the wire, and each is a line for the run's log.
 """
 
 from __future__ import annotations
@@ -43,6 +43,7 @@ class LoopAdaptation:
         self.chatter = ChatterGuard(followers, d, rate, ctl.max_speed)
         self._every = max(1, round(rate))  # ticks: decisions once a second
         self._ticks = 0
+        self._decided = 0  # self._ticks at the last decision
         #: The forming tick at which each follower's response was first identified (inf: not).
         self._identified_at = np.full(len(followers), np.inf)
 
@@ -59,17 +60,23 @@ class LoopAdaptation:
         """The controllers' commands ``(N_f, d)`` at each follower's loop gain."""
         return self.chatter.apply(commands)
 
-    def learn(
+    def record(
         self, flown: NDArray[np.float64], velocity: NDArray[np.float64], xi_norm: float
-    ) -> list[str]:
+    ) -> None:
         """One forming tick: the commands ``(N_f, d)`` flown, the velocities ``(N_f, d)``
-        measured and the ‖ξ‖ they came from; once a second, what was decided."""
+        measured and the ‖ξ‖ they came from."""
         self.chatter.record(flown, xi_norm)
         if self.response is not None:
             self.response.record(flown, velocity)
         self._ticks += 1
-        if self._ticks % self._every:
+
+    def decide(self) -> list[str]:
+        """Once a second of forming ticks (else nothing): fit, choose, judge; what was
+        decided, as log lines. Cheap to call often: the shell calls it once a tick's
+        setpoints are on the wire, so its cost is not in the tick."""
+        if self._ticks - self._decided < self._every:
             return []
+        self._decided = self._ticks
         eligible = None
         if self.response is not None:
             eligible = self._ticks - self._identified_at >= self.chatter.size

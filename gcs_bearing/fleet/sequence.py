@@ -501,14 +501,14 @@ class Coordinator:
                 v.hold_point = None
         sent = np.zeros((geo.n_followers, geo.d))
         if self.phase is Phase.FORMING:
+            self._decide()  # if the shell did not, after the last tick's wire
             sent = self.shaping.fly(u, command_stamp, now)
             if self.safety.fence.active:
                 sent = self._fence_velocities(sent)
             last = self.last_report
             velocity = fleet.velocity[geo.n_leaders :, : geo.d]
             xi_norm = last.xi_norm if last is not None else math.nan
-            for text in self.shaping.learn(sent, velocity, xi_norm):
-                self.note(text)
+            self.shaping.record(sent, velocity, xi_norm)
         else:
             self.shaping.pause()  # holding: nothing accumulates across a pause
         # A 2-D formation flies level: vz = 0 (the position loop keeps the altitude).
@@ -586,8 +586,14 @@ class Coordinator:
     def settle(self) -> None:
         """Finish the last tick's statistics (the closest pair of agents, the largest command).
         Nothing the tick sends depends on them: the daemon calls this once its setpoints are on
-        the wire; the next tick and :meth:`summary` call it too."""
+        the wire; the next tick and :meth:`summary` call it too. The loop's adaptation
+        decides here too, once a second (:mod:`gcs_bearing.fleet.adapt`)."""
         self.stats.settle()
+        self._decide()
+
+    def _decide(self) -> None:
+        for text in self.shaping.decide():
+            self.note(text)
 
     def _check_end(self, now: float, t: float) -> list[Action]:
         ctl = self.mission.control

@@ -7,7 +7,7 @@ only staleness beyond ``control.link_timeout`` holds the fleet, see
 if it chattered, :mod:`gcs_bearing.fleet.adapt`); it is saturated to ``control.max_speed``;
 the integral term (``control.integral`` or the automatic one) is added to the owned
 followers'. The geofence clip comes after, in the flight sequence; what was flown then
-goes back to :meth:`CommandShaping.learn`.
+goes back to :meth:`CommandShaping.record`.
 """
 
 from __future__ import annotations
@@ -68,12 +68,16 @@ class CommandShaping:
             sent[own] = np.where(fresh[own, None], self.integral.apply(sent[own]), 0.0)
         return sent
 
-    def learn(
+    def record(
         self, flown: NDArray[np.float64], velocity: NDArray[np.float64], xi_norm: float
-    ) -> list[str]:
-        """What was flown ``(N_f, d)``, the velocities measured ``(N_f, d)`` and ‖ξ‖ go to
-        the adaptation; its decisions come back as log lines, its gains to the integral."""
-        notes = self.adapt.learn(flown, velocity, xi_norm)
+    ) -> None:
+        """What was flown ``(N_f, d)``, the velocities measured ``(N_f, d)`` and ‖ξ‖, for
+        the adaptation."""
+        self.adapt.record(flown, velocity, xi_norm)
+
+    def decide(self) -> list[str]:
+        """The adaptation's decisions, when due, as log lines; its gains go to the integral."""
+        notes = self.adapt.decide()
         if self.integral is not None:
             self.integral.k_i[:] = self.adapt.integral_gains()[self.own]
         return notes
