@@ -108,23 +108,6 @@ def test_do_set_mode_params_carry_the_custom_bit_and_the_armed_bit_only_when_arm
     assert PX4.mode_command("OFFBOARD", armed=True) == (129.0, 6.0, 0.0)  # MAVSDK's offboard start
     assert PX4.mode_command("OFFBOARD", armed=False) == (1.0, 6.0, 0.0)
     assert PX4.mode_command("HOLD", armed=True) == (129.0, 4.0, 3.0)  # MAVSDK's offboard stop
-    assert PX4.requested_mode((129.0, 6.0, 0.0)) == (6, 0)
-    assert PX4.requested_mode((1.0, 4.0, 3.0)) == (4, 3)
-    assert PX4.requested_mode((128.0, 6.0, 0.0)) is None  # no custom-mode bit: no PX4 mode
-
-
-def test_heartbeat_base_mode_follows_the_mode_and_the_armed_state() -> None:
-    auto = (
-        mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
-        | mavlink2.MAV_MODE_FLAG_AUTO_ENABLED
-        | mavlink2.MAV_MODE_FLAG_GUIDED_ENABLED
-        | mavlink2.MAV_MODE_FLAG_STABILIZE_ENABLED
-    )
-    assert PX4.base_mode(MODE_HOLD, armed=False) == auto
-    assert PX4.base_mode(MODE_OFFBOARD, armed=True) == auto | mavlink2.MAV_MODE_FLAG_SAFETY_ARMED
-    manual = PX4.base_mode(custom_mode(MainMode.POSCTL), armed=False)
-    assert manual & mavlink2.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
-    assert not manual & mavlink2.MAV_MODE_FLAG_AUTO_ENABLED
 
 
 def test_arming_params_and_the_force_magic() -> None:

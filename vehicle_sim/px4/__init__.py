@@ -7,7 +7,7 @@ shares with the fleet that flies it; :class:`Signing` configures MAVLink 2 signi
 ``custom_mode`` of the modes the simulator flies.
 """
 
-from gcs_bearing.mavlink.autopilots.px4 import (
+from vehicle_sim.px4.custom_mode import (
     MODE_HOLD,
     MODE_LAND,
     MODE_MISSION,

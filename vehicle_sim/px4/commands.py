@@ -9,7 +9,7 @@ boot, ``HealthAndArmingChecks``), and for good on a vehicle that refuses it
 (:class:`~vehicle_sim.px4.state.Refusals`, as it may refuse OFFBOARD). Any mode may be
 chosen while disarmed (``UserModeIntention.cpp``), Offboard when its rule holds.
 Handled: arming and disarming (a disarm in the air only with PX4's force magic),
-DO_SET_MODE (PX4's main and sub modes, see :mod:`gcs_bearing.mavlink.autopilots.px4`),
+DO_SET_MODE (PX4's main and sub modes, see :mod:`vehicle_sim.px4.custom_mode`),
 takeoff, land, return, and the stream commands of :class:`~vehicle_sim.px4.streams.
 Px4Streams`. A message a command asks for (REQUEST_MESSAGE) follows its ACK.
 """
@@ -23,7 +23,7 @@ from typing import Any
 
 from pymavlink.dialects.v20 import common as mavlink2
 
-from gcs_bearing.mavlink.autopilots.px4 import FORCE_DISARM, PX4, AutoSubMode, MainMode
+from vehicle_sim.px4.custom_mode import FORCE_ARM_DISARM, NavState, requested_nav_state
 from vehicle_sim.px4.streams import Px4Streams
 
 __all__ = ["Command", "Px4Commands"]
@@ -41,13 +41,17 @@ _MODE_COMMANDS = frozenset(
         mavlink2.MAV_CMD_NAV_RETURN_TO_LAUNCH,
     }
 )
-_MANUAL_MODES = (
-    MainMode.MANUAL,
-    MainMode.ALTCTL,
-    MainMode.POSCTL,
-    MainMode.ACRO,
-    MainMode.STABILIZED,
-    MainMode.RATTITUDE_LEGACY,
+#: The modes that need RC, which vehicle-sim has none of.
+_MANUAL_MODES = frozenset(
+    {
+        NavState.MANUAL,
+        NavState.ALTCTL,
+        NavState.POSCTL,
+        NavState.POSITION_SLOW,
+        NavState.ORBIT,
+        NavState.ACRO,
+        NavState.STAB,
+    }
 )
 
 
@@ -137,7 +141,7 @@ class Px4Commands(Px4Streams):
             if self.armed:
                 return _ACCEPTED
             unhealthy = now < self._origin_at or self._refusals.arming
-            if unhealthy and round(cmd.params[1]) != FORCE_DISARM:
+            if unhealthy and round(cmd.params[1]) != FORCE_ARM_DISARM:
                 # No global position yet, or a check that never passes (HealthAndArmingChecks).
                 self._statustext(
                     mavlink2.MAV_SEVERITY_CRITICAL,
@@ -148,7 +152,7 @@ class Px4Commands(Px4Streams):
             return _ACCEPTED
         if not self.armed:
             return _ACCEPTED
-        forced = round(cmd.params[1]) == FORCE_DISARM
+        forced = round(cmd.params[1]) == FORCE_ARM_DISARM
         if not self.landed and not forced:
             self._statustext(mavlink2.MAV_SEVERITY_CRITICAL, "Disarming denied: not landed")
             return _TEMP_REJECTED
@@ -156,11 +160,10 @@ class Px4Commands(Px4Streams):
         return _ACCEPTED
 
     def _command_do_set_mode(self, cmd: Command, now: float) -> int:
-        requested = PX4.requested_mode(cmd.params)
-        if requested is None:  # no custom-mode bit in the base mode
+        state = requested_nav_state(cmd.params)
+        if state is None:  # no custom-mode bit, or a mode PX4 does not know
             return _DENIED
-        main, sub = requested
-        if main == MainMode.OFFBOARD:
+        if state == NavState.OFFBOARD:
             if self._refusals.offboard or not self.offboard_available(now):
                 self._statustext(
                     mavlink2.MAV_SEVERITY_CRITICAL,
@@ -169,25 +172,23 @@ class Px4Commands(Px4Streams):
                 return _TEMP_REJECTED
             self._enter_offboard(now)
             return _ACCEPTED
-        if main == MainMode.AUTO:
-            if sub == AutoSubMode.LOITER:
-                self._enter_hold(now)
-                return _ACCEPTED
-            if sub == AutoSubMode.LAND:
-                self._enter_land(now)
-                return _ACCEPTED
-            if sub == AutoSubMode.RTL:
-                self._enter_rtl(now)
-                return _ACCEPTED
-            if sub == AutoSubMode.TAKEOFF:
-                return self._takeoff(now, math.nan)
-            if sub in (AutoSubMode.MISSION, AutoSubMode.READY):
-                self._statustext(
-                    mavlink2.MAV_SEVERITY_CRITICAL, "Mission mode not available: no mission"
-                )
-                return _TEMP_REJECTED
-            return _DENIED
-        if main in _MANUAL_MODES:
+        if state == NavState.AUTO_LOITER:
+            self._enter_hold(now)
+            return _ACCEPTED
+        if state == NavState.AUTO_LAND:
+            self._enter_land(now)
+            return _ACCEPTED
+        if state == NavState.AUTO_RTL:
+            self._enter_rtl(now)
+            return _ACCEPTED
+        if state == NavState.AUTO_TAKEOFF:
+            return self._takeoff(now, math.nan)
+        if state == NavState.AUTO_MISSION:
+            self._statustext(
+                mavlink2.MAV_SEVERITY_CRITICAL, "Mission mode not available: no mission"
+            )
+            return _TEMP_REJECTED
+        if state in _MANUAL_MODES:
             self._statustext(
                 mavlink2.MAV_SEVERITY_CRITICAL, "Manual control lost: mode not available"
             )

@@ -26,7 +26,7 @@ PX4's rules modelled here (main, early 2026):
   mixes work: 0xDE3 is vx, vy and a z position (altitude held), 0xDC7 velocity only (a vz
   of 0 does not hold altitude against drift), 0xDF8 position only.
 
-The mode numbers are PX4's (:mod:`gcs_bearing.mavlink.autopilots.px4`); setpoints arrive in
+The mode numbers are PX4's (:mod:`vehicle_sim.px4.custom_mode`); setpoints arrive in
 the vehicle's own local NED frame and are converted to the fleet's ENU (see
 :meth:`Px4Modes._local_to_world`).
 """
@@ -40,14 +40,14 @@ from typing import Any
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
-from gcs_bearing.mavlink.autopilots.px4 import (
+from gcs_bearing.mavlink.frames import AXIS_MAP, AXIS_SIGN
+from vehicle_sim.px4.custom_mode import (
     MODE_HOLD,
     MODE_LAND,
     MODE_OFFBOARD,
     MODE_RTL,
     MODE_TAKEOFF,
 )
-from gcs_bearing.mavlink.frames import AXIS_MAP, AXIS_SIGN
 from vehicle_sim.px4.state import Setpoint, VehicleCore
 
 __all__ = [

@@ -32,9 +32,9 @@ from typing import TYPE_CHECKING, ClassVar
 import pymap3d
 from pymavlink.dialects.v20 import common as mavlink2
 
-from gcs_bearing.mavlink.autopilots.px4 import MODE_LAND, MODE_RTL, MODE_TAKEOFF, PX4
 from gcs_bearing.mavlink.codec import FastPacker
 from gcs_bearing.mavlink.frames import enu_to_ned_tuple
+from vehicle_sim.px4.custom_mode import MODE_LAND, MODE_RTL, MODE_TAKEOFF, heartbeat_base_mode
 from vehicle_sim.px4.modes import Px4Modes
 
 if TYPE_CHECKING:
@@ -184,11 +184,11 @@ class Px4Streams(Px4Modes):
     # ------------------------------------------------------------------ emitters
 
     def _emit_heartbeat(self, now: float) -> None:
-        base = PX4.base_mode(self.mode, self.armed)
+        base = heartbeat_base_mode(self.mode, self.armed)
         status = mavlink2.MAV_STATE_ACTIVE if self.armed else mavlink2.MAV_STATE_STANDBY
         self._queue(
             self.mav.heartbeat_encode(
-                mavlink2.MAV_TYPE_QUADROTOR, PX4.mav_autopilot, base, self.mode, status, 3
+                mavlink2.MAV_TYPE_QUADROTOR, mavlink2.MAV_AUTOPILOT_PX4, base, self.mode, status, 3
             )
         )
 

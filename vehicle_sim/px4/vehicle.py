@@ -6,7 +6,7 @@ socket. It speaks MAVLink 2 through pymavlink's generated codec (``MAVLink(None,
 ``parse_buffer``, ``msg.pack``), with the hand-made framing of
 :mod:`gcs_bearing.mavlink.codec` for the hot messages (SET_POSITION_TARGET_LOCAL_NED in,
 the position and attitude streams out), checked byte for byte against pymavlink there.
-PX4's mode numbers and command rules come from :mod:`gcs_bearing.mavlink.autopilots.px4`.
+PX4's mode numbers are vehicle-sim's own, from PX4's source (:mod:`vehicle_sim.px4.custom_mode`).
 
 This module holds the vehicle's construction and its message dispatch; the rest of its PX4
 personality is layered under it, one concern a module: :mod:`~vehicle_sim.px4.state` (what
@@ -39,11 +39,11 @@ import numpy as np
 import pymap3d
 from pymavlink.dialects.v20 import common as mavlink2
 
-from gcs_bearing.mavlink.autopilots.px4 import MODE_HOLD, MODE_OFFBOARD, PX4
 from gcs_bearing.mavlink.codec import decode_setpoint
 from gcs_bearing.mavlink.signing import harden, rejection_kind
 from vehicle_sim.dynamics import PositionLimits, position_control
 from vehicle_sim.px4.commands import Px4Commands
+from vehicle_sim.px4.custom_mode import LABELS, MODE_HOLD, MODE_OFFBOARD
 from vehicle_sim.px4.params import PARAM_INT32, default_params, param_name
 from vehicle_sim.px4.state import (
     GROUND_EPS,
@@ -345,7 +345,7 @@ class Px4Vehicle(Px4Commands):
     @property
     def mode_name(self) -> str:
         """PX4's name of the current mode ("Hold", "Offboard"...), else its hex custom_mode."""
-        label = PX4.label(self.mode)
+        label = LABELS.get(self.mode)
         return label if label is not None else hex(self.mode)
 
     def _geodetic_from_pymap3d(self) -> tuple[float, float, float]:

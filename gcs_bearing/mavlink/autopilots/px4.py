@@ -1,8 +1,9 @@
 """PX4's personality on MAVLink: its flight modes, how DO_SET_MODE asks for them, how it answers.
 
 The coordinator's link decodes a PX4 vehicle's HEARTBEAT and asks it for modes through
-:data:`PX4`; vehicle-sim, a stand-in for PX4 SITL, reports and accepts modes with the same
-numbers. The facts, from PX4's own source (main branch, early 2026):
+:data:`PX4`. vehicle-sim keeps PX4's numbers itself (``vehicle_sim/px4/custom_mode.py``),
+so the tests see where the two disagree. The facts, from PX4's own source (main branch,
+early 2026):
 
 - ``custom_mode`` is PX4's ``union px4_custom_mode`` (``px4_custom_mode.h``): bits 0..15
   reserved, bits 16..23 the main mode, bits 24..31 the sub mode (AUTO's, or POSCTL's);
@@ -11,9 +12,8 @@ numbers. The facts, from PX4's own source (main branch, early 2026):
   says params 2 and 3 are the main and sub mode (``Commander.cpp``). PX4 ignores the armed
   bit there (arming is COMPONENT_ARM_DISARM's); a GCS sets it when the vehicle is armed, as
   MAVSDK does.
-- HEARTBEAT's ``base_mode`` (``get_mavlink_navigation_mode`` in the MAVLink module): the
-  custom-mode bit always, the armed bit when armed, AUTO|GUIDED|STABILIZE in the AUTO modes
-  and OFFBOARD, MANUAL_INPUT with STABILIZE (and GUIDED in POSCTL) in the manual modes.
+- HEARTBEAT's ``base_mode`` has the armed bit when armed (``streams/HEARTBEAT.hpp``); the
+  link reads nothing else from it.
 - COMPONENT_ARM_DISARM: param 1 rounded is 1 (arm) or 0 (disarm), anything else is refused;
   param 2 rounded to :data:`FORCE_DISARM` (21196) forces it: checks skipped, a disarm in
   the air allowed.
@@ -27,9 +27,8 @@ numbers. The facts, from PX4's own source (main branch, early 2026):
 from __future__ import annotations
 
 import enum
-from collections.abc import Mapping, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
-from types import MappingProxyType
 from typing import Final
 
 from pymavlink.dialects.v20 import common as mavlink2
@@ -196,33 +195,13 @@ COMMANDS: Final[frozenset[int]] = frozenset(
 
 _CUSTOM: Final[int] = mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
 _ARMED: Final[int] = mavlink2.MAV_MODE_FLAG_SAFETY_ARMED
-_AUTO_FLAGS: Final[int] = (
-    mavlink2.MAV_MODE_FLAG_AUTO_ENABLED
-    | mavlink2.MAV_MODE_FLAG_GUIDED_ENABLED
-    | mavlink2.MAV_MODE_FLAG_STABILIZE_ENABLED
-)
-_MANUAL: Final[int] = mavlink2.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
-_STABILIZE: Final[int] = mavlink2.MAV_MODE_FLAG_STABILIZE_ENABLED
-_GUIDED: Final[int] = mavlink2.MAV_MODE_FLAG_GUIDED_ENABLED
-# HEARTBEAT base_mode flags by main mode, for a multicopter (beside the custom and armed bits).
-_BASE_FLAGS: Final[Mapping[int, int]] = MappingProxyType(
-    {
-        MainMode.MANUAL: _MANUAL | _STABILIZE,
-        MainMode.ALTCTL: _MANUAL | _STABILIZE,
-        MainMode.POSCTL: _MANUAL | _STABILIZE | _GUIDED,
-        MainMode.AUTO: _AUTO_FLAGS,
-        MainMode.ACRO: _MANUAL,
-        MainMode.OFFBOARD: _AUTO_FLAGS,
-        MainMode.STABILIZED: _MANUAL | _STABILIZE,
-    }
-)
 _ACCEPTED: Final[int] = mavlink2.MAV_RESULT_ACCEPTED
 _IN_PROGRESS: Final[int] = mavlink2.MAV_RESULT_IN_PROGRESS
 
 
 class Px4:
-    """The :class:`~gcs_bearing.mavlink.autopilots.base.Autopilot` of PX4, and the PX4-only
-    rules vehicle-sim also needs (base mode flags, DO_SET_MODE's params read back, names)."""
+    """The :class:`~gcs_bearing.mavlink.autopilots.base.Autopilot` of PX4, with PX4's own
+    names of its modes."""
 
     __slots__ = ("_by_custom", "_by_name", "_by_sub", "_labels")
 
@@ -265,18 +244,6 @@ class Px4:
         base = _CUSTOM | (_ARMED if armed else 0)
         return float(base), float(m.main), float(m.sub)
 
-    def requested_mode(self, params: Sequence[float]) -> tuple[int, int] | None:
-        """``(main, sub)`` a DO_SET_MODE with ``params`` asks for, or None when its base mode
-        (param 1) does not have the custom-mode bit: then it names no PX4 mode."""
-        if not int(params[0]) & _CUSTOM:
-            return None
-        return int(params[1]), int(params[2])
-
-    def base_mode(self, custom_mode: int, armed: bool) -> int:
-        """HEARTBEAT ``base_mode`` of a multicopter in ``custom_mode``, armed or not."""
-        base = _CUSTOM | _BASE_FLAGS.get((custom_mode >> 16) & 0xFF, 0)
-        return base | _ARMED if armed else base
-
     def arm_command(self, arm: bool, force: bool = False) -> tuple[float, float]:
         """COMPONENT_ARM_DISARM params 1..2 (param 2 :data:`FORCE_DISARM` when ``force``)."""
         return (1.0 if arm else 0.0), (float(FORCE_DISARM) if force else 0.0)
@@ -290,5 +257,5 @@ class Px4:
         return AckOutcome.REFUSED
 
 
-#: PX4, as the link and vehicle-sim use it.
+#: PX4, as the link uses it.
 PX4: Final = Px4()
