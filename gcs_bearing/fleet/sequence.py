@@ -14,6 +14,7 @@ between them without blocking its loop::
                                                               (each follower's controller
                                                                sees only its own beta_ij)
     end_tick:    ControllerBus.commands -> saturate(max_speed) -> SendVelocities (ENU)
+                 (:func:`gcs_bearing.fleet.forming_tick.forming_tick`)
 
 :meth:`Coordinator.step` is both halves at once, for a bus that answers at publish.
 
@@ -24,27 +25,24 @@ drift and faults instead of letting the vehicle wander.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Collection, Mapping
-from dataclasses import dataclass
 
 import numpy as np
 
 from gcs_bearing.control import formation
 from gcs_bearing.control.controllers import ControllerBus
 from gcs_bearing.control.follower import BearingRows, FollowerLayout
-from gcs_bearing.exit_codes import EXIT_DONE, EXIT_INTERRUPTED, EXIT_LOST
+from gcs_bearing.exit_codes import EXIT_INTERRUPTED, EXIT_LOST
 from gcs_bearing.fleet.actions import (
     Action,
     Finished,
     RequestHold,
-    RequestOffboard,
     SendPosition,
     SendVelocities,
 )
 from gcs_bearing.fleet.ending import ending_tick
-from gcs_bearing.fleet.fitness import unfit
-from gcs_bearing.fleet.forming import MeasurePoints, Positions
+from gcs_bearing.fleet.forming import MeasurePoints
+from gcs_bearing.fleet.forming_tick import Measured, forming_tick
 from gcs_bearing.fleet.preflight import (
     discovery_failure,
     discovery_limit,
@@ -61,17 +59,6 @@ from gcs_bearing.fleet.views import FleetViews, VehicleView
 from gcs_bearing.mission import Mission
 
 __all__ = ["Coordinator"]
-
-
-@dataclass(frozen=True, slots=True)
-class _Measured:
-    """What :meth:`Coordinator.begin_tick` measured and published, for
-    :meth:`Coordinator.end_tick`."""
-
-    now: float
-    views: FleetViews
-    positions: Positions
-    beta: np.ndarray  # (E, d), NaN where undefined
 
 
 class Coordinator:
@@ -169,7 +156,7 @@ class Coordinator:
         self.frames_unknown: set[int] = set()
         #: Vehicles whose offboard-loss parameters are not yet confirmed (the shell keeps it).
         self.params_unset: set[int] = set()
-        self._measured: _Measured | None = None
+        self._measured: Measured | None = None
         self._sysid_owner = {self.mission.sysid(int(a)): int(a) for a in geo.ids}
         sf = mission.safety
         self.safety = SafetyMonitor(
@@ -341,7 +328,7 @@ class Coordinator:
         own = self._own_edges
         rows = BearingRows(beta[own], b.stamp[own], self.mission_time(now), now)
         self.bus.publish(rows)
-        self._measured = _Measured(now, fleet, positions, beta)
+        self._measured = Measured(now, fleet, positions, beta)
         return True
 
     def end_tick(self, now: float, views: Mapping[int, VehicleView]) -> list[Action]:
@@ -351,7 +338,7 @@ class Coordinator:
         if self.phase is Phase.PREPARE:
             return self._owned_only(self._step_prepare(now, views))
         if self.phase in (Phase.FORMING, Phase.PAUSED):
-            return self._owned_only(self._step_forming(now))
+            return self._owned_only(forming_tick(self, now))
         if self.phase is Phase.ENDING:
             return self._owned_only(self._step_ending(now, views))
         return []
@@ -422,7 +409,7 @@ class Coordinator:
             self._go(Trigger.READY, now)
             # The first forming tick measures and flies at once.
             self.begin_tick(now, views)
-            return self._step_forming(now)
+            return forming_tick(self, now)
         if now - (self.started_at or now) > cfg.prepare_timeout:
             late = [str(v.agent) for v in self.vehicles if not v.ready]
             return self._end(
@@ -433,155 +420,6 @@ class Coordinator:
                 f"OFFBOARD and at their start point within {cfg.prepare_timeout:g} s",
             )
         return actions
-
-    def _commands(self) -> tuple[np.ndarray, np.ndarray]:
-        """Every follower's latest command ``(N_f, d)`` and its stamp ``(N_f,)`` (NaN: not ours)."""
-        geo = self.geometry
-        answer = self.bus.commands()
-        if len(self._own_followers) == geo.n_followers:
-            return answer.u, answer.stamp
-        u = np.zeros((geo.n_followers, geo.d))
-        stamp = np.full(geo.n_followers, np.nan)
-        if len(self._own_followers):
-            u[self._own_followers], stamp[self._own_followers] = answer.u, answer.stamp
-        return u, stamp
-
-    def _step_forming(self, now: float) -> list[Action]:
-        measured = self._measured
-        assert measured is not None and measured.now == now, "end_tick without its begin_tick"
-        self._measured = None
-        ctl = self.mission.control
-        geo = self.geometry
-        t = self.mission_time(now)
-        fleet, p = measured.views, measured.positions.p
-        u, command_stamp = self._commands()
-        problems = unfit(
-            now, fleet, command_stamp, timeout=ctl.link_timeout, followers=self._follower_agents
-        ) + self.safety.problems(p, fleet.link_quality)
-        actions: list[Action] = []
-        if problems:
-            self.pause_reason = "; ".join(f"agent {a}: {why}" for a, why in problems)
-            if self.phase is Phase.FORMING:
-                self.paused_since = now
-                self.pause_culprits = tuple(a for a, _ in problems)
-                self.note(f"fleet holds: {self.pause_reason}")
-                self._go(Trigger.PROBLEM, now)
-                for v in self.vehicles[geo.n_leaders :]:
-                    v.hold_point = self._last_or_start(v)
-                self._fence_hold_points()
-            assert self.paused_since is not None
-            if now - self.paused_since > ctl.grace:
-                return self._end(
-                    now,
-                    Trigger.FAILED,
-                    EXIT_LOST,
-                    f"{self.pause_reason} (not back within the {ctl.grace:g} s grace period)",
-                )
-            # A vehicle back from a lost link may have failed over to Hold: re-enter OFFBOARD.
-            for a, why in problems:
-                if (
-                    why.startswith("left OFFBOARD")
-                    and a in self.pause_culprits
-                    and self._fresh(fleet[a], now)
-                ):
-                    v = self.by_id[a]
-                    if (
-                        v.offboard_sent_at is None
-                        or now - v.offboard_sent_at >= self.config.offboard_retry
-                    ):
-                        v.offboard_sent_at = now
-                        actions.append(RequestOffboard(a))
-        elif self.phase is Phase.PAUSED:
-            self.note(
-                f"resumed after {now - (self.paused_since or now):.2f} s ({self.pause_reason})"
-            )
-            self._go(Trigger.CLEARED, now)
-            self.paused_since, self.pause_culprits = None, ()
-            for v in self.vehicles:
-                v.hold_point = None
-        sent = np.zeros((geo.n_followers, geo.d))
-        if self.phase is Phase.FORMING:
-            self._decide()  # if the shell did not, after the last tick's wire
-            sent = self.shaping.fly(u, command_stamp, now)
-            if self.safety.fence.active:
-                sent = self._fence_velocities(sent)
-            last = self.last_report
-            velocity = fleet.velocity[geo.n_leaders :, : geo.d]
-            xi_norm = last.xi_norm if last is not None else math.nan
-            self.shaping.record(sent, velocity, xi_norm)
-        else:
-            self.shaping.pause()  # holding: nothing accumulates across a pause
-        # A 2-D formation flies level: vz = 0 (the position loop keeps the altitude).
-        flown = np.zeros((geo.n_followers, 3))
-        flown[:, : geo.d] = sent
-        paused = self.phase is Phase.PAUSED
-        for v in self.vehicles[: geo.n_leaders]:
-            actions.append(SendPosition(v.agent, v.target))
-        if paused:
-            for v in self.vehicles[geo.n_leaders :]:
-                actions.append(
-                    SendPosition(v.agent, v.hold_point if v.hold_point is not None else v.start)
-                )
-        elif self._own_follower_agents:
-            actions.append(SendVelocities(self._own_follower_agents, flown[self._own_followers]))
-        self.points.record(now, None if paused else flown)
-        self._record(now, t, measured, sent, now - command_stamp)
-        return actions + self._check_end(now, t)
-
-    def _fence_velocities(self, sent: np.ndarray) -> np.ndarray:
-        """Followers' velocities ``(N_f, d)`` clipped so that each stays inside the geofence."""
-        geo = self.geometry
-        followers = self.vehicles[geo.n_leaders :]
-        u = np.zeros((len(followers), 3))
-        u[:, : geo.d] = sent
-        u, notes = self.safety.fence_velocities(
-            [v.agent for v in followers], self._last_position[geo.n_leaders :].copy(), u
-        )
-        for text in notes:
-            self.note(text)
-        return u[:, : geo.d]
-
-    def _fence_hold_points(self) -> None:
-        """Hold points (where a paused follower stops) moved inside the geofence."""
-        followers = [
-            v for v in self.vehicles[self.geometry.n_leaders :] if v.hold_point is not None
-        ]
-        if not followers or not self.safety.fence.active:
-            return
-        q, notes = self.safety.fence_points(
-            [v.agent for v in followers], np.array([v.hold_point for v in followers])
-        )
-        for v, row in zip(followers, q, strict=True):
-            v.hold_point = row
-        for text in notes:
-            self.note(text)
-
-    def _record(
-        self, now: float, t: float, measured: _Measured, sent: np.ndarray, command_age: np.ndarray
-    ) -> None:
-        self.stats.settle()
-        geo = self.geometry
-        p = measured.positions.p
-        xi_norm, xi = formation.formation_error(p, geo.p_star, geo.n_leaders)
-        xi_norm_f = float(xi_norm)
-        self.stats.add(t, xi_norm_f, xi, p, sent)
-        self.last_report = TickReport(
-            now,
-            t,
-            self.phase,
-            p,
-            measured.positions.age,
-            measured.beta,
-            sent,
-            xi,
-            xi_norm_f,
-            command_age,
-        )
-        if math.isfinite(xi_norm_f) and xi_norm_f < self.mission.control.tolerance:
-            if self.below_since is None:
-                self.below_since = t
-        else:
-            self.below_since = None
 
     def settle(self) -> None:
         """Finish the last tick's statistics (the closest pair of agents, the largest command).
@@ -594,23 +432,6 @@ class Coordinator:
     def _decide(self) -> None:
         for text in self.shaping.decide():
             self.note(text)
-
-    def _check_end(self, now: float, t: float) -> list[Action]:
-        ctl = self.mission.control
-        if self.until is not None and t >= self.until - 1e-9:
-            return self._end(now, Trigger.COMPLETED, EXIT_DONE, f"--until {self.until:g} s reached")
-        if (
-            ctl.settle_time is not None
-            and self.below_since is not None
-            and t - self.below_since >= ctl.settle_time
-        ):
-            return self._end(
-                now,
-                Trigger.COMPLETED,
-                EXIT_DONE,
-                f"formation held below {ctl.tolerance:g} m for {ctl.settle_time:g} s",
-            )
-        return []
 
     def _step_ending(self, now: float, views: Mapping[int, VehicleView]) -> list[Action]:
         assert self.ending_since is not None
