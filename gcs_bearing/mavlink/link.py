@@ -52,13 +52,13 @@ from gcs_bearing.mavlink.events import (
     LocalPosition,
     PositionReceived,
     Rebooted,
-    RoundTripMeasured,
     StatusText,
     VehicleStatus,
     WrongSysid,
 )
 from gcs_bearing.mavlink.inbound import Inbound
 from gcs_bearing.mavlink.origin import ORIGIN_REQUEST, OriginWatch
+from gcs_bearing.mavlink.outbox import Outbox
 from gcs_bearing.mavlink.params import ParamReader, ParamWriter
 from gcs_bearing.mavlink.quality import SequenceLoss
 from gcs_bearing.mavlink.setpoints import (
@@ -78,7 +78,7 @@ from gcs_bearing.mavlink.signing import (
 from gcs_bearing.mavlink.status import StatusTracker
 from gcs_bearing.mavlink.streams import StreamRequests
 from gcs_bearing.mavlink.texts import TextChunks
-from gcs_bearing.mavlink.timesync import RoundTrip
+from gcs_bearing.mavlink.timesync import Timesync
 from gcs_bearing.mavlink.vocabulary import CommandVocabulary
 
 __all__ = [
@@ -126,7 +126,6 @@ class VehicleLink(CommandVocabulary):
         mav = mavlink2.MAVLink(None, srcSystem=cfg.gcs_sysid, srcComponent=cfg.gcs_compid)
         mav.robust_parsing = True  # garbage becomes BAD_DATA instead of an exception
         self._mav = mav
-        self._seq = 0  # the MAVLink sequence number of our next frame
         self._now: float | None = None  # the latest `now` any call passed
         self.signing_clock: SignatureClock | None = None
         self.signed: Final = secret is not None
@@ -150,15 +149,13 @@ class VehicleLink(CommandVocabulary):
         self._behind_seen = 0  # authentic frames refused as behind, when last looked at
         self._catch_up_at: float | None = None  # when catch_up may send again
         self.counters = LinkCounters()
+        self._outbox = Outbox(mav, self.signing_clock, self.counters)
         # The fraction of this vehicle's frames arriving, from their MAVLink sequence numbers.
         self.quality = SequenceLoss()
 
-        self._out: list[bytes] = []
         self._events: list[Event] = []
         self._epoch: float | None = None  # first `now` seen: our time_boot_ms origin
         self._heartbeat_due: float | None = None
-        self._timesync_due: float | None = None
-        self._round_trip = RoundTrip()
         self._origin = OriginWatch(cfg.origin_retry)
         self._reads = ParamReader(
             sysid,
@@ -217,8 +214,11 @@ class VehicleLink(CommandVocabulary):
             if fast
             else None
         )
-        self._fast_timesync = (
-            fastpath.TimesyncFrames(cfg.gcs_sysid, cfg.gcs_compid) if fast else None
+        self._timesync = Timesync(
+            self._outbox,
+            fastpath.TimesyncFrames(cfg.gcs_sysid, cfg.gcs_compid) if fast else None,
+            cfg.timesync_period,
+            (sysid, cfg.target_compid),
         )
         self._heartbeat = mavlink2.MAVLink_heartbeat_message(
             MAV_TYPE_GCS, MAV_AUTOPILOT_INVALID, 0, 0, MAV_STATE_ACTIVE, 3
@@ -245,7 +245,7 @@ class VehicleLink(CommandVocabulary):
     @property
     def round_trip(self) -> float | None:
         """Median TIMESYNC round trip (s), None until one was measured."""
-        return self._round_trip.median
+        return self._timesync.round_trip.median
 
     def __repr__(self) -> str:
         return (
@@ -290,8 +290,7 @@ class VehicleLink(CommandVocabulary):
             self._send(self._heartbeat)
             # Stay on the 1 Hz grid but never queue a burst after a long pause.
             self._heartbeat_due = max(self._heartbeat_due + self.settings.heartbeat_period, now)
-        if self._timesync_due is not None and now >= self._timesync_due:
-            self._ask_timesync(now)
+        self._timesync.poll(now)
         commands = self._commands
         if commands.next_deadline() <= now:
             resend, failed = commands.due(now)
@@ -319,9 +318,7 @@ class VehicleLink(CommandVocabulary):
 
     def datagrams_to_send(self) -> list[bytes]:
         """Drain the datagrams queued since the last call (one MAVLink frame each)."""
-        out = self._out
-        self._out = []
-        return out
+        return self._outbox.drain()
 
     def close(self) -> None:
         """End of the session: store the exact next signature timestamp (if signing)."""
@@ -345,11 +342,11 @@ class VehicleLink(CommandVocabulary):
             return None
         self._catch_up_at = now + self.settings.heartbeat_period
         self._now = now
-        return self._pack(self._heartbeat)
+        return self._outbox.pack(self._heartbeat, now)
 
     def queue_frame(self, frame: bytes) -> None:
         """Queue a frame packed elsewhere with a sequence number :meth:`claim_setpoint` gave."""
-        self._out.append(frame)
+        self._outbox.put(frame)
 
     @property
     def setpoint_frames(self) -> fastpath.SetpointFrames | None:
@@ -362,25 +359,22 @@ class VehicleLink(CommandVocabulary):
         :meth:`queue_frame`: the sequence number is taken and the setpoint counted, as
         :meth:`set_velocity_ned` would."""
         boot = self._boot_ms(now)
-        seq = self._seq
-        self._seq = (seq + 1) & 0xFF
-        counters = self.counters
-        counters.sent += 1
-        counters.setpoints_sent += 1
+        seq = self._outbox.claim()
+        self.counters.setpoints_sent += 1
         return seq, boot
 
     @property
     def has_output(self) -> bool:
         """Is anything queued for :meth:`datagrams_to_send`?"""
-        return bool(self._out)
+        return bool(self._outbox)
 
     def next_timer(self) -> float:
         """The absolute time at which :meth:`poll` next has work (``-inf``: now)."""
         if self._heartbeat_due is None:
             return -math.inf
         t = self._heartbeat_due
-        if self._timesync_due is not None:
-            t = min(t, self._timesync_due)
+        if self._timesync.due is not None:
+            t = min(t, self._timesync.due)
         t = min(
             t,
             self._commands.next_deadline(),
@@ -467,7 +461,7 @@ class VehicleLink(CommandVocabulary):
             self._events.append(Connected(self.sysid, self.settings.target_compid))
             self._request_position_stream(now)
             # Round trips from the first poll after connecting on (a phase later: see `phase`).
-            self._timesync_due = now + self.settings.timesync_period * self.settings.phase
+            self._timesync.start(now + self.settings.timesync_period * self.settings.phase)
         if change is not None:
             self._events.append(change)
 
@@ -549,13 +543,9 @@ class VehicleLink(CommandVocabulary):
             self.send_command(*ORIGIN_REQUEST, now, quiet=True)
 
     def _handle_message_TIMESYNC(self, msg: Any, now: float) -> None:
-        if msg.tc1 == 0:  # the vehicle asks (PX4 does): answer with our clock, its ts1 echoed
-            target = (msg.get_srcSystem(), msg.get_srcComponent())
-            self._send_timesync(int(now * 1e9), msg.ts1, *target)
-            return
-        median = self._round_trip.answer(msg.ts1, now)
-        if median is not None:
-            self._events.append(RoundTripMeasured(median))
+        event = self._timesync.received(msg, now)
+        if event is not None:
+            self._events.append(event)
 
     def _foreign_heartbeat(self, msg: Any) -> None:
         sysid = msg.get_srcSystem()
@@ -588,41 +578,13 @@ class VehicleLink(CommandVocabulary):
             cfg = self.settings
             self._heartbeat_due = now + cfg.heartbeat_period * (cfg.phase or 1.0)
 
-    def _ask_timesync(self, now: float) -> None:
-        target = (self.sysid, self.settings.target_compid)
-        self._send_timesync(0, self._round_trip.ask(now), *target)
-        assert self._timesync_due is not None
-        self._timesync_due = max(self._timesync_due + self.settings.timesync_period, now)
-
-    def _send_timesync(self, tc1: int, ts1: int, target_system: int, target_component: int) -> None:
-        """A TIMESYNC addressed to its target (MAVLink 2's extension fields, by the fast
-        codec); a signed link sends it through pymavlink, whose dialect has no target fields."""
-        fast = self._fast_timesync
-        if fast is None:
-            self._send(mavlink2.MAVLink_timesync_message(tc1, ts1))
-            return
-        self._out.append(fast.pack(self._seq, tc1, ts1, target_system, target_component))
-        self._seq = (self._seq + 1) & 0xFF
-        self.counters.sent += 1
-
     def _boot_ms(self, now: float) -> int:
         self._clock(now)
         assert self._epoch is not None
         return int((now - self._epoch) * 1000.0) & 0xFFFFFFFF
 
     def _send(self, msg: Any) -> None:
-        self._out.append(self._pack(msg))
-
-    def _pack(self, msg: Any) -> bytes:
-        mav = self._mav
-        clock = self.signing_clock
-        if clock is not None:
-            clock.advance(mav, self._now)
-        mav.seq = self._seq
-        frame: bytes = msg.pack(mav)
-        self._seq = (self._seq + 1) & 0xFF
-        self.counters.sent += 1
-        return frame
+        self._outbox.send(msg, self._now)
 
     def _queue_setpoint(
         self, now: float, mask: int, x: float, y: float, z: float, vx: float, vy: float, vz: float
@@ -637,9 +599,7 @@ class VehicleLink(CommandVocabulary):
             msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz = x, y, z, vx, vy, vz
             self._send(msg)
         else:
-            self._out.append(fast.pack(self._seq, boot, mask, x, y, z, vx, vy, vz))
-            self._seq = (self._seq + 1) & 0xFF
-            self.counters.sent += 1
+            self._outbox.put(fast.pack(self._outbox.claim(), boot, mask, x, y, z, vx, vy, vz))
         self.counters.setpoints_sent += 1
 
     def _take_events(self) -> list[Event]:
