@@ -176,6 +176,12 @@ class Coordinator:
         out, self.events = self.events, []
         return out
 
+    def _prepare_overdue(self, now: float) -> bool:
+        """Whether the fleet has been preparing longer than ``prepare_timeout`` (a start at
+        clock 0.0 counts: the in-memory harness's clock starts there)."""
+        since = now if self.started_at is None else self.started_at
+        return now - since > self.config.prepare_timeout
+
     def mission_time(self, now: float) -> float:
         return 0.0 if self.forming_since is None else now - self.forming_since
 
@@ -385,7 +391,7 @@ class Coordinator:
         for v in self.vehicles:
             view = views.get(v.agent, VehicleView())
             if not self._fresh(view, now):
-                if now - (self.started_at or now) > cfg.prepare_timeout:
+                if self._prepare_overdue(now):
                     return self._end(
                         now,
                         Trigger.FAILED,
@@ -410,7 +416,7 @@ class Coordinator:
             # The first forming tick measures and flies at once.
             self.begin_tick(now, views)
             return forming_tick(self, now)
-        if now - (self.started_at or now) > cfg.prepare_timeout:
+        if self._prepare_overdue(now):
             late = [str(v.agent) for v in self.vehicles if not v.ready]
             return self._end(
                 now,
