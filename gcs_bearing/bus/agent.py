@@ -209,7 +209,12 @@ async def _agent_main(
 ) -> int:
     host = AgentHost(_controllers_for(mission, agent_ids), 2.0 / (mission.control.rate_hz * speed))
     keys = Keys(mission.bus.prefix)
-    session = open_session(mission.bus)
+    session = open_session(
+        mission.bus,
+        role="agent",
+        followers=[a.id for a in mission.agents if a.role == "follower"],
+        agent_ids=agent_ids,
+    )
     cmd_pubs = {i: session.declare_publisher(keys.cmd(i)) for i in agent_ids}
     last_t = dict.fromkeys(agent_ids, 0.0)
 

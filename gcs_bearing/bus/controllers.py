@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import logging
 import math
 import threading
 import time
@@ -27,6 +28,7 @@ from collections.abc import Collection
 from typing import Any
 
 import numpy as np
+import zenoh
 
 from gcs_bearing.bus.payloads import (
     BearingsEncoder,
@@ -35,6 +37,7 @@ from gcs_bearing.bus.payloads import (
     CommandSample,
     StatusSample,
 )
+from gcs_bearing.bus.security import LinkAudit, audit_links
 from gcs_bearing.bus.session import Inbox, Keys, open_session
 from gcs_bearing.control.follower import (
     BatchedControllers,
@@ -46,6 +49,8 @@ from gcs_bearing.control.follower import (
 from gcs_bearing.mission import Mission
 
 __all__ = ["STATUS_PERIOD", "AgentNotReady", "BusControllers"]
+
+log = logging.getLogger("gcs_bearing.bus.controllers")
 
 #: Seconds (wall) between status heartbeats of an agent.
 STATUS_PERIOD = 0.25
@@ -102,7 +107,11 @@ class BusControllers:
         self.distributed = distributed
         self._layout = FollowerLayout.of_mission(mission, followers)
         d = mission.dimension
-        self.session = open_session(mission.bus)
+        self.session = open_session(
+            mission.bus,
+            role="coordinator",
+            followers=[a.id for a in mission.agents if a.role == "follower"],
+        )
         self._bearings = BearingsEncoder(self._layout, d)
         self._bearing_pubs = [
             self.session.declare_publisher(self.keys.bearings(i)) for i in self._layout.followers
@@ -127,6 +136,12 @@ class BusControllers:
         self.status_arrived: dict[int, float] = {}
         self.bad_payloads = 0
         self.published = 0
+        self._link_identities: list[str | None] = []
+        self._link_listener: Any = None
+        if mission.bus.zenoh.security.mode != "none":
+            self._link_listener = self.session.info.declare_link_events_listener(
+                self._on_link, history=True
+            )
         #: wall time each follower's latest command arrived (for latency figures)
         self.last_arrivals: dict[int, float] = {}
         self.batch: BatchedControllers | None = None
@@ -274,7 +289,38 @@ class BusControllers:
                 )
             await asyncio.sleep(0.05)
 
+    # ------------------------------------------------------------------ who is on the bus
+
+    def audit(self) -> LinkAudit | None:
+        """Every link opened to this coordinator since it started, by the identity zenoh
+        names for it (under TLS; see :class:`~gcs_bearing.bus.security.LinkAudit`); None
+        when ``bus.zenoh.security`` is ``none``.
+
+        zenoh refuses a wrong or missing credential at the handshake and drops what its
+        access rules deny on arrival, and counts neither where a program can read it; this
+        is what the coordinator itself can tell: an identity the mission does not list
+        got in (it may read, and put nothing).
+        """
+        sec = self.mission.bus.zenoh.security
+        if sec.mode == "none":
+            return None
+        with self._lock:
+            identities = list(self._link_identities)
+        return audit_links(sec, identities)
+
+    def _on_link(self, event: Any) -> None:
+        if event.kind == zenoh.SampleKind.PUT:  # a link added
+            with self._lock:
+                self._link_identities.append(event.link.auth_identifier)
+
     def close(self) -> None:
+        audit = self.audit()
+        if audit is not None and audit.unlisted:
+            log.warning("bus: identities not in bus.zenoh.security connected: %s", audit)
+        if self._link_listener is not None:
+            with contextlib.suppress(Exception):
+                self._link_listener.undeclare()
+            self._link_listener = None
         if self._observed is not None:
             self._observed.close()
         for entity in (*self._bearing_pubs, *self._cmd_pubs, *self._subs):

@@ -9,7 +9,8 @@ Keys, under the mission's ``bus.prefix``:
 
 By default a session is a peer on the mission's loopback endpoints with multicast
 scouting off, so nothing leaves the machine unless the mission (or the command line)
-names an endpoint elsewhere.
+names an endpoint elsewhere; an endpoint elsewhere needs ``bus.zenoh.security``
+(:mod:`gcs_bearing.bus.security`).
 """
 
 from __future__ import annotations
@@ -19,12 +20,13 @@ import contextlib
 import json
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
 import zenoh
 
+from gcs_bearing.bus.security import BusSecurityError, Role, SessionSecurity, security_config
 from gcs_bearing.mission import Bus
 
 __all__ = ["BusError", "Inbox", "Keys", "open_session", "zenoh_config"]
@@ -67,27 +69,114 @@ class Keys:
         return int(key.rsplit("/", 1)[1])
 
 
-def zenoh_config(bus: Bus) -> zenoh.Config:
-    """A zenoh config from the mission's ``bus`` section (multicast scouting off unless asked)."""
+def zenoh_config(
+    bus: Bus,
+    *,
+    role: Role = "observer",
+    followers: Sequence[int] = (),
+    agent_ids: Sequence[int] | None = None,
+    env: dict[str, str] | None = None,
+) -> zenoh.Config:
+    """A zenoh config from the mission's ``bus`` section (multicast scouting off unless asked).
+
+    With ``bus.zenoh.security`` set, the session authenticates (and, where it listens,
+    checks who connects and what they may put; see :mod:`gcs_bearing.bus.security`):
+    ``role`` is what this process is, ``followers`` every follower of the mission and
+    ``agent_ids`` the followers an agent process hosts. A missing or malformed credential
+    raises :class:`~gcs_bearing.bus.security.BusSecurityError`.
+
+    The config holds everything but the password, which only :func:`open_session` adds,
+    right before opening: a :class:`zenoh.Config` shows all it holds in its ``repr``.
+    """
+    return _config(bus, _security(bus, role, followers, agent_ids, env).entries)
+
+
+def _security(
+    bus: Bus,
+    role: Role,
+    followers: Sequence[int],
+    agent_ids: Sequence[int] | None,
+    env: dict[str, str] | None,
+) -> SessionSecurity:
+    return security_config(
+        bus.zenoh.security,
+        prefix=bus.prefix,
+        listens=bool(bus.zenoh.listen),
+        followers=list(followers),
+        role=role,
+        agent_ids=None if agent_ids is None else list(agent_ids),
+        env=env,
+        client=bus.zenoh.mode == "client",
+    )
+
+
+def _config(bus: Bus, entries: dict[str, Any]) -> zenoh.Config:
     z = bus.zenoh
     config = zenoh.Config()
     config.insert_json5("mode", json.dumps(z.mode))
     config.insert_json5("listen/endpoints", json.dumps(list(z.listen)))
     config.insert_json5("connect/endpoints", json.dumps(list(z.connect)))
     config.insert_json5("scouting/multicast/enabled", json.dumps(bool(z.multicast_scouting)))
+    if z.connect and z.mode == "client":
+        # Fail within connect_timeout (the router down, credentials refused) rather than
+        # retrying forever in the background.
+        config.insert_json5("connect/timeout_ms", json.dumps(round(z.connect_timeout * 1000)))
+        config.insert_json5("connect/exit_on_failure", "true")
+    for path, value in entries.items():
+        config.insert_json5(path, json.dumps(value))
     return config
 
 
-def open_session(bus: Bus) -> zenoh.Session:
-    """Open a zenoh session for ``bus``; a bad endpoint raises :class:`BusError`."""
+def open_session(
+    bus: Bus,
+    *,
+    role: Role = "observer",
+    followers: Sequence[int] = (),
+    agent_ids: Sequence[int] | None = None,
+    env: dict[str, str] | None = None,
+) -> zenoh.Session:
+    """Open a zenoh session for ``bus`` as ``role`` (see :func:`zenoh_config`); a bad
+    endpoint, a credential missing or refused, or endpoints unreachable within
+    ``bus.zenoh.connect_timeout`` raise :class:`BusError` (which never holds a secret)."""
+    z = bus.zenoh
     try:
-        return zenoh.open(zenoh_config(bus))
+        security = _security(bus, role, followers, agent_ids, env)
+    except BusSecurityError as exc:
+        raise BusError(str(exc)) from None
+    config = _config(bus, security.entries)
+    for path, value in security.secrets.items():
+        config.insert_json5(path, json.dumps(value))
+    started = time.monotonic()
+    where = f"mode {z.mode}, listen {z.listen}, connect {z.connect}"
+
+    def unreachable() -> BusError:
+        who = "zenoh router" if z.mode == "client" else "zenoh peer"
+        why = "nobody listens there"
+        if z.security.mode == "usrpwd":
+            why += ", or it refused this process's user/password"
+        elif z.security.mode == "tls":
+            why += ", or the TLS handshake failed (certificates, CA, host name)"
+        return BusError(
+            f"cannot reach a {who} at {', '.join(z.connect)} within "
+            f"{time.monotonic() - started:.1f} s ({why}; {where})"
+        )
+
+    try:
+        session = zenoh.open(config)
     except zenoh.ZError as exc:
-        z = bus.zenoh
-        raise BusError(
-            f"cannot open zenoh session (mode {z.mode}, listen {z.listen}, "
-            f"connect {z.connect}): {exc}"
-        ) from None
+        if z.connect and "Unable to connect" in str(exc):
+            raise unreachable() from None
+        raise BusError(f"cannot open zenoh session ({where}): {exc}") from None
+    if z.connect and z.mode == "peer" and z.security.mode != "none":
+        # A peer keeps trying its endpoints in the background; secured, a refusal would
+        # look like silence, so it must reach one of them within connect_timeout.
+        deadline = started + z.connect_timeout
+        while not session.info.peers_zid():
+            if time.monotonic() > deadline:
+                session.close()
+                raise unreachable()
+            time.sleep(0.02)
+    return session
 
 
 class Inbox:

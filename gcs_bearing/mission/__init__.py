@@ -25,7 +25,7 @@ everything downstream receives the frozen :class:`Mission`.
   generated from the models.
 """
 
-from gcs_bearing.mission.bus import Bus, ZenohConfig
+from gcs_bearing.mission.bus import Bus, BusSecurity, ZenohConfig
 from gcs_bearing.mission.checks import fence_text
 from gcs_bearing.mission.control import Control, Protocol
 from gcs_bearing.mission.expressions import Expression, VectorExpression
@@ -38,6 +38,7 @@ from gcs_bearing.mission.vehicles import VehicleEntry, Vehicles, parse_connectio
 __all__ = [
     "Agent",
     "Bus",
+    "BusSecurity",
     "Control",
     "Expression",
     "Geometry",

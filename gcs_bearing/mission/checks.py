@@ -32,6 +32,7 @@ import numpy as np
 from scipy.spatial.distance import pdist  # type: ignore[import-untyped]
 
 from gcs_bearing.control import formation
+from gcs_bearing.mission.bus import id_spec
 
 if TYPE_CHECKING:
     from gcs_bearing.mission.model import Mission
@@ -40,6 +41,7 @@ __all__ = [
     "FenceLimits",
     "Problem",
     "SafetyLimits",
+    "bus_problem",
     "fence_text",
     "links_problem",
     "safety_problem",
@@ -169,6 +171,21 @@ def _pinning_problem(mission: Mission) -> Problem | None:
 
 #: The ground station's UDP port: PX4 sends its GCS link there and QGroundControl listens on it.
 GCS_PORT: Final = 14550
+
+
+def bus_problem(mission: Mission) -> Problem | None:
+    """The first problem with who may command which follower (``bus.zenoh.security``)."""
+    followers = {a.id for a in mission.agents if a.role == "follower"}
+    owner: dict[int, str] = {}
+    for name, spec in mission.bus.zenoh.security.agents.items():
+        where = f"bus.zenoh.security.agents.{name}"
+        for i in sorted(id_spec(spec)):
+            if i not in followers:
+                return where, f"agent {i} is not a follower of the mission"
+            if i in owner:
+                return where, f"follower {i} is already {owner[i]}'s"
+            owner[i] = name
+    return None
 
 
 def links_problem(mission: Mission) -> Problem | None:

@@ -26,7 +26,12 @@ import numpy as np
 from pydantic import BaseModel, Field, model_validator
 
 from gcs_bearing.mission.bus import Bus, ZenohConfig
-from gcs_bearing.mission.checks import links_problem, safety_problem, structure_problem
+from gcs_bearing.mission.checks import (
+    bus_problem,
+    links_problem,
+    safety_problem,
+    structure_problem,
+)
 from gcs_bearing.mission.control import Control, Protocol
 from gcs_bearing.mission.fields import STRICT, Finite
 from gcs_bearing.mission.safety import Safety
@@ -129,7 +134,7 @@ class Mission(BaseModel):
     @model_validator(mode="after")
     def _check_across_sections(self) -> Mission:
         """The checks of :mod:`gcs_bearing.mission.checks`, in order; the first problem refuses."""
-        problem = structure_problem(self) or links_problem(self)
+        problem = structure_problem(self) or links_problem(self) or bus_problem(self)
         if problem is None:
             geo = self.geometry()
             problem = safety_problem(

@@ -60,12 +60,15 @@ def case3_mission(
     connect: list[str] | None = None,
     prefix: str | None = None,
     control: dict | None = None,
+    security: dict | None = None,
 ) -> Path:
     data = yaml.safe_load((CONFIGS / "case3-mavlink.yaml").read_text())
     data["bus"] = {
         "prefix": prefix or f"test/{name}{os.getpid()}",
         "zenoh": {"mode": "peer", "listen": listen, "connect": connect or []},
     }
+    if security is not None:
+        data["bus"]["zenoh"]["security"] = security
     data["control"].update(control or {})
     return write_mission(tmp_path / f"{name}.yaml", data)
 
@@ -116,6 +119,7 @@ def agents(
     prefix_argv: list[str] | None = None,
     speed: float = REAL_TIME,
     extra: list[str] | None = None,
+    env: dict[str, str] | None = None,
 ) -> dict[int, subprocess.Popen]:
     """``gcs-bearing agent`` processes started with the coordinator's own mission file."""
     return {
@@ -130,14 +134,20 @@ def agents(
                 "--speed",
                 str(speed),
                 *(extra or []),
-            ]
+            ],
+            env=env,
         )
         for i in ids
     }
 
 
 def coordinator(
-    children: Children, mission: Path, until: float, *extra: str, speed: float = SPEED
+    children: Children,
+    mission: Path,
+    until: float,
+    *extra: str,
+    speed: float = SPEED,
+    env: dict[str, str] | None = None,
 ) -> subprocess.Popen:
     return children.start(
         [
@@ -151,7 +161,8 @@ def coordinator(
             "--json",
             "--quiet",
             *extra,
-        ]
+        ],
+        env=env,
     )
 
 
@@ -296,7 +307,27 @@ def test_two_missions_with_different_prefixes_fly_independently_on_one_bus(tmp_p
 
 
 def test_an_agent_in_its_own_network_namespace_reaches_the_coordinator_over_tcp(tmp_path, children):
+    """Two hosts, one mission file: the endpoint leaves loopback, so the bus is secured
+    (usrpwd, each process's own identity in its environment) and nobody logs a password,
+    not even with zenoh's debug log asked for."""
     from support.netns import NetnsUnavailable, test_host
+
+    passwords = {"coord": "c-0r5wq", "agents-here": "h-8zk1t", "agent-there": "t-3mv9x"}
+    (tmp_path / "users").write_text("".join(f"{u}:{pw}\n" for u, pw in passwords.items()))
+    security = {
+        "mode": "usrpwd",
+        "coordinator": "coord",
+        "agents": {"agents-here": "3-5", "agent-there": "6"},
+        "credentials_env": "GCS_BEARING_BUS_IDENTITY",
+        "dictionary_file": str(tmp_path / "users"),
+    }
+
+    def as_identity(user: str) -> dict[str, str]:
+        return {
+            **os.environ,
+            "GCS_BEARING_BUS_IDENTITY": f"{user}:{passwords[user]}",
+            "RUST_LOG": "debug",
+        }
 
     try:
         host_cm = test_host()
@@ -309,6 +340,7 @@ def test_an_agent_in_its_own_network_namespace_reaches_the_coordinator_over_tcp(
             tmp_path,
             "netns",
             listen=[f"tcp/127.0.0.1:{local_port}", f"tcp/{host.host_ip}:{link_port}"],
+            security=security,
         )
         with SimProcess(mission):
             run = coordinator(
@@ -319,21 +351,30 @@ def test_an_agent_in_its_own_network_namespace_reaches_the_coordinator_over_tcp(
                 "--log",
                 str(tmp_path / "log"),
                 speed=REAL_TIME,
+                env=as_identity("coord"),
             )
             # One mission file for every process: the local agents connect where it says the
             # coordinator listens; agent 6 runs inside the namespace, whose only route to the
             # coordinator is the veth link, and is pointed there on its command line.
-            agents(children, mission, (3, 4, 5))
-            agents(
+            here = agents(children, mission, (3, 4, 5), env=as_identity("agents-here"))
+            there = agents(
                 children,
                 mission,
                 (6,),
                 prefix_argv=host.command(),
                 extra=["--bus-connect", f"tcp/{host.host_ip}:{link_port}"],
+                env=as_identity("agent-there"),
             )
             code, summary, err = finish(run, 90)
-        assert code == 0, err
+        children.stop_all()
+        outputs = [err, json.dumps(summary)]
+        for proc in [*here.values(), *there.values()]:
+            out, agent_err = proc.communicate(timeout=10)
+            outputs += [out, agent_err]
+        assert code == 0, outputs
         assert held_error(tmp_path / "log") < 0.15, summary
+        for password in passwords.values():
+            assert all(password not in text for text in outputs)
     finally:
         children.stop_all()
         host_cm.__exit__(None, None, None)

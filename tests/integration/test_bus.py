@@ -178,4 +178,4 @@ def test_two_prefixes_on_one_network_do_not_see_each_other():
 
 def test_bad_endpoint_is_a_clear_error():
     with pytest.raises(BusError, match="cannot open zenoh session"):
-        open_session(bus("x", ["nonsense/1.2.3.4"], []))
+        open_session(bus("x", ["nonsense/127.0.0.1:1"], []))
