@@ -30,6 +30,7 @@ import numpy as np
 from gcs_bearing.bus.payloads import SCHEMA_VERSION, BusPayloadError
 from gcs_bearing.bus.session import Inbox, Keys
 from gcs_bearing.fleet.views import FleetViews
+from gcs_bearing.mission.bus import id_spec
 
 __all__ = ["PeerBus", "PeerVehicles", "parse_owned"]
 
@@ -80,23 +81,10 @@ _STATE_DTYPE = np.dtype(
 def parse_owned(spec: str, ids: Collection[int], option: str = "--owns") -> frozenset[int]:
     """``"1-150,301"`` -> those agent ids; every one must be in the mission (ValueError
     naming ``option``)."""
-    out: set[int] = set()
-    for raw in spec.split(","):
-        part = raw.strip()
-        if not part:
-            continue
-        lo, sep, hi = part.partition("-")
-        try:
-            first, last = int(lo), int(hi) if sep else int(lo)
-        except ValueError:
-            raise ValueError(
-                f"{option} {spec!r}: {part!r} is not an agent id or a range a-b"
-            ) from None
-        if last < first:
-            raise ValueError(f"{option} {spec!r}: range {part!r} runs backwards")
-        out.update(range(first, last + 1))
-    if not out:
-        raise ValueError(f"{option} {spec!r} names no agent")
+    try:
+        out = id_spec(spec)
+    except ValueError as e:
+        raise ValueError(f"{option} {spec!r}: {e}") from None
     unknown = sorted(out - set(ids))
     if unknown:
         raise ValueError(
