@@ -35,6 +35,7 @@ simulation:
   nonlinearity: ["t*sin(i*px*pi/8)/(3*(t+1))", "t*cos(i*py*pi/8)/(3*(t+1))"]          # (71)
   fault: ["(t+2)*cos(t+(i-1)*pi/15)/(6*(t+1))", "(t+2)*sin(t+(i-1)*pi/15)/(6*(t+1))"]  # (72)
   delay: 0.0
+  vehicle_model: paper             # model (3), 0.1 s lag: `check` predicts ~0.03 m
 vehicles:
   base_port: 14540
   px4_base_port: 14580

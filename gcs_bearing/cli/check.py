@@ -19,10 +19,15 @@ def check(
     mission_path: Path = mission_argument(),
     json_out: bool = typer.Option(False, "--json", help="print one JSON object on stdout"),
     force: bool = typer.Option(
-        False, "--force", help="accept a start that breaks (39) or a negative bound (as warnings)"
+        False,
+        "--force",
+        help="accept a start that breaks (39), a negative bound or a loop predicted not to "
+        "hold (as warnings)",
     ),
     until: float = typer.Option(
-        60.0, "--until", help="horizon over which the bound R(t)/Q(t) is checked, s"
+        60.0,
+        "--until",
+        help="horizon over which the bound R(t)/Q(t) is checked and the loop predicted, s",
     ),
     law: str | None = typer.Option(
         None, "--law", help="check for this law instead of protocol.law"
@@ -30,11 +35,28 @@ def check(
     gain: float | None = typer.Option(
         None, "--gain", help="check for this gain instead of protocol.gain"
     ),
+    lag: float | None = typer.Option(
+        None,
+        "--lag",
+        metavar="SECONDS",
+        help="the vehicles' velocity response (first-order time constant) the held error is "
+        "predicted for, s; default: a PX4 multicopter with PX4's default gains (0.65), or "
+        "simulation.vehicle_model's response when the mission sets it",
+    ),
+    latency: float | None = typer.Option(
+        None,
+        "--latency",
+        metavar="SECONDS",
+        help="age of the positions the bearings are measured from (telemetry age and link), "
+        "s; default: half a period of the position stream the coordinator requests plus 2 ms "
+        "(0.007 for case 3)",
+    ),
 ) -> None:
     """Validate a mission; print the paper's quantities and bounds for it.
 
-    N, N_f, M, λ_min(B_ff), κ, c, S_0, the gain bounds (23)/(40), (39), ψ(ε), Ω and the
-    sampled-loop rule.
+    N, N_f, M, λ_min(B_ff), κ, c, S_0, the gain bounds (23)/(40), (39), ψ(ε), Ω, the
+    sampled-loop rule and the held error predicted for a stated vehicle response (a loop
+    predicted to limit-cycle is refused unless --force; docs/theory.md, What check predicts).
     """
     import json
 
@@ -45,8 +67,14 @@ def check(
         raise fail(f"--gain must be positive, got {gain}")
     if not 0 < until < float("inf"):
         raise fail(f"--until must be a positive number of seconds, got {until}")
+    if lag is not None and not 0 < lag < float("inf"):
+        raise fail(f"--lag must be a positive number of seconds, got {lag}")
+    if latency is not None and not 0 <= latency < float("inf"):
+        raise fail(f"--latency must be a non-negative number of seconds, got {latency}")
     mission = mission_or_exit(mission_path)
-    report = check_mission(mission, law=law, gain=gain, horizon=until)
+    report = check_mission(
+        mission, law=law, gain=gain, horizon=until, predict=True, lag=lag, latency=latency
+    )
     if report.refusals and not force:
         for r in report.refusals[1:]:
             typer.echo(f"gcs-bearing: error: {mission_path}: {r}", err=True)
@@ -113,6 +141,22 @@ def _report_lines(report: CheckReport) -> list[str]:
         lines.append(
             f"    {loop.layer} = {loop.layer_value:g}; smallest accepted {loop.layer_min:.3g}, "
             f"linearly stable from {loop.layer_stable:.3g}"
+        )
+    p = report.prediction
+    if p is not None:
+        lines.append(
+            f"  predicted held error at {p.rate_hz:g} Hz (vehicle lag {p.lag:.2f} s, latency "
+            f"{p.latency:.3f} s): {p.held_error:.3g} m, {100 * min(p.saturated_share, 1.0):.0f} % "
+            f"saturated: {'ok' if p.stable else p.verdict.upper()}"
+        )
+        cuts = (
+            f"; the chatter guard lowered {p.gain_cuts} follower(s)' gain to {p.loop_gain:g}"
+            if p.gain_cuts
+            else ""
+        )
+        lines.append(
+            f"    lag from {report.lag_source}; lead {p.lead:.2f} s, integral "
+            f"{p.integral:.2f}/s; smallest distance {p.min_distance:.3g} m{cuts}"
         )
     lines += [f"  note: {n}" for n in report.notes]
     lines.append(

@@ -12,6 +12,11 @@ Pure: a validated :class:`~gcs_bearing.mission.model.Mission` in, a frozen
 - **Warnings**: the literal (9) is ill-posed; (23)/(40) not met (they are
   sufficient, not necessary); a boundary layer too thin for ``control.rate_hz``
   (:mod:`gcs_bearing.control.sampled`).
+- **The held error** (``predict=True``, what ``check`` asks for; ``run`` does not): the
+  sampled loop flown offline against a vehicle of a stated velocity lag and bearing age
+  (:mod:`gcs_bearing.offline.held`). A loop the linear rule accepts but that is predicted
+  to limit-cycle or not settle is refused, with the changes that were tried and hold; one
+  the rule already calls too stiff keeps its warning, and the prediction is a warning too.
 """
 
 from __future__ import annotations
@@ -26,6 +31,16 @@ from gcs_bearing.control import formation, sampled
 from gcs_bearing.control.tuning import PRIOR_LEAD
 from gcs_bearing.mavlink.autopilots.px4 import VELOCITY_LIMIT_PARAMS, VELOCITY_LIMITS
 from gcs_bearing.mission import Mission
+from gcs_bearing.offline.held import (
+    HELD_WINDOW,
+    MAX_SATURATED_SHARE,
+    Fix,
+    HeldPrediction,
+    default_lag,
+    default_latency,
+    predict_held,
+    suggest_fix,
+)
 
 __all__ = [
     "COLLISION_FREE_LAWS",
@@ -79,6 +94,9 @@ class CheckReport:
     warnings: tuple[str, ...]
     refusals: tuple[Refusal, ...]
     notes: tuple[str, ...] = ()
+    prediction: HeldPrediction | None = None  # the held error (check_mission(predict=True))
+    fixes: tuple[Fix, ...] = ()  # what holds instead, when the prediction does not
+    lag_source: str = ""  # where the prediction's vehicle lag came from
 
     @property
     def kf_applies(self) -> bool:
@@ -155,6 +173,13 @@ class CheckReport:
             "warnings": list(self.warnings),
             "notes": list(self.notes),
             "refusals": [{"field": r.field, "reason": r.reason} for r in self.refusals],
+            "prediction": None
+            if self.prediction is None
+            else {
+                **self.prediction.to_dict(),
+                "lag_source": self.lag_source,
+                "fixes": [{"change": f.change, **f.prediction.to_dict()} for f in self.fixes],
+            },
         }
 
 
@@ -177,10 +202,17 @@ def check_mission(
     law: str | None = None,
     gain: float | None = None,
     horizon: float = DEFAULT_HORIZON,
+    predict: bool = False,
+    lag: float | None = None,
+    latency: float | None = None,
 ) -> CheckReport:
     """Evaluate the paper's conditions and our rules for ``mission``.
 
     ``law``/``gain`` override the mission's protocol (as ``simulate --law/--gain`` do).
+    ``predict``: also fly the sampled loop offline for ``horizon`` s
+    (:func:`gcs_bearing.offline.held.predict_held`) against a vehicle whose velocity lags by
+    ``lag`` s (None: :func:`~gcs_bearing.offline.held.default_lag`) with bearings ``latency``
+    s old (None: :func:`~gcs_bearing.offline.held.default_latency`).
     """
     proto = mission.protocol
     law = law or proto.law
@@ -271,6 +303,26 @@ def check_mission(
     ctl = mission.control
     lead = ctl.lead if ctl.lead is not None else (PRIOR_LEAD if ctl.tuning == "auto" else 0.0)
     notes = _lead_notes(loop, lead)
+    prediction: HeldPrediction | None = None
+    fixes: list[Fix] = []
+    source = ""
+    if predict:
+        if lag is None:
+            lag, source = default_lag(mission)
+        else:
+            source = "--lag"
+        latency = default_latency(mission) if latency is None else latency
+        flown = mission.model_copy(
+            update={"protocol": proto.model_copy(update={"law": law, "gain": gain})}
+        )
+        prediction = predict_held(flown, lag=lag, latency=latency, until=horizon)
+        chatters = law in ("collision_free", "fault_tolerant_literal")  # warned above already
+        if not prediction.stable and loop.ok and not chatters:
+            fixes = suggest_fix(flown, lag=lag, latency=latency, until=horizon)
+            refusals.append(Refusal(_fix_field(fixes), _prediction_reason(prediction, fixes)))
+        elif not prediction.stable:
+            field = f"protocol.{loop.layer}" if loop.layer is not None else "protocol.gain"
+            warnings.append(f"{field}: {_prediction_reason(prediction, None)}")
     return CheckReport(
         mission=mission.name,
         law=law,
@@ -284,7 +336,44 @@ def check_mission(
         warnings=tuple(warnings),
         refusals=tuple(refusals),
         notes=tuple(notes),
+        prediction=prediction,
+        fixes=tuple(fixes),
+        lag_source=source,
     )
+
+
+def _fix_field(fixes: list[Fix]) -> str:
+    """The field a prediction's refusal names: the first fix's, else the control rate."""
+    if not fixes:
+        return "control.rate_hz"
+    words = [w.strip(":,") for w in fixes[0].change.split()]
+    return next((w for w in words if w.startswith(("control.", "protocol."))), "control.rate_hz")
+
+
+def _prediction_reason(p: HeldPrediction, fixes: list[Fix] | None) -> str:
+    """Why a predicted loop is refused: its numbers, and what holds instead (``fixes`` None:
+    not searched, the loop is only warned about)."""
+    held = "diverges" if not math.isfinite(p.held_error) else f"holds ||xi|| {p.held_error:.3g} m"
+    swing = f" (swinging {p.swing:.3g} m)" if math.isfinite(p.swing) else ""
+    cuts = (
+        f"the coordinator's chatter guard lowers {p.gain_cuts} follower(s)' loop gain (to "
+        f"{p.loop_gain:g}) and it then "
+        if p.gain_cuts
+        else "it "
+    )
+    text = (
+        f"the sampled loop at {p.rate_hz:g} Hz {p.verdict} on a vehicle whose velocity lags "
+        f"by {p.lag:g} s with bearings {p.latency:g} s old: predicted, {cuts}{held}{swing} "
+        f"over the last {HELD_WINDOW:g} s with {100 * min(p.saturated_share, 1.0):.0f} % of "
+        f"the commands at max_speed (at most {100 * MAX_SATURATED_SHARE:g} %); "
+    )
+    if fixes is None:
+        return text + "the sampled-loop rule's warning says how to fix it"
+    if fixes:
+        text += "fix: " + ", or ".join(str(f) for f in fixes)
+    else:
+        text += "no lower gain, faster rate or wider boundary layer tried holds it"
+    return text + "; or pass --lag/--latency for the vehicle you fly, or --force"
 
 
 #: Without control.lead a layer this many times ε_min was the thinnest that flew on vehicle-sim.

@@ -106,18 +106,23 @@ def test_check_warns_that_the_papers_epsilon_is_too_thin_for_50_hz():
     assert any(w.startswith("protocol.epsilon") and "too thin" in w for w in data["warnings"])
 
 
-def test_check_accepts_epsilon_0_1_at_50_hz(tmp_path):
+def test_check_rule_accepts_epsilon_0_1_at_50_hz_but_the_prediction_needs_a_lead(tmp_path):
     path = variant(
         tmp_path,
         lambda d: (d["protocol"].update(epsilon=0.1), d["control"].update(tuning="off")),
     )
-    data = check_json(path)
+    # The linear rule accepts the layer...
+    data = check_json(path, "--force")
     assert data["sampled_loop"]["ok"]
     assert not any("protocol.epsilon" in w for w in data["warnings"])
-    assert data["warnings"] == []
-    # ...but the rule's model lacks vehicle-sim's attitude loop and telemetry age, and with
-    # the tuning off nothing leads the loop: a note.
+    # ...but the rule's model lacks the saturation and the lead, and with the tuning off
+    # nothing leads the loop: a note, and the flown prediction refuses it, even for a fast
+    # vehicle (vehicle-sim's model (3) limit-cycles there at full speed).
     assert any("control.lead" in n for n in data["notes"])
+    refused = run("check", path, "--lag", "0.1")
+    assert refused.exit_code == 2
+    assert "limit-cycles at max_speed" in refused.stderr
+    assert "set control.tuning: auto" in refused.stderr
     auto = variant(tmp_path, lambda d: d["protocol"].update(epsilon=0.1), "auto.yaml")
     assert check_json(auto)["notes"] == []  # tuning auto chooses a lead
     with_lead = variant(
