@@ -469,6 +469,24 @@ class Daemon:
             if view is not None:
                 view.event(text)
 
+    def after_wire(self, now: float) -> None:
+        """What follows a tick once its setpoints are on the wire: its log lines, its
+        statistics and the loop's adaptation (:meth:`Coordinator.settle`), and once a second
+        each vehicle's delivered position rate. The in-memory harness
+        (``benchmarks/memflight.py``) calls this too, so it flies what the daemon flies."""
+        coord = self.coord
+        self._drain_events()
+        coord.settle()  # the tick's setpoints are on the wire: its statistics now
+        if now >= self._rates_due:
+            self._rates_due = now + 1.0
+            counts = [link.counters.positions for link in self.links.values()]
+            flying = coord.phase in (Phase.FORMING, Phase.PAUSED)
+            for text in self.rates.sample(counts, now, judge=flying):
+                coord.note(text)
+            # A vehicle delivering slower than the loop: its samples are extrapolated
+            # over its own delivery period (fleet/forming.py).
+            coord.points.plan_delivery(self.rates.measured())
+
     async def _tick(self, now: float, deadline: float) -> tuple[FleetViews, list[Action]]:
         """One tick's views and actions; awaits the controllers' answers (never past
         ``deadline``, wall)."""
@@ -539,17 +557,7 @@ class Daemon:
                         stats.telemetry_age.extend((now - received[np.isfinite(received)]).tolist())
                 if view is not None:
                     view.update(coord, views, now)
-                self._drain_events()
-                coord.settle()  # the tick's setpoints are on the wire: its statistics now
-                if now >= self._rates_due:
-                    self._rates_due = now + 1.0
-                    counts = [link.counters.positions for link in self.links.values()]
-                    flying = coord.phase in (Phase.FORMING, Phase.PAUSED)
-                    for text in self.rates.sample(counts, now, judge=flying):
-                        coord.note(text)
-                    # A vehicle delivering slower than the loop: its samples are extrapolated
-                    # over its own delivery period (fleet/forming.py).
-                    coord.points.plan_delivery(self.rates.measured())
+                self.after_wire(now)
                 stats.ticks += 1
                 next_tick += period
                 late = clock() - next_tick

@@ -80,7 +80,7 @@ def test_a_vehicle_gone_silent_holds_the_fleet_and_ends_with_exit_3_after_grace(
 
     done = flight.fly(60.0, on_tick=cut)
     assert done.code == EXIT_LOST and "agent 6" in done.reason
-    assert any("fleet holds" in e and "agent 6" in e for e in flight.coord.events)
+    assert any("fleet holds" in e and "agent 6" in e for e in flight.log)
     t_end = flight.coord.summary().t_end
     assert 2.5 < t_end < 6.0
     # Every follower that still answers ended in Hold at its held point.
