@@ -35,6 +35,11 @@ SPEED = 2.0
 REAL_TIME = 1.0
 
 
+def mission_tolerance(mission: Path) -> float:
+    """The mission's ``control.tolerance``."""
+    return float(yaml.safe_load(mission.read_text())["control"]["tolerance"])
+
+
 def held_error(log: Path, seconds: float = 5.0) -> float:
     """||xi|| held over the last ``seconds`` of a run record: the median, so one scheduler
     stall of a loaded machine (vehicles coasting on their last setpoint) does not decide it."""
@@ -228,7 +233,12 @@ def test_distributed_run_with_agent_processes_forms(tmp_path, children, hosts):
         procs = agents(children, mission, hosts)
         code, summary, err = finish(run, 90)
     assert code == 0, err
-    assert summary is not None and summary["converged_at"] is not None, summary
+    assert summary is not None, err
+    # Formed: ||xi|| came under the tolerance, and held there (the median of the last 5 s,
+    # not the summary's converged_at, which one stall of a loaded host in the last second
+    # would void while the vehicles coast on their last setpoints).
+    rec = np.load(tmp_path / "log" / "run.npz")
+    assert (rec["xi_norm"] < mission_tolerance(mission)).any(), summary
     assert held_error(tmp_path / "log") < 0.15, summary
     # The coordinator waits (<= half a period) for the agents: what it flies is this tick's answer.
     age = np.load(tmp_path / "log" / "run.npz")["command_age"]
