@@ -41,6 +41,11 @@ __all__ = ["FleetServer", "ServerOptions", "main"]
 #: The loop sleeps at least this long between wakes and at most this long (real s).
 MIN_SLEEP = 0.0005
 MAX_SLEEP = 0.05
+#: The physics may fall at most this far behind the clock (simulation s). A host too busy
+#: to keep real time makes the simulation run slower than real time, as a Gazebo world's
+#: real-time factor drops below 1, rather than spin through a backlog of steps while every
+#: vehicle falls silent.
+MAX_BEHIND = 0.05
 EXIT_OK, EXIT_BAD_INPUT, EXIT_INTERRUPTED = 0, 2, 130
 
 
@@ -136,13 +141,23 @@ class FleetServer:
         self.sockets: dict[int, _VehicleSocket] = {}
         self._loop: asyncio.AbstractEventLoop | None = None
         self._t0 = 0.0
+        self.slipped = 0.0  # simulation s the clock gave up to a host too busy for real time
         self._timer: asyncio.TimerHandle | None = None
         self._flush_pending = False
+        self._inbox: list[tuple[int, bytes]] = []  # read, not yet given to the fleet
         self._stopped: asyncio.Future[int] | None = None
 
     def now(self) -> float:
+        """Simulation time: real time since start times ``speed``, less what was slipped."""
         assert self._loop is not None
-        return (self._loop.time() - self._t0) * self.options.speed
+        t = (self._loop.time() - self._t0) * self.options.speed
+        behind = t - self.fleet.t
+        if behind > MAX_BEHIND:
+            slip = behind - MAX_BEHIND
+            self._t0 += slip / self.options.speed
+            self.slipped += slip
+            t -= slip
+        return t
 
     async def start(self) -> None:
         loop = asyncio.get_running_loop()
@@ -172,10 +187,13 @@ class FleetServer:
         self._arm_timer(0.0)
 
     def on_datagram(self, agent_id: int, data: bytes) -> None:
-        # Flushed after every datagram, reply or not: telemetry that fell due meanwhile leaves
-        # now rather than at the timer (case 3's loop has little latency margin; skipping this
-        # for setpoints, which SimFleet.receive allows, was tried and not kept).
-        self.fleet.receive(agent_id, data, self.now())
+        # Kept until the flush that follows this read of the sockets, then given to the fleet
+        # at one `now`: the physics catches up once per loop pass, not once per datagram (a
+        # busy host that lets the loop read a socket's backlog of setpoints in one pass would
+        # otherwise step the physics for each, and telemetry would wait for the whole pass).
+        # Flushed after every read, reply or not: telemetry that fell due meanwhile leaves
+        # now rather than at the timer (case 3's loop has little latency margin).
+        self._inbox.append((agent_id, data))
         if not self._flush_pending:
             self._flush_pending = True
             assert self._loop is not None
@@ -190,6 +208,10 @@ class FleetServer:
     def _tick(self) -> None:
         self._flush_pending = False
         now = self.now()
+        if self._inbox:
+            inbox, self._inbox = self._inbox, []
+            for agent, data in inbox:
+                self.fleet.receive(agent, data, now)
         if self.clocks is not None:
             self.clocks.tick(now)
         sockets = self.sockets
@@ -223,7 +245,8 @@ class FleetServer:
             f"vehicle-sim: t={self.fleet.t:.1f} s, "
             f"received {sum(x.datagrams for x in s)} datagrams "
             f"({sum(x.garbage for x in s)} garbage{signing}), "
-            f"sent {sum(x.sent_datagrams for x in s)} datagrams"
+            f"sent {sum(x.sent_datagrams for x in s)} datagrams, "
+            f"{self.slipped:.2f} s behind real time"
         )
 
 
