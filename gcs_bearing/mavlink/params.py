@@ -14,6 +14,7 @@ default).
 
 from __future__ import annotations
 
+import abc
 import math
 import struct
 from collections.abc import Sequence
@@ -62,7 +63,7 @@ class _Pending:
     done: bool = False
 
 
-class _Retried:
+class _Retried(abc.ABC):
     """Named parameter requests to one vehicle, each re-sent every ``timeout`` s until it is
     answered or ``attempts`` were sent; subclasses say what a request is and what an answer
     means."""
@@ -110,8 +111,9 @@ class _Retried:
         p.deadline = now + self.timeout
         return self._message(name)
 
+    @abc.abstractmethod
     def _message(self, name: str) -> Any:
-        raise NotImplementedError
+        """The request for ``name`` (a pymavlink message)."""
 
 
 class ParamWriter(_Retried):

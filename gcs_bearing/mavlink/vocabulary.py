@@ -8,6 +8,7 @@ this vocabulary; a class that has ``send_command`` and an ``autopilot`` can too.
 
 from __future__ import annotations
 
+import abc
 import math
 from collections.abc import Sequence
 
@@ -18,20 +19,21 @@ from gcs_bearing.mavlink.autopilots import Autopilot
 __all__ = ["CommandVocabulary"]
 
 
-class CommandVocabulary:
+class CommandVocabulary(abc.ABC):
     """Arm, disarm, OFFBOARD, Hold, takeoff and land over ``send_command``."""
 
     __slots__ = ()
 
     @property
+    @abc.abstractmethod
     def autopilot(self) -> Autopilot:
         """The vehicle's autopilot personality (what its HEARTBEAT said it is)."""
-        raise NotImplementedError
 
+    @abc.abstractmethod
     def send_command(
         self, command: int, params: Sequence[float], now: float, *, quiet: bool = False
     ) -> None:
-        raise NotImplementedError
+        """Send ``command`` with ``params`` (COMMAND_LONG), retried until acknowledged."""
 
     def arm(self, now: float) -> None:
         self.send_command(
