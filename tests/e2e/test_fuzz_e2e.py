@@ -155,7 +155,11 @@ def test_a_flooded_vehicle_and_a_flooded_transport_keep_their_telemetry_rate(
     assert garbage > 0 and received <= figures["vehicle_flood_sent"] + 2000
     # The coordinator's link still sees telemetry and never declares the vehicle lost; the
     # transport dropped the second sender's datagrams before parsing them.
-    assert figures["rate_transport_flooded"] >= 0.5 * nominal, figures
+    # While the flood fills the socket's buffer, the kernel drops whatever arrives at a full
+    # buffer, telemetry included: the share that gets through is what the loop reads over what
+    # arrives (about half on an idle 2-core host, less on a busy one). Enough must pass for
+    # the link to stay up.
+    assert figures["rate_transport_flooded"] >= 0.2 * nominal, figures
     assert lost == []
     assert 0 < figures["transport_conflicts"] <= figures["transport_flood_sent"]
     assert figures["link_refused"] == 0

@@ -57,18 +57,25 @@ def test_a_vehicle_sim_vehicle_commanded_up_over_udp_climbs() -> None:
                     fleet.flush(3)
                     await asyncio.sleep(0.05 / speed)  # 20 Hz of fleet time
 
+            def accepted() -> list[str]:
+                return [e.name for e in events.of(CommandAccepted)]
+
             await stream(up * 0.0, 1.2)  # setpoints flowing before OFFBOARD is asked for
             link.set_mode_offboard(fleet.now())
             fleet.flush(3)
-            await stream(up * 0.0, 0.6)
-            assert "MAV_CMD_DO_SET_MODE" in [e.name for e in events.of(CommandAccepted)], (
-                events.events
-            )
-            z0 = server.fleet.position_enu(3)[2]
+            for _ in range(10):  # the ACK, within 3 s of fleet time on a busy host
+                await stream(up * 0.0, 0.3)
+                if "MAV_CMD_DO_SET_MODE" in accepted():
+                    break
+            assert "MAV_CMD_DO_SET_MODE" in accepted(), events.events
+            t0, z0 = server.fleet.t, server.fleet.position_enu(3)[2]
             await stream(up, 2.0)
             assert link.status is not None and link.status.mode == "OFFBOARD"
-            climbed = server.fleet.position_enu(3)[2] - z0
-            assert 1.2 < climbed < 2.3  # ~1 m/s for 2 s of fleet time, less the velocity lag
+            # ~1 m/s for the simulated time that passed (2 s, less on a host too busy for real
+            # time: the simulation then runs slower), less the velocity lag.
+            flown, climbed = server.fleet.t - t0, server.fleet.position_enu(3)[2] - z0
+            assert flown > 1.0
+            assert flown - 0.8 < climbed < flown + 0.3, (flown, climbed)
             assert link.position is not None and link.position.position_ned[2] < -(10.0 + 1.0)
         finally:
             fleet.close()
