@@ -45,7 +45,7 @@ MAX_SLEEP = 0.05
 #: to keep real time makes the simulation run slower than real time, as a Gazebo world's
 #: real-time factor drops below 1, rather than spin through a backlog of steps while every
 #: vehicle falls silent.
-MAX_BEHIND = 0.05
+MAX_BEHIND = 0.2
 EXIT_OK, EXIT_BAD_INPUT, EXIT_INTERRUPTED = 0, 2, 130
 
 
