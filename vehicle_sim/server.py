@@ -44,8 +44,9 @@ MAX_SLEEP = 0.05
 #: The physics may fall at most this far behind the clock (simulation s). A host too busy
 #: to keep real time makes the simulation run slower than real time, as a Gazebo world's
 #: real-time factor drops below 1, rather than spin through a backlog of steps while every
-#: vehicle falls silent.
-MAX_BEHIND = 0.2
+#: vehicle falls silent. Every step the physics is behind is that much older telemetry for
+#: the loop that flies it: 50 ms is two and a half periods of a 50 Hz coordinator.
+MAX_BEHIND = 0.05
 EXIT_OK, EXIT_BAD_INPUT, EXIT_INTERRUPTED = 0, 2, 130
 
 
