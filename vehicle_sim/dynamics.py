@@ -114,7 +114,7 @@ class DynamicsParams:
     attitude_tau: float = 0.02
     max_speed: float = 15.0
     max_rate: float = 6.0
-    physics_hz: float = 500.0
+    physics_hz: float = 250.0
     delay: float = 0.0
     dimension: int = 3
     model: Literal["paper", "px4"] = "paper"
@@ -178,11 +178,10 @@ def position_control(
     w = velocity + mask * g * (target - p)
     h = np.hypot(w[..., 0], w[..., 1])
     lim_h = limits[..., 0]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        scale = np.where(h > lim_h, lim_h / np.where(h > 0, h, 1.0), 1.0)
+    scale = np.divide(lim_h, h, out=np.ones_like(h), where=h > lim_h)
     w[..., 0] *= scale
     w[..., 1] *= scale
-    w[..., 2] = np.clip(w[..., 2], -limits[..., 2], limits[..., 1])
+    w[..., 2] = np.minimum(np.maximum(w[..., 2], -limits[..., 2]), limits[..., 1])
     return w
 
 
@@ -376,15 +375,15 @@ class Dynamics:
         gamma_d = np.where(rh > _MIN_HORIZONTAL * rn, np.arctan2(sign * ry, sign * rx), gamma)
         gain = self._alpha_a / dt
         rate = self.params.max_rate
-        omega_chi = np.clip(gain * (chi_d - chi), -rate, rate) * steer
-        omega_gamma = np.clip(gain * _wrap(gamma_d - gamma), -rate, rate) * steer
+        omega_chi = np.minimum(np.maximum(gain * (chi_d - chi), -rate), rate) * steer
+        omega_gamma = np.minimum(np.maximum(gain * _wrap(gamma_d - gamma), -rate), rate) * steer
         chi += omega_chi * dt
         gamma += omega_gamma * dt
         self.gamma = gamma = _wrap(gamma)
         # 3. speed along the new heading; model (3).
         cc, sc, cg, sg = np.cos(chi), np.sin(chi), np.cos(gamma), np.sin(gamma)
         ex, ey, ez = cc * cg, cc * sg, sc
-        speed = np.clip(rx * ex + ry * ey + rz * ez, -vmax, vmax)
+        speed = np.minimum(np.maximum(rx * ex + ry * ey + rz * ez, -vmax), vmax)
         pdot[:, 0] = speed * ex
         pdot[:, 1] = speed * ey
         pdot[:, 2] = speed * ez

@@ -52,7 +52,9 @@ class Simulation(BaseModel):
     vehicle_max_speed: Positive = Field(default=15.0, description="airframe speed limit, m/s")
     max_rate: Positive = Field(default=6.0, description="limit on omega_chi, omega_gamma, rad/s")
     physics_hz: Annotated[float, Field(ge=250, allow_inf_nan=False)] = Field(
-        default=500.0, description="fixed physics step rate, Hz"
+        default=250.0,
+        description="vehicle-sim's fixed physics step rate, Hz (250: the 4 ms step of PX4's "
+        "Gazebo worlds)",
     )
     spawn_layout: Literal["start", "row"] = Field(
         default="start",

@@ -9,7 +9,8 @@ import numpy as np
 from vehicle_sim.dynamics import Dynamics, DynamicsParams
 from vehicle_sim.multicopter import GRAVITY, MulticopterGains, MulticopterVelocityLoop
 
-DT = 1.0 / 500.0
+#: vehicle-sim's physics step, s.
+DT = DynamicsParams().dt
 
 
 def _fly(setpoint, seconds: float, drift=(0.0, 0.0, 0.0)):
@@ -55,11 +56,11 @@ def test_dynamics_with_the_px4_model_lands_and_rests_without_winding_up():
     params = DynamicsParams(model="px4", dimension=2)
     dyn = Dynamics(params, np.array([1]), np.array([False]), np.zeros((1, 3)))
     armed = np.array([True])
-    for k in range(500):  # 1 s on the ground asked to go down: it stays put
+    for k in range(round(1.0 / DT)):  # 1 s on the ground asked to go down: it stays put
         dyn.step(k * DT, np.array([[0.0, 0.0, -1.0]]), armed)
     assert dyn.position[0, 2] == 0.0 and dyn.multicopter is not None
     assert not dyn.multicopter.integral.any()
-    for k in range(1500):  # then 3 s asked to climb at 1 m/s
+    for k in range(round(3.0 / DT)):  # then 3 s asked to climb at 1 m/s
         dyn.step(1.0 + k * DT, np.array([[0.0, 0.0, 1.0]]), armed)
     assert 2.0 < dyn.position[0, 2] < 3.2
     assert abs(dyn.velocity[0, 2] - 1.0) < 0.1

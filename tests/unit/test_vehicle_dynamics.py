@@ -148,7 +148,7 @@ def test_inner_loop_is_a_first_order_lag_with_velocity_tau() -> None:
     assert abs(speed - (1.0 - math.exp(-1.0)) * 3.0) < 0.02
     # A 90-degree turn is paced by max_rate (6 rad/s: pi/2 in 0.26 s), then settles.
     w = np.array([[0.0, 3.0, 0.0]])
-    for _ in range(600):  # 1.2 s
+    for _ in range(round(1.2 / dyn.params.dt)):
         dyn.step(t, w, armed)
         t += dyn.params.dt
     np.testing.assert_allclose(dyn.velocity[0], w[0], atol=1e-3)
@@ -160,7 +160,7 @@ def test_reversal_flies_backwards_without_a_singularity_at_zero_speed() -> None:
     armed = np.ones(1, bool)
     t = 0.0
     for w in ([2.0, 0.0, 0.0], [-2.0, 0.0, 0.0]):
-        for _ in range(1500):
+        for _ in range(round(3.0 / dyn.params.dt)):
             dyn.step(t, np.array([w]), armed)
             t += dyn.params.dt
             assert np.all(np.isfinite(dyn.velocity)) and abs(dyn.speed[0]) <= 15.0
@@ -174,7 +174,7 @@ def test_speed_and_rate_limits_hold() -> None:
     armed = np.ones(1, bool)
     t = 0.0
     previous = (dyn.chi.copy(), dyn.gamma.copy())
-    for _ in range(3000):
+    for _ in range(round(6.0 / dyn.params.dt)):
         dyn.step(t, np.array([[0.0, 30.0, 30.0]]), armed)
         t += dyn.params.dt
         assert np.linalg.norm(dyn.velocity[0]) <= 4.0 + 1e-9
@@ -191,7 +191,7 @@ def test_ground_stops_descent_and_marks_landed() -> None:
     dyn = _dynamics([[0.0, 0.0, 1.0], [5.0, 0.0, 0.0]])
     armed = np.array([True, False])
     t = 0.0
-    for _ in range(2000):
+    for _ in range(round(4.0 / dyn.params.dt)):
         dyn.step(t, np.array([[0.5, 0.0, -2.0], [1.0, 1.0, 0.0]]), armed)
         t += dyn.params.dt
         assert np.all(dyn.position[:, 2] >= 0.0)
@@ -199,7 +199,7 @@ def test_ground_stops_descent_and_marks_landed() -> None:
     np.testing.assert_allclose(dyn.velocity, 0.0)
     np.testing.assert_allclose(dyn.position[1], [5.0, 0.0, 0.0])  # disarmed on the ground: still
     # A climb demand takes off again.
-    for _ in range(200):
+    for _ in range(round(0.4 / dyn.params.dt)):
         dyn.step(t, np.array([[0.0, 0.0, 1.0], [0.0, 0.0, 1.0]]), np.array([True, True]))
         t += dyn.params.dt
     assert not dyn.landed.any() and np.all(dyn.position[:, 2] > 0.0)
@@ -209,11 +209,11 @@ def test_delay_history_starts_at_the_initial_position() -> None:
     dyn = _dynamics([[1.0, 2.0, 3.0]], delay=0.1)
     armed = np.ones(1, bool)
     t = 0.0
-    for _ in range(40):  # 0.08 s < tau
+    for _ in range(round(0.08 / dyn.params.dt)):  # 0.08 s < tau
         dyn.step(t, np.array([[5.0, 0.0, 0.0]]), armed)
         t += dyn.params.dt
     np.testing.assert_allclose(dyn.delayed_position()[0], [1.0, 2.0, 3.0])
-    for _ in range(20):
+    for _ in range(round(0.04 / dyn.params.dt)):
         dyn.step(t, np.array([[5.0, 0.0, 0.0]]), armed)
         t += dyn.params.dt
     assert dyn.delayed_position()[0, 0] > 1.0
