@@ -178,7 +178,9 @@ def position_control(
     w = velocity + mask * g * (target - p)
     h = np.hypot(w[..., 0], w[..., 1])
     lim_h = limits[..., 0]
-    scale = np.divide(lim_h, h, out=np.ones_like(h), where=h > lim_h)
+    scale = np.divide(lim_h, h, out=np.ones_like(h), where=h > np.maximum(lim_h, 0.0))
+    if (lim_h < 0.0).any():  # a negative limit (an absurd parameter) stops the vehicle
+        scale = np.where(lim_h < 0.0, 0.0, scale)
     w[..., 0] *= scale
     w[..., 1] *= scale
     w[..., 2] = np.minimum(np.maximum(w[..., 2], -limits[..., 2]), limits[..., 1])

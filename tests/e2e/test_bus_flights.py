@@ -75,6 +75,15 @@ def free_tcp_port(host: str = "127.0.0.1") -> int:
         return s.getsockname()[1]
 
 
+#: case3-mavlink flown by agents on the bus. An agent's command that misses its tick is
+#: flown one period later, and case3-mavlink's loop, tuned for bearings 7 ms old, does not
+#: hold a period's delay (`gcs-bearing check --latency 0.02` predicts the limit cycle, the
+#: chatter guard's cut and the 0.17 m a distributed run was seen to hold). Predicting the
+#: followers across one period (control.latency) with a wider layer, `check` predicts
+#: ||xi|| held at 0.062 m for bearings 7 ms old and 0.064 m for 40 ms.
+BUS_TUNING: dict[str, dict] = {"protocol": {"epsilon": 0.375}, "control": {"latency": 0.02}}
+
+
 def case3_mission(
     tmp_path: Path,
     name: str,
@@ -86,6 +95,8 @@ def case3_mission(
     security: dict | None = None,
 ) -> Path:
     data = yaml.safe_load((CONFIGS / "case3-mavlink.yaml").read_text())
+    data["protocol"].update(BUS_TUNING["protocol"])
+    data["control"].update(BUS_TUNING["control"])
     data["bus"] = {
         "prefix": prefix or f"test/{name}{os.getpid()}",
         "zenoh": {"mode": "peer", "listen": listen, "connect": connect or []},
@@ -189,8 +200,53 @@ def coordinator(
     )
 
 
+class StderrFollower:
+    """Reads a child's stderr to the end on a thread, so a test can wait for one line of it
+    while the child runs; :func:`finish` then takes what it read."""
+
+    def __init__(self, proc: subprocess.Popen) -> None:
+        self.lines: list[str] = []
+        self._seen = threading.Condition()
+        self._thread = threading.Thread(target=self._read, args=(proc,), daemon=True)
+        self._thread.start()
+
+    def _read(self, proc: subprocess.Popen) -> None:
+        assert proc.stderr is not None
+        for line in proc.stderr:
+            with self._seen:
+                self.lines.append(line)
+                self._seen.notify_all()
+
+    def wait_for(self, text: str, timeout: float) -> None:
+        with self._seen:
+            found = self._seen.wait_for(
+                lambda: any(text in line for line in self.lines), timeout=timeout
+            )
+        assert found, f"no {text!r} within {timeout} s; the child said:\n" + "".join(self.lines)
+
+    def text(self, timeout: float) -> str:
+        self._thread.join(timeout)
+        with self._seen:
+            return "".join(self.lines)
+
+
+_FOLLOWED: dict[int, StderrFollower] = {}
+
+
+def follow_stderr(proc: subprocess.Popen) -> StderrFollower:
+    """Follow ``proc``'s stderr from now on (``finish(proc)`` returns all of it)."""
+    follower = _FOLLOWED[proc.pid] = StderrFollower(proc)
+    return follower
+
+
 def finish(proc: subprocess.Popen, timeout: float) -> tuple[int, dict | None, str]:
-    out, err = proc.communicate(timeout=timeout)
+    follower = _FOLLOWED.pop(proc.pid, None)
+    if follower is None:
+        out, err = proc.communicate(timeout=timeout)
+    else:
+        proc.wait(timeout)
+        assert proc.stdout is not None
+        out, err = proc.stdout.read(), follower.text(10.0)
     lines = [line for line in out.splitlines() if line.startswith("{")]
     return proc.returncode, (json.loads(lines[-1]) if lines else None), err
 
@@ -286,8 +342,10 @@ def test_an_agent_killed_mid_run(tmp_path, children, restart):
             str(tmp_path / "log"),
             speed=REAL_TIME,
         )
+        said = follow_stderr(run)
         procs = agents(children, mission, (3, 4, 5, 6))
-        time.sleep(10.0)  # discovery, climb, offboard, some forming
+        said.wait_for("forming", 60.0)  # discovery, climb, offboard
+        time.sleep(3.0)  # some forming
         assert run.poll() is None
         procs[5].kill()
         procs[5].wait(5)
